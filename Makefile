@@ -10,7 +10,10 @@ CSTD    := -std=c99
 WARN    := -Wall -Wextra -Wpedantic -Werror -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wvla -Wundef -Wcast-qual
 CXXWARN := -std=c++11 -Wall -Wextra -Wpedantic -Werror -Wshadow -Wcast-qual
 OMP     ?= -fopenmp
-OPT     ?= -O2 -g
+# -march=native where the compiler takes it: the GEMM kernels use AVX-512/AVX2
+# (4x faster encoder training than generic x86-64). Portable binaries: make NATIVE=
+NATIVE  ?= $(shell $(CC) -march=native -E -x c /dev/null >/dev/null 2>&1 && echo -march=native)
+OPT     ?= -O2 -g $(NATIVE)
 DET     := -ffp-contract=off
 CFLAGS_ALL := $(CSTD) $(WARN) $(OPT) $(DET) $(OMP)
 SAN     := -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined -fno-sanitize-recover=all

@@ -48,15 +48,23 @@
 
    CALIBRATION (physics.md sec. 3.7; tools/calib_sim.c prints the table).
    Free constants: n_ref (base n_H of the R0 = 1 au line) and the emission
-   temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor, T_max).
-   Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor =
-   3000 K. Why: with the self-consistent mode-SS law (T_slope 1, no floor)
-   lines from R0 > 0.5 au are < 1000 K, so the cavity half of the R_in prior
-   emits < 1e-10 L_sun (26% of draws redrawn) and the inner Keplerian gas
-   makes 62% of profiles double-peaked with median FWHM 116 km/s; a warm
-   floor (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The
-   emission T is then decoupled from the wind T (mode SS, c the same on all
-   lines): an explicit approximation for Cloudy's thermal balance.
+   temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K,
+   T_max). Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K,
+   T_floor = 3500 K at T_ref = 7500 K (so 2300-4700 K over the c_s prior).
+   Why: with the self-consistent mode-SS law (T_slope 1, no floor) lines from
+   R0 > 0.5 au are < 1000 K, so the cavity half of the R_in prior emits
+   < 1e-10 L_sun (26% of draws redrawn) and the inner Keplerian gas makes 62%
+   of profiles double-peaked with median FWHM 116 km/s; a warm floor
+   (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The floor scales
+   with T_ref because the paper chose c_s "to reflect a temperature ~5,000 -
+   10,000 K in the line emitting region" [P sec. 2.2]: with a fixed floor
+   (v0.1.0: 3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
+   prior) came from gas at the floor whatever c_s, and the encoder's test R^2
+   of c_s was 0.06 on them (0.64 overall; 0.90 with the scaled floor, the
+   price being L_stell 0.86 -> 0.63, since the line amplitude is now shared
+   between L_stell and c_s; issue 5 note). The emission T is decoupled from
+   the wind T (mode SS, c the same on all lines): an explicit approximation
+   for Cloudy's thermal balance.
    Observed LVC targets: Simon et al. 2016 (ApJ 831, 169; arXiv:1608.06992:
    LVC in all 30 [O I] detections, BC/NC FWHM consistent with Keplerian
    broadening from 0.05-0.5 / 0.5-5 au, BC blueshifts largest near face-on);
@@ -67,22 +75,22 @@
    figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun.
    2000 prior draws (seed 1), 47 redrawn (wind NO_A / NO_WIND):
      quantity        p05      p25      p50      p75      p95    observed   inside
-     L_6300 [Lsun] 1.6e-6   3.6e-6   1.3e-5   3.4e-5   7.0e-5  1e-6..1e-4   98.2%
-     L5577/L6300   1.3e-4   2.2e-4   0.24     0.68     0.94    0.125..1     56.1%
-                                                             (< 1: 97.2%)
-     FWHM [km/s]   20.8     35.9     58.3     127      191     10..150      82.5%
-     centroid      -20.0    -8.5     -2.2     -0.33    -0.02   -30..0       99.2%
-     double-peaked 20.3% (observed LVCs are mostly single-peaked)
-   Known mismatch: draws dominated by the 3000 K floor (cavity disks) have
-   5577/6300 ~ 1e-4, far below the observed 1/8; edge-on inner disks give
-   FWHM > 150 km/s.
+     L_6300 [Lsun] 8.3e-7   7.5e-6   2.5e-5   5.7e-5   1.3e-4  1e-6..1e-4   84.5%
+     L5577/L6300   6.3e-5   1.7e-3   0.21     0.48     0.68    0.125..1     58.7%
+     FWHM [km/s]   20.6     33.3     49.6     72.1     185     10..150      89.7%
+     centroid      -17.4    -6.8     -1.75    -0.32    -0.02   -30..0       99.5%
+     double-peaked 10.6% (observed LVCs are mostly single-peaked)
+   (v0.1.0, fixed 3000 K floor: 98.2% / 56.1% / 82.5% / 99.2%, 20.3% double.)
+   Known mismatch: draws dominated by the floor (cavity disks) have
+   5577/6300 ~ 1e-4..1e-2, far below the observed 1/8; low-c_s cavity disks
+   fall below 1e-6 L_sun; edge-on inner disks give FWHM > 150 km/s.
 
    DEFAULTS (ppd_model_desc, zero = default):
      line: ppd_line_desc with n_rays 48 (adaptive rays, see >>line), n_r 96,
            n_bins 4000, v_max 250 km/s, sigma 8 km/s
      norm PPD_NORM_CONTINUUM; z0 0.15; q 0.5; M_star 1; mu 1.27;
      n_ref PPD_MODEL_NREF (8e9 cm^-3); T_max PPD_MODEL_TMAX (1e4 K);
-     T_slope PPD_MODEL_TSLOPE (0.75); T_floor PPD_MODEL_TFLOOR (3000 K);
+     T_slope PPD_MODEL_TSLOPE (0.75); T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K);
      wind_n_table 0 (= the wind's default, 240 points); lambda_max 1e3;
      min_L6300 1e-10 L_sun (below: 'no emission', redrawn).
 
@@ -109,8 +117,9 @@
 #define PPD_NPARAM 9
 #define PPD_MODEL_NREF 8e9     /* calibrated, see tools/calib_sim.c */
 #define PPD_MODEL_TMAX 1.0e4
-#define PPD_MODEL_TFLOOR 3000.0
+#define PPD_MODEL_TFLOOR 3500.0
 #define PPD_MODEL_TSLOPE 0.75
+#define PPD_MODEL_TFLOOR_TREF 7500.0 /* T_floor applies at this T_ref; it scales with T_ref */
 
 typedef enum ppd_norm {
     PPD_NORM_CONTINUUM = 0,    /* 1 + F_line/F_cont (photosphere at 6300 A from L_stell) */

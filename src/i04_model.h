@@ -259,7 +259,9 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
     src.T_ref = md->mu * PPD_LINE_MH * (phys[1] * 1e5) * (phys[1] * 1e5) / PPD_LINE_KB;
     src.T_slope = md->T_slope;
     src.T_max = md->T_max;
-    src.T_floor = md->T_floor;
+    /* the floor scales with T_ref (so with c_s^2): c_s is the temperature of
+       the line-emitting region [P], cavity disks included (see >>model) */
+    src.T_floor = md->T_floor * src.T_ref / PPD_MODEL_TFLOOR_TREF;
     src.L_stell = phys[4];
     src.L_FUV = phys[5];
     src.Phi_EUV = phys[6];

@@ -1171,6 +1171,10 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         tr->step++;
         if (tr->d.sched_per_batch) tr->sched_step++;
         sum += loss * bn;
+        /* within-epoch progress (~20 lines an epoch): a paper-size epoch takes minutes */
+        if (nb >= 20 && (b + 1) % (nb / 20) == 0 && b + 1 < nb)
+            ppd_log_progress(&tr->d.logger, "enc batch", b + 1, nb, "epoch %d/%d  train %.5f", tr->epoch + 1,
+                             tr->d.epochs, sum / (lo + bn));
     }
     if (!tr->d.sched_per_batch) tr->sched_step++;
     /* validation loss, batch by batch */

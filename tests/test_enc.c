@@ -9,14 +9,14 @@
 #include <string.h>
 
 /* enc/r2_simulated settings (see the test) */
-#define R2_N 3000
+#define R2_N 10000
 #define R2_NQ 400
-#define R2_EPOCHS 12
+#define R2_EPOCHS 30
 #define R2_BATCH 128
 #define R2_LR 5e-3
 #define R2_PB 1
-#define R2_FLOOR_VA 0.3
-#define R2_FLOOR_CS 0.4
+#define R2_FLOOR_VA 0.5
+#define R2_FLOOR_CS 0.8
 
 /* ---- helpers ---- */
 
@@ -582,44 +582,56 @@ static void test_learning(pt *t) {
 
 /* R2 on the library's own simulated spectra (issue 5, "must show"): the
    reduced config (1000 bins, filters 32/64/128, defaults otherwise) trained
-   on the first 85% of R2_N = 3000 spectra from ppd_simulate_dataset (seed
-   11), test = the last 15%, 12 epochs, per-batch 1Cycle: ~105 CPU-s in the
-   -O2 build (the -O3 -march=native build is ~6x faster). This run gives
-   inc 0.94, R_in 0.95, L_stell 0.71, c_s 0.48, v_A 0.39, theta_B 0.18,
-   L_FUV/L_EUV/L_Xray ~0, test loss 0.62 of predicting the mean.
-   The issue's target R2 >= 0.9 for v_A and c_s is NOT met, at any budget we
-   tried (table in /work/notes/enc_r2.md): 3400 spectra x 30 epochs gives
-   v_A 0.60, c_s 0.62; 10200 x 30 (200 s at -O3) v_A 0.68, c_s 0.64, with
-   train/val losses still close (under-fitted, not over-fitted), and no
-   estimator does better: k-NN on the area-normalised shape with 10200
-   spectra v_A 0.64, c_s 0.42; ridge on quadratic profile statistics (FWHM,
-   centroid, peak, EW, moments) v_A 0.51, c_s 0.52. Why: in the
-   continuum-normalised, noise-free [O I] 6300 profile v_A, c_s and theta_B
-   act through the same few features (blueshift, width, wing shape, EW) and
-   trade off against each other; c_s spans only 5.7-8.1 km/s (T_ref
-   5000-10000 K), below the 8 km/s instrumental sigma, so it acts mostly
-   through the line strength, which L_stell (continuum) and the density also
-   set. L_FUV/L_EUV/L_Xray act at the 1% level (>>model). The checks: inc,
-   R_in >= 0.9; floors below the attained v_A/c_s/L_stell (they catch a
-   broken encoder, they are not the issue's target); test loss < 0.7 of
-   predicting the mean; train/val losses within a factor 1.5. */
+   on the first 85% of R2_N = 10000 spectra from ppd_simulate_dataset (seed
+   11; 80/20 train/val inside), test = the last 15%, 30 epochs, per-batch
+   1Cycle, 2 threads: ~100 s in the default -march=native build (4x that
+   generic). R2 is reported overall and per disk class of the bimodal R_in
+   prior: primordial (R_in < 0.3 au, 70%) and cavity (R_in >= 0.3 au, 30%).
+   Measured (12000 spectra, same settings): overall v_A 0.67, c_s 0.90,
+   theta_B 0.70, R_in 0.96, L_stell 0.64, inc 0.99, L_FUV/L_EUV ~0,
+   L_Xray 0.1; primordial v_A 0.79, c_s 0.94; cavity v_A 0.40, c_s 0.82.
+   Why v_A stays below the issue's 0.9: cavity disks emit from >= 0.5 au,
+   where v_A moves the centroid by ~1 km/s over its whole prior range (8 km/s
+   instrument) and the profile is rotation-dominated; in primordial disks
+   v_A, theta_B and c_s share the blueshift (see tools/degeneracy.c and the
+   issue note). c_s reached 0.64 overall (0.06 on cavity disks) while the
+   emission floor was a fixed 3000 K; it scales with T_ref now (>>model),
+   and the cavity-class c_s check below fails if that is undone. Checks are
+   floors under the attained values (they catch a broken encoder or model),
+   plus inc, R_in, c_s(primordial) >= 0.9. */
+static void r2_subset(const float *pred, const float *th, int n, int S, int want_inner, double *r2, int *m_out) {
+    int i, m = 0;
+    float *a = (float *)malloc(sizeof(float) * (size_t)n * S), *b = (float *)malloc(sizeof(float) * (size_t)n * S);
+    ppd_err err;
+    for (i = 0; i < n; i++) {
+        int inner = th[(size_t)i * S + 3] < log10(0.3);
+        if (inner != want_inner) continue;
+        memcpy(a + (size_t)m * S, pred + (size_t)i * S, sizeof(float) * S);
+        memcpy(b + (size_t)m * S, th + (size_t)i * S, sizeof(float) * S);
+        m++;
+    }
+    if (m < 2 || ppd_enc_r2_score(a, b, m, S, r2, &err) != PPD_OK) for (i = 0; i < S; i++) r2[i] = NAN;
+    *m_out = m;
+    free(a); free(b);
+}
 static void test_r2_simulated(pt *t) {
     static const char *nm[9] = { "v_A", "c_s", "theta_B", "R_in", "L_stell", "L_FUV", "L_EUV", "L_Xray", "inc" };
-    int n = pt_quick ? R2_NQ : R2_N, nte = (int)(0.15 * n), ntr = n - nte, L, S = 9, j;
+    int n = pt_quick ? R2_NQ : R2_N, nte = (int)(0.15 * n), ntr = n - nte, L, S = 9, j, cls, mcls;
     ppd_model m; ppd_model_desc md;
     ppd_enc e; ppd_enc_ws ws; ppd_rng r; ppd_err err;
     ppd_enc_desc d;
     ppd_enc_train_desc td;
     ppd_enc_train_result res;
     ppd_batch_info bi;
-    double r2[9], lmean = 0.0, ltest;
-    float *x, *th;
+    double r2[9], r2c[2][9], lmean = 0.0, ltest;
+    float *x, *th, *pred;
     memset(&md, 0, sizeof md);
     md.line.n_bins = pt_quick ? 200 : 1000;
     PT_OK(t, ppd_model_init(&m, &md, &err));
     L = ppd_model_nx(&m);
     x = (float *)malloc(sizeof(float) * (size_t)n * (size_t)L);
     th = (float *)malloc(sizeof(float) * (size_t)n * 9);
+    pred = (float *)malloc(sizeof(float) * (size_t)nte * 9);
     PT_OK(t, ppd_simulate_dataset(&m, 11, 0, n, 2, th, x, &bi, NULL, &err));
     memset(&d, 0, sizeof d);
     d.n_in = L; d.n_latent = S;
@@ -632,6 +644,7 @@ static void test_r2_simulated(pt *t) {
     PT_OK(t, ppd_enc_train(&e, &td, x, th, ntr, &res, &err));
     PT_OK(t, ppd_enc_ws_create(&ws, &e, 2, &err));
     PT_OK(t, ppd_enc_r2(&e, &ws, x + (size_t)ntr * L, th + (size_t)ntr * S, nte, r2, &err));
+    PT_OK(t, ppd_enc_predict(&e, &ws, x + (size_t)ntr * L, nte, pred, &err));
     PT_OK(t, ppd_enc_loss(&e, &ws, x + (size_t)ntr * L, th + (size_t)ntr * S, nte, &ltest, &err));
     for (j = 0; j < S; j++) {   /* loss of predicting the training mean, same z units */
         int i; double s = 0;
@@ -642,25 +655,35 @@ static void test_r2_simulated(pt *t) {
            "train %.4f val %.4f (ratio %.2f); test loss %.4f vs predict-the-mean %.4f", n, L, bi.n_redraws, ntr, nte,
            res.epochs_run, res.best_val, res.best_epoch, res.final_train, res.final_val,
            res.final_val / res.final_train, ltest, lmean);
-    PT_MSG(t, "test R2: %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f",
+    PT_MSG(t, "test R2 (all): %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f",
            nm[0], r2[0], nm[1], r2[1], nm[2], r2[2], nm[3], r2[3], nm[4], r2[4], nm[5], r2[5], nm[6], r2[6],
            nm[7], r2[7], nm[8], r2[8]);
+    for (cls = 0; cls < 2; cls++) {
+        double *q = r2c[cls];
+        r2_subset(pred, th + (size_t)ntr * S, nte, S, cls == 0, q, &mcls);
+        PT_MSG(t, "test R2 (%s, n %d): %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f  %s %.3f",
+               cls == 0 ? "primordial R_in < 0.3 au" : "cavity R_in >= 0.3 au", mcls, nm[0], q[0], nm[1], q[1], nm[2],
+               q[2], nm[3], q[3], nm[4], q[4], nm[5], q[5], nm[6], q[6], nm[7], q[7], nm[8], q[8]);
+    }
     for (j = 0; j < S; j++) PT_CHECK(t, isfinite(r2[j]));
     if (pt_quick) {
         PT_CHECK(t, ltest < 0.95 * lmean);
         PT_CHECK(t, r2[8] > 0.3 && r2[3] > 0.3);   /* inc, R_in learn first */
     } else {
         PT_CHECK(t, ltest < 0.7 * lmean);
-        PT_CHECK(t, r2[8] >= 0.9);           /* inc */
-        PT_CHECK(t, r2[3] >= 0.9);           /* R_in */
-        PT_CHECK(t, r2[0] >= R2_FLOOR_VA);   /* v_A: floor, not the issue's 0.9 (see above) */
-        PT_CHECK(t, r2[1] >= R2_FLOOR_CS);   /* c_s: likewise */
-        PT_CHECK(t, r2[4] >= 0.6);           /* L_stell */
+        PT_CHECK(t, r2[8] >= 0.9);             /* inc */
+        PT_CHECK(t, r2[3] >= 0.9);             /* R_in */
+        PT_CHECK(t, r2c[0][1] >= 0.9);         /* c_s, primordial disks */
+        PT_CHECK(t, r2[1] >= R2_FLOOR_CS);     /* c_s overall: floor (attained ~0.9) */
+        PT_CHECK(t, r2c[1][1] >= 0.6);         /* c_s, cavity disks: 0.06 with a fixed emission floor */
+        PT_CHECK(t, r2[0] >= R2_FLOOR_VA);     /* v_A: floor, not the issue's 0.9 (see above) */
+        PT_CHECK(t, r2c[0][0] >= 0.65);        /* v_A, primordial disks (attained ~0.79) */
+        PT_CHECK(t, r2[4] >= 0.45);            /* L_stell (shares the line amplitude with c_s) */
         PT_CHECK(t, res.final_val < 1.5 * res.final_train && res.final_train < 1.5 * res.final_val);
     }
     ppd_enc_ws_destroy(&ws);
     ppd_enc_destroy(&e);
-    free(x); free(th);
+    free(x); free(th); free(pred);
 }
 
 static void count_progress(void *user, const char *what, long done, long total, const char *info) {

@@ -34,7 +34,10 @@ void cli_usage(const char *cmd, const char *summary, const cli_opt *opts);
 
 /* A logger whose progress callback prints one updating line on stderr with
    rate and ETA (wall clock); messages go to stderr. */
-typedef struct cli_progress { double t0; const char *what; long last_done; } cli_progress;
+typedef struct cli_progress {   /* one slot per task name: nested progress (epochs, batches) keeps its rate */
+    struct { double t0; const char *what; long done0, last_done; } slot[4];
+    int next, open_line;   /* open_line: slot+1 of a line not yet ended by a newline */
+} cli_progress;
 ppd_logger cli_logger(cli_progress *state);
 double cli_now(void);   /* wall-clock seconds (monotonic) */
 

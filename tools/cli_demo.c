@@ -438,13 +438,13 @@ int cli_demo(int argc, char **argv) {
     int k = 0, help = 0, rc, have_map = 0;
     double t0 = cli_now();
     memset(&c, 0, sizeof c);
-    c.out = "demo-out"; c.n = 3000; c.bins = 1000; c.epochs = 25; c.f0 = 16; c.f1 = 32; c.f2 = 64; c.threads = 2;
+    c.out = "demo-out"; c.n = 3000; c.bins = 1000; c.epochs = 0; c.f0 = 16; c.f1 = 32; c.f2 = 64; c.threads = 2;
     c.post_n = 10000; c.sbc_cases = 300; c.sbc_samples = 1000; c.n_map = 4; c.seed = 1;
 #define CLI__OPT(nm, ty, de, he) do { opts[k].name = nm; opts[k].type = ty; opts[k].dest = de; opts[k].help = he; k++; } while (0)
     CLI__OPT("--out", CLI_STR, &c.out, "output directory (default demo-out)");
     CLI__OPT("--n", CLI_LONG, &c.n, "simulated spectra (default 3000)");
     CLI__OPT("--bins", CLI_INT, &c.bins, "spectral bins (default 1000)");
-    CLI__OPT("--epochs", CLI_INT, &c.epochs, "encoder epochs (default 25)");
+    CLI__OPT("--epochs", CLI_INT, &c.epochs, "encoder epochs (default 25; 100 with --paper)");
     CLI__OPT("--sbc", CLI_INT, &c.sbc_cases, "test spectra for SBC (default 300)");
     CLI__OPT("--sbc-samples", CLI_INT, &c.sbc_samples, "posterior samples per SBC case (default 1000)");
     CLI__OPT("--threads", CLI_INT, &c.threads, "threads (default 2)");
@@ -462,11 +462,14 @@ int cli_demo(int argc, char **argv) {
     }
     if (help) { cli_usage("demo", "simulate -> train -> posterior -> SBC -> figures", opts); return CLI_OK; }
     if (c.paper) {
-        /* the paper's configuration (ml.md sect. 1, 2, 4); explicit options after --paper do not apply */
-        c.n = 27860; c.bins = 4000; c.epochs = 100; c.f0 = 128; c.f1 = 256; c.f2 = 512;
+        /* the paper's configuration (ml.md sect. 1, 2, 4); other explicit size options do not apply,
+           --epochs does (a short run times every step of the paper pipeline: see README) */
+        c.n = 27860; c.bins = 4000; c.f0 = 128; c.f1 = 256; c.f2 = 512;
+        if (c.epochs == 0) c.epochs = 100;
         c.sbc_cases = 4179; c.resume = 1;
         if (!strcmp(c.out, "demo-out")) c.out = "paper-out";
     }
+    if (c.epochs == 0) c.epochs = 25;
     if (c.n < 100 || c.bins < 64 || c.epochs < 1 || c.sbc_cases < 2 || c.sbc_samples < 10 || c.threads < 1) {
         fprintf(stderr, "ppdsbi demo: want --n >= 100, --bins >= 64, --epochs >= 1, --sbc >= 2, --sbc-samples >= 10\n");
         return CLI_USAGE;

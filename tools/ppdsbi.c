@@ -97,13 +97,23 @@ double cli_now(void) {
 static void cli__progress(void *user, const char *what, long done, long total, const char *info) {
     cli_progress *p = (cli_progress *)user;
     double now = cli_now(), dt, rate, eta;
-    if (!p->what || strcmp(p->what, what) || done < p->last_done) { p->t0 = now; p->what = what; }
-    p->last_done = done;
-    dt = now - p->t0;
-    rate = dt > 0 ? (double)done / dt : 0.0;
+    int k;
+    for (k = 0; k < 4; k++)
+        if (p->slot[k].what && !strcmp(p->slot[k].what, what)) break;
+    if (k == 4) { k = p->next; p->next = (p->next + 1) % 4; p->slot[k].what = NULL; }
+    /* a new task, or a restart of it (done went back): time from here, and
+       count only the work done since (so a resumed run's rate is right) */
+    if (!p->slot[k].what || done < p->slot[k].last_done) {
+        p->slot[k].what = what; p->slot[k].t0 = now; p->slot[k].done0 = done;
+    }
+    p->slot[k].last_done = done;
+    dt = now - p->slot[k].t0;
+    rate = dt > 0 ? (double)(done - p->slot[k].done0) / dt : 0.0;
     eta = rate > 0 && total > done ? (double)(total - done) / rate : 0.0;
-    fprintf(stderr, "\r%s %ld/%ld  %.1f/s  ETA %.0fs  %s\033[K", what, done, total, rate, eta, info ? info : "");
-    if (done >= total) fprintf(stderr, "\n");
+    if (p->open_line && p->open_line != k + 1) fprintf(stderr, "\n");   /* keep the other task's last line */
+    fprintf(stderr, "\r%s %ld/%ld  %.2f/s  ETA %.0fs  %s\033[K", what, done, total, rate, eta, info ? info : "");
+    p->open_line = k + 1;
+    if (done >= total) { fprintf(stderr, "\n"); p->open_line = 0; }
     fflush(stderr);
 }
 
