@@ -29,7 +29,10 @@ BENCHES   := $(patsubst tools/bench_%.c,build/bench_%,$(wildcard tools/bench_*.c
 all: ppdsbi.h build/ppdsbi
 
 # The examples are documentation that `make test` compiles.
-examples: $(EXAMPLES) build/embed
+# analysis tools (tools/calib_sim.c: prior-predictive calibration table;
+# tools/degeneracy.c: how well the profile separates each parameter)
+ANALYSIS  := build/calib_sim build/degeneracy
+examples: $(EXAMPLES) build/embed $(ANALYSIS)
 
 ppdsbi.h: $(SRC_PARTS) tools/amalgamate.sh
 	@./tools/amalgamate.sh
@@ -64,6 +67,9 @@ build/embed: examples/embed.cpp ppdsbi.h | build
 	$(CXX) $(CXXWARN) $(OPT) $(OMP) -o $@ $< $(LIBS)
 
 build/%: examples/%.c ppdsbi.h | build
+	$(CC) $(CFLAGS_ALL) -o $@ $< $(LIBS)
+
+$(ANALYSIS): build/%: tools/%.c ppdsbi.h | build
 	$(CC) $(CFLAGS_ALL) -o $@ $< $(LIBS)
 
 build/bench_%: tools/bench_%.c ppdsbi.h | build
