@@ -1866,7 +1866,11 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
      (< 0 over-confident, > 0 under-confident) and a KS p-value of the f_i
      against U(0,1) (stronger than sbi's KS between the two ECP vectors);
    * data-averaged posterior: the first sample of each case against the
-     truths (prior draws): per-parameter means, stds and a two-sample KS p.
+     truths (prior draws): per-parameter means, stds, a two-sample KS p and
+     histograms of both on PPD_SBC_DAP_BINS (20) equal bins spanning the
+     min..max of truths and samples together (the maximum goes into the last
+     bin). Pooled over cases drawn from the prior, posterior draws of a
+     calibrated posterior follow the prior, so the two histograms agree.
 
    Example:
        ppd_sbc_desc sd; ppd_sbc s; ppd_err e;
@@ -1880,6 +1884,14 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
        ppd_sbc_write_json(&s, names, "sbc.json", &e);
        ppd_sbc_free(&s);
 
+   JSON (ppd_sbc_json): top-level config (n_cases, n_samples, n_params,
+   n_bins, names), "params" with per parameter the tests above, "hist" (the
+   rank histogram), "coverage" (per level) and the data-averaged posterior:
+   dap_mean, dap_std, prior_mean, prior_std, dap_ks_p, "dap_edges" (21 bin
+   edges, increasing), "prior_hist" and "dap_hist" (20 counts each, summing
+   to n_cases); then hist_expect, hist_band99, levels, coverage_hpd, tarp
+   and the ranks (n_cases rows of D).
+
    Memory: the accumulator keeps O(M*D) numbers (ranks, PIT values, one
    posterior sample per case), never the samples; it grows by doubling
    through desc.allocator. Randomness (PIT jitter, TARP references) comes
@@ -1892,6 +1904,8 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
      n_tarp     0 -> 100 alpha grid steps (ECP reported at n_tarp+1 points)
      seed       0 is a valid seed
    The special functions are exported for reuse and tests.               */
+
+#define PPD_SBC_DAP_BINS 20     /* bins of the data-averaged posterior histograms */
 
 typedef struct ppd_sbc_desc {
     int            n_bins;     /* rank-histogram bins B (0 -> 20, see above) */
@@ -1931,6 +1945,8 @@ typedef struct ppd_sbc {
     double *tarp_ecp;          /* (n_tarp + 1) */
     double  tarp_atc, tarp_ks, tarp_ks_p;
     double *dap_mean, *dap_std, *prior_mean, *prior_std, *dap_ks_p; /* (D) */
+    double *dap_edges;         /* (D, PPD_SBC_DAP_BINS + 1) common bin edges of truths and samples */
+    int    *prior_hist, *dap_hist; /* (D, PPD_SBC_DAP_BINS) counts of the truths, of the first samples */
     double  band_lo, band_hi;  /* 99% band of a bin count: Binomial(M, 1/B) 0.5% and 99.5% quantiles */
     double  min_p;             /* min over j of min(chi2_p, ks_p) */
     ppd_err err;
@@ -1996,6 +2012,7 @@ PPD_API double ppd_sbc_ks_2samp(double *a, size_t na, double *b, size_t nb);
      Fig. 2  one posterior with 16/84 %, 68/95/99 %, truth  ppd_plot_corner
      Fig. 3  simulated vs MAP spectra with residuals        ppd_plot_fig_spectra
      Fig. 4  SBC rank histograms + uniform 99 % band        ppd_plot_fig_sbc
+     Fig. 4b data-averaged posterior vs prior               ppd_plot_fig_dap
      extra   training curves, coverage / TARP curves        ppd_plot_fig_curves,
                                                             ppd_plot_fig_coverage
    Everything takes plain arrays (row-major double), so plots do not depend
@@ -2184,6 +2201,14 @@ PPD_API ppd_status ppd_plot_corner_save(const char *path, const ppd_plot_corner_
 PPD_API ppd_status ppd_plot_fig_sbc(const char *path, int D, const char *const *names, int B, const int *hist,
                                     const double *expect, double band_lo, double band_hi, const double *pvalues,
                                     int M, ppd_err *err);
+/* Fig. 4b: per parameter, step histograms of the truths (prior draws)
+   prior_hist (D, B) and of the data-averaged posterior dap_hist (D, B) on
+   increasing bin edges (D, B+1), as ppd_sbc keeps them; optional two-sample
+   KS p-values ks_p (D) in the panel titles; M cases for the heading.
+   names (D) label the x axes and may be NULL. */
+PPD_API ppd_status ppd_plot_fig_dap(const char *path, int D, const char *const *names, int B, const double *edges,
+                                    const int *prior_hist, const int *dap_hist, const double *ks_p, int M,
+                                    ppd_err *err);
 /* Fig. 3: n_cases simulated spectra x_sim (n_cases, L) and MAP spectra
    x_map (n_cases, L) on the grid v (L), a panel each with a residual panel
    (sim - MAP) below. xlabel NULL -> "v [km/s]"; case_titles (n_cases) may be NULL. */
@@ -9609,8 +9634,12 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
         memcpy(tr->best, f->params, sizeof(float) * f->n_params);
     } else tr->bad_epochs++;
     if (tr->bad_epochs >= tr->d.patience || tr->epoch >= tr->d.max_epochs) tr->done = 1;
-    ppd_log_progress(&tr->d.logger, "flow", tr->epoch, tr->done ? tr->epoch : tr->d.max_epochs,
-                     "train %.4f val %.4f best %.4f (epoch %d)", tr->last_train, val, tr->best_val, tr->best_epoch);
+    /* total = the epoch at which early stopping ends training unless val
+       improves (not max_epochs, 1e5 by default): an ETA that means something */
+    ppd_log_progress(&tr->d.logger, "flow", tr->epoch,
+                     tr->done ? tr->epoch : PPD__MIN(tr->d.max_epochs, tr->epoch + tr->d.patience - tr->bad_epochs),
+                     "train %.4f val %.4f best %.4f (epoch %d; stops by the total unless val improves)",
+                     tr->last_train, val, tr->best_val, tr->best_epoch);
     return PPD_OK;
 }
 
@@ -10431,6 +10460,8 @@ static void ppd__sbc_free_summaries(ppd_sbc *s) {
     ppd_free(a, s->tarp_alpha); ppd_free(a, s->tarp_ecp);
     ppd_free(a, s->dap_mean); ppd_free(a, s->dap_std); ppd_free(a, s->prior_mean);
     ppd_free(a, s->prior_std); ppd_free(a, s->dap_ks_p);
+    ppd_free(a, s->dap_edges); ppd_free(a, s->prior_hist); ppd_free(a, s->dap_hist);
+    s->dap_edges = NULL; s->prior_hist = s->dap_hist = NULL;
     s->hist_expect = NULL; s->hist = NULL; s->chi2 = s->chi2_p = s->ks = s->ks_p = NULL;
     s->bias = s->disp = s->cov_marg = s->cov_hpd = s->tarp_alpha = s->tarp_ecp = NULL;
     s->dap_mean = s->dap_std = s->prior_mean = s->prior_std = s->dap_ks_p = NULL;
@@ -10619,6 +10650,38 @@ PPD_API ppd_status ppd_sbc_coverage(const ppd_sbc *s, int j, double level, doubl
     return PPD_OK;
 }
 
+static int ppd__sbc_bin(double x, double lo, double w, int B) {
+    int b = (int)((x - lo) / w * (double)B);
+    return b < 0 ? 0 : (b >= B ? B - 1 : b);   /* the maximum sits on the last edge */
+}
+
+/* Histograms of parameter j of the truths and of the first samples on common
+   equal bins over both, so that the two can be overlaid and compared. */
+static void ppd__sbc_dap_hist(ppd_sbc *s, int j) {
+    const int B = PPD_SBC_DAP_BINS;
+    size_t D = (size_t)s->D;
+    double lo = INFINITY, hi = -INFINITY, w, *e = s->dap_edges + (size_t)j * (size_t)(B + 1);
+    int *hp = s->prior_hist + (size_t)j * (size_t)B, *hd = s->dap_hist + (size_t)j * (size_t)B, i, k;
+    for (i = 0; i < s->M; i++) {
+        double t = s->truth[(size_t)i * D + (size_t)j], d = s->dap[(size_t)i * D + (size_t)j];
+        lo = PPD__MIN(lo, PPD__MIN(t, d));
+        hi = PPD__MAX(hi, PPD__MAX(t, d));
+    }
+    /* (nearly) one value: widen so that the edges stay distinct when printed */
+    if (!(hi - lo > 1e-6 * (fabs(lo) + fabs(hi)))) {
+        double pad = PPD__MAX(fabs(lo), fabs(hi));
+        pad = pad > 0.0 ? 1e-3 * pad : 0.5;
+        lo -= pad; hi += pad;
+    }
+    w = hi - lo;
+    for (k = 0; k < B; k++) e[k] = lo + w * (double)k / (double)B;
+    e[B] = hi;
+    for (i = 0; i < s->M; i++) {
+        hp[ppd__sbc_bin(s->truth[(size_t)i * D + (size_t)j], lo, w, B)]++;
+        hd[ppd__sbc_bin(s->dap[(size_t)i * D + (size_t)j], lo, w, B)]++;
+    }
+}
+
 PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
     int D, M, B, j, i, b, k;
     size_t nb;
@@ -10645,11 +10708,15 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
     PPD__SBC_ALLOC(dap_mean, (size_t)D) PPD__SBC_ALLOC(dap_std, (size_t)D)
     PPD__SBC_ALLOC(prior_mean, (size_t)D) PPD__SBC_ALLOC(prior_std, (size_t)D) PPD__SBC_ALLOC(dap_ks_p, (size_t)D)
 #undef PPD__SBC_ALLOC
+    s->dap_edges = (double *)ppd_calloc(a, (size_t)D * (PPD_SBC_DAP_BINS + 1), sizeof(double));
+    s->prior_hist = (int *)ppd_calloc(a, (size_t)D * PPD_SBC_DAP_BINS, sizeof(int));
+    s->dap_hist = (int *)ppd_calloc(a, (size_t)D * PPD_SBC_DAP_BINS, sizeof(int));
     tmp = (double *)ppd_malloc(a, sizeof(double) * (size_t)M);
     tmp2 = (double *)ppd_malloc(a, sizeof(double) * (size_t)M);
     if (!s->hist_expect || !s->hist || !s->chi2 || !s->chi2_p || !s->ks || !s->ks_p || !s->bias || !s->disp ||
         !s->cov_marg || !s->cov_hpd || !s->tarp_alpha || !s->tarp_ecp || !s->dap_mean || !s->dap_std ||
-        !s->prior_mean || !s->prior_std || !s->dap_ks_p || !tmp || !tmp2) {
+        !s->prior_mean || !s->prior_std || !s->dap_ks_p || !s->dap_edges || !s->prior_hist || !s->dap_hist ||
+        !tmp || !tmp2) {
         ppd_free(a, tmp); ppd_free(a, tmp2);
         ppd__sbc_free_summaries(s);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_finish: out of memory");
@@ -10701,6 +10768,7 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
         s->dap_std[j] = sqrt(dv / (double)(M - 1)); s->prior_std[j] = sqrt(pv / (double)(M - 1));
         dks = ppd_sbc_ks_2samp(tmp, (size_t)M, tmp2, (size_t)M);
         s->dap_ks_p[j] = ppd_sbc_ks_pvalue(dks, 0.5 * (double)M);
+        ppd__sbc_dap_hist(s, j);
     }
     for (k = 0; k < s->n_levels; k++) {
         double e = NAN;
@@ -10842,6 +10910,12 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
         ppd__sbc_puts(&b, ", \"prior_mean\": ", 16); ppd__sbc_num(&b, s->prior_mean[j]);
         ppd__sbc_puts(&b, ", \"prior_std\": ", 15); ppd__sbc_num(&b, s->prior_std[j]);
         ppd__sbc_puts(&b, ", \"dap_ks_p\": ", 14); ppd__sbc_num(&b, s->dap_ks_p[j]);
+        ppd__sbc_puts(&b, ",\n     \"dap_edges\": ", 20);
+        ppd__sbc_arr(&b, s->dap_edges + (size_t)j * (PPD_SBC_DAP_BINS + 1), PPD_SBC_DAP_BINS + 1, 1);
+        ppd__sbc_puts(&b, ",\n     \"prior_hist\": ", 21);
+        ppd__sbc_iarr(&b, s->prior_hist + (size_t)j * PPD_SBC_DAP_BINS, PPD_SBC_DAP_BINS, 1);
+        ppd__sbc_puts(&b, ", \"dap_hist\": ", 14);
+        ppd__sbc_iarr(&b, s->dap_hist + (size_t)j * PPD_SBC_DAP_BINS, PPD_SBC_DAP_BINS, 1);
         ppd__sbc_puts(&b, ",\n     \"hist\": ", 15);
         ppd__sbc_iarr(&b, s->hist + (size_t)j * (size_t)s->B, (size_t)s->B, 1);
         ppd__sbc_puts(&b, ",\n     \"coverage\": ", 19);
@@ -11958,6 +12032,77 @@ PPD_API ppd_status ppd_plot_fig_sbc(const char *path, int D, const char *const *
     st = ppd_svg_save(&svg, path, err);
 done:
     ppd_free(NULL, edges); ppd_free(NULL, vals); ppd_free(NULL, ex);
+    ppd_svg_free(&svg);
+    return st;
+}
+
+PPD_API ppd_status ppd_plot_fig_dap(const char *path, int D, const char *const *names, int B, const double *edges,
+                                    const int *prior_hist, const int *dap_hist, const double *ks_p, int M,
+                                    ppd_err *err) {
+    const char *col_prior = "#7f7f7f", *col_dap = "#d62728";
+    ppd_svg svg;
+    int ncol, nrow, j, b;
+    double pw = 210, ph = 150, gx = 70, gy = 78, W, H, *hp = NULL, *hd = NULL;
+    ppd_status st = PPD_OK;
+    if (!path || D < 1 || B < 1 || !edges || !prior_hist || !dap_hist)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_fig_dap: bad arguments (D=%d, B=%d)", D, B);
+    for (j = 0; j < D; j++)
+        for (b = 0; b < B; b++) {
+            const double *e = edges + (size_t)j * (size_t)(B + 1);
+            if (!(e[b + 1] > e[b]) || !isfinite(e[b]) || !isfinite(e[b + 1]))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_fig_dap: edges of parameter %d not increasing at %d", j, b);
+        }
+    ncol = D < 3 ? D : 3;
+    nrow = (D + ncol - 1) / ncol;
+    W = 50 + ncol * (pw + gx); H = 70 + nrow * (ph + gy);
+    PPD__TRY(ppd_svg_begin(&svg, PPD__MAX(W, 560.0), H, NULL, err));
+    hp = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)B);
+    hd = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)B);
+    if (!hp || !hd) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "plot_fig_dap: out of memory"); goto done; }
+    {
+        char t[160];
+        snprintf(t, sizeof t, "Data-averaged posterior vs prior (%d test spectra): equal if calibrated", M);
+        ppd_svg_text(&svg, 20, 24, t, 14, "start", 0.0, NULL);
+        /* one legend for all panels */
+        ppd_svg_rawf(&svg, "<line x1=\"20\" y1=\"42\" x2=\"44\" y2=\"42\" stroke=\"%s\" stroke-width=\"2.4\"/>\n", col_prior);
+        ppd_svg_text(&svg, 50, 46, "prior (true \xce\xb8 of the test cases)", 11, "start", 0.0, NULL);
+        ppd_svg_rawf(&svg, "<line x1=\"250\" y1=\"42\" x2=\"274\" y2=\"42\" stroke=\"%s\" stroke-width=\"1.5\"/>\n", col_dap);
+        ppd_svg_text(&svg, 280, 46, "data-averaged posterior (one draw per case)", 11, "start", 0.0, NULL);
+    }
+    for (j = 0; j < D; j++) {
+        ppd_plot_axes ax;
+        ppd_plot_axes_desc ad;
+        ppd_plot_style ls;
+        const double *e = edges + (size_t)j * (size_t)(B + 1);
+        double mx = 1.0;
+        char title[128], xl[64];
+        for (b = 0; b < B; b++) {
+            hp[b] = prior_hist[(size_t)j * (size_t)B + (size_t)b];
+            hd[b] = dap_hist[(size_t)j * (size_t)B + (size_t)b];
+            mx = PPD__MAX(mx, PPD__MAX(hp[b], hd[b]));
+        }
+        if (names && names[j]) snprintf(xl, sizeof xl, "%s", names[j]);
+        else snprintf(xl, sizeof xl, "theta_%d", j);
+        memset(&ad, 0, sizeof ad);
+        ad.x = 20 + gx + (j % ncol) * (pw + gx); ad.y = 70 + (j / ncol) * (ph + gy);
+        ad.w = pw; ad.h = ph;
+        ad.xmin = e[0]; ad.xmax = e[B]; ad.ymin = 0; ad.ymax = 1.15 * mx;
+        ad.xlabel = xl; ad.ylabel = "count";
+        if (ks_p && isfinite(ks_p[j])) { snprintf(title, sizeof title, "KS p = %.2g", ks_p[j]); ad.title = title; }
+        ad.n_xticks = 4; ad.legend = -1;
+        st = ppd_plot_axes_begin(&ax, &svg, &ad, err);
+        if (st) goto done;
+        memset(&ls, 0, sizeof ls);
+        ls.color = col_prior; ls.width = 2.4;
+        ppd_plot_step(&ax, e, hp, (size_t)B, &ls);
+        ls.color = col_dap; ls.width = 1.5;
+        ppd_plot_step(&ax, e, hd, (size_t)B, &ls);
+        st = ppd_plot_axes_end(&ax);
+        if (st) goto done;
+    }
+    st = ppd_svg_save(&svg, path, err);
+done:
+    ppd_free(NULL, hp); ppd_free(NULL, hd);
     ppd_svg_free(&svg);
     return st;
 }

@@ -29,7 +29,11 @@
      (< 0 over-confident, > 0 under-confident) and a KS p-value of the f_i
      against U(0,1) (stronger than sbi's KS between the two ECP vectors);
    * data-averaged posterior: the first sample of each case against the
-     truths (prior draws): per-parameter means, stds and a two-sample KS p.
+     truths (prior draws): per-parameter means, stds, a two-sample KS p and
+     histograms of both on PPD_SBC_DAP_BINS (20) equal bins spanning the
+     min..max of truths and samples together (the maximum goes into the last
+     bin). Pooled over cases drawn from the prior, posterior draws of a
+     calibrated posterior follow the prior, so the two histograms agree.
 
    Example:
        ppd_sbc_desc sd; ppd_sbc s; ppd_err e;
@@ -43,6 +47,14 @@
        ppd_sbc_write_json(&s, names, "sbc.json", &e);
        ppd_sbc_free(&s);
 
+   JSON (ppd_sbc_json): top-level config (n_cases, n_samples, n_params,
+   n_bins, names), "params" with per parameter the tests above, "hist" (the
+   rank histogram), "coverage" (per level) and the data-averaged posterior:
+   dap_mean, dap_std, prior_mean, prior_std, dap_ks_p, "dap_edges" (21 bin
+   edges, increasing), "prior_hist" and "dap_hist" (20 counts each, summing
+   to n_cases); then hist_expect, hist_band99, levels, coverage_hpd, tarp
+   and the ranks (n_cases rows of D).
+
    Memory: the accumulator keeps O(M*D) numbers (ranks, PIT values, one
    posterior sample per case), never the samples; it grows by doubling
    through desc.allocator. Randomness (PIT jitter, TARP references) comes
@@ -55,6 +67,8 @@
      n_tarp     0 -> 100 alpha grid steps (ECP reported at n_tarp+1 points)
      seed       0 is a valid seed
    The special functions are exported for reuse and tests.               */
+
+#define PPD_SBC_DAP_BINS 20     /* bins of the data-averaged posterior histograms */
 
 typedef struct ppd_sbc_desc {
     int            n_bins;     /* rank-histogram bins B (0 -> 20, see above) */
@@ -94,6 +108,8 @@ typedef struct ppd_sbc {
     double *tarp_ecp;          /* (n_tarp + 1) */
     double  tarp_atc, tarp_ks, tarp_ks_p;
     double *dap_mean, *dap_std, *prior_mean, *prior_std, *dap_ks_p; /* (D) */
+    double *dap_edges;         /* (D, PPD_SBC_DAP_BINS + 1) common bin edges of truths and samples */
+    int    *prior_hist, *dap_hist; /* (D, PPD_SBC_DAP_BINS) counts of the truths, of the first samples */
     double  band_lo, band_hi;  /* 99% band of a bin count: Binomial(M, 1/B) 0.5% and 99.5% quantiles */
     double  min_p;             /* min over j of min(chi2_p, ks_p) */
     ppd_err err;

@@ -12,6 +12,7 @@
      Fig. 2  one posterior with 16/84 %, 68/95/99 %, truth  ppd_plot_corner
      Fig. 3  simulated vs MAP spectra with residuals        ppd_plot_fig_spectra
      Fig. 4  SBC rank histograms + uniform 99 % band        ppd_plot_fig_sbc
+     Fig. 4b data-averaged posterior vs prior               ppd_plot_fig_dap
      extra   training curves, coverage / TARP curves        ppd_plot_fig_curves,
                                                             ppd_plot_fig_coverage
    Everything takes plain arrays (row-major double), so plots do not depend
@@ -200,6 +201,14 @@ PPD_API ppd_status ppd_plot_corner_save(const char *path, const ppd_plot_corner_
 PPD_API ppd_status ppd_plot_fig_sbc(const char *path, int D, const char *const *names, int B, const int *hist,
                                     const double *expect, double band_lo, double band_hi, const double *pvalues,
                                     int M, ppd_err *err);
+/* Fig. 4b: per parameter, step histograms of the truths (prior draws)
+   prior_hist (D, B) and of the data-averaged posterior dap_hist (D, B) on
+   increasing bin edges (D, B+1), as ppd_sbc keeps them; optional two-sample
+   KS p-values ks_p (D) in the panel titles; M cases for the heading.
+   names (D) label the x axes and may be NULL. */
+PPD_API ppd_status ppd_plot_fig_dap(const char *path, int D, const char *const *names, int B, const double *edges,
+                                    const int *prior_hist, const int *dap_hist, const double *ks_p, int M,
+                                    ppd_err *err);
 /* Fig. 3: n_cases simulated spectra x_sim (n_cases, L) and MAP spectra
    x_map (n_cases, L) on the grid v (L), a panel each with a residual panel
    (sim - MAP) below. xlabel NULL -> "v [km/s]"; case_titles (n_cases) may be NULL. */

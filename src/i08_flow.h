@@ -1259,8 +1259,12 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
         memcpy(tr->best, f->params, sizeof(float) * f->n_params);
     } else tr->bad_epochs++;
     if (tr->bad_epochs >= tr->d.patience || tr->epoch >= tr->d.max_epochs) tr->done = 1;
-    ppd_log_progress(&tr->d.logger, "flow", tr->epoch, tr->done ? tr->epoch : tr->d.max_epochs,
-                     "train %.4f val %.4f best %.4f (epoch %d)", tr->last_train, val, tr->best_val, tr->best_epoch);
+    /* total = the epoch at which early stopping ends training unless val
+       improves (not max_epochs, 1e5 by default): an ETA that means something */
+    ppd_log_progress(&tr->d.logger, "flow", tr->epoch,
+                     tr->done ? tr->epoch : PPD__MIN(tr->d.max_epochs, tr->epoch + tr->d.patience - tr->bad_epochs),
+                     "train %.4f val %.4f best %.4f (epoch %d; stops by the total unless val improves)",
+                     tr->last_train, val, tr->best_val, tr->best_epoch);
     return PPD_OK;
 }
 

@@ -152,6 +152,8 @@ static void ppd__sbc_free_summaries(ppd_sbc *s) {
     ppd_free(a, s->tarp_alpha); ppd_free(a, s->tarp_ecp);
     ppd_free(a, s->dap_mean); ppd_free(a, s->dap_std); ppd_free(a, s->prior_mean);
     ppd_free(a, s->prior_std); ppd_free(a, s->dap_ks_p);
+    ppd_free(a, s->dap_edges); ppd_free(a, s->prior_hist); ppd_free(a, s->dap_hist);
+    s->dap_edges = NULL; s->prior_hist = s->dap_hist = NULL;
     s->hist_expect = NULL; s->hist = NULL; s->chi2 = s->chi2_p = s->ks = s->ks_p = NULL;
     s->bias = s->disp = s->cov_marg = s->cov_hpd = s->tarp_alpha = s->tarp_ecp = NULL;
     s->dap_mean = s->dap_std = s->prior_mean = s->prior_std = s->dap_ks_p = NULL;
@@ -340,6 +342,38 @@ PPD_API ppd_status ppd_sbc_coverage(const ppd_sbc *s, int j, double level, doubl
     return PPD_OK;
 }
 
+static int ppd__sbc_bin(double x, double lo, double w, int B) {
+    int b = (int)((x - lo) / w * (double)B);
+    return b < 0 ? 0 : (b >= B ? B - 1 : b);   /* the maximum sits on the last edge */
+}
+
+/* Histograms of parameter j of the truths and of the first samples on common
+   equal bins over both, so that the two can be overlaid and compared. */
+static void ppd__sbc_dap_hist(ppd_sbc *s, int j) {
+    const int B = PPD_SBC_DAP_BINS;
+    size_t D = (size_t)s->D;
+    double lo = INFINITY, hi = -INFINITY, w, *e = s->dap_edges + (size_t)j * (size_t)(B + 1);
+    int *hp = s->prior_hist + (size_t)j * (size_t)B, *hd = s->dap_hist + (size_t)j * (size_t)B, i, k;
+    for (i = 0; i < s->M; i++) {
+        double t = s->truth[(size_t)i * D + (size_t)j], d = s->dap[(size_t)i * D + (size_t)j];
+        lo = PPD__MIN(lo, PPD__MIN(t, d));
+        hi = PPD__MAX(hi, PPD__MAX(t, d));
+    }
+    /* (nearly) one value: widen so that the edges stay distinct when printed */
+    if (!(hi - lo > 1e-6 * (fabs(lo) + fabs(hi)))) {
+        double pad = PPD__MAX(fabs(lo), fabs(hi));
+        pad = pad > 0.0 ? 1e-3 * pad : 0.5;
+        lo -= pad; hi += pad;
+    }
+    w = hi - lo;
+    for (k = 0; k < B; k++) e[k] = lo + w * (double)k / (double)B;
+    e[B] = hi;
+    for (i = 0; i < s->M; i++) {
+        hp[ppd__sbc_bin(s->truth[(size_t)i * D + (size_t)j], lo, w, B)]++;
+        hd[ppd__sbc_bin(s->dap[(size_t)i * D + (size_t)j], lo, w, B)]++;
+    }
+}
+
 PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
     int D, M, B, j, i, b, k;
     size_t nb;
@@ -366,11 +400,15 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
     PPD__SBC_ALLOC(dap_mean, (size_t)D) PPD__SBC_ALLOC(dap_std, (size_t)D)
     PPD__SBC_ALLOC(prior_mean, (size_t)D) PPD__SBC_ALLOC(prior_std, (size_t)D) PPD__SBC_ALLOC(dap_ks_p, (size_t)D)
 #undef PPD__SBC_ALLOC
+    s->dap_edges = (double *)ppd_calloc(a, (size_t)D * (PPD_SBC_DAP_BINS + 1), sizeof(double));
+    s->prior_hist = (int *)ppd_calloc(a, (size_t)D * PPD_SBC_DAP_BINS, sizeof(int));
+    s->dap_hist = (int *)ppd_calloc(a, (size_t)D * PPD_SBC_DAP_BINS, sizeof(int));
     tmp = (double *)ppd_malloc(a, sizeof(double) * (size_t)M);
     tmp2 = (double *)ppd_malloc(a, sizeof(double) * (size_t)M);
     if (!s->hist_expect || !s->hist || !s->chi2 || !s->chi2_p || !s->ks || !s->ks_p || !s->bias || !s->disp ||
         !s->cov_marg || !s->cov_hpd || !s->tarp_alpha || !s->tarp_ecp || !s->dap_mean || !s->dap_std ||
-        !s->prior_mean || !s->prior_std || !s->dap_ks_p || !tmp || !tmp2) {
+        !s->prior_mean || !s->prior_std || !s->dap_ks_p || !s->dap_edges || !s->prior_hist || !s->dap_hist ||
+        !tmp || !tmp2) {
         ppd_free(a, tmp); ppd_free(a, tmp2);
         ppd__sbc_free_summaries(s);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_finish: out of memory");
@@ -422,6 +460,7 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
         s->dap_std[j] = sqrt(dv / (double)(M - 1)); s->prior_std[j] = sqrt(pv / (double)(M - 1));
         dks = ppd_sbc_ks_2samp(tmp, (size_t)M, tmp2, (size_t)M);
         s->dap_ks_p[j] = ppd_sbc_ks_pvalue(dks, 0.5 * (double)M);
+        ppd__sbc_dap_hist(s, j);
     }
     for (k = 0; k < s->n_levels; k++) {
         double e = NAN;
@@ -563,6 +602,12 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
         ppd__sbc_puts(&b, ", \"prior_mean\": ", 16); ppd__sbc_num(&b, s->prior_mean[j]);
         ppd__sbc_puts(&b, ", \"prior_std\": ", 15); ppd__sbc_num(&b, s->prior_std[j]);
         ppd__sbc_puts(&b, ", \"dap_ks_p\": ", 14); ppd__sbc_num(&b, s->dap_ks_p[j]);
+        ppd__sbc_puts(&b, ",\n     \"dap_edges\": ", 20);
+        ppd__sbc_arr(&b, s->dap_edges + (size_t)j * (PPD_SBC_DAP_BINS + 1), PPD_SBC_DAP_BINS + 1, 1);
+        ppd__sbc_puts(&b, ",\n     \"prior_hist\": ", 21);
+        ppd__sbc_iarr(&b, s->prior_hist + (size_t)j * PPD_SBC_DAP_BINS, PPD_SBC_DAP_BINS, 1);
+        ppd__sbc_puts(&b, ", \"dap_hist\": ", 14);
+        ppd__sbc_iarr(&b, s->dap_hist + (size_t)j * PPD_SBC_DAP_BINS, PPD_SBC_DAP_BINS, 1);
         ppd__sbc_puts(&b, ",\n     \"hist\": ", 15);
         ppd__sbc_iarr(&b, s->hist + (size_t)j * (size_t)s->B, (size_t)s->B, 1);
         ppd__sbc_puts(&b, ",\n     \"coverage\": ", 19);

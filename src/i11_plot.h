@@ -1069,6 +1069,77 @@ done:
     return st;
 }
 
+PPD_API ppd_status ppd_plot_fig_dap(const char *path, int D, const char *const *names, int B, const double *edges,
+                                    const int *prior_hist, const int *dap_hist, const double *ks_p, int M,
+                                    ppd_err *err) {
+    const char *col_prior = "#7f7f7f", *col_dap = "#d62728";
+    ppd_svg svg;
+    int ncol, nrow, j, b;
+    double pw = 210, ph = 150, gx = 70, gy = 78, W, H, *hp = NULL, *hd = NULL;
+    ppd_status st = PPD_OK;
+    if (!path || D < 1 || B < 1 || !edges || !prior_hist || !dap_hist)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_fig_dap: bad arguments (D=%d, B=%d)", D, B);
+    for (j = 0; j < D; j++)
+        for (b = 0; b < B; b++) {
+            const double *e = edges + (size_t)j * (size_t)(B + 1);
+            if (!(e[b + 1] > e[b]) || !isfinite(e[b]) || !isfinite(e[b + 1]))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_fig_dap: edges of parameter %d not increasing at %d", j, b);
+        }
+    ncol = D < 3 ? D : 3;
+    nrow = (D + ncol - 1) / ncol;
+    W = 50 + ncol * (pw + gx); H = 70 + nrow * (ph + gy);
+    PPD__TRY(ppd_svg_begin(&svg, PPD__MAX(W, 560.0), H, NULL, err));
+    hp = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)B);
+    hd = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)B);
+    if (!hp || !hd) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "plot_fig_dap: out of memory"); goto done; }
+    {
+        char t[160];
+        snprintf(t, sizeof t, "Data-averaged posterior vs prior (%d test spectra): equal if calibrated", M);
+        ppd_svg_text(&svg, 20, 24, t, 14, "start", 0.0, NULL);
+        /* one legend for all panels */
+        ppd_svg_rawf(&svg, "<line x1=\"20\" y1=\"42\" x2=\"44\" y2=\"42\" stroke=\"%s\" stroke-width=\"2.4\"/>\n", col_prior);
+        ppd_svg_text(&svg, 50, 46, "prior (true \xce\xb8 of the test cases)", 11, "start", 0.0, NULL);
+        ppd_svg_rawf(&svg, "<line x1=\"250\" y1=\"42\" x2=\"274\" y2=\"42\" stroke=\"%s\" stroke-width=\"1.5\"/>\n", col_dap);
+        ppd_svg_text(&svg, 280, 46, "data-averaged posterior (one draw per case)", 11, "start", 0.0, NULL);
+    }
+    for (j = 0; j < D; j++) {
+        ppd_plot_axes ax;
+        ppd_plot_axes_desc ad;
+        ppd_plot_style ls;
+        const double *e = edges + (size_t)j * (size_t)(B + 1);
+        double mx = 1.0;
+        char title[128], xl[64];
+        for (b = 0; b < B; b++) {
+            hp[b] = prior_hist[(size_t)j * (size_t)B + (size_t)b];
+            hd[b] = dap_hist[(size_t)j * (size_t)B + (size_t)b];
+            mx = PPD__MAX(mx, PPD__MAX(hp[b], hd[b]));
+        }
+        if (names && names[j]) snprintf(xl, sizeof xl, "%s", names[j]);
+        else snprintf(xl, sizeof xl, "theta_%d", j);
+        memset(&ad, 0, sizeof ad);
+        ad.x = 20 + gx + (j % ncol) * (pw + gx); ad.y = 70 + (j / ncol) * (ph + gy);
+        ad.w = pw; ad.h = ph;
+        ad.xmin = e[0]; ad.xmax = e[B]; ad.ymin = 0; ad.ymax = 1.15 * mx;
+        ad.xlabel = xl; ad.ylabel = "count";
+        if (ks_p && isfinite(ks_p[j])) { snprintf(title, sizeof title, "KS p = %.2g", ks_p[j]); ad.title = title; }
+        ad.n_xticks = 4; ad.legend = -1;
+        st = ppd_plot_axes_begin(&ax, &svg, &ad, err);
+        if (st) goto done;
+        memset(&ls, 0, sizeof ls);
+        ls.color = col_prior; ls.width = 2.4;
+        ppd_plot_step(&ax, e, hp, (size_t)B, &ls);
+        ls.color = col_dap; ls.width = 1.5;
+        ppd_plot_step(&ax, e, hd, (size_t)B, &ls);
+        st = ppd_plot_axes_end(&ax);
+        if (st) goto done;
+    }
+    st = ppd_svg_save(&svg, path, err);
+done:
+    ppd_free(NULL, hp); ppd_free(NULL, hd);
+    ppd_svg_free(&svg);
+    return st;
+}
+
 PPD_API ppd_status ppd_plot_fig_spectra(const char *path, int n_cases, int L, const double *v, const double *x_sim,
                                         const double *x_map, const char *const *case_titles, const char *xlabel,
                                         ppd_err *err) {

@@ -6,7 +6,19 @@
 #include "suites.def"
 #undef PT_SUITE
 
+/* Sanitizer builds always run the quick sizes: the full enc/r2_simulated
+   training would take an hour under ASan. */
+#if defined(__SANITIZE_ADDRESS__)
+int pt_quick = 1;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+int pt_quick = 1;
+#else
 int pt_quick = 0;
+#endif
+#else
+int pt_quick = 0;
+#endif
 
 typedef struct { const char *name; const pt_case *cases; } pt_suite;
 static const pt_suite suites[] = {

@@ -408,6 +408,87 @@ static void test_figures(pt *t) {
     PT_EQ_STATUS(t, ppd_plot_fig_sbc("/tmp/x.svg", 0, names, 10, hist, expect, 1, 2, NULL, 1, NULL), PPD_ERR_INVALID_ARG);
 }
 
+/* Fig. 4b from the library: a panel per parameter, axes named, KS p in the titles. */
+static void test_fig_dap(pt *t) {
+    static const char *const names[2] = { "v_A [km/s]", "R_in [au]" };
+    double edges[2 * 6], ks[2] = { 0.37, 2e-4 };
+    int hp[2 * 5] = { 1, 4, 9, 4, 1, 2, 3, 4, 3, 2 }, hd[2 * 5] = { 2, 4, 7, 5, 1, 0, 1, 12, 1, 0 }, i;
+    char *doc;
+    for (i = 0; i < 6; i++) { edges[i] = -1.0 + 0.4 * i; edges[6 + i] = 0.1 * i; }
+    PT_OK(t, ppd_plot_fig_dap("/tmp/ppdsbi_test_dap.svg", 2, names, 5, edges, hp, hd, ks, 19, NULL));
+    doc = read_all("/tmp/ppdsbi_test_dap.svg");
+    PT_CHECK(t, doc && xml_well_formed(doc, NULL) && count_str(doc, "class=\"panel\"") == 2);
+    PT_CHECK(t, doc && strstr(doc, ">v_A [km/s]</text>") && strstr(doc, ">R_in [au]</text>"));
+    PT_CHECK(t, doc && strstr(doc, ">KS p = 0.37</text>") && strstr(doc, ">KS p = 0.0002</text>"));
+    PT_CHECK(t, doc && count_str(doc, ">count</text>") == 2 && strstr(doc, "data-averaged posterior (one draw per case)"));
+    free(doc);
+    remove("/tmp/ppdsbi_test_dap.svg");
+    edges[3] = edges[2];   /* not increasing */
+    PT_EQ_STATUS(t, ppd_plot_fig_dap("/tmp/x.svg", 2, names, 5, edges, hp, hd, ks, 19, NULL), PPD_ERR_INVALID_ARG);
+}
+
+/* `ppdsbi plot dap` on an sbc.json written by the library. Needs build/ppdsbi
+   (PPDSBI_BIN overrides the path, as in test_sbi.c). */
+static int run_cli(const char *args) {
+    char cmd[1024];
+    const char *bin = getenv("PPDSBI_BIN");
+    snprintf(cmd, sizeof cmd, "%s %s >/dev/null 2>&1", bin ? bin : "./build/ppdsbi", args);
+    return system(cmd);
+}
+
+static void test_cli_dap(pt *t) {
+    static const char *const names[2] = { "v_A [km/s]", "inc [deg]" };
+    const char *json = "/tmp/ppdsbi_test_dap.json", *svg = "/tmp/ppdsbi_test_dap_cli.svg";
+    ppd_sbc s;
+    ppd_rng r;
+    FILE *f;
+    char *doc;
+    int i;
+    f = fopen(getenv("PPDSBI_BIN") ? getenv("PPDSBI_BIN") : "./build/ppdsbi", "rb");
+    if (!PT_CHECK(t, f != NULL)) { PT_MSG(t, "build/ppdsbi is missing: run make (make test builds it first)"); return; }
+    fclose(f);
+    ppd_rng_seed(&r, 5, 0);
+    PT_OK(t, ppd_sbc_init(&s, NULL, 2, 10, NULL));
+    for (i = 0; i < 50; i++) {   /* prior N(0,1); posterior = prior (calibrated, uninformative) */
+        double th[2], samp[20];
+        int k;
+        th[0] = ppd_rng_normal(&r); th[1] = ppd_rng_normal(&r);
+        for (k = 0; k < 20; k++) samp[k] = ppd_rng_normal(&r);
+        PT_OK(t, ppd_sbc_add(&s, th, samp, NULL, NULL, NULL));
+    }
+    PT_OK(t, ppd_sbc_finish(&s, NULL));
+    PT_OK(t, ppd_sbc_write_json(&s, names, json, NULL));
+    remove(svg);
+    PT_CHECK(t, run_cli("plot dap --sbc /tmp/ppdsbi_test_dap.json --out /tmp/ppdsbi_test_dap_cli.svg") == 0);
+    doc = read_all(svg);
+    PT_CHECK(t, doc && xml_well_formed(doc, NULL) && count_str(doc, "class=\"panel\"") == 2);
+    PT_CHECK(t, doc && strstr(doc, ">v_A [km/s]</text>") && strstr(doc, ">inc [deg]</text>") && strstr(doc, ">KS p = "));
+    free(doc);
+    /* --names replaces the labels of the file */
+    PT_CHECK(t, run_cli("plot dap --sbc /tmp/ppdsbi_test_dap.json --names a,b --out /tmp/ppdsbi_test_dap_cli.svg") == 0);
+    doc = read_all(svg);
+    PT_CHECK(t, doc && strstr(doc, ">a</text>") && strstr(doc, ">b</text>") && !strstr(doc, ">inc [deg]</text>"));
+    free(doc);
+    /* an sbc.json without the histograms (older writer) is refused, nothing written */
+    remove(svg);
+    {
+        char *js = NULL, *k;
+        PT_OK(t, ppd_sbc_json(&s, names, &js, NULL, NULL));
+        while (js && (k = strstr(js, "\"dap_edges\"")) != NULL) k[1] = 'x';
+        f = fopen(json, "wb");
+        if (PT_CHECK(t, js && f)) fputs(js, f);
+        if (f) fclose(f);
+        free(js);
+    }
+    PT_CHECK(t, run_cli("plot dap --sbc /tmp/ppdsbi_test_dap.json --out /tmp/ppdsbi_test_dap_cli.svg") != 0);
+    PT_CHECK(t, (f = fopen(svg, "rb")) == NULL);
+    if (f) fclose(f);
+    /* the other figures still read it */
+    PT_CHECK(t, run_cli("plot sbc --sbc /tmp/ppdsbi_test_dap.json --out /tmp/ppdsbi_test_dap_cli.svg") == 0);
+    remove(json); remove(svg);
+    ppd_sbc_free(&s);
+}
+
 static void test_quantile_and_hist(pt *t) {
     double x[5] = { 5, 1, 4, 2, 3 }, q, z[4];
     double px[3] = { 0.1, 0.9, 0.6 }, py[3] = { 0.1, 0.9, 0.2 };
@@ -429,6 +510,8 @@ const pt_case pt_suite_plot[] = {
     { "contour_gaussian_probability", test_contour_gaussian_probability },
     { "corner_panels", test_corner_panels },
     { "figures", test_figures },
+    { "fig_dap", test_fig_dap },
+    { "cli_dap", test_cli_dap },
     { "quantile_and_hist", test_quantile_and_hist },
     { 0, 0 }
 };

@@ -385,6 +385,73 @@ static void test_ranks_and_bins_exact(pt *t) {
     ppd_sbc_free(&s);
 }
 
+/* The JSON array after the k-th (0-based) occurrence of "key"; returns the count. */
+static int json_array(const char *doc, const char *key, int k, double *out, int max) {
+    char pat[64];
+    const char *p = doc;
+    char *end;
+    int n = 0;
+    snprintf(pat, sizeof pat, "\"%s\": [", key);
+    for (; p && k >= 0; k--) { p = strstr(p, pat); if (p) p += strlen(pat); }
+    if (!p) return -1;
+    while (*p && *p != ']') {
+        double v = strtod(p, &end);
+        if (end == p) return -1;
+        if (n < max) out[n] = v;
+        n++;
+        p = end;
+        if (*p == ',') p++;
+    }
+    return n;
+}
+
+static void test_dap_histograms_exact(pt *t) {
+    /* D = 2, N = 2, M = 4. Parameter 0: truths and first samples span [0, 10]
+       -> 20 bins of width 0.5; parameter 1 is always 0 -> widened to [-0.5, 0.5]. */
+    static const double truth0[4] = { 0.0, 1.2, 2.1, 3.3 }, first0[4] = { 0.7, 1.6, 2.6, 10.0 };
+    static const int prior_bin[4] = { 0, 2, 4, 6 }, dap_bin[4] = { 1, 3, 5, 19 };
+    ppd_sbc s;
+    double edges[32], hp[32], hd[32];
+    char *json = NULL;
+    int i, j, b;
+    PT_OK(t, ppd_sbc_init(&s, NULL, 2, 2, NULL));
+    for (i = 0; i < 4; i++) {
+        double th[2], samp[4];
+        th[0] = truth0[i]; th[1] = 0.0;
+        samp[0] = first0[i]; samp[1] = 0.0;      /* the first sample is the data-averaged draw */
+        samp[2] = -5.0; samp[3] = 7.0;           /* the second is not */
+        PT_OK(t, ppd_sbc_add(&s, th, samp, NULL, NULL, NULL));
+    }
+    PT_OK(t, ppd_sbc_finish(&s, NULL));
+    PT_OK(t, ppd_sbc_json(&s, NULL, &json, NULL, NULL));
+    if (!PT_CHECK(t, json != NULL)) { ppd_sbc_free(&s); return; }
+    for (j = 0; j < 2; j++) {
+        int sp = 0, sd = 0, mono = 1;
+        PT_CHECK(t, json_array(json, "dap_edges", j, edges, 32) == PPD_SBC_DAP_BINS + 1);
+        PT_CHECK(t, json_array(json, "prior_hist", j, hp, 32) == PPD_SBC_DAP_BINS);
+        PT_CHECK(t, json_array(json, "dap_hist", j, hd, 32) == PPD_SBC_DAP_BINS);
+        for (b = 0; b < PPD_SBC_DAP_BINS; b++) {
+            sp += (int)hp[b]; sd += (int)hd[b];
+            mono &= edges[b + 1] > edges[b];
+            /* the JSON carries the struct's numbers */
+            PT_CHECK(t, hp[b] == s.prior_hist[j * PPD_SBC_DAP_BINS + b] && hd[b] == s.dap_hist[j * PPD_SBC_DAP_BINS + b]);
+        }
+        PT_CHECK(t, sp == 4 && sd == 4 && mono);
+        if (j == 0) {
+            PT_NEAR(t, edges[0], 0.0, 0, 1e-12);
+            PT_NEAR(t, edges[5], 2.5, 0, 1e-12);
+            PT_NEAR(t, edges[PPD_SBC_DAP_BINS], 10.0, 0, 1e-12);
+            for (i = 0; i < 4; i++) PT_CHECK(t, hp[prior_bin[i]] == 1 && hd[dap_bin[i]] == 1);  /* 10.0 (the max) in the last bin */
+        } else {
+            PT_NEAR(t, edges[0], -0.5, 0, 1e-12);
+            PT_NEAR(t, edges[PPD_SBC_DAP_BINS], 0.5, 0, 1e-12);
+            PT_CHECK(t, hp[10] == 4 && hd[10] == 4);
+        }
+    }
+    free(json);
+    ppd_sbc_free(&s);
+}
+
 static void test_bad_inputs(pt *t) {
     ppd_sbc s;
     ppd_sbc_desc sd;
@@ -426,6 +493,7 @@ const pt_case pt_suite_sbc[] = {
     { "kolmogorov_values", test_kolmogorov_values },
     { "ks_statistics", test_ks_statistics },
     { "ranks_and_bins_exact", test_ranks_and_bins_exact },
+    { "dap_histograms_exact", test_dap_histograms_exact },
     { "exact_posterior_calibrated", test_exact_posterior_calibrated },
     { "overconfident_flagged", test_overconfident_flagged },
     { "underconfident_flagged", test_underconfident_flagged },

@@ -34,6 +34,21 @@ static int demo__exists(const char *path) {
     return stat(path, &st) == 0 && st.st_size > 0;
 }
 
+/* Whether the file at path contains needle (0 if it cannot be read). */
+static int demo__has_text(const char *path, const char *needle) {
+    void *data = NULL;
+    size_t n = 0;
+    char *doc;
+    int found;
+    if (ppd_io_read_file(path, &data, &n, NULL, NULL) != PPD_OK) return 0;
+    doc = (char *)malloc(n + 1);   /* NUL-terminated copy for strstr */
+    if (doc) { memcpy(doc, data, n); doc[n] = '\0'; }
+    ppd_free(NULL, data);
+    found = doc && strstr(doc, needle) != NULL;
+    free(doc);
+    return found;
+}
+
 /* Run a subcommand in-process: prints "$ ppdsbi CMD args", returns its exit code. */
 static int demo__run(const char *step, const char *cmd, int (*fn)(int, char **), ...) {
     char *argv[64];
@@ -155,8 +170,8 @@ static int demo__train(const demo_cfg *c, const char *data, const char *model_pa
     /* the same training as the CLI command printed here; run through the C API
        so that the per-epoch losses can be recorded for the training-curve figure */
     printf("$ ppdsbi train --data %s --out %s --epochs-encoder %d --filters %d,%d,%d --seed %ld --threads %d"
-           " --no-truncate --patience 5   (via the C API ppd_sbi_train, recording loss curves)\n",
-           data, model_path, c->epochs, c->f0, c->f1, c->f2, c->seed, c->threads);
+           " --no-truncate --patience %d   (via the C API ppd_sbi_train, recording loss curves)\n",
+           data, model_path, c->epochs, c->f0, c->f1, c->f2, c->seed, c->threads, c->paper ? 20 : 5);
     memset(&sd, 0, sizeof sd);
     sd.seed = (uint64_t)c->seed;
     sd.n_threads = c->threads;
@@ -171,7 +186,7 @@ static int demo__train(const demo_cfg *c, const char *data, const char *model_pa
     /* Early stop sooner (patience 5, not sbi's 20): on 400 fresh spectra mean
        68/95% coverage 0.663/0.941 vs 0.641/0.943 (patience 20, untruncated)
        and 0.597/0.902 (truncated, patience 20); half the flow training time. */
-    sd.flow_train.patience = 5;
+    sd.flow_train.patience = c->paper ? 20 : 5;   /* --paper: the paper's (and sbi's) 20 */
     /* Per-epoch checkpoint beside the model, so --resume (on for --paper)
        continues an interrupted training bit-for-bit instead of restarting it
        (the loss curves then cover only the epochs run after the restart). */
@@ -549,6 +564,13 @@ int cli_demo(int argc, char **argv) {
     snprintf(p[12], sizeof p[12], "%s/fig4_sbc.svg", c.out);
     if ((rc = demo__run("figure 4", "plot", cli_plot, "sbc", "--sbc", p[6], "--names", labels, "--out", p[12],
                         (const char *)NULL)) != CLI_OK) return rc;
+    /* Fig. 4b needs the histograms of this version's sbc.json (a resumed run may hold an older one) */
+    snprintf(p[15], sizeof p[15], "%s/fig4b_data_averaged.svg", c.out);
+    if (!demo__has_text(p[6], "\"dap_edges\"")) {
+        remove(p[15]);   /* not a stale one from an earlier run */
+        printf("   (fig4b skipped: %s predates the data-averaged posterior histograms; delete it to redo SBC)\n", p[6]);
+    } else if ((rc = demo__run("figure 4b", "plot", cli_plot, "dap", "--sbc", p[6], "--names", labels, "--out", p[15],
+                             (const char *)NULL)) != CLI_OK) return rc;
     snprintf(p[13], sizeof p[13], "%s/coverage.svg", c.out);
     if ((rc = demo__run("coverage figure", "plot", cli_plot, "coverage", "--sbc", p[6], "--names", labels, "--out", p[13],
                         (const char *)NULL)) != CLI_OK) return rc;
@@ -559,9 +581,10 @@ int cli_demo(int argc, char **argv) {
     }
     {
         static const char *const figs[] = { "fig1_prior_vs_encoded.svg", "fig2_posterior.svg", "fig3_map_spectra.svg",
-                                             "fig4_sbc.svg", "coverage.svg", "training_curves.svg" };
+                                             "fig4_sbc.svg", "fig4b_data_averaged.svg", "coverage.svg",
+                                             "training_curves.svg" };
         int f, bad = 0, nt;
-        for (f = 0; f < 6; f++) {
+        for (f = 0; f < (int)(sizeof figs / sizeof figs[0]); f++) {
             char fp[4096];
             snprintf(fp, sizeof fp, "%s/%s", c.out, figs[f]);
             if (!demo__exists(fp)) continue;
@@ -574,8 +597,9 @@ int cli_demo(int argc, char **argv) {
     printf("\n[7/7] summary\n");
     demo__posterior_summary(c.out);
     cli_sbc_summary(p[6]);
-    printf("Figures (SVG) in %s/: fig1_prior_vs_encoded.svg fig2_posterior.svg%s fig4_sbc.svg coverage.svg%s\n", c.out,
-           have_map ? " fig3_map_spectra.svg" : "", demo__exists(p[2]) ? " training_curves.svg" : "");
+    printf("Figures (SVG) in %s/: fig1_prior_vs_encoded.svg fig2_posterior.svg%s fig4_sbc.svg%s coverage.svg%s\n", c.out,
+           have_map ? " fig3_map_spectra.svg" : "", demo__exists(p[15]) ? " fig4b_data_averaged.svg" : "",
+           demo__exists(p[2]) ? " training_curves.svg" : "");
     printf("Calibration data: %s; model: %s. Render check: tools/check_svg.sh %s\n", p[6], model, c.out);
     printf("demo wall time: %.1f s\n", cli_now() - t0);
     return CLI_OK;

@@ -6,6 +6,7 @@
      ppdsbi plot posterior     --samples POST.npy [--truth T.npy] --out fig2.svg           (Fig. 2)
      ppdsbi plot spectra       --x SIM.npy --xmap MAP.npy [--v V.npy] [--cases 4] --out fig3.svg (Fig. 3)
      ppdsbi plot sbc           --sbc sbc.json --out fig4.svg                               (Fig. 4)
+     ppdsbi plot dap           --sbc sbc.json --out fig4b.svg   (data-averaged posterior vs prior)
      ppdsbi plot coverage      --sbc sbc.json --out coverage.svg
      ppdsbi plot curves        --log ENC.csv [--log2 FLOW.csv] --out curves.svg
    Common: --names a,b,c (parameter labels, with units), --title T.
@@ -79,11 +80,14 @@ typedef struct cli__sbcj {
     int *hist;                       /* (D, B) */
     double *expect, band[2], chi2_p[CLI__PLOT_MAXD], ks_p[CLI__PLOT_MAXD];
     double *levels, *cov, *hpd, *alpha, *ecp;
+    int dap_B, *prior_hist, *dap_hist;  /* (D, dap_B), only after cli__sbcj_load_dap */
+    double *dap_edges, dap_ks_p[CLI__PLOT_MAXD];
     char *doc;
 } cli__sbcj;
 
 static void cli__sbcj_free(cli__sbcj *j) {
     free(j->hist); free(j->expect); free(j->levels); free(j->cov); free(j->hpd); free(j->alpha); free(j->ecp); free(j->doc);
+    free(j->prior_hist); free(j->dap_hist); free(j->dap_edges);
 }
 
 static int cli__sbcj_load(const char *path, cli__sbcj *J) {
@@ -172,6 +176,45 @@ bad:
     return CLI_BAD_INPUT;
 }
 
+/* The data-averaged posterior of each parameter: dap_ks_p, dap_edges (B+1),
+   prior_hist and dap_hist (B). Separate from cli__sbcj_load so that files
+   written before these keys existed still plot the other figures. */
+static int cli__sbcj_load_dap(const char *path, cli__sbcj *J) {
+    const char *p = cli__json_key(J->doc, "params");
+    double tmp[1025];
+    int j, k, B = 0;
+    for (j = 0; j < J->D; j++) {
+        p = cli__json_key(p, "dap_ks_p");
+        J->dap_ks_p[j] = !p || !strncmp(p, "null", 4) ? NAN : strtod(p, NULL);
+        p = cli__json_key(p, "dap_edges");
+        if (!p) {
+            fprintf(stderr, "ppdsbi plot: %s has no data-averaged posterior histograms (\"dap_edges\"): "
+                            "it was written by an older ppdsbi sbc; run ppdsbi sbc again\n", path);
+            return CLI_BAD_INPUT;
+        }
+        k = cli__json_nums(p, tmp, 1025);
+        if (k < 2 || k > 1025 || (j > 0 && k != B + 1)) goto bad;
+        if (j == 0) {
+            B = J->dap_B = k - 1;
+            J->dap_edges = (double *)malloc(sizeof(double) * (size_t)J->D * (size_t)(B + 1));
+            J->prior_hist = (int *)malloc(sizeof(int) * (size_t)J->D * (size_t)B);
+            J->dap_hist = (int *)malloc(sizeof(int) * (size_t)J->D * (size_t)B);
+            if (!J->dap_edges || !J->prior_hist || !J->dap_hist) return CLI_IO;
+        }
+        memcpy(J->dap_edges + (size_t)j * (size_t)(B + 1), tmp, sizeof(double) * (size_t)(B + 1));
+        p = cli__json_key(p, "prior_hist");
+        if (cli__json_nums(p, tmp, 1025) != B) goto bad;
+        for (k = 0; k < B; k++) J->prior_hist[j * B + k] = (int)tmp[k];
+        p = cli__json_key(p, "dap_hist");
+        if (cli__json_nums(p, tmp, 1025) != B) goto bad;
+        for (k = 0; k < B; k++) J->dap_hist[j * B + k] = (int)tmp[k];
+    }
+    return CLI_OK;
+bad:
+    fprintf(stderr, "ppdsbi plot: %s: malformed data-averaged posterior histograms\n", path);
+    return CLI_BAD_INPUT;
+}
+
 /* ---- loss CSV --------------------------------------------------------------- */
 static int cli__plot_csv(const char *path, double **train, double **val, int *n) {
     FILE *f = fopen(path, "r");
@@ -204,7 +247,7 @@ static int cli__plot_csv(const char *path, double **train, double **val, int *n)
 }
 
 static void cli__plot_usage(const cli_opt *opts) {
-    cli_usage("plot FIG", "FIG = corner | prior-encoded | posterior | spectra | sbc | coverage | curves", opts);
+    cli_usage("plot FIG", "FIG = corner | prior-encoded | posterior | spectra | sbc | dap | coverage | curves", opts);
 }
 
 int cli_plot(int argc, char **argv) {
@@ -233,7 +276,7 @@ int cli_plot(int argc, char **argv) {
     CLI__OPT("--vmin", CLI_DBL, &vmin, "spectra: grid start if no --v (default -300)");
     CLI__OPT("--vmax", CLI_DBL, &vmax, "spectra: grid end if no --v (default 300)");
     CLI__OPT("--cases", CLI_INT, &cases, "spectra: number of cases (default 4)");
-    CLI__OPT("--sbc", CLI_STR, &sbc, "sbc/coverage: JSON from ppdsbi sbc");
+    CLI__OPT("--sbc", CLI_STR, &sbc, "sbc/dap/coverage: JSON from ppdsbi sbc");
     CLI__OPT("--log", CLI_STR, &log1, "curves: encoder loss CSV (epoch,train,val)");
     CLI__OPT("--log2", CLI_STR, &log2, "curves: flow loss CSV (epoch,train,val)");
     CLI__OPT("--names", CLI_STR, &names_s, "comma-separated parameter labels (with units)");
@@ -329,7 +372,7 @@ int cli_plot(int argc, char **argv) {
         free(s); free(m); free(v);
         return rc;
     }
-    if (!strcmp(fig, "sbc") || !strcmp(fig, "coverage")) {
+    if (!strcmp(fig, "sbc") || !strcmp(fig, "dap") || !strcmp(fig, "coverage")) {
         cli__sbcj J;
         if (!sbc) { fprintf(stderr, "ppdsbi plot %s: need --sbc sbc.json\n", fig); return CLI_USAGE; }
         rc = cli__sbcj_load(sbc, &J);
@@ -341,6 +384,9 @@ int cli_plot(int argc, char **argv) {
                 int j;
                 for (j = 0; j < J.D; j++) pmin[j] = J.chi2_p[j] < J.ks_p[j] ? J.chi2_p[j] : J.ks_p[j];
                 st = ppd_plot_fig_sbc(out, J.D, nm, J.B, J.hist, J.expect, J.band[0], J.band[1], pmin, J.M, &e);
+            } else if (!strcmp(fig, "dap")) {
+                if ((rc = cli__sbcj_load_dap(sbc, &J)) != CLI_OK) { cli__sbcj_free(&J); return rc; }
+                st = ppd_plot_fig_dap(out, J.D, nm, J.dap_B, J.dap_edges, J.prior_hist, J.dap_hist, J.dap_ks_p, J.M, &e);
             } else {
                 st = ppd_plot_fig_coverage(out, J.D, nm, J.levels, J.n_levels, J.cov, J.hpd, J.alpha, J.ecp, J.n_tarp, &e);
             }
