@@ -715,8 +715,45 @@ static void test_hooks(pt *t) {
     free(x); free(th);
 }
 
+/* Within-epoch progress: with >= 20 batches an epoch, "enc batch" reports
+   come in order, never reach the total (the epoch line ends the epoch) and
+   name their epoch. */
+typedef struct { int batch_calls, bad, epoch_calls; long last; } batch_rec;
+static void batch_progress(void *user, const char *what, long done, long total, const char *info) {
+    batch_rec *b = (batch_rec *)user;
+    char want[32];
+    if (!strcmp(what, "enc train")) { b->epoch_calls++; b->last = 0; return; }
+    if (strcmp(what, "enc batch")) return;
+    b->batch_calls++;
+    snprintf(want, sizeof want, "epoch %d/2", b->epoch_calls + 1);
+    if (done <= b->last || done >= total || total != 25 || !strstr(info, want)) b->bad++;
+    b->last = done;
+}
+static void test_batch_progress(pt *t) {
+    ppd_enc e; ppd_rng r; ppd_err err;
+    ppd_enc_desc d = tiny_desc(0, 0.0f);
+    ppd_enc_train_desc td;
+    ppd_enc_train_result res;
+    batch_rec br;
+    int n = 125;   /* 100 train (80/20) = 25 batches of 4 */
+    float *x = (float *)malloc((size_t)n * 64 * sizeof(float)), *th = (float *)malloc((size_t)n * 3 * sizeof(float));
+    memset(&br, 0, sizeof br);
+    gauss_data(n, 64, 52, x, th);
+    ppd_rng_seed(&r, 5, 0);
+    PT_OK(t, ppd_enc_create(&e, &d, &r, &err));
+    memset(&td, 0, sizeof td);
+    td.epochs = 2; td.batch = 4; td.seed = 3;
+    td.logger.progress = batch_progress; td.logger.user = &br;
+    PT_OK(t, ppd_enc_train(&e, &td, x, th, n, &res, &err));
+    PT_MSG(t, "%d batch reports, %d epoch reports, %d bad", br.batch_calls, br.epoch_calls, br.bad);
+    PT_CHECK(t, br.epoch_calls == 2 && br.batch_calls == 2 * 24 && br.bad == 0);
+    ppd_enc_destroy(&e);
+    free(x); free(th);
+}
+
 const pt_case pt_suite_enc[] = {
     { "hooks", test_hooks },
+    { "batch_progress", test_batch_progress },
     { "param_counts", test_param_counts },
     { "forward_reference", test_forward_reference },
     { "gradcheck", test_gradcheck },

@@ -433,6 +433,45 @@ static void test_nan(pt *t) {
     free(th); free(cx);
 }
 
+/* The progress total is the epoch at which early stopping would end the
+   training (done < total <= done + patience while running, done == total at
+   the end), so the CLI's ETA means something; max_epochs stays the cap. */
+typedef struct { long n, bad, last_done, last_total; int patience; } prog_rec;
+static void prog_cb(void *user, const char *what, long done, long total, const char *info) {
+    prog_rec *p = (prog_rec *)user;
+    (void)info;
+    if (strcmp(what, "flow")) return;
+    p->n++;
+    if (done != p->last_done + 1) p->bad++;
+    if (total < done || total > done + p->patience) p->bad++;
+    p->last_done = done; p->last_total = total;
+}
+static void test_progress(pt *t) {
+    int n = 600;
+    float *th = (float *)malloc(sizeof(float) * n * 2), *cx = (float *)malloc(sizeof(float) * n * 2);
+    ppd_flow f;
+    ppd_flow_train_desc td;
+    ppd_flow_trainer tr;
+    ppd_err e;
+    prog_rec pr;
+    memset(&pr, 0, sizeof pr);
+    pr.patience = 3;
+    gauss_data(n, th, cx, 91);
+    PT_OK(t, mkflow(&f, 2, 2, 2, 16, 1, 0, 92));
+    memset(&td, 0, sizeof td);
+    td.seed = 93; td.max_epochs = 400; td.patience = 3; td.lr = 1e-2f; td.batch = 64;
+    td.logger.progress = prog_cb; td.logger.user = &pr;
+    PT_OK(t, ppd_flow_fit(&f, &td, n, th, cx, &tr, &e));
+    PT_MSG(t, "%ld progress calls, stopped at epoch %d (best %d), last total %ld", pr.n, tr.epoch, tr.best_epoch,
+           pr.last_total);
+    PT_CHECK(t, tr.epoch < 400);                  /* early stopping ended it */
+    PT_CHECK(t, pr.n == tr.epoch && pr.bad == 0);
+    PT_CHECK(t, pr.last_done == tr.epoch && pr.last_total == tr.epoch);
+    ppd_flow_trainer_destroy(&tr);
+    ppd_flow_destroy(&f);
+    free(th); free(cx);
+}
+
 const pt_case pt_suite_flow[] = {
     { "masks", test_masks },
     { "autoregressive", test_autoregressive },
@@ -445,5 +484,6 @@ const pt_case pt_suite_flow[] = {
     { "train", test_train },
     { "resume", test_resume },
     { "nan", test_nan },
+    { "progress", test_progress },
     { 0, 0 }
 };
