@@ -1,6 +1,6 @@
 #!/bin/bash
-# Runs the test binaries (C, implementation-as-C++, ASan+UBSan) and prints one
-# combined last line "N passed, N failed".
+# Runs the test binaries (C, implementation-as-C++, ASan+UBSan) and the
+# symbol check, and prints one combined last line "N passed, N failed".
 set -u
 cd "$(dirname "$0")/.."
 total_p=0; total_f=0; rc=0
@@ -17,5 +17,11 @@ for bin in build/test_all build/test_cxx build/test_san; do
   total_p=$((total_p+p)); total_f=$((total_f+f))
   [ "$st" = 0 ] || rc=1
 done
+# No mutable globals, only ppd_ exports (the determinism and style contract):
+# one more check, counted like a test.
+if [ $# -eq 0 ]; then
+  echo "== tools/check_symbols.sh"
+  if ./tools/check_symbols.sh; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
+fi
 echo "$total_p passed, $total_f failed"
 exit $rc
