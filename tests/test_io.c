@@ -838,7 +838,10 @@ static void test_blob_bad(pt *t) {
 static void test_kill_during_save(pt *t) {
     char dir[256], path[300];
     size_t nfloat = pt_quick ? 200000 : 1000000;     /* 0.8 / 4 MB */
-    int max_rounds = pt_quick ? 20 : 40, want_mid = pt_quick ? 1 : 2, k, changed = 0, okall = 1, mid = 0;
+    /* rounds stop as soon as enough kills hit a save; the cap is only reached
+       if the temp-file window is tiny (fast fsync, slow directory sync) */
+    int max_rounds = 300, want_mid = pt_quick ? 1 : 2, k, changed = 0, okall = 1, mid = 0;
+    ppd_rng kr;
     ppd_buf p, q;
     ppd_err e;
     long first;
@@ -859,6 +862,7 @@ static void test_kill_during_save(pt *t) {
     }
     memset(&q, 0, sizeof q);
     first = 0;
+    ppd_rng_seed(&kr, 77, 0);
     /* keep killing until some kills provably hit a save in progress (its
        temp file exists), at least 3 rounds */
     for (k = 0; k < max_rounds && (k < 3 || mid < want_mid); k++) {
@@ -878,9 +882,10 @@ static void test_kill_during_save(pt *t) {
             }
         }
         if (!PT_CHECK(t, pid > 0)) break;
-        /* 0.3 .. 2.4 save times after the start: payload build, write, fsync, rename */
+        /* 0.05 .. 3 save times after the start, at random: payload build,
+           write, fsync, rename and the directory sync all get hit */
         ts.tv_sec = 0;
-        ts.tv_nsec = (long)(save_ns * (0.3 + 0.3 * (double)(k % 8)));
+        ts.tv_nsec = (long)(save_ns * (0.05 + 2.95 * ppd_rng_uniform(&kr)));
         if (ts.tv_nsec > 999999999L) ts.tv_nsec = 999999999L;
         nanosleep(&ts, NULL);
         kill(pid, SIGKILL);
