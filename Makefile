@@ -75,9 +75,16 @@ $(ANALYSIS): build/%: tools/%.c ppdsbi.h | build
 build/bench_%: tools/bench_%.c ppdsbi.h | build
 	$(CC) $(CSTD) $(WARN) $(BENCHOPT) $(OMP) -Itools -o $@ $< $(LIBS)
 
+# The shared library behind the Python package (python/ppdsbi, ctypes):
+# the header's implementation plus the flat API of python/ppdsbi_capi.c.
+SHLIB := build/libppdsbi$(if $(filter Darwin,$(shell uname -s)),.dylib,.so)
+shared: $(SHLIB)
+$(SHLIB): ppdsbi.h python/ppdsbi_capi.c | build
+	$(CC) $(CFLAGS_ALL) -fPIC -shared -o $@ python/ppdsbi_capi.c $(LIBS)
+
 # `make test` is what .ci/run and the README use.
 test:
-	@$(MAKE) --no-print-directory -j2 all examples build/test_all build/static_ab build/test_cxx build/test_san
+	@$(MAKE) --no-print-directory -j2 all examples shared build/test_all build/static_ab build/test_cxx build/test_san
 	@./tools/run_tests.sh
 
 test-c: build/test_all build/ppdsbi
@@ -113,4 +120,4 @@ paper: all
 clean:
 	rm -rf build
 
-.PHONY: all examples test test-c asan cxx bench clean fuzz check-symbols demo paper
+.PHONY: shared all examples test test-c asan cxx bench clean fuzz check-symbols demo paper

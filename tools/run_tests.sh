@@ -23,5 +23,34 @@ if [ $# -eq 0 ]; then
   echo "== tools/check_symbols.sh"
   if ./tools/check_symbols.sh; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
 fi
+# The Python package (python/ppdsbi) against the CLI, when a python3 with
+# numpy is there (Debian: apt-get install python3-numpy); skipped otherwise.
+if [ $# -eq 0 ]; then
+  echo "== tests/python (Python package)"
+  py=""
+  for c in python3 /usr/bin/python3; do
+    if command -v "$c" >/dev/null 2>&1 && "$c" -c "import numpy" >/dev/null 2>&1; then py=$c; break; fi
+  done
+  if [ -z "$py" ]; then
+    echo "tests/python: skipped: no python3 with numpy (apt-get install python3-numpy)"
+  else
+    out=$(mktemp)
+    PYTHONPATH=python PPDSBI_LIB="$PWD/build/libppdsbi.so" "$py" -m unittest discover -s tests/python -v 2>&1 | tee "$out"
+    # unittest ends with "Ran N tests" and "OK[ (skipped=S)]" or "FAILED (failures=F, errors=E[, skipped=S])"
+    read -r n f s <<EOF2
+$(awk '/^Ran [0-9]+ tests? in/ {n=$2}
+       /^(OK|FAILED)/ {f=0; s=0; while (match($0, /(failures|errors|skipped)=[0-9]+/)) {
+           kv=substr($0, RSTART, RLENGTH); split(kv, a, "="); if (a[1]=="skipped") s+=a[2]; else f+=a[2];
+           $0=substr($0, RSTART+RLENGTH)}}
+       END {print n, f, s}' "$out")
+EOF2
+    rm -f "$out"
+    if [ -z "$n" ]; then echo "tests/python: crashed or printed no summary"; total_f=$((total_f+1)); rc=1
+    else
+      f=${f:-0}; s=${s:-0}
+      total_p=$((total_p+n-f-s)); total_f=$((total_f+f)); [ "$f" = 0 ] || rc=1
+    fi
+  fi
+fi
 echo "$total_p passed, $total_f failed"
 exit $rc
