@@ -978,15 +978,29 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
    Row-major C(M,N) = alpha * op(A) * op(B) + beta * C, op(X) = X or X^T.
    trans_a = 0: A is (M,K) with row stride lda; trans_a = 1: A is (K,M).
    trans_b = 0: B is (K,N) with row stride ldb; trans_b = 1: B is (N,K).
-   Pure-C cache-blocked kernel (packed B panels, 8x32 register tile; an
-   AVX-512 micro-kernel when compiled with -mavx512f / -march=native, plain
-   loops otherwise), or cblas_sgemm under PPD_USE_OPENBLAS.
+   Pure-C cache-blocked kernel (packed B panels) with micro-kernels for
+   AVX-512F (8x32 tile), AVX2+FMA (6x16) and AArch64 NEON (8x8), chosen at
+   run time from what the CPU has, so a plain `cc -O2` build of the header
+   runs the vector kernel (GCC/clang `target` attributes and
+   __builtin_cpu_supports on x86; NEON is base AArch64); the portable C
+   kernel otherwise, or always under PPD_NO_SIMD; cblas_sgemm under
+   PPD_USE_OPENBLAS. ppd_gemm_kernel_name() says which one runs.
    beta == 0 overwrites C (NaN in C is not propagated). Any M, N, K >= 0;
    bad sizes/strides/NULLs -> PPD_ERR_INVALID_ARG. ppd_sgemm allocates its
    packing workspace per call (PPD_MALLOC); use ppd_sgemm_mt_ws in loops.
-   Measured (1 thread, thread-CPU time, this repo's Zen 5 box, -O3
-   -march=native): 0.9-1.3x OpenBLAS 0.3.21's AVX-512 kernel on the MLP,
-   MAF and Spender shapes; see tools/bench_gemm.c.
+   Determinism: every vector kernel computes each element as one chain of
+   fused multiply-adds over k in slab order (KC = 256) followed by the same
+   alpha/beta arithmetic, so avx512, avx2 and neon give bitwise the same
+   result, for every thread count and split. The portable kernel fuses only
+   when FMA is known at compile time (-mfma, -march=native, AArch64), so its
+   bits can differ; pass PPD_GEMM_PORTABLE to ppd_sgemm_kernel_mt_ws (or
+   build with PPD_NO_SIMD) to get the portable results on any machine.
+   Results are thus identical per machine + kernel, at any thread count.
+   Threads: only problems of >= 64 MFLOP are split (>= 32 MFLOP a thread);
+   smaller ones run serially whatever n_threads says, because a fork/join
+   per small GEMM loses to one core when the other is busy. Parallelise
+   over independent work items (samples, batch rows) around such calls.
+   Measured in tools/bench_gemm.c against OpenBLAS (see docs/perf.md).
 
    Example (y = x W^T, nn.Linear layout, x (N,K), W (M,K), y (N,M)):
        ppd_sgemm(0, 1, N, M, K, 1.0f, x, K, W, K, 0.0f, y, M);            */
@@ -996,8 +1010,8 @@ PPD_API ppd_status ppd_sgemm(int trans_a, int trans_b, int M, int N, int K,
                              float beta, float *C, int ldc);
 /* Same, splitting the work over n_threads (OpenMP; fixed chunks). Each C
    element is summed in the same order for any split, so the result is
-   bitwise identical for every thread count. n_threads <= 1 or a small
-   problem (< 2 MFLOP): serial. */
+   bitwise identical for every thread count. n_threads <= 1 or a problem
+   below 64 MFLOP: serial. */
 PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
                                 float alpha, const float *A, int lda,
                                 const float *B, int ldb,
@@ -1015,6 +1029,29 @@ PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K
                                    const float *B, int ldb,
                                    float beta, float *C, int ldc, int n_threads,
                                    float *ws, size_t ws_floats);
+/* Micro-kernel families. PPD_GEMM_AUTO picks the best one the CPU runs;
+   PPD_GEMM_OPENBLAS is what ppd_gemm_kernel_best() reports under
+   PPD_USE_OPENBLAS. */
+typedef enum ppd_gemm_kernel {
+    PPD_GEMM_AUTO = 0, PPD_GEMM_PORTABLE, PPD_GEMM_AVX2, PPD_GEMM_AVX512, PPD_GEMM_NEON, PPD_GEMM_OPENBLAS
+} ppd_gemm_kernel;
+/* 1 if kernel k is compiled in and this CPU (and OS) runs it; AUTO and
+   PORTABLE always. Cheap (cpuid flags read by the compiler runtime). */
+PPD_API int ppd_gemm_kernel_supported(ppd_gemm_kernel k);
+/* The kernel ppd_sgemm uses on this CPU (never AUTO). */
+PPD_API ppd_gemm_kernel ppd_gemm_kernel_best(void);
+/* "portable", "avx2", "avx512", "neon", "openblas" ("auto" for AUTO). */
+PPD_API const char *ppd_gemm_kernel_str(ppd_gemm_kernel k);
+/* Name of the kernel ppd_sgemm runs here, e.g. "avx2". */
+PPD_API const char *ppd_gemm_kernel_name(void);
+/* ppd_sgemm_mt_ws with an explicit kernel; one not available on this CPU
+   (ppd_gemm_kernel_supported() == 0) -> PPD_ERR_UNSUPPORTED. Under
+   PPD_USE_OPENBLAS only AUTO and OPENBLAS are accepted. */
+PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, int trans_b, int M, int N, int K,
+                                          float alpha, const float *A, int lda,
+                                          const float *B, int ldb,
+                                          float beta, float *C, int ldc, int n_threads,
+                                          float *ws, size_t ws_floats);
 
 /* =========================================================================
    >>ad  reverse-mode autodiff over float tensors; Adam; 1Cycle; clipping
@@ -5294,20 +5331,34 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
    =========================================================================
    Goto/BLIS-style blocking: C is cut into NC-wide column blocks, K into KC
    slabs and M into MC row blocks. Each (KC x NC) slab of op(B) is packed into
-   NR-wide slivers (zero padded at the edge), so the micro-kernel always runs
-   a full MR x NR tile with unit-stride vector loads; only the write-back is
-   clipped. op(A) is only ever broadcast one element at a time, so full
-   MR-row slivers are read in place (packing them cost ~25% at 128x80x80);
-   a ragged last sliver is packed with zero padding. Packing a transposed B
-   (x W^T, the nn.Linear layout) uses 8x8 AVX register transposes.
-   The micro-kernel keeps an 8 x 32 accumulator tile in 16 zmm registers
-   when the compiler targets AVX-512 (AVX-512F intrinsics, chosen at compile
-   time; PPD_NO_SIMD opts out). Otherwise it is plain loops over a fixed-size
-   accumulator, auto-vectorised where the compiler can. (Plain loops under
-   gcc 12 -O3 -march=native -std=c99 measured 2-20x slower: ISO mode turns
-   off FMA contraction, and the edge tiles were vectorised badly.)
-   Summation order over k depends only on KC, never on the M/N split, so
-   ppd_sgemm_mt gives the same bits for any thread count.                 */
+   nr-wide slivers (zero padded at the edge; nr is the kernel's tile width),
+   so the micro-kernel always runs a full mr x nr tile with unit-stride vector
+   loads; only the write-back is clipped. op(A) is only ever broadcast one
+   element at a time, so full mr-row slivers are read in place (packing them
+   cost ~25% at 128x80x80); a ragged last sliver is packed with zero padding.
+   Packing a transposed B (x W^T, the nn.Linear layout) uses 8x8 AVX register
+   transposes on x86.
+
+   Micro-kernels, picked per call from what the running CPU has (GCC/clang
+   function `target` attributes + __builtin_cpu_supports, so a plain -O2
+   build of the header runs the vector kernels; see ppd__gemm_kern_pick):
+     avx512  8 x 32 tile, 16 zmm accumulators (FMA latency 4 x 2 pipes: >= 8
+             independent chains), AVX-512F intrinsics;
+     avx2    6 x 16 tile, 12 ymm accumulators + 2 B vectors + 1 broadcast of
+             the 16 ymm registers (the classic Haswell-class shape; 8 x 16
+             would spill), AVX2 + FMA intrinsics;
+     neon    8 x 8 tile (16 q accumulators), AArch64 (NEON is part of the
+             base ISA there, so it is chosen at compile time);
+     portable plain loops over a fixed 8 x 32 accumulator.
+   Intrinsics rather than loops because ISO C mode (-std=c99) disables FP
+   contraction: the compiler would emit a separate multiply and add.
+   The vector kernels compute every element the same way: acc = fma(a_p, b_p,
+   acc) for p in slab order, then alpha * acc (+ C, or fma(beta, C, .)), the
+   edge tiles through a staging buffer with the same vector instructions. So
+   avx512, avx2 and neon give bitwise the same C, and the split of the problem
+   over threads (which moves tile boundaries) changes no bit. The portable
+   kernel uses fmaf only where FMA is known at compile time (a libm fmaf
+   would be a slow software emulation), so its bits may differ.         */
 #ifdef PPD_USE_OPENBLAS
 #include <cblas.h>
 #endif
@@ -5315,23 +5366,49 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 /* ISO C mode (-std=c99) turns off FP contraction, so a*b+c stays two
    instructions; with FMA hardware known at compile time use fmaf, which gcc
    and clang emit as one vfmadd (without it fmaf would be a slow libm call). */
-#if defined(__FMA__) || defined(__AVX512F__)
+#if defined(__FMA__) || defined(__AVX512F__) || defined(__aarch64__)
 #define PPD__GEMM_FMA(a, b, c) fmaf((a), (b), (c))
 #else
 #define PPD__GEMM_FMA(a, b, c) ((a) * (b) + (c))
 #endif
 
+/* Largest tile over all kernels: workspace sizes and the thread split use
+   these, so they do not depend on the kernel picked. */
 #define PPD__GEMM_MR 8
 #define PPD__GEMM_NR 32
 #ifndef PPD__GEMM_KC        /* (overridable only for tuning experiments) */
 #define PPD__GEMM_KC 256
 #endif
 #ifndef PPD__GEMM_MC
-#define PPD__GEMM_MC 128    /* multiple of MR; the A rows reused across a B slab stay in L2 */
+#define PPD__GEMM_MC 128    /* rounded down to the kernel's mr; the A rows reused across a B slab stay in L2 */
 #endif
 #ifndef PPD__GEMM_NC
-#define PPD__GEMM_NC 2048   /* multiple of NR; B slab 2 MiB (L3)       */
+#define PPD__GEMM_NC 2048   /* multiple of every nr; B slab 2 MiB (L3) */
 #endif
+
+/* x86-64 / i386 with GCC or clang: vector kernels behind target attributes. */
+#if !defined(PPD_NO_SIMD) && !defined(PPD_USE_OPENBLAS) && (defined(__x86_64__) || defined(__i386__)) && \
+    (defined(__GNUC__) || defined(__clang__)) && (defined(__clang__) || __GNUC__ >= 6)
+#define PPD__GEMM_X86 1
+#include <immintrin.h>
+#define PPD__TGT_AVX2 __attribute__((target("avx2,fma")))
+#define PPD__TGT_AVX512 __attribute__((target("avx512f")))
+#endif
+#if !defined(PPD_NO_SIMD) && !defined(PPD_USE_OPENBLAS) && defined(__aarch64__) && defined(__ARM_NEON)
+#define PPD__GEMM_NEON 1
+#include <arm_neon.h>
+#endif
+
+typedef void (*ppd__gemm_micro_fn)(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                   const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
+                                   int ldc, int mr, int nr);
+/* One micro-kernel: tile mr x nr (B slivers are nr wide), `full` for a
+   sliver with more than nr/2 live columns, `half` for at most nr/2. */
+typedef struct ppd__gemm_kern {
+    ppd_gemm_kernel id;
+    int mr, nr, avx;          /* avx: transposed-B packing may use AVX */
+    ppd__gemm_micro_fn full, half;
+} ppd__gemm_kern;
 
 static ppd_status ppd__sgemm_check(int trans_a, int trans_b, int M, int N, int K,
                                    const float *A, int lda, const float *B, int ldb,
@@ -5358,33 +5435,32 @@ static void ppd__sgemm_scale_c(int M, int N, float beta, float *C, int ldc) {
 
 /* Pack op(A)[i0:i0+mc, p0:p0+kc] into MR-row slivers: Ap[s][p][r]. */
 static void ppd__sgemm_pack_a(int trans_a, const float *A, int lda, int i0, int mc,
-                              int p0, int kc, float *PPD_RESTRICT Ap) {
+                              int p0, int kc, int MR, float *PPD_RESTRICT Ap) {
     int s, p, r;
-    for (s = 0; s < mc; s += PPD__GEMM_MR) {
-        int mr = PPD__MIN(PPD__GEMM_MR, mc - s);
+    for (s = 0; s < mc; s += MR) {
+        int mr = PPD__MIN(MR, mc - s);
         float *dst = Ap + (size_t)s * kc;
         if (!trans_a) {
             for (p = 0; p < kc; p++) {
                 const float *src = A + (size_t)(i0 + s) * lda + (p0 + p);
-                for (r = 0; r < mr; r++) dst[p * PPD__GEMM_MR + r] = src[(size_t)r * lda];
-                for (; r < PPD__GEMM_MR; r++) dst[p * PPD__GEMM_MR + r] = 0.0f;
+                for (r = 0; r < mr; r++) dst[p * MR + r] = src[(size_t)r * lda];
+                for (; r < MR; r++) dst[p * MR + r] = 0.0f;
             }
         } else {
             for (p = 0; p < kc; p++) {
                 const float *src = A + (size_t)(p0 + p) * lda + (i0 + s);
-                for (r = 0; r < mr; r++) dst[p * PPD__GEMM_MR + r] = src[r];
-                for (; r < PPD__GEMM_MR; r++) dst[p * PPD__GEMM_MR + r] = 0.0f;
+                for (r = 0; r < mr; r++) dst[p * MR + r] = src[r];
+                for (; r < MR; r++) dst[p * MR + r] = 0.0f;
             }
         }
     }
 }
 
-#if (defined(__AVX__) || defined(__AVX512F__)) && !defined(PPD_NO_SIMD)
-#include <immintrin.h>
-#define PPD__GEMM_TR8 1
+#ifdef PPD__GEMM_X86
 /* dst[k * dstride + i] = src[i][k] for an 8 x 8 block (i rows of B^T):
    the classic unpack / shuffle / permute transpose, 24 shuffles per block. */
-static void ppd__sgemm_tr8(const float *const *src, size_t p, float *dst, size_t dstride) {
+__attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *src, size_t p, float *dst,
+                                                          size_t dstride) {
     __m256 r0 = _mm256_loadu_ps(src[0] + p), r1 = _mm256_loadu_ps(src[1] + p);
     __m256 r2 = _mm256_loadu_ps(src[2] + p), r3 = _mm256_loadu_ps(src[3] + p);
     __m256 r4 = _mm256_loadu_ps(src[4] + p), r5 = _mm256_loadu_ps(src[5] + p);
@@ -5408,19 +5484,20 @@ static void ppd__sgemm_tr8(const float *const *src, size_t p, float *dst, size_t
 }
 #endif
 
-/* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c]. */
+/* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
+   avx: the CPU has AVX (8x8 register transposes for a transposed B). */
 static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int kc,
-                              int j0, int nc, float *PPD_RESTRICT Bp) {
+                              int j0, int nc, int NR, int avx, float *PPD_RESTRICT Bp) {
     int s, p, c;
-    for (s = 0; s < nc; s += PPD__GEMM_NR) {
-        int nr = PPD__MIN(PPD__GEMM_NR, nc - s);
+    for (s = 0; s < nc; s += NR) {
+        int nr = PPD__MIN(NR, nc - s);
         float *dst = Bp + (size_t)s * kc;
         if (!trans_b) {
             for (p = 0; p < kc; p++) {
                 const float *src = B + (size_t)(p0 + p) * ldb + (j0 + s);
-                float *d = dst + (size_t)p * PPD__GEMM_NR;
+                float *d = dst + (size_t)p * NR;
                 for (c = 0; c < nr; c++) d[c] = src[c];
-                for (; c < PPD__GEMM_NR; c++) d[c] = 0.0f;
+                for (; c < NR; c++) d[c] = 0.0f;
             }
         } else {
             /* Row p of the sliver gathers column p of nr rows of B: the nr source
@@ -5429,111 +5506,27 @@ static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int 
             const float *src[PPD__GEMM_NR] = { 0 };   /* rows >= nr unused; init quiets cppcheck */
             int p8 = 0, c8 = 0;
             for (c = 0; c < nr; c++) src[c] = B + (size_t)(j0 + s + c) * ldb + p0;
-#ifdef PPD__GEMM_TR8
-            /* 8 x 8 register transposes over the full blocks (4x faster) */
-            p8 = kc & ~7; c8 = nr & ~7;
-            for (c = 0; c < c8; c += 8)
-                for (p = 0; p < p8; p += 8) ppd__sgemm_tr8(src + c, (size_t)p, dst + (size_t)p * PPD__GEMM_NR + c, PPD__GEMM_NR);
+#ifdef PPD__GEMM_X86
+            if (avx) {   /* 8 x 8 register transposes over the full blocks (4x faster) */
+                p8 = kc & ~7; c8 = nr & ~7;
+                for (c = 0; c < c8; c += 8)
+                    for (p = 0; p < p8; p += 8) ppd__sgemm_tr8(src + c, (size_t)p, dst + (size_t)p * NR + c, (size_t)NR);
+            }
+#else
+            (void)avx;
 #endif
             for (p = 0; p < kc; p++) {
-                float *d = dst + (size_t)p * PPD__GEMM_NR;
+                float *d = dst + (size_t)p * NR;
                 for (c = p < p8 ? c8 : 0; c < nr; c++) d[c] = src[c][p];
-                for (; c < PPD__GEMM_NR; c++) d[c] = 0.0f;
+                for (; c < NR; c++) d[c] = 0.0f;
             }
         }
     }
 }
 
-#if defined(__AVX512F__) && !defined(PPD_NO_SIMD)
-/* AVX-512 chosen at compile time (-march=native / -mavx512f). Intrinsics
-   because ISO C mode (-std=c99) disables FP contraction: the compiler would
-   emit separate multiply and add, halving the peak. */
-#include <immintrin.h>
-#define PPD__GEMM_VEC 1
-
-/* C(mr,nr) = alpha * acc + bw * C (bw = beta on the first K slab, else 1;
-   bw == 0 never reads C, so NaN/garbage in C is overwritten). */
-static void ppd__sgemm_store(const __m512 *acc, int nv, float alpha, float bw, float *PPD_RESTRICT C, int ldc,
-                             int mr, int nr) {
-    int i, j;
-    __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(bw);
-    if (nr == 16 * nv) {
-        for (i = 0; i < mr; i++) {
-            float *c = C + (size_t)i * ldc;
-            for (j = 0; j < nv; j++) {
-                __m512 x = _mm512_mul_ps(va, acc[i * nv + j]);
-                if (bw == 1.0f) x = _mm512_add_ps(x, _mm512_loadu_ps(c + 16 * j));
-                else if (bw != 0.0f) x = _mm512_fmadd_ps(vb, _mm512_loadu_ps(c + 16 * j), x);
-                _mm512_storeu_ps(c + 16 * j, x);
-            }
-        }
-    } else {
-        for (i = 0; i < mr; i++) {
-            float tmp[32], *c = C + (size_t)i * ldc;
-            for (j = 0; j < nv; j++) _mm512_storeu_ps(tmp + 16 * j, acc[i * nv + j]);
-            for (j = 0; j < nr && j < 16 * nv; j++)
-                c[j] = bw == 0.0f ? alpha * tmp[j] : (bw == 1.0f ? c[j] + alpha * tmp[j] : alpha * tmp[j] + bw * c[j]);
-        }
-    }
-}
-
-/* acc(MR,NR) = op(A) sliver (MR, kc) times Bp(kc,NR); then the store.
-   The A sliver is read in place: element (r, p) at a[r*rs + p*cs] -- packed
-   (rs 1, cs MR) or straight from A (NN: rs lda, cs 1; TN: rs 1, cs lda),
-   as broadcasts cost one load either way and the rows are re-read from L2.
-   8 x 32 tile = 16 zmm accumulators (FMA latency 4 x 2 pipes needs >= 8). */
-static void ppd__sgemm_micro(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                             const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C, int ldc,
-                             int mr, int nr) {
-    __m512 acc[16];
-    __m512 c00 = _mm512_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00, c30 = c00, c31 = c00;
-    __m512 c40 = c00, c41 = c00, c50 = c00, c51 = c00, c60 = c00, c61 = c00, c70 = c00, c71 = c00;
-    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
-    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
-    size_t o = 0;
-    int p;
-    for (p = 0; p < kc; p++, o += cs) {
-        __m512 b0 = _mm512_loadu_ps(Bp + (size_t)p * PPD__GEMM_NR);
-        __m512 b1 = _mm512_loadu_ps(Bp + (size_t)p * PPD__GEMM_NR + 16);
-        __m512 x;
-        x = _mm512_set1_ps(a0[o]); c00 = _mm512_fmadd_ps(x, b0, c00); c01 = _mm512_fmadd_ps(x, b1, c01);
-        x = _mm512_set1_ps(a1[o]); c10 = _mm512_fmadd_ps(x, b0, c10); c11 = _mm512_fmadd_ps(x, b1, c11);
-        x = _mm512_set1_ps(a2[o]); c20 = _mm512_fmadd_ps(x, b0, c20); c21 = _mm512_fmadd_ps(x, b1, c21);
-        x = _mm512_set1_ps(a3[o]); c30 = _mm512_fmadd_ps(x, b0, c30); c31 = _mm512_fmadd_ps(x, b1, c31);
-        x = _mm512_set1_ps(a4[o]); c40 = _mm512_fmadd_ps(x, b0, c40); c41 = _mm512_fmadd_ps(x, b1, c41);
-        x = _mm512_set1_ps(a5[o]); c50 = _mm512_fmadd_ps(x, b0, c50); c51 = _mm512_fmadd_ps(x, b1, c51);
-        x = _mm512_set1_ps(a6[o]); c60 = _mm512_fmadd_ps(x, b0, c60); c61 = _mm512_fmadd_ps(x, b1, c61);
-        x = _mm512_set1_ps(a7[o]); c70 = _mm512_fmadd_ps(x, b0, c70); c71 = _mm512_fmadd_ps(x, b1, c71);
-    }
-    acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21; acc[6] = c30; acc[7] = c31;
-    acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51; acc[12] = c60; acc[13] = c61; acc[14] = c70; acc[15] = c71;
-    ppd__sgemm_store(acc, 2, alpha, bw, C, ldc, mr, nr);
-}
-
-/* Same for a sliver with nr <= NR/2 live columns: half the FMAs (N = 80 is
-   2.5 slivers, N = 18 or 9 fit in one half). */
-static void ppd__sgemm_micro_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                  const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
-                                  int ldc, int mr, int nr) {
-    __m512 acc[8];
-    __m512 c0 = _mm512_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0;
-    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
-    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
-    size_t o = 0;
-    int p;
-    for (p = 0; p < kc; p++, o += cs) {
-        __m512 b0 = _mm512_loadu_ps(Bp + (size_t)p * PPD__GEMM_NR);
-        c0 = _mm512_fmadd_ps(_mm512_set1_ps(a0[o]), b0, c0); c1 = _mm512_fmadd_ps(_mm512_set1_ps(a1[o]), b0, c1);
-        c2 = _mm512_fmadd_ps(_mm512_set1_ps(a2[o]), b0, c2); c3 = _mm512_fmadd_ps(_mm512_set1_ps(a3[o]), b0, c3);
-        c4 = _mm512_fmadd_ps(_mm512_set1_ps(a4[o]), b0, c4); c5 = _mm512_fmadd_ps(_mm512_set1_ps(a5[o]), b0, c5);
-        c6 = _mm512_fmadd_ps(_mm512_set1_ps(a6[o]), b0, c6); c7 = _mm512_fmadd_ps(_mm512_set1_ps(a7[o]), b0, c7);
-    }
-    acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
-    ppd__sgemm_store(acc, 1, alpha, bw, C, ldc, mr, nr);
-}
-#else
-/* Portable kernels: plain loops over a fixed-size accumulator; A sliver
-   element (r, p) at a[r*rs + p*cs] as above. */
+/* ---- portable kernel: plain loops over a fixed-size accumulator; A sliver
+   element (r, p) at a[r*rs + p*cs] (packed: rs 1, cs MR; in place NN: rs
+   lda, cs 1; TN: rs 1, cs lda). ---- */
 static void ppd__sgemm_micro_w(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C, int ldc,
                                int mr, int nr, int w) {
@@ -5551,44 +5544,295 @@ static void ppd__sgemm_micro_w(int kc, const float *PPD_RESTRICT a, size_t rs, s
     for (i = 0; i < mr; i++) {
         float *c = C + (size_t)i * ldc;
         if (bw == 0.0f) for (j = 0; j < nr; j++) c[j] = alpha * acc[i][j];
-        else if (bw == 1.0f) for (j = 0; j < nr; j++) c[j] += alpha * acc[i][j];
-        else for (j = 0; j < nr; j++) c[j] = alpha * acc[i][j] + bw * c[j];
+        else if (bw == 1.0f) for (j = 0; j < nr; j++) c[j] = alpha * acc[i][j] + c[j];
+        else for (j = 0; j < nr; j++) c[j] = PPD__GEMM_FMA(bw, c[j], alpha * acc[i][j]);
     }
 }
-static void ppd__sgemm_micro(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                             const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C, int ldc,
-                             int mr, int nr) {
+static void ppd__sgemm_micro_c(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                               const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C, int ldc,
+                               int mr, int nr) {
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR);
 }
-static void ppd__sgemm_micro_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                  const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
-                                  int ldc, int mr, int nr) {
+static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                    const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
+                                    int ldc, int mr, int nr) {
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR / 2);
 }
+
+#ifdef PPD__GEMM_X86
+/* ---- AVX2 + FMA: 6 x 16 ---- */
+/* C row (nr <= 8 nv live columns) = alpha * acc + bw * C: bw == 0 never
+   reads C (NaN there is overwritten), bw == 1 adds, else fma(bw, C, .).
+   A ragged row goes through tmp with the same instructions (same bits). */
+PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
+                                                     float *PPD_RESTRICT c, int nr) {
+    __m256 va = _mm256_set1_ps(alpha), vb = _mm256_set1_ps(bw);
+    float tmp[16];
+    float *d = nr == 8 * nv ? c : tmp;
+    int j;
+    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
+    for (j = 0; j < nv; j++) {
+        __m256 x = _mm256_mul_ps(va, acc[j]);
+        if (bw == 1.0f) x = _mm256_add_ps(x, _mm256_loadu_ps(d + 8 * j));
+        else if (bw != 0.0f) x = _mm256_fmadd_ps(vb, _mm256_loadu_ps(d + 8 * j), x);
+        _mm256_storeu_ps(d + 8 * j, x);
+    }
+    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+}
+
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m256 acc[12];
+    __m256 c00 = _mm256_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00;
+    __m256 c30 = c00, c31 = c00, c40 = c00, c41 = c00, c50 = c00, c51 = c00;
+    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs, *a4 = a + 4 * rs, *a5 = a + 5 * rs;
+    const float *b = Bp;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs, b += 16) {
+        __m256 b0 = _mm256_loadu_ps(b), b1 = _mm256_loadu_ps(b + 8), x;
+        x = _mm256_broadcast_ss(a0 + o); c00 = _mm256_fmadd_ps(x, b0, c00); c01 = _mm256_fmadd_ps(x, b1, c01);
+        x = _mm256_broadcast_ss(a1 + o); c10 = _mm256_fmadd_ps(x, b0, c10); c11 = _mm256_fmadd_ps(x, b1, c11);
+        x = _mm256_broadcast_ss(a2 + o); c20 = _mm256_fmadd_ps(x, b0, c20); c21 = _mm256_fmadd_ps(x, b1, c21);
+        x = _mm256_broadcast_ss(a3 + o); c30 = _mm256_fmadd_ps(x, b0, c30); c31 = _mm256_fmadd_ps(x, b1, c31);
+        x = _mm256_broadcast_ss(a4 + o); c40 = _mm256_fmadd_ps(x, b0, c40); c41 = _mm256_fmadd_ps(x, b1, c41);
+        x = _mm256_broadcast_ss(a5 + o); c50 = _mm256_fmadd_ps(x, b0, c50); c51 = _mm256_fmadd_ps(x, b1, c51);
+    }
+    acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21;
+    acc[6] = c30; acc[7] = c31; acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
+}
+
+/* nr <= 8 live columns (N = 9 or 18 edges): 6 x 8. */
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                     const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                     float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m256 acc[6];
+    __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0;
+    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs, *a4 = a + 4 * rs, *a5 = a + 5 * rs;
+    const float *b = Bp;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs, b += 16) {
+        __m256 b0 = _mm256_loadu_ps(b);
+        c0 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + o), b0, c0);
+        c1 = _mm256_fmadd_ps(_mm256_broadcast_ss(a1 + o), b0, c1);
+        c2 = _mm256_fmadd_ps(_mm256_broadcast_ss(a2 + o), b0, c2);
+        c3 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + o), b0, c3);
+        c4 = _mm256_fmadd_ps(_mm256_broadcast_ss(a4 + o), b0, c4);
+        c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a5 + o), b0, c5);
+    }
+    acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
+}
+
+/* ---- AVX-512F: 8 x 32 ---- */
+PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
+                                                         float *PPD_RESTRICT c, int nr) {
+    __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(bw);
+    float tmp[32];
+    float *d = nr == 16 * nv ? c : tmp;
+    int j;
+    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
+    for (j = 0; j < nv; j++) {
+        __m512 x = _mm512_mul_ps(va, acc[j]);
+        if (bw == 1.0f) x = _mm512_add_ps(x, _mm512_loadu_ps(d + 16 * j));
+        else if (bw != 0.0f) x = _mm512_fmadd_ps(vb, _mm512_loadu_ps(d + 16 * j), x);
+        _mm512_storeu_ps(d + 16 * j, x);
+    }
+    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+}
+
+PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                    const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                    float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m512 acc[16];
+    __m512 c00 = _mm512_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00, c30 = c00, c31 = c00;
+    __m512 c40 = c00, c41 = c00, c50 = c00, c51 = c00, c60 = c00, c61 = c00, c70 = c00, c71 = c00;
+    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
+    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs) {
+        __m512 b0 = _mm512_loadu_ps(Bp + (size_t)p * 32);
+        __m512 b1 = _mm512_loadu_ps(Bp + (size_t)p * 32 + 16);
+        __m512 x;
+        x = _mm512_set1_ps(a0[o]); c00 = _mm512_fmadd_ps(x, b0, c00); c01 = _mm512_fmadd_ps(x, b1, c01);
+        x = _mm512_set1_ps(a1[o]); c10 = _mm512_fmadd_ps(x, b0, c10); c11 = _mm512_fmadd_ps(x, b1, c11);
+        x = _mm512_set1_ps(a2[o]); c20 = _mm512_fmadd_ps(x, b0, c20); c21 = _mm512_fmadd_ps(x, b1, c21);
+        x = _mm512_set1_ps(a3[o]); c30 = _mm512_fmadd_ps(x, b0, c30); c31 = _mm512_fmadd_ps(x, b1, c31);
+        x = _mm512_set1_ps(a4[o]); c40 = _mm512_fmadd_ps(x, b0, c40); c41 = _mm512_fmadd_ps(x, b1, c41);
+        x = _mm512_set1_ps(a5[o]); c50 = _mm512_fmadd_ps(x, b0, c50); c51 = _mm512_fmadd_ps(x, b1, c51);
+        x = _mm512_set1_ps(a6[o]); c60 = _mm512_fmadd_ps(x, b0, c60); c61 = _mm512_fmadd_ps(x, b1, c61);
+        x = _mm512_set1_ps(a7[o]); c70 = _mm512_fmadd_ps(x, b0, c70); c71 = _mm512_fmadd_ps(x, b1, c71);
+    }
+    acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21; acc[6] = c30; acc[7] = c31;
+    acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51; acc[12] = c60; acc[13] = c61; acc[14] = c70; acc[15] = c71;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
+}
+
+/* nr <= 16 live columns (N = 80 is 2.5 slivers; N = 18 or 9 fit in one half). */
+PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                         const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                         float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m512 acc[8];
+    __m512 c0 = _mm512_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0;
+    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
+    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs) {
+        __m512 b0 = _mm512_loadu_ps(Bp + (size_t)p * 32);
+        c0 = _mm512_fmadd_ps(_mm512_set1_ps(a0[o]), b0, c0); c1 = _mm512_fmadd_ps(_mm512_set1_ps(a1[o]), b0, c1);
+        c2 = _mm512_fmadd_ps(_mm512_set1_ps(a2[o]), b0, c2); c3 = _mm512_fmadd_ps(_mm512_set1_ps(a3[o]), b0, c3);
+        c4 = _mm512_fmadd_ps(_mm512_set1_ps(a4[o]), b0, c4); c5 = _mm512_fmadd_ps(_mm512_set1_ps(a5[o]), b0, c5);
+        c6 = _mm512_fmadd_ps(_mm512_set1_ps(a6[o]), b0, c6); c7 = _mm512_fmadd_ps(_mm512_set1_ps(a7[o]), b0, c7);
+    }
+    acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
+}
+#endif /* PPD__GEMM_X86 */
+
+#ifdef PPD__GEMM_NEON
+/* ---- AArch64 NEON: 8 x 8 ---- */
+static inline void ppd__sgemm_row_neon(const float32x4_t *acc, int nv, float alpha, float bw,
+                                       float *PPD_RESTRICT c, int nr) {
+    float32x4_t va = vdupq_n_f32(alpha), vb = vdupq_n_f32(bw);
+    float tmp[8];
+    float *d = nr == 4 * nv ? c : tmp;
+    int j;
+    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
+    for (j = 0; j < nv; j++) {
+        float32x4_t x = vmulq_f32(va, acc[j]);
+        if (bw == 1.0f) x = vaddq_f32(x, vld1q_f32(d + 4 * j));
+        else if (bw != 0.0f) x = vfmaq_f32(x, vb, vld1q_f32(d + 4 * j));
+        vst1q_f32(d + 4 * j, x);
+    }
+    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+}
+static void ppd__sgemm_micro_neon_w(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                    const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
+                                    int ldc, int mr, int nr, int nv) {
+    float32x4_t acc[16];
+    int p, i;
+    size_t o = 0;
+    for (i = 0; i < 16; i++) acc[i] = vdupq_n_f32(0.0f);
+    for (p = 0; p < kc; p++, o += cs) {
+        float32x4_t b0 = vld1q_f32(Bp + (size_t)p * 8), b1 = vld1q_f32(Bp + (size_t)p * 8 + 4);
+        for (i = 0; i < 8; i++) {
+            float32x4_t x = vdupq_n_f32(a[(size_t)i * rs + o]);
+            acc[2 * i] = vfmaq_f32(acc[2 * i], x, b0);
+            if (nv == 2) acc[2 * i + 1] = vfmaq_f32(acc[2 * i + 1], x, b1);
+        }
+    }
+    for (i = 0; i < mr; i++) {
+        float32x4_t t[2];
+        t[0] = acc[2 * i]; t[1] = acc[2 * i + 1];
+        ppd__sgemm_row_neon(t, nv, alpha, bw, C + (size_t)i * ldc, nr);
+    }
+}
+static void ppd__sgemm_micro_neon(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                  const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
+                                  int ldc, int mr, int nr) {
+    ppd__sgemm_micro_neon_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, 2);
+}
+static void ppd__sgemm_micro_neon_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                       const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
+                                       int ldc, int mr, int nr) {
+    ppd__sgemm_micro_neon_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, 1);
+}
+#endif /* PPD__GEMM_NEON */
+
+/* ---- dispatch ---- */
+PPD_API int ppd_gemm_kernel_supported(ppd_gemm_kernel k) {
+    switch (k) {
+    case PPD_GEMM_AUTO: case PPD_GEMM_PORTABLE: return 1;
+#ifdef PPD__GEMM_X86
+    case PPD_GEMM_AVX2: return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f");
 #endif
+#ifdef PPD__GEMM_NEON
+    case PPD_GEMM_NEON: return 1;
+#endif
+    default: return 0;
+    }
+}
+
+/* The best kernel this CPU runs (a few cpuid-derived flag tests, cheap
+   enough to repeat per call; nothing is cached, so no global state). */
+PPD_API ppd_gemm_kernel ppd_gemm_kernel_best(void) {
+#ifdef PPD_USE_OPENBLAS
+    return PPD_GEMM_OPENBLAS;
+#else
+    if (ppd_gemm_kernel_supported(PPD_GEMM_AVX512)) return PPD_GEMM_AVX512;
+    if (ppd_gemm_kernel_supported(PPD_GEMM_AVX2)) return PPD_GEMM_AVX2;
+    if (ppd_gemm_kernel_supported(PPD_GEMM_NEON)) return PPD_GEMM_NEON;
+    return PPD_GEMM_PORTABLE;
+#endif
+}
+
+PPD_API const char *ppd_gemm_kernel_str(ppd_gemm_kernel k) {
+    switch (k) {
+    case PPD_GEMM_AUTO: return "auto";
+    case PPD_GEMM_PORTABLE: return "portable";
+    case PPD_GEMM_AVX2: return "avx2";
+    case PPD_GEMM_AVX512: return "avx512";
+    case PPD_GEMM_NEON: return "neon";
+    case PPD_GEMM_OPENBLAS: return "openblas";
+    default: return "?";
+    }
+}
+
+PPD_API const char *ppd_gemm_kernel_name(void) { return ppd_gemm_kernel_str(ppd_gemm_kernel_best()); }
+
+/* Fill *kern for k (AUTO = best); 0 when k is not available here. */
+static int ppd__gemm_kern_get(ppd_gemm_kernel k, ppd__gemm_kern *kern) {
+    if (k == PPD_GEMM_AUTO) k = ppd_gemm_kernel_best();
+    if (k == PPD_GEMM_OPENBLAS || !ppd_gemm_kernel_supported(k)) return 0;
+    kern->id = PPD_GEMM_PORTABLE; kern->mr = PPD__GEMM_MR; kern->nr = PPD__GEMM_NR; kern->avx = 0;
+    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half;
+#ifdef PPD__GEMM_X86
+    kern->avx = __builtin_cpu_supports("avx");
+    if (k == PPD_GEMM_AVX2) {
+        kern->id = k; kern->mr = 6; kern->nr = 16;
+        kern->full = ppd__sgemm_micro_avx2; kern->half = ppd__sgemm_micro_avx2_half;
+    } else if (k == PPD_GEMM_AVX512) {
+        kern->id = k; kern->mr = 8; kern->nr = 32;
+        kern->full = ppd__sgemm_micro_avx512; kern->half = ppd__sgemm_micro_avx512_half;
+    }
+#endif
+#ifdef PPD__GEMM_NEON
+    if (k == PPD_GEMM_NEON) {
+        kern->id = k; kern->mr = 8; kern->nr = 8;
+        kern->full = ppd__sgemm_micro_neon; kern->half = ppd__sgemm_micro_neon_half;
+    }
+#endif
+    return 1;
+}
 
 /* Serial blocked kernel (K > 0); beta is applied by the first K slab's store. */
-static void ppd__sgemm_blocked(int trans_a, int trans_b, int M, int N, int K, float alpha,
+static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_b, int M, int N, int K, float alpha,
                                const float *A, int lda, const float *B, int ldb, float beta,
                                float *C, int ldc, float *Bp, float *Ap) {
-    int jc, pc, ic, jr, ir;
+    int jc, pc, ic, jr, ir, MR = kn->mr, NR = kn->nr, MC = PPD__GEMM_MC / kn->mr * kn->mr;
     for (jc = 0; jc < N; jc += PPD__GEMM_NC) {
         int nc = PPD__MIN(PPD__GEMM_NC, N - jc);
         for (pc = 0; pc < K; pc += PPD__GEMM_KC) {
             int kc = PPD__MIN(PPD__GEMM_KC, K - pc);
             float bw = pc == 0 ? beta : 1.0f;   /* beta folded into the first slab's store */
-            ppd__sgemm_pack_b(trans_b, B, ldb, pc, kc, jc, nc, Bp);
-            for (ic = 0; ic < M; ic += PPD__GEMM_MC) {
-                int mc = PPD__MIN(PPD__GEMM_MC, M - ic);
-                int full = mc / PPD__GEMM_MR * PPD__GEMM_MR;
+            ppd__sgemm_pack_b(trans_b, B, ldb, pc, kc, jc, nc, NR, kn->avx, Bp);
+            for (ic = 0; ic < M; ic += MC) {
+                int mc = PPD__MIN(MC, M - ic);
+                int full = mc / MR * MR;
                 /* Full A slivers are read in place; only a ragged last one is
                    packed (zero padded) so the kernel never reads past A. */
-                if (full < mc) ppd__sgemm_pack_a(trans_a, A, lda, ic + full, mc - full, pc, kc, Ap);
-                for (jr = 0; jr < nc; jr += PPD__GEMM_NR) {
-                    int nr = PPD__MIN(PPD__GEMM_NR, nc - jr);
+                if (full < mc) ppd__sgemm_pack_a(trans_a, A, lda, ic + full, mc - full, pc, kc, MR, Ap);
+                for (jr = 0; jr < nc; jr += NR) {
+                    int nr = PPD__MIN(NR, nc - jr);
                     const float *bp = Bp + (size_t)jr * kc;
-                    for (ir = 0; ir < mc; ir += PPD__GEMM_MR) {
-                        int mr = PPD__MIN(PPD__GEMM_MR, mc - ir);
+                    for (ir = 0; ir < mc; ir += MR) {
+                        int mr = PPD__MIN(MR, mc - ir);
                         float *c = C + (size_t)(ic + ir) * ldc + (jc + jr);
                         const float *a;
                         size_t rs, cs;
@@ -5597,10 +5841,10 @@ static void ppd__sgemm_blocked(int trans_a, int trans_b, int M, int N, int K, fl
                             rs = trans_a ? 1 : (size_t)lda;
                             cs = trans_a ? (size_t)lda : 1;
                         } else {
-                            a = Ap; rs = 1; cs = PPD__GEMM_MR;
+                            a = Ap; rs = 1; cs = (size_t)MR;
                         }
-                        if (nr <= PPD__GEMM_NR / 2) ppd__sgemm_micro_half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
-                        else ppd__sgemm_micro(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
+                        if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
+                        else kn->full(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                     }
                 }
             }
@@ -5609,7 +5853,8 @@ static void ppd__sgemm_blocked(int trans_a, int trans_b, int M, int N, int K, fl
 }
 
 /* Workspace for an (M, N, K) problem: packed B slab, then one packed A
-   sliver, plus 16 floats of slack for 64-byte alignment. */
+   sliver, plus 16 floats of slack for 64-byte alignment (sized for the
+   largest tile, so it fits every kernel). */
 static size_t ppd__sgemm_ws_one(int M, int N, int K, size_t *nb) {
     size_t kc = (size_t)PPD__MIN(PPD__GEMM_KC, K);
     size_t nc = (size_t)PPD__MIN(PPD__GEMM_NC, ((N + PPD__GEMM_NR - 1) / PPD__GEMM_NR) * PPD__GEMM_NR);
@@ -5619,10 +5864,9 @@ static size_t ppd__sgemm_ws_one(int M, int N, int K, size_t *nb) {
     return b + kc * PPD__GEMM_MR + 16;                  /* + one ragged A sliver */
 }
 
-PPD__PRIVATE ppd_status ppd__sgemm_serial(int trans_a, int trans_b, int M, int N, int K,
-                                          float alpha, const float *A, int lda,
-                                          const float *B, int ldb, float beta, float *C, int ldc,
-                                          float *ws) {
+static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int trans_b, int M, int N, int K,
+                                    float alpha, const float *A, int lda, const float *B, int ldb, float beta,
+                                    float *C, int ldc, float *ws) {
     float *own = NULL, *Bp;
     size_t nb, need;
     if (K == 0 || alpha == 0.0f || (size_t)M * N * K <= 512) ppd__sgemm_scale_c(M, N, beta, C, ldc);
@@ -5649,26 +5893,32 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(int trans_a, int trans_b, int M, int N
         ws = own;
     }
     Bp = (float *)(((uintptr_t)ws + 63) & ~(uintptr_t)63);   /* 64-byte align the panels */
-    ppd__sgemm_blocked(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, Bp, Bp + nb);
+    ppd__sgemm_blocked(kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, Bp, Bp + nb);
     if (own) PPD_FREE(own, NULL);
     return PPD_OK;
 }
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
-   (split over M) or columns (split over N); chunks == 1 means serial. */
+   (split over M) or columns (split over N); chunks == 1 means serial.
+   Only big problems are split: each thread gets at least ~4 MFLOP (~60 us
+   of a core), so the fork/join and the wake-up of a worker that a busy
+   core may delay are small against the work (128x256x256, 17 MFLOP, runs
+   serial: at 2 threads it was slower than 1 on a loaded 2-core machine). */
 static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks) {
     int total, unit;
+    double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
     total = *split_n ? N : M;
     *step = total; *chunks = 1;
 #if defined(_OPENMP) && !defined(PPD_USE_OPENBLAS)
-    /* Below ~2 MFLOP the fork/join costs more than it saves. */
-    if (n_threads <= 1 || (double)M * N * K < 2.0e6) return;
-    unit = *split_n ? PPD__GEMM_NR : PPD__GEMM_MR;
+    if (n_threads <= 1 || flop < 64.0e6) return;
+    if (flop < n_threads * 32.0e6) n_threads = (int)(flop / 32.0e6);
+    if (n_threads <= 1) return;
+    unit = *split_n ? PPD__GEMM_NR : 24;   /* 24: whole tiles of every kernel (mr 6 and 8) */
     *step = ((total + n_threads - 1) / n_threads + unit - 1) / unit * unit;
     *chunks = (total + *step - 1) / *step;
 #else
-    (void)K; (void)n_threads; (void)unit;
+    (void)flop; (void)n_threads; (void)unit;
 #endif
 }
 
@@ -5695,19 +5945,22 @@ PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads) {
 #endif
 }
 
-PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K,
-                                   float alpha, const float *A, int lda,
-                                   const float *B, int ldb,
-                                   float beta, float *C, int ldc, int n_threads,
-                                   float *ws, size_t ws_floats) {
+PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, int trans_b, int M, int N, int K,
+                                          float alpha, const float *A, int lda,
+                                          const float *B, int ldb,
+                                          float beta, float *C, int ldc, int n_threads,
+                                          float *ws, size_t ws_floats) {
     ppd_status s = ppd__sgemm_check(trans_a, trans_b, M, N, K, A, lda, B, ldb, C, ldc);
     int chunks, split_n, c, step, total, bad = 0;
     size_t per;
     float *own = NULL;
-    if (s != PPD_OK || M == 0 || N == 0) return s;
+    ppd__gemm_kern kn;
+    if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)bad; (void)per; (void)own;
+    (void)total; (void)bad; (void)per; (void)own; (void)kn;
+    if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
+    if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
     if (beta == 0.0f) ppd__sgemm_scale_c(M, N, 0.0f, C, ldc); /* beta 0 overwrites NaN */
     cblas_sgemm(CblasRowMajor, trans_a ? CblasTrans : CblasNoTrans,
@@ -5715,9 +5968,11 @@ PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K
                 beta, C, ldc);
     return PPD_OK;
 #else
+    if (!ppd__gemm_kern_get(kernel, &kn)) return PPD_ERR_UNSUPPORTED;
+    if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
     ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks);
-    if (chunks == 1) return ppd__sgemm_serial(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
+    if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
     if (!ws && per) {
@@ -5730,15 +5985,15 @@ PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K
     }
     /* Fixed chunks, one per thread; each C element is summed in the same
        order whatever the split, so any thread count gives the same bits. */
-    PPD__OMP(omp parallel for num_threads(n_threads) schedule(static, 1) reduction(max:bad))
+    PPD__OMP(omp parallel for num_threads(chunks) schedule(static, 1) reduction(max:bad))
     for (c = 0; c < chunks; c++) {
         int lo = c * step, len = PPD__MIN(step, total - lo), r;
         float *w = ws ? ws + (size_t)c * per : NULL;
         if (split_n)
-            r = (int)ppd__sgemm_serial(trans_a, trans_b, M, len, K, alpha, A, lda,
+            r = (int)ppd__sgemm_serial(&kn, trans_a, trans_b, M, len, K, alpha, A, lda,
                                        trans_b ? B + (size_t)lo * ldb : B + lo, ldb, beta, C + lo, ldc, w);
         else
-            r = (int)ppd__sgemm_serial(trans_a, trans_b, len, N, K, alpha,
+            r = (int)ppd__sgemm_serial(&kn, trans_a, trans_b, len, N, K, alpha,
                                        trans_a ? A + lo : A + (size_t)lo * lda, lda, B, ldb, beta,
                                        C + (size_t)lo * ldc, ldc, w);
         if (r > bad) bad = r;
@@ -5746,6 +6001,15 @@ PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K
     if (own) PPD_FREE(own, NULL);
     return (ppd_status)bad;
 #endif
+}
+
+PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K,
+                                   float alpha, const float *A, int lda,
+                                   const float *B, int ldb,
+                                   float beta, float *C, int ldc, int n_threads,
+                                   float *ws, size_t ws_floats) {
+    return ppd_sgemm_kernel_mt_ws(PPD_GEMM_AUTO, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc,
+                                  n_threads, ws, ws_floats);
 }
 
 PPD_API ppd_status ppd_sgemm(int trans_a, int trans_b, int M, int N, int K,

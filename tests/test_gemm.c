@@ -15,8 +15,10 @@ static void fill(ppd_rng *r, float *x, size_t n) {
     for (i = 0; i < n; i++) x[i] = 2.0f * ppd_rng_uniform_f(r) - 1.0f;
 }
 
-/* Returns 1 when every element is within the bound. */
-static int gemm_case(pt *T, int ta, int tb, int M, int N, int K, float alpha, float beta, int pad, int threads) {
+/* Returns 1 when every element is within the bound. kernel AUTO with
+   threads 0 goes through ppd_sgemm, else ppd_sgemm_kernel_mt_ws. */
+static int gemm_case_k(pt *T, ppd_gemm_kernel kernel, int ta, int tb, int M, int N, int K, float alpha, float beta,
+                       int pad, int threads) {
     ppd_rng r;
     int lda = (ta ? M : K) + pad, ldb = (tb ? K : N) + pad, ldc = N + pad;
     size_t na = (size_t)(ta ? K : M) * lda, nb = (size_t)(tb ? N : K) * ldb, nc = (size_t)M * ldc;
@@ -31,8 +33,11 @@ static int gemm_case(pt *T, int ta, int tb, int M, int N, int K, float alpha, fl
     fill(&r, A, na); fill(&r, B, nb); fill(&r, C0, nc);
     if (beta == 0.0f) for (i = 0; i < M; i++) C0[(size_t)i * ldc] = NAN;  /* beta 0 must overwrite NaN */
     memcpy(C, C0, nc * sizeof(float));
-    st = threads > 0 ? ppd_sgemm_mt(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, threads)
-                     : ppd_sgemm(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+    if (kernel != PPD_GEMM_AUTO)
+        st = ppd_sgemm_kernel_mt_ws(kernel, ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, threads, NULL, 0);
+    else
+        st = threads > 0 ? ppd_sgemm_mt(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, threads)
+                         : ppd_sgemm(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
     if (!PT_OK(T, st)) ok = 0;
     for (i = 0; i < M && ok; i++) {
         for (j = 0; j < N; j++) {
@@ -45,7 +50,7 @@ static int gemm_case(pt *T, int ta, int tb, int M, int N, int K, float alpha, fl
             ref = alpha * s + (beta == 0.0f ? 0.0 : beta * c0);
             bound = 1e-5 * (fabs(alpha) * sa + (beta == 0.0f ? 0.0 : fabs(beta * c0))) + 1e-30;
             if (!(fabs(C[(size_t)i * ldc + j] - ref) <= bound)) {
-                if (ok) PT_MSG(T, "ta=%d tb=%d %dx%dx%d alpha=%g beta=%g: C[%d,%d]=%.9g want %.9g", ta, tb, M, N, K,
+                if (ok) PT_MSG(T, "%s ta=%d tb=%d %dx%dx%d alpha=%g beta=%g: C[%d,%d]=%.9g want %.9g", ppd_gemm_kernel_str(kernel), ta, tb, M, N, K,
                                (double)alpha, (double)beta, i, j, (double)C[(size_t)i * ldc + j], ref);
                 ok = 0;
                 break;
@@ -59,6 +64,10 @@ static int gemm_case(pt *T, int ta, int tb, int M, int N, int K, float alpha, fl
     PT_CHECK(T, ok);
     free(A); free(B); free(C); free(C0);
     return ok;
+}
+
+static int gemm_case(pt *T, int ta, int tb, int M, int N, int K, float alpha, float beta, int pad, int threads) {
+    return gemm_case_k(T, PPD_GEMM_AUTO, ta, tb, M, N, K, alpha, beta, pad, threads);
 }
 
 static void test_shapes_transposes(pt *T) {
@@ -151,7 +160,84 @@ static void test_workspace(pt *T) {
     free(A); free(B); free(C1); free(C2);
 }
 
+/* The kernel picked at run time is the best one cpuid reports, and the
+   kernels a CPU lacks are refused. */
+static void test_kernel_dispatch(pt *T) {
+    ppd_gemm_kernel best = ppd_gemm_kernel_best(), want = PPD_GEMM_PORTABLE;
+    float a = 1.0f, b = 2.0f, c = 0.0f;
+#if defined(PPD_USE_OPENBLAS)
+    want = PPD_GEMM_OPENBLAS;
+#elif defined(PPD_NO_SIMD)
+    want = PPD_GEMM_PORTABLE;
+#elif (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__))
+    if (__builtin_cpu_supports("avx512f")) want = PPD_GEMM_AVX512;
+    else if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) want = PPD_GEMM_AVX2;
+#elif defined(__aarch64__) && defined(__ARM_NEON)
+    want = PPD_GEMM_NEON;
+#endif
+    fprintf(stderr, "    gemm kernel: %s (cpuid says %s)\n", ppd_gemm_kernel_name(), ppd_gemm_kernel_str(want));
+    PT_CHECK(T, best == want);
+    PT_CHECK(T, strcmp(ppd_gemm_kernel_name(), ppd_gemm_kernel_str(want)) == 0);
+    PT_CHECK(T, ppd_gemm_kernel_supported(PPD_GEMM_PORTABLE) && ppd_gemm_kernel_supported(PPD_GEMM_AUTO));
+    PT_CHECK(T, !ppd_gemm_kernel_supported((ppd_gemm_kernel)99));
+    PT_EQ_STATUS(T, ppd_sgemm_kernel_mt_ws((ppd_gemm_kernel)99, 0, 0, 1, 1, 1, 1.0f, &a, 1, &b, 1, 0.0f, &c, 1, 1, NULL, 0),
+                 PPD_ERR_UNSUPPORTED);
+#if (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__)) && !defined(PPD_NO_SIMD) && \
+    !defined(PPD_USE_OPENBLAS)
+    PT_CHECK(T, ppd_gemm_kernel_supported(PPD_GEMM_AVX512) == (__builtin_cpu_supports("avx512f") != 0));
+    if (!__builtin_cpu_supports("avx512f"))   /* refused, not run (it would fault) */
+        PT_EQ_STATUS(T, ppd_sgemm_kernel_mt_ws(PPD_GEMM_AVX512, 0, 0, 1, 1, 1, 1.0f, &a, 1, &b, 1, 0.0f, &c, 1, 1, NULL, 0),
+                     PPD_ERR_UNSUPPORTED);
+    PT_CHECK(T, !ppd_gemm_kernel_supported(PPD_GEMM_NEON));
+#endif
+}
+
+/* Every kernel this CPU runs, against the double reference, on shapes that
+   exercise the edge tiles of each (mr 6 / 8, nr 8 / 16 / 32, K across a
+   slab boundary), all transposes, alpha/beta and padded strides; and the
+   vector kernels against each other bitwise (the same fused chain per
+   element, as the >>gemm doc says). */
+static void test_every_kernel(pt *T) {
+    static const int shapes[][3] = { { 1, 1, 600 }, { 5, 7, 3 }, { 6, 16, 9 }, { 7, 17, 33 }, { 13, 31, 257 },
+                                     { 25, 9, 80 }, { 49, 50, 130 }, { 131, 81, 19 } };
+    static const ppd_gemm_kernel ks[] = { PPD_GEMM_PORTABLE, PPD_GEMM_AVX2, PPD_GEMM_AVX512, PPD_GEMM_NEON };
+    int q, ta, tb, k, nq = (int)(sizeof shapes / sizeof shapes[0]), nrun = 0;
+    for (k = 0; k < 4; k++) {
+        if (!ppd_gemm_kernel_supported(ks[k])) continue;
+        nrun++;
+        for (q = 0; q < nq; q++)
+            for (ta = 0; ta < 2; ta++)
+                for (tb = 0; tb < 2; tb++) {
+                    gemm_case_k(T, ks[k], ta, tb, shapes[q][0], shapes[q][1], shapes[q][2], 1.0f, 0.0f, 0, 1);
+                    gemm_case_k(T, ks[k], ta, tb, shapes[q][0], shapes[q][1], shapes[q][2], -0.75f, 1.0f, 3, 1);
+                    gemm_case_k(T, ks[k], ta, tb, shapes[q][0], shapes[q][1], shapes[q][2], 1.5f, 0.5f, 1, 1);
+                }
+        gemm_case_k(T, ks[k], 0, 1, 300, 290, 300, 1.0f, 0.0f, 0, 2);   /* split over threads */
+        gemm_case_k(T, ks[k], 1, 0, 520, 70, 600, 1.0f, -1.0f, 2, 2);
+    }
+    PT_CHECK(T, nrun >= 1);
+    {
+        int M = 67, N = 83, K = 301, first = -1;
+        size_t nc = (size_t)M * N;
+        float *A = (float *)malloc((size_t)M * K * sizeof(float)), *B = (float *)malloc((size_t)K * N * sizeof(float));
+        float *C0 = (float *)malloc(nc * sizeof(float)), *C1 = (float *)malloc(nc * sizeof(float));
+        ppd_rng r;
+        ppd_rng_seed(&r, 9, 9);
+        fill(&r, A, (size_t)M * K); fill(&r, B, (size_t)K * N);
+        for (k = 1; k < 4; k++) {
+            if (!ppd_gemm_kernel_supported(ks[k])) continue;
+            fill(&r, C1, nc);
+            PT_OK(T, ppd_sgemm_kernel_mt_ws(ks[k], 0, 1, M, N, K, 0.5f, A, K, B, K, 0.0f, C1, N, 1, NULL, 0));
+            if (first < 0) { first = k; memcpy(C0, C1, nc * sizeof(float)); }
+            else PT_CHECK(T, memcmp(C0, C1, nc * sizeof(float)) == 0);
+        }
+        free(A); free(B); free(C0); free(C1);
+    }
+}
+
 const pt_case pt_suite_gemm[] = {
+    { "kernel_dispatch", test_kernel_dispatch },
+    { "every_kernel", test_every_kernel },
     { "workspace", test_workspace },
     { "shapes_transposes", test_shapes_transposes },
     { "alpha_beta_ld", test_alpha_beta_ld },
