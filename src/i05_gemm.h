@@ -34,6 +34,12 @@
 #ifdef PPD_USE_OPENBLAS
 #include <cblas.h>
 #endif
+#if defined(_OPENMP)
+#include <omp.h>
+#define PPD__GEMM_TID() omp_get_thread_num()
+#else
+#define PPD__GEMM_TID() 0
+#endif
 
 /* ISO C mode (-std=c99) turns off FP contraction, so a*b+c stays two
    instructions; with FMA hardware known at compile time use fmaf, which gcc
@@ -571,39 +577,41 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
 }
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
-   (split over M) or columns (split over N); chunks == 1 means serial.
-   Only big problems are split: each thread gets at least ~4 MFLOP (~60 us
-   of a core), so the fork/join and the wake-up of a worker that a busy
-   core may delay are small against the work (128x256x256, 17 MFLOP, runs
-   serial: at 2 threads it was slower than 1 on a loaded 2-core machine). */
-static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks) {
-    int total, unit;
+   (split over M) or columns (split over N), taken dynamically by `team`
+   threads; chunks == 1 means serial. Only big problems are split (>= 64
+   MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a core): a fork/join per small
+   GEMM costs more than it gains, and on a loaded machine the worker's
+   wake-up can take a scheduler tick. Pieces are handed out dynamically, so
+   when the other core is busy the calling thread does most of the work
+   instead of waiting for a slow half (the split never changes a bit). */
+static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
+    int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
     total = *split_n ? N : M;
-    *step = total; *chunks = 1;
+    *step = total; *chunks = 1; *team = 1;
 #if defined(_OPENMP) && !defined(PPD_USE_OPENBLAS)
     if (n_threads <= 1 || flop < 64.0e6) return;
-    if (flop < n_threads * 32.0e6) n_threads = (int)(flop / 32.0e6);
-    if (n_threads <= 1) return;
+    want = PPD__MIN(4 * n_threads, (int)(flop / 16.0e6));
     unit = *split_n ? PPD__GEMM_NR : 24;   /* 24: whole tiles of every kernel (mr 6 and 8) */
-    *step = ((total + n_threads - 1) / n_threads + unit - 1) / unit * unit;
+    *step = ((total + want - 1) / want + unit - 1) / unit * unit;
     *chunks = (total + *step - 1) / *step;
+    *team = PPD__MIN(n_threads, *chunks);
 #else
-    (void)flop; (void)n_threads; (void)unit;
+    (void)flop; (void)n_threads; (void)unit; (void)want;
 #endif
 }
 
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
-    int split_n, step, chunks;
+    int split_n, step, chunks, team;
     if (M <= 0 || N <= 0 || K <= 0) return 0;
 #ifdef PPD_USE_OPENBLAS
-    (void)n_threads; (void)split_n; (void)step; (void)chunks;
+    (void)n_threads; (void)split_n; (void)step; (void)chunks; (void)team;
     return 0;
 #else
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks);
+    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
-    return (size_t)chunks * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
+    return (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
 }
 
@@ -623,14 +631,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
                                           float beta, float *C, int ldc, int n_threads,
                                           float *ws, size_t ws_floats) {
     ppd_status s = ppd__sgemm_check(trans_a, trans_b, M, N, K, A, lda, B, ldb, C, ldc);
-    int chunks, split_n, c, step, total, bad = 0;
+    int chunks, split_n, c, step, total, team, bad = 0;
     size_t per;
     float *own = NULL;
     ppd__gemm_kern kn;
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)bad; (void)per; (void)own; (void)kn;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -643,7 +651,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (!ppd__gemm_kern_get(kernel, &kn)) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks);
+    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
@@ -651,16 +659,16 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         /* One block for all chunks, taken by the calling thread: malloc in the
            workers would come from per-thread arenas that glibc trims (fresh
            page faults and TLB shootdowns on every call). */
-        own = (float *)PPD_MALLOC((size_t)chunks * per * sizeof(float), NULL);
+        own = (float *)PPD_MALLOC((size_t)team * per * sizeof(float), NULL);
         if (!own) return PPD_ERR_OUT_OF_MEMORY;
         ws = own;
     }
-    /* Fixed chunks, one per thread; each C element is summed in the same
-       order whatever the split, so any thread count gives the same bits. */
-    PPD__OMP(omp parallel for num_threads(chunks) schedule(static, 1) reduction(max:bad))
+    /* Each C element is summed in the same order whatever the split or the
+       thread that takes a piece, so any thread count gives the same bits. */
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1) reduction(max:bad))
     for (c = 0; c < chunks; c++) {
         int lo = c * step, len = PPD__MIN(step, total - lo), r;
-        float *w = ws ? ws + (size_t)c * per : NULL;
+        float *w = ws ? ws + (size_t)PPD__GEMM_TID() * per : NULL;   /* one panel per thread */
         if (split_n)
             r = (int)ppd__sgemm_serial(&kn, trans_a, trans_b, M, len, K, alpha, A, lda,
                                        trans_b ? B + (size_t)lo * ldb : B + lo, ldb, beta, C + lo, ldc, w);

@@ -97,23 +97,29 @@ static void test_alpha_beta_ld(pt *T) {
 }
 
 static void test_threads_bitwise(pt *T) {
-    /* Same summation order for any split: results are bitwise identical. */
-    int M = 203, N = 171, K = 150, th, ta, tb;
+    /* Same summation order for any split: results are bitwise identical.
+       410 x 171 x 470 = 66 MFLOP is above the split threshold (64). */
+    int M = 410, N = 171, K = 470, th, ta, tb;
     size_t nc = (size_t)M * N;
-    float *A = (float *)malloc((size_t)M * K * sizeof(float)), *B = (float *)malloc((size_t)K * N * sizeof(float));
+    size_t nab = (size_t)(M > N ? M : N) * K;
+    float *A = (float *)malloc(nab * sizeof(float)), *B = (float *)malloc(nab * sizeof(float));
     float *C1 = (float *)malloc(nc * sizeof(float)), *C2 = (float *)malloc(nc * sizeof(float));
     ppd_rng r;
     ppd_rng_seed(&r, 5, 5);
-    fill(&r, A, (size_t)M * K); fill(&r, B, (size_t)K * N);
+    fill(&r, A, nab); fill(&r, B, nab);
     for (ta = 0; ta < 2; ta++)
         for (tb = 0; tb < 2; tb++) {
-            PT_OK(T, ppd_sgemm(ta, tb, M, N, K, 1.0f, A, ta ? M : K, B, tb ? K : N, 0.0f, C1, N));
-            for (th = 1; th <= 3; th++) {
-                PT_OK(T, ppd_sgemm_mt(ta, tb, M, N, K, 1.0f, A, ta ? M : K, B, tb ? K : N, 0.0f, C2, N, th));
-                PT_CHECK(T, memcmp(C1, C2, nc * sizeof(float)) == 0);
+            int sw;
+            for (sw = 0; sw < 2; sw++) {   /* split over M, then (M and N swapped) over N */
+                int m = sw ? N : M, n = sw ? M : N;
+                PT_OK(T, ppd_sgemm(ta, tb, m, n, K, 1.0f, A, ta ? m : K, B, tb ? K : n, 0.0f, C1, n));
+                for (th = 1; th <= 3; th++) {
+                    PT_OK(T, ppd_sgemm_mt(ta, tb, m, n, K, 1.0f, A, ta ? m : K, B, tb ? K : n, 0.0f, C2, n, th));
+                    PT_CHECK(T, memcmp(C1, C2, nc * sizeof(float)) == 0);
+                }
             }
             gemm_case(T, ta, tb, M, N, K, 1.0f, 1.0f, 1, 2);
-            gemm_case(T, ta, tb, 400, 30, 200, 1.0f, 0.0f, 0, 2);   /* split over M */
+            gemm_case(T, ta, tb, 1100, 30, 1000, 1.0f, 0.0f, 0, 2);   /* split over M */
         }
     free(A); free(B); free(C1); free(C2);
 }
@@ -212,8 +218,9 @@ static void test_every_kernel(pt *T) {
                     gemm_case_k(T, ks[k], ta, tb, shapes[q][0], shapes[q][1], shapes[q][2], -0.75f, 1.0f, 3, 1);
                     gemm_case_k(T, ks[k], ta, tb, shapes[q][0], shapes[q][1], shapes[q][2], 1.5f, 0.5f, 1, 1);
                 }
-        gemm_case_k(T, ks[k], 0, 1, 300, 290, 300, 1.0f, 0.0f, 0, 2);   /* split over threads */
-        gemm_case_k(T, ks[k], 1, 0, 520, 70, 600, 1.0f, -1.0f, 2, 2);
+        /* >= 64 MFLOP: split over threads (over N, then over M) */
+        gemm_case_k(T, ks[k], 0, 1, 260, 401, 330, 1.0f, 0.0f, 0, 2);
+        gemm_case_k(T, ks[k], 1, 0, 521, 70, 900, 1.0f, -1.0f, 2, 2);
     }
     PT_CHECK(T, nrun >= 1);
     {
