@@ -10,7 +10,12 @@
    cores barely disturb; "load1" is the 1-minute load average at the start.
    Nothing extra is linked: the peer is found with dlopen. ppd runs through
    ppd_sgemm_mt_ws with a workspace allocated once (the training-loop use).
-   Options: --quick (fewer shapes, 3 repeats), --no-blas.                  */
+   The first line names the micro-kernel the run-time dispatch picked (and
+   the CPU's SIMD flags); every ppd line carries it as "kernel".
+   Options: --quick (fewer shapes, 3 repeats), --no-blas, --kernel-only
+   (print that first line and exit), --kernel NAME
+   (portable, avx2, avx512, neon: force one, e.g. to compare it with the
+   dispatched one in the same sitting).                                    */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
@@ -69,6 +74,7 @@ typedef struct runner {
     const float *A, *B;
     float *C, *ws;
     size_t ws_n;
+    ppd_gemm_kernel kernel;
 } runner;
 
 static void run_once(const runner *r, int use_blas, const shape *s, int threads) {
@@ -77,8 +83,8 @@ static void run_once(const runner *r, int use_blas, const shape *s, int threads)
         r->blas(101 /* RowMajor */, s->ta ? 112 : 111, s->tb ? 112 : 111, s->M, s->N, s->K, 1.0f, r->A, lda, r->B,
                 ldb, 0.0f, r->C, s->N);
     else   /* the training-loop usage: a workspace allocated once */
-        ppd_sgemm_mt_ws(s->ta, s->tb, s->M, s->N, s->K, 1.0f, r->A, lda, r->B, ldb, 0.0f, r->C, s->N, threads,
-                        r->ws, r->ws_n);
+        ppd_sgemm_kernel_mt_ws(r->kernel, s->ta, s->tb, s->M, s->N, s->K, 1.0f, r->A, lda, r->B, ldb, 0.0f, r->C, s->N,
+                               threads, r->ws, r->ws_n);
 }
 
 /* Iterations that take about min_s seconds. */
@@ -145,12 +151,34 @@ int main(int argc, char **argv) {
     size_t q, nq = sizeof shapes / sizeof shapes[0], maxa = 0, maxb = 0, maxc = 0;
     float *A, *B, *C;
     ppd_rng rng;
+    const char *kname = NULL;
+    int kernel_only = 0;
+    memset(&r, 0, sizeof r);
     for (i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--quick")) quick = 1;
         else if (!strcmp(argv[i], "--no-blas")) no_blas = 1;
+        else if (!strcmp(argv[i], "--kernel") && i + 1 < argc) kname = argv[++i];
+        else if (!strcmp(argv[i], "--kernel-only")) kernel_only = 1;
+    }
+    if (kname) {
+        int k;
+        for (k = PPD_GEMM_PORTABLE; k <= PPD_GEMM_NEON; k++)
+            if (!strcmp(kname, ppd_gemm_kernel_str((ppd_gemm_kernel)k))) r.kernel = (ppd_gemm_kernel)k;
+        if (r.kernel == PPD_GEMM_AUTO || !ppd_gemm_kernel_supported(r.kernel)) {
+            fprintf(stderr, "bench_gemm: kernel '%s' is not available on this CPU (dispatch picks %s)\n", kname,
+                    ppd_gemm_kernel_name());
+            return 2;
+        }
     }
     reps = quick ? 3 : 7;
-    memset(&r, 0, sizeof r);
+    printf("{\"bench\":\"sgemm_kernel\",\"dispatched\":\"%s\",\"used\":\"%s\"", ppd_gemm_kernel_name(),
+           ppd_gemm_kernel_str(r.kernel == PPD_GEMM_AUTO ? ppd_gemm_kernel_best() : r.kernel));
+#if (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__))
+    printf(",\"cpu_avx2\":%d,\"cpu_fma\":%d,\"cpu_avx512f\":%d", __builtin_cpu_supports("avx2") != 0,
+           __builtin_cpu_supports("fma") != 0, __builtin_cpu_supports("avx512f") != 0);
+#endif
+    printf(",\"load1\":%.2f}\n", load1());
+    if (kernel_only) return 0;
     if (!no_blas) {
         /* the README's tuned peer: let OpenBLAS pick its AVX-512 kernel */
         unsetenv("OPENBLAS_CORETYPE");
@@ -203,7 +231,8 @@ int main(int argc, char **argv) {
                 printf(",\"vs_openblas\":%.3f", ratio[0]);
                 if (th == 1) printf(",\"vs_openblas_cpu\":%.3f", ratio[1]);
             }
-            printf(",\"load1\":%.2f}\n", l0);
+            printf(",\"kernel\":\"%s\",\"load1\":%.2f}\n",
+                   ppd_gemm_kernel_str(r.kernel == PPD_GEMM_AUTO ? ppd_gemm_kernel_best() : r.kernel), l0);
             fflush(stdout);
         }
     }

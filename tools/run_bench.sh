@@ -6,11 +6,21 @@
 # prints ratios), the Spender peer by bench_enc itself. Without torch, a JSON
 # line says the peers were skipped. PEERS=0 skips them (PPD_BENCH_NO_PEER=1).
 # Compare ours to the peer lines of the same run as ratios, never absolutely.
+# BUSY=1 runs everything next to a competing `yes > /dev/null` (one core
+# taken by another process: threads must degrade gracefully); the first line
+# says so, and the GEMM kernel the run-time dispatch picked is printed next.
 set -u
 cd "$(dirname "$0")/.."
 rc=0
+busy_pid=
+if [ "${BUSY:-0}" = 1 ]; then
+  yes > /dev/null &
+  busy_pid=$!
+fi
+echo "{\"bench\":\"machine\",\"nproc\":$(nproc),\"load1_at_start\":$(cut -d' ' -f1 /proc/loadavg),\"competing_process\":$([ -n "$busy_pid" ] && echo '"yes > /dev/null"' || echo null)}"
+[ -x build/bench_gemm ] && ./build/bench_gemm --kernel-only
 peer=../shared/bench
-out=$(mktemp -d); trap 'rm -rf "$out"' EXIT
+out=$(mktemp -d); trap 'rm -rf "$out"; [ -n "$busy_pid" ] && kill "$busy_pid" 2>/dev/null' EXIT
 if [ "${PEERS:-1}" = 0 ]; then
   export PPD_BENCH_NO_PEER=1
   echo '{"bench":"peers","skipped":"PEERS=0"}'
