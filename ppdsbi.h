@@ -7650,6 +7650,21 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* ---- kernels (one spectrum) ---- */
 
+/* The per-group forward and backward passes (block 1's direct convolution,
+   instance norm, PReLU, pooling, im2col, and the reductions below, inlined
+   into them) are compiled for several ISAs and picked at load time (GCC
+   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
+   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
+   inside dispatch on their own (>>gemm). Results then depend on the
+   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                    optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__ENC_HOT
+#endif
+
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is
    fixed, so results stay deterministic. */
@@ -7786,7 +7801,7 @@ static void ppd__enc_fill_masks(const ppd_enc *e, ppd__enc_chunk *c, int g, ppd_
 /* Forward of gn <= G spectra x(gn, L); latents land in act[n_layers]
    (gn x S). masks: use the dropout masks. A bad input returns
    PPD_ERR_NOT_FINITE with its group index in *bad. */
-static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c, const float *x, int gn, int masks, int *bad) {
+PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c, const float *x, int gn, int masks, int *bad) {
     const ppd_enc_desc *d = &e->d;
     const ppd_enc_params *P = &e->p;
     const int *len = e->len;
@@ -7892,7 +7907,7 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
 
 /* Backward of the group after ppd__enc_fwdG (same chunk), given
    c->dlat (gn x S); adds into the gradient block G. */
-static ppd_status ppd__enc_bwdG(const ppd_enc *e, ppd__enc_chunk *c, int gn, int masks, const ppd_enc_params *G) {
+PPD__ENC_HOT static ppd_status ppd__enc_bwdG(const ppd_enc *e, ppd__enc_chunk *c, int gn, int masks, const ppd_enc_params *G) {
     const ppd_enc_desc *d = &e->d;
     const ppd_enc_params *P = &e->p;
     const int *len = e->len;
@@ -8018,7 +8033,9 @@ PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const flo
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    /* Chunks are fixed by T and own their buffers, so a dynamic schedule
+       (a thread on a busy core takes fewer) changes no bit. */
+    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
@@ -8058,7 +8075,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
     T = ws->n_threads;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
@@ -8113,7 +8130,7 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads; S = enc->d.n_latent;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;
@@ -8662,10 +8679,13 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 /* The hot loops are compiled for several ISAs and picked at load time
    (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
    AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
-   thread count (determinism holds per machine). PPD_NO_CLONES disables. */
+   thread count (determinism holds per machine). PPD_NO_CLONES disables.
+   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
+   mode turns contraction off, which halves the peak of these loops). */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
     !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), optimize("O3")))
+#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                     optimize("O3", "fp-contract=fast")))
 #else
 #define PPD__FLOW_HOT
 #endif
@@ -9350,7 +9370,7 @@ static ppd_status ppd__flow_lp_impl(const ppd_flow *f, int n, const float *theta
         ppd__flow_ws w;
         int ok = ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, NULL) == PPD_OK;
         if (!ok) bad++;
-        PPD__OMP(omp for schedule(static))
+        PPD__OMP(omp for schedule(dynamic, 1))   /* a late thread (busy core) takes fewer chunks */
         for (ci = 0; ci < nchunk; ci++) {
             int r0 = ci * PPD__FLOW_CHUNK, nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0);
             if (!ok) continue;
@@ -9481,8 +9501,8 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
         }
         /* draw serially: the stream does not depend on the thread count */
         for (i = 0; i < rows * D; i++) zbuf[i] = (float)ppd_rng_normal(rng);
-        PPD__OMP(omp parallel for num_threads(nth) schedule(static) reduction(+:bad))
-        for (ti = 0; ti < nth; ti++) {
+        PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1) reduction(+:bad))
+        for (ti = 0; ti < nth; ti++) {   /* chunk ti, whichever thread runs it: same bits */
             ppd__flow_ws *w = &ws[ti];
             float *zz = w->u + (size_t)f->nt * D * w->B;
             int k, q;
@@ -9582,7 +9602,10 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
     double tot = 0.0;
     size_t P = f->n_params, q;
     if (need_grad) memset(grad, 0, sizeof(float) * P);
-    PPD__OMP(omp parallel for num_threads(nth) schedule(static))
+    /* dynamic: when one core is busy the other thread takes both chunks
+       instead of waiting; each chunk has its own workspace and gradient
+       block, so the bits do not depend on which thread ran it */
+    PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1))
     for (ti = 0; ti < nth; ti++) {
         int r0 = ti * per, nb = PPD__MIN(per, n - r0), b;
         ppd__flow_ws *w = &tw->w[ti];

@@ -344,6 +344,21 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* ---- kernels (one spectrum) ---- */
 
+/* The per-group forward and backward passes (block 1's direct convolution,
+   instance norm, PReLU, pooling, im2col, and the reductions below, inlined
+   into them) are compiled for several ISAs and picked at load time (GCC
+   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
+   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
+   inside dispatch on their own (>>gemm). Results then depend on the
+   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                    optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__ENC_HOT
+#endif
+
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is
    fixed, so results stay deterministic. */
@@ -480,7 +495,7 @@ static void ppd__enc_fill_masks(const ppd_enc *e, ppd__enc_chunk *c, int g, ppd_
 /* Forward of gn <= G spectra x(gn, L); latents land in act[n_layers]
    (gn x S). masks: use the dropout masks. A bad input returns
    PPD_ERR_NOT_FINITE with its group index in *bad. */
-static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c, const float *x, int gn, int masks, int *bad) {
+PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c, const float *x, int gn, int masks, int *bad) {
     const ppd_enc_desc *d = &e->d;
     const ppd_enc_params *P = &e->p;
     const int *len = e->len;
@@ -586,7 +601,7 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
 
 /* Backward of the group after ppd__enc_fwdG (same chunk), given
    c->dlat (gn x S); adds into the gradient block G. */
-static ppd_status ppd__enc_bwdG(const ppd_enc *e, ppd__enc_chunk *c, int gn, int masks, const ppd_enc_params *G) {
+PPD__ENC_HOT static ppd_status ppd__enc_bwdG(const ppd_enc *e, ppd__enc_chunk *c, int gn, int masks, const ppd_enc_params *G) {
     const ppd_enc_desc *d = &e->d;
     const ppd_enc_params *P = &e->p;
     const int *len = e->len;
@@ -712,7 +727,9 @@ PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const flo
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    /* Chunks are fixed by T and own their buffers, so a dynamic schedule
+       (a thread on a busy core takes fewer) changes no bit. */
+    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
@@ -752,7 +769,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
     T = ws->n_threads;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
@@ -807,7 +824,7 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads; S = enc->d.n_latent;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;

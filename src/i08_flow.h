@@ -15,10 +15,13 @@
 /* The hot loops are compiled for several ISAs and picked at load time
    (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
    AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
-   thread count (determinism holds per machine). PPD_NO_CLONES disables. */
+   thread count (determinism holds per machine). PPD_NO_CLONES disables.
+   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
+   mode turns contraction off, which halves the peak of these loops). */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
     !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), optimize("O3")))
+#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                     optimize("O3", "fp-contract=fast")))
 #else
 #define PPD__FLOW_HOT
 #endif
@@ -703,7 +706,7 @@ static ppd_status ppd__flow_lp_impl(const ppd_flow *f, int n, const float *theta
         ppd__flow_ws w;
         int ok = ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, NULL) == PPD_OK;
         if (!ok) bad++;
-        PPD__OMP(omp for schedule(static))
+        PPD__OMP(omp for schedule(dynamic, 1))   /* a late thread (busy core) takes fewer chunks */
         for (ci = 0; ci < nchunk; ci++) {
             int r0 = ci * PPD__FLOW_CHUNK, nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0);
             if (!ok) continue;
@@ -834,8 +837,8 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
         }
         /* draw serially: the stream does not depend on the thread count */
         for (i = 0; i < rows * D; i++) zbuf[i] = (float)ppd_rng_normal(rng);
-        PPD__OMP(omp parallel for num_threads(nth) schedule(static) reduction(+:bad))
-        for (ti = 0; ti < nth; ti++) {
+        PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1) reduction(+:bad))
+        for (ti = 0; ti < nth; ti++) {   /* chunk ti, whichever thread runs it: same bits */
             ppd__flow_ws *w = &ws[ti];
             float *zz = w->u + (size_t)f->nt * D * w->B;
             int k, q;
@@ -935,7 +938,10 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
     double tot = 0.0;
     size_t P = f->n_params, q;
     if (need_grad) memset(grad, 0, sizeof(float) * P);
-    PPD__OMP(omp parallel for num_threads(nth) schedule(static))
+    /* dynamic: when one core is busy the other thread takes both chunks
+       instead of waiting; each chunk has its own workspace and gradient
+       block, so the bits do not depend on which thread ran it */
+    PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1))
     for (ti = 0; ti < nth; ti++) {
         int r0 = ti * per, nb = PPD__MIN(per, n - r0), b;
         ppd__flow_ws *w = &tw->w[ti];
