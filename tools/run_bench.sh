@@ -19,7 +19,7 @@ if [ "${BUSY:-0}" = 1 ]; then
 fi
 echo "{\"bench\":\"machine\",\"nproc\":$(nproc),\"load1_at_start\":$(cut -d' ' -f1 /proc/loadavg),\"competing_process\":$([ -n "$busy_pid" ] && echo '"yes > /dev/null"' || echo null)}"
 [ -x build/bench_gemm ] && ./build/bench_gemm --kernel-only
-peer=../shared/bench
+peer=${PPD_PEER_DIR:-../shared/bench}   # PPD_PEER_DIR: a copy elsewhere (e.g. from a worktree)
 out=$(mktemp -d); trap 'rm -rf "$out"; [ -n "$busy_pid" ] && kill "$busy_pid" 2>/dev/null' EXIT
 if [ "${PEERS:-1}" = 0 ]; then
   export PPD_BENCH_NO_PEER=1
