@@ -62,6 +62,10 @@
      PPD_MALLOC(sz,u) / PPD_REALLOC(p,sz,u) / PPD_FREE(p,u)
                            define all or none; back the run-time ppd_allocator
      PPD_USE_OPENBLAS      ppd_sgemm calls cblas_sgemm
+     PPD_NO_SIMD           portable C GEMM kernel only (no AVX2 / AVX-512 /
+                           NEON micro-kernels; these are otherwise picked at
+                           run time from the CPU, whatever -march says)
+     PPD_NO_CLONES         no GCC target_clones for the encoder / flow loops
      (OpenMP)              compile with -fopenmp to use the n_threads fields;
                            without it every loop runs serially
 
@@ -69,5 +73,6 @@
    a ppd_err with a message naming the field / index / file at fault; functions
    without an object take an optional `ppd_err *err` (may be NULL).
    THREADS: no mutable globals; one object per thread at a time; results are
-   bitwise identical for the same seed, build and thread count.
+   bitwise identical for the same seed, build and thread count on the same
+   CPU (the kernels are picked per CPU ISA; see >>gemm).
 */

@@ -22,6 +22,9 @@ done
 if [ $# -eq 0 ]; then
   echo "== tools/check_symbols.sh"
   if ./tools/check_symbols.sh; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
+  # a plain `cc -O2` build of the header runs the CPU's best GEMM kernel
+  echo "== tools/check_kernel.sh"
+  if ./tools/check_kernel.sh; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
 fi
 echo "$total_p passed, $total_f failed"
 exit $rc
