@@ -6039,6 +6039,52 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
     return ppd_sgemm_mt_ws(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, n_threads, NULL, 0);
 }
 
+/* ---- adaptive team size for loops over fixed chunks ----
+   The encoder and the flow cut a batch into chunks fixed by the requested
+   thread count (that fixes every summation order) and run the chunks in an
+   OpenMP loop. On a machine whose other core is busy, the barrier at the end
+   of each region waits for a thread that may not get a core for a scheduler
+   tick, and 2 threads become slower than 1. Running the same chunks with a
+   team of 1 gives the same bits, so the team size can follow the measured
+   speed: the region's wall time per unit of work is tracked for 1 and for n
+   threads (exponential average), the faster one is used, and the other is
+   re-measured every 16th call. The state lives in the caller's workspace. */
+typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+
+PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
+#if defined(_OPENMP)
+    int best;
+    if (nth <= 1) return 1;
+    t->calls++;
+    if (t->per[1] == 0.0) return nth;
+    if (t->per[0] == 0.0) return 1;
+    best = t->per[1] <= t->per[0] ? nth : 1;
+    if (t->calls % 16 == 0) return best == 1 ? nth : 1;
+    return best;
+#else
+    (void)t; (void)nth;
+    return 1;
+#endif
+}
+
+PPD__PRIVATE double ppd__team_clock(void) {
+#if defined(_OPENMP)
+    return omp_get_wtime();
+#else
+    return 0.0;
+#endif
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`. */
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
+    double x;
+    int i = team > 1;
+    if (!(work > 0.0) || !(seconds >= 0.0)) return;
+    x = seconds / work;
+    t->per[i] = t->per[i] == 0.0 ? x : 0.75 * t->per[i] + 0.25 * x;
+    if (t->per[i] == 0.0) t->per[i] = 1e-300;   /* measured, if below the clock resolution */
+}
+
 /* =========================================================================
    >>ad (implementation)
    =========================================================================
@@ -7347,6 +7393,7 @@ typedef struct ppd__enc_chunk {
     int    bad;                  /* first failing sample (-1 none) */
     ppd_status st;
     double loss;                 /* chunk's summed squared error */
+    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
 } ppd__enc_chunk;
 
 /* ---- shapes and parameter layout ---- */
@@ -8033,14 +8080,18 @@ static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
 
 PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, int n,
                                    float *latent, ppd_err *err) {
-    int T, c;
+    int T, c, team;
+    double t0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads;
-    /* Chunks are fixed by T and own their buffers, so a dynamic schedule
-       (a thread on a busy core takes fewer) changes no bit. */
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
+    team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));
+    t0 = ppd__team_clock();
+    /* Chunks are fixed by T and own their buffers, so the team size (1 or
+       T, whichever runs faster here: ppd__team_size) and a dynamic schedule
+       (a thread on a busy core takes fewer) change no bit. */
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
@@ -8052,6 +8103,7 @@ PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const flo
             memcpy(latent + (size_t)i * S, ch->act[enc->n_layers], (size_t)gn * S * sizeof(float));
         }
     }
+    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
     return ppd__enc_chunk_err(ws, err);
 }
 
@@ -8070,9 +8122,9 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
 
 PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
-    int T, c, masks;
+    int T, c, masks, team;
     size_t np, k;
-    double tot = 0.0;
+    double tot = 0.0, t0;
     ppd_err *err = enc ? &enc->err : NULL;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 1, err));
     if (!x || !zt || n < 1)
@@ -8080,7 +8132,9 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
     T = ws->n_threads;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
+    team = ppd__team_size(&ws->chunk[0].team[1], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    t0 = ppd__team_clock();
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
@@ -8112,6 +8166,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
         }
     }
+    ppd__team_record(&ws->chunk[0].team[1], team, ppd__team_clock() - t0, (double)n);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     for (c = 1; c < T; c++) {
@@ -8129,13 +8184,15 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
 
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err) {
-    int T, c, S;
-    double tot = 0.0;
+    int T, c, S, team;
+    double tot = 0.0, t0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads; S = enc->d.n_latent;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
+    team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    t0 = ppd__team_clock();
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;
@@ -8153,6 +8210,7 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
                 }
         }
     }
+    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     *loss = tot / ((double)n * S);
@@ -9576,6 +9634,7 @@ typedef struct ppd__flow_tws {
     float *g;        /* (nth-1, n_params) extra grad buffers */
     float *wt;       /* (nth, B) */
     float *lp;       /* (nth, B) */
+    ppd__team team;  /* threads that run the nth chunks (same bits for any) */
 } ppd__flow_tws;
 
 static void ppd__flow_tws_free(const ppd_flow *f, ppd__flow_tws *tw) {
@@ -9603,14 +9662,15 @@ static ppd_status ppd__flow_tws_alloc(const ppd_flow *f, int nth, int B, ppd__fl
 /* rows split in nth contiguous chunks of ceil(n/nth); n <= nth * B. Returns sum of log q. */
 static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, const float *theta, const float *ctx,
                                   float *grad, int need_grad) {
-    int nth = tw->nth, per = (n + nth - 1) / nth, ti;
-    double tot = 0.0;
+    int nth = tw->nth, per = (n + nth - 1) / nth, ti, team = ppd__team_size(&tw->team, nth);
+    double tot = 0.0, t0 = ppd__team_clock();
     size_t P = f->n_params, q;
     if (need_grad) memset(grad, 0, sizeof(float) * P);
-    /* dynamic: when one core is busy the other thread takes both chunks
-       instead of waiting; each chunk has its own workspace and gradient
-       block, so the bits do not depend on which thread ran it */
-    PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1))
+    /* Each chunk has its own workspace and gradient block, so the bits do
+       not depend on which thread ran it: the team (1 or nth, whichever runs
+       faster here, see ppd__team_size) and a dynamic schedule let a busy
+       core hold nothing up. */
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (ti = 0; ti < nth; ti++) {
         int r0 = ti * per, nb = PPD__MIN(per, n - r0), b;
         ppd__flow_ws *w = &tw->w[ti];
@@ -9625,6 +9685,7 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         ppd__flow_lp(f, w, nb, lp);
         if (need_grad) ppd__flow_bwd(f, w, wt, g, 0);
     }
+    ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
         int b;
         for (b = 0; b < tw->B; b++) tot += tw->lp[(size_t)ti * tw->B + b];

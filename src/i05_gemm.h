@@ -705,3 +705,49 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
                                 float beta, float *C, int ldc, int n_threads) {
     return ppd_sgemm_mt_ws(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, n_threads, NULL, 0);
 }
+
+/* ---- adaptive team size for loops over fixed chunks ----
+   The encoder and the flow cut a batch into chunks fixed by the requested
+   thread count (that fixes every summation order) and run the chunks in an
+   OpenMP loop. On a machine whose other core is busy, the barrier at the end
+   of each region waits for a thread that may not get a core for a scheduler
+   tick, and 2 threads become slower than 1. Running the same chunks with a
+   team of 1 gives the same bits, so the team size can follow the measured
+   speed: the region's wall time per unit of work is tracked for 1 and for n
+   threads (exponential average), the faster one is used, and the other is
+   re-measured every 16th call. The state lives in the caller's workspace. */
+typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+
+PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
+#if defined(_OPENMP)
+    int best;
+    if (nth <= 1) return 1;
+    t->calls++;
+    if (t->per[1] == 0.0) return nth;
+    if (t->per[0] == 0.0) return 1;
+    best = t->per[1] <= t->per[0] ? nth : 1;
+    if (t->calls % 16 == 0) return best == 1 ? nth : 1;
+    return best;
+#else
+    (void)t; (void)nth;
+    return 1;
+#endif
+}
+
+PPD__PRIVATE double ppd__team_clock(void) {
+#if defined(_OPENMP)
+    return omp_get_wtime();
+#else
+    return 0.0;
+#endif
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`. */
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
+    double x;
+    int i = team > 1;
+    if (!(work > 0.0) || !(seconds >= 0.0)) return;
+    x = seconds / work;
+    t->per[i] = t->per[i] == 0.0 ? x : 0.75 * t->per[i] + 0.25 * x;
+    if (t->per[i] == 0.0) t->per[i] = 1e-300;   /* measured, if below the clock resolution */
+}

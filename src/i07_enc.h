@@ -36,6 +36,7 @@ typedef struct ppd__enc_chunk {
     int    bad;                  /* first failing sample (-1 none) */
     ppd_status st;
     double loss;                 /* chunk's summed squared error */
+    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
 } ppd__enc_chunk;
 
 /* ---- shapes and parameter layout ---- */
@@ -722,14 +723,18 @@ static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
 
 PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, int n,
                                    float *latent, ppd_err *err) {
-    int T, c;
+    int T, c, team;
+    double t0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads;
-    /* Chunks are fixed by T and own their buffers, so a dynamic schedule
-       (a thread on a busy core takes fewer) changes no bit. */
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
+    team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));
+    t0 = ppd__team_clock();
+    /* Chunks are fixed by T and own their buffers, so the team size (1 or
+       T, whichever runs faster here: ppd__team_size) and a dynamic schedule
+       (a thread on a busy core takes fewer) change no bit. */
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
@@ -741,6 +746,7 @@ PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const flo
             memcpy(latent + (size_t)i * S, ch->act[enc->n_layers], (size_t)gn * S * sizeof(float));
         }
     }
+    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
     return ppd__enc_chunk_err(ws, err);
 }
 
@@ -759,9 +765,9 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
 
 PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
-    int T, c, masks;
+    int T, c, masks, team;
     size_t np, k;
-    double tot = 0.0;
+    double tot = 0.0, t0;
     ppd_err *err = enc ? &enc->err : NULL;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 1, err));
     if (!x || !zt || n < 1)
@@ -769,7 +775,9 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
     T = ws->n_threads;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
+    team = ppd__team_size(&ws->chunk[0].team[1], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    t0 = ppd__team_clock();
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
@@ -801,6 +809,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
         }
     }
+    ppd__team_record(&ws->chunk[0].team[1], team, ppd__team_clock() - t0, (double)n);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     for (c = 1; c < T; c++) {
@@ -818,13 +827,15 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
 
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err) {
-    int T, c, S;
-    double tot = 0.0;
+    int T, c, S, team;
+    double tot = 0.0, t0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads; S = enc->d.n_latent;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(dynamic, 1))
+    team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    t0 = ppd__team_clock();
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;
@@ -842,6 +853,7 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
                 }
         }
     }
+    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     *loss = tot / ((double)n * S);

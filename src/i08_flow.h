@@ -907,6 +907,7 @@ typedef struct ppd__flow_tws {
     float *g;        /* (nth-1, n_params) extra grad buffers */
     float *wt;       /* (nth, B) */
     float *lp;       /* (nth, B) */
+    ppd__team team;  /* threads that run the nth chunks (same bits for any) */
 } ppd__flow_tws;
 
 static void ppd__flow_tws_free(const ppd_flow *f, ppd__flow_tws *tw) {
@@ -934,14 +935,15 @@ static ppd_status ppd__flow_tws_alloc(const ppd_flow *f, int nth, int B, ppd__fl
 /* rows split in nth contiguous chunks of ceil(n/nth); n <= nth * B. Returns sum of log q. */
 static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, const float *theta, const float *ctx,
                                   float *grad, int need_grad) {
-    int nth = tw->nth, per = (n + nth - 1) / nth, ti;
-    double tot = 0.0;
+    int nth = tw->nth, per = (n + nth - 1) / nth, ti, team = ppd__team_size(&tw->team, nth);
+    double tot = 0.0, t0 = ppd__team_clock();
     size_t P = f->n_params, q;
     if (need_grad) memset(grad, 0, sizeof(float) * P);
-    /* dynamic: when one core is busy the other thread takes both chunks
-       instead of waiting; each chunk has its own workspace and gradient
-       block, so the bits do not depend on which thread ran it */
-    PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1))
+    /* Each chunk has its own workspace and gradient block, so the bits do
+       not depend on which thread ran it: the team (1 or nth, whichever runs
+       faster here, see ppd__team_size) and a dynamic schedule let a busy
+       core hold nothing up. */
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (ti = 0; ti < nth; ti++) {
         int r0 = ti * per, nb = PPD__MIN(per, n - r0), b;
         ppd__flow_ws *w = &tw->w[ti];
@@ -956,6 +958,7 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         ppd__flow_lp(f, w, nb, lp);
         if (need_grad) ppd__flow_bwd(f, w, wt, g, 0);
     }
+    ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
         int b;
         for (b = 0; b < tw->B; b++) tot += tw->lp[(size_t)ti * tw->B + b];

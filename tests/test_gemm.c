@@ -242,7 +242,39 @@ static void test_every_kernel(pt *T) {
     }
 }
 
+/* The encoder runs its fixed chunks with a team of 1 or n threads,
+   whichever is measured faster (the first two calls try n then 1, and every
+   16th call the other one): the gradient must be bitwise the same on every
+   call whichever team ran it. */
+static void test_team_bits(pt *T) {
+    ppd_enc e; ppd_enc_ws ws; ppd_enc_desc d; ppd_rng r; ppd_err err;
+    int n = 6, L = 160, S = 3, call, i, same = 1;
+    float *x = (float *)malloc((size_t)n * L * sizeof(float)), zt[6 * 3], *g0 = NULL;
+    double loss, loss0 = 0.0;
+    memset(&d, 0, sizeof d);
+    d.n_in = L; d.n_latent = S;
+    d.filters[0] = 4; d.filters[1] = 8; d.filters[2] = 8;
+    ppd_rng_seed(&r, 11, 0);
+    for (i = 0; i < n * L; i++) x[i] = 1.0f + ppd_rng_uniform_f(&r);
+    for (i = 0; i < n * S; i++) zt[i] = (float)ppd_rng_normal(&r);
+    if (!PT_OK(T, ppd_enc_create(&e, &d, &r, &err))) { free(x); return; }
+    if (PT_OK(T, ppd_enc_ws_create_train(&ws, &e, 2, &err))) {
+        g0 = (float *)malloc(e.n_params * sizeof(float));
+        for (call = 0; call < 20; call++) {
+            if (!PT_OK(T, ppd_enc_loss_grad(&e, &ws, x, zt, n, 5, 0, &loss))) break;
+            if (call == 0) { memcpy(g0, e.grads, e.n_params * sizeof(float)); loss0 = loss; }
+            else if (loss != loss0 || memcmp(g0, e.grads, e.n_params * sizeof(float))) same = 0;
+        }
+        PT_CHECK(T, same);
+        free(g0);
+        ppd_enc_ws_destroy(&ws);
+    }
+    ppd_enc_destroy(&e);
+    free(x);
+}
+
 const pt_case pt_suite_gemm[] = {
+    { "team_bits", test_team_bits },
     { "kernel_dispatch", test_kernel_dispatch },
     { "every_kernel", test_every_kernel },
     { "workspace", test_workspace },
