@@ -36,6 +36,7 @@ typedef struct ppd__enc_chunk {
     int    bad;                  /* first failing sample (-1 none) */
     ppd_status st;
     double loss;                 /* chunk's summed squared error */
+    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
 } ppd__enc_chunk;
 
 /* ---- shapes and parameter layout ---- */
@@ -344,6 +345,21 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* ---- kernels (one spectrum) ---- */
 
+/* The per-group forward and backward passes (block 1's direct convolution,
+   instance norm, PReLU, pooling, im2col, and the reductions below, inlined
+   into them) are compiled for several ISAs and picked at load time (GCC
+   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
+   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
+   inside dispatch on their own (>>gemm). Results then depend on the
+   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                    optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__ENC_HOT
+#endif
+
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is
    fixed, so results stay deterministic. */
@@ -480,7 +496,7 @@ static void ppd__enc_fill_masks(const ppd_enc *e, ppd__enc_chunk *c, int g, ppd_
 /* Forward of gn <= G spectra x(gn, L); latents land in act[n_layers]
    (gn x S). masks: use the dropout masks. A bad input returns
    PPD_ERR_NOT_FINITE with its group index in *bad. */
-static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c, const float *x, int gn, int masks, int *bad) {
+PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c, const float *x, int gn, int masks, int *bad) {
     const ppd_enc_desc *d = &e->d;
     const ppd_enc_params *P = &e->p;
     const int *len = e->len;
@@ -586,7 +602,7 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
 
 /* Backward of the group after ppd__enc_fwdG (same chunk), given
    c->dlat (gn x S); adds into the gradient block G. */
-static ppd_status ppd__enc_bwdG(const ppd_enc *e, ppd__enc_chunk *c, int gn, int masks, const ppd_enc_params *G) {
+PPD__ENC_HOT static ppd_status ppd__enc_bwdG(const ppd_enc *e, ppd__enc_chunk *c, int gn, int masks, const ppd_enc_params *G) {
     const ppd_enc_desc *d = &e->d;
     const ppd_enc_params *P = &e->p;
     const int *len = e->len;
@@ -707,12 +723,18 @@ static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
 
 PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, int n,
                                    float *latent, ppd_err *err) {
-    int T, c;
+    int T, c, team;
+    double t0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));
+    t0 = ppd__team_clock();
+    /* Chunks are fixed by T and own their buffers, so the team size (1 or
+       T, whichever runs faster here: ppd__team_size) and a dynamic schedule
+       (a thread on a busy core takes fewer) change no bit. */
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
@@ -724,6 +746,7 @@ PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const flo
             memcpy(latent + (size_t)i * S, ch->act[enc->n_layers], (size_t)gn * S * sizeof(float));
         }
     }
+    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
     return ppd__enc_chunk_err(ws, err);
 }
 
@@ -742,9 +765,9 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
 
 PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
-    int T, c, masks;
+    int T, c, masks, team;
     size_t np, k;
-    double tot = 0.0;
+    double tot = 0.0, t0;
     ppd_err *err = enc ? &enc->err : NULL;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 1, err));
     if (!x || !zt || n < 1)
@@ -752,7 +775,9 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
     T = ws->n_threads;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    team = ppd__team_size(&ws->chunk[0].team[1], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    t0 = ppd__team_clock();
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
@@ -784,6 +809,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
         }
     }
+    ppd__team_record(&ws->chunk[0].team[1], team, ppd__team_clock() - t0, (double)n);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     for (c = 1; c < T; c++) {
@@ -801,13 +827,15 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
 
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err) {
-    int T, c, S;
-    double tot = 0.0;
+    int T, c, S, team;
+    double tot = 0.0, t0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads; S = enc->d.n_latent;
-    PPD__OMP(omp parallel for num_threads(PPD__MIN(T, n)) schedule(static, 1))
+    team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    t0 = ppd__team_clock();
+    PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
         ppd__enc_chunk *ch = &ws->chunk[c];
         int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;
@@ -825,6 +853,7 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
                 }
         }
     }
+    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     *loss = tot / ((double)n * S);
