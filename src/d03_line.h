@@ -168,6 +168,7 @@ typedef struct ppd_line_desc {
     double c_abund;      /* C/H (gas); 0 -> 2.7e-4 */
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
+    double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     ppd_allocator allocator;
 } ppd_line_desc;
 
@@ -196,10 +197,47 @@ typedef struct ppd_line_src {
     double L_FUV;        /* erg/s, 6-13.6 eV */
     double Phi_EUV;      /* ionising photons s^-1 */
     double L_X;          /* erg/s */
+    int    thermal;      /* 1: T from the local thermal balance of every cell (see THERMAL
+                            BALANCE; T_slope, T_max, T_floor unused, T_ref sets the launch T);
+                            0: the prescribed law T_ref (0.1 au/R0)^T_slope in [T_floor, T_max] */
 } ppd_line_src;
 /* Literature defaults: R_in 0.05, M* 1, n_ref 5e8, T_ref 8000, T_slope 1,
    T_max 1e4, T_floor 30, L_stell 1, L_FUV 3e31, Phi_EUV 3e41, L_X 2e30. */
 PPD_API void ppd_line_src_defaults(ppd_line_src *s);
+
+/* ---- >>line thermal balance (see THERMAL BALANCE above) ---- */
+/* Local state of one cell; rates are per H nucleus. */
+typedef struct ppd_thermal_state {
+    double T;            /* gas temperature, K */
+    double nH;           /* H nuclei, cm^-3 */
+    double x;            /* n(H+)/n_H */
+    double ne;           /* electrons, cm^-3 */
+    double fO0, fCp;     /* O0/O and C+/C */
+    double FX;           /* X-ray power absorbed per H nucleus, erg s^-1 (F_X sigma_X e^-tau_X) */
+    double euv_ion;      /* EUV photoionisations per H nucleus per s */
+    double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
+    double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+} ppd_thermal_state;
+/* Every term, erg s^-1 per H nucleus (all >= 0). */
+typedef struct ppd_thermal_rates {
+    double h_xray, h_euv, h_pe, h_comp;          /* X-ray, EUV, grain photoelectric, compression */
+    double c_oi, c_oi6300, c_oi63;               /* all O I lines; the 6300 line; the 63 um line */
+    double c_cii, c_lya, c_rec, c_cion, c_ff;    /* [C II] 158 um, Ly alpha, recombination,
+                                                    collisional ionisation, free-free */
+    double c_adiab;                              /* adiabatic expansion (P dV work) */
+    double heat, cool;                           /* totals */
+} ppd_thermal_rates;
+/* All rates at state *s with exact (untabulated) coefficients; d gives the
+   abundances, f_dust and E_euv_exc (NULL: defaults). INVALID_ARG for T <= 0,
+   negative or non-finite inputs, x outside [0, 1]. */
+PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_thermal_state *s, ppd_thermal_rates *r,
+                                          ppd_err *err);
+/* Fractions of a fast electron's energy that go to heat / to H ionisation at
+   electron fraction xe (Shull & van Steenberg 1985 fits; xe clamped to [1e-4, 1]). */
+PPD_API double ppd_xray_fheat(double xe);
+PPD_API double ppd_xray_fion(double xe);
+/* Bakes & Tielens (1994) photoelectric efficiency at G0 (Habing), T (K), n_e (cm^-3). */
+PPD_API double ppd_pe_efficiency(double G0, double T, double ne);
 
 /* One emitting ring: luminosity (any unit), velocities km/s, T in K (<= 0: cold). */
 typedef struct ppd_line_cell {
@@ -262,6 +300,13 @@ PPD_API double ppd_line_continuum(double L_stell, double T_eff);
 PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                 const double *nH, const double *T, double *x, double *ne, double *fO0,
                                 double *N, ppd_err *err);
+
+/* One ray with the thermal balance: like ppd_line_ray, but T_launch[i] (K)
+   is the launch temperature that selects the branch, dlnrho_dt[i] (s^-1)
+   the flow's compression rate, and T[i] is written (the equilibrium). */
+PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
+                                        const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
+                                        double *x, double *ne, double *fO0, double *N, ppd_err *err);
 
 /* >>line O I atom. Level order 0..4 = 3P2, 3P1, 3P0, 1D2, 1S0. */
 /* Statistical-equilibrium populations (sum 1) at T (K), electron density

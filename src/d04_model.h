@@ -120,6 +120,15 @@
 #define PPD_MODEL_TFLOOR 3500.0
 #define PPD_MODEL_TSLOPE 0.75
 #define PPD_MODEL_TFLOOR_TREF 7500.0 /* T_floor applies at this T_ref; it scales with T_ref */
+#define PPD_MODEL_NREF_BALANCE 1e9    /* n_ref of the thermal-balance law, see CALIBRATION */
+
+/* Emission temperature: 0 = default (see DEFAULTS). */
+typedef enum ppd_temp_law {
+    PPD_TEMP_DEFAULT = 0,
+    PPD_TEMP_BALANCE = 1,      /* local thermal balance per cell (>>line THERMAL BALANCE) */
+    PPD_TEMP_PRESCRIBED = 2    /* clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) */
+} ppd_temp_law;
+#define PPD_MODEL_TEMP_LAW PPD_TEMP_BALANCE
 
 typedef enum ppd_norm {
     PPD_NORM_CONTINUUM = 0,    /* 1 + F_line/F_cont (photosphere at 6300 A from L_stell) */
@@ -151,6 +160,7 @@ typedef struct ppd_model_desc {
     int    wind_n_table;
     double lambda_max;
     double min_L6300;
+    ppd_temp_law temp_law;        /* 0 -> PPD_MODEL_TEMP_LAW */
 } ppd_model_desc;
 PPD_API ppd_status ppd_model_desc_defaults(ppd_model_desc *d, ppd_err *err);
 
@@ -179,6 +189,7 @@ typedef struct ppd_sim_info {
     double lost;                  /* line fraction outside the velocity grid */
     double lambda, k;             /* wind eigenvalues */
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
+    double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of

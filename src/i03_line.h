@@ -174,28 +174,58 @@ static double ppd__k_f(double T) {
     return (1.26e-9 * pow(t4, 0.517) + 4.25e-10 * pow(t4, 0.00669)) * exp(-227.0 / T);
 }
 
+/* ---- thermal-balance coefficients (references in the >>line doc block) ---- */
+#define PPD__EV 1.602176634e-12
+#define PPD__CII_A 2.29e-6          /* C+ 2P3/2 -> 2P1/2, s^-1 */
+#define PPD__CII_E 63.395           /* cm^-1 (91.21 K) */
+/* ln of Ly alpha collisional-excitation cooling, erg cm^3 s^-1 (times n_e n_H0), Cen 1992 */
+static double ppd__ln_lya(double T) { return log(7.5e-19 / (1.0 + sqrt(T / 1e5))) - 118348.0 / T; }
+/* recombination cooling, erg cm^3 s^-1 (times n_e n_H+), Cen 1992 */
+static double ppd__rec_cool(double T) { return 8.70e-27 * sqrt(T) * pow(T / 1e3, -0.2) / (1.0 + pow(T / 1e6, 0.7)); }
+/* ln of collisional-ionisation cooling, erg cm^3 s^-1 (times n_e n_H0), Cen 1992 */
+static double ppd__ln_cion(double T) { return log(1.27e-21 * sqrt(T) / (1.0 + sqrt(T / 1e5))) - 157809.1 / T; }
+/* free-free, erg cm^3 s^-1 (times n_e n_H+), g_ff = 1.3 (Spitzer 1978; Cen 1992 form) */
+static double ppd__ff_cool(double T) { return 1.42e-27 * 1.3 * sqrt(T); }
+/* C+ de-excitation, cm^3 s^-1: electrons and H atoms (Hollenbach & McKee 1989, Table 8) */
+static double ppd__cii_ge(double T) { return 2.8e-7 * pow(T / 100.0, -0.5); }
+static double ppd__cii_gh(double T) { return 8.0e-10 * pow(T / 100.0, 0.07); }
+
 /* ---- rate table in ln T ---- */
 #define PPD__TAB_N 1024
 #define PPD__TAB_T0 30.0
 #define PPD__TAB_T1 1.0e5
 enum { PPD__R_QE = 0, PPD__R_QH = 10, PPD__R_AB = 20, PPD__R_LBH, PPD__R_AC, PPD__R_AO, PPD__R_KF, PPD__R_KR,
-       PPD__R_N };
+       PPD__R_LLYA, PPD__R_REC, PPD__R_LCI, PPD__R_FF, PPD__R_T07, PPD__R_CGE, PPD__R_CGH, PPD__R_N };
 
-static void ppd__line_tab_build(double *tab) {
-    int i, p;
-    double l0 = log(PPD__TAB_T0), dl = (log(PPD__TAB_T1) - l0) / (PPD__TAB_N - 1);
-    for (i = 0; i < PPD__TAB_N; i++) {
-        double T = exp(l0 + dl * i), *r = tab + (size_t)i * PPD__R_N;
-        for (p = 0; p < PPD__NPAIR; p++) { r[PPD__R_QE + p] = ppd__oi_qe_pair(p, T); r[PPD__R_QH + p] = ppd__oi_qh_pair(p, T); }
-        r[PPD__R_AB] = ppd__alpha_B(T);
-        r[PPD__R_LBH] = ppd__ln_beta_H(T);
-        r[PPD__R_AC] = ppd__alpha_C(T);
-        r[PPD__R_AO] = ppd__alpha_O(T);
-        r[PPD__R_KF] = ppd__k_f(T);
-        r[PPD__R_KR] = ppd__k_r(T);
-    }
+/* exact rates at T (beta_H, Ly alpha and collisional ionisation as logarithms) */
+static void ppd__line_rates_exact(double T, double *r) {
+    int p;
+    for (p = 0; p < PPD__NPAIR; p++) { r[PPD__R_QE + p] = ppd__oi_qe_pair(p, T); r[PPD__R_QH + p] = ppd__oi_qh_pair(p, T); }
+    r[PPD__R_AB] = ppd__alpha_B(T);
+    r[PPD__R_LBH] = ppd__ln_beta_H(T);
+    r[PPD__R_AC] = ppd__alpha_C(T);
+    r[PPD__R_AO] = ppd__alpha_O(T);
+    r[PPD__R_KF] = ppd__k_f(T);
+    r[PPD__R_KR] = ppd__k_r(T);
+    r[PPD__R_LLYA] = ppd__ln_lya(T);
+    r[PPD__R_REC] = ppd__rec_cool(T);
+    r[PPD__R_LCI] = ppd__ln_cion(T);
+    r[PPD__R_FF] = ppd__ff_cool(T);
+    r[PPD__R_T07] = pow(T / 1e4, 0.7);
+    r[PPD__R_CGE] = ppd__cii_ge(T);
+    r[PPD__R_CGH] = ppd__cii_gh(T);
 }
-/* interpolated rates at T into out[PPD__R_N] (beta_H already exponentiated) */
+static void ppd__line_rates_exp(double *r) {
+    r[PPD__R_LBH] = exp(r[PPD__R_LBH]);
+    r[PPD__R_LLYA] = exp(r[PPD__R_LLYA]);
+    r[PPD__R_LCI] = exp(r[PPD__R_LCI]);
+}
+static void ppd__line_tab_build(double *tab) {
+    int i;
+    double l0 = log(PPD__TAB_T0), dl = (log(PPD__TAB_T1) - l0) / (PPD__TAB_N - 1);
+    for (i = 0; i < PPD__TAB_N; i++) ppd__line_rates_exact(exp(l0 + dl * i), tab + (size_t)i * PPD__R_N);
+}
+/* interpolated rates at T into out[PPD__R_N] (logarithmic entries exponentiated) */
 static void ppd__line_tab_eval(const double *tab, double T, double *out) {
     double l0 = log(PPD__TAB_T0), dl = (log(PPD__TAB_T1) - l0) / (PPD__TAB_N - 1);
     double u = (log(T) - l0) / dl, f;
@@ -206,7 +236,89 @@ static void ppd__line_tab_eval(const double *tab, double T, double *out) {
     i = (int)u; f = u - i;
     a = tab + (size_t)i * PPD__R_N; b = a + PPD__R_N;
     for (k = 0; k < PPD__R_N; k++) out[k] = a[k] + f * (b[k] - a[k]);
-    out[PPD__R_LBH] = exp(out[PPD__R_LBH]);
+    ppd__line_rates_exp(out);
+}
+
+/* ---- thermal balance: every heating and cooling term of one cell ---- */
+PPD_API double ppd_xray_fheat(double xe) {
+    double x = xe < 1e-4 ? 1e-4 : (xe > 1.0 ? 1.0 : xe);
+    return 0.9971 * (1.0 - pow(1.0 - pow(x, 0.2663), 1.3163));
+}
+PPD_API double ppd_xray_fion(double xe) {
+    double x = xe < 1e-4 ? 1e-4 : (xe > 1.0 ? 1.0 : xe);
+    return 0.3908 * pow(1.0 - pow(x, 0.4092), 1.7592);
+}
+static double ppd__pe_eps(double psi, double t07) {
+    return 4.87e-2 / (1.0 + 4.0e-3 * pow(psi, 0.73)) + 3.65e-2 * t07 / (1.0 + 2.0e-4 * psi);
+}
+PPD_API double ppd_pe_efficiency(double G0, double T, double ne) {
+    double psi = ne > 0 ? G0 * sqrt(T) / ne : HUGE_VAL;
+    if (!(T > 0) || !(G0 >= 0)) return NAN;
+    return isinf(psi) ? 0.0 : ppd__pe_eps(psi, pow(T / 1e4, 0.7));
+}
+/* rt: rates at s->T from ppd__line_rates_exact (+exp) or the table */
+static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s, const double *rt, ppd_thermal_rates *r) {
+    double T = s->T, nH = s->nH, x = s->x, ne = s->ne, nH0 = nH * (1.0 - x), np = nH * x, bz[5], pop[5], it, o, e;
+    double ncp, cul, clu, fu;
+    int p;
+    memset(r, 0, sizeof *r);
+    /* heating */
+    r->h_xray = ppd_xray_fheat(ne / nH) * s->FX;
+    r->h_euv = s->euv_ion * d->E_euv_exc * PPD__EV;
+    if (s->G0 > 0 && d->f_dust > 0)
+        r->h_pe = 1e-24 * d->f_dust * s->G0 * (ne > 0 ? ppd__pe_eps(s->G0 * sqrt(T) / ne, rt[PPD__R_T07]) : 0.0);
+    /* O I: all ten lines of the 5-level atom */
+    it = PPD__C2 / T;
+    bz[0] = 1.0; bz[1] = exp(-it * ppd__oi_E[1]); bz[2] = exp(-it * ppd__oi_E[2]);
+    bz[3] = exp(-it * ppd__oi_E[3]); bz[4] = exp(-it * ppd__oi_E[4]);
+    ppd__oi_solve(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, pop);
+    o = d->o_abund * s->fO0;
+    for (p = 0; p < PPD__NPAIR; p++) {
+        e = o * pop[ppd__oi_pu[p]] * ppd__oi_Apair[p] * PPD__HC * (ppd__oi_E[ppd__oi_pu[p]] - ppd__oi_E[ppd__oi_pl[p]]);
+        r->c_oi += e;
+        if (p == 3) r->c_oi6300 = e;
+        if (p == 0) r->c_oi63 = e;
+    }
+    /* [C II] 158 um: two-level atom, g = 2, 4 */
+    ncp = d->c_abund * s->fCp;
+    if (ncp > 0) {
+        cul = ne * rt[PPD__R_CGE] + nH0 * rt[PPD__R_CGH];
+        clu = 2.0 * cul * exp(-it * PPD__CII_E);
+        fu = clu / (clu + cul + PPD__CII_A);
+        r->c_cii = ncp * fu * PPD__CII_A * PPD__HC * PPD__CII_E;
+    }
+    /* hydrogen: Ly alpha, recombination, collisional ionisation, free-free (per H: / nH) */
+    r->c_lya = rt[PPD__R_LLYA] * ne * (1.0 - x);
+    r->c_rec = rt[PPD__R_REC] * ne * x;
+    r->c_cion = rt[PPD__R_LCI] * ne * (1.0 - x);
+    r->c_ff = rt[PPD__R_FF] * ne * x;
+    (void)np;
+    /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
+    e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
+    r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
+}
+
+PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_thermal_state *s, ppd_thermal_rates *r,
+                                          ppd_err *err) {
+    ppd_line_desc dd;
+    double rt[PPD__R_N];
+    if (!s || !r) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "thermal_rates: NULL argument");
+    if (d) dd = *d; else memset(&dd, 0, sizeof dd);
+    PPD__TRY(ppd_line_desc_defaults(&dd, err));
+    if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
+        !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
+        !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
+                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
+                           s->euv_ion, s->G0, s->dlnrho_dt);
+    ppd__line_rates_exact(s->T, rt);
+    ppd__line_rates_exp(rt);
+    ppd__therm_terms(&dd, s, rt, r);
+    return PPD_OK;
 }
 
 /* ---- desc ---- */
@@ -226,6 +338,7 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->c_abund == 0) d->c_abund = 2.7e-4;
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
+    if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -239,6 +352,8 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->n_tclass < 1 || d->n_tclass > 256)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_tclass = %d, want 1..256", d->n_tclass);
     if (d->n_phi < 1 || d->n_phi > 256) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_phi = %d, want 1..256", d->n_phi);
+    if (!(d->E_euv_exc > 0) || !isfinite(d->E_euv_exc))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: E_euv_exc = %g eV, want > 0", d->E_euv_exc);
     if (!(d->o_abund > 0) || !(d->c_abund >= 0) || !(d->f_dust >= 0) || !(d->T_eff_star > 0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: abundances / f_dust / T_eff_star must be positive");
     return PPD_OK;
@@ -459,6 +574,151 @@ static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int
     if (Nph) Nph[n] = N;
 }
 
+/* ---- the thermal-balance march ----
+   Same radiation march as ppd__line_march, but every cell's T solves
+   heat(T) = cool(T) (ln(heat/cool) = 0 in u = ln T; every evaluation
+   re-solves the ionisation at that T), starting from the launch T Tl[i]:
+   geometric steps in the direction of the net heating (doubling, from 0.15
+   in ln T) until the sign changes, then Illinois regula falsi to |du| < 1e-4.
+   The root found is the first one met from the launch T, i.e. the branch a
+   parcel launched at Tl relaxes to when the balance has several roots. */
+typedef struct ppd__thcell {
+    const ppd_line_work *w;
+    ppd__cellpar c;
+    ppd_thermal_state s;
+    double N, V, r2, y, slope, x, ne, xm, P, fO0;
+    int nev;
+} ppd__thcell;
+static double ppd__line_th_eval(ppd__thcell *q, double u) {
+    double T = exp(u), rt[PPD__R_N], z, phi, gam_h, ratio;
+    ppd_thermal_rates r;
+    ppd__line_tab_eval(q->w->tab, T, rt);
+    q->c.ab = rt[PPD__R_AB];
+    q->c.bh = rt[PPD__R_LBH];
+    q->c.ac = rt[PPD__R_AC];
+    q->y = ppd__line_solve_y(&q->c, q->y, &q->slope);
+    ppd__line_hfun(&q->c, q->y, &q->x, &q->ne);
+    q->xm = exp(-q->y) * q->x;
+    q->P = q->c.tau > 0 ? q->N * (-expm1(-q->c.tau * q->xm)) : 0.0;
+    z = q->c.tau * q->xm;
+    phi = z > 1e-8 ? -expm1(-z) / z : 1.0 - 0.5 * z;
+    gam_h = q->N * 6.30e-18 * phi / q->r2;
+    ratio = (rt[PPD__R_KF] * q->c.nH * q->x + gam_h) / (rt[PPD__R_KR] * q->c.nH * q->xm + rt[PPD__R_AO] * q->ne);
+    q->fO0 = 1.0 / (1.0 + ratio);
+    q->s.T = T;
+    q->s.x = q->x;
+    q->s.ne = q->ne;
+    q->s.fO0 = q->fO0;
+    q->s.fCp = q->c.gc > 0 ? q->c.gc / (q->c.gc + q->c.ac * q->ne) : 0.0;
+    q->s.euv_ion = q->P / (q->V * q->c.nH);
+    ppd__therm_terms(&q->w->d, &q->s, rt, &r);
+    q->nev++;
+    return log((r.heat + 1e-300) / (r.cool + 1e-300));
+}
+static double ppd__line_th_solve(ppd__thcell *q, double Tl) {
+    const double ulo = log(PPD__TAB_T0), uhi = log(PPD__TAB_T1);
+    double ua = log(Tl < PPD__TAB_T0 ? PPD__TAB_T0 : (Tl > PPD__TAB_T1 ? PPD__TAB_T1 : Tl)), fa, ub, fb, h = 0.15, dir;
+    int it, side = 0;
+    fa = ppd__line_th_eval(q, ua);
+    if (fa == 0) return ua;
+    dir = fa > 0 ? 1.0 : -1.0;
+    for (;;) {                       /* bracket from the launch T */
+        ub = ua + dir * h;
+        if (ub > uhi) ub = uhi;
+        if (ub < ulo) ub = ulo;
+        fb = ppd__line_th_eval(q, ub);
+        if (fb == 0) return ub;
+        if ((fb > 0) != (fa > 0)) break;
+        if (ub == uhi || ub == ulo) return ub;   /* no root inside the table: its end */
+        ua = ub; fa = fb;
+        h = h * 2.0 > 1.5 ? 1.5 : h * 2.0;
+    }
+    for (it = 0; it < 60; it++) {    /* Illinois on [ua, ub] */
+        double uc = (ua * fb - ub * fa) / (fb - fa), fc;
+        if (!(uc > PPD__MIN(ua, ub) && uc < PPD__MAX(ua, ub))) uc = 0.5 * (ua + ub);
+        fc = ppd__line_th_eval(q, uc);
+        if (fc == 0 || fabs(ub - ua) < 1e-4) return uc;
+        if ((fc > 0) == (fb > 0)) {
+            ub = uc; fb = fc;
+            if (side == -1) fa *= 0.5;
+            side = -1;
+        } else {
+            ua = uc; fa = fc;
+            if (side == 1) fb *= 0.5;
+            side = 1;
+        }
+        if (fabs(ub - ua) < 1e-4) break;
+    }
+    return 0.5 * (ua + ub);
+}
+static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
+                              const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
+                              double *x, double *ne, double *fO0, double *Nph) {
+    const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
+    const double F_D = 2.7e-3, F_H = 1.6e-3;
+    double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
+    ppd__thcell q;
+    int i, nev = 0;
+    memset(&q, 0, sizeof q);
+    q.w = w;
+    q.y = -10.0; q.slope = -1.5;
+    for (i = 0; i < n; i++) {
+        double cm, u, fx;
+        if (Nph) Nph[i] = N;
+        if (!(nH[i] > 0)) { x[i] = 0.0; T[i] = 0.0; if (ne) ne[i] = 0.0; if (fO0) fO0[i] = 1.0; continue; }
+        cm = col + 0.5 * nH[i] * dr[i];
+        q.r2 = rc[i] * rc[i];
+        q.V = q.r2 * dr[i];
+        q.N = N;
+        q.c.nH = nH[i];
+        q.c.tau = sig_h * nH[i] * dr[i];
+        q.c.pv0 = N / q.V;
+        fx = src->L_X / (4.0 * PPD__PI * q.r2) * sig_x * exp(-sig_x * cm);
+        q.c.zeta = zeta_cr + fx / w_ion;
+        q.c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * q.r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
+        q.c.xc = w->d.c_abund;
+        q.s.nH = nH[i];
+        q.s.FX = fx;
+        q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
+        q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        u = ppd__line_th_solve(&q, Tl[i]);
+        if (q.s.T != exp(u)) (void)ppd__line_th_eval(&q, u);   /* the state at the root */
+        T[i] = q.s.T;
+        x[i] = q.x;
+        if (ne) ne[i] = q.ne;
+        if (fO0) fO0[i] = q.fO0;
+        N -= q.P;
+        if (N < 0) N = 0;
+        col += nH[i] * dr[i];
+    }
+    if (Nph) Nph[n] = N;
+    nev = q.nev;
+    return nev;
+}
+
+PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
+                                        const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
+                                        double *x, double *ne, double *fO0, double *N, ppd_err *err) {
+    double *rc, *dr;
+    int i;
+    ppd_allocator al;
+    if (!w || !w->tab || !src || n < 1 || !r_edge || !nH || !T_launch || !T || !x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_ray_thermal: NULL argument or n = %d < 1", n);
+    for (i = 0; i < n; i++)
+        if (!(r_edge[i + 1] > r_edge[i]) || !(r_edge[i] > 0) || !(nH[i] >= 0) || !isfinite(nH[i]) ||
+            (nH[i] > 0 && !(T_launch[i] > 0)) || (dlnrho_dt && !isfinite(dlnrho_dt[i])))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                               "line_ray_thermal: cell %d: r_edge ascending > 0, nH >= 0, T_launch > 0, finite dlnrho_dt required", i);
+    al = w->allocator;
+    rc = (double *)ppd_malloc(&al, sizeof(double) * (size_t)n * 2);
+    if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
+    dr = rc + n;
+    for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N);
+    ppd_free(&al, rc);
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                 const double *nH, const double *T, double *x, double *ne, double *fO0,
                                 double *N, ppd_err *err) {
@@ -558,7 +818,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
     for (j = 0; j < d->n_rays; j++) {
         double mu, cb, wj, g, sh, rho_h, vp_h, vphi_h, rlo, rhi;
         double *rc = w->ray_buf, *dr = rc + nr, *nH = dr + nr, *T = nH + nr, *x = T + nr, *ne = x + nr, *fo = ne + nr;
-        double *R0s = fo + nr, *Nph = R0s + nr;
+        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, dlr = 0.0;
         int any = 0;
         if (d->paper_rays) {   /* uniform in mu = sin(beta), trapezoid weights (the paper's grid) */
             mu = (double)j / (d->n_rays - 1);
@@ -575,6 +835,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         g = (cb * tt - mu) / (tt - f->z0);
         sh = (cb / g - 1.0) / ct;
         ppd__line_field_at(f, sh, &rho_h, &vp_h, &vphi_h);
+        if (src->thermal) {   /* d ln rho/ds on this ray (s in R0), for the P dV term */
+            double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb;
+            ppd__line_field_at(f, sh + hs, &rb, &vb, &va);
+            ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &vb);
+            dlr = log(rb / ra) / (hs + (sh > hs ? hs : sh));
+        }
         rlo = src->R_in_au / g; rhi = d->R_out_au / g;
         for (i = 0; i < nr; i++) {
             double lo = PPD__MAX(w->r_edge[i], rlo), hi = PPD__MIN(w->r_edge[i + 1], rhi), R0, Tc;
@@ -585,6 +851,15 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             dr[i] = (hi - lo) * PPD_LINE_AU_CM;
             rc[i] *= PPD_LINE_AU_CM;
             nH[i] = src->n_ref * pow(R0, -1.5) * rho_h;
+            if (src->thermal) {
+                /* launch T: the wind's own (mode SS) T_ref (0.1 au/R0); Lagrangian
+                   D ln rho/Dt = v_p d ln rho/ds / R0 with v_p = V_K0 vp_hat */
+                Tl[i] = src->T_ref * 0.1 / R0;
+                ad[i] = PPD_LINE_VK_AU_KMS * 1e5 * sqrt(src->M_star / R0) * vp_h * dlr / (R0 * PPD_LINE_AU_CM);
+                T[i] = 0.0;
+                any = 1;
+                continue;
+            }
             Tc = src->T_ref * pow(0.1 / R0, src->T_slope);
             if (Tc > src->T_max) Tc = src->T_max;
             if (Tc < src->T_floor) Tc = src->T_floor;
@@ -594,7 +869,8 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         }
         if (!any) continue;
         nwr++;
-        ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
+        if (src->thermal) ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+        else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
         if (Nph[0] > 0) esc += Nph[nr] / Nph[0];
         for (i = 0; i < nr; i++) {
             double qe[PPD__NPAIR], qh[PPD__NPAIR], bz[5], pop[5], nO0, V, L1, L2, vk, vp, vph;

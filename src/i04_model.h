@@ -119,7 +119,10 @@ PPD_API ppd_status ppd_model_desc_defaults(ppd_model_desc *d, ppd_err *err) {
     if (d->q == 0) d->q = 0.5;
     if (d->M_star == 0) d->M_star = 1.0;
     if (d->mu == 0) d->mu = PPD__MU_DEFAULT;
-    if (d->n_ref == 0) d->n_ref = PPD_MODEL_NREF;
+    if (d->temp_law == PPD_TEMP_DEFAULT) d->temp_law = PPD_MODEL_TEMP_LAW;
+    if ((int)d->temp_law < 1 || (int)d->temp_law > 2)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model: temp_law = %d, want 0..2", (int)d->temp_law);
+    if (d->n_ref == 0) d->n_ref = d->temp_law == PPD_TEMP_BALANCE ? PPD_MODEL_NREF_BALANCE : PPD_MODEL_NREF;
     if (d->T_max == 0) d->T_max = PPD_MODEL_TMAX;
     if (d->T_slope == 0) d->T_slope = PPD_MODEL_TSLOPE;
     if (d->T_floor == 0) d->T_floor = PPD_MODEL_TFLOOR;
@@ -266,8 +269,20 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
     src.L_FUV = phys[5];
     src.Phi_EUV = phys[6];
     src.L_X = phys[7];
+    src.thermal = md->temp_law == PPD_TEMP_BALANCE;
     st = ppd_line_emit(&w->line, &f, &src, &res, err);
-    if (info) { info->lambda = sol.lambda; info->k = sol.k; }
+    if (info) {
+        /* launch mass flux through the base cone z = z0 R of parallel lines,
+           rho0 = 1.4 m_H n_ref (R0/au)^-3/2, v_p0 = V_K0 vp_hat(0): per unit
+           ln R0 constant, so Mdot = 2 (hemispheres) 2 pi 1.4 m_H n_ref au^2
+           V_K(1 au) vp_hat(0) rho_hat(0) (sin t' - z0 cos t') ln(R_out/R_in) */
+        double tb = phys[2] * PPD__PI / 180.0, gs = 1.0;
+        double fl = 4.0 * PPD__PI * 1.4 * PPD_LINE_MH * md->n_ref * PPD_LINE_AU_CM * PPD_LINE_AU_CM *
+                    PPD_LINE_VK_AU_KMS * 1e5 * sqrt(md->M_star) * sol.vp[0] * sol.rho[0] * (sin(tb) - md->z0 * cos(tb));
+        double lr = md->line.R_out_au > phys[3] ? log(md->line.R_out_au / phys[3]) : 0.0;
+        info->mdot = fl * lr * 3.15576e7 / 1.98841e33 * gs;
+        info->lambda = sol.lambda; info->k = sol.k;
+    }
     ppd_wind_sol_free(&sol);
     if (st != PPD_OK) return st;
     if (!(res.L6300 >= md->min_L6300))
