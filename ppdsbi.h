@@ -690,6 +690,7 @@ typedef struct ppd_line_result {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted mean n_e (cm^-3), T (K), r (au) */
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
+    long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are
@@ -957,6 +958,7 @@ typedef struct ppd_sim_info {
     double lambda, k;             /* wind eigenvalues */
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
+    long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of
@@ -4250,7 +4252,7 @@ static void ppd__line_tab_eval(const double *tab, double T, double *out) {
     double u = (log(T) - l0) / dl, f;
     int i, k;
     const double *a, *b;
-    if (u < 0) u = 0;
+    if (!(u > 0)) u = 0;   /* also NaN */
     if (u > PPD__TAB_N - 1.000001) u = PPD__TAB_N - 1.000001;
     i = (int)u; f = u - i;
     a = tab + (size_t)i * PPD__R_N; b = a + PPD__R_N;
@@ -4288,8 +4290,10 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
         r->h_pe = 1e-24 * d->f_dust * s->G0 * (ne > 0 ? ppd__pe_eps(s->G0 * sqrt(T) / ne, rt[PPD__R_T07]) : 0.0);
     /* O I: all ten lines of the 5-level atom */
     it = PPD__C2 / T;
-    bz[0] = 1.0; bz[1] = exp(-it * ppd__oi_E[1]); bz[2] = exp(-it * ppd__oi_E[2]);
-    bz[3] = exp(-it * ppd__oi_E[3]); bz[4] = exp(-it * ppd__oi_E[4]);
+    /* exponents capped at 650 so that the Boltzmann ratios of ppd__oi_solve
+       stay finite below ~75 K (the capped levels then hold < e^-600) */
+    bz[0] = 1.0;
+    for (p = 1; p < 5; p++) bz[p] = exp(-PPD__MIN(it * ppd__oi_E[p], 650.0));
     ppd__oi_solve(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, pop);
     o = d->o_abund * s->fO0;
     for (p = 0; p < PPD__NPAIR; p++) {
@@ -4634,29 +4638,19 @@ static double ppd__line_th_eval(ppd__thcell *q, double u) {
     q->nev++;
     return log((r.heat + 1e-300) / (r.cool + 1e-300));
 }
-static double ppd__line_th_solve(ppd__thcell *q, double Tl) {
-    const double ulo = log(PPD__TAB_T0), uhi = log(PPD__TAB_T1);
-    double ua = log(Tl < PPD__TAB_T0 ? PPD__TAB_T0 : (Tl > PPD__TAB_T1 ? PPD__TAB_T1 : Tl)), fa, ub, fb, h = 0.15, dir;
+#define PPD__TH_FTOL 2e-3   /* |ln(heat/cool)| accepted as balanced */
+/* Illinois regula falsi on a bracket (fa, fb of opposite signs); returns the
+   last evaluated point (the cell state is at it). *sl: slope estimate. */
+static double ppd__line_th_illinois(ppd__thcell *q, double ua, double fa, double ub, double fb, double *sl) {
+    double uc = ub;
     int it, side = 0;
-    fa = ppd__line_th_eval(q, ua);
-    if (fa == 0) return ua;
-    dir = fa > 0 ? 1.0 : -1.0;
-    for (;;) {                       /* bracket from the launch T */
-        ub = ua + dir * h;
-        if (ub > uhi) ub = uhi;
-        if (ub < ulo) ub = ulo;
-        fb = ppd__line_th_eval(q, ub);
-        if (fb == 0) return ub;
-        if ((fb > 0) != (fa > 0)) break;
-        if (ub == uhi || ub == ulo) return ub;   /* no root inside the table: its end */
-        ua = ub; fa = fb;
-        h = h * 2.0 > 1.5 ? 1.5 : h * 2.0;
-    }
-    for (it = 0; it < 60; it++) {    /* Illinois on [ua, ub] */
-        double uc = (ua * fb - ub * fa) / (fb - fa), fc;
+    for (it = 0; it < 60; it++) {
+        double fc;
+        uc = (ua * fb - ub * fa) / (fb - fa);
         if (!(uc > PPD__MIN(ua, ub) && uc < PPD__MAX(ua, ub))) uc = 0.5 * (ua + ub);
         fc = ppd__line_th_eval(q, uc);
-        if (fc == 0 || fabs(ub - ua) < 1e-4) return uc;
+        if (ub != ua) *sl = (fb - fa) / (ub - ua);
+        if (fabs(fc) < PPD__TH_FTOL || fabs(ub - ua) < 1e-4) return uc;
         if ((fc > 0) == (fb > 0)) {
             ub = uc; fb = fc;
             if (side == -1) fa *= 0.5;
@@ -4666,9 +4660,62 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl) {
             if (side == 1) fb *= 0.5;
             side = 1;
         }
-        if (fabs(ub - ua) < 1e-4) break;
     }
-    return 0.5 * (ua + ub);
+    return uc;
+}
+/* The root met first from the launch T: geometric steps (doubling from 0.15
+   in ln T) in the direction of the net heating until the sign changes. */
+static double ppd__line_th_launch(ppd__thcell *q, double Tl, double *sl) {
+    const double ulo = log(PPD__TAB_T0), uhi = log(PPD__TAB_T1);
+    double ua = log(Tl < PPD__TAB_T0 ? PPD__TAB_T0 : (Tl > PPD__TAB_T1 ? PPD__TAB_T1 : Tl)), fa, ub, fb, h = 0.15, dir;
+    fa = ppd__line_th_eval(q, ua);
+    if (fabs(fa) < PPD__TH_FTOL) return ua;
+    dir = fa > 0 ? 1.0 : -1.0;
+    for (;;) {
+        ub = ua + dir * h;
+        if (ub > uhi) ub = uhi;
+        if (ub < ulo) ub = ulo;
+        fb = ppd__line_th_eval(q, ub);
+        if (fabs(fb) < PPD__TH_FTOL) return ub;
+        if ((fb > 0) != (fa > 0)) break;
+        if (ub == uhi || ub == ulo) return ub;   /* no root inside the table: its end */
+        ua = ub; fa = fb;
+        h = h * 2.0 > 1.5 ? 1.5 : h * 2.0;
+    }
+    return ppd__line_th_illinois(q, ua, fa, ub, fb, sl);
+}
+/* Continuation from the neighbouring cell's root ug (slope *sl): secant
+   steps until the balance holds or a bracket is found (then Illinois). A
+   root with rising net heating (thermally unstable) or no root within 8
+   steps falls back to the launch search. */
+static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *sl) {
+    const double ulo = log(PPD__TAB_T0), uhi = log(PPD__TAB_T1);
+    double u0 = ug, f0, u1, f1, s = *sl < -0.05 ? *sl : -3.0, du, r;
+    int it;
+    f0 = ppd__line_th_eval(q, u0);
+    if (fabs(f0) < PPD__TH_FTOL) return u0;
+    for (it = 0; it < 8; it++) {
+        du = -f0 / s;
+        if (du > 1.0) du = 1.0;
+        if (du < -1.0) du = -1.0;
+        u1 = u0 + du;
+        if (u1 > uhi) u1 = uhi;
+        if (u1 < ulo) u1 = ulo;
+        if (u1 == u0) break;
+        f1 = ppd__line_th_eval(q, u1);
+        if (fabs(f1) < PPD__TH_FTOL) { *sl = (f1 - f0) / (u1 - u0); if (*sl < 0) return u1; break; }
+        if ((f1 > 0) != (f0 > 0)) {
+            if ((f1 - f0) / (u1 - u0) >= 0) break;                /* unstable root */
+            if (u1 > u0) r = ppd__line_th_illinois(q, u0, f0, u1, f1, sl);
+            else r = ppd__line_th_illinois(q, u1, f1, u0, f0, sl);
+            return r;
+        }
+        s = (f1 - f0) / (u1 - u0);
+        if (!(s < -0.05)) s = -3.0;
+        u0 = u1; f0 = f1;
+    }
+    *sl = -3.0;
+    return ppd__line_th_launch(q, Tl, sl);
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
@@ -4677,7 +4724,8 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
     ppd__thcell q;
-    int i, nev = 0;
+    double uprev = 0.0, uprev2 = 0.0, sl = -3.0;
+    int i, nev = 0, first = 1, nprev = 0, iprev = -2;
     memset(&q, 0, sizeof q);
     q.w = w;
     q.y = -10.0; q.slope = -1.5;
@@ -4700,8 +4748,13 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.FX = fx;
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
-        u = ppd__line_th_solve(&q, Tl[i]);
-        if (q.s.T != exp(u)) (void)ppd__line_th_eval(&q, u);   /* the state at the root */
+        if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
+        else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
+        uprev2 = uprev;
+        nprev = iprev == i - 1 ? nprev + 1 : 1;
+        iprev = i;
+        first = 0;
+        uprev = u;
         T[i] = q.s.T;
         x[i] = q.x;
         if (ne) ne[i] = q.ne;
@@ -4888,7 +4941,11 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         }
         if (!any) continue;
         nwr++;
-        if (src->thermal) ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+        if (src->thermal) {
+            int k;
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+            for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
+        }
         else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
         if (Nph[0] > 0) esc += Nph[nr] / Nph[0];
         for (i = 0; i < nr; i++) {
@@ -5388,6 +5445,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->EW = res.L6300 / Lc * PPD_LINE_LAMBDA_6300 / PPD_LINE_CLIGHT_KMS;
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
+        info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
     }
     (void)dv;
     return PPD_OK;

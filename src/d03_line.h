@@ -249,6 +249,7 @@ typedef struct ppd_line_result {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted mean n_e (cm^-3), T (K), r (au) */
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
+    long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are

@@ -190,6 +190,7 @@ typedef struct ppd_sim_info {
     double lambda, k;             /* wind eigenvalues */
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
+    long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of

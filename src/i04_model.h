@@ -306,6 +306,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->EW = res.L6300 / Lc * PPD_LINE_LAMBDA_6300 / PPD_LINE_CLIGHT_KMS;
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
+        info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
     }
     (void)dv;
     return PPD_OK;
