@@ -354,6 +354,194 @@ static void test_continuum(pt *t) {
     PT_NEAR(t, ppd_line_continuum(3.0, 4000.0), 3.0 * Lv, 1e-14, 0.0);
 }
 
+
+/* --- thermal balance: each rate against a published value or a closed-form limit --- */
+#define LT_KB 1.380649e-16
+#define LT_HC 1.98644586e-16
+#define LT_EV 1.602176634e-12
+static ppd_thermal_state th_state(double T, double nH, double x, double ne) {
+    ppd_thermal_state s;
+    memset(&s, 0, sizeof s);
+    s.T = T; s.nH = nH; s.x = x; s.ne = ne; s.fO0 = 1.0;
+    return s;
+}
+static void test_thermal_xray(pt *t) {
+    ppd_thermal_state s = th_state(6000.0, 1e7, 0.01, 1e5);
+    ppd_thermal_rates r;
+    double x;
+    /* fully ionised limit: a fast electron's energy all goes to heat (Shull & van Steenberg 1985: 0.9971) */
+    PT_NEAR(t, ppd_xray_fheat(1.0), 0.9971, 1e-12, 0.0);
+    PT_NEAR(t, ppd_xray_fion(1.0), 0.0, 0.0, 1e-12);
+    /* neutral limit: 13.6 eV / f_ion = mean energy per ion pair, 35 eV; the ionisation
+       rate uses W = 37 eV (Glassgold, Najita & Igea 1997), within 10% */
+    PT_NEAR(t, 13.6 / ppd_xray_fion(1e-4), 37.0, 0.10, 0.0);
+    /* and only ~10% of it heats the neutral gas (SvS85: f_heat ~ 0.1 at x_e = 1e-4) */
+    PT_CHECK(t, ppd_xray_fheat(1e-4) > 0.08 && ppd_xray_fheat(1e-4) < 0.15);
+    for (x = 1e-4; x < 1.0; x *= 3.0) PT_CHECK(t, ppd_xray_fheat(3.0 * x) > ppd_xray_fheat(x));
+    s.FX = 1e-17;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    PT_NEAR(t, r.h_xray, ppd_xray_fheat(1e5 / 1e7) * 1e-17, 1e-12, 0.0);
+    PT_NEAR(t, r.heat, r.h_xray, 1e-12, 0.0);
+}
+static void test_thermal_pe(pt *t) {
+    ppd_thermal_state s = th_state(100.0, 1e4, 1e-4, 1.0);
+    ppd_thermal_rates r;
+    ppd_line_desc d;
+    double e1;
+    /* Bakes & Tielens 1994 eq. 43: neutral-grain limit (G0 sqrt(T)/n_e -> 0): 4.87e-2 + 3.65e-2 (T/1e4)^0.7 */
+    PT_NEAR(t, ppd_pe_efficiency(1e-8, 1e4, 1e3), 0.0852, 1e-6, 0.0);
+    PT_NEAR(t, ppd_pe_efficiency(1e-8, 100.0, 1e3), 4.87e-2 + 3.65e-2 * pow(0.01, 0.7), 1e-6, 0.0);
+    /* charged grains: eps ~ psi^-0.73 at large psi (first term), T = 100 K where the second is small */
+    e1 = ppd_pe_efficiency(1e8, 100.0, 1.0) / ppd_pe_efficiency(1e9, 100.0, 1.0);
+    PT_NEAR(t, e1, pow(10.0, 0.73), 0.05, 0.0);
+    PT_CHECK(t, ppd_pe_efficiency(0.0, 100.0, 0.0) == 0.0);
+    /* rate = 1e-24 eps G0 per H (BT94 eq. 42), times the dust factor */
+    memset(&d, 0, sizeof d);
+    d.f_dust = 1.0;
+    s.G0 = 1.7;
+    PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
+    PT_NEAR(t, r.h_pe, 1e-24 * 1.7 * ppd_pe_efficiency(1.7, 100.0, 1.0), 1e-12, 0.0);
+    d.f_dust = 0.1;
+    PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
+    PT_NEAR(t, r.h_pe, 1e-25 * 1.7 * ppd_pe_efficiency(1.7, 100.0, 1.0), 1e-12, 0.0);
+    /* EUV: each photoionisation leaves E_euv_exc (3 eV) of heat */
+    s.G0 = 0.0; s.euv_ion = 2e-9;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    PT_NEAR(t, r.h_euv, 2e-9 * 3.0 * LT_EV, 1e-12, 0.0);
+}
+static void test_thermal_oi_cii(pt *t) {
+    ppd_thermal_state s = th_state(5000.0, 1e14, 1e-3, 1e14);
+    ppd_thermal_rates r;
+    ppd_line_desc d;
+    double lte[5], want = 0.0, w63, b, fu;
+    int u, l;
+    memset(&d, 0, sizeof d);
+    PT_OK(t, ppd_line_desc_defaults(&d, NULL));
+    /* high density: O I lines at LTE populations (optically thin) */
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    ppd_oi_lte(5000.0, lte);
+    for (u = 1; u < 5; u++)
+        for (l = 0; l < u; l++) want += lte[u] * ppd_oi_A(u, l) * LT_HC * (ppd_oi_energy(u) - ppd_oi_energy(l));
+    PT_NEAR(t, r.c_oi, d.o_abund * want, 1e-3, 0.0);
+    w63 = d.o_abund * lte[1] * ppd_oi_A(1, 0) * LT_HC * ppd_oi_energy(1);
+    PT_NEAR(t, r.c_oi63, w63, 1e-3, 0.0);
+    /* 63.18 um and 6300 A from the energies */
+    PT_NEAR(t, 1e4 / ppd_oi_energy(1), 63.18, 2e-4, 0.0);
+    /* [C II] 158 um (157.74 um, A = 2.29e-6 s^-1): LTE two-level limit */
+    s.fCp = 1.0; s.fO0 = 0.0;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    b = 2.0 * exp(-91.21 / 5000.0);
+    fu = b / (1.0 + b);
+    PT_NEAR(t, r.c_cii, d.c_abund * fu * 2.29e-6 * LT_HC / 157.74e-4, 2e-3, 0.0);
+    /* low density: every collisional excitation is radiated, n_e q_lu h nu with the
+       Hollenbach & McKee 1989 q_ul = 2.8e-7 (T/100)^-1/2 */
+    s = th_state(5000.0, 1.0, 1.0, 1e-3);
+    s.fCp = 1.0; s.fO0 = 0.0;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    PT_NEAR(t, r.c_cii, d.c_abund * 1e-3 * 2.8e-7 / sqrt(50.0) * 2.0 * exp(-91.21 / 5000.0) * LT_HC / 157.74e-4, 2e-3, 0.0);
+}
+static void test_thermal_hydrogen(pt *t) {
+    ppd_thermal_state s;
+    ppd_thermal_rates r1, r2;
+    double T1 = 8000.0, T2 = 12000.0, ratio, lya_e = 118348.0 * LT_KB / LT_EV;
+    /* Ly alpha: threshold 10.2 eV (Cen 1992 exponent 118348 K) */
+    PT_NEAR(t, lya_e, 10.20, 2e-3, 0.0);
+    s = th_state(T1, 1.0, 0.5, 0.5);
+    s.fO0 = 0.0;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r1, NULL));
+    s.T = T2;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r2, NULL));
+    ratio = (r2.c_lya / r1.c_lya) * (1.0 + sqrt(T2 / 1e5)) / (1.0 + sqrt(T1 / 1e5));
+    PT_NEAR(t, ratio, exp(-118348.0 / T2 + 118348.0 / T1), 1e-10, 0.0);
+    /* free-free: 1.42e-27 g sqrt(T) n_e n_p (Rybicki & Lightman 1979 eq. 5.15b, g = 1.3) */
+    PT_NEAR(t, r1.c_ff, 1.42e-27 * 1.3 * sqrt(T1) * 0.5 * 0.5, 1e-12, 0.0);
+    /* recombination: each recombination removes ~kT (between 0.5 and 1 kT of alpha_A n_e n_p;
+       case A alpha_A(1e4 K) = 4.18e-13 cm^3/s, Osterbrock & Ferland 2006 Table 2.1) */
+    s = th_state(1e4, 1.0, 1.0, 1.0);
+    s.fO0 = 0.0;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r1, NULL));
+    ratio = r1.c_rec / (4.18e-13 * LT_KB * 1e4);
+    PT_CHECK(t, ratio > 0.5 && ratio < 1.0);
+    PT_MSG(t, "recombination cooling at 1e4 K = %.3f kT alpha_A n_e n_p", ratio);
+    /* collisional ionisation: 13.6 eV threshold (157809 K) */
+    PT_NEAR(t, 157809.1 * LT_KB / LT_EV, 13.60, 1e-3, 0.0);
+}
+static void test_thermal_adiabatic(pt *t) {
+    ppd_thermal_state s = th_state(6000.0, 1e6, 0.1, 1e5);
+    ppd_thermal_rates r;
+    /* spherical coasting flow rho ~ r^-2: D ln rho/Dt = -2 v/r; P dV = (1.1 + x_e) k T 2 v/r per H */
+    double v = 1e6, rr = 1.5e13;
+    s.fO0 = 0.0;
+    s.dlnrho_dt = -2.0 * v / rr;
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    PT_NEAR(t, r.c_adiab, 1.2 * LT_KB * 6000.0 * 2.0 * v / rr, 1e-12, 0.0);
+    PT_CHECK(t, r.h_comp == 0.0);
+    s.dlnrho_dt = 2.0 * v / rr;   /* compression heats */
+    PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+    PT_NEAR(t, r.h_comp, 1.2 * LT_KB * 6000.0 * 2.0 * v / rr, 1e-12, 0.0);
+    PT_CHECK(t, r.c_adiab == 0.0);
+    s.T = -1.0;
+    PT_EQ_STATUS(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL), PPD_ERR_INVALID_ARG);
+    s.T = 6000.0; s.x = 1.5;
+    PT_EQ_STATUS(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL), PPD_ERR_INVALID_ARG);
+}
+/* the solver's T balances the exact (untabulated) rates in every cell */
+static void test_thermal_ray(pt *t) {
+    ppd_line_desc d;
+    ppd_line_work w;
+    ppd_line_src src;
+    enum { NC = 60 };
+    static double re[NC + 1], nH[NC], Tl[NC], ad[NC], T[NC], T2[NC], x[NC], ne[NC], fo[NC], N[NC + 1];
+    double r0 = 0.1 * PPD_LINE_AU_CM, r1 = 2.0 * PPD_LINE_AU_CM, col = 0.0, worst = 0.0, worst_e = 0.0;
+    int i, k, colder = 1;
+    memset(&d, 0, sizeof d);
+    d.n_rays = 3; d.n_r = 4; d.n_bins = 100;
+    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    for (k = 0; k < 2; k++) {
+        ppd_line_src_defaults(&src);
+        src.L_FUV = 0.0;
+        src.Phi_EUV = k ? 1e41 : 0.0;
+        src.L_X = 1e30;
+        for (i = 0; i <= NC; i++) re[i] = r0 * pow(r1 / r0, (double)i / NC);
+        for (i = 0; i < NC; i++) {
+            double rc = sqrt(re[i] * re[i + 1]) / PPD_LINE_AU_CM;
+            nH[i] = 1e8 * pow(rc / 0.1, -1.5); Tl[i] = 8000.0 * 0.1 / rc; ad[i] = 0.0;
+        }
+        PT_OK(t, ppd_line_ray_thermal(&w, &src, NC, re, nH, Tl, ad, T, x, ne, fo, N, NULL));
+        col = 0.0;
+        for (i = 0; i < NC; i++) {
+            ppd_thermal_state s;
+            ppd_thermal_rates r;
+            double rc = sqrt(re[i] * re[i + 1]), dr = re[i + 1] - re[i], cm = col + 0.5 * nH[i] * dr, bal;
+            memset(&s, 0, sizeof s);
+            s.T = T[i]; s.nH = nH[i]; s.x = x[i]; s.ne = ne[i]; s.fO0 = fo[i];
+            s.FX = src.L_X / (4.0 * LT_PI * rc * rc) * 2.27e-22 * exp(-2.27e-22 * cm);
+            s.euv_ion = (N[i] - N[i + 1]) / (rc * rc * dr * nH[i]);
+            PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
+            bal = fabs(log(r.heat / r.cool));
+            if (k == 0 && bal > worst) worst = bal;
+            if (k == 1 && bal > worst_e) worst_e = bal;
+            col += nH[i] * dr;
+        }
+    }
+    PT_MSG(t, "max |ln(heat/cool)| at the solved T, exact rates: X-rays %.2e, X-rays + EUV %.2e", worst, worst_e);
+    PT_CHECK(t, worst < 0.01 && worst_e < 0.01);
+    /* expansion cools: the same ray with a P dV term is colder everywhere it is warm */
+    for (i = 0; i < NC; i++) ad[i] = -3e-7;
+    src.Phi_EUV = 0.0;
+    PT_OK(t, ppd_line_ray_thermal(&w, &src, NC, re, nH, Tl, NULL, T, x, ne, fo, N, NULL));
+    PT_OK(t, ppd_line_ray_thermal(&w, &src, NC, re, nH, Tl, ad, T2, x, ne, fo, N, NULL));
+    for (i = 0; i < NC; i++) if (T[i] > 500.0 && !(T2[i] < T[i])) colder = 0;
+    PT_CHECK(t, colder);
+    /* more X-rays: hotter */
+    src.L_X = 1e31;
+    PT_OK(t, ppd_line_ray_thermal(&w, &src, NC, re, nH, Tl, NULL, T2, x, ne, fo, N, NULL));
+    for (i = 0; i < NC; i++) PT_CHECK(t, T2[i] > T[i]);
+    PT_MSG(t, "T at 0.1 / 1 au: %.0f / %.0f K (L_X 1e30), %.0f / %.0f K (1e31)", T[0], T[NC * 3 / 4], T2[0], T2[NC * 3 / 4]);
+    PT_EQ_STATUS(t, ppd_line_ray_thermal(&w, &src, NC, re, nH, NULL, NULL, T2, x, ne, fo, N, NULL), PPD_ERR_INVALID_ARG);
+    ppd_line_work_free(&w);
+}
+
 const pt_case pt_suite_line[] = {
     { "lte_limit", test_lte_limit },
     { "coronal_limit", test_coronal_limit },
@@ -366,5 +554,11 @@ const pt_case pt_suite_line[] = {
     { "rays_converge", test_rays_converge },
     { "errors", test_line_errors },
     { "continuum", test_continuum },
+    { "thermal_xray", test_thermal_xray },
+    { "thermal_pe_euv", test_thermal_pe },
+    { "thermal_oi_cii", test_thermal_oi_cii },
+    { "thermal_hydrogen", test_thermal_hydrogen },
+    { "thermal_adiabatic", test_thermal_adiabatic },
+    { "thermal_ray", test_thermal_ray },
     { 0, 0 }
 };
