@@ -257,7 +257,18 @@ PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long 
 PPD_API void ppd_sim_work_bind(ppd_sim_work *w, const ppd_model *m);
 
 /* meta.json text for a dataset (names, units, scales, bounds, norm, grid,
-   seed, version, counts) into buf (cap bytes); INVALID_ARG if too small. */
+   seed, version, counts, and under "physics" every constant of the forward
+   model with PPD_MODEL_PHYSICS_ID) into buf (cap bytes); INVALID_ARG if too small. */
 PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n_rows, long n_redraws,
                                        const ppd_batch_info *info, const char *extra, char *buf, size_t cap,
                                        ppd_err *err);
+
+/* Identifies the hard-wired physics of the forward model (rates, cross
+   sections, the thermal balance); changes whenever they change, so a
+   dataset made by other physics is refused rather than silently re-modelled. */
+#define PPD_MODEL_PHYSICS_ID "ppdsbi-oi-wind-2"
+/* Rebuild the exact forward model of a dataset from its meta.json text (the
+   "physics" object written by ppd_model_meta_json). Refuses with
+   INVALID_ARG naming the problem when the object or any constant is missing,
+   or when physics_id is not PPD_MODEL_PHYSICS_ID. */
+PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);

@@ -538,6 +538,22 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
            "\"n_rays\": %d, \"n_r\": %d, \"R_out_au\": %g, \"T_eff_star\": %g},\n",
            md->n_ref, md->T_max, md->T_slope, md->q, md->z0, md->M_star, md->mu, md->line.n_rays, md->line.n_r,
            md->line.R_out_au, md->line.T_eff_star);
+    {   /* every forward-model constant, read back by ppd_model_from_meta_json */
+        const ppd_line_desc *l = &md->line;
+        PPD__J("  \"physics\": {\"physics_id\": \"%s\", \"temp_law\": \"%s\", \"norm\": \"%s\", ", PPD_MODEL_PHYSICS_ID,
+               md->temp_law == PPD_TEMP_BALANCE ? "balance" : "prescribed", ppd__norm_name(md->norm));
+        PPD__J("\"n_ref\": %.17g, \"T_max\": %.17g, \"T_slope\": %.17g, \"T_floor\": %.17g, \"T_floor_Tref\": %.17g, ",
+               md->n_ref, md->T_max, md->T_slope, md->T_floor, PPD_MODEL_TFLOOR_TREF);
+        PPD__J("\"q\": %.17g, \"z0\": %.17g, \"M_star\": %.17g, \"mu\": %.17g, \"lambda_max\": %.17g, \"wind_n_table\": %d, "
+               "\"min_L6300\": %.17g,\n    ", md->q, md->z0, md->M_star, md->mu, md->lambda_max, md->wind_n_table, md->min_L6300);
+        PPD__J("\"n_rays\": %d, \"paper_rays\": %d, \"n_r\": %d, \"r_min_au\": %.17g, \"r_max_au\": %.17g, \"R_out_au\": %.17g, "
+               "\"n_bins\": %d, \"v_max\": %.17g, \"sigma_inst\": %.17g, \"no_instrument\": %d, \"no_thermal\": %d,\n    ",
+               l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
+               l->no_instrument, l->no_thermal);
+        PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g},\n",
+               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc);
+    }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
         int first = 1, s;
@@ -554,3 +570,80 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
     if (len >= cap) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta_json: buffer of %zu bytes too small (need %zu)", cap, len + 1);
     return PPD_OK;
 }
+
+/* ---- rebuilding the forward model from meta.json ---- */
+/* value text of "key" inside [b, e) (after the colon and spaces), or NULL */
+static const char *ppd__meta_find(const char *b, const char *e, const char *key) {
+    size_t kl = strlen(key);
+    const char *p = b;
+    while (p && p < e) {
+        const char *q = strstr(p, key);
+        if (!q || q >= e) return NULL;
+        if (q > b && q[-1] == '"' && q + kl < e && q[kl] == '"') {
+            q += kl + 1;
+            while (q < e && (*q == ' ' || *q == ':')) q++;
+            return q;
+        }
+        p = q + 1;
+    }
+    return NULL;
+}
+static int ppd__meta_num(const char *b, const char *e, const char *key, double *v) {
+    const char *p = ppd__meta_find(b, e, key);
+    char *end;
+    if (!p) return 0;
+    *v = strtod(p, &end);
+    return end != p && end <= e && isfinite(*v);
+}
+PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err) {
+    static const char *const dk[] = { "n_ref", "T_max", "T_slope", "T_floor", "T_floor_Tref", "q", "z0", "M_star", "mu",
+                                      "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
+                                      "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
+                                      "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
+                                      "E_euv_exc" };
+    enum { NK = (int)(sizeof dk / sizeof dk[0]) };
+    double v[NK];
+    const char *b, *e, *p;
+    ppd_model_desc md;
+    int k;
+    if (!meta || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
+    b = strstr(meta, "\"physics\"");
+    if (!b || !(b = strchr(b, '{')) || !(e = strchr(b, '}')))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "model_from_meta: meta.json has no \"physics\" object (made by an older ppdsbi?): its forward model "
+                           "cannot be rebuilt exactly, refusing to re-simulate");
+    p = ppd__meta_find(b, e, "physics_id");
+    if (!p || *p != '"' || strncmp(p + 1, PPD_MODEL_PHYSICS_ID, strlen(PPD_MODEL_PHYSICS_ID)) ||
+        p[1 + strlen(PPD_MODEL_PHYSICS_ID)] != '"')
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
+                           p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
+    for (k = 0; k < NK; k++)
+        if (!ppd__meta_num(b, e, dk[k], &v[k]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
+                               dk[k]);
+    if (v[4] != PPD_MODEL_TFLOOR_TREF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: T_floor_Tref %g differs from this build's %g", v[4],
+                           PPD_MODEL_TFLOOR_TREF);
+    memset(&md, 0, sizeof md);
+    p = ppd__meta_find(b, e, "temp_law");
+    if (p && !strncmp(p, "\"balance\"", 9)) md.temp_law = PPD_TEMP_BALANCE;
+    else if (p && !strncmp(p, "\"prescribed\"", 12)) md.temp_law = PPD_TEMP_PRESCRIBED;
+    else return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"temp_law\" missing or unknown: refusing to re-simulate");
+    p = ppd__meta_find(b, e, "norm");
+    if (p && !strncmp(p, "\"continuum\"", 11)) md.norm = PPD_NORM_CONTINUUM;
+    else if (p && !strncmp(p, "\"luminosity\"", 12)) md.norm = PPD_NORM_LUMINOSITY;
+    else if (p && !strncmp(p, "\"area\"", 6)) md.norm = PPD_NORM_AREA;
+    else return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"norm\" missing or unknown: refusing to re-simulate");
+    md.n_ref = v[0]; md.T_max = v[1]; md.T_slope = v[2]; md.T_floor = v[3];
+    md.q = v[5]; md.z0 = v[6]; md.M_star = v[7]; md.mu = v[8]; md.lambda_max = v[9]; md.wind_n_table = (int)v[10];
+    md.min_L6300 = v[11];
+    md.line.n_rays = (int)v[12]; md.line.paper_rays = (int)v[13]; md.line.n_r = (int)v[14];
+    md.line.r_min_au = v[15]; md.line.r_max_au = v[16]; md.line.R_out_au = v[17]; md.line.n_bins = (int)v[18];
+    md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
+    md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
+    md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
+    md.line.E_euv_exc = v[30];
+    return ppd_model_init(m, &md, err);
+}
+

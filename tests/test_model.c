@@ -360,6 +360,104 @@ static void test_meta_json(pt *t) {
     free(buf);
 }
 
+
+/* meta.json holds every forward-model constant: rebuilding reproduces the
+   model exactly (same meta text, bitwise-identical spectra), and datasets
+   without the constants or from other physics are refused */
+static void test_meta_rebuild(pt *t) {
+    ppd_model m, m2;
+    ppd_model_desc md;
+    ppd_sim_work w, w2;
+    char *b1 = (char *)malloc(200000), *b2 = (char *)malloc(200000), *p;
+    double th[PPD_NPARAM] = { -0.5, 6.8, 45.0, -1.0, 0.0, 31.5, 41.5, 30.3, 40.0 };
+    static float x1[800], x2[800];
+    ppd_err e;
+    int law, k, same = 1;
+    for (law = 1; law <= 2; law++) {
+        memset(&md, 0, sizeof md);
+        md.temp_law = (ppd_temp_law)law;
+        md.line.n_bins = 800; md.line.n_rays = 24; md.line.n_r = 40; md.line.v_max = 200.0;
+        md.n_ref = 2.5e9; md.q = 0.4; md.T_floor = 3100.0; md.line.f_dust = 0.3; md.line.E_euv_exc = 2.0;
+        md.norm = PPD_NORM_LUMINOSITY;
+        PT_OK(t, ppd_model_init(&m, &md, NULL));
+        PT_OK(t, ppd_model_meta_json(&m, 1, 10, 0, NULL, NULL, b1, 200000, NULL));
+        PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e));
+        PT_OK(t, ppd_model_meta_json(&m2, 1, 10, 0, NULL, NULL, b2, 200000, NULL));
+        PT_CHECK(t, strcmp(b1, b2) == 0);
+        PT_CHECK(t, m2.d.temp_law == md.temp_law && m2.d.n_ref == 2.5e9 && m2.d.line.n_rays == 24 && m2.d.norm == PPD_NORM_LUMINOSITY);
+        PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+        PT_OK(t, ppd_sim_work_init(&w2, &m2, NULL));
+        PT_OK(t, ppd_simulate(&m, th, x1, &w, NULL, NULL));
+        PT_OK(t, ppd_simulate(&m2, th, x2, &w2, NULL, NULL));
+        for (k = 0; k < 800; k++) if (memcmp(&x1[k], &x2[k], sizeof(float))) same = 0;
+        PT_CHECK(t, same);
+        ppd_sim_work_free(&w); ppd_sim_work_free(&w2);
+    }
+    /* refusals */
+    p = strstr(b1, "\"E_euv_exc\"");
+    PT_CHECK(t, p != NULL);
+    if (p) { p[1] = 'X'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "E_euv_exc") != NULL); p[1] = 'E'; }
+    p = strstr(b1, PPD_MODEL_PHYSICS_ID);
+    if (p) { p[0] = 'q'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "physics_id") != NULL); p[0] = 'p'; }
+    PT_OK(t, ppd_model_from_meta_json(b1, &m2, NULL));
+    p = strstr(b1, "\"physics\"");
+    if (p) { p[1] = 'Q'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "no \"physics\"") != NULL); }
+    free(b1); free(b2);
+}
+
+/* the temperature-law switch: the prescribed law keeps its calibration
+   (T in [T_floor T_ref/7500, T_max]); the thermal balance makes L_6300 follow
+   the X-ray and FUV heating (+1.5 dex each from the prior centre raises it) */
+static void test_temp_law(pt *t) {
+    ppd_model m;
+    ppd_model_desc md;
+    ppd_sim_work w;
+    ppd_sim_info inf, i2;
+    double th[PPD_NPARAM] = { -0.5, 6.8, 45.0, -0.9, 0.0, 31.5, 41.5, 30.3, 40.0 }, Tref, th2[PPD_NPARAM];
+    static float x[4000];
+    int k;
+    memset(&md, 0, sizeof md);
+    PT_OK(t, ppd_model_init(&m, &md, NULL));
+    PT_CHECK(t, m.d.temp_law == PPD_TEMP_BALANCE && m.d.n_ref == PPD_MODEL_NREF_BALANCE);
+    md.temp_law = PPD_TEMP_PRESCRIBED;
+    PT_OK(t, ppd_model_init(&m, &md, NULL));
+    PT_CHECK(t, m.d.n_ref == PPD_MODEL_NREF);
+    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_simulate(&m, th, x, &w, &inf, NULL));
+    Tref = 1.27 * PPD_LINE_MH * 6.8e5 * 6.8e5 / PPD_LINE_KB;
+    PT_CHECK(t, inf.lum_T >= PPD_MODEL_TFLOOR * Tref / PPD_MODEL_TFLOOR_TREF - 1e-6 && inf.lum_T <= PPD_MODEL_TMAX);
+    PT_CHECK(t, inf.n_teval == 0);
+    ppd_sim_work_free(&w);
+    md.temp_law = PPD_TEMP_BALANCE;
+    PT_OK(t, ppd_model_init(&m, &md, NULL));
+    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_simulate(&m, th, x, &w, &inf, NULL));
+    PT_CHECK(t, inf.n_tcell > 100 && inf.n_teval >= inf.n_tcell);
+    for (k = 0; k < 2; k++) {
+        memcpy(th2, th, sizeof th);
+        th2[k ? 5 : 7] += 1.5;
+        PT_OK(t, ppd_simulate(&m, th2, x, &w, &i2, NULL));
+        PT_MSG(t, "%s +1.5 dex: L_6300 x %.2f", k ? "L_FUV" : "L_Xray", i2.L6300 / inf.L6300);
+        PT_CHECK(t, i2.L6300 > 1.5 * inf.L6300);
+    }
+    /* wind mass-loss rate: linear in n_ref (launch flux) */
+    md.n_ref = 2.0 * PPD_MODEL_NREF_BALANCE;
+    {
+        ppd_model m2;
+        ppd_sim_work w2;
+        PT_OK(t, ppd_model_init(&m2, &md, NULL));
+        PT_OK(t, ppd_sim_work_init(&w2, &m2, NULL));
+        PT_OK(t, ppd_simulate(&m2, th, x, &w2, &i2, NULL));
+        PT_NEAR(t, i2.mdot, 2.0 * inf.mdot, 1e-12, 0.0);
+        PT_MSG(t, "Mdot %.3g M_sun/yr at n_ref %g (R_in %.3f au)", inf.mdot, PPD_MODEL_NREF_BALANCE, pow(10.0, th[3]));
+        PT_CHECK(t, inf.mdot > 1e-11 && inf.mdot < 1e-6);
+        ppd_sim_work_free(&w2);
+    }
+    md.temp_law = (ppd_temp_law)7;
+    PT_EQ_STATUS(t, ppd_model_init(&m, &md, NULL), PPD_ERR_INVALID_ARG);
+    ppd_sim_work_free(&w);
+}
+
 const pt_case pt_suite_model[] = {
     { "param_table", test_param_table },
     { "prior", test_prior },
@@ -371,5 +469,7 @@ const pt_case pt_suite_model[] = {
     { "determinism", test_determinism },
     { "batch_user_sim", test_batch_user_sim },
     { "meta_json", test_meta_json },
+    { "meta_rebuild", test_meta_rebuild },
+    { "temp_law", test_temp_law },
     { 0, 0 }
 };

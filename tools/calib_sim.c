@@ -1,18 +1,23 @@
 /* calib_sim - compare prior-predictive [O I] statistics of the forward model
    with observed low-velocity-component (LVC) ranges, for calibrating the free
-   constants n_ref and the temperature law (physics.md sec. 3.7).
+   constants n_ref and the temperature law.
    Build: cc -std=c99 -O2 -fopenmp -o build/calib_sim tools/calib_sim.c -lm
-   Usage: build/calib_sim [-n 2000] [--seed 1] [--nref X] [--tslope X] [--tmax X] [--tfloor X]
-          [--csv FILE] [--svg DIR]   (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds a run)
-   Prints one table: percentiles of L_6300, L_5577/L_6300, FWHM, centroid,
-   the double-peaked fraction, and the fraction of draws inside each observed
-   range (Simon et al. 2016; Rigliaco et al. 2013; Fang et al. 2018). */
+   Usage: build/calib_sim [-n 2000] [--seed 1] [--law balance|prescribed] [--nref X] [--tslope X]
+          [--tmax X] [--tfloor X] [--nresp 300] [--csv FILE] [--svg DIR]
+          (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds runs of both laws)
+   Prints: percentiles of L_6300, L_5577/L_6300, FWHM, centroid, EW and the
+   wind mass-loss rate, the fraction of draws inside each observed range
+   (Simon et al. 2016; Rigliaco et al. 2013; Fang et al. 2018), Spearman rank
+   correlations of L_6300 (and 5577/6300) with every parameter, and the
+   response of L_6300 to L_Xray, L_FUV, L_EUV moved +-1.5 dex from the prior
+   centre with the other parameters of the first --nresp draws. */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 static int cmpd(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
@@ -64,14 +69,40 @@ static void row(const char *name, double *v, int n, double lo, double hi, const 
            pct(v, n, 0.5), pct(v, n, 0.75), pct(v, n, 0.95), obs, 100.0 * in / n);
 }
 
+/* Spearman rank correlation of a and b (n values; ties are rare here: average ranks not needed) */
+static int cmpi_key(const void *a, const void *b) {
+    const double *x = *(const double *const *)a, *y = *(const double *const *)b;
+    return *x < *y ? -1 : (*x > *y ? 1 : 0);
+}
+static void ranks(const double *v, int n, double *rk, const double **tmp) {
+    int i;
+    for (i = 0; i < n; i++) tmp[i] = &v[i];
+    qsort((void *)tmp, (size_t)n, sizeof *tmp, cmpi_key);
+    for (i = 0; i < n; i++) rk[tmp[i] - v] = i;
+}
+static double spearman(const double *a, const double *b, int n, double *ra, double *rb, const double **tmp) {
+    double ma = 0, mb = 0, sab = 0, saa = 0, sbb = 0;
+    int i;
+    ranks(a, n, ra, tmp); ranks(b, n, rb, tmp);
+    for (i = 0; i < n; i++) { ma += ra[i]; mb += rb[i]; }
+    ma /= n; mb /= n;
+    for (i = 0; i < n; i++) { sab += (ra[i] - ma) * (rb[i] - mb); saa += (ra[i] - ma) * (ra[i] - ma); sbb += (rb[i] - mb) * (rb[i] - mb); }
+    return sab / sqrt(saa * sbb);
+}
+static double now_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
 int main(int argc, char **argv) {
-    int n = 2000, i, k, nok = 0, ndbl = 0, nb;
+    int n = 2000, i, k, nok = 0, ndbl = 0, nb, nresp = 300;
     unsigned long long seed = 1;
     const char *csv = NULL, *svgdir = NULL;
     ppd_model_desc md;
     ppd_model m;
     ppd_err e;
-    double *L, *R, *F, *C, *EW, *Lstat;
+    double *L, *R, *F, *C, *EW, *MD, *TH, *INC, *buf, t0, tsim;
     float *x;
     long fails[PPD_STATUS_COUNT];
     FILE *fc = NULL;
@@ -80,21 +111,30 @@ int main(int argc, char **argv) {
     for (i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "-n") && i + 1 < argc) n = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--seed") && i + 1 < argc) seed = strtoull(argv[++i], NULL, 10);
+        else if (!strcmp(argv[i], "--law") && i + 1 < argc) {
+            const char *l = argv[++i];
+            if (!strcmp(l, "balance")) md.temp_law = PPD_TEMP_BALANCE;
+            else if (!strcmp(l, "prescribed")) md.temp_law = PPD_TEMP_PRESCRIBED;
+            else { fprintf(stderr, "calib_sim: --law balance|prescribed\n"); return 1; }
+        }
         else if (!strcmp(argv[i], "--nref") && i + 1 < argc) md.n_ref = atof(argv[++i]);
         else if (!strcmp(argv[i], "--tslope") && i + 1 < argc) md.T_slope = atof(argv[++i]);
         else if (!strcmp(argv[i], "--tmax") && i + 1 < argc) md.T_max = atof(argv[++i]);
         else if (!strcmp(argv[i], "--tfloor") && i + 1 < argc) md.T_floor = atof(argv[++i]);
+        else if (!strcmp(argv[i], "--nresp") && i + 1 < argc) nresp = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--csv") && i + 1 < argc) csv = argv[++i];
         else if (!strcmp(argv[i], "--svg") && i + 1 < argc) svgdir = argv[++i];
-        else { fprintf(stderr, "usage: calib_sim [-n N] [--seed S] [--nref X] [--tslope X] [--tmax X] [--tfloor X] [--csv FILE] [--svg DIR]\n"); return 1; }
+        else { fprintf(stderr, "usage: calib_sim [-n N] [--seed S] [--law balance|prescribed] [--nref X] [--tslope X] [--tmax X] [--tfloor X] [--nresp N] [--csv FILE] [--svg DIR]\n"); return 1; }
     }
+    if (n < 10 || nresp < 0) { fprintf(stderr, "calib_sim: -n >= 10, --nresp >= 0\n"); return 1; }
     if (ppd_model_init(&m, &md, &e)) { fprintf(stderr, "%s\n", e.msg); return 2; }
     nb = ppd_model_nx(&m);
-    L = (double *)malloc(sizeof(double) * 6 * (size_t)n);
+    L = (double *)malloc(sizeof(double) * (8 + PPD_NPARAM + 3) * (size_t)n);
     x = (float *)malloc(sizeof(float) * (size_t)nb);
     if (!L || !x) return 3;
-    R = L + n; F = R + n; C = F + n; EW = C + n; Lstat = EW + n;
-    if (csv) { fc = fopen(csv, "w"); if (fc) fprintf(fc, "i,v_A,c_s,theta_B,R_in,L_stell,L_FUV,L_EUV,L_Xray,inc,L6300,r5577,fwhm,centroid,n_peaks,EW\n"); }
+    R = L + n; F = R + n; C = F + n; EW = C + n; MD = EW + n; INC = MD + n; TH = INC + n; buf = TH + (size_t)PPD_NPARAM * n;
+    if (csv) { fc = fopen(csv, "w"); if (fc) fprintf(fc, "i,v_A,c_s,theta_B,R_in,L_stell,L_FUV,L_EUV,L_Xray,inc,L6300,r5577,fwhm,centroid,n_peaks,EW,mdot\n"); }
+    t0 = now_s();
     {
         ppd_sim_work w;
         if (ppd_sim_work_init(&w, &m, &e)) { fprintf(stderr, "%s\n", e.msg); return 2; }
@@ -107,27 +147,84 @@ int main(int argc, char **argv) {
             ppd_rng_seed(&r, seed, (uint64_t)i);
             ppd_prior_sample(&r, th);
             s = ppd_simulate(&m, th, x, &w, &inf, &e);
+            if ((i + 1) % 200 == 0) {
+                double el = now_s() - t0;
+                fprintf(stderr, "calib_sim: %d/%d draws, %.1f ms each, ETA %.0f s\n", i + 1, n, 1e3 * el / (i + 1), el / (i + 1) * (n - i - 1));
+            }
             if (s != PPD_OK) { fails[s]++; continue; }
             if (ppd_spec_stats_compute(&m, x, &st, &e)) { fails[PPD_ERR_INVALID_ARG]++; continue; }
             L[nok] = inf.L6300; R[nok] = inf.L5577 / inf.L6300; F[nok] = st.fwhm; C[nok] = st.centroid;
-            EW[nok] = inf.EW; Lstat[nok] = th[4];
+            EW[nok] = inf.EW; MD[nok] = inf.mdot; INC[nok] = th[8];
+            for (k = 0; k < PPD_NPARAM; k++) TH[(size_t)k * n + nok] = th[k];
             ndbl += st.double_peaked;
             if (fc) {
                 fprintf(fc, "%d", i);
                 for (k = 0; k < PPD_NPARAM; k++) fprintf(fc, ",%.6g", th[k]);
-                fprintf(fc, ",%.6g,%.6g,%.4g,%.4g,%d,%.5g\n", inf.L6300, R[nok], st.fwhm, st.centroid, st.n_peaks, inf.EW);
+                fprintf(fc, ",%.6g,%.6g,%.4g,%.4g,%d,%.5g,%.4g\n", inf.L6300, R[nok], st.fwhm, st.centroid, st.n_peaks, inf.EW, inf.mdot);
             }
             nok++;
         }
+        tsim = (now_s() - t0) / n;
+        if (fc) fclose(fc);
+        printf("calib_sim: %d prior draws (seed %llu), temperature law %s, n_ref = %g cm^-3", n, seed,
+               m.d.temp_law == PPD_TEMP_BALANCE ? "balance (local thermal balance)" : "prescribed", m.d.n_ref);
+        if (m.d.temp_law == PPD_TEMP_PRESCRIBED) printf(", T_slope = %g, T_max = %g K, T_floor = %g K", m.d.T_slope, m.d.T_max, m.d.T_floor);
+        printf(", norm %d; %.1f ms per draw (1 thread, shared 2-core AMD EPYC)\n", (int)m.d.norm, 1e3 * tsim);
+        printf("failed draws (redrawn in datasets):");
+        for (k = 1; k < PPD_STATUS_COUNT; k++) if (fails[k]) printf(" %s: %ld;", ppd_status_str((ppd_status)k), fails[k]);
+        printf(" ok: %d\n\n", nok);
+        if (nok < 10) return 4;
+        {   /* rank correlations (before row() sorts the arrays) */
+            double *ra = (double *)malloc(sizeof(double) * 2 * (size_t)nok), *lr = (double *)malloc(sizeof(double) * 2 * (size_t)nok);
+            const double **tmp = (const double **)malloc(sizeof(double *) * (size_t)nok);
+            if (!ra || !lr || !tmp) return 3;
+            for (i = 0; i < nok; i++) { lr[i] = log10(L[i]); lr[nok + i] = log10(R[i]); }
+            printf("Spearman rank correlation with the parameters (%d draws):\n| %-16s |", nok, "");
+            for (k = 0; k < PPD_NPARAM; k++) printf(" %7s |", ppd_param(k)->name);
+            printf("\n| %-16s |", "log L_6300");
+            for (k = 0; k < PPD_NPARAM; k++) printf(" %7.3f |", spearman(lr, TH + (size_t)k * n, nok, ra, ra + nok, tmp));
+            printf("\n| %-16s |", "log 5577/6300");
+            for (k = 0; k < PPD_NPARAM; k++) printf(" %7.3f |", spearman(lr + nok, TH + (size_t)k * n, nok, ra, ra + nok, tmp));
+            printf("\n| %-16s |", "FWHM");
+            for (k = 0; k < PPD_NPARAM; k++) printf(" %7.3f |", spearman(F, TH + (size_t)k * n, nok, ra, ra + nok, tmp));
+            printf("\n\n");
+            free(ra); free(lr); free((void *)tmp);
+        }
+        if (nresp > 0) {   /* +-1.5 dex responses around the prior centre */
+            static const int pk[3] = { 7, 5, 6 };
+            static const double cen[3] = { 30.3, 31.5, 41.5 };
+            int j, q, nr = nresp < nok ? nresp : nok;
+            double *up = buf, *dn = buf + n, *in = buf + 2 * n;
+            printf("L_6300 response to +-1.5 dex about the prior centre (other parameters from the first %d draws):\n", nr);
+            printf("| parameter | centre | log10 L(+1.5)/L(0): p10 / p50 / p90 | log10 L(-1.5)/L(0): p10 / p50 / p90 | L(+1.5) > L(-1.5) |\n");
+            printf("|-----------|--------|--------------------------------------|--------------------------------------|-------------------|\n");
+            for (q = 0; q < 3; q++) {
+                int nn = 0, nup = 0;
+                for (j = 0; j < nr; j++) {
+                    double th[PPD_NPARAM], l3[3];
+                    int kk, okk = 1;
+                    for (kk = 0; kk < PPD_NPARAM; kk++) th[kk] = TH[(size_t)kk * n + j];
+                    for (kk = 0; kk < 3 && okk; kk++) {
+                        ppd_sim_info inf;
+                        th[pk[q]] = cen[q] + 1.5 * (kk - 1);
+                        if (ppd_simulate(&m, th, x, &w, &inf, &e) != PPD_OK) okk = 0;
+                        else l3[kk] = inf.L6300;
+                    }
+                    if (!okk) continue;
+                    up[nn] = log10(l3[2] / l3[1]); dn[nn] = log10(l3[0] / l3[1]); in[nn] = l3[2] > l3[0];
+                    nup += l3[2] > l3[0];
+                    nn++;
+                }
+                if (nn == 0) continue;
+                qsort(up, (size_t)nn, sizeof *up, cmpd); qsort(dn, (size_t)nn, sizeof *dn, cmpd);
+                printf("| %-9s | %6.1f | %+10.3f / %+7.3f / %+7.3f      | %+10.3f / %+7.3f / %+7.3f      | %5.1f%% of %d     |\n",
+                       ppd_param(pk[q])->name, cen[q], pct(up, nn, 0.1), pct(up, nn, 0.5), pct(up, nn, 0.9), pct(dn, nn, 0.1),
+                       pct(dn, nn, 0.5), pct(dn, nn, 0.9), 100.0 * nup / nn, nn);
+            }
+            printf("\n");
+        }
         ppd_sim_work_free(&w);
     }
-    if (fc) fclose(fc);
-    printf("calib_sim: %d prior draws (seed %llu), n_ref = %g cm^-3, T_slope = %g, T_max = %g K, T_floor = %g K, norm %d\n", n, seed,
-           m.d.n_ref, m.d.T_slope, m.d.T_max, m.d.T_floor, (int)m.d.norm);
-    printf("failed draws (redrawn in datasets):");
-    for (k = 1; k < PPD_STATUS_COUNT; k++) if (fails[k]) printf(" %s: %ld;", ppd_status_str((ppd_status)k), fails[k]);
-    printf(" ok: %d\n\n", nok);
-    if (nok == 0) return 4;
     if (svgdir) {   /* before the table: row() sorts the arrays in place, which is harmless here */
         char pth[1024];
         snprintf(pth, sizeof pth, "%s/calib_L6300.svg", svgdir);
@@ -138,6 +235,19 @@ int main(int argc, char **argv) {
         svg_hist(pth, "FWHM [km/s]", F, nok, 0, 0.0, 300.0, 10.0, 150.0);
         snprintf(pth, sizeof pth, "%s/calib_centroid.svg", svgdir);
         svg_hist(pth, "centroid [km/s]", C, nok, 0, -60.0, 10.0, -30.0, 0.0);
+        snprintf(pth, sizeof pth, "%s/calib_mdot.svg", svgdir);
+        svg_hist(pth, "log10 wind Mdot [M_sun/yr]", MD, nok, 1, -12.0, -5.0, 1e-9, 1e-7);
+    }
+    {   /* FWHM vs inclination: median FWHM in inclination thirds */
+        int b;
+        printf("FWHM vs inclination (median km/s): ");
+        for (b = 0; b < 3; b++) {
+            int nn = 0;
+            for (i = 0; i < nok; i++) if (INC[i] >= 30.0 * b && INC[i] < 30.0 * (b + 1)) buf[nn++] = F[i];
+            qsort(buf, (size_t)nn, sizeof *buf, cmpd);
+            if (nn) printf("%s%d-%d deg %.1f (%d)", b ? ", " : "", 30 * b, 30 * (b + 1), pct(buf, nn, 0.5), nn);
+        }
+        printf("  (observed LVC FWHM rises with inclination, Simon et al. 2016; Banzatti et al. 2019)\n\n");
     }
     printf("| quantity           |       p05 |       p25 |       p50 |       p75 |       p95 | observed LVC range         | inside |\n");
     printf("|--------------------|-----------|-----------|-----------|-----------|-----------|----------------------------|--------|\n");
@@ -146,9 +256,11 @@ int main(int argc, char **argv) {
     row("FWHM [km/s]", F, nok, 10.0, 150.0, "10..150 (S16, R13)");
     row("centroid [km/s]", C, nok, -30.0, 0.5, "-30..0 (S16, F18, R13)");
     row("EW(6300) [A]", EW, nok, 0.01, 10.0, "~0.01..10 (not a target)");
+    row("wind Mdot [Msun/yr]", MD, nok, 1e-9, 1e-7, "accretion 1e-9..1e-7 (H98)");
     printf("\ndouble-peaked fraction: %.1f%%  (observed LVCs: mostly single-peaked; double peaks are rare, Simon+16)\n",
            100.0 * ndbl / nok);
+    printf("wind Mdot: both hemispheres, launch flux of the R_in..4 au lines; T Tauri accretion rates are\n"
+           "1e-9..1e-7 M_sun/yr, median ~1e-8 (Hartmann et al. 1998, ApJ 495, 385); the 'inside' column is that range.\n");
     free(L); free(x);
-    (void)Lstat;
     return 0;
 }

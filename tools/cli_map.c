@@ -6,44 +6,15 @@
    model), the MAP is also forward-modelled with the built-in simulator and
    written beside the input as SPEC_map.npy (or --out). */
 
-static double cli__meta_num(const char *js, const char *key, double def) {
-    char pat[64];
-    const char *p;
-    char *end;
-    double v;
-    snprintf(pat, sizeof pat, "\"%s\"", key);
-    p = strstr(js, pat);
-    if (!p) return def;
-    p += strlen(pat);
-    while (*p == ' ' || *p == ':') p++;
-    v = strtod(p, &end);
-    return end == p ? def : v;
-}
-
-/* Rebuild the simulator configuration the dataset was made with. */
+/* Rebuild the simulator the dataset was made with (every constant from the
+   "physics" object of its meta.json), or say why not. */
 static int cli__meta_model(const char *meta, int l, ppd_model *pm, ppd_err *e) {
-    ppd_model_desc md;
-    const char *nrm;
-    memset(&md, 0, sizeof md);
-    md.line.n_bins = l;
-    md.line.v_max = cli__meta_num(meta, "v_max_kms", 0.0);
-    md.line.sigma_inst = cli__meta_num(meta, "sigma_inst_kms", 0.0);
-    if (strstr(meta, "\"sigma_inst_kms\": 0,") || strstr(meta, "\"sigma_inst_kms\": 0\n")) md.line.no_instrument = 1;
-    md.line.n_rays = (int)cli__meta_num(meta, "n_rays", 0.0);
-    md.line.n_r = (int)cli__meta_num(meta, "n_r", 0.0);
-    md.line.R_out_au = cli__meta_num(meta, "R_out_au", 0.0);
-    md.line.T_eff_star = cli__meta_num(meta, "T_eff_star", 0.0);
-    md.n_ref = cli__meta_num(meta, "n_ref", 0.0);
-    md.T_max = cli__meta_num(meta, "T_max", 0.0);
-    md.T_slope = cli__meta_num(meta, "T_slope", 0.0);
-    md.q = cli__meta_num(meta, "q", 0.0);
-    md.z0 = cli__meta_num(meta, "z0", 0.0);
-    md.M_star = cli__meta_num(meta, "M_star", 0.0);
-    md.mu = cli__meta_num(meta, "mu", 0.0);
-    nrm = strstr(meta, "\"norm\"");
-    if (nrm && strstr(nrm, "\"luminosity\"") && strstr(nrm, "\"luminosity\"") < nrm + 30) md.norm = PPD_NORM_LUMINOSITY;
-    else if (nrm && strstr(nrm, "\"area\"") && strstr(nrm, "\"area\"") < nrm + 30) md.norm = PPD_NORM_AREA;
-    return ppd_model_init(pm, &md, e) == PPD_OK && ppd_model_nx(pm) == l ? 0 : -1;
+    if (ppd_model_from_meta_json(meta, pm, e) != PPD_OK) return -1;
+    if (ppd_model_nx(pm) != l) {
+        ppd_err_set(e, PPD_ERR_SHAPE, "the dataset's model has %d bins, the spectra %d", ppd_model_nx(pm), l);
+        return -1;
+    }
+    return 0;
 }
 
 int cli_map(int argc, char **argv) {
@@ -85,7 +56,10 @@ int cli_map(int argc, char **argv) {
     maps = (float *)malloc(sizeof(float) * (size_t)M * m.d);
     spec = (float *)calloc((size_t)M * L, sizeof(float));
     if (!maps || !spec) { fprintf(stderr, "ppdsbi map: out of memory\n"); rc = CLI_IO; goto done; }
-    if (m.meta && strstr(m.meta, "ppdsbi-dataset") && m.d == PPD_NPARAM) sim_ok = cli__meta_model(m.meta, L, &pm, &e) == 0;
+    if (m.meta && strstr(m.meta, "ppdsbi-dataset") && m.d == PPD_NPARAM) {
+        sim_ok = cli__meta_model(m.meta, L, &pm, &e) == 0;
+        if (!sim_ok) fprintf(stderr, "ppdsbi map: not forward-modelling the MAP: %s\n", e.msg);
+    }
     ppd_rng_seed(&r, (uint64_t)seed, 1);
     for (k = 0; k < M; k++) {
         float lpv;
