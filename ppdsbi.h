@@ -481,13 +481,14 @@ PPD_API double ppd_lambert_w(int branch, double x);
 
    LOCAL STATE (sec. 3.2): n_H = n_ref (R0/au)^-3/2 rho^(s), v = V_K0 v^(s) with
    V_K0 = 29.785 km/s (M_star/M_sun)^1/2 (R0/au)^-1/2; v_R = v_p cos t',
-   v_z = v_p sin t', v_phi. Temperature: the wind's isothermal T (no thermal
-   balance: the largest departure from Cloudy), T = T_ref (0.1 au/R0)^T_slope
-   (mode SS: T_slope = 1), then limited to [T_floor, T_max]. T_slope, T_max,
-   T_floor are the calibration knobs of the temperature law (physics.md
-   sec. 3.7; >>model gives the chosen values). With T_slope != 1 the emission
-   temperature is decoupled from the wind's (which stays mode SS): an
-   explicit approximation standing in for Cloudy's thermal balance.
+   v_z = v_p sin t', v_phi. Temperature, two laws (src.thermal):
+   * thermal = 1: the local thermal balance of every cell (THERMAL BALANCE
+     below), launched from the wind's own isothermal T = T_ref (0.1 au/R0).
+   * thermal = 0: a prescription, T = T_ref (0.1 au/R0)^T_slope (mode SS:
+     T_slope = 1) limited to [T_floor, T_max]; with T_slope != 1 the emission
+     T is decoupled from the wind's (which stays mode SS).
+   The wind dynamics stays isothermal (mode SS) in both: only the emitting
+   gas's T, ionisation and level populations see the balance.
    Beyond the end of the field table, velocities are frozen and ln rho is
    continued with the last log-log slope (only reached for s > 1e4 R0).
 
@@ -504,8 +505,9 @@ PPD_API double ppd_lambert_w(int branch, double x);
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),
      A_V = f_dust N_H/1.87e21 cm^-2 (Bohlin et al. 1978), f_dust = 0.1.
-     Not modelled: grain photoelectric heating, the non-thermal O(1D) from OH
-     photodissociation (Gorti et al. 2011), H2.
+     With the thermal balance it also heats the gas through grains (below).
+     Not modelled: the non-thermal O(1D) from OH photodissociation (Gorti
+     et al. 2011), H2.
    * L_stell: a ~4000 K photosphere emits no ionising or C-ionising photons
      worth counting, so it does not enter the emission; it sets the 6300 A
      continuum (ppd_line_continuum), through which the continuum-normalised
@@ -523,6 +525,66 @@ PPD_API double ppd_lambert_w(int branch, double x);
    plus O photoionisation at the H per-atom EUV rate:
      n(O+)/n(O0) = (k_f n_H x + Gamma_H)/(k_r n_H (1-x) + alpha_O n_e).
    Protons, He, molecules, dust charge: not modelled.
+
+   THERMAL BALANCE (thermal = 1). Per cell, heat(T) = cool(T), every term in
+   erg s^-1 per H nucleus; each trial T re-solves the ionisation above, so
+   x, n_e, f(O0), f(C+) and the EUV absorbed are consistent with T.
+   Heating:
+   * X-rays: f_heat(x_e) F_X sigma_X e^-tau_X, F_X = L_X/(4 pi r^2) (the power
+     the 1-keV photons deposit per H), f_heat = 0.9971 [1 - (1 - x_e^0.2663)^1.3163]
+     (fraction of a fast electron's energy that heats; Shull & van Steenberg
+     1985, ApJ 298, 268, fit; x_e = n_e/n_H clamped to [1e-4, 1]). Its ion
+     fraction f_ion = 0.3908 (1 - x_e^0.4092)^1.7592 gives 13.6 eV/f_ion = 35 eV
+     per ion pair in neutral gas, the W = 37 eV used for zeta (the X-ray
+     ionisation rate keeps W: at x_e > 0.1 it overestimates zeta, where
+     recombination sets x anyway).
+   * EUV: (photoionisations per H) x E_euv_exc, the mean photoelectron
+     excess energy (desc, default 3 eV = (3/2) k T_* for a ~2.3e4 K
+     spectrum in the optically thin limit, Osterbrock & Ferland 2006 sec.
+     3.2; an assumption [U]: the EUV spectrum of T Tauri stars is not
+     known; it matters only in the H II skin, whose O is ionised).
+   * FUV photoelectric on small grains (Bakes & Tielens 1994, ApJ 427, 822,
+     eqs. 42-43): 1e-24 f_dust eps G0, eps = 4.87e-2/(1 + 4e-3 psi^0.73) +
+     3.65e-2 (T/1e4)^0.7/(1 + 2e-4 psi), psi = G0 T^1/2/n_e; G0 =
+     L_FUV/(4 pi r^2 1.6e-3 erg cm^-2 s^-1) (Habing) e^(-1.8 A_V) (FUV
+     continuum attenuation, Tielens & Hollenbach 1985, ApJ 291, 722);
+     f_dust scales the grain abundance as it does A_V.
+   * compression (D ln rho/Dt > 0), the P dV term below with the other sign.
+   Cooling:
+   * O I, all ten lines of the 5-level atom (63, 145, 44 um; 6300, 6363,
+     6392, 5577, 2972, 2958 A), optically thin: (O/H) f(O0) sum n_u A_ul h nu.
+     The 63 um line is in reality optically thick at the wind base, so
+     fine-structure cooling there is overestimated.
+   * [C II] 158 um, two-level (g 2, 4; E/k = 91.21 K, A = 2.29e-6 s^-1):
+     (C/H) f(C+) f_u A h nu with de-excitation n_e 2.8e-7 (T/100)^-1/2 +
+     n_H0 8e-10 (T/100)^0.07 cm^3 s^-1 (Hollenbach & McKee 1989, ApJ 342, 306,
+     Table 8); at wind densities it is in LTE, where these do not matter.
+   * hydrogen, Cen 1992 (ApJS 78, 341) fits, times n_e n_H0 or n_e n_H+
+     (then / n_H): Ly alpha 7.5e-19 e^(-118348/T)/(1 + (T/1e5)^1/2);
+     collisional ionisation 1.27e-21 T^1/2 e^(-157809/T)/(1 + (T/1e5)^1/2);
+     recombination 8.70e-27 T^1/2 (T/1e3)^-0.2/(1 + (T/1e6)^0.7); free-free
+     1.42e-27 g T^1/2, g = 1.3 (Rybicki & Lightman 1979 eq. 5.15b), all erg cm^3 s^-1.
+   * adiabatic expansion: (1.1 + x_e) k T (-D ln rho/Dt) (P dV work of H, He
+     and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
+     field line (the ray's s; rho and v_p from the wind table). The
+     advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
+     is local.
+   Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
+   skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
+   Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
+   30 K - 1e5 K (30 K or 1e5 K if no root inside). The first solved cell of
+   each ray starts from its launch T and steps geometrically (0.15 in ln T,
+   doubling) in the direction of the net heating until f changes sign, then
+   Illinois regula falsi: the first root met from the launch T, the branch a
+   parcel launched at that T relaxes to where the balance has several roots
+   (thermal instability). Later cells continue from the previous cell's root
+   (linear extrapolation of ln T, secant steps with the last slope, bracket
+   then Illinois); a root with rising f (unstable) or no bracket in 8 steps
+   falls back to the launch search. |f| < 2e-3 (heat = cool to 0.2%).
+   Over 40 prior draws, continuation and a launch search in every cell give
+   L_6300 within 0.16% and 5577/6300 within 0.14%. Cost: ~2.1 balance
+   evaluations per cell (each = an ionisation solve + the 5-level atom),
+   about 2x the prescribed law per spectrum.
 
    O I ATOM (sec. 3.5): levels 3P2, 3P1, 3P0, 1D2, 1S0 (NIST energies via PyNeb
    o_i_levels.dat); A-values from Cloudy Stout o_1.tp (NIST 2014, M1+E2);
@@ -566,7 +628,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum)
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -798,69 +860,79 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    lines" [P]); theta' = theta_B; footpoints R_in..R_out = 4 au; sources as
    named; inc = observer inclination (0 face-on).
    What each parameter does: v_A, c_s, theta_B set the wind (mass loading,
-   speed, rotation, geometry); c_s also sets T (level populations, thermal
-   width); R_in removes the inner, fast, dense lines; L_EUV ionises the base
-   (electrons, an H+ layer that kills O0 by charge exchange); L_Xray ionises
-   deeper and sets x_e in the bulk; L_FUV ionises carbon, the electron source
-   where X-rays do not reach; L_stell sets the photospheric continuum at
-   6300 A (a T_eff = 4000 K blackbody, [U]) and so the continuum-normalised
-   spectrum and equivalent width. L_FUV and L_EUV act WEAKLY (the test
-   model/every_parameter_matters finds 0.5-1% of the line peak for +1.5 dex
-   at a faint L_X): over the whole prior box carbon stays fully ionised
-   wherever the wind is optically thin to FUV, so L_FUV matters only behind
-   A_V >~ 1 where x_H < x_C; the EUV is absorbed in a thin H II skin at the
-   dense wind base, whose O is ionised by charge exchange. With norm = PPD_NORM_LUMINOSITY or
-   PPD_NORM_AREA, L_stell is inert BY CONSTRUCTION (a 4000 K photosphere has
-   no photons that ionise H, O or C; stellar heating is replaced by the c_s
-   law): the default output is therefore continuum-normalised.
+   speed, rotation, geometry); R_in removes the inner, fast, dense lines;
+   inc = observer inclination. With the default temperature law (thermal
+   balance, >>line THERMAL BALANCE) the four luminosities set the emitting
+   gas's temperature as well as its ionisation: L_Xray heats (and ionises)
+   the bulk, L_FUV heats through grains (photoelectric) and ionises carbon,
+   L_EUV heats and ionises the H II skin at the dense base (whose O is
+   ionised by charge exchange, so it moves L_6300 least); c_s enters only
+   through the wind and the launch temperature that selects the thermal
+   branch. L_stell sets the photospheric continuum at 6300 A (a T_eff =
+   4000 K blackbody, [U]) and so the continuum-normalised spectrum and the
+   equivalent width; with norm = PPD_NORM_LUMINOSITY or PPD_NORM_AREA it is
+   inert BY CONSTRUCTION (a 4000 K photosphere has no photons that ionise
+   H, O or C, and stellar heating of the wind is not modelled). With the
+   prescribed law (temp_law = PPD_TEMP_PRESCRIBED) c_s sets T and the
+   luminosities act only through ionisation: L_FUV / L_EUV then move
+   L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
-   CALIBRATION (physics.md sec. 3.7; tools/calib_sim.c prints the table).
-   Free constants: n_ref (base n_H of the R0 = 1 au line) and the emission
-   temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K,
-   T_max). Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K,
-   T_floor = 3500 K at T_ref = 7500 K (so 2300-4700 K over the c_s prior).
-   Why: with the self-consistent mode-SS law (T_slope 1, no floor) lines from
-   R0 > 0.5 au are < 1000 K, so the cavity half of the R_in prior emits
-   < 1e-10 L_sun (26% of draws redrawn) and the inner Keplerian gas makes 62%
-   of profiles double-peaked with median FWHM 116 km/s; a warm floor
-   (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The floor scales
-   with T_ref because the paper chose c_s "to reflect a temperature ~5,000 -
-   10,000 K in the line emitting region" [P sec. 2.2]: with a fixed floor
-   (v0.1.0: 3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
-   prior) came from gas at the floor whatever c_s, and the encoder's test R^2
-   of c_s was 0.06 on them (0.64 overall; 0.90 with the scaled floor, the
-   price being L_stell 0.86 -> 0.63, since the line amplitude is now shared
-   between L_stell and c_s; issue 5 note). The emission T is decoupled from
-   the wind T (mode SS, c the same on all lines): an explicit approximation
-   for Cloudy's thermal balance.
-   Observed LVC targets: Simon et al. 2016 (ApJ 831, 169; arXiv:1608.06992:
-   LVC in all 30 [O I] detections, BC/NC FWHM consistent with Keplerian
-   broadening from 0.05-0.5 / 0.5-5 au, BC blueshifts largest near face-on);
-   Rigliaco et al. 2013 (ApJ 772, 60: LVC blueshifted by a few km/s,
-   6300/5577 = 1..8, BC FWHM ~40-60, NC ~10 km/s with ~2 km/s blueshift);
-   Fang et al. 2018 (ApJ 868, 28: many LVCs blueshifted by > 1.5 km/s,
-   T 5000-10000 K, n_e 1e7-1e8 cm^-3); Banzatti et al. 2019 (ApJ 870, 76,
-   figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun.
-   2000 prior draws (seed 1), 47 redrawn (wind NO_A / NO_WIND):
+   CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
+   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
+   consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
+   blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
+   blueshifted by a few km/s, 6300/5577 = 1..8, BC FWHM ~40-60, NC ~10
+   km/s); Fang et al. 2018 (ApJ 868, 28: many LVCs blueshifted by > 1.5
+   km/s, T 5000-10000 K, n_e 1e7-1e8 cm^-3); Banzatti et al. 2019 (ApJ 870,
+   76, figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun. Wind mass-loss
+   rates are compared with T Tauri accretion rates, 1e-9..1e-7 M_sun/yr,
+   median ~1e-8 (Hartmann et al. 1998, ApJ 495, 385).
+   Thermal balance (default): the one free constant is n_ref, chosen
+   1e9 cm^-3 so that the wind's launch mass-loss rate (both hemispheres,
+   sim_info.mdot) has median 4.7e-9 M_sun/yr (p05-p95 1.4e-10 - 1.9e-8),
+   ~0.5 of a typical accretion rate. L_6300 hardly depends on it (the line
+   re-emits a fraction of the absorbed X-ray and FUV power): its median is
+   1.5e-6 / 2.2e-6 / 3.2e-6 / 2.8e-6 L_sun at n_ref 3e8 / 1e9 / 3e9 / 1e10.
+   2000 prior draws, 47 redrawn (wind NO_A / NO_WIND):
      quantity        p05      p25      p50      p75      p95    observed   inside
-     L_6300 [Lsun] 8.3e-7   7.5e-6   2.5e-5   5.7e-5   1.3e-4  1e-6..1e-4   84.5%
-     L5577/L6300   6.3e-5   1.7e-3   0.21     0.48     0.68    0.125..1     58.7%
-     FWHM [km/s]   20.6     33.3     49.6     72.1     185     10..150      89.7%
-     centroid      -17.4    -6.8     -1.75    -0.32    -0.02   -30..0       99.5%
-     double-peaked 10.6% (observed LVCs are mostly single-peaked)
-   (v0.1.0, fixed 3000 K floor: 98.2% / 56.1% / 82.5% / 99.2%, 20.3% double.)
-   Known mismatch: draws dominated by the floor (cavity disks) have
-   5577/6300 ~ 1e-4..1e-2, far below the observed 1/8; low-c_s cavity disks
-   fall below 1e-6 L_sun; edge-on inner disks give FWHM > 150 km/s.
+     L_6300 [Lsun] 8.9e-8   7.0e-7   2.2e-6   5.1e-6   1.6e-5  1e-6..1e-4   69.5%
+     L5577/L6300   0.051    0.165    0.30     0.50     0.93    0.125..1     76.4%
+     FWHM [km/s]   21.7     41.3     72.5     140      215     10..150      78.4%
+     centroid      -18.1    -6.4     -2.3     -0.54    -0.03   -30..0       98.7%
+     Mdot [Msun/yr] 1.4e-10 1.7e-9   4.7e-9   9.6e-9   1.9e-8  1e-9..1e-7   82.5%
+     double-peaked 52.5%
+   Spearman rank correlation of log L_6300 with L_Xray 0.49, L_FUV 0.32,
+   L_EUV 0.07, c_s 0.09 (R_in 0.47, theta_B 0.37, v_A -0.31). Moving one
+   luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
+   log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
+   Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
+   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
+   base of the inner lines, so 52% of profiles are double-peaked (observed
+   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
+   inc > 30 deg; the H II skin lacks metal-line cooling.
+   Prescribed law (PPD_TEMP_PRESCRIBED, the previous calibration): T =
+   clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
+   n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
+   T_ref = 7500 K: L_6300 84.5% inside, 5577/6300 58.7% (cavity disks at
+   the floor give 1e-4..1e-2), FWHM 89.7%, centroid 99.5%, 10.6%
+   double-peaked; Mdot median 3.7e-8 M_sun/yr; rank correlation of
+   L_6300 with c_s 0.85, with L_Xray / L_FUV / L_EUV 0.04 / 0.04 / 0.01.
 
    DEFAULTS (ppd_model_desc, zero = default):
      line: ppd_line_desc with n_rays 48 (adaptive rays, see >>line), n_r 96,
            n_bins 4000, v_max 250 km/s, sigma 8 km/s
-     norm PPD_NORM_CONTINUUM; z0 0.15; q 0.5; M_star 1; mu 1.27;
-     n_ref PPD_MODEL_NREF (8e9 cm^-3); T_max PPD_MODEL_TMAX (1e4 K);
-     T_slope PPD_MODEL_TSLOPE (0.75); T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K);
+     norm PPD_NORM_CONTINUUM; temp_law PPD_MODEL_TEMP_LAW (PPD_TEMP_BALANCE);
+     z0 0.15; q 0.5; M_star 1; mu 1.27;
+     n_ref PPD_MODEL_NREF_BALANCE (1e9 cm^-3) with the balance,
+           PPD_MODEL_NREF (8e9) with the prescribed law;
+     T_max PPD_MODEL_TMAX (1e4 K), T_slope PPD_MODEL_TSLOPE (0.75),
+     T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K): prescribed law only;
      wind_n_table 0 (= the wind's default, 240 points); lambda_max 1e3;
      min_L6300 1e-10 L_sun (below: 'no emission', redrawn).
+     Every one of these is written to meta.json ("physics") and read back
+     by ppd_model_from_meta_json, which refuses a dataset whose constants
+     or PPD_MODEL_PHYSICS_ID do not match.
 
    DATASETS and other simulators: downstream code (>>sbi) only sees (theta, x)
    rows. ppd_simulate_batch drives ANY ppd_simulator_fn + ppd_prior_fn with

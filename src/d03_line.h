@@ -40,13 +40,14 @@
 
    LOCAL STATE (sec. 3.2): n_H = n_ref (R0/au)^-3/2 rho^(s), v = V_K0 v^(s) with
    V_K0 = 29.785 km/s (M_star/M_sun)^1/2 (R0/au)^-1/2; v_R = v_p cos t',
-   v_z = v_p sin t', v_phi. Temperature: the wind's isothermal T (no thermal
-   balance: the largest departure from Cloudy), T = T_ref (0.1 au/R0)^T_slope
-   (mode SS: T_slope = 1), then limited to [T_floor, T_max]. T_slope, T_max,
-   T_floor are the calibration knobs of the temperature law (physics.md
-   sec. 3.7; >>model gives the chosen values). With T_slope != 1 the emission
-   temperature is decoupled from the wind's (which stays mode SS): an
-   explicit approximation standing in for Cloudy's thermal balance.
+   v_z = v_p sin t', v_phi. Temperature, two laws (src.thermal):
+   * thermal = 1: the local thermal balance of every cell (THERMAL BALANCE
+     below), launched from the wind's own isothermal T = T_ref (0.1 au/R0).
+   * thermal = 0: a prescription, T = T_ref (0.1 au/R0)^T_slope (mode SS:
+     T_slope = 1) limited to [T_floor, T_max]; with T_slope != 1 the emission
+     T is decoupled from the wind's (which stays mode SS).
+   The wind dynamics stays isothermal (mode SS) in both: only the emitting
+   gas's T, ionisation and level populations see the balance.
    Beyond the end of the field table, velocities are frozen and ln rho is
    continued with the last log-log slope (only reached for s > 1e4 R0).
 
@@ -63,8 +64,9 @@
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),
      A_V = f_dust N_H/1.87e21 cm^-2 (Bohlin et al. 1978), f_dust = 0.1.
-     Not modelled: grain photoelectric heating, the non-thermal O(1D) from OH
-     photodissociation (Gorti et al. 2011), H2.
+     With the thermal balance it also heats the gas through grains (below).
+     Not modelled: the non-thermal O(1D) from OH photodissociation (Gorti
+     et al. 2011), H2.
    * L_stell: a ~4000 K photosphere emits no ionising or C-ionising photons
      worth counting, so it does not enter the emission; it sets the 6300 A
      continuum (ppd_line_continuum), through which the continuum-normalised
@@ -82,6 +84,66 @@
    plus O photoionisation at the H per-atom EUV rate:
      n(O+)/n(O0) = (k_f n_H x + Gamma_H)/(k_r n_H (1-x) + alpha_O n_e).
    Protons, He, molecules, dust charge: not modelled.
+
+   THERMAL BALANCE (thermal = 1). Per cell, heat(T) = cool(T), every term in
+   erg s^-1 per H nucleus; each trial T re-solves the ionisation above, so
+   x, n_e, f(O0), f(C+) and the EUV absorbed are consistent with T.
+   Heating:
+   * X-rays: f_heat(x_e) F_X sigma_X e^-tau_X, F_X = L_X/(4 pi r^2) (the power
+     the 1-keV photons deposit per H), f_heat = 0.9971 [1 - (1 - x_e^0.2663)^1.3163]
+     (fraction of a fast electron's energy that heats; Shull & van Steenberg
+     1985, ApJ 298, 268, fit; x_e = n_e/n_H clamped to [1e-4, 1]). Its ion
+     fraction f_ion = 0.3908 (1 - x_e^0.4092)^1.7592 gives 13.6 eV/f_ion = 35 eV
+     per ion pair in neutral gas, the W = 37 eV used for zeta (the X-ray
+     ionisation rate keeps W: at x_e > 0.1 it overestimates zeta, where
+     recombination sets x anyway).
+   * EUV: (photoionisations per H) x E_euv_exc, the mean photoelectron
+     excess energy (desc, default 3 eV = (3/2) k T_* for a ~2.3e4 K
+     spectrum in the optically thin limit, Osterbrock & Ferland 2006 sec.
+     3.2; an assumption [U]: the EUV spectrum of T Tauri stars is not
+     known; it matters only in the H II skin, whose O is ionised).
+   * FUV photoelectric on small grains (Bakes & Tielens 1994, ApJ 427, 822,
+     eqs. 42-43): 1e-24 f_dust eps G0, eps = 4.87e-2/(1 + 4e-3 psi^0.73) +
+     3.65e-2 (T/1e4)^0.7/(1 + 2e-4 psi), psi = G0 T^1/2/n_e; G0 =
+     L_FUV/(4 pi r^2 1.6e-3 erg cm^-2 s^-1) (Habing) e^(-1.8 A_V) (FUV
+     continuum attenuation, Tielens & Hollenbach 1985, ApJ 291, 722);
+     f_dust scales the grain abundance as it does A_V.
+   * compression (D ln rho/Dt > 0), the P dV term below with the other sign.
+   Cooling:
+   * O I, all ten lines of the 5-level atom (63, 145, 44 um; 6300, 6363,
+     6392, 5577, 2972, 2958 A), optically thin: (O/H) f(O0) sum n_u A_ul h nu.
+     The 63 um line is in reality optically thick at the wind base, so
+     fine-structure cooling there is overestimated.
+   * [C II] 158 um, two-level (g 2, 4; E/k = 91.21 K, A = 2.29e-6 s^-1):
+     (C/H) f(C+) f_u A h nu with de-excitation n_e 2.8e-7 (T/100)^-1/2 +
+     n_H0 8e-10 (T/100)^0.07 cm^3 s^-1 (Hollenbach & McKee 1989, ApJ 342, 306,
+     Table 8); at wind densities it is in LTE, where these do not matter.
+   * hydrogen, Cen 1992 (ApJS 78, 341) fits, times n_e n_H0 or n_e n_H+
+     (then / n_H): Ly alpha 7.5e-19 e^(-118348/T)/(1 + (T/1e5)^1/2);
+     collisional ionisation 1.27e-21 T^1/2 e^(-157809/T)/(1 + (T/1e5)^1/2);
+     recombination 8.70e-27 T^1/2 (T/1e3)^-0.2/(1 + (T/1e6)^0.7); free-free
+     1.42e-27 g T^1/2, g = 1.3 (Rybicki & Lightman 1979 eq. 5.15b), all erg cm^3 s^-1.
+   * adiabatic expansion: (1.1 + x_e) k T (-D ln rho/Dt) (P dV work of H, He
+     and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
+     field line (the ray's s; rho and v_p from the wind table). The
+     advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
+     is local.
+   Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
+   skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
+   Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
+   30 K - 1e5 K (30 K or 1e5 K if no root inside). The first solved cell of
+   each ray starts from its launch T and steps geometrically (0.15 in ln T,
+   doubling) in the direction of the net heating until f changes sign, then
+   Illinois regula falsi: the first root met from the launch T, the branch a
+   parcel launched at that T relaxes to where the balance has several roots
+   (thermal instability). Later cells continue from the previous cell's root
+   (linear extrapolation of ln T, secant steps with the last slope, bracket
+   then Illinois); a root with rising f (unstable) or no bracket in 8 steps
+   falls back to the launch search. |f| < 2e-3 (heat = cool to 0.2%).
+   Over 40 prior draws, continuation and a launch search in every cell give
+   L_6300 within 0.16% and 5577/6300 within 0.14%. Cost: ~2.1 balance
+   evaluations per cell (each = an ionisation solve + the 5-level atom),
+   about 2x the prescribed law per spectrum.
 
    O I ATOM (sec. 3.5): levels 3P2, 3P1, 3P0, 1D2, 1S0 (NIST energies via PyNeb
    o_i_levels.dat); A-values from Cloudy Stout o_1.tp (NIST 2014, M1+E2);
@@ -125,7 +187,7 @@
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum)
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);

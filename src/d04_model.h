@@ -30,69 +30,79 @@
    lines" [P]); theta' = theta_B; footpoints R_in..R_out = 4 au; sources as
    named; inc = observer inclination (0 face-on).
    What each parameter does: v_A, c_s, theta_B set the wind (mass loading,
-   speed, rotation, geometry); c_s also sets T (level populations, thermal
-   width); R_in removes the inner, fast, dense lines; L_EUV ionises the base
-   (electrons, an H+ layer that kills O0 by charge exchange); L_Xray ionises
-   deeper and sets x_e in the bulk; L_FUV ionises carbon, the electron source
-   where X-rays do not reach; L_stell sets the photospheric continuum at
-   6300 A (a T_eff = 4000 K blackbody, [U]) and so the continuum-normalised
-   spectrum and equivalent width. L_FUV and L_EUV act WEAKLY (the test
-   model/every_parameter_matters finds 0.5-1% of the line peak for +1.5 dex
-   at a faint L_X): over the whole prior box carbon stays fully ionised
-   wherever the wind is optically thin to FUV, so L_FUV matters only behind
-   A_V >~ 1 where x_H < x_C; the EUV is absorbed in a thin H II skin at the
-   dense wind base, whose O is ionised by charge exchange. With norm = PPD_NORM_LUMINOSITY or
-   PPD_NORM_AREA, L_stell is inert BY CONSTRUCTION (a 4000 K photosphere has
-   no photons that ionise H, O or C; stellar heating is replaced by the c_s
-   law): the default output is therefore continuum-normalised.
+   speed, rotation, geometry); R_in removes the inner, fast, dense lines;
+   inc = observer inclination. With the default temperature law (thermal
+   balance, >>line THERMAL BALANCE) the four luminosities set the emitting
+   gas's temperature as well as its ionisation: L_Xray heats (and ionises)
+   the bulk, L_FUV heats through grains (photoelectric) and ionises carbon,
+   L_EUV heats and ionises the H II skin at the dense base (whose O is
+   ionised by charge exchange, so it moves L_6300 least); c_s enters only
+   through the wind and the launch temperature that selects the thermal
+   branch. L_stell sets the photospheric continuum at 6300 A (a T_eff =
+   4000 K blackbody, [U]) and so the continuum-normalised spectrum and the
+   equivalent width; with norm = PPD_NORM_LUMINOSITY or PPD_NORM_AREA it is
+   inert BY CONSTRUCTION (a 4000 K photosphere has no photons that ionise
+   H, O or C, and stellar heating of the wind is not modelled). With the
+   prescribed law (temp_law = PPD_TEMP_PRESCRIBED) c_s sets T and the
+   luminosities act only through ionisation: L_FUV / L_EUV then move
+   L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
-   CALIBRATION (physics.md sec. 3.7; tools/calib_sim.c prints the table).
-   Free constants: n_ref (base n_H of the R0 = 1 au line) and the emission
-   temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K,
-   T_max). Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K,
-   T_floor = 3500 K at T_ref = 7500 K (so 2300-4700 K over the c_s prior).
-   Why: with the self-consistent mode-SS law (T_slope 1, no floor) lines from
-   R0 > 0.5 au are < 1000 K, so the cavity half of the R_in prior emits
-   < 1e-10 L_sun (26% of draws redrawn) and the inner Keplerian gas makes 62%
-   of profiles double-peaked with median FWHM 116 km/s; a warm floor
-   (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The floor scales
-   with T_ref because the paper chose c_s "to reflect a temperature ~5,000 -
-   10,000 K in the line emitting region" [P sec. 2.2]: with a fixed floor
-   (v0.1.0: 3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
-   prior) came from gas at the floor whatever c_s, and the encoder's test R^2
-   of c_s was 0.06 on them (0.64 overall; 0.90 with the scaled floor, the
-   price being L_stell 0.86 -> 0.63, since the line amplitude is now shared
-   between L_stell and c_s; issue 5 note). The emission T is decoupled from
-   the wind T (mode SS, c the same on all lines): an explicit approximation
-   for Cloudy's thermal balance.
-   Observed LVC targets: Simon et al. 2016 (ApJ 831, 169; arXiv:1608.06992:
-   LVC in all 30 [O I] detections, BC/NC FWHM consistent with Keplerian
-   broadening from 0.05-0.5 / 0.5-5 au, BC blueshifts largest near face-on);
-   Rigliaco et al. 2013 (ApJ 772, 60: LVC blueshifted by a few km/s,
-   6300/5577 = 1..8, BC FWHM ~40-60, NC ~10 km/s with ~2 km/s blueshift);
-   Fang et al. 2018 (ApJ 868, 28: many LVCs blueshifted by > 1.5 km/s,
-   T 5000-10000 K, n_e 1e7-1e8 cm^-3); Banzatti et al. 2019 (ApJ 870, 76,
-   figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun.
-   2000 prior draws (seed 1), 47 redrawn (wind NO_A / NO_WIND):
+   CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
+   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
+   consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
+   blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
+   blueshifted by a few km/s, 6300/5577 = 1..8, BC FWHM ~40-60, NC ~10
+   km/s); Fang et al. 2018 (ApJ 868, 28: many LVCs blueshifted by > 1.5
+   km/s, T 5000-10000 K, n_e 1e7-1e8 cm^-3); Banzatti et al. 2019 (ApJ 870,
+   76, figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun. Wind mass-loss
+   rates are compared with T Tauri accretion rates, 1e-9..1e-7 M_sun/yr,
+   median ~1e-8 (Hartmann et al. 1998, ApJ 495, 385).
+   Thermal balance (default): the one free constant is n_ref, chosen
+   1e9 cm^-3 so that the wind's launch mass-loss rate (both hemispheres,
+   sim_info.mdot) has median 4.7e-9 M_sun/yr (p05-p95 1.4e-10 - 1.9e-8),
+   ~0.5 of a typical accretion rate. L_6300 hardly depends on it (the line
+   re-emits a fraction of the absorbed X-ray and FUV power): its median is
+   1.5e-6 / 2.2e-6 / 3.2e-6 / 2.8e-6 L_sun at n_ref 3e8 / 1e9 / 3e9 / 1e10.
+   2000 prior draws, 47 redrawn (wind NO_A / NO_WIND):
      quantity        p05      p25      p50      p75      p95    observed   inside
-     L_6300 [Lsun] 8.3e-7   7.5e-6   2.5e-5   5.7e-5   1.3e-4  1e-6..1e-4   84.5%
-     L5577/L6300   6.3e-5   1.7e-3   0.21     0.48     0.68    0.125..1     58.7%
-     FWHM [km/s]   20.6     33.3     49.6     72.1     185     10..150      89.7%
-     centroid      -17.4    -6.8     -1.75    -0.32    -0.02   -30..0       99.5%
-     double-peaked 10.6% (observed LVCs are mostly single-peaked)
-   (v0.1.0, fixed 3000 K floor: 98.2% / 56.1% / 82.5% / 99.2%, 20.3% double.)
-   Known mismatch: draws dominated by the floor (cavity disks) have
-   5577/6300 ~ 1e-4..1e-2, far below the observed 1/8; low-c_s cavity disks
-   fall below 1e-6 L_sun; edge-on inner disks give FWHM > 150 km/s.
+     L_6300 [Lsun] 8.9e-8   7.0e-7   2.2e-6   5.1e-6   1.6e-5  1e-6..1e-4   69.5%
+     L5577/L6300   0.051    0.165    0.30     0.50     0.93    0.125..1     76.4%
+     FWHM [km/s]   21.7     41.3     72.5     140      215     10..150      78.4%
+     centroid      -18.1    -6.4     -2.3     -0.54    -0.03   -30..0       98.7%
+     Mdot [Msun/yr] 1.4e-10 1.7e-9   4.7e-9   9.6e-9   1.9e-8  1e-9..1e-7   82.5%
+     double-peaked 52.5%
+   Spearman rank correlation of log L_6300 with L_Xray 0.49, L_FUV 0.32,
+   L_EUV 0.07, c_s 0.09 (R_in 0.47, theta_B 0.37, v_A -0.31). Moving one
+   luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
+   log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
+   Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
+   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
+   base of the inner lines, so 52% of profiles are double-peaked (observed
+   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
+   inc > 30 deg; the H II skin lacks metal-line cooling.
+   Prescribed law (PPD_TEMP_PRESCRIBED, the previous calibration): T =
+   clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
+   n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
+   T_ref = 7500 K: L_6300 84.5% inside, 5577/6300 58.7% (cavity disks at
+   the floor give 1e-4..1e-2), FWHM 89.7%, centroid 99.5%, 10.6%
+   double-peaked; Mdot median 3.7e-8 M_sun/yr; rank correlation of
+   L_6300 with c_s 0.85, with L_Xray / L_FUV / L_EUV 0.04 / 0.04 / 0.01.
 
    DEFAULTS (ppd_model_desc, zero = default):
      line: ppd_line_desc with n_rays 48 (adaptive rays, see >>line), n_r 96,
            n_bins 4000, v_max 250 km/s, sigma 8 km/s
-     norm PPD_NORM_CONTINUUM; z0 0.15; q 0.5; M_star 1; mu 1.27;
-     n_ref PPD_MODEL_NREF (8e9 cm^-3); T_max PPD_MODEL_TMAX (1e4 K);
-     T_slope PPD_MODEL_TSLOPE (0.75); T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K);
+     norm PPD_NORM_CONTINUUM; temp_law PPD_MODEL_TEMP_LAW (PPD_TEMP_BALANCE);
+     z0 0.15; q 0.5; M_star 1; mu 1.27;
+     n_ref PPD_MODEL_NREF_BALANCE (1e9 cm^-3) with the balance,
+           PPD_MODEL_NREF (8e9) with the prescribed law;
+     T_max PPD_MODEL_TMAX (1e4 K), T_slope PPD_MODEL_TSLOPE (0.75),
+     T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K): prescribed law only;
      wind_n_table 0 (= the wind's default, 240 points); lambda_max 1e3;
      min_L6300 1e-10 L_sun (below: 'no emission', redrawn).
+     Every one of these is written to meta.json ("physics") and read back
+     by ppd_model_from_meta_json, which refuses a dataset whose constants
+     or PPD_MODEL_PHYSICS_ID do not match.
 
    DATASETS and other simulators: downstream code (>>sbi) only sees (theta, x)
    rows. ppd_simulate_batch drives ANY ppd_simulator_fn + ppd_prior_fn with
