@@ -28,7 +28,7 @@ int cli_simulate(int argc, char **argv) {
     long n = 0, seed = 0;
     int bins = 4000, threads = 1, rays = 0, nr = 0, paper_rays = 0, help = 0, rc, k;
     double vmax = 0.0;
-    const char *out = NULL, *shard = NULL, *norm = "continuum";
+    const char *out = NULL, *shard = NULL, *norm = "continuum", *tlaw = "balance";
     char errbuf[256], path[4200], extra[512];
     long shard_i = 0, shard_k = 1, i0, i1, nrows;
     ppd_model_desc md;
@@ -54,6 +54,7 @@ int cli_simulate(int argc, char **argv) {
         { "--rays", CLI_INT, &rays, "rays [48 adaptive; 361 with --paper-rays]" },
         { "--paper-rays", CLI_FLAG, &paper_rays, "rays uniform in sin(beta) as the paper (slower, less accurate per ray)" },
         { "--nr", CLI_INT, &nr, "radial cells [96]" },
+        { "--temp-law", CLI_STR, &tlaw, "balance (local thermal balance) | prescribed (T from c_s) [balance]" },
         { "--help", CLI_FLAG, &help, "this text" },
         { NULL, CLI_STR, NULL, NULL } };
     const char *summary = "draw parameters from the prior and simulate spectra (theta.npy, x.npy, meta.json)";
@@ -84,6 +85,9 @@ int cli_simulate(int argc, char **argv) {
     else if (!strcmp(norm, "luminosity")) md.norm = PPD_NORM_LUMINOSITY;
     else if (!strcmp(norm, "area")) md.norm = PPD_NORM_AREA;
     else { fprintf(stderr, "ppdsbi simulate: --norm '%s': want continuum, luminosity or area\n", norm); return CLI_USAGE; }
+    if (!strcmp(tlaw, "balance")) md.temp_law = PPD_TEMP_BALANCE;
+    else if (!strcmp(tlaw, "prescribed")) md.temp_law = PPD_TEMP_PRESCRIBED;
+    else { fprintf(stderr, "ppdsbi simulate: --temp-law '%s': want balance or prescribed\n", tlaw); return CLI_USAGE; }
     if ((st = ppd_model_init(&m, &md, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); return cli_exit_for(st); }
     i0 = (long)((double)n * shard_i / shard_k);
     i1 = (long)((double)n * (shard_i + 1) / shard_k);
