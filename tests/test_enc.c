@@ -627,6 +627,10 @@ static void test_r2_simulated(pt *t) {
     float *x, *th, *pred;
     memset(&md, 0, sizeof md);
     md.line.n_bins = pt_quick ? 200 : 1000;
+    /* the floors below (c_s, L_stell) were measured with the prescribed
+       emission temperature, where c_s sets T; the thermal-balance default
+       moves that information to L_Xray / L_FUV (docs/thermal.md) */
+    md.temp_law = PPD_TEMP_PRESCRIBED;
     PT_OK(t, ppd_model_init(&m, &md, &err));
     L = ppd_model_nx(&m);
     x = (float *)malloc(sizeof(float) * (size_t)n * (size_t)L);
