@@ -486,13 +486,14 @@ PPD_API double ppd_lambert_w(int branch, double x);
 
    LOCAL STATE (sec. 3.2): n_H = n_ref (R0/au)^-3/2 rho^(s), v = V_K0 v^(s) with
    V_K0 = 29.785 km/s (M_star/M_sun)^1/2 (R0/au)^-1/2; v_R = v_p cos t',
-   v_z = v_p sin t', v_phi. Temperature: the wind's isothermal T (no thermal
-   balance: the largest departure from Cloudy), T = T_ref (0.1 au/R0)^T_slope
-   (mode SS: T_slope = 1), then limited to [T_floor, T_max]. T_slope, T_max,
-   T_floor are the calibration knobs of the temperature law (physics.md
-   sec. 3.7; >>model gives the chosen values). With T_slope != 1 the emission
-   temperature is decoupled from the wind's (which stays mode SS): an
-   explicit approximation standing in for Cloudy's thermal balance.
+   v_z = v_p sin t', v_phi. Temperature, two laws (src.thermal):
+   * thermal = 1: the local thermal balance of every cell (THERMAL BALANCE
+     below), launched from the wind's own isothermal T = T_ref (0.1 au/R0).
+   * thermal = 0: a prescription, T = T_ref (0.1 au/R0)^T_slope (mode SS:
+     T_slope = 1) limited to [T_floor, T_max]; with T_slope != 1 the emission
+     T is decoupled from the wind's (which stays mode SS).
+   The wind dynamics stays isothermal (mode SS) in both: only the emitting
+   gas's T, ionisation and level populations see the balance.
    Beyond the end of the field table, velocities are frozen and ln rho is
    continued with the last log-log slope (only reached for s > 1e4 R0).
 
@@ -509,8 +510,9 @@ PPD_API double ppd_lambert_w(int branch, double x);
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),
      A_V = f_dust N_H/1.87e21 cm^-2 (Bohlin et al. 1978), f_dust = 0.1.
-     Not modelled: grain photoelectric heating, the non-thermal O(1D) from OH
-     photodissociation (Gorti et al. 2011), H2.
+     With the thermal balance it also heats the gas through grains (below).
+     Not modelled: the non-thermal O(1D) from OH photodissociation (Gorti
+     et al. 2011), H2.
    * L_stell: a ~4000 K photosphere emits no ionising or C-ionising photons
      worth counting, so it does not enter the emission; it sets the 6300 A
      continuum (ppd_line_continuum), through which the continuum-normalised
@@ -528,6 +530,66 @@ PPD_API double ppd_lambert_w(int branch, double x);
    plus O photoionisation at the H per-atom EUV rate:
      n(O+)/n(O0) = (k_f n_H x + Gamma_H)/(k_r n_H (1-x) + alpha_O n_e).
    Protons, He, molecules, dust charge: not modelled.
+
+   THERMAL BALANCE (thermal = 1). Per cell, heat(T) = cool(T), every term in
+   erg s^-1 per H nucleus; each trial T re-solves the ionisation above, so
+   x, n_e, f(O0), f(C+) and the EUV absorbed are consistent with T.
+   Heating:
+   * X-rays: f_heat(x_e) F_X sigma_X e^-tau_X, F_X = L_X/(4 pi r^2) (the power
+     the 1-keV photons deposit per H), f_heat = 0.9971 [1 - (1 - x_e^0.2663)^1.3163]
+     (fraction of a fast electron's energy that heats; Shull & van Steenberg
+     1985, ApJ 298, 268, fit; x_e = n_e/n_H clamped to [1e-4, 1]). Its ion
+     fraction f_ion = 0.3908 (1 - x_e^0.4092)^1.7592 gives 13.6 eV/f_ion = 35 eV
+     per ion pair in neutral gas, the W = 37 eV used for zeta (the X-ray
+     ionisation rate keeps W: at x_e > 0.1 it overestimates zeta, where
+     recombination sets x anyway).
+   * EUV: (photoionisations per H) x E_euv_exc, the mean photoelectron
+     excess energy (desc, default 3 eV = (3/2) k T_* for a ~2.3e4 K
+     spectrum in the optically thin limit, Osterbrock & Ferland 2006 sec.
+     3.2; an assumption [U]: the EUV spectrum of T Tauri stars is not
+     known; it matters only in the H II skin, whose O is ionised).
+   * FUV photoelectric on small grains (Bakes & Tielens 1994, ApJ 427, 822,
+     eqs. 42-43): 1e-24 f_dust eps G0, eps = 4.87e-2/(1 + 4e-3 psi^0.73) +
+     3.65e-2 (T/1e4)^0.7/(1 + 2e-4 psi), psi = G0 T^1/2/n_e; G0 =
+     L_FUV/(4 pi r^2 1.6e-3 erg cm^-2 s^-1) (Habing) e^(-1.8 A_V) (FUV
+     continuum attenuation, Tielens & Hollenbach 1985, ApJ 291, 722);
+     f_dust scales the grain abundance as it does A_V.
+   * compression (D ln rho/Dt > 0), the P dV term below with the other sign.
+   Cooling:
+   * O I, all ten lines of the 5-level atom (63, 145, 44 um; 6300, 6363,
+     6392, 5577, 2972, 2958 A), optically thin: (O/H) f(O0) sum n_u A_ul h nu.
+     The 63 um line is in reality optically thick at the wind base, so
+     fine-structure cooling there is overestimated.
+   * [C II] 158 um, two-level (g 2, 4; E/k = 91.21 K, A = 2.29e-6 s^-1):
+     (C/H) f(C+) f_u A h nu with de-excitation n_e 2.8e-7 (T/100)^-1/2 +
+     n_H0 8e-10 (T/100)^0.07 cm^3 s^-1 (Hollenbach & McKee 1989, ApJ 342, 306,
+     Table 8); at wind densities it is in LTE, where these do not matter.
+   * hydrogen, Cen 1992 (ApJS 78, 341) fits, times n_e n_H0 or n_e n_H+
+     (then / n_H): Ly alpha 7.5e-19 e^(-118348/T)/(1 + (T/1e5)^1/2);
+     collisional ionisation 1.27e-21 T^1/2 e^(-157809/T)/(1 + (T/1e5)^1/2);
+     recombination 8.70e-27 T^1/2 (T/1e3)^-0.2/(1 + (T/1e6)^0.7); free-free
+     1.42e-27 g T^1/2, g = 1.3 (Rybicki & Lightman 1979 eq. 5.15b), all erg cm^3 s^-1.
+   * adiabatic expansion: (1.1 + x_e) k T (-D ln rho/Dt) (P dV work of H, He
+     and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
+     field line (the ray's s; rho and v_p from the wind table). The
+     advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
+     is local.
+   Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
+   skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
+   Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
+   30 K - 1e5 K (30 K or 1e5 K if no root inside). The first solved cell of
+   each ray starts from its launch T and steps geometrically (0.15 in ln T,
+   doubling) in the direction of the net heating until f changes sign, then
+   Illinois regula falsi: the first root met from the launch T, the branch a
+   parcel launched at that T relaxes to where the balance has several roots
+   (thermal instability). Later cells continue from the previous cell's root
+   (linear extrapolation of ln T, secant steps with the last slope, bracket
+   then Illinois); a root with rising f (unstable) or no bracket in 8 steps
+   falls back to the launch search. |f| < 2e-3 (heat = cool to 0.2%).
+   Over 40 prior draws, continuation and a launch search in every cell give
+   L_6300 within 0.16% and 5577/6300 within 0.14%. Cost: ~2.1 balance
+   evaluations per cell (each = an ionisation solve + the 5-level atom),
+   about 2x the prescribed law per spectrum.
 
    O I ATOM (sec. 3.5): levels 3P2, 3P1, 3P0, 1D2, 1S0 (NIST energies via PyNeb
    o_i_levels.dat); A-values from Cloudy Stout o_1.tp (NIST 2014, M1+E2);
@@ -571,7 +633,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum)
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -614,6 +676,7 @@ typedef struct ppd_line_desc {
     double c_abund;      /* C/H (gas); 0 -> 2.7e-4 */
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
+    double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     ppd_allocator allocator;
 } ppd_line_desc;
 
@@ -642,10 +705,47 @@ typedef struct ppd_line_src {
     double L_FUV;        /* erg/s, 6-13.6 eV */
     double Phi_EUV;      /* ionising photons s^-1 */
     double L_X;          /* erg/s */
+    int    thermal;      /* 1: T from the local thermal balance of every cell (see THERMAL
+                            BALANCE; T_slope, T_max, T_floor unused, T_ref sets the launch T);
+                            0: the prescribed law T_ref (0.1 au/R0)^T_slope in [T_floor, T_max] */
 } ppd_line_src;
 /* Literature defaults: R_in 0.05, M* 1, n_ref 5e8, T_ref 8000, T_slope 1,
    T_max 1e4, T_floor 30, L_stell 1, L_FUV 3e31, Phi_EUV 3e41, L_X 2e30. */
 PPD_API void ppd_line_src_defaults(ppd_line_src *s);
+
+/* ---- >>line thermal balance (see THERMAL BALANCE above) ---- */
+/* Local state of one cell; rates are per H nucleus. */
+typedef struct ppd_thermal_state {
+    double T;            /* gas temperature, K */
+    double nH;           /* H nuclei, cm^-3 */
+    double x;            /* n(H+)/n_H */
+    double ne;           /* electrons, cm^-3 */
+    double fO0, fCp;     /* O0/O and C+/C */
+    double FX;           /* X-ray power absorbed per H nucleus, erg s^-1 (F_X sigma_X e^-tau_X) */
+    double euv_ion;      /* EUV photoionisations per H nucleus per s */
+    double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
+    double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+} ppd_thermal_state;
+/* Every term, erg s^-1 per H nucleus (all >= 0). */
+typedef struct ppd_thermal_rates {
+    double h_xray, h_euv, h_pe, h_comp;          /* X-ray, EUV, grain photoelectric, compression */
+    double c_oi, c_oi6300, c_oi63;               /* all O I lines; the 6300 line; the 63 um line */
+    double c_cii, c_lya, c_rec, c_cion, c_ff;    /* [C II] 158 um, Ly alpha, recombination,
+                                                    collisional ionisation, free-free */
+    double c_adiab;                              /* adiabatic expansion (P dV work) */
+    double heat, cool;                           /* totals */
+} ppd_thermal_rates;
+/* All rates at state *s with exact (untabulated) coefficients; d gives the
+   abundances, f_dust and E_euv_exc (NULL: defaults). INVALID_ARG for T <= 0,
+   negative or non-finite inputs, x outside [0, 1]. */
+PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_thermal_state *s, ppd_thermal_rates *r,
+                                          ppd_err *err);
+/* Fractions of a fast electron's energy that go to heat / to H ionisation at
+   electron fraction xe (Shull & van Steenberg 1985 fits; xe clamped to [1e-4, 1]). */
+PPD_API double ppd_xray_fheat(double xe);
+PPD_API double ppd_xray_fion(double xe);
+/* Bakes & Tielens (1994) photoelectric efficiency at G0 (Habing), T (K), n_e (cm^-3). */
+PPD_API double ppd_pe_efficiency(double G0, double T, double ne);
 
 /* One emitting ring: luminosity (any unit), velocities km/s, T in K (<= 0: cold). */
 typedef struct ppd_line_cell {
@@ -657,6 +757,7 @@ typedef struct ppd_line_result {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted mean n_e (cm^-3), T (K), r (au) */
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
+    long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are
@@ -709,6 +810,13 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
                                 const double *nH, const double *T, double *x, double *ne, double *fO0,
                                 double *N, ppd_err *err);
 
+/* One ray with the thermal balance: like ppd_line_ray, but T_launch[i] (K)
+   is the launch temperature that selects the branch, dlnrho_dt[i] (s^-1)
+   the flow's compression rate, and T[i] is written (the equilibrium). */
+PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
+                                        const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
+                                        double *x, double *ne, double *fO0, double *N, ppd_err *err);
+
 /* >>line O I atom. Level order 0..4 = 3P2, 3P1, 3P0, 1D2, 1S0. */
 /* Statistical-equilibrium populations (sum 1) at T (K), electron density
    n_e and atomic-H density n_H0 (cm^-3), exact rates; INVALID_ARG for T <= 0
@@ -757,69 +865,79 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    lines" [P]); theta' = theta_B; footpoints R_in..R_out = 4 au; sources as
    named; inc = observer inclination (0 face-on).
    What each parameter does: v_A, c_s, theta_B set the wind (mass loading,
-   speed, rotation, geometry); c_s also sets T (level populations, thermal
-   width); R_in removes the inner, fast, dense lines; L_EUV ionises the base
-   (electrons, an H+ layer that kills O0 by charge exchange); L_Xray ionises
-   deeper and sets x_e in the bulk; L_FUV ionises carbon, the electron source
-   where X-rays do not reach; L_stell sets the photospheric continuum at
-   6300 A (a T_eff = 4000 K blackbody, [U]) and so the continuum-normalised
-   spectrum and equivalent width. L_FUV and L_EUV act WEAKLY (the test
-   model/every_parameter_matters finds 0.5-1% of the line peak for +1.5 dex
-   at a faint L_X): over the whole prior box carbon stays fully ionised
-   wherever the wind is optically thin to FUV, so L_FUV matters only behind
-   A_V >~ 1 where x_H < x_C; the EUV is absorbed in a thin H II skin at the
-   dense wind base, whose O is ionised by charge exchange. With norm = PPD_NORM_LUMINOSITY or
-   PPD_NORM_AREA, L_stell is inert BY CONSTRUCTION (a 4000 K photosphere has
-   no photons that ionise H, O or C; stellar heating is replaced by the c_s
-   law): the default output is therefore continuum-normalised.
+   speed, rotation, geometry); R_in removes the inner, fast, dense lines;
+   inc = observer inclination. With the default temperature law (thermal
+   balance, >>line THERMAL BALANCE) the four luminosities set the emitting
+   gas's temperature as well as its ionisation: L_Xray heats (and ionises)
+   the bulk, L_FUV heats through grains (photoelectric) and ionises carbon,
+   L_EUV heats and ionises the H II skin at the dense base (whose O is
+   ionised by charge exchange, so it moves L_6300 least); c_s enters only
+   through the wind and the launch temperature that selects the thermal
+   branch. L_stell sets the photospheric continuum at 6300 A (a T_eff =
+   4000 K blackbody, [U]) and so the continuum-normalised spectrum and the
+   equivalent width; with norm = PPD_NORM_LUMINOSITY or PPD_NORM_AREA it is
+   inert BY CONSTRUCTION (a 4000 K photosphere has no photons that ionise
+   H, O or C, and stellar heating of the wind is not modelled). With the
+   prescribed law (temp_law = PPD_TEMP_PRESCRIBED) c_s sets T and the
+   luminosities act only through ionisation: L_FUV / L_EUV then move
+   L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
-   CALIBRATION (physics.md sec. 3.7; tools/calib_sim.c prints the table).
-   Free constants: n_ref (base n_H of the R0 = 1 au line) and the emission
-   temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K,
-   T_max). Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K,
-   T_floor = 3500 K at T_ref = 7500 K (so 2300-4700 K over the c_s prior).
-   Why: with the self-consistent mode-SS law (T_slope 1, no floor) lines from
-   R0 > 0.5 au are < 1000 K, so the cavity half of the R_in prior emits
-   < 1e-10 L_sun (26% of draws redrawn) and the inner Keplerian gas makes 62%
-   of profiles double-peaked with median FWHM 116 km/s; a warm floor
-   (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The floor scales
-   with T_ref because the paper chose c_s "to reflect a temperature ~5,000 -
-   10,000 K in the line emitting region" [P sec. 2.2]: with a fixed floor
-   (v0.1.0: 3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
-   prior) came from gas at the floor whatever c_s, and the encoder's test R^2
-   of c_s was 0.06 on them (0.64 overall; 0.90 with the scaled floor, the
-   price being L_stell 0.86 -> 0.63, since the line amplitude is now shared
-   between L_stell and c_s; issue 5 note). The emission T is decoupled from
-   the wind T (mode SS, c the same on all lines): an explicit approximation
-   for Cloudy's thermal balance.
-   Observed LVC targets: Simon et al. 2016 (ApJ 831, 169; arXiv:1608.06992:
-   LVC in all 30 [O I] detections, BC/NC FWHM consistent with Keplerian
-   broadening from 0.05-0.5 / 0.5-5 au, BC blueshifts largest near face-on);
-   Rigliaco et al. 2013 (ApJ 772, 60: LVC blueshifted by a few km/s,
-   6300/5577 = 1..8, BC FWHM ~40-60, NC ~10 km/s with ~2 km/s blueshift);
-   Fang et al. 2018 (ApJ 868, 28: many LVCs blueshifted by > 1.5 km/s,
-   T 5000-10000 K, n_e 1e7-1e8 cm^-3); Banzatti et al. 2019 (ApJ 870, 76,
-   figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun.
-   2000 prior draws (seed 1), 47 redrawn (wind NO_A / NO_WIND):
+   CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
+   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
+   consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
+   blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
+   blueshifted by a few km/s, 6300/5577 = 1..8, BC FWHM ~40-60, NC ~10
+   km/s); Fang et al. 2018 (ApJ 868, 28: many LVCs blueshifted by > 1.5
+   km/s, T 5000-10000 K, n_e 1e7-1e8 cm^-3); Banzatti et al. 2019 (ApJ 870,
+   76, figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun. Wind mass-loss
+   rates are compared with T Tauri accretion rates, 1e-9..1e-7 M_sun/yr,
+   median ~1e-8 (Hartmann et al. 1998, ApJ 495, 385).
+   Thermal balance (default): the one free constant is n_ref, chosen
+   1e9 cm^-3 so that the wind's launch mass-loss rate (both hemispheres,
+   sim_info.mdot) has median 4.7e-9 M_sun/yr (p05-p95 1.4e-10 - 1.9e-8),
+   ~0.5 of a typical accretion rate. L_6300 hardly depends on it (the line
+   re-emits a fraction of the absorbed X-ray and FUV power): its median is
+   1.5e-6 / 2.2e-6 / 3.2e-6 / 2.8e-6 L_sun at n_ref 3e8 / 1e9 / 3e9 / 1e10.
+   2000 prior draws, 47 redrawn (wind NO_A / NO_WIND):
      quantity        p05      p25      p50      p75      p95    observed   inside
-     L_6300 [Lsun] 8.3e-7   7.5e-6   2.5e-5   5.7e-5   1.3e-4  1e-6..1e-4   84.5%
-     L5577/L6300   6.3e-5   1.7e-3   0.21     0.48     0.68    0.125..1     58.7%
-     FWHM [km/s]   20.6     33.3     49.6     72.1     185     10..150      89.7%
-     centroid      -17.4    -6.8     -1.75    -0.32    -0.02   -30..0       99.5%
-     double-peaked 10.6% (observed LVCs are mostly single-peaked)
-   (v0.1.0, fixed 3000 K floor: 98.2% / 56.1% / 82.5% / 99.2%, 20.3% double.)
-   Known mismatch: draws dominated by the floor (cavity disks) have
-   5577/6300 ~ 1e-4..1e-2, far below the observed 1/8; low-c_s cavity disks
-   fall below 1e-6 L_sun; edge-on inner disks give FWHM > 150 km/s.
+     L_6300 [Lsun] 8.9e-8   7.0e-7   2.2e-6   5.1e-6   1.6e-5  1e-6..1e-4   69.5%
+     L5577/L6300   0.051    0.165    0.30     0.50     0.93    0.125..1     76.4%
+     FWHM [km/s]   21.7     41.3     72.5     140      215     10..150      78.4%
+     centroid      -18.1    -6.4     -2.3     -0.54    -0.03   -30..0       98.7%
+     Mdot [Msun/yr] 1.4e-10 1.7e-9   4.7e-9   9.6e-9   1.9e-8  1e-9..1e-7   82.5%
+     double-peaked 52.5%
+   Spearman rank correlation of log L_6300 with L_Xray 0.49, L_FUV 0.32,
+   L_EUV 0.07, c_s 0.09 (R_in 0.47, theta_B 0.37, v_A -0.31). Moving one
+   luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
+   log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
+   Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
+   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
+   base of the inner lines, so 52% of profiles are double-peaked (observed
+   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
+   inc > 30 deg; the H II skin lacks metal-line cooling.
+   Prescribed law (PPD_TEMP_PRESCRIBED, the previous calibration): T =
+   clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
+   n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
+   T_ref = 7500 K: L_6300 84.5% inside, 5577/6300 58.7% (cavity disks at
+   the floor give 1e-4..1e-2), FWHM 89.7%, centroid 99.5%, 10.6%
+   double-peaked; Mdot median 3.7e-8 M_sun/yr; rank correlation of
+   L_6300 with c_s 0.85, with L_Xray / L_FUV / L_EUV 0.04 / 0.04 / 0.01.
 
    DEFAULTS (ppd_model_desc, zero = default):
      line: ppd_line_desc with n_rays 48 (adaptive rays, see >>line), n_r 96,
            n_bins 4000, v_max 250 km/s, sigma 8 km/s
-     norm PPD_NORM_CONTINUUM; z0 0.15; q 0.5; M_star 1; mu 1.27;
-     n_ref PPD_MODEL_NREF (8e9 cm^-3); T_max PPD_MODEL_TMAX (1e4 K);
-     T_slope PPD_MODEL_TSLOPE (0.75); T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K);
+     norm PPD_NORM_CONTINUUM; temp_law PPD_MODEL_TEMP_LAW (PPD_TEMP_BALANCE);
+     z0 0.15; q 0.5; M_star 1; mu 1.27;
+     n_ref PPD_MODEL_NREF_BALANCE (1e9 cm^-3) with the balance,
+           PPD_MODEL_NREF (8e9) with the prescribed law;
+     T_max PPD_MODEL_TMAX (1e4 K), T_slope PPD_MODEL_TSLOPE (0.75),
+     T_floor PPD_MODEL_TFLOOR (3500 K at T_ref 7500 K): prescribed law only;
      wind_n_table 0 (= the wind's default, 240 points); lambda_max 1e3;
      min_L6300 1e-10 L_sun (below: 'no emission', redrawn).
+     Every one of these is written to meta.json ("physics") and read back
+     by ppd_model_from_meta_json, which refuses a dataset whose constants
+     or PPD_MODEL_PHYSICS_ID do not match.
 
    DATASETS and other simulators: downstream code (>>sbi) only sees (theta, x)
    rows. ppd_simulate_batch drives ANY ppd_simulator_fn + ppd_prior_fn with
@@ -847,6 +965,15 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
 #define PPD_MODEL_TFLOOR 3500.0
 #define PPD_MODEL_TSLOPE 0.75
 #define PPD_MODEL_TFLOOR_TREF 7500.0 /* T_floor applies at this T_ref; it scales with T_ref */
+#define PPD_MODEL_NREF_BALANCE 1e9    /* n_ref of the thermal-balance law, see CALIBRATION */
+
+/* Emission temperature: 0 = default (see DEFAULTS). */
+typedef enum ppd_temp_law {
+    PPD_TEMP_DEFAULT = 0,
+    PPD_TEMP_BALANCE = 1,      /* local thermal balance per cell (>>line THERMAL BALANCE) */
+    PPD_TEMP_PRESCRIBED = 2    /* clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) */
+} ppd_temp_law;
+#define PPD_MODEL_TEMP_LAW PPD_TEMP_BALANCE
 
 typedef enum ppd_norm {
     PPD_NORM_CONTINUUM = 0,    /* 1 + F_line/F_cont (photosphere at 6300 A from L_stell) */
@@ -878,6 +1005,7 @@ typedef struct ppd_model_desc {
     int    wind_n_table;
     double lambda_max;
     double min_L6300;
+    ppd_temp_law temp_law;        /* 0 -> PPD_MODEL_TEMP_LAW */
 } ppd_model_desc;
 PPD_API ppd_status ppd_model_desc_defaults(ppd_model_desc *d, ppd_err *err);
 
@@ -906,6 +1034,8 @@ typedef struct ppd_sim_info {
     double lost;                  /* line fraction outside the velocity grid */
     double lambda, k;             /* wind eigenvalues */
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
+    double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
+    long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of
@@ -972,10 +1102,21 @@ PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long 
 PPD_API void ppd_sim_work_bind(ppd_sim_work *w, const ppd_model *m);
 
 /* meta.json text for a dataset (names, units, scales, bounds, norm, grid,
-   seed, version, counts) into buf (cap bytes); INVALID_ARG if too small. */
+   seed, version, counts, and under "physics" every constant of the forward
+   model with PPD_MODEL_PHYSICS_ID) into buf (cap bytes); INVALID_ARG if too small. */
 PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n_rows, long n_redraws,
                                        const ppd_batch_info *info, const char *extra, char *buf, size_t cap,
                                        ppd_err *err);
+
+/* Identifies the hard-wired physics of the forward model (rates, cross
+   sections, the thermal balance); changes whenever they change, so a
+   dataset made by other physics is refused rather than silently re-modelled. */
+#define PPD_MODEL_PHYSICS_ID "ppdsbi-oi-wind-2"
+/* Rebuild the exact forward model of a dataset from its meta.json text (the
+   "physics" object written by ppd_model_meta_json). Refuses with
+   INVALID_ARG naming the problem when the object or any constant is missing,
+   or when physics_id is not PPD_MODEL_PHYSICS_ID. */
+PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 
 /* =========================================================================
    >>gemm  single-precision matrix multiply
@@ -4179,39 +4320,153 @@ static double ppd__k_f(double T) {
     return (1.26e-9 * pow(t4, 0.517) + 4.25e-10 * pow(t4, 0.00669)) * exp(-227.0 / T);
 }
 
+/* ---- thermal-balance coefficients (references in the >>line doc block) ---- */
+#define PPD__EV 1.602176634e-12
+#define PPD__CII_A 2.29e-6          /* C+ 2P3/2 -> 2P1/2, s^-1 */
+#define PPD__CII_E 63.395           /* cm^-1 (91.21 K) */
+/* ln of Ly alpha collisional-excitation cooling, erg cm^3 s^-1 (times n_e n_H0), Cen 1992 */
+static double ppd__ln_lya(double T) { return log(7.5e-19 / (1.0 + sqrt(T / 1e5))) - 118348.0 / T; }
+/* recombination cooling, erg cm^3 s^-1 (times n_e n_H+), Cen 1992 */
+static double ppd__rec_cool(double T) { return 8.70e-27 * sqrt(T) * pow(T / 1e3, -0.2) / (1.0 + pow(T / 1e6, 0.7)); }
+/* ln of collisional-ionisation cooling, erg cm^3 s^-1 (times n_e n_H0), Cen 1992 */
+static double ppd__ln_cion(double T) { return log(1.27e-21 * sqrt(T) / (1.0 + sqrt(T / 1e5))) - 157809.1 / T; }
+/* free-free, erg cm^3 s^-1 (times n_e n_H+), g_ff = 1.3 (Spitzer 1978; Cen 1992 form) */
+static double ppd__ff_cool(double T) { return 1.42e-27 * 1.3 * sqrt(T); }
+/* C+ de-excitation, cm^3 s^-1: electrons and H atoms (Hollenbach & McKee 1989, Table 8) */
+static double ppd__cii_ge(double T) { return 2.8e-7 * pow(T / 100.0, -0.5); }
+static double ppd__cii_gh(double T) { return 8.0e-10 * pow(T / 100.0, 0.07); }
+
 /* ---- rate table in ln T ---- */
 #define PPD__TAB_N 1024
 #define PPD__TAB_T0 30.0
 #define PPD__TAB_T1 1.0e5
 enum { PPD__R_QE = 0, PPD__R_QH = 10, PPD__R_AB = 20, PPD__R_LBH, PPD__R_AC, PPD__R_AO, PPD__R_KF, PPD__R_KR,
-       PPD__R_N };
+       PPD__R_LLYA, PPD__R_REC, PPD__R_LCI, PPD__R_FF, PPD__R_T07, PPD__R_CGE, PPD__R_CGH, PPD__R_N };
 
-static void ppd__line_tab_build(double *tab) {
-    int i, p;
-    double l0 = log(PPD__TAB_T0), dl = (log(PPD__TAB_T1) - l0) / (PPD__TAB_N - 1);
-    for (i = 0; i < PPD__TAB_N; i++) {
-        double T = exp(l0 + dl * i), *r = tab + (size_t)i * PPD__R_N;
-        for (p = 0; p < PPD__NPAIR; p++) { r[PPD__R_QE + p] = ppd__oi_qe_pair(p, T); r[PPD__R_QH + p] = ppd__oi_qh_pair(p, T); }
-        r[PPD__R_AB] = ppd__alpha_B(T);
-        r[PPD__R_LBH] = ppd__ln_beta_H(T);
-        r[PPD__R_AC] = ppd__alpha_C(T);
-        r[PPD__R_AO] = ppd__alpha_O(T);
-        r[PPD__R_KF] = ppd__k_f(T);
-        r[PPD__R_KR] = ppd__k_r(T);
-    }
+/* exact rates at T (beta_H, Ly alpha and collisional ionisation as logarithms) */
+static void ppd__line_rates_exact(double T, double *r) {
+    int p;
+    for (p = 0; p < PPD__NPAIR; p++) { r[PPD__R_QE + p] = ppd__oi_qe_pair(p, T); r[PPD__R_QH + p] = ppd__oi_qh_pair(p, T); }
+    r[PPD__R_AB] = ppd__alpha_B(T);
+    r[PPD__R_LBH] = ppd__ln_beta_H(T);
+    r[PPD__R_AC] = ppd__alpha_C(T);
+    r[PPD__R_AO] = ppd__alpha_O(T);
+    r[PPD__R_KF] = ppd__k_f(T);
+    r[PPD__R_KR] = ppd__k_r(T);
+    r[PPD__R_LLYA] = ppd__ln_lya(T);
+    r[PPD__R_REC] = ppd__rec_cool(T);
+    r[PPD__R_LCI] = ppd__ln_cion(T);
+    r[PPD__R_FF] = ppd__ff_cool(T);
+    r[PPD__R_T07] = pow(T / 1e4, 0.7);
+    r[PPD__R_CGE] = ppd__cii_ge(T);
+    r[PPD__R_CGH] = ppd__cii_gh(T);
 }
-/* interpolated rates at T into out[PPD__R_N] (beta_H already exponentiated) */
+static void ppd__line_rates_exp(double *r) {
+    r[PPD__R_LBH] = exp(r[PPD__R_LBH]);
+    r[PPD__R_LLYA] = exp(r[PPD__R_LLYA]);
+    r[PPD__R_LCI] = exp(r[PPD__R_LCI]);
+}
+static void ppd__line_tab_build(double *tab) {
+    int i;
+    double l0 = log(PPD__TAB_T0), dl = (log(PPD__TAB_T1) - l0) / (PPD__TAB_N - 1);
+    for (i = 0; i < PPD__TAB_N; i++) ppd__line_rates_exact(exp(l0 + dl * i), tab + (size_t)i * PPD__R_N);
+}
+/* interpolated rates at T into out[PPD__R_N] (logarithmic entries exponentiated) */
 static void ppd__line_tab_eval(const double *tab, double T, double *out) {
     double l0 = log(PPD__TAB_T0), dl = (log(PPD__TAB_T1) - l0) / (PPD__TAB_N - 1);
     double u = (log(T) - l0) / dl, f;
     int i, k;
     const double *a, *b;
-    if (u < 0) u = 0;
+    if (!(u > 0)) u = 0;   /* also NaN */
     if (u > PPD__TAB_N - 1.000001) u = PPD__TAB_N - 1.000001;
     i = (int)u; f = u - i;
     a = tab + (size_t)i * PPD__R_N; b = a + PPD__R_N;
     for (k = 0; k < PPD__R_N; k++) out[k] = a[k] + f * (b[k] - a[k]);
-    out[PPD__R_LBH] = exp(out[PPD__R_LBH]);
+    ppd__line_rates_exp(out);
+}
+
+/* ---- thermal balance: every heating and cooling term of one cell ---- */
+PPD_API double ppd_xray_fheat(double xe) {
+    double x = xe < 1e-4 ? 1e-4 : (xe > 1.0 ? 1.0 : xe);
+    return 0.9971 * (1.0 - pow(1.0 - pow(x, 0.2663), 1.3163));
+}
+PPD_API double ppd_xray_fion(double xe) {
+    double x = xe < 1e-4 ? 1e-4 : (xe > 1.0 ? 1.0 : xe);
+    return 0.3908 * pow(1.0 - pow(x, 0.4092), 1.7592);
+}
+static double ppd__pe_eps(double psi, double t07) {
+    return 4.87e-2 / (1.0 + 4.0e-3 * pow(psi, 0.73)) + 3.65e-2 * t07 / (1.0 + 2.0e-4 * psi);
+}
+PPD_API double ppd_pe_efficiency(double G0, double T, double ne) {
+    double psi = ne > 0 ? G0 * sqrt(T) / ne : HUGE_VAL;
+    if (!(T > 0) || !(G0 >= 0)) return NAN;
+    return isinf(psi) ? 0.0 : ppd__pe_eps(psi, pow(T / 1e4, 0.7));
+}
+/* rt: rates at s->T from ppd__line_rates_exact (+exp) or the table */
+static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s, const double *rt, ppd_thermal_rates *r) {
+    double T = s->T, nH = s->nH, x = s->x, ne = s->ne, nH0 = nH * (1.0 - x), np = nH * x, bz[5], pop[5], it, o, e;
+    double ncp, cul, clu, fu;
+    int p;
+    memset(r, 0, sizeof *r);
+    /* heating */
+    r->h_xray = ppd_xray_fheat(ne / nH) * s->FX;
+    r->h_euv = s->euv_ion * d->E_euv_exc * PPD__EV;
+    if (s->G0 > 0 && d->f_dust > 0)
+        r->h_pe = 1e-24 * d->f_dust * s->G0 * (ne > 0 ? ppd__pe_eps(s->G0 * sqrt(T) / ne, rt[PPD__R_T07]) : 0.0);
+    /* O I: all ten lines of the 5-level atom */
+    it = PPD__C2 / T;
+    /* exponents capped at 650 so that the Boltzmann ratios of ppd__oi_solve
+       stay finite below ~75 K (the capped levels then hold < e^-600) */
+    bz[0] = 1.0;
+    for (p = 1; p < 5; p++) bz[p] = exp(-PPD__MIN(it * ppd__oi_E[p], 650.0));
+    ppd__oi_solve(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, pop);
+    o = d->o_abund * s->fO0;
+    for (p = 0; p < PPD__NPAIR; p++) {
+        e = o * pop[ppd__oi_pu[p]] * ppd__oi_Apair[p] * PPD__HC * (ppd__oi_E[ppd__oi_pu[p]] - ppd__oi_E[ppd__oi_pl[p]]);
+        r->c_oi += e;
+        if (p == 3) r->c_oi6300 = e;
+        if (p == 0) r->c_oi63 = e;
+    }
+    /* [C II] 158 um: two-level atom, g = 2, 4 */
+    ncp = d->c_abund * s->fCp;
+    if (ncp > 0) {
+        cul = ne * rt[PPD__R_CGE] + nH0 * rt[PPD__R_CGH];
+        clu = 2.0 * cul * exp(-it * PPD__CII_E);
+        fu = clu / (clu + cul + PPD__CII_A);
+        r->c_cii = ncp * fu * PPD__CII_A * PPD__HC * PPD__CII_E;
+    }
+    /* hydrogen: Ly alpha, recombination, collisional ionisation, free-free (per H: / nH) */
+    r->c_lya = rt[PPD__R_LLYA] * ne * (1.0 - x);
+    r->c_rec = rt[PPD__R_REC] * ne * x;
+    r->c_cion = rt[PPD__R_LCI] * ne * (1.0 - x);
+    r->c_ff = rt[PPD__R_FF] * ne * x;
+    (void)np;
+    /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
+    e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
+    r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
+}
+
+PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_thermal_state *s, ppd_thermal_rates *r,
+                                          ppd_err *err) {
+    ppd_line_desc dd;
+    double rt[PPD__R_N];
+    if (!s || !r) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "thermal_rates: NULL argument");
+    if (d) dd = *d; else memset(&dd, 0, sizeof dd);
+    PPD__TRY(ppd_line_desc_defaults(&dd, err));
+    if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
+        !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
+        !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
+                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
+                           s->euv_ion, s->G0, s->dlnrho_dt);
+    ppd__line_rates_exact(s->T, rt);
+    ppd__line_rates_exp(rt);
+    ppd__therm_terms(&dd, s, rt, r);
+    return PPD_OK;
 }
 
 /* ---- desc ---- */
@@ -4231,6 +4486,7 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->c_abund == 0) d->c_abund = 2.7e-4;
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
+    if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -4244,6 +4500,8 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->n_tclass < 1 || d->n_tclass > 256)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_tclass = %d, want 1..256", d->n_tclass);
     if (d->n_phi < 1 || d->n_phi > 256) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_phi = %d, want 1..256", d->n_phi);
+    if (!(d->E_euv_exc > 0) || !isfinite(d->E_euv_exc))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: E_euv_exc = %g eV, want > 0", d->E_euv_exc);
     if (!(d->o_abund > 0) || !(d->c_abund >= 0) || !(d->f_dust >= 0) || !(d->T_eff_star > 0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: abundances / f_dust / T_eff_star must be positive");
     return PPD_OK;
@@ -4464,6 +4722,200 @@ static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int
     if (Nph) Nph[n] = N;
 }
 
+/* ---- the thermal-balance march ----
+   Same radiation march as ppd__line_march, but every cell's T solves
+   heat(T) = cool(T) (ln(heat/cool) = 0 in u = ln T; every evaluation
+   re-solves the ionisation at that T), starting from the launch T Tl[i]:
+   geometric steps in the direction of the net heating (doubling, from 0.15
+   in ln T) until the sign changes, then Illinois regula falsi to |du| < 1e-4.
+   The root found is the first one met from the launch T, i.e. the branch a
+   parcel launched at Tl relaxes to when the balance has several roots. */
+typedef struct ppd__thcell {
+    const ppd_line_work *w;
+    ppd__cellpar c;
+    ppd_thermal_state s;
+    double N, V, r2, y, slope, x, ne, xm, P, fO0;
+    int nev;
+} ppd__thcell;
+static double ppd__line_th_eval(ppd__thcell *q, double u) {
+    double T = exp(u), rt[PPD__R_N], z, phi, gam_h, ratio;
+    ppd_thermal_rates r;
+    ppd__line_tab_eval(q->w->tab, T, rt);
+    q->c.ab = rt[PPD__R_AB];
+    q->c.bh = rt[PPD__R_LBH];
+    q->c.ac = rt[PPD__R_AC];
+    q->y = ppd__line_solve_y(&q->c, q->y, &q->slope);
+    ppd__line_hfun(&q->c, q->y, &q->x, &q->ne);
+    q->xm = exp(-q->y) * q->x;
+    q->P = q->c.tau > 0 ? q->N * (-expm1(-q->c.tau * q->xm)) : 0.0;
+    z = q->c.tau * q->xm;
+    phi = z > 1e-8 ? -expm1(-z) / z : 1.0 - 0.5 * z;
+    gam_h = q->N * 6.30e-18 * phi / q->r2;
+    ratio = (rt[PPD__R_KF] * q->c.nH * q->x + gam_h) / (rt[PPD__R_KR] * q->c.nH * q->xm + rt[PPD__R_AO] * q->ne);
+    q->fO0 = 1.0 / (1.0 + ratio);
+    q->s.T = T;
+    q->s.x = q->x;
+    q->s.ne = q->ne;
+    q->s.fO0 = q->fO0;
+    q->s.fCp = q->c.gc > 0 ? q->c.gc / (q->c.gc + q->c.ac * q->ne) : 0.0;
+    q->s.euv_ion = q->P / (q->V * q->c.nH);
+    ppd__therm_terms(&q->w->d, &q->s, rt, &r);
+    q->nev++;
+    return log((r.heat + 1e-300) / (r.cool + 1e-300));
+}
+#define PPD__TH_FTOL 2e-3   /* |ln(heat/cool)| accepted as balanced */
+/* Illinois regula falsi on a bracket (fa, fb of opposite signs); returns the
+   last evaluated point (the cell state is at it). *sl: slope estimate. */
+static double ppd__line_th_illinois(ppd__thcell *q, double ua, double fa, double ub, double fb, double *sl) {
+    double uc = ub;
+    int it, side = 0;
+    for (it = 0; it < 60; it++) {
+        double fc;
+        uc = (ua * fb - ub * fa) / (fb - fa);
+        if (!(uc > PPD__MIN(ua, ub) && uc < PPD__MAX(ua, ub))) uc = 0.5 * (ua + ub);
+        fc = ppd__line_th_eval(q, uc);
+        if (ub != ua) *sl = (fb - fa) / (ub - ua);
+        if (fabs(fc) < PPD__TH_FTOL || fabs(ub - ua) < 1e-4) return uc;
+        if ((fc > 0) == (fb > 0)) {
+            ub = uc; fb = fc;
+            if (side == -1) fa *= 0.5;
+            side = -1;
+        } else {
+            ua = uc; fa = fc;
+            if (side == 1) fb *= 0.5;
+            side = 1;
+        }
+    }
+    return uc;
+}
+/* The root met first from the launch T: geometric steps (doubling from 0.15
+   in ln T) in the direction of the net heating until the sign changes. */
+static double ppd__line_th_launch(ppd__thcell *q, double Tl, double *sl) {
+    const double ulo = log(PPD__TAB_T0), uhi = log(PPD__TAB_T1);
+    double ua = log(Tl < PPD__TAB_T0 ? PPD__TAB_T0 : (Tl > PPD__TAB_T1 ? PPD__TAB_T1 : Tl)), fa, ub, fb, h = 0.15, dir;
+    fa = ppd__line_th_eval(q, ua);
+    if (fabs(fa) < PPD__TH_FTOL) return ua;
+    dir = fa > 0 ? 1.0 : -1.0;
+    for (;;) {
+        ub = ua + dir * h;
+        if (ub > uhi) ub = uhi;
+        if (ub < ulo) ub = ulo;
+        fb = ppd__line_th_eval(q, ub);
+        if (fabs(fb) < PPD__TH_FTOL) return ub;
+        if ((fb > 0) != (fa > 0)) break;
+        if (ub == uhi || ub == ulo) return ub;   /* no root inside the table: its end */
+        ua = ub; fa = fb;
+        h = h * 2.0 > 1.5 ? 1.5 : h * 2.0;
+    }
+    return ppd__line_th_illinois(q, ua, fa, ub, fb, sl);
+}
+/* Continuation from the neighbouring cell's root ug (slope *sl): secant
+   steps until the balance holds or a bracket is found (then Illinois). A
+   root with rising net heating (thermally unstable) or no root within 8
+   steps falls back to the launch search. */
+static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *sl) {
+    const double ulo = log(PPD__TAB_T0), uhi = log(PPD__TAB_T1);
+    double u0 = ug, f0, u1, f1, s = *sl < -0.05 ? *sl : -3.0, du, r;
+    int it;
+    f0 = ppd__line_th_eval(q, u0);
+    if (fabs(f0) < PPD__TH_FTOL) return u0;
+    for (it = 0; it < 8; it++) {
+        du = -f0 / s;
+        if (du > 1.0) du = 1.0;
+        if (du < -1.0) du = -1.0;
+        u1 = u0 + du;
+        if (u1 > uhi) u1 = uhi;
+        if (u1 < ulo) u1 = ulo;
+        if (u1 == u0) break;
+        f1 = ppd__line_th_eval(q, u1);
+        if (fabs(f1) < PPD__TH_FTOL) { *sl = (f1 - f0) / (u1 - u0); if (*sl < 0) return u1; break; }
+        if ((f1 > 0) != (f0 > 0)) {
+            if ((f1 - f0) / (u1 - u0) >= 0) break;                /* unstable root */
+            if (u1 > u0) r = ppd__line_th_illinois(q, u0, f0, u1, f1, sl);
+            else r = ppd__line_th_illinois(q, u1, f1, u0, f0, sl);
+            return r;
+        }
+        s = (f1 - f0) / (u1 - u0);
+        if (!(s < -0.05)) s = -3.0;
+        u0 = u1; f0 = f1;
+    }
+    *sl = -3.0;
+    return ppd__line_th_launch(q, Tl, sl);
+}
+static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
+                              const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
+                              double *x, double *ne, double *fO0, double *Nph) {
+    const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
+    const double F_D = 2.7e-3, F_H = 1.6e-3;
+    double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
+    ppd__thcell q;
+    double uprev = 0.0, uprev2 = 0.0, sl = -3.0;
+    int i, nev = 0, first = 1, nprev = 0, iprev = -2;
+    memset(&q, 0, sizeof q);
+    q.w = w;
+    q.y = -10.0; q.slope = -1.5;
+    for (i = 0; i < n; i++) {
+        double cm, u, fx;
+        if (Nph) Nph[i] = N;
+        if (!(nH[i] > 0)) { x[i] = 0.0; T[i] = 0.0; if (ne) ne[i] = 0.0; if (fO0) fO0[i] = 1.0; continue; }
+        cm = col + 0.5 * nH[i] * dr[i];
+        q.r2 = rc[i] * rc[i];
+        q.V = q.r2 * dr[i];
+        q.N = N;
+        q.c.nH = nH[i];
+        q.c.tau = sig_h * nH[i] * dr[i];
+        q.c.pv0 = N / q.V;
+        fx = src->L_X / (4.0 * PPD__PI * q.r2) * sig_x * exp(-sig_x * cm);
+        q.c.zeta = zeta_cr + fx / w_ion;
+        q.c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * q.r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
+        q.c.xc = w->d.c_abund;
+        q.s.nH = nH[i];
+        q.s.FX = fx;
+        q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
+        q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
+        else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
+        uprev2 = uprev;
+        nprev = iprev == i - 1 ? nprev + 1 : 1;
+        iprev = i;
+        first = 0;
+        uprev = u;
+        T[i] = q.s.T;
+        x[i] = q.x;
+        if (ne) ne[i] = q.ne;
+        if (fO0) fO0[i] = q.fO0;
+        N -= q.P;
+        if (N < 0) N = 0;
+        col += nH[i] * dr[i];
+    }
+    if (Nph) Nph[n] = N;
+    nev = q.nev;
+    return nev;
+}
+
+PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
+                                        const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
+                                        double *x, double *ne, double *fO0, double *N, ppd_err *err) {
+    double *rc, *dr;
+    int i;
+    ppd_allocator al;
+    if (!w || !w->tab || !src || n < 1 || !r_edge || !nH || !T_launch || !T || !x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_ray_thermal: NULL argument or n = %d < 1", n);
+    for (i = 0; i < n; i++)
+        if (!(r_edge[i + 1] > r_edge[i]) || !(r_edge[i] > 0) || !(nH[i] >= 0) || !isfinite(nH[i]) ||
+            (nH[i] > 0 && !(T_launch[i] > 0)) || (dlnrho_dt && !isfinite(dlnrho_dt[i])))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                               "line_ray_thermal: cell %d: r_edge ascending > 0, nH >= 0, T_launch > 0, finite dlnrho_dt required", i);
+    al = w->allocator;
+    rc = (double *)ppd_malloc(&al, sizeof(double) * (size_t)n * 2);
+    if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
+    dr = rc + n;
+    for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N);
+    ppd_free(&al, rc);
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                 const double *nH, const double *T, double *x, double *ne, double *fO0,
                                 double *N, ppd_err *err) {
@@ -4563,7 +5015,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
     for (j = 0; j < d->n_rays; j++) {
         double mu, cb, wj, g, sh, rho_h, vp_h, vphi_h, rlo, rhi;
         double *rc = w->ray_buf, *dr = rc + nr, *nH = dr + nr, *T = nH + nr, *x = T + nr, *ne = x + nr, *fo = ne + nr;
-        double *R0s = fo + nr, *Nph = R0s + nr;
+        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, dlr = 0.0;
         int any = 0;
         if (d->paper_rays) {   /* uniform in mu = sin(beta), trapezoid weights (the paper's grid) */
             mu = (double)j / (d->n_rays - 1);
@@ -4580,6 +5032,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         g = (cb * tt - mu) / (tt - f->z0);
         sh = (cb / g - 1.0) / ct;
         ppd__line_field_at(f, sh, &rho_h, &vp_h, &vphi_h);
+        if (src->thermal) {   /* d ln rho/ds on this ray (s in R0), for the P dV term */
+            double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb;
+            ppd__line_field_at(f, sh + hs, &rb, &vb, &va);
+            ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &vb);
+            dlr = log(rb / ra) / (hs + (sh > hs ? hs : sh));
+        }
         rlo = src->R_in_au / g; rhi = d->R_out_au / g;
         for (i = 0; i < nr; i++) {
             double lo = PPD__MAX(w->r_edge[i], rlo), hi = PPD__MIN(w->r_edge[i + 1], rhi), R0, Tc;
@@ -4590,6 +5048,15 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             dr[i] = (hi - lo) * PPD_LINE_AU_CM;
             rc[i] *= PPD_LINE_AU_CM;
             nH[i] = src->n_ref * pow(R0, -1.5) * rho_h;
+            if (src->thermal) {
+                /* launch T: the wind's own (mode SS) T_ref (0.1 au/R0); Lagrangian
+                   D ln rho/Dt = v_p d ln rho/ds / R0 with v_p = V_K0 vp_hat */
+                Tl[i] = src->T_ref * 0.1 / R0;
+                ad[i] = PPD_LINE_VK_AU_KMS * 1e5 * sqrt(src->M_star / R0) * vp_h * dlr / (R0 * PPD_LINE_AU_CM);
+                T[i] = 0.0;
+                any = 1;
+                continue;
+            }
             Tc = src->T_ref * pow(0.1 / R0, src->T_slope);
             if (Tc > src->T_max) Tc = src->T_max;
             if (Tc < src->T_floor) Tc = src->T_floor;
@@ -4599,7 +5066,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         }
         if (!any) continue;
         nwr++;
-        ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
+        if (src->thermal) {
+            int k;
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+            for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
+        }
+        else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
         if (Nph[0] > 0) esc += Nph[nr] / Nph[0];
         for (i = 0; i < nr; i++) {
             double qe[PPD__NPAIR], qh[PPD__NPAIR], bz[5], pop[5], nO0, V, L1, L2, vk, vp, vph;
@@ -4911,7 +5383,10 @@ PPD_API ppd_status ppd_model_desc_defaults(ppd_model_desc *d, ppd_err *err) {
     if (d->q == 0) d->q = 0.5;
     if (d->M_star == 0) d->M_star = 1.0;
     if (d->mu == 0) d->mu = PPD__MU_DEFAULT;
-    if (d->n_ref == 0) d->n_ref = PPD_MODEL_NREF;
+    if (d->temp_law == PPD_TEMP_DEFAULT) d->temp_law = PPD_MODEL_TEMP_LAW;
+    if ((int)d->temp_law < 1 || (int)d->temp_law > 2)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model: temp_law = %d, want 0..2", (int)d->temp_law);
+    if (d->n_ref == 0) d->n_ref = d->temp_law == PPD_TEMP_BALANCE ? PPD_MODEL_NREF_BALANCE : PPD_MODEL_NREF;
     if (d->T_max == 0) d->T_max = PPD_MODEL_TMAX;
     if (d->T_slope == 0) d->T_slope = PPD_MODEL_TSLOPE;
     if (d->T_floor == 0) d->T_floor = PPD_MODEL_TFLOOR;
@@ -5058,8 +5533,20 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
     src.L_FUV = phys[5];
     src.Phi_EUV = phys[6];
     src.L_X = phys[7];
+    src.thermal = md->temp_law == PPD_TEMP_BALANCE;
     st = ppd_line_emit(&w->line, &f, &src, &res, err);
-    if (info) { info->lambda = sol.lambda; info->k = sol.k; }
+    if (info) {
+        /* launch mass flux through the base cone z = z0 R of parallel lines,
+           rho0 = 1.4 m_H n_ref (R0/au)^-3/2, v_p0 = V_K0 vp_hat(0): per unit
+           ln R0 constant, so Mdot = 2 (hemispheres) 2 pi 1.4 m_H n_ref au^2
+           V_K(1 au) vp_hat(0) rho_hat(0) (sin t' - z0 cos t') ln(R_out/R_in) */
+        double tb = phys[2] * PPD__PI / 180.0, gs = 1.0;
+        double fl = 4.0 * PPD__PI * 1.4 * PPD_LINE_MH * md->n_ref * PPD_LINE_AU_CM * PPD_LINE_AU_CM *
+                    PPD_LINE_VK_AU_KMS * 1e5 * sqrt(md->M_star) * sol.vp[0] * sol.rho[0] * (sin(tb) - md->z0 * cos(tb));
+        double lr = md->line.R_out_au > phys[3] ? log(md->line.R_out_au / phys[3]) : 0.0;
+        info->mdot = fl * lr * 3.15576e7 / 1.98841e33 * gs;
+        info->lambda = sol.lambda; info->k = sol.k;
+    }
     ppd_wind_sol_free(&sol);
     if (st != PPD_OK) return st;
     if (!(res.L6300 >= md->min_L6300))
@@ -5083,6 +5570,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->EW = res.L6300 / Lc * PPD_LINE_LAMBDA_6300 / PPD_LINE_CLIGHT_KMS;
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
+        info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
     }
     (void)dv;
     return PPD_OK;
@@ -5314,6 +5802,22 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
            "\"n_rays\": %d, \"n_r\": %d, \"R_out_au\": %g, \"T_eff_star\": %g},\n",
            md->n_ref, md->T_max, md->T_slope, md->q, md->z0, md->M_star, md->mu, md->line.n_rays, md->line.n_r,
            md->line.R_out_au, md->line.T_eff_star);
+    {   /* every forward-model constant, read back by ppd_model_from_meta_json */
+        const ppd_line_desc *l = &md->line;
+        PPD__J("  \"physics\": {\"physics_id\": \"%s\", \"temp_law\": \"%s\", \"norm\": \"%s\", ", PPD_MODEL_PHYSICS_ID,
+               md->temp_law == PPD_TEMP_BALANCE ? "balance" : "prescribed", ppd__norm_name(md->norm));
+        PPD__J("\"n_ref\": %.17g, \"T_max\": %.17g, \"T_slope\": %.17g, \"T_floor\": %.17g, \"T_floor_Tref\": %.17g, ",
+               md->n_ref, md->T_max, md->T_slope, md->T_floor, PPD_MODEL_TFLOOR_TREF);
+        PPD__J("\"q\": %.17g, \"z0\": %.17g, \"M_star\": %.17g, \"mu\": %.17g, \"lambda_max\": %.17g, \"wind_n_table\": %d, "
+               "\"min_L6300\": %.17g,\n    ", md->q, md->z0, md->M_star, md->mu, md->lambda_max, md->wind_n_table, md->min_L6300);
+        PPD__J("\"n_rays\": %d, \"paper_rays\": %d, \"n_r\": %d, \"r_min_au\": %.17g, \"r_max_au\": %.17g, \"R_out_au\": %.17g, "
+               "\"n_bins\": %d, \"v_max\": %.17g, \"sigma_inst\": %.17g, \"no_instrument\": %d, \"no_thermal\": %d,\n    ",
+               l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
+               l->no_instrument, l->no_thermal);
+        PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g},\n",
+               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc);
+    }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
         int first = 1, s;
@@ -5330,6 +5834,83 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
     if (len >= cap) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta_json: buffer of %zu bytes too small (need %zu)", cap, len + 1);
     return PPD_OK;
 }
+
+/* ---- rebuilding the forward model from meta.json ---- */
+/* value text of "key" inside [b, e) (after the colon and spaces), or NULL */
+static const char *ppd__meta_find(const char *b, const char *e, const char *key) {
+    size_t kl = strlen(key);
+    const char *p = b;
+    while (p && p < e) {
+        const char *q = strstr(p, key);
+        if (!q || q >= e) return NULL;
+        if (q > b && q[-1] == '"' && q + kl < e && q[kl] == '"') {
+            q += kl + 1;
+            while (q < e && (*q == ' ' || *q == ':')) q++;
+            return q;
+        }
+        p = q + 1;
+    }
+    return NULL;
+}
+static int ppd__meta_num(const char *b, const char *e, const char *key, double *v) {
+    const char *p = ppd__meta_find(b, e, key);
+    char *end;
+    if (!p) return 0;
+    *v = strtod(p, &end);
+    return end != p && end <= e && isfinite(*v);
+}
+PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err) {
+    static const char *const dk[] = { "n_ref", "T_max", "T_slope", "T_floor", "T_floor_Tref", "q", "z0", "M_star", "mu",
+                                      "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
+                                      "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
+                                      "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
+                                      "E_euv_exc" };
+    enum { NK = (int)(sizeof dk / sizeof dk[0]) };
+    double v[NK];
+    const char *b, *e, *p;
+    ppd_model_desc md;
+    int k;
+    if (!meta || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
+    b = strstr(meta, "\"physics\"");
+    if (!b || !(b = strchr(b, '{')) || !(e = strchr(b, '}')))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "model_from_meta: meta.json has no \"physics\" object (made by an older ppdsbi?): its forward model "
+                           "cannot be rebuilt exactly, refusing to re-simulate");
+    p = ppd__meta_find(b, e, "physics_id");
+    if (!p || *p != '"' || strncmp(p + 1, PPD_MODEL_PHYSICS_ID, strlen(PPD_MODEL_PHYSICS_ID)) ||
+        p[1 + strlen(PPD_MODEL_PHYSICS_ID)] != '"')
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
+                           p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
+    for (k = 0; k < NK; k++)
+        if (!ppd__meta_num(b, e, dk[k], &v[k]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
+                               dk[k]);
+    if (v[4] != PPD_MODEL_TFLOOR_TREF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: T_floor_Tref %g differs from this build's %g", v[4],
+                           PPD_MODEL_TFLOOR_TREF);
+    memset(&md, 0, sizeof md);
+    p = ppd__meta_find(b, e, "temp_law");
+    if (p && !strncmp(p, "\"balance\"", 9)) md.temp_law = PPD_TEMP_BALANCE;
+    else if (p && !strncmp(p, "\"prescribed\"", 12)) md.temp_law = PPD_TEMP_PRESCRIBED;
+    else return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"temp_law\" missing or unknown: refusing to re-simulate");
+    p = ppd__meta_find(b, e, "norm");
+    if (p && !strncmp(p, "\"continuum\"", 11)) md.norm = PPD_NORM_CONTINUUM;
+    else if (p && !strncmp(p, "\"luminosity\"", 12)) md.norm = PPD_NORM_LUMINOSITY;
+    else if (p && !strncmp(p, "\"area\"", 6)) md.norm = PPD_NORM_AREA;
+    else return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"norm\" missing or unknown: refusing to re-simulate");
+    md.n_ref = v[0]; md.T_max = v[1]; md.T_slope = v[2]; md.T_floor = v[3];
+    md.q = v[5]; md.z0 = v[6]; md.M_star = v[7]; md.mu = v[8]; md.lambda_max = v[9]; md.wind_n_table = (int)v[10];
+    md.min_L6300 = v[11];
+    md.line.n_rays = (int)v[12]; md.line.paper_rays = (int)v[13]; md.line.n_r = (int)v[14];
+    md.line.r_min_au = v[15]; md.line.r_max_au = v[16]; md.line.R_out_au = v[17]; md.line.n_bins = (int)v[18];
+    md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
+    md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
+    md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
+    md.line.E_euv_exc = v[30];
+    return ppd_model_init(m, &md, err);
+}
+
 
 /* =========================================================================
    >>gemm (implementation)
