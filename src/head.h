@@ -46,6 +46,8 @@
      >>wind     ODE integrator (RK45) and the magnetothermal wind
      >>line     [O I] emission and line-profile synthesis
      >>model    9-parameter prior and the forward model ppd_simulate
+     >>obs      observation model (LSF, grid, noise, nuisances), reading and
+                reducing an observed spectrum onto a model grid
      >>gemm     sgemm (pure C blocked kernel or OpenBLAS)
      >>ad       reverse-mode autodiff tape, ops, Adam, 1Cycle, clipping
      >>enc      Spender-style spectrum encoder

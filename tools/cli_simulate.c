@@ -7,6 +7,21 @@
 #include <sys/stat.h>
 #include <sys/types.h>
 #include <errno.h>
+#include <math.h>
+
+/* "LO" or "LO:HI" -> lo, hi (hi = lo for one number); 0 ok, -1 malformed. */
+static int cli__range(const char *s, double *lo, double *hi) {
+    char *e;
+    if (!s) return 0;
+    *lo = strtod(s, &e);
+    if (e == s || !isfinite(*lo)) return -1;
+    if (*e == 0) { *hi = *lo; return 0; }
+    if (*e != ':') return -1;
+    s = e + 1;
+    *hi = strtod(s, &e);
+    if (e == s || *e || !isfinite(*hi)) return -1;
+    return 0;
+}
 
 static int cli__mkdir_p(const char *dir) {
     char buf[4096];
@@ -32,7 +47,7 @@ int cli_simulate(int argc, char **argv) {
     char errbuf[256], path[4200], extra[512];
     long shard_i = 0, shard_k = 1, i0, i1, nrows;
     ppd_model_desc md;
-    ppd_model m;
+
     ppd_err e;
     ppd_batch_info info;
     float *theta = NULL, *x = NULL;
@@ -42,6 +57,13 @@ int cli_simulate(int argc, char **argv) {
     ppd_logger lg;
     ppd_status st;
     double t0;
+    /* observation model (ppd_obs_desc; all off = the paper's noise-free spectra) */
+    const char *o_sig = NULL, *o_R = NULL, *o_grid = NULL, *o_snr = NULL, *o_err = NULL, *o_rv = NULL, *o_cont = NULL,
+               *o_slope = NULL, *o_veil = NULL;
+    int o_shape = 0, D = PPD_NPARAM, L;
+    ppd_obs_desc od;
+    ppd_obs_model om;
+    ppd_array errarr;
     const cli_opt opts[] = {
         { "-n", CLI_LONG, &n, "number of spectra in the (whole) dataset (required)" },
         { "--seed", CLI_LONG, &seed, "RNG seed [0]; row i uses stream i" },
@@ -54,6 +76,16 @@ int cli_simulate(int argc, char **argv) {
         { "--rays", CLI_INT, &rays, "rays [48 adaptive; 361 with --paper-rays]" },
         { "--paper-rays", CLI_FLAG, &paper_rays, "rays uniform in sin(beta) as the paper (slower, less accurate per ray)" },
         { "--nr", CLI_INT, &nr, "radial cells [96]" },
+        { "--lsf-sigma", CLI_STR, &o_sig, "observation: Gaussian LSF sigma km/s, S or LO:HI (drawn; nuisance sigma_lsf)" },
+        { "--lsf-R", CLI_STR, &o_R, "observation: LSF by resolving power R or LO:HI (nuisance R_lsf)" },
+        { "--grid", CLI_STR, &o_grid, "observation: pixel grid VLO:VHI:DV km/s [the model grid]" },
+        { "--snr", CLI_STR, &o_snr, "observation: per-pixel continuum S/N, S or LO:HI (log-uniform) [no noise]" },
+        { "--err-npy", CLI_STR, &o_err, "observation: per-pixel sigma (continuum units) .npy of the grid's length" },
+        { "--rv", CLI_STR, &o_rv, "observation: systemic-velocity offset LO:HI km/s (nuisance dv_sys)" },
+        { "--cont", CLI_STR, &o_cont, "observation: continuum level factor LO:HI (nuisance cont)" },
+        { "--slope", CLI_STR, &o_slope, "observation: continuum slope per 100 km/s LO:HI (nuisance slope)" },
+        { "--veil", CLI_STR, &o_veil, "observation: veiling r LO:HI, contrast / (1+r) (nuisance veil)" },
+        { "--shape", CLI_FLAG, &o_shape, "observation: normalise each spectrum by its integrated line flux" },
         { "--help", CLI_FLAG, &help, "this text" },
         { NULL, CLI_STR, NULL, NULL } };
     const char *summary = "draw parameters from the prior and simulate spectra (theta.npy, x.npy, meta.json)";
@@ -84,33 +116,52 @@ int cli_simulate(int argc, char **argv) {
     else if (!strcmp(norm, "luminosity")) md.norm = PPD_NORM_LUMINOSITY;
     else if (!strcmp(norm, "area")) md.norm = PPD_NORM_AREA;
     else { fprintf(stderr, "ppdsbi simulate: --norm '%s': want continuum, luminosity or area\n", norm); return CLI_USAGE; }
-    if ((st = ppd_model_init(&m, &md, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); return cli_exit_for(st); }
+    memset(&od, 0, sizeof od);
+    memset(&errarr, 0, sizeof errarr);
+    if (cli__range(o_sig, &od.lsf_sigma_lo, &od.lsf_sigma_hi) || cli__range(o_R, &od.lsf_R_lo, &od.lsf_R_hi) ||
+        cli__range(o_snr, &od.snr_lo, &od.snr_hi) || cli__range(o_rv, &od.rv_lo, &od.rv_hi) ||
+        cli__range(o_cont, &od.cont_lo, &od.cont_hi) || cli__range(o_slope, &od.slope_lo, &od.slope_hi) ||
+        cli__range(o_veil, &od.veil_lo, &od.veil_hi) ||
+        (o_grid && sscanf(o_grid, "%lf:%lf:%lf", &od.v_lo, &od.v_hi, &od.dv) != 3)) {
+        fprintf(stderr, "ppdsbi simulate: observation options take numbers: S, LO:HI, or VLO:VHI:DV for --grid\n");
+        return CLI_USAGE;
+    }
+    od.shape = o_shape;
+    if (o_err) {
+        if ((st = ppd_npy_load(o_err, &errarr, NULL, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s: %s\n", o_err, e.msg); return cli_exit_for(st); }
+        od.sigma_pix = errarr.data; od.n_sigma_pix = (int)errarr.size;
+    }
+    st = ppd_obs_init(&om, &md, &od, &e);
+    ppd_array_free(&errarr, NULL);
+    if (st != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); return cli_exit_for(st); }
+
+    D = om.d_theta; L = om.n_pix;
     i0 = (long)((double)n * shard_i / shard_k);
     i1 = (long)((double)n * (shard_i + 1) / shard_k);
     nrows = i1 - i0;
-    if (cli__mkdir_p(out) != 0) { fprintf(stderr, "ppdsbi simulate: cannot create directory '%s': %s\n", out, strerror(errno)); return CLI_IO; }
-    theta = (float *)malloc(sizeof(float) * (size_t)(nrows > 0 ? nrows : 1) * PPD_NPARAM);
-    x = (float *)malloc(sizeof(float) * (size_t)(nrows > 0 ? nrows : 1) * (size_t)bins);
-    metacap = 64 * 1024 + (size_t)bins * 16;
+    if (cli__mkdir_p(out) != 0) { fprintf(stderr, "ppdsbi simulate: cannot create directory '%s': %s\n", out, strerror(errno)); ppd_obs_free(&om); return CLI_IO; }
+    theta = (float *)malloc(sizeof(float) * (size_t)(nrows > 0 ? nrows : 1) * (size_t)D);
+    x = (float *)malloc(sizeof(float) * (size_t)(nrows > 0 ? nrows : 1) * (size_t)L);
+    metacap = 64 * 1024 + (size_t)(bins + 2 * L) * 16;
     meta = (char *)malloc(metacap);
     if (!theta || !x || !meta) { fprintf(stderr, "ppdsbi simulate: out of memory for %ld x %d floats\n", nrows, bins); rc = CLI_IO; goto done; }
     lg = cli_logger(&prog);
     t0 = cli_now();
-    st = ppd_simulate_dataset(&m, (uint64_t)seed, i0, i1, threads, theta, x, &info, &lg, &e);
+    st = ppd_obs_simulate_dataset(&om, (uint64_t)seed, i0, i1, threads, theta, x, &info, &lg, &e);
     if (st != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     for (k = 0; k < (int)PPD_STATUS_COUNT; k++)
         if (info.by_status[k]) fprintf(stderr, "ppdsbi simulate: redrawn after '%s': %ld\n", ppd_status_str((ppd_status)k), info.by_status[k]);
     fprintf(stderr, "ppdsbi simulate: %ld spectra (rows %ld..%ld of %ld) in %.2f s, %ld redraws\n", nrows, i0, i1, n,
             cli_now() - t0, info.n_redraws);
-    shape[0] = (size_t)nrows; shape[1] = PPD_NPARAM;
+    shape[0] = (size_t)nrows; shape[1] = (size_t)D;
     snprintf(path, sizeof path, "%s/theta.npy", out);
     if ((st = ppd_npy_save(path, theta, 2, shape, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
-    shape[1] = (size_t)bins;
+    shape[1] = (size_t)L;
     snprintf(path, sizeof path, "%s/x.npy", out);
     if ((st = ppd_npy_save(path, x, 2, shape, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     snprintf(extra, sizeof extra, "  \"shard\": {\"index\": %ld, \"count\": %ld, \"row_begin\": %ld, \"row_end\": %ld, \"n_total\": %ld}",
              shard_i, shard_k, i0, i1, n);
-    if ((st = ppd_model_meta_json(&m, (uint64_t)seed, nrows, info.n_redraws, &info, extra, meta, metacap, &e)) != PPD_OK) {
+    if ((st = ppd_obs_meta_json(&om, (uint64_t)seed, nrows, info.n_redraws, &info, extra, meta, metacap, &e)) != PPD_OK) {
         fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); rc = cli_exit_for(st); goto done;
     }
     snprintf(path, sizeof path, "%s/meta.json", out);
@@ -118,5 +169,6 @@ int cli_simulate(int argc, char **argv) {
     rc = CLI_OK;
 done:
     free(theta); free(x); free(meta);
+    ppd_obs_free(&om);
     return rc;
 }
