@@ -42,8 +42,11 @@
    (um^-1), lambda_air = lambda_vac / n (inverted by fixed-point iteration
    for air -> vacuum); then v -> v - rv (the star's velocity in the file's
    frame); a linear continuum a + b v fitted by least squares in windows
-   away from the line; S/N from the continuum's residual scatter when no
-   error column is used; pixels whose flux (or error) is NaN, and pixels in
+   away from the line (3 passes, rejecting pixels > 3 rms off: photospheric
+   and telluric lines); without an error column the pixel noise comes from
+   the continuum's scatter, measured on first differences of neighbouring
+   pixels (1.4826 MAD / sqrt 2, so absorption lines resolved over several
+   pixels do not count as noise); pixels whose flux (or error) is NaN, and pixels in
    user masks, are left out and counted; then the normalised flux is
    averaged flux-conservingly onto the model's pixels (errors propagated as
    independent). Model pixels not fully covered by good file pixels are
@@ -197,8 +200,9 @@ typedef struct ppd_obs_reduce_info {
     double file_v_lo, file_v_hi;           /* star frame, km/s */
     double file_dv_line;                   /* median file pixel width in the line window, km/s */
     double cont_level, cont_slope;         /* fit: level at v = 0 (file units), slope per 100 km/s (fraction) */
-    double cont_rms;                       /* residual rms in the windows (file units) */
-    double snr_file;                       /* continuum S/N per file pixel */
+    double cont_rms;                       /* residual rms in the windows after clipping (file units) */
+    double cont_noise;                     /* pixel noise: 1.4826 MAD of first differences / sqrt 2 */
+    double snr_file;                       /* cont_level / cont_noise, per file pixel */
     double snr_pix;                        /* median 1/sigma on the model grid (continuum units) */
     double line_flux;                      /* sum (y - 1) dv, km/s (before shape normalisation) */
     int used_errors;

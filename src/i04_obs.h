@@ -707,8 +707,9 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     int n, i, k, rev, ng = 0, nc;
     double lam0 = ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR), lo_line, hi_line, maxup, v_hi = v_lo + n_pix * dv;
     double *lv = NULL, *vc = NULL, *ve = NULL, *val = NULL, *var = NULL, *ov = NULL, *ovar = NULL, *tmp = NULL;
-    unsigned char *bad = NULL, *obad = NULL;
-    double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, a, b, rms = 0.0, med_sig;
+    unsigned char *bad = NULL, *obad = NULL, *inw = NULL;
+    double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, a, b, rms = 0.0, med_sig, sdiff;
+    int it;
     ppd_status st = PPD_OK;
     ppd_rng rng;
     if (!sp || !x || !sigma || !mask) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: NULL argument");
@@ -749,10 +750,11 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     var = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)n);
     tmp = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)(n > n_pix ? n : n_pix));
     bad = (unsigned char *)ppd_calloc(NULL, (size_t)n, 1);
+    inw = (unsigned char *)ppd_calloc(NULL, (size_t)n, 1);
     ov = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)(n_pix + 1));
     ovar = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)n_pix);
     obad = (unsigned char *)ppd_calloc(NULL, (size_t)n_pix, 1);
-    if (!lv || !vc || !ve || !val || !var || !tmp || !bad || !ov || !ovar || !obad) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_reduce: %d rows", n); goto done; }
+    if (!lv || !vc || !ve || !val || !var || !tmp || !bad || !inw || !ov || !ovar || !obad) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_reduce: %d rows", n); goto done; }
     /* velocities (star frame) of centres and edges, increasing */
     for (i = 0; i < n; i++) {
         int r = rev ? n - 1 - i : i;
@@ -790,35 +792,55 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
                          inf.file_dv_line, dv, inf.file_dv_line);
         goto done;
     }
-    /* continuum: least squares a + b v over good pixels in the windows */
+    /* continuum: least squares a + b v over good pixels in the windows, 3 passes
+       rejecting pixels > 3 rms from the fit (photospheric / telluric lines) */
     for (i = 0; i < n; i++) {
         int q, in = 0;
-        double w;
-        if (bad[i]) continue;
         for (q = 0; q < rd.n_cont; q++) if (vc[i] >= rd.cont_lo[q] && vc[i] <= rd.cont_hi[q]) in = 1;
-        if (!in) continue;
-        w = sp->has_err ? 1.0 / (var[i] * var[i]) : 1.0;
-        S0 += w; S1 += w * vc[i]; S2 += w * vc[i] * vc[i]; Sy += w * val[i]; Svy += w * vc[i] * val[i];
-        ng++;
+        inw[i] = (unsigned char)(in && !bad[i]);
+    }
+    a = b = 0.0;
+    for (it = 0; it < 3; it++) {
+        S0 = S1 = S2 = Sy = Svy = 0.0; ng = 0;
+        for (i = 0; i < n; i++) {
+            double w;
+            if (!inw[i] || (it > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
+            w = sp->has_err ? 1.0 / (var[i] * var[i]) : 1.0;
+            S0 += w; S1 += w * vc[i]; S2 += w * vc[i] * vc[i]; Sy += w * val[i]; Svy += w * vc[i] * val[i];
+            ng++;
+        }
+        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) {
+            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
+            goto done;
+        }
+        {
+            double aa, bb, rr = 0.0;
+            int rn = 0, was = it;
+            bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1);
+            aa = (Sy - bb * S1) / S0;
+            for (i = 0; i < n; i++) {
+                double r;
+                if (!inw[i] || (was > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
+                r = val[i] - (aa + bb * vc[i]); rr += r * r; rn++;
+            }
+            a = aa; b = bb;
+            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
+        }
     }
     inf.n_cont_pix = ng;
-    if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) {
-        st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
-        goto done;
-    }
-    b = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1);
-    a = (Sy - b * S1) / S0;
-    for (i = 0, nc = 0; i < n; i++) {
-        int q, in = 0;
-        if (bad[i]) continue;
-        for (q = 0; q < rd.n_cont; q++) if (vc[i] >= rd.cont_lo[q] && vc[i] <= rd.cont_hi[q]) in = 1;
-        if (in) { double r = val[i] - (a + b * vc[i]); rms += r * r; nc++; }
-    }
-    rms = sqrt(rms / (nc > 2 ? nc - 2 : 1));
+    /* noise from first differences of neighbouring window pixels (robust MAD):
+       insensitive to absorption lines resolved over several pixels */
+    for (i = 1, nc = 0; i < n; i++)
+        if (inw[i] && inw[i - 1]) tmp[nc++] = (val[i] - (a + b * vc[i])) - (val[i - 1] - (a + b * vc[i - 1]));
+    if (nc >= 8) {
+        for (i = 0; i < nc; i++) tmp[i] = fabs(tmp[i]);
+        sdiff = 1.482602218505602 * ppd__obs_median(tmp, nc) / sqrt(2.0);
+    } else sdiff = rms;
     inf.cont_level = a; inf.cont_slope = b * 100.0 / (a != 0 ? a : 1.0); inf.cont_rms = rms;
-    inf.snr_file = rms > 0 ? a / rms : 0.0;
+    inf.cont_noise = sdiff;
+    inf.snr_file = sdiff > 0 ? a / sdiff : 0.0;
     inf.used_errors = sp->has_err;
-    if (!(a > 0) || !(rms > 0 || sp->has_err)) {
+    if (!(a > 0) || !(sdiff > 0 || sp->has_err)) {
         st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: continuum level %g (rms %g) in the windows: want > 0", a, rms);
         goto done;
     }
@@ -827,7 +849,7 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         if (bad[i]) { val[i] = 0; var[i] = 0; continue; }
         if (!(c > 0)) { bad[i] = 1; val[i] = 0; var[i] = 0; continue; }
         {
-            double s = sp->has_err ? var[i] : rms;
+            double s = sp->has_err ? var[i] : sdiff;
             val[i] /= c; var[i] = (s / c) * (s / c);
         }
     }
@@ -875,7 +897,7 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
 done:
     if (info) *info = inf;
     ppd_free(NULL, lv); ppd_free(NULL, vc); ppd_free(NULL, ve); ppd_free(NULL, val); ppd_free(NULL, var);
-    ppd_free(NULL, tmp); ppd_free(NULL, bad); ppd_free(NULL, ov); ppd_free(NULL, ovar); ppd_free(NULL, obad);
+    ppd_free(NULL, tmp); ppd_free(NULL, bad); ppd_free(NULL, inw); ppd_free(NULL, ov); ppd_free(NULL, ovar); ppd_free(NULL, obad);
     return st;
 }
 

@@ -358,7 +358,7 @@ static void test_injection(pt *t) {
         PT_NEAR(t, inf.snr_file, 50.0, 0.12, 0);
         /* 2 km/s of 0.8 km/s pixels: sum w^2 / (sum w)^2 is 0.40 for equal weights, up to 0.36 for
            the partial-pixel patterns (0.4, 0.8, 0.8 and 0.8, 0.8, 0.4 / 2) -> S/N 79.1 .. 83.3 */
-        PT_CHECK(t, inf.snr_pix > 50.0 / sqrt(0.40) * 0.95 && inf.snr_pix < 50.0 / sqrt(0.36) * 1.08);
+        PT_CHECK(t, inf.snr_pix > 50.0 / sqrt(0.40) * 0.95 && inf.snr_pix < 50.0 / sqrt(0.36) * 1.12);   /* + the MAD estimate's ~3% scatter */
         PT_NEAR(t, inf.file_dv_line, 0.8, 1e-3, 0);
         /* the test can fail: reading the air file as vacuum shifts it by 83 km/s */
         if (c == 0) {

@@ -59,4 +59,14 @@ int cli_map(int argc, char **argv);
 int cli_sbc(int argc, char **argv);
 int cli_plot(int argc, char **argv);
 int cli_demo(int argc, char **argv);
+int cli_observe(int argc, char **argv);
+int cli_ppc(int argc, char **argv);
+/* posterior / ppc: refuse an X.npy whose X.json (from observe) names another grid or LSF than the
+   model's meta (message naming both); CLI_OK when there is no X.json. */
+int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath);
+/* The observation model a meta.json text describes (CLI_OK or CLI_BAD_INPUT, printed). */
+int cli_obs_model_from_meta(const char *cmd, const char *meta, ppd_obs_model *om);
+/* X.npy -> X.json; whole file as a NUL-terminated malloc'ed string (NULL on failure). */
+void cli_obs_json_path(const char *xpath, char *out, size_t cap);
+char *cli_obs_slurp(const char *path);
 #endif

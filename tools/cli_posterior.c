@@ -52,6 +52,7 @@ int cli_posterior(int argc, char **argv) {
     else { fprintf(stderr, "ppdsbi posterior: %s is %d-d; want (L) or (M, L)\n", xpath, x.ndim); rc = CLI_BAD_INPUT; goto done; }
     if (L != m.l) { fprintf(stderr, "ppdsbi posterior: %s has spectra of length %d, the model wants %d\n", xpath, L, m.l); rc = CLI_BAD_INPUT; goto done; }
     if ((rc = cli_check_spectra("posterior", xpath, &x, M, L)) != CLI_OK) goto done;
+    if ((rc = cli_obs_check("posterior", m.meta, xpath)) != CLI_OK) goto done;   /* grid / LSF of an observed X */
     if ((double)M * n * m.d > 2e9) { fprintf(stderr, "ppdsbi posterior: %d x %ld x %d samples is too many\n", M, n, m.d); rc = CLI_BAD_INPUT; goto done; }
     smp = (float *)malloc(sizeof(float) * (size_t)M * n * m.d);
     col = (float *)malloc(sizeof(float) * (size_t)n);

@@ -136,6 +136,8 @@ static const cli_cmd cmds[] = {
     { "sbc",       cli_sbc,       "simulation-based calibration on a test set" },
     { "plot",      cli_plot,      "draw SVG figures" },
     { "demo",      cli_demo,      "the whole pipeline at demo size" },
+    { "observe",   cli_observe,   "reduce an observed spectrum (text/CSV/.npy) onto a model's grid" },
+    { "ppc",       cli_ppc,       "posterior predictive check of an observed spectrum (SVG + JSON)" },
     { NULL, NULL, NULL }
 };
 
