@@ -418,6 +418,162 @@ static void test_injection(pt *t) {
     free(fine); free(want); free(x); free(sg); free(mk);
 }
 
+/* ------------------------------------------------------------ the CLI */
+#ifdef OBS_POSIX
+static void obs_rmtree(const char *dir) {
+    DIR *d = opendir(dir);
+    struct dirent *en;
+    char p[1024];
+    if (!d) return;
+    while ((en = readdir(d)) != NULL) {
+        struct stat st;
+        if (!strcmp(en->d_name, ".") || !strcmp(en->d_name, "..")) continue;
+        snprintf(p, sizeof p, "%s/%s", dir, en->d_name);
+        if (stat(p, &st) == 0 && S_ISDIR(st.st_mode)) obs_rmtree(p);
+        else remove(p);
+    }
+    closedir(d);
+    rmdir(dir);
+}
+static int obs_run(const char *args, const char *dir, int quiet) {
+    char cmd[4096], *o = cmd;
+    const char *a;
+    int st;
+    o += snprintf(cmd, sizeof cmd, "./build/ppdsbi ");
+    for (a = args; *a && o < cmd + sizeof cmd - 300; a++) {
+        if (*a == '@') o += snprintf(o, 290, "%s", dir);
+        else *o++ = *a;
+    }
+    snprintf(o, (size_t)(cmd + sizeof cmd - o), quiet ? " >/dev/null 2>&1" : " >/dev/null");
+    st = system(cmd);
+    if (st == -1) return -1;
+    if (WIFEXITED(st)) return WEXITSTATUS(st);
+    return 128 + (WIFSIGNALED(st) ? WTERMSIG(st) : 0);
+}
+static int obs_exists(const char *dir, const char *name) {
+    char p[1024];
+    snprintf(p, sizeof p, "%s/%s", dir, name);
+    return access(p, F_OK) == 0;
+}
+/* a synthetic observed spectrum: air wavelengths lam0..lam1 step dl (A), Gaussian
+   line (FWHM 35 km/s, contrast 0.5) on a continuum of 25, S/N 40; kind selects a defect */
+static int obs_write_spec(const char *dir, const char *name, double lam0, double lam1, double dl, int kind) {
+    char p[1024];
+    FILE *f;
+    double l;
+    int i = 0;
+    ppd_rng r;
+    snprintf(p, sizeof p, "%s/%s", dir, name);
+    f = fopen(p, "w");
+    if (!f) return 0;
+    ppd_rng_seed(&r, 3, 1);
+    fprintf(f, "# synthetic test spectrum\n# wave_air_A flux err\n");
+    for (l = lam0; l < lam1; l += dl, i++) {
+        double v = PPD_LINE_CLIGHT_KMS * (l / PPD_OBS_LAMBDA0_AIR - 1.0);
+        double fl = 25.0 * (1.0 + 0.5 * exp(-0.5 * v * v / (15.0 * 15.0))) + 25.0 / 40.0 * ppd_rng_normal(&r);
+        double lw = l;
+        if (kind == 1 && i == 500) lw = l - 3 * dl;                 /* non-monotonic */
+        if (kind == 2 && i == 500) lw = l - dl;                     /* duplicate of the previous row */
+        if (kind == 3 && i % 97 == 5) { fprintf(f, "%.6f nan 0.6\n", lw); continue; }   /* NaN pixels */
+        if (kind == 4 && i == 300) { fprintf(f, "%.6f %.6e\n", lw, fl); continue; }     /* 2 columns in a 3-column file */
+        if (kind == 5 && i == 300) { fprintf(f, "%.6f flux 0.6\n", lw); continue; }     /* not a number */
+        if (kind == 6) { fprintf(f, "%.6f\n", lw); continue; }                           /* one column */
+        if (kind == 7) { fprintf(f, "%.6f nan 0.6\n", lw); continue; }                   /* all NaN */
+        fprintf(f, "%.6f, %.6e, %.4f\n", lw, fl, 0.625);
+    }
+    return fclose(f) == 0;
+}
+
+static void test_cli(pt *t) {
+    char dir[512], p[1024];
+    const char *base = getenv("TMPDIR");
+    static const struct { const char *args; int want; } bad[] = {
+        { "observe --in @/nonmono.txt --grid @/g --out @/X.npy", 2 },
+        { "observe --in @/dup.txt --grid @/g --out @/X.npy", 2 },
+        { "observe --in @/far.txt --grid @/g --out @/X.npy", 2 },          /* the line outside the file */
+        { "observe --in @/coarse.txt --grid @/g --out @/X.npy", 2 },       /* file pixels coarser than the grid */
+        { "observe --in @/cols.txt --grid @/g --out @/X.npy", 2 },         /* wrong column count */
+        { "observe --in @/word.txt --grid @/g --out @/X.npy", 2 },         /* non-numeric field */
+        { "observe --in @/onecol.txt --grid @/g --out @/X.npy", 2 },       /* one column */
+        { "observe --in @/allnan.txt --grid @/g --out @/X.npy", 2 },       /* every pixel NaN */
+        { "observe --in @/empty.txt --grid @/g --out @/X.npy", 2 },
+        { "observe --in @/good.txt --grid @/g --err-col 5 --out @/X.npy", 2 },   /* no 5th column */
+        { "observe --in @/good.txt --grid @/g --err-col 2 --out @/X.npy", 1 },
+        { "observe --in @/none.txt --grid @/g --out @/X.npy", 3 },
+        { "observe --in @/good.txt --grid @/nogrid --out @/X.npy", 3 },
+        { "observe --in @/good.txt --grid @/good.txt --out @/X.npy", 2 },   /* not a model/meta/dir */
+        { "observe --in @/good.txt --grid @/g --out @/X.txt", 1 },
+        { "observe --in @/good.txt --grid @/g --out @/nodir/X.npy", 3 },
+        { "observe --in @/good.txt --grid @/g --mask 3 --out @/X.npy", 1 },
+        { "observe --in @/good.txt --grid @/g --continuum 5:1 --out @/X.npy", 1 },
+        { "observe --in @/good.txt --grid @/g --rv 2000 --out @/X.npy", 2 },
+        { "observe --in @/good.txt --grid @/g --mask -200:200 --out @/X.npy", 2 },   /* everything masked */
+        { "observe --in @/good.txt --out @/X.npy", 1 },
+        { "ppc --model @/model.ppd --x @/Xo.npy --samples @/none.npy --out @/ppc.svg", 3 },
+        { "ppc --model @/model.ppd --x @/Xo.npy --samples @/Xo.npy --out @/ppc.svg", 2 },   /* not samples */
+        { "ppc --model @/model.ppd --x @/Xo.npy --samples @/S.npy --out @/ppc.svg -n 3", 1 },
+        { "posterior --model @/model.ppd --x @/Xgrid.npy -n 50 --out @/S2.npy", 2 },   /* another grid */
+        { "posterior --model @/model.ppd --x @/Xlsf.npy -n 50 --out @/S2.npy", 2 },    /* another LSF */
+        { "ppc --model @/model.ppd --x @/Xgrid.npy --samples @/S.npy --out @/ppc.svg", 2 },
+    };
+    size_t c;
+    FILE *f;
+    if (!PT_CHECK(t, access("./build/ppdsbi", X_OK) == 0)) { PT_MSG(t, "build/ppdsbi is missing: run make"); return; }
+    if (!base || !base[0]) base = "/tmp";
+    snprintf(dir, sizeof dir, "%s/ppdobs.XXXXXX", base);
+    if (!PT_CHECK(t, mkdtemp(dir) != NULL)) return;
+    /* a grid (dataset meta), a second grid, spectra */
+    PT_CHECK(t, obs_run("simulate -n 60 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -150:150:2 --snr 20:100 "
+                        "--rv -5:5 --out @/g", dir, 1) == 0);
+    PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -140:160:2 --snr 20:100 --out @/g3", dir, 1) == 0);
+    PT_CHECK(t, obs_write_spec(dir, "good.txt", 6280.0, 6320.0, 0.0168, 0));
+    PT_CHECK(t, obs_write_spec(dir, "nonmono.txt", 6280.0, 6320.0, 0.0168, 1));
+    PT_CHECK(t, obs_write_spec(dir, "dup.txt", 6280.0, 6320.0, 0.0168, 2));
+    PT_CHECK(t, obs_write_spec(dir, "nan.txt", 6280.0, 6320.0, 0.0168, 3));
+    PT_CHECK(t, obs_write_spec(dir, "cols.txt", 6280.0, 6320.0, 0.0168, 4));
+    PT_CHECK(t, obs_write_spec(dir, "word.txt", 6280.0, 6320.0, 0.0168, 5));
+    PT_CHECK(t, obs_write_spec(dir, "onecol.txt", 6280.0, 6320.0, 0.0168, 6));
+    PT_CHECK(t, obs_write_spec(dir, "allnan.txt", 6280.0, 6320.0, 0.0168, 7));
+    PT_CHECK(t, obs_write_spec(dir, "far.txt", 6310.0, 6330.0, 0.0168, 0));
+    PT_CHECK(t, obs_write_spec(dir, "coarse.txt", 6280.0, 6320.0, 0.2, 0));
+    snprintf(p, sizeof p, "%s/empty.txt", dir);
+    f = fopen(p, "w"); if (f) fclose(f);
+    /* good runs: the control (outputs appear) and NaN pixels masked and counted */
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --out @/Xo.npy --err-col 3 --lsf-sigma 3", dir, 1) == 0);
+    PT_CHECK(t, obs_exists(dir, "Xo.npy") && obs_exists(dir, "Xo.json"));
+    PT_CHECK(t, obs_run("observe --in @/nan.txt --grid @/g/meta.json --out @/Xn.npy", dir, 1) == 0);
+    {
+        char *js;
+        snprintf(p, sizeof p, "%s/Xn.json", dir);
+        js = NULL;
+        {
+            void *d = NULL; size_t n = 0; ppd_err e;
+            if (ppd_io_read_file(p, &d, &n, NULL, &e) == PPD_OK) { js = (char *)realloc(d, n + 1); if (js) js[n] = 0; else free(d); }
+        }
+        PT_CHECK(t, js && strstr(js, "\"nan_pixels_masked\": 25,") != NULL);   /* 2381 rows, every 97th from 5 */
+        free(js);
+    }
+    /* a tiny model on grid g (flow on x, 1 epoch: only its grid matters here) */
+    PT_CHECK(t, obs_run("train --data @/g --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/model.ppd", dir, 1) == 0);
+    PT_CHECK(t, obs_run("posterior --model @/model.ppd --x @/Xo.npy -n 200 --out @/S.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("ppc --model @/model.ppd --x @/Xo.npy --samples @/S.npy -n 20 --out @/ppc.svg", dir, 1) == 0);
+    PT_CHECK(t, obs_exists(dir, "ppc.svg") && obs_exists(dir, "ppc.json"));
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g3 --out @/Xgrid.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --R 20000 --out @/Xlsf.npy", dir, 1) == 0);
+    remove(strcat(strcpy(p, dir), "/ppc.svg")); remove(strcat(strcpy(p, dir), "/ppc.json"));
+    for (c = 0; c < sizeof bad / sizeof bad[0]; c++) {
+        int got = obs_run(bad[c].args, dir, 1);
+        if (!PT_CHECK(t, got == bad[c].want)) PT_MSG(t, "'%s': exit %d, want %d", bad[c].args, got, bad[c].want);
+        if (!PT_CHECK(t, !obs_exists(dir, "X.npy") && !obs_exists(dir, "X.json") && !obs_exists(dir, "S2.npy") &&
+                         !obs_exists(dir, "ppc.svg") && !obs_exists(dir, "ppc.json")))
+            PT_MSG(t, "'%s' left an output behind", bad[c].args);
+    }
+    PT_MSG(t, "%d bad-input cases of observe / posterior / ppc", (int)(sizeof bad / sizeof bad[0]));
+    if (getenv("PPD_KEEP_TMP")) PT_MSG(t, "kept %s", dir);
+    else obs_rmtree(dir);
+}
+#endif
+
 const pt_case pt_suite_obs[] = {
     { "air_vacuum", test_air_vacuum },
     { "rebin", test_rebin },
@@ -425,5 +581,8 @@ const pt_case pt_suite_obs[] = {
     { "forward", test_forward },
     { "dataset_meta", test_dataset_meta },
     { "injection", test_injection },
+#ifdef OBS_POSIX
+    { "cli", test_cli },
+#endif
     { 0, 0 }
 };
