@@ -31,7 +31,7 @@ all: ppdsbi.h build/ppdsbi
 # The examples are documentation that `make test` compiles.
 # analysis tools (tools/calib_sim.c: prior-predictive calibration table;
 # tools/degeneracy.c: how well the profile separates each parameter)
-ANALYSIS  := build/calib_sim build/degeneracy
+ANALYSIS  := build/calib_sim build/degeneracy build/inject_sbc
 examples: $(EXAMPLES) build/embed $(ANALYSIS)
 
 ppdsbi.h: $(SRC_PARTS) tools/amalgamate.sh
@@ -110,7 +110,14 @@ demo: all
 paper: all
 	./build/ppdsbi demo --paper --out paper-out
 
+# The observed [O I] spectra (../shared/observed, not in the repository):
+# a noisy observational training set, SBC with the nuisances on, then
+# observe -> posterior -> ppc for every spectrum (~30 min on 2 cores).
+OBSERVED ?= ../shared/observed/oi6300_spectra
+observed: all
+	./examples/fit_observed.sh $(OBSERVED) observed-out
+
 clean:
 	rm -rf build
 
-.PHONY: all examples test test-c asan cxx bench clean fuzz check-symbols demo paper
+.PHONY: all examples test test-c asan cxx bench clean fuzz check-symbols demo paper observed
