@@ -55,6 +55,15 @@ if [ ! -f "$OUT/sbc.json" ]; then
       || echo "(sbc failed)"
 fi
 
+if [ ! -f "$OUT/inject/sbc.json" ] && [ -x ./build/inject_sbc ]; then
+  echo "== 3b SBC through the observe path: ${INJECT:-300} injected air-wavelength text spectra on 0.8 km/s pixels"
+  mkdir -p "$OUT/inject"
+  nice -n 10 ./build/inject_sbc "$OUT/model.ppd" "$OUT/inject" "${INJECT:-300}" 500 7
+  $P sbc --theta "$OUT/inject/theta.npy" --post "$OUT/inject/post.npy" --logq-true "$OUT/inject/logq_true.npy" \
+      --logq "$OUT/inject/logq.npy" --names v_A,c_s,theta_B,R_in,L_stell,L_FUV,L_EUV,L_Xray,inc,R_lsf,dv_sys,cont,slope,veil \
+      --out "$OUT/inject/sbc.json" | tee "$OUT/inject/sbc.txt"
+fi
+
 echo "== 4 observe -> posterior -> ppc"
 summary="$OUT/summary.txt"
 : > "$summary"
