@@ -20,6 +20,8 @@ OUT=${2:-observed-out}
 N=${N:-30000}
 THREADS=${THREADS:-2}
 EPOCHS=${EPOCHS:-25}
+[ -d "$SPEC" ] && SPEC=$(cd "$SPEC" && pwd)
+mkdir -p "$OUT" && OUT=$(cd "$OUT" && pwd)
 cd "$(dirname "$0")/.."
 P=./build/ppdsbi
 [ -x $P ] || { echo "build first: make"; exit 1; }
@@ -60,7 +62,7 @@ if [ ! -f "$OUT/inject/sbc.json" ] && [ -x ./build/inject_sbc ]; then
   mkdir -p "$OUT/inject"
   nice -n 10 ./build/inject_sbc "$OUT/model.ppd" "$OUT/inject" "${INJECT:-300}" 500 7
   $P sbc --theta "$OUT/inject/theta.npy" --post "$OUT/inject/post.npy" --logq-true "$OUT/inject/logq_true.npy" \
-      --logq "$OUT/inject/logq.npy" --names v_A,c_s,theta_B,R_in,L_stell,L_FUV,L_EUV,L_Xray,inc,R_lsf,dv_sys,cont,slope,veil \
+      --logq "$OUT/inject/logq.npy" --names "$(grep -m1 '"names"' "$OUT/data/meta.json" | sed -E 's/.*\[(.*)\].*/\1/; s/[" ]//g')" \
       --out "$OUT/inject/sbc.json" | tee "$OUT/inject/sbc.txt"
 fi
 
