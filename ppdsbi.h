@@ -1119,6 +1119,8 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
    INVALID_ARG naming the problem when the object or any constant is missing,
    or when physics_id is not PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
+/* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
+PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *md, ppd_err *err);
 
 /* =========================================================================
    >>obs  the observation model (LSF, pixel grid, noise, nuisances) and the
@@ -6098,7 +6100,7 @@ static int ppd__meta_num(const char *b, const char *e, const char *key, double *
     *v = strtod(p, &end);
     return end != p && end <= e && isfinite(*v);
 }
-PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err) {
+PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *out, ppd_err *err) {
     static const char *const dk[] = { "n_ref", "T_max", "T_slope", "T_floor", "T_floor_Tref", "q", "z0", "M_star", "mu",
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
@@ -6109,7 +6111,7 @@ PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_
     const char *b, *e, *p;
     ppd_model_desc md;
     int k;
-    if (!meta || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
+    if (!meta || !out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
     b = strstr(meta, "\"physics\"");
     if (!b || !(b = strchr(b, '{')) || !(e = strchr(b, '}')))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
@@ -6147,6 +6149,14 @@ PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
     md.line.E_euv_exc = v[30];
+    *out = md;
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err) {
+    ppd_model_desc md;
+    ppd_status st;
+    if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
+    if ((st = ppd_model_desc_from_meta_json(meta, &md, err)) != PPD_OK) return st;
     return ppd_model_init(m, &md, err);
 }
 
@@ -6636,6 +6646,12 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     if (!json || !md || !od) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_desc_from_meta: NULL argument");
     memset(md, 0, sizeof *md); memset(od, 0, sizeof *od);
     if (sigma_pix_out) *sigma_pix_out = NULL;
+    /* The physical model: every constant from the "physics" object (refusing
+       other physics); the observation block below adds the instrument. */
+    if (strstr(json, "\"physics\"")) {
+        ppd_status st = ppd_model_desc_from_meta_json(json, md, err);
+        if (st != PPD_OK) return st;
+    }
     /* the top-level keys come before the observation block in our writer */
     if (ppd__obs_jnum(json, "l", &v) == 1) md->line.n_bins = (int)v;
     if (ppd__obs_jnum(json, "v_max_kms", &v) == 1) md->line.v_max = v;

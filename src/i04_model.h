@@ -595,7 +595,7 @@ static int ppd__meta_num(const char *b, const char *e, const char *key, double *
     *v = strtod(p, &end);
     return end != p && end <= e && isfinite(*v);
 }
-PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err) {
+PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *out, ppd_err *err) {
     static const char *const dk[] = { "n_ref", "T_max", "T_slope", "T_floor", "T_floor_Tref", "q", "z0", "M_star", "mu",
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
@@ -606,7 +606,7 @@ PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_
     const char *b, *e, *p;
     ppd_model_desc md;
     int k;
-    if (!meta || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
+    if (!meta || !out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
     b = strstr(meta, "\"physics\"");
     if (!b || !(b = strchr(b, '{')) || !(e = strchr(b, '}')))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
@@ -644,6 +644,14 @@ PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
     md.line.E_euv_exc = v[30];
+    *out = md;
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err) {
+    ppd_model_desc md;
+    ppd_status st;
+    if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: NULL argument");
+    if ((st = ppd_model_desc_from_meta_json(meta, &md, err)) != PPD_OK) return st;
     return ppd_model_init(m, &md, err);
 }
 

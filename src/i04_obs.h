@@ -483,6 +483,12 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     if (!json || !md || !od) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_desc_from_meta: NULL argument");
     memset(md, 0, sizeof *md); memset(od, 0, sizeof *od);
     if (sigma_pix_out) *sigma_pix_out = NULL;
+    /* The physical model: every constant from the "physics" object (refusing
+       other physics); the observation block below adds the instrument. */
+    if (strstr(json, "\"physics\"")) {
+        ppd_status st = ppd_model_desc_from_meta_json(json, md, err);
+        if (st != PPD_OK) return st;
+    }
     /* the top-level keys come before the observation block in our writer */
     if (ppd__obs_jnum(json, "l", &v) == 1) md->line.n_bins = (int)v;
     if (ppd__obs_jnum(json, "v_max_kms", &v) == 1) md->line.v_max = v;
