@@ -1998,6 +1998,136 @@ PPD_API double ppd_sbc_ks_uniform(double *x, size_t n);
    ppd_sbc_ks_pvalue(d, na*nb/(na+nb)). */
 PPD_API double ppd_sbc_ks_2samp(double *a, size_t na, double *b, size_t nb);
 
+/* -------------------------------------------------------------------------
+   >>sbc / mcmc: affine-invariant ensemble sampler (exact reference posteriors)
+   -------------------------------------------------------------------------
+   When the likelihood is explicit (a simulator plus Gaussian noise,
+   p(x | theta) = N(x; f(theta), sigma^2)), the true posterior can be sampled
+   and a neural posterior held against it (C2ST below). The sampler is the
+   stretch move of Goodman & Weare 2010 (Comm. App. Math. Comp. Sci. 5, 65),
+   as in emcee (Foreman-Mackey et al. 2013, PASP 125, 306), with the
+   ensemble split in two halves so each half moves in parallel against the
+   other (their section 3):
+       walker k of half S, partner j uniform in the other half,
+       z ~ g(z) = 1/sqrt(z) on [1/a, a] (a = 2),  y = x_j + z (x_k - x_j),
+       accept with probability min(1, z^(D-1) p(y) / p(x_k)).
+   Every walker draws from its own RNG stream (seed, walker index), so the
+   chain is bitwise identical for any thread count, not only for a fixed one.
+
+   Integrated autocorrelation time per parameter, as emcee's integrated_time:
+   the normalised autocorrelation function of each walker's chain (FFT,
+   zero-padded to twice the next power of two), averaged over walkers,
+   tau(M) = 1 + 2 sum_{t=1..M} rho(t), with Sokal's automatic window: the
+   smallest M >= c tau(M) (c = 5). The chain is called converged only when
+   the kept steps n_steps >= tau_factor * max_j tau_j (50 by default: emcee's
+   tolerance; with fewer, tau itself is unreliable). Monte Carlo standard error
+   of a posterior mean: std_j sqrt(tau_j / (W n_steps)); n_eff = W n_steps / tau.
+
+   Example: a standard normal in 3-D
+       static ppd_status lp(void *u, const double *th, int d, double *out, ppd_err *e)
+       { int j; (void)u; (void)e; *out = 0; for (j = 0; j < d; j++) *out -= 0.5 * th[j] * th[j]; return PPD_OK; }
+       ppd_mcmc_desc md; ppd_mcmc ch; double init[32 * 3];   // start: a small ball
+       memset(&md, 0, sizeof md); md.d = 3; md.n_walkers = 32; md.n_steps = 2000;
+       md.logp = lp; md.init = init; md.seed = 1;
+       if (ppd_mcmc_run(&ch, &md, &err) == PPD_OK) { ch.mean[0], ch.tau[0], ch.converged ... }
+       ppd_mcmc_free(&ch);
+
+   Defaults (zero fields): n_walkers max(2 d + 2, 32) (even; must be even and
+   >= 2 d); n_steps 2000; n_burn n_steps / 2 (-1: none); thin 1; a 2;
+   tau_factor 50; window_c 5; n_threads 1. The log density may return -inf
+   (outside the support: the move is rejected); NaN or a non-OK status stops
+   the run with that error. Threads: the callback runs concurrently on
+   different walkers; pass user_per_thread (one workspace per thread) when
+   it is not thread-safe.                                                */
+typedef ppd_status (*ppd_logdensity_fn)(void *user, const double *theta, int d, double *logp, ppd_err *err);
+
+typedef struct ppd_mcmc_desc {
+    int    d;                  /* dimension (required) */
+    int    n_walkers;          /* W, even, >= 2 d (0 -> max(2 d + 2, 32)) */
+    long   n_steps;            /* steps kept after burn-in, before thinning (0 -> 2000) */
+    long   n_burn;             /* burn-in steps discarded (0 -> n_steps / 2; -1 -> none) */
+    int    thin;               /* keep every thin-th step (0 -> 1) */
+    double a;                  /* stretch scale (0 -> 2) */
+    double tau_factor;         /* converged iff n_steps >= tau_factor * max tau (0 -> 50) */
+    double window_c;           /* Sokal window constant c (0 -> 5) */
+    const double *init;        /* (W, d) start positions, copied (required; finite log p) */
+    ppd_logdensity_fn logp;    /* required */
+    void  *user;               /* passed to logp ... */
+    void *const *user_per_thread; /* ... unless set: thread t passes user_per_thread[t] */
+    int    n_threads;          /* 0 -> 1 (<= length of user_per_thread when set) */
+    uint64_t seed;
+    ppd_logger logger;         /* progress "mcmc" (per step, acceptance so far) */
+    ppd_allocator allocator;
+} ppd_mcmc_desc;
+
+typedef struct ppd_mcmc {
+    int    d, n_walkers, thin;
+    long   n_steps, n_burn, n_kept;  /* n_kept = n_steps / thin rows per walker */
+    double *chain;             /* (n_kept, W, d) after burn-in and thinning */
+    double *logp;              /* (n_kept, W) */
+    double *acc_walker;        /* (W) acceptance fraction after burn-in */
+    double  acceptance;        /* mean over walkers (0.2-0.5 is healthy) */
+    double *tau;               /* (d) integrated autocorrelation time in steps */
+    double  tau_max;
+    double *n_eff;             /* (d) W n_steps / tau */
+    double *mean, *std, *mcse; /* (d) posterior mean, std, MC standard error of the mean */
+    double *cov;               /* (d, d) sample covariance */
+    int     converged;         /* n_steps >= tau_factor * tau_max (and tau finite) */
+    double  tau_factor;
+    long    n_evals;           /* log-density calls */
+    ppd_allocator allocator;
+} ppd_mcmc;
+
+/* Run the sampler. On success *ch owns its arrays (ppd_mcmc_free). Errors:
+   INVALID_ARG (bad desc, init outside the support, naming the walker),
+   NOT_FINITE (NaN log p), OUT_OF_MEMORY, or the callback's own status. A
+   chain that is not converged is still returned with PPD_OK (see converged). */
+PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err *err);
+PPD_API void       ppd_mcmc_free(ppd_mcmc *ch);
+/* Integrated autocorrelation time (in rows) of column j of a chain laid out
+   (n, W, d), emcee-style (see above); c = Sokal window constant (<= 0 -> 5).
+   n >= 2 required. Constant chains give NOT_FINITE. */
+PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, int d, int j, double c,
+                                          double *tau, const ppd_allocator *alloc, ppd_err *err);
+
+/* -------------------------------------------------------------------------
+   >>sbc / c2st: classifier two-sample test
+   -------------------------------------------------------------------------
+   C2ST (Lopez-Paz & Oquab 2017; as the sbi benchmark's metric, Lueckmann et
+   al. 2021, AISTATS, PMLR 130): train a classifier to tell sample A from
+   sample B; its cross-validated accuracy is 0.5 when they come from one
+   distribution and 1 when they are disjoint. As the benchmark's sklearn
+   recipe: both samples z-scored by A's mean and std, an MLP d -> 10 d -> 10 d
+   -> 1 with ReLU, logistic loss, Adam (lr 1e-3, batch 200), K = 5 folds
+   (shuffled), training until the training loss has not improved by tol 1e-4
+   for 10 epochs (or max_epochs). The network runs on the library's own tape
+   (>>ad). Deterministic for a seed (single-threaded GEMM by default).
+   Samples are float rows (n, d), borrowed. With na != nb the accuracy of a
+   constant guess is max(na, nb)/(na + nb), not 0.5: pass equal sizes.
+
+   Defaults (zero fields): n_folds 5, n_hidden 10 d, max_epochs 1000,
+   batch 200, lr 1e-3, tol 1e-4, patience 10, n_threads 1.            */
+typedef struct ppd_c2st_desc {
+    int    n_folds;            /* K >= 2 (0 -> 5) */
+    int    n_hidden;           /* units per hidden layer (0 -> 10 d) */
+    int    max_epochs;         /* 0 -> 1000 */
+    int    batch;              /* 0 -> 200 */
+    float  lr;                 /* 0 -> 1e-3 */
+    double tol;                /* 0 -> 1e-4 */
+    int    patience;           /* 0 -> 10 */
+    int    no_zscore;          /* 1: feed the raw values */
+    int    n_threads;          /* GEMM threads (0 -> 1) */
+    uint64_t seed;
+    ppd_logger logger;         /* progress "c2st" per fold */
+    ppd_allocator allocator;
+} ppd_c2st_desc;
+
+/* Accuracy (mean over folds) into *acc; fold_acc (n_folds) may be NULL.
+   Errors: INVALID_ARG (d < 1, fewer than n_folds rows per sample, bad
+   desc), NOT_FINITE (NaN/Inf in a sample, naming the row), OUT_OF_MEMORY. */
+PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
+                            double *acc, double *fold_acc, ppd_err *err);
+
 /* =========================================================================
    >>plot  a small SVG plotting layer (no dependency) and the paper's figures
    =========================================================================
@@ -10962,6 +11092,465 @@ PPD_API ppd_status ppd_sbc_write_json(const ppd_sbc *s, const char *const *names
     PPD__TRY(ppd_sbc_json(s, names, &json, &n, err));
     st = ppd_io_write_atomic(path, json, n, err);
     ppd_free(&s->allocator, json);
+    return st;
+}
+
+/* ---- >>sbc / mcmc: affine-invariant ensemble sampler -------------------- */
+
+/* In-place iterative radix-2 FFT of (re, im), n a power of two; inverse
+   without the 1/n factor. */
+static void ppd__fft(double *re, double *im, size_t n, int inverse) {
+    size_t i, j, len;
+    for (i = 1, j = 0; i < n; i++) {
+        size_t bit = n >> 1;
+        for (; j & bit; bit >>= 1) j ^= bit;
+        j ^= bit;
+        if (i < j) { double t = re[i]; re[i] = re[j]; re[j] = t; t = im[i]; im[i] = im[j]; im[j] = t; }
+    }
+    for (len = 2; len <= n; len <<= 1) {
+        double ang = 2.0 * PPD__PI / (double)len * (inverse ? 1.0 : -1.0);
+        size_t half = len >> 1, k;
+        for (i = 0; i < n; i += len)
+            for (k = 0; k < half; k++) {
+                double wr = cos(ang * (double)k), wi = sin(ang * (double)k);
+                double ur = re[i + k], ui = im[i + k];
+                double vr = re[i + k + half] * wr - im[i + k + half] * wi;
+                double vi = re[i + k + half] * wi + im[i + k + half] * wr;
+                re[i + k] = ur + vr; im[i + k] = ui + vi;
+                re[i + k + half] = ur - vr; im[i + k + half] = ui - vi;
+            }
+    }
+}
+
+PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, int d, int j, double c,
+                                          double *tau, const ppd_allocator *alloc, ppd_err *err) {
+    size_t nf = 1, t, k;
+    double *re, *im, *f, sum;
+    long m, win;
+    if (!chain || !tau || n < 2 || W < 1 || d < 1 || j < 0 || j >= d)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc autocorr: need chain, n >= 2 (got %ld), W >= 1, 0 <= j < d",
+                           n);
+    if (c <= 0.0) c = 5.0;
+    while (nf < (size_t)n) nf <<= 1;
+    nf <<= 1;
+    re = (double *)ppd_malloc(alloc, sizeof(double) * nf);
+    im = (double *)ppd_malloc(alloc, sizeof(double) * nf);
+    f = (double *)ppd_calloc(alloc, (size_t)n, sizeof(double));
+    if (!re || !im || !f) {
+        ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "mcmc autocorr: %lu-point FFT", (unsigned long)nf);
+    }
+    for (k = 0; k < (size_t)W; k++) {
+        double mu = 0.0, a0;
+        for (t = 0; t < (size_t)n; t++) mu += chain[(t * (size_t)W + k) * (size_t)d + (size_t)j];
+        mu /= (double)n;
+        for (t = 0; t < nf; t++) {
+            re[t] = t < (size_t)n ? chain[(t * (size_t)W + k) * (size_t)d + (size_t)j] - mu : 0.0;
+            im[t] = 0.0;
+        }
+        ppd__fft(re, im, nf, 0);
+        for (t = 0; t < nf; t++) { re[t] = re[t] * re[t] + im[t] * im[t]; im[t] = 0.0; }
+        ppd__fft(re, im, nf, 1);
+        a0 = re[0];
+        if (!(a0 > 0.0) || !isfinite(a0)) {
+            ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f);
+            *tau = NAN;
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "mcmc autocorr: walker %lu is constant in parameter %d",
+                               (unsigned long)k, j);
+        }
+        for (t = 0; t < (size_t)n; t++) f[t] += re[t] / a0 / (double)W;
+    }
+    /* tau(M) = 2 sum_{t=0..M} f(t) - 1; window: smallest M with M >= c tau(M) */
+    sum = 0.0; win = n - 1;
+    *tau = 0.0;
+    for (m = 0; m < n; m++) {
+        sum += f[m];
+        *tau = 2.0 * sum - 1.0;
+        if ((double)m >= c * *tau) { win = m; break; }
+    }
+    (void)win;
+    ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f);
+    return PPD_OK;
+}
+
+PPD_API void ppd_mcmc_free(ppd_mcmc *ch) {
+    if (!ch) return;
+    ppd_free(&ch->allocator, ch->chain); ppd_free(&ch->allocator, ch->logp);
+    ppd_free(&ch->allocator, ch->acc_walker); ppd_free(&ch->allocator, ch->tau);
+    ppd_free(&ch->allocator, ch->n_eff); ppd_free(&ch->allocator, ch->mean);
+    ppd_free(&ch->allocator, ch->std); ppd_free(&ch->allocator, ch->mcse);
+    ppd_free(&ch->allocator, ch->cov);
+    memset(ch, 0, sizeof *ch);
+}
+
+static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const double *th, double *lp, ppd_err *e) {
+    ppd_status s = md->logp(user, th, md->d, lp, e);
+    if (s != PPD_OK) { if (e->status == PPD_OK) ppd_err_set(e, s, "mcmc: log density returned %s", ppd_status_str(s)); return s; }
+    if (isnan(*lp) || *lp == INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err *err) {
+    ppd_mcmc_desc md;
+    ppd_allocator *al;
+    int W, D, nt, k, j, half, t;
+    long step, total, kept = 0;
+    double *pos = NULL, *lp = NULL, *prop = NULL;
+    long *nacc = NULL;
+    ppd_rng *rngs = NULL;
+    ppd_err *terr = NULL;
+    ppd_status st = PPD_OK;
+    if (!ch || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: NULL argument");
+    memset(ch, 0, sizeof *ch);
+    md = *desc;
+    ch->allocator = md.allocator;
+    al = &ch->allocator;
+    D = md.d;
+    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: d = %d must be >= 1", D);
+    if (!md.logp || !md.init) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: logp and init are required");
+    if (md.n_walkers == 0) { md.n_walkers = 2 * D + 2 > 32 ? 2 * D + 2 : 32; }
+    W = md.n_walkers;
+    if (W < 2 * D || W % 2 || W < 4)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: n_walkers = %d must be even, >= 4 and >= 2 d = %d", W, 2 * D);
+    if (md.n_steps == 0) md.n_steps = 2000;
+    if (md.n_burn == 0) md.n_burn = md.n_steps / 2;
+    if (md.n_burn < 0) md.n_burn = 0;
+    if (md.thin == 0) md.thin = 1;
+    if (md.a == 0) md.a = 2.0;
+    if (md.tau_factor == 0) md.tau_factor = 50.0;
+    if (md.window_c == 0) md.window_c = 5.0;
+    if (md.n_threads == 0) md.n_threads = 1;
+    if (md.n_steps < 2 || md.thin < 1 || md.n_steps / md.thin < 2 || !(md.a > 1.0) || !isfinite(md.a) ||
+        !(md.tau_factor > 0) || !(md.window_c > 0) || md.n_threads < 1 || md.n_threads > 1024)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "mcmc: want n_steps >= 2 thin (%ld, thin %d), a > 1 (%g), tau_factor > 0, window_c > 0, "
+                           "1..1024 threads (%d)", md.n_steps, md.thin, md.a, md.n_threads);
+    if (md.n_steps > 100000000L || md.n_burn > 100000000L ||
+        (double)(md.n_steps / md.thin) * W * D > 1e9)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: chain of %ld x %d x %d too large", md.n_steps / md.thin, W, D);
+    for (k = 0; k < W * D; k++)
+        if (!isfinite(md.init[k]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: init of walker %d parameter %d is %g", k / D, k % D,
+                               md.init[k]);
+    nt = md.n_threads;
+    ch->d = D; ch->n_walkers = W; ch->thin = md.thin; ch->n_steps = md.n_steps; ch->n_burn = md.n_burn;
+    ch->n_kept = md.n_steps / md.thin; ch->tau_factor = md.tau_factor;
+    pos = (double *)ppd_malloc(al, sizeof(double) * (size_t)W * D);
+    prop = (double *)ppd_malloc(al, sizeof(double) * (size_t)W * D);
+    lp = (double *)ppd_malloc(al, sizeof(double) * (size_t)W);
+    nacc = (long *)ppd_calloc(al, (size_t)W, sizeof(long));
+    rngs = (ppd_rng *)ppd_malloc(al, sizeof(ppd_rng) * (size_t)W);
+    terr = (ppd_err *)ppd_calloc(al, (size_t)W, sizeof(ppd_err));
+    ch->chain = (double *)ppd_malloc(al, sizeof(double) * (size_t)ch->n_kept * W * D);
+    ch->logp = (double *)ppd_malloc(al, sizeof(double) * (size_t)ch->n_kept * W);
+    ch->acc_walker = (double *)ppd_calloc(al, (size_t)W, sizeof(double));
+    ch->tau = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
+    ch->n_eff = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
+    ch->mean = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
+    ch->std = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
+    ch->mcse = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
+    ch->cov = (double *)ppd_calloc(al, (size_t)D * D, sizeof(double));
+    if (!pos || !prop || !lp || !nacc || !rngs || !terr || !ch->chain || !ch->logp || !ch->acc_walker || !ch->tau ||
+        !ch->n_eff || !ch->mean || !ch->std || !ch->mcse || !ch->cov) {
+        st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "mcmc: cannot allocate a %ld x %d x %d chain", ch->n_kept, W, D);
+        goto fail;
+    }
+    memcpy(pos, md.init, sizeof(double) * (size_t)W * D);
+    for (k = 0; k < W; k++) ppd_rng_seed(&rngs[k], md.seed, (uint64_t)k);
+    /* initial log densities */
+    PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 1))
+    for (k = 0; k < W; k++) {
+        int tid = PPD__THREAD_ID();
+        void *u = md.user_per_thread ? md.user_per_thread[tid] : md.user;
+        ppd__mcmc_eval(&md, u, pos + (size_t)k * D, &lp[k], &terr[k]);
+    }
+    for (k = 0; k < W; k++) {
+        if (terr[k].status != PPD_OK) { st = ppd_err_set(err, terr[k].status, "mcmc: walker %d start: %s", k, terr[k].msg); goto fail; }
+        if (!(lp[k] > -INFINITY)) {
+            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: walker %d starts where log p = -inf (outside the support)", k);
+            goto fail;
+        }
+    }
+    ch->n_evals = W;
+    total = md.n_burn + md.n_steps;
+    half = W / 2;
+    for (step = 0; step < total; step++) {
+        for (t = 0; t < 2; t++) {
+            int lo = t * half, other = (1 - t) * half;
+            /* proposals first (serial per walker stream; cheap) */
+            PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 1))
+            for (k = lo; k < lo + half; k++) {
+                int tid = PPD__THREAD_ID(), jj;
+                void *u = md.user_per_thread ? md.user_per_thread[tid] : md.user;
+                ppd_rng *r = &rngs[k];
+                int pj = other + (int)ppd_rng_below(r, (uint64_t)half);
+                double uu = ppd_rng_uniform(r), zz = ((md.a - 1.0) * uu + 1.0), lnew = -INFINITY, lacc;
+                double *y = prop + (size_t)k * D;
+                zz = zz * zz / md.a;
+                for (jj = 0; jj < D; jj++)
+                    y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
+                lacc = log(ppd_rng_uniform(r));
+                if (terr[k].status == PPD_OK && ppd__mcmc_eval(&md, u, y, &lnew, &terr[k]) == PPD_OK &&
+                    lnew > -INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
+                    memcpy(pos + (size_t)k * D, y, sizeof(double) * (size_t)D);
+                    lp[k] = lnew;
+                    if (step >= md.n_burn) nacc[k]++;
+                }
+            }
+            for (k = lo; k < lo + half; k++)
+                if (terr[k].status != PPD_OK) {
+                    st = ppd_err_set(err, terr[k].status, "mcmc: step %ld walker %d: %s", step, k, terr[k].msg);
+                    goto fail;
+                }
+        }
+        ch->n_evals += W;
+        if (step >= md.n_burn && (step - md.n_burn) % md.thin == md.thin - 1 && kept < ch->n_kept) {
+            memcpy(ch->chain + (size_t)kept * W * D, pos, sizeof(double) * (size_t)W * D);
+            memcpy(ch->logp + (size_t)kept * W, lp, sizeof(double) * (size_t)W);
+            kept++;
+        }
+        if (md.logger.progress && ((step + 1) % 10 == 0 || step + 1 == total)) {
+            long a = 0, done = step + 1 - md.n_burn;
+            for (k = 0; k < W; k++) a += nacc[k];
+            ppd_log_progress(&md.logger, "mcmc", step + 1, total, "%s acceptance %.3f",
+                             step < md.n_burn ? "burn-in" : "sampling",
+                             done > 0 ? (double)a / ((double)done * W) : 0.0);
+        }
+    }
+    /* summaries */
+    {
+        double acc = 0.0, n = (double)ch->n_kept * W;
+        size_t r, nrow = (size_t)ch->n_kept * W;
+        int i2;
+        for (k = 0; k < W; k++) { ch->acc_walker[k] = (double)nacc[k] / (double)md.n_steps; acc += ch->acc_walker[k]; }
+        ch->acceptance = acc / W;
+        for (r = 0; r < nrow; r++) for (j = 0; j < D; j++) ch->mean[j] += ch->chain[r * D + j];
+        for (j = 0; j < D; j++) ch->mean[j] /= n;
+        for (r = 0; r < nrow; r++)
+            for (j = 0; j < D; j++)
+                for (i2 = 0; i2 <= j; i2++)
+                    ch->cov[j * D + i2] += (ch->chain[r * D + j] - ch->mean[j]) * (ch->chain[r * D + i2] - ch->mean[i2]);
+        for (j = 0; j < D; j++)
+            for (i2 = 0; i2 <= j; i2++) { ch->cov[j * D + i2] /= (n - 1.0); ch->cov[i2 * D + j] = ch->cov[j * D + i2]; }
+        ch->tau_max = 0.0;
+        ch->converged = 1;
+        for (j = 0; j < D; j++) {
+            ppd_err e2;
+            double tj;
+            ch->std[j] = sqrt(ch->cov[j * D + j]);
+            if (ppd_mcmc_autocorr_time(ch->chain, ch->n_kept, W, D, j, md.window_c, &tj, al, &e2) != PPD_OK) {
+                if (e2.status == PPD_ERR_OUT_OF_MEMORY) { st = ppd_err_set(err, e2.status, "%s", e2.msg); goto fail; }
+                tj = NAN;       /* a stuck (constant) walker: infinite tau */
+            }
+            ch->tau[j] = tj * md.thin;
+            if (!(tj > 0.0) || !isfinite(tj)) { ch->converged = 0; ch->n_eff[j] = 0; ch->mcse[j] = NAN; ch->tau_max = INFINITY; continue; }
+            if (ch->tau[j] < (double)md.thin) ch->tau[j] = (double)md.thin;   /* thinned: no finer than one row */
+            ch->n_eff[j] = (double)W * (double)md.n_steps / ch->tau[j];
+            ch->mcse[j] = ch->std[j] / sqrt(ch->n_eff[j]);
+            if (ch->tau[j] > ch->tau_max) ch->tau_max = ch->tau[j];
+        }
+        if (!((double)md.n_steps >= md.tau_factor * ch->tau_max)) ch->converged = 0;
+    }
+    ppd_free(al, pos); ppd_free(al, prop); ppd_free(al, lp); ppd_free(al, nacc); ppd_free(al, rngs); ppd_free(al, terr);
+    ppd_err_clear(err);
+    return PPD_OK;
+fail:
+    ppd_free(al, pos); ppd_free(al, prop); ppd_free(al, lp); ppd_free(al, nacc); ppd_free(al, rngs); ppd_free(al, terr);
+    ppd_mcmc_free(ch);
+    return st;
+}
+
+/* ---- >>sbc / c2st: classifier two-sample test ---------------------------- */
+
+/* Forward pass of the C2ST MLP on rows X (n, d): logits (n) in *z.
+   params [W1 (H,d) | b1 (H) | W2 (H,H) | b2 (H) | W3 (1,H) | b3 (1)]. */
+static ppd_status ppd__c2st_forward(ppd_ad_tape *tp, float *p, float *g, float *X, int n, int d, int H,
+                                    ppd_tensor **z) {
+    ppd_tensor *x, *w1, *b1, *w2, *b2, *w3, *b3, *h1, *a1, *h2, *a2;
+    int sx[2], sw1[2], sh[1], sw2[2], sw3[2], s1[1];
+    float *o = p;
+    sx[0] = n; sx[1] = d; sw1[0] = H; sw1[1] = d; sh[0] = H; sw2[0] = H; sw2[1] = H; sw3[0] = 1; sw3[1] = H; s1[0] = 1;
+#define PPD__C2ST_G(off) (g ? g + (off) : NULL)
+    ppd_ad_leaf(tp, X, NULL, 2, sx, &x);
+    ppd_ad_leaf(tp, o, PPD__C2ST_G(0), 2, sw1, &w1);
+    ppd_ad_leaf(tp, o + H * d, PPD__C2ST_G(H * d), 1, sh, &b1);
+    ppd_ad_leaf(tp, o + H * d + H, PPD__C2ST_G(H * d + H), 2, sw2, &w2);
+    ppd_ad_leaf(tp, o + H * d + H + H * H, PPD__C2ST_G(H * d + H + H * H), 1, sh, &b2);
+    ppd_ad_leaf(tp, o + H * d + 2 * H + H * H, PPD__C2ST_G(H * d + 2 * H + H * H), 2, sw3, &w3);
+    ppd_ad_leaf(tp, o + H * d + 3 * H + H * H, PPD__C2ST_G(H * d + 3 * H + H * H), 1, s1, &b3);
+#undef PPD__C2ST_G
+    ppd_ad_linear(tp, x, w1, b1, &h1);
+    ppd_ad_relu(tp, h1, &a1);
+    ppd_ad_linear(tp, a1, w2, b2, &h2);
+    ppd_ad_relu(tp, h2, &a2);
+    return ppd_ad_linear(tp, a2, w3, b3, z);
+}
+
+PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
+                            double *acc, double *fold_acc, ppd_err *err) {
+    ppd_c2st_desc cd;
+    const ppd_allocator *al;
+    long n, i;
+    int H, K, f, j, np;
+    float *X = NULL, *Y = NULL, *p = NULL, *g = NULL, *m = NULL, *v = NULL, *bx = NULL, *by = NULL;
+    int *perm = NULL, *tr = NULL;
+    double *mu = NULL, *sd = NULL, total = 0.0;
+    ppd_ad_tape tp;
+    ppd_ad_desc ad;
+    ppd_rng rng;
+    ppd_status st = PPD_OK;
+    memset(&tp, 0, sizeof tp);
+    if (!a || !b || !acc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "c2st: NULL argument");
+    if (desc) cd = *desc; else memset(&cd, 0, sizeof cd);
+    al = &cd.allocator;
+    if (cd.n_folds == 0) cd.n_folds = 5;
+    if (cd.n_hidden == 0) cd.n_hidden = 10 * d;
+    if (cd.max_epochs == 0) cd.max_epochs = 1000;
+    if (cd.batch == 0) cd.batch = 200;
+    if (cd.lr == 0.0f) cd.lr = 1e-3f;
+    if (cd.tol == 0.0) cd.tol = 1e-4;
+    if (cd.patience == 0) cd.patience = 10;
+    if (cd.n_threads == 0) cd.n_threads = 1;
+    K = cd.n_folds; H = cd.n_hidden;
+    if (d < 1 || d > 10000 || K < 2 || K > 100 || H < 1 || H > 4096 || cd.max_epochs < 1 || cd.batch < 1 ||
+        !(cd.lr > 0.0f) || !(cd.tol >= 0.0) || cd.patience < 1 || cd.n_threads < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "c2st: want d >= 1 (%d), 2 <= n_folds <= 100 (%d), n_hidden 1..4096 (%d), max_epochs, batch, "
+                           "patience >= 1, lr > 0", d, K, H);
+    if (na < K || nb < K || na > 100000000L || nb > 100000000L)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "c2st: samples of %ld and %ld rows; want at least n_folds = %d each",
+                           na, nb, K);
+    for (i = 0; i < na * d; i++)
+        if (!isfinite(a[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "c2st: sample a row %ld column %d is %g",
+                                                i / d, (int)(i % d), (double)a[i]);
+    for (i = 0; i < nb * d; i++)
+        if (!isfinite(b[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "c2st: sample b row %ld column %d is %g",
+                                                i / d, (int)(i % d), (double)b[i]);
+    n = na + nb;
+    np = H * d + H + H * H + H + H + 1;
+    X = (float *)ppd_malloc(al, sizeof(float) * (size_t)n * d);
+    Y = (float *)ppd_malloc(al, sizeof(float) * (size_t)n);
+    perm = (int *)ppd_malloc(al, sizeof(int) * (size_t)n);
+    tr = (int *)ppd_malloc(al, sizeof(int) * (size_t)n);
+    p = (float *)ppd_malloc(al, sizeof(float) * (size_t)np);
+    g = (float *)ppd_malloc(al, sizeof(float) * (size_t)np);
+    m = (float *)ppd_malloc(al, sizeof(float) * (size_t)np);
+    v = (float *)ppd_malloc(al, sizeof(float) * (size_t)np);
+    bx = (float *)ppd_malloc(al, sizeof(float) * (size_t)(cd.batch > 1024 ? cd.batch : 1024) * d);
+    by = (float *)ppd_malloc(al, sizeof(float) * (size_t)cd.batch);
+    mu = (double *)ppd_calloc(al, (size_t)d, sizeof(double));
+    sd = (double *)ppd_calloc(al, (size_t)d, sizeof(double));
+    if (!X || !Y || !perm || !tr || !p || !g || !m || !v || !bx || !by || !mu || !sd) {
+        st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "c2st: %ld rows x %d", n, d);
+        goto done;
+    }
+    /* z-score by sample a (the reference), as the sbi benchmark does */
+    for (j = 0; j < d; j++) {
+        double s = 0.0, s2 = 0.0;
+        for (i = 0; i < na; i++) s += a[i * d + j];
+        s /= (double)na;
+        for (i = 0; i < na; i++) s2 += ((double)a[i * d + j] - s) * ((double)a[i * d + j] - s);
+        mu[j] = cd.no_zscore ? 0.0 : s;
+        sd[j] = cd.no_zscore ? 1.0 : sqrt(s2 / (double)(na > 1 ? na - 1 : 1));
+        if (!(sd[j] > 0.0)) sd[j] = 1.0;    /* a constant column: centred only */
+    }
+    for (i = 0; i < n; i++) {
+        const float *src = i < na ? a + i * d : b + (i - na) * d;
+        for (j = 0; j < d; j++) X[i * d + j] = (float)(((double)src[j] - mu[j]) / sd[j]);
+        Y[i] = i < na ? 0.0f : 1.0f;
+        perm[i] = (int)i;
+    }
+    ppd_rng_seed(&rng, cd.seed, 0);
+    ppd_rng_shuffle(&rng, perm, (size_t)n);
+    memset(&ad, 0, sizeof ad);
+    ad.n_threads = cd.n_threads;
+    ad.arena_bytes = (size_t)(cd.batch > 1024 ? cd.batch : 1024) * (size_t)(d + 4 * H + 8) * sizeof(float) * 6 +
+                     ((size_t)np * sizeof(float)) * 2 + ((size_t)1 << 20);
+    ad.allocator = cd.allocator;
+    if (ppd_ad_tape_create(&tp, &ad) != PPD_OK) { st = ppd_err_set(err, tp.err.status, "c2st: %s", tp.err.msg); goto done; }
+    for (f = 0; f < K; f++) {
+        long t0 = n * f / K, t1 = n * (f + 1) / K, ntr = 0, correct = 0, bstart;
+        int epoch, stall = 0;
+        double best = INFINITY;
+        ppd_adam opt;
+        ppd_adam_desc od;
+        ppd_rng fr;
+        ppd_rng_seed(&fr, cd.seed, 1000 + (uint64_t)f);
+        for (i = 0; i < n; i++) if (i < t0 || i >= t1) tr[ntr++] = perm[i];
+        /* Glorot-uniform weights, zero biases (sklearn's MLP initialisation) */
+        {
+            int off = 0, L, fan[3][2];
+            fan[0][0] = d; fan[0][1] = H; fan[1][0] = H; fan[1][1] = H; fan[2][0] = H; fan[2][1] = 1;
+            for (L = 0; L < 3; L++) {
+                int nw = fan[L][0] * fan[L][1], q;
+                double bound = sqrt(6.0 / (double)(fan[L][0] + fan[L][1]));
+                for (q = 0; q < nw; q++) p[off + q] = (float)((2.0 * ppd_rng_uniform(&fr) - 1.0) * bound);
+                off += nw;
+                for (q = 0; q < fan[L][1]; q++) p[off + q] = 0.0f;
+                off += fan[L][1];
+            }
+        }
+        memset(&od, 0, sizeof od);
+        od.lr = cd.lr;
+        if (ppd_adam_init(&opt, &od, (size_t)np, m, v) != PPD_OK) { st = ppd_err_set(err, opt.err.status, "c2st: %s", opt.err.msg); goto done; }
+        for (epoch = 0; epoch < cd.max_epochs; epoch++) {
+            double loss_sum = 0.0;
+            ppd_rng_shuffle(&fr, tr, (size_t)ntr);
+            for (bstart = 0; bstart < ntr; bstart += cd.batch) {
+                int bn = (int)(ntr - bstart < cd.batch ? ntr - bstart : cd.batch), q, sb[2];
+                ppd_tensor *z, *sp, *yt, *zy, *l, *loss;
+                for (q = 0; q < bn; q++) {
+                    memcpy(bx + (size_t)q * d, X + (size_t)tr[bstart + q] * d, sizeof(float) * (size_t)d);
+                    by[q] = Y[tr[bstart + q]];
+                }
+                ppd_ad_tape_reset(&tp);
+                memset(g, 0, sizeof(float) * (size_t)np);
+                sb[0] = bn; sb[1] = 1;
+                ppd__c2st_forward(&tp, p, g, bx, bn, d, H, &z);
+                /* logistic loss with logits: softplus(z) - y z */
+                ppd_ad_softplus(&tp, z, &sp);
+                ppd_ad_leaf(&tp, by, NULL, 2, sb, &yt);
+                ppd_ad_mul(&tp, z, yt, &zy);
+                ppd_ad_sub(&tp, sp, zy, &l);
+                ppd_ad_mean(&tp, l, &loss);
+                if (ppd_ad_backward(&tp, loss) != PPD_OK) {
+                    st = ppd_err_set(err, tp.err.status, "c2st: fold %d epoch %d: %s", f, epoch, tp.err.msg); goto done;
+                }
+                loss_sum += (double)loss->data[0] * bn;
+                if (ppd_adam_step(&opt, p, g, cd.lr, opt.d.beta1) != PPD_OK) {
+                    st = ppd_err_set(err, opt.err.status, "c2st: fold %d epoch %d: %s", f, epoch, opt.err.msg); goto done;
+                }
+            }
+            loss_sum /= (double)ntr;
+            /* sklearn's stopping rule: no improvement by tol for patience epochs */
+            if (loss_sum > best - cd.tol) { if (++stall >= cd.patience) break; }
+            else stall = 0;
+            if (loss_sum < best) best = loss_sum;
+        }
+        /* test fold, no grad, in chunks */
+        ppd_ad_set_no_grad(&tp, 1);
+        for (bstart = t0; bstart < t1; bstart += 1024) {
+            int bn = (int)(t1 - bstart < 1024 ? t1 - bstart : 1024), q;
+            ppd_tensor *z;
+            for (q = 0; q < bn; q++) memcpy(bx + (size_t)q * d, X + (size_t)perm[bstart + q] * d, sizeof(float) * (size_t)d);
+            ppd_ad_tape_reset(&tp);
+            if (ppd__c2st_forward(&tp, p, NULL, bx, bn, d, H, &z) != PPD_OK) {
+                st = ppd_err_set(err, tp.err.status, "c2st: fold %d predict: %s", f, tp.err.msg); goto done;
+            }
+            for (q = 0; q < bn; q++) correct += ((z->data[q] > 0.0f) == (Y[perm[bstart + q]] > 0.5f));
+        }
+        ppd_ad_set_no_grad(&tp, 0);
+        if (fold_acc) fold_acc[f] = (double)correct / (double)(t1 - t0);
+        total += (double)correct / (double)(t1 - t0);
+        ppd_log_progress(&cd.logger, "c2st", f + 1, K, "fold %d: %d epochs, accuracy %.4f", f, epoch,
+                         (double)correct / (double)(t1 - t0));
+    }
+    *acc = total / K;
+    ppd_err_clear(err);
+done:
+    ppd_ad_tape_destroy(&tp);
+    ppd_free(al, X); ppd_free(al, Y); ppd_free(al, perm); ppd_free(al, tr); ppd_free(al, p); ppd_free(al, g);
+    ppd_free(al, m); ppd_free(al, v); ppd_free(al, bx); ppd_free(al, by); ppd_free(al, mu); ppd_free(al, sd);
     return st;
 }
 

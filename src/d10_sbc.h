@@ -160,3 +160,133 @@ PPD_API double ppd_sbc_ks_uniform(double *x, size_t n);
 /* Two-sample KS statistic; a and b are sorted in place. p-value via
    ppd_sbc_ks_pvalue(d, na*nb/(na+nb)). */
 PPD_API double ppd_sbc_ks_2samp(double *a, size_t na, double *b, size_t nb);
+
+/* -------------------------------------------------------------------------
+   >>sbc / mcmc: affine-invariant ensemble sampler (exact reference posteriors)
+   -------------------------------------------------------------------------
+   When the likelihood is explicit (a simulator plus Gaussian noise,
+   p(x | theta) = N(x; f(theta), sigma^2)), the true posterior can be sampled
+   and a neural posterior held against it (C2ST below). The sampler is the
+   stretch move of Goodman & Weare 2010 (Comm. App. Math. Comp. Sci. 5, 65),
+   as in emcee (Foreman-Mackey et al. 2013, PASP 125, 306), with the
+   ensemble split in two halves so each half moves in parallel against the
+   other (their section 3):
+       walker k of half S, partner j uniform in the other half,
+       z ~ g(z) = 1/sqrt(z) on [1/a, a] (a = 2),  y = x_j + z (x_k - x_j),
+       accept with probability min(1, z^(D-1) p(y) / p(x_k)).
+   Every walker draws from its own RNG stream (seed, walker index), so the
+   chain is bitwise identical for any thread count, not only for a fixed one.
+
+   Integrated autocorrelation time per parameter, as emcee's integrated_time:
+   the normalised autocorrelation function of each walker's chain (FFT,
+   zero-padded to twice the next power of two), averaged over walkers,
+   tau(M) = 1 + 2 sum_{t=1..M} rho(t), with Sokal's automatic window: the
+   smallest M >= c tau(M) (c = 5). The chain is called converged only when
+   the kept steps n_steps >= tau_factor * max_j tau_j (50 by default: emcee's
+   tolerance; with fewer, tau itself is unreliable). Monte Carlo standard error
+   of a posterior mean: std_j sqrt(tau_j / (W n_steps)); n_eff = W n_steps / tau.
+
+   Example: a standard normal in 3-D
+       static ppd_status lp(void *u, const double *th, int d, double *out, ppd_err *e)
+       { int j; (void)u; (void)e; *out = 0; for (j = 0; j < d; j++) *out -= 0.5 * th[j] * th[j]; return PPD_OK; }
+       ppd_mcmc_desc md; ppd_mcmc ch; double init[32 * 3];   // start: a small ball
+       memset(&md, 0, sizeof md); md.d = 3; md.n_walkers = 32; md.n_steps = 2000;
+       md.logp = lp; md.init = init; md.seed = 1;
+       if (ppd_mcmc_run(&ch, &md, &err) == PPD_OK) { ch.mean[0], ch.tau[0], ch.converged ... }
+       ppd_mcmc_free(&ch);
+
+   Defaults (zero fields): n_walkers max(2 d + 2, 32) (even; must be even and
+   >= 2 d); n_steps 2000; n_burn n_steps / 2 (-1: none); thin 1; a 2;
+   tau_factor 50; window_c 5; n_threads 1. The log density may return -inf
+   (outside the support: the move is rejected); NaN or a non-OK status stops
+   the run with that error. Threads: the callback runs concurrently on
+   different walkers; pass user_per_thread (one workspace per thread) when
+   it is not thread-safe.                                                */
+typedef ppd_status (*ppd_logdensity_fn)(void *user, const double *theta, int d, double *logp, ppd_err *err);
+
+typedef struct ppd_mcmc_desc {
+    int    d;                  /* dimension (required) */
+    int    n_walkers;          /* W, even, >= 2 d (0 -> max(2 d + 2, 32)) */
+    long   n_steps;            /* steps kept after burn-in, before thinning (0 -> 2000) */
+    long   n_burn;             /* burn-in steps discarded (0 -> n_steps / 2; -1 -> none) */
+    int    thin;               /* keep every thin-th step (0 -> 1) */
+    double a;                  /* stretch scale (0 -> 2) */
+    double tau_factor;         /* converged iff n_steps >= tau_factor * max tau (0 -> 50) */
+    double window_c;           /* Sokal window constant c (0 -> 5) */
+    const double *init;        /* (W, d) start positions, copied (required; finite log p) */
+    ppd_logdensity_fn logp;    /* required */
+    void  *user;               /* passed to logp ... */
+    void *const *user_per_thread; /* ... unless set: thread t passes user_per_thread[t] */
+    int    n_threads;          /* 0 -> 1 (<= length of user_per_thread when set) */
+    uint64_t seed;
+    ppd_logger logger;         /* progress "mcmc" (per step, acceptance so far) */
+    ppd_allocator allocator;
+} ppd_mcmc_desc;
+
+typedef struct ppd_mcmc {
+    int    d, n_walkers, thin;
+    long   n_steps, n_burn, n_kept;  /* n_kept = n_steps / thin rows per walker */
+    double *chain;             /* (n_kept, W, d) after burn-in and thinning */
+    double *logp;              /* (n_kept, W) */
+    double *acc_walker;        /* (W) acceptance fraction after burn-in */
+    double  acceptance;        /* mean over walkers (0.2-0.5 is healthy) */
+    double *tau;               /* (d) integrated autocorrelation time in steps */
+    double  tau_max;
+    double *n_eff;             /* (d) W n_steps / tau */
+    double *mean, *std, *mcse; /* (d) posterior mean, std, MC standard error of the mean */
+    double *cov;               /* (d, d) sample covariance */
+    int     converged;         /* n_steps >= tau_factor * tau_max (and tau finite) */
+    double  tau_factor;
+    long    n_evals;           /* log-density calls */
+    ppd_allocator allocator;
+} ppd_mcmc;
+
+/* Run the sampler. On success *ch owns its arrays (ppd_mcmc_free). Errors:
+   INVALID_ARG (bad desc, init outside the support, naming the walker),
+   NOT_FINITE (NaN log p), OUT_OF_MEMORY, or the callback's own status. A
+   chain that is not converged is still returned with PPD_OK (see converged). */
+PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err *err);
+PPD_API void       ppd_mcmc_free(ppd_mcmc *ch);
+/* Integrated autocorrelation time (in rows) of column j of a chain laid out
+   (n, W, d), emcee-style (see above); c = Sokal window constant (<= 0 -> 5).
+   n >= 2 required. Constant chains give NOT_FINITE. */
+PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, int d, int j, double c,
+                                          double *tau, const ppd_allocator *alloc, ppd_err *err);
+
+/* -------------------------------------------------------------------------
+   >>sbc / c2st: classifier two-sample test
+   -------------------------------------------------------------------------
+   C2ST (Lopez-Paz & Oquab 2017; as the sbi benchmark's metric, Lueckmann et
+   al. 2021, AISTATS, PMLR 130): train a classifier to tell sample A from
+   sample B; its cross-validated accuracy is 0.5 when they come from one
+   distribution and 1 when they are disjoint. As the benchmark's sklearn
+   recipe: both samples z-scored by A's mean and std, an MLP d -> 10 d -> 10 d
+   -> 1 with ReLU, logistic loss, Adam (lr 1e-3, batch 200), K = 5 folds
+   (shuffled), training until the training loss has not improved by tol 1e-4
+   for 10 epochs (or max_epochs). The network runs on the library's own tape
+   (>>ad). Deterministic for a seed (single-threaded GEMM by default).
+   Samples are float rows (n, d), borrowed. With na != nb the accuracy of a
+   constant guess is max(na, nb)/(na + nb), not 0.5: pass equal sizes.
+
+   Defaults (zero fields): n_folds 5, n_hidden 10 d, max_epochs 1000,
+   batch 200, lr 1e-3, tol 1e-4, patience 10, n_threads 1.            */
+typedef struct ppd_c2st_desc {
+    int    n_folds;            /* K >= 2 (0 -> 5) */
+    int    n_hidden;           /* units per hidden layer (0 -> 10 d) */
+    int    max_epochs;         /* 0 -> 1000 */
+    int    batch;              /* 0 -> 200 */
+    float  lr;                 /* 0 -> 1e-3 */
+    double tol;                /* 0 -> 1e-4 */
+    int    patience;           /* 0 -> 10 */
+    int    no_zscore;          /* 1: feed the raw values */
+    int    n_threads;          /* GEMM threads (0 -> 1) */
+    uint64_t seed;
+    ppd_logger logger;         /* progress "c2st" per fold */
+    ppd_allocator allocator;
+} ppd_c2st_desc;
+
+/* Accuracy (mean over folds) into *acc; fold_acc (n_folds) may be NULL.
+   Errors: INVALID_ARG (d < 1, fewer than n_folds rows per sample, bad
+   desc), NOT_FINITE (NaN/Inf in a sample, naming the row), OUT_OF_MEMORY. */
+PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
+                            double *acc, double *fold_acc, ppd_err *err);

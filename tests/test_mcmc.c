@@ -1,0 +1,381 @@
+/* >>sbc mcmc + c2st tests.
+   Sampler: closed-form targets (9-D correlated Gaussian, a banana, a bimodal
+   mixture) checked against exact means, covariances and mode weights within
+   the Monte Carlo error computed from the chain's own integrated
+   autocorrelation time of each statistic; the autocorrelation time against
+   the AR(1) closed form tau = (1 + phi) / (1 - phi); determinism across
+   thread counts; bad inputs.
+   C2ST: two samples of one distribution -> 0.5 within noise; disjoint ->
+   ~1; a mean shift s of a unit Gaussian -> the Bayes accuracy Phi(s/2), so
+   monotone in s. */
+#include "pt.h"
+#include "../ppdsbi.h"
+#include <stdlib.h>
+
+/* ---- targets ------------------------------------------------------------ */
+
+typedef struct { int d; double mu[9], P[81]; } gauss_t;   /* mean, precision */
+
+static ppd_status lp_gauss(void *u, const double *th, int d, double *lp, ppd_err *e) {
+    const gauss_t *g = (const gauss_t *)u;
+    int i, j;
+    double q = 0.0;
+    (void)e;
+    for (i = 0; i < d; i++)
+        for (j = 0; j < d; j++) q += (th[i] - g->mu[i]) * g->P[i * d + j] * (th[j] - g->mu[j]);
+    *lp = -0.5 * q;
+    return PPD_OK;
+}
+
+/* banana (Haario et al. 1999 twisted Gaussian): theta1 ~ N(0, 1),
+   theta2 | theta1 ~ N(b (theta1^2 - 1), 1), b = 1: E = (0, 0),
+   Var = (1, 1 + 2 b^2), Cov = 0. */
+static ppd_status lp_banana(void *u, const double *th, int d, double *lp, ppd_err *e) {
+    double r = th[1] - (th[0] * th[0] - 1.0);
+    (void)u; (void)d; (void)e;
+    *lp = -0.5 * th[0] * th[0] - 0.5 * r * r;
+    return PPD_OK;
+}
+
+/* 0.3 N((-2, 0), I) + 0.7 N((2, 0), I): P(theta1 < 0) = 0.3 Phi(2) + 0.7 Phi(-2), E theta1 = 0.8 */
+static ppd_status lp_mix(void *u, const double *th, int d, double *lp, ppd_err *e) {
+    double a = -0.5 * ((th[0] + 2) * (th[0] + 2) + th[1] * th[1]), b = -0.5 * ((th[0] - 2) * (th[0] - 2) + th[1] * th[1]);
+    double m = a > b ? a : b;
+    (void)u; (void)d; (void)e;
+    *lp = m + log(0.3 * exp(a - m) + 0.7 * exp(b - m));
+    return PPD_OK;
+}
+
+static double Phi(double x) { return 0.5 * erfc(-x / sqrt(2.0)); }
+
+static void ball(double *init, int W, int d, double c, double s, uint64_t seed) {
+    ppd_rng r;
+    int k;
+    ppd_rng_seed(&r, seed, 99);
+    for (k = 0; k < W * d; k++) init[k] = c + s * ppd_rng_normal(&r);
+}
+
+/* Mean of f over the chain and its MC standard error from f's own tau. */
+static void stat_err(const ppd_mcmc *ch, const double *fv, double *mean, double *se) {
+    size_t n = (size_t)ch->n_kept * ch->n_walkers, i;
+    double m = 0.0, v = 0.0, tau;
+    ppd_err e;
+    for (i = 0; i < n; i++) m += fv[i];
+    m /= (double)n;
+    for (i = 0; i < n; i++) v += (fv[i] - m) * (fv[i] - m);
+    v /= (double)(n - 1);
+    if (ppd_mcmc_autocorr_time(fv, ch->n_kept, ch->n_walkers, 1, 0, 5.0, &tau, NULL, &e) != PPD_OK) tau = NAN;
+    if (tau < 1.0) tau = 1.0;
+    *mean = m;
+    *se = sqrt(v * tau * ch->thin / (double)n);
+}
+
+static void test_autocorr_ar1(pt *t) {
+    /* x_t = phi x_{t-1} + eps: rho(k) = phi^k, tau = (1 + phi)/(1 - phi) */
+    enum { N = 20000, W = 8 };
+    static const double phis[] = { 0.0, 0.5, 0.9 };
+    double *x = (double *)malloc(sizeof(double) * N * W), tau;
+    int ip, k;
+    long i;
+    ppd_rng r;
+    ppd_err e;
+    if (!PT_CHECK(t, x != NULL)) return;
+    for (ip = 0; ip < 3; ip++) {
+        double phi = phis[ip], want = (1 + phi) / (1 - phi);
+        ppd_rng_seed(&r, 5, (uint64_t)ip);
+        for (k = 0; k < W; k++) {
+            double v = ppd_rng_normal(&r) / sqrt(1 - phi * phi);
+            for (i = 0; i < N; i++) { v = phi * v + ppd_rng_normal(&r); x[i * W + k] = v; }
+        }
+        PT_OK(t, ppd_mcmc_autocorr_time(x, N, W, 1, 0, 5.0, &tau, NULL, &e));
+        /* the estimator's relative sd is ~ sqrt(2 (2M+1)/(N W)) ~ 2% here */
+        PT_NEAR(t, tau, want, 0.08, 0.08);
+    }
+    for (i = 0; i < N * W; i++) x[i] = 1.0;
+    PT_EQ_STATUS(t, ppd_mcmc_autocorr_time(x, N, W, 1, 0, 5.0, &tau, NULL, &e), PPD_ERR_NOT_FINITE);
+    PT_EQ_STATUS(t, ppd_mcmc_autocorr_time(x, 1, W, 1, 0, 5.0, &tau, NULL, &e), PPD_ERR_INVALID_ARG);
+    free(x);
+}
+
+static void test_gauss9_closed_form(pt *t) {
+    enum { D = 9, W = 36 };
+    gauss_t g;
+    double S[81], A[81], init[W * D], *fv;
+    int i, j, k, bad_mean = 0, bad_cov = 0;
+    ppd_mcmc_desc md;
+    ppd_mcmc ch;
+    ppd_err e;
+    size_t n, r;
+    /* Sigma_ij = s_i s_j 0.7^|i-j| with scales 0.3 .. 3; precision by Gauss-Jordan */
+    g.d = D;
+    for (i = 0; i < D; i++) {
+        double si = 0.3 * pow(10.0, i / 8.0);
+        g.mu[i] = i - 4.0;
+        for (j = 0; j < D; j++) S[i * D + j] = si * 0.3 * pow(10.0, j / 8.0) * pow(0.7, abs(i - j));
+    }
+    memcpy(A, S, sizeof A);
+    for (i = 0; i < D * D; i++) g.P[i] = (i / D == i % D);
+    for (i = 0; i < D; i++) {
+        double piv = A[i * D + i];
+        for (j = 0; j < D; j++) { A[i * D + j] /= piv; g.P[i * D + j] /= piv; }
+        for (k = 0; k < D; k++) if (k != i) {
+            double f = A[k * D + i];
+            for (j = 0; j < D; j++) { A[k * D + j] -= f * A[i * D + j]; g.P[k * D + j] -= f * g.P[i * D + j]; }
+        }
+    }
+    ball(init, W, D, 0.0, 1.0, 3);
+    memset(&md, 0, sizeof md);
+    md.d = D; md.n_walkers = W; md.n_steps = pt_quick ? 6000 : 12000; md.n_burn = 2000;
+    md.logp = lp_gauss; md.user = &g; md.init = init; md.seed = 11;
+    if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
+    PT_MSG(t, "acceptance %.3f, tau_max %.1f steps, n_steps/tau %.0f, converged %d", ch.acceptance, ch.tau_max,
+           ch.n_steps / ch.tau_max, ch.converged);
+    PT_CHECK(t, ch.converged);
+    PT_CHECK(t, ch.acceptance > 0.15 && ch.acceptance < 0.6);
+    n = (size_t)ch.n_kept * W;
+    fv = (double *)malloc(sizeof(double) * n);
+    if (!PT_CHECK(t, fv != NULL)) { ppd_mcmc_free(&ch); return; }
+    for (i = 0; i < D; i++) {
+        double m, se;
+        /* the library's own mcse agrees with the per-statistic one */
+        for (r = 0; r < n; r++) fv[r] = ch.chain[r * D + i];
+        stat_err(&ch, fv, &m, &se);
+        PT_NEAR(t, ch.mcse[i], se, 0.05, 0);
+        if (fabs(ch.mean[i] - g.mu[i]) > 4.5 * ch.mcse[i]) { bad_mean++; PT_MSG(t, "mean %d: %g vs %g (mcse %g)", i, ch.mean[i], g.mu[i], ch.mcse[i]); }
+        for (j = 0; j <= i; j++) {
+            for (r = 0; r < n; r++) fv[r] = (ch.chain[r * D + i] - g.mu[i]) * (ch.chain[r * D + j] - g.mu[j]);
+            stat_err(&ch, fv, &m, &se);
+            if (fabs(m - S[i * D + j]) > 4.5 * se) { bad_cov++; PT_MSG(t, "cov %d,%d: %g vs %g (se %g)", i, j, m, S[i * D + j], se); }
+        }
+    }
+    PT_CHECK(t, bad_mean == 0);
+    PT_CHECK(t, bad_cov == 0);
+    free(fv);
+    ppd_mcmc_free(&ch);
+}
+
+static void test_banana_closed_form(pt *t) {
+    enum { D = 2, W = 32 };
+    double init[W * D], *fv, m, se;
+    ppd_mcmc_desc md;
+    ppd_mcmc ch;
+    ppd_err e;
+    size_t n, r;
+    ball(init, W, D, 0.0, 0.5, 4);
+    memset(&md, 0, sizeof md);
+    md.d = D; md.n_walkers = W; md.n_steps = 20000; md.n_burn = 2000; md.thin = 2;
+    md.logp = lp_banana; md.init = init; md.seed = 12;
+    if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
+    PT_MSG(t, "acceptance %.3f, tau %.1f %.1f, converged %d", ch.acceptance, ch.tau[0], ch.tau[1], ch.converged);
+    PT_CHECK(t, ch.converged);
+    PT_CHECK(t, fabs(ch.mean[0]) < 4.5 * ch.mcse[0]);
+    PT_CHECK(t, fabs(ch.mean[1]) < 4.5 * ch.mcse[1]);
+    n = (size_t)ch.n_kept * W;
+    fv = (double *)malloc(sizeof(double) * n);
+    if (!PT_CHECK(t, fv != NULL)) { ppd_mcmc_free(&ch); return; }
+    for (r = 0; r < n; r++) fv[r] = ch.chain[r * D] * ch.chain[r * D];
+    stat_err(&ch, fv, &m, &se);
+    PT_NEAR(t, m, 1.0, 0, 4.5 * se);
+    for (r = 0; r < n; r++) fv[r] = ch.chain[r * D + 1] * ch.chain[r * D + 1];
+    stat_err(&ch, fv, &m, &se);
+    PT_MSG(t, "E theta2^2 = %.4f +- %.4f (exact 3)", m, se);
+    PT_NEAR(t, m, 3.0, 0, 4.5 * se);
+    for (r = 0; r < n; r++) fv[r] = ch.chain[r * D] * ch.chain[r * D + 1];
+    stat_err(&ch, fv, &m, &se);
+    PT_NEAR(t, m, 0.0, 0, 4.5 * se);
+    free(fv);
+    ppd_mcmc_free(&ch);
+}
+
+static void test_bimodal_mode_weights(pt *t) {
+    enum { D = 2, W = 32 };
+    double init[W * D], *fv, m, se, want = 0.3 * Phi(2.0) + 0.7 * Phi(-2.0);
+    ppd_mcmc_desc md;
+    ppd_mcmc ch;
+    ppd_err e;
+    size_t n, r;
+    ball(init, W, D, 0.0, 3.0, 5);
+    memset(&md, 0, sizeof md);
+    md.d = D; md.n_walkers = W; md.n_steps = pt_quick ? 30000 : 60000; md.n_burn = 3000; md.thin = 5;
+    md.logp = lp_mix; md.init = init; md.seed = 13; md.n_threads = 2;
+    if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
+    n = (size_t)ch.n_kept * W;
+    fv = (double *)malloc(sizeof(double) * n);
+    if (!PT_CHECK(t, fv != NULL)) { ppd_mcmc_free(&ch); return; }
+    for (r = 0; r < n; r++) fv[r] = ch.chain[r * D] < 0.0;
+    stat_err(&ch, fv, &m, &se);
+    PT_MSG(t, "P(theta1 < 0) = %.4f +- %.4f (exact %.4f); tau %.0f steps, n_steps/tau %.0f, converged %d",
+           m, se, want, ch.tau[0], ch.n_steps / ch.tau_max, ch.converged);
+    PT_CHECK(t, ch.converged);
+    PT_NEAR(t, m, want, 0, 4.5 * se);
+    PT_CHECK(t, se < 0.02);          /* the test can tell 0.3 from 0.5 or 0.1 */
+    PT_NEAR(t, ch.mean[0], 0.8, 0, 4.5 * ch.mcse[0]);
+    free(fv);
+    ppd_mcmc_free(&ch);
+}
+
+static void test_deterministic_threads(pt *t) {
+    enum { D = 2, W = 16 };
+    double init[W * D];
+    ppd_mcmc_desc md;
+    ppd_mcmc a, b, c;
+    ppd_err e;
+    ball(init, W, D, 0.0, 0.5, 6);
+    memset(&md, 0, sizeof md);
+    md.d = D; md.n_walkers = W; md.n_steps = 500; md.logp = lp_banana; md.init = init; md.seed = 3;
+    PT_OK(t, ppd_mcmc_run(&a, &md, &e));
+    md.n_threads = 2;
+    PT_OK(t, ppd_mcmc_run(&b, &md, &e));
+    md.seed = 4;
+    PT_OK(t, ppd_mcmc_run(&c, &md, &e));
+    PT_CHECK(t, a.chain && b.chain && !memcmp(a.chain, b.chain, sizeof(double) * (size_t)a.n_kept * W * D));
+    PT_CHECK(t, a.chain && c.chain && memcmp(a.chain, c.chain, sizeof(double) * (size_t)a.n_kept * W * D) != 0);
+    PT_CHECK(t, a.n_kept == 500 && a.n_burn == 250 && a.n_evals == (long)W * 751);
+    /* 500 steps of a banana: far from 50 tau -> not converged */
+    PT_MSG(t, "short chain: tau_max %.1f, n_steps/tau %.1f, converged %d", a.tau_max, a.n_steps / a.tau_max, a.converged);
+    PT_CHECK(t, !a.converged);
+    ppd_mcmc_free(&a); ppd_mcmc_free(&b); ppd_mcmc_free(&c);
+}
+
+static ppd_status lp_halfplane(void *u, const double *th, int d, double *lp, ppd_err *e) {
+    (void)u; (void)d; (void)e;
+    *lp = th[0] > 0 ? -0.5 * (th[0] * th[0] + th[1] * th[1]) : -INFINITY;
+    return PPD_OK;
+}
+static ppd_status lp_nan(void *u, const double *th, int d, double *lp, ppd_err *e) {
+    (void)u; (void)d; (void)e;
+    *lp = th[0] > 3.0 ? NAN : -0.5 * th[0] * th[0];
+    return PPD_OK;
+}
+static ppd_status lp_fail(void *u, const double *th, int d, double *lp, ppd_err *e) {
+    (void)u; (void)d; (void)th;
+    *lp = 0;
+    return ppd_err_set(e, PPD_ERR_NO_CONVERGE, "user model failed");
+}
+
+static void test_mcmc_bad_inputs(pt *t) {
+    enum { D = 2, W = 8 };
+    double init[W * D];
+    ppd_mcmc_desc md;
+    ppd_mcmc ch;
+    ppd_err e;
+    int k;
+    ball(init, W, D, 1.0, 0.1, 7);
+    memset(&md, 0, sizeof md);
+    md.d = D; md.n_walkers = W; md.n_steps = 100; md.logp = lp_halfplane; md.init = init;
+    PT_EQ_STATUS(t, ppd_mcmc_run(NULL, &md, &e), PPD_ERR_INVALID_ARG);
+    md.n_walkers = 7;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    md.n_walkers = 2;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    md.n_walkers = W; md.a = 0.5;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    md.a = 0; md.init = NULL;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    md.init = init; init[5] = NAN;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    init[5] = 1.0; init[6] = -1.0;     /* walker 3 outside the support */
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, strstr(e.msg, "walker 3") != NULL);
+    init[6] = 1.0;
+    /* -inf outside the support is fine: walkers never leave it */
+    if (PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) {
+        for (k = 0; k < (int)(ch.n_kept * W); k++) if (!(ch.chain[k * D] > 0)) break;
+        PT_CHECK(t, k == (int)(ch.n_kept * W));
+        ppd_mcmc_free(&ch);
+    }
+    md.logp = lp_nan; md.n_steps = 2000;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_NOT_FINITE);
+    PT_CHECK(t, ch.chain == NULL);
+    md.logp = lp_fail;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_NO_CONVERGE);
+    PT_CHECK(t, strstr(e.msg, "user model failed") != NULL);
+}
+
+/* ---- C2ST --------------------------------------------------------------- */
+
+static void gauss_sample(float *x, long n, int d, double shift0, uint64_t seed) {
+    ppd_rng r;
+    long i;
+    ppd_rng_seed(&r, seed, 1);
+    for (i = 0; i < n * d; i++) x[i] = (float)(ppd_rng_normal(&r) + ((i % d) == 0 ? shift0 : 0.0));
+}
+
+static void test_c2st_same_and_disjoint(pt *t) {
+    enum { N = 1000, D = 3 };
+    static float a[N * D], b[N * D];
+    double acc, folds[5];
+    ppd_c2st_desc cd;
+    ppd_err e;
+    memset(&cd, 0, sizeof cd);
+    cd.seed = 1;
+    if (pt_quick) cd.max_epochs = 60;
+    gauss_sample(a, N, D, 0.0, 1);
+    gauss_sample(b, N, D, 0.0, 2);
+    PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &acc, folds, &e));
+    PT_MSG(t, "same distribution: %.4f (folds %.3f %.3f %.3f %.3f %.3f)", acc, folds[0], folds[1], folds[2], folds[3], folds[4]);
+    PT_NEAR(t, acc, 0.5, 0, 0.05);    /* sd of the accuracy over 2000 test points: 0.011 */
+    gauss_sample(b, N, D, 6.0, 3);
+    PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &acc, NULL, &e));
+    PT_MSG(t, "shift 6 sd: %.4f (Bayes %.4f)", acc, Phi(3.0));
+    PT_CHECK(t, acc > 0.98);
+}
+
+static void test_c2st_monotone_bayes(pt *t) {
+    enum { N = 1000, D = 2 };
+    static float a[N * D], b[N * D];
+    static const double shifts[] = { 0.5, 1.0, 2.0 };
+    double acc, prev = 0.0;
+    ppd_c2st_desc cd;
+    ppd_err e;
+    int i;
+    memset(&cd, 0, sizeof cd);
+    cd.seed = 2;
+    if (pt_quick) cd.max_epochs = 60;
+    gauss_sample(a, N, D, 0.0, 4);
+    for (i = 0; i < 3; i++) {
+        gauss_sample(b, N, D, shifts[i], 5 + (uint64_t)i);
+        PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &acc, NULL, &e));
+        PT_MSG(t, "shift %.1f: C2ST %.4f, Bayes accuracy Phi(s/2) %.4f", shifts[i], acc, Phi(shifts[i] / 2));
+        PT_NEAR(t, acc, Phi(shifts[i] / 2), 0, 0.04);
+        PT_CHECK(t, acc > prev);
+        prev = acc;
+    }
+}
+
+static void test_c2st_deterministic_bad(pt *t) {
+    enum { N = 200, D = 2 };
+    static float a[N * D], b[N * D];
+    double x, y;
+    ppd_c2st_desc cd;
+    ppd_err e;
+    memset(&cd, 0, sizeof cd);
+    cd.seed = 9; cd.max_epochs = 20;
+    gauss_sample(a, N, D, 0.0, 1);
+    gauss_sample(b, N, D, 1.0, 2);
+    PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &x, NULL, &e));
+    PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &y, NULL, &e));
+    PT_CHECK(t, x == y);
+    PT_EQ_STATUS(t, ppd_c2st(a, 3, b, N, D, &cd, &x, NULL, &e), PPD_ERR_INVALID_ARG);
+    PT_EQ_STATUS(t, ppd_c2st(a, N, b, N, 0, &cd, &x, NULL, &e), PPD_ERR_INVALID_ARG);
+    PT_EQ_STATUS(t, ppd_c2st(NULL, N, b, N, D, &cd, &x, NULL, &e), PPD_ERR_INVALID_ARG);
+    cd.n_folds = 1;
+    PT_EQ_STATUS(t, ppd_c2st(a, N, b, N, D, &cd, &x, NULL, &e), PPD_ERR_INVALID_ARG);
+    cd.n_folds = 0;
+    b[77] = NAN;
+    PT_EQ_STATUS(t, ppd_c2st(a, N, b, N, D, &cd, &x, NULL, &e), PPD_ERR_NOT_FINITE);
+    PT_CHECK(t, strstr(e.msg, "row 38") != NULL);
+}
+
+const pt_case pt_suite_mcmc[] = {
+    { "autocorr_ar1", test_autocorr_ar1 },
+    { "gauss9_closed_form", test_gauss9_closed_form },
+    { "banana_closed_form", test_banana_closed_form },
+    { "bimodal_mode_weights", test_bimodal_mode_weights },
+    { "deterministic_threads", test_deterministic_threads },
+    { "mcmc_bad_inputs", test_mcmc_bad_inputs },
+    { "c2st_same_and_disjoint", test_c2st_same_and_disjoint },
+    { "c2st_monotone_bayes", test_c2st_monotone_bayes },
+    { "c2st_deterministic_bad", test_c2st_deterministic_bad },
+    { 0, 0 }
+};
