@@ -660,8 +660,8 @@ PPD_API ppd_status ppd_sbc_write_json(const ppd_sbc *s, const char *const *names
 /* ---- >>sbc / mcmc: affine-invariant ensemble sampler -------------------- */
 
 /* In-place iterative radix-2 FFT of (re, im), n a power of two; inverse
-   without the 1/n factor. */
-static void ppd__fft(double *re, double *im, size_t n, int inverse) {
+   without the 1/n factor. twc/tws (n/2): cos/sin(2 pi k / n). */
+static void ppd__fft(double *re, double *im, size_t n, int inverse, const double *twc, const double *tws) {
     size_t i, j, len;
     for (i = 1, j = 0; i < n; i++) {
         size_t bit = n >> 1;
@@ -670,11 +670,10 @@ static void ppd__fft(double *re, double *im, size_t n, int inverse) {
         if (i < j) { double t = re[i]; re[i] = re[j]; re[j] = t; t = im[i]; im[i] = im[j]; im[j] = t; }
     }
     for (len = 2; len <= n; len <<= 1) {
-        double ang = 2.0 * PPD__PI / (double)len * (inverse ? 1.0 : -1.0);
-        size_t half = len >> 1, k;
+        size_t half = len >> 1, k, stride = n / len;
         for (i = 0; i < n; i += len)
             for (k = 0; k < half; k++) {
-                double wr = cos(ang * (double)k), wi = sin(ang * (double)k);
+                double wr = twc[k * stride], wi = inverse ? tws[k * stride] : -tws[k * stride];
                 double ur = re[i + k], ui = im[i + k];
                 double vr = re[i + k + half] * wr - im[i + k + half] * wi;
                 double vi = re[i + k + half] * wi + im[i + k + half] * wr;
@@ -687,7 +686,7 @@ static void ppd__fft(double *re, double *im, size_t n, int inverse) {
 PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, int d, int j, double c,
                                           double *tau, const ppd_allocator *alloc, ppd_err *err) {
     size_t nf = 1, t, k;
-    double *re, *im, *f, sum;
+    double *re, *im, *f, *tw, sum;
     long m, win;
     if (!chain || !tau || n < 2 || W < 1 || d < 1 || j < 0 || j >= d)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc autocorr: need chain, n >= 2 (got %ld), W >= 1, 0 <= j < d",
@@ -698,9 +697,14 @@ PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, in
     re = (double *)ppd_malloc(alloc, sizeof(double) * nf);
     im = (double *)ppd_malloc(alloc, sizeof(double) * nf);
     f = (double *)ppd_calloc(alloc, (size_t)n, sizeof(double));
-    if (!re || !im || !f) {
-        ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f);
+    tw = (double *)ppd_malloc(alloc, sizeof(double) * nf);
+    if (!re || !im || !f || !tw) {
+        ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f); ppd_free(alloc, tw);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "mcmc autocorr: %lu-point FFT", (unsigned long)nf);
+    }
+    for (t = 0; t < nf / 2; t++) {
+        tw[t] = cos(2.0 * PPD__PI * (double)t / (double)nf);
+        tw[nf / 2 + t] = sin(2.0 * PPD__PI * (double)t / (double)nf);
     }
     for (k = 0; k < (size_t)W; k++) {
         double mu = 0.0, a0;
@@ -710,12 +714,12 @@ PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, in
             re[t] = t < (size_t)n ? chain[(t * (size_t)W + k) * (size_t)d + (size_t)j] - mu : 0.0;
             im[t] = 0.0;
         }
-        ppd__fft(re, im, nf, 0);
+        ppd__fft(re, im, nf, 0, tw, tw + nf / 2);
         for (t = 0; t < nf; t++) { re[t] = re[t] * re[t] + im[t] * im[t]; im[t] = 0.0; }
-        ppd__fft(re, im, nf, 1);
+        ppd__fft(re, im, nf, 1, tw, tw + nf / 2);
         a0 = re[0];
         if (!(a0 > 0.0) || !isfinite(a0)) {
-            ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f);
+            ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f); ppd_free(alloc, tw);
             *tau = NAN;
             return ppd_err_set(err, PPD_ERR_NOT_FINITE, "mcmc autocorr: walker %lu is constant in parameter %d",
                                (unsigned long)k, j);
@@ -731,7 +735,7 @@ PPD_API ppd_status ppd_mcmc_autocorr_time(const double *chain, long n, int W, in
         if ((double)m >= c * *tau) { win = m; break; }
     }
     (void)win;
-    ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f);
+    ppd_free(alloc, re); ppd_free(alloc, im); ppd_free(alloc, f); ppd_free(alloc, tw);
     return PPD_OK;
 }
 
@@ -820,7 +824,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     memcpy(pos, md.init, sizeof(double) * (size_t)W * D);
     for (k = 0; k < W; k++) ppd_rng_seed(&rngs[k], md.seed, (uint64_t)k);
     /* initial log densities */
-    PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 1))
+    PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 1) if (nt > 1))
     for (k = 0; k < W; k++) {
         int tid = PPD__THREAD_ID();
         void *u = md.user_per_thread ? md.user_per_thread[tid] : md.user;
@@ -840,7 +844,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
         for (t = 0; t < 2; t++) {
             int lo = t * half, other = (1 - t) * half;
             /* proposals first (serial per walker stream; cheap) */
-            PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 1))
+            PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 1) if (nt > 1))
             for (k = lo; k < lo + half; k++) {
                 int tid = PPD__THREAD_ID(), jj;
                 void *u = md.user_per_thread ? md.user_per_thread[tid] : md.user;

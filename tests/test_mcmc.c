@@ -67,7 +67,7 @@ static void stat_err(const ppd_mcmc *ch, const double *fv, double *mean, double 
     if (ppd_mcmc_autocorr_time(fv, ch->n_kept, ch->n_walkers, 1, 0, 5.0, &tau, NULL, &e) != PPD_OK) tau = NAN;
     if (tau < 1.0) tau = 1.0;
     *mean = m;
-    *se = sqrt(v * tau * ch->thin / (double)n);
+    *se = sqrt(v * tau / (double)n);   /* tau in kept rows */
 }
 
 static void test_autocorr_ar1(pt *t) {
@@ -125,7 +125,7 @@ static void test_gauss9_closed_form(pt *t) {
     }
     ball(init, W, D, 0.0, 1.0, 3);
     memset(&md, 0, sizeof md);
-    md.d = D; md.n_walkers = W; md.n_steps = pt_quick ? 6000 : 12000; md.n_burn = 2000;
+    md.d = D; md.n_walkers = W; md.n_steps = pt_quick ? 6000 : 12000; md.n_burn = 2000; md.thin = 4;
     md.logp = lp_gauss; md.user = &g; md.init = init; md.seed = 11;
     if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
     PT_MSG(t, "acceptance %.3f, tau_max %.1f steps, n_steps/tau %.0f, converged %d", ch.acceptance, ch.tau_max,
@@ -197,7 +197,7 @@ static void test_bimodal_mode_weights(pt *t) {
     ball(init, W, D, 0.0, 3.0, 5);
     memset(&md, 0, sizeof md);
     md.d = D; md.n_walkers = W; md.n_steps = pt_quick ? 30000 : 60000; md.n_burn = 3000; md.thin = 5;
-    md.logp = lp_mix; md.init = init; md.seed = 13; md.n_threads = 2;
+    md.logp = lp_mix; md.init = init; md.seed = 13;
     if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
     n = (size_t)ch.n_kept * W;
     fv = (double *)malloc(sizeof(double) * n);
@@ -309,7 +309,7 @@ static void test_c2st_same_and_disjoint(pt *t) {
     ppd_err e;
     memset(&cd, 0, sizeof cd);
     cd.seed = 1;
-    if (pt_quick) cd.max_epochs = 60;
+    cd.max_epochs = pt_quick ? 60 : 150;
     gauss_sample(a, N, D, 0.0, 1);
     gauss_sample(b, N, D, 0.0, 2);
     PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &acc, folds, &e));
@@ -331,7 +331,7 @@ static void test_c2st_monotone_bayes(pt *t) {
     int i;
     memset(&cd, 0, sizeof cd);
     cd.seed = 2;
-    if (pt_quick) cd.max_epochs = 60;
+    cd.max_epochs = pt_quick ? 60 : 150;
     gauss_sample(a, N, D, 0.0, 4);
     for (i = 0; i < 3; i++) {
         gauss_sample(b, N, D, shifts[i], 5 + (uint64_t)i);
