@@ -59,4 +59,6 @@ int cli_map(int argc, char **argv);
 int cli_sbc(int argc, char **argv);
 int cli_plot(int argc, char **argv);
 int cli_demo(int argc, char **argv);
+int cli_mcmc(int argc, char **argv);
+int cli_c2st(int argc, char **argv);
 #endif

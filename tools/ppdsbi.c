@@ -136,6 +136,8 @@ static const cli_cmd cmds[] = {
     { "sbc",       cli_sbc,       "simulation-based calibration on a test set" },
     { "plot",      cli_plot,      "draw SVG figures" },
     { "demo",      cli_demo,      "the whole pipeline at demo size" },
+    { "mcmc",      cli_mcmc,      "exact posterior of a spectrum by MCMC (simulator + Gaussian noise)" },
+    { "c2st",      cli_c2st,      "classifier two-sample test between two sample sets" },
     { NULL, NULL, NULL }
 };
 
