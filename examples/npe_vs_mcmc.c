@@ -124,18 +124,18 @@ int main(int argc, char **argv) {
         memset(&mc, 0, sizeof mc);
         mc.d = D; mc.n_walkers = walkers; mc.n_steps = steps; mc.init = init; mc.logp = ppd_spec_log_post;
         mc.user_per_thread = users; mc.n_threads = threads; mc.seed = 100 + (uint64_t)i;
-        mc.thin = steps * walkers > 10000 ? (int)((steps * walkers + 9999) / 10000) : 1;
+        mc.thin = steps * walkers > 2000 ? (int)((steps * walkers + 1999) / 2000) : 1;
         mc.logger.progress = NULL;
         t0 = now_s();
         if (ppd_mcmc_run(&ch, &mc, &err)) { fprintf(stderr, "mcmc: %s\n", err.msg); return 1; }
         nref = (int)(ch.n_kept * walkers);
-        if (nref > 10000) nref = 10000;
+        if (nref > 2000) nref = 2000;     /* the last 2000 kept rows; C2ST 2000 vs 2000 */
         for (s = 0; s < nref * D; s++) ref[s] = (float)ch.chain[s + (size_t)(ch.n_kept * walkers - nref) * D];
         {
             ppd_c2st_desc cd;
             memset(&cd, 0, sizeof cd);
             cd.seed = 1;
-            cd.max_epochs = quick ? 20 : 0;
+            cd.max_epochs = quick ? 20 : 100;
             if (ppd_c2st(ref, nref, smp, nref, D, &cd, &c2, NULL, &err)) { fprintf(stderr, "c2st: %s\n", err.msg); return 1; }
         }
         acc = ch.acceptance;
