@@ -8,9 +8,11 @@
    C2ST: two samples of one distribution -> 0.5 within noise; disjoint ->
    ~1; a mean shift s of a unit Gaussian -> the Bayes accuracy Phi(s/2), so
    monotone in s. */
+#define _POSIX_C_SOURCE 200809L
 #include "pt.h"
 #include "../ppdsbi.h"
 #include <stdlib.h>
+#include <sys/wait.h>
 
 /* ---- targets ------------------------------------------------------------ */
 
@@ -367,6 +369,112 @@ static void test_c2st_deterministic_bad(pt *t) {
     PT_CHECK(t, strstr(e.msg, "row 38") != NULL);
 }
 
+/* ---- CLI: ppdsbi mcmc / c2st --------------------------------------------- */
+
+static int run_cli(const char *cmd) {
+    int st = system(cmd);
+    if (st == -1) return -1;
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+static void test_cli_mcmc_c2st(pt *t) {
+    char dir[] = "/tmp/ppdsbi_test_mcmc_XXXXXX", cmd[2048], p[512];
+    float a[400 * 2], b[400 * 2], xr[64], e64[64];
+    size_t shp[2];
+    ppd_array xs, smp;
+    ppd_err e;
+    ppd_rng r;
+    int k, rc;
+    FILE *f;
+    f = fopen("build/ppdsbi", "rb");
+    if (!f) { PT_MSG(t, "build/ppdsbi is missing: run make (make test builds it first)"); PT_CHECK(t, 0); return; }
+    fclose(f);
+    if (!PT_CHECK(t, mkdtemp(dir) != NULL)) return;
+    gauss_sample(a, 400, 2, 0.0, 1);
+    gauss_sample(b, 400, 2, 4.0, 2);
+    shp[0] = 400; shp[1] = 2;
+    snprintf(p, sizeof p, "%s/a.npy", dir); PT_OK(t, ppd_npy_save(p, a, 2, shp, &e));
+    snprintf(p, sizeof p, "%s/b.npy", dir); PT_OK(t, ppd_npy_save(p, b, 2, shp, &e));
+    shp[1] = 1;
+    snprintf(p, sizeof p, "%s/d1.npy", dir); PT_OK(t, ppd_npy_save(p, a, 2, shp, &e));
+    b[11] = NAN; shp[1] = 2;
+    snprintf(p, sizeof p, "%s/nan.npy", dir); PT_OK(t, ppd_npy_save(p, b, 2, shp, &e));
+    /* c2st: clearly different -> high accuracy printed, exit 0 */
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi c2st --a %s/a.npy --b %s/b.npy --max-epochs 100 > %s/c2st.txt 2>/dev/null", dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 0);
+    snprintf(p, sizeof p, "%s/c2st.txt", dir);
+    f = fopen(p, "r");
+    if (PT_CHECK(t, f != NULL)) {
+        double acc = 0;
+        PT_CHECK(t, fscanf(f, "c2st accuracy %lf", &acc) == 1);
+        PT_MSG(t, "cli c2st of a 4-sd shift: %.3f (Bayes %.3f)", acc, Phi(2.0));
+        PT_NEAR(t, acc, Phi(2.0), 0, 0.05);
+        fclose(f);
+    }
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi c2st --a %s/a.npy --b %s/none.npy 2>/dev/null", dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 3);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi c2st --a %s/a.npy --b %s/d1.npy 2>/dev/null", dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 2);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi c2st --a %s/a.npy --b %s/nan.npy 2>/dev/null", dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 2);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi c2st --a %s/a.npy 2>/dev/null", dir);
+    PT_CHECK(t, run_cli(cmd) == 1);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi c2st --a %s/a.npy --b %s/b.npy --folds 1 2>/dev/null", dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 1);
+    /* mcmc: a dataset's meta.json and one noisy spectrum of it */
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi simulate -n 2 --seed 3 --bins 64 --out %s/d > /dev/null 2>&1", dir);
+    if (!PT_CHECK(t, run_cli(cmd) == 0)) return;
+    snprintf(p, sizeof p, "%s/d/x.npy", dir);
+    if (!PT_OK(t, ppd_npy_load(p, &xs, NULL, &e))) return;
+    ppd_rng_seed(&r, 4, 0);
+    for (k = 0; k < 64; k++) { xr[k] = xs.data[k] + (float)(0.01 * ppd_rng_normal(&r)); e64[k] = 0.01f; }
+    ppd_array_free(&xs, NULL);
+    shp[0] = 64;
+    snprintf(p, sizeof p, "%s/x.npy", dir); PT_OK(t, ppd_npy_save(p, xr, 1, shp, &e));
+    snprintf(p, sizeof p, "%s/e.npy", dir); PT_OK(t, ppd_npy_save(p, e64, 1, shp, &e));
+    e64[7] = 0.0f;
+    snprintf(p, sizeof p, "%s/e0.npy", dir); PT_OK(t, ppd_npy_save(p, e64, 1, shp, &e));
+    shp[0] = 32;
+    snprintf(p, sizeof p, "%s/short.npy", dir); PT_OK(t, ppd_npy_save(p, xr, 1, shp, &e));
+    xr[3] = NAN; shp[0] = 64;
+    snprintf(p, sizeof p, "%s/xnan.npy", dir); PT_OK(t, ppd_npy_save(p, xr, 1, shp, &e));
+    snprintf(p, sizeof p, "%s/bad.json", dir);
+    f = fopen(p, "w"); if (f) { fputs("{\"format\": \"other\"}\n", f); fclose(f); }
+#define MC "./build/ppdsbi mcmc --meta %s/d/meta.json --out %s/s.npy --init-draws 20 --walkers 18 -n 10 "
+    snprintf(cmd, sizeof cmd, MC "--x %s/x.npy 2>/dev/null", dir, dir, dir);                       /* no noise given */
+    PT_CHECK(t, run_cli(cmd) == 1);
+    snprintf(cmd, sizeof cmd, MC "--x %s/x.npy --sigma 0.01 --err %s/e.npy 2>/dev/null", dir, dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 1);
+    snprintf(cmd, sizeof cmd, MC "--x %s/x.npy --sigma 0.01 --walkers 9 2>/dev/null", dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 1);
+    snprintf(cmd, sizeof cmd, MC "--x %s/short.npy --sigma 0.01 2>/dev/null", dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 2);
+    snprintf(cmd, sizeof cmd, MC "--x %s/xnan.npy --sigma 0.01 2>/dev/null", dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 2);
+    snprintf(cmd, sizeof cmd, MC "--x %s/x.npy --err %s/e0.npy 2>/dev/null", dir, dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 2);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi mcmc --meta %s/bad.json --out %s/s.npy --x %s/x.npy --sigma 0.01 2>/dev/null", dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 2);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi mcmc --meta %s/none.json --out %s/s.npy --x %s/x.npy --sigma 0.01 2>/dev/null", dir, dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 3);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi mcmc --meta %s/d/meta.json --out /nonexistent_dir/s.npy --x %s/x.npy --sigma 0.01 2>/dev/null", dir, dir);
+    PT_CHECK(t, run_cli(cmd) == 3);
+    /* a short run: samples written, but 10 steps are far from 50 tau -> exit 4 */
+    snprintf(cmd, sizeof cmd, MC "--x %s/x.npy --err %s/e.npy --burn 5 --threads 2 > %s/mcmc.txt 2>&1", dir, dir, dir, dir, dir);
+    rc = run_cli(cmd);
+    PT_CHECK(t, rc == 4);
+    snprintf(p, sizeof p, "%s/s.npy", dir);
+    if (PT_OK(t, ppd_npy_load(p, &smp, NULL, &e))) {
+        PT_CHECK(t, smp.ndim == 2 && smp.shape[0] == 180 && smp.shape[1] == 9);
+        for (k = 0; k < 180 * 9; k++) if (!isfinite(smp.data[k])) break;
+        PT_CHECK(t, k == 180 * 9);
+        ppd_array_free(&smp, NULL);
+    }
+#undef MC
+    snprintf(cmd, sizeof cmd, "rm -rf %s", dir);
+    (void)run_cli(cmd);
+}
+
 const pt_case pt_suite_mcmc[] = {
     { "autocorr_ar1", test_autocorr_ar1 },
     { "gauss9_closed_form", test_gauss9_closed_form },
@@ -377,5 +485,6 @@ const pt_case pt_suite_mcmc[] = {
     { "c2st_same_and_disjoint", test_c2st_same_and_disjoint },
     { "c2st_monotone_bayes", test_c2st_monotone_bayes },
     { "c2st_deterministic_bad", test_c2st_deterministic_bad },
+    { "cli_mcmc_c2st", test_cli_mcmc_c2st },
     { 0, 0 }
 };

@@ -46,6 +46,15 @@ int cli_c2st(int argc, char **argv) {
     if (nmax > 0 && nmax < n) n = nmax;
     if (n < 2L * folds) { fprintf(stderr, "ppdsbi c2st: %ld rows; want at least 2 x folds = %d in each\n", n, 2 * folds); rc = CLI_BAD_INPUT; goto done; }
     if (na != nb && nmax == 0) fprintf(stderr, "ppdsbi c2st: %ld and %ld rows: using the first %ld of each\n", na, nb, n);
+    {
+        size_t i;
+        for (i = 0; i < (size_t)n * (size_t)D; i++)
+            if (!isfinite(a.data[i]) || !isfinite(b.data[i])) {
+                fprintf(stderr, "ppdsbi c2st: %s row %lu column %lu is NaN/Inf\n", !isfinite(a.data[i]) ? pa : pb,
+                        (unsigned long)(i / (size_t)D), (unsigned long)(i % (size_t)D));
+                rc = CLI_BAD_INPUT; goto done;
+            }
+    }
     memset(&cd, 0, sizeof cd);
     cd.n_folds = folds; cd.max_epochs = epochs; cd.seed = (uint64_t)seed; cd.n_threads = threads;
     cd.logger = cli_logger(&prog);
