@@ -69,4 +69,6 @@ int cli_obs_model_from_meta(const char *cmd, const char *meta, ppd_obs_model *om
 /* X.npy -> X.json; whole file as a NUL-terminated malloc'ed string (NULL on failure). */
 void cli_obs_json_path(const char *xpath, char *out, size_t cap);
 char *cli_obs_slurp(const char *path);
+int cli_mcmc(int argc, char **argv);
+int cli_c2st(int argc, char **argv);
 #endif

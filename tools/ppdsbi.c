@@ -138,6 +138,8 @@ static const cli_cmd cmds[] = {
     { "demo",      cli_demo,      "the whole pipeline at demo size" },
     { "observe",   cli_observe,   "reduce an observed spectrum (text/CSV/.npy) onto a model's grid" },
     { "ppc",       cli_ppc,       "posterior predictive check of an observed spectrum (SVG + JSON)" },
+    { "mcmc",      cli_mcmc,      "exact posterior of a spectrum by MCMC (simulator + Gaussian noise)" },
+    { "c2st",      cli_c2st,      "classifier two-sample test between two sample sets" },
     { NULL, NULL, NULL }
 };
 
