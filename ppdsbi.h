@@ -1497,13 +1497,13 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    et al. 2020) that the paper used.
 
    Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
-     u  = (theta - m_theta) / s_theta            z-scored (stats in the model)
+     u  = (T(theta) - m_y) / s_y                 prior transform T (below), z-scored
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
      hl = tanh(Ml(Wl) h(l-1) + bl), l = 1..L     masked hidden layers
      (a_i, t_i) = Mf(Wf) hL + bf                 2 outputs per feature
      z_i = (softplus(a_i) + 1e-3) u_i + t_i,  then a fixed random permutation
-   log q = log N(z; 0, I) + sum log scale - sum_j log s_theta,j.
+   log q = log N(z; 0, I) + sum log scale - sum_j log s_y,j + log|T'(theta)|.
    Context c is z-scored by its own statistics (not part of the density).
 
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
@@ -1558,8 +1558,34 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
 
+/* Prior support transform (Papamakarios et al. 2019 "Sequential neural
+   likelihood" §4 and sbi's `process_prior`/`biject_to`, which map bounded
+   priors to R before the flow): each parameter j has a family
+   (ppd_prior_kind) and the flow models y_j = T_j(theta_j) in R:
+     box      [lo, hi]       y = logit((theta - lo) / (hi - lo))
+     logbox   [lo, hi], lo>0 y = logit((ln theta - ln lo) / (ln hi - ln lo))
+     positive theta > 0      y = ln theta
+     gaussian / unbounded    y = theta
+   z-scoring then acts on y; log q(theta) = log q_y(y) + sum_j log|dy_j/dtheta_j|
+   is an exact density on the support (zero, log q = -inf, outside it), and
+   samples are mapped back by T^-1, so no mass leaks past a box and no
+   rejection is needed; a posterior piled against an edge is a smooth tail in
+   y. The unit fraction p of a box is clamped to [1e-7, 1 - 1e-7] (|y| <= 16.1)
+   so a theta exactly on an edge stays finite.                             */
+
 struct ppd_buf;            /* >>io, declared later in the header */
 struct ppd_rd;
+
+typedef enum ppd_prior_kind {
+    PPD_PRIOR_UNBOUNDED = 0,   /* identity (the zero default) */
+    PPD_PRIOR_BOX = 1,         /* uniform on [lo, hi]: logit of the box */
+    PPD_PRIOR_LOGBOX = 2,      /* log-uniform on [lo, hi], 0 < lo: logit of the log box */
+    PPD_PRIOR_POSITIVE = 3,    /* (0, inf): log */
+    PPD_PRIOR_GAUSSIAN = 4     /* unbounded, declared Gaussian: identity */
+} ppd_prior_kind;
+#define PPD_PRIOR_NKIND 5
+/* "unbounded", "box", "logbox", "positive", "gaussian" (NULL if out of range) */
+PPD_API const char *ppd_prior_kind_name(int kind);
 
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */
@@ -1569,6 +1595,8 @@ typedef struct ppd_flow_desc {
     int n_layers;          /* H->H hidden layers per MADE L; 0 -> 2; -1 -> none */
     int paper_exact;       /* 1: nflows degrees (feature 1 context-free) */
     uint64_t seed;         /* weights and permutations */
+    const int *prior_kind; /* (d) ppd_prior_kind per parameter; NULL: all unbounded */
+    const double *prior_lo, *prior_hi; /* (d) box/logbox bounds (others ignore them) */
     ppd_allocator allocator;
 } ppd_flow_desc;
 
@@ -1582,6 +1610,9 @@ typedef struct ppd_flow {
     int   *deg;                      /* (h) hidden degrees, nondecreasing */
     int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (2d) */
     int   *grp;                      /* (d + 2): units of degree g are [grp[g], grp[g+1]) */
+    int   *pk;                       /* (d) ppd_prior_kind of each parameter */
+    double *plo, *phi;               /* (d) prior bounds (box / logbox) */
+    int   has_tf;                    /* any parameter not unbounded */
     size_t off_wc, off_bc, off_w0, off_b0, off_wh, off_bh, off_wf, off_bf;
     ppd_allocator allocator;
 } ppd_flow;
@@ -1638,6 +1669,13 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+/* Nonzero if theta (d) lies in the support of the flow's prior transform
+   (box: lo <= theta <= hi; positive: > 0; finite). */
+PPD_API int        ppd_flow_in_support(const ppd_flow *f, const float *theta);
+/* y = T(theta) for n rows (n,d) and, if ljac is non-NULL, sum_j log|dy_j/dtheta_j|
+   per row; rows outside the support -> PPD_ERR_OUT_OF_PRIOR naming the row. */
+PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const float *theta, float *y,
+                                             float *ljac, ppd_err *err);
 /* Nonzero (unmasked) weights of one block's input / hidden / output layers,
    for mask checks: paper_exact at D = 9, H = 80 gives 360 / 3600 / 720. */
 PPD_API void       ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden, long *n_out);
@@ -8385,7 +8423,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 
 #define PPD__FLOW_LANES 16
 #define PPD__FLOW_CHUNK 256      /* rows per workspace chunk in inference */
-#define PPD__FLOW_VERSION 1u
+#define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
    (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
@@ -8578,6 +8616,159 @@ PPD__FLOW_HOT static void ppd__flow_rows_bwd_w(int K, const int *len, int M, con
     }
 }
 
+/* ---- prior support transform ---- */
+
+#define PPD__FLOW_PEPS 1e-7
+
+PPD_API const char *ppd_prior_kind_name(int kind) {
+    static const char *const nm[PPD_PRIOR_NKIND] = { "unbounded", "box", "logbox", "positive", "gaussian" };
+    return kind >= 0 && kind < PPD_PRIOR_NKIND ? nm[kind] : NULL;
+}
+
+/* y = T_j(theta), lj = log|dy/dtheta|, dy = dy/dtheta, dlj = d lj / d theta
+   (any output pointer but y may be NULL). Returns 0 outside the support. */
+static int ppd__flow_tf(const ppd_flow *f, int j, double th, double *y, double *lj, double *dy, double *dlj) {
+    int k = f->pk ? f->pk[j] : PPD_PRIOR_UNBOUNDED;
+    double p, w, l, dp, yy;
+    if (!isfinite(th)) return 0;
+    switch (k) {
+    case PPD_PRIOR_BOX:
+    case PPD_PRIOR_LOGBOX:
+        if (th < f->plo[j] || th > f->phi[j]) return 0;
+        if (k == PPD_PRIOR_BOX) { w = f->phi[j] - f->plo[j]; p = (th - f->plo[j]) / w; dp = 1.0 / w; }
+        else {
+            w = log(f->phi[j]) - log(f->plo[j]);
+            p = (log(th) - log(f->plo[j])) / w;
+            dp = 1.0 / (w * th);
+        }
+        if (p < PPD__FLOW_PEPS) p = PPD__FLOW_PEPS;
+        if (p > 1.0 - PPD__FLOW_PEPS) p = 1.0 - PPD__FLOW_PEPS;
+        yy = log(p) - log1p(-p);
+        l = log(dp) - log(p) - log1p(-p);
+        *y = yy;
+        if (lj) *lj = l;
+        if (dy) *dy = dp / (p * (1.0 - p));
+        if (dlj) *dlj = dp * (2.0 * p - 1.0) / (p * (1.0 - p)) - (k == PPD_PRIOR_LOGBOX ? 1.0 / th : 0.0);
+        return 1;
+    case PPD_PRIOR_POSITIVE:
+        if (!(th > 0.0)) return 0;
+        *y = log(th);
+        if (lj) *lj = -log(th);
+        if (dy) *dy = 1.0 / th;
+        if (dlj) *dlj = -1.0 / th;
+        return 1;
+    default:
+        *y = th;
+        if (lj) *lj = 0.0;
+        if (dy) *dy = 1.0;
+        if (dlj) *dlj = 0.0;
+        return 1;
+    }
+}
+
+/* theta = T_j^-1(y) as a float inside the support, and lj = log|dy/dtheta|
+   there (from y, consistent with the forward map up to rounding). */
+static float ppd__flow_tf_inv(const ppd_flow *f, int j, double y, double *lj) {
+    int k = f->pk ? f->pk[j] : PPD_PRIOR_UNBOUNDED;
+    double lp, l1p, w, th;
+    float t;
+    switch (k) {
+    case PPD_PRIOR_BOX:
+    case PPD_PRIOR_LOGBOX:
+        /* log p = -softplus(-y), log(1-p) = -softplus(y), both stable */
+        lp = -(y > 0 ? log1p(exp(-y)) : -y + log1p(exp(y)));
+        l1p = -(y > 0 ? y + log1p(exp(-y)) : log1p(exp(y)));
+        if (k == PPD_PRIOR_BOX) {
+            w = f->phi[j] - f->plo[j];
+            th = y > 0 ? f->phi[j] - w * exp(l1p) : f->plo[j] + w * exp(lp);
+            if (lj) *lj = -log(w) - lp - l1p;
+        } else {
+            double a = log(f->plo[j]), b = log(f->phi[j]);
+            w = b - a;
+            th = exp(y > 0 ? b - w * exp(l1p) : a + w * exp(lp));
+            if (lj) *lj = -log(w) - lp - l1p - log(th);
+        }
+        t = (float)th;
+        /* float rounding must not step past the box */
+        while ((double)t > f->phi[j]) t = nextafterf(t, -HUGE_VALF);
+        while ((double)t < f->plo[j]) t = nextafterf(t, HUGE_VALF);
+        return t;
+    case PPD_PRIOR_POSITIVE:
+        th = y > 88.0 ? 88.0 : y;
+        t = (float)exp(th);
+        if (!(t > 0.0f)) t = FLT_MIN;
+        if (lj) *lj = -log((double)t);
+        return t;
+    default:
+        if (lj) *lj = 0.0;
+        return (float)y;
+    }
+}
+
+/* PPD_ERR_OUT_OF_PRIOR naming the first parameter of row `row` outside the support */
+static ppd_status ppd__flow_support_err(const ppd_flow *f, const float *th, int row, ppd_err *err, const char *fn) {
+    int j;
+    double y;
+    for (j = 0; j < f->d; j++)
+        if (!ppd__flow_tf(f, j, (double)th[j], &y, NULL, NULL, NULL)) break;
+    if (j == f->d) j = 0;
+    return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR, "%s: row %d: theta[%d] = %.9g is outside its %s prior support [%g, %g]",
+                       fn, row, j, (double)th[j], ppd_prior_kind_name(f->pk[j]), f->plo[j], f->phi[j]);
+}
+
+PPD_API int ppd_flow_in_support(const ppd_flow *f, const float *theta) {
+    int j;
+    double y;
+    if (!f || !theta) return 0;
+    for (j = 0; j < f->d; j++) if (!ppd__flow_tf(f, j, (double)theta[j], &y, NULL, NULL, NULL)) return 0;
+    return 1;
+}
+
+PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const float *theta, float *y,
+                                             float *ljac, ppd_err *err) {
+    int i, j;
+    if (!f || !f->params || n < 0 || (n > 0 && (!theta || !y)))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_to_unconstrained: NULL argument or n = %d", n);
+    for (i = 0; i < n; i++) {
+        double s = 0.0;
+        for (j = 0; j < f->d; j++) {
+            double yy, l;
+            if (!ppd__flow_tf(f, j, (double)theta[(size_t)i * f->d + j], &yy, &l, NULL, NULL))
+                return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow");
+            y[(size_t)i * f->d + j] = (float)yy;
+            s += l;
+        }
+        if (ljac) ljac[i] = (float)s;
+    }
+    return PPD_OK;
+}
+
+static ppd_status ppd__flow_set_prior(ppd_flow *f, const ppd_flow_desc *desc, ppd_err *err) {
+    int j;
+    f->pk = (int *)ppd_calloc(&f->allocator, (size_t)f->d, sizeof(int));
+    f->plo = (double *)ppd_calloc(&f->allocator, (size_t)f->d, sizeof(double));
+    f->phi = (double *)ppd_calloc(&f->allocator, (size_t)f->d, sizeof(double));
+    if (!f->pk || !f->plo || !f->phi) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: prior arrays");
+    f->has_tf = 0;
+    for (j = 0; j < f->d; j++) {
+        int k = desc->prior_kind ? desc->prior_kind[j] : PPD_PRIOR_UNBOUNDED;
+        double lo = -HUGE_VAL, hi = HUGE_VAL;
+        if (k < 0 || k >= PPD_PRIOR_NKIND)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: prior_kind[%d] = %d, want 0..%d", j, k, PPD_PRIOR_NKIND - 1);
+        if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+            if (!desc->prior_lo || !desc->prior_hi)
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: parameter %d has a %s prior but prior_lo/prior_hi are NULL", j, ppd_prior_kind_name(k));
+            lo = desc->prior_lo[j]; hi = desc->prior_hi[j];
+            if (!(isfinite(lo) && isfinite(hi) && lo < hi) || (k == PPD_PRIOR_LOGBOX && !(lo > 0.0)))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: parameter %d: %s prior [%g, %g] needs finite lo < hi%s", j,
+                                   ppd_prior_kind_name(k), lo, hi, k == PPD_PRIOR_LOGBOX ? " and lo > 0" : "");
+        } else if (k == PPD_PRIOR_POSITIVE) lo = 0.0;
+        f->pk[j] = k; f->plo[j] = lo; f->phi[j] = hi;
+        if (k != PPD_PRIOR_UNBOUNDED && k != PPD_PRIOR_GAUSSIAN) f->has_tf = 1;
+    }
+    return PPD_OK;
+}
+
 /* ---- construction ---- */
 
 static int ppd__flow_degree(const ppd_flow *f, int k) {
@@ -8681,7 +8872,8 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
     f->h = desc->n_hidden ? desc->n_hidden : 80;
     f->nl = desc->n_layers == 0 ? 2 : (desc->n_layers < 0 ? 0 : desc->n_layers);
     f->paper_exact = desc->paper_exact ? 1 : 0;
-    if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK) {
+    if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK ||
+        (s = ppd__flow_set_prior(f, desc, err)) != PPD_OK) {
         ppd_flow_destroy(f);
         return s;
     }
@@ -8711,6 +8903,7 @@ PPD_API void ppd_flow_destroy(ppd_flow *f) {
     ppd_free(&a, f->ctx_mean); ppd_free(&a, f->ctx_std);
     ppd_free(&a, f->perm); ppd_free(&a, f->deg);
     ppd_free(&a, f->len_in); ppd_free(&a, f->len_h); ppd_free(&a, f->len_out); ppd_free(&a, f->grp);
+    ppd_free(&a, f->pk); ppd_free(&a, f->plo); ppd_free(&a, f->phi);
     memset(f, 0, sizeof *f);
 }
 
@@ -8762,6 +8955,22 @@ static ppd_status ppd__flow_zstats(int n, int dim, const float *x, const float *
 PPD_API ppd_status ppd_flow_set_zscore(ppd_flow *f, int n, const float *theta, const float *ctx, ppd_err *err) {
     if (!f || !theta || n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_set_zscore: need f, theta and n >= 2 (n = %d)", n);
     if (f->c > 0 && !ctx) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_set_zscore: ctx is NULL but c = %d", f->c);
+    if (f->has_tf) {
+        /* statistics of y = T(theta); non-finite rows stay non-finite (skipped) */
+        float *y = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)n * f->d);
+        int i, j;
+        ppd_status s = PPD_OK;
+        if (!y) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_set_zscore: %d rows", n);
+        for (i = 0; i < n && s == PPD_OK; i++) {
+            const float *row = theta + (size_t)i * f->d;
+            if (!ppd__flow_row_finite(row, f->d)) { for (j = 0; j < f->d; j++) y[(size_t)i * f->d + j] = row[j]; continue; }
+            if (!ppd_flow_in_support(f, row)) s = ppd__flow_support_err(f, row, i, err, "flow_set_zscore");
+            else s = ppd_flow_to_unconstrained(f, 1, row, y + (size_t)i * f->d, NULL, err);
+        }
+        if (s == PPD_OK) s = ppd__flow_zstats(n, f->d, y, f->c > 0 ? ctx : NULL, f->c, f->theta_mean, f->theta_std, 1e-14, err, "theta");
+        ppd_free(&f->allocator, y);
+        if (s != PPD_OK) return s;
+    } else
     PPD__TRY(ppd__flow_zstats(n, f->d, theta, f->c > 0 ? ctx : NULL, f->c, f->theta_mean, f->theta_std, 1e-14, err, "theta"));
     if (f->c > 0) PPD__TRY(ppd__flow_zstats(n, f->c, ctx, theta, f->d, f->ctx_mean, f->ctx_std, 1e-7, err, "context"));
     return PPD_OK;
@@ -8779,13 +8988,14 @@ typedef struct ppd__flow_ws {
     float *o;        /* (nt, 2D, B) */
     float *s;        /* (nt, D, B) scales */
     float *ld;       /* (B) sum log scale */
+    float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
 } ppd__flow_ws;
 
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 1 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -8797,6 +9007,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->o = w->mem + o; o += T * 2 * D * B;
     w->s = w->mem + o; o += T * D * B;
     w->ld = w->mem + o; o += (size_t)B;
+    w->lj = w->mem + o; o += (size_t)B;
     w->du = w->mem + o; o += D * B;
     w->du2 = w->mem + o; o += D * B;
     w->dh = w->mem + o; o += H * B;
@@ -8817,10 +9028,20 @@ static void ppd__flow_ws_free(const ppd_flow *f, ppd__flow_ws *w) {
 static void ppd__flow_load(const ppd_flow *f, ppd__flow_ws *w, int nb, const float *theta,
                            const float *ctx, int ctx_stride) {
     int D = f->d, C = f->c, B = w->B, i, j;
+    for (i = 0; i < B; i++) w->lj[i] = 0.0f;
     for (j = 0; j < D; j++) {
         float mu = f->theta_mean[j], is = 1.0f / f->theta_std[j];
         float *u = w->u + (size_t)j * B;
-        if (theta) for (i = 0; i < nb; i++) u[i] = (theta[(size_t)i * D + j] - mu) * is;
+        if (theta && f->has_tf) {
+            /* y = T(theta); outside the support: lj = -inf, u = 0 (finite passes) */
+            for (i = 0; i < nb; i++) {
+                double y, l;
+                if (ppd__flow_tf(f, j, (double)theta[(size_t)i * D + j], &y, &l, NULL, NULL)) {
+                    u[i] = ((float)y - mu) * is;
+                    w->lj[i] += (float)l;
+                } else { u[i] = 0.0f; w->lj[i] = -HUGE_VALF; }
+            }
+        } else if (theta) for (i = 0; i < nb; i++) u[i] = (theta[(size_t)i * D + j] - mu) * is;
         for (i = nb; i < B; i++) u[i] = 0.0f;
     }
     for (j = 0; j < C; j++) {
@@ -8913,7 +9134,7 @@ static void ppd__flow_lp(const ppd_flow *f, const ppd__flow_ws *w, int nb, float
     for (i = 0; i < nb; i++) {
         double q = 0.0;
         for (j = 0; j < D; j++) { double zz = z[(size_t)j * B + i]; q += zz * zz; }
-        lp[i] = (float)(c0 - 0.5 * q + (double)w->ld[i]);
+        lp[i] = (float)(c0 - 0.5 * q + (double)w->ld[i] + (double)w->lj[i]);
     }
 }
 
@@ -9041,12 +9262,21 @@ static void ppd__flow_inv(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
     }
 }
 
-static void ppd__flow_store(const ppd_flow *f, const ppd__flow_ws *w, int nb, int blk, float *out) {
+/* u[blk] -> theta rows out (nb, d) through T^-1; w->lj gets log|dT/dtheta|
+   at each row (0 without a transform). */
+static void ppd__flow_store(const ppd_flow *f, ppd__flow_ws *w, int nb, int blk, float *out) {
     int D = f->d, B = w->B, i, j;
     const float *u = w->u + (size_t)blk * D * B;
+    for (i = 0; i < B; i++) w->lj[i] = 0.0f;
     for (j = 0; j < D; j++) {
         float mu = f->theta_mean[j], sd = f->theta_std[j];
-        for (i = 0; i < nb; i++) out[(size_t)i * D + j] = u[(size_t)j * B + i] * sd + mu;
+        if (f->has_tf)
+            for (i = 0; i < nb; i++) {
+                double l;
+                out[(size_t)i * D + j] = ppd__flow_tf_inv(f, j, (double)(u[(size_t)j * B + i] * sd + mu), &l);
+                w->lj[i] += (float)l;
+            }
+        else for (i = 0; i < nb; i++) out[(size_t)i * D + j] = u[(size_t)j * B + i] * sd + mu;
     }
 }
 
@@ -9126,7 +9356,7 @@ PPD_API ppd_status ppd_flow_forward(const ppd_flow *f, int n, const float *theta
         ppd__flow_fwd(f, &w, 0);
         for (i = 0; i < nb; i++) {
             for (j = 0; j < D; j++) if (z) z[(size_t)(r0 + i) * D + j] = zz[(size_t)j * w.B + i];
-            if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls);
+            if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls + (double)w.lj[i]);
         }
     }
     ppd__flow_ws_free(f, &w);
@@ -9153,7 +9383,7 @@ PPD_API ppd_status ppd_flow_inverse(const ppd_flow *f, int n, const float *z, co
         }
         ppd__flow_inv(f, &w, 0);
         ppd__flow_store(f, &w, nb, 0, theta + (size_t)r0 * D);
-        if (logdet) for (i = 0; i < nb; i++) logdet[r0 + i] = (float)(ls - (double)w.ld[i]);
+        if (logdet) for (i = 0; i < nb; i++) logdet[r0 + i] = (float)(ls - (double)w.ld[i] - (double)w.lj[i]);
     }
     ppd__flow_ws_free(f, &w);
     return PPD_OK;
@@ -9222,7 +9452,7 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
             for (k = 0; k < B; k++) {
                 double qq = 0.0;
                 for (q = 0; q < D; q++) { double zv = zz[(size_t)q * B + k]; qq += zv * zv; }
-                lbuf[ti * B + k] = (float)(c0 - 0.5 * qq + (double)w->ld[k]);
+                lbuf[ti * B + k] = (float)(c0 - 0.5 * qq + (double)w->ld[k] + (double)w->lj[k]);
             }
         }
         (void)bad;
@@ -9262,7 +9492,17 @@ PPD_API ppd_status ppd_flow_grad_theta(const ppd_flow *f, int n, const float *th
         if (dlp)
             for (j = 0; j < D; j++) {
                 float is = 1.0f / f->theta_std[j];
-                for (i = 0; i < nb; i++) dlp[(size_t)(r0 + i) * D + j] = -w.du[(size_t)j * w.B + i] * is;
+                for (i = 0; i < nb; i++) {
+                    float gy = -w.du[(size_t)j * w.B + i] * is;
+                    double y, dy, dlj;
+                    /* chain rule through T: d/dtheta = dy/dtheta d/dy + d log|T'| / dtheta */
+                    if (f->has_tf) {
+                        if (ppd__flow_tf(f, j, (double)theta[(size_t)(r0 + i) * D + j], &y, NULL, &dy, &dlj))
+                            gy = (float)((double)gy * dy + dlj);
+                        else gy = 0.0f;
+                    }
+                    dlp[(size_t)(r0 + i) * D + j] = gy;
+                }
             }
     }
     ppd_free(&f->allocator, wt);
@@ -9363,6 +9603,9 @@ PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, ppd_buf *b) {
     ppd_buf_put(b, "FLOW", 4);
     ppd_buf_put_u32(b, PPD__FLOW_VERSION);
     for (i = 0; i < 8; i++) ppd_buf_put_i32(b, hdr[i]);
+    for (i = 0; i < f->d; i++) {   /* v2: prior transform */
+        ppd_buf_put_i32(b, f->pk[i]); ppd_buf_put_f64(b, f->plo[i]); ppd_buf_put_f64(b, f->phi[i]);
+    }
     ppd_buf_put_f32s(b, f->theta_mean, (size_t)f->d);
     ppd_buf_put_f32s(b, f->theta_std, (size_t)f->d);
     ppd_buf_put_f32s(b, f->ctx_mean, (size_t)f->c);
@@ -9399,11 +9642,30 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
         double H = d.n_hidden, D = d.d, C = d.c, nl = hdr[4] > 0 ? hdr[4] : 0, nt = d.n_transforms;
         double need = 4.0 * (2.0 * D + 2.0 * C + nt * D
                              + nt * (H * C + 2.0 * H + H * D + nl * H * H + nl * H + 2.0 * D * H + 2.0 * D));
+        if (ver >= 2u) need += 20.0 * D;
         if (need > (double)(r->len - r->pos))
             return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: the header implies %.0f bytes of weights, only %lu remain",
                                need, (unsigned long)(r->len - r->pos));
     }
-    PPD__TRY(ppd_flow_create(f, &d, err));
+    if (ver >= 2u) {
+        /* prior transform; version-1 files have none (identity, as they were trained) */
+        int *pk = (int *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(int));
+        double *lo = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
+        double *hi = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
+        s = pk && lo && hi ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_deserialize: prior");
+        for (i = 0; s == PPD_OK && i < d.d; i++) {
+            int32_t k;
+            s = ppd_rd_i32(r, &k, "prior kind");
+            if (s == PPD_OK) s = ppd_rd_f64(r, &lo[i], "prior lo");
+            if (s == PPD_OK) s = ppd_rd_f64(r, &hi[i], "prior hi");
+            pk[i] = k;
+        }
+        d.prior_kind = pk; d.prior_lo = lo; d.prior_hi = hi;
+        if (s == PPD_OK && (s = ppd_flow_create(f, &d, err)) != PPD_OK)
+            s = ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: bad prior transform (%s)", err ? err->msg : "");
+        ppd_free(&d.allocator, pk); ppd_free(&d.allocator, lo); ppd_free(&d.allocator, hi);
+        if (s != PPD_OK) return s;
+    } else PPD__TRY(ppd_flow_create(f, &d, err));
     s = ppd_rd_f32s(r, f->theta_mean, (size_t)f->d, "theta mean");
     if (s == PPD_OK) s = ppd_rd_f32s(r, f->theta_std, (size_t)f->d, "theta std");
     if (s == PPD_OK) s = ppd_rd_f32s(r, f->ctx_mean, (size_t)f->c, "context mean");
@@ -9469,6 +9731,9 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     memset(tr, 0, sizeof *tr);
     PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_init"));
     if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: n = %d rows, need >= 2", n);
+    for (i = 0; f->has_tf && i < n; i++)
+        if (ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_init");
     memset(&d, 0, sizeof d);
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);

@@ -8,13 +8,13 @@
    et al. 2020) that the paper used.
 
    Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
-     u  = (theta - m_theta) / s_theta            z-scored (stats in the model)
+     u  = (T(theta) - m_y) / s_y                 prior transform T (below), z-scored
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
      hl = tanh(Ml(Wl) h(l-1) + bl), l = 1..L     masked hidden layers
      (a_i, t_i) = Mf(Wf) hL + bf                 2 outputs per feature
      z_i = (softplus(a_i) + 1e-3) u_i + t_i,  then a fixed random permutation
-   log q = log N(z; 0, I) + sum log scale - sum_j log s_theta,j.
+   log q = log N(z; 0, I) + sum log scale - sum_j log s_y,j + log|T'(theta)|.
    Context c is z-scored by its own statistics (not part of the density).
 
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
@@ -69,8 +69,34 @@
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
 
+/* Prior support transform (Papamakarios et al. 2019 "Sequential neural
+   likelihood" §4 and sbi's `process_prior`/`biject_to`, which map bounded
+   priors to R before the flow): each parameter j has a family
+   (ppd_prior_kind) and the flow models y_j = T_j(theta_j) in R:
+     box      [lo, hi]       y = logit((theta - lo) / (hi - lo))
+     logbox   [lo, hi], lo>0 y = logit((ln theta - ln lo) / (ln hi - ln lo))
+     positive theta > 0      y = ln theta
+     gaussian / unbounded    y = theta
+   z-scoring then acts on y; log q(theta) = log q_y(y) + sum_j log|dy_j/dtheta_j|
+   is an exact density on the support (zero, log q = -inf, outside it), and
+   samples are mapped back by T^-1, so no mass leaks past a box and no
+   rejection is needed; a posterior piled against an edge is a smooth tail in
+   y. The unit fraction p of a box is clamped to [1e-7, 1 - 1e-7] (|y| <= 16.1)
+   so a theta exactly on an edge stays finite.                             */
+
 struct ppd_buf;            /* >>io, declared later in the header */
 struct ppd_rd;
+
+typedef enum ppd_prior_kind {
+    PPD_PRIOR_UNBOUNDED = 0,   /* identity (the zero default) */
+    PPD_PRIOR_BOX = 1,         /* uniform on [lo, hi]: logit of the box */
+    PPD_PRIOR_LOGBOX = 2,      /* log-uniform on [lo, hi], 0 < lo: logit of the log box */
+    PPD_PRIOR_POSITIVE = 3,    /* (0, inf): log */
+    PPD_PRIOR_GAUSSIAN = 4     /* unbounded, declared Gaussian: identity */
+} ppd_prior_kind;
+#define PPD_PRIOR_NKIND 5
+/* "unbounded", "box", "logbox", "positive", "gaussian" (NULL if out of range) */
+PPD_API const char *ppd_prior_kind_name(int kind);
 
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */
@@ -80,6 +106,8 @@ typedef struct ppd_flow_desc {
     int n_layers;          /* H->H hidden layers per MADE L; 0 -> 2; -1 -> none */
     int paper_exact;       /* 1: nflows degrees (feature 1 context-free) */
     uint64_t seed;         /* weights and permutations */
+    const int *prior_kind; /* (d) ppd_prior_kind per parameter; NULL: all unbounded */
+    const double *prior_lo, *prior_hi; /* (d) box/logbox bounds (others ignore them) */
     ppd_allocator allocator;
 } ppd_flow_desc;
 
@@ -93,6 +121,9 @@ typedef struct ppd_flow {
     int   *deg;                      /* (h) hidden degrees, nondecreasing */
     int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (2d) */
     int   *grp;                      /* (d + 2): units of degree g are [grp[g], grp[g+1]) */
+    int   *pk;                       /* (d) ppd_prior_kind of each parameter */
+    double *plo, *phi;               /* (d) prior bounds (box / logbox) */
+    int   has_tf;                    /* any parameter not unbounded */
     size_t off_wc, off_bc, off_w0, off_b0, off_wh, off_bh, off_wf, off_bf;
     ppd_allocator allocator;
 } ppd_flow;
@@ -149,6 +180,13 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+/* Nonzero if theta (d) lies in the support of the flow's prior transform
+   (box: lo <= theta <= hi; positive: > 0; finite). */
+PPD_API int        ppd_flow_in_support(const ppd_flow *f, const float *theta);
+/* y = T(theta) for n rows (n,d) and, if ljac is non-NULL, sum_j log|dy_j/dtheta_j|
+   per row; rows outside the support -> PPD_ERR_OUT_OF_PRIOR naming the row. */
+PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const float *theta, float *y,
+                                             float *ljac, ppd_err *err);
 /* Nonzero (unmasked) weights of one block's input / hidden / output layers,
    for mask checks: paper_exact at D = 9, H = 80 gives 360 / 3600 / 720. */
 PPD_API void       ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden, long *n_out);

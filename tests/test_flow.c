@@ -472,6 +472,218 @@ static void test_progress(pt *t) {
     free(th); free(cx);
 }
 
+/* ---- prior support transform ---- */
+
+/* 2-D flow with the given prior kinds, scrambled weights, y z-score fixed */
+static ppd_status mkprior(ppd_flow *f, const int *kind, const double *lo, const double *hi, uint64_t seed) {
+    ppd_flow_desc fd;
+    ppd_status s;
+    memset(&fd, 0, sizeof fd);
+    fd.d = 2; fd.c = 1; fd.n_transforms = 3; fd.n_hidden = 24; fd.n_layers = 1; fd.seed = seed;
+    fd.prior_kind = kind; fd.prior_lo = lo; fd.prior_hi = hi;
+    if ((s = ppd_flow_create(f, &fd, NULL)) != PPD_OK) return s;
+    scramble(f, seed + 1, 0.2f);
+    f->theta_mean[0] = 0.4f; f->theta_mean[1] = -0.3f; f->theta_std[0] = 0.6f; f->theta_std[1] = 0.5f;
+    return PPD_OK;
+}
+
+/* log q integrates to 1 over the support in theta's own units: a box x box
+   on a midpoint grid, and positive x logbox on a grid in s = ln theta with
+   the weight dtheta = theta ds (so the Jacobian, not the grid, makes it 1). */
+static void test_prior_normalised(pt *t) {
+    enum { G = 601 };
+    ppd_flow f;
+    float cx[1] = { 0.5f };
+    float *pts = (float *)malloc(sizeof(float) * G * G * 2), *lp = (float *)malloc(sizeof(float) * G * G);
+    int kb[2] = { PPD_PRIOR_BOX, PPD_PRIOR_BOX }, kl[2] = { PPD_PRIOR_POSITIVE, PPD_PRIOR_LOGBOX };
+    double lo[2] = { -0.5, 0.1 }, hi[2] = { 1.5, 10.0 }, mass = 0, dx, dy, s0lo = log(1e-6), s0hi = log(1e6);
+    int i, j;
+    PT_OK(t, mkprior(&f, kb, lo, hi, 51));
+    dx = (hi[0] - lo[0]) / G; dy = (hi[1] - lo[1]) / G;
+    for (i = 0; i < G; i++) for (j = 0; j < G; j++) { pts[2 * (i * G + j)] = (float)(lo[0] + (i + 0.5) * dx); pts[2 * (i * G + j) + 1] = (float)(lo[1] + (j + 0.5) * dy); }
+    PT_OK(t, ppd_flow_log_prob1(&f, G * G, pts, cx, lp, 1, NULL));
+    for (i = 0; i < G * G; i++) mass += exp((double)lp[i]) * dx * dy;
+    PT_MSG(t, "box x box mass %.5f", mass);
+    PT_NEAR(t, mass, 1.0, 0.0, 0.01);
+    ppd_flow_destroy(&f);
+    PT_OK(t, mkprior(&f, kl, lo, hi, 52));
+    dx = (s0hi - s0lo) / G; dy = (log(hi[1]) - log(lo[1])) / G;
+    for (i = 0; i < G; i++) for (j = 0; j < G; j++) {
+        pts[2 * (i * G + j)] = (float)exp(s0lo + (i + 0.5) * dx);
+        pts[2 * (i * G + j) + 1] = (float)exp(log(lo[1]) + (j + 0.5) * dy);
+    }
+    PT_OK(t, ppd_flow_log_prob1(&f, G * G, pts, cx, lp, 1, NULL));
+    mass = 0;
+    for (i = 0; i < G * G; i++) mass += exp((double)lp[i]) * pts[2 * i] * pts[2 * i + 1] * dx * dy;
+    PT_MSG(t, "positive x logbox mass %.5f", mass);
+    PT_NEAR(t, mass, 1.0, 0.0, 0.01);
+    /* outside the support: density zero */
+    pts[0] = -0.1f; pts[1] = 1.0f; pts[2] = 1.0f; pts[3] = 10.5f; pts[4] = 2.0f; pts[5] = 0.05f;
+    PT_OK(t, ppd_flow_log_prob1(&f, 3, pts, cx, lp, 1, NULL));
+    PT_CHECK(t, lp[0] == -HUGE_VALF && lp[1] == -HUGE_VALF && lp[2] == -HUGE_VALF);
+    free(pts); free(lp);
+    ppd_flow_destroy(&f);
+}
+
+/* log|det dz/dtheta| (forward) against a central-difference Jacobian through
+   the transforms, and d log q / d theta (grad_theta) against differences of
+   log q, at interior points of box / logbox / positive supports. */
+static void test_prior_jacobian(pt *t) {
+    ppd_flow f;
+    int kind[2], set;
+    float cx[1] = { -0.4f };
+    static const int kinds[3][2] = { { PPD_PRIOR_BOX, PPD_PRIOR_LOGBOX }, { PPD_PRIOR_POSITIVE, PPD_PRIOR_BOX }, { PPD_PRIOR_LOGBOX, PPD_PRIOR_UNBOUNDED } };
+    static const float pts[3][2] = { { 0.9f, 0.4f }, { 2.5f, 1.3f }, { 3.0f, -0.7f } };
+    static const double los[3][2] = { { -1.0, 0.2 }, { 0.0, 0.2 }, { 0.5, 0.0 } }, his[3][2] = { { 4.0, 1.5 }, { 0.0, 1.5 }, { 8.0, 0.0 } };
+    for (set = 0; set < 3; set++) {
+        const double *lo = los[set], *hi = his[set];
+        float th[2], tp[2], zp[2], zm[2], ld, lpp, lmm, l0, g[2];
+        double J[4], h = 1e-3;
+        int i, j;
+        kind[0] = kinds[set][0]; kind[1] = kinds[set][1];
+        PT_OK(t, mkprior(&f, kind, lo, hi, 60 + (uint64_t)set));
+        th[0] = pts[set][0]; th[1] = pts[set][1];
+        PT_OK(t, ppd_flow_forward(&f, 1, th, cx, zp, &ld, NULL));
+        for (j = 0; j < 2; j++) {
+            memcpy(tp, th, sizeof th); tp[j] += (float)h;
+            ppd_flow_forward(&f, 1, tp, cx, zp, NULL, NULL);
+            memcpy(tp, th, sizeof th); tp[j] -= (float)h;
+            ppd_flow_forward(&f, 1, tp, cx, zm, NULL, NULL);
+            for (i = 0; i < 2; i++) J[i * 2 + j] = ((double)zp[i] - zm[i]) / (((double)th[j] + h) - ((double)th[j] - h));
+        }
+        PT_NEAR(t, ld, log(fabs(J[0] * J[3] - J[1] * J[2])), 0.0, 5e-3);
+        PT_OK(t, ppd_flow_grad_theta(&f, 1, th, cx, &l0, g, NULL));
+        for (j = 0; j < 2; j++) {
+            memcpy(tp, th, sizeof th); tp[j] += (float)h;
+            ppd_flow_log_prob1(&f, 1, tp, cx, &lpp, 1, NULL);
+            memcpy(tp, th, sizeof th); tp[j] -= (float)h;
+            ppd_flow_log_prob1(&f, 1, tp, cx, &lmm, 1, NULL);
+            PT_NEAR(t, g[j], ((double)lpp - lmm) / (2 * h), 0.03, 5e-3);
+        }
+        ppd_flow_destroy(&f);
+    }
+}
+
+/* Samples never leave the support, even when q_y puts its mass far out in
+   a tail (y mean 6 sd: the box edge); the sampler's log q equals log_prob at
+   the samples; sample means match the grid mean of the density. */
+static void test_prior_samples(pt *t) {
+    enum { G = 801 };
+    ppd_flow f;
+    int kind[2] = { PPD_PRIOR_BOX, PPD_PRIOR_POSITIVE }, i, ok = 1, ns = pt_quick ? 4000 : 20000;
+    double lo[2] = { 2.0, 0.0 }, hi[2] = { 3.0, 0.0 }, m0 = 0, s0 = 0, maxd = 0, dx;
+    float cx[1] = { 0.1f }, *smp = (float *)malloc(sizeof(float) * 2 * (size_t)ns), *lp = (float *)malloc(sizeof(float) * (size_t)ns);
+    float *lp2 = (float *)malloc(sizeof(float) * (size_t)ns);
+    ppd_flow_sample_info info;
+    ppd_rng r;
+    PT_OK(t, mkprior(&f, kind, lo, hi, 70));
+    f.theta_mean[0] = 6.0f;
+    ppd_rng_seed(&r, 71, 0);
+    PT_OK(t, ppd_flow_sample(&f, cx, ns, &r, NULL, smp, lp, &info, 2, NULL));
+    for (i = 0; i < ns; i++) ok &= smp[2 * i] >= 2.0f && smp[2 * i] <= 3.0f && smp[2 * i + 1] > 0.0f;
+    PT_CHECK(t, ok && info.acceptance == 1.0);
+    PT_OK(t, ppd_flow_log_prob1(&f, ns, smp, cx, lp2, 1, NULL));
+    for (i = 0; i < ns; i++) { double dd = fabs((double)lp[i] - lp2[i]); if (dd > maxd && smp[2 * i] < 2.999f) maxd = dd; }
+    PT_MSG(t, "max |log q sampler - log_prob| %.2e", maxd);
+    PT_CHECK(t, maxd < 2e-2);
+    /* marginal mean of theta_0 from a grid of the density: theta_0 = 2 + sigmoid(a)
+       (a in [-20, 30], dtheta_0 = sigmoid (1 - sigmoid) da, where the mass piles
+       at the edge), theta_1 = e^s (dtheta_1 = e^s ds) */
+    {
+        float *pts = (float *)malloc(sizeof(float) * G * G * 2), *gl = (float *)malloc(sizeof(float) * G * G);
+        double *wt = (double *)malloc(sizeof(double) * G * G);
+        double mass = 0, mg = 0, ds = 30.0 / G;
+        dx = 50.0 / G;
+        for (i = 0; i < G * G; i++) {
+            int a = i / G, b = i % G;
+            double y = -20.0 + (a + 0.5) * dx, sg = 1.0 / (1.0 + exp(-y));
+            pts[2 * i] = (float)(2.0 + sg);
+            pts[2 * i + 1] = (float)exp(-15.0 + (b + 0.5) * ds);
+            wt[i] = sg * (1.0 - sg) * dx * (double)pts[2 * i + 1] * ds;
+        }
+        PT_OK(t, ppd_flow_log_prob1(&f, G * G, pts, cx, gl, 1, NULL));
+        for (i = 0; i < G * G; i++) { double p = exp((double)gl[i]) * wt[i]; if (pts[2 * i] < 3.0f) { mass += p; mg += p * pts[2 * i]; } }
+        free(wt);
+        for (i = 0; i < ns; i++) m0 += smp[2 * i];
+        m0 /= ns;
+        for (i = 0; i < ns; i++) s0 += (smp[2 * i] - m0) * (smp[2 * i] - m0);
+        s0 = sqrt(s0 / (ns - 1));
+        PT_MSG(t, "grid mass %.4f, mean theta0 grid %.5f samples %.5f (sd %.4f)", mass, mg / mass, m0, s0);
+        PT_NEAR(t, mass, 1.0, 0.0, 0.02);
+        PT_NEAR(t, m0, mg / mass, 0.0, 5.0 * s0 / sqrt((double)ns) + 1e-4);
+        free(pts); free(gl);
+    }
+    free(smp); free(lp); free(lp2);
+    ppd_flow_destroy(&f);
+}
+
+/* Bad prior declarations and training rows outside the support are errors;
+   the transform survives serialisation; a version-1 file (no transform)
+   still loads, as an identity transform. */
+static void test_prior_errors(pt *t) {
+    ppd_flow f, g;
+    ppd_flow_desc fd;
+    ppd_flow_train_desc td;
+    ppd_flow_trainer tr;
+    ppd_err e;
+    int kind[2] = { PPD_PRIOR_BOX, PPD_PRIOR_LOGBOX }, bad[2] = { 7, 0 };
+    double lo[2] = { 0.0, 1.0 }, hi[2] = { 1.0, 5.0 }, lo0[2] = { 0.0, 0.0 }, hiinv[2] = { -1.0, 5.0 };
+    float th[20], cx[10], lp1, lp2, q[2] = { 0.25f, 2.0f };
+    ppd_buf b, b1;
+    ppd_rd rd;
+    int i;
+    memset(&fd, 0, sizeof fd);
+    fd.d = 2; fd.c = 1; fd.n_hidden = 8; fd.prior_kind = bad;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);
+    fd.prior_kind = kind;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);       /* no bounds */
+    fd.prior_lo = lo0; fd.prior_hi = hi;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);       /* logbox lo = 0 */
+    fd.prior_lo = lo; fd.prior_hi = hiinv;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);       /* hi < lo */
+    fd.prior_hi = hi;
+    PT_OK(t, ppd_flow_create(&f, &fd, &e));
+    for (i = 0; i < 10; i++) { th[2 * i] = 0.05f + 0.09f * i; th[2 * i + 1] = 1.2f + 0.3f * i; cx[i] = (float)i; }
+    th[7] = 5.5f;                                                              /* row 3 above the logbox */
+    memset(&td, 0, sizeof td); td.max_epochs = 1;
+    PT_EQ_STATUS(t, ppd_flow_trainer_init(&tr, &f, &td, 10, th, cx, &e), PPD_ERR_OUT_OF_PRIOR);
+    PT_MSG(t, "%s", e.msg);
+    PT_CHECK(t, strstr(e.msg, "row 3") != NULL && strstr(e.msg, "logbox") != NULL);
+    /* round trip keeps the transform */
+    memset(&b, 0, sizeof b);
+    PT_OK(t, ppd_flow_serialize(&f, &b));
+    memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
+    PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
+    PT_CHECK(t, g.pk[0] == PPD_PRIOR_BOX && g.pk[1] == PPD_PRIOR_LOGBOX && g.plo[1] == 1.0 && g.phi[0] == 1.0);
+    ppd_flow_log_prob1(&f, 1, q, cx, &lp1, 1, NULL);
+    ppd_flow_log_prob1(&g, 1, q, cx, &lp2, 1, NULL);
+    PT_CHECK(t, lp1 == lp2);
+    ppd_flow_destroy(&g);
+    ppd_buf_free(&b);
+    ppd_flow_destroy(&f);
+    /* version 1: same bytes without the 20-byte-per-parameter prior block */
+    fd.prior_kind = NULL;
+    PT_OK(t, ppd_flow_create(&f, &fd, &e));
+    memset(&b, 0, sizeof b); memset(&b1, 0, sizeof b1);
+    PT_OK(t, ppd_flow_serialize(&f, &b));
+    {
+        uint32_t one = 1u;
+        size_t hdr = 4 + 4 + 8 * 4;
+        ppd_buf_put(&b1, b.data, 4);
+        ppd_buf_put_u32(&b1, one);
+        ppd_buf_put(&b1, b.data + 8, hdr - 8);
+        ppd_buf_put(&b1, b.data + hdr + 20 * 2, b.len - hdr - 20 * 2);
+    }
+    memset(&rd, 0, sizeof rd); rd.p = b1.data; rd.len = b1.len;
+    PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
+    PT_CHECK(t, g.has_tf == 0 && g.pk[0] == PPD_PRIOR_UNBOUNDED);
+    ppd_flow_log_prob1(&f, 1, q, cx, &lp1, 1, NULL);
+    ppd_flow_log_prob1(&g, 1, q, cx, &lp2, 1, NULL);
+    PT_CHECK(t, lp1 == lp2);
+    ppd_flow_destroy(&g); ppd_flow_destroy(&f);
+    ppd_buf_free(&b); ppd_buf_free(&b1);
+}
+
 const pt_case pt_suite_flow[] = {
     { "masks", test_masks },
     { "autoregressive", test_autoregressive },
@@ -485,5 +697,9 @@ const pt_case pt_suite_flow[] = {
     { "resume", test_resume },
     { "nan", test_nan },
     { "progress", test_progress },
+    { "prior_normalised", test_prior_normalised },
+    { "prior_jacobian", test_prior_jacobian },
+    { "prior_samples", test_prior_samples },
+    { "prior_errors", test_prior_errors },
     { 0, 0 }
 };
