@@ -1669,6 +1669,14 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+/* The support of a declared prior for d parameters, checked against the data:
+   kind (d) NULL -> box for all if lo/hi are given, else unbounded for all.
+   Writes kind_out (d) and the support [lo_out, hi_out] (d; +-inf where
+   unbounded, 0 below a positive one). Every finite row of theta (n,d) must
+   lie in it: else PPD_ERR_OUT_OF_PRIOR naming the row and parameter (a box
+   narrower than the simulations is a mistake, never silently accepted). */
+PPD_API ppd_status ppd_prior_resolve(int d, const int *kind, const double *lo, const double *hi, int n,
+                                     const float *theta, int *kind_out, double *lo_out, double *hi_out, ppd_err *err);
 /* Nonzero if theta (d) lies in the support of the flow's prior transform
    (box: lo <= theta <= hi; positive: > 0; finite). */
 PPD_API int        ppd_flow_in_support(const ppd_flow *f, const float *theta);
@@ -1753,15 +1761,16 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    flow_rows = 1 trains the flow only on the encoder's validation rows.
    no_encoder = 1: the flow's context is x itself (low-dimensional x).
 
-   Prior support: the box [lo, hi] (given, e.g. the simulator's prior from
-   meta.json, else the training-data min/max); posterior samples outside it
-   are rejected and redrawn, and the acceptance rate is reported (sbi's
-   rejection sampler, ml.md §5.1). log_prob is -inf outside the box and is
-   NOT renormalised for the truncation (ranking and MAP need no constant).
-   Calibration (measured, notes/calib_reco.md): the flow smooths the box
-   edges and leaks ~25% of its mass outside at demo size; rejecting it makes
-   the edge-heavy, weakly constrained wind marginals over-confident (68%
-   coverage 0.55 -> 0.64 with truncate = -1). Use truncate = -1 for SBC.
+   Prior (declared, never guessed from the data): a family per parameter
+   (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
+   else unbounded) with the box [lo, hi]; every training theta must lie in
+   it (else PPD_ERR_OUT_OF_PRIOR). By default the flow models the parameters
+   in the prior's unconstrained space (>>flow prior transform: logit of each
+   box), so its samples never leave the box, log q is an exact density on
+   it, and posteriors piled at an edge are representable -- no rejection.
+   prior_transform = -1 trains on raw theta instead (the earlier layout);
+   truncate = 1 then rejects samples outside the box (sbi's rejection
+   sampler, ml.md §5.1; log_prob -inf outside, not renormalised).
    MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
 
@@ -1781,8 +1790,8 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
      flow / flow_train: >>flow defaults (d = D, c = D or L set here)
-     lo/hi NULL -> training-data min/max   truncate 0 -> reject outside box
-     (-1 -> never reject)   flow_rows 0 -> all non-test rows
+     prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
+     truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
      ctx_noise 0 -> clean contexts.                                       */
 
 typedef struct ppd_dataset {
@@ -1808,8 +1817,10 @@ typedef struct ppd_sbi_desc {
     ppd_flow_train_desc flow_train;
     const char *const *names;    /* (d) optional parameter names */
     const char *const *units;    /* (d) optional units */
-    const double *lo, *hi;       /* (d) prior box, optional */
-    int   truncate;              /* 0: reject outside the box; -1: never */
+    const double *lo, *hi;       /* (d) prior box (box / logbox parameters) */
+    const int *prior_kind;       /* (d) ppd_prior_kind; NULL: box if lo/hi given, else unbounded */
+    int   prior_transform;       /* 0: flow in the prior's unconstrained space; -1: raw theta */
+    int   truncate;              /* 1: reject samples outside the box; 0 / -1: never (default) */
     const float *vgrid;          /* (l) velocity grid (km/s), optional */
     const char *meta;            /* dataset description text (meta.json), optional, stored verbatim */
     ppd_logger logger;
@@ -1838,7 +1849,7 @@ typedef struct ppd_sbi_model {
     int has_encoder;
     int truncate;
     char (*names)[PPD_SBI_NAME], (*units)[PPD_SBI_NAME];
-    double *lo, *hi;             /* (d) support box */
+    double *lo, *hi;             /* (d) prior support (+-inf where unbounded); kinds in flow.pk */
     float *vgrid;                /* (l) or NULL */
     char *meta;                  /* or NULL */
     uint64_t seed;
@@ -8625,16 +8636,27 @@ PPD_API const char *ppd_prior_kind_name(int kind) {
     return kind >= 0 && kind < PPD_PRIOR_NKIND ? nm[kind] : NULL;
 }
 
+/* theta in the support of family k on [lo, hi]? A float theta that rounds to
+   the float nearest an edge counts as on it (data stored as float32 from a
+   prior drawn in double) and is moved onto it. */
+static int ppd__prior_in(int k, double lo, double hi, double *th) {
+    if (!isfinite(*th)) return 0;
+    if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+        if (*th < lo) { if ((float)*th >= (float)lo) *th = lo; else return 0; }
+        if (*th > hi) { if ((float)*th <= (float)hi) *th = hi; else return 0; }
+    } else if (k == PPD_PRIOR_POSITIVE && !(*th > 0.0)) return 0;
+    return 1;
+}
+
 /* y = T_j(theta), lj = log|dy/dtheta|, dy = dy/dtheta, dlj = d lj / d theta
    (any output pointer but y may be NULL). Returns 0 outside the support. */
 static int ppd__flow_tf(const ppd_flow *f, int j, double th, double *y, double *lj, double *dy, double *dlj) {
     int k = f->pk ? f->pk[j] : PPD_PRIOR_UNBOUNDED;
     double p, w, l, dp, yy;
-    if (!isfinite(th)) return 0;
+    if (!ppd__prior_in(k, f->plo ? f->plo[j] : 0.0, f->phi ? f->phi[j] : 0.0, &th)) return 0;
     switch (k) {
     case PPD_PRIOR_BOX:
     case PPD_PRIOR_LOGBOX:
-        if (th < f->plo[j] || th > f->phi[j]) return 0;
         if (k == PPD_PRIOR_BOX) { w = f->phi[j] - f->plo[j]; p = (th - f->plo[j]) / w; dp = 1.0 / w; }
         else {
             w = log(f->phi[j]) - log(f->plo[j]);
@@ -8739,6 +8761,44 @@ PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const flo
             s += l;
         }
         if (ljac) ljac[i] = (float)s;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_prior_resolve(int d, const int *kind, const double *lo, const double *hi, int n,
+                                     const float *theta, int *kind_out, double *lo_out, double *hi_out, ppd_err *err) {
+    int i, j;
+    if (d < 1 || !kind_out || !lo_out || !hi_out || n < 0 || (n > 0 && !theta))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: d = %d, n = %d, NULL output or theta", d, n);
+    if ((lo == NULL) != (hi == NULL))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: give both lo and hi or neither");
+    for (j = 0; j < d; j++) {
+        int k = kind ? kind[j] : (lo ? PPD_PRIOR_BOX : PPD_PRIOR_UNBOUNDED);
+        double a = -HUGE_VAL, b = HUGE_VAL;
+        if (k < 0 || k >= PPD_PRIOR_NKIND)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: kind[%d] = %d, want 0..%d", j, k, PPD_PRIOR_NKIND - 1);
+        if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+            if (!lo) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: parameter %d is %s but no lo/hi are given", j, ppd_prior_kind_name(k));
+            a = lo[j]; b = hi[j];
+            if (!(isfinite(a) && isfinite(b) && a < b) || (k == PPD_PRIOR_LOGBOX && !(a > 0.0)))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: parameter %d: %s [%g, %g] needs finite lo < hi%s", j,
+                                   ppd_prior_kind_name(k), a, b, k == PPD_PRIOR_LOGBOX ? " and lo > 0" : "");
+        } else if (k == PPD_PRIOR_POSITIVE) a = 0.0;
+        kind_out[j] = k; lo_out[j] = a; hi_out[j] = b;
+    }
+    for (i = 0; i < n; i++) {
+        const float *row = theta + (size_t)i * d;
+        int fin = 1;
+        for (j = 0; j < d; j++) fin &= isfinite(row[j]) != 0;
+        if (!fin) continue;
+        for (j = 0; j < d; j++) {
+            double v = row[j];
+            if (!ppd__prior_in(kind_out[j], lo_out[j], hi_out[j], &v))
+                return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR,
+                                   "prior: row %d: theta[%d] = %.9g lies outside the declared %s prior [%g, %g] "
+                                   "(the prior must contain every simulated theta)", i, j, (double)row[j],
+                                   ppd_prior_kind_name(kind_out[j]), lo_out[j], hi_out[j]);
+        }
     }
     return PPD_OK;
 }
@@ -10081,7 +10141,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
                                  ppd_sbi_report *rep, ppd_err *err) {
     ppd_sbi_desc sd;
     ppd_sbi_report rp;
-    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL;
+    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL, *pk = NULL;
     float *th = NULL, *xx = NULL, *ctx = NULL;
     float tf;
     ppd_status s = PPD_OK;
@@ -10104,7 +10164,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     m->allocator = sd.flow.allocator;
     m->d = D; m->l = L; m->seed = sd.seed;
     m->has_encoder = 0;   /* set once the encoder exists */
-    m->truncate = sd.truncate < 0 ? 0 : 1;
+    m->truncate = sd.truncate > 0 ? 1 : 0;
     m->n_threads = sd.n_threads > 0 ? sd.n_threads : 1;
     C = sd.no_encoder ? L : D;
     m->c = C;
@@ -10152,16 +10212,10 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         memcpy(th + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
         memcpy(xx + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
     }
-    /* prior box: given, else the data range */
-    for (j = 0; j < D; j++) {
-        if (sd.lo && sd.hi) { m->lo[j] = sd.lo[j]; m->hi[j] = sd.hi[j]; }
-        else {
-            double lo = HUGE_VAL, hi = -HUGE_VAL;
-            for (i = 0; i < n_ok; i++) { double v = ds->theta[(size_t)keep[i] * D + j]; if (v < lo) lo = v; if (v > hi) hi = v; }
-            m->lo[j] = lo; m->hi[j] = hi;
-        }
-        if (!(m->lo[j] <= m->hi[j])) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: prior box of parameter %d is [%g, %g]", j, m->lo[j], m->hi[j]); goto fail; }
-    }
+    /* prior: as declared (never the data range), containing every row */
+    if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)D))) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior"); goto fail; }
+    if ((s = ppd_prior_resolve(D, sd.prior_kind, sd.lo, sd.hi, ds->n, ds->theta, pk, m->lo, m->hi, err)) != PPD_OK) goto fail;
+    if (m->truncate && !sd.lo) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: truncate = 1 needs a prior box (lo/hi)"); goto fail; }
 
     if (sd.resume && sd.checkpoint) {
         FILE *fp = fopen(sd.checkpoint, "rb");
@@ -10252,6 +10306,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         int nf = n_use;
         float *fth = th, *fcx = ctx;
         fd.d = D; fd.c = C;
+        if (!fd.prior_kind && sd.prior_transform >= 0) { fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi; }
         if (fd.seed == 0) fd.seed = sd.seed ^ 0x464c4f57ull;
         if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
         if ((s = ppd_flow_create(&m->flow, &fd, err)) != PPD_OK) goto fail;
@@ -10329,14 +10384,14 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         if (s != PPD_OK) goto fail;
     }
     ppd_free(&m->allocator, th); ppd_free(&m->allocator, xx); ppd_free(&m->allocator, ctx);
-    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep);
+    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep); ppd_free(&m->allocator, pk);
     ppd_buf_free(&ck);
     if (rep) *rep = rp;
     return PPD_OK;
 fail:
     {
         ppd_allocator a = m->allocator;
-        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep);
+        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep); ppd_free(&a, pk);
         if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
         ppd_sbi_destroy(m);
         ppd_buf_free(&ck);
@@ -10520,7 +10575,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
     float bestlp;
     ppd_flow_support sup;
     ppd_status s;
@@ -10531,9 +10586,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 4, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, err)) != PPD_OK) goto done;
     memset(&sup, 0, sizeof sup);
     sup.lo = m->lo; sup.hi = m->hi;
@@ -10543,21 +10598,29 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
-    /* projected Adam ascent on log q, step 0.01 theta_std */
+    /* projected Adam ascent on log q, step 0.01 x the posterior sd (theta units) */
+    for (j = 0; j < D; j++) {
+        double a = 0.0, q = 0.0;
+        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        a /= n;
+        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
+        if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
+    }
     memcpy(cur, theta, sizeof(float) * (size_t)D);
     for (it = 1; it <= refine; it++) {
         float l;
         if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
         for (j = 0; j < D; j++) {
-            double mh, vh, st = 0.01 * m->flow.theta_std[j];
+            double mh, vh, st = 0.01 * psd[j];
             if (!isfinite(g[j])) g[j] = 0.0f;
             mm[j] = 0.9f * mm[j] + 0.1f * g[j];
             vv[j] = 0.999f * vv[j] + 0.001f * g[j] * g[j];
             mh = mm[j] / (1.0 - pow(0.9, it));
             vh = vv[j] / (1.0 - pow(0.999, it));
             cur[j] += (float)(st * mh / (sqrt(vh) + 1e-8));
-            if (m->truncate) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {

@@ -180,6 +180,14 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+/* The support of a declared prior for d parameters, checked against the data:
+   kind (d) NULL -> box for all if lo/hi are given, else unbounded for all.
+   Writes kind_out (d) and the support [lo_out, hi_out] (d; +-inf where
+   unbounded, 0 below a positive one). Every finite row of theta (n,d) must
+   lie in it: else PPD_ERR_OUT_OF_PRIOR naming the row and parameter (a box
+   narrower than the simulations is a mistake, never silently accepted). */
+PPD_API ppd_status ppd_prior_resolve(int d, const int *kind, const double *lo, const double *hi, int n,
+                                     const float *theta, int *kind_out, double *lo_out, double *hi_out, ppd_err *err);
 /* Nonzero if theta (d) lies in the support of the flow's prior transform
    (box: lo <= theta <= hi; positive: > 0; finite). */
 PPD_API int        ppd_flow_in_support(const ppd_flow *f, const float *theta);

@@ -18,15 +18,16 @@
    flow_rows = 1 trains the flow only on the encoder's validation rows.
    no_encoder = 1: the flow's context is x itself (low-dimensional x).
 
-   Prior support: the box [lo, hi] (given, e.g. the simulator's prior from
-   meta.json, else the training-data min/max); posterior samples outside it
-   are rejected and redrawn, and the acceptance rate is reported (sbi's
-   rejection sampler, ml.md §5.1). log_prob is -inf outside the box and is
-   NOT renormalised for the truncation (ranking and MAP need no constant).
-   Calibration (measured, notes/calib_reco.md): the flow smooths the box
-   edges and leaks ~25% of its mass outside at demo size; rejecting it makes
-   the edge-heavy, weakly constrained wind marginals over-confident (68%
-   coverage 0.55 -> 0.64 with truncate = -1). Use truncate = -1 for SBC.
+   Prior (declared, never guessed from the data): a family per parameter
+   (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
+   else unbounded) with the box [lo, hi]; every training theta must lie in
+   it (else PPD_ERR_OUT_OF_PRIOR). By default the flow models the parameters
+   in the prior's unconstrained space (>>flow prior transform: logit of each
+   box), so its samples never leave the box, log q is an exact density on
+   it, and posteriors piled at an edge are representable -- no rejection.
+   prior_transform = -1 trains on raw theta instead (the earlier layout);
+   truncate = 1 then rejects samples outside the box (sbi's rejection
+   sampler, ml.md §5.1; log_prob -inf outside, not renormalised).
    MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
 
@@ -46,8 +47,8 @@
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
      flow / flow_train: >>flow defaults (d = D, c = D or L set here)
-     lo/hi NULL -> training-data min/max   truncate 0 -> reject outside box
-     (-1 -> never reject)   flow_rows 0 -> all non-test rows
+     prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
+     truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
      ctx_noise 0 -> clean contexts.                                       */
 
 typedef struct ppd_dataset {
@@ -73,8 +74,10 @@ typedef struct ppd_sbi_desc {
     ppd_flow_train_desc flow_train;
     const char *const *names;    /* (d) optional parameter names */
     const char *const *units;    /* (d) optional units */
-    const double *lo, *hi;       /* (d) prior box, optional */
-    int   truncate;              /* 0: reject outside the box; -1: never */
+    const double *lo, *hi;       /* (d) prior box (box / logbox parameters) */
+    const int *prior_kind;       /* (d) ppd_prior_kind; NULL: box if lo/hi given, else unbounded */
+    int   prior_transform;       /* 0: flow in the prior's unconstrained space; -1: raw theta */
+    int   truncate;              /* 1: reject samples outside the box; 0 / -1: never (default) */
     const float *vgrid;          /* (l) velocity grid (km/s), optional */
     const char *meta;            /* dataset description text (meta.json), optional, stored verbatim */
     ppd_logger logger;
@@ -103,7 +106,7 @@ typedef struct ppd_sbi_model {
     int has_encoder;
     int truncate;
     char (*names)[PPD_SBI_NAME], (*units)[PPD_SBI_NAME];
-    double *lo, *hi;             /* (d) support box */
+    double *lo, *hi;             /* (d) prior support (+-inf where unbounded); kinds in flow.pk */
     float *vgrid;                /* (l) or NULL */
     char *meta;                  /* or NULL */
     uint64_t seed;

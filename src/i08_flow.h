@@ -212,16 +212,27 @@ PPD_API const char *ppd_prior_kind_name(int kind) {
     return kind >= 0 && kind < PPD_PRIOR_NKIND ? nm[kind] : NULL;
 }
 
+/* theta in the support of family k on [lo, hi]? A float theta that rounds to
+   the float nearest an edge counts as on it (data stored as float32 from a
+   prior drawn in double) and is moved onto it. */
+static int ppd__prior_in(int k, double lo, double hi, double *th) {
+    if (!isfinite(*th)) return 0;
+    if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+        if (*th < lo) { if ((float)*th >= (float)lo) *th = lo; else return 0; }
+        if (*th > hi) { if ((float)*th <= (float)hi) *th = hi; else return 0; }
+    } else if (k == PPD_PRIOR_POSITIVE && !(*th > 0.0)) return 0;
+    return 1;
+}
+
 /* y = T_j(theta), lj = log|dy/dtheta|, dy = dy/dtheta, dlj = d lj / d theta
    (any output pointer but y may be NULL). Returns 0 outside the support. */
 static int ppd__flow_tf(const ppd_flow *f, int j, double th, double *y, double *lj, double *dy, double *dlj) {
     int k = f->pk ? f->pk[j] : PPD_PRIOR_UNBOUNDED;
     double p, w, l, dp, yy;
-    if (!isfinite(th)) return 0;
+    if (!ppd__prior_in(k, f->plo ? f->plo[j] : 0.0, f->phi ? f->phi[j] : 0.0, &th)) return 0;
     switch (k) {
     case PPD_PRIOR_BOX:
     case PPD_PRIOR_LOGBOX:
-        if (th < f->plo[j] || th > f->phi[j]) return 0;
         if (k == PPD_PRIOR_BOX) { w = f->phi[j] - f->plo[j]; p = (th - f->plo[j]) / w; dp = 1.0 / w; }
         else {
             w = log(f->phi[j]) - log(f->plo[j]);
@@ -326,6 +337,44 @@ PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const flo
             s += l;
         }
         if (ljac) ljac[i] = (float)s;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_prior_resolve(int d, const int *kind, const double *lo, const double *hi, int n,
+                                     const float *theta, int *kind_out, double *lo_out, double *hi_out, ppd_err *err) {
+    int i, j;
+    if (d < 1 || !kind_out || !lo_out || !hi_out || n < 0 || (n > 0 && !theta))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: d = %d, n = %d, NULL output or theta", d, n);
+    if ((lo == NULL) != (hi == NULL))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: give both lo and hi or neither");
+    for (j = 0; j < d; j++) {
+        int k = kind ? kind[j] : (lo ? PPD_PRIOR_BOX : PPD_PRIOR_UNBOUNDED);
+        double a = -HUGE_VAL, b = HUGE_VAL;
+        if (k < 0 || k >= PPD_PRIOR_NKIND)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: kind[%d] = %d, want 0..%d", j, k, PPD_PRIOR_NKIND - 1);
+        if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+            if (!lo) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: parameter %d is %s but no lo/hi are given", j, ppd_prior_kind_name(k));
+            a = lo[j]; b = hi[j];
+            if (!(isfinite(a) && isfinite(b) && a < b) || (k == PPD_PRIOR_LOGBOX && !(a > 0.0)))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: parameter %d: %s [%g, %g] needs finite lo < hi%s", j,
+                                   ppd_prior_kind_name(k), a, b, k == PPD_PRIOR_LOGBOX ? " and lo > 0" : "");
+        } else if (k == PPD_PRIOR_POSITIVE) a = 0.0;
+        kind_out[j] = k; lo_out[j] = a; hi_out[j] = b;
+    }
+    for (i = 0; i < n; i++) {
+        const float *row = theta + (size_t)i * d;
+        int fin = 1;
+        for (j = 0; j < d; j++) fin &= isfinite(row[j]) != 0;
+        if (!fin) continue;
+        for (j = 0; j < d; j++) {
+            double v = row[j];
+            if (!ppd__prior_in(kind_out[j], lo_out[j], hi_out[j], &v))
+                return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR,
+                                   "prior: row %d: theta[%d] = %.9g lies outside the declared %s prior [%g, %g] "
+                                   "(the prior must contain every simulated theta)", i, j, (double)row[j],
+                                   ppd_prior_kind_name(kind_out[j]), lo_out[j], hi_out[j]);
+        }
     }
     return PPD_OK;
 }

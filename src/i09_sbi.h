@@ -74,7 +74,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
                                  ppd_sbi_report *rep, ppd_err *err) {
     ppd_sbi_desc sd;
     ppd_sbi_report rp;
-    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL;
+    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL, *pk = NULL;
     float *th = NULL, *xx = NULL, *ctx = NULL;
     float tf;
     ppd_status s = PPD_OK;
@@ -97,7 +97,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     m->allocator = sd.flow.allocator;
     m->d = D; m->l = L; m->seed = sd.seed;
     m->has_encoder = 0;   /* set once the encoder exists */
-    m->truncate = sd.truncate < 0 ? 0 : 1;
+    m->truncate = sd.truncate > 0 ? 1 : 0;
     m->n_threads = sd.n_threads > 0 ? sd.n_threads : 1;
     C = sd.no_encoder ? L : D;
     m->c = C;
@@ -145,16 +145,10 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         memcpy(th + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
         memcpy(xx + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
     }
-    /* prior box: given, else the data range */
-    for (j = 0; j < D; j++) {
-        if (sd.lo && sd.hi) { m->lo[j] = sd.lo[j]; m->hi[j] = sd.hi[j]; }
-        else {
-            double lo = HUGE_VAL, hi = -HUGE_VAL;
-            for (i = 0; i < n_ok; i++) { double v = ds->theta[(size_t)keep[i] * D + j]; if (v < lo) lo = v; if (v > hi) hi = v; }
-            m->lo[j] = lo; m->hi[j] = hi;
-        }
-        if (!(m->lo[j] <= m->hi[j])) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: prior box of parameter %d is [%g, %g]", j, m->lo[j], m->hi[j]); goto fail; }
-    }
+    /* prior: as declared (never the data range), containing every row */
+    if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)D))) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior"); goto fail; }
+    if ((s = ppd_prior_resolve(D, sd.prior_kind, sd.lo, sd.hi, ds->n, ds->theta, pk, m->lo, m->hi, err)) != PPD_OK) goto fail;
+    if (m->truncate && !sd.lo) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: truncate = 1 needs a prior box (lo/hi)"); goto fail; }
 
     if (sd.resume && sd.checkpoint) {
         FILE *fp = fopen(sd.checkpoint, "rb");
@@ -245,6 +239,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         int nf = n_use;
         float *fth = th, *fcx = ctx;
         fd.d = D; fd.c = C;
+        if (!fd.prior_kind && sd.prior_transform >= 0) { fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi; }
         if (fd.seed == 0) fd.seed = sd.seed ^ 0x464c4f57ull;
         if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
         if ((s = ppd_flow_create(&m->flow, &fd, err)) != PPD_OK) goto fail;
@@ -322,14 +317,14 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         if (s != PPD_OK) goto fail;
     }
     ppd_free(&m->allocator, th); ppd_free(&m->allocator, xx); ppd_free(&m->allocator, ctx);
-    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep);
+    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep); ppd_free(&m->allocator, pk);
     ppd_buf_free(&ck);
     if (rep) *rep = rp;
     return PPD_OK;
 fail:
     {
         ppd_allocator a = m->allocator;
-        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep);
+        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep); ppd_free(&a, pk);
         if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
         ppd_sbi_destroy(m);
         ppd_buf_free(&ck);
@@ -513,7 +508,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
     float bestlp;
     ppd_flow_support sup;
     ppd_status s;
@@ -524,9 +519,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 4, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, err)) != PPD_OK) goto done;
     memset(&sup, 0, sizeof sup);
     sup.lo = m->lo; sup.hi = m->hi;
@@ -536,21 +531,29 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
-    /* projected Adam ascent on log q, step 0.01 theta_std */
+    /* projected Adam ascent on log q, step 0.01 x the posterior sd (theta units) */
+    for (j = 0; j < D; j++) {
+        double a = 0.0, q = 0.0;
+        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        a /= n;
+        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
+        if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
+    }
     memcpy(cur, theta, sizeof(float) * (size_t)D);
     for (it = 1; it <= refine; it++) {
         float l;
         if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
         for (j = 0; j < D; j++) {
-            double mh, vh, st = 0.01 * m->flow.theta_std[j];
+            double mh, vh, st = 0.01 * psd[j];
             if (!isfinite(g[j])) g[j] = 0.0f;
             mm[j] = 0.9f * mm[j] + 0.1f * g[j];
             vv[j] = 0.999f * vv[j] + 0.001f * g[j] * g[j];
             mh = mm[j] / (1.0 - pow(0.9, it));
             vh = vv[j] / (1.0 - pow(0.999, it));
             cur[j] += (float)(st * mh / (sqrt(vh) + 1e-8));
-            if (m->truncate) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {

@@ -568,7 +568,7 @@ static void test_sbi_bad(pt *t) {
     sd.lo = lo; sd.hi = hi;
     BAD_API(t, bad_cases_model, "sbi train: prior box lo > hi", ppd_sbi_train(&m2, &ds, &sd, NULL, &e),
             PPD_ERR_INVALID_ARG, &e);
-    sd.lo = NULL; sd.hi = NULL;
+    lo[0] = lo[1] = 0.0; hi[0] = hi[1] = 1.0;   /* the declared prior of the uniform thetas */
     sd.test_frac = 0.95f;
     BAD_API(t, bad_cases_model, "sbi train: test_frac 0.95", ppd_sbi_train(&m2, &ds, &sd, NULL, &e), PPD_ERR_INVALID_ARG, &e);
     sd.test_frac = 0;

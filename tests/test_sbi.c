@@ -99,7 +99,7 @@ static int lg_setup(pt *t) {
     snprintf(path, sizeof path, "%s/x.npy", lg_dir);
     PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
     free(th); free(x);
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/model.ppd --no-encoder --seed 3 %s > %s/train.log 2>&1",
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/model.ppd --no-encoder --prior gaussian --seed 3 %s > %s/train.log 2>&1",
              lg_dir, lg_dir, pt_quick ? "--max-epochs-flow 4" : (getenv("LG_ARGS") ? getenv("LG_ARGS") : "--max-epochs-flow 30 --batch 256 --lr 1e-3 --lr-cosine"), lg_dir);
     rc = run(cmd);
     PT_CHECK(t, rc == 0);
@@ -202,10 +202,10 @@ static void test_api_map(pt *t) {
         for (q = 0; q < 6; q++) ratio += (lps[q + 1] - lps[0]) / (-0.5 * P[(q / 2) * 4] * S[(q / 2) * 4]) / 6.0;
         PT_MSG(t, "log q curvature / exact, mean over 6 one-sigma steps: %.3f", ratio);
         if (!pt_quick) PT_NEAR(t, ratio, 1.0, 0.0, 0.25);
-        /* outside the prior box: -inf */
-        pts[0] = 1e6f;
-        PT_OK(t, ppd_sbi_log_prob(&m, x, 1, pts, lps, NULL));
-        PT_CHECK(t, isinf(lps[0]) && lps[0] < 0);
+        /* a declared Gaussian prior has no box: far out log q is finite and far below the mode */
+        pts[0] = 1e3f;
+        PT_OK(t, ppd_sbi_log_prob(&m, x, 2, pts, lps, NULL));
+        PT_CHECK(t, isfinite(lps[0]) && lps[0] < lps[1] - 100.0f);
     }
     /* non-finite spectrum refused with the index */
     x[7] = NAN;
@@ -400,19 +400,36 @@ static void test_ctx_noise_truncate(pt *t) {
         }
         ppd_sbi_destroy(&m);
     }
-    /* truncation on/off with a narrow box on theta_1 */
-    for (c = 0; c < 2; c++) {
+    /* the box: theta_1 ~ U(-0.4, 0.4) now (a box narrower than the data is an error).
+       c = 0 default (flow in the box's logit space): nothing outside, no rejection;
+       c = 1 raw theta, no truncation: the flow's smooth edges leak past the box;
+       c = 2 raw theta + truncate = 1: rejected, log q -inf outside */
+    for (i = 0; i < n; i++) { th[2 * i + 1] = (float)(-0.4 + 0.8 * ppd_rng_uniform(&r)); x[2 * i + 1] = th[2 * i + 1] + 0.5f * (float)ppd_rng_normal(&r); }
+    lo[0] = -8.0; hi[0] = 8.0;
+    memset(&sd, 0, sizeof sd);
+    sd.no_encoder = 1; sd.seed = 7; sd.truncate = 1; sd.flow_train.max_epochs = 2;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err), PPD_ERR_INVALID_ARG);   /* truncation without a box */
+    sd.lo = lo; sd.hi = hi; hi[1] = 0.3;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err), PPD_ERR_OUT_OF_PRIOR);  /* box narrower than the data */
+    PT_CHECK(t, strstr(err.msg, "theta[1]") != NULL);
+    hi[1] = 0.4;
+    for (c = 0; c < 3; c++) {
+        ppd_flow_sample_info info;
         memset(&sd, 0, sizeof sd);
-        sd.no_encoder = 1; sd.seed = 7; sd.lo = lo; sd.hi = hi; sd.truncate = c ? -1 : 0;
+        sd.no_encoder = 1; sd.seed = 7; sd.lo = lo; sd.hi = hi;
+        sd.prior_transform = c ? -1 : 0; sd.truncate = c == 2 ? 1 : 0;
         sd.flow_train.max_epochs = 5;
         if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
         ppd_rng_seed(&r, 13, 0);
-        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, 1000, &r, smp, NULL, &err))) {
+        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, 1000, &r, smp, &info, &err))) {
             for (out_box = 0, i = 0; i < 1000; i++) out_box += smp[2 * i + 1] < -0.4f || smp[2 * i + 1] > 0.4f;
-            PT_CHECK(t, c ? out_box > 100 : out_box == 0);   /* mass outside |theta_1| < 0.4: ~0.37 */
+            PT_MSG(t, "case %d: %d of 1000 outside the box, acceptance %.3f", c, out_box, info.acceptance);
+            PT_CHECK(t, c == 1 ? out_box > 10 : out_box == 0);
+            if (c == 0) PT_CHECK(t, info.acceptance == 1.0);
         }
+        far[1] = 0.5f;
         PT_OK(t, ppd_sbi_log_prob(&m, x0, 1, far, &lp, &err));
-        PT_CHECK(t, c ? isfinite(lp) : (isinf(lp) && lp < 0));
+        PT_CHECK(t, c == 1 ? isfinite(lp) : (isinf(lp) && lp < 0));
         ppd_sbi_destroy(&m);
     }
     free(th); free(x); free(smp);
@@ -472,6 +489,84 @@ static void test_resume_cli(pt *t) {
     PT_CHECK(t, run(cmd) == 0);
 }
 
+/* Priors are declared, never guessed (CLI): a dataset without meta.json and
+   without --prior, a malformed meta.json, lo/hi of the wrong length, only one
+   of lo/hi, an unknown family, and a box narrower than the training thetas
+   are each refused with exit 2 and a message; a bad --prior spec is a usage
+   error (1). Declared priors train (0); --test-frac 0 holds out nothing. */
+static int cp__write(const char *dir, const char *name, const char *text) {
+    char path[512];
+    FILE *f;
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    if (!text) return remove(path) == 0 ? 0 : -1;
+    f = fopen(path, "w");
+    if (!f) return -1;
+    fputs(text, f);
+    return fclose(f);
+}
+static int cp__train(const char *dir, const char *args, const char *needle) {
+    char cmd[2048], path[512], buf[4096];
+    FILE *f;
+    size_t n;
+    int rc;
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --no-encoder --max-epochs-flow 1 %s > %s/log 2>&1",
+             dir, dir, args, dir);
+    rc = run(cmd);
+    snprintf(path, sizeof path, "%s/log", dir);
+    f = fopen(path, "r");
+    n = f ? fread(buf, 1, sizeof buf - 1, f) : 0;
+    if (f) fclose(f);
+    buf[n] = '\0';
+    if (needle && !strstr(buf, needle)) { printf("    [sbi/cli_prior] '%s' not in: %s\n", needle, buf); return 100 + rc; }
+    return rc;
+}
+static void test_cli_prior(pt *t) {
+    char dir[256] = "/tmp/ppd_prior_XXXXXX", path[512];
+    float th[200 * 2], x[200 * 3];
+    size_t shp[2];
+    ppd_rng r;
+    int i;
+    if (!mkdtemp(dir)) { PT_CHECK(t, 0 && "mkdtemp"); return; }
+    ppd_rng_seed(&r, 77, 0);
+    for (i = 0; i < 200; i++) {
+        th[2 * i] = (float)ppd_rng_uniform(&r); th[2 * i + 1] = (float)ppd_rng_normal(&r);
+        x[3 * i] = th[2 * i]; x[3 * i + 1] = th[2 * i + 1]; x[3 * i + 2] = (float)ppd_rng_normal(&r);
+    }
+    shp[0] = 200; shp[1] = 2;
+    snprintf(path, sizeof path, "%s/theta.npy", dir); PT_OK(t, ppd_npy_save(path, th, 2, shp, NULL));
+    shp[1] = 3;
+    snprintf(path, sizeof path, "%s/x.npy", dir); PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
+    PT_CHECK(t, cp__train(dir, "", "no prior declared") == 2);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0,1;gaussian' --test-frac 0", "test held out 0") == 0);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0,1;gaussian'", "test held out 30") == 0);   /* default 0.15 */
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0,0.5;gaussian'", "outside the declared box prior") == 2);
+    PT_CHECK(t, cp__train(dir, "--prior box:0,1", "outside the declared box prior") == 2);   /* N(0,1) theta_1 in [0,1]? */
+    PT_CHECK(t, cp__train(dir, "--prior 'cube:0,1;gaussian'", "unknown prior family") == 1);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0;gaussian'", "wants LO,HI") == 1);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:1,0;gaussian'", "needs finite lo < hi") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1,") == 0);
+    PT_CHECK(t, cp__train(dir, "", "not well-formed JSON") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0, 0], \"hi\": [1, 0, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "\"lo\" has 3 entries, the data have D = 2") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "give both \"lo\" and \"hi\"") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"normal\"], \"lo\": [0, 0], \"hi\": [1, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "unknown family") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"names\": [\"a\"], \"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "\"names\" has 1 entries") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"lo\": [0, -9], \"hi\": [0.9, 9]}") == 0);     /* box for all, too narrow in theta_0 */
+    PT_CHECK(t, cp__train(dir, "", "theta[0]") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"names\": [\"a\", \"b\"], \"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "prior") == 0);
+    PT_CHECK(t, cp__train(dir, "--prior none", NULL) == 0);                                 /* --prior wins over meta.json */
+    PT_CHECK(t, cp__write(dir, "meta.json", NULL) == 0);
+    PT_CHECK(t, cp__write(dir, "log", NULL) == 0);
+    PT_CHECK(t, cp__write(dir, "m.ppd", NULL) == 0);
+    remove(dir);
+    snprintf(path, sizeof path, "rm -rf %s", dir);
+    PT_CHECK(t, run(path) == 0);
+}
+
 const pt_case pt_suite_sbi[] = {
     { "linear_gaussian_cli", test_linear_gaussian_cli },
     { "api_map", test_api_map },
@@ -480,5 +575,6 @@ const pt_case pt_suite_sbi[] = {
     { "encoder_pipeline", test_encoder_pipeline },
     { "ctx_noise_truncate", test_ctx_noise_truncate },
     { "resume_cli", test_resume_cli },
+    { "cli_prior", test_cli_prior },
     { 0, 0 }
 };

@@ -216,6 +216,7 @@ int cli_sbc_model(const char *model, const char *data, int n_samples, long n_tes
     memset(&sd, 0, sizeof sd);
     sd.n_bins = bins; sd.seed = (uint64_t)seed;
     sd.box_lo = m.lo; sd.box_hi = m.hi;
+    for (j = 0; j < D; j++) if (!isfinite(m.lo[j]) || !isfinite(m.hi[j])) { sd.box_lo = sd.box_hi = NULL; break; }   /* unbounded prior: per-case TARP box */
     for (j = 0; j < D; j++) names[j] = m.names[j];
     if (ppd_sbc_init(&s, &sd, D, n_samples, &e) != PPD_OK) { fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
     chunk = 8 * (threads > 0 ? threads : 1);

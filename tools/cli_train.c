@@ -2,8 +2,125 @@
 #include <math.h>
 /* ppdsbi train --data DIR --out MODEL: DIR/theta.npy (N x D), DIR/x.npy
    (N x L), optional DIR/meta.json (from `ppdsbi simulate`: names, units,
-   prior box, velocity grid, stored in the model). Encoder + flow, or the
-   flow alone on x with --no-encoder. */
+   prior, velocity grid, stored in the model). Encoder + flow, or the
+   flow alone on x with --no-encoder. The prior must be declared (meta.json
+   "prior"/"lo"/"hi" or --prior); it is never guessed from the data. */
+
+static const char cli__train_format[] =
+    "Dataset format (DIR):\n"
+    "  theta.npy  float32 (N, D): the simulated parameters (in the coordinates the prior is declared in)\n"
+    "  x.npy      float32 (N, L): the simulated data (spectra)\n"
+    "  meta.json  optional; every key optional, but a key that is present must be well formed\n"
+    "             (an array of length D, or L for velocity_kms), else train stops with exit 2:\n"
+    "    \"names\": [D strings], \"units\": [D strings], \"scales\": [D strings, \"log10\" marks log10 units]\n"
+    "    \"prior\": one family for all or [D families]: \"box\" (uniform on [lo, hi]), \"logbox\" (log-uniform on\n"
+    "             [lo, hi], lo > 0), \"positive\" (> 0), \"gaussian\", \"unbounded\"; default \"box\" if lo/hi are given\n"
+    "    \"lo\", \"hi\": [D numbers], the box of box/logbox parameters (ignored by the others)\n"
+    "    \"velocity_kms\": [L numbers], the x grid\n"
+    "  example: {\"names\": [\"a\", \"b\"], \"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1, 0]}\n"
+    "Prior (required: from meta.json or --prior; --prior wins): the flow works in the prior's unconstrained\n"
+    "  space (logit of each box, log of a positive parameter), so posterior samples never leave the support.\n"
+    "  Every training theta must lie inside the declared prior (exit 2 otherwise).\n"
+    "  --prior box:LO1,HI1,...,LOD,HID   (or box:LO,HI for all D)   --prior logbox:...   --prior gaussian\n"
+    "  --prior positive   --prior none (unbounded)   per parameter: --prior 'box:0,1;gaussian;positive'\n"
+    "--test-frac F: fraction held out for SBC (default 0.15); 0 = none, train on every row.\n";
+
+/* ---- strict JSON syntax check (RFC 8259 grammar, no semantics) ---- */
+static const char *cli__js_ws(const char *p) { while (*p == ' ' || *p == '\t' || *p == '\n' || *p == '\r') p++; return p; }
+static const char *cli__js_value(const char *p, int depth);
+static const char *cli__js_string(const char *p) {
+    if (*p != '"') return NULL;
+    for (p++; *p && *p != '"'; p++) {
+        if ((unsigned char)*p < 0x20) return NULL;
+        if (*p == '\\') { p++; if (!*p || !strchr("\"\\/bfnrtu", *p)) return NULL; }
+    }
+    return *p == '"' ? p + 1 : NULL;
+}
+static const char *cli__js_value(const char *p, int depth) {
+    p = cli__js_ws(p);
+    if (depth > 64) return NULL;
+    if (*p == '{' || *p == '[') {
+        char close = *p == '{' ? '}' : ']';
+        int obj = *p == '{';
+        p = cli__js_ws(p + 1);
+        if (*p == close) return p + 1;
+        for (;;) {
+            if (obj) {
+                if (!(p = cli__js_string(cli__js_ws(p)))) return NULL;
+                p = cli__js_ws(p);
+                if (*p++ != ':') return NULL;
+            }
+            if (!(p = cli__js_value(p, depth + 1))) return NULL;
+            p = cli__js_ws(p);
+            if (*p == close) return p + 1;
+            if (*p++ != ',') return NULL;
+        }
+    }
+    if (*p == '"') return cli__js_string(p);
+    if (!strncmp(p, "true", 4)) return p + 4;
+    if (!strncmp(p, "false", 5)) return p + 5;
+    if (!strncmp(p, "null", 4)) return p + 4;
+    if (*p == '-' || (*p >= '0' && *p <= '9')) { char *e; strtod(p, &e); return e > p ? e : NULL; }
+    return NULL;
+}
+/* 0 if js is exactly one well-formed JSON value */
+static int cli__json_check(const char *js) {
+    const char *e = cli__js_value(js, 0);
+    return e && !*cli__js_ws(e) ? 0 : -1;
+}
+
+static int cli__prior_kind(const char *s, size_t n) {
+    static const char *const nm[] = { "unbounded", "box", "logbox", "positive", "gaussian", "none" };
+    int k;
+    for (k = 0; k < 6; k++) if (strlen(nm[k]) == n && !strncmp(s, nm[k], n)) return k == 5 ? PPD_PRIOR_UNBOUNDED : k;
+    return -1;
+}
+
+/* --prior SPEC -> kind (D), lo/hi (D). 0 ok, else writes the reason. */
+static int cli__parse_prior(const char *spec, int D, int *kind, double *lo, double *hi, char *why, size_t cap) {
+    const char *p = spec;
+    int item = 0, nitems = 1, j;
+    const char *q;
+    for (q = spec; *q; q++) nitems += *q == ';';
+    if (nitems != 1 && nitems != D) { snprintf(why, cap, "%d ';'-separated items for D = %d parameters (want 1 or %d)", nitems, D, D); return -1; }
+    while (item < nitems) {
+        const char *end = strchr(p, ';'), *colon;
+        size_t len = end ? (size_t)(end - p) : strlen(p), kl;
+        double v[2 * 4096 + 1];
+        int nv = 0, k;
+        colon = memchr(p, ':', len);
+        kl = colon ? (size_t)(colon - p) : len;
+        k = cli__prior_kind(p, kl);
+        if (k < 0) { snprintf(why, cap, "unknown prior family '%.*s' (box, logbox, positive, gaussian, none)", (int)kl, p); return -1; }
+        if (colon) {
+            const char *c = colon + 1, *stop = p + len;
+            while (c < stop) {
+                char *e;
+                if (nv >= 2 * 4096) { snprintf(why, cap, "too many numbers"); return -1; }
+                v[nv] = strtod(c, &e);
+                if (e == c || e > stop || !isfinite(v[nv])) { snprintf(why, cap, "bad number in '%.*s'", (int)len, p); return -1; }
+                nv++;
+                c = e;
+                if (c < stop && *c == ',') c++;
+                else if (c < stop) { snprintf(why, cap, "bad separator in '%.*s'", (int)len, p); return -1; }
+            }
+        }
+        if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+            int per = nitems == 1 && nv == 2 * D;
+            if (!(nv == 2 || per)) { snprintf(why, cap, "%s wants LO,HI%s; got %d numbers", ppd_prior_kind_name(k), nitems == 1 ? " or D pairs" : "", nv); return -1; }
+            for (j = 0; j < D; j++) {
+                if (nitems != 1 && j != item) continue;
+                kind[j] = k; lo[j] = per ? v[2 * j] : v[0]; hi[j] = per ? v[2 * j + 1] : v[1];
+            }
+        } else {
+            if (nv) { snprintf(why, cap, "%s takes no numbers", ppd_prior_kind_name(k)); return -1; }
+            for (j = 0; j < D; j++) if (nitems == 1 || j == item) { kind[j] = k; lo[j] = hi[j] = 0.0; }
+        }
+        item++;
+        p = end ? end + 1 : p + len;
+    }
+    return 0;
+}
 
 /* Tiny readers for the flat arrays of meta.json ("key": [ ... ]). */
 static const char *cli__json_key(const char *js, const char *key) {
@@ -60,12 +177,14 @@ static int cli__parse_filters(const char *s, int *f) {
 }
 
 int cli_train(int argc, char **argv) {
-    const char *data = NULL, *out = NULL, *filters = NULL;
+    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL;
     int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, help = 0, paper_exact = 0;
     long seed = 0;
-    double test_frac = 0.0;
+    double test_frac = -12345.0;   /* unset */
     char err_s[256], path[4096];
-    cli_opt opts[24];
+    cli_opt opts[27];
+    int truncate = 0, no_transform = 0;
+    int *kinds = NULL;
     int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0;
     double lr = 0.0, ctx_noise = 0.0;
     int patience = 0, no_trunc = 0, resume = 0, stop_after = 0;
@@ -95,7 +214,7 @@ int cli_train(int argc, char **argv) {
     opts[6].name = "--max-epochs-flow"; opts[6].type = CLI_INT; opts[6].dest = &max_flow; opts[6].help = "cap on flow epochs (default: early stopping only)";
     opts[7].name = "--batch"; opts[7].type = CLI_INT; opts[7].dest = &batch; opts[7].help = "flow batch size (default 128)";
     opts[8].name = "--filters"; opts[8].type = CLI_STR; opts[8].dest = &filters; opts[8].help = "encoder conv filters F0,F1,F2 (default 128,256,512)";
-    opts[9].name = "--test-frac"; opts[9].type = CLI_DBL; opts[9].dest = &test_frac; opts[9].help = "held-out test fraction (default 0.15; 0 keeps the default)";
+    opts[9].name = "--test-frac"; opts[9].type = CLI_DBL; opts[9].dest = &test_frac; opts[9].help = "held-out test fraction (default 0.15; 0: none, train on all rows)";
     opts[10].name = "--paper-exact"; opts[10].type = CLI_FLAG; opts[10].dest = &paper_exact; opts[10].help = "nflows MADE layout (first feature context-free)";
     opts[12].name = "--hidden"; opts[12].type = CLI_INT; opts[12].dest = &hidden; opts[12].help = "flow hidden units per layer (default 80)";
     opts[13].name = "--transforms"; opts[13].type = CLI_INT; opts[13].dest = &transforms; opts[13].help = "flow MADE blocks (default 3)";
@@ -104,18 +223,21 @@ int cli_train(int argc, char **argv) {
     opts[16].name = "--flow-on-encoder-val"; opts[16].type = CLI_FLAG; opts[16].dest = &flow_val; opts[16].help = "train the flow only on spectra the encoder did not fit (ml.md 1 [R])";
     opts[17].name = "--ctx-noise"; opts[17].type = CLI_DBL; opts[17].dest = &ctx_noise; opts[17].help = "jitter the flow's training contexts by N(0, (X sd)^2) against over-confidence (default 0: off)";
     opts[18].name = "--patience"; opts[18].type = CLI_INT; opts[18].dest = &patience; opts[18].help = "flow early-stopping patience in epochs (default 20)";
-    opts[19].name = "--no-truncate"; opts[19].type = CLI_FLAG; opts[19].dest = &no_trunc; opts[19].help = "keep posterior samples outside the prior box (model truncate = -1; better-calibrated marginals near the prior edges; see >>sbi in ppdsbi.h)";
+    opts[19].name = "--no-truncate"; opts[19].type = CLI_FLAG; opts[19].dest = &no_trunc; opts[19].help = "(the default; kept for old scripts) never reject posterior samples";
     opts[20].name = "--checkpoint"; opts[20].type = CLI_STR; opts[20].dest = &ckpt; opts[20].help = "write the training state here after every epoch (atomic; default: none)";
     opts[21].name = "--resume"; opts[21].type = CLI_FLAG; opts[21].dest = &resume; opts[21].help = "continue from --checkpoint if it exists (same data and options), bit-for-bit";
     opts[22].name = "--stop-after-epochs"; opts[22].type = CLI_INT; opts[22].dest = &stop_after; opts[22].help = "stop after N epochs of this run (exit 4; resume later)";
-    opts[23].name = NULL;
+    opts[23].name = "--prior"; opts[23].type = CLI_STR; opts[23].dest = &prior; opts[23].help = "the prior (see below): box:LO1,HI1,...|logbox:...|positive|gaussian|none, or ';'-separated per parameter; default: meta.json";
+    opts[24].name = "--truncate"; opts[24].type = CLI_FLAG; opts[24].dest = &truncate; opts[24].help = "reject posterior samples outside the prior box (only useful with --no-transform)";
+    opts[25].name = "--no-transform"; opts[25].type = CLI_FLAG; opts[25].dest = &no_transform; opts[25].help = "flow on raw theta, not the prior's unconstrained space (samples may leave the box)";
+    opts[26].name = NULL;
     opts[11].name = "--help"; opts[11].type = CLI_FLAG; opts[11].dest = &help; opts[11].help = "this text";
     if (cli_parse(argc, argv, opts, err_s, sizeof err_s) != CLI_OK) {
         fprintf(stderr, "ppdsbi train: %s\n", err_s);
         cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts);
         return CLI_USAGE;
     }
-    if (help) { cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts); return CLI_OK; }
+    if (help) { cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts); fputs(cli__train_format, stdout); return CLI_OK; }
     if (!data || !out) {
         fprintf(stderr, "ppdsbi train: --data and --out are required\n");
         cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts);
@@ -125,7 +247,8 @@ int cli_train(int argc, char **argv) {
         fprintf(stderr, "ppdsbi train: --hidden 1..4096, --transforms 1..64, --lr in (0, 1]\n");
         return CLI_USAGE;
     }
-    if (threads < 1 || threads > 256 || epochs_enc < 0 || max_flow < 0 || batch < 0 || test_frac < 0 || test_frac >= 0.9) {
+    if (threads < 1 || threads > 256 || epochs_enc < 0 || max_flow < 0 || batch < 0 ||
+        (test_frac != -12345.0 && (test_frac < 0 || test_frac >= 0.9))) {
         fprintf(stderr, "ppdsbi train: --threads must be 1..256, epochs/batch >= 0, --test-frac in [0, 0.9)\n");
         return CLI_USAGE;
     }
@@ -146,7 +269,8 @@ int cli_train(int argc, char **argv) {
     sd.seed = (uint64_t)seed;
     sd.n_threads = threads;
     sd.no_encoder = no_enc;
-    sd.test_frac = (float)test_frac;
+    /* library: 0 -> 0.15, < 0 -> none; CLI: unset -> 0.15, 0 -> none */
+    sd.test_frac = test_frac == -12345.0 ? 0.0f : (test_frac == 0.0 ? -1.0f : (float)test_frac);
     sd.enc_train.epochs = epochs_enc;
     sd.flow_train.max_epochs = max_flow;
     sd.flow_train.batch = batch;
@@ -158,6 +282,9 @@ int cli_train(int argc, char **argv) {
     sd.flow_rows = flow_val;
     sd.ctx_noise = (float)ctx_noise;
     if (no_trunc) sd.truncate = -1;
+    if (truncate) sd.truncate = 1;
+    if (no_transform) sd.prior_transform = -1;
+    if (truncate && no_trunc) { fprintf(stderr, "ppdsbi train: --truncate and --no-truncate contradict each other\n"); rc = CLI_USAGE; goto done; }
     sd.flow_train.patience = patience;
     if (resume && !ckpt) { fprintf(stderr, "ppdsbi train: --resume needs --checkpoint FILE\n"); rc = CLI_USAGE; goto done; }
     if (stop_after < 0) { fprintf(stderr, "ppdsbi train: --stop-after-epochs must be >= 0\n"); rc = CLI_USAGE; goto done; }
@@ -170,21 +297,65 @@ int cli_train(int argc, char **argv) {
         FILE *fp = fopen(path, "rb");
         if (fp) {
             fclose(fp);
-            if (ppd_io_read_file(path, (void **)&meta, &meta_n, NULL, &e) == PPD_OK) {
+            if (ppd_io_read_file(path, (void **)&meta, &meta_n, NULL, &e) != PPD_OK) {
+                fprintf(stderr, "ppdsbi train: %s: %s\n", path, e.msg); rc = cli_exit_for(e.status); goto done;
+            } else {
                 char *mm = (char *)realloc(meta, meta_n + 1);
-                if (mm) { meta = mm; meta[meta_n] = '\0'; }
+                if (!mm) { fprintf(stderr, "ppdsbi train: out of memory\n"); rc = CLI_IO; goto done; }
+                meta = mm; meta[meta_n] = '\0';
+                if (strlen(meta) != meta_n || cli__json_check(meta) != 0) {
+                    fprintf(stderr, "ppdsbi train: %s is not well-formed JSON (see ppdsbi train --help for the format)\n", path);
+                    rc = CLI_BAD_INPUT; goto done;
+                }
             }
         }
     }
+    kinds = (int *)calloc((size_t)D, sizeof(int));
+    lo = (double *)calloc((size_t)D, sizeof(double)); hi = (double *)calloc((size_t)D, sizeof(double));
+    if (!kinds || !lo || !hi) { fprintf(stderr, "ppdsbi train: out of memory\n"); rc = CLI_IO; goto done; }
     if (meta) {
         int nn, nu, nl, nh, nv;
         names = (char (*)[48])calloc((size_t)D, 48); units = (char (*)[48])calloc((size_t)D, 48);
         np = (const char **)calloc((size_t)D, sizeof(char *)); up = (const char **)calloc((size_t)D, sizeof(char *));
-        lo = (double *)calloc((size_t)D, sizeof(double)); hi = (double *)calloc((size_t)D, sizeof(double));
+        int npk;
+        char (*pk)[48] = NULL;
         vg = (double *)calloc((size_t)L, sizeof(double)); vgf = (float *)calloc((size_t)L, sizeof(float));
-        if (!names || !units || !np || !up || !lo || !hi || !vg || !vgf) { fprintf(stderr, "ppdsbi train: out of memory\n"); rc = CLI_IO; goto done; }
+        pk = (char (*)[48])calloc((size_t)D, 48);
+        if (!names || !units || !np || !up || !vg || !vgf || !pk) { free(pk); fprintf(stderr, "ppdsbi train: out of memory\n"); rc = CLI_IO; goto done; }
         nn = cli__json_strs(meta, "names", names, D);
         nu = cli__json_strs(meta, "units", units, D);
+        nl = cli__json_nums(meta, "lo", lo, D);
+        nh = cli__json_nums(meta, "hi", hi, D);
+        nv = cli__json_nums(meta, "velocity_kms", vg, L);
+        npk = cli__json_strs(meta, "prior", pk, D);
+        if (npk < 0 && cli__json_key(meta, "prior") && *cli__json_key(meta, "prior") == '"') {
+            /* one family for all parameters */
+            const char *q0 = cli__json_key(meta, "prior") + 1, *q1 = strchr(q0, '"');
+            int k = q1 ? cli__prior_kind(q0, (size_t)(q1 - q0)) : -1;
+            if (k < 0) { fprintf(stderr, "ppdsbi train: %s: \"prior\": unknown family (box, logbox, positive, gaussian, unbounded)\n", path); free(pk); rc = CLI_BAD_INPUT; goto done; }
+            for (i = 0; i < D; i++) kinds[i] = k;
+            npk = D;
+        } else if (npk == D) {
+            for (i = 0; i < D; i++) {
+                int k = cli__prior_kind(pk[i], strlen(pk[i]));
+                if (k < 0) { fprintf(stderr, "ppdsbi train: %s: \"prior\"[%d] = \"%s\": unknown family (box, logbox, positive, gaussian, unbounded)\n", path, i, pk[i]); free(pk); rc = CLI_BAD_INPUT; goto done; }
+                kinds[i] = k;
+            }
+        }
+        free(pk);
+        {   /* a key that is present must be well formed */
+            static const char *const keys[6] = { "names", "units", "lo", "hi", "velocity_kms", "prior" };
+            int got[6], want[6], q;
+            got[0] = nn; got[1] = nu; got[2] = nl; got[3] = nh; got[4] = nv; got[5] = npk;
+            want[0] = want[1] = want[2] = want[3] = want[5] = D; want[4] = L;
+            for (q = 0; q < 6; q++)
+                if (cli__json_key(meta, keys[q]) && got[q] != want[q]) {
+                    if (got[q] < 0) fprintf(stderr, "ppdsbi train: %s: \"%s\" is not an array of %s\n", path, keys[q], q == 2 || q == 3 || q == 4 ? "numbers" : "strings");
+                    else fprintf(stderr, "ppdsbi train: %s: \"%s\" has %d entries, the data have %s = %d\n", path, keys[q], got[q], q == 4 ? "L" : "D", want[q]);
+                    rc = CLI_BAD_INPUT; goto done;
+                }
+            if ((nl == D) != (nh == D)) { fprintf(stderr, "ppdsbi train: %s: give both \"lo\" and \"hi\" or neither\n", path); rc = CLI_BAD_INPUT; goto done; }
+        }
         {   /* theta is in log10 for parameters whose scale is log10: say so in the unit */
             char (*sc)[48] = (char (*)[48])calloc((size_t)D, 48);
             if (sc && nu == D && cli__json_strs(meta, "scales", sc, D) == D)
@@ -196,17 +367,34 @@ int cli_train(int argc, char **argv) {
                     }
             free(sc);
         }
-        nl = cli__json_nums(meta, "lo", lo, D);
-        nh = cli__json_nums(meta, "hi", hi, D);
-        nv = cli__json_nums(meta, "velocity_kms", vg, L);
         for (i = 0; i < D; i++) { np[i] = names[i]; up[i] = units[i]; }
         if (nn == D) sd.names = np;
         if (nu == D) sd.units = up;
         if (nl == D && nh == D) { sd.lo = lo; sd.hi = hi; }
+        if (npk == D) sd.prior_kind = kinds;
+        else if (nl == D) { for (i = 0; i < D; i++) kinds[i] = PPD_PRIOR_BOX; sd.prior_kind = kinds; }
         if (nv == L) { for (i = 0; i < L; i++) vgf[i] = (float)vg[i]; sd.vgrid = vgf; }
         sd.meta = meta;
-        fprintf(stderr, "ppdsbi train: %s: %s%s%s\n", path, nn == D ? "names " : "", nl == D && nh == D ? "prior box " : "",
+        fprintf(stderr, "ppdsbi train: %s: %s%s%s\n", path, nn == D ? "names " : "", sd.prior_kind ? "prior " : "",
                 nv == L ? "velocity grid" : "");
+    }
+    if (prior) {
+        char why[256];
+        if (cli__parse_prior(prior, D, kinds, lo, hi, why, sizeof why)) {
+            fprintf(stderr, "ppdsbi train: --prior %s: %s\n", prior, why); rc = CLI_USAGE; goto done;
+        }
+        sd.prior_kind = kinds; sd.lo = lo; sd.hi = hi;
+    }
+    if (!sd.prior_kind) {
+        fprintf(stderr, "ppdsbi train: no prior declared: add \"prior\" (and \"lo\"/\"hi\") to %s/meta.json or pass --prior "
+                        "(box:LO,HI,...|logbox:...|positive|gaussian|none; see ppdsbi train --help)\n", data);
+        rc = CLI_BAD_INPUT; goto done;
+    }
+    {
+        int nb = 0;
+        for (i = 0; i < D; i++) nb += kinds[i] == PPD_PRIOR_BOX || kinds[i] == PPD_PRIOR_LOGBOX;
+        if (!nb) { sd.lo = NULL; sd.hi = NULL; }
+        else if (!sd.lo) { fprintf(stderr, "ppdsbi train: %d box/logbox parameters but no \"lo\"/\"hi\"\n", nb); rc = CLI_BAD_INPUT; goto done; }
     }
     sd.logger = cli_logger(&prog);
     fprintf(stderr, "ppdsbi train: %d rows, D = %d, L = %d, %s\n", ds.n, D, L, no_enc ? "flow on x (no encoder)" : "encoder + flow");
@@ -230,6 +418,6 @@ int cli_train(int argc, char **argv) {
     ppd_sbi_destroy(&m);
 done:
     ppd_array_free(&th, NULL); ppd_array_free(&x, NULL);
-    free(meta); free(names); free(units); free(np); free(up); free(lo); free(hi); free(vg); free(vgf);
+    free(meta); free(names); free(units); free(np); free(up); free(lo); free(hi); free(vg); free(vgf); free(kinds);
     return rc;
 }
