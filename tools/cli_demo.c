@@ -170,23 +170,16 @@ static int demo__train(const demo_cfg *c, const char *data, const char *model_pa
     /* the same training as the CLI command printed here; run through the C API
        so that the per-epoch losses can be recorded for the training-curve figure */
     printf("$ ppdsbi train --data %s --out %s --epochs-encoder %d --filters %d,%d,%d --seed %ld --threads %d"
-           " --no-truncate --patience %d   (via the C API ppd_sbi_train, recording loss curves)\n",
-           data, model_path, c->epochs, c->f0, c->f1, c->f2, c->seed, c->threads, c->paper ? 20 : 5);
+           "   (via the C API ppd_sbi_train, recording loss curves)\n",
+           data, model_path, c->epochs, c->f0, c->f1, c->f2, c->seed, c->threads);
     memset(&sd, 0, sizeof sd);
     sd.seed = (uint64_t)c->seed;
     sd.n_threads = c->threads;
     sd.enc.filters[0] = c->f0; sd.enc.filters[1] = c->f1; sd.enc.filters[2] = c->f2;
     sd.enc_train.epochs = c->epochs;
-    /* Untruncated posterior samples: the flow leaks ~25% of its mass past the
-       prior box and rejecting it piles mass inside, so truths near the box
-       edges (v_A, c_s, theta_B) fell outside their intervals (measured on 400
-       fresh spectra: wind-parameter 68% coverage 0.54-0.58 truncated vs
-       0.62-0.64 untruncated, TARP ATC -0.045 vs -0.008). */
-    sd.truncate = -1;
-    /* Early stop sooner (patience 5, not sbi's 20): on 400 fresh spectra mean
-       68/95% coverage 0.663/0.941 vs 0.641/0.943 (patience 20, untruncated)
-       and 0.597/0.902 (truncated, patience 20); half the flow training time. */
-    sd.flow_train.patience = c->paper ? 20 : 5;   /* --paper: the paper's (and sbi's) 20 */
+    /* The library's defaults, as a user gets them from `ppdsbi train`: the
+       flow in the prior box's logit space, no rejection, sbi's patience 20
+       (measured against the alternatives in docs/calibration.md). */
     /* Per-epoch checkpoint beside the model, so --resume (on for --paper)
        continues an interrupted training bit-for-bit instead of restarting it
        (the loss curves then cover only the epochs run after the restart). */
