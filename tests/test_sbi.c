@@ -567,6 +567,103 @@ static void test_cli_prior(pt *t) {
     PT_CHECK(t, run(path) == 0);
 }
 
+/* Exact posteriors at a prior edge (NPE, flow on x, default options).
+   theta ~ U([-1, 1]^2), x0 = theta0^2 + 0.03 n0, x1 = theta1 + 0.05 n1: the
+   posterior factorises, each marginal is known on a 1-D grid.
+   A: x = (0.85, 0): theta0 bimodal at +-0.922 (modes 0.016 wide, 5 widths
+      from the edges), equal weights; theta1 N(0, 0.05^2).
+   B: x = (0, 1.02): theta1 a normal N(1.02, 0.05^2) cut at the edge 1 (the
+      mode is on the boundary); theta0 a quartic-exponential around 0.
+   Distance per observation: the largest over the two marginals of the 1-D
+   Wasserstein-1 distance between the samples and the exact marginal, in
+   units of the exact sd; and in A the weight of the theta0 > 0 mode (exact
+   0.5). Thresholds from an sbi-style PyTorch MAF (sbi's recipe: z-scored raw
+   theta, rejection outside the box) trained on the same 10,000 simulations
+   (tools/toy_edge_peer.py, seed 0): its distances are 0.60 (A) and 0.70 (B),
+   its mode weight 0.487, and 6.5% / 48% of its draws fall outside the box.
+   The flow must do at least as well: distance < 0.60 / 0.70, mode weight
+   within 0.05 of 1/2, and no sample outside the box. Measured here: see
+   docs/calibration.md. PPD_TOY_OUT=DIR writes the data there. */
+static double te__post(int which, int obs, double th) {
+    /* unnormalised exact marginal */
+    if (which == 0) { double x = obs == 0 ? 0.85 : 0.0, r = (x - th * th) / 0.03; return exp(-0.5 * r * r); }
+    { double x = obs == 0 ? 0.0 : 1.02, r = (x - th) / 0.05; return exp(-0.5 * r * r); }
+}
+/* W1(samples, exact) / exact sd, by the CDFs on a grid of [-1, 1] */
+static double te__w1(const float *smp, int ns, int stride, int which, int obs) {
+    enum { G = 4000 };
+    static double pdf[G], cdf_s[G];
+    double z = 0.0, mu = 0.0, var = 0.0, w = 0.0, c = 0.0, h = 2.0 / G;
+    int i, k;
+    for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; pdf[i] = te__post(which, obs, t); z += pdf[i]; }
+    for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; pdf[i] /= z; mu += pdf[i] * t; }
+    for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; var += pdf[i] * (t - mu) * (t - mu); }
+    for (i = 0; i < G; i++) cdf_s[i] = 0.0;
+    for (k = 0; k < ns; k++) {
+        int b = (int)floor((smp[(size_t)k * stride + which] + 1.0) / h);
+        if (b < 0) b = 0;
+        if (b >= G) b = G - 1;
+        cdf_s[b] += 1.0 / ns;
+    }
+    for (i = 0; i < G; i++) { double cs; c += pdf[i]; cs = (i ? cdf_s[i - 1] : 0.0) + cdf_s[i]; cdf_s[i] = cs; w += fabs(cs - c) * h; }
+    return w / sqrt(var);
+}
+static void test_toy_edge(pt *t) {
+    int n = pt_quick ? 4000 : 10000, i, ns = 20000, o, out = 0;
+    float *th = (float *)malloc(sizeof(float) * n * 2), *x = (float *)malloc(sizeof(float) * n * 2);
+    float *smp = (float *)malloc(sizeof(float) * ns * 2);
+    float xo[2][2] = { { 0.85f, 0.0f }, { 0.0f, 1.02f } };
+    double lo[2] = { -1.0, -1.0 }, hi[2] = { 1.0, 1.0 };
+    /* thresholds: the torch MAF's distances (see the comment above) */
+    const double thr_dist[2] = { 0.60, 0.70 }, thr_mode = 0.05;
+    ppd_dataset ds;
+    ppd_sbi_desc sd;
+    ppd_sbi_model m;
+    ppd_sbi_report rep;
+    ppd_rng r;
+    ppd_err err;
+    const char *dump = getenv("PPD_TOY_OUT");
+    ppd_rng_seed(&r, 2026, 17);
+    for (i = 0; i < n; i++) {
+        th[2 * i] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r)); th[2 * i + 1] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r));
+        x[2 * i] = (float)((double)th[2 * i] * th[2 * i] + 0.03 * ppd_rng_normal(&r));
+        x[2 * i + 1] = (float)((double)th[2 * i + 1] + 0.05 * ppd_rng_normal(&r));
+    }
+    if (dump) {
+        char path[512];
+        size_t shp[2];
+        shp[0] = (size_t)n; shp[1] = 2;
+        snprintf(path, sizeof path, "%s/theta.npy", dump); PT_OK(t, ppd_npy_save(path, th, 2, shp, NULL));
+        snprintf(path, sizeof path, "%s/x.npy", dump); PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
+    }
+    ds.n = n; ds.d = 2; ds.l = 2; ds.theta = th; ds.x = x;
+    memset(&sd, 0, sizeof sd);
+    sd.no_encoder = 1; sd.seed = 5; sd.lo = lo; sd.hi = hi; sd.test_frac = -1.0f;
+    if (pt_quick) sd.flow_train.max_epochs = 20;
+    if (getenv("PPD_TOY_RAW")) { sd.prior_transform = -1; sd.truncate = 1; }   /* the earlier layout, for comparison */
+    if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, &rep, &err))) { PT_MSG(t, "%s", err.msg); free(th); free(x); free(smp); return; }
+    PT_MSG(t, "flow %d epochs (best %d)", rep.flow_epochs, rep.flow_best_epoch);
+    for (o = 0; o < 2; o++) {
+        double w0, w1, mode = 0.0;
+        ppd_rng_seed(&r, 99, (uint64_t)o);
+        if (!PT_OK(t, ppd_sbi_posterior_sample(&m, xo[o], ns, &r, smp, NULL, &err))) break;
+        for (i = 0; i < ns; i++) {
+            out += smp[2 * i] < -1.0f || smp[2 * i] > 1.0f || smp[2 * i + 1] < -1.0f || smp[2 * i + 1] > 1.0f;
+            mode += smp[2 * i] > 0.0f;
+        }
+        mode /= ns;
+        w0 = te__w1(smp, ns, 2, 0, o); w1 = te__w1(smp, ns, 2, 1, o);
+        PT_MSG(t, "obs %c: W1/sd theta0 %.3f theta1 %.3f; mode weight theta0 > 0: %.3f", 'A' + o, w0, w1, mode);
+        if (!pt_quick) {
+            PT_CHECK(t, (w0 > w1 ? w0 : w1) < thr_dist[o]);
+            if (o == 0) PT_CHECK(t, fabs(mode - 0.5) < thr_mode);
+        }
+    }
+    PT_CHECK(t, out == 0);
+    ppd_sbi_destroy(&m);
+    free(th); free(x); free(smp);
+}
+
 const pt_case pt_suite_sbi[] = {
     { "linear_gaussian_cli", test_linear_gaussian_cli },
     { "api_map", test_api_map },
@@ -576,5 +673,6 @@ const pt_case pt_suite_sbi[] = {
     { "ctx_noise_truncate", test_ctx_noise_truncate },
     { "resume_cli", test_resume_cli },
     { "cli_prior", test_cli_prior },
+    { "toy_edge", test_toy_edge },
     { 0, 0 }
 };
