@@ -1921,13 +1921,13 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    et al. 2020) that the paper used.
 
    Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
-     u  = (theta - m_theta) / s_theta            z-scored (stats in the model)
+     u  = (T(theta) - m_y) / s_y                 prior transform T (below), z-scored
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
      hl = tanh(Ml(Wl) h(l-1) + bl), l = 1..L     masked hidden layers
      (a_i, t_i) = Mf(Wf) hL + bf                 2 outputs per feature
      z_i = (softplus(a_i) + 1e-3) u_i + t_i,  then a fixed random permutation
-   log q = log N(z; 0, I) + sum log scale - sum_j log s_theta,j.
+   log q = log N(z; 0, I) + sum log scale - sum_j log s_y,j + log|T'(theta)|.
    Context c is z-scored by its own statistics (not part of the density).
 
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
@@ -1982,8 +1982,34 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
 
+/* Prior support transform (Papamakarios et al. 2019 "Sequential neural
+   likelihood" §4 and sbi's `process_prior`/`biject_to`, which map bounded
+   priors to R before the flow): each parameter j has a family
+   (ppd_prior_kind) and the flow models y_j = T_j(theta_j) in R:
+     box      [lo, hi]       y = logit((theta - lo) / (hi - lo))
+     logbox   [lo, hi], lo>0 y = logit((ln theta - ln lo) / (ln hi - ln lo))
+     positive theta > 0      y = ln theta
+     gaussian / unbounded    y = theta
+   z-scoring then acts on y; log q(theta) = log q_y(y) + sum_j log|dy_j/dtheta_j|
+   is an exact density on the support (zero, log q = -inf, outside it), and
+   samples are mapped back by T^-1, so no mass leaks past a box and no
+   rejection is needed; a posterior piled against an edge is a smooth tail in
+   y. The unit fraction p of a box is clamped to [1e-7, 1 - 1e-7] (|y| <= 16.1)
+   so a theta exactly on an edge stays finite.                             */
+
 struct ppd_buf;            /* >>io, declared later in the header */
 struct ppd_rd;
+
+typedef enum ppd_prior_kind {
+    PPD_PRIOR_UNBOUNDED = 0,   /* identity (the zero default) */
+    PPD_PRIOR_BOX = 1,         /* uniform on [lo, hi]: logit of the box */
+    PPD_PRIOR_LOGBOX = 2,      /* log-uniform on [lo, hi], 0 < lo: logit of the log box */
+    PPD_PRIOR_POSITIVE = 3,    /* (0, inf): log */
+    PPD_PRIOR_GAUSSIAN = 4     /* unbounded, declared Gaussian: identity */
+} ppd_prior_kind;
+#define PPD_PRIOR_NKIND 5
+/* "unbounded", "box", "logbox", "positive", "gaussian" (NULL if out of range) */
+PPD_API const char *ppd_prior_kind_name(int kind);
 
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */
@@ -1993,6 +2019,8 @@ typedef struct ppd_flow_desc {
     int n_layers;          /* H->H hidden layers per MADE L; 0 -> 2; -1 -> none */
     int paper_exact;       /* 1: nflows degrees (feature 1 context-free) */
     uint64_t seed;         /* weights and permutations */
+    const int *prior_kind; /* (d) ppd_prior_kind per parameter; NULL: all unbounded */
+    const double *prior_lo, *prior_hi; /* (d) box/logbox bounds (others ignore them) */
     ppd_allocator allocator;
 } ppd_flow_desc;
 
@@ -2006,6 +2034,9 @@ typedef struct ppd_flow {
     int   *deg;                      /* (h) hidden degrees, nondecreasing */
     int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (2d) */
     int   *grp;                      /* (d + 2): units of degree g are [grp[g], grp[g+1]) */
+    int   *pk;                       /* (d) ppd_prior_kind of each parameter */
+    double *plo, *phi;               /* (d) prior bounds (box / logbox) */
+    int   has_tf;                    /* any parameter not unbounded */
     size_t off_wc, off_bc, off_w0, off_b0, off_wh, off_bh, off_wf, off_bf;
     ppd_allocator allocator;
 } ppd_flow;
@@ -2062,6 +2093,21 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+/* The support of a declared prior for d parameters, checked against the data:
+   kind (d) NULL -> box for all if lo/hi are given, else unbounded for all.
+   Writes kind_out (d) and the support [lo_out, hi_out] (d; +-inf where
+   unbounded, 0 below a positive one). Every finite row of theta (n,d) must
+   lie in it: else PPD_ERR_OUT_OF_PRIOR naming the row and parameter (a box
+   narrower than the simulations is a mistake, never silently accepted). */
+PPD_API ppd_status ppd_prior_resolve(int d, const int *kind, const double *lo, const double *hi, int n,
+                                     const float *theta, int *kind_out, double *lo_out, double *hi_out, ppd_err *err);
+/* Nonzero if theta (d) lies in the support of the flow's prior transform
+   (box: lo <= theta <= hi; positive: > 0; finite). */
+PPD_API int        ppd_flow_in_support(const ppd_flow *f, const float *theta);
+/* y = T(theta) for n rows (n,d) and, if ljac is non-NULL, sum_j log|dy_j/dtheta_j|
+   per row; rows outside the support -> PPD_ERR_OUT_OF_PRIOR naming the row. */
+PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const float *theta, float *y,
+                                             float *ljac, ppd_err *err);
 /* Nonzero (unmasked) weights of one block's input / hidden / output layers,
    for mask checks: paper_exact at D = 9, H = 80 gives 360 / 3600 / 720. */
 PPD_API void       ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden, long *n_out);
@@ -2139,15 +2185,16 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    flow_rows = 1 trains the flow only on the encoder's validation rows.
    no_encoder = 1: the flow's context is x itself (low-dimensional x).
 
-   Prior support: the box [lo, hi] (given, e.g. the simulator's prior from
-   meta.json, else the training-data min/max); posterior samples outside it
-   are rejected and redrawn, and the acceptance rate is reported (sbi's
-   rejection sampler, ml.md §5.1). log_prob is -inf outside the box and is
-   NOT renormalised for the truncation (ranking and MAP need no constant).
-   Calibration (measured, notes/calib_reco.md): the flow smooths the box
-   edges and leaks ~25% of its mass outside at demo size; rejecting it makes
-   the edge-heavy, weakly constrained wind marginals over-confident (68%
-   coverage 0.55 -> 0.64 with truncate = -1). Use truncate = -1 for SBC.
+   Prior (declared, never guessed from the data): a family per parameter
+   (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
+   else unbounded) with the box [lo, hi]; every training theta must lie in
+   it (else PPD_ERR_OUT_OF_PRIOR). By default the flow models the parameters
+   in the prior's unconstrained space (>>flow prior transform: logit of each
+   box), so its samples never leave the box, log q is an exact density on
+   it, and posteriors piled at an edge are representable -- no rejection.
+   prior_transform = -1 trains on raw theta instead (the earlier layout);
+   truncate = 1 then rejects samples outside the box (sbi's rejection
+   sampler, ml.md §5.1; log_prob -inf outside, not renormalised).
    MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
 
@@ -2167,8 +2214,8 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
      flow / flow_train: >>flow defaults (d = D, c = D or L set here)
-     lo/hi NULL -> training-data min/max   truncate 0 -> reject outside box
-     (-1 -> never reject)   flow_rows 0 -> all non-test rows
+     prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
+     truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
      ctx_noise 0 -> clean contexts.                                       */
 
 typedef struct ppd_dataset {
@@ -2194,8 +2241,10 @@ typedef struct ppd_sbi_desc {
     ppd_flow_train_desc flow_train;
     const char *const *names;    /* (d) optional parameter names */
     const char *const *units;    /* (d) optional units */
-    const double *lo, *hi;       /* (d) prior box, optional */
-    int   truncate;              /* 0: reject outside the box; -1: never */
+    const double *lo, *hi;       /* (d) prior box (box / logbox parameters) */
+    const int *prior_kind;       /* (d) ppd_prior_kind; NULL: box if lo/hi given, else unbounded */
+    int   prior_transform;       /* 0: flow in the prior's unconstrained space; -1: raw theta */
+    int   truncate;              /* 1: reject samples outside the box; 0 / -1: never (default) */
     const float *vgrid;          /* (l) velocity grid (km/s), optional */
     const char *meta;            /* dataset description text (meta.json), optional, stored verbatim */
     ppd_logger logger;
@@ -2224,7 +2273,7 @@ typedef struct ppd_sbi_model {
     int has_encoder;
     int truncate;
     char (*names)[PPD_SBI_NAME], (*units)[PPD_SBI_NAME];
-    double *lo, *hi;             /* (d) support box */
+    double *lo, *hi;             /* (d) prior support (+-inf where unbounded); kinds in flow.pk */
     float *vgrid;                /* (l) or NULL */
     char *meta;                  /* or NULL */
     uint64_t seed;
@@ -10630,7 +10679,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 
 #define PPD__FLOW_LANES 16
 #define PPD__FLOW_CHUNK 256      /* rows per workspace chunk in inference */
-#define PPD__FLOW_VERSION 1u
+#define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
    (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
@@ -10826,6 +10875,208 @@ PPD__FLOW_HOT static void ppd__flow_rows_bwd_w(int K, const int *len, int M, con
     }
 }
 
+/* ---- prior support transform ---- */
+
+#define PPD__FLOW_PEPS 1e-7
+
+PPD_API const char *ppd_prior_kind_name(int kind) {
+    static const char *const nm[PPD_PRIOR_NKIND] = { "unbounded", "box", "logbox", "positive", "gaussian" };
+    return kind >= 0 && kind < PPD_PRIOR_NKIND ? nm[kind] : NULL;
+}
+
+/* theta in the support of family k on [lo, hi]? A float theta that rounds to
+   the float nearest an edge counts as on it (data stored as float32 from a
+   prior drawn in double) and is moved onto it. */
+static int ppd__prior_in(int k, double lo, double hi, double *th) {
+    if (!isfinite(*th)) return 0;
+    if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+        if (*th < lo) { if ((float)*th >= (float)lo) *th = lo; else return 0; }
+        if (*th > hi) { if ((float)*th <= (float)hi) *th = hi; else return 0; }
+    } else if (k == PPD_PRIOR_POSITIVE && !(*th > 0.0)) return 0;
+    return 1;
+}
+
+/* y = T_j(theta), lj = log|dy/dtheta|, dy = dy/dtheta, dlj = d lj / d theta
+   (any output pointer but y may be NULL). Returns 0 outside the support. */
+static int ppd__flow_tf(const ppd_flow *f, int j, double th, double *y, double *lj, double *dy, double *dlj) {
+    int k = f->pk ? f->pk[j] : PPD_PRIOR_UNBOUNDED;
+    double p, w, l, dp, yy;
+    if (!ppd__prior_in(k, f->plo ? f->plo[j] : 0.0, f->phi ? f->phi[j] : 0.0, &th)) return 0;
+    switch (k) {
+    case PPD_PRIOR_BOX:
+    case PPD_PRIOR_LOGBOX:
+        if (k == PPD_PRIOR_BOX) { w = f->phi[j] - f->plo[j]; p = (th - f->plo[j]) / w; dp = 1.0 / w; }
+        else {
+            w = log(f->phi[j]) - log(f->plo[j]);
+            p = (log(th) - log(f->plo[j])) / w;
+            dp = 1.0 / (w * th);
+        }
+        if (p < PPD__FLOW_PEPS) p = PPD__FLOW_PEPS;
+        if (p > 1.0 - PPD__FLOW_PEPS) p = 1.0 - PPD__FLOW_PEPS;
+        yy = log(p) - log1p(-p);
+        l = log(dp) - log(p) - log1p(-p);
+        *y = yy;
+        if (lj) *lj = l;
+        if (dy) *dy = dp / (p * (1.0 - p));
+        if (dlj) *dlj = dp * (2.0 * p - 1.0) / (p * (1.0 - p)) - (k == PPD_PRIOR_LOGBOX ? 1.0 / th : 0.0);
+        return 1;
+    case PPD_PRIOR_POSITIVE:
+        if (!(th > 0.0)) return 0;
+        *y = log(th);
+        if (lj) *lj = -log(th);
+        if (dy) *dy = 1.0 / th;
+        if (dlj) *dlj = -1.0 / th;
+        return 1;
+    default:
+        *y = th;
+        if (lj) *lj = 0.0;
+        if (dy) *dy = 1.0;
+        if (dlj) *dlj = 0.0;
+        return 1;
+    }
+}
+
+/* theta = T_j^-1(y) as a float inside the support, and lj = log|dy/dtheta|
+   there (from y, consistent with the forward map up to rounding). */
+static float ppd__flow_tf_inv(const ppd_flow *f, int j, double y, double *lj) {
+    int k = f->pk ? f->pk[j] : PPD_PRIOR_UNBOUNDED;
+    double lp, l1p, w, th;
+    float t;
+    switch (k) {
+    case PPD_PRIOR_BOX:
+    case PPD_PRIOR_LOGBOX:
+        /* log p = -softplus(-y), log(1-p) = -softplus(y), both stable */
+        lp = -(y > 0 ? log1p(exp(-y)) : -y + log1p(exp(y)));
+        l1p = -(y > 0 ? y + log1p(exp(-y)) : log1p(exp(y)));
+        if (k == PPD_PRIOR_BOX) {
+            w = f->phi[j] - f->plo[j];
+            th = y > 0 ? f->phi[j] - w * exp(l1p) : f->plo[j] + w * exp(lp);
+            if (lj) *lj = -log(w) - lp - l1p;
+        } else {
+            double a = log(f->plo[j]), b = log(f->phi[j]);
+            w = b - a;
+            th = exp(y > 0 ? b - w * exp(l1p) : a + w * exp(lp));
+            if (lj) *lj = -log(w) - lp - l1p - log(th);
+        }
+        t = (float)th;
+        /* float rounding must not step past the box */
+        while ((double)t > f->phi[j]) t = nextafterf(t, -HUGE_VALF);
+        while ((double)t < f->plo[j]) t = nextafterf(t, HUGE_VALF);
+        return t;
+    case PPD_PRIOR_POSITIVE:
+        th = y > 88.0 ? 88.0 : y;
+        t = (float)exp(th);
+        if (!(t > 0.0f)) t = FLT_MIN;
+        if (lj) *lj = -log((double)t);
+        return t;
+    default:
+        if (lj) *lj = 0.0;
+        return (float)y;
+    }
+}
+
+/* PPD_ERR_OUT_OF_PRIOR naming the first parameter of row `row` outside the support */
+static ppd_status ppd__flow_support_err(const ppd_flow *f, const float *th, int row, ppd_err *err, const char *fn) {
+    int j;
+    double y;
+    for (j = 0; j < f->d; j++)
+        if (!ppd__flow_tf(f, j, (double)th[j], &y, NULL, NULL, NULL)) break;
+    if (j == f->d) j = 0;
+    return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR, "%s: row %d: theta[%d] = %.9g is outside its %s prior support [%g, %g]",
+                       fn, row, j, (double)th[j], ppd_prior_kind_name(f->pk[j]), f->plo[j], f->phi[j]);
+}
+
+PPD_API int ppd_flow_in_support(const ppd_flow *f, const float *theta) {
+    int j;
+    double y;
+    if (!f || !theta) return 0;
+    for (j = 0; j < f->d; j++) if (!ppd__flow_tf(f, j, (double)theta[j], &y, NULL, NULL, NULL)) return 0;
+    return 1;
+}
+
+PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const float *theta, float *y,
+                                             float *ljac, ppd_err *err) {
+    int i, j;
+    if (!f || !f->params || n < 0 || (n > 0 && (!theta || !y)))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_to_unconstrained: NULL argument or n = %d", n);
+    for (i = 0; i < n; i++) {
+        double s = 0.0;
+        for (j = 0; j < f->d; j++) {
+            double yy, l;
+            if (!ppd__flow_tf(f, j, (double)theta[(size_t)i * f->d + j], &yy, &l, NULL, NULL))
+                return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow");
+            y[(size_t)i * f->d + j] = (float)yy;
+            s += l;
+        }
+        if (ljac) ljac[i] = (float)s;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_prior_resolve(int d, const int *kind, const double *lo, const double *hi, int n,
+                                     const float *theta, int *kind_out, double *lo_out, double *hi_out, ppd_err *err) {
+    int i, j;
+    if (d < 1 || !kind_out || !lo_out || !hi_out || n < 0 || (n > 0 && !theta))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: d = %d, n = %d, NULL output or theta", d, n);
+    if ((lo == NULL) != (hi == NULL))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: give both lo and hi or neither");
+    for (j = 0; j < d; j++) {
+        int k = kind ? kind[j] : (lo ? PPD_PRIOR_BOX : PPD_PRIOR_UNBOUNDED);
+        double a = -HUGE_VAL, b = HUGE_VAL;
+        if (k < 0 || k >= PPD_PRIOR_NKIND)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: kind[%d] = %d, want 0..%d", j, k, PPD_PRIOR_NKIND - 1);
+        if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+            if (!lo) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: parameter %d is %s but no lo/hi are given", j, ppd_prior_kind_name(k));
+            a = lo[j]; b = hi[j];
+            if (!(isfinite(a) && isfinite(b) && a < b) || (k == PPD_PRIOR_LOGBOX && !(a > 0.0)))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "prior: parameter %d: %s [%g, %g] needs finite lo < hi%s", j,
+                                   ppd_prior_kind_name(k), a, b, k == PPD_PRIOR_LOGBOX ? " and lo > 0" : "");
+        } else if (k == PPD_PRIOR_POSITIVE) a = 0.0;
+        kind_out[j] = k; lo_out[j] = a; hi_out[j] = b;
+    }
+    for (i = 0; i < n; i++) {
+        const float *row = theta + (size_t)i * d;
+        int fin = 1;
+        for (j = 0; j < d; j++) fin &= isfinite(row[j]) != 0;
+        if (!fin) continue;
+        for (j = 0; j < d; j++) {
+            double v = row[j];
+            if (!ppd__prior_in(kind_out[j], lo_out[j], hi_out[j], &v))
+                return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR,
+                                   "prior: row %d: theta[%d] = %.9g lies outside the declared %s prior [%g, %g] "
+                                   "(the prior must contain every simulated theta)", i, j, (double)row[j],
+                                   ppd_prior_kind_name(kind_out[j]), lo_out[j], hi_out[j]);
+        }
+    }
+    return PPD_OK;
+}
+
+static ppd_status ppd__flow_set_prior(ppd_flow *f, const ppd_flow_desc *desc, ppd_err *err) {
+    int j;
+    f->pk = (int *)ppd_calloc(&f->allocator, (size_t)f->d, sizeof(int));
+    f->plo = (double *)ppd_calloc(&f->allocator, (size_t)f->d, sizeof(double));
+    f->phi = (double *)ppd_calloc(&f->allocator, (size_t)f->d, sizeof(double));
+    if (!f->pk || !f->plo || !f->phi) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: prior arrays");
+    f->has_tf = 0;
+    for (j = 0; j < f->d; j++) {
+        int k = desc->prior_kind ? desc->prior_kind[j] : PPD_PRIOR_UNBOUNDED;
+        double lo = -HUGE_VAL, hi = HUGE_VAL;
+        if (k < 0 || k >= PPD_PRIOR_NKIND)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: prior_kind[%d] = %d, want 0..%d", j, k, PPD_PRIOR_NKIND - 1);
+        if (k == PPD_PRIOR_BOX || k == PPD_PRIOR_LOGBOX) {
+            if (!desc->prior_lo || !desc->prior_hi)
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: parameter %d has a %s prior but prior_lo/prior_hi are NULL", j, ppd_prior_kind_name(k));
+            lo = desc->prior_lo[j]; hi = desc->prior_hi[j];
+            if (!(isfinite(lo) && isfinite(hi) && lo < hi) || (k == PPD_PRIOR_LOGBOX && !(lo > 0.0)))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: parameter %d: %s prior [%g, %g] needs finite lo < hi%s", j,
+                                   ppd_prior_kind_name(k), lo, hi, k == PPD_PRIOR_LOGBOX ? " and lo > 0" : "");
+        } else if (k == PPD_PRIOR_POSITIVE) lo = 0.0;
+        f->pk[j] = k; f->plo[j] = lo; f->phi[j] = hi;
+        if (k != PPD_PRIOR_UNBOUNDED && k != PPD_PRIOR_GAUSSIAN) f->has_tf = 1;
+    }
+    return PPD_OK;
+}
+
 /* ---- construction ---- */
 
 static int ppd__flow_degree(const ppd_flow *f, int k) {
@@ -10929,7 +11180,8 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
     f->h = desc->n_hidden ? desc->n_hidden : 80;
     f->nl = desc->n_layers == 0 ? 2 : (desc->n_layers < 0 ? 0 : desc->n_layers);
     f->paper_exact = desc->paper_exact ? 1 : 0;
-    if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK) {
+    if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK ||
+        (s = ppd__flow_set_prior(f, desc, err)) != PPD_OK) {
         ppd_flow_destroy(f);
         return s;
     }
@@ -10959,6 +11211,7 @@ PPD_API void ppd_flow_destroy(ppd_flow *f) {
     ppd_free(&a, f->ctx_mean); ppd_free(&a, f->ctx_std);
     ppd_free(&a, f->perm); ppd_free(&a, f->deg);
     ppd_free(&a, f->len_in); ppd_free(&a, f->len_h); ppd_free(&a, f->len_out); ppd_free(&a, f->grp);
+    ppd_free(&a, f->pk); ppd_free(&a, f->plo); ppd_free(&a, f->phi);
     memset(f, 0, sizeof *f);
 }
 
@@ -11010,6 +11263,22 @@ static ppd_status ppd__flow_zstats(int n, int dim, const float *x, const float *
 PPD_API ppd_status ppd_flow_set_zscore(ppd_flow *f, int n, const float *theta, const float *ctx, ppd_err *err) {
     if (!f || !theta || n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_set_zscore: need f, theta and n >= 2 (n = %d)", n);
     if (f->c > 0 && !ctx) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_set_zscore: ctx is NULL but c = %d", f->c);
+    if (f->has_tf) {
+        /* statistics of y = T(theta); non-finite rows stay non-finite (skipped) */
+        float *y = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)n * f->d);
+        int i, j;
+        ppd_status s = PPD_OK;
+        if (!y) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_set_zscore: %d rows", n);
+        for (i = 0; i < n && s == PPD_OK; i++) {
+            const float *row = theta + (size_t)i * f->d;
+            if (!ppd__flow_row_finite(row, f->d)) { for (j = 0; j < f->d; j++) y[(size_t)i * f->d + j] = row[j]; continue; }
+            if (!ppd_flow_in_support(f, row)) s = ppd__flow_support_err(f, row, i, err, "flow_set_zscore");
+            else s = ppd_flow_to_unconstrained(f, 1, row, y + (size_t)i * f->d, NULL, err);
+        }
+        if (s == PPD_OK) s = ppd__flow_zstats(n, f->d, y, f->c > 0 ? ctx : NULL, f->c, f->theta_mean, f->theta_std, 1e-14, err, "theta");
+        ppd_free(&f->allocator, y);
+        if (s != PPD_OK) return s;
+    } else
     PPD__TRY(ppd__flow_zstats(n, f->d, theta, f->c > 0 ? ctx : NULL, f->c, f->theta_mean, f->theta_std, 1e-14, err, "theta"));
     if (f->c > 0) PPD__TRY(ppd__flow_zstats(n, f->c, ctx, theta, f->d, f->ctx_mean, f->ctx_std, 1e-7, err, "context"));
     return PPD_OK;
@@ -11027,13 +11296,14 @@ typedef struct ppd__flow_ws {
     float *o;        /* (nt, 2D, B) */
     float *s;        /* (nt, D, B) scales */
     float *ld;       /* (B) sum log scale */
+    float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
 } ppd__flow_ws;
 
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 1 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -11045,6 +11315,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->o = w->mem + o; o += T * 2 * D * B;
     w->s = w->mem + o; o += T * D * B;
     w->ld = w->mem + o; o += (size_t)B;
+    w->lj = w->mem + o; o += (size_t)B;
     w->du = w->mem + o; o += D * B;
     w->du2 = w->mem + o; o += D * B;
     w->dh = w->mem + o; o += H * B;
@@ -11065,10 +11336,20 @@ static void ppd__flow_ws_free(const ppd_flow *f, ppd__flow_ws *w) {
 static void ppd__flow_load(const ppd_flow *f, ppd__flow_ws *w, int nb, const float *theta,
                            const float *ctx, int ctx_stride) {
     int D = f->d, C = f->c, B = w->B, i, j;
+    for (i = 0; i < B; i++) w->lj[i] = 0.0f;
     for (j = 0; j < D; j++) {
         float mu = f->theta_mean[j], is = 1.0f / f->theta_std[j];
         float *u = w->u + (size_t)j * B;
-        if (theta) for (i = 0; i < nb; i++) u[i] = (theta[(size_t)i * D + j] - mu) * is;
+        if (theta && f->has_tf) {
+            /* y = T(theta); outside the support: lj = -inf, u = 0 (finite passes) */
+            for (i = 0; i < nb; i++) {
+                double y, l;
+                if (ppd__flow_tf(f, j, (double)theta[(size_t)i * D + j], &y, &l, NULL, NULL)) {
+                    u[i] = ((float)y - mu) * is;
+                    w->lj[i] += (float)l;
+                } else { u[i] = 0.0f; w->lj[i] = -HUGE_VALF; }
+            }
+        } else if (theta) for (i = 0; i < nb; i++) u[i] = (theta[(size_t)i * D + j] - mu) * is;
         for (i = nb; i < B; i++) u[i] = 0.0f;
     }
     for (j = 0; j < C; j++) {
@@ -11161,7 +11442,7 @@ static void ppd__flow_lp(const ppd_flow *f, const ppd__flow_ws *w, int nb, float
     for (i = 0; i < nb; i++) {
         double q = 0.0;
         for (j = 0; j < D; j++) { double zz = z[(size_t)j * B + i]; q += zz * zz; }
-        lp[i] = (float)(c0 - 0.5 * q + (double)w->ld[i]);
+        lp[i] = (float)(c0 - 0.5 * q + (double)w->ld[i] + (double)w->lj[i]);
     }
 }
 
@@ -11289,12 +11570,21 @@ static void ppd__flow_inv(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
     }
 }
 
-static void ppd__flow_store(const ppd_flow *f, const ppd__flow_ws *w, int nb, int blk, float *out) {
+/* u[blk] -> theta rows out (nb, d) through T^-1; w->lj gets log|dT/dtheta|
+   at each row (0 without a transform). */
+static void ppd__flow_store(const ppd_flow *f, ppd__flow_ws *w, int nb, int blk, float *out) {
     int D = f->d, B = w->B, i, j;
     const float *u = w->u + (size_t)blk * D * B;
+    for (i = 0; i < B; i++) w->lj[i] = 0.0f;
     for (j = 0; j < D; j++) {
         float mu = f->theta_mean[j], sd = f->theta_std[j];
-        for (i = 0; i < nb; i++) out[(size_t)i * D + j] = u[(size_t)j * B + i] * sd + mu;
+        if (f->has_tf)
+            for (i = 0; i < nb; i++) {
+                double l;
+                out[(size_t)i * D + j] = ppd__flow_tf_inv(f, j, (double)(u[(size_t)j * B + i] * sd + mu), &l);
+                w->lj[i] += (float)l;
+            }
+        else for (i = 0; i < nb; i++) out[(size_t)i * D + j] = u[(size_t)j * B + i] * sd + mu;
     }
 }
 
@@ -11374,7 +11664,7 @@ PPD_API ppd_status ppd_flow_forward(const ppd_flow *f, int n, const float *theta
         ppd__flow_fwd(f, &w, 0);
         for (i = 0; i < nb; i++) {
             for (j = 0; j < D; j++) if (z) z[(size_t)(r0 + i) * D + j] = zz[(size_t)j * w.B + i];
-            if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls);
+            if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls + (double)w.lj[i]);
         }
     }
     ppd__flow_ws_free(f, &w);
@@ -11401,7 +11691,7 @@ PPD_API ppd_status ppd_flow_inverse(const ppd_flow *f, int n, const float *z, co
         }
         ppd__flow_inv(f, &w, 0);
         ppd__flow_store(f, &w, nb, 0, theta + (size_t)r0 * D);
-        if (logdet) for (i = 0; i < nb; i++) logdet[r0 + i] = (float)(ls - (double)w.ld[i]);
+        if (logdet) for (i = 0; i < nb; i++) logdet[r0 + i] = (float)(ls - (double)w.ld[i] - (double)w.lj[i]);
     }
     ppd__flow_ws_free(f, &w);
     return PPD_OK;
@@ -11470,7 +11760,7 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
             for (k = 0; k < B; k++) {
                 double qq = 0.0;
                 for (q = 0; q < D; q++) { double zv = zz[(size_t)q * B + k]; qq += zv * zv; }
-                lbuf[ti * B + k] = (float)(c0 - 0.5 * qq + (double)w->ld[k]);
+                lbuf[ti * B + k] = (float)(c0 - 0.5 * qq + (double)w->ld[k] + (double)w->lj[k]);
             }
         }
         (void)bad;
@@ -11510,7 +11800,17 @@ PPD_API ppd_status ppd_flow_grad_theta(const ppd_flow *f, int n, const float *th
         if (dlp)
             for (j = 0; j < D; j++) {
                 float is = 1.0f / f->theta_std[j];
-                for (i = 0; i < nb; i++) dlp[(size_t)(r0 + i) * D + j] = -w.du[(size_t)j * w.B + i] * is;
+                for (i = 0; i < nb; i++) {
+                    float gy = -w.du[(size_t)j * w.B + i] * is;
+                    double y, dy, dlj;
+                    /* chain rule through T: d/dtheta = dy/dtheta d/dy + d log|T'| / dtheta */
+                    if (f->has_tf) {
+                        if (ppd__flow_tf(f, j, (double)theta[(size_t)(r0 + i) * D + j], &y, NULL, &dy, &dlj))
+                            gy = (float)((double)gy * dy + dlj);
+                        else gy = 0.0f;
+                    }
+                    dlp[(size_t)(r0 + i) * D + j] = gy;
+                }
             }
     }
     ppd_free(&f->allocator, wt);
@@ -11617,6 +11917,9 @@ PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, ppd_buf *b) {
     ppd_buf_put(b, "FLOW", 4);
     ppd_buf_put_u32(b, PPD__FLOW_VERSION);
     for (i = 0; i < 8; i++) ppd_buf_put_i32(b, hdr[i]);
+    for (i = 0; i < f->d; i++) {   /* v2: prior transform */
+        ppd_buf_put_i32(b, f->pk[i]); ppd_buf_put_f64(b, f->plo[i]); ppd_buf_put_f64(b, f->phi[i]);
+    }
     ppd_buf_put_f32s(b, f->theta_mean, (size_t)f->d);
     ppd_buf_put_f32s(b, f->theta_std, (size_t)f->d);
     ppd_buf_put_f32s(b, f->ctx_mean, (size_t)f->c);
@@ -11653,11 +11956,30 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
         double H = d.n_hidden, D = d.d, C = d.c, nl = hdr[4] > 0 ? hdr[4] : 0, nt = d.n_transforms;
         double need = 4.0 * (2.0 * D + 2.0 * C + nt * D
                              + nt * (H * C + 2.0 * H + H * D + nl * H * H + nl * H + 2.0 * D * H + 2.0 * D));
+        if (ver >= 2u) need += 20.0 * D;
         if (need > (double)(r->len - r->pos))
             return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: the header implies %.0f bytes of weights, only %lu remain",
                                need, (unsigned long)(r->len - r->pos));
     }
-    PPD__TRY(ppd_flow_create(f, &d, err));
+    if (ver >= 2u) {
+        /* prior transform; version-1 files have none (identity, as they were trained) */
+        int *pk = (int *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(int));
+        double *lo = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
+        double *hi = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
+        s = pk && lo && hi ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_deserialize: prior");
+        for (i = 0; s == PPD_OK && i < d.d; i++) {
+            int32_t k;
+            s = ppd_rd_i32(r, &k, "prior kind");
+            if (s == PPD_OK) s = ppd_rd_f64(r, &lo[i], "prior lo");
+            if (s == PPD_OK) s = ppd_rd_f64(r, &hi[i], "prior hi");
+            pk[i] = k;
+        }
+        d.prior_kind = pk; d.prior_lo = lo; d.prior_hi = hi;
+        if (s == PPD_OK && (s = ppd_flow_create(f, &d, err)) != PPD_OK)
+            s = ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: bad prior transform (%s)", err ? err->msg : "");
+        ppd_free(&d.allocator, pk); ppd_free(&d.allocator, lo); ppd_free(&d.allocator, hi);
+        if (s != PPD_OK) return s;
+    } else PPD__TRY(ppd_flow_create(f, &d, err));
     s = ppd_rd_f32s(r, f->theta_mean, (size_t)f->d, "theta mean");
     if (s == PPD_OK) s = ppd_rd_f32s(r, f->theta_std, (size_t)f->d, "theta std");
     if (s == PPD_OK) s = ppd_rd_f32s(r, f->ctx_mean, (size_t)f->c, "context mean");
@@ -11723,6 +12045,9 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     memset(tr, 0, sizeof *tr);
     PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_init"));
     if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: n = %d rows, need >= 2", n);
+    for (i = 0; f->has_tf && i < n; i++)
+        if (ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_init");
     memset(&d, 0, sizeof d);
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
@@ -12070,7 +12395,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
                                  ppd_sbi_report *rep, ppd_err *err) {
     ppd_sbi_desc sd;
     ppd_sbi_report rp;
-    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL;
+    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL, *pk = NULL;
     float *th = NULL, *xx = NULL, *ctx = NULL;
     float tf;
     ppd_status s = PPD_OK;
@@ -12093,7 +12418,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     m->allocator = sd.flow.allocator;
     m->d = D; m->l = L; m->seed = sd.seed;
     m->has_encoder = 0;   /* set once the encoder exists */
-    m->truncate = sd.truncate < 0 ? 0 : 1;
+    m->truncate = sd.truncate > 0 ? 1 : 0;
     m->n_threads = sd.n_threads > 0 ? sd.n_threads : 1;
     C = sd.no_encoder ? L : D;
     m->c = C;
@@ -12141,16 +12466,10 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         memcpy(th + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
         memcpy(xx + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
     }
-    /* prior box: given, else the data range */
-    for (j = 0; j < D; j++) {
-        if (sd.lo && sd.hi) { m->lo[j] = sd.lo[j]; m->hi[j] = sd.hi[j]; }
-        else {
-            double lo = HUGE_VAL, hi = -HUGE_VAL;
-            for (i = 0; i < n_ok; i++) { double v = ds->theta[(size_t)keep[i] * D + j]; if (v < lo) lo = v; if (v > hi) hi = v; }
-            m->lo[j] = lo; m->hi[j] = hi;
-        }
-        if (!(m->lo[j] <= m->hi[j])) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: prior box of parameter %d is [%g, %g]", j, m->lo[j], m->hi[j]); goto fail; }
-    }
+    /* prior: as declared (never the data range), containing every row */
+    if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)D))) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior"); goto fail; }
+    if ((s = ppd_prior_resolve(D, sd.prior_kind, sd.lo, sd.hi, ds->n, ds->theta, pk, m->lo, m->hi, err)) != PPD_OK) goto fail;
+    if (m->truncate && !sd.lo) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: truncate = 1 needs a prior box (lo/hi)"); goto fail; }
 
     if (sd.resume && sd.checkpoint) {
         FILE *fp = fopen(sd.checkpoint, "rb");
@@ -12241,6 +12560,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         int nf = n_use;
         float *fth = th, *fcx = ctx;
         fd.d = D; fd.c = C;
+        if (!fd.prior_kind && sd.prior_transform >= 0) { fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi; }
         if (fd.seed == 0) fd.seed = sd.seed ^ 0x464c4f57ull;
         if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
         if ((s = ppd_flow_create(&m->flow, &fd, err)) != PPD_OK) goto fail;
@@ -12318,14 +12638,14 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
         if (s != PPD_OK) goto fail;
     }
     ppd_free(&m->allocator, th); ppd_free(&m->allocator, xx); ppd_free(&m->allocator, ctx);
-    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep);
+    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep); ppd_free(&m->allocator, pk);
     ppd_buf_free(&ck);
     if (rep) *rep = rp;
     return PPD_OK;
 fail:
     {
         ppd_allocator a = m->allocator;
-        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep);
+        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep); ppd_free(&a, pk);
         if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
         ppd_sbi_destroy(m);
         ppd_buf_free(&ck);
@@ -12509,7 +12829,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
     float bestlp;
     ppd_flow_support sup;
     ppd_status s;
@@ -12520,9 +12840,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 4, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, err)) != PPD_OK) goto done;
     memset(&sup, 0, sizeof sup);
     sup.lo = m->lo; sup.hi = m->hi;
@@ -12532,21 +12852,29 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
-    /* projected Adam ascent on log q, step 0.01 theta_std */
+    /* projected Adam ascent on log q, step 0.01 x the posterior sd (theta units) */
+    for (j = 0; j < D; j++) {
+        double a = 0.0, q = 0.0;
+        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        a /= n;
+        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
+        if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
+    }
     memcpy(cur, theta, sizeof(float) * (size_t)D);
     for (it = 1; it <= refine; it++) {
         float l;
         if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
         for (j = 0; j < D; j++) {
-            double mh, vh, st = 0.01 * m->flow.theta_std[j];
+            double mh, vh, st = 0.01 * psd[j];
             if (!isfinite(g[j])) g[j] = 0.0f;
             mm[j] = 0.9f * mm[j] + 0.1f * g[j];
             vv[j] = 0.999f * vv[j] + 0.001f * g[j] * g[j];
             mh = mm[j] / (1.0 - pow(0.9, it));
             vh = vv[j] / (1.0 - pow(0.999, it));
             cur[j] += (float)(st * mh / (sqrt(vh) + 1e-8));
-            if (m->truncate) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {

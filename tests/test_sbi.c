@@ -99,7 +99,7 @@ static int lg_setup(pt *t) {
     snprintf(path, sizeof path, "%s/x.npy", lg_dir);
     PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
     free(th); free(x);
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/model.ppd --no-encoder --seed 3 %s > %s/train.log 2>&1",
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/model.ppd --no-encoder --prior gaussian --seed 3 %s > %s/train.log 2>&1",
              lg_dir, lg_dir, pt_quick ? "--max-epochs-flow 4" : (getenv("LG_ARGS") ? getenv("LG_ARGS") : "--max-epochs-flow 30 --batch 256 --lr 1e-3 --lr-cosine"), lg_dir);
     rc = run(cmd);
     PT_CHECK(t, rc == 0);
@@ -202,10 +202,10 @@ static void test_api_map(pt *t) {
         for (q = 0; q < 6; q++) ratio += (lps[q + 1] - lps[0]) / (-0.5 * P[(q / 2) * 4] * S[(q / 2) * 4]) / 6.0;
         PT_MSG(t, "log q curvature / exact, mean over 6 one-sigma steps: %.3f", ratio);
         if (!pt_quick) PT_NEAR(t, ratio, 1.0, 0.0, 0.25);
-        /* outside the prior box: -inf */
-        pts[0] = 1e6f;
-        PT_OK(t, ppd_sbi_log_prob(&m, x, 1, pts, lps, NULL));
-        PT_CHECK(t, isinf(lps[0]) && lps[0] < 0);
+        /* a declared Gaussian prior has no box: far out log q is finite and far below the mode */
+        pts[0] = 1e3f;
+        PT_OK(t, ppd_sbi_log_prob(&m, x, 2, pts, lps, NULL));
+        PT_CHECK(t, isfinite(lps[0]) && lps[0] < lps[1] - 100.0f);
     }
     /* non-finite spectrum refused with the index */
     x[7] = NAN;
@@ -400,19 +400,36 @@ static void test_ctx_noise_truncate(pt *t) {
         }
         ppd_sbi_destroy(&m);
     }
-    /* truncation on/off with a narrow box on theta_1 */
-    for (c = 0; c < 2; c++) {
+    /* the box: theta_1 ~ U(-0.4, 0.4) now (a box narrower than the data is an error).
+       c = 0 default (flow in the box's logit space): nothing outside, no rejection;
+       c = 1 raw theta, no truncation: the flow's smooth edges leak past the box;
+       c = 2 raw theta + truncate = 1: rejected, log q -inf outside */
+    for (i = 0; i < n; i++) { th[2 * i + 1] = (float)(-0.4 + 0.8 * ppd_rng_uniform(&r)); x[2 * i + 1] = th[2 * i + 1] + 0.5f * (float)ppd_rng_normal(&r); }
+    lo[0] = -8.0; hi[0] = 8.0;
+    memset(&sd, 0, sizeof sd);
+    sd.no_encoder = 1; sd.seed = 7; sd.truncate = 1; sd.flow_train.max_epochs = 2;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err), PPD_ERR_INVALID_ARG);   /* truncation without a box */
+    sd.lo = lo; sd.hi = hi; hi[1] = 0.3;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err), PPD_ERR_OUT_OF_PRIOR);  /* box narrower than the data */
+    PT_CHECK(t, strstr(err.msg, "theta[1]") != NULL);
+    hi[1] = 0.4;
+    for (c = 0; c < 3; c++) {
+        ppd_flow_sample_info info;
         memset(&sd, 0, sizeof sd);
-        sd.no_encoder = 1; sd.seed = 7; sd.lo = lo; sd.hi = hi; sd.truncate = c ? -1 : 0;
+        sd.no_encoder = 1; sd.seed = 7; sd.lo = lo; sd.hi = hi;
+        sd.prior_transform = c ? -1 : 0; sd.truncate = c == 2 ? 1 : 0;
         sd.flow_train.max_epochs = 5;
         if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
         ppd_rng_seed(&r, 13, 0);
-        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, 1000, &r, smp, NULL, &err))) {
+        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, 1000, &r, smp, &info, &err))) {
             for (out_box = 0, i = 0; i < 1000; i++) out_box += smp[2 * i + 1] < -0.4f || smp[2 * i + 1] > 0.4f;
-            PT_CHECK(t, c ? out_box > 100 : out_box == 0);   /* mass outside |theta_1| < 0.4: ~0.37 */
+            PT_MSG(t, "case %d: %d of 1000 outside the box, acceptance %.3f", c, out_box, info.acceptance);
+            PT_CHECK(t, c == 1 ? out_box > 10 : out_box == 0);
+            if (c == 0) PT_CHECK(t, info.acceptance == 1.0);
         }
+        far[1] = 0.5f;
         PT_OK(t, ppd_sbi_log_prob(&m, x0, 1, far, &lp, &err));
-        PT_CHECK(t, c ? isfinite(lp) : (isinf(lp) && lp < 0));
+        PT_CHECK(t, c == 1 ? isfinite(lp) : (isinf(lp) && lp < 0));
         ppd_sbi_destroy(&m);
     }
     free(th); free(x); free(smp);
@@ -472,6 +489,181 @@ static void test_resume_cli(pt *t) {
     PT_CHECK(t, run(cmd) == 0);
 }
 
+/* Priors are declared, never guessed (CLI): a dataset without meta.json and
+   without --prior, a malformed meta.json, lo/hi of the wrong length, only one
+   of lo/hi, an unknown family, and a box narrower than the training thetas
+   are each refused with exit 2 and a message; a bad --prior spec is a usage
+   error (1). Declared priors train (0); --test-frac 0 holds out nothing. */
+static int cp__write(const char *dir, const char *name, const char *text) {
+    char path[512];
+    FILE *f;
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    if (!text) return remove(path) == 0 ? 0 : -1;
+    f = fopen(path, "w");
+    if (!f) return -1;
+    fputs(text, f);
+    return fclose(f);
+}
+static int cp__train(const char *dir, const char *args, const char *needle) {
+    char cmd[2048], path[512], buf[4096];
+    FILE *f;
+    size_t n;
+    int rc;
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --no-encoder --max-epochs-flow 1 %s > %s/log 2>&1",
+             dir, dir, args, dir);
+    rc = run(cmd);
+    snprintf(path, sizeof path, "%s/log", dir);
+    f = fopen(path, "r");
+    n = f ? fread(buf, 1, sizeof buf - 1, f) : 0;
+    if (f) fclose(f);
+    buf[n] = '\0';
+    if (needle && !strstr(buf, needle)) { printf("    [sbi/cli_prior] '%s' not in: %s\n", needle, buf); return 100 + rc; }
+    return rc;
+}
+static void test_cli_prior(pt *t) {
+    char dir[256] = "/tmp/ppd_prior_XXXXXX", path[512];
+    float th[200 * 2], x[200 * 3];
+    size_t shp[2];
+    ppd_rng r;
+    int i;
+    if (!mkdtemp(dir)) { PT_CHECK(t, 0 && "mkdtemp"); return; }
+    ppd_rng_seed(&r, 77, 0);
+    for (i = 0; i < 200; i++) {
+        th[2 * i] = (float)ppd_rng_uniform(&r); th[2 * i + 1] = (float)ppd_rng_normal(&r);
+        x[3 * i] = th[2 * i]; x[3 * i + 1] = th[2 * i + 1]; x[3 * i + 2] = (float)ppd_rng_normal(&r);
+    }
+    shp[0] = 200; shp[1] = 2;
+    snprintf(path, sizeof path, "%s/theta.npy", dir); PT_OK(t, ppd_npy_save(path, th, 2, shp, NULL));
+    shp[1] = 3;
+    snprintf(path, sizeof path, "%s/x.npy", dir); PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
+    PT_CHECK(t, cp__train(dir, "", "no prior declared") == 2);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0,1;gaussian' --test-frac 0", "test held out 0") == 0);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0,1;gaussian'", "test held out 30") == 0);   /* default 0.15 */
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0,0.5;gaussian'", "outside the declared box prior") == 2);
+    PT_CHECK(t, cp__train(dir, "--prior box:0,1", "outside the declared box prior") == 2);   /* N(0,1) theta_1 in [0,1]? */
+    PT_CHECK(t, cp__train(dir, "--prior 'cube:0,1;gaussian'", "unknown prior family") == 1);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:0;gaussian'", "wants LO,HI") == 1);
+    PT_CHECK(t, cp__train(dir, "--prior 'box:1,0;gaussian'", "needs finite lo < hi") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1,") == 0);
+    PT_CHECK(t, cp__train(dir, "", "not well-formed JSON") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0, 0], \"hi\": [1, 0, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "\"lo\" has 3 entries, the data have D = 2") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "give both \"lo\" and \"hi\"") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"prior\": [\"box\", \"normal\"], \"lo\": [0, 0], \"hi\": [1, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "unknown family") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"names\": [\"a\"], \"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "\"names\" has 1 entries") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"lo\": [0, -9], \"hi\": [0.9, 9]}") == 0);     /* box for all, too narrow in theta_0 */
+    PT_CHECK(t, cp__train(dir, "", "theta[0]") == 2);
+    PT_CHECK(t, cp__write(dir, "meta.json", "{\"names\": [\"a\", \"b\"], \"prior\": [\"box\", \"gaussian\"], \"lo\": [0, 0], \"hi\": [1, 0]}") == 0);
+    PT_CHECK(t, cp__train(dir, "", "prior") == 0);
+    PT_CHECK(t, cp__train(dir, "--prior none", NULL) == 0);                                 /* --prior wins over meta.json */
+    PT_CHECK(t, cp__write(dir, "meta.json", NULL) == 0);
+    PT_CHECK(t, cp__write(dir, "log", NULL) == 0);
+    PT_CHECK(t, cp__write(dir, "m.ppd", NULL) == 0);
+    remove(dir);
+    snprintf(path, sizeof path, "rm -rf %s", dir);
+    PT_CHECK(t, run(path) == 0);
+}
+
+/* Exact posteriors at a prior edge (NPE, flow on x, default options).
+   theta ~ U([-1, 1]^2), x0 = theta0^2 + 0.03 n0, x1 = theta1 + 0.05 n1: the
+   posterior factorises, each marginal is known on a 1-D grid.
+   A: x = (0.85, 0): theta0 bimodal at +-0.922 (modes 0.016 wide, 5 widths
+      from the edges), equal weights; theta1 N(0, 0.05^2).
+   B: x = (0, 1.02): theta1 a normal N(1.02, 0.05^2) cut at the edge 1 (the
+      mode is on the boundary); theta0 a quartic-exponential around 0.
+   Distance per observation: the largest over the two marginals of the 1-D
+   Wasserstein-1 distance between the samples and the exact marginal, in
+   units of the exact sd; and in A the weight of the theta0 > 0 mode (exact
+   0.5). Thresholds from an sbi-style PyTorch MAF (sbi's recipe: z-scored raw
+   theta, rejection outside the box) trained on the same 10,000 simulations
+   (tools/toy_edge_peer.py, seed 0): its distances are 0.60 (A) and 0.70 (B),
+   its mode weight 0.487, and 6.5% / 48% of its draws fall outside the box.
+   The flow must do at least as well: distance < 0.60 / 0.70, mode weight
+   within 0.05 of 1/2, and no sample outside the box. Measured here: see
+   docs/calibration.md. PPD_TOY_OUT=DIR writes the data there. */
+static double te__post(int which, int obs, double th) {
+    /* unnormalised exact marginal */
+    if (which == 0) { double x = obs == 0 ? 0.85 : 0.0, r = (x - th * th) / 0.03; return exp(-0.5 * r * r); }
+    { double x = obs == 0 ? 0.0 : 1.02, r = (x - th) / 0.05; return exp(-0.5 * r * r); }
+}
+/* W1(samples, exact) / exact sd, by the CDFs on a grid of [-1, 1] */
+static double te__w1(const float *smp, int ns, int stride, int which, int obs) {
+    enum { G = 4000 };
+    static double pdf[G], cdf_s[G];
+    double z = 0.0, mu = 0.0, var = 0.0, w = 0.0, c = 0.0, h = 2.0 / G;
+    int i, k;
+    for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; pdf[i] = te__post(which, obs, t); z += pdf[i]; }
+    for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; pdf[i] /= z; mu += pdf[i] * t; }
+    for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; var += pdf[i] * (t - mu) * (t - mu); }
+    for (i = 0; i < G; i++) cdf_s[i] = 0.0;
+    for (k = 0; k < ns; k++) {
+        int b = (int)floor((smp[(size_t)k * stride + which] + 1.0) / h);
+        if (b < 0) b = 0;
+        if (b >= G) b = G - 1;
+        cdf_s[b] += 1.0 / ns;
+    }
+    for (i = 0; i < G; i++) { double cs; c += pdf[i]; cs = (i ? cdf_s[i - 1] : 0.0) + cdf_s[i]; cdf_s[i] = cs; w += fabs(cs - c) * h; }
+    return w / sqrt(var);
+}
+static void test_toy_edge(pt *t) {
+    int n = pt_quick ? 4000 : 10000, i, ns = 20000, o, out = 0;
+    float *th = (float *)malloc(sizeof(float) * n * 2), *x = (float *)malloc(sizeof(float) * n * 2);
+    float *smp = (float *)malloc(sizeof(float) * ns * 2);
+    float xo[2][2] = { { 0.85f, 0.0f }, { 0.0f, 1.02f } };
+    double lo[2] = { -1.0, -1.0 }, hi[2] = { 1.0, 1.0 };
+    /* thresholds: the torch MAF's distances (see the comment above) */
+    const double thr_dist[2] = { 0.60, 0.70 }, thr_mode = 0.05;
+    ppd_dataset ds;
+    ppd_sbi_desc sd;
+    ppd_sbi_model m;
+    ppd_sbi_report rep;
+    ppd_rng r;
+    ppd_err err;
+    const char *dump = getenv("PPD_TOY_OUT");
+    ppd_rng_seed(&r, 2026, 17);
+    for (i = 0; i < n; i++) {
+        th[2 * i] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r)); th[2 * i + 1] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r));
+        x[2 * i] = (float)((double)th[2 * i] * th[2 * i] + 0.03 * ppd_rng_normal(&r));
+        x[2 * i + 1] = (float)((double)th[2 * i + 1] + 0.05 * ppd_rng_normal(&r));
+    }
+    if (dump) {
+        char path[512];
+        size_t shp[2];
+        shp[0] = (size_t)n; shp[1] = 2;
+        snprintf(path, sizeof path, "%s/theta.npy", dump); PT_OK(t, ppd_npy_save(path, th, 2, shp, NULL));
+        snprintf(path, sizeof path, "%s/x.npy", dump); PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
+    }
+    ds.n = n; ds.d = 2; ds.l = 2; ds.theta = th; ds.x = x;
+    memset(&sd, 0, sizeof sd);
+    sd.no_encoder = 1; sd.seed = 5; sd.lo = lo; sd.hi = hi; sd.test_frac = -1.0f;
+    if (pt_quick) sd.flow_train.max_epochs = 20;
+    if (getenv("PPD_TOY_RAW")) { sd.prior_transform = -1; sd.truncate = 1; }   /* the earlier layout, for comparison */
+    if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, &rep, &err))) { PT_MSG(t, "%s", err.msg); free(th); free(x); free(smp); return; }
+    PT_MSG(t, "flow %d epochs (best %d)", rep.flow_epochs, rep.flow_best_epoch);
+    for (o = 0; o < 2; o++) {
+        double w0, w1, mode = 0.0;
+        ppd_rng_seed(&r, 99, (uint64_t)o);
+        if (!PT_OK(t, ppd_sbi_posterior_sample(&m, xo[o], ns, &r, smp, NULL, &err))) break;
+        for (i = 0; i < ns; i++) {
+            out += smp[2 * i] < -1.0f || smp[2 * i] > 1.0f || smp[2 * i + 1] < -1.0f || smp[2 * i + 1] > 1.0f;
+            mode += smp[2 * i] > 0.0f;
+        }
+        mode /= ns;
+        w0 = te__w1(smp, ns, 2, 0, o); w1 = te__w1(smp, ns, 2, 1, o);
+        PT_MSG(t, "obs %c: W1/sd theta0 %.3f theta1 %.3f; mode weight theta0 > 0: %.3f", 'A' + o, w0, w1, mode);
+        if (!pt_quick) {
+            PT_CHECK(t, (w0 > w1 ? w0 : w1) < thr_dist[o]);
+            if (o == 0) PT_CHECK(t, fabs(mode - 0.5) < thr_mode);
+        }
+    }
+    PT_CHECK(t, out == 0);
+    ppd_sbi_destroy(&m);
+    free(th); free(x); free(smp);
+}
+
 const pt_case pt_suite_sbi[] = {
     { "linear_gaussian_cli", test_linear_gaussian_cli },
     { "api_map", test_api_map },
@@ -480,5 +672,7 @@ const pt_case pt_suite_sbi[] = {
     { "encoder_pipeline", test_encoder_pipeline },
     { "ctx_noise_truncate", test_ctx_noise_truncate },
     { "resume_cli", test_resume_cli },
+    { "cli_prior", test_cli_prior },
+    { "toy_edge", test_toy_edge },
     { 0, 0 }
 };
