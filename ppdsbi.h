@@ -2128,6 +2128,25 @@ typedef struct ppd_c2st_desc {
 PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
                             double *acc, double *fold_acc, ppd_err *err);
 
+/* The log posterior of a spectrum under the built-in simulator and a
+   Gaussian observation model, as a ppd_logdensity_fn (user = this struct):
+     log p(theta | x) = log prior(theta) - 1/2 sum_k ((x_k - f_k(theta)) / sigma_k)^2 + const,
+   f = ppd_simulate. Outside the prior support, outside the optional box
+   [lo, hi], or where the simulator has no solution (the batch driver's
+   redraws: the same truncation of the prior) -> -inf; such failures are
+   counted in n_fail. One struct per thread (work and xs are scratch). */
+typedef struct ppd_spec_post {
+    const ppd_model *model;    /* borrowed */
+    ppd_sim_work    *work;     /* this thread's workspace */
+    const float     *x;        /* (L) observed spectrum, L = ppd_model_nx */
+    const double    *sigma;    /* (L) per-bin noise sd, or NULL -> sigma0 */
+    double           sigma0;
+    const double    *lo, *hi;  /* (9) extra box (e.g. a dataset's bounds) or NULL */
+    float           *xs;       /* (L) scratch for the simulated spectrum */
+    long             n_fail, n_calls;
+} ppd_spec_post;
+PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, double *lp, ppd_err *err);
+
 /* =========================================================================
    >>plot  a small SVG plotting layer (no dependency) and the paper's figures
    =========================================================================
@@ -11556,6 +11575,33 @@ done:
     ppd_free(al, X); ppd_free(al, Y); ppd_free(al, perm); ppd_free(al, tr); ppd_free(al, p); ppd_free(al, g);
     ppd_free(al, m); ppd_free(al, v); ppd_free(al, bx); ppd_free(al, by); ppd_free(al, mu); ppd_free(al, sd);
     return st;
+}
+
+PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, double *lp, ppd_err *err) {
+    ppd_spec_post *sp = (ppd_spec_post *)user;
+    double lpr, chi2 = 0.0;
+    ppd_err e2;
+    int L, k;
+    if (!sp || !sp->model || !sp->work || !sp->x || !sp->xs || !lp || d != PPD_NPARAM)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_log_post: NULL field or d = %d != %d", d, PPD_NPARAM);
+    if (!sp->sigma && !(sp->sigma0 > 0.0 && isfinite(sp->sigma0)))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_log_post: sigma0 = %g must be > 0", sp->sigma0);
+    sp->n_calls++;
+    *lp = -INFINITY;
+    for (k = 0; k < d; k++) {
+        if (isnan(theta[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_log_post: theta[%d] is NaN", k);
+        if ((sp->lo && theta[k] < sp->lo[k]) || (sp->hi && theta[k] > sp->hi[k])) return PPD_OK;
+    }
+    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -INFINITY)) return PPD_OK;
+    if (ppd_simulate(sp->model, theta, sp->xs, sp->work, NULL, &e2) != PPD_OK) { sp->n_fail++; return PPD_OK; }
+    L = ppd_model_nx(sp->model);
+    for (k = 0; k < L; k++) {
+        double s = sp->sigma ? sp->sigma[k] : sp->sigma0, r = ((double)sp->x[k] - (double)sp->xs[k]) / s;
+        chi2 += r * r;
+    }
+    if (!isfinite(chi2)) { sp->n_fail++; return PPD_OK; }
+    *lp = lpr - 0.5 * chi2;
+    return PPD_OK;
 }
 
 /* =========================================================================

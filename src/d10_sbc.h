@@ -290,3 +290,22 @@ typedef struct ppd_c2st_desc {
    desc), NOT_FINITE (NaN/Inf in a sample, naming the row), OUT_OF_MEMORY. */
 PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
                             double *acc, double *fold_acc, ppd_err *err);
+
+/* The log posterior of a spectrum under the built-in simulator and a
+   Gaussian observation model, as a ppd_logdensity_fn (user = this struct):
+     log p(theta | x) = log prior(theta) - 1/2 sum_k ((x_k - f_k(theta)) / sigma_k)^2 + const,
+   f = ppd_simulate. Outside the prior support, outside the optional box
+   [lo, hi], or where the simulator has no solution (the batch driver's
+   redraws: the same truncation of the prior) -> -inf; such failures are
+   counted in n_fail. One struct per thread (work and xs are scratch). */
+typedef struct ppd_spec_post {
+    const ppd_model *model;    /* borrowed */
+    ppd_sim_work    *work;     /* this thread's workspace */
+    const float     *x;        /* (L) observed spectrum, L = ppd_model_nx */
+    const double    *sigma;    /* (L) per-bin noise sd, or NULL -> sigma0 */
+    double           sigma0;
+    const double    *lo, *hi;  /* (9) extra box (e.g. a dataset's bounds) or NULL */
+    float           *xs;       /* (L) scratch for the simulated spectrum */
+    long             n_fail, n_calls;
+} ppd_spec_post;
+PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, double *lp, ppd_err *err);

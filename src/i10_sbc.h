@@ -1119,3 +1119,30 @@ done:
     ppd_free(al, m); ppd_free(al, v); ppd_free(al, bx); ppd_free(al, by); ppd_free(al, mu); ppd_free(al, sd);
     return st;
 }
+
+PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, double *lp, ppd_err *err) {
+    ppd_spec_post *sp = (ppd_spec_post *)user;
+    double lpr, chi2 = 0.0;
+    ppd_err e2;
+    int L, k;
+    if (!sp || !sp->model || !sp->work || !sp->x || !sp->xs || !lp || d != PPD_NPARAM)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_log_post: NULL field or d = %d != %d", d, PPD_NPARAM);
+    if (!sp->sigma && !(sp->sigma0 > 0.0 && isfinite(sp->sigma0)))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_log_post: sigma0 = %g must be > 0", sp->sigma0);
+    sp->n_calls++;
+    *lp = -INFINITY;
+    for (k = 0; k < d; k++) {
+        if (isnan(theta[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_log_post: theta[%d] is NaN", k);
+        if ((sp->lo && theta[k] < sp->lo[k]) || (sp->hi && theta[k] > sp->hi[k])) return PPD_OK;
+    }
+    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -INFINITY)) return PPD_OK;
+    if (ppd_simulate(sp->model, theta, sp->xs, sp->work, NULL, &e2) != PPD_OK) { sp->n_fail++; return PPD_OK; }
+    L = ppd_model_nx(sp->model);
+    for (k = 0; k < L; k++) {
+        double s = sp->sigma ? sp->sigma[k] : sp->sigma0, r = ((double)sp->x[k] - (double)sp->xs[k]) / s;
+        chi2 += r * r;
+    }
+    if (!isfinite(chi2)) { sp->n_fail++; return PPD_OK; }
+    *lp = lpr - 0.5 * chi2;
+    return PPD_OK;
+}
