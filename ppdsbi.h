@@ -895,7 +895,9 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    76, figures not retrieved here); L_6300 ~ 1e-6..1e-4 L_sun. Wind mass-loss
    rates are compared with T Tauri accretion rates, 1e-9..1e-7 M_sun/yr,
    median ~1e-8 (Hartmann et al. 1998, ApJ 495, 385).
-   Thermal balance (default): the one free constant is n_ref, chosen
+   Thermal balance (temp_law PPD_TEMP_BALANCE; not yet the default: its
+   profiles are 52% double-peaked and ~1 dex faint, and the demo SBC flags c_s,
+   see Known mismatches below and docs/thermal.md): the one free constant is n_ref, chosen
    1e9 cm^-3 so that the wind's launch mass-loss rate (both hemispheres,
    sim_info.mdot) has median 4.7e-9 M_sun/yr (p05-p95 1.4e-10 - 1.9e-8),
    ~0.5 of a typical accretion rate. L_6300 hardly depends on it (the line
@@ -918,7 +920,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    base of the inner lines, so 52% of profiles are double-peaked (observed
    LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
    inc > 30 deg; the H II skin lacks metal-line cooling.
-   Prescribed law (PPD_TEMP_PRESCRIBED, the previous calibration): T =
+   Prescribed law (PPD_TEMP_PRESCRIBED, the default): T =
    clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
    n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
    T_ref = 7500 K: L_6300 84.5% inside, 5577/6300 58.7% (cavity disks at
@@ -929,7 +931,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    DEFAULTS (ppd_model_desc, zero = default):
      line: ppd_line_desc with n_rays 48 (adaptive rays, see >>line), n_r 96,
            n_bins 4000, v_max 250 km/s, sigma 8 km/s
-     norm PPD_NORM_CONTINUUM; temp_law PPD_MODEL_TEMP_LAW (PPD_TEMP_BALANCE);
+     norm PPD_NORM_CONTINUUM; temp_law PPD_MODEL_TEMP_LAW (PPD_TEMP_PRESCRIBED);
      z0 0.15; q 0.5; M_star 1; mu 1.27;
      n_ref PPD_MODEL_NREF_BALANCE (1e9 cm^-3) with the balance,
            PPD_MODEL_NREF (8e9) with the prescribed law;
@@ -975,7 +977,7 @@ typedef enum ppd_temp_law {
     PPD_TEMP_BALANCE = 1,      /* local thermal balance per cell (>>line THERMAL BALANCE) */
     PPD_TEMP_PRESCRIBED = 2    /* clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) */
 } ppd_temp_law;
-#define PPD_MODEL_TEMP_LAW PPD_TEMP_BALANCE
+#define PPD_MODEL_TEMP_LAW PPD_TEMP_PRESCRIBED
 
 typedef enum ppd_norm {
     PPD_NORM_CONTINUUM = 0,    /* 1 + F_line/F_cont (photosphere at 6300 A from L_stell) */

@@ -418,7 +418,10 @@ static void test_temp_law(pt *t) {
     int k;
     memset(&md, 0, sizeof md);
     PT_OK(t, ppd_model_init(&m, &md, NULL));
-    PT_CHECK(t, m.d.temp_law == PPD_TEMP_BALANCE && m.d.n_ref == PPD_MODEL_NREF_BALANCE);
+    PT_CHECK(t, m.d.temp_law == PPD_MODEL_TEMP_LAW && m.d.n_ref == (PPD_MODEL_TEMP_LAW == PPD_TEMP_BALANCE ? PPD_MODEL_NREF_BALANCE : PPD_MODEL_NREF));
+    md.temp_law = PPD_TEMP_BALANCE;
+    PT_OK(t, ppd_model_init(&m, &md, NULL));
+    PT_CHECK(t, m.d.n_ref == PPD_MODEL_NREF_BALANCE);
     md.temp_law = PPD_TEMP_PRESCRIBED;
     PT_OK(t, ppd_model_init(&m, &md, NULL));
     PT_CHECK(t, m.d.n_ref == PPD_MODEL_NREF);

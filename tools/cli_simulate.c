@@ -43,7 +43,7 @@ int cli_simulate(int argc, char **argv) {
     long n = 0, seed = 0;
     int bins = 4000, threads = 1, rays = 0, nr = 0, paper_rays = 0, help = 0, rc, k;
     double vmax = 0.0;
-    const char *out = NULL, *shard = NULL, *norm = "continuum", *tlaw = "balance";
+    const char *out = NULL, *shard = NULL, *norm = "continuum", *tlaw = NULL;
     char errbuf[256], path[4200], extra[512];
     long shard_i = 0, shard_k = 1, i0, i1, nrows;
     ppd_model_desc md;
@@ -76,7 +76,7 @@ int cli_simulate(int argc, char **argv) {
         { "--rays", CLI_INT, &rays, "rays [48 adaptive; 361 with --paper-rays]" },
         { "--paper-rays", CLI_FLAG, &paper_rays, "rays uniform in sin(beta) as the paper (slower, less accurate per ray)" },
         { "--nr", CLI_INT, &nr, "radial cells [96]" },
-        { "--temp-law", CLI_STR, &tlaw, "balance (local thermal balance) | prescribed (T from c_s) [balance]" },
+        { "--temp-law", CLI_STR, &tlaw, "prescribed (T from c_s, the default) | balance (local thermal balance, docs/thermal.md)" },
         { "--lsf-sigma", CLI_STR, &o_sig, "observation: Gaussian LSF sigma km/s, S or LO:HI (drawn; nuisance sigma_lsf)" },
         { "--lsf-R", CLI_STR, &o_R, "observation: LSF by resolving power R or LO:HI (nuisance R_lsf)" },
         { "--grid", CLI_STR, &o_grid, "observation: pixel grid VLO:VHI:DV km/s [the model grid]" },
@@ -117,7 +117,8 @@ int cli_simulate(int argc, char **argv) {
     else if (!strcmp(norm, "luminosity")) md.norm = PPD_NORM_LUMINOSITY;
     else if (!strcmp(norm, "area")) md.norm = PPD_NORM_AREA;
     else { fprintf(stderr, "ppdsbi simulate: --norm '%s': want continuum, luminosity or area\n", norm); return CLI_USAGE; }
-    if (!strcmp(tlaw, "balance")) md.temp_law = PPD_TEMP_BALANCE;
+    if (!tlaw) md.temp_law = PPD_TEMP_DEFAULT;
+    else if (!strcmp(tlaw, "balance")) md.temp_law = PPD_TEMP_BALANCE;
     else if (!strcmp(tlaw, "prescribed")) md.temp_law = PPD_TEMP_PRESCRIBED;
     else { fprintf(stderr, "ppdsbi simulate: --temp-law '%s': want balance or prescribed\n", tlaw); return CLI_USAGE; }
     memset(&od, 0, sizeof od);
