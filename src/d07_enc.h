@@ -250,6 +250,10 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
    gradient stops with PPD_ERR_NOT_FINITE naming epoch and step; the weights
    are left at the last finite step. */
 PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr);
+/* Epochs until d.epochs are done or training stopped (on_epoch, NaN): the
+   one training loop (ppd_enc_train and ppd_sbi_train_encoder use it). On
+   failure the trainer's message is copied into err. */
+PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err);
 /* Restore the best-validation weights (unless keep_final). */
 PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr);
 PPD_API void       ppd_enc_trainer_destroy(ppd_enc_trainer *tr);

@@ -154,6 +154,7 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd
 PPD_API void       ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden, long *n_out);
 
 /* --- training: maximum likelihood, Adam, early stopping (sbi train()) --- */
+typedef struct ppd_flow_trainer ppd_flow_trainer;
 typedef struct ppd_flow_train_desc {
     float lr;              /* 0 -> 5e-4 */
     int   batch;           /* 0 -> 128 (drop_last; one batch if fewer rows) */
@@ -167,12 +168,17 @@ typedef struct ppd_flow_train_desc {
     int   lr_cosine;       /* 1: lr follows a cosine from lr to lr/100 over max_epochs
                               (not in sbi; sharpens the end of a capped run) */
     ppd_logger logger;     /* progress per epoch: "flow" done/max_epochs */
+    /* Called after every epoch (e.g. to write a checkpoint with
+       ppd_flow_trainer_save); nonzero return stops training cleanly
+       (tr->stopped = 1). The same hook as ppd_enc_train_desc's. */
+    int  (*on_epoch)(void *user, const ppd_flow_trainer *tr);
+    void  *user;
 } ppd_flow_train_desc;
 
 /* The whole trainer state: serialise it (ppd_flow_trainer_save) after any
    epoch and load it into a trainer initialised on the same data to resume
    bit-for-bit. Data pointers are borrowed. */
-typedef struct ppd_flow_trainer {
+struct ppd_flow_trainer {
     ppd_flow_train_desc d; /* filled */
     ppd_flow *flow;
     const float *theta, *ctx;
@@ -183,12 +189,13 @@ typedef struct ppd_flow_trainer {
     float *best;           /* best weights (n_params) */
     double best_val;       /* best mean validation log q */
     int best_epoch, epoch, bad_epochs, done;
+    int stopped;           /* 1 after on_epoch asked to stop */
     double last_train, last_val; /* mean train / val log q of the last epoch */
     ppd_rng rng;
     float *bth, *bcx;      /* batch gather buffers */
     float *vth, *vcx;      /* validation rows, gathered once */
     void  *ws;             /* private per-thread workspace */
-} ppd_flow_trainer;
+};
 
 /* Split n rows, set z-scores from the train split (unless keep_zscore). */
 PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
@@ -197,11 +204,14 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
    patience runs out or max_epochs is reached. Non-finite loss/grad ->
    PPD_ERR_NOT_FINITE naming epoch and step (weights left at the last good step). */
 PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err);
+/* Epochs until done or stopped by on_epoch: the one training loop
+   (ppd_flow_fit and ppd_sbi_train_flow use it). Errors as for _epoch. */
+PPD_API ppd_status ppd_flow_trainer_run(ppd_flow_trainer *tr, ppd_err *err);
 /* Copy the best weights into the flow. */
 PPD_API void       ppd_flow_trainer_restore_best(ppd_flow_trainer *tr);
 PPD_API ppd_status ppd_flow_trainer_save(const ppd_flow_trainer *tr, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_trainer_load(ppd_flow_trainer *tr, struct ppd_rd *r, ppd_err *err);
 PPD_API void       ppd_flow_trainer_destroy(ppd_flow_trainer *tr);
-/* init + epochs until done + restore_best. */
+/* init + run + restore_best. */
 PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, int n, const float *theta,
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err);

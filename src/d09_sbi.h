@@ -8,27 +8,38 @@
    trained by maximum likelihood on the encoder outputs (>>flow) -> one model
    file. Works for any D (parameters) and L (spectrum length) from the data.
 
-   Splits (ml.md §1): rows with NaN/Inf dropped (counted); a seeded
-   permutation holds out test_frac (15%) as the test/SBC set (indices saved in
-   the model); the encoder trains on the rest with its own 80/20 split; the
-   flow trains on the encoder outputs of the rest with its own 90/10 split.
-   Overfitting caveat (ml.md §1 [R]): the encoder's train and validation
-   losses are compared and a warning is logged when val > 1.25 train (the
-   context would then be sharper on training spectra than on new ones);
-   flow_rows = 1 trains the flow only on the encoder's validation rows.
-   no_encoder = 1: the flow's context is x itself (low-dimensional x).
+   Training is four steps, each a public function usable alone, which
+   ppd_sbi_train runs in order:
+     1. ppd_sbi_split: rows with NaN/Inf dropped (counted); a seeded
+        permutation holds out test_frac (15%) as the test/SBC set (indices
+        saved in the model); the rest come back as the training rows.
+     2. ppd_sbi_train_encoder: the encoder on the training rows, with its own
+        80/20 split (>>enc).
+     3. ppd_sbi_context: the flow's contexts, one encoder pass.
+     4. ppd_sbi_train_flow: the flow on (theta, context) with its own 90/10
+        split (>>flow).
+   Overfitting: the encoder's train and validation losses are compared and a
+   warning is logged when val > 1.25 train (the context would then be
+   sharper on training spectra than on new ones); flow_rows = 1 trains the
+   flow only on the encoder's validation rows. no_encoder = 1: the flow's
+   context is x itself (low-dimensional x).
 
    Prior support: the box [lo, hi] (given, e.g. the simulator's prior from
    meta.json, else the training-data min/max); posterior samples outside it
-   are rejected and redrawn, and the acceptance rate is reported (sbi's
-   rejection sampler, ml.md §5.1). log_prob is -inf outside the box and is
-   NOT renormalised for the truncation (ranking and MAP need no constant).
-   Calibration (measured, notes/calib_reco.md): the flow smooths the box
-   edges and leaks ~25% of its mass outside at demo size; rejecting it makes
-   the edge-heavy, weakly constrained wind marginals over-confident (68%
-   coverage 0.55 -> 0.64 with truncate = -1). Use truncate = -1 for SBC.
-   MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
-   method), optionally refined by projected gradient ascent on log q.
+   are rejected and redrawn, and the acceptance rate is reported (the
+   rejection sampler of the sbi package). log_prob is -inf outside the box
+   and is NOT renormalised for the truncation (ranking and MAP need no
+   constant). The flow smooths the box edges and leaks mass outside it
+   (about a quarter at demo size); rejecting that mass makes the edge-heavy,
+   weakly constrained wind marginals over-confident, so SBC of such a model
+   is better calibrated with truncate = -1 (docs/calibration.md has the
+   measurement).
+   MAP: the best of n posterior samples by log q (the paper's method),
+   optionally refined by projected gradient ascent on log q.
+   SBC: ppd_sbi_sbc samples every test case, ranks the truth and feeds the
+   >>sbc accumulator, the same rule for the box as the sampler.
+   Threads: every inference call takes n_threads (0 -> 1); a model is
+   read-only after training and can be shared between threads.
 
    Example:
      ppd_dataset ds = { n, 9, 4000, theta, x };
@@ -38,12 +49,12 @@
      ppd_sbi_train(&m, &ds, &sd, NULL, &err);
      ppd_sbi_save(&m, "model.ppd", &err);
      ppd_rng_seed(&r, 2, 0);
-     ppd_sbi_posterior_sample(&m, x_obs, 1000, &r, smp, NULL, &err);
-     ppd_sbi_map(&m, x_obs, 10000, 0, &r, map, NULL, &err);
+     ppd_sbi_posterior_sample(&m, x_obs, 1000, &r, smp, NULL, NULL, 2, &err);
+     ppd_sbi_map(&m, x_obs, 10000, 0, &r, map, NULL, 2, &err);
      ppd_sbi_destroy(&m);
 
    Defaults (ppd_sbi_desc, zero fields)
-     test_frac 0.15 (< 0: none)   seed 0   n_threads 1   no_encoder 0
+     test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
      flow / flow_train: >>flow defaults (d = D, c = D or L set here)
      lo/hi NULL -> training-data min/max   truncate 0 -> reject outside box
@@ -111,7 +122,6 @@ typedef struct ppd_sbi_model {
     int *test_idx;               /* (n_test) rows of the input dataset held out */
     ppd_enc enc;
     ppd_flow flow;
-    int n_threads;               /* used by inference (0/1 serial) */
     ppd_allocator allocator;
 } ppd_sbi_model;
 
@@ -123,17 +133,73 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, struct ppd_buf *b);
 PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err);
-/* Flow context for k spectra x (k,l) -> ctx (k,c) (encoder output or x). */
-PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, ppd_err *err);
+/* --- training, step by step (ppd_sbi_train = split, train_encoder,
+   context, train_flow). Each step takes the same desc; checkpoint/resume
+   work per step too. --- */
+/* Training rows after the split (owned; free with ppd_sbi_rows_free). */
+typedef struct ppd_sbi_rows {
+    int n, d, l;
+    float *theta;                /* (n,d) */
+    float *x;                    /* (n,l) */
+    ppd_allocator allocator;
+} ppd_sbi_rows;
+/* Step 1: initialise m (metadata, prior box, test split; no networks yet)
+   and copy the training rows into *train. On failure m and train are
+   freed. rep (may be NULL) gets n_rows, n_dropped, n_test, n_used. */
+PPD_API ppd_status ppd_sbi_split(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
+                                 ppd_sbi_rows *train, ppd_sbi_report *rep, ppd_err *err);
+PPD_API void       ppd_sbi_rows_free(ppd_sbi_rows *rows);
+/* Step 2: create and train m's encoder on the rows (desc.enc, enc_train;
+   a user on_epoch hook in enc_train is chained before the checkpoint). */
+PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
+                                         ppd_sbi_report *rep, ppd_err *err);
+/* Step 4: create and train m's flow on the rows' theta and the contexts
+   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). */
+PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
+                                      const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err);
+
+/* --- inference: n_threads per call (0 -> 1); results do not depend on it --- */
+/* Step 3 / flow context for k spectra x (k,l) -> ctx (k,c) (encoder output or x). */
+PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err);
+/* The encoder's point estimate of theta for k spectra -> theta_hat (k,d),
+   in parameter units. PPD_ERR_INVALID_ARG for a model without encoder. */
+PPD_API ppd_status ppd_sbi_predict(const ppd_sbi_model *m, int k, const float *x, float *theta_hat, int n_threads, ppd_err *err);
 /* n samples of p(theta | x) for one spectrum x (l) -> out (n,d), truncated
-   to the support. info (may be NULL) gets the acceptance rate. */
+   to the support; lp (n, may be NULL) gets log q of each sample as
+   ppd_sbi_log_prob computes it (one encoder pass for both). info (may be
+   NULL) gets the acceptance rate. */
 PPD_API ppd_status ppd_sbi_posterior_sample(const ppd_sbi_model *m, const float *x, int n, ppd_rng *rng,
-                                            float *out, ppd_flow_sample_info *info, ppd_err *err);
+                                            float *out, float *lp, ppd_flow_sample_info *info, int n_threads, ppd_err *err);
 /* log q(theta_i | x) for n rows, -inf outside the support. */
 PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int n, const float *theta,
-                                    float *lp, ppd_err *err);
+                                    float *lp, int n_threads, ppd_err *err);
 /* MAP: best of n_samples (0 -> 10000) posterior samples by log q, then
    `refine` (0: none) projected gradient-ascent steps on log q (Adam, step
    0.01 theta_std), keeping the best point seen. theta (d), lp may be NULL. */
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
-                               ppd_rng *rng, float *theta, float *lp, ppd_err *err);
+                               ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err);
+
+/* --- simulation-based calibration of the model over a test set --- */
+typedef struct ppd_sbi_sbc_desc {
+    int      n_samples;          /* posterior samples per case; 0 -> 1000 */
+    int      n_bins;             /* rank-histogram bins; 0 -> >>sbc default (20) */
+    uint64_t seed;               /* case i samples from stream (seed, 0x53424300 + i); PIT/TARP jitter */
+    int      n_threads;          /* 0 -> 1; cases run in parallel, results do not depend on it */
+    int      max_skipped;        /* cases whose rejection budget runs out (PPD_ERR_OUT_OF_PRIOR) are
+                                    skipped, up to this many; 0 -> M / 10, < 0 -> none */
+    ppd_logger logger;           /* progress "sbc" (cases), one message per skipped case */
+} ppd_sbi_sbc_desc;
+typedef struct ppd_sbi_sbc_report {
+    int    n_cases, n_skipped;   /* cases added to the accumulator / skipped */
+    double mean_acceptance;      /* mean over added cases of the in-box acceptance rate */
+} ppd_sbi_sbc_report;
+struct ppd_sbc;
+/* SBC of m on M cases: theta (M,d) true parameters, x (M,l) their spectra.
+   Initialises *out (a >>sbc accumulator; TARP box = the model's prior box),
+   adds every case (samples and log q of samples and truth, the truth's log q
+   -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
+   summaries from *out, write them with ppd_sbc_write_json, free it with
+   ppd_sbc_free. On failure *out is freed. */
+PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
+                               const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
+                               ppd_err *err);

@@ -33,8 +33,8 @@
        ppd_sbi_save(&post, "model.ppd", &err);                  atomic, checksummed
        float samples[1000 * 9], map[9];
        ppd_rng_seed(&rng, 7, 0);
-       ppd_sbi_posterior_sample(&post, x_obs, 1000, &rng, samples, NULL, &err);
-       ppd_sbi_map(&post, x_obs, 10000, 0, &rng, map, NULL, &err);
+       ppd_sbi_posterior_sample(&post, x_obs, 1000, &rng, samples, NULL, NULL, 1, &err);
+       ppd_sbi_map(&post, x_obs, 10000, 0, &rng, map, NULL, 1, &err);
        ppd_sbi_destroy(&post);
    (Check every returned ppd_status; the exact argument lists are in each
    section below. The same steps from the shell: ppdsbi simulate / train /

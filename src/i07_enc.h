@@ -1212,6 +1212,14 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
     return PPD_OK;
 }
 
+PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err) {
+    ppd_status s;
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_run: trainer not created");
+    while (tr->epoch < tr->d.epochs && !tr->stopped)
+        if ((s = ppd_enc_trainer_epoch(tr)) != PPD_OK) { if (err) *err = tr->err; return s; }
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr) {
     if (!tr || !tr->enc) return PPD_ERR_INVALID_ARG;
     if (!tr->d.keep_final && tr->best_epoch >= 0)
@@ -1323,10 +1331,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
     ppd_enc_trainer tr;
     ppd_status s = PPD_OK;
     PPD__TRY(ppd_enc_trainer_create(&tr, enc, desc, x, theta, n, err));
-    while (tr.epoch < tr.d.epochs && !tr.stopped) {
-        s = ppd_enc_trainer_epoch(&tr);
-        if (s != PPD_OK) { if (err) *err = tr.err; break; }
-    }
+    s = ppd_enc_trainer_run(&tr, err);
     if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr);
     if (result) {
         result->epochs_run = tr.epoch;

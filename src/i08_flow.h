@@ -1265,6 +1265,13 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
                      tr->done ? tr->epoch : PPD__MIN(tr->d.max_epochs, tr->epoch + tr->d.patience - tr->bad_epochs),
                      "train %.4f val %.4f best %.4f (epoch %d; stops by the total unless val improves)",
                      tr->last_train, val, tr->best_val, tr->best_epoch);
+    if (tr->d.on_epoch && tr->d.on_epoch(tr->d.user, tr)) tr->stopped = 1;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_flow_trainer_run(ppd_flow_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->flow) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_run: trainer not initialised");
+    while (!tr->done && !tr->stopped) PPD__TRY(ppd_flow_trainer_epoch(tr, err));
     return PPD_OK;
 }
 
@@ -1358,9 +1365,9 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
     ppd_flow_trainer tr;
     ppd_status s;
     PPD__TRY(ppd_flow_trainer_init(&tr, f, desc, n, theta, ctx, err));
-    while (!tr.done)
-        if ((s = ppd_flow_trainer_epoch(&tr, err)) != PPD_OK) { ppd_flow_trainer_restore_best(&tr); ppd_flow_trainer_destroy(&tr); return s; }
+    s = ppd_flow_trainer_run(&tr, err);
     ppd_flow_trainer_restore_best(&tr);
+    if (s != PPD_OK) { ppd_flow_trainer_destroy(&tr); return s; }
     if (state_out) *state_out = tr; else ppd_flow_trainer_destroy(&tr);
     return PPD_OK;
 }

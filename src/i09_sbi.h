@@ -31,18 +31,27 @@ static char *ppd__sbi_strdup(const ppd_allocator *a, const char *s) {
     return p;
 }
 
-PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, ppd_err *err) {
+static ppd_status ppd__sbi_encoder_pass(const ppd_sbi_model *m, int k, const float *x, float *out, int predict,
+                                        int n_threads, ppd_err *err) {
+    ppd_enc_ws ws;
+    ppd_status s;
+    PPD__TRY(ppd_enc_ws_create(&ws, &m->enc, n_threads > 1 ? n_threads : 1, err));
+    s = predict ? ppd_enc_predict(&m->enc, &ws, x, k, out, err) : ppd_enc_forward(&m->enc, &ws, x, k, out, err);
+    ppd_enc_ws_destroy(&ws);
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err) {
     if (!m || !x || !ctx || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_context: NULL argument or k = %d < 1", k);
-    if (m->has_encoder) {
-        ppd_enc_ws ws;
-        ppd_status s;
-        PPD__TRY(ppd_enc_ws_create(&ws, &m->enc, m->n_threads > 1 ? m->n_threads : 1, err));
-        s = ppd_enc_forward(&m->enc, &ws, x, k, ctx, err);
-        ppd_enc_ws_destroy(&ws);
-        return s;
-    }
+    if (m->has_encoder) return ppd__sbi_encoder_pass(m, k, x, ctx, 0, n_threads, err);
     memcpy(ctx, x, sizeof(float) * (size_t)k * m->l);
     return PPD_OK;
+}
+
+PPD_API ppd_status ppd_sbi_predict(const ppd_sbi_model *m, int k, const float *x, float *theta_hat, int n_threads, ppd_err *err) {
+    if (!m || !x || !theta_hat || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_predict: NULL argument or k = %d < 1", k);
+    if (!m->has_encoder) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_predict: the model has no encoder (trained with no_encoder)");
+    return ppd__sbi_encoder_pass(m, k, x, theta_hat, 1, n_threads, err);
 }
 
 static int ppd__sbi_row_ok(const float *v, int n) {
@@ -70,269 +79,399 @@ static ppd_status ppd__sbi_ckpt_write(const char *path, uint32_t stage, const pp
     return s;
 }
 
-PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
-                                 ppd_sbi_report *rep, ppd_err *err) {
-    ppd_sbi_desc sd;
-    ppd_sbi_report rp;
-    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL;
-    float *th = NULL, *xx = NULL, *ctx = NULL;
-    float tf;
-    ppd_status s = PPD_OK;
-    ppd_rng r;
-    ppd_buf ck;                  /* checkpoint payload being resumed from */
-    ppd_rd ckr;
-    uint32_t ck_stage = 0, ck_enc = 0;
-    int have_ck = 0, epochs_done = 0;
-    memset(&ck, 0, sizeof ck);
-    memset(&ckr, 0, sizeof ckr);
-    if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
-    memset(m, 0, sizeof *m);
-    if (!ds || !ds->theta || !ds->x) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: dataset or its arrays are NULL");
-    if (ds->d < 1 || ds->l < 1 || ds->n < 1)
-        return ppd_err_set(err, PPD_ERR_SHAPE, "sbi_train: dataset n = %d, d = %d, l = %d (all must be >= 1)", ds->n, ds->d, ds->l);
-    memset(&sd, 0, sizeof sd);
-    if (desc) sd = *desc;
-    memset(&rp, 0, sizeof rp);
-    D = ds->d; L = ds->l;
-    m->allocator = sd.flow.allocator;
-    m->d = D; m->l = L; m->seed = sd.seed;
-    m->has_encoder = 0;   /* set once the encoder exists */
-    m->truncate = sd.truncate < 0 ? 0 : 1;
-    m->n_threads = sd.n_threads > 0 ? sd.n_threads : 1;
-    C = sd.no_encoder ? L : D;
-    m->c = C;
-    if ((s = ppd__sbi_alloc_meta(m, err)) != PPD_OK) goto fail;
-    for (j = 0; j < D; j++) {
-        if (sd.names && sd.names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd.names[j]);
-        else snprintf(m->names[j], PPD_SBI_NAME, "theta%d", j);
-        if (sd.units && sd.units[j]) snprintf(m->units[j], PPD_SBI_NAME, "%s", sd.units[j]);
-    }
-    if (sd.vgrid) {
-        m->vgrid = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)L);
-        if (!m->vgrid) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: grid"); goto fail; }
-        memcpy(m->vgrid, sd.vgrid, sizeof(float) * (size_t)L);
-    }
-    if (sd.meta && !(m->meta = ppd__sbi_strdup(&m->allocator, sd.meta))) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: meta"); goto fail; }
+/* Resume state shared by the training steps: the checkpoint being resumed
+   from (read once; stage 1 holds the trained encoder, then the flow
+   trainer), the epochs run by this call (for stop_after_epochs) and the
+   status a per-epoch hook hit. */
+typedef struct ppd__sbi_ck {
+    const ppd_sbi_desc *sd;
+    ppd_sbi_model *m;
+    ppd_buf buf;
+    ppd_rd rd;
+    uint32_t stage;
+    int have, epochs_done;
+    ppd_status st;
+    ppd_err *err;
+    int (*enc_user)(void *user, const ppd_enc_trainer *tr);
+    int (*flow_user)(void *user, const ppd_flow_trainer *tr);
+    void *enc_user_data, *flow_user_data;
+} ppd__sbi_ck;
 
-    /* 1. drop non-finite rows */
-    keep = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)ds->n);
-    if (!keep) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d rows", ds->n); goto fail; }
-    for (i = 0; i < ds->n; i++)
-        if (ppd__sbi_row_ok(ds->theta + (size_t)i * D, D) && ppd__sbi_row_ok(ds->x + (size_t)i * L, L)) keep[n_ok++] = i;
-    rp.n_rows = ds->n; rp.n_dropped = ds->n - n_ok;
-    if (rp.n_dropped) ppd_log(&sd.logger, "sbi: dropped %d of %d rows with NaN/Inf", rp.n_dropped, ds->n);
-    /* 2. test split: a seeded permutation of the finite rows */
-    tf = sd.test_frac == 0.0f ? 0.15f : (sd.test_frac < 0.0f ? 0.0f : sd.test_frac);
-    if (tf >= 0.9f) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: test_frac = %g, want < 0.9", tf); goto fail; }
-    perm = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)(n_ok > 0 ? n_ok : 1));
-    if (!perm) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: split"); goto fail; }
-    for (i = 0; i < n_ok; i++) perm[i] = keep[i];
-    ppd_rng_seed(&r, sd.seed, 0x53504c54u /* "SPLT" */);
-    ppd_rng_shuffle(&r, perm, (size_t)n_ok);
-    n_test = (int)((double)tf * n_ok);
-    n_use = n_ok - n_test;
-    rp.n_test = n_test; rp.n_used = n_use;
-    if (n_use < 10) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: %d usable rows after dropping %d and holding out %d, need >= 10", n_use, rp.n_dropped, n_test); goto fail; }
-    m->n_test = n_test;
-    m->test_idx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)(n_test > 0 ? n_test : 1));
-    if (!m->test_idx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: test index"); goto fail; }
-    for (i = 0; i < n_test; i++) m->test_idx[i] = perm[i];
-    th = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * D);
-    xx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * L);
-    if (!th || !xx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d x %d floats", n_use, L); goto fail; }
-    for (i = 0; i < n_use; i++) {
-        int row = perm[n_test + i];
-        memcpy(th + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
-        memcpy(xx + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
+static ppd_status ppd__sbi_ck_open(ppd__sbi_ck *ck, ppd_sbi_model *m, const ppd_sbi_desc *sd, ppd_err *err) {
+    FILE *fp;
+    uint32_t enc_flag = 0;
+    ppd_status s;
+    memset(ck, 0, sizeof *ck);
+    ck->sd = sd; ck->m = m; ck->err = err;
+    if (!sd->resume || !sd->checkpoint) return PPD_OK;
+    if (!(fp = fopen(sd->checkpoint, "rb"))) return PPD_OK;   /* nothing to resume: start fresh */
+    fclose(fp);
+    ck->buf.allocator = m->allocator;
+    PPD__TRY(ppd_io_load_blob(sd->checkpoint, "CKPT", 1, NULL, &ck->buf, err));
+    ck->rd.p = ck->buf.data; ck->rd.len = ck->buf.len; ck->rd.pos = 0; ck->rd.err = err;
+    if ((s = ppd_rd_u32(&ck->rd, &ck->stage, "checkpoint stage")) != PPD_OK ||
+        (s = ppd_rd_u32(&ck->rd, &enc_flag, "checkpoint encoder flag")) != PPD_OK) return s;
+    if (ck->stage > 1 || (int)enc_flag != !sd->no_encoder)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u) does not match this run",
+                           sd->checkpoint, (unsigned)ck->stage, (unsigned)enc_flag);
+    ck->have = 1;
+    ppd_log(&sd->logger, "sbi: resuming from %s (stage %s)", sd->checkpoint, ck->stage ? "flow" : "encoder");
+    return PPD_OK;
+}
+
+static void ppd__sbi_ck_close(ppd__sbi_ck *ck) { ppd_buf_free(&ck->buf); }
+
+/* After one epoch of either stage: count it, write the checkpoint, stop as
+   asked. `last` = the trainer just finished its final epoch. Nonzero = stop. */
+static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trainer *etr,
+                             const ppd_flow_trainer *ftr, int last) {
+    const ppd_sbi_desc *sd = ck->sd;
+    ck->epochs_done++;
+    if (sd->checkpoint && (ck->st = ppd__sbi_ckpt_write(sd->checkpoint, stage, etr, ck->m, ftr, ck->err)) != PPD_OK) return 1;
+    if (sd->stop_after_epochs > 0 && ck->epochs_done >= sd->stop_after_epochs && !last) {
+        ck->st = ppd_err_set(ck->err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
+                             "resume from the checkpoint", ck->epochs_done);
+        return 1;
     }
-    /* prior box: given, else the data range */
+    return 0;
+}
+
+static int ppd__sbi_enc_hook(void *user, const ppd_enc_trainer *tr) {
+    ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
+    if (ck->enc_user && ck->enc_user(ck->enc_user_data, tr)) return 1;
+    return ppd__sbi_ck_epoch(ck, 0, tr, NULL, 0);
+}
+
+static int ppd__sbi_flow_hook(void *user, const ppd_flow_trainer *tr) {
+    ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
+    if (ck->flow_user && ck->flow_user(ck->flow_user_data, tr)) return 1;
+    return ppd__sbi_ck_epoch(ck, 1, NULL, tr, tr->done);
+}
+
+PPD_API void ppd_sbi_rows_free(ppd_sbi_rows *rows) {
+    ppd_allocator a;
+    if (!rows) return;
+    a = rows->allocator;
+    ppd_free(&a, rows->theta); ppd_free(&a, rows->x);
+    memset(rows, 0, sizeof *rows);
+}
+
+/* Model metadata from the desc: shapes, names, units, grid, meta text. */
+static ppd_status ppd__sbi_model_meta(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *sd, ppd_err *err) {
+    int j, D = ds->d, L = ds->l;
+    m->allocator = sd->flow.allocator;
+    m->d = D; m->l = L; m->seed = sd->seed;
+    m->has_encoder = 0;   /* set once the encoder exists */
+    m->truncate = sd->truncate < 0 ? 0 : 1;
+    m->c = sd->no_encoder ? L : D;
+    PPD__TRY(ppd__sbi_alloc_meta(m, err));
     for (j = 0; j < D; j++) {
-        if (sd.lo && sd.hi) { m->lo[j] = sd.lo[j]; m->hi[j] = sd.hi[j]; }
+        if (sd->names && sd->names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd->names[j]);
+        else snprintf(m->names[j], PPD_SBI_NAME, "theta%d", j);
+        if (sd->units && sd->units[j]) snprintf(m->units[j], PPD_SBI_NAME, "%s", sd->units[j]);
+    }
+    if (sd->vgrid) {
+        m->vgrid = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)L);
+        if (!m->vgrid) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_split: grid");
+        memcpy(m->vgrid, sd->vgrid, sizeof(float) * (size_t)L);
+    }
+    if (sd->meta && !(m->meta = ppd__sbi_strdup(&m->allocator, sd->meta)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_split: meta");
+    return PPD_OK;
+}
+
+/* Prior box: given, else the range of the finite rows keep[0..n_ok). */
+static ppd_status ppd__sbi_box(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *sd,
+                               const int *keep, int n_ok, ppd_err *err) {
+    int i, j, D = ds->d;
+    for (j = 0; j < D; j++) {
+        if (sd->lo && sd->hi) { m->lo[j] = sd->lo[j]; m->hi[j] = sd->hi[j]; }
         else {
             double lo = HUGE_VAL, hi = -HUGE_VAL;
             for (i = 0; i < n_ok; i++) { double v = ds->theta[(size_t)keep[i] * D + j]; if (v < lo) lo = v; if (v > hi) hi = v; }
             m->lo[j] = lo; m->hi[j] = hi;
         }
-        if (!(m->lo[j] <= m->hi[j])) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: prior box of parameter %d is [%g, %g]", j, m->lo[j], m->hi[j]); goto fail; }
+        if (!(m->lo[j] <= m->hi[j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: prior box of parameter %d is [%g, %g]", j, m->lo[j], m->hi[j]);
     }
+    return PPD_OK;
+}
 
-    if (sd.resume && sd.checkpoint) {
-        FILE *fp = fopen(sd.checkpoint, "rb");
-        if (fp) {
-            fclose(fp);
-            if ((s = ppd_io_load_blob(sd.checkpoint, "CKPT", 1, NULL, &ck, err)) != PPD_OK) goto fail;
-            ckr.p = ck.data; ckr.len = ck.len; ckr.pos = 0; ckr.err = err;
-            if ((s = ppd_rd_u32(&ckr, &ck_stage, "checkpoint stage")) != PPD_OK ||
-                (s = ppd_rd_u32(&ckr, &ck_enc, "checkpoint encoder flag")) != PPD_OK) goto fail;
-            if (ck_stage > 1 || (int)ck_enc != !sd.no_encoder) {
-                s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u) does not match this run",
-                                sd.checkpoint, (unsigned)ck_stage, (unsigned)ck_enc);
-                goto fail;
-            }
-            have_ck = 1;
-            ppd_log(&sd.logger, "sbi: resuming from %s (stage %s)", sd.checkpoint, ck_stage ? "flow" : "encoder");
-        }
+PPD_API ppd_status ppd_sbi_split(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
+                                 ppd_sbi_rows *train, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    int D, L, i, n_ok = 0, n_test, n_use, *keep = NULL;
+    float tf;
+    ppd_status s = PPD_OK;
+    ppd_rng r;
+    if (!m || !train) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_split: model or rows is NULL");
+    memset(m, 0, sizeof *m);
+    memset(train, 0, sizeof *train);
+    if (!ds || !ds->theta || !ds->x) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: dataset or its arrays are NULL");
+    if (ds->d < 1 || ds->l < 1 || ds->n < 1)
+        return ppd_err_set(err, PPD_ERR_SHAPE, "sbi_train: dataset n = %d, d = %d, l = %d (all must be >= 1)", ds->n, ds->d, ds->l);
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    D = ds->d; L = ds->l;
+    if ((s = ppd__sbi_model_meta(m, ds, &sd, err)) != PPD_OK) goto fail;
+    train->allocator = m->allocator;
+    /* drop non-finite rows */
+    keep = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)ds->n);
+    if (!keep) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d rows", ds->n); goto fail; }
+    for (i = 0; i < ds->n; i++)
+        if (ppd__sbi_row_ok(ds->theta + (size_t)i * D, D) && ppd__sbi_row_ok(ds->x + (size_t)i * L, L)) keep[n_ok++] = i;
+    if (rep) { rep->n_rows = ds->n; rep->n_dropped = ds->n - n_ok; }
+    if (ds->n - n_ok) ppd_log(&sd.logger, "sbi: dropped %d of %d rows with NaN/Inf", ds->n - n_ok, ds->n);
+    /* test split: a seeded permutation of the finite rows (keep, shuffled
+       after the box is taken from it) */
+    tf = sd.test_frac == 0.0f ? 0.15f : (sd.test_frac < 0.0f ? 0.0f : sd.test_frac);
+    if (tf >= 0.9f) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: test_frac = %g, want < 0.9", (double)tf); goto fail; }
+    if ((s = ppd__sbi_box(m, ds, &sd, keep, n_ok, err)) != PPD_OK) goto fail;
+    ppd_rng_seed(&r, sd.seed, 0x53504c54u /* "SPLT" */);
+    ppd_rng_shuffle(&r, keep, (size_t)n_ok);
+    n_test = (int)((double)tf * n_ok);
+    n_use = n_ok - n_test;
+    if (rep) { rep->n_test = n_test; rep->n_used = n_use; }
+    if (n_use < 10) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: %d usable rows after dropping %d and holding out %d, need >= 10", n_use, ds->n - n_ok, n_test); goto fail; }
+    m->n_test = n_test;
+    m->test_idx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)(n_test > 0 ? n_test : 1));
+    if (!m->test_idx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: test index"); goto fail; }
+    for (i = 0; i < n_test; i++) m->test_idx[i] = keep[i];
+    train->n = n_use; train->d = D; train->l = L;
+    train->theta = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * D);
+    train->x = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * L);
+    if (!train->theta || !train->x) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d x %d floats", n_use, L); goto fail; }
+    for (i = 0; i < n_use; i++) {
+        int row = keep[n_test + i];
+        memcpy(train->theta + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
+        memcpy(train->x + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
     }
-
-    /* 3. encoder */
-    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * C);
-    if (!ctx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: context"); goto fail; }
-    if (!sd.no_encoder) {
-        ppd_enc_desc ed = sd.enc;
-        ppd_enc_train_desc et = sd.enc_train;
-        ppd_enc_train_result er;
-        ppd_rng er_rng;
-        ed.n_in = L; ed.n_latent = D;
-        if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
-        ppd_rng_seed(&er_rng, sd.seed, 0x454e43u /* "ENC" */);
-        if ((s = ppd_enc_create(&m->enc, &ed, &er_rng, err)) != PPD_OK) {
-            if (err) { char tmp[256]; snprintf(tmp, sizeof tmp, "%s", err->msg);
-                ppd_err_set(err, s, "sbi_train: encoder for L = %d: %s (for short x use no_encoder / --no-encoder)", L, tmp); }
-            goto fail;
-        }
-        m->has_encoder = 1;
-        if (et.seed == 0) et.seed = sd.seed ^ 0x9e3779b97f4a7c15ull;
-        if (et.n_threads == 0) et.n_threads = m->n_threads;
-        if (!et.logger.fn && !et.logger.progress) et.logger = sd.logger;
-        memset(&er, 0, sizeof er);
-        ppd_log(&sd.logger, "sbi: training the encoder on %d spectra (L = %d, %lu parameters)", n_use, L, (unsigned long)m->enc.n_params);
-        if (have_ck && ck_stage == 1) {
-            /* encoder finished before the interruption: take it as trained */
-            ppd_enc_destroy(&m->enc);
-            m->has_encoder = 0;
-            if ((s = ppd_enc_deserialize(&m->enc, &ckr, &m->allocator, err)) != PPD_OK) goto fail;
-            m->has_encoder = 1;
-            er.epochs_run = -1; er.best_epoch = -1; er.best_val = NAN; er.final_train = NAN; er.final_val = NAN;
-        } else {
-            /* ppd_enc_train's loop, with a checkpoint after every epoch */
-            ppd_enc_trainer etr;
-            if ((s = ppd_enc_trainer_create(&etr, &m->enc, &et, xx, th, n_use, err)) != PPD_OK) goto fail;
-            if (have_ck && (s = ppd_enc_trainer_deserialize(&etr, &ckr)) != PPD_OK) {
-                if (err) *err = etr.err;
-                ppd_enc_trainer_destroy(&etr); goto fail;
-            }
-            while (etr.epoch < etr.d.epochs && !etr.stopped) {
-                if ((s = ppd_enc_trainer_epoch(&etr)) != PPD_OK) { if (err) *err = etr.err; break; }
-                epochs_done++;
-                if (sd.checkpoint && (s = ppd__sbi_ckpt_write(sd.checkpoint, 0, &etr, m, NULL, err)) != PPD_OK) break;
-                if (sd.stop_after_epochs > 0 && epochs_done >= sd.stop_after_epochs) {
-                    s = ppd_err_set(err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
-                                    "resume from the checkpoint", epochs_done);
-                    break;
-                }
-            }
-            if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
-            er.epochs_run = etr.epoch; er.best_epoch = etr.best_epoch; er.best_val = etr.best_val;
-            er.final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
-            er.final_val = etr.epoch > 0 ? etr.val_loss[etr.epoch - 1] : NAN;
-            ppd_enc_trainer_destroy(&etr);
-            if (s != PPD_OK) goto fail;
-        }
-        rp.enc_epochs = er.epochs_run; rp.enc_best_epoch = er.best_epoch;
-        rp.enc_train_loss = er.final_train; rp.enc_val_loss = er.best_val;
-        if (er.best_val > 1.25 * er.final_train)
-            ppd_log(&sd.logger, "sbi: warning: encoder validation loss %.4g > 1.25 x training loss %.4g: the encoder overfits, "
-                    "so the flow's context is sharper on training spectra than on new ones (consider flow_rows = 1 or more data)",
-                    er.best_val, er.final_train);
-        if ((s = ppd_sbi_context(m, n_use, xx, ctx, err)) != PPD_OK) goto fail;
-    } else memcpy(ctx, xx, sizeof(float) * (size_t)n_use * L);
-
-    /* 4. flow on the encoder outputs (or on x) */
-    {
-        ppd_flow_desc fd = sd.flow;
-        ppd_flow_train_desc ft = sd.flow_train;
-        ppd_flow_trainer tr;
-        int nf = n_use;
-        float *fth = th, *fcx = ctx;
-        fd.d = D; fd.c = C;
-        if (fd.seed == 0) fd.seed = sd.seed ^ 0x464c4f57ull;
-        if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-        if ((s = ppd_flow_create(&m->flow, &fd, err)) != PPD_OK) goto fail;
-        if (ft.seed == 0) ft.seed = sd.seed ^ 0x5452ull;
-        if (ft.n_threads == 0) ft.n_threads = m->n_threads;
-        if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd.logger;
-        if (m->has_encoder && sd.flow_rows == 1) {
-            /* only the rows the encoder did not fit */
-            ppd_enc_train_desc et = sd.enc_train;
-            int *eidx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)n_use), ntr = 0, k;
-            if (et.seed == 0) et.seed = sd.seed ^ 0x9e3779b97f4a7c15ull;
-            if (!eidx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: encoder split"); goto fail; }
-            s = ppd_enc_split(n_use, et.val_frac == 0.0f ? 0.2f : et.val_frac, et.seed, eidx, &ntr, err);
-            if (s == PPD_OK) {
-                nf = n_use - ntr;
-                /* gather in place: rows eidx[ntr..) into the front */
-                fth = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)nf * D);
-                fcx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)nf * C);
-                if (!fth || !fcx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: flow rows");
-                for (k = 0; s == PPD_OK && k < nf; k++) {
-                    memcpy(fth + (size_t)k * D, th + (size_t)eidx[ntr + k] * D, sizeof(float) * (size_t)D);
-                    memcpy(fcx + (size_t)k * C, ctx + (size_t)eidx[ntr + k] * C, sizeof(float) * (size_t)C);
-                }
-            }
-            ppd_free(&m->allocator, eidx);
-            if (s != PPD_OK) { if (fth != th) ppd_free(&m->allocator, fth); if (fcx != ctx) ppd_free(&m->allocator, fcx); goto fail; }
-        }
-        if (sd.ctx_noise > 0.0f && nf > 1) {
-            /* jitter a private copy of the contexts: sharper-than-real contexts
-               (or a memorising flow) give over-confident posteriors */
-            ppd_rng nr;
-            int k, q;
-            float *nc = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)nf * C);
-            if (!nc) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: noisy contexts"); }
-            else {
-                memcpy(nc, fcx, sizeof(float) * (size_t)nf * C);
-                ppd_rng_seed(&nr, sd.seed, 0x4e4f4953u /* "NOIS" */);
-                for (q = 0; q < C; q++) {
-                    double mu = 0.0, var = 0.0, sdq;
-                    for (k = 0; k < nf; k++) mu += fcx[(size_t)k * C + q];
-                    mu /= nf;
-                    for (k = 0; k < nf; k++) { double e = fcx[(size_t)k * C + q] - mu; var += e * e; }
-                    sdq = sqrt(var / (nf - 1));
-                    for (k = 0; k < nf; k++) nc[(size_t)k * C + q] += (float)(sd.ctx_noise * sdq * ppd_rng_normal(&nr));
-                }
-                if (fcx != ctx) ppd_free(&m->allocator, fcx);
-                fcx = nc;
-            }
-            if (s != PPD_OK) { if (fth != th) ppd_free(&m->allocator, fth); if (fcx != ctx) ppd_free(&m->allocator, fcx); goto fail; }
-        }
-        ppd_log(&sd.logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, D, C, (unsigned long)m->flow.n_params);
-        /* ppd_flow_fit's loop, with a checkpoint after every epoch */
-        s = ppd_flow_trainer_init(&tr, &m->flow, &ft, nf, fth, fcx, err);
-        if (s == PPD_OK && have_ck && ck_stage == 1) s = ppd_flow_trainer_load(&tr, &ckr, err);
-        if (s == PPD_OK) {
-            while (!tr.done) {
-                if ((s = ppd_flow_trainer_epoch(&tr, err)) != PPD_OK) break;
-                epochs_done++;
-                if (sd.checkpoint && (s = ppd__sbi_ckpt_write(sd.checkpoint, 1, NULL, m, &tr, err)) != PPD_OK) break;
-                if (sd.stop_after_epochs > 0 && epochs_done >= sd.stop_after_epochs && !tr.done) {
-                    s = ppd_err_set(err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
-                                    "resume from the checkpoint", epochs_done);
-                    break;
-                }
-            }
-            ppd_flow_trainer_restore_best(&tr);
-            if (s != PPD_OK) ppd_flow_trainer_destroy(&tr);
-        }
-        if (s == PPD_OK) {
-            rp.flow_epochs = tr.epoch; rp.flow_best_epoch = tr.best_epoch; rp.flow_best_val = tr.best_val;
-            ppd_flow_trainer_destroy(&tr);
-        }
-        if (fth != th) ppd_free(&m->allocator, fth);
-        if (fcx != ctx) ppd_free(&m->allocator, fcx);
-        if (s != PPD_OK) goto fail;
-    }
-    ppd_free(&m->allocator, th); ppd_free(&m->allocator, xx); ppd_free(&m->allocator, ctx);
-    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep);
-    ppd_buf_free(&ck);
-    if (rep) *rep = rp;
+    ppd_free(&m->allocator, keep);
     return PPD_OK;
 fail:
-    {
-        ppd_allocator a = m->allocator;
-        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep);
+    ppd_free(&m->allocator, keep);
+    ppd_sbi_rows_free(train);
+    ppd_sbi_destroy(m);
+    return s;
+}
+
+static void ppd__sbi_enc_descs(const ppd_sbi_model *m, const ppd_sbi_desc *sd, ppd_enc_desc *ed, ppd_enc_train_desc *et) {
+    *ed = sd->enc;
+    *et = sd->enc_train;
+    ed->n_in = m->l; ed->n_latent = m->d;
+    if (!ed->allocator.alloc_fn) ed->allocator = m->allocator;
+    if (et->seed == 0) et->seed = sd->seed ^ 0x9e3779b97f4a7c15ull;
+    if (et->n_threads == 0) et->n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!et->logger.fn && !et->logger.progress) et->logger = sd->logger;
+}
+
+static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
+                                         ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_enc_desc ed;
+    ppd_enc_train_desc et;
+    ppd_enc_trainer etr;
+    ppd_rng er_rng;
+    ppd_status s;
+    double best_val, final_train;
+    ppd__sbi_enc_descs(m, sd, &ed, &et);
+    ppd_rng_seed(&er_rng, sd->seed, 0x454e43u /* "ENC" */);
+    if ((s = ppd_enc_create(&m->enc, &ed, &er_rng, err)) != PPD_OK) {
+        if (err) { char tmp[256]; snprintf(tmp, sizeof tmp, "%s", err->msg);
+            ppd_err_set(err, s, "sbi_train: encoder for L = %d: %s (for short x use no_encoder / --no-encoder)", m->l, tmp); }
+        return s;
+    }
+    m->has_encoder = 1;
+    ppd_log(&sd->logger, "sbi: training the encoder on %d spectra (L = %d, %lu parameters)", tr->n, m->l, (unsigned long)m->enc.n_params);
+    if (ck->have && ck->stage == 1) {
+        /* encoder finished before the interruption: take it as trained */
+        ppd_enc_destroy(&m->enc);
+        m->has_encoder = 0;
+        PPD__TRY(ppd_enc_deserialize(&m->enc, &ck->rd, &m->allocator, err));
+        m->has_encoder = 1;
+        if (rep) { rep->enc_epochs = -1; rep->enc_best_epoch = -1; rep->enc_train_loss = NAN; rep->enc_val_loss = NAN; }
+        return PPD_OK;
+    }
+    ck->enc_user = et.on_epoch; ck->enc_user_data = et.user;
+    et.on_epoch = ppd__sbi_enc_hook; et.user = ck;
+    PPD__TRY(ppd_enc_trainer_create(&etr, &m->enc, &et, tr->x, tr->theta, tr->n, err));
+    s = PPD_OK;
+    if (ck->have && (s = ppd_enc_trainer_deserialize(&etr, &ck->rd)) != PPD_OK && err) *err = etr.err;
+    if (s == PPD_OK) s = ppd_enc_trainer_run(&etr, err);
+    if (s == PPD_OK) s = ck->st;
+    if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
+    best_val = etr.best_val;
+    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
+    if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
+    ppd_enc_trainer_destroy(&etr);
+    if (s == PPD_OK && best_val > 1.25 * final_train)
+        ppd_log(&sd->logger, "sbi: warning: encoder validation loss %.4g > 1.25 x training loss %.4g: the encoder overfits, "
+                "so the flow's context is sharper on training spectra than on new ones (consider flow_rows = 1 or more data)",
+                best_val, final_train);
+    return s;
+}
+
+/* The flow's training rows: all of `tr`, or (flow_rows = 1) only the
+   encoder's validation rows; contexts jittered when ctx_noise > 0. *fth /
+   *fcx are tr->theta / ctx or fresh copies the caller frees. */
+static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
+                                     int *nf, const float **fth, const float **fcx, float **own_th, float **own_cx, ppd_err *err) {
+    int D = m->d, C = m->c, k;
+    *nf = tr->n; *fth = tr->theta; *fcx = ctx; *own_th = NULL; *own_cx = NULL;
+    if (m->has_encoder && sd->flow_rows == 1) {
+        /* only the rows the encoder did not fit */
+        ppd_enc_desc ed;
+        ppd_enc_train_desc et;
+        int *eidx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)tr->n), ntr = 0;
+        ppd_status s;
+        ppd__sbi_enc_descs(m, sd, &ed, &et);
+        if (!eidx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: encoder split");
+        s = ppd_enc_split(tr->n, et.val_frac == 0.0f ? 0.2f : et.val_frac, et.seed, eidx, &ntr, err);
+        if (s == PPD_OK) {
+            *nf = tr->n - ntr;
+            *own_th = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)*nf * D);
+            *own_cx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)*nf * C);
+            if (!*own_th || !*own_cx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: flow rows");
+            for (k = 0; s == PPD_OK && k < *nf; k++) {
+                memcpy(*own_th + (size_t)k * D, tr->theta + (size_t)eidx[ntr + k] * D, sizeof(float) * (size_t)D);
+                memcpy(*own_cx + (size_t)k * C, ctx + (size_t)eidx[ntr + k] * C, sizeof(float) * (size_t)C);
+            }
+            *fth = *own_th; *fcx = *own_cx;
+        }
+        ppd_free(&m->allocator, eidx);
+        if (s != PPD_OK) return s;
+    }
+    if (sd->ctx_noise > 0.0f && *nf > 1) {
+        /* jitter a private copy of the contexts: sharper-than-real contexts
+           (or a memorising flow) give over-confident posteriors */
+        ppd_rng nr;
+        int q, n = *nf;
+        float *nc = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * C);
+        if (!nc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: noisy contexts");
+        memcpy(nc, *fcx, sizeof(float) * (size_t)n * C);
+        ppd_rng_seed(&nr, sd->seed, 0x4e4f4953u /* "NOIS" */);
+        for (q = 0; q < C; q++) {
+            double mu = 0.0, var = 0.0, sdq;
+            for (k = 0; k < n; k++) mu += nc[(size_t)k * C + q];
+            mu /= n;
+            for (k = 0; k < n; k++) { double e = nc[(size_t)k * C + q] - mu; var += e * e; }
+            sdq = sqrt(var / (n - 1));
+            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)(sd->ctx_noise * sdq * ppd_rng_normal(&nr));
+        }
+        ppd_free(&m->allocator, *own_cx);
+        *own_cx = nc; *fcx = nc;
+    }
+    return PPD_OK;
+}
+
+static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
+                                      ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_flow_desc fd = sd->flow;
+    ppd_flow_train_desc ft = sd->flow_train;
+    ppd_flow_trainer ftr;
+    const float *fth, *fcx;
+    float *own_th = NULL, *own_cx = NULL;
+    int nf;
+    ppd_status s;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    PPD__TRY(ppd_flow_create(&m->flow, &fd, err));
+    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
+    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ck->flow_user = ft.on_epoch; ck->flow_user_data = ft.user;
+    ft.on_epoch = ppd__sbi_flow_hook; ft.user = ck;
+    s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
+    if (s == PPD_OK) {
+        ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
+        s = ppd_flow_trainer_init(&ftr, &m->flow, &ft, nf, fth, fcx, err);
+        if (s == PPD_OK) {
+            if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
+            if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
+            if (s == PPD_OK) s = ck->st;
+            ppd_flow_trainer_restore_best(&ftr);
+            if (s == PPD_OK && rep) { rep->flow_epochs = ftr.epoch; rep->flow_best_epoch = ftr.best_epoch; rep->flow_best_val = ftr.best_val; }
+            ppd_flow_trainer_destroy(&ftr);
+        }
+    }
+    ppd_free(&m->allocator, own_th); ppd_free(&m->allocator, own_cx);
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
+                                         ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    ppd__sbi_ck ck;
+    ppd_status s;
+    if (!m || !m->names || !train || !train->theta || !train->x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_encoder: model (from ppd_sbi_split) or rows missing");
+    if (m->has_encoder || m->c != m->d || train->d != m->d || train->l != m->l)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_encoder: the model already has an encoder, has no_encoder set, or the rows do not match it");
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    PPD__TRY(ppd__sbi_ck_open(&ck, m, &sd, err));
+    s = ppd__sbi_train_encoder(m, train, &sd, &ck, rep, err);
+    ppd__sbi_ck_close(&ck);
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
+                                      const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    ppd__sbi_ck ck;
+    ppd_status s = PPD_OK;
+    if (!m || !m->names || !train || !train->theta || !ctx)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split), rows or contexts missing");
+    if (m->flow.params || train->d != m->d || (m->c != m->l && !m->has_encoder))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, or its encoder is not trained, or the rows do not match it");
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    PPD__TRY(ppd__sbi_ck_open(&ck, m, &sd, err));
+    if (ck.have && ck.stage == 1 && m->has_encoder) {
+        /* skip the checkpoint's copy of the encoder: this model has its own */
+        ppd_enc tmp;
+        s = ppd_enc_deserialize(&tmp, &ck.rd, &m->allocator, err);
+        if (s == PPD_OK) ppd_enc_destroy(&tmp);
+    }
+    if (s == PPD_OK) s = ppd__sbi_train_flow(m, train, ctx, &sd, &ck, rep, err);
+    ppd__sbi_ck_close(&ck);
+    return s;
+}
+
+/* split -> train_encoder -> context (encode) -> train_flow, sharing one
+   checkpoint: the steps above, in order, with the epochs of this call
+   counted across both trainers. */
+PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
+                                 ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    ppd_sbi_report rp;
+    ppd_sbi_rows tr;
+    ppd__sbi_ck ck;
+    float *ctx = NULL;
+    ppd_status s;
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    memset(&rp, 0, sizeof rp);
+    memset(&ck, 0, sizeof ck);
+    if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
+    s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
+    if (s != PPD_OK) { if (rep) *rep = rp; return s; }
+    s = ppd__sbi_ck_open(&ck, m, &sd, err);
+    if (s == PPD_OK) {
+        ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
+        if (!ctx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: context");
+    }
+    if (s == PPD_OK && !sd.no_encoder) {
+        s = ppd__sbi_train_encoder(m, &tr, &sd, &ck, &rp, err);
+        if (s == PPD_OK) s = ppd_sbi_context(m, tr.n, tr.x, ctx, sd.n_threads, err);
+    } else if (s == PPD_OK) memcpy(ctx, tr.x, sizeof(float) * (size_t)tr.n * m->l);
+    if (s == PPD_OK) s = ppd__sbi_train_flow(m, &tr, ctx, &sd, &ck, &rp, err);
+    ppd_free(&m->allocator, ctx);
+    ppd_sbi_rows_free(&tr);
+    ppd__sbi_ck_close(&ck);
+    if (s != PPD_OK) {
         if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
         ppd_sbi_destroy(m);
-        ppd_buf_free(&ck);
     }
     if (rep) *rep = rp;
     return s;
@@ -421,7 +560,6 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
     if (endm != 0x53424945u) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad end marker"); goto fail; }
 #undef PPD__SBI_RD
-    m->n_threads = 1;
     return PPD_OK;
 fail:
     if (err && err->status == PPD_OK) ppd_err_set(err, s, "sbi model: %s", ppd_status_str(s));
@@ -470,31 +608,42 @@ static ppd_status ppd__sbi_check_x(const ppd_sbi_model *m, const float *x, ppd_e
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_sbi_posterior_sample(const ppd_sbi_model *m, const float *x, int n, ppd_rng *rng,
-                                            float *out, ppd_flow_sample_info *info, ppd_err *err) {
-    float *ctx;
-    ppd_flow_support sup;
-    ppd_status s;
-    PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_posterior_sample"));
-    if (n < 0 || (n > 0 && !out) || !rng) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_posterior_sample: n = %d, out/rng must be set", n);
-    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_posterior_sample");
-    s = ppd_sbi_context(m, 1, x, ctx, err);
-    memset(&sup, 0, sizeof sup);
-    sup.lo = m->lo; sup.hi = m->hi;
-    if (s == PPD_OK) s = ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, out, NULL, info, m->n_threads, err);
-    ppd_free(&m->allocator, ctx);
-    return s;
-}
-
 static int ppd__sbi_in_box(const ppd_sbi_model *m, const float *th) {
     int j;
     for (j = 0; j < m->d; j++) if (!((double)th[j] >= m->lo[j] && (double)th[j] <= m->hi[j])) return 0;
     return 1;
 }
 
+/* n samples for one context, rejected outside the box when the model
+   truncates; lp (may be NULL) gets the forward-pass log q of each sample,
+   the value ppd_sbi_log_prob returns (the sampler's inverse-pass value
+   agrees to rounding; ranking and MAP use the forward one). */
+static ppd_status ppd__sbi_sample_ctx(const ppd_sbi_model *m, const float *ctx, int n, ppd_rng *rng, float *out,
+                                      float *lp, ppd_flow_sample_info *info, int n_threads, ppd_err *err) {
+    ppd_flow_support sup;
+    memset(&sup, 0, sizeof sup);
+    sup.lo = m->lo; sup.hi = m->hi;
+    PPD__TRY(ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, out, NULL, info, n_threads, err));
+    if (lp && n > 0) PPD__TRY(ppd_flow_log_prob1(&m->flow, n, out, ctx, lp, n_threads, err));
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_sbi_posterior_sample(const ppd_sbi_model *m, const float *x, int n, ppd_rng *rng,
+                                            float *out, float *lp, ppd_flow_sample_info *info, int n_threads, ppd_err *err) {
+    float *ctx;
+    ppd_status s;
+    PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_posterior_sample"));
+    if (n < 0 || (n > 0 && !out) || !rng) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_posterior_sample: n = %d, out/rng must be set", n);
+    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
+    if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_posterior_sample");
+    s = ppd_sbi_context(m, 1, x, ctx, n_threads, err);
+    if (s == PPD_OK) s = ppd__sbi_sample_ctx(m, ctx, n, rng, out, lp, info, n_threads, err);
+    ppd_free(&m->allocator, ctx);
+    return s;
+}
+
 PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int n, const float *theta,
-                                    float *lp, ppd_err *err) {
+                                    float *lp, int n_threads, ppd_err *err) {
     float *ctx;
     ppd_status s;
     int i;
@@ -502,8 +651,8 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
     if (n < 0 || (n > 0 && (!theta || !lp))) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_log_prob: n = %d, theta/lp must be set", n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
     if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_log_prob");
-    s = ppd_sbi_context(m, 1, x, ctx, err);
-    if (s == PPD_OK) s = ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, m->n_threads, err);
+    s = ppd_sbi_context(m, 1, x, ctx, n_threads, err);
+    if (s == PPD_OK) s = ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, n_threads, err);
     for (i = 0; s == PPD_OK && i < n; i++)
         if (m->truncate && !ppd__sbi_in_box(m, theta + (size_t)i * m->d)) lp[i] = -INFINITY;
     ppd_free(&m->allocator, ctx);
@@ -511,11 +660,10 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 }
 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
-                               ppd_rng *rng, float *theta, float *lp, ppd_err *err) {
+                               ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
     float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL;
     float bestlp;
-    ppd_flow_support sup;
     ppd_status s;
     PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_map"));
     if (!rng || !theta || refine < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_map: rng/theta NULL or refine = %d < 0", refine);
@@ -527,12 +675,8 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 4, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
     g = cur + D; mm = g + D; vv = mm + D;
-    if ((s = ppd_sbi_context(m, 1, x, ctx, err)) != PPD_OK) goto done;
-    memset(&sup, 0, sizeof sup);
-    sup.lo = m->lo; sup.hi = m->hi;
-    if ((s = ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, smp, lps, NULL, m->n_threads, err)) != PPD_OK) goto done;
-    /* rank by the forward log q (the sampler's inverse-pass value agrees to rounding) */
-    if ((s = ppd_flow_log_prob1(&m->flow, n, smp, ctx, lps, m->n_threads, err)) != PPD_OK) goto done;
+    if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
+    if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
@@ -561,5 +705,108 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     if (lp) *lp = bestlp;
 done:
     ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps); ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, cur);
+    return s;
+}
+
+/* ---- calibration over a test set ---- */
+
+/* One case of ppd_sbi_sbc: samples from stream (seed, 0x53424300 + i), then
+   the forward log q of the samples and of the truth (ranked together; the
+   truth's is -inf outside the box when the model truncates). */
+static ppd_status ppd__sbi_sbc_case(const ppd_sbi_model *m, const float *ctx, const float *truth, int N, uint64_t seed,
+                                    int i, float *smp, float *lp, double *acceptance, ppd_err *err) {
+    ppd_rng r;
+    ppd_flow_sample_info info;
+    ppd_rng_seed(&r, seed, 0x53424300u + (uint64_t)i);
+    memset(&info, 0, sizeof info);
+    ppd_err_clear(err);
+    PPD__TRY(ppd__sbi_sample_ctx(m, ctx, N, &r, smp, lp, &info, 1, err));
+    *acceptance = info.acceptance;
+    PPD__TRY(ppd_flow_log_prob1(&m->flow, 1, truth, ctx, lp + N, 1, err));
+    if (m->truncate && !ppd__sbi_in_box(m, truth)) lp[N] = -INFINITY;
+    return PPD_OK;
+}
+
+/* Feed chunk [i0, i0 + nc) of finished cases to the accumulator in case order. */
+static ppd_status ppd__sbi_sbc_feed(const ppd_sbi_model *m, const ppd_sbi_sbc_desc *d, int M, const float *theta,
+                                    int i0, int nc, int N, const float *smp, const float *lps, const ppd_status *st,
+                                    ppd_err *ec, const double *acc, double *dbuf, ppd_sbc *out,
+                                    ppd_sbi_sbc_report *rp, ppd_err *err) {
+    int c, k, D = m->d, max_skip = d->max_skipped == 0 ? M / 10 : (d->max_skipped < 0 ? 0 : d->max_skipped);
+    double *dsmp = dbuf, *dlp = dbuf + (size_t)N * D, *dtru = dlp + N + 1;
+    for (c = 0; c < nc; c++) {
+        const float *tt = theta + (size_t)(i0 + c) * D;
+        if (st[c] != PPD_OK) {
+            if (st[c] != PPD_ERR_OUT_OF_PRIOR || rp->n_skipped + 1 > max_skip) {
+                ppd_err_set(err, st[c], "sbi_sbc: test case %d: %s", i0 + c, ec[c].msg);
+                return st[c];
+            }
+            rp->n_skipped++;   /* rejection budget spent for one case: skip it, counted */
+            ppd_log(&d->logger, "sbi_sbc: test case %d skipped: %s", i0 + c, ec[c].msg);
+            continue;
+        }
+        rp->mean_acceptance += acc[c];
+        for (k = 0; k < N * D; k++) dsmp[k] = smp[(size_t)c * N * D + (size_t)k];
+        for (k = 0; k <= N; k++) dlp[k] = lps[(size_t)c * (N + 1) + (size_t)k];
+        for (k = 0; k < D; k++) dtru[k] = tt[k];
+        PPD__TRY(ppd_sbc_add(out, dtru, dsmp, dlp + N, dlp, err));
+        rp->n_cases++;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
+                               const ppd_sbi_sbc_desc *desc, ppd_sbc *out, ppd_sbi_sbc_report *rep, ppd_err *err) {
+    ppd_sbi_sbc_desc d;
+    ppd_sbi_sbc_report rp;
+    ppd_sbc_desc sd;
+    int N, D, T, chunk, i;
+    float *ctx = NULL, *smp = NULL, *lps = NULL;
+    double *acc = NULL, *dbuf = NULL;
+    ppd_status *st = NULL, s;
+    ppd_err *ec = NULL;
+    if (!m || !m->flow.params || !theta || !x || !out || M < 2)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_sbc: untrained model, NULL argument or M = %d < 2 cases", M);
+    memset(&d, 0, sizeof d);
+    if (desc) d = *desc;
+    memset(&rp, 0, sizeof rp);
+    N = d.n_samples > 0 ? d.n_samples : 1000;
+    D = m->d;
+    T = d.n_threads > 0 ? d.n_threads : 1;
+    if (N < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_sbc: n_samples = %d, need >= 2", N);
+    for (i = 0; i < M * D; i++)
+        if (!isfinite(theta[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "sbi_sbc: theta of case %d is not finite", i / D);
+    memset(&sd, 0, sizeof sd);
+    sd.n_bins = d.n_bins; sd.seed = d.seed;
+    sd.box_lo = m->lo; sd.box_hi = m->hi;
+    sd.allocator = m->allocator;
+    PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
+    chunk = 8 * T;
+    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)M * m->c);
+    smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * N * D);
+    lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * (N + 1));
+    acc = (double *)ppd_malloc(&m->allocator, sizeof(double) * (size_t)chunk);
+    dbuf = (double *)ppd_malloc(&m->allocator, sizeof(double) * ((size_t)N * D + N + 1 + D));
+    st = (ppd_status *)ppd_malloc(&m->allocator, sizeof(ppd_status) * (size_t)chunk);
+    ec = (ppd_err *)ppd_malloc(&m->allocator, sizeof(ppd_err) * (size_t)chunk);
+    if (!ctx || !smp || !lps || !acc || !dbuf || !st || !ec) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_sbc: %d cases x %d samples", M, N); goto done; }
+    /* all contexts in one encoder pass, threads over spectra; then threads over cases */
+    if ((s = ppd_sbi_context(m, M, x, ctx, T, err)) != PPD_OK) goto done;
+    for (i = 0; i < M; i += chunk) {
+        int nc = M - i < chunk ? M - i : chunk, c;
+        PPD__OMP(omp parallel for schedule(static) num_threads(T))
+        for (c = 0; c < nc; c++)
+            st[c] = ppd__sbi_sbc_case(m, ctx + (size_t)(i + c) * m->c, theta + (size_t)(i + c) * D, N, d.seed, i + c,
+                                      smp + (size_t)c * N * D, lps + (size_t)c * (N + 1), &acc[c], &ec[c]);
+        if ((s = ppd__sbi_sbc_feed(m, &d, M, theta, i, nc, N, smp, lps, st, ec, acc, dbuf, out, &rp, err)) != PPD_OK) goto done;
+        ppd_log_progress(&d.logger, "sbc", (long)(i + nc), (long)M, "cases");
+    }
+    if (rp.n_cases > 0) rp.mean_acceptance /= rp.n_cases;
+    s = ppd_sbc_finish(out, err);
+done:
+    ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps);
+    ppd_free(&m->allocator, acc); ppd_free(&m->allocator, dbuf); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ec);
+    if (s != PPD_OK) ppd_sbc_free(out);
+    if (rep) *rep = rp;
     return s;
 }

@@ -579,28 +579,28 @@ static void test_sbi_bad(pt *t) {
     for (j = 0; j < BAD_L; j++) x[j] = bad_x[j];
     for (j = 0; j < 8 * BAD_D; j++) out[j] = -9.0f;
     x[5] = (float)nan;
-    BAD_API(t, bad_cases_model, "posterior: NaN in x", ppd_sbi_posterior_sample(&m, x, 8, &rng, out, NULL, &e),
+    BAD_API(t, bad_cases_model, "posterior: NaN in x", ppd_sbi_posterior_sample(&m, x, 8, &rng, out, NULL, NULL, 1, &e),
             PPD_ERR_NOT_FINITE, &e);
     PT_CHECK(t, strstr(e.msg, "x[5]") != NULL);
     x[5] = strtod("inf", NULL);
-    BAD_API(t, bad_cases_model, "posterior: Inf in x", ppd_sbi_posterior_sample(&m, x, 8, &rng, out, NULL, &e),
+    BAD_API(t, bad_cases_model, "posterior: Inf in x", ppd_sbi_posterior_sample(&m, x, 8, &rng, out, NULL, NULL, 1, &e),
             PPD_ERR_NOT_FINITE, &e);
     untouched = 1;
     for (j = 0; j < 8 * BAD_D; j++) if (out[j] != -9.0f) untouched = 0;
     PT_CHECK(t, untouched);
     x[5] = bad_x[5];
-    BAD_API(t, bad_cases_model, "posterior: n < 0", ppd_sbi_posterior_sample(&m, x, -1, &rng, out, NULL, &e),
+    BAD_API(t, bad_cases_model, "posterior: n < 0", ppd_sbi_posterior_sample(&m, x, -1, &rng, out, NULL, NULL, 1, &e),
             PPD_ERR_INVALID_ARG, &e);
     th2[0] = 0.5f; th2[1] = 0.5f; th2[2] = 0.5f; th2[3] = 0.5f;
-    BAD_API(t, bad_cases_model, "log_prob: NULL output", ppd_sbi_log_prob(&m, x, 2, th2, NULL, &e), PPD_ERR_INVALID_ARG, &e);
-    PT_OK(t, ppd_sbi_log_prob(&m, x, 2, th2, lpv, &e));
+    BAD_API(t, bad_cases_model, "log_prob: NULL output", ppd_sbi_log_prob(&m, x, 2, th2, NULL, 1, &e), PPD_ERR_INVALID_ARG, &e);
+    PT_OK(t, ppd_sbi_log_prob(&m, x, 2, th2, lpv, 1, &e));
     th2[1] = (float)nan;
-    BAD_GAP(t, bad_cases_model, "log_prob: NaN theta", ppd_sbi_log_prob(&m, x, 2, th2, lpv, &e), PPD_ERR_NOT_FINITE,
+    BAD_GAP(t, bad_cases_model, "log_prob: NaN theta", ppd_sbi_log_prob(&m, x, 2, th2, lpv, 1, &e), PPD_ERR_NOT_FINITE,
             PPD_OK, &e);
     th2[1] = 0.5f;
-    BAD_API(t, bad_cases_model, "map: refine < 0", ppd_sbi_map(&m, x, 100, -1, &rng, th2, NULL, &e), PPD_ERR_INVALID_ARG, &e);
+    BAD_API(t, bad_cases_model, "map: refine < 0", ppd_sbi_map(&m, x, 100, -1, &rng, th2, NULL, 1, &e), PPD_ERR_INVALID_ARG, &e);
     memset(&m2, 0, sizeof m2);
-    BAD_API(t, bad_cases_model, "posterior: untrained model", ppd_sbi_posterior_sample(&m2, x, 8, &rng, out, NULL, &e),
+    BAD_API(t, bad_cases_model, "posterior: untrained model", ppd_sbi_posterior_sample(&m2, x, 8, &rng, out, NULL, NULL, 1, &e),
             PPD_ERR_INVALID_ARG, &e);
     /* log q is finite everywhere inside the prior box: corners, edges, random points */
     {
@@ -615,7 +615,7 @@ static void test_sbi_bad(pt *t) {
                 if (tq[j] > m.hi[j]) tq[j] = (float)m.hi[j];
                 if (tq[j] < m.lo[j]) tq[j] = (float)m.lo[j];
             }
-            if (ppd_sbi_log_prob(&m, x, 1, tq, &lq, &e) != PPD_OK || !isfinite(lq)) finite = 0;
+            if (ppd_sbi_log_prob(&m, x, 1, tq, &lq, 1, &e) != PPD_OK || !isfinite(lq)) finite = 0;
         }
         PT_CHECK(t, finite);
     }

@@ -186,7 +186,7 @@ static void test_api_map(pt *t) {
     lg_draw(&r, A, th, x);
     lg_posterior(A, x, mu, S);
     inv3(S, P);
-    PT_OK(t, ppd_sbi_map(&m, x, pt_quick ? 500 : 5000, 100, &r, map, &lp, NULL));
+    PT_OK(t, ppd_sbi_map(&m, x, pt_quick ? 500 : 5000, 100, &r, map, &lp, 1, NULL));
     for (j = 0; j < 3; j++) e += (map[j] - mu[j]) * (map[j] - mu[j]) / S[j * 4];
     PT_MSG(t, "MAP (%.3f %.3f %.3f) mode (%.3f %.3f %.3f): |err|/sigma %.3f", map[0], map[1], map[2], mu[0], mu[1], mu[2], sqrt(e / 3));
     if (!pt_quick) PT_CHECK(t, sqrt(e / 3) < 0.25);   /* a mode is a noisier estimate than a mean */
@@ -198,18 +198,18 @@ static void test_api_map(pt *t) {
         int q;
         for (q = 0; q < 7; q++) for (j = 0; j < 3; j++) pts[q * 3 + j] = (float)mu[j];
         for (q = 0; q < 6; q++) pts[(q + 1) * 3 + q / 2] += (float)((q % 2 ? -1.0 : 1.0) * sqrt(S[(q / 2) * 4]));
-        PT_OK(t, ppd_sbi_log_prob(&m, x, 7, pts, lps, NULL));
+        PT_OK(t, ppd_sbi_log_prob(&m, x, 7, pts, lps, 1, NULL));
         for (q = 0; q < 6; q++) ratio += (lps[q + 1] - lps[0]) / (-0.5 * P[(q / 2) * 4] * S[(q / 2) * 4]) / 6.0;
         PT_MSG(t, "log q curvature / exact, mean over 6 one-sigma steps: %.3f", ratio);
         if (!pt_quick) PT_NEAR(t, ratio, 1.0, 0.0, 0.25);
         /* outside the prior box: -inf */
         pts[0] = 1e6f;
-        PT_OK(t, ppd_sbi_log_prob(&m, x, 1, pts, lps, NULL));
+        PT_OK(t, ppd_sbi_log_prob(&m, x, 1, pts, lps, 1, NULL));
         PT_CHECK(t, isinf(lps[0]) && lps[0] < 0);
     }
     /* non-finite spectrum refused with the index */
     x[7] = NAN;
-    PT_EQ_STATUS(t, ppd_sbi_map(&m, x, 10, 0, &r, map, NULL, &err), PPD_ERR_NOT_FINITE);
+    PT_EQ_STATUS(t, ppd_sbi_map(&m, x, 10, 0, &r, map, NULL, 1, &err), PPD_ERR_NOT_FINITE);
     PT_CHECK(t, strstr(err.msg, "x[7]") != NULL);
     ppd_sbi_destroy(&m);
 }
@@ -280,8 +280,8 @@ static void test_api_roundtrip(pt *t) {
     PT_OK(t, ppd_sbi_serialize(&m, &b));
     memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
     PT_OK(t, ppd_sbi_deserialize(&m2, &rd, NULL, NULL));
-    PT_OK(t, ppd_sbi_log_prob(&m, x, 2, th, lp1, NULL));
-    PT_OK(t, ppd_sbi_log_prob(&m2, x, 2, th, lp2, NULL));
+    PT_OK(t, ppd_sbi_log_prob(&m, x, 2, th, lp1, 1, NULL));
+    PT_OK(t, ppd_sbi_log_prob(&m2, x, 2, th, lp2, 1, NULL));
     PT_CHECK(t, memcmp(lp1, lp2, sizeof(float) * 2) == 0);
     PT_CHECK(t, m2.n_test == 90 && !strcmp(m2.names[1], "theta1"));
     for (i = 1; i < 40; i += 7) {   /* truncated images fail cleanly */
@@ -347,7 +347,7 @@ static void test_encoder_pipeline(pt *t) {
         double mean = 0;
         for (j = 0; j < D; j++) tt[j] = (float)ppd_rng_normal(&r);
         for (i = 0; i < L; i++) { double v = 2.0 + 0.1 * ppd_rng_normal(&r); for (j = 0; j < D; j++) v += phi[j][i] * tt[j]; xo[i] = (float)v; }
-        if (!PT_OK(t, ppd_sbi_posterior_sample(&m2, xo, ns, &r, smp, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
+        if (!PT_OK(t, ppd_sbi_posterior_sample(&m2, xo, ns, &r, smp, NULL, NULL, 1, &err))) { PT_MSG(t, "%s", err.msg); break; }
         for (i = 0; i < ns; i++) mean += smp[i * D] / ns;
         est[k] = (float)mean; tru[k] = tt[0];
     }
@@ -387,7 +387,7 @@ static void test_ctx_noise_truncate(pt *t) {
         sd.flow_train.max_epochs = pt_quick ? 15 : 40; sd.flow_train.batch = 256; sd.flow_train.lr = 2e-3f;
         if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
         ppd_rng_seed(&r, 12, (uint64_t)c);
-        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, ns, &r, smp, NULL, &err))) {
+        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, ns, &r, smp, NULL, NULL, 1, &err))) {
             for (k = 0; k < 2; k++) {
                 s1 = s2 = 0.0;
                 for (i = 0; i < ns; i++) { s1 += smp[2 * i + k]; s2 += (double)smp[2 * i + k] * smp[2 * i + k]; }
@@ -407,11 +407,11 @@ static void test_ctx_noise_truncate(pt *t) {
         sd.flow_train.max_epochs = 5;
         if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
         ppd_rng_seed(&r, 13, 0);
-        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, 1000, &r, smp, NULL, &err))) {
+        if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, 1000, &r, smp, NULL, NULL, 1, &err))) {
             for (out_box = 0, i = 0; i < 1000; i++) out_box += smp[2 * i + 1] < -0.4f || smp[2 * i + 1] > 0.4f;
             PT_CHECK(t, c ? out_box > 100 : out_box == 0);   /* mass outside |theta_1| < 0.4: ~0.37 */
         }
-        PT_OK(t, ppd_sbi_log_prob(&m, x0, 1, far, &lp, &err));
+        PT_OK(t, ppd_sbi_log_prob(&m, x0, 1, far, &lp, 1, &err));
         PT_CHECK(t, c ? isfinite(lp) : (isinf(lp) && lp < 0));
         ppd_sbi_destroy(&m);
     }

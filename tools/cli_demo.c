@@ -244,7 +244,6 @@ static int demo__extract(const demo_cfg *c, const char *data, const char *model_
     char path[4096];
     int D, L, i, j, k, nt, rc = CLI_OK, ntrain = 0, *is_test = NULL, nmap;
     float *buf = NULL, *enc = NULL, *tr = NULL, *xs = NULL, *xm = NULL, *tm = NULL;
-    ppd_enc_ws ws;
     *have_map = 0;
     memset(&th, 0, sizeof th); memset(&xx, 0, sizeof xx);
     snprintf(path, sizeof path, "%s/theta.npy", data);
@@ -276,11 +275,9 @@ static int demo__extract(const demo_cfg *c, const char *data, const char *model_
     snprintf(path, sizeof path, "%s/train_theta.npy", out);
     if ((rc = demo__save(path, tr, 2, (size_t)ntrain, (size_t)D)) != CLI_OK) goto out1;
     if (m.has_encoder) {
-        if (ppd_enc_ws_create(&ws, &m.enc, c->threads, &e) != PPD_OK) { fprintf(stderr, "demo: %s\n", e.msg); rc = CLI_IO; goto out1; }
-        if (ppd_enc_predict(&m.enc, &ws, buf, nt, enc, &e) != PPD_OK) {
-            fprintf(stderr, "demo: %s\n", e.msg); ppd_enc_ws_destroy(&ws); rc = cli_exit_for(e.status); goto out1;
+        if (ppd_sbi_predict(&m, nt, buf, enc, c->threads, &e) != PPD_OK) {
+            fprintf(stderr, "demo: %s\n", e.msg); rc = cli_exit_for(e.status); goto out1;
         }
-        ppd_enc_ws_destroy(&ws);
         snprintf(path, sizeof path, "%s/enc_test.npy", out);
         if ((rc = demo__save(path, enc, 2, (size_t)nt, (size_t)D)) != CLI_OK) goto out1;
     }
@@ -302,13 +299,12 @@ static int demo__extract(const demo_cfg *c, const char *data, const char *model_
         xm = (float *)malloc(sizeof(float) * (size_t)nmap * L);
         tm = (float *)malloc(sizeof(float) * (size_t)nmap * D);
         if (!xs || !xm || !tm) { ppd_sim_work_free(&w); rc = CLI_IO; goto out1; }
-        m.n_threads = c->threads;
         printf("$ ppdsbi map --model %s --x <test spectra 0..%d>   (C API: ppd_sbi_map + ppd_simulate)\n", model_path, nmap - 1);
         for (k = 0; k < nmap; k++) {
             int row = m.test_idx[k];
             ppd_rng_seed(&r, (uint64_t)c->seed, 0x4d4150u + (uint64_t)k);
             memcpy(xs + (size_t)k * L, xx.data + (size_t)row * L, sizeof(float) * (size_t)L);
-            if (ppd_sbi_map(&m, xx.data + (size_t)row * L, 10000, 0, &r, tm + (size_t)k * D, NULL, &e) != PPD_OK) {
+            if (ppd_sbi_map(&m, xx.data + (size_t)row * L, 10000, 0, &r, tm + (size_t)k * D, NULL, c->threads, &e) != PPD_OK) {
                 fprintf(stderr, "demo: MAP of test case %d: %s\n", k, e.msg); rc = cli_exit_for(e.status); break;
             }
             for (j = 0; j < D; j++) thd[j] = tm[(size_t)k * D + j];

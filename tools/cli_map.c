@@ -75,7 +75,6 @@ int cli_map(int argc, char **argv) {
     }
     if (n < 1 || n > 10000000L || refine < 0 || threads < 1 || threads > 256) { fprintf(stderr, "ppdsbi map: -n 1..1e7, --refine >= 0, --threads 1..256\n"); return CLI_USAGE; }
     if (ppd_sbi_load(&m, model, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: %s: %s\n", model, e.msg); return cli_exit_for(e.status); }
-    m.n_threads = threads;
     if (ppd_npy_load(xpath, &x, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: %s: %s\n", xpath, e.msg); ppd_sbi_destroy(&m); return cli_exit_for(e.status); }
     if (x.ndim == 1) { M = 1; L = (int)x.shape[0]; }
     else if (x.ndim == 2) { M = (int)x.shape[0]; L = (int)x.shape[1]; }
@@ -89,7 +88,7 @@ int cli_map(int argc, char **argv) {
     ppd_rng_seed(&r, (uint64_t)seed, 1);
     for (k = 0; k < M; k++) {
         float lpv;
-        if (ppd_sbi_map(&m, x.data + (size_t)k * L, (int)n, refine, &r, maps + (size_t)k * m.d, &lpv, &e) != PPD_OK) {
+        if (ppd_sbi_map(&m, x.data + (size_t)k * L, (int)n, refine, &r, maps + (size_t)k * m.d, &lpv, threads, &e) != PPD_OK) {
             fprintf(stderr, "ppdsbi map: spectrum %d: %s\n", k, e.msg); rc = cli_exit_for(e.status); goto done;
         }
         printf("spectrum %d: MAP (log q = %.4f, best of %ld samples%s)\n", k, lpv, n, refine ? ", refined" : "");

@@ -45,7 +45,6 @@ int cli_posterior(int argc, char **argv) {
     }
     if (n < 1 || n > 100000000L || threads < 1 || threads > 256) { fprintf(stderr, "ppdsbi posterior: -n must be 1..1e8, --threads 1..256\n"); return CLI_USAGE; }
     if (ppd_sbi_load(&m, model, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi posterior: %s: %s\n", model, e.msg); return cli_exit_for(e.status); }
-    m.n_threads = threads;
     if (ppd_npy_load(xpath, &x, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi posterior: %s: %s\n", xpath, e.msg); ppd_sbi_destroy(&m); return cli_exit_for(e.status); }
     if (x.ndim == 1) { M = 1; L = (int)x.shape[0]; }
     else if (x.ndim == 2) { M = (int)x.shape[0]; L = (int)x.shape[1]; }
@@ -63,10 +62,9 @@ int cli_posterior(int argc, char **argv) {
         float *s = smp + (size_t)k * n * m.d;
         const float *xk = x.data + (size_t)k * L;
         int best = 0;
-        if (ppd_sbi_posterior_sample(&m, xk, (int)n, &r, s, &info, &e) != PPD_OK) {
+        if (ppd_sbi_posterior_sample(&m, xk, (int)n, &r, s, lp, &info, threads, &e) != PPD_OK) {
             fprintf(stderr, "ppdsbi posterior: spectrum %d: %s\n", k, e.msg); rc = cli_exit_for(e.status); goto done;
         }
-        if (ppd_sbi_log_prob(&m, xk, (int)n, s, lp, &e) != PPD_OK) { fprintf(stderr, "ppdsbi posterior: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
         for (i = 1; i < n; i++) if (lp[i] > lp[best]) best = i;
         printf("spectrum %d: %ld samples, prior-support acceptance %.4f%s\n", k, n, info.acceptance,
                info.acceptance < 0.01 ? " (LOW: the posterior leaks out of the prior box)" : "");

@@ -161,9 +161,9 @@ int cli_sbc(int argc, char **argv) {
 }
 
 /* Model mode: the model's held-out test rows of DATA (or all rows with
-   --all, or when the model has no test split matching DATA). Contexts are
-   computed in one batch; each case then draws its samples from its own RNG
-   stream (seed, case), so the result does not depend on the thread count. */
+   --all, or when the model has no test split matching DATA), calibrated by
+   ppd_sbi_sbc (each case samples from its own RNG stream, so the result
+   does not depend on the thread count). */
 int cli_sbc_model(const char *model, const char *data, int n_samples, long n_test, int bins, long seed,
                   const char *out, int all_rows, int threads);
 int cli_sbc_model(const char *model, const char *data, int n_samples, long n_test, int bins, long seed,
@@ -171,17 +171,15 @@ int cli_sbc_model(const char *model, const char *data, int n_samples, long n_tes
     ppd_sbi_model m;
     ppd_array th, xx;
     ppd_sbc s;
-    ppd_sbc_desc sd;
+    ppd_sbi_sbc_desc sd;
+    ppd_sbi_sbc_report rp;
     ppd_err e;
     char path[4096];
-    int D, L, M, i, j, rc = CLI_OK, use_test, chunk, *rows = NULL;
-    float *ctx = NULL, *xsel = NULL, *smp = NULL, *lps = NULL;
-    double *dsmp = NULL, *dlps = NULL, *dtru = NULL;
+    int D, L, M, i, j, rc = CLI_OK, use_test;
+    float *xsel = NULL, *tsel = NULL;
     const char *names[64];
     cli_progress prog;
-    ppd_logger lg = cli_logger(&prog);
-    int nfail = 0;
-    double t0 = cli_now(), acc_sum = 0;
+    double t0 = cli_now();
     memset(&th, 0, sizeof th); memset(&xx, 0, sizeof xx); memset(&s, 0, sizeof s);
     if (ppd_sbi_load(&m, model, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); return cli_exit_for(e.status); }
     snprintf(path, sizeof path, "%s/theta.npy", data);
@@ -202,91 +200,32 @@ int cli_sbc_model(const char *model, const char *data, int n_samples, long n_tes
     if (M < 2) { fprintf(stderr, "ppdsbi sbc: %d test spectra, need >= 2\n", M); rc = CLI_BAD_INPUT; goto done; }
     printf("SBC: %d %s spectra of %s, %d posterior samples each\n", M,
            use_test ? "held-out test" : "(all rows)", data, n_samples);
-    rows = (int *)malloc(sizeof(int) * (size_t)M);
     xsel = (float *)malloc(sizeof(float) * (size_t)M * (size_t)L);
-    ctx = (float *)malloc(sizeof(float) * (size_t)M * (size_t)m.c);
-    if (!rows || !xsel || !ctx) { rc = CLI_IO; goto done; }
+    tsel = (float *)malloc(sizeof(float) * (size_t)M * (size_t)D);
+    if (!xsel || !tsel) { rc = CLI_IO; goto done; }
     for (i = 0; i < M; i++) {
-        rows[i] = use_test ? m.test_idx[i] : i;
-        memcpy(xsel + (size_t)i * L, xx.data + (size_t)rows[i] * L, sizeof(float) * (size_t)L);
+        int row = use_test ? m.test_idx[i] : i;
+        memcpy(xsel + (size_t)i * L, xx.data + (size_t)row * L, sizeof(float) * (size_t)L);
+        memcpy(tsel + (size_t)i * D, th.data + (size_t)row * D, sizeof(float) * (size_t)D);
     }
-    m.n_threads = threads > 0 ? threads : 1;
-    if (ppd_sbi_context(&m, M, xsel, ctx, &e) != PPD_OK) { fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
-    m.n_threads = 1;   /* parallelism is over cases below */
     memset(&sd, 0, sizeof sd);
-    sd.n_bins = bins; sd.seed = (uint64_t)seed;
-    sd.box_lo = m.lo; sd.box_hi = m.hi;
+    sd.n_samples = n_samples; sd.n_bins = bins; sd.seed = (uint64_t)seed;
+    sd.n_threads = threads > 0 ? threads : 1;
+    sd.logger = cli_logger(&prog);
     for (j = 0; j < D; j++) names[j] = m.names[j];
-    if (ppd_sbc_init(&s, &sd, D, n_samples, &e) != PPD_OK) { fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
-    chunk = 8 * (threads > 0 ? threads : 1);
-    smp = (float *)malloc(sizeof(float) * (size_t)chunk * (size_t)n_samples * (size_t)D);
-    lps = (float *)malloc(sizeof(float) * (size_t)chunk * ((size_t)n_samples + 1));
-    dsmp = (double *)malloc(sizeof(double) * (size_t)n_samples * (size_t)D);
-    dlps = (double *)malloc(sizeof(double) * ((size_t)n_samples + 1));
-    dtru = (double *)malloc(sizeof(double) * (size_t)D);
-    if (!smp || !lps || !dsmp || !dlps || !dtru) { rc = CLI_IO; goto done; }
-    for (i = 0; i < M && rc == CLI_OK; i += chunk) {
-        int nc = M - i < chunk ? M - i : chunk, c;
-        ppd_status st_c[256];
-        ppd_err e_c[256];
-        double acc_c[256];
-#if defined(_OPENMP)
-#pragma omp parallel for schedule(static) num_threads(threads > 0 ? threads : 1)
-#endif
-        for (c = 0; c < nc; c++) {
-            ppd_rng r;
-            ppd_flow_support sup;
-            ppd_flow_sample_info info;
-            const float *cx = ctx + (size_t)(i + c) * m.c;
-            float *sm = smp + (size_t)c * n_samples * D, *lp = lps + (size_t)c * (n_samples + 1);
-            const float *tt = th.data + (size_t)rows[i + c] * D;
-            int k;
-            ppd_rng_seed(&r, (uint64_t)seed, 0x53424300u + (uint64_t)(i + c));
-            memset(&sup, 0, sizeof sup);
-            sup.lo = m.lo; sup.hi = m.hi;
-            memset(&info, 0, sizeof info);
-            ppd_err_clear(&e_c[c]);
-            st_c[c] = ppd_flow_sample(&m.flow, cx, n_samples, &r, m.truncate ? &sup : NULL, sm, NULL, &info, 1, &e_c[c]);
-            acc_c[c] = info.acceptance;
-            /* forward-pass log q for the samples and for the truth (ranked together) */
-            if (st_c[c] == PPD_OK) st_c[c] = ppd_flow_log_prob1(&m.flow, n_samples, sm, cx, lp, 1, &e_c[c]);
-            if (st_c[c] == PPD_OK) st_c[c] = ppd_flow_log_prob1(&m.flow, 1, tt, cx, lp + n_samples, 1, &e_c[c]);
-            if (st_c[c] == PPD_OK && m.truncate)
-                for (k = 0; k < D; k++)
-                    if (!((double)tt[k] >= m.lo[k] && (double)tt[k] <= m.hi[k])) lp[n_samples] = -INFINITY;
-        }
-        for (c = 0; c < nc; c++) {
-            const float *tt = th.data + (size_t)rows[i + c] * D;
-            int k;
-            if (st_c[c] != PPD_OK) {
-                fprintf(stderr, "\nppdsbi sbc: test case %d (row %d): %s\n", i + c, rows[i + c], e_c[c].msg);
-                nfail++;
-                if (st_c[c] != PPD_ERR_OUT_OF_PRIOR || nfail > M / 10) { rc = cli_exit_for(st_c[c]); break; }
-                continue;   /* rejection budget spent for one case: skip it, counted */
-            }
-            acc_sum += acc_c[c];
-            for (k = 0; k < n_samples * D; k++) dsmp[k] = smp[(size_t)c * n_samples * D + (size_t)k];
-            for (k = 0; k <= n_samples; k++) dlps[k] = lps[(size_t)c * (n_samples + 1) + (size_t)k];
-            for (k = 0; k < D; k++) dtru[k] = tt[k];
-            if (ppd_sbc_add(&s, dtru, dsmp, dlps + n_samples, dlps, &e) != PPD_OK) {
-                fprintf(stderr, "\nppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); break;
-            }
-        }
-        ppd_log_progress(&lg, "sbc", (long)(i + nc), (long)M, "cases");
-    }
-    if (rc != CLI_OK) goto done;
-    if (ppd_sbc_finish(&s, &e) != PPD_OK || ppd_sbc_write_json(&s, names, out, &e) != PPD_OK) {
-        fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done;
+    if (ppd_sbi_sbc(&m, M, tsel, xsel, &sd, &s, &rp, &e) != PPD_OK ||
+        ppd_sbc_write_json(&s, names, out, &e) != PPD_OK) {
+        fprintf(stderr, "\nppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done;
     }
     cli_sbc_print_table(&s, names);
-    printf("mean acceptance inside the prior box: %.3f%s; %.1f s\n", s.M ? acc_sum / s.M : 0.0,
-           nfail ? " (some cases skipped: sampling budget spent)" : "", cli_now() - t0);
-    if (nfail) printf("skipped %d of %d cases whose rejection budget ran out\n", nfail, M);
+    printf("mean acceptance inside the prior box: %.3f%s; %.1f s\n", rp.mean_acceptance,
+           rp.n_skipped ? " (some cases skipped: sampling budget spent)" : "", cli_now() - t0);
+    if (rp.n_skipped) printf("skipped %d of %d cases whose rejection budget ran out\n", rp.n_skipped, M);
     printf("wrote %s\n", out);
 done:
     ppd_sbc_free(&s);
     ppd_sbi_destroy(&m);
     ppd_array_free(&th, NULL); ppd_array_free(&xx, NULL);
-    free(rows); free(xsel); free(ctx); free(smp); free(lps); free(dsmp); free(dlps); free(dtru);
+    free(xsel); free(tsel);
     return rc;
 }
