@@ -81,8 +81,6 @@
 
 #define PPD_ENC_MAX_HIDDEN 8
 
-struct ppd_buf;   /* >>io, declared below */
-struct ppd_rd;
 
 typedef struct ppd_enc_desc {
     int   n_in;              /* L: input bins (required) */

@@ -69,8 +69,6 @@
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
 
-struct ppd_buf;            /* >>io, declared later in the header */
-struct ppd_rd;
 
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */

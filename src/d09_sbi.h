@@ -39,7 +39,10 @@
    SBC: ppd_sbi_sbc samples every test case, ranks the truth and feeds the
    >>sbc accumulator, the same rule for the box as the sampler.
    Threads: every inference call takes n_threads (0 -> 1); a model is
-   read-only after training and can be shared between threads.
+   read-only after training and can be shared between threads. The values
+   one call returns do not depend on n_threads; the state it leaves the rng
+   in does (the sampler draws noise in batches of 256 x n_threads), so a
+   sequence of calls on one rng is reproducible at a fixed thread count.
 
    Example:
      ppd_dataset ds = { n, 9, 4000, theta, x };
@@ -129,8 +132,8 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
                                  ppd_sbi_report *rep, ppd_err *err);
 PPD_API void       ppd_sbi_destroy(ppd_sbi_model *m);
 /* Model file: ppd_io_save_blob kind "MODL" over ppd_sbi_serialize. */
-PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, struct ppd_buf *b);
-PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b);
+PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err);
 /* --- training, step by step (ppd_sbi_train = split, train_encoder,
@@ -158,7 +161,7 @@ PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
 PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
                                       const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err);
 
-/* --- inference: n_threads per call (0 -> 1); results do not depend on it --- */
+/* --- inference: n_threads per call (0 -> 1) --- */
 /* Step 3 / flow context for k spectra x (k,l) -> ctx (k,c) (encoder output or x). */
 PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err);
 /* The encoder's point estimate of theta for k spectra -> theta_hat (k,d),

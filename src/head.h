@@ -43,6 +43,7 @@
    TABLE OF CONTENTS (grep for the tag; each finds both API and implementation)
      >>config   version, linkage, options
      >>core     ppd_status, ppd_err, allocator, RNG, logger
+     >>io       .npy arrays, atomic writes, CRC-32, model files
      >>wind     ODE integrator (RK45) and the magnetothermal wind
      >>line     [O I] emission and line-profile synthesis
      >>model    9-parameter prior and the forward model ppd_simulate
@@ -53,7 +54,6 @@
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
      >>sbc      calibration: SBC ranks, coverage, TARP
      >>plot     SVG figures
-     >>io       .npy arrays, atomic writes, CRC-32, model files
 
    OPTIONS (define before including the implementation)
      PPDSBI_STATIC         every public function becomes static

@@ -4,7 +4,12 @@
    call do not change results; ppd_sbi_sbc equals the documented per-case
    rule (stream, forward log q, the truth's log q -inf outside the box) fed
    to the >>sbc accumulator by hand; the flow trainer's on_epoch hook. */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
+#include <stdio.h>
 #include <stdlib.h>
+#include <sys/wait.h>
 #include "pt.h"
 #include "../ppdsbi.h"
 
@@ -209,7 +214,49 @@ static void test_flow_on_epoch(pt *t) {
     ppd_flow_destroy(&f1); ppd_flow_destroy(&f2);
 }
 
+/* Every command in `ppdsbi help`'s table answers --help and -h with its
+   usage on stdout and exit 0; an unknown option still exits 1. */
+static int fd_run(const char *cmd, char *out, size_t cap) {
+    FILE *p = popen(cmd, "r");
+    size_t n = 0;
+    int st;
+    if (!p) return -1;
+    if (out) { n = fread(out, 1, cap - 1, p); out[n] = '\0'; }
+    else { char tmp[4096]; while (fread(tmp, 1, sizeof tmp, p) > 0) {} }
+    st = pclose(p);
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+static void test_cli_help(pt *t) {
+    char list[8192], cmd[512], out[16384], want[128];
+    const char *bin = getenv("PPDSBI_BIN") ? getenv("PPDSBI_BIN") : "./build/ppdsbi";
+    char *line, *save = NULL;
+    int n = 0;
+    snprintf(cmd, sizeof cmd, "%s help 2>&1", bin);
+    if (!PT_CHECK(t, fd_run(cmd, list, sizeof list) == 0)) return;
+    for (line = strtok_r(list, "\n", &save); line; line = strtok_r(NULL, "\n", &save)) {
+        char name[64];
+        const char *flags[2] = { "--help", "-h" };
+        int k;
+        /* command rows look like "  name   description" */
+        if (strncmp(line, "  ", 2) || sscanf(line, "%63s", name) != 1) continue;
+        for (k = 0; k < 2; k++) {
+            int rc;
+            snprintf(cmd, sizeof cmd, "%s %s %s 2>/dev/null", bin, name, flags[k]);
+            rc = fd_run(cmd, out, sizeof out);
+            snprintf(want, sizeof want, "usage: ppdsbi %s", name);
+            if (!PT_CHECK(t, rc == 0 && strstr(out, want) != NULL)) PT_MSG(t, "'%s %s' exit %d", name, flags[k], rc);
+        }
+        snprintf(cmd, sizeof cmd, "%s %s --no-such-option >/dev/null 2>&1", bin, name);
+        PT_CHECK(t, fd_run(cmd, NULL, 0) == 1);
+        n++;
+    }
+    PT_MSG(t, "%d commands answer --help", n);
+    PT_CHECK(t, n >= 8);
+}
+
 const pt_case pt_suite_frontdoor[] = {
+    { "cli_help", test_cli_help },
     { "steps_equal_train", test_steps_equal_train },
     { "sample_logq_threads", test_sample_logq_threads },
     { "sbc_rule", test_sbc_rule },

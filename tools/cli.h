@@ -27,10 +27,17 @@ typedef struct cli_opt {
 /* Parse argv[0..argc) (argv[0] is the first option, not the command name)
    against opts (terminated by a {NULL} entry). Unknown options, missing
    values, malformed or non-finite numbers -> returns CLI_USAGE and writes
-   the reason to err. Pure: prints nothing, never exits. */
+   the reason to err. --help / -h (when the table does not declare them)
+   -> returns CLI_HELP. Pure: prints nothing, never exits. */
+enum { CLI_HELP = -2, CLI_CONTINUE = -1 };
 int cli_parse(int argc, char **argv, const cli_opt *opts, char *err, size_t errcap);
 /* Print "usage: ppdsbi CMD [options]" and the option table to stderr. */
 void cli_usage(const char *cmd, const char *summary, const cli_opt *opts);
+/* The start of every command: parse; on --help print the usage to stdout
+   and return CLI_OK; on a parse error print it and the usage to stderr and
+   return CLI_USAGE; otherwise return CLI_CONTINUE. Use as
+     if ((rc = cli_args("wind", summary, argc, argv, opts)) != CLI_CONTINUE) return rc; */
+int cli_args(const char *cmd, const char *summary, int argc, char **argv, const cli_opt *opts);
 
 /* A logger whose progress callback prints one updating line on stderr with
    rate and ETA (wall clock); messages go to stderr. */

@@ -443,35 +443,28 @@ static void demo__posterior_summary(const char *out) {
 
 int cli_demo(int argc, char **argv) {
     demo_cfg c;
-    cli_opt opts[20];
-    char err[256], data[2048], model[2048], p[16][4096], labels[1024], nbuf[32], sbuf[32], tbuf[32], ebuf[32], bbuf[32],
+    char data[2048], model[2048], p[16][4096], labels[1024], nbuf[32], sbuf[32], tbuf[32], ebuf[32], bbuf[32],
         cbuf[32], kbuf[32], pbuf[32];
-    int k = 0, help = 0, rc, have_map = 0;
+    int rc, have_map = 0;
     double t0 = cli_now();
     memset(&c, 0, sizeof c);
     c.out = "demo-out"; c.n = 3000; c.bins = 1000; c.epochs = 0; c.f0 = 16; c.f1 = 32; c.f2 = 64; c.threads = 2;
     c.post_n = 10000; c.sbc_cases = 300; c.sbc_samples = 1000; c.n_map = 4; c.seed = 1;
-#define CLI__OPT(nm, ty, de, he) do { opts[k].name = nm; opts[k].type = ty; opts[k].dest = de; opts[k].help = he; k++; } while (0)
-    CLI__OPT("--out", CLI_STR, &c.out, "output directory (default demo-out)");
-    CLI__OPT("--n", CLI_LONG, &c.n, "simulated spectra (default 3000)");
-    CLI__OPT("--bins", CLI_INT, &c.bins, "spectral bins (default 1000)");
-    CLI__OPT("--epochs", CLI_INT, &c.epochs, "encoder epochs (default 25; 100 with --paper)");
-    CLI__OPT("--sbc", CLI_INT, &c.sbc_cases, "test spectra for SBC (default 300)");
-    CLI__OPT("--sbc-samples", CLI_INT, &c.sbc_samples, "posterior samples per SBC case (default 1000)");
-    CLI__OPT("--threads", CLI_INT, &c.threads, "threads (default 2)");
-    CLI__OPT("--seed", CLI_LONG, &c.seed, "seed (default 1)");
-    CLI__OPT("--resume", CLI_FLAG, &c.resume, "skip steps whose outputs exist");
-    CLI__OPT("--paper", CLI_FLAG, &c.paper, "the paper's size: 27,860 spectra, 4000 bins, paper encoder, 100 epochs, "
-                                            "SBC on the whole test split (hours; implies --resume)");
-    CLI__OPT("--help", CLI_FLAG, &help, "this help");
-    opts[k].name = NULL;
-#undef CLI__OPT
-    if (cli_parse(argc, argv, opts, err, sizeof err) != CLI_OK) {
-        fprintf(stderr, "ppdsbi demo: %s\n", err);
-        cli_usage("demo", "simulate -> train -> posterior -> SBC -> figures", opts);
-        return CLI_USAGE;
-    }
-    if (help) { cli_usage("demo", "simulate -> train -> posterior -> SBC -> figures", opts); return CLI_OK; }
+    const cli_opt opts[] = {
+        { "--out", CLI_STR, &c.out, "output directory (default demo-out)" },
+        { "--n", CLI_LONG, &c.n, "simulated spectra (default 3000)" },
+        { "--bins", CLI_INT, &c.bins, "spectral bins (default 1000)" },
+        { "--epochs", CLI_INT, &c.epochs, "encoder epochs (default 25; 100 with --paper)" },
+        { "--sbc", CLI_INT, &c.sbc_cases, "test spectra for SBC (default 300)" },
+        { "--sbc-samples", CLI_INT, &c.sbc_samples, "posterior samples per SBC case (default 1000)" },
+        { "--threads", CLI_INT, &c.threads, "threads (default 2)" },
+        { "--seed", CLI_LONG, &c.seed, "seed (default 1)" },
+        { "--resume", CLI_FLAG, &c.resume, "skip steps whose outputs exist" },
+        { "--paper", CLI_FLAG, &c.paper, "the paper's size: 27,860 spectra, 4000 bins, paper encoder, 100 epochs, " "SBC on the whole test split (hours; implies --resume)" },
+        { NULL, CLI_STR, NULL, NULL }
+    };
+    if ((rc = cli_args("demo", "simulate -> train -> posterior -> SBC -> figures", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (c.paper) {
         /* the paper's configuration (ml.md sect. 1, 2, 4); other explicit size options do not apply,
            --epochs does (a short run times every step of the paper pipeline: see README) */

@@ -49,9 +49,8 @@ static int cli__meta_model(const char *meta, int l, ppd_model *pm, ppd_err *e) {
 int cli_map(int argc, char **argv) {
     const char *model = NULL, *xpath = NULL, *out = NULL;
     long seed = 0, n = 10000;
-    int refine = 200, threads = 1, help = 0, rc = CLI_OK, j, M, L, k;
-    char err_s[256] = "", outp[4096];
-    cli_opt opts[9];
+    int refine = 200, threads = 1, rc, j, M, L, k;
+    char outp[4096];
     ppd_sbi_model m;
     ppd_array x;
     ppd_err e;
@@ -59,19 +58,22 @@ int cli_map(int argc, char **argv) {
     float *maps = NULL, *spec = NULL;
     int sim_ok = 0;
     ppd_model pm;
-    memset(opts, 0, sizeof opts);
-    opts[0].name = "--model"; opts[0].type = CLI_STR; opts[0].dest = &model; opts[0].help = "model file from ppdsbi train [required]";
-    opts[1].name = "--x"; opts[1].type = CLI_STR; opts[1].dest = &xpath; opts[1].help = "SPEC.npy: one spectrum (L) or a batch (M x L) [required]";
-    opts[2].name = "-n"; opts[2].type = CLI_LONG; opts[2].dest = &n; opts[2].help = "posterior samples ranked by log q (default 10000)";
-    opts[3].name = "--refine"; opts[3].type = CLI_INT; opts[3].dest = &refine; opts[3].help = "gradient-ascent steps on log q after ranking (default 200; 0 = paper's ranking only)";
-    opts[4].name = "--seed"; opts[4].type = CLI_LONG; opts[4].dest = &seed; opts[4].help = "seed (default 0)";
-    opts[5].name = "--out"; opts[5].type = CLI_STR; opts[5].dest = &out; opts[5].help = "forward-modelled MAP spectrum (default SPEC_map.npy beside the input)";
-    opts[6].name = "--threads"; opts[6].type = CLI_INT; opts[6].dest = &threads; opts[6].help = "threads (default 1)";
-    opts[7].name = "--help"; opts[7].type = CLI_FLAG; opts[7].dest = &help; opts[7].help = "this text";
-    if (cli_parse(argc, argv, opts, err_s, sizeof err_s) != CLI_OK || help || !model || !xpath) {
-        if (!help) fprintf(stderr, "ppdsbi map: %s\n", err_s[0] ? err_s : "--model and --x are required");
+    const cli_opt opts[] = {
+        { "--model", CLI_STR, &model, "model file from ppdsbi train [required]" },
+        { "--x", CLI_STR, &xpath, "SPEC.npy: one spectrum (L) or a batch (M x L) [required]" },
+        { "-n", CLI_LONG, &n, "posterior samples ranked by log q (default 10000)" },
+        { "--refine", CLI_INT, &refine, "gradient-ascent steps on log q after ranking (default 200; 0 = paper's ranking only)" },
+        { "--seed", CLI_LONG, &seed, "seed (default 0)" },
+        { "--out", CLI_STR, &out, "forward-modelled MAP spectrum (default SPEC_map.npy beside the input)" },
+        { "--threads", CLI_INT, &threads, "threads (default 1)" },
+        { NULL, CLI_STR, NULL, NULL }
+    };
+    if ((rc = cli_args("map", "maximum a posteriori parameters for a spectrum", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
+    if (!model || !xpath) {
+        fprintf(stderr, "ppdsbi map: --model and --x are required\n");
         cli_usage("map", "maximum a posteriori parameters for a spectrum", opts);
-        return help ? CLI_OK : CLI_USAGE;
+        return CLI_USAGE;
     }
     if (n < 1 || n > 10000000L || refine < 0 || threads < 1 || threads > 256) { fprintf(stderr, "ppdsbi map: -n 1..1e7, --refine >= 0, --threads 1..256\n"); return CLI_USAGE; }
     if (ppd_sbi_load(&m, model, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: %s: %s\n", model, e.msg); return cli_exit_for(e.status); }

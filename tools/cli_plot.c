@@ -246,57 +246,50 @@ static int cli__plot_csv(const char *path, double **train, double **val, int *n)
     return CLI_OK;
 }
 
-static void cli__plot_usage(const cli_opt *opts) {
-    cli_usage("plot FIG", "FIG = corner | prior-encoded | posterior | spectra | sbc | dap | coverage | curves", opts);
-}
+#define CLI__PLOT_SUMMARY "FIG = corner | prior-encoded | posterior | spectra | sbc | dap | coverage | curves"
+static void cli__plot_usage(const cli_opt *opts) { cli_usage("plot FIG", CLI__PLOT_SUMMARY, opts); }
 
 int cli_plot(int argc, char **argv) {
     const char *fig, *out = NULL, *samples = NULL, *samples2 = NULL, *truth = NULL, *names_s = NULL, *title = NULL;
     const char *theta = NULL, *enc = NULL, *xs = NULL, *xmap = NULL, *vpath = NULL, *sbc = NULL, *log1 = NULL, *log2 = NULL;
     const char *label = NULL, *label2 = NULL;
-    int truth_row = -1, cases = 4, help = 0, rc = CLI_OK, k = 0;
+    int truth_row = -1, cases = 4, rc;
     double vmin = -300, vmax = 300;
-    char err[256], nbuf[1024];
+    char nbuf[1024];
     const char *names[CLI__PLOT_MAXD];
     ppd_err e;
-    cli_opt opts[24];
-#define CLI__OPT(nm, ty, de, he) do { opts[k].name = nm; opts[k].type = ty; opts[k].dest = de; opts[k].help = he; k++; } while (0)
-    CLI__OPT("--out", CLI_STR, &out, "output SVG (required)");
-    CLI__OPT("--samples", CLI_STR, &samples, "corner/posterior: samples (n, D) .npy");
-    CLI__OPT("--samples2", CLI_STR, &samples2, "corner: second sample set (n, D) .npy");
-    CLI__OPT("--label", CLI_STR, &label, "corner: legend of the first set");
-    CLI__OPT("--label2", CLI_STR, &label2, "corner: legend of the second set");
-    CLI__OPT("--truth", CLI_STR, &truth, "true parameters (D) or (M, D) .npy");
-    CLI__OPT("--truth-row", CLI_INT, &truth_row, "row of an (M, D) --truth array (default 0)");
-    CLI__OPT("--theta", CLI_STR, &theta, "prior-encoded: training theta (n, D) .npy");
-    CLI__OPT("--enc", CLI_STR, &enc, "prior-encoded: encoder outputs on the test split (n, D) .npy");
-    CLI__OPT("--x", CLI_STR, &xs, "spectra: simulated spectra (n, L) .npy");
-    CLI__OPT("--xmap", CLI_STR, &xmap, "spectra: MAP forward-modelled spectra (n, L) .npy");
-    CLI__OPT("--v", CLI_STR, &vpath, "spectra: velocity grid (L) .npy [km/s]");
-    CLI__OPT("--vmin", CLI_DBL, &vmin, "spectra: grid start if no --v (default -300)");
-    CLI__OPT("--vmax", CLI_DBL, &vmax, "spectra: grid end if no --v (default 300)");
-    CLI__OPT("--cases", CLI_INT, &cases, "spectra: number of cases (default 4)");
-    CLI__OPT("--sbc", CLI_STR, &sbc, "sbc/dap/coverage: JSON from ppdsbi sbc");
-    CLI__OPT("--log", CLI_STR, &log1, "curves: encoder loss CSV (epoch,train,val)");
-    CLI__OPT("--log2", CLI_STR, &log2, "curves: flow loss CSV (epoch,train,val)");
-    CLI__OPT("--names", CLI_STR, &names_s, "comma-separated parameter labels (with units)");
-    CLI__OPT("--title", CLI_STR, &title, "figure title");
-    CLI__OPT("--help", CLI_FLAG, &help, "this help");
-    opts[k].name = NULL;
-#undef CLI__OPT
+    const cli_opt opts[] = {
+        { "--out", CLI_STR, &out, "output SVG (required)" },
+        { "--samples", CLI_STR, &samples, "corner/posterior: samples (n, D) .npy" },
+        { "--samples2", CLI_STR, &samples2, "corner: second sample set (n, D) .npy" },
+        { "--label", CLI_STR, &label, "corner: legend of the first set" },
+        { "--label2", CLI_STR, &label2, "corner: legend of the second set" },
+        { "--truth", CLI_STR, &truth, "true parameters (D) or (M, D) .npy" },
+        { "--truth-row", CLI_INT, &truth_row, "row of an (M, D) --truth array (default 0)" },
+        { "--theta", CLI_STR, &theta, "prior-encoded: training theta (n, D) .npy" },
+        { "--enc", CLI_STR, &enc, "prior-encoded: encoder outputs on the test split (n, D) .npy" },
+        { "--x", CLI_STR, &xs, "spectra: simulated spectra (n, L) .npy" },
+        { "--xmap", CLI_STR, &xmap, "spectra: MAP forward-modelled spectra (n, L) .npy" },
+        { "--v", CLI_STR, &vpath, "spectra: velocity grid (L) .npy [km/s]" },
+        { "--vmin", CLI_DBL, &vmin, "spectra: grid start if no --v (default -300)" },
+        { "--vmax", CLI_DBL, &vmax, "spectra: grid end if no --v (default 300)" },
+        { "--cases", CLI_INT, &cases, "spectra: number of cases (default 4)" },
+        { "--sbc", CLI_STR, &sbc, "sbc/dap/coverage: JSON from ppdsbi sbc" },
+        { "--log", CLI_STR, &log1, "curves: encoder loss CSV (epoch,train,val)" },
+        { "--log2", CLI_STR, &log2, "curves: flow loss CSV (epoch,train,val)" },
+        { "--names", CLI_STR, &names_s, "comma-separated parameter labels (with units)" },
+        { "--title", CLI_STR, &title, "figure title" },
+        { NULL, CLI_STR, NULL, NULL }
+    };
     if (argc < 1 || argv[0][0] == '-') {
-        if (argc >= 1 && !strcmp(argv[0], "--help")) { cli__plot_usage(opts); return CLI_OK; }
+        if (argc >= 1 && (!strcmp(argv[0], "--help") || !strcmp(argv[0], "-h"))) return cli_args("plot FIG", CLI__PLOT_SUMMARY, argc, argv, opts);
         fprintf(stderr, "ppdsbi plot: name the figure first\n");
         cli__plot_usage(opts);
         return CLI_USAGE;
     }
     fig = argv[0];
-    if (cli_parse(argc - 1, argv + 1, opts, err, sizeof err) != CLI_OK) {
-        fprintf(stderr, "ppdsbi plot: %s\n", err);
-        cli__plot_usage(opts);
-        return CLI_USAGE;
-    }
-    if (help) { cli__plot_usage(opts); return CLI_OK; }
+    if ((rc = cli_args("plot FIG", CLI__PLOT_SUMMARY, argc - 1, argv + 1, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!out) { fprintf(stderr, "ppdsbi plot: --out is required\n"); return CLI_USAGE; }
     memset(names, 0, sizeof names);
     cli_split_list(names_s, nbuf, sizeof nbuf, names, CLI__PLOT_MAXD);

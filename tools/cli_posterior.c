@@ -22,26 +22,27 @@ static double cli__pct(const float *sorted, int n, double p) {
 int cli_posterior(int argc, char **argv) {
     const char *model = NULL, *xpath = NULL, *out = NULL;
     long n = 10000, seed = 0;
-    int threads = 1, help = 0, rc = CLI_OK, M, L, k, j, i;
-    char err_s[256] = "";
-    cli_opt opts[8];
+    int threads = 1, rc, M, L, k, j, i;
     ppd_sbi_model m;
     ppd_array x;
     ppd_err e;
     float *smp = NULL, *col = NULL, *lp = NULL;
     ppd_rng r;
-    memset(opts, 0, sizeof opts);
-    opts[0].name = "--model"; opts[0].type = CLI_STR; opts[0].dest = &model; opts[0].help = "model file from ppdsbi train [required]";
-    opts[1].name = "--x"; opts[1].type = CLI_STR; opts[1].dest = &xpath; opts[1].help = "SPEC.npy: one spectrum (L) or a batch (M x L) [required]";
-    opts[2].name = "-n"; opts[2].type = CLI_LONG; opts[2].dest = &n; opts[2].help = "samples per spectrum (default 10000)";
-    opts[3].name = "--out"; opts[3].type = CLI_STR; opts[3].dest = &out; opts[3].help = "SAMPLES.npy to write (n x D or M x n x D) [required]";
-    opts[4].name = "--seed"; opts[4].type = CLI_LONG; opts[4].dest = &seed; opts[4].help = "seed (default 0)";
-    opts[5].name = "--threads"; opts[5].type = CLI_INT; opts[5].dest = &threads; opts[5].help = "threads (default 1)";
-    opts[6].name = "--help"; opts[6].type = CLI_FLAG; opts[6].dest = &help; opts[6].help = "this text";
-    if (cli_parse(argc, argv, opts, err_s, sizeof err_s) != CLI_OK || help || !model || !xpath || !out) {
-        if (!help) fprintf(stderr, "ppdsbi posterior: %s\n", err_s[0] && !(model && xpath && out) ? err_s : "--model, --x and --out are required");
+    const cli_opt opts[] = {
+        { "--model", CLI_STR, &model, "model file from ppdsbi train [required]" },
+        { "--x", CLI_STR, &xpath, "SPEC.npy: one spectrum (L) or a batch (M x L) [required]" },
+        { "-n", CLI_LONG, &n, "samples per spectrum (default 10000)" },
+        { "--out", CLI_STR, &out, "SAMPLES.npy to write (n x D or M x n x D) [required]" },
+        { "--seed", CLI_LONG, &seed, "seed (default 0)" },
+        { "--threads", CLI_INT, &threads, "threads (default 1)" },
+        { NULL, CLI_STR, NULL, NULL }
+    };
+    if ((rc = cli_args("posterior", "sample the posterior for one or more spectra", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
+    if (!model || !xpath || !out) {
+        fprintf(stderr, "ppdsbi posterior: --model, --x and --out are required\n");
         cli_usage("posterior", "sample the posterior for one or more spectra", opts);
-        return help ? CLI_OK : CLI_USAGE;
+        return CLI_USAGE;
     }
     if (n < 1 || n > 100000000L || threads < 1 || threads > 256) { fprintf(stderr, "ppdsbi posterior: -n must be 1..1e8, --threads 1..256\n"); return CLI_USAGE; }
     if (ppd_sbi_load(&m, model, NULL, &e) != PPD_OK) { fprintf(stderr, "ppdsbi posterior: %s: %s\n", model, e.msg); return cli_exit_for(e.status); }

@@ -115,36 +115,29 @@ int cli_sbc_model(const char *model, const char *data, int n_samples, long n_tes
 int cli_sbc(int argc, char **argv) {
     const char *model = NULL, *data = NULL, *out = NULL, *theta = NULL, *post = NULL, *lt = NULL, *lq = NULL;
     const char *box = NULL, *names = NULL;
-    int samples = 1000, bins = 0, help = 0, all_rows = 0, threads = 1;
+    int samples = 1000, bins = 0, all_rows = 0, threads = 1;
     long seed = 0, n_test = 0;
-    char err[256];
-    cli_opt opts[20];
-    int k = 0;
-#define CLI__OPT(nm, ty, de, he) do { opts[k].name = nm; opts[k].type = ty; opts[k].dest = de; opts[k].help = he; k++; } while (0)
-    CLI__OPT("--model", CLI_STR, &model, "trained model file (from ppdsbi train)");
-    CLI__OPT("--data", CLI_STR, &data, "test-set directory (theta.npy, x.npy)");
-    CLI__OPT("--samples", CLI_INT, &samples, "posterior samples per test spectrum (default 1000)");
-    CLI__OPT("--n-test", CLI_LONG, &n_test, "use only the first K test spectra (default all)");
-    CLI__OPT("--all", CLI_FLAG, &all_rows, "use every row of --data, not the model's held-out test split");
-    CLI__OPT("--threads", CLI_INT, &threads, "threads (default 1; results do not depend on it)");
-    CLI__OPT("--theta", CLI_STR, &theta, "array mode: true parameters (M, D) .npy");
-    CLI__OPT("--post", CLI_STR, &post, "array mode: posterior samples (M, N, D) .npy");
-    CLI__OPT("--logq-true", CLI_STR, &lt, "array mode: log q of the truths (M) .npy");
-    CLI__OPT("--logq", CLI_STR, &lq, "array mode: log q of the samples (M, N) .npy");
-    CLI__OPT("--box", CLI_STR, &box, "array mode: TARP box (2, D) .npy (default per-case)");
-    CLI__OPT("--names", CLI_STR, &names, "array mode: comma-separated parameter names");
-    CLI__OPT("--bins", CLI_INT, &bins, "rank-histogram bins (default 20)");
-    CLI__OPT("--seed", CLI_LONG, &seed, "seed for PIT jitter, TARP references, sampling (default 0)");
-    CLI__OPT("--out", CLI_STR, &out, "output JSON (required)");
-    CLI__OPT("--help", CLI_FLAG, &help, "this help");
-    opts[k].name = NULL;
-#undef CLI__OPT
-    if (cli_parse(argc, argv, opts, err, sizeof err) != CLI_OK) {
-        fprintf(stderr, "ppdsbi sbc: %s\n", err);
-        cli_usage("sbc", "simulation-based calibration: SBC ranks, coverage, TARP -> JSON", opts);
-        return CLI_USAGE;
-    }
-    if (help) { cli_usage("sbc", "simulation-based calibration: SBC ranks, coverage, TARP -> JSON", opts); return CLI_OK; }
+    const cli_opt opts[] = {
+        { "--model", CLI_STR, &model, "trained model file (from ppdsbi train)" },
+        { "--data", CLI_STR, &data, "test-set directory (theta.npy, x.npy)" },
+        { "--samples", CLI_INT, &samples, "posterior samples per test spectrum (default 1000)" },
+        { "--n-test", CLI_LONG, &n_test, "use only the first K test spectra (default all)" },
+        { "--all", CLI_FLAG, &all_rows, "use every row of --data, not the model's held-out test split" },
+        { "--threads", CLI_INT, &threads, "threads (default 1; results do not depend on it)" },
+        { "--theta", CLI_STR, &theta, "array mode: true parameters (M, D) .npy" },
+        { "--post", CLI_STR, &post, "array mode: posterior samples (M, N, D) .npy" },
+        { "--logq-true", CLI_STR, &lt, "array mode: log q of the truths (M) .npy" },
+        { "--logq", CLI_STR, &lq, "array mode: log q of the samples (M, N) .npy" },
+        { "--box", CLI_STR, &box, "array mode: TARP box (2, D) .npy (default per-case)" },
+        { "--names", CLI_STR, &names, "array mode: comma-separated parameter names" },
+        { "--bins", CLI_INT, &bins, "rank-histogram bins (default 20)" },
+        { "--seed", CLI_LONG, &seed, "seed for PIT jitter, TARP references, sampling (default 0)" },
+        { "--out", CLI_STR, &out, "output JSON (required)" },
+        { NULL, CLI_STR, NULL, NULL }
+    };
+    int rc;
+    if ((rc = cli_args("sbc", "simulation-based calibration: SBC ranks, coverage, TARP -> JSON", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!out) { fprintf(stderr, "ppdsbi sbc: --out is required\n"); return CLI_USAGE; }
     if (threads > 32) threads = 32;
     if (bins < 0 || samples < 2) { fprintf(stderr, "ppdsbi sbc: --bins must be >= 0 and --samples >= 2\n"); return CLI_USAGE; }

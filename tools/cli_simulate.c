@@ -26,10 +26,10 @@ static int cli__mkdir_p(const char *dir) {
 
 int cli_simulate(int argc, char **argv) {
     long n = 0, seed = 0;
-    int bins = 4000, threads = 1, rays = 0, nr = 0, paper_rays = 0, help = 0, rc, k;
+    int bins = 4000, threads = 1, rays = 0, nr = 0, paper_rays = 0, rc, k;
     double vmax = 0.0;
     const char *out = NULL, *shard = NULL, *norm = "continuum";
-    char errbuf[256], path[4200], extra[512];
+    char path[4200], extra[512];
     long shard_i = 0, shard_k = 1, i0, i1, nrows;
     ppd_model_desc md;
     ppd_model m;
@@ -54,12 +54,10 @@ int cli_simulate(int argc, char **argv) {
         { "--rays", CLI_INT, &rays, "rays [48 adaptive; 361 with --paper-rays]" },
         { "--paper-rays", CLI_FLAG, &paper_rays, "rays uniform in sin(beta) as the paper (slower, less accurate per ray)" },
         { "--nr", CLI_INT, &nr, "radial cells [96]" },
-        { "--help", CLI_FLAG, &help, "this text" },
         { NULL, CLI_STR, NULL, NULL } };
     const char *summary = "draw parameters from the prior and simulate spectra (theta.npy, x.npy, meta.json)";
-    rc = cli_parse(argc, argv, opts, errbuf, sizeof errbuf);
-    if (rc != CLI_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", errbuf); cli_usage("simulate", summary, opts); return CLI_USAGE; }
-    if (help) { cli_usage("simulate", summary, opts); return CLI_OK; }
+    if ((rc = cli_args("simulate", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (n <= 0 || !out || bins < 2 || threads < 1 || seed < 0) {
         fprintf(stderr, "ppdsbi simulate: need -n N > 0, --out DIR, --bins >= 2, --threads >= 1, --seed >= 0\n");
         cli_usage("simulate", summary, opts);

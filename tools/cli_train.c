@@ -61,11 +61,10 @@ static int cli__parse_filters(const char *s, int *f) {
 
 int cli_train(int argc, char **argv) {
     const char *data = NULL, *out = NULL, *filters = NULL;
-    int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, help = 0, paper_exact = 0;
+    int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, paper_exact = 0;
     long seed = 0;
     double test_frac = 0.0;
-    char err_s[256], path[4096];
-    cli_opt opts[24];
+    char path[4096];
     int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0;
     double lr = 0.0, ctx_noise = 0.0;
     int patience = 0, no_trunc = 0, resume = 0, stop_after = 0;
@@ -85,37 +84,34 @@ int cli_train(int argc, char **argv) {
     float *vgf = NULL;
     double t0;
     int i, D, L;
-    memset(opts, 0, sizeof opts);
-    opts[0].name = "--data"; opts[0].type = CLI_STR; opts[0].dest = &data; opts[0].help = "DIR with theta.npy (N x D) and x.npy (N x L) [required]";
-    opts[1].name = "--out"; opts[1].type = CLI_STR; opts[1].dest = &out; opts[1].help = "model file to write [required]";
-    opts[2].name = "--epochs-encoder"; opts[2].type = CLI_INT; opts[2].dest = &epochs_enc; opts[2].help = "encoder epochs (default 100)";
-    opts[3].name = "--seed"; opts[3].type = CLI_LONG; opts[3].dest = &seed; opts[3].help = "seed for splits, init, shuffles (default 0)";
-    opts[4].name = "--threads"; opts[4].type = CLI_INT; opts[4].dest = &threads; opts[4].help = "threads (default 1)";
-    opts[5].name = "--no-encoder"; opts[5].type = CLI_FLAG; opts[5].dest = &no_enc; opts[5].help = "flow directly on x (low-dimensional x)";
-    opts[6].name = "--max-epochs-flow"; opts[6].type = CLI_INT; opts[6].dest = &max_flow; opts[6].help = "cap on flow epochs (default: early stopping only)";
-    opts[7].name = "--batch"; opts[7].type = CLI_INT; opts[7].dest = &batch; opts[7].help = "flow batch size (default 128)";
-    opts[8].name = "--filters"; opts[8].type = CLI_STR; opts[8].dest = &filters; opts[8].help = "encoder conv filters F0,F1,F2 (default 128,256,512)";
-    opts[9].name = "--test-frac"; opts[9].type = CLI_DBL; opts[9].dest = &test_frac; opts[9].help = "held-out test fraction (default 0.15; 0 keeps the default)";
-    opts[10].name = "--paper-exact"; opts[10].type = CLI_FLAG; opts[10].dest = &paper_exact; opts[10].help = "nflows MADE layout (first feature context-free)";
-    opts[12].name = "--hidden"; opts[12].type = CLI_INT; opts[12].dest = &hidden; opts[12].help = "flow hidden units per layer (default 80)";
-    opts[13].name = "--transforms"; opts[13].type = CLI_INT; opts[13].dest = &transforms; opts[13].help = "flow MADE blocks (default 3)";
-    opts[14].name = "--lr"; opts[14].type = CLI_DBL; opts[14].dest = &lr; opts[14].help = "flow Adam learning rate (default 5e-4)";
-    opts[15].name = "--lr-cosine"; opts[15].type = CLI_FLAG; opts[15].dest = &lr_cos; opts[15].help = "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)";
-    opts[16].name = "--flow-on-encoder-val"; opts[16].type = CLI_FLAG; opts[16].dest = &flow_val; opts[16].help = "train the flow only on spectra the encoder did not fit (ml.md 1 [R])";
-    opts[17].name = "--ctx-noise"; opts[17].type = CLI_DBL; opts[17].dest = &ctx_noise; opts[17].help = "jitter the flow's training contexts by N(0, (X sd)^2) against over-confidence (default 0: off)";
-    opts[18].name = "--patience"; opts[18].type = CLI_INT; opts[18].dest = &patience; opts[18].help = "flow early-stopping patience in epochs (default 20)";
-    opts[19].name = "--no-truncate"; opts[19].type = CLI_FLAG; opts[19].dest = &no_trunc; opts[19].help = "keep posterior samples outside the prior box (model truncate = -1; better-calibrated marginals near the prior edges; see >>sbi in ppdsbi.h)";
-    opts[20].name = "--checkpoint"; opts[20].type = CLI_STR; opts[20].dest = &ckpt; opts[20].help = "write the training state here after every epoch (atomic; default: none)";
-    opts[21].name = "--resume"; opts[21].type = CLI_FLAG; opts[21].dest = &resume; opts[21].help = "continue from --checkpoint if it exists (same data and options), bit-for-bit";
-    opts[22].name = "--stop-after-epochs"; opts[22].type = CLI_INT; opts[22].dest = &stop_after; opts[22].help = "stop after N epochs of this run (exit 4; resume later)";
-    opts[23].name = NULL;
-    opts[11].name = "--help"; opts[11].type = CLI_FLAG; opts[11].dest = &help; opts[11].help = "this text";
-    if (cli_parse(argc, argv, opts, err_s, sizeof err_s) != CLI_OK) {
-        fprintf(stderr, "ppdsbi train: %s\n", err_s);
-        cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts);
-        return CLI_USAGE;
-    }
-    if (help) { cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts); return CLI_OK; }
+    const cli_opt opts[] = {
+        { "--data", CLI_STR, &data, "DIR with theta.npy (N x D) and x.npy (N x L) [required]" },
+        { "--out", CLI_STR, &out, "model file to write [required]" },
+        { "--epochs-encoder", CLI_INT, &epochs_enc, "encoder epochs (default 100)" },
+        { "--seed", CLI_LONG, &seed, "seed for splits, init, shuffles (default 0)" },
+        { "--threads", CLI_INT, &threads, "threads (default 1)" },
+        { "--no-encoder", CLI_FLAG, &no_enc, "flow directly on x (low-dimensional x)" },
+        { "--max-epochs-flow", CLI_INT, &max_flow, "cap on flow epochs (default: early stopping only)" },
+        { "--batch", CLI_INT, &batch, "flow batch size (default 128)" },
+        { "--filters", CLI_STR, &filters, "encoder conv filters F0,F1,F2 (default 128,256,512)" },
+        { "--test-frac", CLI_DBL, &test_frac, "held-out test fraction (default 0.15; 0 keeps the default)" },
+        { "--paper-exact", CLI_FLAG, &paper_exact, "nflows MADE layout (first feature context-free)" },
+        { "--hidden", CLI_INT, &hidden, "flow hidden units per layer (default 80)" },
+        { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default 3)" },
+        { "--lr", CLI_DBL, &lr, "flow Adam learning rate (default 5e-4)" },
+        { "--lr-cosine", CLI_FLAG, &lr_cos, "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)" },
+        { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (ml.md 1 [R])" },
+        { "--ctx-noise", CLI_DBL, &ctx_noise, "jitter the flow's training contexts by N(0, (X sd)^2) against over-confidence (default 0: off)" },
+        { "--patience", CLI_INT, &patience, "flow early-stopping patience in epochs (default 20)" },
+        { "--no-truncate", CLI_FLAG, &no_trunc, "keep posterior samples outside the prior box (model truncate = -1; better-calibrated marginals near the prior edges; see >>sbi in ppdsbi.h)" },
+        { "--checkpoint", CLI_STR, &ckpt, "write the training state here after every epoch (atomic; default: none)" },
+        { "--resume", CLI_FLAG, &resume, "continue from --checkpoint if it exists (same data and options), bit-for-bit" },
+        { "--stop-after-epochs", CLI_INT, &stop_after, "stop after N epochs of this run (exit 4; resume later)" },
+        { NULL, CLI_STR, NULL, NULL }
+    };
+    if ((rc = cli_args("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", argc, argv, opts)) != CLI_CONTINUE)
+        return rc;
+    rc = CLI_OK;
     if (!data || !out) {
         fprintf(stderr, "ppdsbi train: --data and --out are required\n");
         cli_usage("train", "train encoder + flow on DIR/theta.npy, DIR/x.npy; write one model file", opts);

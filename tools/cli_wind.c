@@ -29,7 +29,6 @@ int cli_wind(int argc, char **argv) {
     double mstar = 1.0, nref = 5e8;
     int no_rot = 0, ntab = 0, i;
     const char *out = NULL;
-    char msg[256];
     const cli_opt opts[] = {
         { "--theta", CLI_DBL, &theta, "field-line angle from the midplane, deg (45)" },
         { "--va0", CLI_DBL, &va0, "V_A0/V_K0 at the base (0.3)" },
@@ -54,11 +53,9 @@ int cli_wind(int argc, char **argv) {
     cli__sb b;
     double vk = 0, rho0 = 0, bunit = 0;
 
-    if (cli_parse(argc, argv, opts, msg, sizeof msg) != CLI_OK) {
-        fprintf(stderr, "ppdsbi wind: %s\n", msg);
-        cli_usage("wind", summary, opts);
-        return CLI_USAGE;
-    }
+    int rc;
+    if ((rc = cli_args("wind", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!out) {
         fprintf(stderr, "ppdsbi wind: --out is required\n");
         cli_usage("wind", summary, opts);

@@ -25,6 +25,7 @@ int cli_parse(int argc, char **argv, const cli_opt *opts, char *err, size_t errc
         const char *a = argv[i], *v;
         char *end;
         for (o = opts; o->name; o++) if (!strcmp(o->name, a)) break;
+        if (!o->name && (!strcmp(a, "--help") || !strcmp(a, "-h"))) { snprintf(err, errcap, "help"); return CLI_HELP; }
         if (!o->name) { snprintf(err, errcap, "unknown option '%s'", a); return CLI_USAGE; }
         if (o->type == CLI_FLAG) { *(int *)o->dest = 1; continue; }
         if (i + 1 >= argc) { snprintf(err, errcap, "option %s needs a value", a); return CLI_USAGE; }
@@ -81,11 +82,29 @@ int cli_check_spectra(const char *cmd, const char *path, const ppd_array *x, int
     return CLI_OK;
 }
 
-void cli_usage(const char *cmd, const char *summary, const cli_opt *opts) {
+static void cli__usage_to(FILE *f, const char *cmd, const char *summary, const cli_opt *opts) {
     const cli_opt *o;
-    fprintf(stderr, "usage: ppdsbi %s [options]\n  %s\n", cmd, summary);
-    for (o = opts; o->name; o++)
-        fprintf(stderr, "  %-18s %s\n", o->name, o->help ? o->help : "");
+    int has_help = 0;
+    fprintf(f, "usage: ppdsbi %s [options]\n  %s\n", cmd, summary);
+    for (o = opts; o->name; o++) {
+        fprintf(f, "  %-18s %s\n", o->name, o->help ? o->help : "");
+        if (!strcmp(o->name, "--help")) has_help = 1;
+    }
+    if (!has_help) fprintf(f, "  %-18s %s\n", "--help", "this text");
+}
+
+void cli_usage(const char *cmd, const char *summary, const cli_opt *opts) { cli__usage_to(stderr, cmd, summary, opts); }
+
+int cli_args(const char *cmd, const char *summary, int argc, char **argv, const cli_opt *opts) {
+    char err[256];
+    int rc = cli_parse(argc, argv, opts, err, sizeof err);
+    if (rc == CLI_HELP) { cli__usage_to(stdout, cmd, summary, opts); return CLI_OK; }
+    if (rc != CLI_OK) {
+        fprintf(stderr, "ppdsbi %s: %s\n", cmd, err);
+        cli_usage(cmd, summary, opts);
+        return CLI_USAGE;
+    }
+    return CLI_CONTINUE;
 }
 
 double cli_now(void) {

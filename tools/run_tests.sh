@@ -22,6 +22,12 @@ done
 if [ $# -eq 0 ]; then
   echo "== tools/check_symbols.sh"
   if ./tools/check_symbols.sh; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
+  # ppdsbi.h equals a fresh amalgamation of src/; the CLI calls only the
+  # front-door sections. Two more checks, counted like tests.
+  for chk in tools/check_amalgamation.sh tools/check_cli_api.sh; do
+    echo "== $chk"
+    if "./$chk"; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
+  done
 fi
 echo "$total_p passed, $total_f failed"
 exit $rc
