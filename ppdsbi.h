@@ -1,4 +1,4 @@
-/* ppdsbi.h - v0.1.0 - simulation-based inference of protoplanetary-disk winds
+/* ppdsbi.h - v0.2.0 - simulation-based inference of protoplanetary-disk winds
    from forbidden-line spectra, in one C99 header.  Licence: see end of file.
 
    Do this:
@@ -9,6 +9,10 @@
 
    This file is generated from src/ by tools/amalgamate.sh (`make ppdsbi.h`);
    edit the parts in src/, never this file, when working in the repository.
+   Longer derivations and the measurements behind defaults are in docs/ of
+   the repository: docs/wind.md (the wind solver), docs/calibration.md (the
+   emission-model constants, posterior truncation), docs/networks.md (costs
+   and speed of the encoder and the flow). Changes: README.md, CHANGELOG.
 
    What it is: the system of Nemer, Hahn, Li, Melchior & Goodman (SBI for
    [O I] 6300 disk-wind profiles): a magnetothermal MHD wind (Bai, Ye, Goodman
@@ -79,9 +83,9 @@
 #define PPDSBI_H
 
 #define PPD_VERSION_MAJOR 0
-#define PPD_VERSION_MINOR 1
+#define PPD_VERSION_MINOR 2
 #define PPD_VERSION_PATCH 0
-#define PPD_VERSION_STRING "0.1.0"
+#define PPD_VERSION_STRING "0.2.0"
 
 #include <stddef.h>
 #include <stdint.h>
@@ -132,7 +136,7 @@ typedef enum ppd_status { PPD_STATUS_LIST(PPD__STATUS_ENUM) PPD_STATUS_COUNT } p
 
 /* Static text for a status ("ok", "invalid argument", ...). Never NULL. */
 PPD_API const char *ppd_status_str(ppd_status s);
-/* "0.1.0" from the implementation (catches header/implementation mismatch). */
+/* "0.2.0" from the implementation (catches header/implementation mismatch). */
 PPD_API const char *ppd_version_string(void);
 
 /* Error record: the status and a message naming what was wrong. */
@@ -385,8 +389,8 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    ========================================================================= */
 /* Steady, axisymmetric, ideal-MHD, isothermal wind along one straight poloidal
    field line (paper section 2.1; BYGY16 = Bai, Ye, Goodman & Yuan 2016, ApJ 818,
-   152). The BYGY16/NG24 equations could not be read; the model below is the
-   first-principles one of physics.md section 1, and its [U] choices are marked.
+   152). The model below is built from first principles (the integrals of
+   motion of ideal MHD; docs/wind.md), and its [U] choices are marked.
 
    Units (everything in ppd_wind_* is dimensionless): length R0 (footpoint
    radius), velocity V_K0 = sqrt(G M / R0), density rho0 (base density), time
@@ -411,7 +415,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    given lambda; the fast point (saddle with rho < k^2) fixes lambda; the
    Alfven point (rho = k^2 at R = R_A) only requires eps0 > eps_A'. With w = 0
    (Parker test) lambda is unused and only the sonic/slow point remains.
-   Method (physics.md 1.5, made ~100x faster): ridge u*(s) = root of d eps/du
+   Method (docs/wind.md): ridge u*(s) = root of d eps/du
    (monotone on each side of rho = k^2); slow point = max_s of the ridge value
    (log scan + Brent on d eps/ds); k by Brent in ln k; lambda bracketed by
    geometric steps from 4 (or the warm start) and solved by Brent in ln lambda.
@@ -424,14 +428,14 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    ODE form du/ds = -(d eps/ds)/(d eps/du) gives the node slopes.
    Not modelled / assumptions [U]: the b_p law and q = 0.5; w = Omega_K(R0);
    isothermal gas with no energy equation; straight lines (no field-line
-   bending/force balance across lines); the fast point is imposed (as
-   physics.md 1.4); lambda_max = 1e3. Tests: tests/test_wind.c (Parker /
-   Lambert W limit, integrals, RK45 cross-check, physics.md 5 table).
+   bending/force balance across lines); the fast point is imposed (the
+   regular solution, docs/wind.md); lambda_max = 1e3. Tests: tests/test_wind.c
+   (Parker / Lambert W limit, integrals, RK45 cross-check, reference table).
 
    Scaling to physical units (self-similar: one solve serves every R0):
        V_K0 = 29.78 km/s (M/Msun)^1/2 (R0/au)^-1/2,  v = V_K0 v_hat(s/R0),
        rho = rho0 rho_hat,  B = sqrt(4 pi rho0) V_K0 b_hat,  T = mu m_H c^2 V_K0^2 / k_B,
-       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (physics.md 1.6; see cli_wind.c).
+       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (docs/wind.md; see cli_wind.c).
    Cost: ~6e3 evaluations of eps per cold solve (~0.2-0.6 ms), ~3e3 with a warm
    start from a ppd_wind_table (~0.1-0.2 ms); see build/bench_wind.
    Example:
@@ -464,8 +468,8 @@ typedef struct ppd_wind_desc {
     double s_max;               /* [1e4] table end (beyond: closed-form extension) */
     double lambda_guess;        /* optional lambda to start the search at (0: none); any value is safe */
     const ppd_wind_warm *warm;  /* optional warm start (NULL: none), see ppd_wind_table_warm */
-    int bracketed_only;         /* 1: no hints/Newton, only the bracketed searches of
-                                   physics.md 1.5 (~2x slower; the reference for tests) */
+    int bracketed_only;         /* 1: no hints/Newton, only the bracketed searches
+                                   (~2x slower; the reference for tests) */
     ppd_allocator allocator;    /* for the solution arrays */
 } ppd_wind_desc;
 
@@ -554,7 +558,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
    local ionisation balance plus a 5-level O I atom give the [O I] emissivity.
    Ring cells (r, beta) then feed an exact-in-azimuth profile synthesiser.
 
-   GEOMETRY (physics.md sec. 3.1, [P]+[D]). Each ray stands for a strip of
+   GEOMETRY ([P]+[D]). Each ray stands for a strip of
    solid angle 2 pi w_j of the upper hemisphere (w_j = its width in mu =
    sin(beta), beta = latitude above the midplane). Two ray sets:
    * paper_rays = 1: the paper's grid, n_rays (361) uniform in mu on [0, 1],
@@ -580,7 +584,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
    keeps the covered fraction of its radial extent (path length and volume;
    state at the geometric centre of the covered part), so spectra move
    smoothly with R_in.
-   Known inconsistency (physics.md sec. 3.1): exactly parallel lines conserve
+   Known inconsistency: exactly parallel lines conserve
    magnetic flux only for B_p ~ 1/R; with q > 0 the reconstructed 2-D wind does
    not conserve mass at R >~ R0/q. Only the per-line solution is exact.
 
@@ -589,8 +593,8 @@ PPD_API double ppd_lambert_w(int branch, double x);
    v_z = v_p sin t', v_phi. Temperature: the wind's isothermal T (no thermal
    balance: the largest departure from Cloudy), T = T_ref (0.1 au/R0)^T_slope
    (mode SS: T_slope = 1), then limited to [T_floor, T_max]. T_slope, T_max,
-   T_floor are the calibration knobs of the temperature law (physics.md
-   sec. 3.7; >>model gives the chosen values). With T_slope != 1 the emission
+   T_floor are the calibration knobs of the temperature law
+   (docs/calibration.md; >>model gives the chosen values). With T_slope != 1 the emission
    temperature is decoupled from the wind's (which stays mode SS): an
    explicit approximation standing in for Cloudy's thermal balance.
    Beyond the end of the field table, velocities are frozen and ln rho is
@@ -833,7 +837,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    parameters marked log10 below, the value itself otherwise (so every entry
    is O(1-100) and fits float32 in theta.npy; L_EUV = 1e43 would not).
 
-   #  name     unit    scale  support (model coords)   prior (physics.md sec. 2)
+   #  name     unit    scale  support (model coords)   prior (paper sec. 2)
    0  v_A      V_K0    log10  [log10 0.03, 0]          uniform (log-uniform a)
    1  c_s      km/s    linear [5.6995, 8.0603]         uniform in T_ref = mu m_H c_s^2/k_B
                                                        in [5000, 10000] K [P], p ~ c_s
@@ -873,7 +877,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    no photons that ionise H, O or C; stellar heating is replaced by the c_s
    law): the default output is therefore continuum-normalised.
 
-   CALIBRATION (physics.md sec. 3.7; tools/calib_sim.c prints the table).
+   CALIBRATION (docs/calibration.md; tools/calib_sim.c prints the table).
    Free constants: n_ref (base n_H of the R0 = 1 au line) and the emission
    temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K,
    T_max). Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K,
@@ -885,11 +889,11 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The floor scales
    with T_ref because the paper chose c_s "to reflect a temperature ~5,000 -
    10,000 K in the line emitting region" [P sec. 2.2]: with a fixed floor
-   (v0.1.0: 3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
+   (3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
    prior) came from gas at the floor whatever c_s, and the encoder's test R^2
    of c_s was 0.06 on them (0.64 overall; 0.90 with the scaled floor, the
    price being L_stell 0.86 -> 0.63, since the line amplitude is now shared
-   between L_stell and c_s; issue 5 note). The emission T is decoupled from
+   between L_stell and c_s). The emission T is decoupled from
    the wind T (mode SS, c the same on all lines): an explicit approximation
    for Cloudy's thermal balance.
    Observed LVC targets: Simon et al. 2016 (ApJ 831, 169; arXiv:1608.06992:
@@ -907,7 +911,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
      FWHM [km/s]   20.6     33.3     49.6     72.1     185     10..150      89.7%
      centroid      -17.4    -6.8     -1.75    -0.32    -0.02   -30..0       99.5%
      double-peaked 10.6% (observed LVCs are mostly single-peaked)
-   (v0.1.0, fixed 3000 K floor: 98.2% / 56.1% / 82.5% / 99.2%, 20.3% double.)
+   (A fixed 3000 K floor does worse: docs/calibration.md.)
    Known mismatch: draws dominated by the floor (cavity disks) have
    5577/6300 ~ 1e-4..1e-2, far below the observed 1/8; low-c_s cavity disks
    fall below 1e-6 L_sun; edge-on inner disks give FWHM > 150 km/s.
@@ -1325,7 +1329,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    parameters it constrains), trained by L2 regression of the z-scored
    parameters (paper §2.3.2). This is the SpectrumEncoder of Spender
    (Melchior et al. 2023, AJ 166, 74; Liang et al. 2023, AJ 166, 75;
-   pmelchior/spender `model.py`), see ml.md §2:
+   pmelchior/spender `model.py`):
      x/norm -> [conv1d k0 -> instnorm -> PReLU -> dropout -> maxpool q0]
             -> [conv1d k1 -> instnorm -> PReLU -> dropout -> maxpool q1]
             -> [conv1d k2 -> instnorm -> PReLU -> dropout]
@@ -1337,7 +1341,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    Instance norm: biased variance, eps 1e-5, no affine (torch default).
    Init as torch: conv/linear weights and biases U(+-1/sqrt(fan_in)), PReLU 0.25.
 
-   Input normalisation and the absolute flux (ml.md §2.2). Spender's loader
+   Input normalisation and the absolute flux. Spender's loader
    divides each spectrum by a scalar (median flux in a flat window), and the
    instance norm after conv1 makes the network blind to that scale anyway. Here
    every spectrum is divided by norm = mean_l |x_l| before conv1 (inputs become
@@ -1362,7 +1366,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    A spectrum's latent does not depend on the other spectra of its batch
    (columns of a GEMM are independent) except for FMA-contraction
    differences between GEMM edge tiles in builds that allow contraction.
-   Costs (ml.md §7): paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
+   Costs (docs/networks.md): paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
    spectrum; activation memory ~10 MB per spectrum in flight (x G x threads).
 
    Example:
@@ -1603,7 +1607,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    `posterior_nn("maf")` / nflows layout (Greenberg et al. 2019, Tejero-Cantero
    et al. 2020) that the paper used.
 
-   Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
+   Data -> noise, per MADE block t = 1..T (sbi build_maf):
      u  = (theta - m_theta) / s_theta            z-scored (stats in the model)
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
@@ -1622,7 +1626,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    the kernels exploit (masked weights are stored as exact zeros, get zero
    gradient and stay zero under Adam).
 
-   Sampling inverts each block degree by degree (ml.md §5.5): the outputs of
+   Sampling inverts each block degree by degree: the outputs of
    feature i need only units of degree < i, so each hidden unit is computed
    once: one masked pass per block instead of D full passes.
 
@@ -1660,7 +1664,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
      Adam betas 0.9/0.999, eps 1e-8 (torch)   lr_cosine 0 (constant lr, sbi)
    Validation: the whole validation split, deterministically, every epoch
    (sbi samples it with drop_last); best weights restored at the end.
-   Speed (bench_flow, this 2-core VM, paper flow, batch 128): training
+   Speed (build/bench_flow, paper flow, batch 128, 2-core AMD EPYC; docs/networks.md): training
    ~110k samples per CPU-second at 1 thread (torch 1.13 tuned: ~43k);
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
@@ -2027,8 +2031,8 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
    that case's data and, optionally, log q of the truth and of each sample --
    then finish and read the summaries or write them as JSON.
 
-   Refs: Talts et al. 2018 (SBC, arXiv:1804.06788); sbi's run_sbc/check_sbc
-   (ml.md 6.1-6.2); Lemos et al. 2023 (TARP, arXiv:2302.03026; ml.md 6.3).
+   Refs: Talts et al. 2018 (SBC, arXiv:1804.06788); sbi's run_sbc/check_sbc;
+   Lemos et al. 2023 (TARP, arXiv:2302.03026).
 
    What is computed (M cases, D parameters, N samples per case):
    * rank r_ij = #{n : theta^(n)_j < theta*_ij} in 0..N (strict "<", as sbi);
@@ -3667,7 +3671,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
 
 /* =========================================================================
    >>wind (implementation)
-   Nested bracketed solves (physics.md 1.5, made fast):
+   Nested bracketed solves (docs/wind.md), with fast paths:
      ridge   u*(s): root of Q = d eps/du at fixed s (monotone in u on each side
              of u = ln k^2), safeguarded Newton;
      slow    S(k, lambda) = max_s eps(u*(s), s): log scan + Brent on P = d eps/ds

@@ -5,9 +5,9 @@
 #define PPDSBI_H
 
 #define PPD_VERSION_MAJOR 0
-#define PPD_VERSION_MINOR 1
+#define PPD_VERSION_MINOR 2
 #define PPD_VERSION_PATCH 0
-#define PPD_VERSION_STRING "0.1.0"
+#define PPD_VERSION_STRING "0.2.0"
 
 #include <stddef.h>
 #include <stdint.h>
@@ -58,7 +58,7 @@ typedef enum ppd_status { PPD_STATUS_LIST(PPD__STATUS_ENUM) PPD_STATUS_COUNT } p
 
 /* Static text for a status ("ok", "invalid argument", ...). Never NULL. */
 PPD_API const char *ppd_status_str(ppd_status s);
-/* "0.1.0" from the implementation (catches header/implementation mismatch). */
+/* "0.2.0" from the implementation (catches header/implementation mismatch). */
 PPD_API const char *ppd_version_string(void);
 
 /* Error record: the status and a message naming what was wrong. */

@@ -6,7 +6,7 @@
    parameters marked log10 below, the value itself otherwise (so every entry
    is O(1-100) and fits float32 in theta.npy; L_EUV = 1e43 would not).
 
-   #  name     unit    scale  support (model coords)   prior (physics.md sec. 2)
+   #  name     unit    scale  support (model coords)   prior (paper sec. 2)
    0  v_A      V_K0    log10  [log10 0.03, 0]          uniform (log-uniform a)
    1  c_s      km/s    linear [5.6995, 8.0603]         uniform in T_ref = mu m_H c_s^2/k_B
                                                        in [5000, 10000] K [P], p ~ c_s
@@ -46,7 +46,7 @@
    no photons that ionise H, O or C; stellar heating is replaced by the c_s
    law): the default output is therefore continuum-normalised.
 
-   CALIBRATION (physics.md sec. 3.7; tools/calib_sim.c prints the table).
+   CALIBRATION (docs/calibration.md; tools/calib_sim.c prints the table).
    Free constants: n_ref (base n_H of the R0 = 1 au line) and the emission
    temperature law T = clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K,
    T_max). Chosen: n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K,
@@ -58,11 +58,11 @@
    (observed LVC gas is 5000-10000 K, Fang+18) fixes both. The floor scales
    with T_ref because the paper chose c_s "to reflect a temperature ~5,000 -
    10,000 K in the line emitting region" [P sec. 2.2]: with a fixed floor
-   (v0.1.0: 3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
+   (3000 K) the [O I] of cavity disks (R_in >= 0.5 au, 30% of the
    prior) came from gas at the floor whatever c_s, and the encoder's test R^2
    of c_s was 0.06 on them (0.64 overall; 0.90 with the scaled floor, the
    price being L_stell 0.86 -> 0.63, since the line amplitude is now shared
-   between L_stell and c_s; issue 5 note). The emission T is decoupled from
+   between L_stell and c_s). The emission T is decoupled from
    the wind T (mode SS, c the same on all lines): an explicit approximation
    for Cloudy's thermal balance.
    Observed LVC targets: Simon et al. 2016 (ApJ 831, 169; arXiv:1608.06992:
@@ -80,7 +80,7 @@
      FWHM [km/s]   20.6     33.3     49.6     72.1     185     10..150      89.7%
      centroid      -17.4    -6.8     -1.75    -0.32    -0.02   -30..0       99.5%
      double-peaked 10.6% (observed LVCs are mostly single-peaked)
-   (v0.1.0, fixed 3000 K floor: 98.2% / 56.1% / 82.5% / 99.2%, 20.3% double.)
+   (A fixed 3000 K floor does worse: docs/calibration.md.)
    Known mismatch: draws dominated by the floor (cavity disks) have
    5577/6300 ~ 1e-4..1e-2, far below the observed 1/8; low-c_s cavity disks
    fall below 1e-6 L_sun; edge-on inner disks give FWHM > 150 km/s.

@@ -7,7 +7,7 @@
    `posterior_nn("maf")` / nflows layout (Greenberg et al. 2019, Tejero-Cantero
    et al. 2020) that the paper used.
 
-   Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
+   Data -> noise, per MADE block t = 1..T (sbi build_maf):
      u  = (theta - m_theta) / s_theta            z-scored (stats in the model)
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
@@ -26,7 +26,7 @@
    the kernels exploit (masked weights are stored as exact zeros, get zero
    gradient and stay zero under Adam).
 
-   Sampling inverts each block degree by degree (ml.md §5.5): the outputs of
+   Sampling inverts each block degree by degree: the outputs of
    feature i need only units of degree < i, so each hidden unit is computed
    once: one masked pass per block instead of D full passes.
 
@@ -64,7 +64,7 @@
      Adam betas 0.9/0.999, eps 1e-8 (torch)   lr_cosine 0 (constant lr, sbi)
    Validation: the whole validation split, deterministically, every epoch
    (sbi samples it with drop_last); best weights restored at the end.
-   Speed (bench_flow, this 2-core VM, paper flow, batch 128): training
+   Speed (build/bench_flow, paper flow, batch 128, 2-core AMD EPYC; docs/networks.md): training
    ~110k samples per CPU-second at 1 thread (torch 1.13 tuned: ~43k);
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */

@@ -1,4 +1,4 @@
-/* ppdsbi.h - v0.1.0 - simulation-based inference of protoplanetary-disk winds
+/* ppdsbi.h - v0.2.0 - simulation-based inference of protoplanetary-disk winds
    from forbidden-line spectra, in one C99 header.  Licence: see end of file.
 
    Do this:
@@ -9,6 +9,10 @@
 
    This file is generated from src/ by tools/amalgamate.sh (`make ppdsbi.h`);
    edit the parts in src/, never this file, when working in the repository.
+   Longer derivations and the measurements behind defaults are in docs/ of
+   the repository: docs/wind.md (the wind solver), docs/calibration.md (the
+   emission-model constants, posterior truncation), docs/networks.md (costs
+   and speed of the encoder and the flow). Changes: README.md, CHANGELOG.
 
    What it is: the system of Nemer, Hahn, Li, Melchior & Goodman (SBI for
    [O I] 6300 disk-wind profiles): a magnetothermal MHD wind (Bai, Ye, Goodman

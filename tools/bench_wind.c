@@ -1,11 +1,11 @@
 /* bench_wind: wind solutions per second over draws from the prior box
    (theta' uniform in [20, 70] deg, V_A0/V_K0 log-uniform in [0.03, 1],
-   c_s/V_K0 uniform in [0.0605, 0.0856]; physics.md section 2), on 1 and 2
+   c_s/V_K0 uniform in [0.0605, 0.0856]; the prior of >>model), on 1 and 2
    threads, median of 3 repeats. Failed draws (named NO_SLOW/NO_A/NO_WIND)
    count as solves: the simulator pays for them too. There is no external
    peer (no public BYGY16 solver); the in-run comparisons are the same
    solver warm-started from a ppd_wind_table, the bracketed-only reference
-   path, and physics.md's estimate of 0.1 s for its brute-force recipe.
+   path, and an estimate of 0.1 s for a brute-force solve (docs/wind.md).
    One JSON line per figure. Option: --quick.                             */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
@@ -114,7 +114,7 @@ int main(int argc, char **argv) {
         fflush(stdout);
         ppd_wind_table_free(&tab);
     }
-    {   /* the bracketed-only reference path (physics.md 1.5 made fast, no Newton) */
+    {   /* the bracketed-only reference path (docs/wind.md; no Newton) */
         double t0 = now_s();
         int nok3 = 0;
         for (i = 0; i < n; i++) {

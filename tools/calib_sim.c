@@ -1,6 +1,6 @@
 /* calib_sim - compare prior-predictive [O I] statistics of the forward model
    with observed low-velocity-component (LVC) ranges, for calibrating the free
-   constants n_ref and the temperature law (physics.md sec. 3.7).
+   constants n_ref and the temperature law (docs/calibration.md).
    Build: cc -std=c99 -O2 -fopenmp -o build/calib_sim tools/calib_sim.c -lm
    Usage: build/calib_sim [-n 2000] [--seed 1] [--nref X] [--tslope X] [--tmax X] [--tfloor X]
           [--csv FILE] [--svg DIR]   (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds a run)

@@ -466,7 +466,7 @@ int cli_demo(int argc, char **argv) {
     if ((rc = cli_args("demo", "simulate -> train -> posterior -> SBC -> figures", argc, argv, opts)) != CLI_CONTINUE) return rc;
     rc = CLI_OK;
     if (c.paper) {
-        /* the paper's configuration (ml.md sect. 1, 2, 4); other explicit size options do not apply,
+        /* the paper's configuration (the paper's sizes); other explicit size options do not apply,
            --epochs does (a short run times every step of the paper pipeline: see README) */
         c.n = 27860; c.bins = 4000; c.f0 = 128; c.f1 = 256; c.f2 = 512;
         if (c.epochs == 0) c.epochs = 100;

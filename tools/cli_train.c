@@ -100,7 +100,7 @@ int cli_train(int argc, char **argv) {
         { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default 3)" },
         { "--lr", CLI_DBL, &lr, "flow Adam learning rate (default 5e-4)" },
         { "--lr-cosine", CLI_FLAG, &lr_cos, "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)" },
-        { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (ml.md 1 [R])" },
+        { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (see >>sbi)" },
         { "--ctx-noise", CLI_DBL, &ctx_noise, "jitter the flow's training contexts by N(0, (X sd)^2) against over-confidence (default 0: off)" },
         { "--patience", CLI_INT, &patience, "flow early-stopping patience in epochs (default 20)" },
         { "--no-truncate", CLI_FLAG, &no_trunc, "keep posterior samples outside the prior box (model truncate = -1; better-calibrated marginals near the prior edges; see >>sbi in ppdsbi.h)" },
