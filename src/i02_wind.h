@@ -391,41 +391,64 @@ static void ppd__wind_ridge_pt(ppd__wnd *W, double s, int side, double guess, pp
     ppd__wind_ev(W, &g, o->u, &o->h, NULL, NULL, &o->P);
 }
 
+/* Brent's root finder (zeroin; Brent 1973, ch. 4) in reverse communication,
+   so each caller keeps its own evaluation with its side effects (warm
+   guesses, cached points): init with a bracket f(a), f(b) of opposite signs;
+   then loop { if (ppd__brent_done(&z)) break; ppd__brent_step(&z); z.fb =
+   f(z.b); }. z.b is the estimate at any time (after _done, the best end). */
+typedef struct ppd__brent { double a, b, c, fa, fb, fc, d, e, tol, m, xtol; } ppd__brent;
+
+static void ppd__brent_init(ppd__brent *z, double a, double fa, double b, double fb, double xtol) {
+    z->a = a; z->fa = fa; z->b = b; z->fb = fb; z->c = a; z->fc = fa;
+    z->d = z->e = b - a; z->xtol = xtol; z->tol = z->m = 0.0;
+}
+
+/* Keep the root bracketed by [b, c] with |f(b)| <= |f(c)|; 1 when converged. */
+static int ppd__brent_done(ppd__brent *z) {
+    if ((z->fb > 0 && z->fc > 0) || (z->fb < 0 && z->fc < 0)) { z->c = z->a; z->fc = z->fa; z->d = z->e = z->b - z->a; }
+    if (fabs(z->fc) < fabs(z->fb)) { z->a = z->b; z->b = z->c; z->c = z->a; z->fa = z->fb; z->fb = z->fc; z->fc = z->fa; }
+    z->tol = 2.0 * DBL_EPSILON * fabs(z->b) + 0.5 * z->xtol;
+    z->m = 0.5 * (z->c - z->b);
+    return fabs(z->m) <= z->tol || z->fb == 0.0;
+}
+
+/* Move z->b to the next point: inverse quadratic / secant step when it
+   stays inside and shrinks fast enough, else bisection. */
+static void ppd__brent_step(ppd__brent *z) {
+    double tol = z->tol, m = z->m, p, qq, r, sx;
+    if (fabs(z->e) >= tol && fabs(z->fa) > fabs(z->fb)) {
+        sx = z->fb / z->fa;
+        if (z->a == z->c) { p = 2.0 * m * sx; qq = 1.0 - sx; }
+        else {
+            double qa = z->fa / z->fc;
+            r = z->fb / z->fc;
+            p = sx * (2.0 * m * qa * (qa - r) - (z->b - z->a) * (r - 1.0));
+            qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
+        }
+        if (p > 0) qq = -qq; else p = -p;
+        if (2.0 * p < PPD__MIN(3.0 * m * qq - fabs(tol * qq), fabs(z->e * qq))) { z->e = z->d; z->d = p / qq; }
+        else { z->d = m; z->e = z->d; }
+    } else { z->d = m; z->e = z->d; }
+    z->a = z->b; z->fa = z->fb;
+    z->b += (fabs(z->d) > tol) ? z->d : (m > 0 ? tol : -tol);
+}
+
 /* Brent root of P along the ridge on [a, b] (P(a) > 0 > P(b)); returns the point. */
 static void ppd__wind_ridge_max(ppd__wnd *W, int side, ppd__wrp pa, ppd__wrp pb, double stol,
                                 ppd__wrp *out) {
-    /* zeroin on P(s) in s (Brent 1973) */
-    double a = pa.s, b = pb.s, fa = pa.P, fb = pb.P, c = a, fc = fa, d = b - a, e = d;
+    ppd__brent z;
     double ua = pa.u, ub = pb.u;
     ppd__wrp cur = pb;
     int it;
+    ppd__brent_init(&z, pa.s, pa.P, pb.s, pb.P, stol);
     for (it = 0; it < 100; it++) {
-        double tol, m, p, qq, r, sx;
-        if ((fb > 0 && fc > 0) || (fb < 0 && fc < 0)) { c = a; fc = fa; d = e = b - a; }
-        if (fabs(fc) < fabs(fb)) { a = b; b = c; c = a; fa = fb; fb = fc; fc = fa; }
-        tol = 2.0 * DBL_EPSILON * fabs(b) + 0.5 * stol;
-        m = 0.5 * (c - b);
-        if (fabs(m) <= tol || fb == 0.0) break;
-        if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-            sx = fb / fa;
-            if (a == c) { p = 2.0 * m * sx; qq = 1.0 - sx; }
-            else {
-                double qa = fa / fc;
-                r = fb / fc;
-                p = sx * (2.0 * m * qa * (qa - r) - (b - a) * (r - 1.0));
-                qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
-            }
-            if (p > 0) qq = -qq; else p = -p;
-            if (2.0 * p < PPD__MIN(3.0 * m * qq - fabs(tol * qq), fabs(e * qq))) { e = d; d = p / qq; }
-            else { d = m; e = d; }
-        } else { d = m; e = d; }
-        a = b; fa = fb;
-        b += (fabs(d) > tol) ? d : (m > 0 ? tol : -tol);
-        ppd__wind_ridge_pt(W, b, side, 0.5 * (ua + ub), &cur);
-        fb = cur.P;
+        if (ppd__brent_done(&z)) break;
+        ppd__brent_step(&z);
+        ppd__wind_ridge_pt(W, z.b, side, 0.5 * (ua + ub), &cur);
+        z.fb = cur.P;
         ua = ub; ub = cur.u;
     }
-    if (cur.s != b) ppd__wind_ridge_pt(W, b, side, ub, &cur);
+    if (cur.s != z.b) ppd__wind_ridge_pt(W, z.b, side, ub, &cur);
     *out = cur;
 }
 
@@ -508,7 +531,7 @@ static double ppd__wind_gk(ppd__wnd *W, double lnk, ppd__wkst *ks) {
 /* Solve g(k) = 0 for the current lambda. Returns 0 ok, 1 NO_SLOW. */
 static int ppd__wind_solve_k(ppd__wnd *W, double s_end, double kguess, double sl_hint, double ktol,
                              ppd__wkst *ks, double *kout) {
-    double kmax = ppd__wind_kmax(W), a, b, fa, fb, c, fc, d, e;
+    double kmax = ppd__wind_kmax(W), a, b, fa, fb;
     int it;
     ks->s_end = s_end;
     ks->nscan = 28;
@@ -546,30 +569,15 @@ static int ppd__wind_solve_k(ppd__wnd *W, double s_end, double kguess, double sl
     if (!(fa > 0)) { *kout = exp(b); return 1; }
 have_bracket:
     /* Brent (zeroin) in ln k */
-    c = a; fc = fa; d = e = b - a;
-    for (it = 0; it < 100; it++) {
-        double tol, m, p, qq, r, sx;
-        if ((fb > 0 && fc > 0) || (fb < 0 && fc < 0)) { c = a; fc = fa; d = e = b - a; }
-        if (fabs(fc) < fabs(fb)) { a = b; b = c; c = a; fa = fb; fb = fc; fc = fa; }
-        tol = 2.0 * DBL_EPSILON * fabs(b) + 0.5 * ktol;
-        m = 0.5 * (c - b);
-        if (fabs(m) <= tol || fb == 0.0) break;
-        if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-            sx = fb / fa;
-            if (a == c) { p = 2.0 * m * sx; qq = 1.0 - sx; }
-            else {
-                double qa = fa / fc;
-                r = fb / fc;
-                p = sx * (2.0 * m * qa * (qa - r) - (b - a) * (r - 1.0));
-                qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
-            }
-            if (p > 0) qq = -qq; else p = -p;
-            if (2.0 * p < PPD__MIN(3.0 * m * qq - fabs(tol * qq), fabs(e * qq))) { e = d; d = p / qq; }
-            else { d = m; e = d; }
-        } else { d = m; e = d; }
-        a = b; fa = fb;
-        b += (fabs(d) > tol) ? d : (m > 0 ? tol : -tol);
-        fb = ppd__wind_gk(W, b, ks);
+    {
+        ppd__brent z;
+        ppd__brent_init(&z, a, fa, b, fb, ktol);
+        for (it = 0; it < 100; it++) {
+            if (ppd__brent_done(&z)) break;
+            ppd__brent_step(&z);
+            z.fb = ppd__wind_gk(W, z.b, ks);
+        }
+        b = z.b;
     }
     /* final state at b; make sure ks->sp belongs to b */
     fb = ppd__wind_gk(W, b, ks);
@@ -832,37 +840,18 @@ static int ppd__wind_lambda_search(ppd__wnd *W, double lmax, double lguess, cons
         return 3;
     }
     {   /* Brent in ln lambda on F_eff (infeasible counts as F = +1) */
-        double a = log(lo.lam), b = log(hi.lam), fa = (lo.code == 0) ? lo.F : 1.0, fb = hi.F, c, fc, d, e;
+        ppd__brent z;
         *best = hi;
-        c = a; fc = fa; d = e = b - a;
+        ppd__brent_init(&z, log(lo.lam), (lo.code == 0) ? lo.F : 1.0, log(hi.lam), hi.F, rtol);
         for (it = 0; it < 100; it++) {
-            double tol, mm, p, qq, r, sx;
-            if ((fb > 0 && fc > 0) || (fb < 0 && fc < 0)) { c = a; fc = fa; d = e = b - a; }
-            if (fabs(fc) < fabs(fb)) { a = b; b = c; c = a; fa = fb; fb = fc; fc = fa; }
-            tol = 2.0 * DBL_EPSILON * fabs(b) + 0.5 * rtol;
-            mm = 0.5 * (c - b);
-            if (fabs(mm) <= tol || fb == 0.0) break;
+            if (ppd__brent_done(&z)) break;
             if (best->code == 0 && fabs(best->F) <= 1e-15 * (1.0 + W->w2 * best->lam)) break;   /* rounding floor */
-            if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-                sx = fb / fa;
-                if (a == c) { p = 2.0 * mm * sx; qq = 1.0 - sx; }
-                else {
-                    double qa = fa / fc;
-                    r = fb / fc;
-                    p = sx * (2.0 * mm * qa * (qa - r) - (b - a) * (r - 1.0));
-                    qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
-                }
-                if (p > 0) qq = -qq; else p = -p;
-                if (2.0 * p < PPD__MIN(3.0 * mm * qq - fabs(tol * qq), fabs(e * qq))) { e = d; d = p / qq; }
-                else { d = mm; e = d; }
-            } else { d = mm; e = d; }
-            a = b; fa = fb;
-            b += (fabs(d) > tol) ? d : (mm > 0 ? tol : -tol);
-            if (!(use_hints && have_last && ppd__wind_at_lambda_nt(W, exp(b), &last, s_far, &cur)))
-                ppd__wind_at_lambda(W, exp(b), best->k, use_hints ? best->sl.s : -1.0,
+            ppd__brent_step(&z);
+            if (!(use_hints && have_last && ppd__wind_at_lambda_nt(W, exp(z.b), &last, s_far, &cur)))
+                ppd__wind_at_lambda(W, exp(z.b), best->k, use_hints ? best->sl.s : -1.0,
                                     use_hints && best->fm_interior ? best->fm.s : -1.0, 0.01 * rtol, s_far, &cur);
             if (cur.code == 0 && cur.fm_interior) { last = cur; have_last = 1; }
-            fb = (cur.code == 0) ? cur.F : 1.0;
+            z.fb = (cur.code == 0) ? cur.F : 1.0;
             if (cur.code == 0 && (fabs(cur.F) <= fabs(best->F) || it == 0)) *best = cur;
         }
     }
