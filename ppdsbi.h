@@ -269,6 +269,12 @@ PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v);
 PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v);
 PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n);
 PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s);   /* u32 length + bytes */
+/* The library's one growable text builder: append printf-formatted text
+   (any length); data stays NUL-terminated after len, so (char *)b->data is
+   a C string. PPD_ERR_OUT_OF_MEMORY (and b->failed) when it cannot grow. */
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...);
+/* Append n bytes of text, keeping the NUL terminator after len. */
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n);
 PPD_API void       ppd_buf_free(ppd_buf *b);
 
 /* Bounds-checked reader over a byte image; every getter fails with
@@ -2783,6 +2789,38 @@ PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n) {
     }
     return k ? ppd_buf_put(b, t, k) : (b && b->failed ? PPD_ERR_OUT_OF_MEMORY : PPD_OK);
 }
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n) {
+    PPD__TRY(ppd_buf_put(b, s, n));
+    PPD__TRY(ppd_buf_put(b, "", 1));
+    b->len--;   /* the terminator stays in the buffer, outside len */
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...) {
+    char tmp[512], *big = NULL;
+    const char *src = tmp;
+    va_list ap;
+    int n;
+    ppd_status s;
+    if (!b || !fmt) return PPD_ERR_INVALID_ARG;
+    if (b->failed) return PPD_ERR_OUT_OF_MEMORY;
+    va_start(ap, fmt);
+    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
+    va_end(ap);
+    if (n < 0) { b->failed = 1; return PPD_ERR_INVALID_ARG; }
+    if ((size_t)n >= sizeof tmp) {
+        big = (char *)ppd_malloc(&b->allocator, (size_t)n + 1);
+        if (!big) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
+        va_start(ap, fmt);
+        vsnprintf(big, (size_t)n + 1, fmt, ap);
+        va_end(ap);
+        src = big;
+    }
+    s = ppd_buf_puts(b, src, (size_t)n);
+    ppd_free(&b->allocator, big);
+    return s;
+}
+
 PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s) {
     size_t n;
     if (!s) return PPD_ERR_INVALID_ARG;
@@ -11912,35 +11950,10 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
 
 
 
-typedef struct ppd__sbc_sb { char *p; size_t len, cap; int failed; const ppd_allocator *a; } ppd__sbc_sb;
-
-static void ppd__sbc_puts(ppd__sbc_sb *b, const char *str, size_t n) {
-    if (b->failed) return;
-    if (b->len + n + 1 > b->cap) {
-        size_t nc = b->cap ? b->cap : 4096;
-        char *q;
-        while (nc < b->len + n + 1) nc *= 2;
-        q = (char *)ppd_realloc(b->a, b->p, nc);
-        if (!q) { b->failed = 1; return; }
-        b->p = q; b->cap = nc;
-    }
-    memcpy(b->p + b->len, str, n);
-    b->len += n;
-    b->p[b->len] = '\0';
-}
-
-static void ppd__sbc_printf(ppd__sbc_sb *b, const char *fmt, ...) PPD__PRINTF(2, 3);
-static void ppd__sbc_printf(ppd__sbc_sb *b, const char *fmt, ...) {
-    char tmp[512];
-    int n;
-    va_list ap;
-    va_start(ap, fmt);
-    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
-    va_end(ap);
-    if (n < 0) { b->failed = 1; return; }
-    if ((size_t)n >= sizeof tmp) n = (int)sizeof tmp - 1;
-    ppd__sbc_puts(b, tmp, (size_t)n);
-}
+/* The JSON text goes into a ppd_buf (>>io's text builder). */
+typedef ppd_buf ppd__sbc_sb;
+#define ppd__sbc_puts(b, str, n) ((void)ppd_buf_puts((b), (str), (n)))
+#define ppd__sbc_printf (void)ppd_buf_printf
 
 /* JSON number: NaN/Inf become null. */
 static void ppd__sbc_num(ppd__sbc_sb *b, double v) {
@@ -11984,7 +11997,7 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
     if (!s || !json) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_json: NULL argument");
     if (!s->finished) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_json: call ppd_sbc_finish first");
     memset(&b, 0, sizeof b);
-    b.a = &s->allocator;
+    b.allocator = s->allocator;
     D = s->D;
     ppd__sbc_printf(&b, "{\n  \"format\": \"ppdsbi-sbc\", \"version\": 1, \"library\": \"%s\",\n",
                     ppd_version_string());
@@ -12054,10 +12067,10 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
     }
     ppd__sbc_puts(&b, "  ]\n}\n", 6);
     if (b.failed) {
-        ppd_free(b.a, b.p);
+        ppd_buf_free(&b);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_json: out of memory");
     }
-    *json = b.p;
+    *json = (char *)b.data;
     if (len) *len = b.len;
     return PPD_OK;
 }

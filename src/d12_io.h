@@ -69,6 +69,12 @@ PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v);
 PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v);
 PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n);
 PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s);   /* u32 length + bytes */
+/* The library's one growable text builder: append printf-formatted text
+   (any length); data stays NUL-terminated after len, so (char *)b->data is
+   a C string. PPD_ERR_OUT_OF_MEMORY (and b->failed) when it cannot grow. */
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...);
+/* Append n bytes of text, keeping the NUL terminator after len. */
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n);
 PPD_API void       ppd_buf_free(ppd_buf *b);
 
 /* Bounds-checked reader over a byte image; every getter fails with

@@ -495,35 +495,10 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
 
 
 
-typedef struct ppd__sbc_sb { char *p; size_t len, cap; int failed; const ppd_allocator *a; } ppd__sbc_sb;
-
-static void ppd__sbc_puts(ppd__sbc_sb *b, const char *str, size_t n) {
-    if (b->failed) return;
-    if (b->len + n + 1 > b->cap) {
-        size_t nc = b->cap ? b->cap : 4096;
-        char *q;
-        while (nc < b->len + n + 1) nc *= 2;
-        q = (char *)ppd_realloc(b->a, b->p, nc);
-        if (!q) { b->failed = 1; return; }
-        b->p = q; b->cap = nc;
-    }
-    memcpy(b->p + b->len, str, n);
-    b->len += n;
-    b->p[b->len] = '\0';
-}
-
-static void ppd__sbc_printf(ppd__sbc_sb *b, const char *fmt, ...) PPD__PRINTF(2, 3);
-static void ppd__sbc_printf(ppd__sbc_sb *b, const char *fmt, ...) {
-    char tmp[512];
-    int n;
-    va_list ap;
-    va_start(ap, fmt);
-    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
-    va_end(ap);
-    if (n < 0) { b->failed = 1; return; }
-    if ((size_t)n >= sizeof tmp) n = (int)sizeof tmp - 1;
-    ppd__sbc_puts(b, tmp, (size_t)n);
-}
+/* The JSON text goes into a ppd_buf (>>io's text builder). */
+typedef ppd_buf ppd__sbc_sb;
+#define ppd__sbc_puts(b, str, n) ((void)ppd_buf_puts((b), (str), (n)))
+#define ppd__sbc_printf (void)ppd_buf_printf
 
 /* JSON number: NaN/Inf become null. */
 static void ppd__sbc_num(ppd__sbc_sb *b, double v) {
@@ -567,7 +542,7 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
     if (!s || !json) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_json: NULL argument");
     if (!s->finished) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_json: call ppd_sbc_finish first");
     memset(&b, 0, sizeof b);
-    b.a = &s->allocator;
+    b.allocator = s->allocator;
     D = s->D;
     ppd__sbc_printf(&b, "{\n  \"format\": \"ppdsbi-sbc\", \"version\": 1, \"library\": \"%s\",\n",
                     ppd_version_string());
@@ -637,10 +612,10 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
     }
     ppd__sbc_puts(&b, "  ]\n}\n", 6);
     if (b.failed) {
-        ppd_free(b.a, b.p);
+        ppd_buf_free(&b);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_json: out of memory");
     }
-    *json = b.p;
+    *json = (char *)b.data;
     if (len) *len = b.len;
     return PPD_OK;
 }

@@ -148,6 +148,38 @@ PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n) {
     }
     return k ? ppd_buf_put(b, t, k) : (b && b->failed ? PPD_ERR_OUT_OF_MEMORY : PPD_OK);
 }
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n) {
+    PPD__TRY(ppd_buf_put(b, s, n));
+    PPD__TRY(ppd_buf_put(b, "", 1));
+    b->len--;   /* the terminator stays in the buffer, outside len */
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...) {
+    char tmp[512], *big = NULL;
+    const char *src = tmp;
+    va_list ap;
+    int n;
+    ppd_status s;
+    if (!b || !fmt) return PPD_ERR_INVALID_ARG;
+    if (b->failed) return PPD_ERR_OUT_OF_MEMORY;
+    va_start(ap, fmt);
+    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
+    va_end(ap);
+    if (n < 0) { b->failed = 1; return PPD_ERR_INVALID_ARG; }
+    if ((size_t)n >= sizeof tmp) {
+        big = (char *)ppd_malloc(&b->allocator, (size_t)n + 1);
+        if (!big) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
+        va_start(ap, fmt);
+        vsnprintf(big, (size_t)n + 1, fmt, ap);
+        va_end(ap);
+        src = big;
+    }
+    s = ppd_buf_puts(b, src, (size_t)n);
+    ppd_free(&b->allocator, big);
+    return s;
+}
+
 PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s) {
     size_t n;
     if (!s) return PPD_ERR_INVALID_ARG;

@@ -255,7 +255,25 @@ static void test_cli_help(pt *t) {
     PT_CHECK(t, n >= 8);
 }
 
+/* ppd_buf_printf: any length, NUL-terminated after len, appends. */
+static void test_buf_printf(pt *t) {
+    ppd_buf b;
+    char big[3000];
+    size_t i;
+    memset(&b, 0, sizeof b);
+    for (i = 0; i + 1 < sizeof big; i++) big[i] = (char)('a' + (int)(i % 26));
+    big[sizeof big - 1] = '\0';
+    PT_OK(t, ppd_buf_printf(&b, "x=%d,", 42));
+    PT_OK(t, ppd_buf_printf(&b, "%s|%.3f", big, 0.5));
+    PT_CHECK(t, b.len == 5 + (sizeof big - 1) + 6 && b.data[b.len] == '\0');
+    PT_CHECK(t, strncmp((const char *)b.data, "x=42,abc", 8) == 0 && strcmp((const char *)b.data + b.len - 6, "|0.500") == 0);
+    PT_OK(t, ppd_buf_puts(&b, "!", 1));
+    PT_CHECK(t, b.data[b.len - 1] == '!' && b.data[b.len] == '\0');
+    ppd_buf_free(&b);
+}
+
 const pt_case pt_suite_frontdoor[] = {
+    { "buf_printf", test_buf_printf },
     { "cli_help", test_cli_help },
     { "steps_equal_train", test_steps_equal_train },
     { "sample_logq_threads", test_sample_logq_threads },

@@ -3,27 +3,6 @@
 /* ppdsbi wind: solve one field line (ppd_wind_solve) and write the table as
    CSV (dimensionless columns; physical ones too when --r0-au is given). */
 
-typedef struct cli__sb { char *p; size_t len, cap; int failed; } cli__sb;
-static void cli__sb_printf(cli__sb *b, const char *fmt, ...) {
-    va_list ap;
-    int n;
-    if (b->failed) return;
-    for (;;) {
-        size_t room = b->cap - b->len;
-        va_start(ap, fmt);
-        n = vsnprintf(b->p ? b->p + b->len : NULL, b->p ? room : 0, fmt, ap);
-        va_end(ap);
-        if (n < 0) { b->failed = 1; return; }
-        if (b->p && (size_t)n < room) { b->len += (size_t)n; return; }
-        {
-            size_t nc = (b->cap ? 2 * b->cap : 65536) + (size_t)n + 1;
-            char *q = (char *)realloc(b->p, nc);
-            if (!q) { b->failed = 1; return; }
-            b->p = q; b->cap = nc;
-        }
-    }
-}
-
 int cli_wind(int argc, char **argv) {
     double theta = 45.0, va0 = 0.3, cs = 0.08, q = 0.0, z0 = 0.0, omega = 0.0, lmax = 0.0, r0 = 0.0;
     double mstar = 1.0, nref = 5e8;
@@ -50,7 +29,7 @@ int cli_wind(int argc, char **argv) {
     ppd_wind_sol w;
     ppd_err err;
     ppd_status st;
-    cli__sb b;
+    ppd_buf b;
     double vk = 0, rho0 = 0, bunit = 0;
 
     int rc;
@@ -82,26 +61,26 @@ int cli_wind(int argc, char **argv) {
         bunit = sqrt(4.0 * 3.14159265358979323846 * rho0) * vk * 1e5; /* G */
     }
     memset(&b, 0, sizeof b);
-    cli__sb_printf(&b, "s[R0],R[R0],z[R0],rho[rho0],vp[V_K0],vphi[V_K0],bphi[sqrt(4pi rho0) V_K0],M2[1]");
-    if (r0 > 0) cli__sb_printf(&b, ",s[au],R[au],z[au],n_H[cm^-3],vp[km/s],vphi[km/s],bphi[G]");
-    cli__sb_printf(&b, "\n");
+    ppd_buf_printf(&b, "s[R0],R[R0],z[R0],rho[rho0],vp[V_K0],vphi[V_K0],bphi[sqrt(4pi rho0) V_K0],M2[1]");
+    if (r0 > 0) ppd_buf_printf(&b, ",s[au],R[au],z[au],n_H[cm^-3],vp[km/s],vphi[km/s],bphi[G]");
+    ppd_buf_printf(&b, "\n");
     for (i = 0; i < w.n; i++) {
         double M2 = w.k * w.k / w.rho[i];
-        cli__sb_printf(&b, "%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g", w.s[i], w.R[i], w.z[i], w.rho[i],
+        ppd_buf_printf(&b, "%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g", w.s[i], w.R[i], w.z[i], w.rho[i],
                        w.vp[i], w.vphi[i], w.bphi[i], M2);
         if (r0 > 0)
-            cli__sb_printf(&b, ",%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g", w.s[i] * r0, w.R[i] * r0, w.z[i] * r0,
+            ppd_buf_printf(&b, ",%.10g,%.10g,%.10g,%.10g,%.10g,%.10g,%.10g", w.s[i] * r0, w.R[i] * r0, w.z[i] * r0,
                            nref * pow(r0, -1.5) * w.rho[i], w.vp[i] * vk, w.vphi[i] * vk, w.bphi[i] * bunit);
-        cli__sb_printf(&b, "\n");
+        ppd_buf_printf(&b, "\n");
     }
     if (b.failed) {
-        free(b.p);
+        ppd_buf_free(&b);
         ppd_wind_sol_free(&w);
         fprintf(stderr, "ppdsbi wind: out of memory building the CSV\n");
         return CLI_IO;
     }
-    st = ppd_io_write_atomic(out, b.p, b.len, &err);
-    free(b.p);
+    st = ppd_io_write_atomic(out, b.data, b.len, &err);
+    ppd_buf_free(&b);
     if (st != PPD_OK) {
         ppd_wind_sol_free(&w);
         fprintf(stderr, "ppdsbi wind: %s\n", err.msg);
