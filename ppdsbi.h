@@ -5661,14 +5661,27 @@ static const ppd_param_info ppd__params[PPD_NPARAM] = {
     { "L_Xray",  "erg/s", "log10",  28.0,                 32.0 },
     { "inc",     "deg",   "linear", 0.0,                  90.0 } };
 static const int ppd__param_log[PPD_NPARAM] = { 1, 0, 0, 1, 1, 1, 1, 1, 0 };
-/* truncated-normal components (params 4..7): mean, sd in log10 */
-static const double ppd__prior_mu[4] = { 0.0, 31.5, 41.5, 30.3 };
-static const double ppd__prior_sd[4] = { 0.3, 0.5, 0.5, 0.5 };
-#define PPD__RIN_MU (-1.2218487496163564)   /* log10 0.06 */
-#define PPD__RIN_SD 0.15
-#define PPD__RIN_W  0.7
-#define PPD__RIN_B0 (-0.3010299956639812)   /* log10 0.5 */
-#define PPD__RIN_B1 0.47712125471966244     /* log10 3 */
+/* The prior, one row per parameter (paper sec. 2): the kind of each
+   marginal and its shape constants; the support is ppd__params[i].lo/hi.
+   ppd_prior_sample and ppd_prior_log_prob both read only these two tables.
+     UNIFORM    uniform on [lo, hi]
+     UNIFORM_T  c_s with T = mu m_H c_s^2 / k_B uniform on [a, b] K
+     TRUNCNORM  normal (a = mean, b = sd) truncated to [lo, hi]
+     MIXTURE    w N(a, b^2) + (1 - w) U[c, d], truncated to [lo, hi]
+                (R_in: primordial disks near 0.06 au, cavities 0.5-3 au) */
+enum { PPD__PRIOR_UNIFORM, PPD__PRIOR_UNIFORM_T, PPD__PRIOR_TRUNCNORM, PPD__PRIOR_MIXTURE };
+typedef struct ppd__prior_row { int kind; double a, b, w, c, d; } ppd__prior_row;
+static const ppd__prior_row ppd__prior[PPD_NPARAM] = {
+    { PPD__PRIOR_UNIFORM,   0, 0, 0, 0, 0 },
+    { PPD__PRIOR_UNIFORM_T, 5000.0, 10000.0, 0, 0, 0 },
+    { PPD__PRIOR_UNIFORM,   0, 0, 0, 0, 0 },
+    { PPD__PRIOR_MIXTURE,   -1.2218487496163564 /* log10 0.06 */, 0.15, 0.7,
+                            -0.3010299956639812 /* log10 0.5 */, 0.47712125471966244 /* log10 3 */ },
+    { PPD__PRIOR_TRUNCNORM, 0.0, 0.3, 0, 0, 0 },
+    { PPD__PRIOR_TRUNCNORM, 31.5, 0.5, 0, 0, 0 },
+    { PPD__PRIOR_TRUNCNORM, 41.5, 0.5, 0, 0, 0 },
+    { PPD__PRIOR_TRUNCNORM, 30.3, 0.5, 0, 0, 0 },
+    { PPD__PRIOR_UNIFORM,   0, 0, 0, 0, 0 } };
 
 PPD_API const ppd_param_info *ppd_param(int i) {
     return (i >= 0 && i < PPD_NPARAM) ? &ppd__params[i] : NULL;
@@ -5678,30 +5691,57 @@ PPD_API void ppd_param_physical(const double *theta, double *phys) {
     for (i = 0; i < PPD_NPARAM; i++) phys[i] = ppd__param_log[i] ? pow(10.0, theta[i]) : theta[i];
 }
 
+
 static double ppd__Phi(double z) { return 0.5 * erfc(-z / sqrt(2.0)); }
+
+/* One draw of parameter i (rejection for the truncated kinds). */
+static double ppd__prior_draw(int i, ppd_rng *rng) {
+    const ppd_param_info *p = &ppd__params[i];
+    const ppd__prior_row *q = &ppd__prior[i];
+    double v;
+    switch (q->kind) {
+    case PPD__PRIOR_UNIFORM_T:
+        v = ppd__cs_of_T(q->a + (q->b - q->a) * ppd_rng_uniform(rng));
+        return v < p->lo ? p->lo : (v > p->hi ? p->hi : v);
+    case PPD__PRIOR_TRUNCNORM:
+        for (;;) { v = q->a + q->b * ppd_rng_normal(rng); if (v >= p->lo && v <= p->hi) return v; }
+    case PPD__PRIOR_MIXTURE:
+        for (;;) {
+            if (ppd_rng_uniform(rng) < q->w) v = q->a + q->b * ppd_rng_normal(rng);
+            else v = q->c + (q->d - q->c) * ppd_rng_uniform(rng);
+            if (v >= p->lo && v <= p->hi) return v;
+        }
+    default:
+        return p->lo + (p->hi - p->lo) * ppd_rng_uniform(rng);
+    }
+}
+
+/* log density of parameter i at v (inside its support). */
+static double ppd__prior_logpdf(int i, double v) {
+    const ppd_param_info *p = &ppd__params[i];
+    const ppd__prior_row *q = &ppd__prior[i];
+    switch (q->kind) {
+    case PPD__PRIOR_UNIFORM_T: {   /* p(c) = dT/dc / (b - a) with T = K c^2 */
+        double K = PPD__MU_DEFAULT * PPD_LINE_MH * 1e10 / PPD_LINE_KB;
+        return log(2.0 * K * v / (q->b - q->a)); }
+    case PPD__PRIOR_TRUNCNORM: {
+        double z = (v - q->a) / q->b, Z = ppd__Phi((p->hi - q->a) / q->b) - ppd__Phi((p->lo - q->a) / q->b);
+        return -0.5 * z * z - log(q->b * sqrt(2.0 * PPD__PI)) - log(Z); }
+    case PPD__PRIOR_MIXTURE: {
+        double z = (v - q->a) / q->b, pa, pb, Z;
+        pa = exp(-0.5 * z * z) / (q->b * sqrt(2.0 * PPD__PI));
+        pb = (v >= q->c) ? 1.0 / (q->d - q->c) : 0.0;
+        Z = q->w * (ppd__Phi((p->hi - q->a) / q->b) - ppd__Phi((p->lo - q->a) / q->b)) + (1.0 - q->w);
+        return log((q->w * pa + (1.0 - q->w) * pb) / Z); }
+    default:
+        return -log(p->hi - p->lo);
+    }
+}
 
 PPD_API ppd_status ppd_prior_sample(ppd_rng *rng, double *theta) {
     int i;
-    const ppd_param_info *p = ppd__params;
     if (!rng || !theta) return PPD_ERR_INVALID_ARG;
-    theta[0] = p[0].lo + (p[0].hi - p[0].lo) * ppd_rng_uniform(rng);
-    theta[1] = ppd__cs_of_T(5000.0 + 5000.0 * ppd_rng_uniform(rng));
-    if (theta[1] < p[1].lo) theta[1] = p[1].lo;
-    if (theta[1] > p[1].hi) theta[1] = p[1].hi;
-    theta[2] = 20.0 + 50.0 * ppd_rng_uniform(rng);
-    for (;;) {
-        double l;
-        if (ppd_rng_uniform(rng) < PPD__RIN_W) l = PPD__RIN_MU + PPD__RIN_SD * ppd_rng_normal(rng);
-        else l = PPD__RIN_B0 + (PPD__RIN_B1 - PPD__RIN_B0) * ppd_rng_uniform(rng);
-        if (l >= p[3].lo && l <= p[3].hi) { theta[3] = l; break; }
-    }
-    for (i = 4; i < 8; i++) {
-        for (;;) {
-            double v = ppd__prior_mu[i - 4] + ppd__prior_sd[i - 4] * ppd_rng_normal(rng);
-            if (v >= p[i].lo && v <= p[i].hi) { theta[i] = v; break; }
-        }
-    }
-    theta[8] = 90.0 * ppd_rng_uniform(rng);
+    for (i = 0; i < PPD_NPARAM; i++) theta[i] = ppd__prior_draw(i, rng);
     return PPD_OK;
 }
 
@@ -5723,26 +5763,7 @@ PPD_API ppd_status ppd_prior_log_prob(const double *theta, double *lp, ppd_err *
             return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR, "prior: theta[%d] (%s) = %g outside [%g, %g]", i, p[i].name,
                                theta[i], p[i].lo, p[i].hi);
     }
-    s -= log(p[0].hi - p[0].lo);
-    {   /* uniform in T: p(c) = dT/dc / 5000 with T = K c^2 */
-        double K = PPD__MU_DEFAULT * PPD_LINE_MH * 1e10 / PPD_LINE_KB;
-        s += log(2.0 * K * theta[1] / 5000.0);
-    }
-    s -= log(50.0);
-    {
-        double z = (theta[3] - PPD__RIN_MU) / PPD__RIN_SD, pa, pb, Z;
-        pa = exp(-0.5 * z * z) / (PPD__RIN_SD * sqrt(2.0 * PPD__PI));
-        pb = (theta[3] >= PPD__RIN_B0) ? 1.0 / (PPD__RIN_B1 - PPD__RIN_B0) : 0.0;
-        Z = PPD__RIN_W * (ppd__Phi((p[3].hi - PPD__RIN_MU) / PPD__RIN_SD) - ppd__Phi((p[3].lo - PPD__RIN_MU) / PPD__RIN_SD))
-            + (1.0 - PPD__RIN_W);
-        s += log((PPD__RIN_W * pa + (1.0 - PPD__RIN_W) * pb) / Z);
-    }
-    for (i = 4; i < 8; i++) {
-        double mu = ppd__prior_mu[i - 4], sd = ppd__prior_sd[i - 4], z = (theta[i] - mu) / sd;
-        double Z = ppd__Phi((p[i].hi - mu) / sd) - ppd__Phi((p[i].lo - mu) / sd);
-        s += -0.5 * z * z - log(sd * sqrt(2.0 * PPD__PI)) - log(Z);
-    }
-    s -= log(90.0);
+    for (i = 0; i < PPD_NPARAM; i++) s += ppd__prior_logpdf(i, theta[i]);
     *lp = s;
     return PPD_OK;
 }
