@@ -3485,6 +3485,11 @@ static int ppd__ode_finite(int n, const double *v) {
     return 1;
 }
 
+/* Long by design (~220 lines): one Dormand-Prince 5(4) step loop whose
+   Butcher tableau, PI step-size controller, event bracketing and dense
+   output share the stage vectors and the controller state; split apart they
+   would pass a dozen arrays and scalars through every call, as the
+   reference codes (Hairer's DOPRI5) also keep them in one routine. */
 PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1, double *y,
                                      double *work, size_t nwork, ppd_ode_stats *stats,
                                      ppd_err *err) {
@@ -4489,6 +4494,10 @@ static ppd_status ppd__wind_table(ppd__wnd *W, const ppd_wind_desc *desc, int nt
     return PPD_OK;
 }
 
+/* Long (~130 lines): argument checks, the lambda search, the verification
+   scans and the tabulation run in sequence on one solver state W; each
+   stage is already its own function (ppd__wind_lambda_search, _ridge_scan,
+   _table), what is left here is their order and the error mapping. */
 PPD_API ppd_status ppd_wind_solve(const ppd_wind_desc *desc, ppd_wind_sol *sol, ppd_err *err) {
     ppd__wnd W;
     double th, z0, q, om, lmax, rtol, smax, s_far;
@@ -12900,6 +12909,9 @@ PPD_API void ppd_plot_corner_size(const ppd_plot_corner_desc *d, double *width, 
     if (height) *height = PPD__CORNER_TOP + side + PPD__CORNER_BOTTOM;
 }
 
+/* Long (~185 lines): one pass over the D x D panel grid that draws the
+   marginal histograms, the 2-D contour panels and the axes with shared
+   ranges and bin counts; a candidate for splitting into per-panel helpers. */
 PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd_plot_corner_desc *d, ppd_err *err) {
     static const double def_levels[3] = { 0.68, 0.95, 0.99 };
     const double *levels;

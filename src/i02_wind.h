@@ -34,6 +34,11 @@ static int ppd__ode_finite(int n, const double *v) {
     return 1;
 }
 
+/* Long by design (~220 lines): one Dormand-Prince 5(4) step loop whose
+   Butcher tableau, PI step-size controller, event bracketing and dense
+   output share the stage vectors and the controller state; split apart they
+   would pass a dozen arrays and scalars through every call, as the
+   reference codes (Hairer's DOPRI5) also keep them in one routine. */
 PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1, double *y,
                                      double *work, size_t nwork, ppd_ode_stats *stats,
                                      ppd_err *err) {
@@ -1038,6 +1043,10 @@ static ppd_status ppd__wind_table(ppd__wnd *W, const ppd_wind_desc *desc, int nt
     return PPD_OK;
 }
 
+/* Long (~130 lines): argument checks, the lambda search, the verification
+   scans and the tabulation run in sequence on one solver state W; each
+   stage is already its own function (ppd__wind_lambda_search, _ridge_scan,
+   _table), what is left here is their order and the error mapping. */
 PPD_API ppd_status ppd_wind_solve(const ppd_wind_desc *desc, ppd_wind_sol *sol, ppd_err *err) {
     ppd__wnd W;
     double th, z0, q, om, lmax, rtol, smax, s_far;

@@ -790,6 +790,9 @@ PPD_API void ppd_plot_corner_size(const ppd_plot_corner_desc *d, double *width, 
     if (height) *height = PPD__CORNER_TOP + side + PPD__CORNER_BOTTOM;
 }
 
+/* Long (~185 lines): one pass over the D x D panel grid that draws the
+   marginal histograms, the 2-D contour panels and the axes with shared
+   ranges and bin counts; a candidate for splitting into per-panel helpers. */
 PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd_plot_corner_desc *d, ppd_err *err) {
     static const double def_levels[3] = { 0.68, 0.95, 0.99 };
     const double *levels;

@@ -441,6 +441,9 @@ static void demo__posterior_summary(const char *out) {
     ppd_array_free(&po, NULL); ppd_array_free(&tt, NULL);
 }
 
+/* Long: a command's main reads as a script (options, checks, then the
+   steps in order, each a library or helper call); the option table alone
+   is a third of it. */
 int cli_demo(int argc, char **argv) {
     demo_cfg c;
     char data[2048], model[2048], p[16][4096], labels[1024], nbuf[32], sbuf[32], tbuf[32], ebuf[32], bbuf[32],

@@ -249,6 +249,9 @@ static int cli__plot_csv(const char *path, double **train, double **val, int *n)
 #define CLI__PLOT_SUMMARY "FIG = corner | prior-encoded | posterior | spectra | sbc | dap | coverage | curves"
 static void cli__plot_usage(const cli_opt *opts) { cli_usage("plot FIG", CLI__PLOT_SUMMARY, opts); }
 
+/* Long: a command's main reads as a script (options, checks, then the
+   steps in order, each a library or helper call); the option table alone
+   is a third of it. */
 int cli_plot(int argc, char **argv) {
     const char *fig, *out = NULL, *samples = NULL, *samples2 = NULL, *truth = NULL, *names_s = NULL, *title = NULL;
     const char *theta = NULL, *enc = NULL, *xs = NULL, *xmap = NULL, *vpath = NULL, *sbc = NULL, *log1 = NULL, *log2 = NULL;

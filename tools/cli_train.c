@@ -59,6 +59,9 @@ static int cli__parse_filters(const char *s, int *f) {
     return s && sscanf(s, "%d,%d,%d", &f[0], &f[1], &f[2]) == 3 && f[0] > 0 && f[1] > 0 && f[2] > 0 ? 0 : -1;
 }
 
+/* Long: a command's main reads as a script (options, checks, then the
+   steps in order, each a library or helper call); the option table alone
+   is a third of it. */
 int cli_train(int argc, char **argv) {
     const char *data = NULL, *out = NULL, *filters = NULL;
     int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, paper_exact = 0;
