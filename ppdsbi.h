@@ -308,6 +308,16 @@ PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[
                                      uint32_t *version, ppd_buf *payload, ppd_err *err);
 PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
                                     uint32_t *version, ppd_buf *payload, ppd_err *err);
+/* The one save/load shape of the library's objects: save = serialise into a
+   buffer with `put` and write it as a blob of `kind`; load = read the blob
+   (version <= max_version) and deserialise it with `get` (allocator a, may
+   be NULL). ppd_enc_save/load and ppd_sbi_save/load are these calls. */
+typedef ppd_status (*ppd_io_put_fn)(const void *obj, ppd_buf *b);
+typedef ppd_status (*ppd_io_get_fn)(void *obj, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err);
 
 /* =========================================================================
    >>ode  adaptive Dormand-Prince 5(4) integrator (reusable, caller-owned work)
@@ -3447,6 +3457,38 @@ PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32
     s = ppd_io_parse_blob(img, n, kind, max_version, version, payload, err);
     ppd_free(payload ? &payload->allocator : NULL, img);
     return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
+}
+
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    if (!path || !put || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = put(obj, &b);
+    if (s == PPD_OK && b.failed) s = PPD_ERR_OUT_OF_MEMORY;
+    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "save %.4s: serialising failed (%s)", kind, ppd_status_str(s)); }
+    s = ppd_io_save_blob(path, kind, version, &b, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_rd r;
+    ppd_status s;
+    if (!path || !get || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "load %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = ppd_io_load_blob(path, kind, max_version, NULL, &b, err);
+    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
+    memset(&r, 0, sizeof r);
+    r.p = b.data; r.len = b.len; r.err = err;
+    s = get(obj, &r, a, err);
+    ppd_buf_free(&b);
+    return s;
 }
 
 /* =========================================================================
@@ -8911,34 +8953,19 @@ fail:
     return PPD_ERR_FORMAT;
 }
 
+static ppd_status ppd__enc_put(const void *o, ppd_buf *b) { return ppd_enc_serialize((const ppd_enc *)o, b); }
+static ppd_status ppd__enc_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    return ppd_enc_deserialize((ppd_enc *)o, r, a, err);
+}
+
 PPD_API ppd_status ppd_enc_save(const ppd_enc *enc, const char *path, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
     if (!enc || !enc->params || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_save: NULL argument");
-    memset(&b, 0, sizeof b);
-    b.allocator = enc->d.allocator;
-    s = ppd_enc_serialize(enc, &b);
-    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "enc_save: serialising failed"); }
-    s = ppd_io_save_blob(path, "ENCD", PPD__ENC_VERSION, &b, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_save_object(path, "ENCD", PPD__ENC_VERSION, ppd__enc_put, enc, &enc->d.allocator, err);
 }
 
 PPD_API ppd_status ppd_enc_load(ppd_enc *enc, const char *path, const ppd_allocator *a, ppd_err *err) {
-    ppd_buf b;
-    ppd_rd rd;
-    uint32_t ver;
-    ppd_status s;
     if (!enc || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_load: NULL argument");
-    memset(&b, 0, sizeof b);
-    if (a) b.allocator = *a;
-    s = ppd_io_load_blob(path, "ENCD", PPD__ENC_VERSION, &ver, &b, err);
-    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
-    memset(&rd, 0, sizeof rd);
-    rd.p = b.data; rd.len = b.len; rd.err = err;
-    s = ppd_enc_deserialize(enc, &rd, a, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_load_object(path, "ENCD", PPD__ENC_VERSION, ppd__enc_get, enc, a, err);
 }
 
 /* ---- training ---- */
@@ -11239,34 +11266,20 @@ fail:
     return s;
 }
 
+static ppd_status ppd__sbi_put(const void *o, ppd_buf *b) { return ppd_sbi_serialize((const ppd_sbi_model *)o, b); }
+static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    return ppd_sbi_deserialize((ppd_sbi_model *)o, r, a, err);
+}
+
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    memset(&b, 0, sizeof b);
-    b.allocator = m->allocator;
-    s = ppd_sbi_serialize(m, &b);
-    if (s != PPD_OK || b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_save: serialising the model"); }
-    s = ppd_io_save_blob(path, "MODL", PPD__SBI_VERSION, &b, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
-    ppd_buf b;
-    ppd_rd r;
-    uint32_t ver;
-    ppd_status s;
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_load: NULL argument");
     memset(m, 0, sizeof *m);
-    memset(&b, 0, sizeof b);
-    if (a) b.allocator = *a;
-    PPD__TRY(ppd_io_load_blob(path, "MODL", PPD__SBI_VERSION, &ver, &b, err));
-    memset(&r, 0, sizeof r);
-    r.p = b.data; r.len = b.len; r.err = err;
-    s = ppd_sbi_deserialize(m, &r, a, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_load_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_get, m, a, err);
 }
 
 /* ---- inference ---- */

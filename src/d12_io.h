@@ -108,3 +108,13 @@ PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[
                                      uint32_t *version, ppd_buf *payload, ppd_err *err);
 PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
                                     uint32_t *version, ppd_buf *payload, ppd_err *err);
+/* The one save/load shape of the library's objects: save = serialise into a
+   buffer with `put` and write it as a blob of `kind`; load = read the blob
+   (version <= max_version) and deserialise it with `get` (allocator a, may
+   be NULL). ppd_enc_save/load and ppd_sbi_save/load are these calls. */
+typedef ppd_status (*ppd_io_put_fn)(const void *obj, ppd_buf *b);
+typedef ppd_status (*ppd_io_get_fn)(void *obj, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err);

@@ -959,34 +959,19 @@ fail:
     return PPD_ERR_FORMAT;
 }
 
+static ppd_status ppd__enc_put(const void *o, ppd_buf *b) { return ppd_enc_serialize((const ppd_enc *)o, b); }
+static ppd_status ppd__enc_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    return ppd_enc_deserialize((ppd_enc *)o, r, a, err);
+}
+
 PPD_API ppd_status ppd_enc_save(const ppd_enc *enc, const char *path, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
     if (!enc || !enc->params || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_save: NULL argument");
-    memset(&b, 0, sizeof b);
-    b.allocator = enc->d.allocator;
-    s = ppd_enc_serialize(enc, &b);
-    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "enc_save: serialising failed"); }
-    s = ppd_io_save_blob(path, "ENCD", PPD__ENC_VERSION, &b, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_save_object(path, "ENCD", PPD__ENC_VERSION, ppd__enc_put, enc, &enc->d.allocator, err);
 }
 
 PPD_API ppd_status ppd_enc_load(ppd_enc *enc, const char *path, const ppd_allocator *a, ppd_err *err) {
-    ppd_buf b;
-    ppd_rd rd;
-    uint32_t ver;
-    ppd_status s;
     if (!enc || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_load: NULL argument");
-    memset(&b, 0, sizeof b);
-    if (a) b.allocator = *a;
-    s = ppd_io_load_blob(path, "ENCD", PPD__ENC_VERSION, &ver, &b, err);
-    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
-    memset(&rd, 0, sizeof rd);
-    rd.p = b.data; rd.len = b.len; rd.err = err;
-    s = ppd_enc_deserialize(enc, &rd, a, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_load_object(path, "ENCD", PPD__ENC_VERSION, ppd__enc_get, enc, a, err);
 }
 
 /* ---- training ---- */

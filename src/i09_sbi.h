@@ -567,34 +567,20 @@ fail:
     return s;
 }
 
+static ppd_status ppd__sbi_put(const void *o, ppd_buf *b) { return ppd_sbi_serialize((const ppd_sbi_model *)o, b); }
+static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    return ppd_sbi_deserialize((ppd_sbi_model *)o, r, a, err);
+}
+
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    memset(&b, 0, sizeof b);
-    b.allocator = m->allocator;
-    s = ppd_sbi_serialize(m, &b);
-    if (s != PPD_OK || b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_save: serialising the model"); }
-    s = ppd_io_save_blob(path, "MODL", PPD__SBI_VERSION, &b, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
-    ppd_buf b;
-    ppd_rd r;
-    uint32_t ver;
-    ppd_status s;
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_load: NULL argument");
     memset(m, 0, sizeof *m);
-    memset(&b, 0, sizeof b);
-    if (a) b.allocator = *a;
-    PPD__TRY(ppd_io_load_blob(path, "MODL", PPD__SBI_VERSION, &ver, &b, err));
-    memset(&r, 0, sizeof r);
-    r.p = b.data; r.len = b.len; r.err = err;
-    s = ppd_sbi_deserialize(m, &r, a, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_load_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_get, m, a, err);
 }
 
 /* ---- inference ---- */

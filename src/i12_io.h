@@ -807,3 +807,35 @@ PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32
     ppd_free(payload ? &payload->allocator : NULL, img);
     return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
 }
+
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    if (!path || !put || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = put(obj, &b);
+    if (s == PPD_OK && b.failed) s = PPD_ERR_OUT_OF_MEMORY;
+    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "save %.4s: serialising failed (%s)", kind, ppd_status_str(s)); }
+    s = ppd_io_save_blob(path, kind, version, &b, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_rd r;
+    ppd_status s;
+    if (!path || !get || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "load %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = ppd_io_load_blob(path, kind, max_version, NULL, &b, err);
+    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
+    memset(&r, 0, sizeof r);
+    r.p = b.data; r.len = b.len; r.err = err;
+    s = get(obj, &r, a, err);
+    ppd_buf_free(&b);
+    return s;
+}
