@@ -1,4 +1,4 @@
-/* ppdsbi.h - v0.1.0 - simulation-based inference of protoplanetary-disk winds
+/* ppdsbi.h - v0.2.0 - simulation-based inference of protoplanetary-disk winds
    from forbidden-line spectra, in one C99 header.  Licence: see end of file.
 
    Do this:
@@ -9,6 +9,10 @@
 
    This file is generated from src/ by tools/amalgamate.sh (`make ppdsbi.h`);
    edit the parts in src/, never this file, when working in the repository.
+   Longer derivations and the measurements behind defaults are in docs/ of
+   the repository: docs/wind.md (the wind solver), docs/calibration.md (the
+   emission-model constants, posterior truncation), docs/networks.md (costs
+   and speed of the encoder and the flow). Changes: README.md, CHANGELOG.
 
    What it is: the system of Nemer, Hahn, Li, Melchior & Goodman (SBI for
    [O I] 6300 disk-wind profiles): a magnetothermal MHD wind (Bai, Ye, Goodman
@@ -33,8 +37,8 @@
        ppd_sbi_save(&post, "model.ppd", &err);                  atomic, checksummed
        float samples[1000 * 9], map[9];
        ppd_rng_seed(&rng, 7, 0);
-       ppd_sbi_posterior_sample(&post, x_obs, 1000, &rng, samples, NULL, &err);
-       ppd_sbi_map(&post, x_obs, 10000, 0, &rng, map, NULL, &err);
+       ppd_sbi_posterior_sample(&post, x_obs, 1000, &rng, samples, NULL, NULL, 1, &err);
+       ppd_sbi_map(&post, x_obs, 10000, 0, &rng, map, NULL, 1, &err);
        ppd_sbi_destroy(&post);
    (Check every returned ppd_status; the exact argument lists are in each
    section below. The same steps from the shell: ppdsbi simulate / train /
@@ -43,6 +47,7 @@
    TABLE OF CONTENTS (grep for the tag; each finds both API and implementation)
      >>config   version, linkage, options
      >>core     ppd_status, ppd_err, allocator, RNG, logger
+     >>io       .npy arrays, atomic writes, CRC-32, model files
      >>wind     ODE integrator (RK45) and the magnetothermal wind
      >>line     [O I] emission and line-profile synthesis
      >>model    9-parameter prior and the forward model ppd_simulate
@@ -55,7 +60,6 @@
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
      >>sbc      calibration: SBC ranks, coverage, TARP
      >>plot     SVG figures
-     >>io       .npy arrays, atomic writes, CRC-32, model files
 
    OPTIONS (define before including the implementation)
      PPDSBI_STATIC         every public function becomes static
@@ -86,9 +90,9 @@
 #define PPDSBI_H
 
 #define PPD_VERSION_MAJOR 0
-#define PPD_VERSION_MINOR 1
+#define PPD_VERSION_MINOR 2
 #define PPD_VERSION_PATCH 0
-#define PPD_VERSION_STRING "0.1.0"
+#define PPD_VERSION_STRING "0.2.0"
 
 #include <stddef.h>
 #include <stdint.h>
@@ -139,7 +143,7 @@ typedef enum ppd_status { PPD_STATUS_LIST(PPD__STATUS_ENUM) PPD_STATUS_COUNT } p
 
 /* Static text for a status ("ok", "invalid argument", ...). Never NULL. */
 PPD_API const char *ppd_status_str(ppd_status s);
-/* "0.1.0" from the implementation (catches header/implementation mismatch). */
+/* "0.2.0" from the implementation (catches header/implementation mismatch). */
 PPD_API const char *ppd_version_string(void);
 
 /* Error record: the status and a message naming what was wrong. */
@@ -200,6 +204,127 @@ PPD_API void ppd_log_progress(const ppd_logger *lg, const char *what, long done,
                               const char *fmt, ...);
 /* Ready-made logger callback: writes msg and a newline to stderr. */
 PPD_API void ppd_log_stderr(void *user, const char *msg);
+
+/* =========================================================================
+   >>io  .npy arrays, byte buffers, atomic writes, CRC-32, model-file blobs
+   ========================================================================= */
+/* Example (a (N, L) float32 matrix from Python: np.save("x.npy", x.astype("<f4"))):
+       ppd_array x; ppd_err e;
+       if (ppd_npy_load("x.npy", &x, NULL, &e) != PPD_OK) { puts(e.msg); return 1; }
+       ... x.ndim == 2, x.shape[0] = N, x.shape[1] = L, x.data[i * L + j] ...
+       ppd_array_free(&x, NULL);
+   .npy: format versions 1.0/2.0/3.0; dtypes '<f4', '<f8' ('>' is byte-swapped,
+   '|' and '=' are read as little-endian); float64 beyond the float range
+   becomes +-inf (NaN stays NaN: validate before use). Saves write version
+   1.0 with the data 64-byte aligned, as numpy does.
+   Atomic writes: the temp file is "<path>.tmp.<pid>.<hex>" next to the
+   target (same file system, so the rename is atomic on POSIX; the directory
+   is fsync'ed too). A process killed mid-save leaves at most that temp file;
+   the target is always the old or the new complete file. On Windows the
+   replace is remove + rename (not atomic).
+   Byte order: every ppd_buf / ppd_rd / blob / .npy value is little-endian
+   whatever the host. All messages name the file, field and byte offset. */
+/* An array loaded from .npy: always float32 in memory (float64 converted). */
+#define PPD_NPY_MAX_DIM 8
+typedef struct ppd_array {
+    float *data;
+    int    ndim;
+    size_t shape[PPD_NPY_MAX_DIM];
+    size_t size;                 /* product of shape (1 for ndim 0) */
+} ppd_array;
+
+/* Parse a .npy image in memory ('<f4' or '<f8', C order, any shape).
+   Errors: PPD_ERR_FORMAT (bad magic/header/truncation), PPD_ERR_UNSUPPORTED
+   (dtype, fortran_order), with the reason in err. out->data is allocated. */
+PPD_API ppd_status ppd_npy_parse(const void *buf, size_t n, ppd_array *out,
+                                 const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_npy_load(const char *path, ppd_array *out,
+                                const ppd_allocator *a, ppd_err *err);
+PPD_API void       ppd_array_free(ppd_array *arr, const ppd_allocator *a);
+/* Write float32 / float64 .npy atomically (temp + fsync + rename). */
+PPD_API ppd_status ppd_npy_save(const char *path, const float *data, int ndim,
+                                const size_t *shape, ppd_err *err);
+PPD_API ppd_status ppd_npy_save_f64(const char *path, const double *data, int ndim,
+                                    const size_t *shape, ppd_err *err);
+
+/* Whole-file helpers. write_atomic: temp file in the same directory, fsync,
+   rename; on failure the old file (if any) is untouched and no temp remains. */
+PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err);
+PPD_API ppd_status ppd_io_read_file(const char *path, void **data, size_t *n,
+                                    const ppd_allocator *a, ppd_err *err);
+/* Fail fast before long work: can ppd_io_write_atomic(path) create its temp
+   file next to path? Creates and removes that temp file; path itself is not
+   touched. PPD_ERR_IO naming path and the reason (missing directory, not a
+   directory, permission, path is a directory); PPD_ERR_INVALID_ARG for an
+   empty path. */
+PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err);
+/* CRC-32 (IEEE 802.3, zlib's crc32): start with crc = 0. */
+PPD_API uint32_t   ppd_crc32(uint32_t crc, const void *data, size_t n);
+
+/* Growable little-endian byte buffer for serialising models. A failed
+   allocation sets `failed`; later puts are no-ops and report it. */
+typedef struct ppd_buf {
+    unsigned char *data;
+    size_t len, cap;
+    int failed;
+    ppd_allocator allocator;
+} ppd_buf;
+PPD_API ppd_status ppd_buf_put(ppd_buf *b, const void *p, size_t n);
+PPD_API ppd_status ppd_buf_put_u32(ppd_buf *b, uint32_t v);
+PPD_API ppd_status ppd_buf_put_i32(ppd_buf *b, int32_t v);
+PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v);
+PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v);
+PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n);
+PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s);   /* u32 length + bytes */
+/* The library's one growable text builder: append printf-formatted text
+   (any length); data stays NUL-terminated after len, so (char *)b->data is
+   a C string. PPD_ERR_OUT_OF_MEMORY (and b->failed) when it cannot grow. */
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...);
+/* Append n bytes of text, keeping the NUL terminator after len. */
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n);
+PPD_API void       ppd_buf_free(ppd_buf *b);
+
+/* Bounds-checked reader over a byte image; every getter fails with
+   PPD_ERR_FORMAT ("truncated at byte X reading Y") instead of overrunning. */
+typedef struct ppd_rd {
+    const unsigned char *p;
+    size_t len, pos;
+    ppd_err *err;                /* may be NULL */
+} ppd_rd;
+PPD_API ppd_status ppd_rd_get(ppd_rd *r, void *dst, size_t n, const char *what);
+PPD_API ppd_status ppd_rd_u32(ppd_rd *r, uint32_t *v, const char *what);
+PPD_API ppd_status ppd_rd_i32(ppd_rd *r, int32_t *v, const char *what);
+PPD_API ppd_status ppd_rd_u64(ppd_rd *r, uint64_t *v, const char *what);
+PPD_API ppd_status ppd_rd_f64(ppd_rd *r, double *v, const char *what);
+PPD_API ppd_status ppd_rd_f32s(ppd_rd *r, float *v, size_t n, const char *what);
+PPD_API ppd_status ppd_rd_str(ppd_rd *r, char *dst, size_t cap, const char *what);
+
+/* Self-describing blob file: magic "PPDSBI\r\n", u32 kind (4 chars, e.g.
+   "MODL", "CKPT"), u32 format version, u32 endianness tag 0x01020304,
+   library version string, u64 payload length, payload, u32 CRC-32 over all
+   preceding bytes. Written atomically. Load checks magic, kind, version
+   (newer than `max_version` -> PPD_ERR_VERSION), length (truncation ->
+   PPD_ERR_FORMAT) and CRC (PPD_ERR_CHECKSUM); the payload is copied out.
+   Checks run in that order (the magic, kind and version prefix is the same
+   in every format version, so a newer file is always reported as VERSION).
+   `payload` must be a zeroed or previously used ppd_buf: it is reset to
+   len 0 and filled (through its allocator); kind may be NULL on load (any). */
+PPD_API ppd_status ppd_io_save_blob(const char *path, const char kind[4], uint32_t version,
+                                    const ppd_buf *payload, ppd_err *err);
+PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[4], uint32_t max_version,
+                                     uint32_t *version, ppd_buf *payload, ppd_err *err);
+PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
+                                    uint32_t *version, ppd_buf *payload, ppd_err *err);
+/* The one save/load shape of the library's objects: save = serialise into a
+   buffer with `put` and write it as a blob of `kind`; load = read the blob
+   (version <= max_version) and deserialise it with `get` (allocator a, may
+   be NULL). ppd_enc_save/load and ppd_sbi_save/load are these calls. */
+typedef ppd_status (*ppd_io_put_fn)(const void *obj, ppd_buf *b);
+typedef ppd_status (*ppd_io_get_fn)(void *obj, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err);
 
 /* =========================================================================
    >>ode  adaptive Dormand-Prince 5(4) integrator (reusable, caller-owned work)
@@ -287,8 +412,8 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    ========================================================================= */
 /* Steady, axisymmetric, ideal-MHD, isothermal wind along one straight poloidal
    field line (paper section 2.1; BYGY16 = Bai, Ye, Goodman & Yuan 2016, ApJ 818,
-   152). The BYGY16/NG24 equations could not be read; the model below is the
-   first-principles one of physics.md section 1, and its [U] choices are marked.
+   152). The model below is built from first principles (the integrals of
+   motion of ideal MHD; docs/wind.md), and its [U] choices are marked.
 
    Units (everything in ppd_wind_* is dimensionless): length R0 (footpoint
    radius), velocity V_K0 = sqrt(G M / R0), density rho0 (base density), time
@@ -313,7 +438,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    given lambda; the fast point (saddle with rho < k^2) fixes lambda; the
    Alfven point (rho = k^2 at R = R_A) only requires eps0 > eps_A'. With w = 0
    (Parker test) lambda is unused and only the sonic/slow point remains.
-   Method (physics.md 1.5, made ~100x faster): ridge u*(s) = root of d eps/du
+   Method (docs/wind.md): ridge u*(s) = root of d eps/du
    (monotone on each side of rho = k^2); slow point = max_s of the ridge value
    (log scan + Brent on d eps/ds); k by Brent in ln k; lambda bracketed by
    geometric steps from 4 (or the warm start) and solved by Brent in ln lambda.
@@ -326,14 +451,14 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    ODE form du/ds = -(d eps/ds)/(d eps/du) gives the node slopes.
    Not modelled / assumptions [U]: the b_p law and q = 0.5; w = Omega_K(R0);
    isothermal gas with no energy equation; straight lines (no field-line
-   bending/force balance across lines); the fast point is imposed (as
-   physics.md 1.4); lambda_max = 1e3. Tests: tests/test_wind.c (Parker /
-   Lambert W limit, integrals, RK45 cross-check, physics.md 5 table).
+   bending/force balance across lines); the fast point is imposed (the
+   regular solution, docs/wind.md); lambda_max = 1e3. Tests: tests/test_wind.c
+   (Parker / Lambert W limit, integrals, RK45 cross-check, reference table).
 
    Scaling to physical units (self-similar: one solve serves every R0):
        V_K0 = 29.78 km/s (M/Msun)^1/2 (R0/au)^-1/2,  v = V_K0 v_hat(s/R0),
        rho = rho0 rho_hat,  B = sqrt(4 pi rho0) V_K0 b_hat,  T = mu m_H c^2 V_K0^2 / k_B,
-       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (physics.md 1.6; see cli_wind.c).
+       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (docs/wind.md; see cli_wind.c).
    Cost: ~6e3 evaluations of eps per cold solve (~0.2-0.6 ms), ~3e3 with a warm
    start from a ppd_wind_table (~0.1-0.2 ms); see build/bench_wind.
    Example:
@@ -366,8 +491,8 @@ typedef struct ppd_wind_desc {
     double s_max;               /* [1e4] table end (beyond: closed-form extension) */
     double lambda_guess;        /* optional lambda to start the search at (0: none); any value is safe */
     const ppd_wind_warm *warm;  /* optional warm start (NULL: none), see ppd_wind_table_warm */
-    int bracketed_only;         /* 1: no hints/Newton, only the bracketed searches of
-                                   physics.md 1.5 (~2x slower; the reference for tests) */
+    int bracketed_only;         /* 1: no hints/Newton, only the bracketed searches
+                                   (~2x slower; the reference for tests) */
     ppd_allocator allocator;    /* for the solution arrays */
 } ppd_wind_desc;
 
@@ -456,7 +581,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
    local ionisation balance plus a 5-level O I atom give the [O I] emissivity.
    Ring cells (r, beta) then feed an exact-in-azimuth profile synthesiser.
 
-   GEOMETRY (physics.md sec. 3.1, [P]+[D]). Each ray stands for a strip of
+   GEOMETRY ([P]+[D]). Each ray stands for a strip of
    solid angle 2 pi w_j of the upper hemisphere (w_j = its width in mu =
    sin(beta), beta = latitude above the midplane). Two ray sets:
    * paper_rays = 1: the paper's grid, n_rays (361) uniform in mu on [0, 1],
@@ -482,7 +607,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
    keeps the covered fraction of its radial extent (path length and volume;
    state at the geometric centre of the covered part), so spectra move
    smoothly with R_in.
-   Known inconsistency (physics.md sec. 3.1): exactly parallel lines conserve
+   Known inconsistency: exactly parallel lines conserve
    magnetic flux only for B_p ~ 1/R; with q > 0 the reconstructed 2-D wind does
    not conserve mass at R >~ R0/q. Only the per-line solution is exact.
 
@@ -843,7 +968,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    parameters marked log10 below, the value itself otherwise (so every entry
    is O(1-100) and fits float32 in theta.npy; L_EUV = 1e43 would not).
 
-   #  name     unit    scale  support (model coords)   prior (physics.md sec. 2)
+   #  name     unit    scale  support (model coords)   prior (paper sec. 2)
    0  v_A      V_K0    log10  [log10 0.03, 0]          uniform (log-uniform a)
    1  c_s      km/s    linear [5.6995, 8.0603]         uniform in T_ref = mu m_H c_s^2/k_B
                                                        in [5000, 10000] K [P], p ~ c_s
@@ -1646,7 +1771,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    parameters it constrains), trained by L2 regression of the z-scored
    parameters (paper §2.3.2). This is the SpectrumEncoder of Spender
    (Melchior et al. 2023, AJ 166, 74; Liang et al. 2023, AJ 166, 75;
-   pmelchior/spender `model.py`), see ml.md §2:
+   pmelchior/spender `model.py`):
      x/norm -> [conv1d k0 -> instnorm -> PReLU -> dropout -> maxpool q0]
             -> [conv1d k1 -> instnorm -> PReLU -> dropout -> maxpool q1]
             -> [conv1d k2 -> instnorm -> PReLU -> dropout]
@@ -1658,7 +1783,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    Instance norm: biased variance, eps 1e-5, no affine (torch default).
    Init as torch: conv/linear weights and biases U(+-1/sqrt(fan_in)), PReLU 0.25.
 
-   Input normalisation and the absolute flux (ml.md §2.2). Spender's loader
+   Input normalisation and the absolute flux. Spender's loader
    divides each spectrum by a scalar (median flux in a flat window), and the
    instance norm after conv1 makes the network blind to that scale anyway. Here
    every spectrum is divided by norm = mean_l |x_l| before conv1 (inputs become
@@ -1683,7 +1808,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    A spectrum's latent does not depend on the other spectra of its batch
    (columns of a GEMM are independent) except for FMA-contraction
    differences between GEMM edge tiles in builds that allow contraction.
-   Costs (ml.md §7): paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
+   Costs (docs/networks.md): paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
    spectrum; activation memory ~10 MB per spectrum in flight (x G x threads).
 
    Example:
@@ -1722,8 +1847,6 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
 
 #define PPD_ENC_MAX_HIDDEN 8
 
-struct ppd_buf;   /* >>io, declared below */
-struct ppd_rd;
 
 typedef struct ppd_enc_desc {
     int   n_in;              /* L: input bins (required) */
@@ -1891,6 +2014,10 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
    gradient stops with PPD_ERR_NOT_FINITE naming epoch and step; the weights
    are left at the last finite step. */
 PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr);
+/* Epochs until d.epochs are done or training stopped (on_epoch, NaN): the
+   one training loop (ppd_enc_train and ppd_sbi_train_encoder use it). On
+   failure the trainer's message is copied into err. */
+PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err);
 /* Restore the best-validation weights (unless keep_final). */
 PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr);
 PPD_API void       ppd_enc_trainer_destroy(ppd_enc_trainer *tr);
@@ -1922,7 +2049,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    `posterior_nn("maf")` / nflows layout (Greenberg et al. 2019, Tejero-Cantero
    et al. 2020) that the paper used.
 
-   Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
+   Data -> noise, per MADE block t = 1..T (sbi build_maf):
      u  = (T(theta) - m_y) / s_y                 prior transform T (below), z-scored
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
@@ -1941,7 +2068,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    the kernels exploit (masked weights are stored as exact zeros, get zero
    gradient and stay zero under Adam).
 
-   Sampling inverts each block degree by degree (ml.md §5.5): the outputs of
+   Sampling inverts each block degree by degree: the outputs of
    feature i need only units of degree < i, so each hidden unit is computed
    once: one masked pass per block instead of D full passes.
 
@@ -1979,7 +2106,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
      Adam betas 0.9/0.999, eps 1e-8 (torch)   lr_cosine 0 (constant lr, sbi)
    Validation: the whole validation split, deterministically, every epoch
    (sbi samples it with drop_last); best weights restored at the end.
-   Speed (bench_flow, this 2-core VM, paper flow, batch 128): training
+   Speed (build/bench_flow, paper flow, batch 128, 2-core AMD EPYC; docs/networks.md): training
    ~110k samples per CPU-second at 1 thread (torch 1.13 tuned: ~43k);
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
@@ -1999,8 +2126,6 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    y. The unit fraction p of a box is clamped to [1e-7, 1 - 1e-7] (|y| <= 16.1)
    so a theta exactly on an edge stays finite.                             */
 
-struct ppd_buf;            /* >>io, declared later in the header */
-struct ppd_rd;
 
 typedef enum ppd_prior_kind {
     PPD_PRIOR_UNBOUNDED = 0,   /* identity (the zero default) */
@@ -2115,6 +2240,7 @@ PPD_API ppd_status ppd_flow_to_unconstrained(const ppd_flow *f, int n, const flo
 PPD_API void       ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden, long *n_out);
 
 /* --- training: maximum likelihood, Adam, early stopping (sbi train()) --- */
+typedef struct ppd_flow_trainer ppd_flow_trainer;
 typedef struct ppd_flow_train_desc {
     float lr;              /* 0 -> 5e-4 */
     int   batch;           /* 0 -> 128 (drop_last; one batch if fewer rows) */
@@ -2128,12 +2254,17 @@ typedef struct ppd_flow_train_desc {
     int   lr_cosine;       /* 1: lr follows a cosine from lr to lr/100 over max_epochs
                               (not in sbi; sharpens the end of a capped run) */
     ppd_logger logger;     /* progress per epoch: "flow" done/max_epochs */
+    /* Called after every epoch (e.g. to write a checkpoint with
+       ppd_flow_trainer_save); nonzero return stops training cleanly
+       (tr->stopped = 1). The same hook as ppd_enc_train_desc's. */
+    int  (*on_epoch)(void *user, const ppd_flow_trainer *tr);
+    void  *user;
 } ppd_flow_train_desc;
 
 /* The whole trainer state: serialise it (ppd_flow_trainer_save) after any
    epoch and load it into a trainer initialised on the same data to resume
    bit-for-bit. Data pointers are borrowed. */
-typedef struct ppd_flow_trainer {
+struct ppd_flow_trainer {
     ppd_flow_train_desc d; /* filled */
     ppd_flow *flow;
     const float *theta, *ctx;
@@ -2144,12 +2275,13 @@ typedef struct ppd_flow_trainer {
     float *best;           /* best weights (n_params) */
     double best_val;       /* best mean validation log q */
     int best_epoch, epoch, bad_epochs, done;
+    int stopped;           /* 1 after on_epoch asked to stop */
     double last_train, last_val; /* mean train / val log q of the last epoch */
     ppd_rng rng;
     float *bth, *bcx;      /* batch gather buffers */
     float *vth, *vcx;      /* validation rows, gathered once */
     void  *ws;             /* private per-thread workspace */
-} ppd_flow_trainer;
+};
 
 /* Split n rows, set z-scores from the train split (unless keep_zscore). */
 PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
@@ -2158,12 +2290,15 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
    patience runs out or max_epochs is reached. Non-finite loss/grad ->
    PPD_ERR_NOT_FINITE naming epoch and step (weights left at the last good step). */
 PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err);
+/* Epochs until done or stopped by on_epoch: the one training loop
+   (ppd_flow_fit and ppd_sbi_train_flow use it). Errors as for _epoch. */
+PPD_API ppd_status ppd_flow_trainer_run(ppd_flow_trainer *tr, ppd_err *err);
 /* Copy the best weights into the flow. */
 PPD_API void       ppd_flow_trainer_restore_best(ppd_flow_trainer *tr);
 PPD_API ppd_status ppd_flow_trainer_save(const ppd_flow_trainer *tr, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_trainer_load(ppd_flow_trainer *tr, struct ppd_rd *r, ppd_err *err);
 PPD_API void       ppd_flow_trainer_destroy(ppd_flow_trainer *tr);
-/* init + epochs until done + restore_best. */
+/* init + run + restore_best. */
 PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, int n, const float *theta,
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err);
 
@@ -2177,15 +2312,21 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    trained by maximum likelihood on the encoder outputs (>>flow) -> one model
    file. Works for any D (parameters) and L (spectrum length) from the data.
 
-   Splits (ml.md §1): rows with NaN/Inf dropped (counted); a seeded
-   permutation holds out test_frac (15%) as the test/SBC set (indices saved in
-   the model); the encoder trains on the rest with its own 80/20 split; the
-   flow trains on the encoder outputs of the rest with its own 90/10 split.
-   Overfitting caveat (ml.md §1 [R]): the encoder's train and validation
-   losses are compared and a warning is logged when val > 1.25 train (the
-   context would then be sharper on training spectra than on new ones);
-   flow_rows = 1 trains the flow only on the encoder's validation rows.
-   no_encoder = 1: the flow's context is x itself (low-dimensional x).
+   Training is four steps, each a public function usable alone, which
+   ppd_sbi_train runs in order:
+     1. ppd_sbi_split: rows with NaN/Inf dropped (counted); a seeded
+        permutation holds out test_frac (15%) as the test/SBC set (indices
+        saved in the model); the rest come back as the training rows.
+     2. ppd_sbi_train_encoder: the encoder on the training rows, with its own
+        80/20 split (>>enc).
+     3. ppd_sbi_context: the flow's contexts, one encoder pass.
+     4. ppd_sbi_train_flow: the flow on (theta, context) with its own 90/10
+        split (>>flow).
+   Overfitting: the encoder's train and validation losses are compared and a
+   warning is logged when val > 1.25 train (the context would then be
+   sharper on training spectra than on new ones); flow_rows = 1 trains the
+   flow only on the encoder's validation rows. no_encoder = 1: the flow's
+   context is x itself (low-dimensional x).
 
    Prior (declared, never guessed from the data): a family per parameter
    (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
@@ -2195,10 +2336,17 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    box), so its samples never leave the box, log q is an exact density on
    it, and posteriors piled at an edge are representable -- no rejection.
    prior_transform = -1 trains on raw theta instead (the earlier layout);
-   truncate = 1 then rejects samples outside the box (sbi's rejection
-   sampler, ml.md §5.1; log_prob -inf outside, not renormalised).
-   MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
+   truncate = 1 then rejects samples outside the box (the rejection sampler
+   of the sbi package; log_prob -inf outside, not renormalised).
+   MAP: the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
+   SBC: ppd_sbi_sbc samples every test case, ranks the truth and feeds the
+   >>sbc accumulator, the same rule for the box as the sampler.
+   Threads: every inference call takes n_threads (0 -> 1); a model is
+   read-only after training and can be shared between threads. The values
+   one call returns do not depend on n_threads; the state it leaves the rng
+   in does (the sampler draws noise in batches of 256 x n_threads), so a
+   sequence of calls on one rng is reproducible at a fixed thread count.
 
    Example:
      ppd_dataset ds = { n, 9, 4000, theta, x };
@@ -2208,12 +2356,12 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
      ppd_sbi_train(&m, &ds, &sd, NULL, &err);
      ppd_sbi_save(&m, "model.ppd", &err);
      ppd_rng_seed(&r, 2, 0);
-     ppd_sbi_posterior_sample(&m, x_obs, 1000, &r, smp, NULL, &err);
-     ppd_sbi_map(&m, x_obs, 10000, 0, &r, map, NULL, &err);
+     ppd_sbi_posterior_sample(&m, x_obs, 1000, &r, smp, NULL, NULL, 2, &err);
+     ppd_sbi_map(&m, x_obs, 10000, 0, &r, map, NULL, 2, &err);
      ppd_sbi_destroy(&m);
 
    Defaults (ppd_sbi_desc, zero fields)
-     test_frac 0.15 (< 0: none)   seed 0   n_threads 1   no_encoder 0
+     test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
      flow / flow_train: >>flow defaults (d = D, c = D or L set here)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
@@ -2283,7 +2431,6 @@ typedef struct ppd_sbi_model {
     int *test_idx;               /* (n_test) rows of the input dataset held out */
     ppd_enc enc;
     ppd_flow flow;
-    int n_threads;               /* used by inference (0/1 serial) */
     ppd_allocator allocator;
 } ppd_sbi_model;
 
@@ -2291,24 +2438,80 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
                                  ppd_sbi_report *rep, ppd_err *err);
 PPD_API void       ppd_sbi_destroy(ppd_sbi_model *m);
 /* Model file: ppd_io_save_blob kind "MODL" over ppd_sbi_serialize. */
-PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, struct ppd_buf *b);
-PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b);
+PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err);
-/* Flow context for k spectra x (k,l) -> ctx (k,c) (encoder output or x). */
-PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, ppd_err *err);
+/* --- training, step by step (ppd_sbi_train = split, train_encoder,
+   context, train_flow). Each step takes the same desc; checkpoint/resume
+   work per step too. --- */
+/* Training rows after the split (owned; free with ppd_sbi_rows_free). */
+typedef struct ppd_sbi_rows {
+    int n, d, l;
+    float *theta;                /* (n,d) */
+    float *x;                    /* (n,l) */
+    ppd_allocator allocator;
+} ppd_sbi_rows;
+/* Step 1: initialise m (metadata, prior box, test split; no networks yet)
+   and copy the training rows into *train. On failure m and train are
+   freed. rep (may be NULL) gets n_rows, n_dropped, n_test, n_used. */
+PPD_API ppd_status ppd_sbi_split(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
+                                 ppd_sbi_rows *train, ppd_sbi_report *rep, ppd_err *err);
+PPD_API void       ppd_sbi_rows_free(ppd_sbi_rows *rows);
+/* Step 2: create and train m's encoder on the rows (desc.enc, enc_train;
+   a user on_epoch hook in enc_train is chained before the checkpoint). */
+PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
+                                         ppd_sbi_report *rep, ppd_err *err);
+/* Step 4: create and train m's flow on the rows' theta and the contexts
+   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). */
+PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
+                                      const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err);
+
+/* --- inference: n_threads per call (0 -> 1) --- */
+/* Step 3 / flow context for k spectra x (k,l) -> ctx (k,c) (encoder output or x). */
+PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err);
+/* The encoder's point estimate of theta for k spectra -> theta_hat (k,d),
+   in parameter units. PPD_ERR_INVALID_ARG for a model without encoder. */
+PPD_API ppd_status ppd_sbi_predict(const ppd_sbi_model *m, int k, const float *x, float *theta_hat, int n_threads, ppd_err *err);
 /* n samples of p(theta | x) for one spectrum x (l) -> out (n,d), truncated
-   to the support. info (may be NULL) gets the acceptance rate. */
+   to the support; lp (n, may be NULL) gets log q of each sample as
+   ppd_sbi_log_prob computes it (one encoder pass for both). info (may be
+   NULL) gets the acceptance rate. */
 PPD_API ppd_status ppd_sbi_posterior_sample(const ppd_sbi_model *m, const float *x, int n, ppd_rng *rng,
-                                            float *out, ppd_flow_sample_info *info, ppd_err *err);
+                                            float *out, float *lp, ppd_flow_sample_info *info, int n_threads, ppd_err *err);
 /* log q(theta_i | x) for n rows, -inf outside the support. */
 PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int n, const float *theta,
-                                    float *lp, ppd_err *err);
+                                    float *lp, int n_threads, ppd_err *err);
 /* MAP: best of n_samples (0 -> 10000) posterior samples by log q, then
    `refine` (0: none) projected gradient-ascent steps on log q (Adam, step
    0.01 theta_std), keeping the best point seen. theta (d), lp may be NULL. */
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
-                               ppd_rng *rng, float *theta, float *lp, ppd_err *err);
+                               ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err);
+
+/* --- simulation-based calibration of the model over a test set --- */
+typedef struct ppd_sbi_sbc_desc {
+    int      n_samples;          /* posterior samples per case; 0 -> 1000 */
+    int      n_bins;             /* rank-histogram bins; 0 -> >>sbc default (20) */
+    uint64_t seed;               /* case i samples from stream (seed, 0x53424300 + i); PIT/TARP jitter */
+    int      n_threads;          /* 0 -> 1; cases run in parallel, results do not depend on it */
+    int      max_skipped;        /* cases whose rejection budget runs out (PPD_ERR_OUT_OF_PRIOR) are
+                                    skipped, up to this many; 0 -> M / 10, < 0 -> none */
+    ppd_logger logger;           /* progress "sbc" (cases), one message per skipped case */
+} ppd_sbi_sbc_desc;
+typedef struct ppd_sbi_sbc_report {
+    int    n_cases, n_skipped;   /* cases added to the accumulator / skipped */
+    double mean_acceptance;      /* mean over added cases of the in-box acceptance rate */
+} ppd_sbi_sbc_report;
+struct ppd_sbc;
+/* SBC of m on M cases: theta (M,d) true parameters, x (M,l) their spectra.
+   Initialises *out (a >>sbc accumulator; TARP box = the model's prior box),
+   adds every case (samples and log q of samples and truth, the truth's log q
+   -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
+   summaries from *out, write them with ppd_sbc_write_json, free it with
+   ppd_sbc_free. On failure *out is freed. */
+PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
+                               const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
+                               ppd_err *err);
 
 /* =========================================================================
    >>sbc  calibration: SBC ranks, uniformity tests, expected coverage, TARP
@@ -2318,8 +2521,8 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
    that case's data and, optionally, log q of the truth and of each sample --
    then finish and read the summaries or write them as JSON.
 
-   Refs: Talts et al. 2018 (SBC, arXiv:1804.06788); sbi's run_sbc/check_sbc
-   (ml.md 6.1-6.2); Lemos et al. 2023 (TARP, arXiv:2302.03026; ml.md 6.3).
+   Refs: Talts et al. 2018 (SBC, arXiv:1804.06788); sbi's run_sbc/check_sbc;
+   Lemos et al. 2023 (TARP, arXiv:2302.03026).
 
    What is computed (M cases, D parameters, N samples per case):
    * rank r_ij = #{n : theta^(n)_j < theta*_ij} in 0..N (strict "<", as sbi);
@@ -2863,111 +3066,6 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
                                          const double *tarp_alpha, const double *tarp_ecp, int n_tarp,
                                          ppd_err *err);
 
-/* =========================================================================
-   >>io  .npy arrays, byte buffers, atomic writes, CRC-32, model-file blobs
-   ========================================================================= */
-/* Example (a (N, L) float32 matrix from Python: np.save("x.npy", x.astype("<f4"))):
-       ppd_array x; ppd_err e;
-       if (ppd_npy_load("x.npy", &x, NULL, &e) != PPD_OK) { puts(e.msg); return 1; }
-       ... x.ndim == 2, x.shape[0] = N, x.shape[1] = L, x.data[i * L + j] ...
-       ppd_array_free(&x, NULL);
-   .npy: format versions 1.0/2.0/3.0; dtypes '<f4', '<f8' ('>' is byte-swapped,
-   '|' and '=' are read as little-endian); float64 beyond the float range
-   becomes +-inf (NaN stays NaN: validate before use). Saves write version
-   1.0 with the data 64-byte aligned, as numpy does.
-   Atomic writes: the temp file is "<path>.tmp.<pid>.<hex>" next to the
-   target (same file system, so the rename is atomic on POSIX; the directory
-   is fsync'ed too). A process killed mid-save leaves at most that temp file;
-   the target is always the old or the new complete file. On Windows the
-   replace is remove + rename (not atomic).
-   Byte order: every ppd_buf / ppd_rd / blob / .npy value is little-endian
-   whatever the host. All messages name the file, field and byte offset. */
-/* An array loaded from .npy: always float32 in memory (float64 converted). */
-#define PPD_NPY_MAX_DIM 8
-typedef struct ppd_array {
-    float *data;
-    int    ndim;
-    size_t shape[PPD_NPY_MAX_DIM];
-    size_t size;                 /* product of shape (1 for ndim 0) */
-} ppd_array;
-
-/* Parse a .npy image in memory ('<f4' or '<f8', C order, any shape).
-   Errors: PPD_ERR_FORMAT (bad magic/header/truncation), PPD_ERR_UNSUPPORTED
-   (dtype, fortran_order), with the reason in err. out->data is allocated. */
-PPD_API ppd_status ppd_npy_parse(const void *buf, size_t n, ppd_array *out,
-                                 const ppd_allocator *a, ppd_err *err);
-PPD_API ppd_status ppd_npy_load(const char *path, ppd_array *out,
-                                const ppd_allocator *a, ppd_err *err);
-PPD_API void       ppd_array_free(ppd_array *arr, const ppd_allocator *a);
-/* Write float32 / float64 .npy atomically (temp + fsync + rename). */
-PPD_API ppd_status ppd_npy_save(const char *path, const float *data, int ndim,
-                                const size_t *shape, ppd_err *err);
-PPD_API ppd_status ppd_npy_save_f64(const char *path, const double *data, int ndim,
-                                    const size_t *shape, ppd_err *err);
-
-/* Whole-file helpers. write_atomic: temp file in the same directory, fsync,
-   rename; on failure the old file (if any) is untouched and no temp remains. */
-PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err);
-PPD_API ppd_status ppd_io_read_file(const char *path, void **data, size_t *n,
-                                    const ppd_allocator *a, ppd_err *err);
-/* Fail fast before long work: can ppd_io_write_atomic(path) create its temp
-   file next to path? Creates and removes that temp file; path itself is not
-   touched. PPD_ERR_IO naming path and the reason (missing directory, not a
-   directory, permission, path is a directory); PPD_ERR_INVALID_ARG for an
-   empty path. */
-PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err);
-/* CRC-32 (IEEE 802.3, zlib's crc32): start with crc = 0. */
-PPD_API uint32_t   ppd_crc32(uint32_t crc, const void *data, size_t n);
-
-/* Growable little-endian byte buffer for serialising models. A failed
-   allocation sets `failed`; later puts are no-ops and report it. */
-typedef struct ppd_buf {
-    unsigned char *data;
-    size_t len, cap;
-    int failed;
-    ppd_allocator allocator;
-} ppd_buf;
-PPD_API ppd_status ppd_buf_put(ppd_buf *b, const void *p, size_t n);
-PPD_API ppd_status ppd_buf_put_u32(ppd_buf *b, uint32_t v);
-PPD_API ppd_status ppd_buf_put_i32(ppd_buf *b, int32_t v);
-PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v);
-PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v);
-PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n);
-PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s);   /* u32 length + bytes */
-PPD_API void       ppd_buf_free(ppd_buf *b);
-
-/* Bounds-checked reader over a byte image; every getter fails with
-   PPD_ERR_FORMAT ("truncated at byte X reading Y") instead of overrunning. */
-typedef struct ppd_rd {
-    const unsigned char *p;
-    size_t len, pos;
-    ppd_err *err;                /* may be NULL */
-} ppd_rd;
-PPD_API ppd_status ppd_rd_get(ppd_rd *r, void *dst, size_t n, const char *what);
-PPD_API ppd_status ppd_rd_u32(ppd_rd *r, uint32_t *v, const char *what);
-PPD_API ppd_status ppd_rd_i32(ppd_rd *r, int32_t *v, const char *what);
-PPD_API ppd_status ppd_rd_u64(ppd_rd *r, uint64_t *v, const char *what);
-PPD_API ppd_status ppd_rd_f64(ppd_rd *r, double *v, const char *what);
-PPD_API ppd_status ppd_rd_f32s(ppd_rd *r, float *v, size_t n, const char *what);
-PPD_API ppd_status ppd_rd_str(ppd_rd *r, char *dst, size_t cap, const char *what);
-
-/* Self-describing blob file: magic "PPDSBI\r\n", u32 kind (4 chars, e.g.
-   "MODL", "CKPT"), u32 format version, u32 endianness tag 0x01020304,
-   library version string, u64 payload length, payload, u32 CRC-32 over all
-   preceding bytes. Written atomically. Load checks magic, kind, version
-   (newer than `max_version` -> PPD_ERR_VERSION), length (truncation ->
-   PPD_ERR_FORMAT) and CRC (PPD_ERR_CHECKSUM); the payload is copied out.
-   Checks run in that order (the magic, kind and version prefix is the same
-   in every format version, so a newer file is always reported as VERSION).
-   `payload` must be a zeroed or previously used ppd_buf: it is reset to
-   len 0 and filled (through its allocator); kind may be NULL on load (any). */
-PPD_API ppd_status ppd_io_save_blob(const char *path, const char kind[4], uint32_t version,
-                                    const ppd_buf *payload, ppd_err *err);
-PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[4], uint32_t max_version,
-                                     uint32_t *version, ppd_buf *payload, ppd_err *err);
-PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
-                                    uint32_t *version, ppd_buf *payload, ppd_err *err);
-
 #ifdef __cplusplus
 }
 #endif
@@ -3175,6 +3273,848 @@ PPD_API void ppd_log_stderr(void *user, const char *msg) {
 }
 
 /* =========================================================================
+   >>io (implementation)
+   .npy (NumPy format spec, versions 1.0/2.0/3.0), whole-file helpers,
+   CRC-32 (reflected polynomial 0xEDB88320, as zlib), little-endian byte
+   buffers and the self-describing blob file of d12_io.h.
+   ========================================================================= */
+#include <errno.h>
+#if defined(__unix__) || defined(__APPLE__)
+#include <unistd.h>             /* getpid, fsync (declared unconditionally) */
+/* fileno is POSIX-only in <stdio.h>; the implementation may be compiled as
+   strict C99 without _POSIX_C_SOURCE, so declare it (a compatible
+   redeclaration when <stdio.h> already did). */
+int fileno(FILE *stream);
+#define PPD__IO_POSIX 1
+#elif defined(_WIN32)
+#include <process.h>            /* _getpid */
+#endif
+
+/* ---- little-endian scalars, independent of the host byte order ---- */
+static void ppd__io_le32_put(unsigned char *p, uint32_t v) {
+    p[0] = (unsigned char)(v & 0xFFu);         p[1] = (unsigned char)((v >> 8) & 0xFFu);
+    p[2] = (unsigned char)((v >> 16) & 0xFFu); p[3] = (unsigned char)((v >> 24) & 0xFFu);
+}
+static void ppd__io_le64_put(unsigned char *p, uint64_t v) {
+    ppd__io_le32_put(p, (uint32_t)(v & 0xFFFFFFFFu));
+    ppd__io_le32_put(p + 4, (uint32_t)(v >> 32));
+}
+static uint32_t ppd__io_le32(const unsigned char *p) {
+    return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
+}
+static uint64_t ppd__io_le64(const unsigned char *p) {
+    return (uint64_t)ppd__io_le32(p) | ((uint64_t)ppd__io_le32(p + 4) << 32);
+}
+static uint32_t ppd__io_f32_bits(float f) { uint32_t u; memcpy(&u, &f, 4); return u; }
+static float    ppd__io_bits_f32(uint32_t u) { float f; memcpy(&f, &u, 4); return f; }
+static uint64_t ppd__io_f64_bits(double d) { uint64_t u; memcpy(&u, &d, 8); return u; }
+static double   ppd__io_bits_f64(uint64_t u) { double d; memcpy(&d, &u, 8); return d; }
+
+/* ---- CRC-32 ---- */
+static const uint32_t ppd__io_crc_table[256] = {
+    0x00000000U, 0x77073096U, 0xEE0E612CU, 0x990951BAU, 0x076DC419U, 0x706AF48FU,
+    0xE963A535U, 0x9E6495A3U, 0x0EDB8832U, 0x79DCB8A4U, 0xE0D5E91EU, 0x97D2D988U,
+    0x09B64C2BU, 0x7EB17CBDU, 0xE7B82D07U, 0x90BF1D91U, 0x1DB71064U, 0x6AB020F2U,
+    0xF3B97148U, 0x84BE41DEU, 0x1ADAD47DU, 0x6DDDE4EBU, 0xF4D4B551U, 0x83D385C7U,
+    0x136C9856U, 0x646BA8C0U, 0xFD62F97AU, 0x8A65C9ECU, 0x14015C4FU, 0x63066CD9U,
+    0xFA0F3D63U, 0x8D080DF5U, 0x3B6E20C8U, 0x4C69105EU, 0xD56041E4U, 0xA2677172U,
+    0x3C03E4D1U, 0x4B04D447U, 0xD20D85FDU, 0xA50AB56BU, 0x35B5A8FAU, 0x42B2986CU,
+    0xDBBBC9D6U, 0xACBCF940U, 0x32D86CE3U, 0x45DF5C75U, 0xDCD60DCFU, 0xABD13D59U,
+    0x26D930ACU, 0x51DE003AU, 0xC8D75180U, 0xBFD06116U, 0x21B4F4B5U, 0x56B3C423U,
+    0xCFBA9599U, 0xB8BDA50FU, 0x2802B89EU, 0x5F058808U, 0xC60CD9B2U, 0xB10BE924U,
+    0x2F6F7C87U, 0x58684C11U, 0xC1611DABU, 0xB6662D3DU, 0x76DC4190U, 0x01DB7106U,
+    0x98D220BCU, 0xEFD5102AU, 0x71B18589U, 0x06B6B51FU, 0x9FBFE4A5U, 0xE8B8D433U,
+    0x7807C9A2U, 0x0F00F934U, 0x9609A88EU, 0xE10E9818U, 0x7F6A0DBBU, 0x086D3D2DU,
+    0x91646C97U, 0xE6635C01U, 0x6B6B51F4U, 0x1C6C6162U, 0x856530D8U, 0xF262004EU,
+    0x6C0695EDU, 0x1B01A57BU, 0x8208F4C1U, 0xF50FC457U, 0x65B0D9C6U, 0x12B7E950U,
+    0x8BBEB8EAU, 0xFCB9887CU, 0x62DD1DDFU, 0x15DA2D49U, 0x8CD37CF3U, 0xFBD44C65U,
+    0x4DB26158U, 0x3AB551CEU, 0xA3BC0074U, 0xD4BB30E2U, 0x4ADFA541U, 0x3DD895D7U,
+    0xA4D1C46DU, 0xD3D6F4FBU, 0x4369E96AU, 0x346ED9FCU, 0xAD678846U, 0xDA60B8D0U,
+    0x44042D73U, 0x33031DE5U, 0xAA0A4C5FU, 0xDD0D7CC9U, 0x5005713CU, 0x270241AAU,
+    0xBE0B1010U, 0xC90C2086U, 0x5768B525U, 0x206F85B3U, 0xB966D409U, 0xCE61E49FU,
+    0x5EDEF90EU, 0x29D9C998U, 0xB0D09822U, 0xC7D7A8B4U, 0x59B33D17U, 0x2EB40D81U,
+    0xB7BD5C3BU, 0xC0BA6CADU, 0xEDB88320U, 0x9ABFB3B6U, 0x03B6E20CU, 0x74B1D29AU,
+    0xEAD54739U, 0x9DD277AFU, 0x04DB2615U, 0x73DC1683U, 0xE3630B12U, 0x94643B84U,
+    0x0D6D6A3EU, 0x7A6A5AA8U, 0xE40ECF0BU, 0x9309FF9DU, 0x0A00AE27U, 0x7D079EB1U,
+    0xF00F9344U, 0x8708A3D2U, 0x1E01F268U, 0x6906C2FEU, 0xF762575DU, 0x806567CBU,
+    0x196C3671U, 0x6E6B06E7U, 0xFED41B76U, 0x89D32BE0U, 0x10DA7A5AU, 0x67DD4ACCU,
+    0xF9B9DF6FU, 0x8EBEEFF9U, 0x17B7BE43U, 0x60B08ED5U, 0xD6D6A3E8U, 0xA1D1937EU,
+    0x38D8C2C4U, 0x4FDFF252U, 0xD1BB67F1U, 0xA6BC5767U, 0x3FB506DDU, 0x48B2364BU,
+    0xD80D2BDAU, 0xAF0A1B4CU, 0x36034AF6U, 0x41047A60U, 0xDF60EFC3U, 0xA867DF55U,
+    0x316E8EEFU, 0x4669BE79U, 0xCB61B38CU, 0xBC66831AU, 0x256FD2A0U, 0x5268E236U,
+    0xCC0C7795U, 0xBB0B4703U, 0x220216B9U, 0x5505262FU, 0xC5BA3BBEU, 0xB2BD0B28U,
+    0x2BB45A92U, 0x5CB36A04U, 0xC2D7FFA7U, 0xB5D0CF31U, 0x2CD99E8BU, 0x5BDEAE1DU,
+    0x9B64C2B0U, 0xEC63F226U, 0x756AA39CU, 0x026D930AU, 0x9C0906A9U, 0xEB0E363FU,
+    0x72076785U, 0x05005713U, 0x95BF4A82U, 0xE2B87A14U, 0x7BB12BAEU, 0x0CB61B38U,
+    0x92D28E9BU, 0xE5D5BE0DU, 0x7CDCEFB7U, 0x0BDBDF21U, 0x86D3D2D4U, 0xF1D4E242U,
+    0x68DDB3F8U, 0x1FDA836EU, 0x81BE16CDU, 0xF6B9265BU, 0x6FB077E1U, 0x18B74777U,
+    0x88085AE6U, 0xFF0F6A70U, 0x66063BCAU, 0x11010B5CU, 0x8F659EFFU, 0xF862AE69U,
+    0x616BFFD3U, 0x166CCF45U, 0xA00AE278U, 0xD70DD2EEU, 0x4E048354U, 0x3903B3C2U,
+    0xA7672661U, 0xD06016F7U, 0x4969474DU, 0x3E6E77DBU, 0xAED16A4AU, 0xD9D65ADCU,
+    0x40DF0B66U, 0x37D83BF0U, 0xA9BCAE53U, 0xDEBB9EC5U, 0x47B2CF7FU, 0x30B5FFE9U,
+    0xBDBDF21CU, 0xCABAC28AU, 0x53B39330U, 0x24B4A3A6U, 0xBAD03605U, 0xCDD70693U,
+    0x54DE5729U, 0x23D967BFU, 0xB3667A2EU, 0xC4614AB8U, 0x5D681B02U, 0x2A6F2B94U,
+    0xB40BBE37U, 0xC30C8EA1U, 0x5A05DF1BU, 0x2D02EF8DU,
+};
+
+PPD_API uint32_t ppd_crc32(uint32_t crc, const void *data, size_t n) {
+    const unsigned char *p = (const unsigned char *)data;
+    size_t i;
+    if (!p) return crc;
+    crc = ~crc;
+    for (i = 0; i < n; i++) crc = ppd__io_crc_table[(crc ^ p[i]) & 0xFFu] ^ (crc >> 8);
+    return ~crc;
+}
+
+/* ---- ppd_buf: growable little-endian writer ---- */
+PPD_API ppd_status ppd_buf_put(ppd_buf *b, const void *p, size_t n) {
+    if (!b) return PPD_ERR_INVALID_ARG;
+    if (b->failed) return PPD_ERR_OUT_OF_MEMORY;
+    if (n == 0) return PPD_OK;
+    if (!p) return PPD_ERR_INVALID_ARG;
+    if (n > SIZE_MAX - b->len) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
+    if (b->len + n > b->cap) {
+        /* Grow by doubling through malloc+copy, so allocators without a
+           realloc hook work too. */
+        size_t cap = b->cap ? b->cap : 256;
+        unsigned char *nd;
+        while (cap < b->len + n) {
+            if (cap > SIZE_MAX / 2) { cap = b->len + n; break; }
+            cap *= 2;
+        }
+        nd = (unsigned char *)ppd_malloc(&b->allocator, cap);
+        if (!nd) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
+        if (b->len) memcpy(nd, b->data, b->len);
+        ppd_free(&b->allocator, b->data);
+        b->data = nd;
+        b->cap = cap;
+    }
+    memcpy(b->data + b->len, p, n);
+    b->len += n;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_buf_put_u32(ppd_buf *b, uint32_t v) {
+    unsigned char t[4] = {0, 0, 0, 0};
+    ppd__io_le32_put(t, v);
+    return ppd_buf_put(b, t, 4);
+}
+PPD_API ppd_status ppd_buf_put_i32(ppd_buf *b, int32_t v) {
+    /* two's-complement bit pattern; the unsigned conversion is well defined */
+    return ppd_buf_put_u32(b, (uint32_t)v);
+}
+PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v) {
+    unsigned char t[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    ppd__io_le64_put(t, v);
+    return ppd_buf_put(b, t, 8);
+}
+PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v) {
+    return ppd_buf_put_u64(b, ppd__io_f64_bits(v));
+}
+PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n) {
+    unsigned char t[256];
+    size_t i, k = 0;
+    if (n && !v) return PPD_ERR_INVALID_ARG;
+    for (i = 0; i < n; i++) {
+        ppd__io_le32_put(t + k, ppd__io_f32_bits(v[i]));
+        k += 4;
+        if (k == sizeof t) { PPD__TRY(ppd_buf_put(b, t, k)); k = 0; }
+    }
+    return k ? ppd_buf_put(b, t, k) : (b && b->failed ? PPD_ERR_OUT_OF_MEMORY : PPD_OK);
+}
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n) {
+    PPD__TRY(ppd_buf_put(b, s, n));
+    PPD__TRY(ppd_buf_put(b, "", 1));
+    b->len--;   /* the terminator stays in the buffer, outside len */
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...) {
+    char tmp[512], *big = NULL;
+    const char *src = tmp;
+    va_list ap;
+    int n;
+    ppd_status s;
+    if (!b || !fmt) return PPD_ERR_INVALID_ARG;
+    if (b->failed) return PPD_ERR_OUT_OF_MEMORY;
+    va_start(ap, fmt);
+    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
+    va_end(ap);
+    if (n < 0) { b->failed = 1; return PPD_ERR_INVALID_ARG; }
+    if ((size_t)n >= sizeof tmp) {
+        big = (char *)ppd_malloc(&b->allocator, (size_t)n + 1);
+        if (!big) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
+        va_start(ap, fmt);
+        vsnprintf(big, (size_t)n + 1, fmt, ap);
+        va_end(ap);
+        src = big;
+    }
+    s = ppd_buf_puts(b, src, (size_t)n);
+    ppd_free(&b->allocator, big);
+    return s;
+}
+
+PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s) {
+    size_t n;
+    if (!s) return PPD_ERR_INVALID_ARG;
+    n = strlen(s);
+    if ((uint64_t)n > 0xFFFFFFFFu) return PPD_ERR_INVALID_ARG;
+    PPD__TRY(ppd_buf_put_u32(b, (uint32_t)n));
+    return ppd_buf_put(b, s, n);
+}
+PPD_API void ppd_buf_free(ppd_buf *b) {
+    if (!b) return;
+    ppd_free(&b->allocator, b->data);
+    b->data = NULL;
+    b->len = b->cap = 0;
+    b->failed = 0;
+}
+
+/* ---- ppd_rd: bounds-checked reader ---- */
+PPD_API ppd_status ppd_rd_get(ppd_rd *r, void *dst, size_t n, const char *what) {
+    if (!r) return PPD_ERR_INVALID_ARG;
+    if (r->pos > r->len || n > r->len - r->pos)
+        return ppd_err_set(r->err, PPD_ERR_FORMAT,
+                           "truncated at byte %lu reading %s (need %lu bytes, %lu left)",
+                           (unsigned long)r->pos, what ? what : "data", (unsigned long)n,
+                           (unsigned long)(r->pos > r->len ? 0 : r->len - r->pos));
+    if (n) { if (dst) memcpy(dst, r->p + r->pos, n); }
+    r->pos += n;
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_rd_u32(ppd_rd *r, uint32_t *v, const char *what) {
+    unsigned char t[4] = {0, 0, 0, 0};
+    PPD__TRY(ppd_rd_get(r, t, 4, what));
+    if (v) *v = ppd__io_le32(t);
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_rd_i32(ppd_rd *r, int32_t *v, const char *what) {
+    uint32_t u;
+    PPD__TRY(ppd_rd_u32(r, &u, what));
+    /* map the two's-complement pattern back without implementation-defined casts */
+    if (v) *v = u <= 0x7FFFFFFFu ? (int32_t)u : (int32_t)(u - 0x80000000u) - (int32_t)0x7FFFFFFF - 1;
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_rd_u64(ppd_rd *r, uint64_t *v, const char *what) {
+    unsigned char t[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    PPD__TRY(ppd_rd_get(r, t, 8, what));
+    if (v) *v = ppd__io_le64(t);
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_rd_f64(ppd_rd *r, double *v, const char *what) {
+    uint64_t u;
+    PPD__TRY(ppd_rd_u64(r, &u, what));
+    if (v) *v = ppd__io_bits_f64(u);
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_rd_f32s(ppd_rd *r, float *v, size_t n, const char *what) {
+    size_t i;
+    const unsigned char *p;
+    if (!r) return PPD_ERR_INVALID_ARG;
+    if (n > SIZE_MAX / 4) return ppd_err_set(r->err, PPD_ERR_FORMAT, "%s: count %lu too large",
+                                             what ? what : "floats", (unsigned long)n);
+    PPD__TRY(ppd_rd_get(r, NULL, n * 4, what));
+    if (v && n) {
+        p = r->p + (r->pos - n * 4);
+        for (i = 0; i < n; i++) v[i] = ppd__io_bits_f32(ppd__io_le32(p + 4 * i));
+    }
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_rd_str(ppd_rd *r, char *dst, size_t cap, const char *what) {
+    uint32_t n;
+    size_t pos0;
+    if (!r || !dst || cap == 0) return PPD_ERR_INVALID_ARG;
+    pos0 = r->pos;
+    PPD__TRY(ppd_rd_u32(r, &n, what));
+    if ((uint64_t)n >= (uint64_t)cap) {
+        r->pos = pos0;
+        return ppd_err_set(r->err, PPD_ERR_FORMAT, "%s at byte %lu: string of %lu bytes, at most %lu allowed",
+                           what ? what : "string", (unsigned long)pos0, (unsigned long)n,
+                           (unsigned long)(cap - 1));
+    }
+    if (ppd_rd_get(r, dst, n, what) != PPD_OK) { r->pos = pos0; return PPD_ERR_FORMAT; }
+    dst[n] = '\0';
+    return PPD_OK;
+}
+
+/* ---- whole files ---- */
+static const char *ppd__io_strerror(int e) { return e ? strerror(e) : "unknown error"; }
+
+/* Temp-file suffix unique per process and per calling thread without any
+   global state: the pid and the address of a stack object of the caller. */
+static void ppd__io_tmp_suffix(char *dst, size_t cap, const void *stack_addr) {
+    unsigned long pid = 0;
+#if defined(PPD__IO_POSIX)
+    pid = (unsigned long)getpid();
+#elif defined(_WIN32)
+    pid = (unsigned long)_getpid();
+#endif
+    snprintf(dst, cap, ".tmp.%lu.%lx", pid, (unsigned long)(uintptr_t)stack_addr);
+}
+
+#if defined(PPD__IO_POSIX)
+/* Best effort: make the rename itself durable by syncing the directory. */
+static void ppd__io_sync_dir(const char *path) {
+    const char *slash = strrchr(path, '/');
+    char dir[4096];
+    FILE *d;
+    size_t k;
+    if (!slash) { dir[0] = '.'; dir[1] = '\0'; }
+    else {
+        k = (size_t)(slash - path);
+        if (k == 0) k = 1;                      /* "/file" -> "/" */
+        if (k >= sizeof dir) return;
+        memcpy(dir, path, k);
+        dir[k] = '\0';
+    }
+    d = fopen(dir, "r");
+    if (!d) return;
+    (void)fsync(fileno(d));
+    fclose(d);
+}
+#endif
+
+PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err) {
+    char suffix[64], *tmp;
+    const char *stage = NULL;
+    size_t pl;
+    FILE *f = NULL;
+    int e = 0;
+    if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write: empty output path");
+    if (n && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write '%s': data is NULL but n = %lu",
+                                       path, (unsigned long)n);
+    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
+    pl = strlen(path);
+    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
+    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
+    memcpy(tmp, path, pl);
+    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
+    errno = 0;
+    f = fopen(tmp, "wb");
+    if (!f) {
+        e = errno;
+        ppd_free(NULL, tmp);
+        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
+    }
+    if (n && fwrite(data, 1, n, f) != n) { e = errno; stage = "write"; }
+    else if (fflush(f) != 0) { e = errno; stage = "flush"; }
+#if defined(PPD__IO_POSIX)
+    else if (fsync(fileno(f)) != 0) { e = errno; stage = "fsync"; }
+#endif
+    if (fclose(f) != 0 && !stage) { e = errno; stage = "close"; }
+    if (!stage) {
+        errno = 0;
+        if (rename(tmp, path) != 0) {
+#if defined(_WIN32)
+            /* Windows rename refuses to replace: fall back (not atomic there). */
+            if (remove(path) != 0 || rename(tmp, path) != 0)
+#endif
+            { e = errno; stage = "rename"; }
+        }
+    }
+    if (stage) {
+        remove(tmp);
+        ppd_free(NULL, tmp);
+        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s' (%s failed): %s", path, stage,
+                           ppd__io_strerror(e));
+    }
+    ppd_free(NULL, tmp);
+#if defined(PPD__IO_POSIX)
+    ppd__io_sync_dir(path);
+#endif
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err) {
+    char suffix[64], *tmp;
+    size_t pl;
+    FILE *f = NULL;
+    int e;
+    if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "output path is empty");
+    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
+    pl = strlen(path);
+    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
+    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "check '%s': out of memory", path);
+    memcpy(tmp, path, pl);
+    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
+    errno = 0;
+    f = fopen(tmp, "wb");
+    e = errno;
+    if (f) { fclose(f); remove(tmp); }
+    ppd_free(NULL, tmp);
+    if (!f) return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
+    /* an existing directory would make the final rename fail */
+    f = fopen(path, "rb");
+    if (f) {
+        int c;
+        errno = 0;
+        c = fgetc(f);
+        e = errno;
+        fclose(f);
+        if (c == EOF && e == EISDIR)
+            return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': it is a directory", path);
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_io_read_file(const char *path, void **data, size_t *n,
+                                    const ppd_allocator *a, ppd_err *err) {
+    FILE *f;
+    unsigned char *buf = NULL;
+    size_t len = 0, cap = 0;
+    long hint;
+    int e;
+    if (!path || !data || !n) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "read: NULL path or output");
+    *data = NULL;
+    *n = 0;
+    errno = 0;
+    f = fopen(path, "rb");
+    if (!f) { e = errno; return ppd_err_set(err, PPD_ERR_IO, "cannot open '%s': %s", path, ppd__io_strerror(e)); }
+    /* The size is only a hint (files may change; pipes have none). */
+    hint = -1;
+    if (fseek(f, 0, SEEK_END) == 0) { hint = ftell(f); if (fseek(f, 0, SEEK_SET) != 0) hint = -2; }
+    if (hint == -2) { fclose(f); return ppd_err_set(err, PPD_ERR_IO, "cannot read '%s': seek failed", path); }
+    /* Read one byte before trusting the hint: a directory opens fine on some
+       systems but fails here (EISDIR) and reports a meaningless size. */
+    {
+        int c0;
+        errno = 0;
+        c0 = fgetc(f);
+        if (c0 == EOF && ferror(f)) {
+            e = errno;
+            fclose(f);
+            return ppd_err_set(err, PPD_ERR_IO, "error reading '%s': %s", path, ppd__io_strerror(e));
+        }
+        if (c0 != EOF && ungetc(c0, f) == EOF) {
+            fclose(f);
+            return ppd_err_set(err, PPD_ERR_IO, "cannot read '%s': ungetc failed", path);
+        }
+    }
+    cap = hint > 0 ? (size_t)hint + 1 : 4096;
+    for (;;) {
+        size_t got;
+        if (len == cap || !buf) {
+            size_t ncap = buf ? (cap > SIZE_MAX / 2 ? SIZE_MAX : cap * 2) : cap;
+            unsigned char *nb = ncap > len ? (unsigned char *)ppd_malloc(a, ncap) : NULL;
+            if (!nb) {
+                fclose(f);
+                ppd_free(a, buf);
+                return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "reading '%s': out of memory at %lu bytes",
+                                   path, (unsigned long)ncap);
+            }
+            if (len) memcpy(nb, buf, len);
+            ppd_free(a, buf);
+            buf = nb;
+            cap = ncap;
+        }
+        errno = 0;
+        got = fread(buf + len, 1, cap - len, f);
+        len += got;
+        if (len < cap) {
+            if (ferror(f)) {
+                e = errno;
+                fclose(f);
+                ppd_free(a, buf);
+                return ppd_err_set(err, PPD_ERR_IO, "error reading '%s': %s", path, ppd__io_strerror(e));
+            }
+            break;                              /* short read: end of file */
+        }
+    }
+    fclose(f);
+    *data = buf;
+    *n = len;
+    return PPD_OK;
+}
+
+/* ---- .npy ---- */
+typedef struct ppd__npy_lex { const char *p, *end; } ppd__npy_lex;
+
+static void ppd__npy_ws(ppd__npy_lex *l) {
+    while (l->p < l->end && (*l->p == ' ' || *l->p == '\t' || *l->p == '\n' || *l->p == '\r')) l->p++;
+}
+/* A quoted Python string without escapes ('...' or "..."); 0 on failure. */
+static int ppd__npy_str(ppd__npy_lex *l, char *dst, size_t cap) {
+    char q;
+    size_t k = 0;
+    if (l->p >= l->end || (*l->p != '\'' && *l->p != '"')) return 0;
+    q = *l->p++;
+    while (l->p < l->end && *l->p != q) {
+        if (*l->p == '\\' || k + 1 >= cap) return 0;
+        dst[k++] = *l->p++;
+    }
+    if (l->p >= l->end) return 0;
+    l->p++;
+    dst[k] = '\0';
+    return 1;
+}
+static int ppd__npy_word(ppd__npy_lex *l, const char *w) {
+    size_t k = strlen(w);
+    if ((size_t)(l->end - l->p) < k || memcmp(l->p, w, k) != 0) return 0;
+    l->p += k;
+    return 1;
+}
+/* "(d0, d1, ...)" with optional trailing comma and Python-2 'L' suffixes. */
+static ppd_status ppd__npy_shape(ppd__npy_lex *l, ppd_array *out, ppd_err *err) {
+    int nd = 0;
+    if (l->p >= l->end || *l->p != '(') return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: 'shape' is not a tuple");
+    l->p++;
+    for (;;) {
+        size_t v = 0;
+        int digits = 0;
+        ppd__npy_ws(l);
+        if (l->p < l->end && *l->p == ')') { l->p++; break; }
+        while (l->p < l->end && *l->p >= '0' && *l->p <= '9') {
+            size_t d = (size_t)(*l->p - '0');
+            if (v > (SIZE_MAX - d) / 10)
+                return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: shape[%d] overflows size_t", nd);
+            v = v * 10 + d;
+            digits++;
+            l->p++;
+        }
+        if (!digits) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: shape[%d] is not a non-negative integer", nd);
+        if (l->p < l->end && *l->p == 'L') l->p++;
+        if (nd >= PPD_NPY_MAX_DIM)
+            return ppd_err_set(err, PPD_ERR_UNSUPPORTED, "npy: more than PPD_NPY_MAX_DIM = %d dimensions",
+                               PPD_NPY_MAX_DIM);
+        out->shape[nd++] = v;
+        ppd__npy_ws(l);
+        if (l->p < l->end && *l->p == ',') { l->p++; continue; }
+        if (l->p < l->end && *l->p == ')') { l->p++; break; }
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: bad character in shape tuple");
+    }
+    out->ndim = nd;
+    return PPD_OK;
+}
+
+/* Clamp instead of relying on out-of-range double->float conversion. */
+static float ppd__io_f64_to_f32(double d) {
+    if (d > (double)FLT_MAX) return HUGE_VALF;
+    if (d < -(double)FLT_MAX) return -HUGE_VALF;
+    return (float)d;
+}
+
+PPD_API ppd_status ppd_npy_parse(const void *buf, size_t n, ppd_array *out,
+                                 const ppd_allocator *a, ppd_err *err) {
+    const unsigned char *b = (const unsigned char *)buf;
+    ppd__npy_lex l;
+    size_t hlen, hoff, esz, nbytes, i;
+    char key[32], descr[32];
+    int have_descr = 0, have_fortran = 0, have_shape = 0, fortran = 0, big = 0, d;
+    ppd_array arr;
+    if (!out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy: output array is NULL");
+    memset(out, 0, sizeof *out);
+    if (!b && n) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy: buffer is NULL");
+    memset(&arr, 0, sizeof arr);
+    if (n < 10 || memcmp(b, "\x93NUMPY", 6) != 0)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: bad magic (not a .npy file, %lu bytes)", (unsigned long)n);
+    if (b[6] == 1) { hlen = (size_t)b[8] | ((size_t)b[9] << 8); hoff = 10; }
+    else if (b[6] == 2 || b[6] == 3) {
+        if (n < 12) return ppd_err_set(err, PPD_ERR_FORMAT, "npy: truncated header (%lu bytes)", (unsigned long)n);
+        hlen = (size_t)ppd__io_le32(b + 8);
+        hoff = 12;
+    } else
+        return ppd_err_set(err, PPD_ERR_VERSION, "npy: format version %d.%d (supported: 1.0, 2.0, 3.0)", b[6], b[7]);
+    if (hlen > n - hoff)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: truncated header: needs %lu bytes, file has %lu",
+                           (unsigned long)hlen, (unsigned long)(n - hoff));
+    l.p = (const char *)b + hoff;
+    l.end = l.p + hlen;
+    ppd__npy_ws(&l);
+    if (l.p >= l.end || *l.p != '{') return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected '{'");
+    l.p++;
+    for (;;) {
+        ppd__npy_ws(&l);
+        if (l.p < l.end && *l.p == '}') { l.p++; break; }
+        if (!ppd__npy_str(&l, key, sizeof key)) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected a quoted key");
+        ppd__npy_ws(&l);
+        if (l.p >= l.end || *l.p != ':') return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected ':' after '%s'", key);
+        l.p++;
+        ppd__npy_ws(&l);
+        if (!strcmp(key, "descr")) {
+            if (l.p < l.end && *l.p == '[')
+                return ppd_err_set(err, PPD_ERR_UNSUPPORTED, "npy: structured dtype (need '<f4' or '<f8')");
+            if (!ppd__npy_str(&l, descr, sizeof descr)) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: bad 'descr'");
+            have_descr = 1;
+        } else if (!strcmp(key, "fortran_order")) {
+            if (ppd__npy_word(&l, "True")) fortran = 1;
+            else if (ppd__npy_word(&l, "False")) fortran = 0;
+            else return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: 'fortran_order' is not True/False");
+            have_fortran = 1;
+        } else if (!strcmp(key, "shape")) {
+            PPD__TRY(ppd__npy_shape(&l, &arr, err));
+            have_shape = 1;
+        } else
+            return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: unknown key '%s'", key);
+        ppd__npy_ws(&l);
+        if (l.p < l.end && *l.p == ',') { l.p++; continue; }
+        if (l.p < l.end && *l.p == '}') { l.p++; break; }
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected ',' or '}' after '%s'", key);
+    }
+    ppd__npy_ws(&l);
+    while (l.p < l.end && *l.p == '\0') l.p++;     /* tolerate NUL padding */
+    if (l.p != l.end) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: junk after the dictionary");
+    if (!have_descr || !have_fortran || !have_shape)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: missing key '%s'",
+                           !have_descr ? "descr" : !have_fortran ? "fortran_order" : "shape");
+    /* '<' little-endian; '|' and '=' are taken as little-endian (numpy writes
+       '<' itself; '>' big-endian is byte-swapped). */
+    if (strlen(descr) != 3 || descr[1] != 'f' || (descr[2] != '4' && descr[2] != '8') ||
+        !strchr("<>|=", descr[0]))
+        return ppd_err_set(err, PPD_ERR_UNSUPPORTED, "npy: dtype '%s' (need float32 '<f4' or float64 '<f8')", descr);
+    big = descr[0] == '>';
+    esz = descr[2] == '4' ? 4 : 8;
+    if (fortran)
+        return ppd_err_set(err, PPD_ERR_UNSUPPORTED,
+                           "npy: fortran_order True (save a C-ordered array: np.ascontiguousarray)");
+    arr.size = 1;
+    for (d = 0; d < arr.ndim; d++) {
+        if (arr.shape[d] && arr.size > SIZE_MAX / arr.shape[d])
+            return ppd_err_set(err, PPD_ERR_FORMAT, "npy: shape too large (element count overflows)");
+        arr.size *= arr.shape[d];
+    }
+    if (arr.size > SIZE_MAX / 8)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: shape too large (byte count overflows)");
+    nbytes = arr.size * esz;
+    if (nbytes > n - hoff - hlen)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: truncated data: expected %lu bytes, got %lu",
+                           (unsigned long)nbytes, (unsigned long)(n - hoff - hlen));
+    arr.data = (float *)ppd_malloc(a, arr.size ? arr.size * sizeof(float) : 1);
+    if (!arr.data) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "npy: out of memory for %lu floats",
+                                      (unsigned long)arr.size);
+    b += hoff + hlen;
+    for (i = 0; i < arr.size; i++) {
+        const unsigned char *q = b + i * esz;
+        unsigned char t[8];
+        if (big) { size_t k; for (k = 0; k < esz; k++) t[k] = q[esz - 1 - k]; q = t; }
+        arr.data[i] = esz == 4 ? ppd__io_bits_f32(ppd__io_le32(q)) : ppd__io_f64_to_f32(ppd__io_bits_f64(ppd__io_le64(q)));
+    }
+    *out = arr;
+    return PPD_OK;
+}
+
+/* Prefix a message with the file name: "'path': reason". */
+static ppd_status ppd__io_prefix(ppd_err *err, ppd_status s, const char *path) {
+    char m[sizeof err->msg];
+    if (!err) return s;
+    memcpy(m, err->msg, sizeof m);
+    m[sizeof m - 1] = '\0';
+    return ppd_err_set(err, s, "'%s': %s", path, m);
+}
+
+PPD_API ppd_status ppd_npy_load(const char *path, ppd_array *out, const ppd_allocator *a, ppd_err *err) {
+    void *img;
+    size_t n;
+    ppd_status s;
+    if (!out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy: output array is NULL");
+    memset(out, 0, sizeof *out);
+    PPD__TRY(ppd_io_read_file(path, &img, &n, a, err));
+    s = ppd_npy_parse(img, n, out, a, err);
+    ppd_free(a, img);
+    return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
+}
+
+PPD_API void ppd_array_free(ppd_array *arr, const ppd_allocator *a) {
+    if (!arr) return;
+    ppd_free(a, arr->data);
+    memset(arr, 0, sizeof *arr);
+}
+
+static ppd_status ppd__npy_save(const char *path, const void *data, int f64, int ndim,
+                                const size_t *shape, ppd_err *err) {
+    char hdr[640];
+    int k, d;
+    size_t count = 1, i, total;
+    ppd_buf b;
+    ppd_status s;
+    if (ndim < 0 || ndim > PPD_NPY_MAX_DIM)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save '%s': ndim %d outside [0, %d]",
+                           path ? path : "", ndim, PPD_NPY_MAX_DIM);
+    if (ndim > 0 && !shape) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save: shape is NULL");
+    for (d = 0; d < ndim; d++) {
+        if (shape[d] && count > SIZE_MAX / 8 / shape[d])
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save: shape too large");
+        count *= shape[d];
+    }
+    if (count && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save: data is NULL");
+    k = snprintf(hdr, sizeof hdr, "{'descr': '%s', 'fortran_order': False, 'shape': (", f64 ? "<f8" : "<f4");
+    for (d = 0; d < ndim; d++)
+        k += snprintf(hdr + k, sizeof hdr - (size_t)k, d ? ", %lu" : "%lu", (unsigned long)shape[d]);
+    k += snprintf(hdr + k, sizeof hdr - (size_t)k, ndim == 1 ? ",), }" : "), }");
+    /* pad with spaces and a final '\n' so that the data starts 64-byte aligned */
+    total = 10 + (size_t)k + 1;
+    while (total % 64) { hdr[k++] = ' '; total++; }
+    hdr[k++] = '\n';
+    memset(&b, 0, sizeof b);
+    ppd_buf_put(&b, "\x93NUMPY\x01\x00", 8);
+    {
+        unsigned char hl[2];
+        hl[0] = (unsigned char)(k & 0xFF);
+        hl[1] = (unsigned char)((k >> 8) & 0xFF);
+        ppd_buf_put(&b, hl, 2);
+    }
+    ppd_buf_put(&b, hdr, (size_t)k);
+    if (!f64) ppd_buf_put_f32s(&b, (const float *)data, count);
+    else {
+        const double *x = (const double *)data;
+        unsigned char t[512];
+        size_t m = 0;
+        for (i = 0; i < count; i++) {
+            ppd__io_le64_put(t + m, ppd__io_f64_bits(x[i]));
+            m += 8;
+            if (m == sizeof t) { ppd_buf_put(&b, t, m); m = 0; }
+        }
+        if (m) ppd_buf_put(&b, t, m);
+    }
+    if (b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "npy save: out of memory"); }
+    s = ppd_io_write_atomic(path, b.data, b.len, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+PPD_API ppd_status ppd_npy_save(const char *path, const float *data, int ndim,
+                                const size_t *shape, ppd_err *err) {
+    return ppd__npy_save(path, data, 0, ndim, shape, err);
+}
+PPD_API ppd_status ppd_npy_save_f64(const char *path, const double *data, int ndim,
+                                    const size_t *shape, ppd_err *err) {
+    return ppd__npy_save(path, data, 1, ndim, shape, err);
+}
+
+/* ---- blob files ---- */
+#define PPD__BLOB_MAGIC "PPDSBI\r\n"
+#define PPD__BLOB_ENDIAN 0x01020304u
+
+static void ppd__io_kind_text(char dst[5], const unsigned char *k) {
+    int i;
+    for (i = 0; i < 4; i++) dst[i] = (k[i] >= 32 && k[i] < 127) ? (char)k[i] : '?';
+    dst[4] = '\0';
+}
+
+PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[4], uint32_t max_version,
+                                     uint32_t *version, ppd_buf *payload, ppd_err *err) {
+    const unsigned char *b = (const unsigned char *)img;
+    ppd_rd r;
+    unsigned char k[4];
+    char ks[5], want[5], lib[64];
+    uint32_t ver, tag, crc_file, crc;
+    uint64_t plen;
+    size_t after;
+    if (!payload) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "blob: payload buffer is NULL");
+    if (!b && n) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "blob: image is NULL");
+    if (n < 8 || memcmp(b, PPD__BLOB_MAGIC, 8) != 0) {
+        if (n >= 7 && memcmp(b, "PPDSBI\n", 7) == 0)
+            return ppd_err_set(err, PPD_ERR_FORMAT, "blob: bad magic (line endings were converted: copy in binary mode)");
+        return ppd_err_set(err, PPD_ERR_FORMAT, "blob: bad magic (not a ppdsbi file)");
+    }
+    r.p = b; r.len = n; r.pos = 8; r.err = err;
+    PPD__TRY(ppd_rd_get(&r, k, 4, "file kind"));
+    ppd__io_kind_text(ks, k);
+    if (kind && memcmp(k, kind, 4) != 0) {
+        ppd__io_kind_text(want, (const unsigned char *)kind);
+        return ppd_err_set(err, PPD_ERR_FORMAT, "blob: file kind '%s', expected '%s'", ks, want);
+    }
+    PPD__TRY(ppd_rd_u32(&r, &ver, "format version"));
+    if (ver > max_version)
+        return ppd_err_set(err, PPD_ERR_VERSION, "blob '%s': format version %lu is newer than supported %lu (upgrade ppdsbi)",
+                           ks, (unsigned long)ver, (unsigned long)max_version);
+    if (ver == 0) return ppd_err_set(err, PPD_ERR_FORMAT, "blob '%s': format version 0 is invalid", ks);
+    PPD__TRY(ppd_rd_u32(&r, &tag, "endianness tag"));
+    if (tag != PPD__BLOB_ENDIAN)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "blob '%s': endianness tag 0x%08lx, expected 0x01020304",
+                           ks, (unsigned long)tag);
+    PPD__TRY(ppd_rd_str(&r, lib, sizeof lib, "library version"));
+    PPD__TRY(ppd_rd_u64(&r, &plen, "payload length"));
+    after = n - r.pos;
+    if (after < 4 || plen > (uint64_t)(after - 4))
+        return ppd_err_set(err, PPD_ERR_FORMAT,
+                           "blob '%s': truncated: header declares %llu payload bytes + 4 checksum bytes, %lu bytes follow",
+                           ks, (unsigned long long)plen, (unsigned long)after);
+    if (plen < (uint64_t)(after - 4))
+        return ppd_err_set(err, PPD_ERR_FORMAT, "blob '%s': %llu unexpected bytes after the payload",
+                           ks, (unsigned long long)((uint64_t)(after - 4) - plen));
+    crc_file = ppd__io_le32(b + n - 4);
+    crc = ppd_crc32(0, b, n - 4);
+    if (crc != crc_file)
+        return ppd_err_set(err, PPD_ERR_CHECKSUM, "blob '%s': CRC-32 0x%08lx, file says 0x%08lx (corrupt file)",
+                           ks, (unsigned long)crc, (unsigned long)crc_file);
+    payload->len = 0;
+    payload->failed = 0;
+    if (ppd_buf_put(payload, b + r.pos, (size_t)plen) != PPD_OK)
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "blob '%s': out of memory for %llu payload bytes",
+                           ks, (unsigned long long)plen);
+    if (version) *version = ver;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_io_save_blob(const char *path, const char kind[4], uint32_t version,
+                                    const ppd_buf *payload, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    if (!kind || !payload) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save blob: kind or payload is NULL");
+    if (payload->failed)
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "save blob '%s': the payload buffer had a failed allocation",
+                           path ? path : "");
+    if (version == 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save blob: version must be >= 1");
+    memset(&b, 0, sizeof b);
+    b.allocator = payload->allocator;
+    ppd_buf_put(&b, PPD__BLOB_MAGIC, 8);
+    ppd_buf_put(&b, kind, 4);
+    ppd_buf_put_u32(&b, version);
+    ppd_buf_put_u32(&b, PPD__BLOB_ENDIAN);
+    ppd_buf_put_str(&b, PPD_VERSION_STRING);
+    ppd_buf_put_u64(&b, (uint64_t)payload->len);
+    ppd_buf_put(&b, payload->data, payload->len);
+    if (!b.failed) ppd_buf_put_u32(&b, ppd_crc32(0, b.data, b.len));
+    if (b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "save blob: out of memory"); }
+    s = ppd_io_write_atomic(path, b.data, b.len, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
+                                    uint32_t *version, ppd_buf *payload, ppd_err *err) {
+    void *img;
+    size_t n;
+    ppd_status s;
+    PPD__TRY(ppd_io_read_file(path, &img, &n, payload ? &payload->allocator : NULL, err));
+    s = ppd_io_parse_blob(img, n, kind, max_version, version, payload, err);
+    ppd_free(payload ? &payload->allocator : NULL, img);
+    return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
+}
+
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    if (!path || !put || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = put(obj, &b);
+    if (s == PPD_OK && b.failed) s = PPD_ERR_OUT_OF_MEMORY;
+    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "save %.4s: serialising failed (%s)", kind, ppd_status_str(s)); }
+    s = ppd_io_save_blob(path, kind, version, &b, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_rd r;
+    ppd_status s;
+    if (!path || !get || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "load %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = ppd_io_load_blob(path, kind, max_version, NULL, &b, err);
+    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
+    memset(&r, 0, sizeof r);
+    r.p = b.data; r.len = b.len; r.err = err;
+    s = get(obj, &r, a, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+/* =========================================================================
    >>ode (implementation)  Dormand-Prince 5(4), FSAL, dense output (DOPRI5)
    ========================================================================= */
 /* Butcher tableau (Dormand & Prince 1980; Hairer, Norsett & Wanner 1993, Table II.5.2). */
@@ -3210,6 +4150,11 @@ static int ppd__ode_finite(int n, const double *v) {
     return 1;
 }
 
+/* Long by design (~220 lines): one Dormand-Prince 5(4) step loop whose
+   Butcher tableau, PI step-size controller, event bracketing and dense
+   output share the stage vectors and the controller state; split apart they
+   would pass a dozen arrays and scalars through every call, as the
+   reference codes (Hairer's DOPRI5) also keep them in one routine. */
 PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1, double *y,
                                      double *work, size_t nwork, ppd_ode_stats *stats,
                                      ppd_err *err) {
@@ -3434,7 +4379,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
 
 /* =========================================================================
    >>wind (implementation)
-   Nested bracketed solves (physics.md 1.5, made fast):
+   Nested bracketed solves (docs/wind.md), with fast paths:
      ridge   u*(s): root of Q = d eps/du at fixed s (monotone in u on each side
              of u = ln k^2), safeguarded Newton;
      slow    S(k, lambda) = max_s eps(u*(s), s): log scan + Brent on P = d eps/ds
@@ -3567,41 +4512,64 @@ static void ppd__wind_ridge_pt(ppd__wnd *W, double s, int side, double guess, pp
     ppd__wind_ev(W, &g, o->u, &o->h, NULL, NULL, &o->P);
 }
 
+/* Brent's root finder (zeroin; Brent 1973, ch. 4) in reverse communication,
+   so each caller keeps its own evaluation with its side effects (warm
+   guesses, cached points): init with a bracket f(a), f(b) of opposite signs;
+   then loop { if (ppd__brent_done(&z)) break; ppd__brent_step(&z); z.fb =
+   f(z.b); }. z.b is the estimate at any time (after _done, the best end). */
+typedef struct ppd__brent { double a, b, c, fa, fb, fc, d, e, tol, m, xtol; } ppd__brent;
+
+static void ppd__brent_init(ppd__brent *z, double a, double fa, double b, double fb, double xtol) {
+    z->a = a; z->fa = fa; z->b = b; z->fb = fb; z->c = a; z->fc = fa;
+    z->d = z->e = b - a; z->xtol = xtol; z->tol = z->m = 0.0;
+}
+
+/* Keep the root bracketed by [b, c] with |f(b)| <= |f(c)|; 1 when converged. */
+static int ppd__brent_done(ppd__brent *z) {
+    if ((z->fb > 0 && z->fc > 0) || (z->fb < 0 && z->fc < 0)) { z->c = z->a; z->fc = z->fa; z->d = z->e = z->b - z->a; }
+    if (fabs(z->fc) < fabs(z->fb)) { z->a = z->b; z->b = z->c; z->c = z->a; z->fa = z->fb; z->fb = z->fc; z->fc = z->fa; }
+    z->tol = 2.0 * DBL_EPSILON * fabs(z->b) + 0.5 * z->xtol;
+    z->m = 0.5 * (z->c - z->b);
+    return fabs(z->m) <= z->tol || z->fb == 0.0;
+}
+
+/* Move z->b to the next point: inverse quadratic / secant step when it
+   stays inside and shrinks fast enough, else bisection. */
+static void ppd__brent_step(ppd__brent *z) {
+    double tol = z->tol, m = z->m, p, qq, r, sx;
+    if (fabs(z->e) >= tol && fabs(z->fa) > fabs(z->fb)) {
+        sx = z->fb / z->fa;
+        if (z->a == z->c) { p = 2.0 * m * sx; qq = 1.0 - sx; }
+        else {
+            double qa = z->fa / z->fc;
+            r = z->fb / z->fc;
+            p = sx * (2.0 * m * qa * (qa - r) - (z->b - z->a) * (r - 1.0));
+            qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
+        }
+        if (p > 0) qq = -qq; else p = -p;
+        if (2.0 * p < PPD__MIN(3.0 * m * qq - fabs(tol * qq), fabs(z->e * qq))) { z->e = z->d; z->d = p / qq; }
+        else { z->d = m; z->e = z->d; }
+    } else { z->d = m; z->e = z->d; }
+    z->a = z->b; z->fa = z->fb;
+    z->b += (fabs(z->d) > tol) ? z->d : (m > 0 ? tol : -tol);
+}
+
 /* Brent root of P along the ridge on [a, b] (P(a) > 0 > P(b)); returns the point. */
 static void ppd__wind_ridge_max(ppd__wnd *W, int side, ppd__wrp pa, ppd__wrp pb, double stol,
                                 ppd__wrp *out) {
-    /* zeroin on P(s) in s (Brent 1973) */
-    double a = pa.s, b = pb.s, fa = pa.P, fb = pb.P, c = a, fc = fa, d = b - a, e = d;
+    ppd__brent z;
     double ua = pa.u, ub = pb.u;
     ppd__wrp cur = pb;
     int it;
+    ppd__brent_init(&z, pa.s, pa.P, pb.s, pb.P, stol);
     for (it = 0; it < 100; it++) {
-        double tol, m, p, qq, r, sx;
-        if ((fb > 0 && fc > 0) || (fb < 0 && fc < 0)) { c = a; fc = fa; d = e = b - a; }
-        if (fabs(fc) < fabs(fb)) { a = b; b = c; c = a; fa = fb; fb = fc; fc = fa; }
-        tol = 2.0 * DBL_EPSILON * fabs(b) + 0.5 * stol;
-        m = 0.5 * (c - b);
-        if (fabs(m) <= tol || fb == 0.0) break;
-        if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-            sx = fb / fa;
-            if (a == c) { p = 2.0 * m * sx; qq = 1.0 - sx; }
-            else {
-                double qa = fa / fc;
-                r = fb / fc;
-                p = sx * (2.0 * m * qa * (qa - r) - (b - a) * (r - 1.0));
-                qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
-            }
-            if (p > 0) qq = -qq; else p = -p;
-            if (2.0 * p < PPD__MIN(3.0 * m * qq - fabs(tol * qq), fabs(e * qq))) { e = d; d = p / qq; }
-            else { d = m; e = d; }
-        } else { d = m; e = d; }
-        a = b; fa = fb;
-        b += (fabs(d) > tol) ? d : (m > 0 ? tol : -tol);
-        ppd__wind_ridge_pt(W, b, side, 0.5 * (ua + ub), &cur);
-        fb = cur.P;
+        if (ppd__brent_done(&z)) break;
+        ppd__brent_step(&z);
+        ppd__wind_ridge_pt(W, z.b, side, 0.5 * (ua + ub), &cur);
+        z.fb = cur.P;
         ua = ub; ub = cur.u;
     }
-    if (cur.s != b) ppd__wind_ridge_pt(W, b, side, ub, &cur);
+    if (cur.s != z.b) ppd__wind_ridge_pt(W, z.b, side, ub, &cur);
     *out = cur;
 }
 
@@ -3684,7 +4652,7 @@ static double ppd__wind_gk(ppd__wnd *W, double lnk, ppd__wkst *ks) {
 /* Solve g(k) = 0 for the current lambda. Returns 0 ok, 1 NO_SLOW. */
 static int ppd__wind_solve_k(ppd__wnd *W, double s_end, double kguess, double sl_hint, double ktol,
                              ppd__wkst *ks, double *kout) {
-    double kmax = ppd__wind_kmax(W), a, b, fa, fb, c, fc, d, e;
+    double kmax = ppd__wind_kmax(W), a, b, fa, fb;
     int it;
     ks->s_end = s_end;
     ks->nscan = 28;
@@ -3722,30 +4690,15 @@ static int ppd__wind_solve_k(ppd__wnd *W, double s_end, double kguess, double sl
     if (!(fa > 0)) { *kout = exp(b); return 1; }
 have_bracket:
     /* Brent (zeroin) in ln k */
-    c = a; fc = fa; d = e = b - a;
-    for (it = 0; it < 100; it++) {
-        double tol, m, p, qq, r, sx;
-        if ((fb > 0 && fc > 0) || (fb < 0 && fc < 0)) { c = a; fc = fa; d = e = b - a; }
-        if (fabs(fc) < fabs(fb)) { a = b; b = c; c = a; fa = fb; fb = fc; fc = fa; }
-        tol = 2.0 * DBL_EPSILON * fabs(b) + 0.5 * ktol;
-        m = 0.5 * (c - b);
-        if (fabs(m) <= tol || fb == 0.0) break;
-        if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-            sx = fb / fa;
-            if (a == c) { p = 2.0 * m * sx; qq = 1.0 - sx; }
-            else {
-                double qa = fa / fc;
-                r = fb / fc;
-                p = sx * (2.0 * m * qa * (qa - r) - (b - a) * (r - 1.0));
-                qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
-            }
-            if (p > 0) qq = -qq; else p = -p;
-            if (2.0 * p < PPD__MIN(3.0 * m * qq - fabs(tol * qq), fabs(e * qq))) { e = d; d = p / qq; }
-            else { d = m; e = d; }
-        } else { d = m; e = d; }
-        a = b; fa = fb;
-        b += (fabs(d) > tol) ? d : (m > 0 ? tol : -tol);
-        fb = ppd__wind_gk(W, b, ks);
+    {
+        ppd__brent z;
+        ppd__brent_init(&z, a, fa, b, fb, ktol);
+        for (it = 0; it < 100; it++) {
+            if (ppd__brent_done(&z)) break;
+            ppd__brent_step(&z);
+            z.fb = ppd__wind_gk(W, z.b, ks);
+        }
+        b = z.b;
     }
     /* final state at b; make sure ks->sp belongs to b */
     fb = ppd__wind_gk(W, b, ks);
@@ -4008,37 +4961,18 @@ static int ppd__wind_lambda_search(ppd__wnd *W, double lmax, double lguess, cons
         return 3;
     }
     {   /* Brent in ln lambda on F_eff (infeasible counts as F = +1) */
-        double a = log(lo.lam), b = log(hi.lam), fa = (lo.code == 0) ? lo.F : 1.0, fb = hi.F, c, fc, d, e;
+        ppd__brent z;
         *best = hi;
-        c = a; fc = fa; d = e = b - a;
+        ppd__brent_init(&z, log(lo.lam), (lo.code == 0) ? lo.F : 1.0, log(hi.lam), hi.F, rtol);
         for (it = 0; it < 100; it++) {
-            double tol, mm, p, qq, r, sx;
-            if ((fb > 0 && fc > 0) || (fb < 0 && fc < 0)) { c = a; fc = fa; d = e = b - a; }
-            if (fabs(fc) < fabs(fb)) { a = b; b = c; c = a; fa = fb; fb = fc; fc = fa; }
-            tol = 2.0 * DBL_EPSILON * fabs(b) + 0.5 * rtol;
-            mm = 0.5 * (c - b);
-            if (fabs(mm) <= tol || fb == 0.0) break;
+            if (ppd__brent_done(&z)) break;
             if (best->code == 0 && fabs(best->F) <= 1e-15 * (1.0 + W->w2 * best->lam)) break;   /* rounding floor */
-            if (fabs(e) >= tol && fabs(fa) > fabs(fb)) {
-                sx = fb / fa;
-                if (a == c) { p = 2.0 * mm * sx; qq = 1.0 - sx; }
-                else {
-                    double qa = fa / fc;
-                    r = fb / fc;
-                    p = sx * (2.0 * mm * qa * (qa - r) - (b - a) * (r - 1.0));
-                    qq = (qa - 1.0) * (r - 1.0) * (sx - 1.0);
-                }
-                if (p > 0) qq = -qq; else p = -p;
-                if (2.0 * p < PPD__MIN(3.0 * mm * qq - fabs(tol * qq), fabs(e * qq))) { e = d; d = p / qq; }
-                else { d = mm; e = d; }
-            } else { d = mm; e = d; }
-            a = b; fa = fb;
-            b += (fabs(d) > tol) ? d : (mm > 0 ? tol : -tol);
-            if (!(use_hints && have_last && ppd__wind_at_lambda_nt(W, exp(b), &last, s_far, &cur)))
-                ppd__wind_at_lambda(W, exp(b), best->k, use_hints ? best->sl.s : -1.0,
+            ppd__brent_step(&z);
+            if (!(use_hints && have_last && ppd__wind_at_lambda_nt(W, exp(z.b), &last, s_far, &cur)))
+                ppd__wind_at_lambda(W, exp(z.b), best->k, use_hints ? best->sl.s : -1.0,
                                     use_hints && best->fm_interior ? best->fm.s : -1.0, 0.01 * rtol, s_far, &cur);
             if (cur.code == 0 && cur.fm_interior) { last = cur; have_last = 1; }
-            fb = (cur.code == 0) ? cur.F : 1.0;
+            z.fb = (cur.code == 0) ? cur.F : 1.0;
             if (cur.code == 0 && (fabs(cur.F) <= fabs(best->F) || it == 0)) *best = cur;
         }
     }
@@ -4225,6 +5159,10 @@ static ppd_status ppd__wind_table(ppd__wnd *W, const ppd_wind_desc *desc, int nt
     return PPD_OK;
 }
 
+/* Long (~130 lines): argument checks, the lambda search, the verification
+   scans and the tabulation run in sequence on one solver state W; each
+   stage is already its own function (ppd__wind_lambda_search, _ridge_scan,
+   _table), what is left here is their order and the error mapping. */
 PPD_API ppd_status ppd_wind_solve(const ppd_wind_desc *desc, ppd_wind_sol *sol, ppd_err *err) {
     ppd__wnd W;
     double th, z0, q, om, lmax, rtol, smax, s_far;
@@ -5728,14 +6666,27 @@ static const ppd_param_info ppd__params[PPD_NPARAM] = {
     { "L_Xray",  "erg/s", "log10",  28.0,                 32.0 },
     { "inc",     "deg",   "linear", 0.0,                  90.0 } };
 static const int ppd__param_log[PPD_NPARAM] = { 1, 0, 0, 1, 1, 1, 1, 1, 0 };
-/* truncated-normal components (params 4..7): mean, sd in log10 */
-static const double ppd__prior_mu[4] = { 0.0, 31.5, 41.5, 30.3 };
-static const double ppd__prior_sd[4] = { 0.3, 0.5, 0.5, 0.5 };
-#define PPD__RIN_MU (-1.2218487496163564)   /* log10 0.06 */
-#define PPD__RIN_SD 0.15
-#define PPD__RIN_W  0.7
-#define PPD__RIN_B0 (-0.3010299956639812)   /* log10 0.5 */
-#define PPD__RIN_B1 0.47712125471966244     /* log10 3 */
+/* The prior, one row per parameter (paper sec. 2): the kind of each
+   marginal and its shape constants; the support is ppd__params[i].lo/hi.
+   ppd_prior_sample and ppd_prior_log_prob both read only these two tables.
+     UNIFORM    uniform on [lo, hi]
+     UNIFORM_T  c_s with T = mu m_H c_s^2 / k_B uniform on [a, b] K
+     TRUNCNORM  normal (a = mean, b = sd) truncated to [lo, hi]
+     MIXTURE    w N(a, b^2) + (1 - w) U[c, d], truncated to [lo, hi]
+                (R_in: primordial disks near 0.06 au, cavities 0.5-3 au) */
+enum { PPD__PRIOR_UNIFORM, PPD__PRIOR_UNIFORM_T, PPD__PRIOR_TRUNCNORM, PPD__PRIOR_MIXTURE };
+typedef struct ppd__prior_row { int kind; double a, b, w, c, d; } ppd__prior_row;
+static const ppd__prior_row ppd__prior[PPD_NPARAM] = {
+    { PPD__PRIOR_UNIFORM,   0, 0, 0, 0, 0 },
+    { PPD__PRIOR_UNIFORM_T, 5000.0, 10000.0, 0, 0, 0 },
+    { PPD__PRIOR_UNIFORM,   0, 0, 0, 0, 0 },
+    { PPD__PRIOR_MIXTURE,   -1.2218487496163564 /* log10 0.06 */, 0.15, 0.7,
+                            -0.3010299956639812 /* log10 0.5 */, 0.47712125471966244 /* log10 3 */ },
+    { PPD__PRIOR_TRUNCNORM, 0.0, 0.3, 0, 0, 0 },
+    { PPD__PRIOR_TRUNCNORM, 31.5, 0.5, 0, 0, 0 },
+    { PPD__PRIOR_TRUNCNORM, 41.5, 0.5, 0, 0, 0 },
+    { PPD__PRIOR_TRUNCNORM, 30.3, 0.5, 0, 0, 0 },
+    { PPD__PRIOR_UNIFORM,   0, 0, 0, 0, 0 } };
 
 PPD_API const ppd_param_info *ppd_param(int i) {
     return (i >= 0 && i < PPD_NPARAM) ? &ppd__params[i] : NULL;
@@ -5745,30 +6696,57 @@ PPD_API void ppd_param_physical(const double *theta, double *phys) {
     for (i = 0; i < PPD_NPARAM; i++) phys[i] = ppd__param_log[i] ? pow(10.0, theta[i]) : theta[i];
 }
 
+
 static double ppd__Phi(double z) { return 0.5 * erfc(-z / sqrt(2.0)); }
+
+/* One draw of parameter i (rejection for the truncated kinds). */
+static double ppd__prior_draw(int i, ppd_rng *rng) {
+    const ppd_param_info *p = &ppd__params[i];
+    const ppd__prior_row *q = &ppd__prior[i];
+    double v;
+    switch (q->kind) {
+    case PPD__PRIOR_UNIFORM_T:
+        v = ppd__cs_of_T(q->a + (q->b - q->a) * ppd_rng_uniform(rng));
+        return v < p->lo ? p->lo : (v > p->hi ? p->hi : v);
+    case PPD__PRIOR_TRUNCNORM:
+        for (;;) { v = q->a + q->b * ppd_rng_normal(rng); if (v >= p->lo && v <= p->hi) return v; }
+    case PPD__PRIOR_MIXTURE:
+        for (;;) {
+            if (ppd_rng_uniform(rng) < q->w) v = q->a + q->b * ppd_rng_normal(rng);
+            else v = q->c + (q->d - q->c) * ppd_rng_uniform(rng);
+            if (v >= p->lo && v <= p->hi) return v;
+        }
+    default:
+        return p->lo + (p->hi - p->lo) * ppd_rng_uniform(rng);
+    }
+}
+
+/* log density of parameter i at v (inside its support). */
+static double ppd__prior_logpdf(int i, double v) {
+    const ppd_param_info *p = &ppd__params[i];
+    const ppd__prior_row *q = &ppd__prior[i];
+    switch (q->kind) {
+    case PPD__PRIOR_UNIFORM_T: {   /* p(c) = dT/dc / (b - a) with T = K c^2 */
+        double K = PPD__MU_DEFAULT * PPD_LINE_MH * 1e10 / PPD_LINE_KB;
+        return log(2.0 * K * v / (q->b - q->a)); }
+    case PPD__PRIOR_TRUNCNORM: {
+        double z = (v - q->a) / q->b, Z = ppd__Phi((p->hi - q->a) / q->b) - ppd__Phi((p->lo - q->a) / q->b);
+        return -0.5 * z * z - log(q->b * sqrt(2.0 * PPD__PI)) - log(Z); }
+    case PPD__PRIOR_MIXTURE: {
+        double z = (v - q->a) / q->b, pa, pb, Z;
+        pa = exp(-0.5 * z * z) / (q->b * sqrt(2.0 * PPD__PI));
+        pb = (v >= q->c) ? 1.0 / (q->d - q->c) : 0.0;
+        Z = q->w * (ppd__Phi((p->hi - q->a) / q->b) - ppd__Phi((p->lo - q->a) / q->b)) + (1.0 - q->w);
+        return log((q->w * pa + (1.0 - q->w) * pb) / Z); }
+    default:
+        return -log(p->hi - p->lo);
+    }
+}
 
 PPD_API ppd_status ppd_prior_sample(ppd_rng *rng, double *theta) {
     int i;
-    const ppd_param_info *p = ppd__params;
     if (!rng || !theta) return PPD_ERR_INVALID_ARG;
-    theta[0] = p[0].lo + (p[0].hi - p[0].lo) * ppd_rng_uniform(rng);
-    theta[1] = ppd__cs_of_T(5000.0 + 5000.0 * ppd_rng_uniform(rng));
-    if (theta[1] < p[1].lo) theta[1] = p[1].lo;
-    if (theta[1] > p[1].hi) theta[1] = p[1].hi;
-    theta[2] = 20.0 + 50.0 * ppd_rng_uniform(rng);
-    for (;;) {
-        double l;
-        if (ppd_rng_uniform(rng) < PPD__RIN_W) l = PPD__RIN_MU + PPD__RIN_SD * ppd_rng_normal(rng);
-        else l = PPD__RIN_B0 + (PPD__RIN_B1 - PPD__RIN_B0) * ppd_rng_uniform(rng);
-        if (l >= p[3].lo && l <= p[3].hi) { theta[3] = l; break; }
-    }
-    for (i = 4; i < 8; i++) {
-        for (;;) {
-            double v = ppd__prior_mu[i - 4] + ppd__prior_sd[i - 4] * ppd_rng_normal(rng);
-            if (v >= p[i].lo && v <= p[i].hi) { theta[i] = v; break; }
-        }
-    }
-    theta[8] = 90.0 * ppd_rng_uniform(rng);
+    for (i = 0; i < PPD_NPARAM; i++) theta[i] = ppd__prior_draw(i, rng);
     return PPD_OK;
 }
 
@@ -5790,26 +6768,7 @@ PPD_API ppd_status ppd_prior_log_prob(const double *theta, double *lp, ppd_err *
             return ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR, "prior: theta[%d] (%s) = %g outside [%g, %g]", i, p[i].name,
                                theta[i], p[i].lo, p[i].hi);
     }
-    s -= log(p[0].hi - p[0].lo);
-    {   /* uniform in T: p(c) = dT/dc / 5000 with T = K c^2 */
-        double K = PPD__MU_DEFAULT * PPD_LINE_MH * 1e10 / PPD_LINE_KB;
-        s += log(2.0 * K * theta[1] / 5000.0);
-    }
-    s -= log(50.0);
-    {
-        double z = (theta[3] - PPD__RIN_MU) / PPD__RIN_SD, pa, pb, Z;
-        pa = exp(-0.5 * z * z) / (PPD__RIN_SD * sqrt(2.0 * PPD__PI));
-        pb = (theta[3] >= PPD__RIN_B0) ? 1.0 / (PPD__RIN_B1 - PPD__RIN_B0) : 0.0;
-        Z = PPD__RIN_W * (ppd__Phi((p[3].hi - PPD__RIN_MU) / PPD__RIN_SD) - ppd__Phi((p[3].lo - PPD__RIN_MU) / PPD__RIN_SD))
-            + (1.0 - PPD__RIN_W);
-        s += log((PPD__RIN_W * pa + (1.0 - PPD__RIN_W) * pb) / Z);
-    }
-    for (i = 4; i < 8; i++) {
-        double mu = ppd__prior_mu[i - 4], sd = ppd__prior_sd[i - 4], z = (theta[i] - mu) / sd;
-        double Z = ppd__Phi((p[i].hi - mu) / sd) - ppd__Phi((p[i].lo - mu) / sd);
-        s += -0.5 * z * z - log(sd * sqrt(2.0 * PPD__PI)) - log(Z);
-    }
-    s -= log(90.0);
+    for (i = 0; i < PPD_NPARAM; i++) s += ppd__prior_logpdf(i, theta[i]);
     *lp = s;
     return PPD_OK;
 }
@@ -10308,34 +11267,19 @@ fail:
     return PPD_ERR_FORMAT;
 }
 
+static ppd_status ppd__enc_put(const void *o, ppd_buf *b) { return ppd_enc_serialize((const ppd_enc *)o, b); }
+static ppd_status ppd__enc_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    return ppd_enc_deserialize((ppd_enc *)o, r, a, err);
+}
+
 PPD_API ppd_status ppd_enc_save(const ppd_enc *enc, const char *path, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
     if (!enc || !enc->params || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_save: NULL argument");
-    memset(&b, 0, sizeof b);
-    b.allocator = enc->d.allocator;
-    s = ppd_enc_serialize(enc, &b);
-    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "enc_save: serialising failed"); }
-    s = ppd_io_save_blob(path, "ENCD", PPD__ENC_VERSION, &b, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_save_object(path, "ENCD", PPD__ENC_VERSION, ppd__enc_put, enc, &enc->d.allocator, err);
 }
 
 PPD_API ppd_status ppd_enc_load(ppd_enc *enc, const char *path, const ppd_allocator *a, ppd_err *err) {
-    ppd_buf b;
-    ppd_rd rd;
-    uint32_t ver;
-    ppd_status s;
     if (!enc || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_load: NULL argument");
-    memset(&b, 0, sizeof b);
-    if (a) b.allocator = *a;
-    s = ppd_io_load_blob(path, "ENCD", PPD__ENC_VERSION, &ver, &b, err);
-    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
-    memset(&rd, 0, sizeof rd);
-    rd.p = b.data; rd.len = b.len; rd.err = err;
-    s = ppd_enc_deserialize(enc, &rd, a, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_load_object(path, "ENCD", PPD__ENC_VERSION, ppd__enc_get, enc, a, err);
 }
 
 /* ---- training ---- */
@@ -10561,6 +11505,14 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
     return PPD_OK;
 }
 
+PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err) {
+    ppd_status s;
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_run: trainer not created");
+    while (tr->epoch < tr->d.epochs && !tr->stopped)
+        if ((s = ppd_enc_trainer_epoch(tr)) != PPD_OK) { if (err) *err = tr->err; return s; }
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr) {
     if (!tr || !tr->enc) return PPD_ERR_INVALID_ARG;
     if (!tr->d.keep_final && tr->best_epoch >= 0)
@@ -10672,10 +11624,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
     ppd_enc_trainer tr;
     ppd_status s = PPD_OK;
     PPD__TRY(ppd_enc_trainer_create(&tr, enc, desc, x, theta, n, err));
-    while (tr.epoch < tr.d.epochs && !tr.stopped) {
-        s = ppd_enc_trainer_epoch(&tr);
-        if (s != PPD_OK) { if (err) *err = tr.err; break; }
-    }
+    s = ppd_enc_trainer_run(&tr, err);
     if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr);
     if (result) {
         result->epochs_run = tr.epoch;
@@ -12240,6 +13189,13 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
                      tr->done ? tr->epoch : PPD__MIN(tr->d.max_epochs, tr->epoch + tr->d.patience - tr->bad_epochs),
                      "train %.4f val %.4f best %.4f (epoch %d; stops by the total unless val improves)",
                      tr->last_train, val, tr->best_val, tr->best_epoch);
+    if (tr->d.on_epoch && tr->d.on_epoch(tr->d.user, tr)) tr->stopped = 1;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_flow_trainer_run(ppd_flow_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->flow) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_run: trainer not initialised");
+    while (!tr->done && !tr->stopped) PPD__TRY(ppd_flow_trainer_epoch(tr, err));
     return PPD_OK;
 }
 
@@ -12333,9 +13289,9 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
     ppd_flow_trainer tr;
     ppd_status s;
     PPD__TRY(ppd_flow_trainer_init(&tr, f, desc, n, theta, ctx, err));
-    while (!tr.done)
-        if ((s = ppd_flow_trainer_epoch(&tr, err)) != PPD_OK) { ppd_flow_trainer_restore_best(&tr); ppd_flow_trainer_destroy(&tr); return s; }
+    s = ppd_flow_trainer_run(&tr, err);
     ppd_flow_trainer_restore_best(&tr);
+    if (s != PPD_OK) { ppd_flow_trainer_destroy(&tr); return s; }
     if (state_out) *state_out = tr; else ppd_flow_trainer_destroy(&tr);
     return PPD_OK;
 }
@@ -12373,18 +13329,27 @@ static char *ppd__sbi_strdup(const ppd_allocator *a, const char *s) {
     return p;
 }
 
-PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, ppd_err *err) {
+static ppd_status ppd__sbi_encoder_pass(const ppd_sbi_model *m, int k, const float *x, float *out, int predict,
+                                        int n_threads, ppd_err *err) {
+    ppd_enc_ws ws;
+    ppd_status s;
+    PPD__TRY(ppd_enc_ws_create(&ws, &m->enc, n_threads > 1 ? n_threads : 1, err));
+    s = predict ? ppd_enc_predict(&m->enc, &ws, x, k, out, err) : ppd_enc_forward(&m->enc, &ws, x, k, out, err);
+    ppd_enc_ws_destroy(&ws);
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err) {
     if (!m || !x || !ctx || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_context: NULL argument or k = %d < 1", k);
-    if (m->has_encoder) {
-        ppd_enc_ws ws;
-        ppd_status s;
-        PPD__TRY(ppd_enc_ws_create(&ws, &m->enc, m->n_threads > 1 ? m->n_threads : 1, err));
-        s = ppd_enc_forward(&m->enc, &ws, x, k, ctx, err);
-        ppd_enc_ws_destroy(&ws);
-        return s;
-    }
+    if (m->has_encoder) return ppd__sbi_encoder_pass(m, k, x, ctx, 0, n_threads, err);
     memcpy(ctx, x, sizeof(float) * (size_t)k * m->l);
     return PPD_OK;
+}
+
+PPD_API ppd_status ppd_sbi_predict(const ppd_sbi_model *m, int k, const float *x, float *theta_hat, int n_threads, ppd_err *err) {
+    if (!m || !x || !theta_hat || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_predict: NULL argument or k = %d < 1", k);
+    if (!m->has_encoder) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_predict: the model has no encoder (trained with no_encoder)");
+    return ppd__sbi_encoder_pass(m, k, x, theta_hat, 1, n_threads, err);
 }
 
 static int ppd__sbi_row_ok(const float *v, int n) {
@@ -12412,264 +13377,406 @@ static ppd_status ppd__sbi_ckpt_write(const char *path, uint32_t stage, const pp
     return s;
 }
 
-PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
-                                 ppd_sbi_report *rep, ppd_err *err) {
+/* Resume state shared by the training steps: the checkpoint being resumed
+   from (read once; stage 1 holds the trained encoder, then the flow
+   trainer), the epochs run by this call (for stop_after_epochs) and the
+   status a per-epoch hook hit. */
+typedef struct ppd__sbi_ck {
+    const ppd_sbi_desc *sd;
+    ppd_sbi_model *m;
+    ppd_buf buf;
+    ppd_rd rd;
+    uint32_t stage;
+    int have, epochs_done;
+    ppd_status st;
+    ppd_err *err;
+    int (*enc_user)(void *user, const ppd_enc_trainer *tr);
+    int (*flow_user)(void *user, const ppd_flow_trainer *tr);
+    void *enc_user_data, *flow_user_data;
+} ppd__sbi_ck;
+
+static ppd_status ppd__sbi_ck_open(ppd__sbi_ck *ck, ppd_sbi_model *m, const ppd_sbi_desc *sd, ppd_err *err) {
+    FILE *fp;
+    uint32_t enc_flag = 0;
+    ppd_status s;
+    memset(ck, 0, sizeof *ck);
+    ck->sd = sd; ck->m = m; ck->err = err;
+    if (!sd->resume || !sd->checkpoint) return PPD_OK;
+    if (!(fp = fopen(sd->checkpoint, "rb"))) return PPD_OK;   /* nothing to resume: start fresh */
+    fclose(fp);
+    ck->buf.allocator = m->allocator;
+    PPD__TRY(ppd_io_load_blob(sd->checkpoint, "CKPT", 1, NULL, &ck->buf, err));
+    ck->rd.p = ck->buf.data; ck->rd.len = ck->buf.len; ck->rd.pos = 0; ck->rd.err = err;
+    if ((s = ppd_rd_u32(&ck->rd, &ck->stage, "checkpoint stage")) != PPD_OK ||
+        (s = ppd_rd_u32(&ck->rd, &enc_flag, "checkpoint encoder flag")) != PPD_OK) return s;
+    if (ck->stage > 1 || (int)enc_flag != !sd->no_encoder)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u) does not match this run",
+                           sd->checkpoint, (unsigned)ck->stage, (unsigned)enc_flag);
+    ck->have = 1;
+    ppd_log(&sd->logger, "sbi: resuming from %s (stage %s)", sd->checkpoint, ck->stage ? "flow" : "encoder");
+    return PPD_OK;
+}
+
+static void ppd__sbi_ck_close(ppd__sbi_ck *ck) { ppd_buf_free(&ck->buf); }
+
+/* After one epoch of either stage: count it, write the checkpoint, stop as
+   asked. `last` = the trainer just finished its final epoch. Nonzero = stop. */
+static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trainer *etr,
+                             const ppd_flow_trainer *ftr, int last) {
+    const ppd_sbi_desc *sd = ck->sd;
+    ck->epochs_done++;
+    if (sd->checkpoint && (ck->st = ppd__sbi_ckpt_write(sd->checkpoint, stage, etr, ck->m, ftr, ck->err)) != PPD_OK) return 1;
+    if (sd->stop_after_epochs > 0 && ck->epochs_done >= sd->stop_after_epochs && !last) {
+        ck->st = ppd_err_set(ck->err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
+                             "resume from the checkpoint", ck->epochs_done);
+        return 1;
+    }
+    return 0;
+}
+
+static int ppd__sbi_enc_hook(void *user, const ppd_enc_trainer *tr) {
+    ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
+    if (ck->enc_user && ck->enc_user(ck->enc_user_data, tr)) return 1;
+    return ppd__sbi_ck_epoch(ck, 0, tr, NULL, 0);
+}
+
+static int ppd__sbi_flow_hook(void *user, const ppd_flow_trainer *tr) {
+    ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
+    if (ck->flow_user && ck->flow_user(ck->flow_user_data, tr)) return 1;
+    return ppd__sbi_ck_epoch(ck, 1, NULL, tr, tr->done);
+}
+
+PPD_API void ppd_sbi_rows_free(ppd_sbi_rows *rows) {
+    ppd_allocator a;
+    if (!rows) return;
+    a = rows->allocator;
+    ppd_free(&a, rows->theta); ppd_free(&a, rows->x);
+    memset(rows, 0, sizeof *rows);
+}
+
+/* Model metadata from the desc: shapes, names, units, grid, meta text. */
+static ppd_status ppd__sbi_model_meta(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *sd, ppd_err *err) {
+    int j, D = ds->d, L = ds->l;
+    m->allocator = sd->flow.allocator;
+    m->d = D; m->l = L; m->seed = sd->seed;
+    m->has_encoder = 0;   /* set once the encoder exists */
+    m->truncate = sd->truncate > 0 ? 1 : 0;
+    m->c = sd->no_encoder ? L : D;
+    PPD__TRY(ppd__sbi_alloc_meta(m, err));
+    for (j = 0; j < D; j++) {
+        if (sd->names && sd->names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd->names[j]);
+        else snprintf(m->names[j], PPD_SBI_NAME, "theta%d", j);
+        if (sd->units && sd->units[j]) snprintf(m->units[j], PPD_SBI_NAME, "%s", sd->units[j]);
+    }
+    if (sd->vgrid) {
+        m->vgrid = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)L);
+        if (!m->vgrid) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_split: grid");
+        memcpy(m->vgrid, sd->vgrid, sizeof(float) * (size_t)L);
+    }
+    if (sd->meta && !(m->meta = ppd__sbi_strdup(&m->allocator, sd->meta)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_split: meta");
+    return PPD_OK;
+}
+
+/* Prior: as declared (never the data range), a family per parameter, the
+   box containing every row (ppd_prior_resolve); kind_out (D) or NULL. */
+static ppd_status ppd__sbi_prior(ppd_sbi_model *m, const ppd_sbi_desc *sd, int n, const float *theta,
+                                 int *kind_out, ppd_err *err) {
+    int *pk = kind_out;
+    ppd_status s;
+    if (!pk && !(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+    s = ppd_prior_resolve(m->d, sd->prior_kind, sd->lo, sd->hi, n, theta, pk, m->lo, m->hi, err);
+    if (pk != kind_out) ppd_free(&m->allocator, pk);
+    if (s == PPD_OK && m->truncate && !sd->lo)
+        s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: truncate = 1 needs a prior box (lo/hi)");
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_split(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
+                                 ppd_sbi_rows *train, ppd_sbi_report *rep, ppd_err *err) {
     ppd_sbi_desc sd;
-    ppd_sbi_report rp;
-    int D, L, C, i, j, n_ok = 0, n_test, n_use, *perm = NULL, *keep = NULL, *pk = NULL;
-    float *th = NULL, *xx = NULL, *ctx = NULL;
+    int D, L, i, n_ok = 0, n_test, n_use, *keep = NULL;
     float tf;
     ppd_status s = PPD_OK;
     ppd_rng r;
-    ppd_buf ck;                  /* checkpoint payload being resumed from */
-    ppd_rd ckr;
-    uint32_t ck_stage = 0, ck_enc = 0;
-    int have_ck = 0, epochs_done = 0;
-    memset(&ck, 0, sizeof ck);
-    memset(&ckr, 0, sizeof ckr);
-    if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
+    if (!m || !train) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_split: model or rows is NULL");
     memset(m, 0, sizeof *m);
+    memset(train, 0, sizeof *train);
     if (!ds || !ds->theta || !ds->x) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: dataset or its arrays are NULL");
     if (ds->d < 1 || ds->l < 1 || ds->n < 1)
         return ppd_err_set(err, PPD_ERR_SHAPE, "sbi_train: dataset n = %d, d = %d, l = %d (all must be >= 1)", ds->n, ds->d, ds->l);
     memset(&sd, 0, sizeof sd);
     if (desc) sd = *desc;
-    memset(&rp, 0, sizeof rp);
     D = ds->d; L = ds->l;
-    m->allocator = sd.flow.allocator;
-    m->d = D; m->l = L; m->seed = sd.seed;
-    m->has_encoder = 0;   /* set once the encoder exists */
-    m->truncate = sd.truncate > 0 ? 1 : 0;
-    m->n_threads = sd.n_threads > 0 ? sd.n_threads : 1;
-    C = sd.no_encoder ? L : D;
-    m->c = C;
-    if ((s = ppd__sbi_alloc_meta(m, err)) != PPD_OK) goto fail;
-    for (j = 0; j < D; j++) {
-        if (sd.names && sd.names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd.names[j]);
-        else snprintf(m->names[j], PPD_SBI_NAME, "theta%d", j);
-        if (sd.units && sd.units[j]) snprintf(m->units[j], PPD_SBI_NAME, "%s", sd.units[j]);
-    }
-    if (sd.vgrid) {
-        m->vgrid = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)L);
-        if (!m->vgrid) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: grid"); goto fail; }
-        memcpy(m->vgrid, sd.vgrid, sizeof(float) * (size_t)L);
-    }
-    if (sd.meta && !(m->meta = ppd__sbi_strdup(&m->allocator, sd.meta))) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: meta"); goto fail; }
-
-    /* 1. drop non-finite rows */
+    if ((s = ppd__sbi_model_meta(m, ds, &sd, err)) != PPD_OK) goto fail;
+    train->allocator = m->allocator;
+    /* drop non-finite rows */
     keep = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)ds->n);
     if (!keep) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d rows", ds->n); goto fail; }
     for (i = 0; i < ds->n; i++)
         if (ppd__sbi_row_ok(ds->theta + (size_t)i * D, D) && ppd__sbi_row_ok(ds->x + (size_t)i * L, L)) keep[n_ok++] = i;
-    rp.n_rows = ds->n; rp.n_dropped = ds->n - n_ok;
-    if (rp.n_dropped) ppd_log(&sd.logger, "sbi: dropped %d of %d rows with NaN/Inf", rp.n_dropped, ds->n);
-    /* 2. test split: a seeded permutation of the finite rows */
+    if (rep) { rep->n_rows = ds->n; rep->n_dropped = ds->n - n_ok; }
+    if (ds->n - n_ok) ppd_log(&sd.logger, "sbi: dropped %d of %d rows with NaN/Inf", ds->n - n_ok, ds->n);
+    /* test split: a seeded permutation of the finite rows (keep, shuffled
+       after the box is taken from it) */
     tf = sd.test_frac == 0.0f ? 0.15f : (sd.test_frac < 0.0f ? 0.0f : sd.test_frac);
-    if (tf >= 0.9f) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: test_frac = %g, want < 0.9", tf); goto fail; }
-    perm = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)(n_ok > 0 ? n_ok : 1));
-    if (!perm) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: split"); goto fail; }
-    for (i = 0; i < n_ok; i++) perm[i] = keep[i];
+    if (tf >= 0.9f) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: test_frac = %g, want < 0.9", (double)tf); goto fail; }
+    if ((s = ppd__sbi_prior(m, &sd, ds->n, ds->theta, NULL, err)) != PPD_OK) goto fail;
     ppd_rng_seed(&r, sd.seed, 0x53504c54u /* "SPLT" */);
-    ppd_rng_shuffle(&r, perm, (size_t)n_ok);
+    ppd_rng_shuffle(&r, keep, (size_t)n_ok);
     n_test = (int)((double)tf * n_ok);
     n_use = n_ok - n_test;
-    rp.n_test = n_test; rp.n_used = n_use;
-    if (n_use < 10) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: %d usable rows after dropping %d and holding out %d, need >= 10", n_use, rp.n_dropped, n_test); goto fail; }
+    if (rep) { rep->n_test = n_test; rep->n_used = n_use; }
+    if (n_use < 10) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: %d usable rows after dropping %d and holding out %d, need >= 10", n_use, ds->n - n_ok, n_test); goto fail; }
     m->n_test = n_test;
     m->test_idx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)(n_test > 0 ? n_test : 1));
     if (!m->test_idx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: test index"); goto fail; }
-    for (i = 0; i < n_test; i++) m->test_idx[i] = perm[i];
-    th = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * D);
-    xx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * L);
-    if (!th || !xx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d x %d floats", n_use, L); goto fail; }
+    for (i = 0; i < n_test; i++) m->test_idx[i] = keep[i];
+    train->n = n_use; train->d = D; train->l = L;
+    train->theta = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * D);
+    train->x = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * L);
+    if (!train->theta || !train->x) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d x %d floats", n_use, L); goto fail; }
     for (i = 0; i < n_use; i++) {
-        int row = perm[n_test + i];
-        memcpy(th + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
-        memcpy(xx + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
+        int row = keep[n_test + i];
+        memcpy(train->theta + (size_t)i * D, ds->theta + (size_t)row * D, sizeof(float) * (size_t)D);
+        memcpy(train->x + (size_t)i * L, ds->x + (size_t)row * L, sizeof(float) * (size_t)L);
     }
-    /* prior: as declared (never the data range), containing every row */
-    if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)D))) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior"); goto fail; }
-    if ((s = ppd_prior_resolve(D, sd.prior_kind, sd.lo, sd.hi, ds->n, ds->theta, pk, m->lo, m->hi, err)) != PPD_OK) goto fail;
-    if (m->truncate && !sd.lo) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: truncate = 1 needs a prior box (lo/hi)"); goto fail; }
-
-    if (sd.resume && sd.checkpoint) {
-        FILE *fp = fopen(sd.checkpoint, "rb");
-        if (fp) {
-            fclose(fp);
-            if ((s = ppd_io_load_blob(sd.checkpoint, "CKPT", 1, NULL, &ck, err)) != PPD_OK) goto fail;
-            ckr.p = ck.data; ckr.len = ck.len; ckr.pos = 0; ckr.err = err;
-            if ((s = ppd_rd_u32(&ckr, &ck_stage, "checkpoint stage")) != PPD_OK ||
-                (s = ppd_rd_u32(&ckr, &ck_enc, "checkpoint encoder flag")) != PPD_OK) goto fail;
-            if (ck_stage > 1 || (int)ck_enc != !sd.no_encoder) {
-                s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u) does not match this run",
-                                sd.checkpoint, (unsigned)ck_stage, (unsigned)ck_enc);
-                goto fail;
-            }
-            have_ck = 1;
-            ppd_log(&sd.logger, "sbi: resuming from %s (stage %s)", sd.checkpoint, ck_stage ? "flow" : "encoder");
-        }
-    }
-
-    /* 3. encoder */
-    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n_use * C);
-    if (!ctx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: context"); goto fail; }
-    if (!sd.no_encoder) {
-        ppd_enc_desc ed = sd.enc;
-        ppd_enc_train_desc et = sd.enc_train;
-        ppd_enc_train_result er;
-        ppd_rng er_rng;
-        ed.n_in = L; ed.n_latent = D;
-        if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
-        ppd_rng_seed(&er_rng, sd.seed, 0x454e43u /* "ENC" */);
-        if ((s = ppd_enc_create(&m->enc, &ed, &er_rng, err)) != PPD_OK) {
-            if (err) { char tmp[256]; snprintf(tmp, sizeof tmp, "%s", err->msg);
-                ppd_err_set(err, s, "sbi_train: encoder for L = %d: %s (for short x use no_encoder / --no-encoder)", L, tmp); }
-            goto fail;
-        }
-        m->has_encoder = 1;
-        if (et.seed == 0) et.seed = sd.seed ^ 0x9e3779b97f4a7c15ull;
-        if (et.n_threads == 0) et.n_threads = m->n_threads;
-        if (!et.logger.fn && !et.logger.progress) et.logger = sd.logger;
-        memset(&er, 0, sizeof er);
-        ppd_log(&sd.logger, "sbi: training the encoder on %d spectra (L = %d, %lu parameters)", n_use, L, (unsigned long)m->enc.n_params);
-        if (have_ck && ck_stage == 1) {
-            /* encoder finished before the interruption: take it as trained */
-            ppd_enc_destroy(&m->enc);
-            m->has_encoder = 0;
-            if ((s = ppd_enc_deserialize(&m->enc, &ckr, &m->allocator, err)) != PPD_OK) goto fail;
-            m->has_encoder = 1;
-            er.epochs_run = -1; er.best_epoch = -1; er.best_val = NAN; er.final_train = NAN; er.final_val = NAN;
-        } else {
-            /* ppd_enc_train's loop, with a checkpoint after every epoch */
-            ppd_enc_trainer etr;
-            if ((s = ppd_enc_trainer_create(&etr, &m->enc, &et, xx, th, n_use, err)) != PPD_OK) goto fail;
-            if (have_ck && (s = ppd_enc_trainer_deserialize(&etr, &ckr)) != PPD_OK) {
-                if (err) *err = etr.err;
-                ppd_enc_trainer_destroy(&etr); goto fail;
-            }
-            while (etr.epoch < etr.d.epochs && !etr.stopped) {
-                if ((s = ppd_enc_trainer_epoch(&etr)) != PPD_OK) { if (err) *err = etr.err; break; }
-                epochs_done++;
-                if (sd.checkpoint && (s = ppd__sbi_ckpt_write(sd.checkpoint, 0, &etr, m, NULL, err)) != PPD_OK) break;
-                if (sd.stop_after_epochs > 0 && epochs_done >= sd.stop_after_epochs) {
-                    s = ppd_err_set(err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
-                                    "resume from the checkpoint", epochs_done);
-                    break;
-                }
-            }
-            if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
-            er.epochs_run = etr.epoch; er.best_epoch = etr.best_epoch; er.best_val = etr.best_val;
-            er.final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
-            er.final_val = etr.epoch > 0 ? etr.val_loss[etr.epoch - 1] : NAN;
-            ppd_enc_trainer_destroy(&etr);
-            if (s != PPD_OK) goto fail;
-        }
-        rp.enc_epochs = er.epochs_run; rp.enc_best_epoch = er.best_epoch;
-        rp.enc_train_loss = er.final_train; rp.enc_val_loss = er.best_val;
-        if (er.best_val > 1.25 * er.final_train)
-            ppd_log(&sd.logger, "sbi: warning: encoder validation loss %.4g > 1.25 x training loss %.4g: the encoder overfits, "
-                    "so the flow's context is sharper on training spectra than on new ones (consider flow_rows = 1 or more data)",
-                    er.best_val, er.final_train);
-        if ((s = ppd_sbi_context(m, n_use, xx, ctx, err)) != PPD_OK) goto fail;
-    } else memcpy(ctx, xx, sizeof(float) * (size_t)n_use * L);
-
-    /* 4. flow on the encoder outputs (or on x) */
-    {
-        ppd_flow_desc fd = sd.flow;
-        ppd_flow_train_desc ft = sd.flow_train;
-        ppd_flow_trainer tr;
-        int nf = n_use;
-        float *fth = th, *fcx = ctx;
-        fd.d = D; fd.c = C;
-        if (!fd.prior_kind && sd.prior_transform >= 0) { fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi; }
-        if (fd.seed == 0) fd.seed = sd.seed ^ 0x464c4f57ull;
-        if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-        if ((s = ppd_flow_create(&m->flow, &fd, err)) != PPD_OK) goto fail;
-        if (ft.seed == 0) ft.seed = sd.seed ^ 0x5452ull;
-        if (ft.n_threads == 0) ft.n_threads = m->n_threads;
-        if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd.logger;
-        if (m->has_encoder && sd.flow_rows == 1) {
-            /* only the rows the encoder did not fit */
-            ppd_enc_train_desc et = sd.enc_train;
-            int *eidx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)n_use), ntr = 0, k;
-            if (et.seed == 0) et.seed = sd.seed ^ 0x9e3779b97f4a7c15ull;
-            if (!eidx) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: encoder split"); goto fail; }
-            s = ppd_enc_split(n_use, et.val_frac == 0.0f ? 0.2f : et.val_frac, et.seed, eidx, &ntr, err);
-            if (s == PPD_OK) {
-                nf = n_use - ntr;
-                /* gather in place: rows eidx[ntr..) into the front */
-                fth = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)nf * D);
-                fcx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)nf * C);
-                if (!fth || !fcx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: flow rows");
-                for (k = 0; s == PPD_OK && k < nf; k++) {
-                    memcpy(fth + (size_t)k * D, th + (size_t)eidx[ntr + k] * D, sizeof(float) * (size_t)D);
-                    memcpy(fcx + (size_t)k * C, ctx + (size_t)eidx[ntr + k] * C, sizeof(float) * (size_t)C);
-                }
-            }
-            ppd_free(&m->allocator, eidx);
-            if (s != PPD_OK) { if (fth != th) ppd_free(&m->allocator, fth); if (fcx != ctx) ppd_free(&m->allocator, fcx); goto fail; }
-        }
-        if (sd.ctx_noise > 0.0f && nf > 1) {
-            /* jitter a private copy of the contexts: sharper-than-real contexts
-               (or a memorising flow) give over-confident posteriors */
-            ppd_rng nr;
-            int k, q;
-            float *nc = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)nf * C);
-            if (!nc) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: noisy contexts"); }
-            else {
-                memcpy(nc, fcx, sizeof(float) * (size_t)nf * C);
-                ppd_rng_seed(&nr, sd.seed, 0x4e4f4953u /* "NOIS" */);
-                for (q = 0; q < C; q++) {
-                    double mu = 0.0, var = 0.0, sdq;
-                    for (k = 0; k < nf; k++) mu += fcx[(size_t)k * C + q];
-                    mu /= nf;
-                    for (k = 0; k < nf; k++) { double e = fcx[(size_t)k * C + q] - mu; var += e * e; }
-                    sdq = sqrt(var / (nf - 1));
-                    for (k = 0; k < nf; k++) nc[(size_t)k * C + q] += (float)(sd.ctx_noise * sdq * ppd_rng_normal(&nr));
-                }
-                if (fcx != ctx) ppd_free(&m->allocator, fcx);
-                fcx = nc;
-            }
-            if (s != PPD_OK) { if (fth != th) ppd_free(&m->allocator, fth); if (fcx != ctx) ppd_free(&m->allocator, fcx); goto fail; }
-        }
-        ppd_log(&sd.logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, D, C, (unsigned long)m->flow.n_params);
-        /* ppd_flow_fit's loop, with a checkpoint after every epoch */
-        s = ppd_flow_trainer_init(&tr, &m->flow, &ft, nf, fth, fcx, err);
-        if (s == PPD_OK && have_ck && ck_stage == 1) s = ppd_flow_trainer_load(&tr, &ckr, err);
-        if (s == PPD_OK) {
-            while (!tr.done) {
-                if ((s = ppd_flow_trainer_epoch(&tr, err)) != PPD_OK) break;
-                epochs_done++;
-                if (sd.checkpoint && (s = ppd__sbi_ckpt_write(sd.checkpoint, 1, NULL, m, &tr, err)) != PPD_OK) break;
-                if (sd.stop_after_epochs > 0 && epochs_done >= sd.stop_after_epochs && !tr.done) {
-                    s = ppd_err_set(err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
-                                    "resume from the checkpoint", epochs_done);
-                    break;
-                }
-            }
-            ppd_flow_trainer_restore_best(&tr);
-            if (s != PPD_OK) ppd_flow_trainer_destroy(&tr);
-        }
-        if (s == PPD_OK) {
-            rp.flow_epochs = tr.epoch; rp.flow_best_epoch = tr.best_epoch; rp.flow_best_val = tr.best_val;
-            ppd_flow_trainer_destroy(&tr);
-        }
-        if (fth != th) ppd_free(&m->allocator, fth);
-        if (fcx != ctx) ppd_free(&m->allocator, fcx);
-        if (s != PPD_OK) goto fail;
-    }
-    ppd_free(&m->allocator, th); ppd_free(&m->allocator, xx); ppd_free(&m->allocator, ctx);
-    ppd_free(&m->allocator, perm); ppd_free(&m->allocator, keep); ppd_free(&m->allocator, pk);
-    ppd_buf_free(&ck);
-    if (rep) *rep = rp;
+    ppd_free(&m->allocator, keep);
     return PPD_OK;
 fail:
-    {
-        ppd_allocator a = m->allocator;
-        ppd_free(&a, th); ppd_free(&a, xx); ppd_free(&a, ctx); ppd_free(&a, perm); ppd_free(&a, keep); ppd_free(&a, pk);
+    ppd_free(&m->allocator, keep);
+    ppd_sbi_rows_free(train);
+    ppd_sbi_destroy(m);
+    return s;
+}
+
+static void ppd__sbi_enc_descs(const ppd_sbi_model *m, const ppd_sbi_desc *sd, ppd_enc_desc *ed, ppd_enc_train_desc *et) {
+    *ed = sd->enc;
+    *et = sd->enc_train;
+    ed->n_in = m->l; ed->n_latent = m->d;
+    if (!ed->allocator.alloc_fn) ed->allocator = m->allocator;
+    if (et->seed == 0) et->seed = sd->seed ^ 0x9e3779b97f4a7c15ull;
+    if (et->n_threads == 0) et->n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!et->logger.fn && !et->logger.progress) et->logger = sd->logger;
+}
+
+static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
+                                         ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_enc_desc ed;
+    ppd_enc_train_desc et;
+    ppd_enc_trainer etr;
+    ppd_rng er_rng;
+    ppd_status s;
+    double best_val, final_train;
+    ppd__sbi_enc_descs(m, sd, &ed, &et);
+    ppd_rng_seed(&er_rng, sd->seed, 0x454e43u /* "ENC" */);
+    if ((s = ppd_enc_create(&m->enc, &ed, &er_rng, err)) != PPD_OK) {
+        if (err) { char tmp[256]; snprintf(tmp, sizeof tmp, "%s", err->msg);
+            ppd_err_set(err, s, "sbi_train: encoder for L = %d: %s (for short x use no_encoder / --no-encoder)", m->l, tmp); }
+        return s;
+    }
+    m->has_encoder = 1;
+    ppd_log(&sd->logger, "sbi: training the encoder on %d spectra (L = %d, %lu parameters)", tr->n, m->l, (unsigned long)m->enc.n_params);
+    if (ck->have && ck->stage == 1) {
+        /* encoder finished before the interruption: take it as trained */
+        ppd_enc_destroy(&m->enc);
+        m->has_encoder = 0;
+        PPD__TRY(ppd_enc_deserialize(&m->enc, &ck->rd, &m->allocator, err));
+        m->has_encoder = 1;
+        if (rep) { rep->enc_epochs = -1; rep->enc_best_epoch = -1; rep->enc_train_loss = NAN; rep->enc_val_loss = NAN; }
+        return PPD_OK;
+    }
+    ck->enc_user = et.on_epoch; ck->enc_user_data = et.user;
+    et.on_epoch = ppd__sbi_enc_hook; et.user = ck;
+    PPD__TRY(ppd_enc_trainer_create(&etr, &m->enc, &et, tr->x, tr->theta, tr->n, err));
+    s = PPD_OK;
+    if (ck->have && (s = ppd_enc_trainer_deserialize(&etr, &ck->rd)) != PPD_OK && err) *err = etr.err;
+    if (s == PPD_OK) s = ppd_enc_trainer_run(&etr, err);
+    if (s == PPD_OK) s = ck->st;
+    if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
+    best_val = etr.best_val;
+    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
+    if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
+    ppd_enc_trainer_destroy(&etr);
+    if (s == PPD_OK && best_val > 1.25 * final_train)
+        ppd_log(&sd->logger, "sbi: warning: encoder validation loss %.4g > 1.25 x training loss %.4g: the encoder overfits, "
+                "so the flow's context is sharper on training spectra than on new ones (consider flow_rows = 1 or more data)",
+                best_val, final_train);
+    return s;
+}
+
+/* The flow's training rows: all of `tr`, or (flow_rows = 1) only the
+   encoder's validation rows; contexts jittered when ctx_noise > 0. *fth /
+   *fcx are tr->theta / ctx or fresh copies the caller frees. */
+static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
+                                     int *nf, const float **fth, const float **fcx, float **own_th, float **own_cx, ppd_err *err) {
+    int D = m->d, C = m->c, k;
+    *nf = tr->n; *fth = tr->theta; *fcx = ctx; *own_th = NULL; *own_cx = NULL;
+    if (m->has_encoder && sd->flow_rows == 1) {
+        /* only the rows the encoder did not fit */
+        ppd_enc_desc ed;
+        ppd_enc_train_desc et;
+        int *eidx = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)tr->n), ntr = 0;
+        ppd_status s;
+        ppd__sbi_enc_descs(m, sd, &ed, &et);
+        if (!eidx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: encoder split");
+        s = ppd_enc_split(tr->n, et.val_frac == 0.0f ? 0.2f : et.val_frac, et.seed, eidx, &ntr, err);
+        if (s == PPD_OK) {
+            *nf = tr->n - ntr;
+            *own_th = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)*nf * D);
+            *own_cx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)*nf * C);
+            if (!*own_th || !*own_cx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: flow rows");
+            for (k = 0; s == PPD_OK && k < *nf; k++) {
+                memcpy(*own_th + (size_t)k * D, tr->theta + (size_t)eidx[ntr + k] * D, sizeof(float) * (size_t)D);
+                memcpy(*own_cx + (size_t)k * C, ctx + (size_t)eidx[ntr + k] * C, sizeof(float) * (size_t)C);
+            }
+            *fth = *own_th; *fcx = *own_cx;
+        }
+        ppd_free(&m->allocator, eidx);
+        if (s != PPD_OK) return s;
+    }
+    if (sd->ctx_noise > 0.0f && *nf > 1) {
+        /* jitter a private copy of the contexts: sharper-than-real contexts
+           (or a memorising flow) give over-confident posteriors */
+        ppd_rng nr;
+        int q, n = *nf;
+        float *nc = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * C);
+        if (!nc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: noisy contexts");
+        memcpy(nc, *fcx, sizeof(float) * (size_t)n * C);
+        ppd_rng_seed(&nr, sd->seed, 0x4e4f4953u /* "NOIS" */);
+        for (q = 0; q < C; q++) {
+            double mu = 0.0, var = 0.0, sdq;
+            for (k = 0; k < n; k++) mu += nc[(size_t)k * C + q];
+            mu /= n;
+            for (k = 0; k < n; k++) { double e = nc[(size_t)k * C + q] - mu; var += e * e; }
+            sdq = sqrt(var / (n - 1));
+            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)(sd->ctx_noise * sdq * ppd_rng_normal(&nr));
+        }
+        ppd_free(&m->allocator, *own_cx);
+        *own_cx = nc; *fcx = nc;
+    }
+    return PPD_OK;
+}
+
+static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
+                                      ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_flow_desc fd = sd->flow;
+    ppd_flow_train_desc ft = sd->flow_train;
+    ppd_flow_trainer ftr;
+    const float *fth, *fcx;
+    float *own_th = NULL, *own_cx = NULL;
+    int nf;
+    ppd_status s;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (!fd.prior_kind && sd->prior_transform >= 0) {
+        /* the flow models the prior's unconstrained space (>>flow prior transform) */
+        int *pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d);
+        if (!pk) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+        if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+        ppd_free(&m->allocator, pk);
+        if (s != PPD_OK) return s;
+    } else PPD__TRY(ppd_flow_create(&m->flow, &fd, err));
+    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
+    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ck->flow_user = ft.on_epoch; ck->flow_user_data = ft.user;
+    ft.on_epoch = ppd__sbi_flow_hook; ft.user = ck;
+    s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
+    if (s == PPD_OK) {
+        ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
+        s = ppd_flow_trainer_init(&ftr, &m->flow, &ft, nf, fth, fcx, err);
+        if (s == PPD_OK) {
+            if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
+            if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
+            if (s == PPD_OK) s = ck->st;
+            ppd_flow_trainer_restore_best(&ftr);
+            if (s == PPD_OK && rep) { rep->flow_epochs = ftr.epoch; rep->flow_best_epoch = ftr.best_epoch; rep->flow_best_val = ftr.best_val; }
+            ppd_flow_trainer_destroy(&ftr);
+        }
+    }
+    ppd_free(&m->allocator, own_th); ppd_free(&m->allocator, own_cx);
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
+                                         ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    ppd__sbi_ck ck;
+    ppd_status s;
+    if (!m || !m->names || !train || !train->theta || !train->x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_encoder: model (from ppd_sbi_split) or rows missing");
+    if (m->has_encoder || m->c != m->d || train->d != m->d || train->l != m->l)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_encoder: the model already has an encoder, has no_encoder set, or the rows do not match it");
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    PPD__TRY(ppd__sbi_ck_open(&ck, m, &sd, err));
+    s = ppd__sbi_train_encoder(m, train, &sd, &ck, rep, err);
+    ppd__sbi_ck_close(&ck);
+    return s;
+}
+
+PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
+                                      const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    ppd__sbi_ck ck;
+    ppd_status s = PPD_OK;
+    if (!m || !m->names || !train || !train->theta || !ctx)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split), rows or contexts missing");
+    if (m->flow.params || train->d != m->d || (m->c != m->l && !m->has_encoder))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, or its encoder is not trained, or the rows do not match it");
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    PPD__TRY(ppd__sbi_ck_open(&ck, m, &sd, err));
+    if (ck.have && ck.stage == 1 && m->has_encoder) {
+        /* skip the checkpoint's copy of the encoder: this model has its own */
+        ppd_enc tmp;
+        s = ppd_enc_deserialize(&tmp, &ck.rd, &m->allocator, err);
+        if (s == PPD_OK) ppd_enc_destroy(&tmp);
+    }
+    if (s == PPD_OK) s = ppd__sbi_train_flow(m, train, ctx, &sd, &ck, rep, err);
+    ppd__sbi_ck_close(&ck);
+    return s;
+}
+
+/* split -> train_encoder -> context (encode) -> train_flow, sharing one
+   checkpoint: the steps above, in order, with the epochs of this call
+   counted across both trainers. */
+PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
+                                 ppd_sbi_report *rep, ppd_err *err) {
+    ppd_sbi_desc sd;
+    ppd_sbi_report rp;
+    ppd_sbi_rows tr;
+    ppd__sbi_ck ck;
+    float *ctx = NULL;
+    ppd_status s;
+    memset(&sd, 0, sizeof sd);
+    if (desc) sd = *desc;
+    memset(&rp, 0, sizeof rp);
+    memset(&ck, 0, sizeof ck);
+    if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
+    s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
+    if (s != PPD_OK) { if (rep) *rep = rp; return s; }
+    s = ppd__sbi_ck_open(&ck, m, &sd, err);
+    if (s == PPD_OK) {
+        ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
+        if (!ctx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: context");
+    }
+    if (s == PPD_OK && !sd.no_encoder) {
+        s = ppd__sbi_train_encoder(m, &tr, &sd, &ck, &rp, err);
+        if (s == PPD_OK) s = ppd_sbi_context(m, tr.n, tr.x, ctx, sd.n_threads, err);
+    } else if (s == PPD_OK) memcpy(ctx, tr.x, sizeof(float) * (size_t)tr.n * m->l);
+    if (s == PPD_OK) s = ppd__sbi_train_flow(m, &tr, ctx, &sd, &ck, &rp, err);
+    ppd_free(&m->allocator, ctx);
+    ppd_sbi_rows_free(&tr);
+    ppd__sbi_ck_close(&ck);
+    if (s != PPD_OK) {
         if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
         ppd_sbi_destroy(m);
-        ppd_buf_free(&ck);
     }
     if (rep) *rep = rp;
     return s;
@@ -12758,7 +13865,6 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
     if (endm != 0x53424945u) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad end marker"); goto fail; }
 #undef PPD__SBI_RD
-    m->n_threads = 1;
     return PPD_OK;
 fail:
     if (err && err->status == PPD_OK) ppd_err_set(err, s, "sbi model: %s", ppd_status_str(s));
@@ -12766,34 +13872,20 @@ fail:
     return s;
 }
 
+static ppd_status ppd__sbi_put(const void *o, ppd_buf *b) { return ppd_sbi_serialize((const ppd_sbi_model *)o, b); }
+static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    return ppd_sbi_deserialize((ppd_sbi_model *)o, r, a, err);
+}
+
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    memset(&b, 0, sizeof b);
-    b.allocator = m->allocator;
-    s = ppd_sbi_serialize(m, &b);
-    if (s != PPD_OK || b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_save: serialising the model"); }
-    s = ppd_io_save_blob(path, "MODL", PPD__SBI_VERSION, &b, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
-    ppd_buf b;
-    ppd_rd r;
-    uint32_t ver;
-    ppd_status s;
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_load: NULL argument");
     memset(m, 0, sizeof *m);
-    memset(&b, 0, sizeof b);
-    if (a) b.allocator = *a;
-    PPD__TRY(ppd_io_load_blob(path, "MODL", PPD__SBI_VERSION, &ver, &b, err));
-    memset(&r, 0, sizeof r);
-    r.p = b.data; r.len = b.len; r.err = err;
-    s = ppd_sbi_deserialize(m, &r, a, err);
-    ppd_buf_free(&b);
-    return s;
+    return ppd_io_load_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_get, m, a, err);
 }
 
 /* ---- inference ---- */
@@ -12807,31 +13899,42 @@ static ppd_status ppd__sbi_check_x(const ppd_sbi_model *m, const float *x, ppd_e
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_sbi_posterior_sample(const ppd_sbi_model *m, const float *x, int n, ppd_rng *rng,
-                                            float *out, ppd_flow_sample_info *info, ppd_err *err) {
-    float *ctx;
-    ppd_flow_support sup;
-    ppd_status s;
-    PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_posterior_sample"));
-    if (n < 0 || (n > 0 && !out) || !rng) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_posterior_sample: n = %d, out/rng must be set", n);
-    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_posterior_sample");
-    s = ppd_sbi_context(m, 1, x, ctx, err);
-    memset(&sup, 0, sizeof sup);
-    sup.lo = m->lo; sup.hi = m->hi;
-    if (s == PPD_OK) s = ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, out, NULL, info, m->n_threads, err);
-    ppd_free(&m->allocator, ctx);
-    return s;
-}
-
 static int ppd__sbi_in_box(const ppd_sbi_model *m, const float *th) {
     int j;
     for (j = 0; j < m->d; j++) if (!((double)th[j] >= m->lo[j] && (double)th[j] <= m->hi[j])) return 0;
     return 1;
 }
 
+/* n samples for one context, rejected outside the box when the model
+   truncates; lp (may be NULL) gets the forward-pass log q of each sample,
+   the value ppd_sbi_log_prob returns (the sampler's inverse-pass value
+   agrees to rounding; ranking and MAP use the forward one). */
+static ppd_status ppd__sbi_sample_ctx(const ppd_sbi_model *m, const float *ctx, int n, ppd_rng *rng, float *out,
+                                      float *lp, ppd_flow_sample_info *info, int n_threads, ppd_err *err) {
+    ppd_flow_support sup;
+    memset(&sup, 0, sizeof sup);
+    sup.lo = m->lo; sup.hi = m->hi;
+    PPD__TRY(ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, out, NULL, info, n_threads, err));
+    if (lp && n > 0) PPD__TRY(ppd_flow_log_prob1(&m->flow, n, out, ctx, lp, n_threads, err));
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_sbi_posterior_sample(const ppd_sbi_model *m, const float *x, int n, ppd_rng *rng,
+                                            float *out, float *lp, ppd_flow_sample_info *info, int n_threads, ppd_err *err) {
+    float *ctx;
+    ppd_status s;
+    PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_posterior_sample"));
+    if (n < 0 || (n > 0 && !out) || !rng) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_posterior_sample: n = %d, out/rng must be set", n);
+    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
+    if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_posterior_sample");
+    s = ppd_sbi_context(m, 1, x, ctx, n_threads, err);
+    if (s == PPD_OK) s = ppd__sbi_sample_ctx(m, ctx, n, rng, out, lp, info, n_threads, err);
+    ppd_free(&m->allocator, ctx);
+    return s;
+}
+
 PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int n, const float *theta,
-                                    float *lp, ppd_err *err) {
+                                    float *lp, int n_threads, ppd_err *err) {
     float *ctx;
     ppd_status s;
     int i;
@@ -12839,8 +13942,8 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
     if (n < 0 || (n > 0 && (!theta || !lp))) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_log_prob: n = %d, theta/lp must be set", n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
     if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_log_prob");
-    s = ppd_sbi_context(m, 1, x, ctx, err);
-    if (s == PPD_OK) s = ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, m->n_threads, err);
+    s = ppd_sbi_context(m, 1, x, ctx, n_threads, err);
+    if (s == PPD_OK) s = ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, n_threads, err);
     for (i = 0; s == PPD_OK && i < n; i++)
         if (m->truncate && !ppd__sbi_in_box(m, theta + (size_t)i * m->d)) lp[i] = -INFINITY;
     ppd_free(&m->allocator, ctx);
@@ -12848,11 +13951,10 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 }
 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
-                               ppd_rng *rng, float *theta, float *lp, ppd_err *err) {
+                               ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
     float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
     float bestlp;
-    ppd_flow_support sup;
     ppd_status s;
     PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_map"));
     if (!rng || !theta || refine < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_map: rng/theta NULL or refine = %d < 0", refine);
@@ -12864,12 +13966,8 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
     g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
-    if ((s = ppd_sbi_context(m, 1, x, ctx, err)) != PPD_OK) goto done;
-    memset(&sup, 0, sizeof sup);
-    sup.lo = m->lo; sup.hi = m->hi;
-    if ((s = ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, smp, lps, NULL, m->n_threads, err)) != PPD_OK) goto done;
-    /* rank by the forward log q (the sampler's inverse-pass value agrees to rounding) */
-    if ((s = ppd_flow_log_prob1(&m->flow, n, smp, ctx, lps, m->n_threads, err)) != PPD_OK) goto done;
+    if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
+    if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
@@ -12906,6 +14004,109 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     if (lp) *lp = bestlp;
 done:
     ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps); ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, cur);
+    return s;
+}
+
+/* ---- calibration over a test set ---- */
+
+/* One case of ppd_sbi_sbc: samples from stream (seed, 0x53424300 + i), then
+   the forward log q of the samples and of the truth (ranked together; the
+   truth's is -inf outside the box when the model truncates). */
+static ppd_status ppd__sbi_sbc_case(const ppd_sbi_model *m, const float *ctx, const float *truth, int N, uint64_t seed,
+                                    int i, float *smp, float *lp, double *acceptance, ppd_err *err) {
+    ppd_rng r;
+    ppd_flow_sample_info info;
+    ppd_rng_seed(&r, seed, 0x53424300u + (uint64_t)i);
+    memset(&info, 0, sizeof info);
+    ppd_err_clear(err);
+    PPD__TRY(ppd__sbi_sample_ctx(m, ctx, N, &r, smp, lp, &info, 1, err));
+    *acceptance = info.acceptance;
+    PPD__TRY(ppd_flow_log_prob1(&m->flow, 1, truth, ctx, lp + N, 1, err));
+    if (m->truncate && !ppd__sbi_in_box(m, truth)) lp[N] = -INFINITY;
+    return PPD_OK;
+}
+
+/* Feed chunk [i0, i0 + nc) of finished cases to the accumulator in case order. */
+static ppd_status ppd__sbi_sbc_feed(const ppd_sbi_model *m, const ppd_sbi_sbc_desc *d, int M, const float *theta,
+                                    int i0, int nc, int N, const float *smp, const float *lps, const ppd_status *st,
+                                    ppd_err *ec, const double *acc, double *dbuf, ppd_sbc *out,
+                                    ppd_sbi_sbc_report *rp, ppd_err *err) {
+    int c, k, D = m->d, max_skip = d->max_skipped == 0 ? M / 10 : (d->max_skipped < 0 ? 0 : d->max_skipped);
+    double *dsmp = dbuf, *dlp = dbuf + (size_t)N * D, *dtru = dlp + N + 1;
+    for (c = 0; c < nc; c++) {
+        const float *tt = theta + (size_t)(i0 + c) * D;
+        if (st[c] != PPD_OK) {
+            if (st[c] != PPD_ERR_OUT_OF_PRIOR || rp->n_skipped + 1 > max_skip) {
+                ppd_err_set(err, st[c], "sbi_sbc: test case %d: %s", i0 + c, ec[c].msg);
+                return st[c];
+            }
+            rp->n_skipped++;   /* rejection budget spent for one case: skip it, counted */
+            ppd_log(&d->logger, "sbi_sbc: test case %d skipped: %s", i0 + c, ec[c].msg);
+            continue;
+        }
+        rp->mean_acceptance += acc[c];
+        for (k = 0; k < N * D; k++) dsmp[k] = smp[(size_t)c * N * D + (size_t)k];
+        for (k = 0; k <= N; k++) dlp[k] = lps[(size_t)c * (N + 1) + (size_t)k];
+        for (k = 0; k < D; k++) dtru[k] = tt[k];
+        PPD__TRY(ppd_sbc_add(out, dtru, dsmp, dlp + N, dlp, err));
+        rp->n_cases++;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
+                               const ppd_sbi_sbc_desc *desc, ppd_sbc *out, ppd_sbi_sbc_report *rep, ppd_err *err) {
+    ppd_sbi_sbc_desc d;
+    ppd_sbi_sbc_report rp;
+    ppd_sbc_desc sd;
+    int N, D, T, chunk, i;
+    float *ctx = NULL, *smp = NULL, *lps = NULL;
+    double *acc = NULL, *dbuf = NULL;
+    ppd_status *st = NULL, s;
+    ppd_err *ec = NULL;
+    if (!m || !m->flow.params || !theta || !x || !out || M < 2)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_sbc: untrained model, NULL argument or M = %d < 2 cases", M);
+    memset(&d, 0, sizeof d);
+    if (desc) d = *desc;
+    memset(&rp, 0, sizeof rp);
+    N = d.n_samples > 0 ? d.n_samples : 1000;
+    D = m->d;
+    T = d.n_threads > 0 ? d.n_threads : 1;
+    if (N < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_sbc: n_samples = %d, need >= 2", N);
+    for (i = 0; i < M * D; i++)
+        if (!isfinite(theta[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "sbi_sbc: theta of case %d is not finite", i / D);
+    memset(&sd, 0, sizeof sd);
+    sd.n_bins = d.n_bins; sd.seed = d.seed;
+    sd.box_lo = m->lo; sd.box_hi = m->hi;
+    sd.allocator = m->allocator;
+    PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
+    chunk = 8 * T;
+    ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)M * m->c);
+    smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * N * D);
+    lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * (N + 1));
+    acc = (double *)ppd_malloc(&m->allocator, sizeof(double) * (size_t)chunk);
+    dbuf = (double *)ppd_malloc(&m->allocator, sizeof(double) * ((size_t)N * D + N + 1 + D));
+    st = (ppd_status *)ppd_malloc(&m->allocator, sizeof(ppd_status) * (size_t)chunk);
+    ec = (ppd_err *)ppd_malloc(&m->allocator, sizeof(ppd_err) * (size_t)chunk);
+    if (!ctx || !smp || !lps || !acc || !dbuf || !st || !ec) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_sbc: %d cases x %d samples", M, N); goto done; }
+    /* all contexts in one encoder pass, threads over spectra; then threads over cases */
+    if ((s = ppd_sbi_context(m, M, x, ctx, T, err)) != PPD_OK) goto done;
+    for (i = 0; i < M; i += chunk) {
+        int nc = M - i < chunk ? M - i : chunk, c;
+        PPD__OMP(omp parallel for schedule(static) num_threads(T))
+        for (c = 0; c < nc; c++)
+            st[c] = ppd__sbi_sbc_case(m, ctx + (size_t)(i + c) * m->c, theta + (size_t)(i + c) * D, N, d.seed, i + c,
+                                      smp + (size_t)c * N * D, lps + (size_t)c * (N + 1), &acc[c], &ec[c]);
+        if ((s = ppd__sbi_sbc_feed(m, &d, M, theta, i, nc, N, smp, lps, st, ec, acc, dbuf, out, &rp, err)) != PPD_OK) goto done;
+        ppd_log_progress(&d.logger, "sbc", (long)(i + nc), (long)M, "cases");
+    }
+    if (rp.n_cases > 0) rp.mean_acceptance /= rp.n_cases;
+    s = ppd_sbc_finish(out, err);
+done:
+    ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps);
+    ppd_free(&m->allocator, acc); ppd_free(&m->allocator, dbuf); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ec);
+    if (s != PPD_OK) ppd_sbc_free(out);
+    if (rep) *rep = rp;
     return s;
 }
 
@@ -13406,35 +14607,10 @@ PPD_API ppd_status ppd_sbc_finish(ppd_sbc *s, ppd_err *err) {
 
 
 
-typedef struct ppd__sbc_sb { char *p; size_t len, cap; int failed; const ppd_allocator *a; } ppd__sbc_sb;
-
-static void ppd__sbc_puts(ppd__sbc_sb *b, const char *str, size_t n) {
-    if (b->failed) return;
-    if (b->len + n + 1 > b->cap) {
-        size_t nc = b->cap ? b->cap : 4096;
-        char *q;
-        while (nc < b->len + n + 1) nc *= 2;
-        q = (char *)ppd_realloc(b->a, b->p, nc);
-        if (!q) { b->failed = 1; return; }
-        b->p = q; b->cap = nc;
-    }
-    memcpy(b->p + b->len, str, n);
-    b->len += n;
-    b->p[b->len] = '\0';
-}
-
-static void ppd__sbc_printf(ppd__sbc_sb *b, const char *fmt, ...) PPD__PRINTF(2, 3);
-static void ppd__sbc_printf(ppd__sbc_sb *b, const char *fmt, ...) {
-    char tmp[512];
-    int n;
-    va_list ap;
-    va_start(ap, fmt);
-    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
-    va_end(ap);
-    if (n < 0) { b->failed = 1; return; }
-    if ((size_t)n >= sizeof tmp) n = (int)sizeof tmp - 1;
-    ppd__sbc_puts(b, tmp, (size_t)n);
-}
+/* The JSON text goes into a ppd_buf (>>io's text builder). */
+typedef ppd_buf ppd__sbc_sb;
+#define ppd__sbc_puts(b, str, n) ((void)ppd_buf_puts((b), (str), (n)))
+#define ppd__sbc_printf (void)ppd_buf_printf
 
 /* JSON number: NaN/Inf become null. */
 static void ppd__sbc_num(ppd__sbc_sb *b, double v) {
@@ -13478,7 +14654,7 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
     if (!s || !json) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_json: NULL argument");
     if (!s->finished) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_json: call ppd_sbc_finish first");
     memset(&b, 0, sizeof b);
-    b.a = &s->allocator;
+    b.allocator = s->allocator;
     D = s->D;
     ppd__sbc_printf(&b, "{\n  \"format\": \"ppdsbi-sbc\", \"version\": 1, \"library\": \"%s\",\n",
                     ppd_version_string());
@@ -13548,10 +14724,10 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
     }
     ppd__sbc_puts(&b, "  ]\n}\n", 6);
     if (b.failed) {
-        ppd_free(b.a, b.p);
+        ppd_buf_free(&b);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_json: out of memory");
     }
-    *json = b.p;
+    *json = (char *)b.data;
     if (len) *len = b.len;
     return PPD_OK;
 }
@@ -14850,6 +16026,9 @@ PPD_API void ppd_plot_corner_size(const ppd_plot_corner_desc *d, double *width, 
     if (height) *height = PPD__CORNER_TOP + side + PPD__CORNER_BOTTOM;
 }
 
+/* Long (~185 lines): one pass over the D x D panel grid that draws the
+   marginal histograms, the 2-D contour panels and the axes with shared
+   ranges and bin counts; a candidate for splitting into per-panel helpers. */
 PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd_plot_corner_desc *d, ppd_err *err) {
     static const double def_levels[3] = { 0.68, 0.95, 0.99 };
     const double *levels;
@@ -15395,784 +16574,6 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
     if (st == PPD_OK) st = ppd_svg_save(&svg, path, err);
     ppd_svg_free(&svg);
     return st;
-}
-
-/* =========================================================================
-   >>io (implementation)
-   .npy (NumPy format spec, versions 1.0/2.0/3.0), whole-file helpers,
-   CRC-32 (reflected polynomial 0xEDB88320, as zlib), little-endian byte
-   buffers and the self-describing blob file of d12_io.h.
-   ========================================================================= */
-#include <errno.h>
-#if defined(__unix__) || defined(__APPLE__)
-#include <unistd.h>             /* getpid, fsync (declared unconditionally) */
-/* fileno is POSIX-only in <stdio.h>; the implementation may be compiled as
-   strict C99 without _POSIX_C_SOURCE, so declare it (a compatible
-   redeclaration when <stdio.h> already did). */
-int fileno(FILE *stream);
-#define PPD__IO_POSIX 1
-#elif defined(_WIN32)
-#include <process.h>            /* _getpid */
-#endif
-
-/* ---- little-endian scalars, independent of the host byte order ---- */
-static void ppd__io_le32_put(unsigned char *p, uint32_t v) {
-    p[0] = (unsigned char)(v & 0xFFu);         p[1] = (unsigned char)((v >> 8) & 0xFFu);
-    p[2] = (unsigned char)((v >> 16) & 0xFFu); p[3] = (unsigned char)((v >> 24) & 0xFFu);
-}
-static void ppd__io_le64_put(unsigned char *p, uint64_t v) {
-    ppd__io_le32_put(p, (uint32_t)(v & 0xFFFFFFFFu));
-    ppd__io_le32_put(p + 4, (uint32_t)(v >> 32));
-}
-static uint32_t ppd__io_le32(const unsigned char *p) {
-    return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
-}
-static uint64_t ppd__io_le64(const unsigned char *p) {
-    return (uint64_t)ppd__io_le32(p) | ((uint64_t)ppd__io_le32(p + 4) << 32);
-}
-static uint32_t ppd__io_f32_bits(float f) { uint32_t u; memcpy(&u, &f, 4); return u; }
-static float    ppd__io_bits_f32(uint32_t u) { float f; memcpy(&f, &u, 4); return f; }
-static uint64_t ppd__io_f64_bits(double d) { uint64_t u; memcpy(&u, &d, 8); return u; }
-static double   ppd__io_bits_f64(uint64_t u) { double d; memcpy(&d, &u, 8); return d; }
-
-/* ---- CRC-32 ---- */
-static const uint32_t ppd__io_crc_table[256] = {
-    0x00000000U, 0x77073096U, 0xEE0E612CU, 0x990951BAU, 0x076DC419U, 0x706AF48FU,
-    0xE963A535U, 0x9E6495A3U, 0x0EDB8832U, 0x79DCB8A4U, 0xE0D5E91EU, 0x97D2D988U,
-    0x09B64C2BU, 0x7EB17CBDU, 0xE7B82D07U, 0x90BF1D91U, 0x1DB71064U, 0x6AB020F2U,
-    0xF3B97148U, 0x84BE41DEU, 0x1ADAD47DU, 0x6DDDE4EBU, 0xF4D4B551U, 0x83D385C7U,
-    0x136C9856U, 0x646BA8C0U, 0xFD62F97AU, 0x8A65C9ECU, 0x14015C4FU, 0x63066CD9U,
-    0xFA0F3D63U, 0x8D080DF5U, 0x3B6E20C8U, 0x4C69105EU, 0xD56041E4U, 0xA2677172U,
-    0x3C03E4D1U, 0x4B04D447U, 0xD20D85FDU, 0xA50AB56BU, 0x35B5A8FAU, 0x42B2986CU,
-    0xDBBBC9D6U, 0xACBCF940U, 0x32D86CE3U, 0x45DF5C75U, 0xDCD60DCFU, 0xABD13D59U,
-    0x26D930ACU, 0x51DE003AU, 0xC8D75180U, 0xBFD06116U, 0x21B4F4B5U, 0x56B3C423U,
-    0xCFBA9599U, 0xB8BDA50FU, 0x2802B89EU, 0x5F058808U, 0xC60CD9B2U, 0xB10BE924U,
-    0x2F6F7C87U, 0x58684C11U, 0xC1611DABU, 0xB6662D3DU, 0x76DC4190U, 0x01DB7106U,
-    0x98D220BCU, 0xEFD5102AU, 0x71B18589U, 0x06B6B51FU, 0x9FBFE4A5U, 0xE8B8D433U,
-    0x7807C9A2U, 0x0F00F934U, 0x9609A88EU, 0xE10E9818U, 0x7F6A0DBBU, 0x086D3D2DU,
-    0x91646C97U, 0xE6635C01U, 0x6B6B51F4U, 0x1C6C6162U, 0x856530D8U, 0xF262004EU,
-    0x6C0695EDU, 0x1B01A57BU, 0x8208F4C1U, 0xF50FC457U, 0x65B0D9C6U, 0x12B7E950U,
-    0x8BBEB8EAU, 0xFCB9887CU, 0x62DD1DDFU, 0x15DA2D49U, 0x8CD37CF3U, 0xFBD44C65U,
-    0x4DB26158U, 0x3AB551CEU, 0xA3BC0074U, 0xD4BB30E2U, 0x4ADFA541U, 0x3DD895D7U,
-    0xA4D1C46DU, 0xD3D6F4FBU, 0x4369E96AU, 0x346ED9FCU, 0xAD678846U, 0xDA60B8D0U,
-    0x44042D73U, 0x33031DE5U, 0xAA0A4C5FU, 0xDD0D7CC9U, 0x5005713CU, 0x270241AAU,
-    0xBE0B1010U, 0xC90C2086U, 0x5768B525U, 0x206F85B3U, 0xB966D409U, 0xCE61E49FU,
-    0x5EDEF90EU, 0x29D9C998U, 0xB0D09822U, 0xC7D7A8B4U, 0x59B33D17U, 0x2EB40D81U,
-    0xB7BD5C3BU, 0xC0BA6CADU, 0xEDB88320U, 0x9ABFB3B6U, 0x03B6E20CU, 0x74B1D29AU,
-    0xEAD54739U, 0x9DD277AFU, 0x04DB2615U, 0x73DC1683U, 0xE3630B12U, 0x94643B84U,
-    0x0D6D6A3EU, 0x7A6A5AA8U, 0xE40ECF0BU, 0x9309FF9DU, 0x0A00AE27U, 0x7D079EB1U,
-    0xF00F9344U, 0x8708A3D2U, 0x1E01F268U, 0x6906C2FEU, 0xF762575DU, 0x806567CBU,
-    0x196C3671U, 0x6E6B06E7U, 0xFED41B76U, 0x89D32BE0U, 0x10DA7A5AU, 0x67DD4ACCU,
-    0xF9B9DF6FU, 0x8EBEEFF9U, 0x17B7BE43U, 0x60B08ED5U, 0xD6D6A3E8U, 0xA1D1937EU,
-    0x38D8C2C4U, 0x4FDFF252U, 0xD1BB67F1U, 0xA6BC5767U, 0x3FB506DDU, 0x48B2364BU,
-    0xD80D2BDAU, 0xAF0A1B4CU, 0x36034AF6U, 0x41047A60U, 0xDF60EFC3U, 0xA867DF55U,
-    0x316E8EEFU, 0x4669BE79U, 0xCB61B38CU, 0xBC66831AU, 0x256FD2A0U, 0x5268E236U,
-    0xCC0C7795U, 0xBB0B4703U, 0x220216B9U, 0x5505262FU, 0xC5BA3BBEU, 0xB2BD0B28U,
-    0x2BB45A92U, 0x5CB36A04U, 0xC2D7FFA7U, 0xB5D0CF31U, 0x2CD99E8BU, 0x5BDEAE1DU,
-    0x9B64C2B0U, 0xEC63F226U, 0x756AA39CU, 0x026D930AU, 0x9C0906A9U, 0xEB0E363FU,
-    0x72076785U, 0x05005713U, 0x95BF4A82U, 0xE2B87A14U, 0x7BB12BAEU, 0x0CB61B38U,
-    0x92D28E9BU, 0xE5D5BE0DU, 0x7CDCEFB7U, 0x0BDBDF21U, 0x86D3D2D4U, 0xF1D4E242U,
-    0x68DDB3F8U, 0x1FDA836EU, 0x81BE16CDU, 0xF6B9265BU, 0x6FB077E1U, 0x18B74777U,
-    0x88085AE6U, 0xFF0F6A70U, 0x66063BCAU, 0x11010B5CU, 0x8F659EFFU, 0xF862AE69U,
-    0x616BFFD3U, 0x166CCF45U, 0xA00AE278U, 0xD70DD2EEU, 0x4E048354U, 0x3903B3C2U,
-    0xA7672661U, 0xD06016F7U, 0x4969474DU, 0x3E6E77DBU, 0xAED16A4AU, 0xD9D65ADCU,
-    0x40DF0B66U, 0x37D83BF0U, 0xA9BCAE53U, 0xDEBB9EC5U, 0x47B2CF7FU, 0x30B5FFE9U,
-    0xBDBDF21CU, 0xCABAC28AU, 0x53B39330U, 0x24B4A3A6U, 0xBAD03605U, 0xCDD70693U,
-    0x54DE5729U, 0x23D967BFU, 0xB3667A2EU, 0xC4614AB8U, 0x5D681B02U, 0x2A6F2B94U,
-    0xB40BBE37U, 0xC30C8EA1U, 0x5A05DF1BU, 0x2D02EF8DU,
-};
-
-PPD_API uint32_t ppd_crc32(uint32_t crc, const void *data, size_t n) {
-    const unsigned char *p = (const unsigned char *)data;
-    size_t i;
-    if (!p) return crc;
-    crc = ~crc;
-    for (i = 0; i < n; i++) crc = ppd__io_crc_table[(crc ^ p[i]) & 0xFFu] ^ (crc >> 8);
-    return ~crc;
-}
-
-/* ---- ppd_buf: growable little-endian writer ---- */
-PPD_API ppd_status ppd_buf_put(ppd_buf *b, const void *p, size_t n) {
-    if (!b) return PPD_ERR_INVALID_ARG;
-    if (b->failed) return PPD_ERR_OUT_OF_MEMORY;
-    if (n == 0) return PPD_OK;
-    if (!p) return PPD_ERR_INVALID_ARG;
-    if (n > SIZE_MAX - b->len) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
-    if (b->len + n > b->cap) {
-        /* Grow by doubling through malloc+copy, so allocators without a
-           realloc hook work too. */
-        size_t cap = b->cap ? b->cap : 256;
-        unsigned char *nd;
-        while (cap < b->len + n) {
-            if (cap > SIZE_MAX / 2) { cap = b->len + n; break; }
-            cap *= 2;
-        }
-        nd = (unsigned char *)ppd_malloc(&b->allocator, cap);
-        if (!nd) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
-        if (b->len) memcpy(nd, b->data, b->len);
-        ppd_free(&b->allocator, b->data);
-        b->data = nd;
-        b->cap = cap;
-    }
-    memcpy(b->data + b->len, p, n);
-    b->len += n;
-    return PPD_OK;
-}
-
-PPD_API ppd_status ppd_buf_put_u32(ppd_buf *b, uint32_t v) {
-    unsigned char t[4] = {0, 0, 0, 0};
-    ppd__io_le32_put(t, v);
-    return ppd_buf_put(b, t, 4);
-}
-PPD_API ppd_status ppd_buf_put_i32(ppd_buf *b, int32_t v) {
-    /* two's-complement bit pattern; the unsigned conversion is well defined */
-    return ppd_buf_put_u32(b, (uint32_t)v);
-}
-PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v) {
-    unsigned char t[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    ppd__io_le64_put(t, v);
-    return ppd_buf_put(b, t, 8);
-}
-PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v) {
-    return ppd_buf_put_u64(b, ppd__io_f64_bits(v));
-}
-PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n) {
-    unsigned char t[256];
-    size_t i, k = 0;
-    if (n && !v) return PPD_ERR_INVALID_ARG;
-    for (i = 0; i < n; i++) {
-        ppd__io_le32_put(t + k, ppd__io_f32_bits(v[i]));
-        k += 4;
-        if (k == sizeof t) { PPD__TRY(ppd_buf_put(b, t, k)); k = 0; }
-    }
-    return k ? ppd_buf_put(b, t, k) : (b && b->failed ? PPD_ERR_OUT_OF_MEMORY : PPD_OK);
-}
-PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s) {
-    size_t n;
-    if (!s) return PPD_ERR_INVALID_ARG;
-    n = strlen(s);
-    if ((uint64_t)n > 0xFFFFFFFFu) return PPD_ERR_INVALID_ARG;
-    PPD__TRY(ppd_buf_put_u32(b, (uint32_t)n));
-    return ppd_buf_put(b, s, n);
-}
-PPD_API void ppd_buf_free(ppd_buf *b) {
-    if (!b) return;
-    ppd_free(&b->allocator, b->data);
-    b->data = NULL;
-    b->len = b->cap = 0;
-    b->failed = 0;
-}
-
-/* ---- ppd_rd: bounds-checked reader ---- */
-PPD_API ppd_status ppd_rd_get(ppd_rd *r, void *dst, size_t n, const char *what) {
-    if (!r) return PPD_ERR_INVALID_ARG;
-    if (r->pos > r->len || n > r->len - r->pos)
-        return ppd_err_set(r->err, PPD_ERR_FORMAT,
-                           "truncated at byte %lu reading %s (need %lu bytes, %lu left)",
-                           (unsigned long)r->pos, what ? what : "data", (unsigned long)n,
-                           (unsigned long)(r->pos > r->len ? 0 : r->len - r->pos));
-    if (n) { if (dst) memcpy(dst, r->p + r->pos, n); }
-    r->pos += n;
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_u32(ppd_rd *r, uint32_t *v, const char *what) {
-    unsigned char t[4] = {0, 0, 0, 0};
-    PPD__TRY(ppd_rd_get(r, t, 4, what));
-    if (v) *v = ppd__io_le32(t);
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_i32(ppd_rd *r, int32_t *v, const char *what) {
-    uint32_t u;
-    PPD__TRY(ppd_rd_u32(r, &u, what));
-    /* map the two's-complement pattern back without implementation-defined casts */
-    if (v) *v = u <= 0x7FFFFFFFu ? (int32_t)u : (int32_t)(u - 0x80000000u) - (int32_t)0x7FFFFFFF - 1;
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_u64(ppd_rd *r, uint64_t *v, const char *what) {
-    unsigned char t[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    PPD__TRY(ppd_rd_get(r, t, 8, what));
-    if (v) *v = ppd__io_le64(t);
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_f64(ppd_rd *r, double *v, const char *what) {
-    uint64_t u;
-    PPD__TRY(ppd_rd_u64(r, &u, what));
-    if (v) *v = ppd__io_bits_f64(u);
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_f32s(ppd_rd *r, float *v, size_t n, const char *what) {
-    size_t i;
-    const unsigned char *p;
-    if (!r) return PPD_ERR_INVALID_ARG;
-    if (n > SIZE_MAX / 4) return ppd_err_set(r->err, PPD_ERR_FORMAT, "%s: count %lu too large",
-                                             what ? what : "floats", (unsigned long)n);
-    PPD__TRY(ppd_rd_get(r, NULL, n * 4, what));
-    if (v && n) {
-        p = r->p + (r->pos - n * 4);
-        for (i = 0; i < n; i++) v[i] = ppd__io_bits_f32(ppd__io_le32(p + 4 * i));
-    }
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_str(ppd_rd *r, char *dst, size_t cap, const char *what) {
-    uint32_t n;
-    size_t pos0;
-    if (!r || !dst || cap == 0) return PPD_ERR_INVALID_ARG;
-    pos0 = r->pos;
-    PPD__TRY(ppd_rd_u32(r, &n, what));
-    if ((uint64_t)n >= (uint64_t)cap) {
-        r->pos = pos0;
-        return ppd_err_set(r->err, PPD_ERR_FORMAT, "%s at byte %lu: string of %lu bytes, at most %lu allowed",
-                           what ? what : "string", (unsigned long)pos0, (unsigned long)n,
-                           (unsigned long)(cap - 1));
-    }
-    if (ppd_rd_get(r, dst, n, what) != PPD_OK) { r->pos = pos0; return PPD_ERR_FORMAT; }
-    dst[n] = '\0';
-    return PPD_OK;
-}
-
-/* ---- whole files ---- */
-static const char *ppd__io_strerror(int e) { return e ? strerror(e) : "unknown error"; }
-
-/* Temp-file suffix unique per process and per calling thread without any
-   global state: the pid and the address of a stack object of the caller. */
-static void ppd__io_tmp_suffix(char *dst, size_t cap, const void *stack_addr) {
-    unsigned long pid = 0;
-#if defined(PPD__IO_POSIX)
-    pid = (unsigned long)getpid();
-#elif defined(_WIN32)
-    pid = (unsigned long)_getpid();
-#endif
-    snprintf(dst, cap, ".tmp.%lu.%lx", pid, (unsigned long)(uintptr_t)stack_addr);
-}
-
-#if defined(PPD__IO_POSIX)
-/* Best effort: make the rename itself durable by syncing the directory. */
-static void ppd__io_sync_dir(const char *path) {
-    const char *slash = strrchr(path, '/');
-    char dir[4096];
-    FILE *d;
-    size_t k;
-    if (!slash) { dir[0] = '.'; dir[1] = '\0'; }
-    else {
-        k = (size_t)(slash - path);
-        if (k == 0) k = 1;                      /* "/file" -> "/" */
-        if (k >= sizeof dir) return;
-        memcpy(dir, path, k);
-        dir[k] = '\0';
-    }
-    d = fopen(dir, "r");
-    if (!d) return;
-    (void)fsync(fileno(d));
-    fclose(d);
-}
-#endif
-
-PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err) {
-    char suffix[64], *tmp;
-    const char *stage = NULL;
-    size_t pl;
-    FILE *f = NULL;
-    int e = 0;
-    if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write: empty output path");
-    if (n && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write '%s': data is NULL but n = %lu",
-                                       path, (unsigned long)n);
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    if (!f) {
-        e = errno;
-        ppd_free(NULL, tmp);
-        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
-    }
-    if (n && fwrite(data, 1, n, f) != n) { e = errno; stage = "write"; }
-    else if (fflush(f) != 0) { e = errno; stage = "flush"; }
-#if defined(PPD__IO_POSIX)
-    else if (fsync(fileno(f)) != 0) { e = errno; stage = "fsync"; }
-#endif
-    if (fclose(f) != 0 && !stage) { e = errno; stage = "close"; }
-    if (!stage) {
-        errno = 0;
-        if (rename(tmp, path) != 0) {
-#if defined(_WIN32)
-            /* Windows rename refuses to replace: fall back (not atomic there). */
-            if (remove(path) != 0 || rename(tmp, path) != 0)
-#endif
-            { e = errno; stage = "rename"; }
-        }
-    }
-    if (stage) {
-        remove(tmp);
-        ppd_free(NULL, tmp);
-        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s' (%s failed): %s", path, stage,
-                           ppd__io_strerror(e));
-    }
-    ppd_free(NULL, tmp);
-#if defined(PPD__IO_POSIX)
-    ppd__io_sync_dir(path);
-#endif
-    return PPD_OK;
-}
-
-PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err) {
-    char suffix[64], *tmp;
-    size_t pl;
-    FILE *f = NULL;
-    int e;
-    if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "output path is empty");
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "check '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    e = errno;
-    if (f) { fclose(f); remove(tmp); }
-    ppd_free(NULL, tmp);
-    if (!f) return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
-    /* an existing directory would make the final rename fail */
-    f = fopen(path, "rb");
-    if (f) {
-        int c;
-        errno = 0;
-        c = fgetc(f);
-        e = errno;
-        fclose(f);
-        if (c == EOF && e == EISDIR)
-            return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': it is a directory", path);
-    }
-    return PPD_OK;
-}
-
-PPD_API ppd_status ppd_io_read_file(const char *path, void **data, size_t *n,
-                                    const ppd_allocator *a, ppd_err *err) {
-    FILE *f;
-    unsigned char *buf = NULL;
-    size_t len = 0, cap = 0;
-    long hint;
-    int e;
-    if (!path || !data || !n) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "read: NULL path or output");
-    *data = NULL;
-    *n = 0;
-    errno = 0;
-    f = fopen(path, "rb");
-    if (!f) { e = errno; return ppd_err_set(err, PPD_ERR_IO, "cannot open '%s': %s", path, ppd__io_strerror(e)); }
-    /* The size is only a hint (files may change; pipes have none). */
-    hint = -1;
-    if (fseek(f, 0, SEEK_END) == 0) { hint = ftell(f); if (fseek(f, 0, SEEK_SET) != 0) hint = -2; }
-    if (hint == -2) { fclose(f); return ppd_err_set(err, PPD_ERR_IO, "cannot read '%s': seek failed", path); }
-    /* Read one byte before trusting the hint: a directory opens fine on some
-       systems but fails here (EISDIR) and reports a meaningless size. */
-    {
-        int c0;
-        errno = 0;
-        c0 = fgetc(f);
-        if (c0 == EOF && ferror(f)) {
-            e = errno;
-            fclose(f);
-            return ppd_err_set(err, PPD_ERR_IO, "error reading '%s': %s", path, ppd__io_strerror(e));
-        }
-        if (c0 != EOF && ungetc(c0, f) == EOF) {
-            fclose(f);
-            return ppd_err_set(err, PPD_ERR_IO, "cannot read '%s': ungetc failed", path);
-        }
-    }
-    cap = hint > 0 ? (size_t)hint + 1 : 4096;
-    for (;;) {
-        size_t got;
-        if (len == cap || !buf) {
-            size_t ncap = buf ? (cap > SIZE_MAX / 2 ? SIZE_MAX : cap * 2) : cap;
-            unsigned char *nb = ncap > len ? (unsigned char *)ppd_malloc(a, ncap) : NULL;
-            if (!nb) {
-                fclose(f);
-                ppd_free(a, buf);
-                return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "reading '%s': out of memory at %lu bytes",
-                                   path, (unsigned long)ncap);
-            }
-            if (len) memcpy(nb, buf, len);
-            ppd_free(a, buf);
-            buf = nb;
-            cap = ncap;
-        }
-        errno = 0;
-        got = fread(buf + len, 1, cap - len, f);
-        len += got;
-        if (len < cap) {
-            if (ferror(f)) {
-                e = errno;
-                fclose(f);
-                ppd_free(a, buf);
-                return ppd_err_set(err, PPD_ERR_IO, "error reading '%s': %s", path, ppd__io_strerror(e));
-            }
-            break;                              /* short read: end of file */
-        }
-    }
-    fclose(f);
-    *data = buf;
-    *n = len;
-    return PPD_OK;
-}
-
-/* ---- .npy ---- */
-typedef struct ppd__npy_lex { const char *p, *end; } ppd__npy_lex;
-
-static void ppd__npy_ws(ppd__npy_lex *l) {
-    while (l->p < l->end && (*l->p == ' ' || *l->p == '\t' || *l->p == '\n' || *l->p == '\r')) l->p++;
-}
-/* A quoted Python string without escapes ('...' or "..."); 0 on failure. */
-static int ppd__npy_str(ppd__npy_lex *l, char *dst, size_t cap) {
-    char q;
-    size_t k = 0;
-    if (l->p >= l->end || (*l->p != '\'' && *l->p != '"')) return 0;
-    q = *l->p++;
-    while (l->p < l->end && *l->p != q) {
-        if (*l->p == '\\' || k + 1 >= cap) return 0;
-        dst[k++] = *l->p++;
-    }
-    if (l->p >= l->end) return 0;
-    l->p++;
-    dst[k] = '\0';
-    return 1;
-}
-static int ppd__npy_word(ppd__npy_lex *l, const char *w) {
-    size_t k = strlen(w);
-    if ((size_t)(l->end - l->p) < k || memcmp(l->p, w, k) != 0) return 0;
-    l->p += k;
-    return 1;
-}
-/* "(d0, d1, ...)" with optional trailing comma and Python-2 'L' suffixes. */
-static ppd_status ppd__npy_shape(ppd__npy_lex *l, ppd_array *out, ppd_err *err) {
-    int nd = 0;
-    if (l->p >= l->end || *l->p != '(') return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: 'shape' is not a tuple");
-    l->p++;
-    for (;;) {
-        size_t v = 0;
-        int digits = 0;
-        ppd__npy_ws(l);
-        if (l->p < l->end && *l->p == ')') { l->p++; break; }
-        while (l->p < l->end && *l->p >= '0' && *l->p <= '9') {
-            size_t d = (size_t)(*l->p - '0');
-            if (v > (SIZE_MAX - d) / 10)
-                return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: shape[%d] overflows size_t", nd);
-            v = v * 10 + d;
-            digits++;
-            l->p++;
-        }
-        if (!digits) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: shape[%d] is not a non-negative integer", nd);
-        if (l->p < l->end && *l->p == 'L') l->p++;
-        if (nd >= PPD_NPY_MAX_DIM)
-            return ppd_err_set(err, PPD_ERR_UNSUPPORTED, "npy: more than PPD_NPY_MAX_DIM = %d dimensions",
-                               PPD_NPY_MAX_DIM);
-        out->shape[nd++] = v;
-        ppd__npy_ws(l);
-        if (l->p < l->end && *l->p == ',') { l->p++; continue; }
-        if (l->p < l->end && *l->p == ')') { l->p++; break; }
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: bad character in shape tuple");
-    }
-    out->ndim = nd;
-    return PPD_OK;
-}
-
-/* Clamp instead of relying on out-of-range double->float conversion. */
-static float ppd__io_f64_to_f32(double d) {
-    if (d > (double)FLT_MAX) return HUGE_VALF;
-    if (d < -(double)FLT_MAX) return -HUGE_VALF;
-    return (float)d;
-}
-
-PPD_API ppd_status ppd_npy_parse(const void *buf, size_t n, ppd_array *out,
-                                 const ppd_allocator *a, ppd_err *err) {
-    const unsigned char *b = (const unsigned char *)buf;
-    ppd__npy_lex l;
-    size_t hlen, hoff, esz, nbytes, i;
-    char key[32], descr[32];
-    int have_descr = 0, have_fortran = 0, have_shape = 0, fortran = 0, big = 0, d;
-    ppd_array arr;
-    if (!out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy: output array is NULL");
-    memset(out, 0, sizeof *out);
-    if (!b && n) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy: buffer is NULL");
-    memset(&arr, 0, sizeof arr);
-    if (n < 10 || memcmp(b, "\x93NUMPY", 6) != 0)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: bad magic (not a .npy file, %lu bytes)", (unsigned long)n);
-    if (b[6] == 1) { hlen = (size_t)b[8] | ((size_t)b[9] << 8); hoff = 10; }
-    else if (b[6] == 2 || b[6] == 3) {
-        if (n < 12) return ppd_err_set(err, PPD_ERR_FORMAT, "npy: truncated header (%lu bytes)", (unsigned long)n);
-        hlen = (size_t)ppd__io_le32(b + 8);
-        hoff = 12;
-    } else
-        return ppd_err_set(err, PPD_ERR_VERSION, "npy: format version %d.%d (supported: 1.0, 2.0, 3.0)", b[6], b[7]);
-    if (hlen > n - hoff)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: truncated header: needs %lu bytes, file has %lu",
-                           (unsigned long)hlen, (unsigned long)(n - hoff));
-    l.p = (const char *)b + hoff;
-    l.end = l.p + hlen;
-    ppd__npy_ws(&l);
-    if (l.p >= l.end || *l.p != '{') return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected '{'");
-    l.p++;
-    for (;;) {
-        ppd__npy_ws(&l);
-        if (l.p < l.end && *l.p == '}') { l.p++; break; }
-        if (!ppd__npy_str(&l, key, sizeof key)) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected a quoted key");
-        ppd__npy_ws(&l);
-        if (l.p >= l.end || *l.p != ':') return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected ':' after '%s'", key);
-        l.p++;
-        ppd__npy_ws(&l);
-        if (!strcmp(key, "descr")) {
-            if (l.p < l.end && *l.p == '[')
-                return ppd_err_set(err, PPD_ERR_UNSUPPORTED, "npy: structured dtype (need '<f4' or '<f8')");
-            if (!ppd__npy_str(&l, descr, sizeof descr)) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: bad 'descr'");
-            have_descr = 1;
-        } else if (!strcmp(key, "fortran_order")) {
-            if (ppd__npy_word(&l, "True")) fortran = 1;
-            else if (ppd__npy_word(&l, "False")) fortran = 0;
-            else return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: 'fortran_order' is not True/False");
-            have_fortran = 1;
-        } else if (!strcmp(key, "shape")) {
-            PPD__TRY(ppd__npy_shape(&l, &arr, err));
-            have_shape = 1;
-        } else
-            return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: unknown key '%s'", key);
-        ppd__npy_ws(&l);
-        if (l.p < l.end && *l.p == ',') { l.p++; continue; }
-        if (l.p < l.end && *l.p == '}') { l.p++; break; }
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: expected ',' or '}' after '%s'", key);
-    }
-    ppd__npy_ws(&l);
-    while (l.p < l.end && *l.p == '\0') l.p++;     /* tolerate NUL padding */
-    if (l.p != l.end) return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: junk after the dictionary");
-    if (!have_descr || !have_fortran || !have_shape)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy header: missing key '%s'",
-                           !have_descr ? "descr" : !have_fortran ? "fortran_order" : "shape");
-    /* '<' little-endian; '|' and '=' are taken as little-endian (numpy writes
-       '<' itself; '>' big-endian is byte-swapped). */
-    if (strlen(descr) != 3 || descr[1] != 'f' || (descr[2] != '4' && descr[2] != '8') ||
-        !strchr("<>|=", descr[0]))
-        return ppd_err_set(err, PPD_ERR_UNSUPPORTED, "npy: dtype '%s' (need float32 '<f4' or float64 '<f8')", descr);
-    big = descr[0] == '>';
-    esz = descr[2] == '4' ? 4 : 8;
-    if (fortran)
-        return ppd_err_set(err, PPD_ERR_UNSUPPORTED,
-                           "npy: fortran_order True (save a C-ordered array: np.ascontiguousarray)");
-    arr.size = 1;
-    for (d = 0; d < arr.ndim; d++) {
-        if (arr.shape[d] && arr.size > SIZE_MAX / arr.shape[d])
-            return ppd_err_set(err, PPD_ERR_FORMAT, "npy: shape too large (element count overflows)");
-        arr.size *= arr.shape[d];
-    }
-    if (arr.size > SIZE_MAX / 8)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: shape too large (byte count overflows)");
-    nbytes = arr.size * esz;
-    if (nbytes > n - hoff - hlen)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "npy: truncated data: expected %lu bytes, got %lu",
-                           (unsigned long)nbytes, (unsigned long)(n - hoff - hlen));
-    arr.data = (float *)ppd_malloc(a, arr.size ? arr.size * sizeof(float) : 1);
-    if (!arr.data) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "npy: out of memory for %lu floats",
-                                      (unsigned long)arr.size);
-    b += hoff + hlen;
-    for (i = 0; i < arr.size; i++) {
-        const unsigned char *q = b + i * esz;
-        unsigned char t[8];
-        if (big) { size_t k; for (k = 0; k < esz; k++) t[k] = q[esz - 1 - k]; q = t; }
-        arr.data[i] = esz == 4 ? ppd__io_bits_f32(ppd__io_le32(q)) : ppd__io_f64_to_f32(ppd__io_bits_f64(ppd__io_le64(q)));
-    }
-    *out = arr;
-    return PPD_OK;
-}
-
-/* Prefix a message with the file name: "'path': reason". */
-static ppd_status ppd__io_prefix(ppd_err *err, ppd_status s, const char *path) {
-    char m[sizeof err->msg];
-    if (!err) return s;
-    memcpy(m, err->msg, sizeof m);
-    m[sizeof m - 1] = '\0';
-    return ppd_err_set(err, s, "'%s': %s", path, m);
-}
-
-PPD_API ppd_status ppd_npy_load(const char *path, ppd_array *out, const ppd_allocator *a, ppd_err *err) {
-    void *img;
-    size_t n;
-    ppd_status s;
-    if (!out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy: output array is NULL");
-    memset(out, 0, sizeof *out);
-    PPD__TRY(ppd_io_read_file(path, &img, &n, a, err));
-    s = ppd_npy_parse(img, n, out, a, err);
-    ppd_free(a, img);
-    return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
-}
-
-PPD_API void ppd_array_free(ppd_array *arr, const ppd_allocator *a) {
-    if (!arr) return;
-    ppd_free(a, arr->data);
-    memset(arr, 0, sizeof *arr);
-}
-
-static ppd_status ppd__npy_save(const char *path, const void *data, int f64, int ndim,
-                                const size_t *shape, ppd_err *err) {
-    char hdr[640];
-    int k, d;
-    size_t count = 1, i, total;
-    ppd_buf b;
-    ppd_status s;
-    if (ndim < 0 || ndim > PPD_NPY_MAX_DIM)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save '%s': ndim %d outside [0, %d]",
-                           path ? path : "", ndim, PPD_NPY_MAX_DIM);
-    if (ndim > 0 && !shape) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save: shape is NULL");
-    for (d = 0; d < ndim; d++) {
-        if (shape[d] && count > SIZE_MAX / 8 / shape[d])
-            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save: shape too large");
-        count *= shape[d];
-    }
-    if (count && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "npy save: data is NULL");
-    k = snprintf(hdr, sizeof hdr, "{'descr': '%s', 'fortran_order': False, 'shape': (", f64 ? "<f8" : "<f4");
-    for (d = 0; d < ndim; d++)
-        k += snprintf(hdr + k, sizeof hdr - (size_t)k, d ? ", %lu" : "%lu", (unsigned long)shape[d]);
-    k += snprintf(hdr + k, sizeof hdr - (size_t)k, ndim == 1 ? ",), }" : "), }");
-    /* pad with spaces and a final '\n' so that the data starts 64-byte aligned */
-    total = 10 + (size_t)k + 1;
-    while (total % 64) { hdr[k++] = ' '; total++; }
-    hdr[k++] = '\n';
-    memset(&b, 0, sizeof b);
-    ppd_buf_put(&b, "\x93NUMPY\x01\x00", 8);
-    {
-        unsigned char hl[2];
-        hl[0] = (unsigned char)(k & 0xFF);
-        hl[1] = (unsigned char)((k >> 8) & 0xFF);
-        ppd_buf_put(&b, hl, 2);
-    }
-    ppd_buf_put(&b, hdr, (size_t)k);
-    if (!f64) ppd_buf_put_f32s(&b, (const float *)data, count);
-    else {
-        const double *x = (const double *)data;
-        unsigned char t[512];
-        size_t m = 0;
-        for (i = 0; i < count; i++) {
-            ppd__io_le64_put(t + m, ppd__io_f64_bits(x[i]));
-            m += 8;
-            if (m == sizeof t) { ppd_buf_put(&b, t, m); m = 0; }
-        }
-        if (m) ppd_buf_put(&b, t, m);
-    }
-    if (b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "npy save: out of memory"); }
-    s = ppd_io_write_atomic(path, b.data, b.len, err);
-    ppd_buf_free(&b);
-    return s;
-}
-
-PPD_API ppd_status ppd_npy_save(const char *path, const float *data, int ndim,
-                                const size_t *shape, ppd_err *err) {
-    return ppd__npy_save(path, data, 0, ndim, shape, err);
-}
-PPD_API ppd_status ppd_npy_save_f64(const char *path, const double *data, int ndim,
-                                    const size_t *shape, ppd_err *err) {
-    return ppd__npy_save(path, data, 1, ndim, shape, err);
-}
-
-/* ---- blob files ---- */
-#define PPD__BLOB_MAGIC "PPDSBI\r\n"
-#define PPD__BLOB_ENDIAN 0x01020304u
-
-static void ppd__io_kind_text(char dst[5], const unsigned char *k) {
-    int i;
-    for (i = 0; i < 4; i++) dst[i] = (k[i] >= 32 && k[i] < 127) ? (char)k[i] : '?';
-    dst[4] = '\0';
-}
-
-PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[4], uint32_t max_version,
-                                     uint32_t *version, ppd_buf *payload, ppd_err *err) {
-    const unsigned char *b = (const unsigned char *)img;
-    ppd_rd r;
-    unsigned char k[4];
-    char ks[5], want[5], lib[64];
-    uint32_t ver, tag, crc_file, crc;
-    uint64_t plen;
-    size_t after;
-    if (!payload) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "blob: payload buffer is NULL");
-    if (!b && n) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "blob: image is NULL");
-    if (n < 8 || memcmp(b, PPD__BLOB_MAGIC, 8) != 0) {
-        if (n >= 7 && memcmp(b, "PPDSBI\n", 7) == 0)
-            return ppd_err_set(err, PPD_ERR_FORMAT, "blob: bad magic (line endings were converted: copy in binary mode)");
-        return ppd_err_set(err, PPD_ERR_FORMAT, "blob: bad magic (not a ppdsbi file)");
-    }
-    r.p = b; r.len = n; r.pos = 8; r.err = err;
-    PPD__TRY(ppd_rd_get(&r, k, 4, "file kind"));
-    ppd__io_kind_text(ks, k);
-    if (kind && memcmp(k, kind, 4) != 0) {
-        ppd__io_kind_text(want, (const unsigned char *)kind);
-        return ppd_err_set(err, PPD_ERR_FORMAT, "blob: file kind '%s', expected '%s'", ks, want);
-    }
-    PPD__TRY(ppd_rd_u32(&r, &ver, "format version"));
-    if (ver > max_version)
-        return ppd_err_set(err, PPD_ERR_VERSION, "blob '%s': format version %lu is newer than supported %lu (upgrade ppdsbi)",
-                           ks, (unsigned long)ver, (unsigned long)max_version);
-    if (ver == 0) return ppd_err_set(err, PPD_ERR_FORMAT, "blob '%s': format version 0 is invalid", ks);
-    PPD__TRY(ppd_rd_u32(&r, &tag, "endianness tag"));
-    if (tag != PPD__BLOB_ENDIAN)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "blob '%s': endianness tag 0x%08lx, expected 0x01020304",
-                           ks, (unsigned long)tag);
-    PPD__TRY(ppd_rd_str(&r, lib, sizeof lib, "library version"));
-    PPD__TRY(ppd_rd_u64(&r, &plen, "payload length"));
-    after = n - r.pos;
-    if (after < 4 || plen > (uint64_t)(after - 4))
-        return ppd_err_set(err, PPD_ERR_FORMAT,
-                           "blob '%s': truncated: header declares %llu payload bytes + 4 checksum bytes, %lu bytes follow",
-                           ks, (unsigned long long)plen, (unsigned long)after);
-    if (plen < (uint64_t)(after - 4))
-        return ppd_err_set(err, PPD_ERR_FORMAT, "blob '%s': %llu unexpected bytes after the payload",
-                           ks, (unsigned long long)((uint64_t)(after - 4) - plen));
-    crc_file = ppd__io_le32(b + n - 4);
-    crc = ppd_crc32(0, b, n - 4);
-    if (crc != crc_file)
-        return ppd_err_set(err, PPD_ERR_CHECKSUM, "blob '%s': CRC-32 0x%08lx, file says 0x%08lx (corrupt file)",
-                           ks, (unsigned long)crc, (unsigned long)crc_file);
-    payload->len = 0;
-    payload->failed = 0;
-    if (ppd_buf_put(payload, b + r.pos, (size_t)plen) != PPD_OK)
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "blob '%s': out of memory for %llu payload bytes",
-                           ks, (unsigned long long)plen);
-    if (version) *version = ver;
-    return PPD_OK;
-}
-
-PPD_API ppd_status ppd_io_save_blob(const char *path, const char kind[4], uint32_t version,
-                                    const ppd_buf *payload, ppd_err *err) {
-    ppd_buf b;
-    ppd_status s;
-    if (!kind || !payload) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save blob: kind or payload is NULL");
-    if (payload->failed)
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "save blob '%s': the payload buffer had a failed allocation",
-                           path ? path : "");
-    if (version == 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save blob: version must be >= 1");
-    memset(&b, 0, sizeof b);
-    b.allocator = payload->allocator;
-    ppd_buf_put(&b, PPD__BLOB_MAGIC, 8);
-    ppd_buf_put(&b, kind, 4);
-    ppd_buf_put_u32(&b, version);
-    ppd_buf_put_u32(&b, PPD__BLOB_ENDIAN);
-    ppd_buf_put_str(&b, PPD_VERSION_STRING);
-    ppd_buf_put_u64(&b, (uint64_t)payload->len);
-    ppd_buf_put(&b, payload->data, payload->len);
-    if (!b.failed) ppd_buf_put_u32(&b, ppd_crc32(0, b.data, b.len));
-    if (b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "save blob: out of memory"); }
-    s = ppd_io_write_atomic(path, b.data, b.len, err);
-    ppd_buf_free(&b);
-    return s;
-}
-
-PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
-                                    uint32_t *version, ppd_buf *payload, ppd_err *err) {
-    void *img;
-    size_t n;
-    ppd_status s;
-    PPD__TRY(ppd_io_read_file(path, &img, &n, payload ? &payload->allocator : NULL, err));
-    s = ppd_io_parse_blob(img, n, kind, max_version, version, payload, err);
-    ppd_free(payload ? &payload->allocator : NULL, img);
-    return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
 }
 
 #endif /* PPDSBI_IMPLEMENTATION */

@@ -69,6 +69,12 @@ PPD_API ppd_status ppd_buf_put_u64(ppd_buf *b, uint64_t v);
 PPD_API ppd_status ppd_buf_put_f64(ppd_buf *b, double v);
 PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n);
 PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s);   /* u32 length + bytes */
+/* The library's one growable text builder: append printf-formatted text
+   (any length); data stays NUL-terminated after len, so (char *)b->data is
+   a C string. PPD_ERR_OUT_OF_MEMORY (and b->failed) when it cannot grow. */
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...);
+/* Append n bytes of text, keeping the NUL terminator after len. */
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n);
 PPD_API void       ppd_buf_free(ppd_buf *b);
 
 /* Bounds-checked reader over a byte image; every getter fails with
@@ -102,3 +108,13 @@ PPD_API ppd_status ppd_io_parse_blob(const void *img, size_t n, const char kind[
                                      uint32_t *version, ppd_buf *payload, ppd_err *err);
 PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32_t max_version,
                                     uint32_t *version, ppd_buf *payload, ppd_err *err);
+/* The one save/load shape of the library's objects: save = serialise into a
+   buffer with `put` and write it as a blob of `kind`; load = read the blob
+   (version <= max_version) and deserialise it with `get` (allocator a, may
+   be NULL). ppd_enc_save/load and ppd_sbi_save/load are these calls. */
+typedef ppd_status (*ppd_io_put_fn)(const void *obj, ppd_buf *b);
+typedef ppd_status (*ppd_io_get_fn)(void *obj, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err);
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err);

@@ -1,4 +1,4 @@
-/* ppdsbi.h - v0.1.0 - simulation-based inference of protoplanetary-disk winds
+/* ppdsbi.h - v0.2.0 - simulation-based inference of protoplanetary-disk winds
    from forbidden-line spectra, in one C99 header.  Licence: see end of file.
 
    Do this:
@@ -9,6 +9,10 @@
 
    This file is generated from src/ by tools/amalgamate.sh (`make ppdsbi.h`);
    edit the parts in src/, never this file, when working in the repository.
+   Longer derivations and the measurements behind defaults are in docs/ of
+   the repository: docs/wind.md (the wind solver), docs/calibration.md (the
+   emission-model constants, posterior truncation), docs/networks.md (costs
+   and speed of the encoder and the flow). Changes: README.md, CHANGELOG.
 
    What it is: the system of Nemer, Hahn, Li, Melchior & Goodman (SBI for
    [O I] 6300 disk-wind profiles): a magnetothermal MHD wind (Bai, Ye, Goodman
@@ -33,8 +37,8 @@
        ppd_sbi_save(&post, "model.ppd", &err);                  atomic, checksummed
        float samples[1000 * 9], map[9];
        ppd_rng_seed(&rng, 7, 0);
-       ppd_sbi_posterior_sample(&post, x_obs, 1000, &rng, samples, NULL, &err);
-       ppd_sbi_map(&post, x_obs, 10000, 0, &rng, map, NULL, &err);
+       ppd_sbi_posterior_sample(&post, x_obs, 1000, &rng, samples, NULL, NULL, 1, &err);
+       ppd_sbi_map(&post, x_obs, 10000, 0, &rng, map, NULL, 1, &err);
        ppd_sbi_destroy(&post);
    (Check every returned ppd_status; the exact argument lists are in each
    section below. The same steps from the shell: ppdsbi simulate / train /
@@ -43,6 +47,7 @@
    TABLE OF CONTENTS (grep for the tag; each finds both API and implementation)
      >>config   version, linkage, options
      >>core     ppd_status, ppd_err, allocator, RNG, logger
+     >>io       .npy arrays, atomic writes, CRC-32, model files
      >>wind     ODE integrator (RK45) and the magnetothermal wind
      >>line     [O I] emission and line-profile synthesis
      >>model    9-parameter prior and the forward model ppd_simulate
@@ -55,7 +60,6 @@
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
      >>sbc      calibration: SBC ranks, coverage, TARP
      >>plot     SVG figures
-     >>io       .npy arrays, atomic writes, CRC-32, model files
 
    OPTIONS (define before including the implementation)
      PPDSBI_STATIC         every public function becomes static

@@ -148,6 +148,38 @@ PPD_API ppd_status ppd_buf_put_f32s(ppd_buf *b, const float *v, size_t n) {
     }
     return k ? ppd_buf_put(b, t, k) : (b && b->failed ? PPD_ERR_OUT_OF_MEMORY : PPD_OK);
 }
+PPD_API ppd_status ppd_buf_puts(ppd_buf *b, const char *s, size_t n) {
+    PPD__TRY(ppd_buf_put(b, s, n));
+    PPD__TRY(ppd_buf_put(b, "", 1));
+    b->len--;   /* the terminator stays in the buffer, outside len */
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_buf_printf(ppd_buf *b, const char *fmt, ...) {
+    char tmp[512], *big = NULL;
+    const char *src = tmp;
+    va_list ap;
+    int n;
+    ppd_status s;
+    if (!b || !fmt) return PPD_ERR_INVALID_ARG;
+    if (b->failed) return PPD_ERR_OUT_OF_MEMORY;
+    va_start(ap, fmt);
+    n = vsnprintf(tmp, sizeof tmp, fmt, ap);
+    va_end(ap);
+    if (n < 0) { b->failed = 1; return PPD_ERR_INVALID_ARG; }
+    if ((size_t)n >= sizeof tmp) {
+        big = (char *)ppd_malloc(&b->allocator, (size_t)n + 1);
+        if (!big) { b->failed = 1; return PPD_ERR_OUT_OF_MEMORY; }
+        va_start(ap, fmt);
+        vsnprintf(big, (size_t)n + 1, fmt, ap);
+        va_end(ap);
+        src = big;
+    }
+    s = ppd_buf_puts(b, src, (size_t)n);
+    ppd_free(&b->allocator, big);
+    return s;
+}
+
 PPD_API ppd_status ppd_buf_put_str(ppd_buf *b, const char *s) {
     size_t n;
     if (!s) return PPD_ERR_INVALID_ARG;
@@ -774,4 +806,36 @@ PPD_API ppd_status ppd_io_load_blob(const char *path, const char kind[4], uint32
     s = ppd_io_parse_blob(img, n, kind, max_version, version, payload, err);
     ppd_free(payload ? &payload->allocator : NULL, img);
     return s == PPD_OK ? s : ppd__io_prefix(err, s, path);
+}
+
+PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint32_t version, ppd_io_put_fn put,
+                                      const void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    if (!path || !put || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "save %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = put(obj, &b);
+    if (s == PPD_OK && b.failed) s = PPD_ERR_OUT_OF_MEMORY;
+    if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "save %.4s: serialising failed (%s)", kind, ppd_status_str(s)); }
+    s = ppd_io_save_blob(path, kind, version, &b, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
+                                      void *obj, const ppd_allocator *a, ppd_err *err) {
+    ppd_buf b;
+    ppd_rd r;
+    ppd_status s;
+    if (!path || !get || !obj) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "load %.4s: NULL argument", kind);
+    memset(&b, 0, sizeof b);
+    if (a) b.allocator = *a;
+    s = ppd_io_load_blob(path, kind, max_version, NULL, &b, err);
+    if (s != PPD_OK) { ppd_buf_free(&b); return s; }
+    memset(&r, 0, sizeof r);
+    r.p = b.data; r.len = b.len; r.err = err;
+    s = get(obj, &r, a, err);
+    ppd_buf_free(&b);
+    return s;
 }
