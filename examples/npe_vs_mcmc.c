@@ -113,7 +113,7 @@ int main(int argc, char **argv) {
         for (j = 0; j < BINS; j++) xo[j] += (float)(sigma * ppd_rng_normal(&rng));
         for (k = 0; k < threads; k++) sps[k].x = xo;
         post.truncate = 0;
-        if (ppd_sbi_posterior_sample(&post, xo, 10000, &rng, smp, &info, &err)) { fprintf(stderr, "sample: %s\n", err.msg); return 1; }
+        if (ppd_sbi_posterior_sample(&post, xo, 10000, &rng, smp, NULL, &info, 1, &err)) { fprintf(stderr, "sample: %s\n", err.msg); return 1; }
         /* walkers start at NPE samples with a finite log posterior */
         for (w = 0, s = 0; w < walkers && s < 10000; s++) {
             double th[D], lp;

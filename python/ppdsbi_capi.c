@@ -263,15 +263,14 @@ PPD_API ppd_status ppd_py_posterior(ppd_sbi_model *m, const float *x, int k, int
     ppd_err e;
     int i;
     if (ppd__py_check_x(m, x, k, errbuf) != PPD_OK) return PPD_ERR_NOT_FINITE;
-    m->n_threads = threads;
     ppd_rng_seed(&r, seed, 0);
     ppd_err_clear(&e);
     for (i = 0; i < k; i++) {
         ppd_flow_sample_info info;
         float *s = out + (size_t)i * n * m->d;
         const float *xi = x + (size_t)i * m->l;
-        if (ppd_sbi_posterior_sample(m, xi, n, &r, s, &info, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
-        if (logq && ppd_sbi_log_prob(m, xi, n, s, logq + (size_t)i * n, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
+        if (ppd_sbi_posterior_sample(m, xi, n, &r, s, logq ? logq + (size_t)i * n : NULL, &info, threads, &e) != PPD_OK)
+            return ppd__py_ret(&e, errbuf);
         if (acceptance) acceptance[i] = info.acceptance;
     }
     return PPD_OK;
@@ -284,9 +283,8 @@ PPD_API ppd_status ppd_py_log_prob(ppd_sbi_model *m, const float *x, int n, cons
                                    float *lp, char *errbuf) {
     ppd_err e;
     if (ppd__py_check_x(m, x, 1, errbuf) != PPD_OK) return PPD_ERR_NOT_FINITE;
-    m->n_threads = threads;
     ppd_err_clear(&e);
-    return ppd_sbi_log_prob(m, x, n, theta, lp, &e) == PPD_OK ? PPD_OK : ppd__py_ret(&e, errbuf);
+    return ppd_sbi_log_prob(m, x, n, theta, lp, threads, &e) == PPD_OK ? PPD_OK : ppd__py_ret(&e, errbuf);
 }
 
 /* MAP for each of k spectra -> theta (k x d), lp (k); RNG (seed, 1) as `ppdsbi map`. */
@@ -298,11 +296,10 @@ PPD_API ppd_status ppd_py_map(ppd_sbi_model *m, const float *x, int k, int n_sam
     ppd_err e;
     int i;
     if (ppd__py_check_x(m, x, k, errbuf) != PPD_OK) return PPD_ERR_NOT_FINITE;
-    m->n_threads = threads;
     ppd_rng_seed(&r, seed, 1);
     ppd_err_clear(&e);
     for (i = 0; i < k; i++)
-        if (ppd_sbi_map(m, x + (size_t)i * m->l, n_samples, refine, &r, theta + (size_t)i * m->d, lp ? lp + i : NULL, &e) != PPD_OK)
+        if (ppd_sbi_map(m, x + (size_t)i * m->l, n_samples, refine, &r, theta + (size_t)i * m->d, lp ? lp + i : NULL, threads, &e) != PPD_OK)
             return ppd__py_ret(&e, errbuf);
     return PPD_OK;
 }

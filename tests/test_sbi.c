@@ -646,7 +646,7 @@ static void test_toy_edge(pt *t) {
     for (o = 0; o < 2; o++) {
         double w0, w1, mode = 0.0;
         ppd_rng_seed(&r, 99, (uint64_t)o);
-        if (!PT_OK(t, ppd_sbi_posterior_sample(&m, xo[o], ns, &r, smp, NULL, &err))) break;
+        if (!PT_OK(t, ppd_sbi_posterior_sample(&m, xo[o], ns, &r, smp, NULL, NULL, 1, &err))) break;
         for (i = 0; i < ns; i++) {
             out += smp[2 * i] < -1.0f || smp[2 * i] > 1.0f || smp[2 * i + 1] < -1.0f || smp[2 * i + 1] > 1.0f;
             mode += smp[2 * i] > 0.0f;

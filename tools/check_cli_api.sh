@@ -4,7 +4,9 @@
 # sections below. Lower layers (>>wind, >>line, >>gemm, >>ad, >>enc, >>flow)
 # are for library users who build their own pipeline, not for the CLI.
 #   allowed everywhere: >>core (errors, RNG, logging, buffers, version),
-#     >>model, >>sbi, >>sbc (statistics of finished samples), >>plot, >>io
+#     >>model, >>obs (the observation model of the forward model), >>sbi,
+#     >>sbc (statistics of finished samples), >>plot, >>io; from >>flow only
+#     ppd_prior_kind_name (the prior-family names the CLI parses and prints)
 #   allowed in one file: cli_wind.c may call >>wind (the command exists to
 #     expose the wind solver's table)
 # Exit 0 when clean; otherwise lists each offending call and exits 1.
@@ -26,12 +28,13 @@ for f in tools/cli_*.c; do
   while IFS=: read -r line fn; do
     sec=$(awk -v f="$fn" '$1 == f { print $2; exit }' "$map")
     case "$sec" in
-      core|model|sbi|sbc|plot|io) ;;
+      core|model|obs|sbi|sbc|plot|io) ;;
+      flow) [ "$fn" = ppd_prior_kind_name ] || { echo "$f:$line: $fn is in >>flow, below the front door"; bad=1; } ;;
       wind) [ "$b" = cli_wind.c ] || { echo "$f:$line: $fn is in >>wind"; bad=1; } ;;
       "") echo "$f:$line: $fn is not a public (PPD_API) function"; bad=1 ;;
       *) echo "$f:$line: $fn is in >>$sec, below the front door"; bad=1 ;;
     esac
   done < "$calls"
 done
-[ "$bad" = 0 ] && echo "check_cli_api: tools/cli_*.c call only >>core/model/sbi/sbc/plot/io (and >>wind from cli_wind.c)"
+[ "$bad" = 0 ] && echo "check_cli_api: tools/cli_*.c call only >>core/model/obs/sbi/sbc/plot/io (and >>wind from cli_wind.c)"
 exit "$bad"

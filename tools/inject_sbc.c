@@ -115,9 +115,8 @@ int main(int argc, char **argv) {
         }
         ppd_obs_spectrum_free(&sp);
         for (k = 0; k < D; k++) { thf[k] = (float)th[k]; th_all[(size_t)done * D + k] = thf[k]; }
-        if (ppd_sbi_posterior_sample(&m, x, N, &r, post + (size_t)done * N * D, &si, &e) != PPD_OK ||
-            ppd_sbi_log_prob(&m, x, N, post + (size_t)done * N * D, lq + (size_t)done * N, &e) != PPD_OK ||
-            ppd_sbi_log_prob(&m, x, 1, thf, lt + done, &e) != PPD_OK) { fprintf(stderr, "case %d: %s\n", i, e.msg); nfail++; continue; }
+        if (ppd_sbi_posterior_sample(&m, x, N, &r, post + (size_t)done * N * D, lq + (size_t)done * N, &si, 1, &e) != PPD_OK ||
+            ppd_sbi_log_prob(&m, x, 1, thf, lt + done, 1, &e) != PPD_OK) { fprintf(stderr, "case %d: %s\n", i, e.msg); nfail++; continue; }
         done++;
         if (done % 20 == 0) fprintf(stderr, "\rinject_sbc %d/%d cases", done, M);
     }
