@@ -1,6 +1,7 @@
 /* Test runner: every suite of tests/suites.def, in order. */
 #include "pt.h"
 #include <stdlib.h>
+#include <time.h>
 
 #define PT_SUITE(name) extern const pt_case pt_suite_##name[];
 #include "suites.def"
@@ -32,6 +33,8 @@ int main(int argc, char **argv) {
     const char *filter = NULL;
     int list = 0, passed = 0, failed = 0, i;
     const pt_suite *s;
+    clock_t c0;
+    double cpu;
     for (i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--filter") && i + 1 < argc) filter = argv[++i];
         else if (!strcmp(argv[i], "--list")) list = 1;
@@ -47,10 +50,13 @@ int main(int argc, char **argv) {
             if (filter && !strstr(full, filter)) continue;
             if (list) { printf("%s\n", full); continue; }
             t.name = full; t.checks = 0; t.failures = 0;
+            c0 = clock();
             c->fn(&t);
+            /* CPU seconds of all threads: what a test costs a shared 2-core CI box */
+            cpu = (double)(clock() - c0) / CLOCKS_PER_SEC;
             fflush(stdout);
-            if (t.failures == 0 && t.checks > 0) { passed++; printf("ok   %s (%d checks)\n", full, t.checks); }
-            else { failed++; printf("FAIL %s (%d of %d checks failed)\n", full, t.failures, t.checks); }
+            if (t.failures == 0 && t.checks > 0) { passed++; printf("ok   %s (%d checks, %.1f s cpu)\n", full, t.checks, cpu); }
+            else { failed++; printf("FAIL %s (%d of %d checks failed, %.1f s cpu)\n", full, t.failures, t.checks, cpu); }
             fflush(stdout);
         }
     }

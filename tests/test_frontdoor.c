@@ -88,7 +88,7 @@ static ppd_status fd_model(ppd_sbi_model *m, int truncate, ppd_err *e) {
     ppd_dataset ds;
     ppd_sbi_desc sd;
     ppd_status s;
-    double lo[2] = { -1.5, -1.5 }, hi[2] = { 1.5, 1.5 };
+    double lo[2] = { -5.0, -5.0 }, hi[2] = { 5.0, 5.0 };   /* holds every N(0,1) training theta */
     fd_data(N, L, 2, th, x);
     ds.n = N; ds.d = 2; ds.l = L; ds.theta = th; ds.x = x;
     fd_desc(&sd, 0);
@@ -129,7 +129,7 @@ static void test_sbc_rule(pt *t) {
     int i, k;
     if (!PT_OK(t, fd_model(&m, 0, &e))) { PT_MSG(t, "%s", e.msg); return; }
     fd_data(M, L, 31, th, x);
-    th[0] = 2.5f;   /* case 0's truth lies outside the box [-1.5, 1.5]: its log q counts as -inf */
+    th[0] = 6.0f;   /* case 0's truth lies outside the box [-5, 5]: its log q counts as -inf */
     memset(&sd, 0, sizeof sd);
     sd.n_samples = NS; sd.seed = 12; sd.n_bins = 5; sd.n_threads = 1;
     if (!PT_OK(t, ppd_sbi_sbc(&m, M, th, x, &sd, &s1, &rp, &e))) { PT_MSG(t, "%s", e.msg); ppd_sbi_destroy(&m); return; }

@@ -8,30 +8,25 @@
 int cli_c2st(int argc, char **argv) {
     const char *pa = NULL, *pb = NULL;
     long seed = 0, nmax = 0;
-    int folds = 5, epochs = 0, threads = 1, help = 0, rc = CLI_OK, k;
-    char err_s[256] = "";
-    cli_opt opts[9];
+    int folds = 5, epochs = 0, threads = 1, rc = CLI_OK, k;
     ppd_array a, b;
     ppd_err e;
     ppd_c2st_desc cd;
     cli_progress prog;
     double acc, fa[100];
     long na, nb, n, D;
+    const cli_opt opts[] = {
+        { "--a", CLI_STR, &pa, "S1.npy: samples (n, D), the reference (z-scoring uses it) [required]" },
+        { "--b", CLI_STR, &pb, "S2.npy: samples (m, D) [required]" },
+        { "--folds", CLI_INT, &folds, "cross-validation folds (default 5)" },
+        { "--max-epochs", CLI_INT, &epochs, "classifier epochs cap (default 1000; early stopping)" },
+        { "-n", CLI_LONG, &nmax, "use at most n rows of each (default all)" },
+        { "--seed", CLI_LONG, &seed, "seed (default 0)" },
+        { "--threads", CLI_INT, &threads, "GEMM threads (default 1)" },
+        { NULL, CLI_STR, NULL, NULL } };
     memset(&a, 0, sizeof a); memset(&b, 0, sizeof b);
-    memset(opts, 0, sizeof opts);
-    opts[0].name = "--a"; opts[0].type = CLI_STR; opts[0].dest = &pa; opts[0].help = "S1.npy: samples (n, D), the reference (z-scoring uses it) [required]";
-    opts[1].name = "--b"; opts[1].type = CLI_STR; opts[1].dest = &pb; opts[1].help = "S2.npy: samples (m, D) [required]";
-    opts[2].name = "--folds"; opts[2].type = CLI_INT; opts[2].dest = &folds; opts[2].help = "cross-validation folds (default 5)";
-    opts[3].name = "--max-epochs"; opts[3].type = CLI_INT; opts[3].dest = &epochs; opts[3].help = "classifier epochs cap (default 1000; early stopping)";
-    opts[4].name = "-n"; opts[4].type = CLI_LONG; opts[4].dest = &nmax; opts[4].help = "use at most n rows of each (default all)";
-    opts[5].name = "--seed"; opts[5].type = CLI_LONG; opts[5].dest = &seed; opts[5].help = "seed (default 0)";
-    opts[6].name = "--threads"; opts[6].type = CLI_INT; opts[6].dest = &threads; opts[6].help = "GEMM threads (default 1)";
-    opts[7].name = "--help"; opts[7].type = CLI_FLAG; opts[7].dest = &help; opts[7].help = "this text";
-    if (cli_parse(argc, argv, opts, err_s, sizeof err_s) != CLI_OK || help || !pa || !pb) {
-        if (!help) fprintf(stderr, "ppdsbi c2st: %s\n", err_s[0] ? err_s : "--a and --b are required");
-        cli_usage("c2st", "classifier two-sample test (accuracy 0.5 = same distribution)", opts);
-        return help ? CLI_OK : CLI_USAGE;
-    }
+    if ((rc = cli_args("c2st", "classifier two-sample test (accuracy 0.5 = same distribution)", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    if (!pa || !pb) { fprintf(stderr, "ppdsbi c2st: --a and --b are required\n"); return CLI_USAGE; }
     if (folds < 2 || folds > 100 || epochs < 0 || nmax < 0 || threads < 1 || threads > 256) {
         fprintf(stderr, "ppdsbi c2st: want --folds 2..100, --max-epochs >= 0, -n >= 0, --threads 1..256\n"); return CLI_USAGE;
     }

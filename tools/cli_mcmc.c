@@ -114,10 +114,9 @@ int cli_mcmc(int argc, char **argv) {
     const char *xpath = NULL, *epath = NULL, *meta = NULL, *out = NULL;
     double sigma = 0, lo[PPD_NPARAM], hi[PPD_NPARAM], sig_min = 0;
     long n = 2000, burn = 0, seed = 0, init_draws = 1000;
-    int walkers = 36, thin = 1, threads = 1, help = 0, rc = CLI_OK, L, k, j, nt;
-    char err_s[256] = "", *js = NULL;
+    int walkers = 36, thin = 1, threads = 1, rc = CLI_OK, L, k, j, nt;
+    char *js = NULL;
     size_t js_n = 0;
-    cli_opt opts[14];
     ppd_array x, ea;
     ppd_model m;
     ppd_err e;
@@ -130,25 +129,25 @@ int cli_mcmc(int argc, char **argv) {
     ppd_mcmc_desc mdsc;
     cli_progress prog;
     double t0;
+    const cli_opt opts[] = {
+        { "--x", CLI_STR, &xpath, "X.npy: the observed spectrum (L) [required]" },
+        { "--sigma", CLI_DBL, &sigma, "noise sd per bin, in x's units (or --err)" },
+        { "--err", CLI_STR, &epath, "E.npy: noise sd per bin (L)" },
+        { "--meta", CLI_STR, &meta, "META: meta.json of the dataset (simulator and prior box) [required]" },
+        { "--out", CLI_STR, &out, "S.npy: samples (n/thin * walkers, 9) [required]" },
+        { "-n", CLI_LONG, &n, "steps per walker kept after burn-in (default 2000)" },
+        { "--walkers", CLI_INT, &walkers, "walkers, even, >= 18 (default 36)" },
+        { "--burn", CLI_LONG, &burn, "burn-in steps (default n/2)" },
+        { "--thin", CLI_INT, &thin, "keep every k-th step (default 1)" },
+        { "--seed", CLI_LONG, &seed, "seed (default 0)" },
+        { "--threads", CLI_INT, &threads, "threads (default 1; the chain does not depend on it)" },
+        { "--init-draws", CLI_LONG, &init_draws, "prior draws to pick the start from (default 1000)" },
+        { NULL, CLI_STR, NULL, NULL } };
     memset(&x, 0, sizeof x); memset(&ea, 0, sizeof ea); memset(&ch, 0, sizeof ch);
-    memset(opts, 0, sizeof opts);
-    opts[0].name = "--x"; opts[0].type = CLI_STR; opts[0].dest = &xpath; opts[0].help = "X.npy: the observed spectrum (L) [required]";
-    opts[1].name = "--sigma"; opts[1].type = CLI_DBL; opts[1].dest = &sigma; opts[1].help = "noise sd per bin, in x's units (or --err)";
-    opts[2].name = "--err"; opts[2].type = CLI_STR; opts[2].dest = &epath; opts[2].help = "E.npy: noise sd per bin (L)";
-    opts[3].name = "--meta"; opts[3].type = CLI_STR; opts[3].dest = &meta; opts[3].help = "META: meta.json of the dataset (simulator and prior box) [required]";
-    opts[4].name = "--out"; opts[4].type = CLI_STR; opts[4].dest = &out; opts[4].help = "S.npy: samples (n/thin * walkers, 9) [required]";
-    opts[5].name = "-n"; opts[5].type = CLI_LONG; opts[5].dest = &n; opts[5].help = "steps per walker kept after burn-in (default 2000)";
-    opts[6].name = "--walkers"; opts[6].type = CLI_INT; opts[6].dest = &walkers; opts[6].help = "walkers, even, >= 18 (default 36)";
-    opts[7].name = "--burn"; opts[7].type = CLI_LONG; opts[7].dest = &burn; opts[7].help = "burn-in steps (default n/2)";
-    opts[8].name = "--thin"; opts[8].type = CLI_INT; opts[8].dest = &thin; opts[8].help = "keep every k-th step (default 1)";
-    opts[9].name = "--seed"; opts[9].type = CLI_LONG; opts[9].dest = &seed; opts[9].help = "seed (default 0)";
-    opts[10].name = "--threads"; opts[10].type = CLI_INT; opts[10].dest = &threads; opts[10].help = "threads (default 1; the chain does not depend on it)";
-    opts[11].name = "--init-draws"; opts[11].type = CLI_LONG; opts[11].dest = &init_draws; opts[11].help = "prior draws to pick the start from (default 1000)";
-    opts[12].name = "--help"; opts[12].type = CLI_FLAG; opts[12].dest = &help; opts[12].help = "this text";
-    if (cli_parse(argc, argv, opts, err_s, sizeof err_s) != CLI_OK || help || !xpath || !meta || !out || (sigma == 0) == (epath == NULL)) {
-        if (!help) fprintf(stderr, "ppdsbi mcmc: %s\n", err_s[0] ? err_s : "--x, --meta, --out and exactly one of --sigma / --err are required");
-        cli_usage("mcmc", "exact posterior of a spectrum by MCMC (built-in simulator + Gaussian noise)", opts);
-        return help ? CLI_OK : CLI_USAGE;
+    if ((rc = cli_args("mcmc", "exact posterior of a spectrum by MCMC (built-in simulator + Gaussian noise)", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    if (!xpath || !meta || !out || (sigma == 0) == (epath == NULL)) {
+        fprintf(stderr, "ppdsbi mcmc: --x, --meta, --out and exactly one of --sigma / --err are required\n");
+        return CLI_USAGE;
     }
     if (n < 2 || n > 10000000L || burn < 0 || burn > 10000000L || thin < 1 || n / thin < 2 || walkers < 18 || walkers % 2 ||
         walkers > 10000 || threads < 1 || threads > 256 || init_draws < 1 || init_draws > 10000000L || (epath == NULL && !(sigma > 0))) {

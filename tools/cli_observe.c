@@ -185,8 +185,8 @@ int cli_observe(int argc, char **argv) {
     const char *in = NULL, *grid = NULL, *out = NULL, *mask_s = NULL, *cont_s = NULL, *line_s = NULL;
     double rv = 0.0, R = 0.0, lsf_sigma = 0.0, maxup = 0.0;
     long seed = 0;
-    int vacuum = 0, err_col = 0, help = 0, rc = CLI_OK, k;
-    char errbuf[256], jpath[4200], *meta = NULL, *js = NULL;
+    int vacuum = 0, err_col = 0, rc = CLI_OK, k;
+    char jpath[4200], *meta = NULL, *js = NULL;
     ppd_obs_model om;
     ppd_obs_desc od;
     ppd_obs_spectrum sp;
@@ -211,13 +211,11 @@ int cli_observe(int argc, char **argv) {
         { "--lsf-sigma", CLI_DBL, &lsf_sigma, "or the instrument's Gaussian LSF sigma in km/s" },
         { "--max-upsample", CLI_DBL, &maxup, "largest file pixel / model pixel in the line window [1.1]" },
         { "--seed", CLI_LONG, &seed, "seed of the in-painting noise [0]" },
-        { "--help", CLI_FLAG, &help, "this text" },
         { NULL, CLI_STR, NULL, NULL } };
     const char *summary = "reduce an observed spectrum onto a model's velocity grid (X.npy + X.json)";
     memset(&om, 0, sizeof om);
     memset(&sp, 0, sizeof sp);
-    if (cli_parse(argc, argv, opts, errbuf, sizeof errbuf) != CLI_OK) { fprintf(stderr, "ppdsbi observe: %s\n", errbuf); cli_usage("observe", summary, opts); return CLI_USAGE; }
-    if (help) { cli_usage("observe", summary, opts); return CLI_OK; }
+    if ((rc = cli_args("observe", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
     if (!in || !grid || !out) { fprintf(stderr, "ppdsbi observe: --in, --grid and --out are required\n"); cli_usage("observe", summary, opts); return CLI_USAGE; }
     if (strlen(out) < 5 || strcmp(out + strlen(out) - 4, ".npy")) { fprintf(stderr, "ppdsbi observe: --out '%s' must end in .npy\n", out); return CLI_USAGE; }
     if (err_col != 0 && (err_col < 3 || err_col > 64)) { fprintf(stderr, "ppdsbi observe: --err-col %d: want 3..64 (columns 1, 2 are wavelength, flux)\n", err_col); return CLI_USAGE; }

@@ -27,8 +27,8 @@ static double cli__q(double *v, int n, double p) {   /* v sorted */
 int cli_ppc(int argc, char **argv) {
     const char *model = NULL, *xpath = NULL, *spath = NULL, *out = NULL, *jout = NULL, *title = NULL;
     long n_use = 200, seed = 0;
-    int help = 0, rc = CLI_OK, L, D, ns, i, k, ok = 0, nfail = 0, ngood = 0, nline = 0;
-    char errbuf[256], jp[4200], *xj = NULL, *js = NULL;
+    int rc = CLI_OK, L, D, ns, i, k, ok = 0, nfail = 0, ngood = 0, nline = 0;
+    char jp[4200], *xj = NULL, *js = NULL;
     ppd_sbi_model m;
     ppd_array x, s;
     ppd_obs_model om;
@@ -50,13 +50,11 @@ int cli_ppc(int argc, char **argv) {
         { "-n", CLI_LONG, &n_use, "samples to forward-model [200]" },
         { "--seed", CLI_LONG, &seed, "seed of the predictive noise [0]" },
         { "--title", CLI_STR, &title, "figure title [the X path]" },
-        { "--help", CLI_FLAG, &help, "this text" },
         { NULL, CLI_STR, NULL, NULL } };
     const char *summary = "posterior predictive check: observed spectrum over the 68/95% predictive band + residuals (SVG, JSON)";
     memset(&m, 0, sizeof m); memset(&x, 0, sizeof x); memset(&s, 0, sizeof s); memset(&om, 0, sizeof om); memset(&w, 0, sizeof w);
     for (i = 0; i < 5; i++) q[i] = NULL;
-    if (cli_parse(argc, argv, opts, errbuf, sizeof errbuf) != CLI_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", errbuf); cli_usage("ppc", summary, opts); return CLI_USAGE; }
-    if (help) { cli_usage("ppc", summary, opts); return CLI_OK; }
+    if ((rc = cli_args("ppc", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
     if (!model || !xpath || !spath || !out) { fprintf(stderr, "ppdsbi ppc: --model, --x, --samples and --out are required\n"); cli_usage("ppc", summary, opts); return CLI_USAGE; }
     if (n_use < 10 || n_use > 100000 || seed < 0) { fprintf(stderr, "ppdsbi ppc: -n must be 10..1e5, --seed >= 0\n"); return CLI_USAGE; }
     {
