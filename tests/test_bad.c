@@ -765,8 +765,8 @@ static void test_cli_bad(pt *t) {
         { "train --data %/ds", 1, NULL, 0 },                                                   /* --out missing */
         { "train --data %/ds --out %/t.ppd --filters 4,x,4", 1, "t.ppd", 0 },
         { "train --data %/ds --out %/t.ppd --test-frac 0.95", 1, "t.ppd", 0 },              /* option out of range */
-        { "train --data %/ds --out %/t.ppd", 2, "t.ppd", 0 },              /* L = 16 too short for the default encoder */
-        { "train --data %/ds --no-encoder --max-epochs-flow 1 --out %/model.ppd/sub.ppd", 3, "model.ppd", 0 },
+        { "train --data %/ds --prior none --out %/t.ppd", 2, "t.ppd", 0 },              /* L = 16 too short for the default encoder */
+        { "train --data %/ds --prior none --no-encoder --max-epochs-flow 1 --out %/model.ppd/sub.ppd", 3, "model.ppd", 0 },
         { "sbc --model %/corrupt.ppd --data %/ds --out %/sbc.json", 2, "sbc.json", 0 },
         { "sbc --model %/model.ppd --data %/dsbad --out %/sbc.json", 2, "sbc.json", 0 },
         { "sbc --model %/model.ppd --data %/ds", 1, NULL, 0 },
