@@ -288,7 +288,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
 /* Steady, axisymmetric, ideal-MHD, isothermal wind along one straight poloidal
    field line (paper section 2.1; BYGY16 = Bai, Ye, Goodman & Yuan 2016, ApJ 818,
    152). The BYGY16/NG24 equations could not be read; the model below is the
-   first-principles one of physics.md section 1, and its [U] choices are marked.
+   first-principles derivation (docs/ is the place for it), and its [U] choices are marked.
 
    Units (everything in ppd_wind_* is dimensionless): length R0 (footpoint
    radius), velocity V_K0 = sqrt(G M / R0), density rho0 (base density), time
@@ -313,7 +313,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    given lambda; the fast point (saddle with rho < k^2) fixes lambda; the
    Alfven point (rho = k^2 at R = R_A) only requires eps0 > eps_A'. With w = 0
    (Parker test) lambda is unused and only the sonic/slow point remains.
-   Method (physics.md 1.5, made ~100x faster): ridge u*(s) = root of d eps/du
+   Method (made ~100x faster than nested solves): ridge u*(s) = root of d eps/du
    (monotone on each side of rho = k^2); slow point = max_s of the ridge value
    (log scan + Brent on d eps/ds); k by Brent in ln k; lambda bracketed by
    geometric steps from 4 (or the warm start) and solved by Brent in ln lambda.
@@ -326,14 +326,14 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    ODE form du/ds = -(d eps/ds)/(d eps/du) gives the node slopes.
    Not modelled / assumptions [U]: the b_p law and q = 0.5; w = Omega_K(R0);
    isothermal gas with no energy equation; straight lines (no field-line
-   bending/force balance across lines); the fast point is imposed (as
-   physics.md 1.4); lambda_max = 1e3. Tests: tests/test_wind.c (Parker /
-   Lambert W limit, integrals, RK45 cross-check, physics.md 5 table).
+   bending/force balance across lines); the fast point is imposed (as a
+   regularity condition); lambda_max = 1e3. Tests: tests/test_wind.c (Parker /
+   Lambert W limit, integrals, RK45 cross-check, tabulated cases).
 
    Scaling to physical units (self-similar: one solve serves every R0):
        V_K0 = 29.78 km/s (M/Msun)^1/2 (R0/au)^-1/2,  v = V_K0 v_hat(s/R0),
        rho = rho0 rho_hat,  B = sqrt(4 pi rho0) V_K0 b_hat,  T = mu m_H c^2 V_K0^2 / k_B,
-       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (physics.md 1.6; see cli_wind.c).
+       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (see cli_wind.c).
    Cost: ~6e3 evaluations of eps per cold solve (~0.2-0.6 ms), ~3e3 with a warm
    start from a ppd_wind_table (~0.1-0.2 ms); see build/bench_wind.
    Example:
@@ -367,7 +367,7 @@ typedef struct ppd_wind_desc {
     double lambda_guess;        /* optional lambda to start the search at (0: none); any value is safe */
     const ppd_wind_warm *warm;  /* optional warm start (NULL: none), see ppd_wind_table_warm */
     int bracketed_only;         /* 1: no hints/Newton, only the bracketed searches of
-                                   physics.md 1.5 (~2x slower; the reference for tests) */
+                                   nested solves (~2x slower; the reference for tests) */
     ppd_allocator allocator;    /* for the solution arrays */
 } ppd_wind_desc;
 
@@ -456,7 +456,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
    local ionisation balance plus a 5-level O I atom give the [O I] emissivity.
    Ring cells (r, beta) then feed an exact-in-azimuth profile synthesiser.
 
-   GEOMETRY (physics.md sec. 3.1, [P]+[D]). Each ray stands for a strip of
+   GEOMETRY ([P]+[D]). Each ray stands for a strip of
    solid angle 2 pi w_j of the upper hemisphere (w_j = its width in mu =
    sin(beta), beta = latitude above the midplane). Two ray sets:
    * paper_rays = 1: the paper's grid, n_rays (361) uniform in mu on [0, 1],
@@ -482,7 +482,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
    keeps the covered fraction of its radial extent (path length and volume;
    state at the geometric centre of the covered part), so spectra move
    smoothly with R_in.
-   Known inconsistency (physics.md sec. 3.1): exactly parallel lines conserve
+   Known inconsistency: exactly parallel lines conserve
    magnetic flux only for B_p ~ 1/R; with q > 0 the reconstructed 2-D wind does
    not conserve mass at R >~ R0/q. Only the per-line solution is exact.
 
@@ -843,7 +843,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    parameters marked log10 below, the value itself otherwise (so every entry
    is O(1-100) and fits float32 in theta.npy; L_EUV = 1e43 would not).
 
-   #  name     unit    scale  support (model coords)   prior (physics.md sec. 2)
+   #  name     unit    scale  support (model coords)   prior (the paper, sec. 2)
    0  v_A      V_K0    log10  [log10 0.03, 0]          uniform (log-uniform a)
    1  c_s      km/s    linear [5.6995, 8.0603]         uniform in T_ref = mu m_H c_s^2/k_B
                                                        in [5000, 10000] K [P], p ~ c_s
@@ -1646,7 +1646,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    parameters it constrains), trained by L2 regression of the z-scored
    parameters (paper §2.3.2). This is the SpectrumEncoder of Spender
    (Melchior et al. 2023, AJ 166, 74; Liang et al. 2023, AJ 166, 75;
-   pmelchior/spender `model.py`), see ml.md §2:
+   pmelchior/spender `model.py`):
      x/norm -> [conv1d k0 -> instnorm -> PReLU -> dropout -> maxpool q0]
             -> [conv1d k1 -> instnorm -> PReLU -> dropout -> maxpool q1]
             -> [conv1d k2 -> instnorm -> PReLU -> dropout]
@@ -1658,7 +1658,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    Instance norm: biased variance, eps 1e-5, no affine (torch default).
    Init as torch: conv/linear weights and biases U(+-1/sqrt(fan_in)), PReLU 0.25.
 
-   Input normalisation and the absolute flux (ml.md §2.2). Spender's loader
+   Input normalisation and the absolute flux. Spender's loader
    divides each spectrum by a scalar (median flux in a flat window), and the
    instance norm after conv1 makes the network blind to that scale anyway. Here
    every spectrum is divided by norm = mean_l |x_l| before conv1 (inputs become
@@ -1683,7 +1683,7 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
    A spectrum's latent does not depend on the other spectra of its batch
    (columns of a GEMM are independent) except for FMA-contraction
    differences between GEMM edge tiles in builds that allow contraction.
-   Costs (ml.md §7): paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
+   Costs: paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
    spectrum; activation memory ~10 MB per spectrum in flight (x G x threads).
 
    Example:
@@ -1922,7 +1922,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    `posterior_nn("maf")` / nflows layout (Greenberg et al. 2019, Tejero-Cantero
    et al. 2020) that the paper used.
 
-   Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
+   Data -> noise, per MADE block t = 1..T (sbi build_maf):
      u  = (T(theta) - m_y) / s_y                 prior transform T (below), z-scored
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
@@ -1941,7 +1941,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    the kernels exploit (masked weights are stored as exact zeros, get zero
    gradient and stay zero under Adam).
 
-   Sampling inverts each block degree by degree (ml.md §5.5): the outputs of
+   Sampling inverts each block degree by degree: the outputs of
    feature i need only units of degree < i, so each hidden unit is computed
    once: one masked pass per block instead of D full passes.
 
@@ -2177,11 +2177,11 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    trained by maximum likelihood on the encoder outputs (>>flow) -> one model
    file. Works for any D (parameters) and L (spectrum length) from the data.
 
-   Splits (ml.md §1): rows with NaN/Inf dropped (counted); a seeded
+   Splits: rows with NaN/Inf dropped (counted); a seeded
    permutation holds out test_frac (15%) as the test/SBC set (indices saved in
    the model); the encoder trains on the rest with its own 80/20 split; the
    flow trains on the encoder outputs of the rest with its own 90/10 split.
-   Overfitting caveat (ml.md §1 [R]): the encoder's train and validation
+   Overfitting caveat: the encoder's train and validation
    losses are compared and a warning is logged when val > 1.25 train (the
    context would then be sharper on training spectra than on new ones);
    flow_rows = 1 trains the flow only on the encoder's validation rows.
@@ -2196,8 +2196,8 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    it, and posteriors piled at an edge are representable -- no rejection.
    prior_transform = -1 trains on raw theta instead (the earlier layout);
    truncate = 1 then rejects samples outside the box (sbi's rejection
-   sampler, ml.md §5.1; log_prob -inf outside, not renormalised).
-   MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
+   sampler; log_prob -inf outside, not renormalised).
+   MAP: the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
 
    Example:
@@ -2319,7 +2319,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
    then finish and read the summaries or write them as JSON.
 
    Refs: Talts et al. 2018 (SBC, arXiv:1804.06788); sbi's run_sbc/check_sbc
-   (ml.md 6.1-6.2); Lemos et al. 2023 (TARP, arXiv:2302.03026; ml.md 6.3).
+  ; Lemos et al. 2023 (TARP, arXiv:2302.03026).
 
    What is computed (M cases, D parameters, N samples per case):
    * rank r_ij = #{n : theta^(n)_j < theta*_ij} in 0..N (strict "<", as sbi);
@@ -3434,7 +3434,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
 
 /* =========================================================================
    >>wind (implementation)
-   Nested bracketed solves (physics.md 1.5, made fast):
+   Nested bracketed solves (made fast):
      ridge   u*(s): root of Q = d eps/du at fixed s (monotone in u on each side
              of u = ln k^2), safeguarded Newton;
      slow    S(k, lambda) = max_s eps(u*(s), s): log scan + Brent on P = d eps/ds

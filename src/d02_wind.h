@@ -85,7 +85,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
 /* Steady, axisymmetric, ideal-MHD, isothermal wind along one straight poloidal
    field line (paper section 2.1; BYGY16 = Bai, Ye, Goodman & Yuan 2016, ApJ 818,
    152). The BYGY16/NG24 equations could not be read; the model below is the
-   first-principles one of physics.md section 1, and its [U] choices are marked.
+   first-principles derivation (docs/ is the place for it), and its [U] choices are marked.
 
    Units (everything in ppd_wind_* is dimensionless): length R0 (footpoint
    radius), velocity V_K0 = sqrt(G M / R0), density rho0 (base density), time
@@ -110,7 +110,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    given lambda; the fast point (saddle with rho < k^2) fixes lambda; the
    Alfven point (rho = k^2 at R = R_A) only requires eps0 > eps_A'. With w = 0
    (Parker test) lambda is unused and only the sonic/slow point remains.
-   Method (physics.md 1.5, made ~100x faster): ridge u*(s) = root of d eps/du
+   Method (made ~100x faster than nested solves): ridge u*(s) = root of d eps/du
    (monotone on each side of rho = k^2); slow point = max_s of the ridge value
    (log scan + Brent on d eps/ds); k by Brent in ln k; lambda bracketed by
    geometric steps from 4 (or the warm start) and solved by Brent in ln lambda.
@@ -123,14 +123,14 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
    ODE form du/ds = -(d eps/ds)/(d eps/du) gives the node slopes.
    Not modelled / assumptions [U]: the b_p law and q = 0.5; w = Omega_K(R0);
    isothermal gas with no energy equation; straight lines (no field-line
-   bending/force balance across lines); the fast point is imposed (as
-   physics.md 1.4); lambda_max = 1e3. Tests: tests/test_wind.c (Parker /
-   Lambert W limit, integrals, RK45 cross-check, physics.md 5 table).
+   bending/force balance across lines); the fast point is imposed (as a
+   regularity condition); lambda_max = 1e3. Tests: tests/test_wind.c (Parker /
+   Lambert W limit, integrals, RK45 cross-check, tabulated cases).
 
    Scaling to physical units (self-similar: one solve serves every R0):
        V_K0 = 29.78 km/s (M/Msun)^1/2 (R0/au)^-1/2,  v = V_K0 v_hat(s/R0),
        rho = rho0 rho_hat,  B = sqrt(4 pi rho0) V_K0 b_hat,  T = mu m_H c^2 V_K0^2 / k_B,
-       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (physics.md 1.6; see cli_wind.c).
+       length = R0 s_hat; rho0 = 1.4 m_H n_ref (R0/au)^-3/2 [U] (see cli_wind.c).
    Cost: ~6e3 evaluations of eps per cold solve (~0.2-0.6 ms), ~3e3 with a warm
    start from a ppd_wind_table (~0.1-0.2 ms); see build/bench_wind.
    Example:
@@ -164,7 +164,7 @@ typedef struct ppd_wind_desc {
     double lambda_guess;        /* optional lambda to start the search at (0: none); any value is safe */
     const ppd_wind_warm *warm;  /* optional warm start (NULL: none), see ppd_wind_table_warm */
     int bracketed_only;         /* 1: no hints/Newton, only the bracketed searches of
-                                   physics.md 1.5 (~2x slower; the reference for tests) */
+                                   nested solves (~2x slower; the reference for tests) */
     ppd_allocator allocator;    /* for the solution arrays */
 } ppd_wind_desc;
 

@@ -8,7 +8,7 @@
    local ionisation balance plus a 5-level O I atom give the [O I] emissivity.
    Ring cells (r, beta) then feed an exact-in-azimuth profile synthesiser.
 
-   GEOMETRY (physics.md sec. 3.1, [P]+[D]). Each ray stands for a strip of
+   GEOMETRY ([P]+[D]). Each ray stands for a strip of
    solid angle 2 pi w_j of the upper hemisphere (w_j = its width in mu =
    sin(beta), beta = latitude above the midplane). Two ray sets:
    * paper_rays = 1: the paper's grid, n_rays (361) uniform in mu on [0, 1],
@@ -34,7 +34,7 @@
    keeps the covered fraction of its radial extent (path length and volume;
    state at the geometric centre of the covered part), so spectra move
    smoothly with R_in.
-   Known inconsistency (physics.md sec. 3.1): exactly parallel lines conserve
+   Known inconsistency: exactly parallel lines conserve
    magnetic flux only for B_p ~ 1/R; with q > 0 the reconstructed 2-D wind does
    not conserve mass at R >~ R0/q. Only the per-line solution is exact.
 

@@ -6,7 +6,7 @@
    parameters marked log10 below, the value itself otherwise (so every entry
    is O(1-100) and fits float32 in theta.npy; L_EUV = 1e43 would not).
 
-   #  name     unit    scale  support (model coords)   prior (physics.md sec. 2)
+   #  name     unit    scale  support (model coords)   prior (the paper, sec. 2)
    0  v_A      V_K0    log10  [log10 0.03, 0]          uniform (log-uniform a)
    1  c_s      km/s    linear [5.6995, 8.0603]         uniform in T_ref = mu m_H c_s^2/k_B
                                                        in [5000, 10000] K [P], p ~ c_s

@@ -5,7 +5,7 @@
    parameters it constrains), trained by L2 regression of the z-scored
    parameters (paper §2.3.2). This is the SpectrumEncoder of Spender
    (Melchior et al. 2023, AJ 166, 74; Liang et al. 2023, AJ 166, 75;
-   pmelchior/spender `model.py`), see ml.md §2:
+   pmelchior/spender `model.py`):
      x/norm -> [conv1d k0 -> instnorm -> PReLU -> dropout -> maxpool q0]
             -> [conv1d k1 -> instnorm -> PReLU -> dropout -> maxpool q1]
             -> [conv1d k2 -> instnorm -> PReLU -> dropout]
@@ -17,7 +17,7 @@
    Instance norm: biased variance, eps 1e-5, no affine (torch default).
    Init as torch: conv/linear weights and biases U(+-1/sqrt(fan_in)), PReLU 0.25.
 
-   Input normalisation and the absolute flux (ml.md §2.2). Spender's loader
+   Input normalisation and the absolute flux. Spender's loader
    divides each spectrum by a scalar (median flux in a flat window), and the
    instance norm after conv1 makes the network blind to that scale anyway. Here
    every spectrum is divided by norm = mean_l |x_l| before conv1 (inputs become
@@ -42,7 +42,7 @@
    A spectrum's latent does not depend on the other spectra of its batch
    (columns of a GEMM are independent) except for FMA-contraction
    differences between GEMM edge tiles in builds that allow contraction.
-   Costs (ml.md §7): paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
+   Costs: paper size 0.98 GFLOP forward, ~2.95 GFLOP per training
    spectrum; activation memory ~10 MB per spectrum in flight (x G x threads).
 
    Example:

@@ -7,7 +7,7 @@
    `posterior_nn("maf")` / nflows layout (Greenberg et al. 2019, Tejero-Cantero
    et al. 2020) that the paper used.
 
-   Data -> noise, per MADE block t = 1..T (sbi build_maf, ml.md §3):
+   Data -> noise, per MADE block t = 1..T (sbi build_maf):
      u  = (T(theta) - m_y) / s_y                 prior transform T (below), z-scored
      g  = tanh(Wc c + bc)                        context through its own layer
      h0 = tanh(M0(W0) u + b0 + g)                masked input layer
@@ -26,7 +26,7 @@
    the kernels exploit (masked weights are stored as exact zeros, get zero
    gradient and stay zero under Adam).
 
-   Sampling inverts each block degree by degree (ml.md §5.5): the outputs of
+   Sampling inverts each block degree by degree: the outputs of
    feature i need only units of degree < i, so each hidden unit is computed
    once: one masked pass per block instead of D full passes.
 

@@ -8,11 +8,11 @@
    trained by maximum likelihood on the encoder outputs (>>flow) -> one model
    file. Works for any D (parameters) and L (spectrum length) from the data.
 
-   Splits (ml.md §1): rows with NaN/Inf dropped (counted); a seeded
+   Splits: rows with NaN/Inf dropped (counted); a seeded
    permutation holds out test_frac (15%) as the test/SBC set (indices saved in
    the model); the encoder trains on the rest with its own 80/20 split; the
    flow trains on the encoder outputs of the rest with its own 90/10 split.
-   Overfitting caveat (ml.md §1 [R]): the encoder's train and validation
+   Overfitting caveat: the encoder's train and validation
    losses are compared and a warning is logged when val > 1.25 train (the
    context would then be sharper on training spectra than on new ones);
    flow_rows = 1 trains the flow only on the encoder's validation rows.
@@ -27,8 +27,8 @@
    it, and posteriors piled at an edge are representable -- no rejection.
    prior_transform = -1 trains on raw theta instead (the earlier layout);
    truncate = 1 then rejects samples outside the box (sbi's rejection
-   sampler, ml.md §5.1; log_prob -inf outside, not renormalised).
-   MAP (ml.md §5.4): the best of n posterior samples by log q (the paper's
+   sampler; log_prob -inf outside, not renormalised).
+   MAP: the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
 
    Example:

@@ -7,7 +7,7 @@
    then finish and read the summaries or write them as JSON.
 
    Refs: Talts et al. 2018 (SBC, arXiv:1804.06788); sbi's run_sbc/check_sbc
-   (ml.md 6.1-6.2); Lemos et al. 2023 (TARP, arXiv:2302.03026; ml.md 6.3).
+  ; Lemos et al. 2023 (TARP, arXiv:2302.03026).
 
    What is computed (M cases, D parameters, N samples per case):
    * rank r_ij = #{n : theta^(n)_j < theta*_ij} in 0..N (strict "<", as sbi);

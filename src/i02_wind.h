@@ -258,7 +258,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
 
 /* =========================================================================
    >>wind (implementation)
-   Nested bracketed solves (physics.md 1.5, made fast):
+   Nested bracketed solves (made fast):
      ridge   u*(s): root of Q = d eps/du at fixed s (monotone in u on each side
              of u = ln k^2), safeguarded Newton;
      slow    S(k, lambda) = max_s eps(u*(s), s): log scan + Brent on P = d eps/ds
