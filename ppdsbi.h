@@ -2271,7 +2271,7 @@ struct ppd_flow_trainer {
     int n, n_train, n_val;
     int *idx;              /* (n): first n_train train rows (shuffled each epoch), then val */
     float *m, *v;          /* Adam moments (n_params) */
-    long t;                /* Adam steps */
+    ppd_adam adam;         /* the optimiser over m, v (adam.t: steps taken) */
     float *best;           /* best weights (n_params) */
     double best_val;       /* best mean validation log q */
     int best_epoch, epoch, bad_epochs, done;
@@ -3115,6 +3115,21 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
 #define PPD__ZERO(v) memset(&(v), 0, sizeof(v))
 /* Propagate a non-OK status. */
 #define PPD__TRY(expr) do { ppd_status ppd__s = (expr); if (ppd__s != PPD_OK) return ppd__s; } while (0)
+
+/* The hot loops (>>ad's Adam, >>enc's per-group passes, >>flow's masked
+   layers) are compiled for several ISAs and picked at load time (GCC
+   target_clones, x86-64 ELF), so a generic -O2 build still runs them with
+   AVX2 / AVX-512 vectors. Results then depend on the machine's ISA, never on
+   the thread count (determinism holds per machine). fp-contract=fast lets the
+   v3/v4 clones fuse a*b+c into one FMA (ISO C mode turns contraction off,
+   which halves the peak of these loops). PPD_NO_CLONES disables. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+#define PPD__HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__HOT
+#endif
 
 /* OpenMP pragmas compile away without -fopenmp. */
 #if defined(_OPENMP)
@@ -10178,9 +10193,50 @@ PPD_API ppd_status ppd_adam_init(ppd_adam *opt, const ppd_adam_desc *desc, size_
     return PPD_OK;
 }
 
+/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
+   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
+static float ppd__ad_sqrt_pos(float v) {
+    uint32_t b;
+    float y;
+    memcpy(&b, &v, sizeof b);
+    b = 0x1fbd1df5u + (b >> 1);
+    memcpy(&y, &b, sizeof y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    return y;
+}
+
+/* The Adam update over n parameters (vectorised, PPD__HOT): m, v moments
+   with betas b1, b2; step = lr / bias_correction1, ibc2 = 1 /
+   sqrt(bias_correction2); l2 adds l2 * p to the gradient (torch's
+   weight_decay), decay multiplies p first (AdamW's 1 - lr wd). */
+PPD__HOT static void ppd__adam_kernel(size_t n, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
+                                      float *PPD_RESTRICT m, float *PPD_RESTRICT v, float b1, float b2,
+                                      float eps, float step, float ibc2, float l2, float decay) {
+    size_t i;
+    if (l2 == 0.0f && decay == 1.0f) {
+        for (i = 0; i < n; i++) {
+            float gi = g[i];
+            float mi = b1 * m[i] + (1.0f - b1) * gi;
+            float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+            m[i] = mi; v[i] = vi;
+            p[i] -= step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);   /* eps on sqrt(v_hat), as torch */
+        }
+        return;
+    }
+    for (i = 0; i < n; i++) {
+        float pi = p[i], gi = g[i] + l2 * pi;
+        float mi = b1 * m[i] + (1.0f - b1) * gi;
+        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+        m[i] = mi; v[i] = vi;
+        p[i] = pi * decay - step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);
+    }
+}
+
 PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad, float lr, float beta1) {
     size_t i, n;
-    float b2, eps, wd, step_size, bc2_sqrt, lr_wd;
+    float wd;
     double bc1, bc2;
     if (!opt || (opt->n && (!param || !grad))) return PPD_ERR_INVALID_ARG;
     n = opt->n;
@@ -10192,24 +10248,12 @@ PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad,
             return ppd_err_set(&opt->err, PPD_ERR_NOT_FINITE, "adam: grad[%lu] = %g at step %ld; parameters untouched",
                                (unsigned long)i, (double)grad[i], opt->t + 1);
     opt->t++;
-    b2 = opt->d.beta2; eps = opt->d.eps; wd = opt->d.weight_decay;
+    wd = opt->d.weight_decay;
     /* torch: bias corrections with the *current* beta1 and the global step */
     bc1 = 1.0 - pow((double)beta1, (double)opt->t);
-    bc2 = 1.0 - pow((double)b2, (double)opt->t);
-    step_size = (float)((double)lr / bc1);
-    bc2_sqrt = (float)sqrt(bc2);
-    lr_wd = lr * wd;
-    for (i = 0; i < n; i++) {
-        float g = grad[i], mi, vi, denom;
-        if (wd != 0.0f) {
-            if (opt->d.decoupled) param[i] *= 1.0f - lr_wd;   /* AdamW */
-            else g += wd * param[i];                          /* L2 into the gradient */
-        }
-        mi = opt->m[i] = beta1 * opt->m[i] + (1.0f - beta1) * g;
-        vi = opt->v[i] = b2 * opt->v[i] + (1.0f - b2) * g * g;
-        denom = sqrtf(vi) / bc2_sqrt + eps;                   /* eps on sqrt(v_hat), as torch */
-        param[i] -= step_size * mi / denom;
-    }
+    bc2 = 1.0 - pow((double)opt->d.beta2, (double)opt->t);
+    ppd__adam_kernel(n, param, grad, opt->m, opt->v, beta1, opt->d.beta2, opt->d.eps, (float)((double)lr / bc1),
+                     (float)(1.0 / sqrt(bc2)), opt->d.decoupled ? 0.0f : wd, opt->d.decoupled ? 1.0f - lr * wd : 1.0f);
     return PPD_OK;
 }
 
@@ -10626,18 +10670,9 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* The per-group forward and backward passes (block 1's direct convolution,
    instance norm, PReLU, pooling, im2col, and the reductions below, inlined
-   into them) are compiled for several ISAs and picked at load time (GCC
-   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
-   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
-   inside dispatch on their own (>>gemm). Results then depend on the
-   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                    optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__ENC_HOT
-#endif
+   into them) are compiled for several ISAs (PPD__HOT, >>core); the GEMMs
+   inside dispatch on their own (>>gemm). */
+#define PPD__ENC_HOT PPD__HOT
 
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is
@@ -11652,18 +11687,8 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 #define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
-   (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
-   AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
-   thread count (determinism holds per machine). PPD_NO_CLONES disables.
-   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
-   mode turns contraction off, which halves the peak of these loops). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                     optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__FLOW_HOT
-#endif
+   (PPD__HOT, >>core). */
+#define PPD__FLOW_HOT PPD__HOT
 
 /* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
    relative error ~2e-7; branch-free so the tanh loops vectorise. */
@@ -13052,6 +13077,16 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     if ((s = ppd__flow_tws_alloc(f, nth, per, (ppd__flow_tws *)tr->ws, err)) != PPD_OK) {
         ppd_free(a, tr->ws); tr->ws = NULL; ppd_flow_trainer_destroy(tr); return s;
     }
+    {   /* torch's Adam (betas 0.9 / 0.999, eps 1e-8), lr per epoch */
+        ppd_adam_desc ad;
+        memset(&ad, 0, sizeof ad);
+        ad.lr = d.lr;
+        if ((s = ppd_adam_init(&tr->adam, &ad, f->n_params, tr->m, tr->v)) != PPD_OK) {
+            s = ppd_err_set(err, s, "flow_trainer_init: %s", tr->adam.err.msg);
+            ppd_flow_trainer_destroy(tr);
+            return s;
+        }
+    }
     ppd_rng_seed(&tr->rng, d.seed, 0x5452u /* "TR" */);
     for (i = 0; i < n; i++) tr->idx[i] = i;
     ppd_rng_shuffle(&tr->rng, tr->idx, (size_t)n);   /* split: sbi's permutation rule */
@@ -13072,33 +13107,6 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     return PPD_OK;
 }
 
-/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
-   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
-static float ppd__flow_sqrt_pos(float v) {
-    uint32_t b;
-    float y;
-    memcpy(&b, &v, sizeof b);
-    b = 0x1fbd1df5u + (b >> 1);
-    memcpy(&y, &b, sizeof y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    return y;
-}
-
-PPD__FLOW_HOT static void ppd__flow_adam_kernel(size_t P, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
-                                  float *PPD_RESTRICT m, float *PPD_RESTRICT v, float step, float ibc2) {
-    const float b1 = 0.9f, b2 = 0.999f, eps = 1e-8f;
-    size_t i;
-    for (i = 0; i < P; i++) {
-        float gi = g[i];
-        float mi = b1 * m[i] + (1.0f - b1) * gi;
-        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
-        m[i] = mi; v[i] = vi;
-        p[i] -= step * mi / (ppd__flow_sqrt_pos(vi) * ibc2 + eps);
-    }
-}
-
 /* sum of squares in 8 fixed double lanes (vectorisable, order fixed) */
 PPD__FLOW_HOT static double ppd__flow_sumsq(const float *PPD_RESTRICT g, size_t P) {
     double acc[8] = { 0, 0, 0, 0, 0, 0, 0, 0 }, s = 0.0;
@@ -13108,17 +13116,6 @@ PPD__FLOW_HOT static double ppd__flow_sumsq(const float *PPD_RESTRICT g, size_t 
     for (j = 0; i < P; i++, j++) acc[j] += (double)g[i] * (double)g[i];
     for (j = 0; j < 8; j++) s += acc[j];
     return s;
-}
-
-static ppd_status ppd__flow_adam(ppd_flow_trainer *tr, float lr) {
-    ppd_flow *f = tr->flow;
-    double bc1, bc2;
-    tr->t++;
-    bc1 = 1.0 - pow(0.9, (double)tr->t);
-    bc2 = 1.0 - pow(0.999, (double)tr->t);
-    ppd__flow_adam_kernel(f->n_params, f->params, f->grads, tr->m, tr->v,
-                          (float)((double)lr / bc1), (float)(1.0 / sqrt(bc2)));
-    return PPD_OK;
 }
 
 static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) {
@@ -13168,7 +13165,8 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
             float c = tr->d.clip / (norm + 1e-6f);
             if (c < 1.0f) for (q = 0; q < f->n_params; q++) f->grads[q] *= c;
         }
-        ppd__flow_adam(tr, lr);
+        if ((s = ppd_adam_step(&tr->adam, f->params, f->grads, lr, tr->adam.d.beta1)) != PPD_OK)
+            return ppd_err_set(err, s, "flow training: epoch %d step %d: %s", tr->epoch + 1, st + 1, tr->adam.err.msg);
         tot += sum;
     }
     tr->last_train = tot / ((double)steps * bsz);
@@ -13217,7 +13215,7 @@ PPD_API ppd_status ppd_flow_trainer_save(const ppd_flow_trainer *tr, ppd_buf *b)
     ppd_buf_put_f32s(b, tr->m, f->n_params);
     ppd_buf_put_f32s(b, tr->v, f->n_params);
     ppd_buf_put_f32s(b, tr->best, f->n_params);
-    ppd_buf_put_u64(b, (uint64_t)tr->t);
+    ppd_buf_put_u64(b, (uint64_t)tr->adam.t);
     ppd_buf_put_f64(b, tr->best_val);
     ppd_buf_put_i32(b, tr->best_epoch); ppd_buf_put_i32(b, tr->epoch);
     ppd_buf_put_i32(b, tr->bad_epochs); ppd_buf_put_i32(b, tr->done);
@@ -13262,7 +13260,7 @@ PPD_API ppd_status ppd_flow_trainer_load(ppd_flow_trainer *tr, ppd_rd *r, ppd_er
     PPD__TRY(ppd_rd_f32s(r, tr->m, f->n_params, "adam m"));
     PPD__TRY(ppd_rd_f32s(r, tr->v, f->n_params, "adam v"));
     PPD__TRY(ppd_rd_f32s(r, tr->best, f->n_params, "best weights"));
-    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->t = (long)u;
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->adam.t = (long)u;
     PPD__TRY(ppd_rd_f64(r, &tr->best_val, "best val"));
     PPD__TRY(ppd_rd_i32(r, &iv, "best epoch")); tr->best_epoch = iv;
     PPD__TRY(ppd_rd_i32(r, &iv, "epoch")); tr->epoch = iv;

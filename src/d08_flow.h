@@ -229,7 +229,7 @@ struct ppd_flow_trainer {
     int n, n_train, n_val;
     int *idx;              /* (n): first n_train train rows (shuffled each epoch), then val */
     float *m, *v;          /* Adam moments (n_params) */
-    long t;                /* Adam steps */
+    ppd_adam adam;         /* the optimiser over m, v (adam.t: steps taken) */
     float *best;           /* best weights (n_params) */
     double best_val;       /* best mean validation log q */
     int best_epoch, epoch, bad_epochs, done;

@@ -43,6 +43,21 @@
 /* Propagate a non-OK status. */
 #define PPD__TRY(expr) do { ppd_status ppd__s = (expr); if (ppd__s != PPD_OK) return ppd__s; } while (0)
 
+/* The hot loops (>>ad's Adam, >>enc's per-group passes, >>flow's masked
+   layers) are compiled for several ISAs and picked at load time (GCC
+   target_clones, x86-64 ELF), so a generic -O2 build still runs them with
+   AVX2 / AVX-512 vectors. Results then depend on the machine's ISA, never on
+   the thread count (determinism holds per machine). fp-contract=fast lets the
+   v3/v4 clones fuse a*b+c into one FMA (ISO C mode turns contraction off,
+   which halves the peak of these loops). PPD_NO_CLONES disables. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+#define PPD__HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__HOT
+#endif
+
 /* OpenMP pragmas compile away without -fopenmp. */
 #if defined(_OPENMP)
 #define PPD__OMP(x) _Pragma(#x)

@@ -1169,9 +1169,50 @@ PPD_API ppd_status ppd_adam_init(ppd_adam *opt, const ppd_adam_desc *desc, size_
     return PPD_OK;
 }
 
+/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
+   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
+static float ppd__ad_sqrt_pos(float v) {
+    uint32_t b;
+    float y;
+    memcpy(&b, &v, sizeof b);
+    b = 0x1fbd1df5u + (b >> 1);
+    memcpy(&y, &b, sizeof y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    return y;
+}
+
+/* The Adam update over n parameters (vectorised, PPD__HOT): m, v moments
+   with betas b1, b2; step = lr / bias_correction1, ibc2 = 1 /
+   sqrt(bias_correction2); l2 adds l2 * p to the gradient (torch's
+   weight_decay), decay multiplies p first (AdamW's 1 - lr wd). */
+PPD__HOT static void ppd__adam_kernel(size_t n, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
+                                      float *PPD_RESTRICT m, float *PPD_RESTRICT v, float b1, float b2,
+                                      float eps, float step, float ibc2, float l2, float decay) {
+    size_t i;
+    if (l2 == 0.0f && decay == 1.0f) {
+        for (i = 0; i < n; i++) {
+            float gi = g[i];
+            float mi = b1 * m[i] + (1.0f - b1) * gi;
+            float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+            m[i] = mi; v[i] = vi;
+            p[i] -= step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);   /* eps on sqrt(v_hat), as torch */
+        }
+        return;
+    }
+    for (i = 0; i < n; i++) {
+        float pi = p[i], gi = g[i] + l2 * pi;
+        float mi = b1 * m[i] + (1.0f - b1) * gi;
+        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+        m[i] = mi; v[i] = vi;
+        p[i] = pi * decay - step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);
+    }
+}
+
 PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad, float lr, float beta1) {
     size_t i, n;
-    float b2, eps, wd, step_size, bc2_sqrt, lr_wd;
+    float wd;
     double bc1, bc2;
     if (!opt || (opt->n && (!param || !grad))) return PPD_ERR_INVALID_ARG;
     n = opt->n;
@@ -1183,24 +1224,12 @@ PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad,
             return ppd_err_set(&opt->err, PPD_ERR_NOT_FINITE, "adam: grad[%lu] = %g at step %ld; parameters untouched",
                                (unsigned long)i, (double)grad[i], opt->t + 1);
     opt->t++;
-    b2 = opt->d.beta2; eps = opt->d.eps; wd = opt->d.weight_decay;
+    wd = opt->d.weight_decay;
     /* torch: bias corrections with the *current* beta1 and the global step */
     bc1 = 1.0 - pow((double)beta1, (double)opt->t);
-    bc2 = 1.0 - pow((double)b2, (double)opt->t);
-    step_size = (float)((double)lr / bc1);
-    bc2_sqrt = (float)sqrt(bc2);
-    lr_wd = lr * wd;
-    for (i = 0; i < n; i++) {
-        float g = grad[i], mi, vi, denom;
-        if (wd != 0.0f) {
-            if (opt->d.decoupled) param[i] *= 1.0f - lr_wd;   /* AdamW */
-            else g += wd * param[i];                          /* L2 into the gradient */
-        }
-        mi = opt->m[i] = beta1 * opt->m[i] + (1.0f - beta1) * g;
-        vi = opt->v[i] = b2 * opt->v[i] + (1.0f - b2) * g * g;
-        denom = sqrtf(vi) / bc2_sqrt + eps;                   /* eps on sqrt(v_hat), as torch */
-        param[i] -= step_size * mi / denom;
-    }
+    bc2 = 1.0 - pow((double)opt->d.beta2, (double)opt->t);
+    ppd__adam_kernel(n, param, grad, opt->m, opt->v, beta1, opt->d.beta2, opt->d.eps, (float)((double)lr / bc1),
+                     (float)(1.0 / sqrt(bc2)), opt->d.decoupled ? 0.0f : wd, opt->d.decoupled ? 1.0f - lr * wd : 1.0f);
     return PPD_OK;
 }
 

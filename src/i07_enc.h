@@ -347,18 +347,9 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* The per-group forward and backward passes (block 1's direct convolution,
    instance norm, PReLU, pooling, im2col, and the reductions below, inlined
-   into them) are compiled for several ISAs and picked at load time (GCC
-   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
-   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
-   inside dispatch on their own (>>gemm). Results then depend on the
-   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                    optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__ENC_HOT
-#endif
+   into them) are compiled for several ISAs (PPD__HOT, >>core); the GEMMs
+   inside dispatch on their own (>>gemm). */
+#define PPD__ENC_HOT PPD__HOT
 
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is

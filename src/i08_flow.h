@@ -13,18 +13,8 @@
 #define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
-   (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
-   AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
-   thread count (determinism holds per machine). PPD_NO_CLONES disables.
-   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
-   mode turns contraction off, which halves the peak of these loops). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                     optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__FLOW_HOT
-#endif
+   (PPD__HOT, >>core). */
+#define PPD__FLOW_HOT PPD__HOT
 
 /* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
    relative error ~2e-7; branch-free so the tanh loops vectorise. */
@@ -1413,6 +1403,16 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     if ((s = ppd__flow_tws_alloc(f, nth, per, (ppd__flow_tws *)tr->ws, err)) != PPD_OK) {
         ppd_free(a, tr->ws); tr->ws = NULL; ppd_flow_trainer_destroy(tr); return s;
     }
+    {   /* torch's Adam (betas 0.9 / 0.999, eps 1e-8), lr per epoch */
+        ppd_adam_desc ad;
+        memset(&ad, 0, sizeof ad);
+        ad.lr = d.lr;
+        if ((s = ppd_adam_init(&tr->adam, &ad, f->n_params, tr->m, tr->v)) != PPD_OK) {
+            s = ppd_err_set(err, s, "flow_trainer_init: %s", tr->adam.err.msg);
+            ppd_flow_trainer_destroy(tr);
+            return s;
+        }
+    }
     ppd_rng_seed(&tr->rng, d.seed, 0x5452u /* "TR" */);
     for (i = 0; i < n; i++) tr->idx[i] = i;
     ppd_rng_shuffle(&tr->rng, tr->idx, (size_t)n);   /* split: sbi's permutation rule */
@@ -1433,33 +1433,6 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     return PPD_OK;
 }
 
-/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
-   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
-static float ppd__flow_sqrt_pos(float v) {
-    uint32_t b;
-    float y;
-    memcpy(&b, &v, sizeof b);
-    b = 0x1fbd1df5u + (b >> 1);
-    memcpy(&y, &b, sizeof y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    return y;
-}
-
-PPD__FLOW_HOT static void ppd__flow_adam_kernel(size_t P, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
-                                  float *PPD_RESTRICT m, float *PPD_RESTRICT v, float step, float ibc2) {
-    const float b1 = 0.9f, b2 = 0.999f, eps = 1e-8f;
-    size_t i;
-    for (i = 0; i < P; i++) {
-        float gi = g[i];
-        float mi = b1 * m[i] + (1.0f - b1) * gi;
-        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
-        m[i] = mi; v[i] = vi;
-        p[i] -= step * mi / (ppd__flow_sqrt_pos(vi) * ibc2 + eps);
-    }
-}
-
 /* sum of squares in 8 fixed double lanes (vectorisable, order fixed) */
 PPD__FLOW_HOT static double ppd__flow_sumsq(const float *PPD_RESTRICT g, size_t P) {
     double acc[8] = { 0, 0, 0, 0, 0, 0, 0, 0 }, s = 0.0;
@@ -1469,17 +1442,6 @@ PPD__FLOW_HOT static double ppd__flow_sumsq(const float *PPD_RESTRICT g, size_t 
     for (j = 0; i < P; i++, j++) acc[j] += (double)g[i] * (double)g[i];
     for (j = 0; j < 8; j++) s += acc[j];
     return s;
-}
-
-static ppd_status ppd__flow_adam(ppd_flow_trainer *tr, float lr) {
-    ppd_flow *f = tr->flow;
-    double bc1, bc2;
-    tr->t++;
-    bc1 = 1.0 - pow(0.9, (double)tr->t);
-    bc2 = 1.0 - pow(0.999, (double)tr->t);
-    ppd__flow_adam_kernel(f->n_params, f->params, f->grads, tr->m, tr->v,
-                          (float)((double)lr / bc1), (float)(1.0 / sqrt(bc2)));
-    return PPD_OK;
 }
 
 static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) {
@@ -1529,7 +1491,8 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
             float c = tr->d.clip / (norm + 1e-6f);
             if (c < 1.0f) for (q = 0; q < f->n_params; q++) f->grads[q] *= c;
         }
-        ppd__flow_adam(tr, lr);
+        if ((s = ppd_adam_step(&tr->adam, f->params, f->grads, lr, tr->adam.d.beta1)) != PPD_OK)
+            return ppd_err_set(err, s, "flow training: epoch %d step %d: %s", tr->epoch + 1, st + 1, tr->adam.err.msg);
         tot += sum;
     }
     tr->last_train = tot / ((double)steps * bsz);
@@ -1578,7 +1541,7 @@ PPD_API ppd_status ppd_flow_trainer_save(const ppd_flow_trainer *tr, ppd_buf *b)
     ppd_buf_put_f32s(b, tr->m, f->n_params);
     ppd_buf_put_f32s(b, tr->v, f->n_params);
     ppd_buf_put_f32s(b, tr->best, f->n_params);
-    ppd_buf_put_u64(b, (uint64_t)tr->t);
+    ppd_buf_put_u64(b, (uint64_t)tr->adam.t);
     ppd_buf_put_f64(b, tr->best_val);
     ppd_buf_put_i32(b, tr->best_epoch); ppd_buf_put_i32(b, tr->epoch);
     ppd_buf_put_i32(b, tr->bad_epochs); ppd_buf_put_i32(b, tr->done);
@@ -1623,7 +1586,7 @@ PPD_API ppd_status ppd_flow_trainer_load(ppd_flow_trainer *tr, ppd_rd *r, ppd_er
     PPD__TRY(ppd_rd_f32s(r, tr->m, f->n_params, "adam m"));
     PPD__TRY(ppd_rd_f32s(r, tr->v, f->n_params, "adam v"));
     PPD__TRY(ppd_rd_f32s(r, tr->best, f->n_params, "best weights"));
-    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->t = (long)u;
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->adam.t = (long)u;
     PPD__TRY(ppd_rd_f64(r, &tr->best_val, "best val"));
     PPD__TRY(ppd_rd_i32(r, &iv, "best epoch")); tr->best_epoch = iv;
     PPD__TRY(ppd_rd_i32(r, &iv, "epoch")); tr->epoch = iv;

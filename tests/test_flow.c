@@ -391,7 +391,7 @@ static void test_resume(pt *t) {
     PT_CHECK(t, tr2.epoch == 3);
     for (i = 0; i < 2; i++) PT_OK(t, ppd_flow_trainer_epoch(&tr2, NULL));
     for (i = 0; i < (int)f.n_params; i++) same &= f.params[i] == f2.params[i];
-    PT_CHECK(t, same && tr.best_val == tr2.best_val && tr.t == tr2.t);
+    PT_CHECK(t, same && tr.best_val == tr2.best_val && tr.adam.t == tr2.adam.t);
     /* flow image round trip; truncated image fails cleanly */
     memset(&fb, 0, sizeof fb);
     PT_OK(t, ppd_flow_serialize(&f, &fb));
