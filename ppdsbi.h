@@ -13951,8 +13951,9 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL;
     float bestlp;
+    ppd_adam opt;
     ppd_status s;
     PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_map"));
     if (!rng || !theta || refine < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_map: rng/theta NULL or refine = %d < 0", refine);
@@ -13961,15 +13962,16 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 6, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
     if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
-    /* projected Adam ascent on log q, step 0.01 x the posterior sd (theta units) */
+    /* projected Adam ascent on log q, step 0.01 x the posterior sd: Adam
+       (torch defaults, lr 0.01) on u = theta / sd, whose gradient is -g sd */
     for (j = 0; j < D; j++) {
         double a = 0.0, q = 0.0;
         for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
@@ -13979,18 +13981,20 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
         if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
     }
     memcpy(cur, theta, sizeof(float) * (size_t)D);
+    {
+        ppd_adam_desc od;
+        memset(&od, 0, sizeof od);
+        od.lr = 0.01f;
+        if ((s = ppd_adam_init(&opt, &od, (size_t)D, mm, vv)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
+    }
     for (it = 1; it <= refine; it++) {
         float l;
         if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
+        for (j = 0; j < D; j++) { u[j] = cur[j] / psd[j]; g[j] = isfinite(g[j]) ? -g[j] * psd[j] : 0.0f; }
+        if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
         for (j = 0; j < D; j++) {
-            double mh, vh, st = 0.01 * psd[j];
-            if (!isfinite(g[j])) g[j] = 0.0f;
-            mm[j] = 0.9f * mm[j] + 0.1f * g[j];
-            vv[j] = 0.999f * vv[j] + 0.001f * g[j] * g[j];
-            mh = mm[j] / (1.0 - pow(0.9, it));
-            vh = vv[j] / (1.0 - pow(0.999, it));
-            cur[j] += (float)(st * mh / (sqrt(vh) + 1e-8));
+            cur[j] = u[j] * psd[j];
             if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
