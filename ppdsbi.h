@@ -75,9 +75,28 @@
      (OpenMP)              compile with -fopenmp to use the n_threads fields;
                            without it every loop runs serially
 
-   ERRORS: every public function returns ppd_status (PPD_OK == 0). Objects keep
-   a ppd_err with a message naming the field / index / file at fault; functions
-   without an object take an optional `ppd_err *err` (may be NULL).
+   LIFECYCLE: every struct lives in the caller's memory (stack, heap or
+   another struct); the verb says whether it owns heap memory:
+     ppd_X_init(&x, ...)      fills x, allocates nothing, nothing to release
+                              (ppd_model_init, ppd_adam_init)
+     ppd_X_create(&x, ...)    fills x and allocates what it owns (through the
+     ppd_X_destroy(&x)        desc's ppd_allocator); destroy releases it and
+                              may be called again (or on a zeroed x)
+     ppd_X_free(&r)           releases the arrays of a result that a
+                              computing or reading function filled
+                              (ppd_wind_sol, ppd_array, ppd_svg, ppd_mcmc, ...)
+   An object made by a verb of its own (ppd_sbi_train / _split / _load)
+   is released with ppd_X_destroy as well.
+   ERRORS: every public function that can fail returns ppd_status (PPD_OK ==
+   0) and takes a last `ppd_err *err` (may be NULL) that gets a message
+   naming the field / index / file at fault. Where calls are chained, the
+   object keeps the error instead, so that a sequence is checked once: the
+   autodiff tape (ppd_ad_*: the first failing op is remembered and later
+   ops do nothing; ppd_ad_message), the optimiser step (ppd_adam: opt.err),
+   SVG axes (ppd_plot_*: the axes' svg), and the byte builder / reader
+   (ppd_buf_*: b.failed, ppd_rd_*: the reader's err). ppd_sgemm* and the
+   evaluators of a solved wind (ppd_wind_eval*) return a status only; their
+   failures are argument errors that the status names.
    THREADS: no mutable globals; one object per thread at a time; results are
    bitwise identical for the same seed, build and thread count on the same
    CPU (the kernels are picked per CPU ISA; see >>gemm).
@@ -764,15 +783,15 @@ PPD_API double ppd_lambert_w(int branch, double x);
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
-     ppd_line_work w; ppd_line_work_init(&w, &d, NULL, &err);
+     ppd_line_work w; ppd_line_work_create(&w, &d, &err);
      ppd_line_field f = { n, s, rho, vp, vphi, 45.0, 0.15 };   table from >>wind
      ppd_line_src src; ppd_line_src_defaults(&src); src.R_in_au = 0.05;
      ppd_line_result res;
      ppd_line_emit(&w, &f, &src, &res, &err);             cells in w.cells
      ppd_line_profile(&w, w.cells, w.n_cells, 30.0, prof, &lost, &err);
-     ppd_line_work_free(&w);
+     ppd_line_work_destroy(&w);
    THREADS: a workspace is used by one thread at a time; different workspaces
-   run in parallel. No allocation after ppd_line_work_init.
+   run in parallel. No allocation after ppd_line_work_create.
 */
 
 /* Constants (cgs unless stated). */
@@ -905,8 +924,8 @@ typedef struct ppd_line_work {
 } ppd_line_work;
 
 /* Allocate a workspace for *desc (copied; zero fields -> defaults). */
-PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err);
-PPD_API void       ppd_line_work_free(ppd_line_work *w);
+PPD_API ppd_status ppd_line_work_create(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err);
+PPD_API void       ppd_line_work_destroy(ppd_line_work *w);
 
 /* The emission model: writes the emitting ring cells (L in L_sun, 6300) into
    w->cells and the totals into *res. Errors: INVALID_ARG (bad field/src,
@@ -1079,11 +1098,11 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    EXAMPLE:
      ppd_model m; ppd_model_desc md; memset(&md, 0, sizeof md);
      ppd_model_init(&m, &md, &err);
-     ppd_sim_work w; ppd_sim_work_init(&w, &m, &err);
+     ppd_sim_work w; ppd_sim_work_create(&w, &m, &err);
      double th[9]; ppd_rng r; ppd_rng_seed(&r, 1, 0); ppd_prior_sample(&r, th);
      float x[4000]; ppd_sim_info info;
      ppd_status s = ppd_simulate(&m, th, x, &w, &info, &err);   may fail: redraw
-     ppd_sim_work_free(&w);
+     ppd_sim_work_destroy(&w);
    THREADS: a ppd_model is read-only after init and may be shared; each
    thread needs its own ppd_sim_work. ppd_simulate allocates nothing: the
    wind's arrays go to an arena inside the workspace.
@@ -1152,10 +1171,10 @@ typedef struct ppd_sim_work {
     unsigned char *arena; size_t arena_cap, arena_used;
     long arena_fallbacks;         /* allocations that did not fit (went to malloc) */
     ppd_allocator arena_alloc;
-    const ppd_model *model;       /* set by ppd_sim_work_init / _bind */
+    const ppd_model *model;       /* set by ppd_sim_work_create / _bind */
 } ppd_sim_work;
-PPD_API ppd_status ppd_sim_work_init(ppd_sim_work *w, const ppd_model *m, ppd_err *err);
-PPD_API void       ppd_sim_work_free(ppd_sim_work *w);
+PPD_API ppd_status ppd_sim_work_create(ppd_sim_work *w, const ppd_model *m, ppd_err *err);
+PPD_API void       ppd_sim_work_destroy(ppd_sim_work *w);
 
 typedef struct ppd_sim_info {
     double L6300, L5577, L6363;   /* L_sun */
@@ -1192,7 +1211,7 @@ typedef ppd_status (*ppd_prior_fn)(void *user, ppd_rng *rng, double *theta, int 
 /* The paper prior as a ppd_prior_fn (user unused, d must be 9). */
 PPD_API ppd_status ppd_prior_fn_default(void *user, ppd_rng *rng, double *theta, int d);
 /* ppd_simulate as a ppd_simulator_fn: user = ppd_sim_work* whose model is
-   set by ppd_sim_work_init (or ppd_sim_work_bind). */
+   set by ppd_sim_work_create (or ppd_sim_work_bind). */
 PPD_API ppd_status ppd_model_simulator(void *user, const double *theta, int d, float *x, int l,
                                        ppd_rng *rng, ppd_err *err);
 
@@ -1346,8 +1365,8 @@ enum { PPD_OBS_NUIS_SIGMA = 0, PPD_OBS_NUIS_R, PPD_OBS_NUIS_RV, PPD_OBS_NUIS_CON
    model's (the model must cover [v_lo - max|dv_sys|, v_hi + max|dv_sys|]
    plus 4 LSF sigma), pixels finer than the model's bins, n_sigma_pix not
    equal to the pixel count or a sigma_pix entry <= 0 / non-finite. */
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err);
-PPD_API void       ppd_obs_free(ppd_obs_model *om);
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err);
+PPD_API void       ppd_obs_destroy(ppd_obs_model *om);
 /* Centre of observation pixel k (km/s). */
 PPD_API double     ppd_obs_vpix(const ppd_obs_model *om, int k);
 /* Parameter i of theta (0..d_theta-1): the physical table, then the
@@ -1365,8 +1384,8 @@ typedef struct ppd_obs_work {
     int kcap;
     const ppd_obs_model *om;
 } ppd_obs_work;
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err);
-PPD_API void       ppd_obs_work_free(ppd_obs_work *w);
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err);
+PPD_API void       ppd_obs_work_destroy(ppd_obs_work *w);
 
 /* theta (d_theta) -> y (n_pix): steps 1-6 above. clean (may be NULL) gets
    the same spectrum without noise (in shape mode: normalised by the clean
@@ -1892,7 +1911,7 @@ PPD_API ppd_status ppd_enc_desc_defaults(const ppd_enc_desc *in, ppd_enc_desc *o
 PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rng *rng, ppd_err *err);
 PPD_API void       ppd_enc_destroy(ppd_enc *enc);
 /* Re-draw all weights (torch init) and reset the standardisation. */
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng);
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err);
 /* Parameter count for a desc without creating (validates). */
 PPD_API ppd_status ppd_enc_count_params(const ppd_enc_desc *desc, size_t *n, ppd_err *err);
 
@@ -1931,9 +1950,10 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
    zt(n,S) the z-scored targets; writes enc->grads (overwritten, not
    accumulated) and *loss. With dropout > 0, masks come from streams
    (dropout_seed, dropout_stream0 + i) of spectrum i. ws must be a train
-   workspace. PPD_ERR_NOT_FINITE if the loss or a gradient is not finite. */
+   workspace. PPD_ERR_NOT_FINITE if the loss or a gradient is not finite.
+   The message goes to err and stays in enc->err. */
 PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
-                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss);
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err);
 /* Mean squared error in z-space (no gradient): the validation loss. */
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err);
@@ -2012,14 +2032,15 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
 /* One epoch: shuffle, Adam steps over the training part, validation loss,
    best-weights bookkeeping, progress report, on_epoch. A non-finite loss or
    gradient stops with PPD_ERR_NOT_FINITE naming epoch and step; the weights
-   are left at the last finite step. */
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr);
+   are left at the last finite step. The message goes to err and stays in
+   tr->err. */
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err);
 /* Epochs until d.epochs are done or training stopped (on_epoch, NaN): the
    one training loop (ppd_enc_train and ppd_sbi_train_encoder use it). On
    failure the trainer's message is copied into err. */
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err);
 /* Restore the best-validation weights (unless keep_final). */
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr);
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err);
 PPD_API void       ppd_enc_trainer_destroy(ppd_enc_trainer *tr);
 /* Full training state for checkpoints: the encoder, Adam m/v/t, RNG,
    epoch, schedule step, best weights, loss history, split. deserialize
@@ -2284,7 +2305,7 @@ struct ppd_flow_trainer {
 };
 
 /* Split n rows, set z-scores from the train split (unless keep_zscore). */
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err);
 /* One epoch + validation + early-stopping bookkeeping; sets tr->done when
    patience runs out or max_epochs is reached. Non-finite loss/grad ->
@@ -2508,7 +2529,7 @@ struct ppd_sbc;
    adds every case (samples and log q of samples and truth, the truth's log q
    -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
    summaries from *out, write them with ppd_sbc_write_json, free it with
-   ppd_sbc_free. On failure *out is freed. */
+   ppd_sbc_destroy. On failure *out is freed. */
 PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
                                const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
                                ppd_err *err);
@@ -2553,14 +2574,14 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
    Example:
        ppd_sbc_desc sd; ppd_sbc s; ppd_err e;
        memset(&sd, 0, sizeof sd);                 // defaults
-       ppd_sbc_init(&s, &sd, D, N, &e);
+       ppd_sbc_create(&s, &sd, D, N, &e);
        for (i = 0; i < M; i++) {
            draw_posterior(x[i], samples, logq);   // (N, D), (N)
            ppd_sbc_add(&s, theta_true + i*D, samples, &logq_true, logq, &e);
        }
        ppd_sbc_finish(&s, &e);                    // s.chi2_p[j], s.cov_marg, ...
        ppd_sbc_write_json(&s, names, "sbc.json", &e);
-       ppd_sbc_free(&s);
+       ppd_sbc_destroy(&s);
 
    JSON (ppd_sbc_json): top-level config (n_cases, n_samples, n_params,
    n_bins, names), "params" with per parameter the tests above, "hist" (the
@@ -2633,7 +2654,7 @@ typedef struct ppd_sbc {
 /* Set up an accumulator for D parameters and N samples per case.
    Errors: PPD_ERR_INVALID_ARG (D < 1, N < 1, level outside (0,1), box with
    hi <= lo), PPD_ERR_OUT_OF_MEMORY. On failure nothing stays allocated. */
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err);
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err);
 /* Add one case. theta_true (D); samples (N, D) row-major; logq_true and
    logq_samples (N) may both be NULL (then the case has no HPD coverage).
    Borrows everything. Errors: PPD_ERR_NOT_FINITE (names the sample and
@@ -2654,7 +2675,7 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
                                 ppd_err *err);
 PPD_API ppd_status ppd_sbc_write_json(const ppd_sbc *s, const char *const *names, const char *path,
                                       ppd_err *err);
-PPD_API void       ppd_sbc_free(ppd_sbc *s);
+PPD_API void       ppd_sbc_destroy(ppd_sbc *s);
 
 /* Special functions (double precision, ~1e-12 relative where not noted).
    gamma_p/q: regularised lower/upper incomplete gamma P(a,x), Q(a,x), a > 0,
@@ -3065,6 +3086,21 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
                                          int n_levels, const double *cov_marg, const double *cov_hpd,
                                          const double *tarp_alpha, const double *tarp_ecp, int n_tarp,
                                          ppd_err *err);
+
+/* Names of 0.2.0 pre-releases, before the lifecycle rule of the top comment
+   (init: no allocation; create/destroy: owns heap memory). They expand to
+   the new names and go away in 0.3.0. */
+#define ppd_line_work_init    ppd_line_work_create
+#define ppd_line_work_free    ppd_line_work_destroy
+#define ppd_sim_work_init     ppd_sim_work_create
+#define ppd_sim_work_free     ppd_sim_work_destroy
+#define ppd_obs_init          ppd_obs_create
+#define ppd_obs_free          ppd_obs_destroy
+#define ppd_obs_work_init     ppd_obs_work_create
+#define ppd_obs_work_free     ppd_obs_work_destroy
+#define ppd_sbc_init          ppd_sbc_create
+#define ppd_sbc_free          ppd_sbc_destroy
+#define ppd_flow_trainer_init ppd_flow_trainer_create
 
 #ifdef __cplusplus
 }
@@ -3589,28 +3625,38 @@ static void ppd__io_sync_dir(const char *path) {
 }
 #endif
 
+/* Open a fresh temporary file next to path for writing: *tmp (allocated,
+   ppd_free it) = path + a per-process, per-call suffix. */
+static ppd_status ppd__io_open_tmp(const char *path, char **tmp, FILE **f, ppd_err *err) {
+    char suffix[64];
+    size_t pl = strlen(path), sl;
+    int e;
+    *f = NULL;
+    ppd__io_tmp_suffix(suffix, sizeof suffix, f);
+    sl = strlen(suffix);
+    *tmp = (char *)ppd_malloc(NULL, pl + sl + 1);
+    if (!*tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
+    memcpy(*tmp, path, pl);
+    memcpy(*tmp + pl, suffix, sl + 1);
+    errno = 0;
+    *f = fopen(*tmp, "wb");
+    if (!*f) {
+        e = errno;
+        ppd_free(NULL, *tmp); *tmp = NULL;
+        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
+    }
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err) {
-    char suffix[64], *tmp;
+    char *tmp;
     const char *stage = NULL;
-    size_t pl;
     FILE *f = NULL;
     int e = 0;
     if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write: empty output path");
     if (n && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write '%s': data is NULL but n = %lu",
                                        path, (unsigned long)n);
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    if (!f) {
-        e = errno;
-        ppd_free(NULL, tmp);
-        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
-    }
+    PPD__TRY(ppd__io_open_tmp(path, &tmp, &f, err));
     if (n && fwrite(data, 1, n, f) != n) { e = errno; stage = "write"; }
     else if (fflush(f) != 0) { e = errno; stage = "flush"; }
 #if defined(PPD__IO_POSIX)
@@ -3641,23 +3687,13 @@ PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_
 }
 
 PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err) {
-    char suffix[64], *tmp;
-    size_t pl;
+    char *tmp;
     FILE *f = NULL;
     int e;
     if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "output path is empty");
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "check '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    e = errno;
-    if (f) { fclose(f); remove(tmp); }
+    PPD__TRY(ppd__io_open_tmp(path, &tmp, &f, err));
+    fclose(f); remove(tmp);
     ppd_free(NULL, tmp);
-    if (!f) return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
     /* an existing directory would make the final rename fail */
     f = fopen(path, "rb");
     if (f) {
@@ -5912,7 +5948,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
 #define PPD__RAYW 12   /* per-ray scratch doubles per cell */
 
-PPD_API void ppd_line_work_free(ppd_line_work *w) {
+PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
     ppd_free(&w->allocator, w->cells); ppd_free(&w->allocator, w->r_edge); ppd_free(&w->allocator, w->ray_buf);
     ppd_free(&w->allocator, w->tab); ppd_free(&w->allocator, w->hist); ppd_free(&w->allocator, w->acc);
@@ -5920,7 +5956,7 @@ PPD_API void ppd_line_work_free(ppd_line_work *w) {
     memset(w, 0, sizeof *w);
 }
 
-PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err) {
+PPD_API ppd_status ppd_line_work_create(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err) {
     ppd_line_desc d;
     double dv, sig_max, hq;
     int i, m, kmax;
@@ -5958,7 +5994,7 @@ PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *des
     w->kern = (double *)ppd_malloc(&w->allocator, sizeof(double) * (size_t)(2 * kmax + 3));
     w->herm = (double *)ppd_malloc(&w->allocator, sizeof(double) * (size_t)(3 * m));
     if (!w->cells || !w->r_edge || !w->ray_buf || !w->tab || !w->hist || !w->acc || !w->tmp || !w->kern || !w->herm) {
-        ppd_line_work_free(w);
+        ppd_line_work_destroy(w);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line: workspace allocation failed (n_rays %d, n_r %d, n_bins %d)",
                            d.n_rays, d.n_r, d.n_bins);
     }
@@ -6861,27 +6897,27 @@ static void *ppd__arena_realloc(void *ptr, size_t sz, void *user) {
     return q;
 }
 
-PPD_API void ppd_sim_work_free(ppd_sim_work *w) {
+PPD_API void ppd_sim_work_destroy(ppd_sim_work *w) {
     if (!w) return;
     ppd_free(&w->line.allocator, w->prof);
     ppd_free(&w->line.allocator, w->arena);
-    ppd_line_work_free(&w->line);
+    ppd_line_work_destroy(&w->line);
     memset(w, 0, sizeof *w);
 }
 PPD_API void ppd_sim_work_bind(ppd_sim_work *w, const ppd_model *m) { w->model = m; }
 
-PPD_API ppd_status ppd_sim_work_init(ppd_sim_work *w, const ppd_model *m, ppd_err *err) {
+PPD_API ppd_status ppd_sim_work_create(ppd_sim_work *w, const ppd_model *m, ppd_err *err) {
     ppd_allocator al;
-    if (!w || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sim_work_init: NULL argument");
+    if (!w || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sim_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_line_work_init(&w->line, &m->d.line, err));
+    PPD__TRY(ppd_line_work_create(&w->line, &m->d.line, err));
     al = w->line.allocator;
     w->prof = (double *)ppd_malloc(&al, sizeof(double) * (size_t)m->d.line.n_bins);
     w->arena_cap = (size_t)1 << 20;
     w->arena = (unsigned char *)ppd_malloc(&al, w->arena_cap);
     if (!w->prof || !w->arena) {
-        ppd_sim_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sim_work_init: %d bins + 1 MiB arena", m->d.line.n_bins);
+        ppd_sim_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sim_work_create: %d bins + 1 MiB arena", m->d.line.n_bins);
     }
     w->arena_alloc.alloc_fn = ppd__arena_alloc;
     w->arena_alloc.realloc_fn = ppd__arena_realloc;
@@ -7139,34 +7175,51 @@ PPD_API ppd_status ppd_simulate_batch(const ppd_batch_desc *bd, float *theta_out
     return PPD_OK;
 }
 
+/* The body of ppd_simulate_dataset and ppd_obs_simulate_dataset: n_threads
+   private workspaces of ws_size bytes each, made by make(ws, src, err) and
+   released by drop(ws), passed as bd's user_per_thread. */
+typedef ppd_status (*ppd__ws_make_fn)(void *ws, const void *src, ppd_err *err);
+typedef void (*ppd__ws_drop_fn)(void *ws);
+static ppd_status ppd__simulate_per_thread(ppd_batch_desc *bd, int n_threads, size_t ws_size, ppd__ws_make_fn make,
+                                           ppd__ws_drop_fn drop, const void *src, float *theta_out, float *x_out,
+                                           ppd_batch_info *info, const ppd_logger *logger, const char *what, ppd_err *err) {
+    int nt = n_threads > 0 ? n_threads : 1, t;
+    unsigned char *ws;
+    void **users;
+    ppd_status st = PPD_OK;
+    ws = (unsigned char *)ppd_calloc(NULL, (size_t)nt, ws_size);
+    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
+    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "%s: %d workspaces", what, nt); }
+    for (t = 0; t < nt && st == PPD_OK; t++) { users[t] = ws + (size_t)t * ws_size; st = make(users[t], src, err); }
+    if (st == PPD_OK) {
+        bd->user_per_thread = users;
+        bd->n_threads = nt;
+        if (logger) bd->logger = *logger;
+        st = ppd_simulate_batch(bd, theta_out, x_out, info, err);
+    }
+    for (t = 0; t < nt; t++) drop(ws + (size_t)t * ws_size);   /* calloc'd: a workspace never made is zero */
+    ppd_free(NULL, ws); ppd_free(NULL, users);
+    return st;
+}
+
+static ppd_status ppd__sim_ws_make(void *ws, const void *m, ppd_err *err) {
+    return ppd_sim_work_create((ppd_sim_work *)ws, (const ppd_model *)m, err);
+}
+static void ppd__sim_ws_drop(void *ws) { ppd_sim_work_destroy((ppd_sim_work *)ws); }
+
 PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long i0, long i1, int n_threads,
                                         float *theta_out, float *x_out, ppd_batch_info *info,
                                         const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_sim_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "simulate_dataset: model is NULL");
-    ws = (ppd_sim_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "simulate_dataset: %d workspaces", nt); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_sim_work_init(&ws[t], m, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_model_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = PPD_NPARAM;
-        bd.l = m->d.line.n_bins;
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_sim_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_model_simulator;
+    bd.d = PPD_NPARAM;
+    bd.l = m->d.line.n_bins;
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_sim_work), ppd__sim_ws_make, ppd__sim_ws_drop, m,
+                                    theta_out, x_out, info, logger, "simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */
@@ -7360,12 +7413,12 @@ static void ppd__obs_add_nuis(ppd_obs_model *om, int kind, const char *name, con
     om->nuis_info[j].lo = lo; om->nuis_info[j].hi = hi;
 }
 
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
     ppd_model_desc mdd;
     ppd_obs_desc *d;
     double vmax, dvm, sig_max = 0.0, rvmax, np;
     int k;
-    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_init: model is NULL");
+    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_create: model is NULL");
     memset(om, 0, sizeof *om);
     if (md) mdd = *md; else memset(&mdd, 0, sizeof mdd);
     if (od) om->d = *od;
@@ -7459,7 +7512,7 @@ PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, con
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_free(ppd_obs_model *om) {
+PPD_API void ppd_obs_destroy(ppd_obs_model *om) {
     if (!om) return;
     ppd_free(NULL, om->sigma_pix);
     om->sigma_pix = NULL; om->d.sigma_pix = NULL;
@@ -7487,11 +7540,11 @@ PPD_API ppd_status ppd_obs_prior_fn(void *user, ppd_rng *rng, double *theta, int
     return ppd_obs_prior_sample(om, rng, theta);
 }
 
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
     int nb, np;
-    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_init: NULL argument");
+    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_sim_work_init(&w->sim, &om->model, err));
+    PPD__TRY(ppd_sim_work_create(&w->sim, &om->model, err));
     nb = om->model.d.line.n_bins; np = om->n_pix;
     w->om = om;
     w->kcap = nb + 1;
@@ -7502,15 +7555,15 @@ PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, p
     w->edges_out = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)(np + 1));
     w->val = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)np);
     if (!w->xint || !w->conv || !w->kern || !w->edges_in || !w->edges_out || !w->val) {
-        ppd_obs_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_init: %d + %d bins", nb, np);
+        ppd_obs_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_create: %d + %d bins", nb, np);
     }
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_work_free(ppd_obs_work *w) {
+PPD_API void ppd_obs_work_destroy(ppd_obs_work *w) {
     if (!w) return;
-    ppd_sim_work_free(&w->sim);
+    ppd_sim_work_destroy(&w->sim);
     ppd_free(NULL, w->xint); ppd_free(NULL, w->conv); ppd_free(NULL, w->kern);
     ppd_free(NULL, w->edges_in); ppd_free(NULL, w->edges_out); ppd_free(NULL, w->val);
     memset(w, 0, sizeof *w);
@@ -7642,36 +7695,26 @@ PPD_API ppd_status ppd_obs_simulator(void *user, const double *theta, int d, flo
     return ppd_obs_simulate(w->om, theta, x, NULL, rng, w, NULL, err);
 }
 
+static ppd_status ppd__obs_ws_make(void *ws, const void *om, ppd_err *err) {
+    return ppd_obs_work_create((ppd_obs_work *)ws, (const ppd_obs_model *)om, err);
+}
+static void ppd__obs_ws_drop(void *ws) { ppd_obs_work_destroy((ppd_obs_work *)ws); }
+
 PPD_API ppd_status ppd_obs_simulate_dataset(const ppd_obs_model *om, uint64_t seed, long i0, long i1, int n_threads,
                                             float *theta_out, float *x_out, ppd_batch_info *info,
                                             const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_obs_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_simulate_dataset: model is NULL");
-    ws = (ppd_obs_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_simulate_dataset"); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_obs_work_init(&ws[t], om, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_obs_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = om->d_theta;
-        bd.l = om->n_pix;
-        bd.prior = ppd_obs_prior_fn;
-        memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_obs_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_obs_simulator;
+    bd.d = om->d_theta;
+    bd.l = om->n_pix;
+    bd.prior = ppd_obs_prior_fn;
+    memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_obs_work), ppd__obs_ws_make, ppd__obs_ws_drop, om,
+                                    theta_out, x_out, info, logger, "obs_simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */
@@ -10471,7 +10514,7 @@ static void ppd__enc_uniform(ppd_rng *rng, float *w, size_t n, double bound) {
     for (i = 0; i < n; i++) w[i] = (float)((2.0 * ppd_rng_uniform(rng) - 1.0) * bound);
 }
 
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
+static ppd_status ppd__enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
     const ppd_enc_desc *d;
     int i, cin = 1;
     if (!enc || !enc->params || !rng) return ppd_err_set(enc ? &enc->err : NULL, PPD_ERR_INVALID_ARG, "enc_init_weights: NULL argument");
@@ -10525,7 +10568,7 @@ PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rn
     ppd__enc_layout(&d, enc->width, enc->n_layers, enc->grads, &enc->g);
     enc->aux_mean = 0.0f; enc->aux_std = 1.0f;
     for (i = 0; i < d.n_latent; i++) enc->theta_std[i] = 1.0f;
-    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng));
+    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng, err));
     return PPD_OK;
 }
 
@@ -11077,7 +11120,7 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
     int T, c, masks, team;
     size_t np, k;
@@ -11461,7 +11504,7 @@ static void ppd__enc_gather(ppd_enc_trainer *tr, const int *idx, int b) {
     }
 }
 
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
+static ppd_status ppd__enc_trainer_epoch(ppd_enc_trainer *tr) {
     ppd_enc *e;
     int B, nb, b, S, i;
     double lr = 0.0, mom = 0.0, sum = 0.0, vsum = 0.0, vl;
@@ -11482,7 +11525,7 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (tr->d.sched_per_batch && ppd_onecycle_get(&tr->sched, tr->sched_step, &lr, &mom) != PPD_OK)
             return ppd_err_set(&tr->err, PPD_ERR_INVALID_ARG, "enc_train: schedule step %ld out of range", tr->sched_step);
         ppd__enc_gather(tr, tr->order + lo, bn);
-        s = ppd_enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
+        s = ppd__enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
         if (s == PPD_OK && !isfinite(loss)) s = PPD_ERR_NOT_FINITE;
         if (s != PPD_OK) {
             tr->stopped = 1;
@@ -11540,16 +11583,38 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
     return PPD_OK;
 }
 
+/* The public entry points below keep the message on the object (enc->err,
+   tr->err) as the implementation writes it and copy it into err. */
+static ppd_status ppd__enc_copy_err(ppd_status s, const ppd_err *on_obj, ppd_err *err) {
+    if (s != PPD_OK && err && on_obj && err != on_obj) *err = *on_obj;
+    return s;
+}
+
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_init_weights: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_init_weights(enc, rng), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss_grad: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_loss_grad(enc, ws, x, zt, n, dropout_seed, dropout_stream0, loss), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_epoch: trainer not created");
+    return ppd__enc_copy_err(ppd__enc_trainer_epoch(tr), &tr->err, err);
+}
+
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err) {
-    ppd_status s;
     if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_run: trainer not created");
     while (tr->epoch < tr->d.epochs && !tr->stopped)
-        if ((s = ppd_enc_trainer_epoch(tr)) != PPD_OK) { if (err) *err = tr->err; return s; }
+        PPD__TRY(ppd_enc_trainer_epoch(tr, err));
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr) {
-    if (!tr || !tr->enc) return PPD_ERR_INVALID_ARG;
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_finish: trainer not created");
     if (!tr->d.keep_final && tr->best_epoch >= 0)
         memcpy(tr->enc->params, tr->best, tr->enc->n_params * sizeof(float));
     return PPD_OK;
@@ -11660,7 +11725,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
     ppd_status s = PPD_OK;
     PPD__TRY(ppd_enc_trainer_create(&tr, enc, desc, x, theta, n, err));
     s = ppd_enc_trainer_run(&tr, err);
-    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr);
+    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr, NULL);
     if (result) {
         result->epochs_run = tr.epoch;
         result->best_epoch = tr.best_epoch;
@@ -13030,27 +13095,27 @@ static void ppd__flow_gather(const ppd_flow_trainer *tr, const int *rows, int n,
     }
 }
 
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err) {
     ppd_flow_train_desc d;
     const ppd_allocator *a;
     int i, bsz, nth, per;
     ppd_status s;
-    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: tr is NULL");
+    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: tr is NULL");
     memset(tr, 0, sizeof *tr);
-    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_init"));
-    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: n = %d rows, need >= 2", n);
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_create"));
+    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: n = %d rows, need >= 2", n);
     for (i = 0; f->has_tf && i < n; i++)
         if (ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
-            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_init");
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_create");
     memset(&d, 0, sizeof d);
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
     if (!(d.lr > 0.0f) || !(d.val_frac >= 0.0f && d.val_frac < 1.0f))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
     for (i = 0; i < n; i++)
         if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || (f->c > 0 && !ppd__flow_row_finite(ctx + (size_t)i * f->c, f->c)))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_init: row %d has a non-finite value (drop such rows first)", i);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_create: row %d has a non-finite value (drop such rows first)", i);
     a = &f->allocator;
     tr->d = d; tr->flow = f; tr->theta = theta; tr->ctx = ctx; tr->n = n;
     tr->n_val = (int)((double)n * d.val_frac);
@@ -13072,7 +13137,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     tr->ws = ppd_calloc(a, 1, sizeof(ppd__flow_tws));
     if (!tr->idx || !tr->m || !tr->v || !tr->best || !tr->bth || !tr->bcx || !tr->vth || !tr->vcx || !tr->ws) {
         ppd_flow_trainer_destroy(tr);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: buffers for %d rows", n);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: buffers for %d rows", n);
     }
     if ((s = ppd__flow_tws_alloc(f, nth, per, (ppd__flow_tws *)tr->ws, err)) != PPD_OK) {
         ppd_free(a, tr->ws); tr->ws = NULL; ppd_flow_trainer_destroy(tr); return s;
@@ -13082,7 +13147,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
         memset(&ad, 0, sizeof ad);
         ad.lr = d.lr;
         if ((s = ppd_adam_init(&tr->adam, &ad, f->n_params, tr->m, tr->v)) != PPD_OK) {
-            s = ppd_err_set(err, s, "flow_trainer_init: %s", tr->adam.err.msg);
+            s = ppd_err_set(err, s, "flow_trainer_create: %s", tr->adam.err.msg);
             ppd_flow_trainer_destroy(tr);
             return s;
         }
@@ -13095,7 +13160,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
         /* statistics from the training split only */
         float *th = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * f->d);
         float *cx = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * (f->c > 0 ? f->c : 1));
-        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: z-score"); }
+        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: z-score"); }
         ppd__flow_gather(tr, tr->idx, tr->n_train, th, cx);
         s = tr->n_train >= 2 ? ppd_flow_set_zscore(f, tr->n_train, th, f->c > 0 ? cx : NULL, err) : PPD_OK;
         ppd_free(a, th); ppd_free(a, cx);
@@ -13286,7 +13351,7 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err) {
     ppd_flow_trainer tr;
     ppd_status s;
-    PPD__TRY(ppd_flow_trainer_init(&tr, f, desc, n, theta, ctx, err));
+    PPD__TRY(ppd_flow_trainer_create(&tr, f, desc, n, theta, ctx, err));
     s = ppd_flow_trainer_run(&tr, err);
     ppd_flow_trainer_restore_best(&tr);
     if (s != PPD_OK) { ppd_flow_trainer_destroy(&tr); return s; }
@@ -13592,7 +13657,7 @@ static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
     if (ck->have && (s = ppd_enc_trainer_deserialize(&etr, &ck->rd)) != PPD_OK && err) *err = etr.err;
     if (s == PPD_OK) s = ppd_enc_trainer_run(&etr, err);
     if (s == PPD_OK) s = ck->st;
-    if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
+    if (s == PPD_OK) s = ppd_enc_trainer_finish(&etr, err);
     best_val = etr.best_val;
     final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
     if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
@@ -13687,7 +13752,7 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
     if (s == PPD_OK) {
         ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
-        s = ppd_flow_trainer_init(&ftr, &m->flow, &ft, nf, fth, fcx, err);
+        s = ppd_flow_trainer_create(&ftr, &m->flow, &ft, nf, fth, fcx, err);
         if (s == PPD_OK) {
             if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
             if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
@@ -14081,7 +14146,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
     sd.n_bins = d.n_bins; sd.seed = d.seed;
     sd.box_lo = m->lo; sd.box_hi = m->hi;
     sd.allocator = m->allocator;
-    PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
+    PPD__TRY(ppd_sbc_create(out, &sd, D, N, err));
     chunk = 8 * T;
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)M * m->c);
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * N * D);
@@ -14107,7 +14172,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
 done:
     ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps);
     ppd_free(&m->allocator, acc); ppd_free(&m->allocator, dbuf); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ec);
-    if (s != PPD_OK) ppd_sbc_free(out);
+    if (s != PPD_OK) ppd_sbc_destroy(out);
     if (rep) *rep = rp;
     return s;
 }
@@ -14273,7 +14338,7 @@ static void ppd__sbc_free_summaries(ppd_sbc *s) {
     s->dap_mean = s->dap_std = s->prior_mean = s->prior_std = s->dap_ks_p = NULL;
 }
 
-PPD_API void ppd_sbc_free(ppd_sbc *s) {
+PPD_API void ppd_sbc_destroy(ppd_sbc *s) {
     const ppd_allocator *a;
     if (!s) return;
     a = &s->allocator;
@@ -14284,29 +14349,29 @@ PPD_API void ppd_sbc_free(ppd_sbc *s) {
     memset(s, 0, sizeof *s);
 }
 
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
     ppd_sbc_desc d;
     int i;
-    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: s is NULL");
+    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: s is NULL");
     memset(s, 0, sizeof *s);
     if (desc) d = *desc; else memset(&d, 0, sizeof d);
-    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: D=%d, want >= 1", D);
-    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: N=%d samples, want >= 1", N);
-    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_bins=%d, want >= 0", d.n_bins);
-    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_tarp=%d, want >= 0", d.n_tarp);
+    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: D=%d, want >= 1", D);
+    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: N=%d samples, want >= 1", N);
+    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_bins=%d, want >= 0", d.n_bins);
+    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_tarp=%d, want >= 0", d.n_tarp);
     if (d.levels && d.n_levels < 1)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels given with n_levels=%d", d.n_levels);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels given with n_levels=%d", d.n_levels);
     if (d.levels)
         for (i = 0; i < d.n_levels; i++)
             if (!(d.levels[i] > 0.0 && d.levels[i] < 1.0))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels[%d]=%g, want in (0,1)",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels[%d]=%g, want in (0,1)",
                                    i, d.levels[i]);
     if ((d.box_lo == NULL) != (d.box_hi == NULL))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: give both box_lo and box_hi or neither");
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: give both box_lo and box_hi or neither");
     if (d.box_lo)
         for (i = 0; i < D; i++)
             if (!(d.box_hi[i] > d.box_lo[i]) || !isfinite(d.box_lo[i]) || !isfinite(d.box_hi[i]))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: box[%d] = [%g, %g], want lo < hi",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: box[%d] = [%g, %g], want lo < hi",
                                    i, d.box_lo[i], d.box_hi[i]);
     s->allocator = d.allocator;
     s->D = D; s->N = N;
@@ -14327,8 +14392,8 @@ PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int
     ppd_rng_seed(&s->rng, d.seed, 0x5bc5bc);
     return PPD_OK;
 oom:
-    ppd_sbc_free(s);
-    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_init: out of memory");
+    ppd_sbc_destroy(s);
+    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_create: out of memory");
 }
 
 static ppd_status ppd__sbc_grow(ppd_sbc *s) {
@@ -15836,11 +15901,27 @@ PPD_API ppd_status ppd_plot_quantile(const double *x, size_t n, size_t stride, d
     return PPD_OK;
 }
 
+/* One pass of a separable blur: n_lines lines of n cells (cell j of line i
+   at i line_step + j step), each convolved with ker(2R+1), zero outside. */
+static void ppd__plot_blur_pass(const double *src, double *dst, int n_lines, int n, size_t line_step, size_t step,
+                                const double *ker, int R) {
+    int i, j, k;
+    for (i = 0; i < n_lines; i++)
+        for (j = 0; j < n; j++) {
+            double s = 0;
+            for (k = -R; k <= R; k++) {
+                int jj = j + k;
+                if (jj >= 0 && jj < n) s += ker[k + R] * src[(size_t)i * line_step + (size_t)jj * step];
+            }
+            dst[(size_t)i * line_step + (size_t)j * step] = s;
+        }
+}
+
 PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, size_t stride, double xlo, double xhi,
                                    double ylo, double yhi, int nx, int ny, double smooth, double *z,
                                    const ppd_allocator *a, ppd_err *err) {
     size_t i, cells;
-    int ix, iy, k;
+    int k;
     if (!x || !y || !z || nx < 2 || ny < 2 || !(xhi > xlo) || !(yhi > ylo) || stride == 0)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_hist2d: bad arguments (nx=%d ny=%d box [%g,%g]x[%g,%g])",
                            nx, ny, xlo, xhi, ylo, yhi);
@@ -15863,24 +15944,8 @@ PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, s
         }
         for (k = -R; k <= R; k++) { ker[k + R] = exp(-0.5 * (double)(k * k) / (smooth * smooth)); ks += ker[k + R]; }
         for (k = 0; k <= 2 * R; k++) ker[k] /= ks;
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jx = ix + k;
-                    if (jx >= 0 && jx < nx) s += ker[k + R] * z[(size_t)iy * (size_t)nx + (size_t)jx];
-                }
-                tmp[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jy = iy + k;
-                    if (jy >= 0 && jy < ny) s += ker[k + R] * tmp[(size_t)jy * (size_t)nx + (size_t)ix];
-                }
-                z[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
+        ppd__plot_blur_pass(z, tmp, ny, nx, (size_t)nx, 1, ker, R);    /* along x */
+        ppd__plot_blur_pass(tmp, z, nx, ny, 1, (size_t)nx, ker, R);    /* along y */
         ppd_free(a, ker); ppd_free(a, tmp);
     }
     return PPD_OK;

@@ -26,7 +26,7 @@ int main(void) {
 
     memset(&d, 0, sizeof d);                 /* defaults: 4000 bins over +-250 km/s, sigma 8 km/s */
     d.n_rays = 121; d.n_r = 40;
-    if (ppd_line_work_init(&w, &d, &err) != PPD_OK) { fprintf(stderr, "line: %s\n", err.msg); return 1; }
+    if (ppd_line_work_create(&w, &d, &err) != PPD_OK) { fprintf(stderr, "line: %s\n", err.msg); return 1; }
     f.n = sol.n; f.s = sol.s; f.rho = sol.rho; f.vp = sol.vp; f.vphi = sol.vphi;
     f.theta_deg = wd.theta_deg; f.z0 = 0.15;
     ppd_line_src_defaults(&src);
@@ -59,7 +59,7 @@ int main(void) {
             putchar('\n');
         }
     }
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
     ppd_wind_sol_free(&sol);
     return 0;
 }

@@ -91,7 +91,7 @@ int main(int argc, char **argv) {
     /* 3. test spectra */
     if (ppd_simulate_dataset(&m, 777, 0, ntest, threads, th_t, x_t, NULL, NULL, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
     for (k = 0; k < threads; k++) {
-        if (ppd_sim_work_init(&works[k], &m, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
+        if (ppd_sim_work_create(&works[k], &m, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
         sps[k].model = &m; sps[k].work = &works[k]; sps[k].sigma0 = sigma; sps[k].xs = xs + (size_t)k * BINS;
         users[k] = &sps[k];
     }
@@ -151,7 +151,7 @@ int main(int argc, char **argv) {
     printf("mean C2ST %.3f over %d spectra (%d chains converged by n >= 50 tau), N_train %ld\n", n_done ? c2_sum / n_done : NAN,
            n_done, n_conv, ntrain);
     if (md_out) { fprintf(md_out, "\nmean C2ST %.3f over %d spectra\n", n_done ? c2_sum / n_done : NAN, n_done); fclose(md_out); }
-    for (k = 0; k < threads; k++) ppd_sim_work_free(&works[k]);
+    for (k = 0; k < threads; k++) ppd_sim_work_destroy(&works[k]);
     ppd_sbi_destroy(&post);
     free(theta); free(x); free(th_t); free(x_t); free(smp); free(ref); free(works); free(sps); free(users); free(xs);
     return 0;

@@ -139,9 +139,9 @@ PPD_API ppd_status ppd_py_simulate_one(const ppd_py_sim_opts *o, const double *t
     ppd_status st;
     ppd_err_clear(&e);
     if (ppd__py_model(o, &m, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
-    if (ppd_sim_work_init(&w, &m, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
+    if (ppd_sim_work_create(&w, &m, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
     st = ppd_simulate(&m, theta, x, &w, NULL, &e);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
     return st == PPD_OK ? PPD_OK : ppd__py_ret(&e, errbuf);
 }
 
@@ -323,15 +323,15 @@ PPD_API ppd_status ppd_py_sbc(int M, int N, int D, const double *theta_true, con
     memset(&sd, 0, sizeof sd);
     sd.n_bins = bins; sd.seed = seed; sd.box_lo = lo; sd.box_hi = hi;
     ppd_err_clear(&e);
-    if (ppd_sbc_init(&s, &sd, D, N, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
+    if (ppd_sbc_create(&s, &sd, D, N, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
     for (i = 0; i < M; i++)
         if (ppd_sbc_add(&s, theta_true + (size_t)i * D, samples + (size_t)i * N * D, logq_true ? logq_true + i : NULL,
-                        logq ? logq + (size_t)i * N : NULL, &e) != PPD_OK) { ppd_sbc_free(&s); return ppd__py_ret(&e, errbuf); }
+                        logq ? logq + (size_t)i * N : NULL, &e) != PPD_OK) { ppd_sbc_destroy(&s); return ppd__py_ret(&e, errbuf); }
     if (ppd_sbc_finish(&s, &e) != PPD_OK || ppd_sbc_json(&s, names, json, &len, &e) != PPD_OK) {
-        ppd_sbc_free(&s);
+        ppd_sbc_destroy(&s);
         return ppd__py_ret(&e, errbuf);
     }
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
     return PPD_OK;
 }
 

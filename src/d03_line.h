@@ -191,15 +191,15 @@
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
-     ppd_line_work w; ppd_line_work_init(&w, &d, NULL, &err);
+     ppd_line_work w; ppd_line_work_create(&w, &d, &err);
      ppd_line_field f = { n, s, rho, vp, vphi, 45.0, 0.15 };   table from >>wind
      ppd_line_src src; ppd_line_src_defaults(&src); src.R_in_au = 0.05;
      ppd_line_result res;
      ppd_line_emit(&w, &f, &src, &res, &err);             cells in w.cells
      ppd_line_profile(&w, w.cells, w.n_cells, 30.0, prof, &lost, &err);
-     ppd_line_work_free(&w);
+     ppd_line_work_destroy(&w);
    THREADS: a workspace is used by one thread at a time; different workspaces
-   run in parallel. No allocation after ppd_line_work_init.
+   run in parallel. No allocation after ppd_line_work_create.
 */
 
 /* Constants (cgs unless stated). */
@@ -332,8 +332,8 @@ typedef struct ppd_line_work {
 } ppd_line_work;
 
 /* Allocate a workspace for *desc (copied; zero fields -> defaults). */
-PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err);
-PPD_API void       ppd_line_work_free(ppd_line_work *w);
+PPD_API ppd_status ppd_line_work_create(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err);
+PPD_API void       ppd_line_work_destroy(ppd_line_work *w);
 
 /* The emission model: writes the emitting ring cells (L in L_sun, 6300) into
    w->cells and the totals into *res. Errors: INVALID_ARG (bad field/src,

@@ -117,11 +117,11 @@
    EXAMPLE:
      ppd_model m; ppd_model_desc md; memset(&md, 0, sizeof md);
      ppd_model_init(&m, &md, &err);
-     ppd_sim_work w; ppd_sim_work_init(&w, &m, &err);
+     ppd_sim_work w; ppd_sim_work_create(&w, &m, &err);
      double th[9]; ppd_rng r; ppd_rng_seed(&r, 1, 0); ppd_prior_sample(&r, th);
      float x[4000]; ppd_sim_info info;
      ppd_status s = ppd_simulate(&m, th, x, &w, &info, &err);   may fail: redraw
-     ppd_sim_work_free(&w);
+     ppd_sim_work_destroy(&w);
    THREADS: a ppd_model is read-only after init and may be shared; each
    thread needs its own ppd_sim_work. ppd_simulate allocates nothing: the
    wind's arrays go to an arena inside the workspace.
@@ -190,10 +190,10 @@ typedef struct ppd_sim_work {
     unsigned char *arena; size_t arena_cap, arena_used;
     long arena_fallbacks;         /* allocations that did not fit (went to malloc) */
     ppd_allocator arena_alloc;
-    const ppd_model *model;       /* set by ppd_sim_work_init / _bind */
+    const ppd_model *model;       /* set by ppd_sim_work_create / _bind */
 } ppd_sim_work;
-PPD_API ppd_status ppd_sim_work_init(ppd_sim_work *w, const ppd_model *m, ppd_err *err);
-PPD_API void       ppd_sim_work_free(ppd_sim_work *w);
+PPD_API ppd_status ppd_sim_work_create(ppd_sim_work *w, const ppd_model *m, ppd_err *err);
+PPD_API void       ppd_sim_work_destroy(ppd_sim_work *w);
 
 typedef struct ppd_sim_info {
     double L6300, L5577, L6363;   /* L_sun */
@@ -230,7 +230,7 @@ typedef ppd_status (*ppd_prior_fn)(void *user, ppd_rng *rng, double *theta, int 
 /* The paper prior as a ppd_prior_fn (user unused, d must be 9). */
 PPD_API ppd_status ppd_prior_fn_default(void *user, ppd_rng *rng, double *theta, int d);
 /* ppd_simulate as a ppd_simulator_fn: user = ppd_sim_work* whose model is
-   set by ppd_sim_work_init (or ppd_sim_work_bind). */
+   set by ppd_sim_work_create (or ppd_sim_work_bind). */
 PPD_API ppd_status ppd_model_simulator(void *user, const double *theta, int d, float *x, int l,
                                        ppd_rng *rng, ppd_err *err);
 

@@ -95,8 +95,8 @@ enum { PPD_OBS_NUIS_SIGMA = 0, PPD_OBS_NUIS_R, PPD_OBS_NUIS_RV, PPD_OBS_NUIS_CON
    model's (the model must cover [v_lo - max|dv_sys|, v_hi + max|dv_sys|]
    plus 4 LSF sigma), pixels finer than the model's bins, n_sigma_pix not
    equal to the pixel count or a sigma_pix entry <= 0 / non-finite. */
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err);
-PPD_API void       ppd_obs_free(ppd_obs_model *om);
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err);
+PPD_API void       ppd_obs_destroy(ppd_obs_model *om);
 /* Centre of observation pixel k (km/s). */
 PPD_API double     ppd_obs_vpix(const ppd_obs_model *om, int k);
 /* Parameter i of theta (0..d_theta-1): the physical table, then the
@@ -114,8 +114,8 @@ typedef struct ppd_obs_work {
     int kcap;
     const ppd_obs_model *om;
 } ppd_obs_work;
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err);
-PPD_API void       ppd_obs_work_free(ppd_obs_work *w);
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err);
+PPD_API void       ppd_obs_work_destroy(ppd_obs_work *w);
 
 /* theta (d_theta) -> y (n_pix): steps 1-6 above. clean (may be NULL) gets
    the same spectrum without noise (in shape mode: normalised by the clean

@@ -126,7 +126,7 @@ PPD_API ppd_status ppd_enc_desc_defaults(const ppd_enc_desc *in, ppd_enc_desc *o
 PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rng *rng, ppd_err *err);
 PPD_API void       ppd_enc_destroy(ppd_enc *enc);
 /* Re-draw all weights (torch init) and reset the standardisation. */
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng);
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err);
 /* Parameter count for a desc without creating (validates). */
 PPD_API ppd_status ppd_enc_count_params(const ppd_enc_desc *desc, size_t *n, ppd_err *err);
 
@@ -165,9 +165,10 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
    zt(n,S) the z-scored targets; writes enc->grads (overwritten, not
    accumulated) and *loss. With dropout > 0, masks come from streams
    (dropout_seed, dropout_stream0 + i) of spectrum i. ws must be a train
-   workspace. PPD_ERR_NOT_FINITE if the loss or a gradient is not finite. */
+   workspace. PPD_ERR_NOT_FINITE if the loss or a gradient is not finite.
+   The message goes to err and stays in enc->err. */
 PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
-                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss);
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err);
 /* Mean squared error in z-space (no gradient): the validation loss. */
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err);
@@ -246,14 +247,15 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
 /* One epoch: shuffle, Adam steps over the training part, validation loss,
    best-weights bookkeeping, progress report, on_epoch. A non-finite loss or
    gradient stops with PPD_ERR_NOT_FINITE naming epoch and step; the weights
-   are left at the last finite step. */
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr);
+   are left at the last finite step. The message goes to err and stays in
+   tr->err. */
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err);
 /* Epochs until d.epochs are done or training stopped (on_epoch, NaN): the
    one training loop (ppd_enc_train and ppd_sbi_train_encoder use it). On
    failure the trainer's message is copied into err. */
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err);
 /* Restore the best-validation weights (unless keep_final). */
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr);
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err);
 PPD_API void       ppd_enc_trainer_destroy(ppd_enc_trainer *tr);
 /* Full training state for checkpoints: the encoder, Adam m/v/t, RNG,
    epoch, schedule step, best weights, loss history, split. deserialize

@@ -242,7 +242,7 @@ struct ppd_flow_trainer {
 };
 
 /* Split n rows, set z-scores from the train split (unless keep_zscore). */
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err);
 /* One epoch + validation + early-stopping bookkeeping; sets tr->done when
    patience runs out or max_epochs is reached. Non-finite loss/grad ->

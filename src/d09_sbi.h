@@ -204,7 +204,7 @@ struct ppd_sbc;
    adds every case (samples and log q of samples and truth, the truth's log q
    -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
    summaries from *out, write them with ppd_sbc_write_json, free it with
-   ppd_sbc_free. On failure *out is freed. */
+   ppd_sbc_destroy. On failure *out is freed. */
 PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
                                const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
                                ppd_err *err);

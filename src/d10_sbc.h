@@ -38,14 +38,14 @@
    Example:
        ppd_sbc_desc sd; ppd_sbc s; ppd_err e;
        memset(&sd, 0, sizeof sd);                 // defaults
-       ppd_sbc_init(&s, &sd, D, N, &e);
+       ppd_sbc_create(&s, &sd, D, N, &e);
        for (i = 0; i < M; i++) {
            draw_posterior(x[i], samples, logq);   // (N, D), (N)
            ppd_sbc_add(&s, theta_true + i*D, samples, &logq_true, logq, &e);
        }
        ppd_sbc_finish(&s, &e);                    // s.chi2_p[j], s.cov_marg, ...
        ppd_sbc_write_json(&s, names, "sbc.json", &e);
-       ppd_sbc_free(&s);
+       ppd_sbc_destroy(&s);
 
    JSON (ppd_sbc_json): top-level config (n_cases, n_samples, n_params,
    n_bins, names), "params" with per parameter the tests above, "hist" (the
@@ -118,7 +118,7 @@ typedef struct ppd_sbc {
 /* Set up an accumulator for D parameters and N samples per case.
    Errors: PPD_ERR_INVALID_ARG (D < 1, N < 1, level outside (0,1), box with
    hi <= lo), PPD_ERR_OUT_OF_MEMORY. On failure nothing stays allocated. */
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err);
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err);
 /* Add one case. theta_true (D); samples (N, D) row-major; logq_true and
    logq_samples (N) may both be NULL (then the case has no HPD coverage).
    Borrows everything. Errors: PPD_ERR_NOT_FINITE (names the sample and
@@ -139,7 +139,7 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
                                 ppd_err *err);
 PPD_API ppd_status ppd_sbc_write_json(const ppd_sbc *s, const char *const *names, const char *path,
                                       ppd_err *err);
-PPD_API void       ppd_sbc_free(ppd_sbc *s);
+PPD_API void       ppd_sbc_destroy(ppd_sbc *s);
 
 /* Special functions (double precision, ~1e-12 relative where not noted).
    gamma_p/q: regularised lower/upper incomplete gamma P(a,x), Q(a,x), a > 0,

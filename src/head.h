@@ -75,9 +75,28 @@
      (OpenMP)              compile with -fopenmp to use the n_threads fields;
                            without it every loop runs serially
 
-   ERRORS: every public function returns ppd_status (PPD_OK == 0). Objects keep
-   a ppd_err with a message naming the field / index / file at fault; functions
-   without an object take an optional `ppd_err *err` (may be NULL).
+   LIFECYCLE: every struct lives in the caller's memory (stack, heap or
+   another struct); the verb says whether it owns heap memory:
+     ppd_X_init(&x, ...)      fills x, allocates nothing, nothing to release
+                              (ppd_model_init, ppd_adam_init)
+     ppd_X_create(&x, ...)    fills x and allocates what it owns (through the
+     ppd_X_destroy(&x)        desc's ppd_allocator); destroy releases it and
+                              may be called again (or on a zeroed x)
+     ppd_X_free(&r)           releases the arrays of a result that a
+                              computing or reading function filled
+                              (ppd_wind_sol, ppd_array, ppd_svg, ppd_mcmc, ...)
+   An object made by a verb of its own (ppd_sbi_train / _split / _load)
+   is released with ppd_X_destroy as well.
+   ERRORS: every public function that can fail returns ppd_status (PPD_OK ==
+   0) and takes a last `ppd_err *err` (may be NULL) that gets a message
+   naming the field / index / file at fault. Where calls are chained, the
+   object keeps the error instead, so that a sequence is checked once: the
+   autodiff tape (ppd_ad_*: the first failing op is remembered and later
+   ops do nothing; ppd_ad_message), the optimiser step (ppd_adam: opt.err),
+   SVG axes (ppd_plot_*: the axes' svg), and the byte builder / reader
+   (ppd_buf_*: b.failed, ppd_rd_*: the reader's err). ppd_sgemm* and the
+   evaluators of a solved wind (ppd_wind_eval*) return a status only; their
+   failures are argument errors that the status names.
    THREADS: no mutable globals; one object per thread at a time; results are
    bitwise identical for the same seed, build and thread count on the same
    CPU (the kernels are picked per CPU ISA; see >>gemm).

@@ -372,7 +372,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
 #define PPD__RAYW 12   /* per-ray scratch doubles per cell */
 
-PPD_API void ppd_line_work_free(ppd_line_work *w) {
+PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
     ppd_free(&w->allocator, w->cells); ppd_free(&w->allocator, w->r_edge); ppd_free(&w->allocator, w->ray_buf);
     ppd_free(&w->allocator, w->tab); ppd_free(&w->allocator, w->hist); ppd_free(&w->allocator, w->acc);
@@ -380,7 +380,7 @@ PPD_API void ppd_line_work_free(ppd_line_work *w) {
     memset(w, 0, sizeof *w);
 }
 
-PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err) {
+PPD_API ppd_status ppd_line_work_create(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err) {
     ppd_line_desc d;
     double dv, sig_max, hq;
     int i, m, kmax;
@@ -418,7 +418,7 @@ PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *des
     w->kern = (double *)ppd_malloc(&w->allocator, sizeof(double) * (size_t)(2 * kmax + 3));
     w->herm = (double *)ppd_malloc(&w->allocator, sizeof(double) * (size_t)(3 * m));
     if (!w->cells || !w->r_edge || !w->ray_buf || !w->tab || !w->hist || !w->acc || !w->tmp || !w->kern || !w->herm) {
-        ppd_line_work_free(w);
+        ppd_line_work_destroy(w);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line: workspace allocation failed (n_rays %d, n_r %d, n_bins %d)",
                            d.n_rays, d.n_r, d.n_bins);
     }

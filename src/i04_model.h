@@ -203,27 +203,27 @@ static void *ppd__arena_realloc(void *ptr, size_t sz, void *user) {
     return q;
 }
 
-PPD_API void ppd_sim_work_free(ppd_sim_work *w) {
+PPD_API void ppd_sim_work_destroy(ppd_sim_work *w) {
     if (!w) return;
     ppd_free(&w->line.allocator, w->prof);
     ppd_free(&w->line.allocator, w->arena);
-    ppd_line_work_free(&w->line);
+    ppd_line_work_destroy(&w->line);
     memset(w, 0, sizeof *w);
 }
 PPD_API void ppd_sim_work_bind(ppd_sim_work *w, const ppd_model *m) { w->model = m; }
 
-PPD_API ppd_status ppd_sim_work_init(ppd_sim_work *w, const ppd_model *m, ppd_err *err) {
+PPD_API ppd_status ppd_sim_work_create(ppd_sim_work *w, const ppd_model *m, ppd_err *err) {
     ppd_allocator al;
-    if (!w || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sim_work_init: NULL argument");
+    if (!w || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sim_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_line_work_init(&w->line, &m->d.line, err));
+    PPD__TRY(ppd_line_work_create(&w->line, &m->d.line, err));
     al = w->line.allocator;
     w->prof = (double *)ppd_malloc(&al, sizeof(double) * (size_t)m->d.line.n_bins);
     w->arena_cap = (size_t)1 << 20;
     w->arena = (unsigned char *)ppd_malloc(&al, w->arena_cap);
     if (!w->prof || !w->arena) {
-        ppd_sim_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sim_work_init: %d bins + 1 MiB arena", m->d.line.n_bins);
+        ppd_sim_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sim_work_create: %d bins + 1 MiB arena", m->d.line.n_bins);
     }
     w->arena_alloc.alloc_fn = ppd__arena_alloc;
     w->arena_alloc.realloc_fn = ppd__arena_realloc;
@@ -481,34 +481,51 @@ PPD_API ppd_status ppd_simulate_batch(const ppd_batch_desc *bd, float *theta_out
     return PPD_OK;
 }
 
+/* The body of ppd_simulate_dataset and ppd_obs_simulate_dataset: n_threads
+   private workspaces of ws_size bytes each, made by make(ws, src, err) and
+   released by drop(ws), passed as bd's user_per_thread. */
+typedef ppd_status (*ppd__ws_make_fn)(void *ws, const void *src, ppd_err *err);
+typedef void (*ppd__ws_drop_fn)(void *ws);
+static ppd_status ppd__simulate_per_thread(ppd_batch_desc *bd, int n_threads, size_t ws_size, ppd__ws_make_fn make,
+                                           ppd__ws_drop_fn drop, const void *src, float *theta_out, float *x_out,
+                                           ppd_batch_info *info, const ppd_logger *logger, const char *what, ppd_err *err) {
+    int nt = n_threads > 0 ? n_threads : 1, t;
+    unsigned char *ws;
+    void **users;
+    ppd_status st = PPD_OK;
+    ws = (unsigned char *)ppd_calloc(NULL, (size_t)nt, ws_size);
+    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
+    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "%s: %d workspaces", what, nt); }
+    for (t = 0; t < nt && st == PPD_OK; t++) { users[t] = ws + (size_t)t * ws_size; st = make(users[t], src, err); }
+    if (st == PPD_OK) {
+        bd->user_per_thread = users;
+        bd->n_threads = nt;
+        if (logger) bd->logger = *logger;
+        st = ppd_simulate_batch(bd, theta_out, x_out, info, err);
+    }
+    for (t = 0; t < nt; t++) drop(ws + (size_t)t * ws_size);   /* calloc'd: a workspace never made is zero */
+    ppd_free(NULL, ws); ppd_free(NULL, users);
+    return st;
+}
+
+static ppd_status ppd__sim_ws_make(void *ws, const void *m, ppd_err *err) {
+    return ppd_sim_work_create((ppd_sim_work *)ws, (const ppd_model *)m, err);
+}
+static void ppd__sim_ws_drop(void *ws) { ppd_sim_work_destroy((ppd_sim_work *)ws); }
+
 PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long i0, long i1, int n_threads,
                                         float *theta_out, float *x_out, ppd_batch_info *info,
                                         const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_sim_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "simulate_dataset: model is NULL");
-    ws = (ppd_sim_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "simulate_dataset: %d workspaces", nt); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_sim_work_init(&ws[t], m, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_model_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = PPD_NPARAM;
-        bd.l = m->d.line.n_bins;
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_sim_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_model_simulator;
+    bd.d = PPD_NPARAM;
+    bd.l = m->d.line.n_bins;
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_sim_work), ppd__sim_ws_make, ppd__sim_ws_drop, m,
+                                    theta_out, x_out, info, logger, "simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */

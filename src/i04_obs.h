@@ -23,12 +23,12 @@ static void ppd__obs_add_nuis(ppd_obs_model *om, int kind, const char *name, con
     om->nuis_info[j].lo = lo; om->nuis_info[j].hi = hi;
 }
 
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
     ppd_model_desc mdd;
     ppd_obs_desc *d;
     double vmax, dvm, sig_max = 0.0, rvmax, np;
     int k;
-    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_init: model is NULL");
+    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_create: model is NULL");
     memset(om, 0, sizeof *om);
     if (md) mdd = *md; else memset(&mdd, 0, sizeof mdd);
     if (od) om->d = *od;
@@ -122,7 +122,7 @@ PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, con
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_free(ppd_obs_model *om) {
+PPD_API void ppd_obs_destroy(ppd_obs_model *om) {
     if (!om) return;
     ppd_free(NULL, om->sigma_pix);
     om->sigma_pix = NULL; om->d.sigma_pix = NULL;
@@ -150,11 +150,11 @@ PPD_API ppd_status ppd_obs_prior_fn(void *user, ppd_rng *rng, double *theta, int
     return ppd_obs_prior_sample(om, rng, theta);
 }
 
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
     int nb, np;
-    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_init: NULL argument");
+    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_sim_work_init(&w->sim, &om->model, err));
+    PPD__TRY(ppd_sim_work_create(&w->sim, &om->model, err));
     nb = om->model.d.line.n_bins; np = om->n_pix;
     w->om = om;
     w->kcap = nb + 1;
@@ -165,15 +165,15 @@ PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, p
     w->edges_out = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)(np + 1));
     w->val = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)np);
     if (!w->xint || !w->conv || !w->kern || !w->edges_in || !w->edges_out || !w->val) {
-        ppd_obs_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_init: %d + %d bins", nb, np);
+        ppd_obs_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_create: %d + %d bins", nb, np);
     }
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_work_free(ppd_obs_work *w) {
+PPD_API void ppd_obs_work_destroy(ppd_obs_work *w) {
     if (!w) return;
-    ppd_sim_work_free(&w->sim);
+    ppd_sim_work_destroy(&w->sim);
     ppd_free(NULL, w->xint); ppd_free(NULL, w->conv); ppd_free(NULL, w->kern);
     ppd_free(NULL, w->edges_in); ppd_free(NULL, w->edges_out); ppd_free(NULL, w->val);
     memset(w, 0, sizeof *w);
@@ -305,36 +305,26 @@ PPD_API ppd_status ppd_obs_simulator(void *user, const double *theta, int d, flo
     return ppd_obs_simulate(w->om, theta, x, NULL, rng, w, NULL, err);
 }
 
+static ppd_status ppd__obs_ws_make(void *ws, const void *om, ppd_err *err) {
+    return ppd_obs_work_create((ppd_obs_work *)ws, (const ppd_obs_model *)om, err);
+}
+static void ppd__obs_ws_drop(void *ws) { ppd_obs_work_destroy((ppd_obs_work *)ws); }
+
 PPD_API ppd_status ppd_obs_simulate_dataset(const ppd_obs_model *om, uint64_t seed, long i0, long i1, int n_threads,
                                             float *theta_out, float *x_out, ppd_batch_info *info,
                                             const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_obs_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_simulate_dataset: model is NULL");
-    ws = (ppd_obs_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_simulate_dataset"); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_obs_work_init(&ws[t], om, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_obs_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = om->d_theta;
-        bd.l = om->n_pix;
-        bd.prior = ppd_obs_prior_fn;
-        memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_obs_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_obs_simulator;
+    bd.d = om->d_theta;
+    bd.l = om->n_pix;
+    bd.prior = ppd_obs_prior_fn;
+    memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_obs_work), ppd__obs_ws_make, ppd__obs_ws_drop, om,
+                                    theta_out, x_out, info, logger, "obs_simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */

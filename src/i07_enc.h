@@ -148,7 +148,7 @@ static void ppd__enc_uniform(ppd_rng *rng, float *w, size_t n, double bound) {
     for (i = 0; i < n; i++) w[i] = (float)((2.0 * ppd_rng_uniform(rng) - 1.0) * bound);
 }
 
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
+static ppd_status ppd__enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
     const ppd_enc_desc *d;
     int i, cin = 1;
     if (!enc || !enc->params || !rng) return ppd_err_set(enc ? &enc->err : NULL, PPD_ERR_INVALID_ARG, "enc_init_weights: NULL argument");
@@ -202,7 +202,7 @@ PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rn
     ppd__enc_layout(&d, enc->width, enc->n_layers, enc->grads, &enc->g);
     enc->aux_mean = 0.0f; enc->aux_std = 1.0f;
     for (i = 0; i < d.n_latent; i++) enc->theta_std[i] = 1.0f;
-    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng));
+    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng, err));
     return PPD_OK;
 }
 
@@ -754,7 +754,7 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
     int T, c, masks, team;
     size_t np, k;
@@ -1138,7 +1138,7 @@ static void ppd__enc_gather(ppd_enc_trainer *tr, const int *idx, int b) {
     }
 }
 
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
+static ppd_status ppd__enc_trainer_epoch(ppd_enc_trainer *tr) {
     ppd_enc *e;
     int B, nb, b, S, i;
     double lr = 0.0, mom = 0.0, sum = 0.0, vsum = 0.0, vl;
@@ -1159,7 +1159,7 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (tr->d.sched_per_batch && ppd_onecycle_get(&tr->sched, tr->sched_step, &lr, &mom) != PPD_OK)
             return ppd_err_set(&tr->err, PPD_ERR_INVALID_ARG, "enc_train: schedule step %ld out of range", tr->sched_step);
         ppd__enc_gather(tr, tr->order + lo, bn);
-        s = ppd_enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
+        s = ppd__enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
         if (s == PPD_OK && !isfinite(loss)) s = PPD_ERR_NOT_FINITE;
         if (s != PPD_OK) {
             tr->stopped = 1;
@@ -1217,16 +1217,38 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
     return PPD_OK;
 }
 
+/* The public entry points below keep the message on the object (enc->err,
+   tr->err) as the implementation writes it and copy it into err. */
+static ppd_status ppd__enc_copy_err(ppd_status s, const ppd_err *on_obj, ppd_err *err) {
+    if (s != PPD_OK && err && on_obj && err != on_obj) *err = *on_obj;
+    return s;
+}
+
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_init_weights: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_init_weights(enc, rng), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss_grad: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_loss_grad(enc, ws, x, zt, n, dropout_seed, dropout_stream0, loss), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_epoch: trainer not created");
+    return ppd__enc_copy_err(ppd__enc_trainer_epoch(tr), &tr->err, err);
+}
+
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err) {
-    ppd_status s;
     if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_run: trainer not created");
     while (tr->epoch < tr->d.epochs && !tr->stopped)
-        if ((s = ppd_enc_trainer_epoch(tr)) != PPD_OK) { if (err) *err = tr->err; return s; }
+        PPD__TRY(ppd_enc_trainer_epoch(tr, err));
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr) {
-    if (!tr || !tr->enc) return PPD_ERR_INVALID_ARG;
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_finish: trainer not created");
     if (!tr->d.keep_final && tr->best_epoch >= 0)
         memcpy(tr->enc->params, tr->best, tr->enc->n_params * sizeof(float));
     return PPD_OK;
@@ -1337,7 +1359,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
     ppd_status s = PPD_OK;
     PPD__TRY(ppd_enc_trainer_create(&tr, enc, desc, x, theta, n, err));
     s = ppd_enc_trainer_run(&tr, err);
-    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr);
+    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr, NULL);
     if (result) {
         result->epochs_run = tr.epoch;
         result->best_epoch = tr.best_epoch;

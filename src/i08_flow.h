@@ -1356,27 +1356,27 @@ static void ppd__flow_gather(const ppd_flow_trainer *tr, const int *rows, int n,
     }
 }
 
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err) {
     ppd_flow_train_desc d;
     const ppd_allocator *a;
     int i, bsz, nth, per;
     ppd_status s;
-    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: tr is NULL");
+    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: tr is NULL");
     memset(tr, 0, sizeof *tr);
-    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_init"));
-    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: n = %d rows, need >= 2", n);
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_create"));
+    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: n = %d rows, need >= 2", n);
     for (i = 0; f->has_tf && i < n; i++)
         if (ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
-            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_init");
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_create");
     memset(&d, 0, sizeof d);
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
     if (!(d.lr > 0.0f) || !(d.val_frac >= 0.0f && d.val_frac < 1.0f))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
     for (i = 0; i < n; i++)
         if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || (f->c > 0 && !ppd__flow_row_finite(ctx + (size_t)i * f->c, f->c)))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_init: row %d has a non-finite value (drop such rows first)", i);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_create: row %d has a non-finite value (drop such rows first)", i);
     a = &f->allocator;
     tr->d = d; tr->flow = f; tr->theta = theta; tr->ctx = ctx; tr->n = n;
     tr->n_val = (int)((double)n * d.val_frac);
@@ -1398,7 +1398,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     tr->ws = ppd_calloc(a, 1, sizeof(ppd__flow_tws));
     if (!tr->idx || !tr->m || !tr->v || !tr->best || !tr->bth || !tr->bcx || !tr->vth || !tr->vcx || !tr->ws) {
         ppd_flow_trainer_destroy(tr);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: buffers for %d rows", n);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: buffers for %d rows", n);
     }
     if ((s = ppd__flow_tws_alloc(f, nth, per, (ppd__flow_tws *)tr->ws, err)) != PPD_OK) {
         ppd_free(a, tr->ws); tr->ws = NULL; ppd_flow_trainer_destroy(tr); return s;
@@ -1408,7 +1408,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
         memset(&ad, 0, sizeof ad);
         ad.lr = d.lr;
         if ((s = ppd_adam_init(&tr->adam, &ad, f->n_params, tr->m, tr->v)) != PPD_OK) {
-            s = ppd_err_set(err, s, "flow_trainer_init: %s", tr->adam.err.msg);
+            s = ppd_err_set(err, s, "flow_trainer_create: %s", tr->adam.err.msg);
             ppd_flow_trainer_destroy(tr);
             return s;
         }
@@ -1421,7 +1421,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
         /* statistics from the training split only */
         float *th = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * f->d);
         float *cx = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * (f->c > 0 ? f->c : 1));
-        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: z-score"); }
+        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: z-score"); }
         ppd__flow_gather(tr, tr->idx, tr->n_train, th, cx);
         s = tr->n_train >= 2 ? ppd_flow_set_zscore(f, tr->n_train, th, f->c > 0 ? cx : NULL, err) : PPD_OK;
         ppd_free(a, th); ppd_free(a, cx);
@@ -1612,7 +1612,7 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err) {
     ppd_flow_trainer tr;
     ppd_status s;
-    PPD__TRY(ppd_flow_trainer_init(&tr, f, desc, n, theta, ctx, err));
+    PPD__TRY(ppd_flow_trainer_create(&tr, f, desc, n, theta, ctx, err));
     s = ppd_flow_trainer_run(&tr, err);
     ppd_flow_trainer_restore_best(&tr);
     if (s != PPD_OK) { ppd_flow_trainer_destroy(&tr); return s; }

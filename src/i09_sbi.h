@@ -296,7 +296,7 @@ static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
     if (ck->have && (s = ppd_enc_trainer_deserialize(&etr, &ck->rd)) != PPD_OK && err) *err = etr.err;
     if (s == PPD_OK) s = ppd_enc_trainer_run(&etr, err);
     if (s == PPD_OK) s = ck->st;
-    if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
+    if (s == PPD_OK) s = ppd_enc_trainer_finish(&etr, err);
     best_val = etr.best_val;
     final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
     if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
@@ -391,7 +391,7 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
     if (s == PPD_OK) {
         ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
-        s = ppd_flow_trainer_init(&ftr, &m->flow, &ft, nf, fth, fcx, err);
+        s = ppd_flow_trainer_create(&ftr, &m->flow, &ft, nf, fth, fcx, err);
         if (s == PPD_OK) {
             if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
             if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
@@ -785,7 +785,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
     sd.n_bins = d.n_bins; sd.seed = d.seed;
     sd.box_lo = m->lo; sd.box_hi = m->hi;
     sd.allocator = m->allocator;
-    PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
+    PPD__TRY(ppd_sbc_create(out, &sd, D, N, err));
     chunk = 8 * T;
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)M * m->c);
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * N * D);
@@ -811,7 +811,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
 done:
     ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps);
     ppd_free(&m->allocator, acc); ppd_free(&m->allocator, dbuf); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ec);
-    if (s != PPD_OK) ppd_sbc_free(out);
+    if (s != PPD_OK) ppd_sbc_destroy(out);
     if (rep) *rep = rp;
     return s;
 }

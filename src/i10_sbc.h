@@ -159,7 +159,7 @@ static void ppd__sbc_free_summaries(ppd_sbc *s) {
     s->dap_mean = s->dap_std = s->prior_mean = s->prior_std = s->dap_ks_p = NULL;
 }
 
-PPD_API void ppd_sbc_free(ppd_sbc *s) {
+PPD_API void ppd_sbc_destroy(ppd_sbc *s) {
     const ppd_allocator *a;
     if (!s) return;
     a = &s->allocator;
@@ -170,29 +170,29 @@ PPD_API void ppd_sbc_free(ppd_sbc *s) {
     memset(s, 0, sizeof *s);
 }
 
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
     ppd_sbc_desc d;
     int i;
-    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: s is NULL");
+    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: s is NULL");
     memset(s, 0, sizeof *s);
     if (desc) d = *desc; else memset(&d, 0, sizeof d);
-    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: D=%d, want >= 1", D);
-    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: N=%d samples, want >= 1", N);
-    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_bins=%d, want >= 0", d.n_bins);
-    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_tarp=%d, want >= 0", d.n_tarp);
+    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: D=%d, want >= 1", D);
+    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: N=%d samples, want >= 1", N);
+    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_bins=%d, want >= 0", d.n_bins);
+    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_tarp=%d, want >= 0", d.n_tarp);
     if (d.levels && d.n_levels < 1)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels given with n_levels=%d", d.n_levels);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels given with n_levels=%d", d.n_levels);
     if (d.levels)
         for (i = 0; i < d.n_levels; i++)
             if (!(d.levels[i] > 0.0 && d.levels[i] < 1.0))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels[%d]=%g, want in (0,1)",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels[%d]=%g, want in (0,1)",
                                    i, d.levels[i]);
     if ((d.box_lo == NULL) != (d.box_hi == NULL))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: give both box_lo and box_hi or neither");
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: give both box_lo and box_hi or neither");
     if (d.box_lo)
         for (i = 0; i < D; i++)
             if (!(d.box_hi[i] > d.box_lo[i]) || !isfinite(d.box_lo[i]) || !isfinite(d.box_hi[i]))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: box[%d] = [%g, %g], want lo < hi",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: box[%d] = [%g, %g], want lo < hi",
                                    i, d.box_lo[i], d.box_hi[i]);
     s->allocator = d.allocator;
     s->D = D; s->N = N;
@@ -213,8 +213,8 @@ PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int
     ppd_rng_seed(&s->rng, d.seed, 0x5bc5bc);
     return PPD_OK;
 oom:
-    ppd_sbc_free(s);
-    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_init: out of memory");
+    ppd_sbc_destroy(s);
+    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_create: out of memory");
 }
 
 static ppd_status ppd__sbc_grow(ppd_sbc *s) {

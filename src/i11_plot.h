@@ -598,11 +598,27 @@ PPD_API ppd_status ppd_plot_quantile(const double *x, size_t n, size_t stride, d
     return PPD_OK;
 }
 
+/* One pass of a separable blur: n_lines lines of n cells (cell j of line i
+   at i line_step + j step), each convolved with ker(2R+1), zero outside. */
+static void ppd__plot_blur_pass(const double *src, double *dst, int n_lines, int n, size_t line_step, size_t step,
+                                const double *ker, int R) {
+    int i, j, k;
+    for (i = 0; i < n_lines; i++)
+        for (j = 0; j < n; j++) {
+            double s = 0;
+            for (k = -R; k <= R; k++) {
+                int jj = j + k;
+                if (jj >= 0 && jj < n) s += ker[k + R] * src[(size_t)i * line_step + (size_t)jj * step];
+            }
+            dst[(size_t)i * line_step + (size_t)j * step] = s;
+        }
+}
+
 PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, size_t stride, double xlo, double xhi,
                                    double ylo, double yhi, int nx, int ny, double smooth, double *z,
                                    const ppd_allocator *a, ppd_err *err) {
     size_t i, cells;
-    int ix, iy, k;
+    int k;
     if (!x || !y || !z || nx < 2 || ny < 2 || !(xhi > xlo) || !(yhi > ylo) || stride == 0)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_hist2d: bad arguments (nx=%d ny=%d box [%g,%g]x[%g,%g])",
                            nx, ny, xlo, xhi, ylo, yhi);
@@ -625,24 +641,8 @@ PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, s
         }
         for (k = -R; k <= R; k++) { ker[k + R] = exp(-0.5 * (double)(k * k) / (smooth * smooth)); ks += ker[k + R]; }
         for (k = 0; k <= 2 * R; k++) ker[k] /= ks;
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jx = ix + k;
-                    if (jx >= 0 && jx < nx) s += ker[k + R] * z[(size_t)iy * (size_t)nx + (size_t)jx];
-                }
-                tmp[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jy = iy + k;
-                    if (jy >= 0 && jy < ny) s += ker[k + R] * tmp[(size_t)jy * (size_t)nx + (size_t)ix];
-                }
-                z[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
+        ppd__plot_blur_pass(z, tmp, ny, nx, (size_t)nx, 1, ker, R);    /* along x */
+        ppd__plot_blur_pass(tmp, z, nx, ny, 1, (size_t)nx, ker, R);    /* along y */
         ppd_free(a, ker); ppd_free(a, tmp);
     }
     return PPD_OK;

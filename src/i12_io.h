@@ -300,28 +300,38 @@ static void ppd__io_sync_dir(const char *path) {
 }
 #endif
 
+/* Open a fresh temporary file next to path for writing: *tmp (allocated,
+   ppd_free it) = path + a per-process, per-call suffix. */
+static ppd_status ppd__io_open_tmp(const char *path, char **tmp, FILE **f, ppd_err *err) {
+    char suffix[64];
+    size_t pl = strlen(path), sl;
+    int e;
+    *f = NULL;
+    ppd__io_tmp_suffix(suffix, sizeof suffix, f);
+    sl = strlen(suffix);
+    *tmp = (char *)ppd_malloc(NULL, pl + sl + 1);
+    if (!*tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
+    memcpy(*tmp, path, pl);
+    memcpy(*tmp + pl, suffix, sl + 1);
+    errno = 0;
+    *f = fopen(*tmp, "wb");
+    if (!*f) {
+        e = errno;
+        ppd_free(NULL, *tmp); *tmp = NULL;
+        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
+    }
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err) {
-    char suffix[64], *tmp;
+    char *tmp;
     const char *stage = NULL;
-    size_t pl;
     FILE *f = NULL;
     int e = 0;
     if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write: empty output path");
     if (n && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write '%s': data is NULL but n = %lu",
                                        path, (unsigned long)n);
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    if (!f) {
-        e = errno;
-        ppd_free(NULL, tmp);
-        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
-    }
+    PPD__TRY(ppd__io_open_tmp(path, &tmp, &f, err));
     if (n && fwrite(data, 1, n, f) != n) { e = errno; stage = "write"; }
     else if (fflush(f) != 0) { e = errno; stage = "flush"; }
 #if defined(PPD__IO_POSIX)
@@ -352,23 +362,13 @@ PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_
 }
 
 PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err) {
-    char suffix[64], *tmp;
-    size_t pl;
+    char *tmp;
     FILE *f = NULL;
     int e;
     if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "output path is empty");
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "check '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    e = errno;
-    if (f) { fclose(f); remove(tmp); }
+    PPD__TRY(ppd__io_open_tmp(path, &tmp, &f, err));
+    fclose(f); remove(tmp);
     ppd_free(NULL, tmp);
-    if (!f) return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
     /* an existing directory would make the final rename fail */
     f = fopen(path, "rb");
     if (f) {

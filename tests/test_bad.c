@@ -259,7 +259,7 @@ static void test_outputs_bad(pt *t) {
     }
     /* SBC report writer */
     memset(&sd, 0, sizeof sd);
-    if (PT_OK(t, ppd_sbc_init(&s, &sd, 2, 4, &e))) {
+    if (PT_OK(t, ppd_sbc_create(&s, &sd, 2, 4, &e))) {
         double th[2], smp[8];
         for (i = 0; i < 6; i++) {
             th[0] = 0.1 * i; th[1] = 0.05 * i;
@@ -277,7 +277,7 @@ static void test_outputs_bad(pt *t) {
             BAD_API(t, bad_cases_io, "sbc coverage: parameter 7 of 2", ppd_sbc_coverage(&s, 7, 0.5, &ecp, &e),
                     PPD_ERR_INVALID_ARG, &e);
         }
-        ppd_sbc_free(&s);
+        ppd_sbc_destroy(&s);
     }
     PT_CHECK(t, bad_count(dir) == n0);
     bad_rmtree(dir);
@@ -358,7 +358,7 @@ static void test_physics_bad(pt *t) {
                             vp_[4] = { 0.05, 0.1, 0.2, 0.3 }, vphi_[4] = { 1, 0.8, 0.6, 0.4 };
         memset(&ld, 0, sizeof ld);
         ld.n_r = 8; ld.n_bins = 64;
-        if (PT_OK(t, ppd_line_work_init(&lw, &ld, &e))) {
+        if (PT_OK(t, ppd_line_work_create(&lw, &ld, &e))) {
             memset(&f, 0, sizeof f);
             f.n = 4; f.s = s_; f.rho = rho_; f.vp = vp_; f.vphi = vphi_; f.theta_deg = 45; f.z0 = 0.15;
             ppd_line_src_defaults(&src); src.L_FUV = -1;
@@ -383,10 +383,10 @@ static void test_physics_bad(pt *t) {
             ppd_line_src_defaults(&src);
             f.n = 0;
             BAD_API(t, bad_cases_model, "line empty field", ppd_line_emit(&lw, &f, &src, &res, &e), PPD_ERR_INVALID_ARG, &e);
-            ppd_line_work_free(&lw);
+            ppd_line_work_destroy(&lw);
         }
         ld.n_bins = -3;
-        BAD_API(t, bad_cases_model, "line n_bins < 0", ppd_line_work_init(&lw, &ld, &e), PPD_ERR_INVALID_ARG, &e);
+        BAD_API(t, bad_cases_model, "line n_bins < 0", ppd_line_work_create(&lw, &ld, &e), PPD_ERR_INVALID_ARG, &e);
     }
     /* SBC accumulator */
     {
@@ -394,16 +394,16 @@ static void test_physics_bad(pt *t) {
         ppd_sbc_desc sd;
         double th[2] = { 0.5, 0.5 }, smp[8] = { 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8 };
         memset(&sd, 0, sizeof sd);
-        BAD_API(t, bad_cases_model, "sbc D = 0", ppd_sbc_init(&s, &sd, 0, 10, &e), PPD_ERR_INVALID_ARG, &e);
-        BAD_API(t, bad_cases_model, "sbc N = 0 (empty posterior)", ppd_sbc_init(&s, &sd, 2, 0, &e), PPD_ERR_INVALID_ARG, &e);
-        if (PT_OK(t, ppd_sbc_init(&s, &sd, 2, 4, &e))) {
+        BAD_API(t, bad_cases_model, "sbc D = 0", ppd_sbc_create(&s, &sd, 0, 10, &e), PPD_ERR_INVALID_ARG, &e);
+        BAD_API(t, bad_cases_model, "sbc N = 0 (empty posterior)", ppd_sbc_create(&s, &sd, 2, 0, &e), PPD_ERR_INVALID_ARG, &e);
+        if (PT_OK(t, ppd_sbc_create(&s, &sd, 2, 4, &e))) {
             smp[5] = nan;
             BAD_API(t, bad_cases_model, "sbc NaN sample", ppd_sbc_add(&s, th, smp, NULL, NULL, &e), PPD_ERR_NOT_FINITE, &e);
             smp[5] = 0.6; th[1] = inf;
             BAD_API(t, bad_cases_model, "sbc Inf true parameter", ppd_sbc_add(&s, th, smp, NULL, NULL, &e), PPD_ERR_NOT_FINITE, &e);
             th[1] = 0.5;
             BAD_API(t, bad_cases_model, "sbc finish with no cases", ppd_sbc_finish(&s, &e), PPD_ERR_INVALID_ARG, &e);
-            ppd_sbc_free(&s);
+            ppd_sbc_destroy(&s);
         }
     }
 }
@@ -430,7 +430,7 @@ static void test_ml_bad(pt *t) {
         ppd_sim_work w;
         memset(&md, 0, sizeof md);
         md.line.n_bins = 64; md.line.n_r = 8;
-        if (PT_OK(t, ppd_model_init(&m, &md, &e)) && PT_OK(t, ppd_sim_work_init(&w, &m, &e))) {
+        if (PT_OK(t, ppd_model_init(&m, &md, &e)) && PT_OK(t, ppd_sim_work_create(&w, &m, &e))) {
             float x[64];
             int untouched = 1;
             for (j = 0; j < 64; j++) x[j] = -7.0f;
@@ -443,7 +443,7 @@ static void test_ml_bad(pt *t) {
                     PPD_ERR_OUT_OF_PRIOR, &e);
             for (j = 0; j < 64; j++) if (x[j] != -7.0f) untouched = 0;
             PT_CHECK(t, untouched);
-            ppd_sim_work_free(&w);
+            ppd_sim_work_destroy(&w);
         }
         md.line.n_bins = 1;
         BAD_API(t, bad_cases_model, "model: 1 velocity bin", ppd_model_init(&m, &md, &e), PPD_ERR_INVALID_ARG, &e);

@@ -213,7 +213,7 @@ static void gradcheck(pt *t, int paper_exact, float dropout) {
     random_x(2, 64, 4, x);
     for (k = 0; k < 6; k++) zt[k] = (float)ppd_rng_normal(&r);
     PT_OK(t, ppd_enc_ws_create_train(&ws, &e, 1, &err));
-    PT_OK(t, ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &loss0));
+    PT_OK(t, ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &loss0, NULL));
     an = (float *)malloc(e.n_params * sizeof(float));
     memcpy(an, e.grads, e.n_params * sizeof(float));
     for (k = 0; k < e.n_params; k++) {
@@ -224,9 +224,9 @@ static void gradcheck(pt *t, int paper_exact, float dropout) {
            spoils the difference: retry once with a smaller step */
         for (tries = 0; tries < 2 && !ok; tries++, h *= 0.3, atol = 5e-4) {
             e.params[k] = (float)(w0 + h);
-            ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &lp);
+            ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &lp, NULL);
             e.params[k] = (float)(w0 - h);
-            ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &lm);
+            ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &lm, NULL);
             e.params[k] = w0;
             fd = (lp - lm) / (2 * h);
             den = fmax(fabs(fd), fabs(an[k]));
@@ -286,7 +286,7 @@ static void test_validation(pt *t) {
     PT_OK(t, ppd_enc_create(&e2, &b, &r, &err));
     PT_OK(t, ppd_enc_ws_create(&ws2, &e2, 1, &err));
     PT_EQ_STATUS(t, ppd_enc_forward(&e, &ws2, x, 1, lat, &err), PPD_ERR_INVALID_ARG);
-    PT_EQ_STATUS(t, ppd_enc_loss_grad(&e, &ws, x, lat, 1, 0, 0, NULL), PPD_ERR_INVALID_ARG); /* not a train ws */
+    PT_EQ_STATUS(t, ppd_enc_loss_grad(&e, &ws, x, lat, 1, 0, 0, NULL, NULL), PPD_ERR_INVALID_ARG); /* not a train ws */
     ppd_enc_ws_destroy(&ws2); ppd_enc_destroy(&e2);
     b = d; b.n_in = 70;            /* same parameter count, other length */
     PT_OK(t, ppd_enc_create(&e2, &b, &r, &err));
@@ -464,8 +464,8 @@ static void test_resume(pt *t) {
         ppd_rng_seed(&r, 1, 0);
         PT_OK(t, ppd_enc_create(&e, &d, &r, &err));
         PT_OK(t, ppd_enc_trainer_create(&tr, &e, &td, x, th, n, &err));
-        for (i = 0; i < 5; i++) PT_OK(t, ppd_enc_trainer_epoch(&tr));
-        PT_OK(t, ppd_enc_trainer_finish(&tr));
+        for (i = 0; i < 5; i++) PT_OK(t, ppd_enc_trainer_epoch(&tr, &err));
+        PT_OK(t, ppd_enc_trainer_finish(&tr, &err));
         memcpy(vl, tr.val_loss, sizeof vl);
         full = (float *)malloc(e.n_params * sizeof(float));
         memcpy(full, e.params, e.n_params * sizeof(float));
@@ -475,7 +475,7 @@ static void test_resume(pt *t) {
         ppd_rng_seed(&r, 1, 0);
         PT_OK(t, ppd_enc_create(&e, &d, &r, &err));
         PT_OK(t, ppd_enc_trainer_create(&tr, &e, &td, x, th, n, &err));
-        for (i = 0; i < 2; i++) PT_OK(t, ppd_enc_trainer_epoch(&tr));
+        for (i = 0; i < 2; i++) PT_OK(t, ppd_enc_trainer_epoch(&tr, &err));
         memset(&b, 0, sizeof b);
         PT_OK(t, ppd_enc_trainer_serialize(&tr, &b));
         ppd_enc_trainer_destroy(&tr);
@@ -486,8 +486,8 @@ static void test_resume(pt *t) {
         memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len; rd.err = &err;
         PT_OK(t, ppd_enc_trainer_deserialize(&tr2, &rd));
         PT_CHECK(t, tr2.epoch == 2);
-        for (i = 2; i < 5; i++) PT_OK(t, ppd_enc_trainer_epoch(&tr2));
-        PT_OK(t, ppd_enc_trainer_finish(&tr2));
+        for (i = 2; i < 5; i++) PT_OK(t, ppd_enc_trainer_epoch(&tr2, &err));
+        PT_OK(t, ppd_enc_trainer_finish(&tr2, &err));
         PT_CHECK(t, memcmp(full, e2.params, e2.n_params * sizeof(float)) == 0);
         PT_CHECK(t, memcmp(vl, tr2.val_loss, sizeof vl) == 0);
         /* other settings are refused */

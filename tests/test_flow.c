@@ -379,13 +379,13 @@ static void test_resume(pt *t) {
     memset(&td, 0, sizeof td);
     td.seed = 82; td.batch = 32; td.max_epochs = 100;
     PT_OK(t, mkflow(&f, 2, 2, 2, 16, 1, 0, 83));
-    PT_OK(t, ppd_flow_trainer_init(&tr, &f, &td, n, th, cx, NULL));
+    PT_OK(t, ppd_flow_trainer_create(&tr, &f, &td, n, th, cx, NULL));
     for (i = 0; i < 3; i++) PT_OK(t, ppd_flow_trainer_epoch(&tr, NULL));
     memset(&b, 0, sizeof b);
     PT_OK(t, ppd_flow_trainer_save(&tr, &b));
     for (i = 0; i < 2; i++) PT_OK(t, ppd_flow_trainer_epoch(&tr, NULL));
     PT_OK(t, mkflow(&f2, 2, 2, 2, 16, 1, 0, 999));   /* different init: all must come from the state */
-    PT_OK(t, ppd_flow_trainer_init(&tr2, &f2, &td, n, th, cx, NULL));
+    PT_OK(t, ppd_flow_trainer_create(&tr2, &f2, &td, n, th, cx, NULL));
     memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
     PT_OK(t, ppd_flow_trainer_load(&tr2, &rd, NULL));
     PT_CHECK(t, tr2.epoch == 3);
@@ -421,13 +421,13 @@ static void test_nan(pt *t) {
     memset(&td, 0, sizeof td);
     td.batch = 50;
     PT_OK(t, mkflow(&f, 2, 2, 1, 8, 1, 0, 92));
-    PT_OK(t, ppd_flow_trainer_init(&tr, &f, &td, n, th, cx, NULL));
+    PT_OK(t, ppd_flow_trainer_create(&tr, &f, &td, n, th, cx, NULL));
     f.params[f.off_bf] = NAN;
     PT_EQ_STATUS(t, ppd_flow_trainer_epoch(&tr, &e), PPD_ERR_NOT_FINITE);
     PT_CHECK(t, strstr(e.msg, "step 1") != NULL);
     ppd_flow_trainer_destroy(&tr);
     th[17] = INFINITY;
-    PT_EQ_STATUS(t, ppd_flow_trainer_init(&tr, &f, &td, n, th, cx, &e), PPD_ERR_NOT_FINITE);
+    PT_EQ_STATUS(t, ppd_flow_trainer_create(&tr, &f, &td, n, th, cx, &e), PPD_ERR_NOT_FINITE);
     PT_CHECK(t, strstr(e.msg, "row 8") != NULL);
     ppd_flow_destroy(&f);
     free(th); free(cx);
@@ -646,7 +646,7 @@ static void test_prior_errors(pt *t) {
     for (i = 0; i < 10; i++) { th[2 * i] = 0.05f + 0.09f * i; th[2 * i + 1] = 1.2f + 0.3f * i; cx[i] = (float)i; }
     th[7] = 5.5f;                                                              /* row 3 above the logbox */
     memset(&td, 0, sizeof td); td.max_epochs = 1;
-    PT_EQ_STATUS(t, ppd_flow_trainer_init(&tr, &f, &td, 10, th, cx, &e), PPD_ERR_OUT_OF_PRIOR);
+    PT_EQ_STATUS(t, ppd_flow_trainer_create(&tr, &f, &td, 10, th, cx, &e), PPD_ERR_OUT_OF_PRIOR);
     PT_MSG(t, "%s", e.msg);
     PT_CHECK(t, strstr(e.msg, "row 3") != NULL && strstr(e.msg, "logbox") != NULL);
     /* round trip keeps the transform */

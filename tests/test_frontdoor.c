@@ -138,7 +138,7 @@ static void test_sbc_rule(pt *t) {
     PT_CHECK(t, rp.n_cases + rp.n_skipped == M && rp.mean_acceptance > 0.0 && rp.mean_acceptance <= 1.0);
     memset(&rd, 0, sizeof rd);
     rd.n_bins = 5; rd.seed = 12; rd.box_lo = m.lo; rd.box_hi = m.hi;
-    PT_OK(t, ppd_sbc_init(&ref, &rd, 2, NS, &e));
+    PT_OK(t, ppd_sbc_create(&ref, &rd, 2, NS, &e));
     PT_OK(t, ppd_sbi_context(&m, M, x, ctx, 1, &e));
     for (i = 0; i < M; i++) {
         ppd_rng r;
@@ -163,7 +163,7 @@ static void test_sbc_rule(pt *t) {
     PT_CHECK(t, memcmp(ref.hpd_f, s1.hpd_f, sizeof(double) * (size_t)s1.M) == 0);
     if (!PT_CHECK(t, s1.hpd_f[0] == 0.0)) PT_MSG(t, "hpd_f[0] = %g, ref %g, M %d", s1.hpd_f[0], ref.hpd_f[0], s1.M);
     PT_CHECK(t, ref.chi2_p[0] == s1.chi2_p[0] && ref.tarp_atc == s1.tarp_atc && s1.tarp_atc == s2.tarp_atc);
-    ppd_sbc_free(&ref); ppd_sbc_free(&s1); ppd_sbc_free(&s2);
+    ppd_sbc_destroy(&ref); ppd_sbc_destroy(&s1); ppd_sbc_destroy(&s2);
     /* bad input: non-finite truth, too few cases */
     th[3] = NAN;
     PT_EQ_STATUS(t, ppd_sbi_sbc(&m, M, th, x, &sd, &s1, NULL, NULL), PPD_ERR_NOT_FINITE);
@@ -196,14 +196,14 @@ static void test_flow_on_epoch(pt *t) {
     if (!PT_OK(t, ppd_flow_create(&f1, &fd, NULL)) || !PT_OK(t, ppd_flow_create(&f2, &fd, NULL))) return;
     PT_OK(t, ppd_flow_fit(&f1, &td, N, th, cx, NULL, NULL));
     td.on_epoch = fd_stop_at_2; td.user = &calls;
-    PT_OK(t, ppd_flow_trainer_init(&tr, &f2, &td, N, th, cx, NULL));
+    PT_OK(t, ppd_flow_trainer_create(&tr, &f2, &td, N, th, cx, NULL));
     PT_OK(t, ppd_flow_trainer_run(&tr, NULL));
     PT_CHECK(t, calls == 2 && tr.stopped && tr.epoch == 2 && !tr.done);
     memset(&b, 0, sizeof b);
     PT_OK(t, ppd_flow_trainer_save(&tr, &b));
     ppd_flow_trainer_destroy(&tr);
     td.on_epoch = NULL;
-    PT_OK(t, ppd_flow_trainer_init(&tr2, &f2, &td, N, th, cx, NULL));
+    PT_OK(t, ppd_flow_trainer_create(&tr2, &f2, &td, N, th, cx, NULL));
     memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
     PT_OK(t, ppd_flow_trainer_load(&tr2, &rd, NULL));
     PT_OK(t, ppd_flow_trainer_run(&tr2, NULL));

@@ -261,7 +261,7 @@ static void test_team_bits(pt *T) {
     if (PT_OK(T, ppd_enc_ws_create_train(&ws, &e, 2, &err))) {
         g0 = (float *)malloc(e.n_params * sizeof(float));
         for (call = 0; call < 20; call++) {
-            if (!PT_OK(T, ppd_enc_loss_grad(&e, &ws, x, zt, n, 5, 0, &loss))) break;
+            if (!PT_OK(T, ppd_enc_loss_grad(&e, &ws, x, zt, n, 5, 0, &loss, NULL))) break;
             if (call == 0) { memcpy(g0, e.grads, e.n_params * sizeof(float)); loss0 = loss; }
             else if (loss != loss0 || memcmp(g0, e.grads, e.n_params * sizeof(float))) same = 0;
         }

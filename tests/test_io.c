@@ -966,7 +966,7 @@ static ppd_status rs_enc_run(ppd_enc *enc, const float *x, const float *th, cons
         if (s != PPD_OK) { ppd_enc_trainer_destroy(&tr); return s; }
     }
     while (s == PPD_OK && tr.epoch < td.epochs) {
-        s = ppd_enc_trainer_epoch(&tr);
+        s = ppd_enc_trainer_epoch(&tr, e);
         if (s == PPD_OK && kill_after > 0 && tr.epoch == kill_after) {
             ppd_buf p;
             memset(&p, 0, sizeof p);
@@ -975,7 +975,7 @@ static ppd_status rs_enc_run(ppd_enc *enc, const float *x, const float *th, cons
             kill(getpid(), SIGKILL);
         }
     }
-    if (s == PPD_OK) s = ppd_enc_trainer_finish(&tr);
+    if (s == PPD_OK) s = ppd_enc_trainer_finish(&tr, e);
     ppd_enc_trainer_destroy(&tr);
     return s;
 }
@@ -1041,7 +1041,7 @@ static ppd_status rs_flow_run(ppd_flow *f, const float *th, const float *ctx, co
     ppd_status s;
     rs_flow_desc(&d, &td);
     if ((s = ppd_flow_create(f, &d, e)) != PPD_OK) return s;
-    s = ppd_flow_trainer_init(&tr, f, &td, RS_N, th, ctx, e);
+    s = ppd_flow_trainer_create(&tr, f, &td, RS_N, th, ctx, e);
     if (s != PPD_OK) return s;
     if (resume) {
         ppd_buf p;

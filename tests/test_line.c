@@ -71,7 +71,7 @@ static void test_ray_ifront(pt *t) {
     int i, kif = -1;
     memset(&d, 0, sizeof d);
     d.n_rays = 3; d.n_r = 4; d.n_bins = 100;
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     ppd_line_src_defaults(&src);
     src.L_X = 0.0; src.L_FUV = 0.0; src.Phi_EUV = 1e41;
     for (i = 0; i <= NC; i++) re[i] = r0 + (r1 - r0) * i / NC;
@@ -87,7 +87,7 @@ static void test_ray_ifront(pt *t) {
     PT_CHECK(t, N[NC] < 1e-6 * N[0]);
     /* charge exchange: in the neutral zone O follows H, fO0 -> 1; in the H II zone O is ionised */
     PT_CHECK(t, fo[NC - 1] > 0.99 && fo[0] < 0.05);
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
 }
 
 /* --- profiles --- */
@@ -103,7 +103,7 @@ static void test_static_gaussian(pt *t) {
     double lost, Tc, s, dv, maxerr = 0, asym = 0, peak = 0;
     int k, nb;
     memset(&d, 0, sizeof d);
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     nb = w.d.n_bins; dv = 2.0 * w.d.v_max / nb;
     memset(&c, 0, sizeof c);
     c.L = 2.5; c.T = 8000.0;
@@ -122,7 +122,7 @@ static void test_static_gaussian(pt *t) {
     PT_CHECK(t, maxerr < 2e-3 * peak);
     PT_CHECK(t, asym <= 1e-12 * peak);
     PT_NEAR(t, lost, 0.0, 0.0, 1e-10);
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
 }
 
 static void test_keplerian_ring(pt *t) {
@@ -135,7 +135,7 @@ static void test_keplerian_ring(pt *t) {
     for (mode = 0; mode < 2; mode++) {
         memset(&d, 0, sizeof d);
         d.no_instrument = 1; d.no_thermal = 1; d.exact_azimuth = (mode == 0); d.n_phi = 64;
-        PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+        PT_OK(t, ppd_line_work_create(&w, &d, NULL));
         nb = w.d.n_bins; dv = 2.0 * w.d.v_max / nb;
         memset(&c, 0, sizeof c);
         c.L = 1.0; c.v_phi = 94.2; c.T = 8000.0;
@@ -159,11 +159,11 @@ static void test_keplerian_ring(pt *t) {
         PT_NEAR(t, ppd_line_vbin(&w.d, kmax), -A, 0.0, dv);
         PT_NEAR(t, ppd_line_vbin(&w.d, kmax2), A, 0.0, dv);
         PT_NEAR(t, lost, 0.0, 0.0, 1e-12);
-        ppd_line_work_free(&w);
+        ppd_line_work_destroy(&w);
     }
     /* with the instrument the horns stay near +-A (inside by < 2 sigma) */
     memset(&d, 0, sizeof d);
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     memset(&c, 0, sizeof c);
     c.L = 1.0; c.v_phi = 94.2; c.T = 8000.0;
     PT_OK(t, ppd_line_profile(&w, &c, 1, inc, p, &lost, NULL));
@@ -172,7 +172,7 @@ static void test_keplerian_ring(pt *t) {
     for (k = 0; k < nb / 2; k++) if (p[k] > p[kmax]) kmax = k;
     PT_CHECK(t, ppd_line_vbin(&w.d, kmax) > -A && ppd_line_vbin(&w.d, kmax) < -A + 16.0);
     PT_CHECK(t, p[nb / 2] < p[kmax]);   /* double peaked: dip at 0 */
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
 }
 
 /* analytic outflow field: rho ~ (1+s)^-2, v_p rising, Keplerian-ish v_phi */
@@ -201,7 +201,7 @@ static void test_flux_and_symmetry(pt *t) {
     int k, nb, i;
     memset(&d, 0, sizeof d);
     d.n_rays = pt_quick ? 61 : 121; d.n_r = 32;
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     nb = w.d.n_bins; dv = 2.0 * w.d.v_max / nb;
     ppd_line_src_defaults(&src);
     /* 1. rotation only: symmetric at every inclination, flux conserved */
@@ -240,7 +240,7 @@ static void test_flux_and_symmetry(pt *t) {
     asym = 0; peak = 0;
     for (k = 0; k < nb; k++) { if (p[k] > peak) peak = p[k]; if (fabs(p[k] - p[nb - 1 - k]) > asym) asym = fabs(p[k] - p[nb - 1 - k]); }
     PT_CHECK(t, asym < 1e-9 * peak);
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
 }
 
 /* the real wind near face-on, far side occulted: a blueshifted peak */
@@ -264,7 +264,7 @@ static void test_wind_blueshift(pt *t) {
     if (st != PPD_OK) { PT_MSG(t, "wind: %s", e.msg); return; }
     memset(&d, 0, sizeof d);
     d.n_rays = 121; d.n_r = 40;
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     f.n = sol.n; f.s = sol.s; f.rho = sol.rho; f.vp = sol.vp; f.vphi = sol.vphi; f.theta_deg = 45.0; f.z0 = 0.15;
     ppd_line_src_defaults(&src);
     src.n_ref = 8e9;
@@ -278,7 +278,7 @@ static void test_wind_blueshift(pt *t) {
            res.L6300, res.L5577 / res.L6300, cen / sum, ppd_line_vbin(&w.d, kp));
     PT_CHECK(t, cen / sum < -1.0);
     PT_CHECK(t, ppd_line_vbin(&w.d, kp) < -0.5);
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
     ppd_wind_sol_free(&sol);
 }
 
@@ -301,14 +301,14 @@ static void test_rays_converge(pt *t) {
         ppd_line_src_defaults(&src);
         src.n_ref = 8e9; src.T_slope = 0.75; src.T_floor = 3000.0;
         memset(&d, 0, sizeof d);                      /* default: 48 adaptive rays x 96 cells */
-        PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+        PT_OK(t, ppd_line_work_create(&w, &d, NULL));
         PT_OK(t, ppd_line_emit(&w, &f, &src, &ra, NULL));
-        ppd_line_work_free(&w);
+        ppd_line_work_destroy(&w);
         memset(&d, 0, sizeof d);
         d.paper_rays = 1; d.n_rays = pt_quick ? 361 : 721;
-        PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+        PT_OK(t, ppd_line_work_create(&w, &d, NULL));
         PT_OK(t, ppd_line_emit(&w, &f, &src, &rb, NULL));
-        ppd_line_work_free(&w);
+        ppd_line_work_destroy(&w);
         PT_MSG(t, "theta' %.0f: L6300 adaptive %.4g vs paper grid %.4g (%+.2f%%); 5577/6300 %.4f vs %.4f", th[k], ra.L6300,
                rb.L6300, 100.0 * (ra.L6300 / rb.L6300 - 1.0), ra.L5577 / ra.L6300, rb.L5577 / rb.L6300);
         PT_NEAR(t, ra.L6300, rb.L6300, 0.05, 0.0);
@@ -328,11 +328,11 @@ static void test_line_errors(pt *t) {
     ppd_err e;
     memset(&d, 0, sizeof d);
     d.n_bins = 1;
-    PT_EQ_STATUS(t, ppd_line_work_init(&w, &d, &e), PPD_ERR_INVALID_ARG);
+    PT_EQ_STATUS(t, ppd_line_work_create(&w, &d, &e), PPD_ERR_INVALID_ARG);
     PT_CHECK(t, strstr(e.msg, "n_bins") != NULL);
     memset(&d, 0, sizeof d);
     d.n_rays = 31; d.n_r = 8;
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     make_field(&f, 1.0, 1.0);
     ppd_line_src_defaults(&src);
     f.theta_deg = 5.0;   /* tan(5 deg) < z0 */
@@ -344,7 +344,7 @@ static void test_line_errors(pt *t) {
     memset(&c, 0, sizeof c);
     c.L = 1.0; c.v_z = NAN;
     PT_EQ_STATUS(t, ppd_line_profile(&w, &c, 1, 10.0, p, NULL, &e), PPD_ERR_NOT_FINITE);
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
 }
 
 static void test_continuum(pt *t) {
@@ -496,7 +496,7 @@ static void test_thermal_ray(pt *t) {
     int i, k, colder = 1;
     memset(&d, 0, sizeof d);
     d.n_rays = 3; d.n_r = 4; d.n_bins = 100;
-    PT_OK(t, ppd_line_work_init(&w, &d, NULL));
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
     for (k = 0; k < 2; k++) {
         ppd_line_src_defaults(&src);
         src.L_FUV = 0.0;
@@ -539,7 +539,7 @@ static void test_thermal_ray(pt *t) {
     for (i = 0; i < NC; i++) PT_CHECK(t, T2[i] > T[i]);
     PT_MSG(t, "T at 0.1 / 1 au: %.0f / %.0f K (L_X 1e30), %.0f / %.0f K (1e31)", T[0], T[NC * 3 / 4], T2[0], T2[NC * 3 / 4]);
     PT_EQ_STATUS(t, ppd_line_ray_thermal(&w, &src, NC, re, nH, NULL, NULL, T2, x, ne, fo, N, NULL), PPD_ERR_INVALID_ARG);
-    ppd_line_work_free(&w);
+    ppd_line_work_destroy(&w);
 }
 
 const pt_case pt_suite_line[] = {

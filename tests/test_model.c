@@ -103,7 +103,7 @@ static void test_simulate_basic(pt *t) {
     float *x;
     int nb, k, okall = 1;
     PT_OK(t, ppd_model_init(&m, NULL, NULL));
-    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     nb = ppd_model_nx(&m);
     PT_CHECK(t, nb == 4000);
     x = (float *)malloc(sizeof(float) * (size_t)nb);
@@ -132,7 +132,7 @@ static void test_simulate_basic(pt *t) {
     /* no allocation in the hot path: the wind's arrays fit the arena */
     PT_CHECK(t, w.arena_fallbacks == 0);
     free(x);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
 }
 
 /* spec_stats on an exact Gaussian: FWHM = 2 sqrt(2 ln 2) sigma */
@@ -171,7 +171,7 @@ static void test_prior_draws_finite(pt *t) {
     float *x;
     memset(by, 0, sizeof by);
     PT_OK(t, ppd_model_init(&m, NULL, NULL));
-    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     x = (float *)malloc(sizeof(float) * 4000);
     for (i = 0; i < n; i++) {
         ppd_rng r;
@@ -194,7 +194,7 @@ static void test_prior_draws_finite(pt *t) {
     PT_CHECK(t, nbad == 0);
     PT_CHECK(t, nok > n / 2);
     free(x);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
 }
 
 /* all 512 corners of the prior box: finite spectrum or a named failure */
@@ -206,7 +206,7 @@ static void test_box_corners(pt *t) {
     int c, k, nok = 0, nf = 0, nbad = 0, step = pt_quick ? 7 : 1;
     double th[PPD_NPARAM];
     PT_OK(t, ppd_model_init(&m, NULL, NULL));
-    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     for (c = 0; c < 512; c += step) {
         ppd_status s;
         for (k = 0; k < PPD_NPARAM; k++) th[k] = ((c >> k) & 1) ? ppd_param(k)->hi : ppd_param(k)->lo;
@@ -219,7 +219,7 @@ static void test_box_corners(pt *t) {
     PT_CHECK(t, nbad == 0 && nok > 0);
     PT_CHECK(t, w.arena_fallbacks == 0);
     free(x);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
 }
 
 /* each of the 9 parameters changes the spectrum (L_stell only through the continuum) */
@@ -235,8 +235,8 @@ static void test_every_parameter_matters(pt *t) {
     PT_OK(t, ppd_model_init(&mc, &md, NULL));
     md.norm = PPD_NORM_LUMINOSITY;
     PT_OK(t, ppd_model_init(&ml, &md, NULL));
-    PT_OK(t, ppd_sim_work_init(&wc, &mc, NULL));
-    PT_OK(t, ppd_sim_work_init(&wl, &ml, NULL));
+    PT_OK(t, ppd_sim_work_create(&wc, &mc, NULL));
+    PT_OK(t, ppd_sim_work_create(&wl, &ml, NULL));
     nb = ppd_model_nx(&mc);
     x0 = (float *)malloc(sizeof(float) * 4 * (size_t)nb);
     x1 = x0 + nb; y0 = x1 + nb; y1 = y0 + nb;
@@ -270,8 +270,8 @@ static void test_every_parameter_matters(pt *t) {
         else PT_CHECK(t, dl > (k == 5 || k == 6 ? 1e-3 : 1e-2) * lpk);
     }
     free(x0);
-    ppd_sim_work_free(&wc);
-    ppd_sim_work_free(&wl);
+    ppd_sim_work_destroy(&wc);
+    ppd_sim_work_destroy(&wl);
 }
 
 /* determinism: 1 vs 2 threads, sharded = unsharded */
@@ -385,13 +385,13 @@ static void test_meta_rebuild(pt *t) {
         PT_OK(t, ppd_model_meta_json(&m2, 1, 10, 0, NULL, NULL, b2, 200000, NULL));
         PT_CHECK(t, strcmp(b1, b2) == 0);
         PT_CHECK(t, m2.d.temp_law == md.temp_law && m2.d.n_ref == 2.5e9 && m2.d.line.n_rays == 24 && m2.d.norm == PPD_NORM_LUMINOSITY);
-        PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
-        PT_OK(t, ppd_sim_work_init(&w2, &m2, NULL));
+        PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
+        PT_OK(t, ppd_sim_work_create(&w2, &m2, NULL));
         PT_OK(t, ppd_simulate(&m, th, x1, &w, NULL, NULL));
         PT_OK(t, ppd_simulate(&m2, th, x2, &w2, NULL, NULL));
         for (k = 0; k < 800; k++) if (memcmp(&x1[k], &x2[k], sizeof(float))) same = 0;
         PT_CHECK(t, same);
-        ppd_sim_work_free(&w); ppd_sim_work_free(&w2);
+        ppd_sim_work_destroy(&w); ppd_sim_work_destroy(&w2);
     }
     /* refusals */
     p = strstr(b1, "\"E_euv_exc\"");
@@ -425,15 +425,15 @@ static void test_temp_law(pt *t) {
     md.temp_law = PPD_TEMP_PRESCRIBED;
     PT_OK(t, ppd_model_init(&m, &md, NULL));
     PT_CHECK(t, m.d.n_ref == PPD_MODEL_NREF);
-    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     PT_OK(t, ppd_simulate(&m, th, x, &w, &inf, NULL));
     Tref = 1.27 * PPD_LINE_MH * 6.8e5 * 6.8e5 / PPD_LINE_KB;
     PT_CHECK(t, inf.lum_T >= PPD_MODEL_TFLOOR * Tref / PPD_MODEL_TFLOOR_TREF - 1e-6 && inf.lum_T <= PPD_MODEL_TMAX);
     PT_CHECK(t, inf.n_teval == 0);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
     md.temp_law = PPD_TEMP_BALANCE;
     PT_OK(t, ppd_model_init(&m, &md, NULL));
-    PT_OK(t, ppd_sim_work_init(&w, &m, NULL));
+    PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     PT_OK(t, ppd_simulate(&m, th, x, &w, &inf, NULL));
     PT_CHECK(t, inf.n_tcell > 100 && inf.n_teval >= inf.n_tcell);
     for (k = 0; k < 2; k++) {
@@ -449,16 +449,16 @@ static void test_temp_law(pt *t) {
         ppd_model m2;
         ppd_sim_work w2;
         PT_OK(t, ppd_model_init(&m2, &md, NULL));
-        PT_OK(t, ppd_sim_work_init(&w2, &m2, NULL));
+        PT_OK(t, ppd_sim_work_create(&w2, &m2, NULL));
         PT_OK(t, ppd_simulate(&m2, th, x, &w2, &i2, NULL));
         PT_NEAR(t, i2.mdot, 2.0 * inf.mdot, 1e-12, 0.0);
         PT_MSG(t, "Mdot %.3g M_sun/yr at n_ref %g (R_in %.3f au)", inf.mdot, PPD_MODEL_NREF_BALANCE, pow(10.0, th[3]));
         PT_CHECK(t, inf.mdot > 1e-11 && inf.mdot < 1e-6);
-        ppd_sim_work_free(&w2);
+        ppd_sim_work_destroy(&w2);
     }
     md.temp_law = (ppd_temp_law)7;
     PT_EQ_STATUS(t, ppd_model_init(&m, &md, NULL), PPD_ERR_INVALID_ARG);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
 }
 
 const pt_case pt_suite_model[] = {

@@ -142,17 +142,17 @@ static void test_forward(pt *t) {
     memset(&md, 0, sizeof md);
     md.line.n_bins = 2000; md.line.no_instrument = 1;
     h = 0.25;
-    PT_OK(t, ppd_obs_init(&om0, &md, NULL, &e));
+    PT_OK(t, ppd_obs_create(&om0, &md, NULL, &e));
     PT_CHECK(t, !om0.active && om0.d_theta == 9 && om0.n_pix == 2000);
     md.line.no_instrument = 0;
     memset(&od, 0, sizeof od);
     od.lsf_sigma_lo = 5.0;
     od.rv_lo = -5; od.rv_hi = 5; od.veil_lo = 0; od.veil_hi = 2;
-    PT_OK(t, ppd_obs_init(&om, &md, &od, &e));
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
     PT_CHECK(t, om.active && om.d_theta == 11 && om.n_pix == 2000 && om.model.d.line.no_instrument == 1);
     PT_CHECK(t, !strcmp(ppd_obs_param(&om, 9)->name, "dv_sys") && !strcmp(ppd_obs_param(&om, 10)->name, "veil"));
-    PT_OK(t, ppd_obs_work_init(&w0, &om0, &e));
-    PT_OK(t, ppd_obs_work_init(&w, &om, &e));
+    PT_OK(t, ppd_obs_work_create(&w0, &om0, &e));
+    PT_OK(t, ppd_obs_work_create(&w, &om, &e));
     n = 2000;
     y0 = (float *)malloc(sizeof(float) * (size_t)n);
     y1 = (float *)malloc(sizeof(float) * (size_t)n);
@@ -177,14 +177,14 @@ static void test_forward(pt *t) {
     /* out-of-range nuisance */
     th[10] = 2.5;
     PT_EQ_STATUS(t, ppd_obs_simulate(&om, th, c1, NULL, NULL, &w, NULL, &e), PPD_ERR_OUT_OF_PRIOR);
-    ppd_obs_work_free(&w); ppd_obs_free(&om);
+    ppd_obs_work_destroy(&w); ppd_obs_destroy(&om);
     /* noise and continuum on a coarser grid */
     memset(&od, 0, sizeof od);
     od.lsf_R_lo = 40000; od.v_lo = -200; od.v_hi = 200; od.dv = 2.0; od.snr_lo = 40; od.cont_lo = 1.2;
     od.slope_lo = 0.05; od.slope_hi = 0.05;
-    PT_OK(t, ppd_obs_init(&om, &md, &od, &e));
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
     PT_CHECK(t, om.n_pix == 200 && om.d_theta == 9);
-    PT_OK(t, ppd_obs_work_init(&w, &om, &e));
+    PT_OK(t, ppd_obs_work_create(&w, &om, &e));
     ppd_rng_seed(&r, 5, 0);
     PT_OK(t, ppd_obs_simulate(&om, th, y1, c1, &r, &w, NULL, &e));
     {
@@ -197,18 +197,18 @@ static void test_forward(pt *t) {
     {
         ppd_obs_desc b = od;
         b.lsf_sigma_lo = 3.0;
-        PT_EQ_STATUS(t, ppd_obs_init(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* sigma and R */
+        PT_EQ_STATUS(t, ppd_obs_create(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* sigma and R */
         b = od; b.dv = 0.1;
-        PT_EQ_STATUS(t, ppd_obs_init(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* finer than the model */
+        PT_EQ_STATUS(t, ppd_obs_create(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* finer than the model */
         b = od; b.v_hi = 260; b.v_lo = -260;
-        PT_EQ_STATUS(t, ppd_obs_init(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* outside the model */
+        PT_EQ_STATUS(t, ppd_obs_create(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* outside the model */
         b = od; b.veil_lo = -1;
-        PT_EQ_STATUS(t, ppd_obs_init(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);
+        PT_EQ_STATUS(t, ppd_obs_create(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);
         b = od; b.v_hi = 199.0; b.dv = 2.0;
-        PT_EQ_STATUS(t, ppd_obs_init(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* not whole pixels */
+        PT_EQ_STATUS(t, ppd_obs_create(&om0, &md, &b, &e), PPD_ERR_INVALID_ARG);       /* not whole pixels */
     }
-    ppd_obs_work_free(&w); ppd_obs_free(&om);
-    ppd_obs_work_free(&w0); ppd_obs_free(&om0);
+    ppd_obs_work_destroy(&w); ppd_obs_destroy(&om);
+    ppd_obs_work_destroy(&w0); ppd_obs_destroy(&om0);
     free(y0); free(y1); free(c1);
 }
 
@@ -226,7 +226,7 @@ static void test_dataset_meta(pt *t) {
     od.lsf_R_lo = 20000; od.lsf_R_hi = 40000; od.v_lo = -150; od.v_hi = 150; od.dv = 3.0;
     od.snr_lo = 20; od.snr_hi = 100; od.rv_lo = -8; od.rv_hi = 8; od.cont_lo = 0.9; od.cont_hi = 1.1;
     od.slope_lo = -0.01; od.slope_hi = 0.01; od.veil_lo = 0; od.veil_hi = 2;
-    PT_OK(t, ppd_obs_init(&om, &md, &od, &e));
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
     PT_CHECK(t, om.d_theta == 14 && om.n_pix == 100);
     t1 = (float *)malloc(sizeof(float) * (size_t)N * 14); t2 = (float *)malloc(sizeof(float) * (size_t)N * 14);
     x1 = (float *)malloc(sizeof(float) * (size_t)N * 100); x2 = (float *)malloc(sizeof(float) * (size_t)N * 100);
@@ -245,12 +245,12 @@ static void test_dataset_meta(pt *t) {
     /* the zero desc writes the plain meta (no observation block) */
     {
         ppd_obs_model o0;
-        PT_OK(t, ppd_obs_init(&o0, &md, NULL, &e));
+        PT_OK(t, ppd_obs_create(&o0, &md, NULL, &e));
         PT_OK(t, ppd_obs_meta_json(&o0, 9, N, 0, NULL, NULL, meta, 1 << 17, &e));
         PT_CHECK(t, !strstr(meta, "observation") && strstr(meta, "\"d\": 9,"));
-        ppd_obs_free(&o0);
+        ppd_obs_destroy(&o0);
     }
-    ppd_obs_free(&om);
+    ppd_obs_destroy(&om);
     free(t1); free(t2); free(x1); free(x2); free(meta);
 }
 
@@ -317,11 +317,11 @@ static void test_injection(pt *t) {
     ppd_err e;
     memset(&md, 0, sizeof md); md.line.n_bins = nf;
     memset(&od, 0, sizeof od); od.lsf_sigma_lo = 3.0;   /* the fine model, its own grid */
-    PT_OK(t, ppd_obs_init(&omf, &md, &od, &e));
+    PT_OK(t, ppd_obs_create(&omf, &md, &od, &e));
     od.v_lo = -150; od.v_hi = 150; od.dv = 2.0;          /* the model grid: 150 pixels of 2 km/s */
-    PT_OK(t, ppd_obs_init(&omg, &md, &od, &e));
-    PT_OK(t, ppd_obs_work_init(&wf, &omf, &e));
-    PT_OK(t, ppd_obs_work_init(&wg, &omg, &e));
+    PT_OK(t, ppd_obs_create(&omg, &md, &od, &e));
+    PT_OK(t, ppd_obs_work_create(&wf, &omf, &e));
+    PT_OK(t, ppd_obs_work_create(&wg, &omg, &e));
     np = omg.n_pix;
     fine = (float *)malloc(sizeof(float) * (size_t)nf);
     want = (float *)malloc(sizeof(float) * (size_t)np);
@@ -413,8 +413,8 @@ static void test_injection(pt *t) {
         ppd_obs_spectrum_free(&sp);
         free(text); text = NULL;
     }
-    ppd_obs_work_free(&wf); ppd_obs_work_free(&wg);
-    ppd_obs_free(&omf); ppd_obs_free(&omg);
+    ppd_obs_work_destroy(&wf); ppd_obs_work_destroy(&wg);
+    ppd_obs_destroy(&omf); ppd_obs_destroy(&omg);
     free(fine); free(want); free(x); free(sg); free(mk);
 }
 

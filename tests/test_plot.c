@@ -448,7 +448,7 @@ static void test_cli_dap(pt *t) {
     if (!PT_CHECK(t, f != NULL)) { PT_MSG(t, "build/ppdsbi is missing: run make (make test builds it first)"); return; }
     fclose(f);
     ppd_rng_seed(&r, 5, 0);
-    PT_OK(t, ppd_sbc_init(&s, NULL, 2, 10, NULL));
+    PT_OK(t, ppd_sbc_create(&s, NULL, 2, 10, NULL));
     for (i = 0; i < 50; i++) {   /* prior N(0,1); posterior = prior (calibrated, uninformative) */
         double th[2], samp[20];
         int k;
@@ -486,7 +486,7 @@ static void test_cli_dap(pt *t) {
     /* the other figures still read it */
     PT_CHECK(t, run_cli("plot sbc --sbc /tmp/ppdsbi_test_dap.json --out /tmp/ppdsbi_test_dap_cli.svg") == 0);
     remove(json); remove(svg);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 static void test_quantile_and_hist(pt *t) {

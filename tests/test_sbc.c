@@ -159,7 +159,7 @@ static ppd_status toy_run(const toy *ty, const run_cfg *cfg, ppd_sbc *s) {
     for (j = 0; j < TD; j++) { box_lo[j] = -4.0; box_hi[j] = 4.0; }
     sd.box_lo = box_lo; sd.box_hi = box_hi;
     sd.seed = cfg->seed;
-    st = ppd_sbc_init(s, &sd, TD, cfg->N, NULL);
+    st = ppd_sbc_create(s, &sd, TD, cfg->N, NULL);
     if (st) return st;
     samp = (double *)malloc(sizeof(double) * (size_t)cfg->N * TD);
     lq = (double *)malloc(sizeof(double) * (size_t)cfg->N);
@@ -248,7 +248,7 @@ static void test_exact_posterior_calibrated(pt *t) {
     }
     PT_MSG(t, "exact: chi2_p %.3f %.3f %.3f  ks_p %.3f %.3f %.3f  tarp_ks_p %.3f atc %.4f",
            s.chi2_p[0], s.chi2_p[1], s.chi2_p[2], s.ks_p[0], s.ks_p[1], s.ks_p[2], s.tarp_ks_p, s.tarp_atc);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 static void test_overconfident_flagged(pt *t) {
@@ -278,7 +278,7 @@ static void test_overconfident_flagged(pt *t) {
         if (s.levels[k] >= 0.2 && s.levels[k] <= 0.9) PT_CHECK(t, s.cov_hpd[k] < s.levels[k] - 0.03);
     PT_MSG(t, "over-confident x0.7: chi2_p %.2g ks_p %.2g disp %.3f cov68 %.3f hpd68 %.3f tarp atc %.4f p %.2g",
            s.chi2_p[0], s.ks_p[0], s.disp[0], cov_at(&s, 0, 0.68), cov_at(&s, -1, 0.68), s.tarp_atc, s.tarp_ks_p);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 static void test_underconfident_flagged(pt *t) {
@@ -296,7 +296,7 @@ static void test_underconfident_flagged(pt *t) {
         PT_CHECK(t, cov_at(&s, j, 0.68) > 0.76);
     }
     PT_CHECK(t, s.tarp_atc > 0.02);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 static void test_biased_flagged(pt *t) {
@@ -315,7 +315,7 @@ static void test_biased_flagged(pt *t) {
         PT_CHECK(t, s.bias[j] < -0.08);
     }
     PT_MSG(t, "biased +0.5 sd: ks_p %.2g bias %.3f %.3f %.3f", s.ks_p[0], s.bias[0], s.bias[1], s.bias[2]);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 /* Size of the tests: with the exact posterior, p < 0.05 should happen about
@@ -332,7 +332,7 @@ static void test_exact_size(pt *t) {
         c.kind = 0; c.M = 200; c.N = 99; c.seed = 1000 + (uint64_t)rep;
         if (toy_run(&ty, &c, &s) != PPD_OK) { PT_CHECK(t, 0); return; }
         for (j = 0; j < TD; j++) { rej_ks += s.ks_p[j] < 0.05; rej_chi += s.chi2_p[j] < 0.05; }
-        ppd_sbc_free(&s);
+        ppd_sbc_destroy(&s);
     }
     PT_MSG(t, "size at alpha=0.05 over %d tests: KS %d, chi2 %d", reps * TD, rej_ks, rej_chi);
     PT_CHECK(t, rej_ks < (pt_quick ? 10 : 20));
@@ -349,7 +349,7 @@ static void test_ranks_and_bins_exact(pt *t) {
     size_t n;
     memset(&sd, 0, sizeof sd);
     sd.n_bins = 5;
-    PT_OK(t, ppd_sbc_init(&s, &sd, 1, 4, NULL));
+    PT_OK(t, ppd_sbc_create(&s, &sd, 1, 4, NULL));
     th = 2.5; PT_OK(t, ppd_sbc_add(&s, &th, samp, &lqt, lqs, NULL));
     th = 0.0; PT_OK(t, ppd_sbc_add(&s, &th, samp, NULL, NULL, NULL));
     th = 9.0; PT_OK(t, ppd_sbc_add(&s, &th, samp, NULL, NULL, NULL));
@@ -382,7 +382,7 @@ static void test_ranks_and_bins_exact(pt *t) {
         remove("/tmp/ppdsbi_test_sbc.json");
     }
     PT_EQ_STATUS(t, ppd_sbc_write_json(&s, NULL, "/nonexistent-dir/x.json", NULL), PPD_ERR_IO);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 /* The JSON array after the k-th (0-based) occurrence of "key"; returns the count. */
@@ -414,7 +414,7 @@ static void test_dap_histograms_exact(pt *t) {
     double edges[32], hp[32], hd[32];
     char *json = NULL;
     int i, j, b;
-    PT_OK(t, ppd_sbc_init(&s, NULL, 2, 2, NULL));
+    PT_OK(t, ppd_sbc_create(&s, NULL, 2, 2, NULL));
     for (i = 0; i < 4; i++) {
         double th[2], samp[4];
         th[0] = truth0[i]; th[1] = 0.0;
@@ -424,7 +424,7 @@ static void test_dap_histograms_exact(pt *t) {
     }
     PT_OK(t, ppd_sbc_finish(&s, NULL));
     PT_OK(t, ppd_sbc_json(&s, NULL, &json, NULL, NULL));
-    if (!PT_CHECK(t, json != NULL)) { ppd_sbc_free(&s); return; }
+    if (!PT_CHECK(t, json != NULL)) { ppd_sbc_destroy(&s); return; }
     for (j = 0; j < 2; j++) {
         int sp = 0, sd = 0, mono = 1;
         PT_CHECK(t, json_array(json, "dap_edges", j, edges, 32) == PPD_SBC_DAP_BINS + 1);
@@ -449,7 +449,7 @@ static void test_dap_histograms_exact(pt *t) {
         }
     }
     free(json);
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 static void test_bad_inputs(pt *t) {
@@ -458,19 +458,19 @@ static void test_bad_inputs(pt *t) {
     ppd_err e;
     double samp[2] = { 0, NAN }, th = 0, lv[1] = { 1.5 };
     memset(&sd, 0, sizeof sd);
-    PT_EQ_STATUS(t, ppd_sbc_init(&s, &sd, 0, 10, &e), PPD_ERR_INVALID_ARG);
+    PT_EQ_STATUS(t, ppd_sbc_create(&s, &sd, 0, 10, &e), PPD_ERR_INVALID_ARG);
     PT_CHECK(t, strstr(e.msg, "D=0") != NULL);
-    PT_EQ_STATUS(t, ppd_sbc_init(&s, &sd, 1, 0, &e), PPD_ERR_INVALID_ARG);
+    PT_EQ_STATUS(t, ppd_sbc_create(&s, &sd, 1, 0, &e), PPD_ERR_INVALID_ARG);
     sd.levels = lv; sd.n_levels = 1;
-    PT_EQ_STATUS(t, ppd_sbc_init(&s, &sd, 1, 2, &e), PPD_ERR_INVALID_ARG);
+    PT_EQ_STATUS(t, ppd_sbc_create(&s, &sd, 1, 2, &e), PPD_ERR_INVALID_ARG);
     PT_CHECK(t, strstr(e.msg, "levels[0]") != NULL);
     memset(&sd, 0, sizeof sd);
-    PT_OK(t, ppd_sbc_init(&s, &sd, 1, 2, &e));
+    PT_OK(t, ppd_sbc_create(&s, &sd, 1, 2, &e));
     PT_EQ_STATUS(t, ppd_sbc_add(&s, &th, samp, NULL, NULL, &e), PPD_ERR_NOT_FINITE);
     PT_CHECK(t, strstr(e.msg, "sample 1") != NULL);
     PT_EQ_STATUS(t, ppd_sbc_add(&s, &th, samp, &th, NULL, &e), PPD_ERR_INVALID_ARG);
     PT_EQ_STATUS(t, ppd_sbc_finish(&s, &e), PPD_ERR_INVALID_ARG);   /* no cases */
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
 }
 
 static void test_deterministic(pt *t) {
@@ -485,7 +485,7 @@ static void test_deterministic(pt *t) {
     PT_CHECK(t, !memcmp(a.ranks, b.ranks, sizeof(int) * 100 * TD));
     PT_CHECK(t, !memcmp(a.pit, b.pit, sizeof(double) * 100 * TD));
     PT_CHECK(t, a.tarp_ks_p == b.tarp_ks_p && a.chi2_p[1] == b.chi2_p[1]);
-    ppd_sbc_free(&a); ppd_sbc_free(&b);
+    ppd_sbc_destroy(&a); ppd_sbc_destroy(&b);
 }
 
 const pt_case pt_suite_sbc[] = {

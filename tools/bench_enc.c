@@ -94,7 +94,7 @@ static fig_t run_ours(const cfg_t *c, int threads) {
         double t0 = now_s(), lr, mom;
         if (k == 0) c0 = cpu_s();
         ppd_onecycle_get(&oc, k + 1, &lr, &mom);
-        if (ppd_enc_loss_grad(&e, &wt, x, z, B, 0, 0, &loss) != PPD_OK) { fprintf(stderr, "bench_enc: %s\n", e.err.msg); return r; }
+        if (ppd_enc_loss_grad(&e, &wt, x, z, B, 0, 0, &loss, NULL) != PPD_OK) { fprintf(stderr, "bench_enc: %s\n", e.err.msg); return r; }
         ppd_adam_step(&adam, e.params, e.grads, (float)lr, (float)mom);
         if (k >= 0) t[k] = now_s() - t0;
     }

@@ -113,7 +113,7 @@ int main(void) {
         if (ppd_flow_create(&f, &fd, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
         memset(&td, 0, sizeof td);
         td.batch = BATCH; td.val_frac = 0.001f; td.n_threads = th; td.seed = 4; td.max_epochs = 1000; td.patience = 1000;
-        if (ppd_flow_trainer_init(&tr, &f, &td, n, theta, ctx, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
+        if (ppd_flow_trainer_create(&tr, &f, &td, n, theta, ctx, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
         ppd_flow_trainer_epoch(&tr, &e);   /* warm-up */
         for (rep = 0; rep < 7; rep++) {
             double t0 = now(), c0 = cpu_now();

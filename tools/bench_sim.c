@@ -68,7 +68,7 @@ int main(int argc, char **argv) {
         ppd_rng r;
         double thd[9], t_all = 0, t_wind = 0, c0;
         int i, ok = 0, nw = 0;
-        if (ppd_sim_work_init(&w, &m, &e)) return 1;
+        if (ppd_sim_work_create(&w, &m, &e)) return 1;
         for (i = 0; i < n; i++) {
             ppd_wind_desc wd;
             ppd_wind_sol sol;
@@ -88,7 +88,7 @@ int main(int argc, char **argv) {
         printf("{\"bench\": \"sim\", \"figure\": \"cpu_ms_per_call\", \"threads\": 1, \"value\": %.3f, \"wind_ms\": %.3f, "
                "\"emission_profile_ms\": %.3f, \"ok\": %d, \"calls\": %ld}\n",
                1e3 * t_all / n, 1e3 * t_wind / n, 1e3 * (t_all - t_wind) / n, ok, n);
-        ppd_sim_work_free(&w);
+        ppd_sim_work_destroy(&w);
     }
     free(th); free(x);
     return 0;

@@ -137,7 +137,7 @@ int main(int argc, char **argv) {
     t0 = now_s();
     {
         ppd_sim_work w;
-        if (ppd_sim_work_init(&w, &m, &e)) { fprintf(stderr, "%s\n", e.msg); return 2; }
+        if (ppd_sim_work_create(&w, &m, &e)) { fprintf(stderr, "%s\n", e.msg); return 2; }
         for (i = 0; i < n; i++) {
             ppd_rng r;
             double th[PPD_NPARAM];
@@ -223,7 +223,7 @@ int main(int argc, char **argv) {
             }
             printf("\n");
         }
-        ppd_sim_work_free(&w);
+        ppd_sim_work_destroy(&w);
     }
     if (svgdir) {   /* before the table: row() sorts the arrays in place, which is harmless here */
         char pth[1024];

@@ -284,14 +284,14 @@ static int demo__extract(const demo_cfg *c, const char *data, const char *model_
         double thd[PPD_NPARAM];
         memset(&md, 0, sizeof md);
         md.line.n_bins = L;
-        if (ppd_model_init(&pm, &md, &e) != PPD_OK || ppd_model_nx(&pm) != L || ppd_sim_work_init(&w, &pm, &e) != PPD_OK) {
+        if (ppd_model_init(&pm, &md, &e) != PPD_OK || ppd_model_nx(&pm) != L || ppd_sim_work_create(&w, &pm, &e) != PPD_OK) {
             printf("   (no MAP spectra: the built-in simulator does not match L = %d)\n", L);
             goto out1;
         }
         xs = (float *)malloc(sizeof(float) * (size_t)nmap * L);
         xm = (float *)malloc(sizeof(float) * (size_t)nmap * L);
         tm = (float *)malloc(sizeof(float) * (size_t)nmap * D);
-        if (!xs || !xm || !tm) { ppd_sim_work_free(&w); rc = CLI_IO; goto out1; }
+        if (!xs || !xm || !tm) { ppd_sim_work_destroy(&w); rc = CLI_IO; goto out1; }
         printf("$ ppdsbi map --model %s --x <test spectra 0..%d>   (C API: ppd_sbi_map + ppd_simulate)\n", model_path, nmap - 1);
         for (k = 0; k < nmap; k++) {
             int row = m.test_idx[k];
@@ -307,7 +307,7 @@ static int demo__extract(const demo_cfg *c, const char *data, const char *model_
                 for (j = 0; j < L; j++) xm[(size_t)k * L + j] = NAN;
             }
         }
-        ppd_sim_work_free(&w);
+        ppd_sim_work_destroy(&w);
         if (rc == CLI_OK) {
             float *v = (float *)malloc(sizeof(float) * (size_t)L);
             if (!v) { rc = CLI_IO; goto out1; }

@@ -74,9 +74,9 @@ int cli_map(int argc, char **argv) {
             ppd_sim_work w;
             ppd_status st;
             for (j = 0; j < PPD_NPARAM; j++) th[j] = maps[(size_t)k * m.d + j];
-            if (ppd_sim_work_init(&w, &pm, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: simulator: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
+            if (ppd_sim_work_create(&w, &pm, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: simulator: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
             st = ppd_simulate(&pm, th, spec + (size_t)k * L, &w, NULL, &e);
-            ppd_sim_work_free(&w);
+            ppd_sim_work_destroy(&w);
             if (st != PPD_OK) fprintf(stderr, "ppdsbi map: spectrum %d: forward model of the MAP failed: %s (row left zero)\n", k, e.msg);
         }
     }

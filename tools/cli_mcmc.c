@@ -191,7 +191,7 @@ int cli_mcmc(int argc, char **argv) {
     cand_lp = (double *)malloc(sizeof(double) * (size_t)init_draws);
     if (!works || !sps || !users || !xs || !init || !cand || !cand_lp) { fprintf(stderr, "ppdsbi mcmc: out of memory\n"); rc = CLI_IO; goto done; }
     for (k = 0; k < nt; k++) {
-        if (ppd_sim_work_init(&works[k], &m, &e) != PPD_OK) { fprintf(stderr, "ppdsbi mcmc: %s\n", e.msg); rc = CLI_IO; nt = k; goto done; }
+        if (ppd_sim_work_create(&works[k], &m, &e) != PPD_OK) { fprintf(stderr, "ppdsbi mcmc: %s\n", e.msg); rc = CLI_IO; nt = k; goto done; }
         sps[k].model = &m; sps[k].work = &works[k]; sps[k].x = x.data; sps[k].sigma = sig;
         sps[k].lo = lo; sps[k].hi = hi; sps[k].xs = xs + (size_t)k * L;
         users[k] = &sps[k];
@@ -272,7 +272,7 @@ int cli_mcmc(int argc, char **argv) {
     }
     (void)sig_min;
 done:
-    if (works) for (k = 0; k < nt; k++) ppd_sim_work_free(&works[k]);
+    if (works) for (k = 0; k < nt; k++) ppd_sim_work_destroy(&works[k]);
     free(works); free(sps); free(users); free(xs); free(init); free(cand); free(cand_lp); free(sig); free(outf); free(js);
     ppd_mcmc_free(&ch);
     ppd_array_free(&x, NULL); ppd_array_free(&ea, NULL);

@@ -87,11 +87,11 @@ static int cli__meta_obs(const char *cmd, const char *meta, ppd_obs_model *om, p
     ppd_model_desc md;
     ppd_err e;
     if (!sp) sp = &own;
-    if (ppd_obs_desc_from_meta(meta, &md, od, sp, &e) != PPD_OK || ppd_obs_init(om, &md, od, &e) != PPD_OK) {
+    if (ppd_obs_desc_from_meta(meta, &md, od, sp, &e) != PPD_OK || ppd_obs_create(om, &md, od, &e) != PPD_OK) {
         fprintf(stderr, "ppdsbi %s: the model's meta.json: %s\n", cmd, e.msg);
         rc = CLI_BAD_INPUT;
     } else rc = CLI_OK;
-    free(own);   /* ppd_obs_init copied it */
+    free(own);   /* ppd_obs_create copied it */
     return rc;
 }
 int cli_obs_model_from_meta(const char *cmd, const char *meta, ppd_obs_model *om) {
@@ -156,7 +156,7 @@ int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath) {
                     om.d.snr_lo, om.d.snr_hi);
     }
 done:
-    ppd_obs_free(&om);
+    ppd_obs_destroy(&om);
     free(xj);
     return rc;
 }
@@ -306,6 +306,6 @@ int cli_observe(int argc, char **argv) {
 done:
     free(meta); free(js); free(x); free(sg); free(mk);
     ppd_obs_spectrum_free(&sp);
-    ppd_obs_free(&om);
+    ppd_obs_destroy(&om);
     return rc;
 }

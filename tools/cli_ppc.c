@@ -121,7 +121,7 @@ int cli_ppc(int argc, char **argv) {
         for (k = 0; k < L; k++) sig[k] = om.d.sigma_pix ? om.d.sigma_pix[k] : 1.0 / sqrt(om.d.snr_lo * om.d.snr_hi);
         fprintf(stderr, "ppdsbi ppc: no %s: sigma = the model's %s\n", jp, om.d.sigma_pix ? "error array" : "geometric-mean S/N");
     } else { fprintf(stderr, "ppdsbi ppc: no %s (from ppdsbi observe) and a noise-free model: no errors to compare with\n", jp); rc = CLI_BAD_INPUT; goto done; }
-    if ((st = ppd_obs_work_init(&w, &om, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
+    if ((st = ppd_obs_work_create(&w, &om, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     base = om.active && om.d.shape ? 0.0 : 1.0;
     ppd_rng_seed(&r, (uint64_t)seed, 0x99c);
     for (i = 0; i < n_use; i++) {
@@ -243,8 +243,8 @@ int cli_ppc(int argc, char **argv) {
     printf("  %-10s %10.4f %10.4f [%7.4f, %7.4f]\n", base == 1.0 ? "EW A" : "area", so.ew, cli__q(ew, ok, 0.5), cli__q(ew, ok, 0.16), cli__q(ew, ok, 0.84));
     printf("wrote %s and %s\n", out, jout);
 done:
-    ppd_obs_work_free(&w);
-    ppd_obs_free(&om);
+    ppd_obs_work_destroy(&w);
+    ppd_obs_destroy(&om);
     ppd_sbi_destroy(&m);
     ppd_array_free(&x, NULL); ppd_array_free(&s, NULL);
     free(xj); free(js); free(clean); free(pred); free(sig); free(col); free(med_clean); free(fw); free(vp); free(ew); free(vv); free(res); free(mk);

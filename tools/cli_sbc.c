@@ -83,7 +83,7 @@ static int cli__sbc_arrays(const char *theta_p, const char *post_p, const char *
     sd.n_bins = bins; sd.seed = (uint64_t)seed;
     memset(names, 0, sizeof names);
     cli_split_list(names_s, nbuf, sizeof nbuf, names, 64);
-    if (ppd_sbc_init(&s, &sd, D, N, &e)) { fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
+    if (ppd_sbc_create(&s, &sd, D, N, &e)) { fprintf(stderr, "ppdsbi sbc: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
     samp = (double *)malloc(sizeof(double) * (size_t)N * (size_t)D);
     lqs = (double *)malloc(sizeof(double) * (size_t)N);
     if (!samp || !lqs) { rc = CLI_IO; goto done; }
@@ -102,7 +102,7 @@ static int cli__sbc_arrays(const char *theta_p, const char *post_p, const char *
     cli_sbc_print_table(&s, names);
     printf("wrote %s\n", out);
 done:
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
     ppd_array_free(&th, NULL); ppd_array_free(&po, NULL); ppd_array_free(&lt, NULL);
     ppd_array_free(&lq, NULL); ppd_array_free(&bx, NULL);
     free(samp); free(lqs); free(lo); free(hi);
@@ -216,7 +216,7 @@ int cli_sbc_model(const char *model, const char *data, int n_samples, long n_tes
     if (rp.n_skipped) printf("skipped %d of %d cases whose rejection budget ran out\n", rp.n_skipped, M);
     printf("wrote %s\n", out);
 done:
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
     ppd_sbi_destroy(&m);
     ppd_array_free(&th, NULL); ppd_array_free(&xx, NULL);
     free(xsel); free(tsel);

@@ -134,7 +134,7 @@ int cli_simulate(int argc, char **argv) {
         if ((st = ppd_npy_load(o_err, &errarr, NULL, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s: %s\n", o_err, e.msg); return cli_exit_for(st); }
         od.sigma_pix = errarr.data; od.n_sigma_pix = (int)errarr.size;
     }
-    st = ppd_obs_init(&om, &md, &od, &e);
+    st = ppd_obs_create(&om, &md, &od, &e);
     ppd_array_free(&errarr, NULL);
     if (st != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s\n", e.msg); return cli_exit_for(st); }
 
@@ -142,7 +142,7 @@ int cli_simulate(int argc, char **argv) {
     i0 = (long)((double)n * shard_i / shard_k);
     i1 = (long)((double)n * (shard_i + 1) / shard_k);
     nrows = i1 - i0;
-    if (cli__mkdir_p(out) != 0) { fprintf(stderr, "ppdsbi simulate: cannot create directory '%s': %s\n", out, strerror(errno)); ppd_obs_free(&om); return CLI_IO; }
+    if (cli__mkdir_p(out) != 0) { fprintf(stderr, "ppdsbi simulate: cannot create directory '%s': %s\n", out, strerror(errno)); ppd_obs_destroy(&om); return CLI_IO; }
     theta = (float *)malloc(sizeof(float) * (size_t)(nrows > 0 ? nrows : 1) * (size_t)D);
     x = (float *)malloc(sizeof(float) * (size_t)(nrows > 0 ? nrows : 1) * (size_t)L);
     metacap = 64 * 1024 + (size_t)(bins + 2 * L) * 16;
@@ -172,6 +172,6 @@ int cli_simulate(int argc, char **argv) {
     rc = CLI_OK;
 done:
     free(theta); free(x); free(meta);
-    ppd_obs_free(&om);
+    ppd_obs_destroy(&om);
     return rc;
 }

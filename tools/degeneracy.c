@@ -337,7 +337,7 @@ int main(int argc, char **argv) {
     ws = (ppd_sim_work *)calloc((size_t)n_threads, sizeof *ws);
     if (!theta || !peak || !nudge || !nudge1 || !fish || !fish_ok || !xref || !cls || !cases || !ws) { fprintf(stderr, "out of memory\n"); return 1; }
     for (i = 0; i < n_threads; i++)
-        if (ppd_sim_work_init(&ws[i], &m, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
+        if (ppd_sim_work_create(&ws[i], &m, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
 
     /* test set: sequential draws, failures skipped (as the batch driver redraws) */
     ppd_rng_seed(&rng, seed, 0);
@@ -562,7 +562,7 @@ int main(int argc, char **argv) {
         free(v);
         free(v2);
     }
-    for (i = 0; i < n_threads; i++) ppd_sim_work_free(&ws[i]);
+    for (i = 0; i < n_threads; i++) ppd_sim_work_destroy(&ws[i]);
     free(theta); free(peak); free(nudge); free(nudge1); free(fish); free(fish_ok); free(xref); free(cls); free(cases); free(ws);
     return 0;
 }

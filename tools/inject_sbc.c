@@ -43,14 +43,14 @@ int main(int argc, char **argv) {
     if (argc > 5) seed = atoi(argv[5]);
     if (M < 2 || N < 10) { fprintf(stderr, "inject_sbc: M >= 2, N >= 10\n"); return 1; }
     if (ppd_sbi_load(&m, mpath, NULL, &e) != PPD_OK) { fprintf(stderr, "inject_sbc: %s: %s\n", mpath, e.msg); return 2; }
-    if (!m.meta || ppd_obs_desc_from_meta(m.meta, &md, &od, NULL, &e) != PPD_OK || ppd_obs_init(&om, &md, &od, &e) != PPD_OK) {
+    if (!m.meta || ppd_obs_desc_from_meta(m.meta, &md, &od, NULL, &e) != PPD_OK || ppd_obs_create(&om, &md, &od, &e) != PPD_OK) {
         fprintf(stderr, "inject_sbc: the model's meta: %s\n", m.meta ? e.msg : "missing"); return 2;
     }
     D = m.d; L = m.l;
     if (om.d_theta != D || om.n_pix != L || !om.active) { fprintf(stderr, "inject_sbc: model is not an observational model\n"); return 2; }
     /* the same observation on the model's own fine grid, no noise */
     odf = od; odf.v_lo = odf.v_hi = odf.dv = 0; odf.snr_lo = odf.snr_hi = 0; odf.sigma_pix = NULL; odf.n_sigma_pix = 0;
-    if (ppd_obs_init(&omf, &md, &odf, &e) != PPD_OK || ppd_obs_work_init(&wf, &omf, &e) != PPD_OK) { fprintf(stderr, "inject_sbc: %s\n", e.msg); return 2; }
+    if (ppd_obs_create(&omf, &md, &odf, &e) != PPD_OK || ppd_obs_work_create(&wf, &omf, &e) != PPD_OK) { fprintf(stderr, "inject_sbc: %s\n", e.msg); return 2; }
     nf = omf.n_pix;
     th_all = (float *)malloc(sizeof(float) * (size_t)M * D);
     post = (float *)malloc(sizeof(float) * (size_t)M * N * D);
@@ -132,7 +132,7 @@ int main(int argc, char **argv) {
         if (bad) { fprintf(stderr, "inject_sbc: %s\n", e.msg); return 3; }
     }
     printf("wrote %s/{theta,post,logq_true,logq}.npy (%d cases x %d samples x %d parameters)\n", out, done, N, D);
-    ppd_obs_work_free(&wf); ppd_obs_free(&omf); ppd_obs_free(&om); ppd_sbi_destroy(&m);
+    ppd_obs_work_destroy(&wf); ppd_obs_destroy(&omf); ppd_obs_destroy(&om); ppd_sbi_destroy(&m);
     free(th_all); free(post); free(lq); free(lt); free(yfine); free(x); free(sg); free(mk); free(ef); free(vf); free(eo); free(vo); free(text);
     return 0;
 }
