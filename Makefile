@@ -128,3 +128,6 @@ clean:
 	rm -rf build
 
 .PHONY: shared all examples test test-c asan cxx bench clean fuzz check-symbols demo paper observed
+
+# tools/bench.h: the clocks and the median that the benches and degeneracy share
+$(BENCHES) build/degeneracy: tools/bench.h

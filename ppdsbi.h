@@ -13028,7 +13028,7 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
         double *hi = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
         s = pk && lo && hi ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_deserialize: prior");
         for (i = 0; s == PPD_OK && i < d.d; i++) {
-            int32_t k;
+            int32_t k = 0;
             s = ppd_rd_i32(r, &k, "prior kind");
             if (s == PPD_OK) s = ppd_rd_f64(r, &lo[i], "prior lo");
             if (s == PPD_OK) s = ppd_rd_f64(r, &hi[i], "prior hi");

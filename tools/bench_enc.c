@@ -20,24 +20,8 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include "bench.h"
 
-static double now_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-
-static double cpu_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-
-static int cmp_d(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-static double median(double *v, int n) { qsort(v, (size_t)n, sizeof *v, cmp_d); return v[n / 2]; }
 
 typedef struct { const char *name; int L, f0, f1, f2; } cfg_t;
 static const cfg_t CFGS[2] = { { "ci", 1000, 32, 64, 128 }, { "paper", 4000, 128, 256, 512 } };
@@ -91,29 +75,29 @@ static fig_t run_ours(const cfg_t *c, int threads) {
     /* training steps: 1 warm-up, then timed */
     c0 = 0.0;
     for (k = -1; k < n_train; k++) {
-        double t0 = now_s(), lr, mom;
-        if (k == 0) c0 = cpu_s();
+        double t0 = bench_now(), lr, mom;
+        if (k == 0) c0 = bench_cpu();
         ppd_onecycle_get(&oc, k + 1, &lr, &mom);
         if (ppd_enc_loss_grad(&e, &wt, x, z, B, 0, 0, &loss, NULL) != PPD_OK) { fprintf(stderr, "bench_enc: %s\n", e.err.msg); return r; }
         ppd_adam_step(&adam, e.params, e.grads, (float)lr, (float)mom);
-        if (k >= 0) t[k] = now_s() - t0;
+        if (k >= 0) t[k] = bench_now() - t0;
     }
-    r.train_cpu = (double)B * n_train / (cpu_s() - c0);
-    r.train = B / median(t, n_train);
+    r.train_cpu = (double)B * n_train / (bench_cpu() - c0);
+    r.train = B / bench_median(t, n_train);
     for (k = -1; k < n_inf; k++) {
-        double t0 = now_s();
-        if (k == 0) c0 = cpu_s();
+        double t0 = bench_now();
+        if (k == 0) c0 = bench_cpu();
         ppd_enc_forward(&e, &wi, x, B, lat, &err);
-        if (k >= 0) t[k] = now_s() - t0;
+        if (k >= 0) t[k] = bench_now() - t0;
     }
-    r.infer_cpu = (double)B * n_inf / (cpu_s() - c0);
-    r.infer = B / median(t, n_inf);
+    r.infer_cpu = (double)B * n_inf / (bench_cpu() - c0);
+    r.infer = B / bench_median(t, n_inf);
     for (k = -1; k < n_lat; k++) {
-        double t0 = now_s();
+        double t0 = bench_now();
         ppd_enc_forward(&e, &wi, x, 1, lat, &err);
-        if (k >= 0) t[k] = now_s() - t0;
+        if (k >= 0) t[k] = bench_now() - t0;
     }
-    r.lat_ms = 1e3 * median(t, n_lat);
+    r.lat_ms = 1e3 * bench_median(t, n_lat);
     r.ok = 1;
     printf("{\"bench\":\"enc\",\"impl\":\"ppdsbi\",\"config\":\"%s\",\"threads\":%d,\"figure\":\"train_step_b128\",\"spectra_per_s\":%.2f,\"gflops\":%.1f,\"spectra_per_cpu_s\":%.2f,\"params\":%lu}\n",
            c->name, threads, r.train, r.train * 3.0 * fl * 1e-9, r.train_cpu, (unsigned long)e.n_params);

@@ -7,18 +7,7 @@
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
 #include <time.h>
-
-static double now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-
-static double cpu_now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
+#include "bench.h"
 
 /* Peer figures from a torch_maf.py JSON measured in the same sitting
    (PEER_MAF_JSON=path): key after "runs_by_threads" -> "<t>": {. */
@@ -46,16 +35,6 @@ static char *read_text(const char *path) {
     if (buf) buf[n] = '\0';
     fclose(f);
     return buf;
-}
-
-static int cmp_d(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
-static double median(double *v, int n) {
-    qsort(v, (size_t)n, sizeof(double), cmp_d);
-    return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
 /* Peer figures measured on this machine (bench README, tuned torch 1.13,
@@ -116,28 +95,28 @@ int main(void) {
         if (ppd_flow_trainer_create(&tr, &f, &td, n, theta, ctx, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
         ppd_flow_trainer_epoch(&tr, &e);   /* warm-up */
         for (rep = 0; rep < 7; rep++) {
-            double t0 = now(), c0 = cpu_now();
+            double t0 = bench_now(), c0 = bench_cpu();
             if (ppd_flow_trainer_epoch(&tr, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-            t_ep[rep] = now() - t0;
-            c_ep[rep] = cpu_now() - c0;
+            t_ep[rep] = bench_now() - t0;
+            c_ep[rep] = bench_cpu() - c0;
         }
-        tr_rate = (double)STEPS * BATCH / median(t_ep, 7);
-        cpu_rate = (double)STEPS * BATCH * th / median(c_ep, 7);   /* per core-second of CPU time */
+        tr_rate = (double)STEPS * BATCH / bench_median(t_ep, 7);
+        cpu_rate = (double)STEPS * BATCH * th / bench_median(c_ep, 7);   /* per core-second of CPU time */
         ppd_flow_log_prob(&f, 1000, theta, ctx, lp, th, &e);
         for (rep = 0; rep < 7; rep++) {
-            double t0 = now();
+            double t0 = bench_now();
             int k;
             for (k = 0; k < 20; k++) ppd_flow_log_prob(&f, 1000, theta + k * 10, ctx + k * 10, lp, th, &e);
-            t_lp[rep] = (now() - t0) / 20;
+            t_lp[rep] = (bench_now() - t0) / 20;
         }
-        lp_rate = 1000.0 / median(t_lp, 7);
+        lp_rate = 1000.0 / bench_median(t_lp, 7);
         ppd_flow_sample(&f, ctx, 10000, &r, NULL, smp, NULL, NULL, th, &e);
         for (rep = 0; rep < 7; rep++) {
-            double t0 = now();
+            double t0 = bench_now();
             if (ppd_flow_sample(&f, ctx + rep * C, 10000, &r, NULL, smp, NULL, NULL, th, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-            t_s[rep] = now() - t0;
+            t_s[rep] = bench_now() - t0;
         }
-        s_rate = 10000.0 / median(t_s, 7);
+        s_rate = 10000.0 / bench_median(t_s, 7);
         printf("{\"bench\":\"flow_train\",\"threads\":%d,\"batch\":%d,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"cpu_bound_samples_per_s\":%.0f,\"val_logq_after\":%.3f,\"params\":%lu,\"peer_source\":\"%s\"}\n",
                th, BATCH, tr_rate, peer_train[th - 1], tr_rate / peer_train[th - 1], cpu_rate, tr.last_val, (unsigned long)f.n_params, peer_src);
         printf("{\"bench\":\"flow_log_prob\",\"threads\":%d,\"batch\":1000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f}\n",

@@ -23,17 +23,12 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include "bench.h"
 #include <dlfcn.h>
 
 typedef void (*cblas_sgemm_fn)(int, int, int, int, int, int, float, const float *, int, const float *, int,
                                float, float *, int);
 typedef void (*blas_threads_fn)(int);
-
-static double now_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
 
 /* CPU time of the calling thread: with 1 thread both libraries compute in
    it, so this figure is insensitive to other processes sharing the cores. */
@@ -48,11 +43,6 @@ static double load1(void) {
     FILE *f = fopen("/proc/loadavg", "r");
     if (f) { if (fscanf(f, "%lf", &l) != 1) l = -1.0; fclose(f); }
     return l;
-}
-
-static int cmp_d(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return x < y ? -1 : x > y;
 }
 
 typedef struct shape { const char *tag; int M, N, K, ta, tb; } shape;
@@ -94,9 +84,9 @@ static long calibrate(const runner *r, int use_blas, const shape *s, int threads
     if (use_blas && r->blas_threads) r->blas_threads(threads);
     run_once(r, use_blas, s, threads);                 /* warm-up (thread pool, pages) */
     for (;;) {
-        t0 = now_s();
+        t0 = bench_now();
         for (i = 0; i < iters; i++) run_once(r, use_blas, s, threads);
-        dt = now_s() - t0;
+        dt = bench_now() - t0;
         if (dt >= min_s / 4) break;
         iters *= 2;
     }
@@ -107,10 +97,10 @@ static double time_rep(const runner *r, int use_blas, const shape *s, int thread
     double t0, c0;
     long i;
     if (use_blas && r->blas_threads) r->blas_threads(threads);
-    t0 = now_s(); c0 = cpu_s();
+    t0 = bench_now(); c0 = cpu_s();
     for (i = 0; i < iters; i++) run_once(r, use_blas, s, threads);
     *cpu = (cpu_s() - c0) / (double)iters;
-    return (now_s() - t0) / (double)iters;
+    return (bench_now() - t0) / (double)iters;
 }
 
 /* Median GFLOP/s over `reps` repeats of >= min_s seconds; when the peer is
@@ -133,13 +123,13 @@ static void measure(const runner *r, const shape *s, int threads, int reps, doub
     for (j = 0; j < 4; j++) {
         g[j] = 0.0;
         if ((j & 1) && !r->blas) continue;
-        qsort(t[j], (size_t)reps, sizeof t[j][0], cmp_d);
+        qsort(t[j], (size_t)reps, sizeof t[j][0], bench_cmp_double);
         g[j] = flop / t[j][reps / 2] * 1e-9;
     }
     for (j = 0; j < 2; j++) {
         ratio[j] = 0.0;
         if (!r->blas) continue;
-        qsort(rr[j], (size_t)reps, sizeof rr[j][0], cmp_d);
+        qsort(rr[j], (size_t)reps, sizeof rr[j][0], bench_cmp_double);
         ratio[j] = rr[j][reps / 2];
     }
 }

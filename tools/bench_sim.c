@@ -13,21 +13,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
-
-static double now_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-static double cpu_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-static int cmp_d(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return x < y ? -1 : x > y;
-}
+#include "bench.h"
 
 int main(int argc, char **argv) {
     int quick = argc > 1 && !strcmp(argv[1], "--quick");
@@ -46,13 +32,13 @@ int main(int argc, char **argv) {
         double tt[3], cc[3];
         ppd_batch_info info;
         for (rep = 0; rep < 3; rep++) {
-            double t0 = now_s(), c0 = cpu_s();
+            double t0 = bench_now(), c0 = bench_cpu();
             if (ppd_simulate_dataset(&m, 1, 0, n, nt, th, x, &info, NULL, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-            tt[rep] = now_s() - t0;
-            cc[rep] = cpu_s() - c0;
+            tt[rep] = bench_now() - t0;
+            cc[rep] = bench_cpu() - c0;
         }
-        qsort(tt, 3, sizeof tt[0], cmp_d);
-        qsort(cc, 3, sizeof cc[0], cmp_d);
+        qsort(tt, 3, sizeof tt[0], bench_cmp_double);
+        qsort(cc, 3, sizeof cc[0], bench_cmp_double);
         best[nt] = n / tt[1];
         if (nt == 1) cpu1 = cc[1] / n;
         printf("{\"bench\": \"sim\", \"figure\": \"spectra_per_s\", \"threads\": %d, \"bins\": %d, \"n\": %ld, "
@@ -75,15 +61,15 @@ int main(int argc, char **argv) {
             double ph[9];
             ppd_rng_seed(&r, 1, (uint64_t)i);
             ppd_prior_sample(&r, thd);
-            c0 = cpu_s();
+            c0 = bench_cpu();
             if (ppd_simulate(&m, thd, x, &w, NULL, &e) == PPD_OK) ok++;
-            t_all += cpu_s() - c0;
+            t_all += bench_cpu() - c0;
             ppd_param_physical(thd, ph);
             memset(&wd, 0, sizeof wd);
             wd.theta_deg = ph[2]; wd.va0 = ph[0]; wd.cs = ph[1] / (PPD_LINE_VK_AU_KMS * sqrt(10.0));
-            c0 = cpu_s();
+            c0 = bench_cpu();
             if (ppd_wind_solve(&wd, &sol, &e) == PPD_OK) { nw++; ppd_wind_sol_free(&sol); }
-            t_wind += cpu_s() - c0;
+            t_wind += bench_cpu() - c0;
         }
         printf("{\"bench\": \"sim\", \"figure\": \"cpu_ms_per_call\", \"threads\": 1, \"value\": %.3f, \"wind_ms\": %.3f, "
                "\"emission_profile_ms\": %.3f, \"ok\": %d, \"calls\": %ld}\n",

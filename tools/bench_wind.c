@@ -14,19 +14,10 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include "bench.h"
 #ifdef _OPENMP
 #include <omp.h>
 #endif
-
-static double now_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-static int cmp_d(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return x < y ? -1 : x > y;
-}
 
 typedef struct draw { double th, a, c; } draw;
 
@@ -36,7 +27,7 @@ static double run(const draw *dr, int n, int nthreads, const double *guess, int 
     int ok = 0, i;
     double ev = 0.0;
     (void)nthreads;
-    t0 = now_s();
+    t0 = bench_now();
 #ifdef _OPENMP
 #pragma omp parallel for num_threads(nthreads) schedule(static) reduction(+ : ok, ev)
 #endif
@@ -53,7 +44,7 @@ static double run(const draw *dr, int n, int nthreads, const double *guess, int 
             ppd_wind_sol_free(&w);
         }
     }
-    t1 = now_s();
+    t1 = bench_now();
     *nok = ok;
     *evals = ev;
     return t1 - t0;
@@ -76,7 +67,7 @@ int main(int argc, char **argv) {
     for (th = 1; th <= 2; th++) {
         double t[3];
         for (rep = 0; rep < 3; rep++) t[rep] = run(dr, n, th, NULL, &nok, &evals);
-        qsort(t, 3, sizeof t[0], cmp_d);
+        qsort(t, 3, sizeof t[0], bench_cmp_double);
         if (th == 1) cold1 = t[1];
         printf("{\"bench\":\"wind\",\"threads\":%d,\"n\":%d,\"solves_per_s\":%.1f,\"ms_per_solve\":%.4f,"
                "\"feasible\":%.3f,\"eps_evals_per_solve\":%.0f,\"vs_spec_bruteforce_100ms\":%.1f}\n",
@@ -90,11 +81,11 @@ int main(int argc, char **argv) {
         double t[3], tb0, tb, box[6] = {20.0, 70.0, 0.03, 1.0, 0.0605, 0.0856};
         int nok2 = 0;
         memset(&base, 0, sizeof base);
-        tb0 = now_s();
+        tb0 = bench_now();
         if (ppd_wind_table_build(&tab, &base, 8, 10, 6, box, &err) != PPD_OK) return 4;
-        tb = now_s() - tb0;
+        tb = bench_now() - tb0;
         for (rep = 0; rep < 3; rep++) {
-            double t0 = now_s();
+            double t0 = bench_now();
             nok2 = 0;
             for (i = 0; i < n; i++) {
                 ppd_wind_desc d;
@@ -105,9 +96,9 @@ int main(int argc, char **argv) {
                 if (ppd_wind_table_warm(&tab, d.theta_deg, d.va0, d.cs, &ws) == PPD_OK) d.warm = &ws;
                 if (ppd_wind_solve(&d, &w, &err) == PPD_OK) { nok2++; ppd_wind_sol_free(&w); }
             }
-            t[rep] = now_s() - t0;
+            t[rep] = bench_now() - t0;
         }
-        qsort(t, 3, sizeof t[0], cmp_d);
+        qsort(t, 3, sizeof t[0], bench_cmp_double);
         printf("{\"bench\":\"wind_warm_table\",\"threads\":1,\"n\":%d,\"solves_per_s\":%.1f,\"ms_per_solve\":%.4f,"
                "\"feasible\":%.3f,\"table_nodes\":480,\"table_build_s\":%.3f,\"vs_cold\":%.2f}\n", n, n / t[1],
                1e3 * t[1] / n, (double)nok2 / n, tb, cold1 / t[1]);
@@ -115,7 +106,7 @@ int main(int argc, char **argv) {
         ppd_wind_table_free(&tab);
     }
     {   /* the bracketed-only reference path (docs/wind.md; no Newton) */
-        double t0 = now_s();
+        double t0 = bench_now();
         int nok3 = 0;
         for (i = 0; i < n; i++) {
             ppd_wind_desc d;
@@ -125,7 +116,7 @@ int main(int argc, char **argv) {
             d.theta_deg = dr[i].th; d.va0 = dr[i].a; d.cs = dr[i].c; d.bracketed_only = 1;
             if (ppd_wind_solve(&d, &w, &err) == PPD_OK) { nok3++; ppd_wind_sol_free(&w); }
         }
-        t0 = now_s() - t0;
+        t0 = bench_now() - t0;
         printf("{\"bench\":\"wind_bracketed_only\",\"threads\":1,\"n\":%d,\"solves_per_s\":%.1f,\"ms_per_solve\":%.4f,"
                "\"default_vs_this\":%.2f}\n", n, n / t0, 1e3 * t0 / n, t0 / cold1);
         fflush(stdout);
@@ -138,13 +129,13 @@ int main(int argc, char **argv) {
         d.theta_deg = 45.0; d.va0 = 0.3; d.cs = 0.08;
         if (ppd_wind_solve(&d, &w, &err) == PPD_OK) {
             int m = quick ? 200000 : 2000000;
-            double acc = 0.0, t0 = now_s(), t1;
+            double acc = 0.0, t0 = bench_now(), t1;
             for (i = 0; i < m; i++) {
                 double rho, vp, vphi, s = 1e-3 * pow(1e6, (double)(i % 1000) / 1000.0);
                 ppd_wind_eval(&w, s, &rho, &vp, &vphi);
                 acc += rho + vp + vphi;
             }
-            t1 = now_s();
+            t1 = bench_now();
             printf("{\"bench\":\"wind_eval\",\"threads\":1,\"evals_per_s\":%.3g,\"ns_per_eval\":%.1f,\"check\":%.6g}\n",
                    m / (t1 - t0), 1e9 * (t1 - t0) / m, acc / m);
             ppd_wind_sol_free(&w);

@@ -22,6 +22,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include "bench.h"
 #ifdef _OPENMP
 #include <omp.h>
 #endif
@@ -46,21 +47,12 @@ typedef struct ctx {
     float x[NB];
 } ctx;
 
-static double now_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-static int cmpd(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return x < y ? -1 : (x > y ? 1 : 0);
-}
 /* quantile of n values (sorts v) */
 static double quant(double *v, int n, double p) {
     double u;
     int i;
     if (n <= 0) return NAN;
-    qsort(v, (size_t)n, sizeof *v, cmpd);
+    qsort(v, (size_t)n, sizeof *v, bench_cmp_double);
     u = p * (n - 1);
     i = (int)u;
     if (i >= n - 1) return v[n - 1];
@@ -324,7 +316,7 @@ int main(int argc, char **argv) {
     memset(&md, 0, sizeof md);
     md.line.n_bins = NB;
     if (ppd_model_init(&m, &md, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-    t_start = now_s();
+    t_start = bench_now();
     theta = (double *)malloc(sizeof(double) * (size_t)K * NP);
     peak = (double *)malloc(sizeof(double) * (size_t)K);
     nudge = (double *)malloc(sizeof(double) * (size_t)K * N_NUDGE);
@@ -452,7 +444,7 @@ int main(int argc, char **argv) {
         }
         for (i = 0; i < n_cases; i++) evals += cases[i].n_eval;
         printf("\n# K = %d test theta (%d primordial, %d cavity), %d cases, budget %ld simulate calls/case, "
-               "%ld calls, %.1f s\n", K, ncl[0], ncl[1], n_cases, budget, evals, now_s() - t_start);
+               "%ld calls, %.1f s\n", K, ncl[0], ncl[1], n_cases, budget, evals, bench_now() - t_start);
         printf("# nudge scale (median D, every parameter +-1%% of range): primordial %.2e, cavity %.2e\n", nz[0], nz[1]);
         for (k = 0; k < 2; k++) {
             printf("# single 1%% nudges, median D, %-10s:", CLS[k]);
