@@ -4195,6 +4195,23 @@ static double ppd__ode_norm(int n, const double *e, const double *y0, const doub
     return sqrt(s / (double)n);
 }
 
+/* Illinois regula falsi, the bracket update: c (f(c) = fc) replaces b when
+   c_like_b (same sign as fb), else a; an end kept twice in a row has its f
+   halved (Dowell & Jarratt 1971). side: 0 before the first update. Shared
+   by the ODE event locator and >>line's thermal balance. */
+static void ppd__illinois_keep(double *a, double *fa, double *b, double *fb, double c, double fc, int c_like_b,
+                               int *side) {
+    if (c_like_b) {
+        *b = c; *fb = fc;
+        if (*side == -1) *fa *= 0.5;
+        *side = -1;
+    } else {
+        *a = c; *fa = fc;
+        if (*side == 1) *fb *= 0.5;
+        *side = 1;
+    }
+}
+
 static int ppd__ode_finite(int n, const double *v) {
     int i;
     for (i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
@@ -4379,15 +4396,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
                         ppd_ode_dense(&step, tc, ye);
                         gc = d->event(d->user, tc, ye);
                         if (gc == 0.0) { ta = tb = tc; break; }
-                        if ((gc < 0) == (gb < 0)) {
-                            tb = tc; gb = gc;
-                            if (side == -1) ga *= 0.5;
-                            side = -1;
-                        } else {
-                            ta = tc; ga = gc;
-                            if (side == 1) gb *= 0.5;
-                            side = 1;
-                        }
+                        ppd__illinois_keep(&ta, &ga, &tb, &gb, tc, gc, (gc < 0) == (gb < 0), &side);
                     }
                     tc = (ta == tb) ? ta : ((fabs(ga) < fabs(gb)) ? ta : tb);
                     ppd_ode_dense(&step, tc, y);
@@ -6206,15 +6215,7 @@ static double ppd__line_th_illinois(ppd__thcell *q, double ua, double fa, double
         fc = ppd__line_th_eval(q, uc);
         if (ub != ua) *sl = (fb - fa) / (ub - ua);
         if (fabs(fc) < PPD__TH_FTOL || fabs(ub - ua) < 1e-4) return uc;
-        if ((fc > 0) == (fb > 0)) {
-            ub = uc; fb = fc;
-            if (side == -1) fa *= 0.5;
-            side = -1;
-        } else {
-            ua = uc; fa = fc;
-            if (side == 1) fb *= 0.5;
-            side = 1;
-        }
+        ppd__illinois_keep(&ua, &fa, &ub, &fb, uc, fc, (fc > 0) == (fb > 0), &side);
     }
     return uc;
 }
@@ -9501,6 +9502,18 @@ static void ppd__ad_bias_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
             }
 }
 
+/* Output of a per-channel op on x(N, C, ...) with parameter p: y shaped as
+   x (gradient if x or p needs one: *need), C channels of `inner` values. */
+static ppd_tensor *ppd__ad_chan_out(ppd_ad_tape *t, const char *op, ppd_tensor *x, ppd_tensor *p, int *need, size_t *C,
+                                    size_t *inner) {
+    ppd_tensor *y;
+    *need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, p);
+    y = ppd__ad_tensor(t, x->ndim, x->shape, *need, op);
+    *C = (size_t)x->shape[1];
+    *inner = x->size / ((size_t)x->shape[0] * *C);
+    return y;
+}
+
 PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
     const char *op = "bias";
     ppd_tensor *y;
@@ -9510,10 +9523,7 @@ PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, b);
     if (x->ndim < 2 || b->size != (size_t)x->shape[1])
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and b(C)", x, b);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, b);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, b, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -9553,10 +9563,7 @@ PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, pp
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, a);
     if (x->ndim < 2 || (a->size != 1 && a->size != (size_t)x->shape[1]))
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and a(C) or a(1)", x, a);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, a);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, a, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -15545,6 +15552,20 @@ static double ppd__plot_tx(const ppd_plot_axes_desc *d, double v, int isx) {
 PPD_API double ppd_plot_px(const ppd_plot_axes *ax, double x) { return ppd__plot_tx(&ax->d, x, 1); }
 PPD_API double ppd_plot_py(const ppd_plot_axes *ax, double y) { return ppd__plot_tx(&ax->d, y, 0); }
 
+/* Minor ticks at 2..9 x 10^e inside [lo, hi] on a log axis. */
+static void ppd__plot_minor_ticks(ppd_svg *svg, const ppd_plot_axes_desc *d, double lo, double hi, int e, int isx) {
+    int m;
+    for (m = 2; m <= 9; m++) {
+        double v = (double)m * pow(10.0, (double)e), pos;
+        if (v < lo || v > hi) continue;
+        pos = ppd__plot_tx(d, v, isx);
+        if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                              pos, d->y + d->h, pos, d->y + d->h + 2.5);
+        else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                          d->x - 2.5, pos, d->x, pos);
+    }
+}
+
 /* Tick marks and labels along one axis. */
 static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
     ppd_plot_axes_desc *d = &ax->d;
@@ -15563,32 +15584,11 @@ static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
             while ((e1 - e0) / every + 1 > 8) every++;
             decade_mode = 1;
             for (e = e0; e <= e1 && n < 64; e++) {
-                int m;
                 if ((e - e0) % every == 0) ticks[n++] = pow(10.0, (double)e);
-                /* minor ticks at 2..9 x 10^e */
-                for (m = 2; m <= 9 && every == 1; m++) {
-                    double v = (double)m * pow(10.0, (double)e), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
+                if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e, isx);
             }
             /* the decade below the range contributes minor ticks too */
-            if (every == 1) {
-                int m;
-                for (m = 2; m <= 9; m++) {
-                    double v = (double)m * pow(10.0, (double)(e0 - 1)), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
-            }
+            if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e0 - 1, isx);
         } else {
             ppd_plot_nice_ticks(lo, hi, target, ticks, 64, &n, &step);
         }

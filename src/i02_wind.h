@@ -28,6 +28,23 @@ static double ppd__ode_norm(int n, const double *e, const double *y0, const doub
     return sqrt(s / (double)n);
 }
 
+/* Illinois regula falsi, the bracket update: c (f(c) = fc) replaces b when
+   c_like_b (same sign as fb), else a; an end kept twice in a row has its f
+   halved (Dowell & Jarratt 1971). side: 0 before the first update. Shared
+   by the ODE event locator and >>line's thermal balance. */
+static void ppd__illinois_keep(double *a, double *fa, double *b, double *fb, double c, double fc, int c_like_b,
+                               int *side) {
+    if (c_like_b) {
+        *b = c; *fb = fc;
+        if (*side == -1) *fa *= 0.5;
+        *side = -1;
+    } else {
+        *a = c; *fa = fc;
+        if (*side == 1) *fb *= 0.5;
+        *side = 1;
+    }
+}
+
 static int ppd__ode_finite(int n, const double *v) {
     int i;
     for (i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
@@ -212,15 +229,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
                         ppd_ode_dense(&step, tc, ye);
                         gc = d->event(d->user, tc, ye);
                         if (gc == 0.0) { ta = tb = tc; break; }
-                        if ((gc < 0) == (gb < 0)) {
-                            tb = tc; gb = gc;
-                            if (side == -1) ga *= 0.5;
-                            side = -1;
-                        } else {
-                            ta = tc; ga = gc;
-                            if (side == 1) gb *= 0.5;
-                            side = 1;
-                        }
+                        ppd__illinois_keep(&ta, &ga, &tb, &gb, tc, gc, (gc < 0) == (gb < 0), &side);
                     }
                     tc = (ta == tb) ? ta : ((fabs(ga) < fabs(gb)) ? ta : tb);
                     ppd_ode_dense(&step, tc, y);

@@ -630,15 +630,7 @@ static double ppd__line_th_illinois(ppd__thcell *q, double ua, double fa, double
         fc = ppd__line_th_eval(q, uc);
         if (ub != ua) *sl = (fb - fa) / (ub - ua);
         if (fabs(fc) < PPD__TH_FTOL || fabs(ub - ua) < 1e-4) return uc;
-        if ((fc > 0) == (fb > 0)) {
-            ub = uc; fb = fc;
-            if (side == -1) fa *= 0.5;
-            side = -1;
-        } else {
-            ua = uc; fa = fc;
-            if (side == 1) fb *= 0.5;
-            side = 1;
-        }
+        ppd__illinois_keep(&ua, &fa, &ub, &fb, uc, fc, (fc > 0) == (fb > 0), &side);
     }
     return uc;
 }

@@ -434,6 +434,18 @@ static void ppd__ad_bias_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
             }
 }
 
+/* Output of a per-channel op on x(N, C, ...) with parameter p: y shaped as
+   x (gradient if x or p needs one: *need), C channels of `inner` values. */
+static ppd_tensor *ppd__ad_chan_out(ppd_ad_tape *t, const char *op, ppd_tensor *x, ppd_tensor *p, int *need, size_t *C,
+                                    size_t *inner) {
+    ppd_tensor *y;
+    *need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, p);
+    y = ppd__ad_tensor(t, x->ndim, x->shape, *need, op);
+    *C = (size_t)x->shape[1];
+    *inner = x->size / ((size_t)x->shape[0] * *C);
+    return y;
+}
+
 PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
     const char *op = "bias";
     ppd_tensor *y;
@@ -443,10 +455,7 @@ PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, b);
     if (x->ndim < 2 || b->size != (size_t)x->shape[1])
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and b(C)", x, b);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, b);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, b, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -486,10 +495,7 @@ PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, pp
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, a);
     if (x->ndim < 2 || (a->size != 1 && a->size != (size_t)x->shape[1]))
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and a(C) or a(1)", x, a);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, a);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, a, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;

@@ -242,6 +242,20 @@ static double ppd__plot_tx(const ppd_plot_axes_desc *d, double v, int isx) {
 PPD_API double ppd_plot_px(const ppd_plot_axes *ax, double x) { return ppd__plot_tx(&ax->d, x, 1); }
 PPD_API double ppd_plot_py(const ppd_plot_axes *ax, double y) { return ppd__plot_tx(&ax->d, y, 0); }
 
+/* Minor ticks at 2..9 x 10^e inside [lo, hi] on a log axis. */
+static void ppd__plot_minor_ticks(ppd_svg *svg, const ppd_plot_axes_desc *d, double lo, double hi, int e, int isx) {
+    int m;
+    for (m = 2; m <= 9; m++) {
+        double v = (double)m * pow(10.0, (double)e), pos;
+        if (v < lo || v > hi) continue;
+        pos = ppd__plot_tx(d, v, isx);
+        if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                              pos, d->y + d->h, pos, d->y + d->h + 2.5);
+        else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                          d->x - 2.5, pos, d->x, pos);
+    }
+}
+
 /* Tick marks and labels along one axis. */
 static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
     ppd_plot_axes_desc *d = &ax->d;
@@ -260,32 +274,11 @@ static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
             while ((e1 - e0) / every + 1 > 8) every++;
             decade_mode = 1;
             for (e = e0; e <= e1 && n < 64; e++) {
-                int m;
                 if ((e - e0) % every == 0) ticks[n++] = pow(10.0, (double)e);
-                /* minor ticks at 2..9 x 10^e */
-                for (m = 2; m <= 9 && every == 1; m++) {
-                    double v = (double)m * pow(10.0, (double)e), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
+                if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e, isx);
             }
             /* the decade below the range contributes minor ticks too */
-            if (every == 1) {
-                int m;
-                for (m = 2; m <= 9; m++) {
-                    double v = (double)m * pow(10.0, (double)(e0 - 1)), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
-            }
+            if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e0 - 1, isx);
         } else {
             ppd_plot_nice_ticks(lo, hi, target, ticks, 64, &n, &step);
         }
