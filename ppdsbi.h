@@ -7049,28 +7049,28 @@ PPD_API ppd_status ppd_spec_stats_compute(const ppd_model *m, const float *x, pp
     dv = 2.0 * m->d.line.v_max / nb;
     base = m->d.norm == PPD_NORM_CONTINUUM ? 1.0 : 0.0;
     for (k = 0; k < nb; k++) {
-        double y = x[k] - base, v = ppd_line_vbin(&m->d.line, k);
+        double y = (double)x[k] - base, v = ppd_line_vbin(&m->d.line, k);
         s0 += y; s1 += y * v;
         if (y > peak) { peak = y; kp = k; }
     }
     if (!(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_stats: no line above the continuum");
     st->centroid = s1 / s0;
     st->v_peak = ppd_line_vbin(&m->d.line, kp);
-    for (kl = 0; kl < nb && x[kl] - base < 0.5 * peak; kl++) {}
-    for (kr = nb - 1; kr >= 0 && x[kr] - base < 0.5 * peak; kr--) {}
+    for (kl = 0; kl < nb && (double)x[kl] - base < 0.5 * peak; kl++) {}
+    for (kr = nb - 1; kr >= 0 && (double)x[kr] - base < 0.5 * peak; kr--) {}
     vl = ppd_line_vbin(&m->d.line, kl);
     vr = ppd_line_vbin(&m->d.line, kr);
-    if (kl > 0) { double a = x[kl - 1] - base, b = x[kl] - base; vl -= dv * (b - 0.5 * peak) / (b - a); }
-    if (kr < nb - 1) { double a = x[kr + 1] - base, b = x[kr] - base; vr += dv * (b - 0.5 * peak) / (b - a); }
+    if (kl > 0) { double a = (double)x[kl - 1] - base, b = (double)x[kl] - base; vl -= dv * (b - 0.5 * peak) / (b - a); }
+    if (kr < nb - 1) { double a = (double)x[kr + 1] - base, b = (double)x[kr] - base; vr += dv * (b - 0.5 * peak) / (b - a); }
     st->fwhm = vr - vl;
     /* significant local maxima, merged unless separated by a real dip */
     for (k = 1; k < nb - 1 && ncand < 64; k++) {
-        double y = x[k] - base;
-        if (y >= 0.2 * peak && y >= x[k - 1] - base && y > x[k + 1] - base) {
+        double y = (double)x[k] - base;
+        if (y >= 0.2 * peak && y >= (double)x[k - 1] - base && y > (double)x[k + 1] - base) {
             if (ncand > 0) {
                 int a = cand[ncand - 1], j;
-                double lo = 1e300, ya = x[a] - base;
-                for (j = a; j <= k; j++) if (x[j] - base < lo) lo = x[j] - base;
+                double lo = 1e300, ya = (double)x[a] - base;
+                for (j = a; j <= k; j++) if ((double)x[j] - base < lo) lo = (double)x[j] - base;
                 if (lo >= 0.9 * PPD__MIN(ya, y)) { if (y > ya) cand[ncand - 1] = k; continue; }
             }
             cand[ncand++] = k;
@@ -7669,7 +7669,7 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
     for (k = 0; k < np; k++) {
         double v = ppd_obs_vpix(om, k), c = cont * (1.0 + slope * v / 100.0);
         double yc = c * (1.0 + w->val[k] / (1.0 + veil)), s = 0.0, yy;
-        if (rng) s = d->sigma_pix ? d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
+        if (rng) s = d->sigma_pix ? (double)d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
         yy = yc + (s > 0 ? s * ppd_rng_normal(rng) : 0.0);
         if (!isfinite(yy)) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "obs_simulate: pixel %d = %g", k, yy);
         y[k] = (float)yy;
@@ -7681,8 +7681,8 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (!(F > 3.0 * sF) || !(Fc > 0))
             return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: shape mode: line flux %g km/s below 3 sigma (%g)", F, sF);
         for (k = 0; k < np; k++) {
-            y[k] = (float)((y[k] - 1.0) / F);
-            if (clean) clean[k] = (float)((clean[k] - 1.0) / Fc);
+            y[k] = (float)(((double)y[k] - 1.0) / F);
+            if (clean) clean[k] = (float)(((double)clean[k] - 1.0) / Fc);
         }
     }
     return PPD_OK;
@@ -8060,7 +8060,7 @@ PPD_API ppd_status ppd_obs_read_file(const char *path, int err_col, ppd_obs_spec
         K = a.shape[1];
         if (err_col > (int)K) { ppd_array_free(&a, NULL); return ppd_err_set(err, PPD_ERR_FORMAT, "%s: error column %d but %d columns", path, err_col, (int)K); }
         for (i = 0; i < a.shape[0]; i++) {
-            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? a.data[i * K + (size_t)err_col - 1] : 0.0, err);
+            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? (double)a.data[i * K + (size_t)err_col - 1] : 0.0, err);
             if (st != PPD_OK) { ppd_array_free(&a, NULL); ppd_obs_spectrum_free(sp); return st; }
         }
         sp->n_cols = (int)K; sp->has_err = err_col > 0;
@@ -8260,8 +8260,8 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         double yl, yr;
         if (!mask[k]) { k++; continue; }
         for (e = k; e < n_pix && mask[e]; e++) {}
-        yl = k > 0 ? x[k - 1] : 1.0;
-        yr = e < n_pix ? x[e] : 1.0;
+        yl = k > 0 ? (double)x[k - 1] : 1.0;
+        yr = e < n_pix ? (double)x[e] : 1.0;
         for (q = k; q < e; q++) {
             double f = (q - k + 1.0) / (e - k + 1.0);
             x[q] = (float)(yl + (yr - yl) * f + med_sig * ppd_rng_normal(&rng));
@@ -8271,12 +8271,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     }
     {
         double F = 0.0, sF = 0.0;
-        for (k = 0; k < n_pix; k++) { F += (x[k] - 1.0) * dv; sF += (double)sigma[k] * sigma[k]; }
+        for (k = 0; k < n_pix; k++) { F += ((double)x[k] - 1.0) * dv; sF += (double)sigma[k] * (double)sigma[k]; }
         sF = sqrt(sF) * dv;
         inf.line_flux = F;
         if (rd.shape) {
             if (!(F > 3.0 * sF)) { st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: shape mode: line flux %g km/s is below 3 sigma (%g)", F, sF); goto done; }
-            for (k = 0; k < n_pix; k++) { x[k] = (float)((x[k] - 1.0) / F); sigma[k] = (float)(sigma[k] / F); }
+            for (k = 0; k < n_pix; k++) { x[k] = (float)(((double)x[k] - 1.0) / F); sigma[k] = (float)((double)sigma[k] / F); }
         }
     }
     for (k = 0; k < n_pix; k++)
@@ -8295,7 +8295,7 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (!y || !st || n < 2 || !(dv > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: NULL argument or n = %d", n);
     memset(st, 0, sizeof *st);
     for (k = 0; k < n; k++) {
-        double v = y[k] - base;
+        double v = (double)y[k] - base;
         s += v;
         if ((!mask || !mask[k]) && (kp < 0 || v > peak)) { peak = v; kp = k; }
     }
@@ -8303,11 +8303,11 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (kp < 0 || !(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: no line above the base %g", base);
     st->peak = peak;
     st->v_peak = v_lo + (kp + 0.5) * dv;
-    for (kl = kp; kl > 0 && y[kl - 1] - base >= 0.5 * peak; kl--) {}
-    for (kr = kp; kr < n - 1 && y[kr + 1] - base >= 0.5 * peak; kr++) {}
+    for (kl = kp; kl > 0 && (double)y[kl - 1] - base >= 0.5 * peak; kl--) {}
+    for (kr = kp; kr < n - 1 && (double)y[kr + 1] - base >= 0.5 * peak; kr++) {}
     vl = v_lo + (kl + 0.5) * dv; vr = v_lo + (kr + 0.5) * dv;
-    if (kl > 0) { double a0 = y[kl - 1] - base, b0 = y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
-    if (kr < n - 1) { double a0 = y[kr + 1] - base, b0 = y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kl > 0) { double a0 = (double)y[kl - 1] - base, b0 = (double)y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kr < n - 1) { double a0 = (double)y[kr + 1] - base, b0 = (double)y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
     st->fwhm = vr - vl;
     return PPD_OK;
 }
@@ -10735,8 +10735,8 @@ static double ppd__enc_sum(const float *PPD_RESTRICT a, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += a[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l];
     return s;
 }
 static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRICT b, int n) {
@@ -10746,8 +10746,8 @@ static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k] * b[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += (double)a[l] * b[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l] * (double)b[l];
     return s;
 }
 /* sum (a - m)^2 */
@@ -10758,7 +10758,7 @@ static double ppd__enc_sqdev(const float *PPD_RESTRICT a, float m, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) { float t = a[l + k] - m; acc[k] += t * t; }
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
     for (; l < n; l++) { double t = a[l] - m; s += t * t; }
     return s;
 }
@@ -10929,11 +10929,11 @@ PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c
             float *sm = c->sm + at, mx = a[0];
             double se = 0.0, f = 0.0;
             for (l = 1; l < len[4]; l++) if (a[l] > mx) mx = a[l];
-            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += sm[l]; }
-            for (l = 0; l < len[4]; l++) { sm[l] = (float)(sm[l] / se); f += (double)h[l] * sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += (double)sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = (float)((double)sm[l] / se); f += (double)h[l] * (double)sm[l]; }
             feat[k] = (float)f;
         }
-        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - e->aux_mean) / e->aux_std);
+        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - (double)e->aux_mean) / (double)e->aux_std);
         /* MLP */
         for (i = 0; i < e->n_layers; i++) {
             int ni = e->width[i], no = e->width[i + 1], last = i == e->n_layers - 1;
@@ -10958,8 +10958,8 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += x[l + k] > 0.0f ? 0.0f : dz[l + k] * x[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) ga += acc[k];
-    for (; l < n; l++) ga += x[l] > 0.0f ? 0.0f : dz[l] * x[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) ga += (double)acc[k];
+    for (; l < n; l++) ga += (double)(x[l] > 0.0f ? 0.0f : dz[l] * x[l]);
     for (l = 0; l < n; l++) dz[l] = x[l] > 0.0f ? dz[l] : a * dz[l];
     *da += (float)ga;
 }
@@ -11164,7 +11164,7 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, masks, &bad);
             if (s == PPD_OK) {
                 for (j = 0; j < gn * S; j++) {
-                    double r = (double)lat[j] - zt[(size_t)i * S + j];
+                    double r = (double)lat[j] - (double)zt[(size_t)i * S + j];
                     ch->loss += r * r;
                     ch->dlat[j] = (float)(scale * r);
                 }
@@ -11211,8 +11211,8 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
             for (g = 0; g < gn; g++)
                 for (j = 0; j < S; j++) {
-                    double z = ((double)theta[(size_t)(i + g) * S + j] - enc->theta_mean[j]) / enc->theta_std[j];
-                    double r = lat[(size_t)g * S + j] - z;
+                    double z = ((double)theta[(size_t)(i + g) * S + j] - (double)enc->theta_mean[j]) / (double)enc->theta_std[j];
+                    double r = (double)lat[(size_t)g * S + j] - z;
                     ch->loss += r * r;
                 }
         }
@@ -11230,14 +11230,14 @@ PPD_API ppd_status ppd_enc_r2_score(const float *pred, const float *truth, int n
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_r2_score: NULL argument or n = %d < 2, S = %d", n, S);
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0, sr = 0.0;
-        for (i = 0; i < n; i++) m += truth[(size_t)i * S + j];
+        for (i = 0; i < n; i++) m += (double)truth[(size_t)i * S + j];
         m /= n;
         for (i = 0; i < n; i++) {
-            double y = truth[(size_t)i * S + j], r = pred[(size_t)i * S + j] - y;
+            double y = (double)truth[(size_t)i * S + j], r = (double)pred[(size_t)i * S + j] - y;
             ss += (y - m) * (y - m);
             sr += r * r;
         }
-        r2[j] = ss > 0.0 ? 1.0 - sr / ss : NAN;
+        r2[j] = ss > 0.0 ? 1.0 - sr / ss : (double)NAN;
     }
     return PPD_OK;
 }
@@ -11461,9 +11461,9 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
     /* standardisation from the training part */
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0;
-        for (i = 0; i < tr->n_train; i++) m += theta[(size_t)tr->idx[i] * S + j];
+        for (i = 0; i < tr->n_train; i++) m += (double)theta[(size_t)tr->idx[i] * S + j];
         m /= tr->n_train;
-        for (i = 0; i < tr->n_train; i++) { double t = theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
+        for (i = 0; i < tr->n_train; i++) { double t = (double)theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
         ss = sqrt(ss / tr->n_train);
         if (!(ss > 0.0)) {
             ppd_enc_trainer_destroy(tr);
@@ -11565,8 +11565,8 @@ static ppd_status ppd__enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (ppd_enc_forward(e, &tr->ws, tr->xb, bn, lat, &tr->err) != PPD_OK) { tr->stopped = 1; return tr->err.status; }
         for (i = 0; i < bn; i++)
             for (j = 0; j < S; j++) {
-                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - e->theta_mean[j]) / e->theta_std[j];
-                double r = lat[(size_t)i * S + j] - z;
+                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - (double)e->theta_mean[j]) / (double)e->theta_std[j];
+                double r = (double)lat[(size_t)i * S + j] - z;
                 bl += r * r;
             }
         vsum += bl;
@@ -11737,8 +11737,8 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
         result->epochs_run = tr.epoch;
         result->best_epoch = tr.best_epoch;
         result->best_val = tr.best_val;
-        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : NAN;
-        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : NAN;
+        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : (double)NAN;
+        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : (double)NAN;
     }
     ppd_enc_trainer_destroy(&tr);
     return s;
@@ -12308,14 +12308,14 @@ static ppd_status ppd__flow_zstats(int n, int dim, const float *x, const float *
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
         cnt++;
-        for (j = 0; j < dim; j++) acc[j] += row[j];
+        for (j = 0; j < dim; j++) acc[j] += (double)row[j];
     }
     if (cnt < 2) { free(acc); return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: z-score of %s needs >= 2 finite rows, got %ld", what, cnt); }
     for (j = 0; j < dim; j++) acc[j] /= (double)cnt;
     for (i = 0; i < n; i++) {
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
-        for (j = 0; j < dim; j++) { double dv = row[j] - acc[j]; acc[dim + j] += dv * dv; }
+        for (j = 0; j < dim; j++) { double dv = (double)row[j] - acc[j]; acc[dim + j] += dv * dv; }
     }
     for (j = 0; j < dim; j++) {
         double s = sqrt(acc[dim + j] / (double)(cnt - 1));
@@ -12948,7 +12948,7 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
     ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
         int b;
-        for (b = 0; b < tw->B; b++) tot += tw->lp[(size_t)ti * tw->B + b];
+        for (b = 0; b < tw->B; b++) tot += (double)tw->lp[(size_t)ti * tw->B + b];
         if (need_grad && ti > 0) {
             const float *g = tw->g + (size_t)(ti - 1) * P;
             for (q = 0; q < P; q++) grad[q] += g[q];
@@ -13119,13 +13119,13 @@ PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, co
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
     if (!(d.lr > 0.0f) || !(d.val_frac >= 0.0f && d.val_frac < 1.0f))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)d.lr, (double)d.val_frac);
     for (i = 0; i < n; i++)
         if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || (f->c > 0 && !ppd__flow_row_finite(ctx + (size_t)i * f->c, f->c)))
             return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_create: row %d has a non-finite value (drop such rows first)", i);
     a = &f->allocator;
     tr->d = d; tr->flow = f; tr->theta = theta; tr->ctx = ctx; tr->n = n;
-    tr->n_val = (int)((double)n * d.val_frac);
+    tr->n_val = (int)((double)n * (double)d.val_frac);
     if (tr->n_val >= n) tr->n_val = n - 1;
     tr->n_train = n - tr->n_val;
     bsz = d.batch < tr->n_train ? d.batch : tr->n_train;
@@ -13200,7 +13200,7 @@ static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) 
     lp = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)tr->n_val);
     if (!lp) { *st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: validation buffer"); return 0.0; }
     *st = ppd_flow_log_prob(f, tr->n_val, tr->vth, f->c > 0 ? tr->vcx : NULL, lp, tr->d.n_threads, err);
-    for (i = 0; i < tr->n_val; i++) s += lp[i];
+    for (i = 0; i < tr->n_val; i++) s += (double)lp[i];
     ppd_free(&f->allocator, lp);
     return s / tr->n_val;
 }
@@ -13219,7 +13219,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
     steps = tr->n_train / bsz;
     lr = tr->d.lr;
     if (tr->d.lr_cosine)
-        lr = (float)(tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
+        lr = (float)((double)tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
     for (st = 0; st < steps; st++) {
         double sum;
         float norm = 0.0f;
@@ -13228,7 +13228,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
         ppd__flow_gather(tr, tr->idx + (size_t)st * bsz, bsz, tr->bth, tr->bcx);
         sum = ppd__flow_step_grad(f, (ppd__flow_tws *)tr->ws, bsz, tr->bth, f->c > 0 ? tr->bcx : NULL, f->grads, 1);
         if (!isfinite(sum))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, tr->d.lr);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, (double)tr->d.lr);
         nn = ppd__flow_sumsq(f->grads, f->n_params);
         norm = (float)sqrt(nn);
         if (!isfinite(norm))
@@ -13666,7 +13666,7 @@ static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
     if (s == PPD_OK) s = ck->st;
     if (s == PPD_OK) s = ppd_enc_trainer_finish(&etr, err);
     best_val = etr.best_val;
-    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
+    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : (double)NAN;
     if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
     ppd_enc_trainer_destroy(&etr);
     if (s == PPD_OK && best_val > 1.25 * final_train)
@@ -13717,11 +13717,11 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
         ppd_rng_seed(&nr, sd->seed, 0x4e4f4953u /* "NOIS" */);
         for (q = 0; q < C; q++) {
             double mu = 0.0, var = 0.0, sdq;
-            for (k = 0; k < n; k++) mu += nc[(size_t)k * C + q];
+            for (k = 0; k < n; k++) mu += (double)nc[(size_t)k * C + q];
             mu /= n;
-            for (k = 0; k < n; k++) { double e = nc[(size_t)k * C + q] - mu; var += e * e; }
+            for (k = 0; k < n; k++) { double e = (double)nc[(size_t)k * C + q] - mu; var += e * e; }
             sdq = sqrt(var / (n - 1));
-            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)(sd->ctx_noise * sdq * ppd_rng_normal(&nr));
+            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)((double)sd->ctx_noise * sdq * ppd_rng_normal(&nr));
         }
         ppd_free(&m->allocator, *own_cx);
         *own_cx = nc; *fcx = nc;
@@ -14046,9 +14046,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
        (torch defaults, lr 0.01) on u = theta / sd, whose gradient is -g sd */
     for (j = 0; j < D; j++) {
         double a = 0.0, q = 0.0;
-        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        for (i = 0; i < n; i++) a += (double)smp[(size_t)i * D + j];
         a /= n;
-        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        for (i = 0; i < n; i++) { double e = (double)smp[(size_t)i * D + j] - a; q += e * e; }
         psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
         if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
     }
@@ -14067,7 +14067,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
         if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
         for (j = 0; j < D; j++) {
             cur[j] = u[j] * psd[j];
-            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            if (m->truncate || m->flow.has_tf) { if ((double)cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if ((double)cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {
@@ -14240,7 +14240,7 @@ PPD_API double ppd_sbc_gamma_q(double a, double x) {
 
 PPD_API double ppd_sbc_chi2_sf(double x, double dof) {
     if (!(dof > 0.0)) return NAN;
-    if (x <= 0.0) return x == 0.0 ? 1.0 : NAN;
+    if (x <= 0.0) return x == 0.0 ? 1.0 : (double)NAN;
     return ppd_sbc_gamma_q(0.5 * dof, 0.5 * x);
 }
 
@@ -14524,7 +14524,7 @@ PPD_API ppd_status ppd_sbc_coverage(const ppd_sbc *s, int j, double level, doubl
             m++;
         }
     }
-    *ecp = m ? (double)c / (double)m : NAN;
+    *ecp = m ? (double)c / (double)m : (double)NAN;
     return PPD_OK;
 }
 
@@ -14913,7 +14913,7 @@ PPD_API void ppd_mcmc_free(ppd_mcmc *ch) {
 static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const double *th, double *lp, ppd_err *e) {
     ppd_status s = md->logp(user, th, md->d, lp, e);
     if (s != PPD_OK) { if (e->status == PPD_OK) ppd_err_set(e, s, "mcmc: log density returned %s", ppd_status_str(s)); return s; }
-    if (isnan(*lp) || *lp == INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
+    if (isnan(*lp) || *lp == (double)INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
     return PPD_OK;
 }
 
@@ -14993,7 +14993,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     }
     for (k = 0; k < W; k++) {
         if (terr[k].status != PPD_OK) { st = ppd_err_set(err, terr[k].status, "mcmc: walker %d start: %s", k, terr[k].msg); goto fail; }
-        if (!(lp[k] > -INFINITY)) {
+        if (!(lp[k] > -(double)INFINITY)) {
             st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: walker %d starts where log p = -inf (outside the support)", k);
             goto fail;
         }
@@ -15018,7 +15018,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
                     y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
                 lacc = log(ppd_rng_uniform(r));
                 if (terr[k].status == PPD_OK && ppd__mcmc_eval(&md, u, y, &lnew, &terr[k]) == PPD_OK &&
-                    lnew > -INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
+                    lnew > -(double)INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
                     memcpy(pos + (size_t)k * D, y, sizeof(double) * (size_t)D);
                     lp[k] = lnew;
                     if (step >= md.n_burn) nacc[k]++;
@@ -15174,7 +15174,7 @@ PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, in
     /* z-score by sample a (the reference), as the sbi benchmark does */
     for (j = 0; j < d; j++) {
         double s = 0.0, s2 = 0.0;
-        for (i = 0; i < na; i++) s += a[i * d + j];
+        for (i = 0; i < na; i++) s += (double)a[i * d + j];
         s /= (double)na;
         for (i = 0; i < na; i++) s2 += ((double)a[i * d + j] - s) * ((double)a[i * d + j] - s);
         mu[j] = cd.no_zscore ? 0.0 : s;
@@ -15296,7 +15296,7 @@ PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, dou
         if (isnan(theta[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_log_post: theta[%d] is NaN", k);
         if ((sp->lo && theta[k] < sp->lo[k]) || (sp->hi && theta[k] > sp->hi[k])) return PPD_OK;
     }
-    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -INFINITY)) return PPD_OK;
+    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -(double)INFINITY)) return PPD_OK;
     if (ppd_simulate(sp->model, theta, sp->xs, sp->work, NULL, &e2) != PPD_OK) { sp->n_fail++; return PPD_OK; }
     L = ppd_model_nx(sp->model);
     for (k = 0; k < L; k++) {

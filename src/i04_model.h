@@ -354,28 +354,28 @@ PPD_API ppd_status ppd_spec_stats_compute(const ppd_model *m, const float *x, pp
     dv = 2.0 * m->d.line.v_max / nb;
     base = m->d.norm == PPD_NORM_CONTINUUM ? 1.0 : 0.0;
     for (k = 0; k < nb; k++) {
-        double y = x[k] - base, v = ppd_line_vbin(&m->d.line, k);
+        double y = (double)x[k] - base, v = ppd_line_vbin(&m->d.line, k);
         s0 += y; s1 += y * v;
         if (y > peak) { peak = y; kp = k; }
     }
     if (!(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_stats: no line above the continuum");
     st->centroid = s1 / s0;
     st->v_peak = ppd_line_vbin(&m->d.line, kp);
-    for (kl = 0; kl < nb && x[kl] - base < 0.5 * peak; kl++) {}
-    for (kr = nb - 1; kr >= 0 && x[kr] - base < 0.5 * peak; kr--) {}
+    for (kl = 0; kl < nb && (double)x[kl] - base < 0.5 * peak; kl++) {}
+    for (kr = nb - 1; kr >= 0 && (double)x[kr] - base < 0.5 * peak; kr--) {}
     vl = ppd_line_vbin(&m->d.line, kl);
     vr = ppd_line_vbin(&m->d.line, kr);
-    if (kl > 0) { double a = x[kl - 1] - base, b = x[kl] - base; vl -= dv * (b - 0.5 * peak) / (b - a); }
-    if (kr < nb - 1) { double a = x[kr + 1] - base, b = x[kr] - base; vr += dv * (b - 0.5 * peak) / (b - a); }
+    if (kl > 0) { double a = (double)x[kl - 1] - base, b = (double)x[kl] - base; vl -= dv * (b - 0.5 * peak) / (b - a); }
+    if (kr < nb - 1) { double a = (double)x[kr + 1] - base, b = (double)x[kr] - base; vr += dv * (b - 0.5 * peak) / (b - a); }
     st->fwhm = vr - vl;
     /* significant local maxima, merged unless separated by a real dip */
     for (k = 1; k < nb - 1 && ncand < 64; k++) {
-        double y = x[k] - base;
-        if (y >= 0.2 * peak && y >= x[k - 1] - base && y > x[k + 1] - base) {
+        double y = (double)x[k] - base;
+        if (y >= 0.2 * peak && y >= (double)x[k - 1] - base && y > (double)x[k + 1] - base) {
             if (ncand > 0) {
                 int a = cand[ncand - 1], j;
-                double lo = 1e300, ya = x[a] - base;
-                for (j = a; j <= k; j++) if (x[j] - base < lo) lo = x[j] - base;
+                double lo = 1e300, ya = (double)x[a] - base;
+                for (j = a; j <= k; j++) if ((double)x[j] - base < lo) lo = (double)x[j] - base;
                 if (lo >= 0.9 * PPD__MIN(ya, y)) { if (y > ya) cand[ncand - 1] = k; continue; }
             }
             cand[ncand++] = k;

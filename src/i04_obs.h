@@ -278,7 +278,7 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
     for (k = 0; k < np; k++) {
         double v = ppd_obs_vpix(om, k), c = cont * (1.0 + slope * v / 100.0);
         double yc = c * (1.0 + w->val[k] / (1.0 + veil)), s = 0.0, yy;
-        if (rng) s = d->sigma_pix ? d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
+        if (rng) s = d->sigma_pix ? (double)d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
         yy = yc + (s > 0 ? s * ppd_rng_normal(rng) : 0.0);
         if (!isfinite(yy)) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "obs_simulate: pixel %d = %g", k, yy);
         y[k] = (float)yy;
@@ -290,8 +290,8 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (!(F > 3.0 * sF) || !(Fc > 0))
             return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: shape mode: line flux %g km/s below 3 sigma (%g)", F, sF);
         for (k = 0; k < np; k++) {
-            y[k] = (float)((y[k] - 1.0) / F);
-            if (clean) clean[k] = (float)((clean[k] - 1.0) / Fc);
+            y[k] = (float)(((double)y[k] - 1.0) / F);
+            if (clean) clean[k] = (float)(((double)clean[k] - 1.0) / Fc);
         }
     }
     return PPD_OK;
@@ -669,7 +669,7 @@ PPD_API ppd_status ppd_obs_read_file(const char *path, int err_col, ppd_obs_spec
         K = a.shape[1];
         if (err_col > (int)K) { ppd_array_free(&a, NULL); return ppd_err_set(err, PPD_ERR_FORMAT, "%s: error column %d but %d columns", path, err_col, (int)K); }
         for (i = 0; i < a.shape[0]; i++) {
-            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? a.data[i * K + (size_t)err_col - 1] : 0.0, err);
+            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? (double)a.data[i * K + (size_t)err_col - 1] : 0.0, err);
             if (st != PPD_OK) { ppd_array_free(&a, NULL); ppd_obs_spectrum_free(sp); return st; }
         }
         sp->n_cols = (int)K; sp->has_err = err_col > 0;
@@ -869,8 +869,8 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         double yl, yr;
         if (!mask[k]) { k++; continue; }
         for (e = k; e < n_pix && mask[e]; e++) {}
-        yl = k > 0 ? x[k - 1] : 1.0;
-        yr = e < n_pix ? x[e] : 1.0;
+        yl = k > 0 ? (double)x[k - 1] : 1.0;
+        yr = e < n_pix ? (double)x[e] : 1.0;
         for (q = k; q < e; q++) {
             double f = (q - k + 1.0) / (e - k + 1.0);
             x[q] = (float)(yl + (yr - yl) * f + med_sig * ppd_rng_normal(&rng));
@@ -880,12 +880,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     }
     {
         double F = 0.0, sF = 0.0;
-        for (k = 0; k < n_pix; k++) { F += (x[k] - 1.0) * dv; sF += (double)sigma[k] * sigma[k]; }
+        for (k = 0; k < n_pix; k++) { F += ((double)x[k] - 1.0) * dv; sF += (double)sigma[k] * (double)sigma[k]; }
         sF = sqrt(sF) * dv;
         inf.line_flux = F;
         if (rd.shape) {
             if (!(F > 3.0 * sF)) { st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: shape mode: line flux %g km/s is below 3 sigma (%g)", F, sF); goto done; }
-            for (k = 0; k < n_pix; k++) { x[k] = (float)((x[k] - 1.0) / F); sigma[k] = (float)(sigma[k] / F); }
+            for (k = 0; k < n_pix; k++) { x[k] = (float)(((double)x[k] - 1.0) / F); sigma[k] = (float)((double)sigma[k] / F); }
         }
     }
     for (k = 0; k < n_pix; k++)
@@ -904,7 +904,7 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (!y || !st || n < 2 || !(dv > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: NULL argument or n = %d", n);
     memset(st, 0, sizeof *st);
     for (k = 0; k < n; k++) {
-        double v = y[k] - base;
+        double v = (double)y[k] - base;
         s += v;
         if ((!mask || !mask[k]) && (kp < 0 || v > peak)) { peak = v; kp = k; }
     }
@@ -912,11 +912,11 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (kp < 0 || !(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: no line above the base %g", base);
     st->peak = peak;
     st->v_peak = v_lo + (kp + 0.5) * dv;
-    for (kl = kp; kl > 0 && y[kl - 1] - base >= 0.5 * peak; kl--) {}
-    for (kr = kp; kr < n - 1 && y[kr + 1] - base >= 0.5 * peak; kr++) {}
+    for (kl = kp; kl > 0 && (double)y[kl - 1] - base >= 0.5 * peak; kl--) {}
+    for (kr = kp; kr < n - 1 && (double)y[kr + 1] - base >= 0.5 * peak; kr++) {}
     vl = v_lo + (kl + 0.5) * dv; vr = v_lo + (kr + 0.5) * dv;
-    if (kl > 0) { double a0 = y[kl - 1] - base, b0 = y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
-    if (kr < n - 1) { double a0 = y[kr + 1] - base, b0 = y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kl > 0) { double a0 = (double)y[kl - 1] - base, b0 = (double)y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kr < n - 1) { double a0 = (double)y[kr + 1] - base, b0 = (double)y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
     st->fwhm = vr - vl;
     return PPD_OK;
 }

@@ -362,8 +362,8 @@ static double ppd__enc_sum(const float *PPD_RESTRICT a, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += a[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l];
     return s;
 }
 static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRICT b, int n) {
@@ -373,8 +373,8 @@ static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k] * b[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += (double)a[l] * b[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l] * (double)b[l];
     return s;
 }
 /* sum (a - m)^2 */
@@ -385,7 +385,7 @@ static double ppd__enc_sqdev(const float *PPD_RESTRICT a, float m, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) { float t = a[l + k] - m; acc[k] += t * t; }
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
     for (; l < n; l++) { double t = a[l] - m; s += t * t; }
     return s;
 }
@@ -556,11 +556,11 @@ PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c
             float *sm = c->sm + at, mx = a[0];
             double se = 0.0, f = 0.0;
             for (l = 1; l < len[4]; l++) if (a[l] > mx) mx = a[l];
-            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += sm[l]; }
-            for (l = 0; l < len[4]; l++) { sm[l] = (float)(sm[l] / se); f += (double)h[l] * sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += (double)sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = (float)((double)sm[l] / se); f += (double)h[l] * (double)sm[l]; }
             feat[k] = (float)f;
         }
-        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - e->aux_mean) / e->aux_std);
+        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - (double)e->aux_mean) / (double)e->aux_std);
         /* MLP */
         for (i = 0; i < e->n_layers; i++) {
             int ni = e->width[i], no = e->width[i + 1], last = i == e->n_layers - 1;
@@ -585,8 +585,8 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += x[l + k] > 0.0f ? 0.0f : dz[l + k] * x[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) ga += acc[k];
-    for (; l < n; l++) ga += x[l] > 0.0f ? 0.0f : dz[l] * x[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) ga += (double)acc[k];
+    for (; l < n; l++) ga += (double)(x[l] > 0.0f ? 0.0f : dz[l] * x[l]);
     for (l = 0; l < n; l++) dz[l] = x[l] > 0.0f ? dz[l] : a * dz[l];
     *da += (float)ga;
 }
@@ -791,7 +791,7 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, masks, &bad);
             if (s == PPD_OK) {
                 for (j = 0; j < gn * S; j++) {
-                    double r = (double)lat[j] - zt[(size_t)i * S + j];
+                    double r = (double)lat[j] - (double)zt[(size_t)i * S + j];
                     ch->loss += r * r;
                     ch->dlat[j] = (float)(scale * r);
                 }
@@ -838,8 +838,8 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
             for (g = 0; g < gn; g++)
                 for (j = 0; j < S; j++) {
-                    double z = ((double)theta[(size_t)(i + g) * S + j] - enc->theta_mean[j]) / enc->theta_std[j];
-                    double r = lat[(size_t)g * S + j] - z;
+                    double z = ((double)theta[(size_t)(i + g) * S + j] - (double)enc->theta_mean[j]) / (double)enc->theta_std[j];
+                    double r = (double)lat[(size_t)g * S + j] - z;
                     ch->loss += r * r;
                 }
         }
@@ -857,14 +857,14 @@ PPD_API ppd_status ppd_enc_r2_score(const float *pred, const float *truth, int n
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_r2_score: NULL argument or n = %d < 2, S = %d", n, S);
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0, sr = 0.0;
-        for (i = 0; i < n; i++) m += truth[(size_t)i * S + j];
+        for (i = 0; i < n; i++) m += (double)truth[(size_t)i * S + j];
         m /= n;
         for (i = 0; i < n; i++) {
-            double y = truth[(size_t)i * S + j], r = pred[(size_t)i * S + j] - y;
+            double y = (double)truth[(size_t)i * S + j], r = (double)pred[(size_t)i * S + j] - y;
             ss += (y - m) * (y - m);
             sr += r * r;
         }
-        r2[j] = ss > 0.0 ? 1.0 - sr / ss : NAN;
+        r2[j] = ss > 0.0 ? 1.0 - sr / ss : (double)NAN;
     }
     return PPD_OK;
 }
@@ -1088,9 +1088,9 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
     /* standardisation from the training part */
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0;
-        for (i = 0; i < tr->n_train; i++) m += theta[(size_t)tr->idx[i] * S + j];
+        for (i = 0; i < tr->n_train; i++) m += (double)theta[(size_t)tr->idx[i] * S + j];
         m /= tr->n_train;
-        for (i = 0; i < tr->n_train; i++) { double t = theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
+        for (i = 0; i < tr->n_train; i++) { double t = (double)theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
         ss = sqrt(ss / tr->n_train);
         if (!(ss > 0.0)) {
             ppd_enc_trainer_destroy(tr);
@@ -1192,8 +1192,8 @@ static ppd_status ppd__enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (ppd_enc_forward(e, &tr->ws, tr->xb, bn, lat, &tr->err) != PPD_OK) { tr->stopped = 1; return tr->err.status; }
         for (i = 0; i < bn; i++)
             for (j = 0; j < S; j++) {
-                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - e->theta_mean[j]) / e->theta_std[j];
-                double r = lat[(size_t)i * S + j] - z;
+                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - (double)e->theta_mean[j]) / (double)e->theta_std[j];
+                double r = (double)lat[(size_t)i * S + j] - z;
                 bl += r * r;
             }
         vsum += bl;
@@ -1364,8 +1364,8 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
         result->epochs_run = tr.epoch;
         result->best_epoch = tr.best_epoch;
         result->best_val = tr.best_val;
-        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : NAN;
-        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : NAN;
+        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : (double)NAN;
+        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : (double)NAN;
     }
     ppd_enc_trainer_destroy(&tr);
     return s;

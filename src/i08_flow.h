@@ -562,14 +562,14 @@ static ppd_status ppd__flow_zstats(int n, int dim, const float *x, const float *
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
         cnt++;
-        for (j = 0; j < dim; j++) acc[j] += row[j];
+        for (j = 0; j < dim; j++) acc[j] += (double)row[j];
     }
     if (cnt < 2) { free(acc); return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: z-score of %s needs >= 2 finite rows, got %ld", what, cnt); }
     for (j = 0; j < dim; j++) acc[j] /= (double)cnt;
     for (i = 0; i < n; i++) {
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
-        for (j = 0; j < dim; j++) { double dv = row[j] - acc[j]; acc[dim + j] += dv * dv; }
+        for (j = 0; j < dim; j++) { double dv = (double)row[j] - acc[j]; acc[dim + j] += dv * dv; }
     }
     for (j = 0; j < dim; j++) {
         double s = sqrt(acc[dim + j] / (double)(cnt - 1));
@@ -1202,7 +1202,7 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
     ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
         int b;
-        for (b = 0; b < tw->B; b++) tot += tw->lp[(size_t)ti * tw->B + b];
+        for (b = 0; b < tw->B; b++) tot += (double)tw->lp[(size_t)ti * tw->B + b];
         if (need_grad && ti > 0) {
             const float *g = tw->g + (size_t)(ti - 1) * P;
             for (q = 0; q < P; q++) grad[q] += g[q];
@@ -1373,13 +1373,13 @@ PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, co
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
     if (!(d.lr > 0.0f) || !(d.val_frac >= 0.0f && d.val_frac < 1.0f))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)d.lr, (double)d.val_frac);
     for (i = 0; i < n; i++)
         if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || (f->c > 0 && !ppd__flow_row_finite(ctx + (size_t)i * f->c, f->c)))
             return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_create: row %d has a non-finite value (drop such rows first)", i);
     a = &f->allocator;
     tr->d = d; tr->flow = f; tr->theta = theta; tr->ctx = ctx; tr->n = n;
-    tr->n_val = (int)((double)n * d.val_frac);
+    tr->n_val = (int)((double)n * (double)d.val_frac);
     if (tr->n_val >= n) tr->n_val = n - 1;
     tr->n_train = n - tr->n_val;
     bsz = d.batch < tr->n_train ? d.batch : tr->n_train;
@@ -1454,7 +1454,7 @@ static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) 
     lp = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)tr->n_val);
     if (!lp) { *st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: validation buffer"); return 0.0; }
     *st = ppd_flow_log_prob(f, tr->n_val, tr->vth, f->c > 0 ? tr->vcx : NULL, lp, tr->d.n_threads, err);
-    for (i = 0; i < tr->n_val; i++) s += lp[i];
+    for (i = 0; i < tr->n_val; i++) s += (double)lp[i];
     ppd_free(&f->allocator, lp);
     return s / tr->n_val;
 }
@@ -1473,7 +1473,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
     steps = tr->n_train / bsz;
     lr = tr->d.lr;
     if (tr->d.lr_cosine)
-        lr = (float)(tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
+        lr = (float)((double)tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
     for (st = 0; st < steps; st++) {
         double sum;
         float norm = 0.0f;
@@ -1482,7 +1482,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
         ppd__flow_gather(tr, tr->idx + (size_t)st * bsz, bsz, tr->bth, tr->bcx);
         sum = ppd__flow_step_grad(f, (ppd__flow_tws *)tr->ws, bsz, tr->bth, f->c > 0 ? tr->bcx : NULL, f->grads, 1);
         if (!isfinite(sum))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, tr->d.lr);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, (double)tr->d.lr);
         nn = ppd__flow_sumsq(f->grads, f->n_params);
         norm = (float)sqrt(nn);
         if (!isfinite(norm))

@@ -298,7 +298,7 @@ static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
     if (s == PPD_OK) s = ck->st;
     if (s == PPD_OK) s = ppd_enc_trainer_finish(&etr, err);
     best_val = etr.best_val;
-    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
+    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : (double)NAN;
     if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
     ppd_enc_trainer_destroy(&etr);
     if (s == PPD_OK && best_val > 1.25 * final_train)
@@ -349,11 +349,11 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
         ppd_rng_seed(&nr, sd->seed, 0x4e4f4953u /* "NOIS" */);
         for (q = 0; q < C; q++) {
             double mu = 0.0, var = 0.0, sdq;
-            for (k = 0; k < n; k++) mu += nc[(size_t)k * C + q];
+            for (k = 0; k < n; k++) mu += (double)nc[(size_t)k * C + q];
             mu /= n;
-            for (k = 0; k < n; k++) { double e = nc[(size_t)k * C + q] - mu; var += e * e; }
+            for (k = 0; k < n; k++) { double e = (double)nc[(size_t)k * C + q] - mu; var += e * e; }
             sdq = sqrt(var / (n - 1));
-            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)(sd->ctx_noise * sdq * ppd_rng_normal(&nr));
+            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)((double)sd->ctx_noise * sdq * ppd_rng_normal(&nr));
         }
         ppd_free(&m->allocator, *own_cx);
         *own_cx = nc; *fcx = nc;
@@ -678,9 +678,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
        (torch defaults, lr 0.01) on u = theta / sd, whose gradient is -g sd */
     for (j = 0; j < D; j++) {
         double a = 0.0, q = 0.0;
-        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        for (i = 0; i < n; i++) a += (double)smp[(size_t)i * D + j];
         a /= n;
-        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        for (i = 0; i < n; i++) { double e = (double)smp[(size_t)i * D + j] - a; q += e * e; }
         psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
         if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
     }
@@ -699,7 +699,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
         if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
         for (j = 0; j < D; j++) {
             cur[j] = u[j] * psd[j];
-            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            if (m->truncate || m->flow.has_tf) { if ((double)cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if ((double)cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {

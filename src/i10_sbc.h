@@ -54,7 +54,7 @@ PPD_API double ppd_sbc_gamma_q(double a, double x) {
 
 PPD_API double ppd_sbc_chi2_sf(double x, double dof) {
     if (!(dof > 0.0)) return NAN;
-    if (x <= 0.0) return x == 0.0 ? 1.0 : NAN;
+    if (x <= 0.0) return x == 0.0 ? 1.0 : (double)NAN;
     return ppd_sbc_gamma_q(0.5 * dof, 0.5 * x);
 }
 
@@ -338,7 +338,7 @@ PPD_API ppd_status ppd_sbc_coverage(const ppd_sbc *s, int j, double level, doubl
             m++;
         }
     }
-    *ecp = m ? (double)c / (double)m : NAN;
+    *ecp = m ? (double)c / (double)m : (double)NAN;
     return PPD_OK;
 }
 
@@ -727,7 +727,7 @@ PPD_API void ppd_mcmc_free(ppd_mcmc *ch) {
 static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const double *th, double *lp, ppd_err *e) {
     ppd_status s = md->logp(user, th, md->d, lp, e);
     if (s != PPD_OK) { if (e->status == PPD_OK) ppd_err_set(e, s, "mcmc: log density returned %s", ppd_status_str(s)); return s; }
-    if (isnan(*lp) || *lp == INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
+    if (isnan(*lp) || *lp == (double)INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
     return PPD_OK;
 }
 
@@ -807,7 +807,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     }
     for (k = 0; k < W; k++) {
         if (terr[k].status != PPD_OK) { st = ppd_err_set(err, terr[k].status, "mcmc: walker %d start: %s", k, terr[k].msg); goto fail; }
-        if (!(lp[k] > -INFINITY)) {
+        if (!(lp[k] > -(double)INFINITY)) {
             st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: walker %d starts where log p = -inf (outside the support)", k);
             goto fail;
         }
@@ -832,7 +832,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
                     y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
                 lacc = log(ppd_rng_uniform(r));
                 if (terr[k].status == PPD_OK && ppd__mcmc_eval(&md, u, y, &lnew, &terr[k]) == PPD_OK &&
-                    lnew > -INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
+                    lnew > -(double)INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
                     memcpy(pos + (size_t)k * D, y, sizeof(double) * (size_t)D);
                     lp[k] = lnew;
                     if (step >= md.n_burn) nacc[k]++;
@@ -988,7 +988,7 @@ PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, in
     /* z-score by sample a (the reference), as the sbi benchmark does */
     for (j = 0; j < d; j++) {
         double s = 0.0, s2 = 0.0;
-        for (i = 0; i < na; i++) s += a[i * d + j];
+        for (i = 0; i < na; i++) s += (double)a[i * d + j];
         s /= (double)na;
         for (i = 0; i < na; i++) s2 += ((double)a[i * d + j] - s) * ((double)a[i * d + j] - s);
         mu[j] = cd.no_zscore ? 0.0 : s;
@@ -1110,7 +1110,7 @@ PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, dou
         if (isnan(theta[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_log_post: theta[%d] is NaN", k);
         if ((sp->lo && theta[k] < sp->lo[k]) || (sp->hi && theta[k] > sp->hi[k])) return PPD_OK;
     }
-    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -INFINITY)) return PPD_OK;
+    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -(double)INFINITY)) return PPD_OK;
     if (ppd_simulate(sp->model, theta, sp->xs, sp->work, NULL, &e2) != PPD_OK) { sp->n_fail++; return PPD_OK; }
     L = ppd_model_nx(sp->model);
     for (k = 0; k < L; k++) {
