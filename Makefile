@@ -43,24 +43,36 @@ build:
 build/ppdsbi: ppdsbi.h $(CLI_SRC) tools/cli.h | build
 	$(CC) $(CFLAGS_ALL) -Itools -o $@ $(CLI_SRC) $(LIBS)
 
-build/test_all: ppdsbi.h $(TEST_SRC) tests/pt.h tests/suites.def | build
-	$(CC) $(CFLAGS_ALL) -o $@ $(TEST_SRC) $(LIBS)
+# The test binaries are linked from one object per test file, so that
+# make -j2 compiles them in parallel and an edit recompiles one file:
+# build/obj/c (the C build), build/obj/san (ASan+UBSan), and for test_cxx the
+# C objects with the implementation (tests/test_impl.c) compiled as C++.
+TEST_OBJ   := $(patsubst tests/%.c,build/obj/c/%.o,$(TEST_SRC))
+SAN_OBJ    := $(patsubst tests/%.c,build/obj/san/%.o,$(TEST_SRC))
+CXX_OBJ    := $(filter-out build/obj/c/test_impl.o,$(TEST_OBJ)) build/obj/cxx/test_impl.o
+TEST_DEPS  := ppdsbi.h tests/pt.h tests/suites.def
+build/obj/c/%.o: tests/%.c $(TEST_DEPS)
+	@mkdir -p $(@D)
+	$(CC) $(CFLAGS_ALL) -c $< -o $@
+build/obj/san/%.o: tests/%.c $(TEST_DEPS)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) $(WARN) $(SAN) $(DET) $(OMP) -c $< -o $@
+build/obj/cxx/test_impl.o: tests/test_impl.c ppdsbi.h
+	@mkdir -p $(@D)
+	$(CXX) -x c++ $(CXXWARN) $(OPT) $(DET) $(OMP) -c $< -o $@
 
-build/test_san: ppdsbi.h $(TEST_SRC) tests/pt.h tests/suites.def | build
-	$(CC) $(CSTD) $(WARN) $(SAN) $(DET) $(OMP) -o $@ $(TEST_SRC) $(LIBS)
+build/test_all: $(TEST_OBJ) | build
+	$(CC) $(CFLAGS_ALL) -o $@ $(TEST_OBJ) $(LIBS)
 
-# The implementation compiled as C++ (tests/test_impl.c as C++), the rest as C.
-build/test_cxx: ppdsbi.h $(TEST_SRC) tests/pt.h tests/suites.def | build
-	@mkdir -p build/cxx
-	$(CXX) -x c++ $(CXXWARN) $(OPT) $(DET) $(OMP) -c tests/test_impl.c -o build/cxx/impl.o
-	$(CC) $(CFLAGS_ALL) -DPT_NO_IMPL -c tests/main.c -o build/cxx/main.o
-	for f in $(filter-out tests/test_impl.c tests/main.c,$(TEST_SRC)); do \
-	  $(CC) $(CFLAGS_ALL) -c $$f -o build/cxx/$$(basename $$f .c).o || exit 1; done
-	$(CXX) $(OMP) -o $@ build/cxx/*.o $(LIBS)
+build/test_san: $(SAN_OBJ) | build
+	$(CC) $(SAN) $(OMP) -o $@ $(SAN_OBJ) $(LIBS)
+
+build/test_cxx: $(CXX_OBJ) | build
+	$(CXX) $(OMP) -o $@ $(CXX_OBJ) $(LIBS)
 
 # Compile-only checks: PPDSBI_STATIC in two TUs linked together; C++ example.
 build/static_ab: tests/static_a.c tests/static_b.c ppdsbi.h | build
-	$(CC) $(CFLAGS_ALL) -o $@ tests/static_a.c tests/static_b.c $(LIBS)
+	$(CC) $(CSTD) $(WARN) -O0 $(DET) $(OMP) -o $@ tests/static_a.c tests/static_b.c $(LIBS)
 	./$@
 
 build/embed: examples/embed.cpp ppdsbi.h | build
@@ -71,6 +83,23 @@ build/%: examples/%.c ppdsbi.h | build
 
 $(ANALYSIS): build/%: tools/%.c ppdsbi.h | build
 	$(CC) $(CFLAGS_ALL) -o $@ $< $(LIBS)
+
+# `make test` only compiles the examples and analysis tools (nothing runs
+# them): at -O0 in build/check/, which takes a third of the CPU time of -O2,
+# with the same warnings. `make examples` builds the optimised ones in build/.
+CHECKS := $(patsubst examples/%.c,build/check/%,$(wildcard examples/*.c)) \
+          $(patsubst build/%,build/check/%,$(ANALYSIS)) build/check/embed
+CHECKOPT := -O0 $(DET) $(OMP)
+checks: $(CHECKS)
+build/check/embed: examples/embed.cpp ppdsbi.h | build
+	@mkdir -p build/check
+	$(CXX) $(CXXWARN) $(CHECKOPT) -o $@ $< $(LIBS)
+build/check/%: examples/%.c ppdsbi.h | build
+	@mkdir -p build/check
+	$(CC) $(CSTD) $(WARN) $(CHECKOPT) -o $@ $< $(LIBS)
+build/check/%: tools/%.c ppdsbi.h | build
+	@mkdir -p build/check
+	$(CC) $(CSTD) $(WARN) $(CHECKOPT) -o $@ $< $(LIBS)
 
 build/bench_%: tools/bench_%.c ppdsbi.h | build
 	$(CC) $(CSTD) $(WARN) $(BENCHOPT) $(OMP) -Itools -o $@ $< $(LIBS)
@@ -84,11 +113,15 @@ $(SHLIB): ppdsbi.h python/ppdsbi_capi.c | build
 
 # `make test` is what .ci/run and the README use.
 test:
-	@$(MAKE) --no-print-directory -j2 all examples shared build/test_all build/static_ab build/test_cxx build/test_san
+	@$(MAKE) --no-print-directory -j2 all checks shared build/test_all build/static_ab build/test_cxx build/test_san
 	@./tools/run_tests.sh
 
 test-c: build/test_all build/ppdsbi
 	./build/test_all
+
+# The long validation sizes (the README's encoder R^2 table): tens of minutes.
+test-long: build/test_all build/ppdsbi examples shared
+	./build/test_all --long
 
 asan: build/test_san build/ppdsbi
 	./build/test_san
@@ -127,4 +160,4 @@ observed: all
 clean:
 	rm -rf build
 
-.PHONY: shared all examples test test-c asan cxx bench clean fuzz check-symbols demo paper observed
+.PHONY: shared all examples checks test test-c test-long asan cxx bench clean fuzz check-symbols demo paper observed

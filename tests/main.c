@@ -1,4 +1,7 @@
 /* Test runner: every suite of tests/suites.def, in order. */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L
+#endif
 #include "pt.h"
 #include <stdlib.h>
 #include <time.h>
@@ -21,6 +24,14 @@ int pt_quick = 0;
 int pt_quick = 0;
 #endif
 
+static double pt__wall(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+int pt_long = 0;
+
 typedef struct { const char *name; const pt_case *cases; } pt_suite;
 static const pt_suite suites[] = {
 #define PT_SUITE(name) { #name, pt_suite_##name },
@@ -34,13 +45,15 @@ int main(int argc, char **argv) {
     int list = 0, passed = 0, failed = 0, i;
     const pt_suite *s;
     clock_t c0;
-    double cpu;
+    double cpu, wall, w0;
     for (i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--filter") && i + 1 < argc) filter = argv[++i];
         else if (!strcmp(argv[i], "--list")) list = 1;
         else if (!strcmp(argv[i], "--quick")) pt_quick = 1;
-        else { fprintf(stderr, "usage: %s [--filter substr] [--list] [--quick]\n", argv[0]); return 1; }
+        else if (!strcmp(argv[i], "--long")) pt_long = 1;
+        else { fprintf(stderr, "usage: %s [--filter substr] [--list] [--quick | --long]\n", argv[0]); return 1; }
     }
+    if (pt_long && pt_quick) { fprintf(stderr, "--long and --quick exclude each other (sanitizer builds are always quick)\n"); return 1; }
     for (s = suites; s->name; s++) {
         const pt_case *c;
         for (c = s->cases; c->name; c++) {
@@ -50,13 +63,14 @@ int main(int argc, char **argv) {
             if (filter && !strstr(full, filter)) continue;
             if (list) { printf("%s\n", full); continue; }
             t.name = full; t.checks = 0; t.failures = 0;
-            c0 = clock();
+            c0 = clock(); w0 = pt__wall();
             c->fn(&t);
-            /* CPU seconds of all threads: what a test costs a shared 2-core CI box */
-            cpu = (double)(clock() - c0) / CLOCKS_PER_SEC;
+            /* CPU seconds of this process's threads (CLI runs in child processes
+               show in the wall time only): what a test costs a 2-core CI box */
+            cpu = (double)(clock() - c0) / CLOCKS_PER_SEC; wall = pt__wall() - w0;
             fflush(stdout);
-            if (t.failures == 0 && t.checks > 0) { passed++; printf("ok   %s (%d checks, %.1f s cpu)\n", full, t.checks, cpu); }
-            else { failed++; printf("FAIL %s (%d of %d checks failed, %.1f s cpu)\n", full, t.failures, t.checks, cpu); }
+            if (t.failures == 0 && t.checks > 0) { passed++; printf("ok   %s (%d checks, %.1f s cpu, %.1f s wall)\n", full, t.checks, cpu, wall); }
+            else { failed++; printf("FAIL %s (%d of %d checks failed, %.1f s cpu, %.1f s wall)\n", full, t.failures, t.checks, cpu, wall); }
             fflush(stdout);
         }
     }

@@ -23,6 +23,10 @@ typedef struct pt {
 /* Set by --quick (the C++ and sanitizer runs): heavy tests (training to
    convergence, large sweeps) shrink or skip; the plain C run does them all. */
 extern int pt_quick;
+/* Set by --long (`make test-long`): the validation runs whose sizes take
+   many minutes (the README's encoder R^2 table); the default run uses
+   their quick sizes. */
+extern int pt_long;
 
 typedef void (*pt_fn)(pt *t);
 typedef struct pt_case { const char *name; pt_fn fn; } pt_case;

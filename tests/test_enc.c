@@ -616,7 +616,7 @@ static void r2_subset(const float *pred, const float *th, int n, int S, int want
 }
 static void test_r2_simulated(pt *t) {
     static const char *nm[9] = { "v_A", "c_s", "theta_B", "R_in", "L_stell", "L_FUV", "L_EUV", "L_Xray", "inc" };
-    int n = pt_quick ? R2_NQ : R2_N, nte = (int)(0.15 * n), ntr = n - nte, L, S = 9, j, cls, mcls;
+    int big = pt_long, n = big ? R2_N : R2_NQ, nte = (int)(0.15 * n), ntr = n - nte, L, S = 9, j, cls, mcls;
     ppd_model m; ppd_model_desc md;
     ppd_enc e; ppd_enc_ws ws; ppd_rng r; ppd_err err;
     ppd_enc_desc d;
@@ -626,7 +626,7 @@ static void test_r2_simulated(pt *t) {
     double r2[9], r2c[2][9], lmean = 0.0, ltest;
     float *x, *th, *pred;
     memset(&md, 0, sizeof md);
-    md.line.n_bins = pt_quick ? 200 : 1000;
+    md.line.n_bins = big ? 1000 : 200;
     /* the floors below (c_s, L_stell) were measured with the prescribed
        emission temperature, where c_s sets T; the thermal-balance default
        moves that information to L_Xray / L_FUV (docs/thermal.md) */
@@ -639,11 +639,11 @@ static void test_r2_simulated(pt *t) {
     PT_OK(t, ppd_simulate_dataset(&m, 11, 0, n, 2, th, x, &bi, NULL, &err));
     memset(&d, 0, sizeof d);
     d.n_in = L; d.n_latent = S;
-    d.filters[0] = pt_quick ? 4 : 32; d.filters[1] = pt_quick ? 8 : 64; d.filters[2] = pt_quick ? 16 : 128;
+    d.filters[0] = big ? 32 : 4; d.filters[1] = big ? 64 : 8; d.filters[2] = big ? 128 : 16;
     ppd_rng_seed(&r, 42, 0);
     PT_OK(t, ppd_enc_create(&e, &d, &r, &err));
     memset(&td, 0, sizeof td);
-    td.epochs = pt_quick ? 8 : R2_EPOCHS; td.batch = pt_quick ? 32 : R2_BATCH; td.max_lr = R2_LR; td.sched_per_batch = R2_PB;
+    td.epochs = big ? R2_EPOCHS : 8; td.batch = big ? R2_BATCH : 32; td.max_lr = R2_LR; td.sched_per_batch = R2_PB;
     td.seed = 7; td.n_threads = 2;
     PT_OK(t, ppd_enc_train(&e, &td, x, th, ntr, &res, &err));
     PT_OK(t, ppd_enc_ws_create(&ws, &e, 2, &err));
@@ -670,7 +670,7 @@ static void test_r2_simulated(pt *t) {
                q[2], nm[3], q[3], nm[4], q[4], nm[5], q[5], nm[6], q[6], nm[7], q[7], nm[8], q[8]);
     }
     for (j = 0; j < S; j++) PT_CHECK(t, isfinite(r2[j]));
-    if (pt_quick) {
+    if (!big) {
         PT_CHECK(t, ltest < 0.95 * lmean);
         PT_CHECK(t, r2[8] > 0.3 && r2[3] > 0.3);   /* inc, R_in learn first */
     } else {

@@ -32,9 +32,10 @@ check() {  # check <label> <source> <cflags...>
   n_t=$($NM "$obj" | awk '$2 == "T"' | wc -l)
   echo "check-symbols: $label: $n_t global functions, $(echo "$data" | grep -c . ) data symbols"
 }
-check plain  "$dir/impl.c" -O2 -fno-pic
+# one optimised build (with OpenMP: its outlined functions are symbols too),
+# the rest at -O0 to keep `make test` short
 check openmp "$dir/impl.c" -O2 -fno-pic -fopenmp
 check O0     "$dir/impl.c" -O0 -fno-pic
-check static "$dir/impl_static.c" -O2 -fno-pic
+check static "$dir/impl_static.c" -O0 -fno-pic
 [ $rc = 0 ] && echo "check-symbols: ok"
 exit $rc

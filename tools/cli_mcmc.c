@@ -145,6 +145,7 @@ int cli_mcmc(int argc, char **argv) {
         { NULL, CLI_STR, NULL, NULL } };
     memset(&x, 0, sizeof x); memset(&ea, 0, sizeof ea); memset(&ch, 0, sizeof ch);
     if ((rc = cli_args("mcmc", "exact posterior of a spectrum by MCMC (built-in simulator + Gaussian noise)", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!xpath || !meta || !out || (sigma == 0) == (epath == NULL)) {
         fprintf(stderr, "ppdsbi mcmc: --x, --meta, --out and exactly one of --sigma / --err are required\n");
         return CLI_USAGE;

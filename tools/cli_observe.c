@@ -216,6 +216,7 @@ int cli_observe(int argc, char **argv) {
     memset(&om, 0, sizeof om);
     memset(&sp, 0, sizeof sp);
     if ((rc = cli_args("observe", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!in || !grid || !out) { fprintf(stderr, "ppdsbi observe: --in, --grid and --out are required\n"); cli_usage("observe", summary, opts); return CLI_USAGE; }
     if (strlen(out) < 5 || strcmp(out + strlen(out) - 4, ".npy")) { fprintf(stderr, "ppdsbi observe: --out '%s' must end in .npy\n", out); return CLI_USAGE; }
     if (err_col != 0 && (err_col < 3 || err_col > 64)) { fprintf(stderr, "ppdsbi observe: --err-col %d: want 3..64 (columns 1, 2 are wavelength, flux)\n", err_col); return CLI_USAGE; }

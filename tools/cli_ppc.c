@@ -55,6 +55,7 @@ int cli_ppc(int argc, char **argv) {
     memset(&m, 0, sizeof m); memset(&x, 0, sizeof x); memset(&s, 0, sizeof s); memset(&om, 0, sizeof om); memset(&w, 0, sizeof w);
     for (i = 0; i < 5; i++) q[i] = NULL;
     if ((rc = cli_args("ppc", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!model || !xpath || !spath || !out) { fprintf(stderr, "ppdsbi ppc: --model, --x, --samples and --out are required\n"); cli_usage("ppc", summary, opts); return CLI_USAGE; }
     if (n_use < 10 || n_use > 100000 || seed < 0) { fprintf(stderr, "ppdsbi ppc: -n must be 10..1e5, --seed >= 0\n"); return CLI_USAGE; }
     {
