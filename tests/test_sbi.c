@@ -609,7 +609,7 @@ static double te__w1(const float *smp, int ns, int stride, int which, int obs) {
     return w / sqrt(var);
 }
 static void test_toy_edge(pt *t) {
-    int n = pt_quick ? 4000 : 10000, i, ns = 20000, o, out = 0;
+    int n = pt_quick ? 2000 : 10000, i, ns = pt_quick ? 5000 : 20000, o, out = 0;
     float *th = (float *)malloc(sizeof(float) * n * 2), *x = (float *)malloc(sizeof(float) * n * 2);
     float *smp = (float *)malloc(sizeof(float) * ns * 2);
     float xo[2][2] = { { 0.85f, 0.0f }, { 0.0f, 1.02f } };
@@ -639,7 +639,7 @@ static void test_toy_edge(pt *t) {
     ds.n = n; ds.d = 2; ds.l = 2; ds.theta = th; ds.x = x;
     memset(&sd, 0, sizeof sd);
     sd.no_encoder = 1; sd.seed = 5; sd.lo = lo; sd.hi = hi; sd.test_frac = -1.0f;
-    if (pt_quick) sd.flow_train.max_epochs = 20;
+    if (pt_quick) sd.flow_train.max_epochs = 8;   /* C++/ASan runs: the code paths, not the accuracy */
     if (getenv("PPD_TOY_RAW")) { sd.prior_transform = -1; sd.truncate = 1; }   /* the earlier layout, for comparison */
     if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, &rep, &err))) { PT_MSG(t, "%s", err.msg); free(th); free(x); free(smp); return; }
     PT_MSG(t, "flow %d epochs (best %d)", rep.flow_epochs, rep.flow_best_epoch);
