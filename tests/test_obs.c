@@ -558,6 +558,21 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("posterior --model @/model.ppd --x @/Xo.npy -n 200 --out @/S.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("ppc --model @/model.ppd --x @/Xo.npy --samples @/S.npy -n 20 --out @/ppc.svg", dir, 1) == 0);
     PT_CHECK(t, obs_exists(dir, "ppc.svg") && obs_exists(dir, "ppc.json"));
+    /* map forward-models its MAP (9 + the dv_sys nuisance) through the
+       observation model: 150 pixels of the -150:150:2 grid, continuum 1
+       far from the line */
+    PT_CHECK(t, obs_run("map --model @/model.ppd --x @/Xo.npy -n 50 --refine 0 --out @/Xo_map.npy", dir, 1) == 0);
+    {
+        ppd_array a;
+        ppd_err e;
+        snprintf(p, sizeof p, "%s/Xo_map.npy", dir);
+        if (PT_OK(t, ppd_npy_load(p, &a, NULL, &e))) {
+            int ok = a.ndim == 1 && a.shape[0] == 150, k;
+            for (k = 0; ok && k < 150; k++) ok = isfinite(a.data[k]) && (k >= 10 && k < 140 ? 1 : fabs(a.data[k] - 1.0) < 0.05);
+            if (!PT_CHECK(t, ok)) PT_MSG(t, "map spectrum: %d-d, %lu pixels, first %g", a.ndim, (unsigned long)a.shape[0], a.size ? (double)a.data[0] : 0.0);
+            ppd_array_free(&a, NULL);
+        }
+    }
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g3 --out @/Xgrid.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --R 20000 --out @/Xlsf.npy", dir, 1) == 0);
     remove(strcat(strcpy(p, dir), "/ppc.svg")); remove(strcat(strcpy(p, dir), "/ppc.json"));

@@ -4,14 +4,18 @@
    samples by log q, then --refine gradient-ascent steps on log q). When the
    model was trained on `ppdsbi simulate` data (meta.json stored in the
    model), the MAP is also forward-modelled with the built-in simulator and
+   the dataset's observation model (grid, LSF, nuisances; without noise) and
    written beside the input as SPEC_map.npy (or --out). */
 
-/* Rebuild the simulator the dataset was made with (every constant from the
-   "physics" object of its meta.json), or say why not. */
-static int cli__meta_model(const char *meta, int l, ppd_model *pm, ppd_err *e) {
-    if (ppd_model_from_meta_json(meta, pm, e) != PPD_OK) return -1;
-    if (ppd_model_nx(pm) != l) {
-        ppd_err_set(e, PPD_ERR_SHAPE, "the dataset's model has %d bins, the spectra %d", ppd_model_nx(pm), l);
+/* The forward model the dataset was made with: the simulator with every
+   constant of its meta.json "physics" object, and its observation model
+   (grid, LSF, nuisances; noise-free here), or say why not. */
+static int cli__meta_obs_model(const char *meta, int d, int l, ppd_obs_model *om) {
+    if (cli_obs_model_from_meta("map", meta, om) != CLI_OK) return -1;
+    if (om->n_pix != l || om->d_theta != d) {
+        fprintf(stderr, "ppdsbi map: not forward-modelling the MAP: the dataset's model has %d pixels and %d parameters, "
+                "the spectra %d and the posterior %d\n", om->n_pix, om->d_theta, l, d);
+        ppd_obs_free(om);
         return -1;
     }
     return 0;
@@ -28,7 +32,7 @@ int cli_map(int argc, char **argv) {
     ppd_rng r;
     float *maps = NULL, *spec = NULL;
     int sim_ok = 0;
-    ppd_model pm;
+    ppd_obs_model om;
     const cli_opt opts[] = {
         { "--model", CLI_STR, &model, "model file from ppdsbi train [required]" },
         { "--x", CLI_STR, &xpath, "SPEC.npy: one spectrum (L) or a batch (M x L) [required]" },
@@ -57,10 +61,7 @@ int cli_map(int argc, char **argv) {
     maps = (float *)malloc(sizeof(float) * (size_t)M * m.d);
     spec = (float *)calloc((size_t)M * L, sizeof(float));
     if (!maps || !spec) { fprintf(stderr, "ppdsbi map: out of memory\n"); rc = CLI_IO; goto done; }
-    if (m.meta && strstr(m.meta, "ppdsbi-dataset") && m.d == PPD_NPARAM) {
-        sim_ok = cli__meta_model(m.meta, L, &pm, &e) == 0;
-        if (!sim_ok) fprintf(stderr, "ppdsbi map: not forward-modelling the MAP: %s\n", e.msg);
-    }
+    if (m.meta && strstr(m.meta, "ppdsbi-dataset")) sim_ok = cli__meta_obs_model(m.meta, m.d, L, &om) == 0;
     ppd_rng_seed(&r, (uint64_t)seed, 1);
     for (k = 0; k < M; k++) {
         float lpv;
@@ -70,13 +71,13 @@ int cli_map(int argc, char **argv) {
         printf("spectrum %d: MAP (log q = %.4f, best of %ld samples%s)\n", k, lpv, n, refine ? ", refined" : "");
         for (j = 0; j < m.d; j++) printf("  %-12s %14.6g  %s\n", m.names[j], (double)maps[(size_t)k * m.d + j], m.units[j]);
         if (sim_ok) {
-            double th[PPD_NPARAM];
-            ppd_sim_work w;
+            double th[PPD_NPARAM + PPD_OBS_MAX_NUIS];
+            ppd_obs_work w;
             ppd_status st;
-            for (j = 0; j < PPD_NPARAM; j++) th[j] = maps[(size_t)k * m.d + j];
-            if (ppd_sim_work_init(&w, &pm, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: simulator: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
-            st = ppd_simulate(&pm, th, spec + (size_t)k * L, &w, NULL, &e);
-            ppd_sim_work_free(&w);
+            for (j = 0; j < m.d; j++) th[j] = maps[(size_t)k * m.d + j];
+            if (ppd_obs_work_init(&w, &om, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: simulator: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
+            st = ppd_obs_simulate(&om, th, spec + (size_t)k * L, NULL, NULL, &w, NULL, &e);   /* noise-free */
+            ppd_obs_work_free(&w);
             if (st != PPD_OK) fprintf(stderr, "ppdsbi map: spectrum %d: forward model of the MAP failed: %s (row left zero)\n", k, e.msg);
         }
     }
@@ -97,6 +98,7 @@ int cli_map(int argc, char **argv) {
         fprintf(stderr, "ppdsbi map: --out ignored: the model was not trained on `ppdsbi simulate` data (no built-in simulator for it)\n");
     }
 done:
+    if (sim_ok) ppd_obs_free(&om);
     free(maps); free(spec);
     ppd_array_free(&x, NULL);
     ppd_sbi_destroy(&m);
