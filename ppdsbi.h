@@ -326,6 +326,13 @@ PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint
 PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
                                       void *obj, const ppd_allocator *a, ppd_err *err);
 
+/* The flat number array of "key": [ ... ] in a JSON text such as a
+   meta.json (the first occurrence of the quoted key; our writers' layout,
+   not a general JSON parser): *n gets the count (values beyond cap are
+   counted, not stored; out may be NULL with cap 0), or -1 when the key is
+   absent (PPD_OK) or not an array of numbers (PPD_ERR_FORMAT naming the key). */
+PPD_API ppd_status ppd_io_json_nums(const char *json, const char *key, double *out, int cap, int *n, ppd_err *err);
+
 /* =========================================================================
    >>ode  adaptive Dormand-Prince 5(4) integrator (reusable, caller-owned work)
    ========================================================================= */
@@ -1486,6 +1493,44 @@ typedef struct ppd_obs_stats { double fwhm, v_peak, ew, peak; } ppd_obs_stats;
 PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *mask, int n, double v_lo, double dv,
                                          double base, ppd_obs_stats *st, ppd_err *err);
 
+/* ---- one call: reduce, check, report (what `ppdsbi observe` does) ---- */
+/* The LSF sigma range (km/s) a model was trained for: the drawn or fixed
+   observation LSF (sigma, or c / (2 sqrt(2 ln 2) R)), else the model's own
+   instrument kernel (0, 0 without one). */
+PPD_API ppd_status ppd_obs_model_lsf(const ppd_obs_model *om, double *sigma_lo, double *sigma_hi, ppd_err *err);
+
+typedef struct ppd_obs_observe_desc {
+    ppd_obs_reduce_desc reduce;   /* the reduction; reduce.shape is taken from the model */
+    double R;                     /* the instrument's resolving power (>= 100), recorded, or 0 */
+    double lsf_sigma;             /* or its Gaussian LSF sigma in km/s (> 0), recorded, or 0 */
+    int err_col;                  /* recorded: the file column the errors came from (0: none) */
+    const char *input;            /* recorded: the input's name (NULL -> "") */
+} ppd_obs_observe_desc;
+
+/* ppd_obs_reduce of sp onto the pixels of om (x, sigma, mask: om->n_pix
+   each), in the model's normalisation (shape or continuum), then a check
+   that the data constrain the grid, then the report. The report (*report,
+   *report_len; both may be NULL; free with ppd_free(NULL, *report)) is a
+   JSON object, "format": "ppdsbi-observed": frame, RV, continuum fit, S/N
+   per file pixel and per model pixel, masks, coverage, the instrument's
+   LSF against the model's, the grid (grid_v_lo_kms, grid_dv_kms, n_pix),
+   the in-painted-pixel mask as a string of 0/1 and the per-pixel sigma.
+   Errors: those of ppd_obs_reduce; INVALID_ARG when more than half of the
+   model pixels would be in-painted (masked or outside the file), for R and
+   lsf_sigma both set or out of range; OUT_OF_MEMORY. Nothing is returned
+   in *report on error. */
+PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
+                                   float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
+                                   char **report, size_t *report_len, ppd_err *err);
+/* The report's path beside X.npy: "X.npy" -> "X.json", else path + ".json". */
+PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err);
+/* Write x (n_pix floats) to xpath (.npy) and the report beside it
+   (ppd_obs_report_path), both atomically; both paths are checked writable
+   first, and when the report cannot be written xpath is removed again, so
+   a failure leaves neither file. IO errors name the path. */
+PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, const char *report, size_t report_len,
+                                ppd_err *err);
+
 /* =========================================================================
    >>gemm  single-precision matrix multiply
    =========================================================================
@@ -2442,6 +2487,13 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b);
 PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err);
+/* The meta.json text (dataset description: grid, normalisation, observation
+   model) behind path: a file ending in ".json", a dataset directory holding
+   meta.json, or a model file (the meta stored at training). *meta gets a
+   NUL-terminated copy (free with ppd_free(NULL, *meta)). Errors: IO (no such
+   file, naming it), FORMAT / VERSION / CHECKSUM when path is neither of the
+   three, INVALID_ARG for a model that stores no meta.json. */
+PPD_API ppd_status ppd_sbi_read_meta(const char *path, char **meta, ppd_err *err);
 /* --- training, step by step (ppd_sbi_train = split, train_encoder,
    context, train_flow). Each step takes the same desc; checkpoint/resume
    work per step too. --- */
@@ -2824,6 +2876,50 @@ typedef struct ppd_spec_post {
     long             n_fail, n_calls;
 } ppd_spec_post;
 PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, double *lp, ppd_err *err);
+
+/* The built-in simulator and box of a dataset for ppd_spec_log_post, from
+   its meta.json text (format "ppdsbi-dataset", d = 9: a dataset without
+   observation model): the forward model rebuilt exactly from the "physics"
+   object (ppd_model_from_meta_json), lo/hi (9 each, may be NULL) its box,
+   and the rebuilt velocity grid checked against "velocity_kms" when given.
+   Errors: INVALID_ARG / FORMAT naming the key (another format, d != 9,
+   no physics, hi <= lo, a grid that does not match). */
+PPD_API ppd_status ppd_spec_model_from_meta(const char *meta, ppd_model *m, double *lo, double *hi, ppd_err *err);
+
+/* The exact posterior of one spectrum by MCMC, as `ppdsbi mcmc` runs it:
+     1. start: the best (highest ppd_spec_log_post) of init_draws prior
+        draws, draw i from rng stream (seed, 1e9 + i);
+     2. walkers in a ball around it: each coordinate + 1e-3 x (hi - lo) x
+        N(0, 1) (stream (seed, 2e9)), redrawn up to 100 times while outside
+        the support, else the start itself;
+     3. ppd_mcmc_run with one ppd_spec_post per thread (seed as given).
+   x (L = ppd_model_nx(m)) and sigma (L, noise sd per bin) are borrowed;
+   lo/hi (9) an extra box or NULL (then the prior table's range sets the
+   ball). The chain (*ch, ppd_mcmc_free) is bitwise the same for any thread
+   count. Defaults (zero fields): n_walkers 36 (even, >= 18), n_steps 2000,
+   n_burn n_steps / 2 (-1: none), thin 1, init_draws 1000, n_threads 1.
+   Errors: INVALID_ARG (bad desc), NOT_FINITE (x or sigma not finite, or
+   sigma <= 0, naming the bin), NO_SOLUTION (no prior draw gives a spectrum),
+   OUT_OF_MEMORY, and those of ppd_mcmc_run. A chain that is not converged
+   is returned with PPD_OK (ch->converged = 0). Progress "mcmc start" (the
+   draws) and "mcmc" (the steps) go to the logger. */
+typedef struct ppd_spec_mcmc_desc {
+    int      n_walkers;        /* 0 -> 36 */
+    long     n_steps;          /* kept after burn-in, before thinning (0 -> 2000) */
+    long     n_burn;           /* 0 -> n_steps / 2; -1 -> none */
+    int      thin;             /* 0 -> 1 */
+    long     init_draws;       /* 0 -> 1000 */
+    int      n_threads;        /* 0 -> 1 */
+    uint64_t seed;
+    ppd_logger logger;
+} ppd_spec_mcmc_desc;
+typedef struct ppd_spec_mcmc_info {
+    long   start_draw;         /* index of the best prior draw */
+    double start_logp;         /* its log posterior (-chi^2 / 2 + log prior) */
+    long   n_calls, n_fail;    /* simulator calls in the chain, of them without a solution */
+} ppd_spec_mcmc_info;
+PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *x, const double *sigma, const double *lo,
+                                 const double *hi, const ppd_spec_mcmc_desc *desc, ppd_spec_mcmc_info *info, ppd_err *err);
 
 /* =========================================================================
    >>plot  a small SVG plotting layer (no dependency) and the paper's figures
@@ -4112,6 +4208,36 @@ PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint
     s = get(obj, &r, a, err);
     ppd_buf_free(&b);
     return s;
+}
+
+/* ---- flat arrays of a JSON text ---- */
+PPD_API ppd_status ppd_io_json_nums(const char *json, const char *key, double *out, int cap, int *n, ppd_err *err) {
+    char pat[72];
+    const char *p;
+    int k = 0;
+    if (!json || !key || !n || (cap > 0 && !out)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: NULL argument");
+    *n = -1;
+    if (strlen(key) > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: key of %zu characters", strlen(key));
+    snprintf(pat, sizeof pat, "\"%s\"", key);
+    if (!(p = strstr(json, pat))) return PPD_OK;
+    p += strlen(pat);
+    while (*p == ' ' || *p == ':' || *p == '\n' || *p == '\t' || *p == '\r') p++;
+    if (*p != '[') return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" is not an array of numbers", key);
+    p++;
+    while (*p && *p != ']') {
+        char *end;
+        double v;
+        while (*p == ' ' || *p == ',' || *p == '\n' || *p == '\t' || *p == '\r') p++;
+        if (*p == ']') break;
+        v = strtod(p, &end);
+        if (end == p) return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" entry %d is not a number", key, k);
+        if (k < cap) out[k] = v;
+        k++;
+        p = end;
+    }
+    if (*p != ']') return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" is not closed", key);
+    *n = k;
+    return PPD_OK;
 }
 
 /* =========================================================================
@@ -8250,6 +8376,124 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (kl > 0) { double a0 = y[kl - 1] - base, b0 = y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
     if (kr < n - 1) { double a0 = y[kr + 1] - base, b0 = y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
     st->fwhm = vr - vl;
+    return PPD_OK;
+}
+
+/* ---- one call: reduce, check, report ---- */
+PPD_API ppd_status ppd_obs_model_lsf(const ppd_obs_model *om, double *sigma_lo, double *sigma_hi, ppd_err *err) {
+    const double f = 2.3548200450309493;   /* FWHM / sigma = 2 sqrt(2 ln 2) */
+    if (!om || !sigma_lo || !sigma_hi) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_model_lsf: NULL argument");
+    if (om->active && om->d.lsf_R_lo != 0) {
+        *sigma_lo = PPD_LINE_CLIGHT_KMS / (f * om->d.lsf_R_hi);
+        *sigma_hi = PPD_LINE_CLIGHT_KMS / (f * om->d.lsf_R_lo);
+    } else if (om->active && om->d.lsf_sigma_lo != 0) {
+        *sigma_lo = om->d.lsf_sigma_lo;
+        *sigma_hi = om->d.lsf_sigma_hi;
+    } else *sigma_lo = *sigma_hi = om->model.d.line.no_instrument ? 0.0 : om->model.d.line.sigma_inst;
+    return PPD_OK;
+}
+
+/* The report text into buf (cap bytes; buf NULL, cap 0: only measure); returns its length. */
+static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
+                              const ppd_obs_reduce_desc *rd, const ppd_obs_reduce_info *inf, const float *sigma,
+                              const unsigned char *mask) {
+    const double f = 2.3548200450309493;
+    const char *in = od->input ? od->input : "", *q;
+    double slo, shi, xs = od->lsf_sigma > 0 ? od->lsf_sigma : (od->R > 0 ? PPD_LINE_CLIGHT_KMS / (f * od->R) : 0.0);
+    size_t len = 0;
+    int k;
+#define PPD__J(...) ppd__jput(buf, cap, &len, __VA_ARGS__)
+    (void)ppd_obs_model_lsf(om, &slo, &shi, NULL);
+    PPD__J("{\n  \"format\": \"ppdsbi-observed\",\n  \"version\": \"%s\",\n  \"input\": \"", ppd_version_string());
+    for (q = in; *q && q - in < 2000; q++) {   /* a JSON string: quotes and backslashes escaped, controls replaced */
+        if (*q == '"' || *q == '\\') PPD__J("\\");
+        PPD__J("%c", (unsigned char)*q < 32 ? '?' : *q);
+    }
+    PPD__J("\",\n  \"rows\": %d,\n", inf->n_in);
+    PPD__J("  \"wavelengths\": \"%s\",\n  \"lambda0_air_A\": %.3f,\n  \"lambda0_vacuum_A\": %.4f,\n", rd->vacuum ? "vacuum" : "air",
+           PPD_OBS_LAMBDA0_AIR, ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR));
+    PPD__J("  \"conversion\": \"air -> vacuum by Morton (2000) eq. 8; v = c (s^2-1)/(s^2+1), s = lambda_vac/lambda0_vac; v_star = v - rv\",\n");
+    PPD__J("  \"rv_kms\": %.6g,\n  \"file_range_kms\": [%.3f, %.3f],\n  \"file_pixel_kms_in_line\": %.5g,\n", rd->rv, inf->file_v_lo,
+           inf->file_v_hi, inf->file_dv_line);
+    PPD__J("  \"continuum_windows_kms\": [");
+    if (rd->n_cont == 0) PPD__J("[-400, -150], [150, 400]");
+    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);
+    PPD__J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
+           inf->cont_level, inf->cont_slope, inf->cont_rms, inf->n_cont_pix);
+    PPD__J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",
+           inf->used_errors ? "from the error column" : "from the continuum scatter (constant per file pixel)", od->err_col,
+           inf->snr_file, inf->snr_pix);
+    PPD__J("  \"nan_pixels_masked\": %d,\n  \"user_masked_pixels\": %d,\n  \"masks_kms\": [", inf->n_nan, inf->n_user_masked);
+    for (k = 0; k < rd->n_mask; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->mask_lo[k], rd->mask_hi[k]);
+    PPD__J("],\n  \"grid_v_lo_kms\": %.17g,\n  \"grid_dv_kms\": %.17g,\n  \"n_pix\": %d,\n", om->v_lo, om->dv, om->n_pix);
+    PPD__J("  \"grid_coverage\": {\"inpainted_pixels\": %d, \"outside_file\": %d, \"inpainting\": \"linear between good neighbours "
+           "(continuum 1 beyond the file) + Gaussian noise of the median sigma\"},\n", inf->n_out_masked, inf->n_out_uncovered);
+    PPD__J("  \"instrument_lsf_sigma_kms\": %.6g,\n  \"instrument_R\": %.6g,\n  \"model_lsf_sigma_kms\": [%.6g, %.6g],\n", xs,
+           xs > 0 ? PPD_LINE_CLIGHT_KMS / (f * xs) : 0.0, slo, shi);
+    PPD__J("  \"shape\": %d,\n  \"line_flux_kms\": %.6g,\n  \"seed\": %llu,\n  \"mask\": \"", rd->shape, inf->line_flux,
+           (unsigned long long)rd->seed);
+    for (k = 0; k < om->n_pix; k++) PPD__J("%c", mask[k] ? '1' : '0');
+    PPD__J("\",\n  \"sigma\": [");
+    for (k = 0; k < om->n_pix; k++) PPD__J("%s%.6g", k ? (k % 10 ? ", " : ",\n    ") : "", (double)sigma[k]);
+    PPD__J("]\n}\n");
+#undef PPD__J
+    return len;
+}
+
+PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
+                                   float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
+                                   char **report, size_t *report_len, ppd_err *err) {
+    ppd_obs_reduce_desc rd;
+    ppd_obs_reduce_info inf;
+    ppd_status st;
+    size_t len;
+    char *js;
+    if (report) *report = NULL;
+    if (report_len) *report_len = 0;
+    if (!sp || !om || !od || !x || !sigma || !mask) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_observe: NULL argument");
+    if (!(od->R >= 0) || !(od->lsf_sigma >= 0) || !isfinite(od->R) || !isfinite(od->lsf_sigma) || (od->R > 0 && od->lsf_sigma > 0) ||
+        (od->R > 0 && od->R < 100) || od->err_col < 0)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_observe: R = %g, lsf_sigma = %g, err_col = %d: want R >= 100 or lsf_sigma > 0 "
+                           "(one of them, or neither) and err_col >= 0", od->R, od->lsf_sigma, od->err_col);
+    rd = od->reduce;
+    rd.shape = om->active ? om->d.shape : 0;
+    if ((st = ppd_obs_reduce(sp, &rd, om->n_pix, om->v_lo, om->dv, x, sigma, mask, &inf, err)) != PPD_OK) return st;
+    if (info) *info = inf;
+    if (inf.n_out_masked > om->n_pix / 2)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_observe: %d of %d model pixels would be in-painted (masked or outside the "
+                           "file): the data do not constrain the model's grid", inf.n_out_masked, om->n_pix);
+    if (!report) return PPD_OK;
+    len = ppd__obs_report(NULL, 0, om, od, &rd, &inf, sigma, mask);
+    js = (char *)ppd_malloc(NULL, len + 1);
+    if (!js) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_observe: report of %zu bytes", len + 1);
+    (void)ppd__obs_report(js, len + 1, om, od, &rd, &inf, sigma, mask);
+    *report = js;
+    if (report_len) *report_len = len;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err) {
+    size_t n;
+    int w;
+    if (!xpath || !out || !cap) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_report_path: NULL argument");
+    n = strlen(xpath);
+    if (n > 4 && !strcmp(xpath + n - 4, ".npy")) w = snprintf(out, cap, "%.*s.json", (int)(n - 4), xpath);
+    else w = snprintf(out, cap, "%s.json", xpath);
+    if (w < 0 || (size_t)w >= cap) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_report_path: %s: path too long", xpath);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, const char *report, size_t report_len,
+                                ppd_err *err) {
+    char jp[4200];
+    size_t shp[1];
+    ppd_status st;
+    if (!xpath || !x || !report || n_pix < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_save: NULL argument or n_pix < 1");
+    if ((st = ppd_obs_report_path(xpath, jp, sizeof jp, err)) != PPD_OK) return st;
+    if ((st = ppd_io_check_writable(xpath, err)) != PPD_OK || (st = ppd_io_check_writable(jp, err)) != PPD_OK) return st;
+    shp[0] = (size_t)n_pix;
+    if ((st = ppd_npy_save(xpath, x, 1, shp, err)) != PPD_OK) return st;
+    if ((st = ppd_io_write_atomic(jp, report, report_len, err)) != PPD_OK) { remove(xpath); return st; }
     return PPD_OK;
 }
 
@@ -14110,6 +14354,52 @@ done:
     return s;
 }
 
+/* ---- the meta.json behind a path ---- */
+static ppd_status ppd__sbi_slurp(const char *path, char **meta, ppd_err *err) {
+    void *d = NULL;
+    size_t n = 0;
+    char *s;
+    ppd_status st = ppd_io_read_file(path, &d, &n, NULL, err);
+    if (st != PPD_OK) return st;
+    s = (char *)ppd_malloc(NULL, n + 1);
+    if (!s) { ppd_free(NULL, d); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "read_meta: %s", path); }
+    if (n) memcpy(s, d, n);
+    s[n] = '\0';
+    ppd_free(NULL, d);
+    if (strlen(s) != n) { ppd_free(NULL, s); return ppd_err_set(err, PPD_ERR_FORMAT, "read_meta: %s holds a NUL byte: not a meta.json", path); }
+    *meta = s;
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_sbi_read_meta(const char *path, char **meta, ppd_err *err) {
+    char buf[4200];
+    size_t n;
+    FILE *f;
+    ppd_sbi_model m;
+    ppd_status st;
+    ppd_err e2;
+    if (!path || !meta || !*path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "read_meta: NULL or empty path");
+    *meta = NULL;
+    n = strlen(path);
+    if (n > 5 && !strcmp(path + n - 5, ".json")) return ppd__sbi_slurp(path, meta, err);
+    if (n + 11 < sizeof buf) {   /* a dataset directory */
+        snprintf(buf, sizeof buf, "%s/meta.json", path);
+        if ((f = fopen(buf, "rb")) != NULL) { fclose(f); return ppd__sbi_slurp(buf, meta, err); }
+    }
+    if ((st = ppd_sbi_load(&m, path, NULL, &e2)) != PPD_OK) {
+        if (st == PPD_ERR_IO) return ppd_err_set(err, st, "%s", e2.msg);
+        return ppd_err_set(err, st, "%s is neither a model file, a meta.json nor a dataset directory: %s", path, e2.msg);
+    }
+    if (!m.meta) {
+        ppd_sbi_destroy(&m);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model %s stores no meta.json (no grid): train it on `ppdsbi simulate` data", path);
+    }
+    n = strlen(m.meta);
+    *meta = (char *)ppd_malloc(NULL, n + 1);
+    if (*meta) memcpy(*meta, m.meta, n + 1);
+    ppd_sbi_destroy(&m);
+    return *meta ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "read_meta: %s", path);
+}
+
 /* =========================================================================
    >>sbc (implementation)
    ========================================================================= */
@@ -15232,6 +15522,144 @@ PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, dou
     if (!isfinite(chi2)) { sp->n_fail++; return PPD_OK; }
     *lp = lpr - 0.5 * chi2;
     return PPD_OK;
+}
+
+PPD_API ppd_status ppd_spec_model_from_meta(const char *meta, ppd_model *m, double *lo, double *hi, ppd_err *err) {
+    double b[2][PPD_NPARAM], vg[2];
+    const char *key[2] = { "lo", "hi" };
+    int n, j, q, nv;
+    ppd_status st;
+    if (!meta || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_model_from_meta: NULL argument");
+    if (!strstr(meta, "\"ppdsbi-dataset\"")) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: not a ppdsbi dataset meta.json");
+    if (strstr(meta, "\"observation\":"))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: the dataset has an observation model (LSF, pixel grid, nuisances): "
+                           "the exact posterior here covers the built-in simulator on its own grid (d = %d)", PPD_NPARAM);
+    if ((st = ppd_model_from_meta_json(meta, m, err)) != PPD_OK) return st;
+    for (q = 0; q < 2; q++) {
+        if ((st = ppd_io_json_nums(meta, key[q], b[q], PPD_NPARAM, &n, err)) != PPD_OK) return st;
+        if (n != PPD_NPARAM) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: needs %d \"%s\" bounds, has %d", PPD_NPARAM, key[q], n);
+    }
+    for (j = 0; j < PPD_NPARAM; j++)
+        if (!(b[1][j] > b[0][j]) || !isfinite(b[0][j]) || !isfinite(b[1][j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: bound %d (%s) has hi %g <= lo %g", j, ppd_param(j)->name, b[1][j], b[0][j]);
+    if ((st = ppd_io_json_nums(meta, "velocity_kms", vg, 2, &nv, err)) != PPD_OK) return st;
+    if (nv >= 0) {   /* the rebuilt grid must be the dataset's */
+        int L = ppd_model_nx(m);
+        if (nv != L || nv < 2 || fabs(vg[0] - ppd_model_vbin(m, 0)) > 1e-4 || fabs(vg[1] - ppd_model_vbin(m, 1)) > 1e-4)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: velocity grid (%d bins from %g) does not match the rebuilt model "
+                               "(%d from %g)", nv, nv > 0 ? vg[0] : 0.0, L, ppd_model_vbin(m, 0));
+    }
+    if (lo) memcpy(lo, b[0], sizeof b[0]);
+    if (hi) memcpy(hi, b[1], sizeof b[1]);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *x, const double *sigma, const double *lo,
+                                 const double *hi, const ppd_spec_mcmc_desc *desc, ppd_spec_mcmc_info *info, ppd_err *err) {
+    ppd_spec_mcmc_desc d;
+    ppd_spec_mcmc_info inf;
+    ppd_mcmc_desc md;
+    ppd_sim_work *works = NULL;
+    ppd_spec_post *sps = NULL;
+    void **users = NULL;
+    double *init = NULL, *cand = NULL, *cand_lp = NULL, width[PPD_NPARAM];
+    float *xs = NULL;
+    int L, k, j, nt, nw = 0;
+    long i, best = -1;
+    ppd_status st = PPD_OK;
+    if (!ch || !m || !x || !sigma || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_mcmc: NULL argument");
+    memset(ch, 0, sizeof *ch);
+    memset(&inf, 0, sizeof inf);
+    inf.start_draw = -1;
+    d = *desc;
+    if (d.n_walkers == 0) d.n_walkers = 36;
+    if (d.n_steps == 0) d.n_steps = 2000;
+    if (d.n_burn == 0) d.n_burn = d.n_steps / 2;
+    if (d.thin == 0) d.thin = 1;
+    if (d.init_draws == 0) d.init_draws = 1000;
+    if (d.n_threads == 0) d.n_threads = 1;
+    if (d.n_walkers < 2 * PPD_NPARAM || d.n_walkers % 2 || d.n_walkers > 10000 || d.n_steps < 2 || d.n_steps > 10000000L ||
+        d.n_burn < -1 || d.n_burn > 10000000L || d.thin < 1 || d.n_steps / d.thin < 2 || d.init_draws < 1 ||
+        d.init_draws > 10000000L || d.n_threads < 1 || d.n_threads > 256)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_mcmc: want walkers even 18..10000 (%d), n_steps 2..1e7 (%ld), n_burn "
+                           "-1..1e7 (%ld), thin >= 1 with n_steps/thin >= 2 (%d), init_draws 1..1e7 (%ld), threads 1..256 (%d)",
+                           d.n_walkers, d.n_steps, d.n_burn, d.thin, d.init_draws, d.n_threads);
+    L = ppd_model_nx(m);
+    for (k = 0; k < L; k++) {
+        if (!isfinite(x[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_mcmc: x bin %d is %g, not finite", k, (double)x[k]);
+        if (!(sigma[k] > 0) || !isfinite(sigma[k]))
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_mcmc: bin %d has noise sd %g; want finite > 0", k, sigma[k]);
+    }
+    for (j = 0; j < PPD_NPARAM; j++) {
+        width[j] = lo && hi ? hi[j] - lo[j] : ppd_param(j)->hi - ppd_param(j)->lo;
+        if (!(width[j] > 0) || !isfinite(width[j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_mcmc: box %d (%s) has hi <= lo", j, ppd_param(j)->name);
+    }
+    nt = d.n_threads;
+    works = (ppd_sim_work *)ppd_calloc(NULL, (size_t)nt, sizeof *works);
+    sps = (ppd_spec_post *)ppd_calloc(NULL, (size_t)nt, sizeof *sps);
+    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
+    xs = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)L * nt);
+    init = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)d.n_walkers * PPD_NPARAM);
+    cand = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)d.init_draws * PPD_NPARAM);
+    cand_lp = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)d.init_draws);
+    if (!works || !sps || !users || !xs || !init || !cand || !cand_lp) {
+        st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "spec_mcmc: %ld start draws, %d walkers", d.init_draws, d.n_walkers);
+        goto done;
+    }
+    for (nw = 0; nw < nt; nw++) {
+        if ((st = ppd_sim_work_init(&works[nw], m, err)) != PPD_OK) goto done;
+        sps[nw].model = m; sps[nw].work = &works[nw]; sps[nw].x = x; sps[nw].sigma = sigma;
+        sps[nw].lo = lo; sps[nw].hi = hi; sps[nw].xs = xs + (size_t)nw * L;
+        users[nw] = &sps[nw];
+    }
+    /* 1. the start: the best of init_draws prior draws (one stream per draw) */
+    PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 4) if (nt > 1))
+    for (i = 0; i < d.init_draws; i++) {
+        int tid = PPD__THREAD_ID();
+        ppd_rng r;
+        ppd_err e2;
+        ppd_rng_seed(&r, d.seed, 1000000000ULL + (uint64_t)i);
+        ppd_prior_sample(&r, cand + i * PPD_NPARAM);
+        if (ppd_spec_log_post(&sps[tid], cand + i * PPD_NPARAM, PPD_NPARAM, &cand_lp[i], &e2) != PPD_OK) cand_lp[i] = -INFINITY;
+        if (tid == 0 && i % 16 == 0) ppd_log_progress(&d.logger, "mcmc start", i, d.init_draws, "");
+    }
+    ppd_log_progress(&d.logger, "mcmc start", d.init_draws, d.init_draws, "");
+    for (i = 0; i < d.init_draws; i++) if (cand_lp[i] > -INFINITY && (best < 0 || cand_lp[i] > cand_lp[best])) best = i;
+    if (best < 0) {
+        st = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "spec_mcmc: none of %ld prior draws gives a spectrum (all outside the box or no "
+                         "solution)", d.init_draws);
+        goto done;
+    }
+    inf.start_draw = best;
+    inf.start_logp = cand_lp[best];
+    {   /* 2. the walkers: a small ball around it */
+        ppd_rng r;
+        ppd_rng_seed(&r, d.seed, 2000000000ULL);
+        for (k = 0; k < d.n_walkers; k++) {
+            int tries = 0;
+            double lpk = -INFINITY;
+            ppd_err e2;
+            double *w = init + (size_t)k * PPD_NPARAM;
+            do {
+                for (j = 0; j < PPD_NPARAM; j++) w[j] = cand[best * PPD_NPARAM + j] + 1e-3 * width[j] * ppd_rng_normal(&r);
+                if (ppd_spec_log_post(&sps[0], w, PPD_NPARAM, &lpk, &e2) != PPD_OK) lpk = -INFINITY;
+            } while (!(lpk > -INFINITY) && ++tries < 100);
+            if (!(lpk > -INFINITY)) memcpy(w, cand + best * PPD_NPARAM, sizeof(double) * PPD_NPARAM);
+        }
+    }
+    /* 3. the chain */
+    memset(&md, 0, sizeof md);
+    md.d = PPD_NPARAM; md.n_walkers = d.n_walkers; md.n_steps = d.n_steps; md.n_burn = d.n_burn; md.thin = d.thin;
+    md.init = init; md.logp = ppd_spec_log_post; md.user_per_thread = users; md.n_threads = nt;
+    md.seed = d.seed; md.logger = d.logger;
+    st = ppd_mcmc_run(ch, &md, err);
+done:
+    for (k = 0; k < nw; k++) { inf.n_calls += sps[k].n_calls; inf.n_fail += sps[k].n_fail; ppd_sim_work_free(&works[k]); }
+    if (info) *info = inf;
+    ppd_free(NULL, works); ppd_free(NULL, sps); ppd_free(NULL, users); ppd_free(NULL, xs);
+    ppd_free(NULL, init); ppd_free(NULL, cand); ppd_free(NULL, cand_lp);
+    return st;
 }
 
 /* =========================================================================

@@ -335,6 +335,226 @@ PPD_API ppd_status ppd_py_sbc(int M, int N, int D, const double *theta_true, con
     return PPD_OK;
 }
 
+/* ---- observed spectra (as `ppdsbi observe`) ---- */
+/* The meta.json text behind a model file, a meta.json or a dataset
+   directory (ppd_sbi_read_meta); *meta for ppd_py_free. */
+PPD_API ppd_status ppd_py_read_meta(const char *path, char **meta, char *errbuf);
+PPD_API ppd_status ppd_py_read_meta(const char *path, char **meta, char *errbuf) {
+    ppd_err e;
+    ppd_err_clear(&e);
+    return ppd_sbi_read_meta(path, meta, &e) == PPD_OK ? PPD_OK : ppd__py_ret(&e, errbuf);
+}
+
+/* The observation pixels a meta describes: count, first edge, width (km/s). */
+PPD_API ppd_status ppd_py_obs_grid(const char *meta, int *n_pix, double *v_lo, double *dv, char *errbuf);
+PPD_API ppd_status ppd_py_obs_grid(const char *meta, int *n_pix, double *v_lo, double *dv, char *errbuf) {
+    ppd_obs_model om;
+    ppd_obs_desc od;
+    ppd_model_desc md;
+    ppd_err e;
+    float *sp = NULL;
+    ppd_status st;
+    ppd_err_clear(&e);
+    if (!meta) return ppd__py_fail(errbuf, PPD_ERR_INVALID_ARG, "grid: no meta.json text");
+    if ((st = ppd_obs_desc_from_meta(meta, &md, &od, &sp, &e)) == PPD_OK) st = ppd_obs_init(&om, &md, &od, &e);
+    ppd_free(NULL, sp);   /* ppd_obs_init copied it */
+    if (st != PPD_OK) return ppd__py_ret(&e, errbuf);
+    *n_pix = om.n_pix; *v_lo = om.v_lo; *dv = om.dv;
+    ppd_obs_free(&om);
+    return PPD_OK;
+}
+
+/* A spectrum file (text/CSV or .npy): *out a handle for ppd_py_spectrum_get / _free. */
+PPD_API ppd_status ppd_py_spectrum_read(const char *path, int err_col, ppd_obs_spectrum **out, int *n, int *has_err, char *errbuf);
+PPD_API ppd_status ppd_py_spectrum_read(const char *path, int err_col, ppd_obs_spectrum **out, int *n, int *has_err, char *errbuf) {
+    ppd_err e;
+    ppd_obs_spectrum *sp = (ppd_obs_spectrum *)calloc(1, sizeof *sp);
+    *out = NULL;
+    if (!sp) return ppd__py_fail(errbuf, PPD_ERR_OUT_OF_MEMORY, "read: out of memory");
+    ppd_err_clear(&e);
+    if (ppd_obs_read_file(path, err_col, sp, &e) != PPD_OK) { free(sp); return ppd__py_ret(&e, errbuf); }
+    *out = sp; *n = sp->n; *has_err = sp->has_err;
+    return PPD_OK;
+}
+PPD_API void ppd_py_spectrum_get(const ppd_obs_spectrum *sp, double *wave, double *flux, double *err);
+PPD_API void ppd_py_spectrum_get(const ppd_obs_spectrum *sp, double *wave, double *flux, double *err) {
+    size_t n = sizeof(double) * (size_t)sp->n;
+    memcpy(wave, sp->wave, n);
+    memcpy(flux, sp->flux, n);
+    if (err && sp->has_err) memcpy(err, sp->err, n);
+}
+PPD_API void ppd_py_spectrum_free(ppd_obs_spectrum *sp);
+PPD_API void ppd_py_spectrum_free(ppd_obs_spectrum *sp) {
+    if (!sp) return;
+    ppd_obs_spectrum_free(sp);
+    free(sp);
+}
+
+typedef struct ppd_py_obs_opts {
+    int    vacuum, err_col;
+    double rv, R, lsf_sigma, max_upsample, line_lo, line_hi;
+    uint64_t seed;
+    int    n_mask, n_cont;
+    double mask[2 * PPD_OBS_MAX_MASK], cont[2 * PPD_OBS_MAX_MASK];   /* lo0, hi0, lo1, hi1, ... */
+} ppd_py_obs_opts;
+
+/* Reduce (wave, flux[, err]) of n_wave / n_flux / n_err rows (n_err < 0: no
+   errors) onto the grid of meta (ppd_obs_observe): x, sigma, mask (n_pix
+   each, from ppd_py_obs_grid); *report the X.json text (ppd_py_free). With
+   out != NULL also writes out (X.npy) and the report beside it (ppd_obs_save;
+   nothing is left on failure). info_i: n_in, n_nan, n_user_masked,
+   n_cont_pix, n_out_masked, n_out_uncovered, used_errors (7). */
+PPD_API ppd_status ppd_py_observe(const char *meta, const double *wave, const double *flux, const double *err, int n_wave,
+                                  int n_flux, int n_err, const char *input, const ppd_py_obs_opts *o, int n_pix, float *x,
+                                  float *sigma, unsigned char *mask, char **report, const char *out, int *info_i,
+                                  char *errbuf);
+PPD_API ppd_status ppd_py_observe(const char *meta, const double *wave, const double *flux, const double *err, int n_wave,
+                                  int n_flux, int n_err, const char *input, const ppd_py_obs_opts *o, int n_pix, float *x,
+                                  float *sigma, unsigned char *mask, char **report, const char *out, int *info_i,
+                                  char *errbuf) {
+    ppd_obs_model om;
+    ppd_obs_desc od;
+    ppd_model_desc md;
+    ppd_obs_observe_desc obd;
+    ppd_obs_reduce_info inf;
+    ppd_obs_spectrum sp;
+    ppd_err e;
+    float *sp_pix = NULL;
+    char *js = NULL;
+    size_t jl = 0, bytes;
+    ppd_status st;
+    int q;
+    *report = NULL;
+    ppd_err_clear(&e);
+    if (!meta) return ppd__py_fail(errbuf, PPD_ERR_INVALID_ARG, "observe: no meta.json text (grid)");
+    if (n_wave != n_flux || (n_err >= 0 && n_err != n_wave)) {
+        if (n_err < 0) ppd_err_set(&e, PPD_ERR_SHAPE, "observe: wavelength (%d) and flux (%d) arrays differ in length", n_wave, n_flux);
+        else ppd_err_set(&e, PPD_ERR_SHAPE, "observe: wavelength (%d), flux (%d) and error (%d) arrays differ in length", n_wave, n_flux, n_err);
+        return ppd__py_ret(&e, errbuf);
+    }
+    if (o->n_mask < 0 || o->n_mask > PPD_OBS_MAX_MASK || o->n_cont < 0 || o->n_cont > PPD_OBS_MAX_MASK)
+        return ppd__py_fail(errbuf, PPD_ERR_INVALID_ARG, "observe: at most 32 masks and 32 continuum windows");
+    memset(&obd, 0, sizeof obd);
+    obd.reduce.vacuum = o->vacuum; obd.reduce.rv = o->rv; obd.reduce.seed = o->seed; obd.reduce.max_upsample = o->max_upsample;
+    obd.reduce.line_lo = o->line_lo; obd.reduce.line_hi = o->line_hi;
+    obd.reduce.n_mask = o->n_mask; obd.reduce.n_cont = o->n_cont;
+    for (q = 0; q < o->n_mask; q++) { obd.reduce.mask_lo[q] = o->mask[2 * q]; obd.reduce.mask_hi[q] = o->mask[2 * q + 1]; }
+    for (q = 0; q < o->n_cont; q++) { obd.reduce.cont_lo[q] = o->cont[2 * q]; obd.reduce.cont_hi[q] = o->cont[2 * q + 1]; }
+    obd.R = o->R; obd.lsf_sigma = o->lsf_sigma; obd.err_col = o->err_col; obd.input = input;
+    if ((st = ppd_obs_desc_from_meta(meta, &md, &od, &sp_pix, &e)) == PPD_OK) st = ppd_obs_init(&om, &md, &od, &e);
+    ppd_free(NULL, sp_pix);
+    if (st != PPD_OK) return ppd__py_ret(&e, errbuf);
+    if (om.n_pix != n_pix) { ppd_obs_free(&om); return ppd__py_fail(errbuf, PPD_ERR_SHAPE, "observe: output arrays do not match the grid"); }
+    /* the spectrum struct owns non-const arrays: copy the caller's */
+    memset(&sp, 0, sizeof sp);
+    sp.n = n_wave; sp.n_cols = n_err >= 0 ? 3 : 2; sp.has_err = n_err >= 0;
+    bytes = sizeof(double) * (size_t)(n_wave > 0 ? n_wave : 1);
+    sp.wave = (double *)malloc(bytes); sp.flux = (double *)malloc(bytes); sp.err = sp.has_err ? (double *)malloc(bytes) : NULL;
+    if (!sp.wave || !sp.flux || (sp.has_err && !sp.err)) st = ppd_err_set(&e, PPD_ERR_OUT_OF_MEMORY, "observe: %d rows", n_wave);
+    else {
+        if (n_wave > 0) { memcpy(sp.wave, wave, bytes); memcpy(sp.flux, flux, bytes); if (sp.has_err) memcpy(sp.err, err, bytes); }
+        st = ppd_obs_observe(&sp, &om, &obd, x, sigma, mask, &inf, &js, &jl, &e);
+        if (st == PPD_OK && out) st = ppd_obs_save(out, x, n_pix, js, jl, &e);
+    }
+    free(sp.wave); free(sp.flux); free(sp.err);
+    ppd_obs_free(&om);
+    if (st != PPD_OK) { ppd_free(NULL, js); return ppd__py_ret(&e, errbuf); }
+    if (info_i) {
+        info_i[0] = inf.n_in; info_i[1] = inf.n_nan; info_i[2] = inf.n_user_masked; info_i[3] = inf.n_cont_pix;
+        info_i[4] = inf.n_out_masked; info_i[5] = inf.n_out_uncovered; info_i[6] = inf.used_errors;
+    }
+    *report = js;
+    return PPD_OK;
+}
+
+/* Write X.npy (x, n_pix) and the report beside it (ppd_obs_save). */
+PPD_API ppd_status ppd_py_obs_save(const char *path, const float *x, int n_pix, const char *report, char *errbuf);
+PPD_API ppd_status ppd_py_obs_save(const char *path, const float *x, int n_pix, const char *report, char *errbuf) {
+    ppd_err e;
+    ppd_err_clear(&e);
+    if (!report) return ppd__py_fail(errbuf, PPD_ERR_INVALID_ARG, "save: no report");
+    return ppd_obs_save(path, x, n_pix, report, strlen(report), &e) == PPD_OK ? PPD_OK : ppd__py_ret(&e, errbuf);
+}
+
+/* ---- the exact posterior by MCMC (as `ppdsbi mcmc`) ---- */
+typedef struct ppd_py_mcmc_opts {
+    int walkers, thin, threads;
+    long n, burn, init_draws;
+    uint64_t seed;
+} ppd_py_mcmc_opts;
+
+/* x (L) and sigma (L) for the dataset of meta (ppd_spec_model_from_meta),
+   ppd_spec_mcmc with the CLI's defaults for zero fields. *out a chain
+   handle (ppd_py_mcmc_get / ppd_py_mcmc_free); start: best draw, its log
+   posterior, simulator calls, calls without a solution (4). */
+PPD_API ppd_status ppd_py_mcmc(const char *meta, const float *x, int n_x, const double *sigma, int n_sigma,
+                               const ppd_py_mcmc_opts *o, ppd_py_msg_fn msg, ppd_py_progress_fn progress, ppd_mcmc **out,
+                               double *start, char *errbuf);
+PPD_API ppd_status ppd_py_mcmc(const char *meta, const float *x, int n_x, const double *sigma, int n_sigma,
+                               const ppd_py_mcmc_opts *o, ppd_py_msg_fn msg, ppd_py_progress_fn progress, ppd_mcmc **out,
+                               double *start, char *errbuf) {
+    ppd_model m;
+    double lo[PPD_NPARAM], hi[PPD_NPARAM];
+    ppd_spec_mcmc_desc sd;
+    ppd_spec_mcmc_info si;
+    ppd_py_cb cb;
+    ppd_err e;
+    ppd_mcmc *ch;
+    *out = NULL;
+    ppd_err_clear(&e);
+    if (!meta) return ppd__py_fail(errbuf, PPD_ERR_INVALID_ARG, "mcmc: no meta.json text");
+    if (ppd_spec_model_from_meta(meta, &m, lo, hi, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
+    if (n_x != ppd_model_nx(&m) || n_sigma != n_x) {
+        ppd_err_set(&e, PPD_ERR_SHAPE, "mcmc: x has %d bins and sigma %d, the dataset's spectra %d", n_x, n_sigma, ppd_model_nx(&m));
+        return ppd__py_ret(&e, errbuf);
+    }
+    ch = (ppd_mcmc *)calloc(1, sizeof *ch);
+    if (!ch) return ppd__py_fail(errbuf, PPD_ERR_OUT_OF_MEMORY, "mcmc: out of memory");
+    cb.msg = msg; cb.progress = progress;
+    memset(&sd, 0, sizeof sd);
+    sd.n_walkers = o->walkers; sd.n_steps = o->n; sd.n_burn = o->burn; sd.thin = o->thin;
+    sd.init_draws = o->init_draws; sd.n_threads = o->threads; sd.seed = o->seed;
+    sd.logger = ppd__py_logger(&cb);
+    if (ppd_spec_mcmc(ch, &m, x, sigma, lo, hi, &sd, &si, &e) != PPD_OK) { free(ch); return ppd__py_ret(&e, errbuf); }
+    if (start) { start[0] = (double)si.start_draw; start[1] = si.start_logp; start[2] = (double)si.n_calls; start[3] = (double)si.n_fail; }
+    *out = ch;
+    return PPD_OK;
+}
+/* Sizes: n_kept rows per walker, walkers, d. */
+PPD_API void ppd_py_mcmc_dims(const ppd_mcmc *ch, long *n_kept, int *walkers, int *d);
+PPD_API void ppd_py_mcmc_dims(const ppd_mcmc *ch, long *n_kept, int *walkers, int *d) {
+    *n_kept = ch->n_kept; *walkers = ch->n_walkers; *d = ch->d;
+}
+/* Copy out: chain (n_kept, W, d), logp (n_kept, W), acc_walker (W), and per
+   parameter tau, n_eff, mean, std, mcse (d each), cov (d, d); scal:
+   acceptance, tau_max, tau_factor, converged, n_evals, n_steps, n_burn (7).
+   Any pointer may be NULL. */
+PPD_API void ppd_py_mcmc_get(const ppd_mcmc *ch, double *chain, double *logp, double *acc_walker, double *tau, double *n_eff,
+                             double *mean, double *std, double *mcse, double *cov, double *scal);
+PPD_API void ppd_py_mcmc_get(const ppd_mcmc *ch, double *chain, double *logp, double *acc_walker, double *tau, double *n_eff,
+                             double *mean, double *std, double *mcse, double *cov, double *scal) {
+    size_t R = (size_t)ch->n_kept * ch->n_walkers, D = (size_t)ch->d;
+    if (chain) memcpy(chain, ch->chain, sizeof(double) * R * D);
+    if (logp) memcpy(logp, ch->logp, sizeof(double) * R);
+    if (acc_walker) memcpy(acc_walker, ch->acc_walker, sizeof(double) * (size_t)ch->n_walkers);
+    if (tau) memcpy(tau, ch->tau, sizeof(double) * D);
+    if (n_eff) memcpy(n_eff, ch->n_eff, sizeof(double) * D);
+    if (mean) memcpy(mean, ch->mean, sizeof(double) * D);
+    if (std) memcpy(std, ch->std, sizeof(double) * D);
+    if (mcse) memcpy(mcse, ch->mcse, sizeof(double) * D);
+    if (cov) memcpy(cov, ch->cov, sizeof(double) * D * D);
+    if (scal) {
+        scal[0] = ch->acceptance; scal[1] = ch->tau_max; scal[2] = ch->tau_factor; scal[3] = ch->converged;
+        scal[4] = (double)ch->n_evals; scal[5] = (double)ch->n_steps; scal[6] = (double)ch->n_burn;
+    }
+}
+PPD_API void ppd_py_mcmc_free(ppd_mcmc *ch);
+PPD_API void ppd_py_mcmc_free(ppd_mcmc *ch) {
+    if (!ch) return;
+    ppd_mcmc_free(ch);
+    free(ch);
+}
+
 /* Free memory the library allocated for Python (JSON strings). */
 PPD_API void ppd_py_free(void *p);
 PPD_API void ppd_py_free(void *p) { ppd_free(NULL, p); }

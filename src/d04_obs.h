@@ -234,3 +234,41 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
 typedef struct ppd_obs_stats { double fwhm, v_peak, ew, peak; } ppd_obs_stats;
 PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *mask, int n, double v_lo, double dv,
                                          double base, ppd_obs_stats *st, ppd_err *err);
+
+/* ---- one call: reduce, check, report (what `ppdsbi observe` does) ---- */
+/* The LSF sigma range (km/s) a model was trained for: the drawn or fixed
+   observation LSF (sigma, or c / (2 sqrt(2 ln 2) R)), else the model's own
+   instrument kernel (0, 0 without one). */
+PPD_API ppd_status ppd_obs_model_lsf(const ppd_obs_model *om, double *sigma_lo, double *sigma_hi, ppd_err *err);
+
+typedef struct ppd_obs_observe_desc {
+    ppd_obs_reduce_desc reduce;   /* the reduction; reduce.shape is taken from the model */
+    double R;                     /* the instrument's resolving power (>= 100), recorded, or 0 */
+    double lsf_sigma;             /* or its Gaussian LSF sigma in km/s (> 0), recorded, or 0 */
+    int err_col;                  /* recorded: the file column the errors came from (0: none) */
+    const char *input;            /* recorded: the input's name (NULL -> "") */
+} ppd_obs_observe_desc;
+
+/* ppd_obs_reduce of sp onto the pixels of om (x, sigma, mask: om->n_pix
+   each), in the model's normalisation (shape or continuum), then a check
+   that the data constrain the grid, then the report. The report (*report,
+   *report_len; both may be NULL; free with ppd_free(NULL, *report)) is a
+   JSON object, "format": "ppdsbi-observed": frame, RV, continuum fit, S/N
+   per file pixel and per model pixel, masks, coverage, the instrument's
+   LSF against the model's, the grid (grid_v_lo_kms, grid_dv_kms, n_pix),
+   the in-painted-pixel mask as a string of 0/1 and the per-pixel sigma.
+   Errors: those of ppd_obs_reduce; INVALID_ARG when more than half of the
+   model pixels would be in-painted (masked or outside the file), for R and
+   lsf_sigma both set or out of range; OUT_OF_MEMORY. Nothing is returned
+   in *report on error. */
+PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
+                                   float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
+                                   char **report, size_t *report_len, ppd_err *err);
+/* The report's path beside X.npy: "X.npy" -> "X.json", else path + ".json". */
+PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err);
+/* Write x (n_pix floats) to xpath (.npy) and the report beside it
+   (ppd_obs_report_path), both atomically; both paths are checked writable
+   first, and when the report cannot be written xpath is removed again, so
+   a failure leaves neither file. IO errors name the path. */
+PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, const char *report, size_t report_len,
+                                ppd_err *err);

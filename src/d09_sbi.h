@@ -138,6 +138,13 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b);
 PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err);
+/* The meta.json text (dataset description: grid, normalisation, observation
+   model) behind path: a file ending in ".json", a dataset directory holding
+   meta.json, or a model file (the meta stored at training). *meta gets a
+   NUL-terminated copy (free with ppd_free(NULL, *meta)). Errors: IO (no such
+   file, naming it), FORMAT / VERSION / CHECKSUM when path is neither of the
+   three, INVALID_ARG for a model that stores no meta.json. */
+PPD_API ppd_status ppd_sbi_read_meta(const char *path, char **meta, ppd_err *err);
 /* --- training, step by step (ppd_sbi_train = split, train_encoder,
    context, train_flow). Each step takes the same desc; checkpoint/resume
    work per step too. --- */

@@ -309,3 +309,47 @@ typedef struct ppd_spec_post {
     long             n_fail, n_calls;
 } ppd_spec_post;
 PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, double *lp, ppd_err *err);
+
+/* The built-in simulator and box of a dataset for ppd_spec_log_post, from
+   its meta.json text (format "ppdsbi-dataset", d = 9: a dataset without
+   observation model): the forward model rebuilt exactly from the "physics"
+   object (ppd_model_from_meta_json), lo/hi (9 each, may be NULL) its box,
+   and the rebuilt velocity grid checked against "velocity_kms" when given.
+   Errors: INVALID_ARG / FORMAT naming the key (another format, d != 9,
+   no physics, hi <= lo, a grid that does not match). */
+PPD_API ppd_status ppd_spec_model_from_meta(const char *meta, ppd_model *m, double *lo, double *hi, ppd_err *err);
+
+/* The exact posterior of one spectrum by MCMC, as `ppdsbi mcmc` runs it:
+     1. start: the best (highest ppd_spec_log_post) of init_draws prior
+        draws, draw i from rng stream (seed, 1e9 + i);
+     2. walkers in a ball around it: each coordinate + 1e-3 x (hi - lo) x
+        N(0, 1) (stream (seed, 2e9)), redrawn up to 100 times while outside
+        the support, else the start itself;
+     3. ppd_mcmc_run with one ppd_spec_post per thread (seed as given).
+   x (L = ppd_model_nx(m)) and sigma (L, noise sd per bin) are borrowed;
+   lo/hi (9) an extra box or NULL (then the prior table's range sets the
+   ball). The chain (*ch, ppd_mcmc_free) is bitwise the same for any thread
+   count. Defaults (zero fields): n_walkers 36 (even, >= 18), n_steps 2000,
+   n_burn n_steps / 2 (-1: none), thin 1, init_draws 1000, n_threads 1.
+   Errors: INVALID_ARG (bad desc), NOT_FINITE (x or sigma not finite, or
+   sigma <= 0, naming the bin), NO_SOLUTION (no prior draw gives a spectrum),
+   OUT_OF_MEMORY, and those of ppd_mcmc_run. A chain that is not converged
+   is returned with PPD_OK (ch->converged = 0). Progress "mcmc start" (the
+   draws) and "mcmc" (the steps) go to the logger. */
+typedef struct ppd_spec_mcmc_desc {
+    int      n_walkers;        /* 0 -> 36 */
+    long     n_steps;          /* kept after burn-in, before thinning (0 -> 2000) */
+    long     n_burn;           /* 0 -> n_steps / 2; -1 -> none */
+    int      thin;             /* 0 -> 1 */
+    long     init_draws;       /* 0 -> 1000 */
+    int      n_threads;        /* 0 -> 1 */
+    uint64_t seed;
+    ppd_logger logger;
+} ppd_spec_mcmc_desc;
+typedef struct ppd_spec_mcmc_info {
+    long   start_draw;         /* index of the best prior draw */
+    double start_logp;         /* its log posterior (-chi^2 / 2 + log prior) */
+    long   n_calls, n_fail;    /* simulator calls in the chain, of them without a solution */
+} ppd_spec_mcmc_info;
+PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *x, const double *sigma, const double *lo,
+                                 const double *hi, const ppd_spec_mcmc_desc *desc, ppd_spec_mcmc_info *info, ppd_err *err);

@@ -118,3 +118,10 @@ PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint
                                       const void *obj, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
                                       void *obj, const ppd_allocator *a, ppd_err *err);
+
+/* The flat number array of "key": [ ... ] in a JSON text such as a
+   meta.json (the first occurrence of the quoted key; our writers' layout,
+   not a general JSON parser): *n gets the count (values beyond cap are
+   counted, not stored; out may be NULL with cap 0), or -1 when the key is
+   absent (PPD_OK) or not an array of numbers (PPD_ERR_FORMAT naming the key). */
+PPD_API ppd_status ppd_io_json_nums(const char *json, const char *key, double *out, int cap, int *n, ppd_err *err);

@@ -930,3 +930,121 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     st->fwhm = vr - vl;
     return PPD_OK;
 }
+
+/* ---- one call: reduce, check, report ---- */
+PPD_API ppd_status ppd_obs_model_lsf(const ppd_obs_model *om, double *sigma_lo, double *sigma_hi, ppd_err *err) {
+    const double f = 2.3548200450309493;   /* FWHM / sigma = 2 sqrt(2 ln 2) */
+    if (!om || !sigma_lo || !sigma_hi) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_model_lsf: NULL argument");
+    if (om->active && om->d.lsf_R_lo != 0) {
+        *sigma_lo = PPD_LINE_CLIGHT_KMS / (f * om->d.lsf_R_hi);
+        *sigma_hi = PPD_LINE_CLIGHT_KMS / (f * om->d.lsf_R_lo);
+    } else if (om->active && om->d.lsf_sigma_lo != 0) {
+        *sigma_lo = om->d.lsf_sigma_lo;
+        *sigma_hi = om->d.lsf_sigma_hi;
+    } else *sigma_lo = *sigma_hi = om->model.d.line.no_instrument ? 0.0 : om->model.d.line.sigma_inst;
+    return PPD_OK;
+}
+
+/* The report text into buf (cap bytes; buf NULL, cap 0: only measure); returns its length. */
+static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
+                              const ppd_obs_reduce_desc *rd, const ppd_obs_reduce_info *inf, const float *sigma,
+                              const unsigned char *mask) {
+    const double f = 2.3548200450309493;
+    const char *in = od->input ? od->input : "", *q;
+    double slo, shi, xs = od->lsf_sigma > 0 ? od->lsf_sigma : (od->R > 0 ? PPD_LINE_CLIGHT_KMS / (f * od->R) : 0.0);
+    size_t len = 0;
+    int k;
+#define PPD__J(...) ppd__jput(buf, cap, &len, __VA_ARGS__)
+    (void)ppd_obs_model_lsf(om, &slo, &shi, NULL);
+    PPD__J("{\n  \"format\": \"ppdsbi-observed\",\n  \"version\": \"%s\",\n  \"input\": \"", ppd_version_string());
+    for (q = in; *q && q - in < 2000; q++) {   /* a JSON string: quotes and backslashes escaped, controls replaced */
+        if (*q == '"' || *q == '\\') PPD__J("\\");
+        PPD__J("%c", (unsigned char)*q < 32 ? '?' : *q);
+    }
+    PPD__J("\",\n  \"rows\": %d,\n", inf->n_in);
+    PPD__J("  \"wavelengths\": \"%s\",\n  \"lambda0_air_A\": %.3f,\n  \"lambda0_vacuum_A\": %.4f,\n", rd->vacuum ? "vacuum" : "air",
+           PPD_OBS_LAMBDA0_AIR, ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR));
+    PPD__J("  \"conversion\": \"air -> vacuum by Morton (2000) eq. 8; v = c (s^2-1)/(s^2+1), s = lambda_vac/lambda0_vac; v_star = v - rv\",\n");
+    PPD__J("  \"rv_kms\": %.6g,\n  \"file_range_kms\": [%.3f, %.3f],\n  \"file_pixel_kms_in_line\": %.5g,\n", rd->rv, inf->file_v_lo,
+           inf->file_v_hi, inf->file_dv_line);
+    PPD__J("  \"continuum_windows_kms\": [");
+    if (rd->n_cont == 0) PPD__J("[-400, -150], [150, 400]");
+    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);
+    PPD__J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
+           inf->cont_level, inf->cont_slope, inf->cont_rms, inf->n_cont_pix);
+    PPD__J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",
+           inf->used_errors ? "from the error column" : "from the continuum scatter (constant per file pixel)", od->err_col,
+           inf->snr_file, inf->snr_pix);
+    PPD__J("  \"nan_pixels_masked\": %d,\n  \"user_masked_pixels\": %d,\n  \"masks_kms\": [", inf->n_nan, inf->n_user_masked);
+    for (k = 0; k < rd->n_mask; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->mask_lo[k], rd->mask_hi[k]);
+    PPD__J("],\n  \"grid_v_lo_kms\": %.17g,\n  \"grid_dv_kms\": %.17g,\n  \"n_pix\": %d,\n", om->v_lo, om->dv, om->n_pix);
+    PPD__J("  \"grid_coverage\": {\"inpainted_pixels\": %d, \"outside_file\": %d, \"inpainting\": \"linear between good neighbours "
+           "(continuum 1 beyond the file) + Gaussian noise of the median sigma\"},\n", inf->n_out_masked, inf->n_out_uncovered);
+    PPD__J("  \"instrument_lsf_sigma_kms\": %.6g,\n  \"instrument_R\": %.6g,\n  \"model_lsf_sigma_kms\": [%.6g, %.6g],\n", xs,
+           xs > 0 ? PPD_LINE_CLIGHT_KMS / (f * xs) : 0.0, slo, shi);
+    PPD__J("  \"shape\": %d,\n  \"line_flux_kms\": %.6g,\n  \"seed\": %llu,\n  \"mask\": \"", rd->shape, inf->line_flux,
+           (unsigned long long)rd->seed);
+    for (k = 0; k < om->n_pix; k++) PPD__J("%c", mask[k] ? '1' : '0');
+    PPD__J("\",\n  \"sigma\": [");
+    for (k = 0; k < om->n_pix; k++) PPD__J("%s%.6g", k ? (k % 10 ? ", " : ",\n    ") : "", (double)sigma[k]);
+    PPD__J("]\n}\n");
+#undef PPD__J
+    return len;
+}
+
+PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
+                                   float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
+                                   char **report, size_t *report_len, ppd_err *err) {
+    ppd_obs_reduce_desc rd;
+    ppd_obs_reduce_info inf;
+    ppd_status st;
+    size_t len;
+    char *js;
+    if (report) *report = NULL;
+    if (report_len) *report_len = 0;
+    if (!sp || !om || !od || !x || !sigma || !mask) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_observe: NULL argument");
+    if (!(od->R >= 0) || !(od->lsf_sigma >= 0) || !isfinite(od->R) || !isfinite(od->lsf_sigma) || (od->R > 0 && od->lsf_sigma > 0) ||
+        (od->R > 0 && od->R < 100) || od->err_col < 0)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_observe: R = %g, lsf_sigma = %g, err_col = %d: want R >= 100 or lsf_sigma > 0 "
+                           "(one of them, or neither) and err_col >= 0", od->R, od->lsf_sigma, od->err_col);
+    rd = od->reduce;
+    rd.shape = om->active ? om->d.shape : 0;
+    if ((st = ppd_obs_reduce(sp, &rd, om->n_pix, om->v_lo, om->dv, x, sigma, mask, &inf, err)) != PPD_OK) return st;
+    if (info) *info = inf;
+    if (inf.n_out_masked > om->n_pix / 2)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_observe: %d of %d model pixels would be in-painted (masked or outside the "
+                           "file): the data do not constrain the model's grid", inf.n_out_masked, om->n_pix);
+    if (!report) return PPD_OK;
+    len = ppd__obs_report(NULL, 0, om, od, &rd, &inf, sigma, mask);
+    js = (char *)ppd_malloc(NULL, len + 1);
+    if (!js) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_observe: report of %zu bytes", len + 1);
+    (void)ppd__obs_report(js, len + 1, om, od, &rd, &inf, sigma, mask);
+    *report = js;
+    if (report_len) *report_len = len;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err) {
+    size_t n;
+    int w;
+    if (!xpath || !out || !cap) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_report_path: NULL argument");
+    n = strlen(xpath);
+    if (n > 4 && !strcmp(xpath + n - 4, ".npy")) w = snprintf(out, cap, "%.*s.json", (int)(n - 4), xpath);
+    else w = snprintf(out, cap, "%s.json", xpath);
+    if (w < 0 || (size_t)w >= cap) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_report_path: %s: path too long", xpath);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, const char *report, size_t report_len,
+                                ppd_err *err) {
+    char jp[4200];
+    size_t shp[1];
+    ppd_status st;
+    if (!xpath || !x || !report || n_pix < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_save: NULL argument or n_pix < 1");
+    if ((st = ppd_obs_report_path(xpath, jp, sizeof jp, err)) != PPD_OK) return st;
+    if ((st = ppd_io_check_writable(xpath, err)) != PPD_OK || (st = ppd_io_check_writable(jp, err)) != PPD_OK) return st;
+    shp[0] = (size_t)n_pix;
+    if ((st = ppd_npy_save(xpath, x, 1, shp, err)) != PPD_OK) return st;
+    if ((st = ppd_io_write_atomic(jp, report, report_len, err)) != PPD_OK) { remove(xpath); return st; }
+    return PPD_OK;
+}

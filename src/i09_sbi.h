@@ -811,3 +811,49 @@ done:
     if (rep) *rep = rp;
     return s;
 }
+
+/* ---- the meta.json behind a path ---- */
+static ppd_status ppd__sbi_slurp(const char *path, char **meta, ppd_err *err) {
+    void *d = NULL;
+    size_t n = 0;
+    char *s;
+    ppd_status st = ppd_io_read_file(path, &d, &n, NULL, err);
+    if (st != PPD_OK) return st;
+    s = (char *)ppd_malloc(NULL, n + 1);
+    if (!s) { ppd_free(NULL, d); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "read_meta: %s", path); }
+    if (n) memcpy(s, d, n);
+    s[n] = '\0';
+    ppd_free(NULL, d);
+    if (strlen(s) != n) { ppd_free(NULL, s); return ppd_err_set(err, PPD_ERR_FORMAT, "read_meta: %s holds a NUL byte: not a meta.json", path); }
+    *meta = s;
+    return PPD_OK;
+}
+PPD_API ppd_status ppd_sbi_read_meta(const char *path, char **meta, ppd_err *err) {
+    char buf[4200];
+    size_t n;
+    FILE *f;
+    ppd_sbi_model m;
+    ppd_status st;
+    ppd_err e2;
+    if (!path || !meta || !*path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "read_meta: NULL or empty path");
+    *meta = NULL;
+    n = strlen(path);
+    if (n > 5 && !strcmp(path + n - 5, ".json")) return ppd__sbi_slurp(path, meta, err);
+    if (n + 11 < sizeof buf) {   /* a dataset directory */
+        snprintf(buf, sizeof buf, "%s/meta.json", path);
+        if ((f = fopen(buf, "rb")) != NULL) { fclose(f); return ppd__sbi_slurp(buf, meta, err); }
+    }
+    if ((st = ppd_sbi_load(&m, path, NULL, &e2)) != PPD_OK) {
+        if (st == PPD_ERR_IO) return ppd_err_set(err, st, "%s", e2.msg);
+        return ppd_err_set(err, st, "%s is neither a model file, a meta.json nor a dataset directory: %s", path, e2.msg);
+    }
+    if (!m.meta) {
+        ppd_sbi_destroy(&m);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model %s stores no meta.json (no grid): train it on `ppdsbi simulate` data", path);
+    }
+    n = strlen(m.meta);
+    *meta = (char *)ppd_malloc(NULL, n + 1);
+    if (*meta) memcpy(*meta, m.meta, n + 1);
+    ppd_sbi_destroy(&m);
+    return *meta ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "read_meta: %s", path);
+}

@@ -1121,3 +1121,141 @@ PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, dou
     *lp = lpr - 0.5 * chi2;
     return PPD_OK;
 }
+
+PPD_API ppd_status ppd_spec_model_from_meta(const char *meta, ppd_model *m, double *lo, double *hi, ppd_err *err) {
+    double b[2][PPD_NPARAM], vg[2];
+    const char *key[2] = { "lo", "hi" };
+    int n, j, q, nv;
+    ppd_status st;
+    if (!meta || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_model_from_meta: NULL argument");
+    if (!strstr(meta, "\"ppdsbi-dataset\"")) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: not a ppdsbi dataset meta.json");
+    if (strstr(meta, "\"observation\":"))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: the dataset has an observation model (LSF, pixel grid, nuisances): "
+                           "the exact posterior here covers the built-in simulator on its own grid (d = %d)", PPD_NPARAM);
+    if ((st = ppd_model_from_meta_json(meta, m, err)) != PPD_OK) return st;
+    for (q = 0; q < 2; q++) {
+        if ((st = ppd_io_json_nums(meta, key[q], b[q], PPD_NPARAM, &n, err)) != PPD_OK) return st;
+        if (n != PPD_NPARAM) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: needs %d \"%s\" bounds, has %d", PPD_NPARAM, key[q], n);
+    }
+    for (j = 0; j < PPD_NPARAM; j++)
+        if (!(b[1][j] > b[0][j]) || !isfinite(b[0][j]) || !isfinite(b[1][j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: bound %d (%s) has hi %g <= lo %g", j, ppd_param(j)->name, b[1][j], b[0][j]);
+    if ((st = ppd_io_json_nums(meta, "velocity_kms", vg, 2, &nv, err)) != PPD_OK) return st;
+    if (nv >= 0) {   /* the rebuilt grid must be the dataset's */
+        int L = ppd_model_nx(m);
+        if (nv != L || nv < 2 || fabs(vg[0] - ppd_model_vbin(m, 0)) > 1e-4 || fabs(vg[1] - ppd_model_vbin(m, 1)) > 1e-4)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "meta: velocity grid (%d bins from %g) does not match the rebuilt model "
+                               "(%d from %g)", nv, nv > 0 ? vg[0] : 0.0, L, ppd_model_vbin(m, 0));
+    }
+    if (lo) memcpy(lo, b[0], sizeof b[0]);
+    if (hi) memcpy(hi, b[1], sizeof b[1]);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *x, const double *sigma, const double *lo,
+                                 const double *hi, const ppd_spec_mcmc_desc *desc, ppd_spec_mcmc_info *info, ppd_err *err) {
+    ppd_spec_mcmc_desc d;
+    ppd_spec_mcmc_info inf;
+    ppd_mcmc_desc md;
+    ppd_sim_work *works = NULL;
+    ppd_spec_post *sps = NULL;
+    void **users = NULL;
+    double *init = NULL, *cand = NULL, *cand_lp = NULL, width[PPD_NPARAM];
+    float *xs = NULL;
+    int L, k, j, nt, nw = 0;
+    long i, best = -1;
+    ppd_status st = PPD_OK;
+    if (!ch || !m || !x || !sigma || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_mcmc: NULL argument");
+    memset(ch, 0, sizeof *ch);
+    memset(&inf, 0, sizeof inf);
+    inf.start_draw = -1;
+    d = *desc;
+    if (d.n_walkers == 0) d.n_walkers = 36;
+    if (d.n_steps == 0) d.n_steps = 2000;
+    if (d.n_burn == 0) d.n_burn = d.n_steps / 2;
+    if (d.thin == 0) d.thin = 1;
+    if (d.init_draws == 0) d.init_draws = 1000;
+    if (d.n_threads == 0) d.n_threads = 1;
+    if (d.n_walkers < 2 * PPD_NPARAM || d.n_walkers % 2 || d.n_walkers > 10000 || d.n_steps < 2 || d.n_steps > 10000000L ||
+        d.n_burn < -1 || d.n_burn > 10000000L || d.thin < 1 || d.n_steps / d.thin < 2 || d.init_draws < 1 ||
+        d.init_draws > 10000000L || d.n_threads < 1 || d.n_threads > 256)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_mcmc: want walkers even 18..10000 (%d), n_steps 2..1e7 (%ld), n_burn "
+                           "-1..1e7 (%ld), thin >= 1 with n_steps/thin >= 2 (%d), init_draws 1..1e7 (%ld), threads 1..256 (%d)",
+                           d.n_walkers, d.n_steps, d.n_burn, d.thin, d.init_draws, d.n_threads);
+    L = ppd_model_nx(m);
+    for (k = 0; k < L; k++) {
+        if (!isfinite(x[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_mcmc: x bin %d is %g, not finite", k, (double)x[k]);
+        if (!(sigma[k] > 0) || !isfinite(sigma[k]))
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_mcmc: bin %d has noise sd %g; want finite > 0", k, sigma[k]);
+    }
+    for (j = 0; j < PPD_NPARAM; j++) {
+        width[j] = lo && hi ? hi[j] - lo[j] : ppd_param(j)->hi - ppd_param(j)->lo;
+        if (!(width[j] > 0) || !isfinite(width[j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_mcmc: box %d (%s) has hi <= lo", j, ppd_param(j)->name);
+    }
+    nt = d.n_threads;
+    works = (ppd_sim_work *)ppd_calloc(NULL, (size_t)nt, sizeof *works);
+    sps = (ppd_spec_post *)ppd_calloc(NULL, (size_t)nt, sizeof *sps);
+    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
+    xs = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)L * nt);
+    init = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)d.n_walkers * PPD_NPARAM);
+    cand = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)d.init_draws * PPD_NPARAM);
+    cand_lp = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)d.init_draws);
+    if (!works || !sps || !users || !xs || !init || !cand || !cand_lp) {
+        st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "spec_mcmc: %ld start draws, %d walkers", d.init_draws, d.n_walkers);
+        goto done;
+    }
+    for (nw = 0; nw < nt; nw++) {
+        if ((st = ppd_sim_work_init(&works[nw], m, err)) != PPD_OK) goto done;
+        sps[nw].model = m; sps[nw].work = &works[nw]; sps[nw].x = x; sps[nw].sigma = sigma;
+        sps[nw].lo = lo; sps[nw].hi = hi; sps[nw].xs = xs + (size_t)nw * L;
+        users[nw] = &sps[nw];
+    }
+    /* 1. the start: the best of init_draws prior draws (one stream per draw) */
+    PPD__OMP(omp parallel for num_threads(nt) schedule(dynamic, 4) if (nt > 1))
+    for (i = 0; i < d.init_draws; i++) {
+        int tid = PPD__THREAD_ID();
+        ppd_rng r;
+        ppd_err e2;
+        ppd_rng_seed(&r, d.seed, 1000000000ULL + (uint64_t)i);
+        ppd_prior_sample(&r, cand + i * PPD_NPARAM);
+        if (ppd_spec_log_post(&sps[tid], cand + i * PPD_NPARAM, PPD_NPARAM, &cand_lp[i], &e2) != PPD_OK) cand_lp[i] = -INFINITY;
+        if (tid == 0 && i % 16 == 0) ppd_log_progress(&d.logger, "mcmc start", i, d.init_draws, "");
+    }
+    ppd_log_progress(&d.logger, "mcmc start", d.init_draws, d.init_draws, "");
+    for (i = 0; i < d.init_draws; i++) if (cand_lp[i] > -INFINITY && (best < 0 || cand_lp[i] > cand_lp[best])) best = i;
+    if (best < 0) {
+        st = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "spec_mcmc: none of %ld prior draws gives a spectrum (all outside the box or no "
+                         "solution)", d.init_draws);
+        goto done;
+    }
+    inf.start_draw = best;
+    inf.start_logp = cand_lp[best];
+    {   /* 2. the walkers: a small ball around it */
+        ppd_rng r;
+        ppd_rng_seed(&r, d.seed, 2000000000ULL);
+        for (k = 0; k < d.n_walkers; k++) {
+            int tries = 0;
+            double lpk = -INFINITY;
+            ppd_err e2;
+            double *w = init + (size_t)k * PPD_NPARAM;
+            do {
+                for (j = 0; j < PPD_NPARAM; j++) w[j] = cand[best * PPD_NPARAM + j] + 1e-3 * width[j] * ppd_rng_normal(&r);
+                if (ppd_spec_log_post(&sps[0], w, PPD_NPARAM, &lpk, &e2) != PPD_OK) lpk = -INFINITY;
+            } while (!(lpk > -INFINITY) && ++tries < 100);
+            if (!(lpk > -INFINITY)) memcpy(w, cand + best * PPD_NPARAM, sizeof(double) * PPD_NPARAM);
+        }
+    }
+    /* 3. the chain */
+    memset(&md, 0, sizeof md);
+    md.d = PPD_NPARAM; md.n_walkers = d.n_walkers; md.n_steps = d.n_steps; md.n_burn = d.n_burn; md.thin = d.thin;
+    md.init = init; md.logp = ppd_spec_log_post; md.user_per_thread = users; md.n_threads = nt;
+    md.seed = d.seed; md.logger = d.logger;
+    st = ppd_mcmc_run(ch, &md, err);
+done:
+    for (k = 0; k < nw; k++) { inf.n_calls += sps[k].n_calls; inf.n_fail += sps[k].n_fail; ppd_sim_work_free(&works[k]); }
+    if (info) *info = inf;
+    ppd_free(NULL, works); ppd_free(NULL, sps); ppd_free(NULL, users); ppd_free(NULL, xs);
+    ppd_free(NULL, init); ppd_free(NULL, cand); ppd_free(NULL, cand_lp);
+    return st;
+}

@@ -839,3 +839,33 @@ PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint
     ppd_buf_free(&b);
     return s;
 }
+
+/* ---- flat arrays of a JSON text ---- */
+PPD_API ppd_status ppd_io_json_nums(const char *json, const char *key, double *out, int cap, int *n, ppd_err *err) {
+    char pat[72];
+    const char *p;
+    int k = 0;
+    if (!json || !key || !n || (cap > 0 && !out)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: NULL argument");
+    *n = -1;
+    if (strlen(key) > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: key of %zu characters", strlen(key));
+    snprintf(pat, sizeof pat, "\"%s\"", key);
+    if (!(p = strstr(json, pat))) return PPD_OK;
+    p += strlen(pat);
+    while (*p == ' ' || *p == ':' || *p == '\n' || *p == '\t' || *p == '\r') p++;
+    if (*p != '[') return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" is not an array of numbers", key);
+    p++;
+    while (*p && *p != ']') {
+        char *end;
+        double v;
+        while (*p == ' ' || *p == ',' || *p == '\n' || *p == '\t' || *p == '\r') p++;
+        if (*p == ']') break;
+        v = strtod(p, &end);
+        if (end == p) return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" entry %d is not a number", key, k);
+        if (k < cap) out[k] = v;
+        k++;
+        p = end;
+    }
+    if (*p != ']') return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" is not closed", key);
+    *n = k;
+    return PPD_OK;
+}

@@ -475,6 +475,92 @@ static void test_cli_mcmc_c2st(pt *t) {
     (void)run_cli(cmd);
 }
 
+/* The exact posterior of a spectrum, as `ppdsbi mcmc` runs it:
+   ppd_spec_model_from_meta rebuilds the dataset's simulator exactly (a
+   dataset row re-simulated from its theta gives the same spectrum), the
+   start is the argmax of the init draws' log posterior (checked against
+   ppd_spec_log_post on the same streams), the chain is the same for 1 and 2
+   threads, and bad spectra / noise / options are refused naming the bin. */
+static void test_spec_mcmc(pt *t) {
+    enum { L = 48, N = 3, DR = 12 };
+    ppd_model m, m2;
+    ppd_sim_work w;
+    ppd_spec_post sp;
+    ppd_spec_mcmc_desc sd;
+    ppd_spec_mcmc_info ia, ib;
+    ppd_mcmc a, b;
+    ppd_err e;
+    ppd_model_desc md;
+    ppd_rng r;
+    float theta[N * 9], x[N * L], xs[L], xr[L], xnan[L];
+    double th[9], lo[9], hi[9], sig[L], sig0[L], best = -INFINITY, lp;
+    char *meta;
+    size_t cap = 1 << 16;
+    long i, ibest = -1;
+    int k, j;
+    memset(&md, 0, sizeof md);
+    md.line.n_bins = L; md.line.n_rays = 8; md.line.n_r = 16;
+    if (!PT_OK(t, ppd_model_init(&m, &md, &e))) return;
+    if (!PT_OK(t, ppd_simulate_dataset(&m, 5, 0, N, 1, theta, x, NULL, NULL, &e))) return;
+    meta = (char *)malloc(cap);
+    if (!PT_CHECK(t, meta != NULL)) return;
+    PT_OK(t, ppd_model_meta_json(&m, 5, N, 0, NULL, NULL, meta, cap, &e));
+    if (!PT_OK(t, ppd_spec_model_from_meta(meta, &m2, lo, hi, &e))) { free(meta); return; }
+    for (j = 0; j < 9; j++) { PT_CHECK(t, lo[j] == ppd_param(j)->lo && hi[j] == ppd_param(j)->hi); th[j] = theta[9 + j]; }
+    PT_OK(t, ppd_sim_work_init(&w, &m2, &e));
+    PT_OK(t, ppd_simulate(&m2, th, xs, &w, NULL, &e));
+    /* theta was stored as float: the re-simulated row agrees to float rounding of theta */
+    for (k = 0; k < L; k++) if (fabs(xs[k] - x[L + k]) > 1e-4 * fabs(x[L + k]) + 1e-6) break;
+    PT_CHECK(t, k == L);
+    ppd_rng_seed(&r, 8, 0);
+    for (k = 0; k < L; k++) { xr[k] = x[L + k] + (float)(0.01 * ppd_rng_normal(&r)); sig[k] = 0.01; }
+    /* the start: argmax over the draws of streams (seed, 1e9 + i) */
+    memset(&sp, 0, sizeof sp);
+    sp.model = &m2; sp.work = &w; sp.x = xr; sp.sigma = sig; sp.lo = lo; sp.hi = hi; sp.xs = xs;
+    for (i = 0; i < DR; i++) {
+        double c[9];
+        ppd_rng_seed(&r, 2, 1000000000ULL + (uint64_t)i);
+        ppd_prior_sample(&r, c);
+        PT_OK(t, ppd_spec_log_post(&sp, c, 9, &lp, &e));
+        if (lp > -INFINITY && (ibest < 0 || lp > best)) { best = lp; ibest = i; }
+    }
+    memset(&sd, 0, sizeof sd);
+    sd.n_walkers = 18; sd.n_steps = 6; sd.n_burn = 2; sd.init_draws = DR; sd.seed = 2;
+    PT_OK(t, ppd_spec_mcmc(&a, &m2, xr, sig, lo, hi, &sd, &ia, &e));
+    sd.n_threads = 2;
+    PT_OK(t, ppd_spec_mcmc(&b, &m2, xr, sig, lo, hi, &sd, &ib, &e));
+    PT_CHECK(t, ia.start_draw == ibest && ia.start_logp == best);
+    PT_MSG(t, "start: draw %ld of %d, log post %.2f; %ld simulator calls", ia.start_draw, DR, ia.start_logp, ia.n_calls);
+    PT_CHECK(t, a.chain && b.chain && a.n_kept == 6 && a.n_walkers == 18 &&
+                !memcmp(a.chain, b.chain, sizeof(double) * (size_t)a.n_kept * 18 * 9));
+    PT_CHECK(t, ia.n_calls == ib.n_calls && ia.n_calls >= DR + 18 + 18 * 8);
+    for (k = 0; k < 6 * 18 * 9; k++) if (!(a.chain[k] >= lo[k % 9] && a.chain[k] <= hi[k % 9])) break;
+    PT_CHECK(t, k == 6 * 18 * 9);
+    ppd_mcmc_free(&a); ppd_mcmc_free(&b);
+    /* refusals */
+    memcpy(xnan, xr, sizeof xnan); xnan[5] = NAN;
+    memcpy(sig0, sig, sizeof sig0); sig0[7] = 0.0;
+    sd.n_threads = 1;
+    PT_CHECK(t, ppd_spec_mcmc(&a, &m2, xnan, sig, lo, hi, &sd, NULL, &e) == PPD_ERR_NOT_FINITE && strstr(e.msg, "bin 5"));
+    PT_CHECK(t, ppd_spec_mcmc(&a, &m2, xr, sig0, lo, hi, &sd, NULL, &e) == PPD_ERR_NOT_FINITE && strstr(e.msg, "bin 7"));
+    sd.n_walkers = 17;
+    PT_CHECK(t, ppd_spec_mcmc(&a, &m2, xr, sig, lo, hi, &sd, NULL, &e) == PPD_ERR_INVALID_ARG);
+    sd.n_walkers = 18; sd.n_steps = 1;
+    PT_CHECK(t, ppd_spec_mcmc(&a, &m2, xr, sig, lo, hi, &sd, NULL, &e) == PPD_ERR_INVALID_ARG);
+    /* metas that do not describe this simulator */
+    PT_CHECK(t, ppd_spec_model_from_meta("{\"format\": \"other\"}", &m2, lo, hi, &e) == PPD_ERR_INVALID_ARG);
+    {
+        char *q = strstr(meta, "\"velocity_kms\": [");
+        if (PT_CHECK(t, q != NULL)) {
+            q += strlen("\"velocity_kms\": [");
+            *q = '7';   /* the first bin's velocity: -244.8 becomes 7244.8, another grid */
+            PT_CHECK(t, ppd_spec_model_from_meta(meta, &m2, lo, hi, &e) == PPD_ERR_INVALID_ARG && strstr(e.msg, "velocity grid"));
+        }
+    }
+    ppd_sim_work_free(&w);
+    free(meta);
+}
+
 const pt_case pt_suite_mcmc[] = {
     { "autocorr_ar1", test_autocorr_ar1 },
     { "gauss9_closed_form", test_gauss9_closed_form },
@@ -486,5 +572,6 @@ const pt_case pt_suite_mcmc[] = {
     { "c2st_monotone_bayes", test_c2st_monotone_bayes },
     { "c2st_deterministic_bad", test_c2st_deterministic_bad },
     { "cli_mcmc_c2st", test_cli_mcmc_c2st },
+    { "spec_mcmc", test_spec_mcmc },
     { 0, 0 }
 };

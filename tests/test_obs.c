@@ -572,6 +572,109 @@ static void test_cli(pt *t) {
     if (getenv("PPD_KEEP_TMP")) PT_MSG(t, "kept %s", dir);
     else obs_rmtree(dir);
 }
+
+/* ppd_obs_observe (reduce + the in-painting check + the report), the
+   report's path and ppd_obs_save (both files or neither), the model's LSF
+   range against its closed form c / (2 sqrt(2 ln 2) R), ppd_sbi_read_meta
+   on a directory / a .json / a missing or foreign file, ppd_io_json_nums. */
+static void test_observe_report(pt *t) {
+    enum { NF = 2400 };
+    ppd_obs_model om;
+    ppd_obs_desc od;
+    ppd_model_desc md;
+    ppd_obs_observe_desc obd;
+    ppd_obs_reduce_info inf, inf2;
+    ppd_obs_spectrum sp;
+    ppd_err e;
+    ppd_rng r;
+    double wave[NF], flux[NF], slo, shi, nums[2];
+    float x[150], x2[150], sg[150], sg2[150];
+    unsigned char mk[150], mk2[150];
+    char dir[512], p[1024], jp[1100], *rep = NULL, *meta = NULL, *q;
+    const char *base = getenv("TMPDIR");
+    size_t rl = 0;
+    void *d = NULL;
+    size_t dn = 0;
+    int k, n, ones = 0;
+    FILE *f;
+    memset(&md, 0, sizeof md); memset(&od, 0, sizeof od);
+    md.line.n_bins = 1000; md.line.n_rays = 8; md.line.n_r = 16;
+    od.lsf_R_lo = 40000; od.lsf_R_hi = 80000; od.v_lo = -150; od.v_hi = 150; od.dv = 2;
+    if (!PT_OK(t, ppd_obs_init(&om, &md, &od, &e))) return;
+    PT_OK(t, ppd_obs_model_lsf(&om, &slo, &shi, &e));
+    PT_NEAR(t, slo, PPD_LINE_CLIGHT_KMS / (2.0 * sqrt(2.0 * log(2.0)) * 80000.0), 1e-12, 0);
+    PT_NEAR(t, shi, PPD_LINE_CLIGHT_KMS / (2.0 * sqrt(2.0 * log(2.0)) * 40000.0), 1e-12, 0);
+    /* air wavelengths 0.8 km/s apart over +-960 km/s: a Gaussian line on a continuum of 25 */
+    ppd_rng_seed(&r, 4, 0);
+    for (k = 0; k < NF; k++) {
+        double v = -960.0 + 0.8 * k;
+        wave[k] = PPD_OBS_LAMBDA0_AIR * (1.0 + v / PPD_LINE_CLIGHT_KMS);
+        flux[k] = 25.0 * (1.0 + 0.5 * exp(-0.5 * v * v / 225.0)) + 0.5 * ppd_rng_normal(&r);
+    }
+    memset(&sp, 0, sizeof sp);
+    sp.n = NF; sp.n_cols = 2; sp.wave = wave; sp.flux = flux;
+    memset(&obd, 0, sizeof obd);
+    obd.R = 60000; obd.input = "syn \"q\".txt"; obd.reduce.seed = 3;
+    if (!PT_OK(t, ppd_obs_observe(&sp, &om, &obd, x, sg, mk, &inf, &rep, &rl, &e))) { ppd_obs_free(&om); return; }
+    /* the same numbers as ppd_obs_reduce itself */
+    PT_OK(t, ppd_obs_reduce(&sp, &obd.reduce, om.n_pix, om.v_lo, om.dv, x2, sg2, mk2, &inf2, &e));
+    PT_CHECK(t, !memcmp(x, x2, sizeof x) && !memcmp(sg, sg2, sizeof sg) && !memcmp(mk, mk2, sizeof mk));
+    PT_CHECK(t, rep && strlen(rep) == rl && strstr(rep, "\"format\": \"ppdsbi-observed\"") && strstr(rep, "\"n_pix\": 150,") &&
+                strstr(rep, "\"input\": \"syn \\\"q\\\".txt\"") && strstr(rep, "\"instrument_R\": 60000,"));
+    q = rep ? strstr(rep, "\"mask\": \"") : NULL;
+    if (PT_CHECK(t, q != NULL)) {
+        q += 9;
+        for (k = 0; k < 150 && (q[k] == '0' || q[k] == '1'); k++) ones += (q[k] == '1') != (mk[k] != 0);
+        PT_CHECK(t, k == 150 && q[150] == '"' && ones == 0);
+    }
+    PT_OK(t, ppd_io_json_nums(rep, "sigma", NULL, 0, &n, &e));
+    PT_CHECK(t, n == 150);
+    PT_OK(t, ppd_io_json_nums(rep, "model_lsf_sigma_kms", nums, 2, &n, &e));
+    PT_CHECK(t, n == 2 && fabs(nums[0] - slo) < 1e-5 * slo && fabs(nums[1] - shi) < 1e-5 * shi);
+    /* more than half of the grid masked -> refused; R and sigma both given -> refused */
+    obd.reduce.n_mask = 1; obd.reduce.mask_lo[0] = -150; obd.reduce.mask_hi[0] = 10;
+    { char *rep2 = rep; PT_CHECK(t, ppd_obs_observe(&sp, &om, &obd, x2, sg2, mk2, NULL, &rep2, NULL, &e) == PPD_ERR_INVALID_ARG && strstr(e.msg, "in-painted") && !rep2); }
+    obd.reduce.n_mask = 0; obd.lsf_sigma = 3;
+    PT_CHECK(t, ppd_obs_observe(&sp, &om, &obd, x2, sg2, mk2, NULL, NULL, NULL, &e) == PPD_ERR_INVALID_ARG);
+    PT_OK(t, ppd_obs_report_path("a/X.npy", jp, sizeof jp, &e)); PT_CHECK(t, !strcmp(jp, "a/X.json"));
+    PT_OK(t, ppd_obs_report_path("X.bin", jp, sizeof jp, &e)); PT_CHECK(t, !strcmp(jp, "X.bin.json"));
+    PT_CHECK(t, ppd_obs_report_path("X.npy", jp, 4, &e) == PPD_ERR_INVALID_ARG);
+    /* files */
+    if (!base || !base[0]) base = "/tmp";
+    snprintf(dir, sizeof dir, "%s/ppdobsr.XXXXXX", base);
+    if (PT_CHECK(t, mkdtemp(dir) != NULL)) {
+        snprintf(p, sizeof p, "%s/nodir/X.npy", dir);
+        PT_CHECK(t, ppd_obs_save(p, x, 150, rep, rl, &e) == PPD_ERR_IO);
+        snprintf(p, sizeof p, "%s/X.npy", dir);
+        PT_OK(t, ppd_obs_save(p, x, 150, rep, rl, &e));
+        snprintf(jp, sizeof jp, "%s/X.json", dir);
+        PT_CHECK(t, access(p, F_OK) == 0);
+        if (PT_OK(t, ppd_io_read_file(jp, &d, &dn, NULL, &e))) { PT_CHECK(t, dn == rl && !memcmp(d, rep, rl)); free(d); }
+        /* a directory holding meta.json, the .json itself, a missing path, a foreign file */
+        snprintf(p, sizeof p, "%s/meta.json", dir);
+        f = fopen(p, "w");
+        if (f) { fputs("{\"format\": \"ppdsbi-dataset\", \"lo\": [1, 2, 3]}\n", f); fclose(f); }
+        PT_OK(t, ppd_sbi_read_meta(dir, &meta, &e));
+        PT_CHECK(t, meta && strstr(meta, "\"lo\": [1, 2, 3]"));
+        if (meta) {
+            PT_OK(t, ppd_io_json_nums(meta, "lo", nums, 2, &n, &e));
+            PT_CHECK(t, n == 3 && nums[0] == 1 && nums[1] == 2);
+            PT_OK(t, ppd_io_json_nums(meta, "hi", nums, 2, &n, &e));
+            PT_CHECK(t, n == -1);
+            PT_CHECK(t, ppd_io_json_nums(meta, "format", nums, 2, &n, &e) == PPD_ERR_FORMAT && n == -1);
+        }
+        ppd_free(NULL, meta); meta = NULL;
+        PT_OK(t, ppd_sbi_read_meta(p, &meta, &e));
+        ppd_free(NULL, meta); meta = NULL;
+        snprintf(p, sizeof p, "%s/none.ppd", dir);
+        PT_CHECK(t, ppd_sbi_read_meta(p, &meta, &e) == PPD_ERR_IO && meta == NULL);
+        snprintf(p, sizeof p, "%s/X.npy", dir);
+        PT_CHECK(t, ppd_sbi_read_meta(p, &meta, &e) != PPD_OK && e.status != PPD_ERR_IO && strstr(e.msg, "neither") && meta == NULL);
+        obs_rmtree(dir);
+    }
+    ppd_free(NULL, rep);
+    ppd_obs_free(&om);
+}
 #endif
 
 const pt_case pt_suite_obs[] = {
@@ -583,6 +686,7 @@ const pt_case pt_suite_obs[] = {
     { "injection", test_injection },
 #ifdef OBS_POSIX
     { "cli", test_cli },
+    { "observe_report", test_observe_report },
 #endif
     { 0, 0 }
 };

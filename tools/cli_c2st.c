@@ -26,6 +26,7 @@ int cli_c2st(int argc, char **argv) {
         { NULL, CLI_STR, NULL, NULL } };
     memset(&a, 0, sizeof a); memset(&b, 0, sizeof b);
     if ((rc = cli_args("c2st", "classifier two-sample test (accuracy 0.5 = same distribution)", argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!pa || !pb) { fprintf(stderr, "ppdsbi c2st: --a and --b are required\n"); return CLI_USAGE; }
     if (folds < 2 || folds > 100 || epochs < 0 || nmax < 0 || threads < 1 || threads > 256) {
         fprintf(stderr, "ppdsbi c2st: want --folds 2..100, --max-epochs >= 0, -n >= 0, --threads 1..256\n"); return CLI_USAGE;

@@ -1,6 +1,5 @@
 #include "cli.h"
 #include <math.h>
-#include <sys/stat.h>
 #include <unistd.h>
 /* ppdsbi observe --in FILE --grid MODEL|META|DIR --out X.npy: an observed
    spectrum (text/CSV or .npy: wavelength [A], flux[, error]) -> X.npy on the
@@ -42,42 +41,20 @@ char *cli_obs_slurp(const char *path) {
 
 /* X.json next to X.npy: strip ".npy", add ".json" */
 void cli_obs_json_path(const char *xpath, char *out, size_t cap) {
-    size_t n = strlen(xpath);
-    if (n > 4 && !strcmp(xpath + n - 4, ".npy")) snprintf(out, cap, "%.*s.json", (int)(n - 4), xpath);
-    else snprintf(out, cap, "%s.json", xpath);
+    if (ppd_obs_report_path(xpath, out, cap, NULL) != PPD_OK && cap) out[0] = '\0';
 }
 
 /* The grid description of a model file, a meta.json or a dataset directory:
-   returns malloc'ed meta text or NULL (message printed, *rc set). */
+   returns the library-allocated meta text (ppd_free) or NULL (message printed, *rc set). */
 static char *cli__grid_meta(const char *cmd, const char *path, int *rc) {
-    struct stat sb;
-    char buf[4200];
-    size_t n = strlen(path);
-    char *meta;
-    if (stat(path, &sb) != 0) { fprintf(stderr, "ppdsbi %s: --grid %s: no such file or directory\n", cmd, path); *rc = CLI_IO; return NULL; }
-    if (S_ISDIR(sb.st_mode)) {
-        snprintf(buf, sizeof buf, "%s/meta.json", path);
-        if (!(meta = cli_obs_slurp(buf))) { fprintf(stderr, "ppdsbi %s: cannot read %s\n", cmd, buf); *rc = CLI_IO; }
-        return meta;
+    char *meta = NULL;
+    ppd_err e;
+    if (ppd_sbi_read_meta(path, &meta, &e) != PPD_OK) {
+        fprintf(stderr, "ppdsbi %s: --grid %s: %s\n", cmd, path, e.msg);
+        *rc = cli_exit_for(e.status);
+        return NULL;
     }
-    if (n > 5 && !strcmp(path + n - 5, ".json")) {
-        if (!(meta = cli_obs_slurp(path))) { fprintf(stderr, "ppdsbi %s: cannot read %s\n", cmd, path); *rc = CLI_IO; }
-        return meta;
-    }
-    {
-        ppd_sbi_model m;
-        ppd_err e;
-        if (ppd_sbi_load(&m, path, NULL, &e) != PPD_OK) {
-            fprintf(stderr, "ppdsbi %s: --grid %s is neither a model file, a meta.json nor a dataset directory: %s\n", cmd, path, e.msg);
-            *rc = cli_exit_for(e.status);
-            return NULL;
-        }
-        meta = m.meta ? (char *)malloc(strlen(m.meta) + 1) : NULL;
-        if (meta) strcpy(meta, m.meta);
-        else { fprintf(stderr, "ppdsbi %s: model %s stores no meta.json (no grid): train it on `ppdsbi simulate` data\n", cmd, path); *rc = CLI_BAD_INPUT; }
-        ppd_sbi_destroy(&m);
-        return meta;
-    }
+    return meta;
 }
 
 /* The observation model a meta describes. */
@@ -97,14 +74,6 @@ static int cli__meta_obs(const char *cmd, const char *meta, ppd_obs_model *om, p
 int cli_obs_model_from_meta(const char *cmd, const char *meta, ppd_obs_model *om) {
     ppd_obs_desc od;
     return cli__meta_obs(cmd, meta, om, &od, NULL);
-}
-
-/* LSF sigma range (km/s) a model was trained for */
-static void cli__model_lsf(const ppd_obs_model *om, double *lo, double *hi) {
-    const double f = 2.3548200450309493;
-    if (om->active && om->d.lsf_R_lo != 0) { *lo = PPD_LINE_CLIGHT_KMS / (f * om->d.lsf_R_hi); *hi = PPD_LINE_CLIGHT_KMS / (f * om->d.lsf_R_lo); }
-    else if (om->active && om->d.lsf_sigma_lo != 0) { *lo = om->d.lsf_sigma_lo; *hi = om->d.lsf_sigma_hi; }
-    else *lo = *hi = om->model.d.line.no_instrument ? 0.0 : om->model.d.line.sigma_inst;
 }
 
 int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath) {
@@ -138,7 +107,7 @@ int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath) {
                 xshape ? "shape-normalised" : "continuum-normalised", om.d.shape ? "shape-normalised" : "continuum-normalised");
         rc = CLI_BAD_INPUT; goto done;
     }
-    cli__model_lsf(&om, &slo, &shi);
+    ppd_obs_model_lsf(&om, &slo, &shi, NULL);
     if (cli__ojnum(xj, "instrument_lsf_sigma_kms", &xs) && xs > 0) {
         if (xs < slo / 1.1 || xs > shi * 1.1) {
             fprintf(stderr, "ppdsbi %s: %s was taken with an LSF of sigma %.3g km/s (R %.0f) but the model was trained for "
@@ -185,18 +154,19 @@ int cli_observe(int argc, char **argv) {
     const char *in = NULL, *grid = NULL, *out = NULL, *mask_s = NULL, *cont_s = NULL, *line_s = NULL;
     double rv = 0.0, R = 0.0, lsf_sigma = 0.0, maxup = 0.0;
     long seed = 0;
-    int vacuum = 0, err_col = 0, rc = CLI_OK, k;
+    int vacuum = 0, err_col = 0, rc = CLI_OK;
     char jpath[4200], *meta = NULL, *js = NULL;
     ppd_obs_model om;
     ppd_obs_desc od;
     ppd_obs_spectrum sp;
-    ppd_obs_reduce_desc rd;
+    ppd_obs_observe_desc obd;
+    ppd_obs_reduce_desc *rdp = &obd.reduce;
     ppd_obs_reduce_info inf;
     float *x = NULL, *sg = NULL;
     unsigned char *mk = NULL;
     ppd_err e;
     ppd_status st;
-    size_t jcap, jl = 0, shp[1];
+    size_t jl = 0;
     const cli_opt opts[] = {
         { "--in", CLI_STR, &in, "observed spectrum: text/CSV (wavelength A, flux[, error]; # comments) or .npy (N x 2|3) [required]" },
         { "--grid", CLI_STR, &grid, "the model's grid: MODEL file, its meta.json, or a dataset DIR [required]" },
@@ -216,84 +186,38 @@ int cli_observe(int argc, char **argv) {
     memset(&om, 0, sizeof om);
     memset(&sp, 0, sizeof sp);
     if ((rc = cli_args("observe", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
+    rc = CLI_OK;
     if (!in || !grid || !out) { fprintf(stderr, "ppdsbi observe: --in, --grid and --out are required\n"); cli_usage("observe", summary, opts); return CLI_USAGE; }
     if (strlen(out) < 5 || strcmp(out + strlen(out) - 4, ".npy")) { fprintf(stderr, "ppdsbi observe: --out '%s' must end in .npy\n", out); return CLI_USAGE; }
     if (err_col != 0 && (err_col < 3 || err_col > 64)) { fprintf(stderr, "ppdsbi observe: --err-col %d: want 3..64 (columns 1, 2 are wavelength, flux)\n", err_col); return CLI_USAGE; }
     if (R < 0 || lsf_sigma < 0 || (R > 0 && lsf_sigma > 0) || (R > 0 && R < 100) || maxup < 0 || seed < 0) {
         fprintf(stderr, "ppdsbi observe: --R >= 100 or --lsf-sigma > 0 (one of them), --max-upsample >= 0, --seed >= 0\n"); return CLI_USAGE;
     }
-    memset(&rd, 0, sizeof rd);
-    rd.vacuum = vacuum; rd.rv = rv; rd.seed = (uint64_t)seed; rd.max_upsample = maxup;
-    if (mask_s && (rd.n_mask = cli__pairs(mask_s, rd.mask_lo, rd.mask_hi, PPD_OBS_MAX_MASK)) < 1) {
+    memset(&obd, 0, sizeof obd);
+    rdp->vacuum = vacuum; rdp->rv = rv; rdp->seed = (uint64_t)seed; rdp->max_upsample = maxup;
+    if (mask_s && (rdp->n_mask = cli__pairs(mask_s, rdp->mask_lo, rdp->mask_hi, PPD_OBS_MAX_MASK)) < 1) {
         fprintf(stderr, "ppdsbi observe: --mask '%s': want V1:V2[,V3:V4...] with V1 < V2 (at most %d)\n", mask_s, PPD_OBS_MAX_MASK); return CLI_USAGE;
     }
-    if (cont_s && (rd.n_cont = cli__pairs(cont_s, rd.cont_lo, rd.cont_hi, PPD_OBS_MAX_MASK)) < 1) {
+    if (cont_s && (rdp->n_cont = cli__pairs(cont_s, rdp->cont_lo, rdp->cont_hi, PPD_OBS_MAX_MASK)) < 1) {
         fprintf(stderr, "ppdsbi observe: --continuum '%s': want V1:V2[,V3:V4...] with V1 < V2\n", cont_s); return CLI_USAGE;
     }
-    if (line_s && cli__pairs(line_s, &rd.line_lo, &rd.line_hi, 1) != 1) { fprintf(stderr, "ppdsbi observe: --line '%s': want V1:V2\n", line_s); return CLI_USAGE; }
+    if (line_s && cli__pairs(line_s, &rdp->line_lo, &rdp->line_hi, 1) != 1) { fprintf(stderr, "ppdsbi observe: --line '%s': want V1:V2\n", line_s); return CLI_USAGE; }
     cli_obs_json_path(out, jpath, sizeof jpath);
     if ((st = ppd_io_check_writable(out, &e)) != PPD_OK || (st = ppd_io_check_writable(jpath, &e)) != PPD_OK) {
         fprintf(stderr, "ppdsbi observe: %s\n", e.msg); return cli_exit_for(st);
     }
     if (!(meta = cli__grid_meta("observe", grid, &rc))) return rc;
     if ((rc = cli__meta_obs("observe", meta, &om, &od, NULL)) != CLI_OK) goto done;
-    rd.shape = om.active ? om.d.shape : 0;
+    obd.R = R; obd.lsf_sigma = lsf_sigma; obd.err_col = err_col; obd.input = in;
     if ((st = ppd_obs_read_file(in, err_col, &sp, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi observe: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     x = (float *)malloc(sizeof(float) * (size_t)om.n_pix);
     sg = (float *)malloc(sizeof(float) * (size_t)om.n_pix);
     mk = (unsigned char *)malloc((size_t)om.n_pix);
-    jcap = 8192 + (size_t)om.n_pix * 20 + strlen(in) * 2;
-    js = (char *)malloc(jcap);
-    if (!x || !sg || !mk || !js) { fprintf(stderr, "ppdsbi observe: out of memory\n"); rc = CLI_IO; goto done; }
-    if ((st = ppd_obs_reduce(&sp, &rd, om.n_pix, om.v_lo, om.dv, x, sg, mk, &inf, &e)) != PPD_OK) {
+    if (!x || !sg || !mk) { fprintf(stderr, "ppdsbi observe: out of memory\n"); rc = CLI_IO; goto done; }
+    if ((st = ppd_obs_observe(&sp, &om, &obd, x, sg, mk, &inf, &js, &jl, &e)) != PPD_OK) {
         fprintf(stderr, "ppdsbi observe: %s: %s\n", in, e.msg); rc = cli_exit_for(st); goto done;
     }
-    if (inf.n_out_masked > om.n_pix / 2) {
-        fprintf(stderr, "ppdsbi observe: %s: %d of %d model pixels would be in-painted (masked or outside the file): "
-                "the data do not constrain the model's grid\n", in, inf.n_out_masked, om.n_pix);
-        rc = CLI_BAD_INPUT; goto done;
-    }
-    /* X.json */
-    {
-        char esc[2048];
-        double slo, shi, xs = lsf_sigma > 0 ? lsf_sigma : (R > 0 ? PPD_LINE_CLIGHT_KMS / (2.3548200450309493 * R) : 0.0);
-        size_t q;
-#define J(...) do { int w_ = snprintf(js + jl, jl < jcap ? jcap - jl : 0, __VA_ARGS__); if (w_ > 0) jl += (size_t)w_; } while (0)
-        for (q = 0, k = 0; in[q] && k < (int)sizeof esc - 3; q++) { if (in[q] == '"' || in[q] == '\\') esc[k++] = '\\'; esc[k++] = (char)((unsigned char)in[q] < 32 ? '?' : in[q]); }
-        esc[k] = 0;
-        cli__model_lsf(&om, &slo, &shi);
-        J("{\n  \"format\": \"ppdsbi-observed\",\n  \"version\": \"%s\",\n  \"input\": \"%s\",\n  \"rows\": %d,\n", ppd_version_string(), esc, inf.n_in);
-        J("  \"wavelengths\": \"%s\",\n  \"lambda0_air_A\": %.3f,\n  \"lambda0_vacuum_A\": %.4f,\n", vacuum ? "vacuum" : "air",
-          PPD_OBS_LAMBDA0_AIR, ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR));
-        J("  \"conversion\": \"air -> vacuum by Morton (2000) eq. 8; v = c (s^2-1)/(s^2+1), s = lambda_vac/lambda0_vac; v_star = v - rv\",\n");
-        J("  \"rv_kms\": %.6g,\n  \"file_range_kms\": [%.3f, %.3f],\n  \"file_pixel_kms_in_line\": %.5g,\n", rv, inf.file_v_lo, inf.file_v_hi, inf.file_dv_line);
-        J("  \"continuum_windows_kms\": [");
-        if (rd.n_cont == 0) J("[-400, -150], [150, 400]");
-        for (k = 0; k < rd.n_cont; k++) J("%s[%g, %g]", k ? ", " : "", rd.cont_lo[k], rd.cont_hi[k]);
-        J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
-          inf.cont_level, inf.cont_slope, inf.cont_rms, inf.n_cont_pix);
-        J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",
-          inf.used_errors ? "from the error column" : "from the continuum scatter (constant per file pixel)", err_col, inf.snr_file, inf.snr_pix);
-        J("  \"nan_pixels_masked\": %d,\n  \"user_masked_pixels\": %d,\n  \"masks_kms\": [", inf.n_nan, inf.n_user_masked);
-        for (k = 0; k < rd.n_mask; k++) J("%s[%g, %g]", k ? ", " : "", rd.mask_lo[k], rd.mask_hi[k]);
-        J("],\n  \"grid_v_lo_kms\": %.17g,\n  \"grid_dv_kms\": %.17g,\n  \"n_pix\": %d,\n", om.v_lo, om.dv, om.n_pix);
-        J("  \"grid_coverage\": {\"inpainted_pixels\": %d, \"outside_file\": %d, \"inpainting\": \"linear between good neighbours "
-          "(continuum 1 beyond the file) + Gaussian noise of the median sigma\"},\n", inf.n_out_masked, inf.n_out_uncovered);
-        J("  \"instrument_lsf_sigma_kms\": %.6g,\n  \"instrument_R\": %.6g,\n  \"model_lsf_sigma_kms\": [%.6g, %.6g],\n", xs,
-          xs > 0 ? PPD_LINE_CLIGHT_KMS / (2.3548200450309493 * xs) : 0.0, slo, shi);
-        J("  \"shape\": %d,\n  \"line_flux_kms\": %.6g,\n  \"seed\": %ld,\n  \"mask\": \"", rd.shape, inf.line_flux, seed);
-        for (k = 0; k < om.n_pix; k++) J("%c", mk[k] ? '1' : '0');
-        J("\",\n  \"sigma\": [");
-        for (k = 0; k < om.n_pix; k++) J("%s%.6g", k ? (k % 10 ? ", " : ",\n    ") : "", (double)sg[k]);
-        J("]\n}\n");
-#undef J
-        if (jl >= jcap) { fprintf(stderr, "ppdsbi observe: report too long\n"); rc = CLI_IO; goto done; }
-    }
-    shp[0] = (size_t)om.n_pix;
-    if ((st = ppd_npy_save(out, x, 1, shp, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi observe: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
-    if ((st = ppd_io_write_atomic(jpath, js, jl, &e)) != PPD_OK) {
-        fprintf(stderr, "ppdsbi observe: %s\n", e.msg); remove(out); rc = cli_exit_for(st); goto done;
-    }
+    if ((st = ppd_obs_save(out, x, om.n_pix, js, jl, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi observe: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     printf("observe %s: %d rows, star frame %.1f..%.1f km/s (rv %g, %s), file pixel %.3g km/s\n", in, inf.n_in, inf.file_v_lo,
            inf.file_v_hi, rv, vacuum ? "vacuum" : "air", inf.file_dv_line);
     printf("  continuum %.5g at v = 0, slope %.4g per 100 km/s, rms %.3g (%d pixels); S/N %.1f per file pixel, %.1f per model pixel (%s)\n",
@@ -301,10 +225,10 @@ int cli_observe(int argc, char **argv) {
            inf.used_errors ? "errors from the file" : "from the continuum scatter");
     printf("  NaN pixels %d, user-masked %d; model grid %g..%g step %g: %d pixels, %d in-painted (%d outside the file)%s\n", inf.n_nan,
            inf.n_user_masked, om.v_lo, om.v_lo + om.n_pix * om.dv, om.dv, om.n_pix, inf.n_out_masked, inf.n_out_uncovered,
-           rd.shape ? "; shape-normalised" : "");
+           om.active && om.d.shape ? "; shape-normalised" : "");
     printf("wrote %s and %s\n", out, jpath);
 done:
-    free(meta); free(js); free(x); free(sg); free(mk);
+    ppd_free(NULL, meta); ppd_free(NULL, js); free(x); free(sg); free(mk);
     ppd_obs_spectrum_free(&sp);
     ppd_obs_free(&om);
     return rc;

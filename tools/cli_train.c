@@ -134,22 +134,10 @@ static const char *cli__json_key(const char *js, const char *key) {
     return p;
 }
 
+/* the library's reader of a flat number array (-1: absent or malformed) */
 static int cli__json_nums(const char *js, const char *key, double *out, int cap) {
-    const char *p = cli__json_key(js, key);
-    int n = 0;
-    if (!p || *p != '[') return -1;
-    p++;
-    while (*p && *p != ']') {
-        char *end;
-        double v;
-        while (*p == ' ' || *p == ',' || *p == '\n' || *p == '\t' || *p == '\r') p++;
-        if (*p == ']') break;
-        v = strtod(p, &end);
-        if (end == p) return -1;
-        if (n < cap) out[n] = v;
-        n++;
-        p = end;
-    }
+    int n = -1;
+    (void)ppd_io_json_nums(js, key, out, cap, &n, NULL);
     return n;
 }
 

@@ -11,6 +11,9 @@ numbers as the ``ppdsbi`` command line.
     model.save("model.ppd")
     samples, logq = model.posterior(x[0], n=1000, seed=7, log_prob=True)
     theta_map, lp = model.map(x[0])
+    obs = ppdsbi.observe("spec.txt", grid=model, rv=20.0, R=65000)   # = ppdsbi observe
+    samples = model.posterior(obs.x, n=1000, seed=7)
+    ref = ppdsbi.mcmc(x_noisy, sigma=0.01, meta=meta, n=2000, seed=3)    # = ppdsbi mcmc
 
 Every library error is raised as ``ppdsbi.Error`` carrying the library's
 message; nothing is written when a call fails (model files are written
@@ -25,7 +28,8 @@ import sys
 import numpy as np
 
 __all__ = ["Error", "Model", "simulate", "simulate_one", "train", "load", "params",
-           "velocity_grid", "sbc", "library_path", "version"]
+           "velocity_grid", "sbc", "read_spectrum", "read_meta", "observe", "Observation", "mcmc",
+           "MCMCResult", "library_path", "version"]
 
 # ppd_status values (the order of PPD_STATUS_LIST in ppdsbi.h >>core).
 STATUS = ["ok", "invalid argument", "out of memory", "arena full", "shape mismatch",
@@ -120,6 +124,34 @@ _map = _sig("ppd_py_map", _i, [_vp, _f32p, _i, _i, _i, _u64, _i, _f32p, _f32p, _
 _sbc = _sig("ppd_py_sbc", _i, [_i, _i, _i, _f64p, _f64p, _vp, _vp, _vp, _vp, _vp, _i, _u64,
                                C.POINTER(_vp), _cp])
 _pyfree = _sig("ppd_py_free", None, [_vp])
+
+
+class _ObsOpts(C.Structure):
+    _fields_ = [("vacuum", C.c_int), ("err_col", C.c_int), ("rv", C.c_double), ("R", C.c_double),
+                ("lsf_sigma", C.c_double), ("max_upsample", C.c_double), ("line_lo", C.c_double),
+                ("line_hi", C.c_double), ("seed", C.c_uint64), ("n_mask", C.c_int), ("n_cont", C.c_int),
+                ("mask", C.c_double * 64), ("cont", C.c_double * 64)]
+
+
+class _MCMCOpts(C.Structure):
+    _fields_ = [("walkers", C.c_int), ("thin", C.c_int), ("threads", C.c_int), ("n", C.c_long),
+                ("burn", C.c_long), ("init_draws", C.c_long), ("seed", C.c_uint64)]
+
+
+_read_meta = _sig("ppd_py_read_meta", _i, [_cp, C.POINTER(_vp), _cp])
+_obs_grid = _sig("ppd_py_obs_grid", _i, [_cp, C.POINTER(_i), C.POINTER(_d), C.POINTER(_d), _cp])
+_spec_read = _sig("ppd_py_spectrum_read", _i, [_cp, _i, C.POINTER(_vp), C.POINTER(_i), C.POINTER(_i), _cp])
+_spec_get = _sig("ppd_py_spectrum_get", None, [_vp, _f64p, _f64p, _vp])
+_spec_free = _sig("ppd_py_spectrum_free", None, [_vp])
+_observe = _sig("ppd_py_observe", _i, [_cp, _f64p, _f64p, _vp, _i, _i, _i, _cp, C.POINTER(_ObsOpts), _i, _f32p,
+                                       _f32p, np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS"),
+                                       C.POINTER(_vp), _cp, _vp, _cp])
+_mcmc = _sig("ppd_py_mcmc", _i, [_cp, _f32p, _i, _f64p, _i, C.POINTER(_MCMCOpts), _MSG_FN, _PROGRESS_FN,
+                                 C.POINTER(_vp), _vp, _cp])
+_mcmc_dims = _sig("ppd_py_mcmc_dims", None, [_vp, C.POINTER(_l), C.POINTER(_i), C.POINTER(_i)])
+_mcmc_get = _sig("ppd_py_mcmc_get", None, [_vp] + [_vp] * 10)
+_mcmc_free = _sig("ppd_py_mcmc_free", None, [_vp])
+_obs_save = _sig("ppd_py_obs_save", _i, [_cp, _f32p, _i, _cp, _cp])
 
 NORMS = {"continuum": 0, "luminosity": 1, "area": 2}
 
@@ -465,3 +497,236 @@ def sbc(theta_true, samples, logq_true=None, logq=None, lo=None, hi=None, names=
         return json.loads(C.string_at(js.value).decode())
     finally:
         _pyfree(js)
+
+
+# ---- observed spectra (as `ppdsbi observe`) ----
+
+def _take_string(p):
+    """A library-allocated C string -> str (freed)."""
+    try:
+        return C.string_at(p.value).decode()
+    finally:
+        _pyfree(p)
+
+
+def read_meta(path):
+    """The meta.json text behind a model file, a meta.json or a dataset directory."""
+    err = C.create_string_buffer(_ERRCAP)
+    p = _vp()
+    _check(_read_meta(os.fsencode(path), C.byref(p), err), err)
+    return _take_string(p)
+
+
+def _meta_text(grid, what="grid"):
+    """meta.json text from a Model, a Meta / dict, a JSON text, or a path (model file, meta.json, dataset dir)."""
+    if isinstance(grid, Model):
+        if not grid.meta:
+            raise Error(1, "%s: the model stores no meta.json (no grid): train it on `ppdsbi simulate` data" % what)
+        return grid.meta
+    if isinstance(grid, Meta) and grid.text:
+        return grid.text
+    if isinstance(grid, dict):
+        return json.dumps(grid, indent=2)
+    if isinstance(grid, bytes):
+        grid = grid.decode()
+    if isinstance(grid, str) and grid.lstrip().startswith("{"):
+        return grid
+    if isinstance(grid, (str, os.PathLike)):
+        return read_meta(grid)
+    raise TypeError("%s: want a Model, a meta dict / JSON text or a path, got %r" % (what, type(grid).__name__))
+
+
+def read_spectrum(path, err_col=0):
+    """A spectrum file as the library reads it for ``ppdsbi observe``: text or
+    CSV (wavelength [A], flux[, error]; '#' comments; whitespace and/or commas)
+    or .npy (N x 2|3). err_col: 1-based column of the errors (0: none).
+    Returns (wavelength, flux, err or None), float64 arrays."""
+    err = C.create_string_buffer(_ERRCAP)
+    h, n, he = _vp(), _i(), _i()
+    _check(_spec_read(os.fsencode(path), int(err_col), C.byref(h), C.byref(n), C.byref(he), err), err)
+    try:
+        w = np.zeros(n.value, dtype=np.float64)
+        f = np.zeros(n.value, dtype=np.float64)
+        e = np.zeros(n.value, dtype=np.float64) if he.value else None
+        _spec_get(h, w, f, None if e is None else e.ctypes.data)
+    finally:
+        _spec_free(h)
+    return w, f, e
+
+
+def _windows(v, name):
+    if v is None:
+        return []
+    a = np.asarray(v, dtype=np.float64)
+    if a.ndim == 1 and a.size == 2:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 2 or a.shape[0] > 32:
+        raise ValueError("%s: want up to 32 (lo, hi) pairs in km/s" % name)
+    return [(float(lo), float(hi)) for lo, hi in a]
+
+
+class Observation:
+    """A spectrum reduced onto a model's grid (``ppdsbi.observe``): x
+    (float32, model pixels; feed it to Model.posterior), sigma (float32, same
+    units), mask (bool, True = in-painted), v (pixel centres, km/s), report
+    (dict: what X.json holds) and report_text (the exact X.json text)."""
+
+    def __init__(self, x, sigma, mask, v, report_text):
+        self.x, self.sigma, self.mask, self.v = x, sigma, mask, v
+        self.report_text = report_text
+        self.report = json.loads(report_text)
+
+    def save(self, path):
+        """Write path (X.npy) and X.json beside it, as ``ppdsbi observe --out``
+        (atomic; on failure neither file is left)."""
+        _check_save(path, self.x, self.report_text)
+
+    def __repr__(self):
+        return "<ppdsbi.Observation %d pixels, %d in-painted, S/N %.1f per pixel>" % (
+            self.x.size, int(self.mask.sum()), self.report.get("snr_pix", float("nan")))
+
+
+def _check_save(path, x, report_text):
+    errbuf = C.create_string_buffer(_ERRCAP)
+    xx = np.ascontiguousarray(x, dtype=np.float32)
+    _check(_obs_save(os.fsencode(path), xx, xx.size, report_text.encode(), errbuf), errbuf)
+
+
+def observe(wavelength, flux=None, err=None, grid=None, rv=0.0, vacuum=False, mask=None, continuum=None,
+            line=None, R=0.0, lsf_sigma=0.0, seed=0, max_upsample=0.0, err_col=0, out=None, input=None):
+    """Reduce an observed spectrum onto a model's velocity grid, as ``ppdsbi
+    observe --in FILE --grid GRID --out X.npy`` (the same library call, so the
+    same bits). Either arrays (wavelength [A], flux[, err]) or a file path as
+    the first argument (then err_col as --err-col). grid: a Model, a Meta /
+    meta dict / JSON text, or a path (model file, meta.json, dataset dir).
+    rv: the star's velocity in the file's frame (km/s, subtracted); vacuum:
+    wavelengths in vacuum (default air); mask / continuum: (lo, hi) pairs in
+    star-frame km/s; line: the (lo, hi) window that must be inside the data;
+    R or lsf_sigma: the instrument (recorded, checked by posterior/ppc);
+    out: also write X.npy + X.json (atomically; nothing is written on error).
+    Returns an Observation."""
+    if grid is None:
+        raise ValueError("observe: grid= is required (a Model, meta or path)")
+    if isinstance(wavelength, (str, bytes, os.PathLike)):
+        if flux is not None or err is not None:
+            raise ValueError("observe: give a file path or arrays, not both")
+        name = os.fsdecode(wavelength)
+        w, f, e = read_spectrum(wavelength, err_col)
+        if input is None:
+            input = name
+    else:
+        if flux is None:
+            raise ValueError("observe: flux is required with a wavelength array")
+        w = np.ascontiguousarray(wavelength, dtype=np.float64).ravel()
+        f = np.ascontiguousarray(flux, dtype=np.float64).ravel()
+        e = None if err is None else np.ascontiguousarray(err, dtype=np.float64).ravel()
+        if input is None:
+            input = "(arrays)"
+        if err is not None and err_col == 0:
+            err_col = 3
+    meta = _meta_text(grid).encode()
+    errbuf = C.create_string_buffer(_ERRCAP)
+    n_pix, v_lo, dv = _i(), _d(), _d()
+    _check(_obs_grid(meta, C.byref(n_pix), C.byref(v_lo), C.byref(dv), errbuf), errbuf)
+    o = _ObsOpts()
+    o.vacuum, o.err_col, o.rv, o.R, o.lsf_sigma = 1 if vacuum else 0, int(err_col), float(rv), float(R), float(lsf_sigma)
+    o.max_upsample, o.seed = float(max_upsample), int(seed)
+    if line is not None:
+        (o.line_lo, o.line_hi), = _windows(line, "line")
+    ms, cs = _windows(mask, "mask"), _windows(continuum, "continuum")
+    o.n_mask, o.n_cont = len(ms), len(cs)
+    for q, (lo, hi) in enumerate(ms):
+        o.mask[2 * q], o.mask[2 * q + 1] = lo, hi
+    for q, (lo, hi) in enumerate(cs):
+        o.cont[2 * q], o.cont[2 * q + 1] = lo, hi
+    n = n_pix.value
+    x = np.zeros(n, dtype=np.float32)
+    sg = np.zeros(n, dtype=np.float32)
+    mk = np.zeros(n, dtype=np.uint8)
+    rep = _vp()
+    info = (C.c_int * 7)()
+    _check(_observe(meta, w, f, None if e is None else e.ctypes.data, w.size, f.size, -1 if e is None else e.size,
+                    str(input).encode(), C.byref(o), n, x, sg, mk, C.byref(rep),
+                    None if out is None else os.fsencode(out), info, errbuf), errbuf)
+    v = v_lo.value + (np.arange(n) + 0.5) * dv.value
+    return Observation(x, sg, mk.astype(bool), v, _take_string(rep))
+
+
+# ---- the exact posterior by MCMC (as `ppdsbi mcmc`) ----
+
+class MCMCResult:
+    """The chain of ``ppdsbi.mcmc``: samples ((n/thin) * walkers, 9) float32
+    (the rows ``ppdsbi mcmc --out`` writes), chain (n/thin, walkers, 9) and
+    logp (n/thin, walkers) float64, per parameter tau (integrated
+    autocorrelation time, steps), n_eff, mean, std, mcse, cov; acceptance,
+    tau_max, converged (n >= 50 tau_max), start (best prior draw, its log
+    posterior, simulator calls, calls without a solution)."""
+
+    def __repr__(self):
+        return "<ppdsbi.MCMCResult %d x %d walkers, acceptance %.3f, tau_max %.1f, %s>" % (
+            self.chain.shape[0], self.chain.shape[1], self.acceptance, self.tau_max,
+            "converged" if self.converged else "NOT CONVERGED")
+
+
+def mcmc(x, sigma=None, err=None, meta=None, n=2000, walkers=36, burn=0, thin=1, seed=0, threads=1,
+         init_draws=1000, progress=None, warn=True):
+    """The exact posterior of one spectrum x (the dataset's bins) under the
+    built-in simulator and Gaussian noise, as ``ppdsbi mcmc --x X --sigma S |
+    --err E --meta META`` (the same library call: the same bits for the same
+    seed, any thread count). sigma: one noise sd for every bin, or err: one per
+    bin. meta: the dataset's Meta / meta dict / JSON text, a Model trained on
+    it, or a path (meta.json, dataset dir, model file). burn 0 = n // 2.
+    A chain that is not converged is returned with converged False (and a
+    warning unless warn=False), as the CLI writes it and exits 4."""
+    if meta is None:
+        raise ValueError("mcmc: meta= is required (the dataset's meta.json, a Model or a path)")
+    if (sigma is None) == (err is None):
+        raise ValueError("mcmc: give exactly one of sigma (a number) or err (one sd per bin)")
+    xx = _f32(x, "x", (1, 2))
+    if xx.ndim == 2:
+        if xx.shape[0] != 1:
+            raise ValueError("mcmc: one spectrum at a time")
+        xx = xx[0]
+    xx = np.ascontiguousarray(xx)
+    if err is not None:
+        sg = np.ascontiguousarray(np.asarray(err, dtype=np.float64).ravel())
+    else:
+        s = float(sigma)
+        if not s > 0:
+            raise ValueError("mcmc: sigma must be > 0")
+        sg = np.full(xx.size, s, dtype=np.float64)
+    n, walkers, thin, burn = int(n), int(walkers), int(thin), int(burn)
+    if burn == 0:
+        burn = n // 2
+    o = _MCMCOpts(walkers, thin, int(threads), n, burn, int(init_draws), int(seed))
+    text = _meta_text(meta, "meta").encode()
+    errbuf = C.create_string_buffer(_ERRCAP)
+    h = _vp()
+    start = (C.c_double * 4)()
+    cb = _callbacks(progress)
+    _check(_mcmc(text, xx, xx.size, sg, sg.size, C.byref(o), cb[0], cb[1], C.byref(h), start, errbuf), errbuf)
+    try:
+        nk, W, D = _l(), _i(), _i()
+        _mcmc_dims(h, C.byref(nk), C.byref(W), C.byref(D))
+        r = MCMCResult()
+        r.chain = np.zeros((nk.value, W.value, D.value))
+        r.logp = np.zeros((nk.value, W.value))
+        r.acc_walker = np.zeros(W.value)
+        r.tau, r.n_eff, r.mean, r.std, r.mcse = (np.zeros(D.value) for _ in range(5))
+        r.cov = np.zeros((D.value, D.value))
+        scal = np.zeros(7)
+        _mcmc_get(h, *[a.ctypes.data for a in (r.chain, r.logp, r.acc_walker, r.tau, r.n_eff, r.mean, r.std,
+                                               r.mcse, r.cov, scal)])
+    finally:
+        _mcmc_free(h)
+    r.samples = r.chain.reshape(-1, D.value).astype(np.float32)
+    r.acceptance, r.tau_max, r.tau_factor = float(scal[0]), float(scal[1]), float(scal[2])
+    r.converged, r.n_evals, r.n_steps, r.n_burn = bool(scal[3]), int(scal[4]), int(scal[5]), int(scal[6])
+    r.start = {"draw": int(start[0]), "log_post": float(start[1]), "simulator_calls": int(start[2]),
+               "no_solution": int(start[3])}
+    r.names = [p["name"] for p in params()]
+    if warn and not r.converged:
+        import warnings
+        warnings.warn("ppdsbi.mcmc: NOT CONVERGED: n / max tau = %.1f < %.0f; run longer (n) before using these "
+                      "samples" % (r.n_steps / r.tau_max, r.tau_factor), RuntimeWarning, stacklevel=2)
+    return r

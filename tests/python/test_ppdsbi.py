@@ -198,5 +198,223 @@ class TestErrors(Fixture):
         self.assertTrue(any(w == "simulate" and d == t == 8 for w, d, t in seen))
 
 
+# ---- observe (ingestion of a spectrum) and mcmc (the exact posterior) ----
+
+LAMBDA0_AIR = 6300.304
+C_KMS = 299792.458
+OBS_GRID = ["--bins", 1000, "--rays", 16, "--nr", 32, "--lsf-sigma", 3, "--grid", "-150:150:2", "--snr", "20:100"]
+
+
+def write_spectrum(path, v_line=12.0, nan_rows=(), step_kms=0.8, seed=1, err=True, vacuum=False):
+    """A synthetic [O I] 6300 spectrum as a text file: air (or vacuum)
+    wavelengths over +-900 km/s in step_kms pixels, a Gaussian line of 15 km/s
+    sigma at v_line in the file's frame on a sloped continuum of 20, noise of
+    sd 0.2 (the third column); NaN fluxes in nan_rows."""
+    rng = np.random.default_rng(seed)
+    v = np.arange(-900.0, 900.0, step_kms)
+    lam = LAMBDA0_AIR * (1.0 + v / C_KMS)
+    if vacuum:
+        lam = lam * 1.000277   # roughly air -> vacuum at 6300 A (n - 1 = 2.77e-4)
+    flux = 20.0 * (1.0 + 0.4 * np.exp(-0.5 * (v - v_line) ** 2 / 15.0 ** 2)) * (1.0 + 0.02 * v / 100.0)
+    flux += rng.normal(scale=0.2, size=v.size)
+    with open(path, "w") as f:
+        f.write("# synthetic [O I] 6300 test spectrum\n# wave_air_A, flux, err\n")
+        for i, (a, b) in enumerate(zip(lam, flux)):
+            fl = "nan" if i in nan_rows else "%.6e" % b
+            f.write("%.6f, %s, %.3f\n" % (a, fl, 0.2) if err else "%.6f %s\n" % (a, fl))
+    return v, lam, flux
+
+
+class TestObserve(unittest.TestCase):
+    """ppdsbi.observe against `ppdsbi observe` on a synthetic text spectrum."""
+
+    @classmethod
+    def setUpClass(cls):
+        if not os.path.exists(CLI):
+            raise unittest.SkipTest("build/ppdsbi not built (make)")
+        cls.tmp = tempfile.mkdtemp(prefix="ppdsbi_pyobs_")
+        cls.grid = os.path.join(cls.tmp, "g")
+        run("simulate", "-n", 2, "--seed", 2, *OBS_GRID, "--out", cls.grid)
+        cls.spec = os.path.join(cls.tmp, "spec.txt")
+        write_spectrum(cls.spec, nan_rows=(400, 1201, 1202))
+
+    @classmethod
+    def tearDownClass(cls):
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+    OPTS = ["--rv", 12, "--R", 60000, "--err-col", 3, "--mask", "30:36,-60:-55", "--continuum",
+            "-800:-200,200:800", "--seed", 4]
+    KW = dict(rv=12, R=60000, err_col=3, mask=[(30, 36), (-60, -55)], continuum=[(-800, -200), (200, 800)], seed=4)
+
+    def test_bitwise_with_cli(self):
+        out = os.path.join(self.tmp, "X.npy")
+        run("observe", "--in", self.spec, "--grid", self.grid, "--out", out, *self.OPTS)
+        with open(os.path.join(self.tmp, "X.json")) as f:
+            cli_report = f.read()
+        cli_x = np.load(out)
+        o = ppdsbi.observe(self.spec, grid=self.grid, **self.KW)
+        self.assertEqual(cli_x.dtype, np.float32)
+        self.assertTrue(np.array_equal(o.x, cli_x))
+        self.assertEqual(o.report_text, cli_report)
+        self.assertEqual(o.report["nan_pixels_masked"], 3)
+        self.assertEqual("".join("1" if m else "0" for m in o.mask), o.report["mask"])
+        self.assertTrue(np.allclose(o.sigma, o.report["sigma"], rtol=1e-5, atol=0))
+        # arrays in (read_spectrum) give the same bits; the grid as a Model-free meta text too
+        w, f, e = ppdsbi.read_spectrum(self.spec, err_col=3)
+        self.assertEqual(w.shape, (2250,))
+        self.assertTrue(np.isnan(f[400]))
+        o2 = ppdsbi.observe(w, f, e, grid=ppdsbi.read_meta(self.grid), input=self.spec, **self.KW)
+        self.assertTrue(np.array_equal(o2.x, cli_x))
+        self.assertEqual(o2.report_text, cli_report)
+        # save() writes what `ppdsbi observe --out` writes
+        y = os.path.join(self.tmp, "Y.npy")
+        o.save(y)
+        self.assertTrue(np.array_equal(np.load(y), cli_x))
+        with open(os.path.join(self.tmp, "Y.json")) as fh:
+            self.assertEqual(fh.read(), cli_report)
+
+    def test_known_answers(self):
+        # the line sits at +12 km/s in the file's frame: with rv = 12 its peak is at 0 in the star's
+        # frame, the continuum (20 at v = 0, slope 2% per 100 km/s) is divided out, and the
+        # normalised contrast is 0.4 (before the 15 km/s line is smoothed by the 2 km/s pixels)
+        o = ppdsbi.observe(self.spec, grid=self.grid, rv=12, lsf_sigma=3)
+        self.assertLess(abs(o.v[np.argmax(o.x)]), 3.0)
+        self.assertAlmostEqual(o.report["continuum_fit"]["level_at_v0"], 20.0, delta=0.1)
+        self.assertAlmostEqual(o.report["continuum_fit"]["slope_per_100kms"], 0.02, delta=0.003)
+        self.assertAlmostEqual(float(o.x.max()), 1.4, delta=0.05)
+        # without an error column the noise comes from the continuum's scatter: sd 0.2 / 20 = 0.01
+        # per 0.8 km/s file pixel -> 0.01 / sqrt(2 / 0.8) per 2 km/s model pixel
+        self.assertAlmostEqual(float(np.median(o.sigma)), 0.01 / math.sqrt(2.5), delta=0.001)
+        # read as vacuum wavelengths, the same file puts the line c (n - 1) ~ 83 km/s to the blue
+        ov = ppdsbi.observe(self.spec, grid=self.grid, rv=12, vacuum=True)
+        self.assertAlmostEqual(float(ov.v[np.argmax(ov.x)]), -83.0, delta=4.0)
+
+    def test_errors_leave_nothing(self):
+        w, f, _ = ppdsbi.read_spectrum(self.spec)
+        out = os.path.join(self.tmp, "bad", "X.npy")
+        os.makedirs(os.path.dirname(out))
+        cases = [
+            (lambda: ppdsbi.observe(w, f[:-1], grid=self.grid, out=out), "differ in length"),
+            (lambda: ppdsbi.observe(np.where(np.arange(w.size) == 5, np.nan, w), f, grid=self.grid, out=out),
+             "row 6: wavelength nan"),
+            (lambda: ppdsbi.observe(os.path.join(self.tmp, "none.txt"), grid=self.grid, out=out), "none.txt"),
+            (lambda: ppdsbi.observe(self.spec, grid=os.path.join(self.tmp, "nogrid"), out=out), "nogrid"),
+            (lambda: ppdsbi.observe(self.spec, grid=self.spec, out=out), "neither a model file"),
+            (lambda: ppdsbi.observe(self.spec, grid=self.grid, rv=2000, out=out), "not inside the file"),
+            (lambda: ppdsbi.observe(self.spec, grid=self.grid, mask=[(-150, 20)], out=out), "in-painted"),
+            (lambda: ppdsbi.observe(self.spec, grid=self.grid, out=os.path.join(self.tmp, "nodir", "X.npy")),
+             "nodir"),
+            (lambda: ppdsbi.read_spectrum(os.path.join(self.tmp, "g", "theta.npy")), "theta.npy"),
+        ]
+        for fn, msg in cases:
+            with self.assertRaises(ppdsbi.Error) as c:
+                fn()
+            self.assertIn(msg, str(c.exception))
+            self.assertEqual(os.listdir(os.path.dirname(out)), [])
+        self.assertFalse(os.path.exists(os.path.join(self.tmp, "nodir")))
+        # the same input through the CLI: exit 2 and no output either
+        p = subprocess.run([CLI, "observe", "--in", self.spec, "--grid", self.grid, "--rv", "2000", "--out", out],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.assertEqual(p.returncode, 2)
+        self.assertIn("not inside the file", p.stderr.decode())
+        self.assertEqual(os.listdir(os.path.dirname(out)), [])
+
+
+class TestObservedSpectra(unittest.TestCase):
+    """Real spectra, when the repository sits beside ../shared/observed."""
+
+    def test_shared_spectrum_bitwise(self):
+        d = os.path.join(ROOT, "..", "shared", "observed", "oi6300_spectra")
+        if not os.path.isdir(d):
+            self.skipTest("no %s: the real spectra are not beside this checkout" % os.path.normpath(d))
+        if not os.path.exists(CLI):
+            self.skipTest("build/ppdsbi not built (make)")
+        files = sorted(f for f in os.listdir(d) if "UVES" in f and f.endswith(".txt"))
+        if not files:
+            self.skipTest("no UVES spectrum in %s" % d)
+        tmp = tempfile.mkdtemp(prefix="ppdsbi_pyshared_")
+        try:
+            grid = os.path.join(tmp, "g")
+            run("simulate", "-n", 2, "--seed", 2, "--bins", 2000, "--rays", 16, "--nr", 32, "--lsf-R", "40000:80000",
+                "--grid", "-192:192:1.5", "--snr", "5:200", "--out", grid)
+            spec, out = os.path.join(d, files[0]), os.path.join(tmp, "X.npy")
+            run("observe", "--in", spec, "--grid", grid, "--rv", 11.5, "--R", 65000, "--out", out)
+            o = ppdsbi.observe(spec, grid=grid, rv=11.5, R=65000)
+            self.assertTrue(np.array_equal(o.x, np.load(out)))
+            with open(os.path.join(tmp, "X.json")) as f:
+                self.assertEqual(o.report_text, f.read())
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+class TestMCMC(unittest.TestCase):
+    """ppdsbi.mcmc against `ppdsbi mcmc` (tiny chain: bitwise, not converged)."""
+
+    @classmethod
+    def setUpClass(cls):
+        if not os.path.exists(CLI):
+            raise unittest.SkipTest("build/ppdsbi not built (make)")
+        cls.tmp = tempfile.mkdtemp(prefix="ppdsbi_pymcmc_")
+        cls.data = os.path.join(cls.tmp, "d")
+        run("simulate", "-n", 2, "--seed", 11, "--bins", BINS, "--out", cls.data)
+        x = np.load(os.path.join(cls.data, "x.npy"))[0]
+        rng = np.random.default_rng(2)
+        cls.x = (x + rng.normal(scale=0.01, size=x.size)).astype(np.float32)
+        cls.xpath = os.path.join(cls.tmp, "x.npy")
+        np.save(cls.xpath, cls.x)
+        cls.theta = np.load(os.path.join(cls.data, "theta.npy"))[0]
+
+    @classmethod
+    def tearDownClass(cls):
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+    def test_bitwise_with_cli(self):
+        out = os.path.join(self.tmp, "S.npy")
+        p = subprocess.run([CLI, "mcmc", "--x", self.xpath, "--sigma", "0.01", "--meta", os.path.join(self.data, "meta.json"),
+                            "--out", out, "-n", "6", "--walkers", "18", "--burn", "2", "--init-draws", "20",
+                            "--seed", "3", "--threads", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self.assertEqual(p.returncode, 4, p.stderr.decode())   # written, but 6 steps are not 50 tau
+        self.assertIn("NOT CONVERGED", p.stderr.decode())
+        with self.assertWarns(RuntimeWarning):
+            r = ppdsbi.mcmc(self.x, sigma=0.01, meta=self.data, n=6, walkers=18, burn=2, init_draws=20, seed=3,
+                            threads=1)
+        cli = np.load(out)
+        self.assertEqual(cli.shape, (6 * 18, 9))
+        self.assertTrue(np.array_equal(r.samples, cli))
+        self.assertEqual(r.chain.shape, (6, 18, 9))
+        self.assertFalse(r.converged)
+        self.assertEqual(r.tau.shape, (9,))
+        self.assertTrue(0.0 <= r.acceptance <= 1.0)
+        self.assertTrue(np.allclose(r.mean, r.chain.reshape(-1, 9).mean(axis=0), rtol=1e-12, atol=1e-12))
+        lo = np.array([q["lo"] for q in ppdsbi.params()])
+        hi = np.array([q["hi"] for q in ppdsbi.params()])
+        self.assertTrue(((r.samples >= lo) & (r.samples <= hi)).all())
+        # the printed start is the chain's start: the best of the 20 draws
+        self.assertIn("log posterior %.2f" % r.start["log_post"], p.stdout.decode())
+        self.assertIn("acceptance %.3f" % r.acceptance, p.stdout.decode())
+
+    def test_errors(self):
+        kw = dict(meta=self.data, n=4, walkers=18, init_draws=2, warn=False)
+        bad_x = self.x.copy()
+        bad_x[3] = np.nan
+        err0 = np.full(self.x.size, 0.01)
+        err0[7] = 0.0
+        cases = [
+            (lambda: ppdsbi.mcmc(self.x[:-1], sigma=0.01, **kw), "dataset's spectra %d" % BINS),
+            (lambda: ppdsbi.mcmc(bad_x, sigma=0.01, **kw), "bin 3"),
+            (lambda: ppdsbi.mcmc(self.x, err=err0, **kw), "bin 7"),
+            (lambda: ppdsbi.mcmc(self.x, err=err0[:-1], **kw), "sigma %d" % (BINS - 1)),
+            (lambda: ppdsbi.mcmc(self.x, sigma=0.01, meta=os.path.join(self.tmp, "none.json"), n=4), "none.json"),
+            (lambda: ppdsbi.mcmc(self.x, sigma=0.01, meta='{"format": "other"}', n=4), "not a ppdsbi dataset"),
+            (lambda: ppdsbi.mcmc(self.x, sigma=0.01, meta=self.data, n=4, walkers=17), "walkers"),
+        ]
+        for fn, msg in cases:
+            with self.assertRaises(ppdsbi.Error) as c:
+                fn()
+            self.assertIn(msg, str(c.exception))
+        with self.assertRaises(ValueError):
+            ppdsbi.mcmc(self.x, meta=self.data)
+
+
 if __name__ == "__main__":
     unittest.main()
