@@ -30,24 +30,37 @@ def run(*args):
     return p
 
 
-class Fixture(unittest.TestCase):
-    """One simulated dataset and one model, made by the CLI and by Python."""
+class CLICase(unittest.TestCase):
+    """A class of tests that needs build/ppdsbi and a temporary directory
+    (cls.tmp, removed afterwards); subclasses make their inputs in prepare()."""
 
     @classmethod
     def setUpClass(cls):
         if not os.path.exists(CLI):
             raise unittest.SkipTest("build/ppdsbi not built (make)")
         cls.tmp = tempfile.mkdtemp(prefix="ppdsbi_py_")
+        cls.prepare()
+
+    @classmethod
+    def prepare(cls):
+        pass
+
+    @classmethod
+    def tearDownClass(cls):
+        shutil.rmtree(cls.tmp, ignore_errors=True)
+
+
+class Fixture(CLICase):
+    """One simulated dataset and one model, made by the CLI and by Python."""
+
+    @classmethod
+    def prepare(cls):
         cls.sims = os.path.join(cls.tmp, "sims")
         run("simulate", "-n", 240, "--seed", 11, "--bins", BINS, "--threads", 2, "--out", cls.sims)
         cls.model_cli = os.path.join(cls.tmp, "cli.ppd")
         run("train", "--data", cls.sims, "--out", cls.model_cli, *TRAIN)
         cls.theta, cls.x, cls.meta = ppdsbi.simulate(240, seed=11, bins=BINS, threads=1)
         cls.model = ppdsbi.train(cls.theta, cls.x, meta=cls.meta, **TRAIN_KW)
-
-    @classmethod
-    def tearDownClass(cls):
-        shutil.rmtree(cls.tmp, ignore_errors=True)
 
 
 class TestAgainstCLI(Fixture):
@@ -225,22 +238,15 @@ def write_spectrum(path, v_line=12.0, nan_rows=(), step_kms=0.8, seed=1, err=Tru
     return v, lam, flux
 
 
-class TestObserve(unittest.TestCase):
+class TestObserve(CLICase):
     """ppdsbi.observe against `ppdsbi observe` on a synthetic text spectrum."""
 
     @classmethod
-    def setUpClass(cls):
-        if not os.path.exists(CLI):
-            raise unittest.SkipTest("build/ppdsbi not built (make)")
-        cls.tmp = tempfile.mkdtemp(prefix="ppdsbi_pyobs_")
+    def prepare(cls):
         cls.grid = os.path.join(cls.tmp, "g")
         run("simulate", "-n", 2, "--seed", 2, *OBS_GRID, "--out", cls.grid)
         cls.spec = os.path.join(cls.tmp, "spec.txt")
         write_spectrum(cls.spec, nan_rows=(400, 1201, 1202))
-
-    @classmethod
-    def tearDownClass(cls):
-        shutil.rmtree(cls.tmp, ignore_errors=True)
 
     OPTS = ["--rv", 12, "--R", 60000, "--err-col", 3, "--mask", "30:36,-60:-55", "--continuum",
             "-800:-200,200:800", "--seed", 4]
@@ -347,14 +353,11 @@ class TestObservedSpectra(unittest.TestCase):
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-class TestMCMC(unittest.TestCase):
+class TestMCMC(CLICase):
     """ppdsbi.mcmc against `ppdsbi mcmc` (tiny chain: bitwise, not converged)."""
 
     @classmethod
-    def setUpClass(cls):
-        if not os.path.exists(CLI):
-            raise unittest.SkipTest("build/ppdsbi not built (make)")
-        cls.tmp = tempfile.mkdtemp(prefix="ppdsbi_pymcmc_")
+    def prepare(cls):
         cls.data = os.path.join(cls.tmp, "d")
         run("simulate", "-n", 2, "--seed", 11, "--bins", BINS, "--out", cls.data)
         x = np.load(os.path.join(cls.data, "x.npy"))[0]
@@ -362,11 +365,6 @@ class TestMCMC(unittest.TestCase):
         cls.x = (x + rng.normal(scale=0.01, size=x.size)).astype(np.float32)
         cls.xpath = os.path.join(cls.tmp, "x.npy")
         np.save(cls.xpath, cls.x)
-        cls.theta = np.load(os.path.join(cls.data, "theta.npy"))[0]
-
-    @classmethod
-    def tearDownClass(cls):
-        shutil.rmtree(cls.tmp, ignore_errors=True)
 
     def test_bitwise_with_cli(self):
         out = os.path.join(self.tmp, "S.npy")
