@@ -403,12 +403,14 @@ typedef struct ppd_py_obs_opts {
    each, from ppd_py_obs_grid); *report the X.json text (ppd_py_free). With
    out != NULL also writes out (X.npy) and the report beside it (ppd_obs_save;
    nothing is left on failure). info_i: n_in, n_nan, n_user_masked,
-   n_cont_pix, n_out_masked, n_out_uncovered, used_errors (7). */
-PPD_API ppd_status ppd_py_observe(const char *meta, const double *wave, const double *flux, const double *err, int n_wave,
+   n_cont_pix, n_out_masked, n_out_uncovered, used_errors (7). The arrays
+   are borrowed, not copied, and not written (non-const only because
+   ppd_obs_spectrum holds plain pointers). */
+PPD_API ppd_status ppd_py_observe(const char *meta, double *wave, double *flux, double *err, int n_wave,
                                   int n_flux, int n_err, const char *input, const ppd_py_obs_opts *o, int n_pix, float *x,
                                   float *sigma, unsigned char *mask, char **report, const char *out, int *info_i,
                                   char *errbuf);
-PPD_API ppd_status ppd_py_observe(const char *meta, const double *wave, const double *flux, const double *err, int n_wave,
+PPD_API ppd_status ppd_py_observe(const char *meta, double *wave, double *flux, double *err, int n_wave,
                                   int n_flux, int n_err, const char *input, const ppd_py_obs_opts *o, int n_pix, float *x,
                                   float *sigma, unsigned char *mask, char **report, const char *out, int *info_i,
                                   char *errbuf) {
@@ -421,7 +423,7 @@ PPD_API ppd_status ppd_py_observe(const char *meta, const double *wave, const do
     ppd_err e;
     float *sp_pix = NULL;
     char *js = NULL;
-    size_t jl = 0, bytes;
+    size_t jl = 0;
     ppd_status st;
     int q;
     *report = NULL;
@@ -445,18 +447,12 @@ PPD_API ppd_status ppd_py_observe(const char *meta, const double *wave, const do
     ppd_free(NULL, sp_pix);
     if (st != PPD_OK) return ppd__py_ret(&e, errbuf);
     if (om.n_pix != n_pix) { ppd_obs_free(&om); return ppd__py_fail(errbuf, PPD_ERR_SHAPE, "observe: output arrays do not match the grid"); }
-    /* the spectrum struct owns non-const arrays: copy the caller's */
+    /* the caller's arrays, borrowed (ppd_obs_observe reads them only) */
     memset(&sp, 0, sizeof sp);
     sp.n = n_wave; sp.n_cols = n_err >= 0 ? 3 : 2; sp.has_err = n_err >= 0;
-    bytes = sizeof(double) * (size_t)(n_wave > 0 ? n_wave : 1);
-    sp.wave = (double *)malloc(bytes); sp.flux = (double *)malloc(bytes); sp.err = sp.has_err ? (double *)malloc(bytes) : NULL;
-    if (!sp.wave || !sp.flux || (sp.has_err && !sp.err)) st = ppd_err_set(&e, PPD_ERR_OUT_OF_MEMORY, "observe: %d rows", n_wave);
-    else {
-        if (n_wave > 0) { memcpy(sp.wave, wave, bytes); memcpy(sp.flux, flux, bytes); if (sp.has_err) memcpy(sp.err, err, bytes); }
-        st = ppd_obs_observe(&sp, &om, &obd, x, sigma, mask, &inf, &js, &jl, &e);
-        if (st == PPD_OK && out) st = ppd_obs_save(out, x, n_pix, js, jl, &e);
-    }
-    free(sp.wave); free(sp.flux); free(sp.err);
+    sp.wave = wave; sp.flux = flux; sp.err = sp.has_err ? err : NULL;
+    st = ppd_obs_observe(&sp, &om, &obd, x, sigma, mask, &inf, &js, &jl, &e);
+    if (st == PPD_OK && out) st = ppd_obs_save(out, x, n_pix, js, jl, &e);
     ppd_obs_free(&om);
     if (st != PPD_OK) { ppd_free(NULL, js); return ppd__py_ret(&e, errbuf); }
     if (info_i) {
