@@ -219,6 +219,18 @@ static void test_cli_bad(pt *t) {
     char cmd[2048], path[512];
     FILE *f;
     if (!lg_setup(t)) return;
+    /* its own observation, so the case runs alone under --filter */
+    {
+        float th1[LG_D], x1[LG_L];
+        double A[LG_L * LG_D];
+        size_t shp1[2] = { 1, LG_L };
+        ppd_rng r;
+        lg_matrix(A);
+        ppd_rng_seed(&r, 98, 0);
+        lg_draw(&r, A, th1, x1);
+        snprintf(path, sizeof path, "%s/xo_bad.npy", lg_dir);
+        PT_OK(t, ppd_npy_save(path, x1, 2, shp1, NULL));
+    }
     PT_CHECK(t, run("./build/ppdsbi train --data /nonexistent_dir --out /tmp/x.ppd > /dev/null 2>&1") == 3);
     PT_CHECK(t, run("./build/ppdsbi train --bogus > /dev/null 2>&1") == 1);
     PT_CHECK(t, run("./build/ppdsbi posterior --model /nonexistent.ppd --x /nonexistent.npy --out /tmp/s.npy > /dev/null 2>&1") == 3);
@@ -232,10 +244,10 @@ static void test_cli_bad(pt *t) {
     snprintf(path, sizeof path, "%s/bad.ppd", lg_dir);
     f = fopen(path, "r+b");
     if (PT_CHECK(t, f != NULL)) { fseek(f, 200, SEEK_SET); fputc(0x5a, f); fclose(f); }
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s --x %s/xo.npy > /dev/null 2>&1", path, lg_dir);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s --x %s/xo_bad.npy > /dev/null 2>&1", path, lg_dir);
     PT_CHECK(t, run(cmd) == 2);
     /* the MAP command on the good model works (no built-in simulator: says so) */
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s/model.ppd --x %s/xo.npy -n 200 --refine 5 > %s/map.log 2>&1", lg_dir, lg_dir, lg_dir);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s/model.ppd --x %s/xo_bad.npy -n 200 --refine 5 > %s/map.log 2>&1", lg_dir, lg_dir, lg_dir);
     PT_CHECK(t, run(cmd) == 0);
     /* train log reports the dropped NaN row */
     snprintf(path, sizeof path, "%s/train.log", lg_dir);
