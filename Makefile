@@ -7,8 +7,8 @@ SHELL   := /bin/bash
 CC      ?= cc
 CXX     ?= g++
 CSTD    := -std=c99
-WARN    := -Wall -Wextra -Wpedantic -Werror -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wvla -Wundef -Wcast-qual
-CXXWARN := -std=c++11 -Wall -Wextra -Wpedantic -Werror -Wshadow -Wcast-qual
+WARN    := -Wall -Wextra -Wpedantic -Werror -Wdouble-promotion -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wvla -Wundef -Wcast-qual
+CXXWARN := -std=c++11 -Wall -Wextra -Wpedantic -Werror -Wdouble-promotion -Wshadow -Wcast-qual
 OMP     ?= -fopenmp
 # -march=native where the compiler takes it: the GEMM kernels use AVX-512/AVX2
 # (4x faster encoder training than generic x86-64). Portable binaries: make NATIVE=

@@ -15699,7 +15699,7 @@ PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *
         if (tid == 0 && i % 16 == 0) ppd_log_progress(&d.logger, "mcmc start", i, d.init_draws, "");
     }
     ppd_log_progress(&d.logger, "mcmc start", d.init_draws, d.init_draws, "");
-    for (i = 0; i < d.init_draws; i++) if (cand_lp[i] > -INFINITY && (best < 0 || cand_lp[i] > cand_lp[best])) best = i;
+    for (i = 0; i < d.init_draws; i++) if (cand_lp[i] > -(double)INFINITY && (best < 0 || cand_lp[i] > cand_lp[best])) best = i;
     if (best < 0) {
         st = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "spec_mcmc: none of %ld prior draws gives a spectrum (all outside the box or no "
                          "solution)", d.init_draws);
@@ -15718,8 +15718,8 @@ PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *
             do {
                 for (j = 0; j < PPD_NPARAM; j++) w[j] = cand[best * PPD_NPARAM + j] + 1e-3 * width[j] * ppd_rng_normal(&r);
                 if (ppd_spec_log_post(&sps[0], w, PPD_NPARAM, &lpk, &e2) != PPD_OK) lpk = -INFINITY;
-            } while (!(lpk > -INFINITY) && ++tries < 100);
-            if (!(lpk > -INFINITY)) memcpy(w, cand + best * PPD_NPARAM, sizeof(double) * PPD_NPARAM);
+            } while (!(lpk > -(double)INFINITY) && ++tries < 100);
+            if (!(lpk > -(double)INFINITY)) memcpy(w, cand + best * PPD_NPARAM, sizeof(double) * PPD_NPARAM);
         }
     }
     /* 3. the chain */

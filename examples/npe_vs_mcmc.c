@@ -108,7 +108,7 @@ int main(int argc, char **argv) {
         ppd_flow_sample_info info;
         int w, s, nref;
         for (j = 0; j < BINS; j++) if (xo[j] - 1.0f > pk) pk = xo[j] - 1.0f;
-        snr = pk / sigma;
+        snr = (double)pk / sigma;
         if (snr < 30 || snr > 100) continue;
         for (j = 0; j < BINS; j++) xo[j] += (float)(sigma * ppd_rng_normal(&rng));
         for (k = 0; k < threads; k++) sps[k].x = xo;
@@ -118,7 +118,7 @@ int main(int argc, char **argv) {
         for (w = 0, s = 0; w < walkers && s < 10000; s++) {
             double th[D], lp;
             for (j = 0; j < D; j++) th[j] = smp[s * D + j];
-            if (ppd_spec_log_post(&sps[0], th, D, &lp, &err) == PPD_OK && lp > -INFINITY) { memcpy(init + w * D, th, sizeof th); w++; }
+            if (ppd_spec_log_post(&sps[0], th, D, &lp, &err) == PPD_OK && lp > -(double)INFINITY) { memcpy(init + w * D, th, sizeof th); w++; }
         }
         if (w < walkers) { fprintf(stderr, "spectrum %d: only %d NPE samples with a finite likelihood; skipped\n", i, w); continue; }
         memset(&mc, 0, sizeof mc);
@@ -148,9 +148,9 @@ int main(int argc, char **argv) {
         c2_sum += c2; n_done++; n_conv += ch.converged;
         ppd_mcmc_free(&ch);
     }
-    printf("mean C2ST %.3f over %d spectra (%d chains converged by n >= 50 tau), N_train %ld\n", n_done ? c2_sum / n_done : NAN,
+    printf("mean C2ST %.3f over %d spectra (%d chains converged by n >= 50 tau), N_train %ld\n", n_done ? c2_sum / n_done : (double)NAN,
            n_done, n_conv, ntrain);
-    if (md_out) { fprintf(md_out, "\nmean C2ST %.3f over %d spectra\n", n_done ? c2_sum / n_done : NAN, n_done); fclose(md_out); }
+    if (md_out) { fprintf(md_out, "\nmean C2ST %.3f over %d spectra\n", n_done ? c2_sum / n_done : (double)NAN, n_done); fclose(md_out); }
     for (k = 0; k < threads; k++) ppd_sim_work_destroy(&works[k]);
     ppd_sbi_destroy(&post);
     free(theta); free(x); free(th_t); free(x_t); free(smp); free(ref); free(works); free(sps); free(users); free(xs);

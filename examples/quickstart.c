@@ -41,7 +41,7 @@ int main(int argc, char **argv) {
     ppd_rng_seed(&rng, 7, 0);
     CHECK(ppd_sbi_posterior_sample(&post, x + (size_t)n * l, 2000, &rng, samples, NULL, NULL, 1, &err));
     CHECK(ppd_sbi_map(&post, x + (size_t)n * l, 2000, 0, &rng, map, NULL, 1, &err));
-    for (i = 0; i < 2000; i++) for (j = 0; j < d; j++) mean[j] += samples[i * d + j] / 2000.0;
+    for (i = 0; i < 2000; i++) for (j = 0; j < d; j++) mean[j] += (double)samples[i * d + j] / 2000.0;
     printf("%-10s %10s %10s %10s\n", "param", "truth", "post.mean", "MAP");
     for (j = 0; j < d; j++)
         printf("%-10s %10.4g %10.4g %10.4g\n", ppd_param(j)->name, (double)theta[n * d + j], mean[j], (double)map[j]);

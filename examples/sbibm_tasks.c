@@ -39,21 +39,21 @@ static void prior(const task_t *t, ppd_rng *r, float *th) {
 static void simulate(const task_t *t, ppd_rng *r, const float *th, float *x) {
     int j;
     if (!strcmp(t->name, "gaussian_linear")) {
-        for (j = 0; j < 10; j++) x[j] = (float)(th[j] + sqrt(0.1) * ppd_rng_normal(r));
+        for (j = 0; j < 10; j++) x[j] = (float)((double)th[j] + sqrt(0.1) * ppd_rng_normal(r));
     } else if (!strcmp(t->name, "two_moons")) {
         double a = SB_PI * (ppd_rng_uniform(r) - 0.5), rr = 0.1 + 0.01 * ppd_rng_normal(r);
-        x[0] = (float)(rr * cos(a) + 0.25 - fabs((double)th[0] + th[1]) / sqrt(2.0));
-        x[1] = (float)(rr * sin(a) + (-(double)th[0] + th[1]) / sqrt(2.0));
+        x[0] = (float)(rr * cos(a) + 0.25 - fabs((double)th[0] + (double)th[1]) / sqrt(2.0));
+        x[1] = (float)(rr * sin(a) + (-(double)th[0] + (double)th[1]) / sqrt(2.0));
     } else if (!strcmp(t->name, "slcp")) {
-        double s1 = (double)th[2] * th[2], s2 = (double)th[3] * th[3], rho = tanh(th[4]);
+        double s1 = (double)th[2] * (double)th[2], s2 = (double)th[3] * (double)th[3], rho = tanh(th[4]);
         for (j = 0; j < 4; j++) {
             double z1 = ppd_rng_normal(r), z2 = ppd_rng_normal(r);
-            x[2 * j] = (float)(th[0] + s1 * z1);
-            x[2 * j + 1] = (float)(th[1] + s2 * (rho * z1 + sqrt(1.0 - rho * rho) * z2));
+            x[2 * j] = (float)((double)th[0] + s1 * z1);
+            x[2 * j + 1] = (float)((double)th[1] + s2 * (rho * z1 + sqrt(1.0 - rho * rho) * z2));
         }
     } else {
         double s = ppd_rng_uniform(r) < 0.5 ? 1.0 : 0.1;
-        for (j = 0; j < 2; j++) x[j] = (float)(th[j] + s * ppd_rng_normal(r));
+        for (j = 0; j < 2; j++) x[j] = (float)((double)th[j] + s * ppd_rng_normal(r));
     }
 }
 

@@ -45,20 +45,20 @@ int main(int argc, char **argv) {
     printf("flow: %d epochs, best %d, validation log q %.3f\n", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
     simulate(&rng, th_o, x_o);                     /* 3. an observation */
     if (ppd_sbi_posterior_sample(&model, x_o, NS, &rng, smp, NULL, &info, 1, &err)) { fprintf(stderr, "sample: %s\n", err.msg); return 1; }
-    for (i = 0; i < NS; i++) { m0 += smp[i * D] / NS; m1 += smp[i * D + 1] / NS; }
+    for (i = 0; i < NS; i++) { m0 += (double)smp[i * D] / NS; m1 += (double)smp[i * D + 1] / NS; }
     for (k = 0; k < L; k++) {                      /* exact: precision I + A^T A / s^2 */
         double a0 = 1.0, a1 = k / 9.0;
         P[0] += a0 * a0 / 0.09; P[1] += a0 * a1 / 0.09; P[3] += a1 * a1 / 0.09;
-        b[0] += a0 * x_o[k] / 0.09; b[1] += a1 * x_o[k] / 0.09;
+        b[0] += a0 * (double)x_o[k] / 0.09; b[1] += a1 * (double)x_o[k] / 0.09;
     }
     P[2] = P[1];
     det = P[0] * P[3] - P[1] * P[2];
     mu[0] = (P[3] * b[0] - P[1] * b[1]) / det;
     mu[1] = (P[0] * b[1] - P[2] * b[0]) / det;
     printf("posterior mean (%.3f, %.3f), exact (%.3f, %.3f), truth (%.1f, %.1f); acceptance %.3f\n",
-           m0, m1, mu[0], mu[1], th_o[0], th_o[1], info.acceptance);
+           m0, m1, mu[0], mu[1], (double)th_o[0], (double)th_o[1], info.acceptance);
     if (ppd_sbi_map(&model, x_o, 10000, 100, &rng, map, &lpmap, 1, &err)) { fprintf(stderr, "map: %s\n", err.msg); return 1; }
-    printf("MAP (%.3f, %.3f), log q %.3f (the exact mode is the exact mean)\n", map[0], map[1], lpmap);
+    printf("MAP (%.3f, %.3f), log q %.3f (the exact mode is the exact mean)\n", (double)map[0], (double)map[1], (double)lpmap);
     if (ppd_sbi_save(&model, path, &err)) { fprintf(stderr, "save: %s\n", err.msg); return 1; }  /* 5. */
     printf("wrote %s\n", path);
     ppd_sbi_destroy(&model);

@@ -120,7 +120,7 @@ static double fd_eval(ppd_ad_tape *t, fd_in *ins, int n_in, const fd_ctx *c, con
     *st = fd_build(t, in, c, &y);
     ppd_ad_set_no_grad(t, 0);
     if (*st != PPD_OK || !y) return 0.0;
-    for (i = 0; i < y->size; i++) L += (double)w[i] * y->data[i];
+    for (i = 0; i < y->size; i++) L += (double)w[i] * (double)y->data[i];
     return L;
 }
 
@@ -160,14 +160,14 @@ static double fd_run(pt *T, fd_in *ins, int n_in, const fd_ctx *c, uint64_t seed
             double h = c->h > 0 ? c->h : FD_H;
             double lp, lm, fd, ana, err;
             ppd_status s1, s2;
-            ins[k].x[e] = (float)(x0 + h);
+            ins[k].x[e] = (float)((double)x0 + h);
             lp = fd_eval(&t, ins, n_in, c, w, &s1);
-            ins[k].x[e] = (float)(x0 - h);
+            ins[k].x[e] = (float)((double)x0 - h);
             lm = fd_eval(&t, ins, n_in, c, w, &s2);
             ins[k].x[e] = x0;
             /* the step actually taken in float */
-            fd = (lp - lm) / ((double)(float)(x0 + h) - (double)(float)(x0 - h));
-            ana = tamper * ins[k].g[e];
+            fd = (lp - lm) / ((double)(float)((double)x0 + h) - (double)(float)((double)x0 - h));
+            ana = tamper * (double)ins[k].g[e];
             err = fabs(ana - fd) / (FD_ATOL + FD_RTOL * fabs(fd));
             if (s1 != PPD_OK || s2 != PPD_OK) err = 1e9;
             if (err > worst) worst = err;
@@ -417,7 +417,7 @@ static void chain_margins(fd_in *in, int pad, double *pool_gap, double *prelu_ga
         int Lc = cv->shape[2], Lp = pl->shape[2];
         for (i = 0; i < (size_t)cv->shape[0] * cv->shape[1]; i++)
             for (l = 0; l < Lp; l++) {
-                double g = fabs((double)cv->data[i * Lc + 2 * l] - cv->data[i * Lc + 2 * l + 1]);
+                double g = fabs((double)cv->data[i * Lc + 2 * l] - (double)cv->data[i * Lc + 2 * l + 1]);
                 if (g < *pool_gap) *pool_gap = g;
             }
         for (i = 0; i < nm->size; i++) if (fabs(nm->data[i]) < *prelu_gap) *prelu_gap = fabs(nm->data[i]);
@@ -485,7 +485,7 @@ static void test_forward_values(pt *T) {
         double acc = bv[o];
         for (c = 0; c < 3; c++) for (k = 0; k < 3; k++) {
             int p = l * 2 + k - 1;
-            if (p >= 0 && p < 11) acc += (double)wv[(o * 3 + c) * 3 + k] * xv[(n * 3 + c) * 11 + p];
+            if (p >= 0 && p < 11) acc += (double)wv[(o * 3 + c) * 3 + k] * (double)xv[(n * 3 + c) * 11 + p];
         }
         PT_NEAR(T, y->data[(n * 4 + o) * 6 + l], acc, 1e-5, 1e-6);
     }
@@ -501,11 +501,11 @@ static void test_forward_values(pt *T) {
     PT_OK(T, ppd_ad_instnorm1d(&t, x, 1e-5f, &y));
     for (i = 0; i < 6; i++) {
         double mu = 0, var = 0;
-        for (l = 0; l < 11; l++) mu += xv[i * 11 + l];
+        for (l = 0; l < 11; l++) mu += (double)xv[i * 11 + l];
         mu /= 11;
-        for (l = 0; l < 11; l++) var += (xv[i * 11 + l] - mu) * (xv[i * 11 + l] - mu);
+        for (l = 0; l < 11; l++) var += ((double)xv[i * 11 + l] - mu) * ((double)xv[i * 11 + l] - mu);
         var /= 11;
-        for (l = 0; l < 11; l++) PT_NEAR(T, y->data[i * 11 + l], (xv[i * 11 + l] - mu) / sqrt(var + 1e-5), 1e-5, 1e-5);
+        for (l = 0; l < 11; l++) PT_NEAR(T, y->data[i * 11 + l], ((double)xv[i * 11 + l] - mu) / sqrt(var + 1e-5), 1e-5, 1e-5);
     }
     /* softmax over axis 1 (C=3) */
     PT_OK(T, ppd_ad_softmax(&t, x, 1, &y));
@@ -526,7 +526,7 @@ static void test_forward_values(pt *T) {
         PT_OK(T, ppd_ad_linear(&t, x2, Wt, bt, &y));
         for (n = 0; n < 6; n++) for (o = 0; o < 5; o++) {
             double acc = bb[o];
-            for (k = 0; k < 11; k++) acc += (double)xv[n * 11 + k] * W[o * 11 + k];
+            for (k = 0; k < 11; k++) acc += (double)xv[n * 11 + k] * (double)W[o * 11 + k];
             PT_NEAR(T, y->data[n * 5 + o], acc, 1e-5, 1e-6);
         }
     }
@@ -542,7 +542,7 @@ static void test_forward_values(pt *T) {
         PT_OK(T, ppd_ad_mse(&t, zt, xv, &y));
         {
             double acc = 0;
-            for (i = 0; i < 6; i++) acc += ((double)z[i] - xv[i]) * ((double)z[i] - xv[i]);
+            for (i = 0; i < 6; i++) acc += ((double)z[i] - (double)xv[i]) * ((double)z[i] - (double)xv[i]);
             PT_NEAR(T, y->data[0], acc / 6, 1e-6, 1e-7);
         }
     }

@@ -612,8 +612,8 @@ static void test_sbi_bad(pt *t) {
             for (j = 0; j < BAD_D; j++) {
                 double u = k < 4 ? (double)((k >> j) & 1) : ppd_rng_uniform(&r2);
                 tq[j] = (float)(m.lo[j] + u * (m.hi[j] - m.lo[j]));
-                if (tq[j] > m.hi[j]) tq[j] = (float)m.hi[j];
-                if (tq[j] < m.lo[j]) tq[j] = (float)m.lo[j];
+                if ((double)tq[j] > m.hi[j]) tq[j] = (float)m.hi[j];
+                if ((double)tq[j] < m.lo[j]) tq[j] = (float)m.lo[j];
             }
             if (ppd_sbi_log_prob(&m, x, 1, tq, &lq, 1, &e) != PPD_OK || !isfinite(lq)) finite = 0;
         }

@@ -84,7 +84,7 @@ static void ref_in_prelu(double *y, int C, int L, const float *a) {
         v /= L;
         for (l = 0; l < L; l++) {
             double z = (r[l] - m) / sqrt(v + 1e-5);
-            r[l] = z > 0 ? z : a[c] * z;
+            r[l] = z > 0 ? z : (double)a[c] * z;
         }
     }
 }
@@ -109,7 +109,7 @@ static void ref_forward(const ppd_enc *e, const float *x, double *out) {
     double norm = 0, h[600], g[600];
     for (l = 0; l < L; l++) norm += fabs(x[l]);
     norm /= L;
-    for (l = 0; l < L; l++) a[l] = x[l] / norm;
+    for (l = 0; l < L; l++) a[l] = (double)x[l] / norm;
     Lc = L;
     for (i = 0; i < 3; i++) {
         int Cin = i ? d->filters[i - 1] : 1, Lo;
@@ -126,13 +126,13 @@ static void ref_forward(const ppd_enc *e, const float *x, double *out) {
         for (l = 0; l < Lc; l++) f += hv[l] * exp(av[l] - mx) / se;
         h[c] = f;
     }
-    if (!d->paper_exact) h[d->filters[2] / 2] = (log10(norm) - e->aux_mean) / e->aux_std;
+    if (!d->paper_exact) h[d->filters[2] / 2] = (log10(norm) - (double)e->aux_mean) / (double)e->aux_std;
     for (i = 0; i < e->n_layers; i++) {
         int ni = e->width[i], no = e->width[i + 1], o;
         for (o = 0; o < no; o++) {
             double s = e->p.mb[i][o];
             for (k = 0; k < ni; k++) s += (double)e->p.mw[i][(size_t)o * ni + k] * h[k];
-            g[o] = (i < e->n_layers - 1 && s <= 0) ? e->p.ma[i][o] * s : s;
+            g[o] = (i < e->n_layers - 1 && s <= 0) ? (double)e->p.ma[i][o] * s : s;
         }
         memcpy(h, g, (size_t)no * sizeof(double));
     }
@@ -223,20 +223,20 @@ static void gradcheck(pt *t, int paper_exact, float dropout) {
         /* a kink (PReLU at 0, a max-pool argmax switch) inside [w-h, w+h]
            spoils the difference: retry once with a smaller step */
         for (tries = 0; tries < 2 && !ok; tries++, h *= 0.3, atol = 5e-4) {
-            e.params[k] = (float)(w0 + h);
+            e.params[k] = (float)((double)w0 + h);
             ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &lp, NULL);
-            e.params[k] = (float)(w0 - h);
+            e.params[k] = (float)((double)w0 - h);
             ppd_enc_loss_grad(&e, &ws, x, zt, 2, 77, 5, &lm, NULL);
             e.params[k] = w0;
             fd = (lp - lm) / (2 * h);
             den = fmax(fabs(fd), fabs(an[k]));
-            ok = fabs(fd - an[k]) <= 2e-2 * den + atol;
+            ok = fabs(fd - (double)an[k]) <= 2e-2 * den + atol;
         }
         if (!ok) {
             bad++;
-            if (bad <= 5) PT_MSG(t, "param %lu: analytic %.6g, fd %.6g", (unsigned long)k, an[k], fd);
+            if (bad <= 5) PT_MSG(t, "param %lu: analytic %.6g, fd %.6g", (unsigned long)k, (double)an[k], fd);
         }
-        if (den > 1e-3) { nz++; if (fabs(fd - an[k]) / den > maxrel) maxrel = fabs(fd - an[k]) / den; }
+        if (den > 1e-3) { nz++; if (fabs(fd - (double)an[k]) / den > maxrel) maxrel = fabs(fd - (double)an[k]) / den; }
     }
     PT_MSG(t, "paper_exact=%d dropout=%.1f: %lu params, %d with |g|>1e-3, max rel err %.2e, %d outside tol",
            paper_exact, (double)dropout, (unsigned long)e.n_params, nz, maxrel, bad);
@@ -604,7 +604,7 @@ static void r2_subset(const float *pred, const float *th, int n, int S, int want
     float *a = (float *)malloc(sizeof(float) * (size_t)n * S), *b = (float *)malloc(sizeof(float) * (size_t)n * S);
     ppd_err err;
     for (i = 0; i < n; i++) {
-        int inner = th[(size_t)i * S + 3] < log10(0.3);
+        int inner = (double)th[(size_t)i * S + 3] < log10(0.3);
         if (inner != want_inner) continue;
         memcpy(a + (size_t)m * S, pred + (size_t)i * S, sizeof(float) * S);
         memcpy(b + (size_t)m * S, th + (size_t)i * S, sizeof(float) * S);

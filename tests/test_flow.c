@@ -153,7 +153,7 @@ static void test_logdet(pt *t) {
             ppd_flow_forward(&f, 1, tp, cx, zp, NULL, NULL);
             memcpy(tp, th, sizeof th); tp[j] -= (float)h;
             ppd_flow_forward(&f, 1, tp, cx, zm, NULL, NULL);
-            for (i = 0; i < D; i++) J[i * D + j] = ((double)zp[i] - zm[i]) / (2.0 * h);
+            for (i = 0; i < D; i++) J[i * D + j] = ((double)zp[i] - (double)zm[i]) / (2.0 * h);
         }
         num = logabsdet(J, D);
         PT_NEAR(t, ld, num, 0.0, 5e-3);
@@ -179,18 +179,18 @@ static void test_normalised(pt *t) {
     PT_OK(t, ppd_flow_log_prob1(&f, G * G, pts, cx, lp, 1, NULL));
     for (i = 0; i < G * G; i++) {
         double p = exp((double)lp[i]) * dx * dx;
-        mass += p; m0 += p * pts[2 * i]; m1 += p * pts[2 * i + 1];
+        mass += p; m0 += p * (double)pts[2 * i]; m1 += p * (double)pts[2 * i + 1];
     }
     PT_MSG(t, "grid mass %.5f", mass);
     PT_NEAR(t, mass, 1.0, 0.0, 0.01);
     smp = (float *)malloc(sizeof(float) * ns * 2);
     ppd_rng_seed(&r, 5, 0);
     PT_OK(t, ppd_flow_sample(&f, cx, ns, &r, NULL, smp, NULL, NULL, 1, NULL));
-    for (i = 0; i < ns; i++) { s0 += smp[2 * i]; s1 += smp[2 * i + 1]; }
+    for (i = 0; i < ns; i++) { s0 += (double)smp[2 * i]; s1 += (double)smp[2 * i + 1]; }
     s0 /= ns; s1 /= ns;
     {
         double v0 = 0;
-        for (i = 0; i < G * G; i++) { double p = exp((double)lp[i]) * dx * dx; v0 += p * (pts[2 * i] - m0) * (pts[2 * i] - m0); }
+        for (i = 0; i < G * G; i++) { double p = exp((double)lp[i]) * dx * dx; v0 += p * ((double)pts[2 * i] - m0) * ((double)pts[2 * i] - m0); }
         PT_MSG(t, "mean grid (%.4f, %.4f) samples (%.4f, %.4f), sd0 %.3f", m0, m1, s0, s1, sqrt(v0));
         PT_NEAR(t, s0, m0, 0.0, 5.0 * sqrt(v0 / ns) + 1e-3);
         PT_NEAR(t, s1, m1, 0.0, 5.0 * sqrt(v0 / ns) * 3 + 1e-3);
@@ -217,7 +217,7 @@ static void test_truncation(pt *t) {
     smp = (float *)malloc(sizeof(float) * ns * 2);
     ppd_rng_seed(&r, 6, 0);
     PT_OK(t, ppd_flow_sample(&f, cx, ns, &r, &sup, smp, NULL, &info, 2, NULL));
-    for (i = 0; i < ns; i++) ok &= smp[2 * i] >= lo[0] && smp[2 * i] <= hi[0] && smp[2 * i + 1] >= lo[1] && smp[2 * i + 1] <= hi[1];
+    for (i = 0; i < ns; i++) ok &= (double)smp[2 * i] >= lo[0] && (double)smp[2 * i] <= hi[0] && (double)smp[2 * i + 1] >= lo[1] && (double)smp[2 * i + 1] <= hi[1];
     PT_CHECK(t, ok);
     pts = (float *)malloc(sizeof(float) * G * G * 2); lp = (float *)malloc(sizeof(float) * G * G);
     dx = (hi[0] - lo[0]) / G; dy = (hi[1] - lo[1]) / G;
@@ -260,7 +260,7 @@ static void test_grad_fd(pt *t) {
             fd = (fp - fm) / (2 * h);
             checked++;
             if (fabs(fd - g[i]) > 2e-3 + 3e-2 * fabs(fd)) {
-                if (bad < 5) PT_MSG(t, "param %lu: analytic %.6f fd %.6f", (unsigned long)i, g[i], fd);
+                if (bad < 5) PT_MSG(t, "param %lu: analytic %.6f fd %.6f", (unsigned long)i, (double)g[i], (double)fd);
                 bad++;
             }
         }
@@ -277,7 +277,7 @@ static void test_grad_fd(pt *t) {
             checked++;
             if (fabs(lpv[row] - lp) > 1e-5 + 1e-6 * fabs(lp)) bad++;
             if (fabs(fd - dlp[i]) > 2e-3 + 3e-2 * fabs(fd)) {
-                if (bad < 5) PT_MSG(t, "theta %lu: analytic %.6f fd %.6f", (unsigned long)i, dlp[i], fd);
+                if (bad < 5) PT_MSG(t, "theta %lu: analytic %.6f fd %.6f", (unsigned long)i, (double)dlp[i], (double)fd);
                 bad++;
             }
         }
@@ -349,9 +349,9 @@ static void test_train(pt *t) {
     ppd_flow_trainer_destroy(&tr);
     ppd_rng_seed(&r, 74, 0);
     PT_OK(t, ppd_flow_sample(&f, c, ns, &r, NULL, smp, NULL, NULL, 1, NULL));
-    for (i = 0; i < ns; i++) { m0 += smp[2 * i]; m1 += smp[2 * i + 1]; }
+    for (i = 0; i < ns; i++) { m0 += (double)smp[2 * i]; m1 += (double)smp[2 * i + 1]; }
     m0 /= ns; m1 /= ns;
-    for (i = 0; i < ns; i++) { v0 += (smp[2 * i] - m0) * (smp[2 * i] - m0); v1 += (smp[2 * i + 1] - m1) * (smp[2 * i + 1] - m1); }
+    for (i = 0; i < ns; i++) { v0 += ((double)smp[2 * i] - m0) * ((double)smp[2 * i] - m0); v1 += ((double)smp[2 * i + 1] - m1) * ((double)smp[2 * i + 1] - m1); }
     v0 = sqrt(v0 / ns); v1 = sqrt(v1 / ns);
     PT_MSG(t, "mean (%.3f, %.3f) want (1.400, 0.600); sd (%.3f, %.3f) want (0.3, 0.5)", m0, m1, v0, v1);
     if (!pt_quick) {
@@ -514,7 +514,7 @@ static void test_prior_normalised(pt *t) {
     }
     PT_OK(t, ppd_flow_log_prob1(&f, G * G, pts, cx, lp, 1, NULL));
     mass = 0;
-    for (i = 0; i < G * G; i++) mass += exp((double)lp[i]) * pts[2 * i] * pts[2 * i + 1] * dx * dy;
+    for (i = 0; i < G * G; i++) mass += exp((double)lp[i]) * (double)pts[2 * i] * (double)pts[2 * i + 1] * dx * dy;
     PT_MSG(t, "positive x logbox mass %.5f", mass);
     PT_NEAR(t, mass, 1.0, 0.0, 0.01);
     /* outside the support: density zero */
@@ -549,7 +549,7 @@ static void test_prior_jacobian(pt *t) {
             ppd_flow_forward(&f, 1, tp, cx, zp, NULL, NULL);
             memcpy(tp, th, sizeof th); tp[j] -= (float)h;
             ppd_flow_forward(&f, 1, tp, cx, zm, NULL, NULL);
-            for (i = 0; i < 2; i++) J[i * 2 + j] = ((double)zp[i] - zm[i]) / (((double)th[j] + h) - ((double)th[j] - h));
+            for (i = 0; i < 2; i++) J[i * 2 + j] = ((double)zp[i] - (double)zm[i]) / (((double)th[j] + h) - ((double)th[j] - h));
         }
         PT_NEAR(t, ld, log(fabs(J[0] * J[3] - J[1] * J[2])), 0.0, 5e-3);
         PT_OK(t, ppd_flow_grad_theta(&f, 1, th, cx, &l0, g, NULL));
@@ -558,7 +558,7 @@ static void test_prior_jacobian(pt *t) {
             ppd_flow_log_prob1(&f, 1, tp, cx, &lpp, 1, NULL);
             memcpy(tp, th, sizeof th); tp[j] -= (float)h;
             ppd_flow_log_prob1(&f, 1, tp, cx, &lmm, 1, NULL);
-            PT_NEAR(t, g[j], ((double)lpp - lmm) / (2 * h), 0.03, 5e-3);
+            PT_NEAR(t, g[j], ((double)lpp - (double)lmm) / (2 * h), 0.03, 5e-3);
         }
         ppd_flow_destroy(&f);
     }
@@ -583,7 +583,7 @@ static void test_prior_samples(pt *t) {
     for (i = 0; i < ns; i++) ok &= smp[2 * i] >= 2.0f && smp[2 * i] <= 3.0f && smp[2 * i + 1] > 0.0f;
     PT_CHECK(t, ok && info.acceptance == 1.0);
     PT_OK(t, ppd_flow_log_prob1(&f, ns, smp, cx, lp2, 1, NULL));
-    for (i = 0; i < ns; i++) { double dd = fabs((double)lp[i] - lp2[i]); if (dd > maxd && smp[2 * i] < 2.999f) maxd = dd; }
+    for (i = 0; i < ns; i++) { double dd = fabs((double)lp[i] - (double)lp2[i]); if (dd > maxd && smp[2 * i] < 2.999f) maxd = dd; }
     PT_MSG(t, "max |log q sampler - log_prob| %.2e", maxd);
     PT_CHECK(t, maxd < 2e-2);
     /* marginal mean of theta_0 from a grid of the density: theta_0 = 2 + sigmoid(a)
@@ -602,11 +602,11 @@ static void test_prior_samples(pt *t) {
             wt[i] = sg * (1.0 - sg) * dx * (double)pts[2 * i + 1] * ds;
         }
         PT_OK(t, ppd_flow_log_prob1(&f, G * G, pts, cx, gl, 1, NULL));
-        for (i = 0; i < G * G; i++) { double p = exp((double)gl[i]) * wt[i]; if (pts[2 * i] < 3.0f) { mass += p; mg += p * pts[2 * i]; } }
+        for (i = 0; i < G * G; i++) { double p = exp((double)gl[i]) * wt[i]; if (pts[2 * i] < 3.0f) { mass += p; mg += p * (double)pts[2 * i]; } }
         free(wt);
-        for (i = 0; i < ns; i++) m0 += smp[2 * i];
+        for (i = 0; i < ns; i++) m0 += (double)smp[2 * i];
         m0 /= ns;
-        for (i = 0; i < ns; i++) s0 += (smp[2 * i] - m0) * (smp[2 * i] - m0);
+        for (i = 0; i < ns; i++) s0 += ((double)smp[2 * i] - m0) * ((double)smp[2 * i] - m0);
         s0 = sqrt(s0 / (ns - 1));
         PT_MSG(t, "grid mass %.4f, mean theta0 grid %.5f samples %.5f (sd %.4f)", mass, mg / mass, m0, s0);
         PT_NEAR(t, mass, 1.0, 0.0, 0.02);

@@ -23,7 +23,7 @@ static void fd_data(int n, int L, uint64_t seed, float *th, float *x) {
         th[2 * i] = (float)ppd_rng_normal(&r); th[2 * i + 1] = (float)ppd_rng_normal(&r);
         for (k = 0; k < L; k++) {
             double u = (double)k / L, b0 = exp(-40.0 * (u - 0.3) * (u - 0.3)), b1 = exp(-40.0 * (u - 0.7) * (u - 0.7));
-            x[(size_t)i * L + k] = (float)(2.0 + b0 * th[2 * i] + b1 * th[2 * i + 1] + 0.2 * ppd_rng_normal(&r));
+            x[(size_t)i * L + k] = (float)(2.0 + b0 * (double)th[2 * i] + b1 * (double)th[2 * i + 1] + 0.2 * ppd_rng_normal(&r));
         }
     }
 }
@@ -150,7 +150,7 @@ static void test_sbc_rule(pt *t) {
         if (ppd_flow_sample(&m.flow, ctx + 2 * i, NS, &r, &sup, smp, NULL, NULL, 1, &e) != PPD_OK) continue;
         ppd_flow_log_prob1(&m.flow, NS, smp, ctx + 2 * i, lp, 1, &e);
         ppd_flow_log_prob1(&m.flow, 1, th + 2 * i, ctx + 2 * i, lp + NS, 1, &e);
-        for (k = 0; k < 2; k++) if (!(th[2 * i + k] >= m.lo[k] && th[2 * i + k] <= m.hi[k])) lp[NS] = -INFINITY;
+        for (k = 0; k < 2; k++) if (!((double)th[2 * i + k] >= m.lo[k] && (double)th[2 * i + k] <= m.hi[k])) lp[NS] = -INFINITY;
         for (k = 0; k < NS * 2; k++) ds[k] = smp[k];
         for (k = 0; k <= NS; k++) dl[k] = lp[k];
         dt[0] = th[2 * i]; dt[1] = th[2 * i + 1];

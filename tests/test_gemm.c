@@ -47,15 +47,15 @@ static int gemm_case_k(pt *T, ppd_gemm_kernel kernel, int ta, int tb, int M, int
                 double b = tb ? B[(size_t)j * ldb + p] : B[(size_t)p * ldb + j];
                 s += a * b; sa += fabs(a * b);
             }
-            ref = alpha * s + (beta == 0.0f ? 0.0 : beta * c0);
-            bound = 1e-5 * (fabs(alpha) * sa + (beta == 0.0f ? 0.0 : fabs(beta * c0))) + 1e-30;
-            if (!(fabs(C[(size_t)i * ldc + j] - ref) <= bound)) {
+            ref = (double)alpha * s + (beta == 0.0f ? 0.0 : (double)beta * c0);
+            bound = 1e-5 * (fabs(alpha) * sa + (beta == 0.0f ? 0.0 : fabs((double)beta * c0))) + 1e-30;
+            if (!(fabs((double)C[(size_t)i * ldc + j] - ref) <= bound)) {
                 if (ok) PT_MSG(T, "%s ta=%d tb=%d %dx%dx%d alpha=%g beta=%g: C[%d,%d]=%.9g want %.9g", ppd_gemm_kernel_str(kernel), ta, tb, M, N, K,
                                (double)alpha, (double)beta, i, j, (double)C[(size_t)i * ldc + j], ref);
                 ok = 0;
                 break;
             }
-            if (fabs(C[(size_t)i * ldc + j] - ref) / bound * 1e-5 > worst) worst = fabs(C[(size_t)i * ldc + j] - ref) / bound * 1e-5;
+            if (fabs((double)C[(size_t)i * ldc + j] - ref) / bound * 1e-5 > worst) worst = fabs((double)C[(size_t)i * ldc + j] - ref) / bound * 1e-5;
         }
         /* padding columns are never written */
         for (j = N; j < ldc && ok; j++)

@@ -241,12 +241,12 @@ static void test_deterministic_threads(pt *t) {
 
 static ppd_status lp_halfplane(void *u, const double *th, int d, double *lp, ppd_err *e) {
     (void)u; (void)d; (void)e;
-    *lp = th[0] > 0 ? -0.5 * (th[0] * th[0] + th[1] * th[1]) : -INFINITY;
+    *lp = th[0] > 0 ? -0.5 * (th[0] * th[0] + th[1] * th[1]) : -(double)INFINITY;
     return PPD_OK;
 }
 static ppd_status lp_nan(void *u, const double *th, int d, double *lp, ppd_err *e) {
     (void)u; (void)d; (void)e;
-    *lp = th[0] > 3.0 ? NAN : -0.5 * th[0] * th[0];
+    *lp = th[0] > 3.0 ? (double)NAN : -0.5 * th[0] * th[0];
     return PPD_OK;
 }
 static ppd_status lp_fail(void *u, const double *th, int d, double *lp, ppd_err *e) {
@@ -522,7 +522,7 @@ static void test_spec_mcmc(pt *t) {
         ppd_rng_seed(&r, 2, 1000000000ULL + (uint64_t)i);
         ppd_prior_sample(&r, c);
         PT_OK(t, ppd_spec_log_post(&sp, c, 9, &lp, &e));
-        if (lp > -INFINITY && (ibest < 0 || lp > best)) { best = lp; ibest = i; }
+        if (lp > -(double)INFINITY && (ibest < 0 || lp > best)) { best = lp; ibest = i; }
     }
     memset(&sd, 0, sizeof sd);
     sd.n_walkers = 18; sd.n_steps = 6; sd.n_burn = 2; sd.init_draws = DR; sd.seed = 2;

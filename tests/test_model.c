@@ -257,9 +257,9 @@ static void test_every_parameter_matters(pt *t) {
         PT_OK(t, ppd_simulate(&ml, alt, y1, &wl, NULL, NULL));
         for (j = 0; j < nb; j++) {
             if (fabs(x1[j] - x0[j]) > dmax) dmax = fabs(x1[j] - x0[j]);
-            if (x0[j] - 1.0 > peak) peak = x0[j] - 1.0;
+            if ((double)x0[j] - 1.0 > peak) peak = (double)x0[j] - 1.0;
             if (fabs(y1[j] - y0[j]) > dl) dl = fabs(y1[j] - y0[j]);
-            if (y0[j] > lpk) lpk = y0[j];
+            if ((double)y0[j] > lpk) lpk = y0[j];
         }
         PT_MSG(t, "%-8s +%-5g: max |dx| / line peak = %.3g (continuum norm), %.3g (luminosity norm)",
                ppd_param(k)->name, shift[k], dmax / peak, dl / lpk);

@@ -119,7 +119,7 @@ static void obs_moments(const float *y, int n, double v0, double dv, double *mea
     double s0 = 0, s1 = 0, s2 = 0;
     int k;
     for (k = 0; k < n; k++) {
-        double v = v0 + (k + 0.5) * dv, f = y[k] - 1.0;
+        double v = v0 + (k + 0.5) * dv, f = (double)y[k] - 1.0;
         s0 += f; s1 += f * v; s2 += f * v * v;
     }
     *mean = s1 / s0;
@@ -171,7 +171,7 @@ static void test_forward(pt *t) {
     PT_NEAR(t, m1, m0 + 3.7, 0, 0.02);
     {   /* veil 1 halves the line: integrated (y-1) halves */
         double a = 0, b = 0;
-        for (k = 0; k < n; k++) { a += y1[k] - 1.0; b += c1[k] - 1.0; }
+        for (k = 0; k < n; k++) { a += (double)y1[k] - 1.0; b += (double)c1[k] - 1.0; }
         PT_NEAR(t, b / a, 0.5, 1e-3, 0);
     }
     /* out-of-range nuisance */
@@ -189,7 +189,7 @@ static void test_forward(pt *t) {
     PT_OK(t, ppd_obs_simulate(&om, th, y1, c1, &r, &w, NULL, &e));
     {
         double s2 = 0;
-        for (k = 0; k < 200; k++) s2 += (y1[k] - c1[k]) * (y1[k] - c1[k]);
+        for (k = 0; k < 200; k++) s2 += (double)((y1[k] - c1[k]) * (y1[k] - c1[k]));
         PT_NEAR(t, sqrt(s2 / 200) * 40.0, 1.0, 0.15, 0);
         PT_NEAR(t, c1[0], 1.2 * (1 + 0.05 * ppd_obs_vpix(&om, 0) / 100.0), 1e-5, 1e-6);   /* line-free edge */
     }
@@ -235,7 +235,7 @@ static void test_dataset_meta(pt *t) {
     PT_OK(t, ppd_obs_simulate_dataset(&om, 9, 0, N, 2, t2, x2, NULL, NULL, &e));
     PT_CHECK(t, !memcmp(t1, t2, sizeof(float) * (size_t)N * 14) && !memcmp(x1, x2, sizeof(float) * (size_t)N * 100));
     for (i = 0; i < N; i++)
-        for (j = 9; j < 14; j++) PT_CHECK(t, t1[i * 14 + j] >= om.nuis_info[j - 9].lo - 1e-3 && t1[i * 14 + j] <= om.nuis_info[j - 9].hi + 1e-3);
+        for (j = 9; j < 14; j++) PT_CHECK(t, (double)t1[i * 14 + j] >= om.nuis_info[j - 9].lo - 1e-3 && (double)t1[i * 14 + j] <= om.nuis_info[j - 9].hi + 1e-3);
     PT_OK(t, ppd_obs_meta_json(&om, 9, N, 0, NULL, NULL, meta, 1 << 17, &e));
     PT_CHECK(t, strstr(meta, "\"d\": 14,") && strstr(meta, "\"l\": 100,") && strstr(meta, "\"veil\"]") && strstr(meta, "\"observation\""));
     PT_OK(t, ppd_obs_desc_from_meta(meta, &md2, &od2, NULL, &e));
@@ -272,7 +272,7 @@ static int obs_make_foreign(const float *fine, int nf, double vmax_f, double rv,
     ppd_err e;
     if (!ef || !vf || !eo || !vo || !buf) return -1;
     for (k = 0; k <= nf; k++) ef[k] = -vmax_f + k * hf;
-    for (k = 0; k < nf; k++) vf[k] = fine[k] - 1.0;
+    for (k = 0; k < nf; k++) vf[k] = (double)fine[k] - 1.0;
     /* observed (file-frame) vacuum wavelengths: uniform in log lambda, 0.8 km/s */
     lam_start = lam0v * exp(-600.0 / PPD_LINE_CLIGHT_KMS);
     for (k = 0; k <= np; k++) {
@@ -366,12 +366,12 @@ static void test_injection(pt *t) {
             rd.vacuum = 1;
             rd.n_cont = 2; rd.cont_lo[0] = -500; rd.cont_hi[0] = -250; rd.cont_lo[1] = 250; rd.cont_hi[1] = 500;
             PT_OK(t, ppd_obs_reduce(&sp, &rd, np, omg.v_lo, omg.dv, x, sg, mk, &inf, &e));
-            for (k = 0; k < np; k++) chi2b += (x[k] - want[k]) * (x[k] - want[k]) / (sg[k] * sg[k]);
+            for (k = 0; k < np; k++) chi2b += (double)((x[k] - want[k]) * (x[k] - want[k]) / (sg[k] * sg[k]));
             PT_CHECK(t, chi2b / np > 10.0);
             /* and a wrong RV sign */
             rd.vacuum = 0; rd.rv = -rv; chi2b = 0;
             PT_OK(t, ppd_obs_reduce(&sp, &rd, np, omg.v_lo, omg.dv, x, sg, mk, &inf, &e));
-            for (k = 0; k < np; k++) chi2b += (x[k] - want[k]) * (x[k] - want[k]) / (sg[k] * sg[k]);
+            for (k = 0; k < np; k++) chi2b += (double)((x[k] - want[k]) * (x[k] - want[k]) / (sg[k] * sg[k]));
             PT_CHECK(t, chi2b / np > 10.0);
             /* masks: a masked window is in-painted, flagged and counted */
             rd.rv = rv; rd.n_cont = 0; rd.n_mask = 1; rd.mask_lo[0] = -6; rd.mask_hi[0] = 4;
@@ -568,7 +568,7 @@ static void test_cli(pt *t) {
         snprintf(p, sizeof p, "%s/Xo_map.npy", dir);
         if (PT_OK(t, ppd_npy_load(p, &a, NULL, &e))) {
             int ok = a.ndim == 1 && a.shape[0] == 150, k;
-            for (k = 0; ok && k < 150; k++) ok = isfinite(a.data[k]) && (k >= 10 && k < 140 ? 1 : fabs(a.data[k] - 1.0) < 0.05);
+            for (k = 0; ok && k < 150; k++) ok = isfinite(a.data[k]) && (k >= 10 && k < 140 ? 1 : fabs((double)a.data[k] - 1.0) < 0.05);
             if (!PT_CHECK(t, ok)) PT_MSG(t, "map spectrum: %d-d, %lu pixels, first %g", a.ndim, (unsigned long)a.shape[0], a.size ? (double)a.data[0] : 0.0);
             ppd_array_free(&a, NULL);
         }

@@ -175,7 +175,7 @@ static void test_adam_rosenbrock(pt *T) {
         if (ppd_adam_step(&opt, p, g, (float)lr, (float)b1) != PPD_OK) break;
     }
     PT_CHECK(T, s == n);
-    f = (1.0 - p[0]) * (1.0 - p[0]) + 100.0 * (p[1] - (double)p[0] * p[0]) * (p[1] - (double)p[0] * p[0]);
+    f = (1.0 - (double)p[0]) * (1.0 - (double)p[0]) + 100.0 * ((double)p[1] - (double)p[0] * (double)p[0]) * ((double)p[1] - (double)p[0] * (double)p[0]);
     PT_MSG(T, "after %ld steps: x=%.7f y=%.7f f=%.3g", n, (double)p[0], (double)p[1], f);
     PT_NEAR(T, p[0], 1.0, 0, 1e-4);
     PT_NEAR(T, p[1], 1.0, 0, 1e-4);
@@ -191,12 +191,12 @@ static void test_clip_grad_norm(pt *T) {
     PT_OK(T, ppd_clip_grad_norm(g, 2, 1.0f, &tn));
     PT_NEAR(T, g[0], 3.0 / (5.0 + 1e-6), 1e-7, 0);    /* torch: max_norm / (total + 1e-6) */
     PT_NEAR(T, g[1], 4.0 / (5.0 + 1e-6), 1e-7, 0);
-    PT_NEAR(T, sqrt((double)g[0] * g[0] + (double)g[1] * g[1]), 1.0, 1e-6, 0);
+    PT_NEAR(T, sqrt((double)g[0] * (double)g[0] + (double)g[1] * (double)g[1]), 1.0, 1e-6, 0);
     {   /* torch scales whenever max/(total+1e-6) < 1, even at the limit */
-        double tot = sqrt((double)g[0] * g[0] + (double)g[1] * g[1]), g0 = g[0];
+        double tot = sqrt((double)g[0] * (double)g[0] + (double)g[1] * (double)g[1]), g0 = g[0];
         PT_OK(T, ppd_clip_grad_norm(g, 2, 1.0f, NULL));
-        PT_NEAR(T, g[0], g0 / ((float)tot + 1e-6), 1e-6, 0);
-        PT_CHECK(T, g[0] < g0);
+        PT_NEAR(T, g[0], g0 / ((double)(float)tot + 1e-6), 1e-6, 0);
+        PT_CHECK(T, (double)g[0] < g0);
     }
     PT_EQ_STATUS(T, ppd_clip_grad_norm(bad, 2, 1.0f, &tn), PPD_ERR_NOT_FINITE);
     PT_EQ_STATUS(T, ppd_clip_grad_norm(g, 2, 0.0f, &tn), PPD_ERR_INVALID_ARG);

@@ -26,7 +26,7 @@ static void lg_draw(ppd_rng *r, const double *A, float *th, float *x) {
     for (j = 0; j < LG_D; j++) th[j] = (float)ppd_rng_normal(r);
     for (i = 0; i < LG_L; i++) {
         double v = lg_sigma * ppd_rng_normal(r);
-        for (j = 0; j < LG_D; j++) v += A[i * LG_D + j] * th[j];
+        for (j = 0; j < LG_D; j++) v += A[i * LG_D + j] * (double)th[j];
         x[i] = (float)v;
     }
 }
@@ -52,7 +52,7 @@ static void lg_posterior(const double *A, const float *x, double *mu, double *S)
         double s = 0.0;
         for (j = 0; j < 3; j++) {
             double b = 0.0;
-            for (k = 0; k < LG_L; k++) b += A[k * 3 + j] * x[k] / (lg_sigma * lg_sigma);
+            for (k = 0; k < LG_L; k++) b += A[k * 3 + j] * (double)x[k] / (lg_sigma * lg_sigma);
             s += S[i * 3 + j] * b;
         }
         mu[i] = s;
@@ -143,10 +143,10 @@ static void test_linear_gaussian_cli(pt *t) {
         double mu[3], S[9], m[3] = { 0, 0, 0 }, C[9] = { 0 };
         const float *s = smp.data + (size_t)k * n * LG_D;
         lg_posterior(A, x + k * LG_L, mu, S);
-        for (i = 0; i < n; i++) for (j = 0; j < 3; j++) m[j] += s[i * 3 + j] / n;
+        for (i = 0; i < n; i++) for (j = 0; j < 3; j++) m[j] += (double)s[i * 3 + j] / n;
         for (i = 0; i < n; i++) {
             int a, b;
-            for (a = 0; a < 3; a++) for (b = 0; b < 3; b++) C[a * 3 + b] += (s[i * 3 + a] - m[a]) * (s[i * 3 + b] - m[b]) / (n - 1);
+            for (a = 0; a < 3; a++) for (b = 0; b < 3; b++) C[a * 3 + b] += ((double)s[i * 3 + a] - m[a]) * ((double)s[i * 3 + b] - m[b]) / (n - 1);
         }
         for (j = 0; j < 3; j++) {
             double z = fabs(m[j] - mu[j]) / sqrt(S[j * 4]);
@@ -187,8 +187,8 @@ static void test_api_map(pt *t) {
     lg_posterior(A, x, mu, S);
     inv3(S, P);
     PT_OK(t, ppd_sbi_map(&m, x, pt_quick ? 500 : 5000, 100, &r, map, &lp, 1, NULL));
-    for (j = 0; j < 3; j++) e += (map[j] - mu[j]) * (map[j] - mu[j]) / S[j * 4];
-    PT_MSG(t, "MAP (%.3f %.3f %.3f) mode (%.3f %.3f %.3f): |err|/sigma %.3f", map[0], map[1], map[2], mu[0], mu[1], mu[2], sqrt(e / 3));
+    for (j = 0; j < 3; j++) e += ((double)map[j] - mu[j]) * ((double)map[j] - mu[j]) / S[j * 4];
+    PT_MSG(t, "MAP (%.3f %.3f %.3f) mode (%.3f %.3f %.3f): |err|/sigma %.3f", (double)map[0], (double)map[1], (double)map[2], mu[0], mu[1], mu[2], sqrt(e / 3));
     if (!pt_quick) PT_CHECK(t, sqrt(e / 3) < 0.25);   /* a mode is a noisier estimate than a mean */
     /* log q(mu +- sigma_j e_j) - log q(mu) ~ -P_jj S_jj / 2: averaged over
        the 6 points the curvature of log q matches the exact posterior's */
@@ -199,7 +199,7 @@ static void test_api_map(pt *t) {
         for (q = 0; q < 7; q++) for (j = 0; j < 3; j++) pts[q * 3 + j] = (float)mu[j];
         for (q = 0; q < 6; q++) pts[(q + 1) * 3 + q / 2] += (float)((q % 2 ? -1.0 : 1.0) * sqrt(S[(q / 2) * 4]));
         PT_OK(t, ppd_sbi_log_prob(&m, x, 7, pts, lps, 1, NULL));
-        for (q = 0; q < 6; q++) ratio += (lps[q + 1] - lps[0]) / (-0.5 * P[(q / 2) * 4] * S[(q / 2) * 4]) / 6.0;
+        for (q = 0; q < 6; q++) ratio += (double)(lps[q + 1] - lps[0]) / (-0.5 * P[(q / 2) * 4] * S[(q / 2) * 4]) / 6.0;
         PT_MSG(t, "log q curvature / exact, mean over 6 one-sigma steps: %.3f", ratio);
         if (!pt_quick) PT_NEAR(t, ratio, 1.0, 0.0, 0.25);
         /* a declared Gaussian prior has no box: far out log q is finite and far below the mode */
@@ -334,7 +334,7 @@ static void test_encoder_pipeline(pt *t) {
         for (j = 0; j < D; j++) th[i * D + j] = (float)ppd_rng_normal(&r);
         for (k = 0; k < L; k++) {
             double v = 2.0 + 0.1 * ppd_rng_normal(&r);   /* offset keeps the encoder's norm away from 0 */
-            for (j = 0; j < D; j++) v += phi[j][k] * th[i * D + j];
+            for (j = 0; j < D; j++) v += phi[j][k] * (double)th[i * D + j];
             x[i * L + k] = (float)v;
         }
     }
@@ -358,13 +358,13 @@ static void test_encoder_pipeline(pt *t) {
         float xo[L], tt[D];
         double mean = 0;
         for (j = 0; j < D; j++) tt[j] = (float)ppd_rng_normal(&r);
-        for (i = 0; i < L; i++) { double v = 2.0 + 0.1 * ppd_rng_normal(&r); for (j = 0; j < D; j++) v += phi[j][i] * tt[j]; xo[i] = (float)v; }
+        for (i = 0; i < L; i++) { double v = 2.0 + 0.1 * ppd_rng_normal(&r); for (j = 0; j < D; j++) v += phi[j][i] * (double)tt[j]; xo[i] = (float)v; }
         if (!PT_OK(t, ppd_sbi_posterior_sample(&m2, xo, ns, &r, smp, NULL, NULL, 1, &err))) { PT_MSG(t, "%s", err.msg); break; }
-        for (i = 0; i < ns; i++) mean += smp[i * D] / ns;
+        for (i = 0; i < ns; i++) mean += (double)smp[i * D] / ns;
         est[k] = (float)mean; tru[k] = tt[0];
     }
-    for (k = 0; k < M; k++) { mx += est[k] / M; my += tru[k] / M; }
-    for (k = 0; k < M; k++) { sxy += (est[k] - mx) * (tru[k] - my); sxx += (est[k] - mx) * (est[k] - mx); syy += (tru[k] - my) * (tru[k] - my); }
+    for (k = 0; k < M; k++) { mx += (double)est[k] / M; my += (double)tru[k] / M; }
+    for (k = 0; k < M; k++) { sxy += ((double)est[k] - mx) * ((double)tru[k] - my); sxx += ((double)est[k] - mx) * ((double)est[k] - mx); syy += ((double)tru[k] - my) * ((double)tru[k] - my); }
     PT_MSG(t, "corr(posterior mean, truth) over %d spectra: %.3f", M, sxy / sqrt(sxx * syy + 1e-30));
     if (!pt_quick) PT_CHECK(t, sxy / sqrt(sxx * syy + 1e-30) > 0.9);
     ppd_sbi_destroy(&m2);
@@ -402,7 +402,7 @@ static void test_ctx_noise_truncate(pt *t) {
         if (PT_OK(t, ppd_sbi_posterior_sample(&m, x0, ns, &r, smp, NULL, NULL, 1, &err))) {
             for (k = 0; k < 2; k++) {
                 s1 = s2 = 0.0;
-                for (i = 0; i < ns; i++) { s1 += smp[2 * i + k]; s2 += (double)smp[2 * i + k] * smp[2 * i + k]; }
+                for (i = 0; i < ns; i++) { s1 += (double)smp[2 * i + k]; s2 += (double)smp[2 * i + k] * (double)smp[2 * i + k]; }
                 var[k] = s2 / ns - (s1 / ns) * (s1 / ns);
                 PT_MSG(t, "ctx_noise %d: posterior var[%d] %.3f (exact %.2f)", c, k, var[k], want);
                 /* quick runs (C++/ASan) train on 1500 rows for 15 epochs: looser,
@@ -612,7 +612,7 @@ static double te__w1(const float *smp, int ns, int stride, int which, int obs) {
     for (i = 0; i < G; i++) { double t = -1.0 + (i + 0.5) * h; var += pdf[i] * (t - mu) * (t - mu); }
     for (i = 0; i < G; i++) cdf_s[i] = 0.0;
     for (k = 0; k < ns; k++) {
-        int b = (int)floor((smp[(size_t)k * stride + which] + 1.0) / h);
+        int b = (int)floor(((double)smp[(size_t)k * stride + which] + 1.0) / h);
         if (b < 0) b = 0;
         if (b >= G) b = G - 1;
         cdf_s[b] += 1.0 / ns;
@@ -638,7 +638,7 @@ static void test_toy_edge(pt *t) {
     ppd_rng_seed(&r, 2026, 17);
     for (i = 0; i < n; i++) {
         th[2 * i] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r)); th[2 * i + 1] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r));
-        x[2 * i] = (float)((double)th[2 * i] * th[2 * i] + 0.03 * ppd_rng_normal(&r));
+        x[2 * i] = (float)((double)th[2 * i] * (double)th[2 * i] + 0.03 * ppd_rng_normal(&r));
         x[2 * i + 1] = (float)((double)th[2 * i + 1] + 0.05 * ppd_rng_normal(&r));
     }
     if (dump) {

@@ -425,9 +425,9 @@ static void demo__posterior_summary(const char *out) {
         for (i = 0; i < n; i++) col[i] = po.data[i * (size_t)D + (size_t)j];
         qsort(col, n, sizeof *col, demo__cmp_f);
         q16 = col[(size_t)(0.16 * (double)(n - 1))]; q50 = col[(n - 1) / 2]; q84 = col[(size_t)(0.84 * (double)(n - 1))];
-        inside += tt.data[j] >= q16 && tt.data[j] <= q84;
-        printf("  %-10s %10.4g %10.4g %10.4g %10.4g  %s\n", p ? p->name : "theta", tt.data[j], q50, q16, q84,
-               tt.data[j] >= q16 && tt.data[j] <= q84 ? "yes" : "no");
+        inside += (double)tt.data[j] >= q16 && (double)tt.data[j] <= q84;
+        printf("  %-10s %10.4g %10.4g %10.4g %10.4g  %s\n", p ? p->name : "theta", (double)tt.data[j], q50, q16, q84,
+               (double)tt.data[j] >= q16 && (double)tt.data[j] <= q84 ? "yes" : "no");
     }
     printf("  %d of %d true parameters inside their central 68%% interval (expect ~%.1f)\n", inside, D, 0.68 * D);
     free(col);

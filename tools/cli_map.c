@@ -68,7 +68,7 @@ int cli_map(int argc, char **argv) {
         if (ppd_sbi_map(&m, x.data + (size_t)k * L, (int)n, refine, &r, maps + (size_t)k * m.d, &lpv, threads, &e) != PPD_OK) {
             fprintf(stderr, "ppdsbi map: spectrum %d: %s\n", k, e.msg); rc = cli_exit_for(e.status); goto done;
         }
-        printf("spectrum %d: MAP (log q = %.4f, best of %ld samples%s)\n", k, lpv, n, refine ? ", refined" : "");
+        printf("spectrum %d: MAP (log q = %.4f, best of %ld samples%s)\n", k, (double)lpv, n, refine ? ", refined" : "");
         for (j = 0; j < m.d; j++) printf("  %-12s %14.6g  %s\n", m.names[j], (double)maps[(size_t)k * m.d + j], m.units[j]);
         if (sim_ok) {
             double th[PPD_NPARAM + PPD_OBS_MAX_NUIS];

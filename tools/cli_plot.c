@@ -133,9 +133,9 @@ static int cli__sbcj_load(const char *path, cli__sbcj *J) {
     p = cli__json_key(J->doc, "params");
     for (j = 0; j < J->D; j++) {
         p = cli__json_key(p, "chi2_p"); if (!p) goto bad;
-        J->chi2_p[j] = !strncmp(p, "null", 4) ? NAN : strtod(p, NULL);
+        J->chi2_p[j] = !strncmp(p, "null", 4) ? (double)NAN : strtod(p, NULL);
         p = cli__json_key(p, "ks_p"); if (!p) goto bad;
-        J->ks_p[j] = !strncmp(p, "null", 4) ? NAN : strtod(p, NULL);
+        J->ks_p[j] = !strncmp(p, "null", 4) ? (double)NAN : strtod(p, NULL);
         p = cli__json_key(p, "hist"); if (!p) goto bad;
         if (cli__json_nums(p, tmp, 1024) != J->B) goto bad;
         for (k = 0; k < J->B; k++) J->hist[j * J->B + k] = (int)tmp[k];
@@ -185,7 +185,7 @@ static int cli__sbcj_load_dap(const char *path, cli__sbcj *J) {
     int j, k, B = 0;
     for (j = 0; j < J->D; j++) {
         p = cli__json_key(p, "dap_ks_p");
-        J->dap_ks_p[j] = !p || !strncmp(p, "null", 4) ? NAN : strtod(p, NULL);
+        J->dap_ks_p[j] = !p || !strncmp(p, "null", 4) ? (double)NAN : strtod(p, NULL);
         p = cli__json_key(p, "dap_edges");
         if (!p) {
             fprintf(stderr, "ppdsbi plot: %s has no data-averaged posterior histograms (\"dap_edges\"): "
@@ -238,7 +238,7 @@ static int cli__plot_csv(const char *path, double **train, double **val, int *n)
             if (b) *val = b;
             if (!a || !b) { fclose(f); return CLI_IO; }
         }
-        (*train)[*n] = tr; (*val)[*n] = got == 3 ? va : NAN;
+        (*train)[*n] = tr; (*val)[*n] = got == 3 ? va : (double)NAN;
         (*n)++;
     }
     fclose(f);

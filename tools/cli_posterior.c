@@ -16,7 +16,7 @@ static double cli__pct(const float *sorted, int n, double p) {
     int i = (int)floor(pos);
     double f = pos - i;
     if (i >= n - 1) return sorted[n - 1];
-    return sorted[i] * (1.0 - f) + sorted[i + 1] * f;
+    return (double)sorted[i] * (1.0 - f) + (double)sorted[i + 1] * f;
 }
 
 int cli_posterior(int argc, char **argv) {

@@ -119,7 +119,7 @@ int cli_ppc(int argc, char **argv) {
         for (k = 0; k < L && (mq[k] == '0' || mq[k] == '1'); k++) mk[k] = (unsigned char)(mq[k] == '1');
         if (k != L) { fprintf(stderr, "ppdsbi ppc: %s: mask has %d of %d pixels\n", jp, k, L); rc = CLI_BAD_INPUT; goto done; }
     } else if (om.active && (om.d.sigma_pix || om.d.snr_hi > 0)) {
-        for (k = 0; k < L; k++) sig[k] = om.d.sigma_pix ? om.d.sigma_pix[k] : 1.0 / sqrt(om.d.snr_lo * om.d.snr_hi);
+        for (k = 0; k < L; k++) sig[k] = om.d.sigma_pix ? (double)om.d.sigma_pix[k] : 1.0 / sqrt(om.d.snr_lo * om.d.snr_hi);
         fprintf(stderr, "ppdsbi ppc: no %s: sigma = the model's %s\n", jp, om.d.sigma_pix ? "error array" : "geometric-mean S/N");
     } else { fprintf(stderr, "ppdsbi ppc: no %s (from ppdsbi observe) and a noise-free model: no errors to compare with\n", jp); rc = CLI_BAD_INPUT; goto done; }
     if ((st = ppd_obs_work_create(&w, &om, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
@@ -132,7 +132,7 @@ int cli_ppc(int argc, char **argv) {
         ppd_obs_stats st1;
         for (j = 0; j < D && j < 64; j++) th[j] = s.data[(size_t)si * D + j];
         if (ppd_obs_simulate(&om, th, c, NULL, NULL, &w, NULL, &e) != PPD_OK) { nfail++; continue; }
-        for (k = 0; k < L; k++) pp[k] = (float)(c[k] + sig[k] * ppd_rng_normal(&r));
+        for (k = 0; k < L; k++) pp[k] = (float)((double)c[k] + sig[k] * ppd_rng_normal(&r));
         if (ppd_obs_stats_compute(c, NULL, L, om.v_lo, om.dv, base, &st1, &e) != PPD_OK) { nfail++; continue; }
         fw[ok] = st1.fwhm; vp[ok] = st1.v_peak; ew[ok] = st1.ew;
         ok++;
@@ -155,8 +155,8 @@ int cli_ppc(int argc, char **argv) {
         double pk = 0;
         for (k = 0; k < L; k++) if (med_clean[k] - base > pk) pk = med_clean[k] - base;
         for (k = 0; k < L; k++) {
-            double rr = (x.data[k] - med_clean[k]) / sig[k];
-            res[k] = mk[k] ? NAN : rr;
+            double rr = ((double)x.data[k] - med_clean[k]) / sig[k];
+            res[k] = mk[k] ? (double)NAN : rr;
             if (mk[k]) continue;
             chi2 += rr * rr; ngood++;
             if (med_clean[k] - base > 0.05 * pk) { chi2l += rr * rr; nline++; }
@@ -209,7 +209,7 @@ int cli_ppc(int argc, char **argv) {
             double *c5 = xo;
             memset(&ls, 0, sizeof ls); ls.color = "#888888"; ls.width = 0.8; ls.dash = "3,3";
             ppd_plot_hline(&ax, 0.0, &ls); ppd_plot_hline(&ax, 2.0, &ls); ppd_plot_hline(&ax, -2.0, &ls);
-            for (k = 0; k < L; k++) c5[k] = isfinite(xd[k]) ? fmax(-4.9, fmin(4.9, xd[k])) : NAN;
+            for (k = 0; k < L; k++) c5[k] = isfinite(xd[k]) ? fmax(-4.9, fmin(4.9, xd[k])) : (double)NAN;
             memset(&ls, 0, sizeof ls); ls.color = "#111111"; ls.width = 0.9;
             ppd_plot_line(&ax, vv, c5, (size_t)L, &ls);
             ppd_plot_axes_end(&ax);

@@ -378,7 +378,7 @@ int main(int argc, char **argv) {
                 th[j] = PPD__MIN(PPD__MAX(v, p->lo), p->hi);
             }
             nudge[(size_t)t * N_NUDGE + i] = ppd_simulate(&m, th, xn, &ws[tid], NULL, &e2) == PPD_OK
-                                                 ? dist(xn, xref + (size_t)t * NB, peak[t]) : INFINITY;
+                                                 ? dist(xn, xref + (size_t)t * NB, peak[t]) : (double)INFINITY;
         }
         /* one parameter at a time, +1% of its range (-1% at the upper edge):
            the per-parameter sensitivity behind the joint scale */
@@ -388,7 +388,7 @@ int main(int argc, char **argv) {
             memcpy(th, theta + (size_t)t * NP, sizeof th);
             th[j] += (th[j] + 0.01 * (p->hi - p->lo) > p->hi ? -0.01 : 0.01) * (p->hi - p->lo);
             nudge1[(size_t)t * NP + j] = ppd_simulate(&m, th, xn, &ws[tid], NULL, &e2) == PPD_OK
-                                             ? dist(xn, xref + (size_t)t * NB, peak[t]) : INFINITY;
+                                             ? dist(xn, xref + (size_t)t * NB, peak[t]) : (double)INFINITY;
         }
         fish_ok[t] = fisher_theta(&m, &ws[tid], theta + (size_t)t * NP, xref + (size_t)t * NB, peak[t],
                                   fish + (size_t)t * NP * NP) == 0;
@@ -540,7 +540,7 @@ int main(int argc, char **argv) {
                     }
                     printf("| %.2e%s | %s |", sig[i], i == 5 ? " (inc=0.98)" : "", q == 2 ? "all" : CLS[q]);
                     for (j = 0; j < NP; j++) {
-                        r2[j] = nn ? 1.0 - sv[j] / nn / pv[q][j] : NAN;
+                        r2[j] = nn ? 1.0 - sv[j] / nn / pv[q][j] : (double)NAN;
                         printf(" %.2f |", r2[j]);
                     }
                     printf("\n");

@@ -24,7 +24,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
                 if (x && th) {
                     for (j = 0; j < L; j++) x[j] = 1.0f + 0.01f * (float)j;
                     for (j = 0; j < D; j++) th[j] = (float)(0.5 * (m.lo[j] + m.hi[j]));
-                    (void)ppd_sbi_log_prob(&m, x, 1, th, &lp, &e);
+                    (void)ppd_sbi_log_prob(&m, x, 1, th, &lp, 1, &e);
                 }
                 free(x); free(th);
             }
