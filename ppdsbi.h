@@ -4344,7 +4344,7 @@ static int ppd__ode_finite(int n, const double *v) {
     return 1;
 }
 
-/* Long by design (~220 lines): one Dormand-Prince 5(4) step loop whose
+/* Long because: one Dormand-Prince 5(4) step loop whose
    Butcher tableau, PI step-size controller, event bracketing and dense
    output share the stage vectors and the controller state; split apart they
    would pass a dozen arrays and scalars through every call, as the
@@ -5345,7 +5345,7 @@ static ppd_status ppd__wind_table(ppd__wnd *W, const ppd_wind_desc *desc, int nt
     return PPD_OK;
 }
 
-/* Long (~130 lines): argument checks, the lambda search, the verification
+/* Long because: argument checks, the lambda search, the verification
    scans and the tabulation run in sequence on one solver state W; each
    stage is already its own function (ppd__wind_lambda_search, _ridge_scan,
    _table), what is left here is their order and the error mapping. */
@@ -6537,16 +6537,10 @@ static double ppd__line_mu_of_s(double s, double t, double z0, double ct) {
     return tb / sqrt(1.0 + tb * tb);
 }
 
-PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
-                                 ppd_line_result *res, ppd_err *err) {
-    const ppd_line_desc *d;
-    double th, tt, ct, st, rates[PPD__R_N], L63 = 0, L55 = 0, L636 = 0, sne = 0, sT = 0, sr = 0, esc = 0;
-    double e41, e54, e42;
-    int j, i, nr, nwr = 0;
-    if (!w || !w->cells || !f || !src || !res) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_emit: NULL argument");
-    d = &w->d;
-    memset(res, 0, sizeof *res);
-    w->n_cells = 0;
+/* ppd_line_emit's inputs: the field table (s ascending, rho > 0, finite
+   velocities), the wedge geometry and the source terms. */
+static ppd_status ppd__line_emit_check(const ppd_line_field *f, const ppd_line_src *src, ppd_err *err) {
+    int i;
     if (f->n < 2 || !f->s || !f->rho || !f->vp || !f->vphi)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_emit: field table n = %d (want >= 2) or NULL arrays", f->n);
     for (i = 0; i < f->n; i++) {
@@ -6564,6 +6558,20 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "line_emit: src R_in %g M* %g n_ref %g T_ref %g T_max %g L_FUV %g Phi %g L_X %g: want positive",
                            src->R_in_au, src->M_star, src->n_ref, src->T_ref, src->T_max, src->L_FUV, src->Phi_EUV, src->L_X);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                 ppd_line_result *res, ppd_err *err) {
+    const ppd_line_desc *d;
+    double th, tt, ct, st, rates[PPD__R_N], L63 = 0, L55 = 0, L636 = 0, sne = 0, sT = 0, sr = 0, esc = 0;
+    double e41, e54, e42;
+    int j, i, nr, nwr = 0;
+    if (!w || !w->cells || !f || !src || !res) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_emit: NULL argument");
+    d = &w->d;
+    memset(res, 0, sizeof *res);
+    w->n_cells = 0;
+    PPD__TRY(ppd__line_emit_check(f, src, err));
     nr = d->n_r;
     th = f->theta_deg * PPD__PI / 180.0; tt = tan(th); ct = cos(th); st = sin(th);
     e41 = PPD__HC * (ppd__oi_E[3] - ppd__oi_E[0]);
@@ -8212,6 +8220,12 @@ static double ppd__obs_median(double *v, int n) {
     return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+/* Long because: the reduction is one sequence over a dozen per-row arrays
+   allocated together (velocities of centres and edges, values, variances,
+   bad flags, the window mask, the rebinned output): checks, star-frame
+   velocities, the 3-pass continuum fit, the noise estimate, rebinning onto
+   the model grid and in-painting each read what the step before wrote,
+   and each step's error names the rows it saw. */
 PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_reduce_desc *rdesc, int n_pix, double v_lo,
                                   double dv, float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                   ppd_err *err) {
@@ -15207,6 +15221,11 @@ static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const doub
     return PPD_OK;
 }
 
+/* Long because: the affine-invariant stretch move (Goodman & Weare 2010)
+   updates the two half-ensembles in turn, each half in one parallel loop
+   over walkers that share positions, log densities, per-walker RNG streams
+   and per-walker errors; the checks before it and the autocorrelation
+   summaries after it (tau, n_eff, MCSE) use the same arrays. */
 PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err *err) {
     ppd_mcmc_desc md;
     ppd_allocator *al;
@@ -15403,6 +15422,11 @@ static ppd_status ppd__c2st_forward(ppd_ad_tape *tp, float *p, float *g, float *
     return ppd_ad_linear(tp, a2, w3, b3, z);
 }
 
+/* Long because: k-fold cross-validation of one small MLP classifier on the
+   tape, with sklearn's defaults spelled out in place (z-scoring by the
+   reference set, Glorot init, Adam, the tol/patience stopping rule, chunked
+   no-grad evaluation of the test fold); the fold loop shares the tape, the
+   weights and the Adam moments across folds so nothing is reallocated. */
 PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
                             double *acc, double *fold_acc, ppd_err *err) {
     ppd_c2st_desc cd;
@@ -16521,13 +16545,115 @@ PPD_API void ppd_plot_corner_size(const ppd_plot_corner_desc *d, double *width, 
     if (height) *height = PPD__CORNER_TOP + side + PPD__CORNER_BOTTOM;
 }
 
-/* Long (~185 lines): one pass over the D x D panel grid that draws the
-   marginal histograms, the 2-D contour panels and the axes with shared
-   ranges and bin counts; a candidate for splitting into per-panel helpers. */
+/* Axis range of each parameter: the given box, else the 0.5%..99.5%
+   quantiles over all sets (and the truth), padded by 5%. */
+static ppd_status ppd__corner_ranges(const ppd_plot_corner_desc *d, double *lo, double *hi, const ppd_allocator *a,
+                                     ppd_err *err) {
+    int D = d->D, j, s;
+    for (j = 0; j < D; j++) {
+        if (d->lo && d->hi) { lo[j] = d->lo[j]; hi[j] = d->hi[j]; }
+        else {
+            lo[j] = INFINITY; hi[j] = -INFINITY;
+            for (s = 0; s < d->n_sets; s++) {
+                double q0, q1;
+                PPD__TRY(ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.005, &q0, a, err));
+                PPD__TRY(ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.995, &q1, a, err));
+                if (q0 < lo[j]) lo[j] = q0;
+                if (q1 > hi[j]) hi[j] = q1;
+            }
+            if (d->truth && isfinite(d->truth[j])) {
+                if (d->truth[j] < lo[j]) lo[j] = d->truth[j];
+                if (d->truth[j] > hi[j]) hi[j] = d->truth[j];
+            }
+            {
+                double pad = 0.05 * (hi[j] - lo[j]);
+                if (!(pad > 0)) pad = fabs(lo[j]) > 0 ? 0.05 * fabs(lo[j]) : 0.5;
+                lo[j] -= pad; hi[j] += pad;
+            }
+        }
+        if (!(hi[j] > lo[j]) || !isfinite(lo[j]) || !isfinite(hi[j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_corner: range of parameter %d is [%g, %g]", j, lo[j], hi[j]);
+    }
+    return PPD_OK;
+}
+
+/* Diagonal panel j for one set: the histogram (peak 1) and, unless
+   no_quantiles, the 16/84% lines with "median +up/-down" above the first
+   set's panel. edges (bins + 1) and h1 (bins) are scratch. */
+static void ppd__corner_diag(ppd_plot_axes *ax, ppd_svg *svg, const ppd_plot_corner_desc *d, const ppd_plot_axes_desc *ad,
+                             const ppd_plot_corner_set *set, int s, int j, double lo_j, double hi_j, int bins,
+                             double *edges, double *h1, ppd_plot_style *ls, const ppd_allocator *a) {
+    int D = d->D, b;
+    double P = ad->w;
+    double mx = 0, q16, q50, q84;
+    size_t n;
+    for (b = 0; b <= bins; b++) edges[b] = lo_j + (hi_j - lo_j) * b / bins;
+    for (b = 0; b < bins; b++) h1[b] = 0;
+    for (n = 0; n < set->n; n++) {
+        double u = (set->x[n * (size_t)D + (size_t)j] - lo_j) / (hi_j - lo_j) * bins;
+        if (u >= 0 && u < bins) h1[(int)u] += 1;
+    }
+    for (b = 0; b < bins; b++) if (h1[b] > mx) mx = h1[b];
+    if (mx > 0) for (b = 0; b < bins; b++) h1[b] /= mx;
+    ppd_plot_step(ax, edges, h1, (size_t)bins, ls);
+    if (!d->no_quantiles) {
+        char txt[128], f50[32], fp[32], fm[32];
+        double stp;
+        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.16, &q16, a, NULL);
+        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.50, &q50, a, NULL);
+        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.84, &q84, a, NULL);
+        ls->dash = "4,3"; ls->width = 0.9;
+        ppd_plot_vline(ax, q16, ls);
+        ppd_plot_vline(ax, q84, ls);
+        if (s == 0) {
+            /* "median +up/-down", rounded to the uncertainty */
+            stp = pow(10.0, floor(log10(PPD__MAX(1e-300, 0.5 * (q84 - q16)))) - 1.0);
+            ppd_plot_format_tick(q50, stp, f50, sizeof f50);
+            ppd_plot_format_tick(q84 - q50, stp, fp, sizeof fp);
+            ppd_plot_format_tick(q50 - q16, stp, fm, sizeof fm);
+            snprintf(txt, sizeof txt, "%s +%s/-%s", f50, fp, fm);
+            ppd_svg_text(svg, ad->x + 0.5 * P, ad->y - 4, txt, 8.5, "middle", 0.0, ls->color);
+        }
+    }
+}
+
+/* The legend in the empty upper-right triangle: one line per labelled
+   set, the truth, the contour levels. */
+static void ppd__corner_legend(ppd_svg *svg, const ppd_plot_corner_desc *d, double x0, double y0, double P,
+                               const double *levels, int nlev) {
+    int D = d->D, s;
+    double lx = x0 + PPD__CORNER_LEFT + (D > 2 ? (D / 2 + 1) * (P + PPD__CORNER_GAP) : D * (P + PPD__CORNER_GAP) + 10);
+    double ly = y0 + PPD__CORNER_TOP + 12;
+    for (s = 0; s < d->n_sets; s++) {
+        const char *col = ppd__plot_color(d->sets[s].color, s);
+        if (!d->sets[s].label) continue;
+        ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"2\"/>\n",
+                     lx, ly - 4, lx + 22, ly - 4, col);
+        ppd_svg_text(svg, lx + 28, ly, d->sets[s].label, 11, "start", 0.0, NULL);
+        ly += 16;
+    }
+    if (d->truth) {
+        ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"1.2\"/>\n",
+                     lx, ly - 4, lx + 22, ly - 4, d->truth_color ? ppd__plot_color(d->truth_color, 3) : "#e8710a");
+        ppd_svg_text(svg, lx + 28, ly, "truth", 11, "start", 0.0, NULL);
+        ly += 16;
+    }
+    if (D > 1) {
+        char txt[96];
+        int k, w = 0;
+        w += snprintf(txt, sizeof txt, "contours:");
+        for (k = 0; k < nlev && w < (int)sizeof txt - 8; k++)
+            w += snprintf(txt + w, sizeof txt - (size_t)w, " %g%%", 100.0 * levels[k]);
+        ppd_svg_text(svg, lx, ly, txt, 10, "start", 0.0, "#555");
+    }
+}
+
+/* The D x D panel grid: lower triangle and diagonal, one axes per panel,
+   every set drawn into it, then the truth lines. */
 PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd_plot_corner_desc *d, ppd_err *err) {
     static const double def_levels[3] = { 0.68, 0.95, 0.99 };
     const double *levels;
-    int D, nlev, bins, i, j, s, b;
+    int D, nlev, bins, i, j, s;
     double P, smooth, *lo = NULL, *hi = NULL, *z = NULL, *h1 = NULL, *edges = NULL, thr[8];
     const ppd_allocator *a;
     ppd_status st = PPD_OK;
@@ -16558,35 +16684,8 @@ PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd
     h1 = (double *)ppd_malloc(a, sizeof(double) * (size_t)bins);
     edges = (double *)ppd_malloc(a, sizeof(double) * (size_t)(bins + 1));
     if (!lo || !hi || !z || !h1 || !edges) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "plot_corner: out of memory"); goto done; }
-    /* ranges */
-    for (j = 0; j < D; j++) {
-        if (d->lo && d->hi) { lo[j] = d->lo[j]; hi[j] = d->hi[j]; }
-        else {
-            lo[j] = INFINITY; hi[j] = -INFINITY;
-            for (s = 0; s < d->n_sets; s++) {
-                double q0, q1;
-                st = ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.005, &q0, a, err);
-                if (st) goto done;
-                st = ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.995, &q1, a, err);
-                if (st) goto done;
-                if (q0 < lo[j]) lo[j] = q0;
-                if (q1 > hi[j]) hi[j] = q1;
-            }
-            if (d->truth && isfinite(d->truth[j])) {
-                if (d->truth[j] < lo[j]) lo[j] = d->truth[j];
-                if (d->truth[j] > hi[j]) hi[j] = d->truth[j];
-            }
-            {
-                double pad = 0.05 * (hi[j] - lo[j]);
-                if (!(pad > 0)) pad = fabs(lo[j]) > 0 ? 0.05 * fabs(lo[j]) : 0.5;
-                lo[j] -= pad; hi[j] += pad;
-            }
-        }
-        if (!(hi[j] > lo[j]) || !isfinite(lo[j]) || !isfinite(hi[j])) {
-            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_corner: range of parameter %d is [%g, %g]", j, lo[j], hi[j]);
-            goto done;
-        }
-    }
+    st = ppd__corner_ranges(d, lo, hi, a, err);
+    if (st) goto done;
     if (d->title) ppd_svg_text(svg, x0 + PPD__CORNER_LEFT, y0 + 16, d->title, 14, "start", 0.0, NULL);
     for (i = 0; i < D; i++)
         for (j = 0; j <= i; j++) {
@@ -16622,38 +16721,8 @@ PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd
                 memset(&ls, 0, sizeof ls);
                 ls.color = ppd__plot_color(set->color, s);
                 ls.width = 1.2;
-                if (i == j) {
-                    double mx = 0, q16, q50, q84;
-                    size_t n;
-                    for (b = 0; b <= bins; b++) edges[b] = lo[j] + (hi[j] - lo[j]) * b / bins;
-                    for (b = 0; b < bins; b++) h1[b] = 0;
-                    for (n = 0; n < set->n; n++) {
-                        double u = (set->x[n * (size_t)D + (size_t)j] - lo[j]) / (hi[j] - lo[j]) * bins;
-                        if (u >= 0 && u < bins) h1[(int)u] += 1;
-                    }
-                    for (b = 0; b < bins; b++) if (h1[b] > mx) mx = h1[b];
-                    if (mx > 0) for (b = 0; b < bins; b++) h1[b] /= mx;
-                    ppd_plot_step(&ax, edges, h1, (size_t)bins, &ls);
-                    if (!d->no_quantiles) {
-                        char txt[128], f50[32], fp[32], fm[32];
-                        double stp;
-                        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.16, &q16, a, NULL);
-                        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.50, &q50, a, NULL);
-                        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.84, &q84, a, NULL);
-                        ls.dash = "4,3"; ls.width = 0.9;
-                        ppd_plot_vline(&ax, q16, &ls);
-                        ppd_plot_vline(&ax, q84, &ls);
-                        if (s == 0) {
-                            /* "median +up/-down", rounded to the uncertainty */
-                            stp = pow(10.0, floor(log10(PPD__MAX(1e-300, 0.5 * (q84 - q16)))) - 1.0);
-                            ppd_plot_format_tick(q50, stp, f50, sizeof f50);
-                            ppd_plot_format_tick(q84 - q50, stp, fp, sizeof fp);
-                            ppd_plot_format_tick(q50 - q16, stp, fm, sizeof fm);
-                            snprintf(txt, sizeof txt, "%s +%s/-%s", f50, fp, fm);
-                            ppd_svg_text(svg, ad.x + 0.5 * P, ad.y - 4, txt, 8.5, "middle", 0.0, ls.color);
-                        }
-                    }
-                } else {
+                if (i == j) ppd__corner_diag(&ax, svg, d, &ad, set, s, j, lo[j], hi[j], bins, edges, h1, &ls, a);
+                else {
                     double thr_ok[8];
                     int k, nk = 0;
                     st = ppd_plot_hist2d(set->x + j, set->x + i, set->n, (size_t)D, lo[j], hi[j], lo[i], hi[i], bins, bins,
@@ -16679,33 +16748,7 @@ PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd
             st = ppd_plot_axes_end(&ax);
             if (st) { ppd_err_set(err, st, "plot_corner: out of memory"); goto done; }
         }
-    /* legend for the sets in the empty upper-right triangle */
-    {
-        double lx = x0 + PPD__CORNER_LEFT + (D > 2 ? (D / 2 + 1) * (P + PPD__CORNER_GAP) : D * (P + PPD__CORNER_GAP) + 10);
-        double ly = y0 + PPD__CORNER_TOP + 12;
-        for (s = 0; s < d->n_sets; s++) {
-            const char *col = ppd__plot_color(d->sets[s].color, s);
-            if (!d->sets[s].label) continue;
-            ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"2\"/>\n",
-                         lx, ly - 4, lx + 22, ly - 4, col);
-            ppd_svg_text(svg, lx + 28, ly, d->sets[s].label, 11, "start", 0.0, NULL);
-            ly += 16;
-        }
-        if (d->truth) {
-            ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"1.2\"/>\n",
-                         lx, ly - 4, lx + 22, ly - 4, d->truth_color ? ppd__plot_color(d->truth_color, 3) : "#e8710a");
-            ppd_svg_text(svg, lx + 28, ly, "truth", 11, "start", 0.0, NULL);
-            ly += 16;
-        }
-        if (D > 1) {
-            char txt[96];
-            int k, w = 0;
-            w += snprintf(txt, sizeof txt, "contours:");
-            for (k = 0; k < nlev && w < (int)sizeof txt - 8; k++)
-                w += snprintf(txt + w, sizeof txt - (size_t)w, " %g%%", 100.0 * levels[k]);
-            ppd_svg_text(svg, lx, ly, txt, 10, "start", 0.0, "#555");
-        }
-    }
+    ppd__corner_legend(svg, d, x0, y0, P, levels, nlev);
     if (svg->failed) st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "plot_corner: out of memory");
 done:
     ppd_free(a, lo); ppd_free(a, hi); ppd_free(a, z); ppd_free(a, h1); ppd_free(a, edges);

@@ -51,7 +51,7 @@ static int ppd__ode_finite(int n, const double *v) {
     return 1;
 }
 
-/* Long by design (~220 lines): one Dormand-Prince 5(4) step loop whose
+/* Long because: one Dormand-Prince 5(4) step loop whose
    Butcher tableau, PI step-size controller, event bracketing and dense
    output share the stage vectors and the controller state; split apart they
    would pass a dozen arrays and scalars through every call, as the
@@ -1052,7 +1052,7 @@ static ppd_status ppd__wind_table(ppd__wnd *W, const ppd_wind_desc *desc, int nt
     return PPD_OK;
 }
 
-/* Long (~130 lines): argument checks, the lambda search, the verification
+/* Long because: argument checks, the lambda search, the verification
    scans and the tabulation run in sequence on one solver state W; each
    stage is already its own function (ppd__wind_lambda_search, _ridge_scan,
    _table), what is left here is their order and the error mapping. */

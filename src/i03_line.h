@@ -826,16 +826,10 @@ static double ppd__line_mu_of_s(double s, double t, double z0, double ct) {
     return tb / sqrt(1.0 + tb * tb);
 }
 
-PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
-                                 ppd_line_result *res, ppd_err *err) {
-    const ppd_line_desc *d;
-    double th, tt, ct, st, rates[PPD__R_N], L63 = 0, L55 = 0, L636 = 0, sne = 0, sT = 0, sr = 0, esc = 0;
-    double e41, e54, e42;
-    int j, i, nr, nwr = 0;
-    if (!w || !w->cells || !f || !src || !res) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_emit: NULL argument");
-    d = &w->d;
-    memset(res, 0, sizeof *res);
-    w->n_cells = 0;
+/* ppd_line_emit's inputs: the field table (s ascending, rho > 0, finite
+   velocities), the wedge geometry and the source terms. */
+static ppd_status ppd__line_emit_check(const ppd_line_field *f, const ppd_line_src *src, ppd_err *err) {
+    int i;
     if (f->n < 2 || !f->s || !f->rho || !f->vp || !f->vphi)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_emit: field table n = %d (want >= 2) or NULL arrays", f->n);
     for (i = 0; i < f->n; i++) {
@@ -853,6 +847,20 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "line_emit: src R_in %g M* %g n_ref %g T_ref %g T_max %g L_FUV %g Phi %g L_X %g: want positive",
                            src->R_in_au, src->M_star, src->n_ref, src->T_ref, src->T_max, src->L_FUV, src->Phi_EUV, src->L_X);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                 ppd_line_result *res, ppd_err *err) {
+    const ppd_line_desc *d;
+    double th, tt, ct, st, rates[PPD__R_N], L63 = 0, L55 = 0, L636 = 0, sne = 0, sT = 0, sr = 0, esc = 0;
+    double e41, e54, e42;
+    int j, i, nr, nwr = 0;
+    if (!w || !w->cells || !f || !src || !res) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_emit: NULL argument");
+    d = &w->d;
+    memset(res, 0, sizeof *res);
+    w->n_cells = 0;
+    PPD__TRY(ppd__line_emit_check(f, src, err));
     nr = d->n_r;
     th = f->theta_deg * PPD__PI / 180.0; tt = tan(th); ct = cos(th); st = sin(th);
     e41 = PPD__HC * (ppd__oi_E[3] - ppd__oi_E[0]);

@@ -695,6 +695,12 @@ static double ppd__obs_median(double *v, int n) {
     return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
 }
 
+/* Long because: the reduction is one sequence over a dozen per-row arrays
+   allocated together (velocities of centres and edges, values, variances,
+   bad flags, the window mask, the rebinned output): checks, star-frame
+   velocities, the 3-pass continuum fit, the noise estimate, rebinning onto
+   the model grid and in-painting each read what the step before wrote,
+   and each step's error names the rows it saw. */
 PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_reduce_desc *rdesc, int n_pix, double v_lo,
                                   double dv, float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                   ppd_err *err) {

@@ -731,6 +731,11 @@ static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const doub
     return PPD_OK;
 }
 
+/* Long because: the affine-invariant stretch move (Goodman & Weare 2010)
+   updates the two half-ensembles in turn, each half in one parallel loop
+   over walkers that share positions, log densities, per-walker RNG streams
+   and per-walker errors; the checks before it and the autocorrelation
+   summaries after it (tau, n_eff, MCSE) use the same arrays. */
 PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err *err) {
     ppd_mcmc_desc md;
     ppd_allocator *al;
@@ -927,6 +932,11 @@ static ppd_status ppd__c2st_forward(ppd_ad_tape *tp, float *p, float *g, float *
     return ppd_ad_linear(tp, a2, w3, b3, z);
 }
 
+/* Long because: k-fold cross-validation of one small MLP classifier on the
+   tape, with sklearn's defaults spelled out in place (z-scoring by the
+   reference set, Glorot init, Adam, the tol/patience stopping rule, chunked
+   no-grad evaluation of the test fold); the fold loop shares the tape, the
+   weights and the Adam moments across folds so nothing is reallocated. */
 PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, int d, const ppd_c2st_desc *desc,
                             double *acc, double *fold_acc, ppd_err *err) {
     ppd_c2st_desc cd;

@@ -783,13 +783,115 @@ PPD_API void ppd_plot_corner_size(const ppd_plot_corner_desc *d, double *width, 
     if (height) *height = PPD__CORNER_TOP + side + PPD__CORNER_BOTTOM;
 }
 
-/* Long (~185 lines): one pass over the D x D panel grid that draws the
-   marginal histograms, the 2-D contour panels and the axes with shared
-   ranges and bin counts; a candidate for splitting into per-panel helpers. */
+/* Axis range of each parameter: the given box, else the 0.5%..99.5%
+   quantiles over all sets (and the truth), padded by 5%. */
+static ppd_status ppd__corner_ranges(const ppd_plot_corner_desc *d, double *lo, double *hi, const ppd_allocator *a,
+                                     ppd_err *err) {
+    int D = d->D, j, s;
+    for (j = 0; j < D; j++) {
+        if (d->lo && d->hi) { lo[j] = d->lo[j]; hi[j] = d->hi[j]; }
+        else {
+            lo[j] = INFINITY; hi[j] = -INFINITY;
+            for (s = 0; s < d->n_sets; s++) {
+                double q0, q1;
+                PPD__TRY(ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.005, &q0, a, err));
+                PPD__TRY(ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.995, &q1, a, err));
+                if (q0 < lo[j]) lo[j] = q0;
+                if (q1 > hi[j]) hi[j] = q1;
+            }
+            if (d->truth && isfinite(d->truth[j])) {
+                if (d->truth[j] < lo[j]) lo[j] = d->truth[j];
+                if (d->truth[j] > hi[j]) hi[j] = d->truth[j];
+            }
+            {
+                double pad = 0.05 * (hi[j] - lo[j]);
+                if (!(pad > 0)) pad = fabs(lo[j]) > 0 ? 0.05 * fabs(lo[j]) : 0.5;
+                lo[j] -= pad; hi[j] += pad;
+            }
+        }
+        if (!(hi[j] > lo[j]) || !isfinite(lo[j]) || !isfinite(hi[j]))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_corner: range of parameter %d is [%g, %g]", j, lo[j], hi[j]);
+    }
+    return PPD_OK;
+}
+
+/* Diagonal panel j for one set: the histogram (peak 1) and, unless
+   no_quantiles, the 16/84% lines with "median +up/-down" above the first
+   set's panel. edges (bins + 1) and h1 (bins) are scratch. */
+static void ppd__corner_diag(ppd_plot_axes *ax, ppd_svg *svg, const ppd_plot_corner_desc *d, const ppd_plot_axes_desc *ad,
+                             const ppd_plot_corner_set *set, int s, int j, double lo_j, double hi_j, int bins,
+                             double *edges, double *h1, ppd_plot_style *ls, const ppd_allocator *a) {
+    int D = d->D, b;
+    double P = ad->w;
+    double mx = 0, q16, q50, q84;
+    size_t n;
+    for (b = 0; b <= bins; b++) edges[b] = lo_j + (hi_j - lo_j) * b / bins;
+    for (b = 0; b < bins; b++) h1[b] = 0;
+    for (n = 0; n < set->n; n++) {
+        double u = (set->x[n * (size_t)D + (size_t)j] - lo_j) / (hi_j - lo_j) * bins;
+        if (u >= 0 && u < bins) h1[(int)u] += 1;
+    }
+    for (b = 0; b < bins; b++) if (h1[b] > mx) mx = h1[b];
+    if (mx > 0) for (b = 0; b < bins; b++) h1[b] /= mx;
+    ppd_plot_step(ax, edges, h1, (size_t)bins, ls);
+    if (!d->no_quantiles) {
+        char txt[128], f50[32], fp[32], fm[32];
+        double stp;
+        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.16, &q16, a, NULL);
+        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.50, &q50, a, NULL);
+        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.84, &q84, a, NULL);
+        ls->dash = "4,3"; ls->width = 0.9;
+        ppd_plot_vline(ax, q16, ls);
+        ppd_plot_vline(ax, q84, ls);
+        if (s == 0) {
+            /* "median +up/-down", rounded to the uncertainty */
+            stp = pow(10.0, floor(log10(PPD__MAX(1e-300, 0.5 * (q84 - q16)))) - 1.0);
+            ppd_plot_format_tick(q50, stp, f50, sizeof f50);
+            ppd_plot_format_tick(q84 - q50, stp, fp, sizeof fp);
+            ppd_plot_format_tick(q50 - q16, stp, fm, sizeof fm);
+            snprintf(txt, sizeof txt, "%s +%s/-%s", f50, fp, fm);
+            ppd_svg_text(svg, ad->x + 0.5 * P, ad->y - 4, txt, 8.5, "middle", 0.0, ls->color);
+        }
+    }
+}
+
+/* The legend in the empty upper-right triangle: one line per labelled
+   set, the truth, the contour levels. */
+static void ppd__corner_legend(ppd_svg *svg, const ppd_plot_corner_desc *d, double x0, double y0, double P,
+                               const double *levels, int nlev) {
+    int D = d->D, s;
+    double lx = x0 + PPD__CORNER_LEFT + (D > 2 ? (D / 2 + 1) * (P + PPD__CORNER_GAP) : D * (P + PPD__CORNER_GAP) + 10);
+    double ly = y0 + PPD__CORNER_TOP + 12;
+    for (s = 0; s < d->n_sets; s++) {
+        const char *col = ppd__plot_color(d->sets[s].color, s);
+        if (!d->sets[s].label) continue;
+        ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"2\"/>\n",
+                     lx, ly - 4, lx + 22, ly - 4, col);
+        ppd_svg_text(svg, lx + 28, ly, d->sets[s].label, 11, "start", 0.0, NULL);
+        ly += 16;
+    }
+    if (d->truth) {
+        ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"1.2\"/>\n",
+                     lx, ly - 4, lx + 22, ly - 4, d->truth_color ? ppd__plot_color(d->truth_color, 3) : "#e8710a");
+        ppd_svg_text(svg, lx + 28, ly, "truth", 11, "start", 0.0, NULL);
+        ly += 16;
+    }
+    if (D > 1) {
+        char txt[96];
+        int k, w = 0;
+        w += snprintf(txt, sizeof txt, "contours:");
+        for (k = 0; k < nlev && w < (int)sizeof txt - 8; k++)
+            w += snprintf(txt + w, sizeof txt - (size_t)w, " %g%%", 100.0 * levels[k]);
+        ppd_svg_text(svg, lx, ly, txt, 10, "start", 0.0, "#555");
+    }
+}
+
+/* The D x D panel grid: lower triangle and diagonal, one axes per panel,
+   every set drawn into it, then the truth lines. */
 PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd_plot_corner_desc *d, ppd_err *err) {
     static const double def_levels[3] = { 0.68, 0.95, 0.99 };
     const double *levels;
-    int D, nlev, bins, i, j, s, b;
+    int D, nlev, bins, i, j, s;
     double P, smooth, *lo = NULL, *hi = NULL, *z = NULL, *h1 = NULL, *edges = NULL, thr[8];
     const ppd_allocator *a;
     ppd_status st = PPD_OK;
@@ -820,35 +922,8 @@ PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd
     h1 = (double *)ppd_malloc(a, sizeof(double) * (size_t)bins);
     edges = (double *)ppd_malloc(a, sizeof(double) * (size_t)(bins + 1));
     if (!lo || !hi || !z || !h1 || !edges) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "plot_corner: out of memory"); goto done; }
-    /* ranges */
-    for (j = 0; j < D; j++) {
-        if (d->lo && d->hi) { lo[j] = d->lo[j]; hi[j] = d->hi[j]; }
-        else {
-            lo[j] = INFINITY; hi[j] = -INFINITY;
-            for (s = 0; s < d->n_sets; s++) {
-                double q0, q1;
-                st = ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.005, &q0, a, err);
-                if (st) goto done;
-                st = ppd_plot_quantile(d->sets[s].x + j, d->sets[s].n, (size_t)D, 0.995, &q1, a, err);
-                if (st) goto done;
-                if (q0 < lo[j]) lo[j] = q0;
-                if (q1 > hi[j]) hi[j] = q1;
-            }
-            if (d->truth && isfinite(d->truth[j])) {
-                if (d->truth[j] < lo[j]) lo[j] = d->truth[j];
-                if (d->truth[j] > hi[j]) hi[j] = d->truth[j];
-            }
-            {
-                double pad = 0.05 * (hi[j] - lo[j]);
-                if (!(pad > 0)) pad = fabs(lo[j]) > 0 ? 0.05 * fabs(lo[j]) : 0.5;
-                lo[j] -= pad; hi[j] += pad;
-            }
-        }
-        if (!(hi[j] > lo[j]) || !isfinite(lo[j]) || !isfinite(hi[j])) {
-            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_corner: range of parameter %d is [%g, %g]", j, lo[j], hi[j]);
-            goto done;
-        }
-    }
+    st = ppd__corner_ranges(d, lo, hi, a, err);
+    if (st) goto done;
     if (d->title) ppd_svg_text(svg, x0 + PPD__CORNER_LEFT, y0 + 16, d->title, 14, "start", 0.0, NULL);
     for (i = 0; i < D; i++)
         for (j = 0; j <= i; j++) {
@@ -884,38 +959,8 @@ PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd
                 memset(&ls, 0, sizeof ls);
                 ls.color = ppd__plot_color(set->color, s);
                 ls.width = 1.2;
-                if (i == j) {
-                    double mx = 0, q16, q50, q84;
-                    size_t n;
-                    for (b = 0; b <= bins; b++) edges[b] = lo[j] + (hi[j] - lo[j]) * b / bins;
-                    for (b = 0; b < bins; b++) h1[b] = 0;
-                    for (n = 0; n < set->n; n++) {
-                        double u = (set->x[n * (size_t)D + (size_t)j] - lo[j]) / (hi[j] - lo[j]) * bins;
-                        if (u >= 0 && u < bins) h1[(int)u] += 1;
-                    }
-                    for (b = 0; b < bins; b++) if (h1[b] > mx) mx = h1[b];
-                    if (mx > 0) for (b = 0; b < bins; b++) h1[b] /= mx;
-                    ppd_plot_step(&ax, edges, h1, (size_t)bins, &ls);
-                    if (!d->no_quantiles) {
-                        char txt[128], f50[32], fp[32], fm[32];
-                        double stp;
-                        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.16, &q16, a, NULL);
-                        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.50, &q50, a, NULL);
-                        ppd_plot_quantile(set->x + j, set->n, (size_t)D, 0.84, &q84, a, NULL);
-                        ls.dash = "4,3"; ls.width = 0.9;
-                        ppd_plot_vline(&ax, q16, &ls);
-                        ppd_plot_vline(&ax, q84, &ls);
-                        if (s == 0) {
-                            /* "median +up/-down", rounded to the uncertainty */
-                            stp = pow(10.0, floor(log10(PPD__MAX(1e-300, 0.5 * (q84 - q16)))) - 1.0);
-                            ppd_plot_format_tick(q50, stp, f50, sizeof f50);
-                            ppd_plot_format_tick(q84 - q50, stp, fp, sizeof fp);
-                            ppd_plot_format_tick(q50 - q16, stp, fm, sizeof fm);
-                            snprintf(txt, sizeof txt, "%s +%s/-%s", f50, fp, fm);
-                            ppd_svg_text(svg, ad.x + 0.5 * P, ad.y - 4, txt, 8.5, "middle", 0.0, ls.color);
-                        }
-                    }
-                } else {
+                if (i == j) ppd__corner_diag(&ax, svg, d, &ad, set, s, j, lo[j], hi[j], bins, edges, h1, &ls, a);
+                else {
                     double thr_ok[8];
                     int k, nk = 0;
                     st = ppd_plot_hist2d(set->x + j, set->x + i, set->n, (size_t)D, lo[j], hi[j], lo[i], hi[i], bins, bins,
@@ -941,33 +986,7 @@ PPD_API ppd_status ppd_plot_corner(ppd_svg *svg, double x0, double y0, const ppd
             st = ppd_plot_axes_end(&ax);
             if (st) { ppd_err_set(err, st, "plot_corner: out of memory"); goto done; }
         }
-    /* legend for the sets in the empty upper-right triangle */
-    {
-        double lx = x0 + PPD__CORNER_LEFT + (D > 2 ? (D / 2 + 1) * (P + PPD__CORNER_GAP) : D * (P + PPD__CORNER_GAP) + 10);
-        double ly = y0 + PPD__CORNER_TOP + 12;
-        for (s = 0; s < d->n_sets; s++) {
-            const char *col = ppd__plot_color(d->sets[s].color, s);
-            if (!d->sets[s].label) continue;
-            ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"2\"/>\n",
-                         lx, ly - 4, lx + 22, ly - 4, col);
-            ppd_svg_text(svg, lx + 28, ly, d->sets[s].label, 11, "start", 0.0, NULL);
-            ly += 16;
-        }
-        if (d->truth) {
-            ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"%s\" stroke-width=\"1.2\"/>\n",
-                         lx, ly - 4, lx + 22, ly - 4, d->truth_color ? ppd__plot_color(d->truth_color, 3) : "#e8710a");
-            ppd_svg_text(svg, lx + 28, ly, "truth", 11, "start", 0.0, NULL);
-            ly += 16;
-        }
-        if (D > 1) {
-            char txt[96];
-            int k, w = 0;
-            w += snprintf(txt, sizeof txt, "contours:");
-            for (k = 0; k < nlev && w < (int)sizeof txt - 8; k++)
-                w += snprintf(txt + w, sizeof txt - (size_t)w, " %g%%", 100.0 * levels[k]);
-            ppd_svg_text(svg, lx, ly, txt, 10, "start", 0.0, "#555");
-        }
-    }
+    ppd__corner_legend(svg, d, x0, y0, P, levels, nlev);
     if (svg->failed) st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "plot_corner: out of memory");
 done:
     ppd_free(a, lo); ppd_free(a, hi); ppd_free(a, z); ppd_free(a, h1); ppd_free(a, edges);

@@ -55,8 +55,9 @@ EOF2
     fi
   fi
   # ppdsbi.h equals a fresh amalgamation of src/; the CLI calls only the
-  # front-door sections. Two more checks, counted like tests.
-  for chk in tools/check_amalgamation.sh tools/check_cli_api.sh; do
+  # front-door sections; no function in src/ over 120 lines without a
+  # reason. Three more checks, counted like tests.
+  for chk in tools/check_amalgamation.sh tools/check_cli_api.sh tools/check_func_len.sh; do
     echo "== $chk"
     if "./$chk"; then total_p=$((total_p+1)); else total_f=$((total_f+1)); rc=1; fi
   done
