@@ -345,6 +345,11 @@ PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint
 PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
                                       void *obj, const ppd_allocator *a, ppd_err *err);
 
+/* The value of "key" in a JSON text: the first character after the first
+   "key" that a colon follows, past the colon and white space; NULL when
+   there is none or an argument is NULL. Our writers' layout (meta.json,
+   sbc.json, observe reports), not a general JSON parser. */
+PPD_API const char *ppd_io_json_find(const char *json, const char *key);
 /* The flat number array of "key": [ ... ] in a JSON text such as a
    meta.json (the first occurrence of the quoted key; our writers' layout,
    not a general JSON parser): *n gets the count (values beyond cap are
@@ -4262,17 +4267,30 @@ PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint
 }
 
 /* ---- flat arrays of a JSON text ---- */
+#define PPD__JSON_WS(c) ((c) == ' ' || (c) == '\n' || (c) == '\t' || (c) == '\r')
+PPD_API const char *ppd_io_json_find(const char *json, const char *key) {
+    size_t kl;
+    const char *p;
+    if (!json || !key || !*key) return NULL;
+    kl = strlen(key);
+    for (p = strstr(json, key); p; p = strstr(p + 1, key)) {
+        const char *q = p + kl;
+        if (p == json || p[-1] != '"' || *q != '"') continue;
+        for (q++; PPD__JSON_WS(*q); q++) {}
+        if (*q != ':') continue;
+        for (q++; PPD__JSON_WS(*q); q++) {}
+        return q;
+    }
+    return NULL;
+}
+#undef PPD__JSON_WS
+
 PPD_API ppd_status ppd_io_json_nums(const char *json, const char *key, double *out, int cap, int *n, ppd_err *err) {
-    char pat[72];
     const char *p;
     int k = 0;
     if (!json || !key || !n || (cap > 0 && !out)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: NULL argument");
     *n = -1;
-    if (strlen(key) > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: key of %zu characters", strlen(key));
-    snprintf(pat, sizeof pat, "\"%s\"", key);
-    if (!(p = strstr(json, pat))) return PPD_OK;
-    p += strlen(pat);
-    while (*p == ' ' || *p == ':' || *p == '\n' || *p == '\t' || *p == '\r') p++;
+    if (!(p = ppd_io_json_find(json, key))) return PPD_OK;
     if (*p != '[') return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" is not an array of numbers", key);
     p++;
     while (*p && *p != ']') {
@@ -7952,19 +7970,8 @@ PPD_API ppd_status ppd_obs_meta_json(const ppd_obs_model *om, uint64_t seed, lon
     return PPD_OK;
 }
 
-/* find "key": in js (first occurrence); returns the value start or NULL */
-static const char *ppd__obs_jfind(const char *js, const char *key) {
-    char pat[64];
-    const char *p;
-    snprintf(pat, sizeof pat, "\"%s\":", key);
-    p = strstr(js, pat);
-    if (!p) return NULL;
-    p += strlen(pat);
-    while (*p == ' ' || *p == '\n' || *p == '\t' || *p == '\r') p++;
-    return p;
-}
 static int ppd__obs_jnum(const char *js, const char *key, double *v) {
-    const char *p = ppd__obs_jfind(js, key);
+    const char *p = ppd_io_json_find(js, key);
     char *e;
     double x;
     if (!p) return 0;
@@ -7974,7 +7981,7 @@ static int ppd__obs_jnum(const char *js, const char *key, double *v) {
     return 1;
 }
 static int ppd__obs_jpair(const char *js, const char *key, double *a, double *b) {
-    const char *p = ppd__obs_jfind(js, key);
+    const char *p = ppd_io_json_find(js, key);
     char *e;
     if (!p) return 0;
     if (*p != '[') return -1;
@@ -8010,10 +8017,10 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     if (ppd__obs_jnum(json, "sigma_inst_kms", &v) == 1 && v > 0) md->line.sigma_inst = v;
     if (ppd__obs_jnum(json, "n_rays", &v) == 1) md->line.n_rays = (int)v;
     if (ppd__obs_jnum(json, "n_r", &v) == 1) md->line.n_r = (int)v;
-    p = ppd__obs_jfind(json, "norm");
+    p = ppd_io_json_find(json, "norm");
     if (p && !strncmp(p, "\"luminosity\"", 12)) md->norm = PPD_NORM_LUMINOSITY;
     else if (p && !strncmp(p, "\"area\"", 6)) md->norm = PPD_NORM_AREA;
-    ob = ppd__obs_jfind(json, "observation");
+    ob = ppd_io_json_find(json, "observation");
     if (!ob || *ob != '{') return PPD_OK;
     for (p = ob, depth = 0; *p; p++) {
         if (*p == '{') depth++;
@@ -8028,7 +8035,7 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
         return ppd_err_set(err, PPD_ERR_FORMAT, "meta: observation block: '%s' missing or malformed", what); } } while (0)
     PPD__NEED(ppd__obs_jnum(blk, "model_n_bins", &v), "model_n_bins"); md->line.n_bins = (int)v;
     PPD__NEED(ppd__obs_jnum(blk, "model_v_max_kms", &v), "model_v_max_kms"); md->line.v_max = v;
-    p = ppd__obs_jfind(blk, "lsf");
+    p = ppd_io_json_find(blk, "lsf");
     PPD__NEED(ppd__obs_jpair(blk, "lsf_sigma_kms", &a, &b), "lsf_sigma_kms");
     if (p && !strncmp(p, "\"gaussian sigma\"", 16)) { od->lsf_sigma_lo = a; od->lsf_sigma_hi = b; }
     else if (p && !strncmp(p, "\"model sigma_inst\"", 18)) md->line.sigma_inst = a;
@@ -8046,7 +8053,7 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     PPD__NEED(ppd__obs_jpair(blk, "veil", &a, &b), "veil"); od->veil_lo = a; od->veil_hi = b;
     PPD__NEED(ppd__obs_jnum(blk, "shape", &v), "shape"); od->shape = (int)v;
 #undef PPD__NEED
-    p = ppd__obs_jfind(blk, "sigma_pix");
+    p = ppd_io_json_find(blk, "sigma_pix");
     if (p && *p == '[') {
         int n = (int)(od->v_hi > od->v_lo ? floor((od->v_hi - od->v_lo) / od->dv + 0.5) : md->line.n_bins), k;
         float *s = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)(n > 0 ? n : 1));
@@ -8735,43 +8742,36 @@ __attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *sr
 #endif
 
 /* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
-   avx: the CPU has AVX (8x8 register transposes for a transposed B). */
+   Column j of op(B) is row j of op(B)^T, so this is pack_a of op(B)^T,
+   except that a transposed B on a CPU with AVX (avx) gathers with 8x8
+   register transposes (4x faster). */
 static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int kc,
                               int j0, int nc, int NR, int avx, float *PPD_RESTRICT Bp) {
-    int s, p, c;
-    for (s = 0; s < nc; s += NR) {
-        int nr = PPD__MIN(NR, nc - s);
-        float *dst = Bp + (size_t)s * kc;
-        if (!trans_b) {
-            for (p = 0; p < kc; p++) {
-                const float *src = B + (size_t)(p0 + p) * ldb + (j0 + s);
-                float *d = dst + (size_t)p * NR;
-                for (c = 0; c < nr; c++) d[c] = src[c];
-                for (; c < NR; c++) d[c] = 0.0f;
-            }
-        } else {
+#ifdef PPD__GEMM_X86
+    if (trans_b && avx) {
+        int s, p, c;
+        for (s = 0; s < nc; s += NR) {
             /* Row p of the sliver gathers column p of nr rows of B: the nr source
                lines stay in L1 across consecutive p, and the writes are contiguous
                (writing column-wise instead would touch a new line per element). */
+            int nr = PPD__MIN(NR, nc - s), p8 = kc & ~7, c8 = nr & ~7;
+            float *dst = Bp + (size_t)s * kc;
             const float *src[PPD__GEMM_NR] = { 0 };   /* rows >= nr unused; init quiets cppcheck */
-            int p8 = 0, c8 = 0;
             for (c = 0; c < nr; c++) src[c] = B + (size_t)(j0 + s + c) * ldb + p0;
-#ifdef PPD__GEMM_X86
-            if (avx) {   /* 8 x 8 register transposes over the full blocks (4x faster) */
-                p8 = kc & ~7; c8 = nr & ~7;
-                for (c = 0; c < c8; c += 8)
-                    for (p = 0; p < p8; p += 8) ppd__sgemm_tr8(src + c, (size_t)p, dst + (size_t)p * NR + c, (size_t)NR);
-            }
-#else
-            (void)avx;
-#endif
+            for (c = 0; c < c8; c += 8)
+                for (p = 0; p < p8; p += 8) ppd__sgemm_tr8(src + c, (size_t)p, dst + (size_t)p * NR + c, (size_t)NR);
             for (p = 0; p < kc; p++) {
                 float *d = dst + (size_t)p * NR;
                 for (c = p < p8 ? c8 : 0; c < nr; c++) d[c] = src[c][p];
                 for (; c < NR; c++) d[c] = 0.0f;
             }
         }
+        return;
     }
+#else
+    (void)avx;
+#endif
+    ppd__sgemm_pack_a(!trans_b, B, ldb, j0, nc, p0, kc, NR, Bp);
 }
 
 /* ---- portable kernel: plain loops over a fixed-size accumulator; A sliver
@@ -8811,24 +8811,27 @@ static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t 
 
 #ifdef PPD__GEMM_X86
 /* ---- AVX2 + FMA: 6 x 16 ---- */
-/* C row (nr <= 8 nv live columns) = alpha * acc + bw * C: bw == 0 never
-   reads C (NaN there is overwritten), bw == 1 adds, else fma(bw, C, .).
-   A ragged row goes through tmp with the same instructions (same bits). */
-PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
-                                                     float *PPD_RESTRICT c, int nr) {
-    __m256 va = _mm256_set1_ps(alpha), vb = _mm256_set1_ps(bw);
-    float tmp[16];
-    float *d = nr == 8 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        __m256 x = _mm256_mul_ps(va, acc[j]);
-        if (bw == 1.0f) x = _mm256_add_ps(x, _mm256_loadu_ps(d + 8 * j));
-        else if (bw != 0.0f) x = _mm256_fmadd_ps(vb, _mm256_loadu_ps(d + 8 * j), x);
-        _mm256_storeu_ps(d + 8 * j, x);
+/* C row (nr <= W nv live columns, W floats a vector) = alpha * acc + bw * C:
+   bw == 0 never reads C (NaN there is overwritten), bw == 1 adds, else
+   fma(bw, C, .). A ragged row goes through tmp with the same instructions
+   (same bits). One body for the AVX2 and AVX-512 kernels: P is the
+   intrinsic prefix (_mm256 / _mm512), V the vector type. */
+#define PPD__SGEMM_ROW(name, TGT, V, P, W)                                                          \
+    TGT static inline void name(const V *acc, int nv, float alpha, float bw, float *PPD_RESTRICT c, int nr) { \
+        V va = P##_set1_ps(alpha), vb = P##_set1_ps(bw);                                            \
+        float tmp[2 * (W)];                                                                          \
+        float *d = nr == (W) * nv ? c : tmp;                                                         \
+        int j;                                                                                       \
+        if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];                          \
+        for (j = 0; j < nv; j++) {                                                                   \
+            V x = P##_mul_ps(va, acc[j]);                                                            \
+            if (bw == 1.0f) x = P##_add_ps(x, P##_loadu_ps(d + (W) * j));                            \
+            else if (bw != 0.0f) x = P##_fmadd_ps(vb, P##_loadu_ps(d + (W) * j), x);                 \
+            P##_storeu_ps(d + (W) * j, x);                                                           \
+        }                                                                                            \
+        if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];                                        \
     }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
-}
+PPD__SGEMM_ROW(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                 const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -8878,21 +8881,11 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RE
 }
 
 /* ---- AVX-512F: 8 x 32 ---- */
-PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
-                                                         float *PPD_RESTRICT c, int nr) {
-    __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(bw);
-    float tmp[32];
-    float *d = nr == 16 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        __m512 x = _mm512_mul_ps(va, acc[j]);
-        if (bw == 1.0f) x = _mm512_add_ps(x, _mm512_loadu_ps(d + 16 * j));
-        else if (bw != 0.0f) x = _mm512_fmadd_ps(vb, _mm512_loadu_ps(d + 16 * j), x);
-        _mm512_storeu_ps(d + 16 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
-}
+/* the 8 rows of an A sliver (element (r, p) at a[r*rs + p*cs]) */
+#define PPD__SGEMM_A8_ROWS                                                     \
+    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs,     \
+                *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs
+PPD__SGEMM_ROW(ppd__sgemm_row_avx512, PPD__TGT_AVX512, __m512, _mm512, 16)
 
 PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                     const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -8900,8 +8893,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RES
     __m512 acc[16];
     __m512 c00 = _mm512_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00, c30 = c00, c31 = c00;
     __m512 c40 = c00, c41 = c00, c50 = c00, c51 = c00, c60 = c00, c61 = c00, c70 = c00, c71 = c00;
-    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
-    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
+    PPD__SGEMM_A8_ROWS;
     size_t o = 0;
     int p, i;
     for (p = 0; p < kc; p++, o += cs) {
@@ -8928,8 +8920,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
                                                          float *PPD_RESTRICT C, int ldc, int mr, int nr) {
     __m512 acc[8];
     __m512 c0 = _mm512_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0;
-    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
-    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
+    PPD__SGEMM_A8_ROWS;
     size_t o = 0;
     int p, i;
     for (p = 0; p < kc; p++, o += cs) {
@@ -8942,6 +8933,8 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
+#undef PPD__SGEMM_ROW
+#undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 
 #ifdef PPD__GEMM_NEON
@@ -12021,24 +12014,30 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 #define PPD__FLOW_HOT PPD__HOT
 
 /* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
-   relative error ~2e-7; branch-free so the tanh loops vectorise. */
+   relative error ~2e-7; branch-free so the tanh loops vectorise. The
+   macro leaves k (y / ln 2 rounded) and p (exp(y - k ln 2)) in the
+   caller's floats; exp(y) = p 2^k. One text for the scalar function and
+   the vectorised tanh loop below. */
+#define PPD__FLOW_EXPNEG_POLY(y, k, r, p) do {              \
+        k = (y) * 1.44269504088896341f + 12582912.0f;       \
+        k = k - 12582912.0f;                                \
+        r = (y) - k * 0.693145751953125f;                   \
+        r = r - k * 1.428606765330187e-06f;                 \
+        p = 1.0f / 5040.0f;                                 \
+        p = p * r + 1.0f / 720.0f;                          \
+        p = p * r + 1.0f / 120.0f;                          \
+        p = p * r + 1.0f / 24.0f;                           \
+        p = p * r + 1.0f / 6.0f;                            \
+        p = p * r + 0.5f;                                   \
+        p = p * r + 1.0f;                                   \
+        p = p * r + 1.0f;                                   \
+    } while (0)
 static float ppd__flow_expneg(float y) {
     float k, r, p;
     int32_t e;
     uint32_t bits;
     float sc;
-    k = y * 1.44269504088896341f + 12582912.0f;
-    k = k - 12582912.0f;
-    r = y - k * 0.693145751953125f;
-    r = r - k * 1.428606765330187e-06f;
-    p = 1.0f / 5040.0f;
-    p = p * r + 1.0f / 720.0f;
-    p = p * r + 1.0f / 120.0f;
-    p = p * r + 1.0f / 24.0f;
-    p = p * r + 1.0f / 6.0f;
-    p = p * r + 0.5f;
-    p = p * r + 1.0f;
-    p = p * r + 1.0f;
+    PPD__FLOW_EXPNEG_POLY(y, k, r, p);
     e = (int32_t)k + 127;
     bits = (uint32_t)e << 23;
     memcpy(&sc, &bits, sizeof sc);
@@ -12065,18 +12064,7 @@ PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
         a = x < 0.0f ? -x : x;
         a = a <= 9.0f ? a : 9.0f;          /* also maps NaN to 9: no UB in the int cast */
         a = -2.0f * a;
-        k = a * 1.44269504088896341f + 12582912.0f;
-        k = k - 12582912.0f;
-        r = a - k * 0.693145751953125f;
-        r = r - k * 1.428606765330187e-06f;
-        p = 1.0f / 5040.0f;
-        p = p * r + 1.0f / 720.0f;
-        p = p * r + 1.0f / 120.0f;
-        p = p * r + 1.0f / 24.0f;
-        p = p * r + 1.0f / 6.0f;
-        p = p * r + 0.5f;
-        p = p * r + 1.0f;
-        p = p * r + 1.0f;
+        PPD__FLOW_EXPNEG_POLY(a, k, r, p);
         e = ((int32_t)k + 127) << 23;
         memcpy(&sc, &e, sizeof sc);
         t = p * sc;
@@ -12085,6 +12073,7 @@ PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
         y[i] = x == x ? q : x;               /* NaN propagates (training stops on it) */
     }
 }
+#undef PPD__FLOW_EXPNEG_POLY
 
 /* softplus as torch (x for x > 20) */
 static float ppd__flow_softplus(float x) {

@@ -119,6 +119,11 @@ PPD_API ppd_status ppd_io_save_object(const char *path, const char kind[4], uint
 PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint32_t max_version, ppd_io_get_fn get,
                                       void *obj, const ppd_allocator *a, ppd_err *err);
 
+/* The value of "key" in a JSON text: the first character after the first
+   "key" that a colon follows, past the colon and white space; NULL when
+   there is none or an argument is NULL. Our writers' layout (meta.json,
+   sbc.json, observe reports), not a general JSON parser. */
+PPD_API const char *ppd_io_json_find(const char *json, const char *key);
 /* The flat number array of "key": [ ... ] in a JSON text such as a
    meta.json (the first occurrence of the quoted key; our writers' layout,
    not a general JSON parser): *n gets the count (values beyond cap are

@@ -427,19 +427,8 @@ PPD_API ppd_status ppd_obs_meta_json(const ppd_obs_model *om, uint64_t seed, lon
     return PPD_OK;
 }
 
-/* find "key": in js (first occurrence); returns the value start or NULL */
-static const char *ppd__obs_jfind(const char *js, const char *key) {
-    char pat[64];
-    const char *p;
-    snprintf(pat, sizeof pat, "\"%s\":", key);
-    p = strstr(js, pat);
-    if (!p) return NULL;
-    p += strlen(pat);
-    while (*p == ' ' || *p == '\n' || *p == '\t' || *p == '\r') p++;
-    return p;
-}
 static int ppd__obs_jnum(const char *js, const char *key, double *v) {
-    const char *p = ppd__obs_jfind(js, key);
+    const char *p = ppd_io_json_find(js, key);
     char *e;
     double x;
     if (!p) return 0;
@@ -449,7 +438,7 @@ static int ppd__obs_jnum(const char *js, const char *key, double *v) {
     return 1;
 }
 static int ppd__obs_jpair(const char *js, const char *key, double *a, double *b) {
-    const char *p = ppd__obs_jfind(js, key);
+    const char *p = ppd_io_json_find(js, key);
     char *e;
     if (!p) return 0;
     if (*p != '[') return -1;
@@ -485,10 +474,10 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     if (ppd__obs_jnum(json, "sigma_inst_kms", &v) == 1 && v > 0) md->line.sigma_inst = v;
     if (ppd__obs_jnum(json, "n_rays", &v) == 1) md->line.n_rays = (int)v;
     if (ppd__obs_jnum(json, "n_r", &v) == 1) md->line.n_r = (int)v;
-    p = ppd__obs_jfind(json, "norm");
+    p = ppd_io_json_find(json, "norm");
     if (p && !strncmp(p, "\"luminosity\"", 12)) md->norm = PPD_NORM_LUMINOSITY;
     else if (p && !strncmp(p, "\"area\"", 6)) md->norm = PPD_NORM_AREA;
-    ob = ppd__obs_jfind(json, "observation");
+    ob = ppd_io_json_find(json, "observation");
     if (!ob || *ob != '{') return PPD_OK;
     for (p = ob, depth = 0; *p; p++) {
         if (*p == '{') depth++;
@@ -503,7 +492,7 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
         return ppd_err_set(err, PPD_ERR_FORMAT, "meta: observation block: '%s' missing or malformed", what); } } while (0)
     PPD__NEED(ppd__obs_jnum(blk, "model_n_bins", &v), "model_n_bins"); md->line.n_bins = (int)v;
     PPD__NEED(ppd__obs_jnum(blk, "model_v_max_kms", &v), "model_v_max_kms"); md->line.v_max = v;
-    p = ppd__obs_jfind(blk, "lsf");
+    p = ppd_io_json_find(blk, "lsf");
     PPD__NEED(ppd__obs_jpair(blk, "lsf_sigma_kms", &a, &b), "lsf_sigma_kms");
     if (p && !strncmp(p, "\"gaussian sigma\"", 16)) { od->lsf_sigma_lo = a; od->lsf_sigma_hi = b; }
     else if (p && !strncmp(p, "\"model sigma_inst\"", 18)) md->line.sigma_inst = a;
@@ -521,7 +510,7 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     PPD__NEED(ppd__obs_jpair(blk, "veil", &a, &b), "veil"); od->veil_lo = a; od->veil_hi = b;
     PPD__NEED(ppd__obs_jnum(blk, "shape", &v), "shape"); od->shape = (int)v;
 #undef PPD__NEED
-    p = ppd__obs_jfind(blk, "sigma_pix");
+    p = ppd_io_json_find(blk, "sigma_pix");
     if (p && *p == '[') {
         int n = (int)(od->v_hi > od->v_lo ? floor((od->v_hi - od->v_lo) / od->dv + 0.5) : md->line.n_bins), k;
         float *s = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)(n > 0 ? n : 1));

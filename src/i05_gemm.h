@@ -163,43 +163,36 @@ __attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *sr
 #endif
 
 /* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
-   avx: the CPU has AVX (8x8 register transposes for a transposed B). */
+   Column j of op(B) is row j of op(B)^T, so this is pack_a of op(B)^T,
+   except that a transposed B on a CPU with AVX (avx) gathers with 8x8
+   register transposes (4x faster). */
 static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int kc,
                               int j0, int nc, int NR, int avx, float *PPD_RESTRICT Bp) {
-    int s, p, c;
-    for (s = 0; s < nc; s += NR) {
-        int nr = PPD__MIN(NR, nc - s);
-        float *dst = Bp + (size_t)s * kc;
-        if (!trans_b) {
-            for (p = 0; p < kc; p++) {
-                const float *src = B + (size_t)(p0 + p) * ldb + (j0 + s);
-                float *d = dst + (size_t)p * NR;
-                for (c = 0; c < nr; c++) d[c] = src[c];
-                for (; c < NR; c++) d[c] = 0.0f;
-            }
-        } else {
+#ifdef PPD__GEMM_X86
+    if (trans_b && avx) {
+        int s, p, c;
+        for (s = 0; s < nc; s += NR) {
             /* Row p of the sliver gathers column p of nr rows of B: the nr source
                lines stay in L1 across consecutive p, and the writes are contiguous
                (writing column-wise instead would touch a new line per element). */
+            int nr = PPD__MIN(NR, nc - s), p8 = kc & ~7, c8 = nr & ~7;
+            float *dst = Bp + (size_t)s * kc;
             const float *src[PPD__GEMM_NR] = { 0 };   /* rows >= nr unused; init quiets cppcheck */
-            int p8 = 0, c8 = 0;
             for (c = 0; c < nr; c++) src[c] = B + (size_t)(j0 + s + c) * ldb + p0;
-#ifdef PPD__GEMM_X86
-            if (avx) {   /* 8 x 8 register transposes over the full blocks (4x faster) */
-                p8 = kc & ~7; c8 = nr & ~7;
-                for (c = 0; c < c8; c += 8)
-                    for (p = 0; p < p8; p += 8) ppd__sgemm_tr8(src + c, (size_t)p, dst + (size_t)p * NR + c, (size_t)NR);
-            }
-#else
-            (void)avx;
-#endif
+            for (c = 0; c < c8; c += 8)
+                for (p = 0; p < p8; p += 8) ppd__sgemm_tr8(src + c, (size_t)p, dst + (size_t)p * NR + c, (size_t)NR);
             for (p = 0; p < kc; p++) {
                 float *d = dst + (size_t)p * NR;
                 for (c = p < p8 ? c8 : 0; c < nr; c++) d[c] = src[c][p];
                 for (; c < NR; c++) d[c] = 0.0f;
             }
         }
+        return;
     }
+#else
+    (void)avx;
+#endif
+    ppd__sgemm_pack_a(!trans_b, B, ldb, j0, nc, p0, kc, NR, Bp);
 }
 
 /* ---- portable kernel: plain loops over a fixed-size accumulator; A sliver
@@ -239,24 +232,27 @@ static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t 
 
 #ifdef PPD__GEMM_X86
 /* ---- AVX2 + FMA: 6 x 16 ---- */
-/* C row (nr <= 8 nv live columns) = alpha * acc + bw * C: bw == 0 never
-   reads C (NaN there is overwritten), bw == 1 adds, else fma(bw, C, .).
-   A ragged row goes through tmp with the same instructions (same bits). */
-PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
-                                                     float *PPD_RESTRICT c, int nr) {
-    __m256 va = _mm256_set1_ps(alpha), vb = _mm256_set1_ps(bw);
-    float tmp[16];
-    float *d = nr == 8 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        __m256 x = _mm256_mul_ps(va, acc[j]);
-        if (bw == 1.0f) x = _mm256_add_ps(x, _mm256_loadu_ps(d + 8 * j));
-        else if (bw != 0.0f) x = _mm256_fmadd_ps(vb, _mm256_loadu_ps(d + 8 * j), x);
-        _mm256_storeu_ps(d + 8 * j, x);
+/* C row (nr <= W nv live columns, W floats a vector) = alpha * acc + bw * C:
+   bw == 0 never reads C (NaN there is overwritten), bw == 1 adds, else
+   fma(bw, C, .). A ragged row goes through tmp with the same instructions
+   (same bits). One body for the AVX2 and AVX-512 kernels: P is the
+   intrinsic prefix (_mm256 / _mm512), V the vector type. */
+#define PPD__SGEMM_ROW(name, TGT, V, P, W)                                                          \
+    TGT static inline void name(const V *acc, int nv, float alpha, float bw, float *PPD_RESTRICT c, int nr) { \
+        V va = P##_set1_ps(alpha), vb = P##_set1_ps(bw);                                            \
+        float tmp[2 * (W)];                                                                          \
+        float *d = nr == (W) * nv ? c : tmp;                                                         \
+        int j;                                                                                       \
+        if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];                          \
+        for (j = 0; j < nv; j++) {                                                                   \
+            V x = P##_mul_ps(va, acc[j]);                                                            \
+            if (bw == 1.0f) x = P##_add_ps(x, P##_loadu_ps(d + (W) * j));                            \
+            else if (bw != 0.0f) x = P##_fmadd_ps(vb, P##_loadu_ps(d + (W) * j), x);                 \
+            P##_storeu_ps(d + (W) * j, x);                                                           \
+        }                                                                                            \
+        if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];                                        \
     }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
-}
+PPD__SGEMM_ROW(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                 const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -306,21 +302,11 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RE
 }
 
 /* ---- AVX-512F: 8 x 32 ---- */
-PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
-                                                         float *PPD_RESTRICT c, int nr) {
-    __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(bw);
-    float tmp[32];
-    float *d = nr == 16 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        __m512 x = _mm512_mul_ps(va, acc[j]);
-        if (bw == 1.0f) x = _mm512_add_ps(x, _mm512_loadu_ps(d + 16 * j));
-        else if (bw != 0.0f) x = _mm512_fmadd_ps(vb, _mm512_loadu_ps(d + 16 * j), x);
-        _mm512_storeu_ps(d + 16 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
-}
+/* the 8 rows of an A sliver (element (r, p) at a[r*rs + p*cs]) */
+#define PPD__SGEMM_A8_ROWS                                                     \
+    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs,     \
+                *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs
+PPD__SGEMM_ROW(ppd__sgemm_row_avx512, PPD__TGT_AVX512, __m512, _mm512, 16)
 
 PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                     const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -328,8 +314,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RES
     __m512 acc[16];
     __m512 c00 = _mm512_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00, c30 = c00, c31 = c00;
     __m512 c40 = c00, c41 = c00, c50 = c00, c51 = c00, c60 = c00, c61 = c00, c70 = c00, c71 = c00;
-    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
-    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
+    PPD__SGEMM_A8_ROWS;
     size_t o = 0;
     int p, i;
     for (p = 0; p < kc; p++, o += cs) {
@@ -356,8 +341,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
                                                          float *PPD_RESTRICT C, int ldc, int mr, int nr) {
     __m512 acc[8];
     __m512 c0 = _mm512_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0;
-    const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs;
-    const float *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs;
+    PPD__SGEMM_A8_ROWS;
     size_t o = 0;
     int p, i;
     for (p = 0; p < kc; p++, o += cs) {
@@ -370,6 +354,8 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
+#undef PPD__SGEMM_ROW
+#undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 
 #ifdef PPD__GEMM_NEON

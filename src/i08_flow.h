@@ -17,24 +17,30 @@
 #define PPD__FLOW_HOT PPD__HOT
 
 /* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
-   relative error ~2e-7; branch-free so the tanh loops vectorise. */
+   relative error ~2e-7; branch-free so the tanh loops vectorise. The
+   macro leaves k (y / ln 2 rounded) and p (exp(y - k ln 2)) in the
+   caller's floats; exp(y) = p 2^k. One text for the scalar function and
+   the vectorised tanh loop below. */
+#define PPD__FLOW_EXPNEG_POLY(y, k, r, p) do {              \
+        k = (y) * 1.44269504088896341f + 12582912.0f;       \
+        k = k - 12582912.0f;                                \
+        r = (y) - k * 0.693145751953125f;                   \
+        r = r - k * 1.428606765330187e-06f;                 \
+        p = 1.0f / 5040.0f;                                 \
+        p = p * r + 1.0f / 720.0f;                          \
+        p = p * r + 1.0f / 120.0f;                          \
+        p = p * r + 1.0f / 24.0f;                           \
+        p = p * r + 1.0f / 6.0f;                            \
+        p = p * r + 0.5f;                                   \
+        p = p * r + 1.0f;                                   \
+        p = p * r + 1.0f;                                   \
+    } while (0)
 static float ppd__flow_expneg(float y) {
     float k, r, p;
     int32_t e;
     uint32_t bits;
     float sc;
-    k = y * 1.44269504088896341f + 12582912.0f;
-    k = k - 12582912.0f;
-    r = y - k * 0.693145751953125f;
-    r = r - k * 1.428606765330187e-06f;
-    p = 1.0f / 5040.0f;
-    p = p * r + 1.0f / 720.0f;
-    p = p * r + 1.0f / 120.0f;
-    p = p * r + 1.0f / 24.0f;
-    p = p * r + 1.0f / 6.0f;
-    p = p * r + 0.5f;
-    p = p * r + 1.0f;
-    p = p * r + 1.0f;
+    PPD__FLOW_EXPNEG_POLY(y, k, r, p);
     e = (int32_t)k + 127;
     bits = (uint32_t)e << 23;
     memcpy(&sc, &bits, sizeof sc);
@@ -61,18 +67,7 @@ PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
         a = x < 0.0f ? -x : x;
         a = a <= 9.0f ? a : 9.0f;          /* also maps NaN to 9: no UB in the int cast */
         a = -2.0f * a;
-        k = a * 1.44269504088896341f + 12582912.0f;
-        k = k - 12582912.0f;
-        r = a - k * 0.693145751953125f;
-        r = r - k * 1.428606765330187e-06f;
-        p = 1.0f / 5040.0f;
-        p = p * r + 1.0f / 720.0f;
-        p = p * r + 1.0f / 120.0f;
-        p = p * r + 1.0f / 24.0f;
-        p = p * r + 1.0f / 6.0f;
-        p = p * r + 0.5f;
-        p = p * r + 1.0f;
-        p = p * r + 1.0f;
+        PPD__FLOW_EXPNEG_POLY(a, k, r, p);
         e = ((int32_t)k + 127) << 23;
         memcpy(&sc, &e, sizeof sc);
         t = p * sc;
@@ -81,6 +76,7 @@ PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
         y[i] = x == x ? q : x;               /* NaN propagates (training stops on it) */
     }
 }
+#undef PPD__FLOW_EXPNEG_POLY
 
 /* softplus as torch (x for x > 20) */
 static float ppd__flow_softplus(float x) {

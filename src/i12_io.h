@@ -841,17 +841,30 @@ PPD_API ppd_status ppd_io_load_object(const char *path, const char kind[4], uint
 }
 
 /* ---- flat arrays of a JSON text ---- */
+#define PPD__JSON_WS(c) ((c) == ' ' || (c) == '\n' || (c) == '\t' || (c) == '\r')
+PPD_API const char *ppd_io_json_find(const char *json, const char *key) {
+    size_t kl;
+    const char *p;
+    if (!json || !key || !*key) return NULL;
+    kl = strlen(key);
+    for (p = strstr(json, key); p; p = strstr(p + 1, key)) {
+        const char *q = p + kl;
+        if (p == json || p[-1] != '"' || *q != '"') continue;
+        for (q++; PPD__JSON_WS(*q); q++) {}
+        if (*q != ':') continue;
+        for (q++; PPD__JSON_WS(*q); q++) {}
+        return q;
+    }
+    return NULL;
+}
+#undef PPD__JSON_WS
+
 PPD_API ppd_status ppd_io_json_nums(const char *json, const char *key, double *out, int cap, int *n, ppd_err *err) {
-    char pat[72];
     const char *p;
     int k = 0;
     if (!json || !key || !n || (cap > 0 && !out)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: NULL argument");
     *n = -1;
-    if (strlen(key) > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "json_nums: key of %zu characters", strlen(key));
-    snprintf(pat, sizeof pat, "\"%s\"", key);
-    if (!(p = strstr(json, pat))) return PPD_OK;
-    p += strlen(pat);
-    while (*p == ' ' || *p == ':' || *p == '\n' || *p == '\t' || *p == '\r') p++;
+    if (!(p = ppd_io_json_find(json, key))) return PPD_OK;
     if (*p != '[') return ppd_err_set(err, PPD_ERR_FORMAT, "json: \"%s\" is not an array of numbers", key);
     p++;
     while (*p && *p != ']') {

@@ -21,6 +21,12 @@
 
 typedef struct draw { double th, a, c; } draw;
 
+/* the solver input of one prior draw */
+static void desc_of(ppd_wind_desc *d, const draw *dr) {
+    memset(d, 0, sizeof *d);
+    d->theta_deg = dr->th; d->va0 = dr->a; d->cs = dr->c;
+}
+
 /* solve all draws with nthreads; returns seconds; counts successes */
 static double run(const draw *dr, int n, int nthreads, const double *guess, int *nok, double *evals) {
     double t0, t1;
@@ -35,8 +41,7 @@ static double run(const draw *dr, int n, int nthreads, const double *guess, int 
         ppd_wind_desc d;
         ppd_wind_sol w;
         ppd_err err;
-        memset(&d, 0, sizeof d);
-        d.theta_deg = dr[i].th; d.va0 = dr[i].a; d.cs = dr[i].c;
+        desc_of(&d, &dr[i]);
         if (guess) d.lambda_guess = guess[i];
         if (ppd_wind_solve(&d, &w, &err) == PPD_OK) {
             ok++;
@@ -91,8 +96,7 @@ int main(int argc, char **argv) {
                 ppd_wind_desc d;
                 ppd_wind_sol w;
                 ppd_wind_warm ws;
-                memset(&d, 0, sizeof d);
-                d.theta_deg = dr[i].th; d.va0 = dr[i].a; d.cs = dr[i].c;
+                desc_of(&d, &dr[i]);
                 if (ppd_wind_table_warm(&tab, d.theta_deg, d.va0, d.cs, &ws) == PPD_OK) d.warm = &ws;
                 if (ppd_wind_solve(&d, &w, &err) == PPD_OK) { nok2++; ppd_wind_sol_free(&w); }
             }
@@ -112,8 +116,7 @@ int main(int argc, char **argv) {
             ppd_wind_desc d;
             ppd_wind_sol w;
             ppd_err err;
-            memset(&d, 0, sizeof d);
-            d.theta_deg = dr[i].th; d.va0 = dr[i].a; d.cs = dr[i].c; d.bracketed_only = 1;
+            desc_of(&d, &dr[i]); d.bracketed_only = 1;
             if (ppd_wind_solve(&d, &w, &err) == PPD_OK) { nok3++; ppd_wind_sol_free(&w); }
         }
         t0 = bench_now() - t0;

@@ -8,19 +8,9 @@
    coverage, the per-pixel sigma and the in-painted-pixel mask). Also the
    check that posterior / ppc run on an X of the model's grid and LSF. */
 
-/* ---- tiny JSON readers (our own writers' layout) ---- */
-static const char *cli__ojfind(const char *js, const char *key) {
-    char pat[80];
-    const char *p;
-    snprintf(pat, sizeof pat, "\"%s\":", key);
-    p = strstr(js, pat);
-    if (!p) return NULL;
-    p += strlen(pat);
-    while (*p == ' ' || *p == '\n' || *p == '\t' || *p == '\r') p++;
-    return p;
-}
+/* ---- a number of our own writers' JSON (ppd_io_json_find) ---- */
 static int cli__ojnum(const char *js, const char *key, double *v) {
-    const char *p = cli__ojfind(js, key);
+    const char *p = ppd_io_json_find(js, key);
     char *e;
     if (!p) return 0;
     *v = strtod(p, &e);

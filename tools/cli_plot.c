@@ -40,18 +40,8 @@ static int cli__plot_load(const char *path, double **x, size_t *rows, int *cols)
     return CLI_OK;
 }
 
-/* ---- minimal reader for the sbc.json this library writes --------------- */
-static const char *cli__json_key(const char *p, const char *key) {
-    char pat[64];
-    const char *q;
-    snprintf(pat, sizeof pat, "\"%s\"", key);
-    q = p ? strstr(p, pat) : NULL;
-    if (!q) return NULL;
-    q += strlen(pat);
-    while (*q == ' ' || *q == ':' || *q == '\n') q++;
-    return q;
-}
-
+/* ---- minimal reader for the sbc.json this library writes (keys found by
+   ppd_io_json_find) ---- */
 /* Parse a JSON array of numbers (null -> NaN) at p; returns count. */
 static int cli__json_nums(const char *p, double *out, int max) {
     int n = 0;
@@ -104,12 +94,12 @@ static int cli__sbcj_load(const char *path, cli__sbcj *J) {
     memcpy(J->doc, data, n); J->doc[n] = '\0';
     ppd_free(NULL, data);
     if (!strstr(J->doc, "\"ppdsbi-sbc\"")) { fprintf(stderr, "ppdsbi plot: %s is not a ppdsbi sbc JSON file\n", path); return CLI_BAD_INPUT; }
-#define CLI__INT(key, dst) do { p = cli__json_key(J->doc, key); if (!p) goto bad; dst = atoi(p); } while (0)
+#define CLI__INT(key, dst) do { p = ppd_io_json_find(J->doc, key); if (!p) goto bad; dst = atoi(p); } while (0)
     CLI__INT("n_cases", J->M); CLI__INT("n_samples", J->N); CLI__INT("n_params", J->D); CLI__INT("n_bins", J->B);
 #undef CLI__INT
     if (J->D < 1 || J->D > CLI__PLOT_MAXD || J->B < 1 || J->B > 1024) goto bad;
     /* names: ["a","b",...] (no escapes other than \" expected) */
-    p = cli__json_key(J->doc, "names");
+    p = ppd_io_json_find(J->doc, "names");
     if (!p || *p != '[') goto bad;
     {
         size_t w = 0;
@@ -130,21 +120,21 @@ static int cli__sbcj_load(const char *path, cli__sbcj *J) {
     J->hist = (int *)malloc(sizeof(int) * (size_t)J->D * (size_t)J->B);
     J->expect = (double *)malloc(sizeof(double) * (size_t)J->B);
     if (!J->hist || !J->expect) return CLI_IO;
-    p = cli__json_key(J->doc, "params");
+    p = ppd_io_json_find(J->doc, "params");
     for (j = 0; j < J->D; j++) {
-        p = cli__json_key(p, "chi2_p"); if (!p) goto bad;
+        p = ppd_io_json_find(p, "chi2_p"); if (!p) goto bad;
         J->chi2_p[j] = !strncmp(p, "null", 4) ? (double)NAN : strtod(p, NULL);
-        p = cli__json_key(p, "ks_p"); if (!p) goto bad;
+        p = ppd_io_json_find(p, "ks_p"); if (!p) goto bad;
         J->ks_p[j] = !strncmp(p, "null", 4) ? (double)NAN : strtod(p, NULL);
-        p = cli__json_key(p, "hist"); if (!p) goto bad;
+        p = ppd_io_json_find(p, "hist"); if (!p) goto bad;
         if (cli__json_nums(p, tmp, 1024) != J->B) goto bad;
         for (k = 0; k < J->B; k++) J->hist[j * J->B + k] = (int)tmp[k];
     }
-    p = cli__json_key(J->doc, "hist_expect");
+    p = ppd_io_json_find(J->doc, "hist_expect");
     if (cli__json_nums(p, J->expect, J->B) != J->B) goto bad;
-    p = cli__json_key(J->doc, "hist_band99");
+    p = ppd_io_json_find(J->doc, "hist_band99");
     if (cli__json_nums(p, J->band, 2) != 2) goto bad;
-    p = cli__json_key(J->doc, "levels");
+    p = ppd_io_json_find(J->doc, "levels");
     J->n_levels = cli__json_nums(p, tmp, 1024);
     if (J->n_levels < 1 || J->n_levels > 1024) goto bad;
     J->levels = (double *)malloc(sizeof(double) * (size_t)J->n_levels);
@@ -152,23 +142,23 @@ static int cli__sbcj_load(const char *path, cli__sbcj *J) {
     J->hpd = (double *)malloc(sizeof(double) * (size_t)J->n_levels);
     if (!J->levels || !J->cov || !J->hpd) return CLI_IO;
     memcpy(J->levels, tmp, sizeof(double) * (size_t)J->n_levels);
-    p = cli__json_key(J->doc, "params");
+    p = ppd_io_json_find(J->doc, "params");
     for (j = 0; j < J->D; j++) {
-        p = cli__json_key(p, "coverage");
+        p = ppd_io_json_find(p, "coverage");
         if (cli__json_nums(p, J->cov + (size_t)j * (size_t)J->n_levels, J->n_levels) != J->n_levels) goto bad;
         p++;
     }
-    p = cli__json_key(J->doc, "coverage_hpd");
+    p = ppd_io_json_find(J->doc, "coverage_hpd");
     if (cli__json_nums(p, J->hpd, J->n_levels) != J->n_levels) goto bad;
-    p = cli__json_key(J->doc, "tarp");
-    p = cli__json_key(p, "alpha");
+    p = ppd_io_json_find(J->doc, "tarp");
+    p = ppd_io_json_find(p, "alpha");
     J->n_tarp = cli__json_nums(p, tmp, 1024);
     if (J->n_tarp < 2 || J->n_tarp > 1024) goto bad;
     J->alpha = (double *)malloc(sizeof(double) * (size_t)J->n_tarp);
     J->ecp = (double *)malloc(sizeof(double) * (size_t)J->n_tarp);
     if (!J->alpha || !J->ecp) return CLI_IO;
     memcpy(J->alpha, tmp, sizeof(double) * (size_t)J->n_tarp);
-    p = cli__json_key(p, "ecp");
+    p = ppd_io_json_find(p, "ecp");
     if (cli__json_nums(p, J->ecp, J->n_tarp) != J->n_tarp) goto bad;
     return CLI_OK;
 bad:
@@ -180,13 +170,13 @@ bad:
    prior_hist and dap_hist (B). Separate from cli__sbcj_load so that files
    written before these keys existed still plot the other figures. */
 static int cli__sbcj_load_dap(const char *path, cli__sbcj *J) {
-    const char *p = cli__json_key(J->doc, "params");
+    const char *p = ppd_io_json_find(J->doc, "params");
     double tmp[1025];
     int j, k, B = 0;
     for (j = 0; j < J->D; j++) {
-        p = cli__json_key(p, "dap_ks_p");
+        p = ppd_io_json_find(p, "dap_ks_p");
         J->dap_ks_p[j] = !p || !strncmp(p, "null", 4) ? (double)NAN : strtod(p, NULL);
-        p = cli__json_key(p, "dap_edges");
+        p = ppd_io_json_find(p, "dap_edges");
         if (!p) {
             fprintf(stderr, "ppdsbi plot: %s has no data-averaged posterior histograms (\"dap_edges\"): "
                             "it was written by an older ppdsbi sbc; run ppdsbi sbc again\n", path);
@@ -202,10 +192,10 @@ static int cli__sbcj_load_dap(const char *path, cli__sbcj *J) {
             if (!J->dap_edges || !J->prior_hist || !J->dap_hist) return CLI_IO;
         }
         memcpy(J->dap_edges + (size_t)j * (size_t)(B + 1), tmp, sizeof(double) * (size_t)(B + 1));
-        p = cli__json_key(p, "prior_hist");
+        p = ppd_io_json_find(p, "prior_hist");
         if (cli__json_nums(p, tmp, 1025) != B) goto bad;
         for (k = 0; k < B; k++) J->prior_hist[j * B + k] = (int)tmp[k];
-        p = cli__json_key(p, "dap_hist");
+        p = ppd_io_json_find(p, "dap_hist");
         if (cli__json_nums(p, tmp, 1025) != B) goto bad;
         for (k = 0; k < B; k++) J->dap_hist[j * B + k] = (int)tmp[k];
     }
@@ -432,12 +422,12 @@ int cli_sbc_summary(const char *json_path) {
     if (rc != CLI_OK) { cli__sbcj_free(&J); return rc; }
     printf("SBC on %d held-out test spectra (%d posterior samples each): per-parameter p-values and coverage\n", J.M, J.N);
     printf("  %-10s %9s %9s %7s %7s\n", "parameter", "chi2_p", "KS_p", "cov68", "cov95");
-    p = cli__json_key(J.doc, "params");
+    p = ppd_io_json_find(J.doc, "params");
     for (j = 0; j < J.D; j++) {
         double c68 = NAN, c95 = NAN;
-        p = cli__json_key(p, "coverage_68");
+        p = ppd_io_json_find(p, "coverage_68");
         if (p && strncmp(p, "null", 4)) c68 = strtod(p, NULL);
-        p = cli__json_key(p, "coverage_95");
+        p = ppd_io_json_find(p, "coverage_95");
         if (p && strncmp(p, "null", 4)) c95 = strtod(p, NULL);
         printf("  %-10s %9.3g %9.3g %7.3f %7.3f%s\n", J.names[j], J.chi2_p[j], J.ks_p[j], c68, c95,
                (J.chi2_p[j] < 0.01 || J.ks_p[j] < 0.01) ? "  <- miscalibrated at 1%" : "");
@@ -446,8 +436,8 @@ int cli_sbc_summary(const char *json_path) {
         if (fabs(J.levels[j] - 0.68) < 1e-9) h68 = J.hpd[j];
         if (fabs(J.levels[j] - 0.95) < 1e-9) h95 = J.hpd[j];
     }
-    p = cli__json_key(J.doc, "tarp");
-    if (p) { const char *q = cli__json_key(p, "atc"); if (q) atc = strtod(q, NULL); q = cli__json_key(p, "ks_p"); if (q) tp = strtod(q, NULL); }
+    p = ppd_io_json_find(J.doc, "tarp");
+    if (p) { const char *q = ppd_io_json_find(p, "atc"); if (q) atc = strtod(q, NULL); q = ppd_io_json_find(p, "ks_p"); if (q) tp = strtod(q, NULL); }
     printf("  joint HPD coverage 68%% -> %.3f, 95%% -> %.3f; TARP ATC %+.4f, KS p %.3g\n", h68, h95, atc, tp);
     cli__sbcj_free(&J);
     return CLI_OK;

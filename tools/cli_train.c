@@ -123,17 +123,6 @@ static int cli__parse_prior(const char *spec, int D, int *kind, double *lo, doub
 }
 
 /* Tiny readers for the flat arrays of meta.json ("key": [ ... ]). */
-static const char *cli__json_key(const char *js, const char *key) {
-    char pat[64];
-    const char *p;
-    snprintf(pat, sizeof pat, "\"%s\"", key);
-    p = strstr(js, pat);
-    if (!p) return NULL;
-    p += strlen(pat);
-    while (*p == ' ' || *p == ':' || *p == '\n' || *p == '\t' || *p == '\r') p++;
-    return p;
-}
-
 /* the library's reader of a flat number array (-1: absent or malformed) */
 static int cli__json_nums(const char *js, const char *key, double *out, int cap) {
     int n = -1;
@@ -142,7 +131,7 @@ static int cli__json_nums(const char *js, const char *key, double *out, int cap)
 }
 
 static int cli__json_strs(const char *js, const char *key, char (*out)[48], int cap) {
-    const char *p = cli__json_key(js, key);
+    const char *p = ppd_io_json_find(js, key);
     int n = 0;
     if (!p || *p != '[') return -1;
     p++;
@@ -318,9 +307,9 @@ int cli_train(int argc, char **argv) {
         nh = cli__json_nums(meta, "hi", hi, D);
         nv = cli__json_nums(meta, "velocity_kms", vg, L);
         npk = cli__json_strs(meta, "prior", pk, D);
-        if (npk < 0 && cli__json_key(meta, "prior") && *cli__json_key(meta, "prior") == '"') {
+        if (npk < 0 && ppd_io_json_find(meta, "prior") && *ppd_io_json_find(meta, "prior") == '"') {
             /* one family for all parameters */
-            const char *q0 = cli__json_key(meta, "prior") + 1, *q1 = strchr(q0, '"');
+            const char *q0 = ppd_io_json_find(meta, "prior") + 1, *q1 = strchr(q0, '"');
             int k = q1 ? cli__prior_kind(q0, (size_t)(q1 - q0)) : -1;
             if (k < 0) { fprintf(stderr, "ppdsbi train: %s: \"prior\": unknown family (box, logbox, positive, gaussian, unbounded)\n", path); free(pk); rc = CLI_BAD_INPUT; goto done; }
             for (i = 0; i < D; i++) kinds[i] = k;
@@ -339,7 +328,7 @@ int cli_train(int argc, char **argv) {
             got[0] = nn; got[1] = nu; got[2] = nl; got[3] = nh; got[4] = nv; got[5] = npk;
             want[0] = want[1] = want[2] = want[3] = want[5] = D; want[4] = L;
             for (q = 0; q < 6; q++)
-                if (cli__json_key(meta, keys[q]) && got[q] != want[q]) {
+                if (ppd_io_json_find(meta, keys[q]) && got[q] != want[q]) {
                     if (got[q] < 0) fprintf(stderr, "ppdsbi train: %s: \"%s\" is not an array of %s\n", path, keys[q], q == 2 || q == 3 || q == 4 ? "numbers" : "strings");
                     else fprintf(stderr, "ppdsbi train: %s: \"%s\" has %d entries, the data have %s = %d\n", path, keys[q], got[q], q == 4 ? "L" : "D", want[q]);
                     rc = CLI_BAD_INPUT; goto done;
