@@ -1171,8 +1171,35 @@ static void test_fuzz_regressions(pt *t) {
 }
 #endif
 
+/* ppd_io_json_find: the first quoted key that a colon follows; a key
+   that appears earlier as a string value, or as the tail of a longer key,
+   is passed over. */
+static void test_json_find(pt *t) {
+    const char *js = "{\"names\": [\"lo\", \"n\"], \"xlo\": 7, \"lo\" :\n [1, 2],\"n\":3, \"s\": \"lo\"}";
+    const char *p;
+    double v[4];
+    int n = 0;
+    p = ppd_io_json_find(js, "lo");
+    PT_CHECK(t, p && *p == '[' && p == strstr(js, "[1, 2]"));
+    p = ppd_io_json_find(js, "n");
+    PT_CHECK(t, p && *p == '3');
+    p = ppd_io_json_find(js, "xlo");
+    PT_CHECK(t, p && *p == '7');
+    p = ppd_io_json_find(js, "s");
+    PT_CHECK(t, p && strncmp(p, "\"lo\"", 4) == 0);
+    PT_CHECK(t, ppd_io_json_find(js, "missing") == NULL);
+    PT_CHECK(t, ppd_io_json_find(js, "") == NULL);
+    PT_CHECK(t, ppd_io_json_find(NULL, "lo") == NULL && ppd_io_json_find(js, NULL) == NULL);
+    PT_CHECK(t, ppd_io_json_find("\"lo\"", "lo") == NULL);   /* no colon: a value, not a key */
+    PT_OK(t, ppd_io_json_nums(js, "lo", v, 4, &n, NULL));
+    PT_CHECK(t, n == 2 && v[0] == 1.0 && v[1] == 2.0);
+    PT_OK(t, ppd_io_json_nums(js, "missing", v, 4, &n, NULL));
+    PT_CHECK(t, n == -1);
+}
+
 const pt_case pt_suite_io[] = {
     { "crc32", test_crc32 },
+    { "json_find", test_json_find },
     { "buf_rd_roundtrip", test_buf_rd_roundtrip },
     { "buf_alloc_failure", test_buf_alloc_failure },
     { "npy_numpy_images", test_npy_numpy_images },
