@@ -3634,31 +3634,23 @@ PPD_API ppd_status ppd_rd_get(ppd_rd *r, void *dst, size_t n, const char *what) 
     r->pos += n;
     return PPD_OK;
 }
-PPD_API ppd_status ppd_rd_u32(ppd_rd *r, uint32_t *v, const char *what) {
-    unsigned char t[4] = {0, 0, 0, 0};
-    PPD__TRY(ppd_rd_get(r, t, 4, what));
-    if (v) *v = ppd__io_le32(t);
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_i32(ppd_rd *r, int32_t *v, const char *what) {
-    uint32_t u;
-    PPD__TRY(ppd_rd_u32(r, &u, what));
-    /* map the two's-complement pattern back without implementation-defined casts */
-    if (v) *v = u <= 0x7FFFFFFFu ? (int32_t)u : (int32_t)(u - 0x80000000u) - (int32_t)0x7FFFFFFF - 1;
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_u64(ppd_rd *r, uint64_t *v, const char *what) {
-    unsigned char t[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    PPD__TRY(ppd_rd_get(r, t, 8, what));
-    if (v) *v = ppd__io_le64(t);
-    return PPD_OK;
-}
-PPD_API ppd_status ppd_rd_f64(ppd_rd *r, double *v, const char *what) {
-    uint64_t u;
-    PPD__TRY(ppd_rd_u64(r, &u, what));
-    if (v) *v = ppd__io_bits_f64(u);
-    return PPD_OK;
-}
+/* The fixed-size readers: n (4 or 8) little-endian bytes as the unsigned
+   pattern u, which conv turns into *v (nothing is stored on failure). */
+#define PPD__RD_FIXED(name, type, n, conv)                                  \
+    PPD_API ppd_status name(ppd_rd *r, type *v, const char *what) {         \
+        unsigned char t[8] = {0, 0, 0, 0, 0, 0, 0, 0};                      \
+        uint64_t u;                                                         \
+        PPD__TRY(ppd_rd_get(r, t, n, what));                                \
+        u = (n) == 8 ? ppd__io_le64(t) : (uint64_t)ppd__io_le32(t);         \
+        if (v) *v = conv;                                                   \
+        return PPD_OK;                                                      \
+    }
+PPD__RD_FIXED(ppd_rd_u32, uint32_t, 4, (uint32_t)u)
+/* i32: the two's-complement pattern mapped back without implementation-defined casts */
+PPD__RD_FIXED(ppd_rd_i32, int32_t, 4, u <= 0x7FFFFFFFu ? (int32_t)u : (int32_t)(u - 0x80000000u) - (int32_t)0x7FFFFFFF - 1)
+PPD__RD_FIXED(ppd_rd_u64, uint64_t, 8, u)
+PPD__RD_FIXED(ppd_rd_f64, double, 8, ppd__io_bits_f64(u))
+#undef PPD__RD_FIXED
 PPD_API ppd_status ppd_rd_f32s(ppd_rd *r, float *v, size_t n, const char *what) {
     size_t i;
     const unsigned char *p;
