@@ -2556,7 +2556,8 @@ typedef struct ppd_sbi_sbc_report {
 } ppd_sbi_sbc_report;
 struct ppd_sbc;
 /* SBC of m on M cases: theta (M,d) true parameters, x (M,l) their spectra.
-   Initialises *out (a >>sbc accumulator; TARP box = the model's prior box),
+   Initialises *out (a >>sbc accumulator; TARP box = the model's prior box when finite, else
+   per-case standardisation),
    adds every case (samples and log q of samples and truth, the truth's log q
    -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
    summaries from *out, write them with ppd_sbc_write_json, free it with
@@ -14321,7 +14322,12 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
         if (!isfinite(theta[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "sbi_sbc: theta of case %d is not finite", i / D);
     memset(&sd, 0, sizeof sd);
     sd.n_bins = d.n_bins; sd.seed = d.seed;
+    /* TARP's box is the prior's support when it is finite in every
+       parameter; an unbounded (e.g. Gaussian) parameter leaves it to the
+       per-case standardisation of >>sbc */
     sd.box_lo = m->lo; sd.box_hi = m->hi;
+    for (i = 0; i < D; i++)
+        if (!isfinite(m->lo[i]) || !isfinite(m->hi[i])) { sd.box_lo = sd.box_hi = NULL; break; }
     sd.allocator = m->allocator;
     PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
     chunk = 8 * T;

@@ -207,7 +207,8 @@ typedef struct ppd_sbi_sbc_report {
 } ppd_sbi_sbc_report;
 struct ppd_sbc;
 /* SBC of m on M cases: theta (M,d) true parameters, x (M,l) their spectra.
-   Initialises *out (a >>sbc accumulator; TARP box = the model's prior box),
+   Initialises *out (a >>sbc accumulator; TARP box = the model's prior box when finite, else
+   per-case standardisation),
    adds every case (samples and log q of samples and truth, the truth's log q
    -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
    summaries from *out, write them with ppd_sbc_write_json, free it with

@@ -779,7 +779,12 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
         if (!isfinite(theta[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "sbi_sbc: theta of case %d is not finite", i / D);
     memset(&sd, 0, sizeof sd);
     sd.n_bins = d.n_bins; sd.seed = d.seed;
+    /* TARP's box is the prior's support when it is finite in every
+       parameter; an unbounded (e.g. Gaussian) parameter leaves it to the
+       per-case standardisation of >>sbc */
     sd.box_lo = m->lo; sd.box_hi = m->hi;
+    for (i = 0; i < D; i++)
+        if (!isfinite(m->lo[i]) || !isfinite(m->hi[i])) { sd.box_lo = sd.box_hi = NULL; break; }
     sd.allocator = m->allocator;
     PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
     chunk = 8 * T;

@@ -82,13 +82,17 @@ static void test_steps_equal_train(pt *t) {
     free(th); free(x);
 }
 
+static ppd_status fd_model_lohi(ppd_sbi_model *m, int truncate, const double *lo, const double *hi, ppd_err *e);
 static ppd_status fd_model(ppd_sbi_model *m, int truncate, ppd_err *e) {
+    double lo[2] = { -5.0, -5.0 }, hi[2] = { 5.0, 5.0 };   /* holds every N(0,1) training theta */
+    return fd_model_lohi(m, truncate, lo, hi, e);
+}
+static ppd_status fd_model_lohi(ppd_sbi_model *m, int truncate, const double *lo, const double *hi, ppd_err *e) {
     enum { N = 300, L = 100 };
     float *th = (float *)malloc(sizeof(float) * N * 2), *x = (float *)malloc(sizeof(float) * N * L);
     ppd_dataset ds;
     ppd_sbi_desc sd;
     ppd_status s;
-    double lo[2] = { -5.0, -5.0 }, hi[2] = { 5.0, 5.0 };   /* holds every N(0,1) training theta */
     fd_data(N, L, 2, th, x);
     ds.n = N; ds.d = 2; ds.l = L; ds.theta = th; ds.x = x;
     fd_desc(&sd, 0);
@@ -168,6 +172,48 @@ static void test_sbc_rule(pt *t) {
     th[3] = NAN;
     PT_EQ_STATUS(t, ppd_sbi_sbc(&m, M, th, x, &sd, &s1, NULL, NULL), PPD_ERR_NOT_FINITE);
     PT_EQ_STATUS(t, ppd_sbi_sbc(&m, 1, th, x, &sd, &s1, NULL, NULL), PPD_ERR_INVALID_ARG);
+    ppd_sbi_destroy(&m);
+}
+
+/* An unbounded prior (no lo/hi): ppd_sbi_sbc runs, with TARP on the
+   per-case standardisation, equal to >>sbc given no box. */
+static void test_sbc_unbounded(pt *t) {
+    enum { L = 100, M = 10, NS = 64 };
+    ppd_sbi_model m;
+    ppd_err e;
+    float th[M * 2], x[M * L], ctx[2 * M];
+    ppd_sbc s1, ref;
+    ppd_sbc_desc rd;
+    ppd_sbi_sbc_desc sd;
+    int i, k;
+    if (!PT_OK(t, fd_model_lohi(&m, 0, NULL, NULL, &e))) { PT_MSG(t, "%s", e.msg); return; }
+    PT_CHECK(t, isinf(m.lo[0]) && isinf(m.hi[1]));
+    fd_data(M, L, 41, th, x);
+    memset(&sd, 0, sizeof sd);
+    sd.n_samples = NS; sd.seed = 5; sd.n_threads = 1;
+    if (!PT_OK(t, ppd_sbi_sbc(&m, M, th, x, &sd, &s1, NULL, &e))) { PT_MSG(t, "%s", e.msg); ppd_sbi_destroy(&m); return; }
+    memset(&rd, 0, sizeof rd);
+    rd.seed = 5;
+    PT_OK(t, ppd_sbc_init(&ref, &rd, 2, NS, &e));
+    PT_OK(t, ppd_sbi_context(&m, M, x, ctx, 1, &e));
+    for (i = 0; i < M; i++) {
+        ppd_rng r;
+        float smp[NS * 2], lp[NS + 1];
+        double ds[NS * 2], dl[NS + 1], dt[2];
+        ppd_rng_seed(&r, 5, 0x53424300u + (uint64_t)i);
+        if (ppd_flow_sample(&m.flow, ctx + 2 * i, NS, &r, NULL, smp, NULL, NULL, 1, &e) != PPD_OK) continue;
+        ppd_flow_log_prob1(&m.flow, NS, smp, ctx + 2 * i, lp, 1, &e);
+        ppd_flow_log_prob1(&m.flow, 1, th + 2 * i, ctx + 2 * i, lp + NS, 1, &e);
+        for (k = 0; k < NS * 2; k++) ds[k] = (double)smp[k];
+        for (k = 0; k <= NS; k++) dl[k] = (double)lp[k];
+        dt[0] = (double)th[2 * i]; dt[1] = (double)th[2 * i + 1];
+        ppd_sbc_add(&ref, dt, ds, dl + NS, dl, &e);
+    }
+    PT_OK(t, ppd_sbc_finish(&ref, &e));
+    PT_CHECK(t, ref.M == M && s1.M == M);
+    PT_CHECK(t, memcmp(ref.ranks, s1.ranks, sizeof(int) * (size_t)M * 2) == 0);
+    if (!PT_CHECK(t, ref.tarp_atc == s1.tarp_atc && isfinite(s1.tarp_atc))) PT_MSG(t, "tarp %g vs %g", s1.tarp_atc, ref.tarp_atc);
+    ppd_sbc_free(&ref); ppd_sbc_free(&s1);
     ppd_sbi_destroy(&m);
 }
 
@@ -278,6 +324,7 @@ const pt_case pt_suite_frontdoor[] = {
     { "steps_equal_train", test_steps_equal_train },
     { "sample_logq_threads", test_sample_logq_threads },
     { "sbc_rule", test_sbc_rule },
+    { "sbc_unbounded", test_sbc_unbounded },
     { "flow_on_epoch", test_flow_on_epoch },
     { 0, 0 }
 };
