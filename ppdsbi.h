@@ -2283,6 +2283,11 @@ PPD_API ppd_status ppd_flow_grad_theta(const ppd_flow *f, int n, const float *th
    gradient, written (not accumulated) to f->grads. */
 PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, const float *ctx,
                                       float *loss, int n_threads, ppd_err *err);
+/* As ppd_flow_loss_grad, and dctx (n,c) gets d loss / d ctx_i (raw context
+   units, through the z-score): the gradient an embedding net trained
+   jointly with the flow back-propagates (>>emb). Needs c >= 1. */
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err);
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
@@ -2369,6 +2374,114 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err);
 
 /* =========================================================================
+   >>emb  embedding networks for the user's own x, trained with the flow
+   =========================================================================
+   For data that are neither a spectrum for the encoder nor short enough to
+   be the flow's context as they are: a small network e(x) whose output is
+   the flow's context, q(theta | e(x)), trained jointly with the flow by
+   maximum likelihood, as the sbi package's `embedding_net` (Tejero-Cantero
+   et al. 2020). The flow's gradient with respect to its context
+   (ppd_flow_loss_grad_ctx) is the seed of a backward pass on the >>ad tape
+   through e, so one Adam step moves both networks on the same loss.
+
+     MLP  x(N,L) -> [Linear w_l -> ELU] x n_layers -> Linear n_out
+     CNN  x(N,1,L) -> [conv1d w_l channels, kernel k, zero pad k/2 -> ELU ->
+          max-pool 2] x n_layers -> flatten -> Linear n_out
+   x is standardised first with training-split statistics stored in the
+   net: per feature for the MLP, one mean/sd over all bins for the CNN (the
+   bins share a grid). The flow then takes e(x) as it is (its context
+   z-score is the identity): the last linear layer sets the scale. ELU, not
+   ReLU: no dead units in a small net, and a continuous derivative, so finite
+   differences check the gradients. Init as torch: U(+-1/sqrt(fan_in)).
+   Parameters are one float block (W then b per layer, nn.Linear/Conv1d
+   layouts) with a mirror gradient block.
+
+   Spec strings (CLI --embed): "mlp:64,64" = two hidden layers of 64,
+   "cnn:8,16" = two conv layers of 8 and 16 channels; ":OUT" appended sets
+   the output (context) size ("mlp:64,64:6"). Defaults (zero fields): n_out
+   2 D (set by >>sbi; required here), kernel 5 (desc only), at most
+   PPD_EMB_MAX_LAYERS layers of width 1..4096.
+
+   Training (ppd_emb_flow_fit) follows ppd_flow_trainer on the same
+   ppd_flow_train_desc (lr, batch, val_frac, patience, max_epochs, clip over
+   both nets' gradients together, seed, n_threads, lr_cosine, logger; not
+   on_epoch / keep_zscore): the same seeded split, shuffles and early stopping
+   on validation log q, best weights of both nets restored. Same seed and
+   thread count -> the same bits.
+
+   Example (theta (n,2), x (n,50)):
+     ppd_emb e; ppd_emb_desc ed; ppd_flow f; ppd_flow_desc fd; ppd_flow_train_desc td; ppd_rng r;
+     ppd_emb_parse("mlp:64,64:4", &ed, &err); ed.n_in = 50;
+     ppd_rng_seed(&r, 1, 0); ppd_emb_create(&e, &ed, &r, &err);
+     memset(&fd, 0, sizeof fd); fd.d = 2; fd.c = e.d.n_out; ppd_flow_create(&f, &fd, &err);
+     memset(&td, 0, sizeof td);
+     ppd_emb_flow_fit(&e, &f, &td, n, theta, x, NULL, &err);
+     ppd_emb_forward(&e, 1, x_obs, ctx, 1, &err);            // then ppd_flow_sample(&f, ctx, ...)
+   >>sbi does all of this for ppd_sbi_desc.embed.                         */
+
+#define PPD_EMB_MAX_LAYERS 8
+
+typedef enum ppd_emb_kind { PPD_EMB_NONE = 0, PPD_EMB_MLP = 1, PPD_EMB_CNN = 2 } ppd_emb_kind;
+
+typedef struct ppd_emb_desc {
+    int kind;                        /* ppd_emb_kind; PPD_EMB_NONE = no embedding net */
+    int n_in;                        /* L, the length of x (required) */
+    int n_out;                       /* context size (required here; >>sbi: 0 -> 2 D) */
+    int n_layers;                    /* hidden (MLP) or conv (CNN) layers, 1..PPD_EMB_MAX_LAYERS */
+    int width[PPD_EMB_MAX_LAYERS];   /* their widths (MLP units / CNN channels) */
+    int kernel;                      /* CNN kernel size; 0 -> 5 */
+    ppd_allocator allocator;
+} ppd_emb_desc;
+
+typedef struct ppd_emb {
+    ppd_emb_desc d;                  /* filled */
+    int len[PPD_EMB_MAX_LAYERS + 1]; /* CNN: the length after each conv block (len[0] = L) */
+    size_t n_params;
+    float *params, *grads;           /* (n_params) each */
+    float *x_mean, *x_std;           /* (n_in) input standardisation (identity before set) */
+} ppd_emb;
+
+/* Parse a spec ("mlp:64,64", "cnn:8,16:6"; see above) into
+   desc (zeroed first; n_in left 0). Bad spec -> PPD_ERR_INVALID_ARG saying why. */
+PPD_API ppd_status ppd_emb_parse(const char *spec, ppd_emb_desc *desc, ppd_err *err);
+/* Allocate and initialise the weights from rng (NULL: zero weights). */
+PPD_API ppd_status ppd_emb_create(ppd_emb *e, const ppd_emb_desc *desc, ppd_rng *rng, ppd_err *err);
+PPD_API void       ppd_emb_destroy(ppd_emb *e);
+/* Input standardisation from n rows of x (n, n_in); unbiased sd, a constant
+   feature gets sd 1. Non-finite values -> PPD_ERR_NOT_FINITE. */
+PPD_API ppd_status ppd_emb_set_zscore(ppd_emb *e, int n, const float *x, ppd_err *err);
+/* e(x) on the tape for n rows x (n, n_in) -> *out (n, n_out). The weights
+   are leaves over e->params with gradients into e->grads (need_grad = 1 and
+   a recording tape; zero e->grads before), or constants (need_grad = 0). */
+PPD_API ppd_status ppd_emb_forward_tape(const ppd_emb *e, ppd_ad_tape *t, int n, const float *x, int need_grad,
+                                        ppd_tensor **out);
+/* Inference: e(x) for n rows -> out (n, n_out), 256 rows at a time on a
+   private tape with n_threads GEMM threads (0 -> 1; same values for any). */
+PPD_API ppd_status ppd_emb_forward(const ppd_emb *e, int n, const float *x, float *out, int n_threads, ppd_err *err);
+/* Mean negative log-likelihood of f over (theta_i, e(x_i)), i < n, and its
+   gradients: f->grads and e->grads written (not accumulated). t: a tape
+   the caller made (reset here; NULL: a private one). */
+PPD_API ppd_status ppd_emb_flow_loss_grad(ppd_emb *e, ppd_flow *f, ppd_ad_tape *t, int n, const float *theta,
+                                          const float *x, float *loss, int n_threads, ppd_err *err);
+
+typedef struct ppd_emb_fit_report {
+    int epochs, best_epoch;
+    double best_val;                 /* best mean validation log q */
+    double last_train;               /* mean training log q of the last epoch */
+} ppd_emb_fit_report;
+/* Joint maximum-likelihood training of e and f on n rows theta (n, f->d),
+   x (n, e->d.n_in); f->c must equal e->d.n_out. Sets both standardisations
+   from the training split, trains, restores the best weights. rep may be
+   NULL. Errors: INVALID_ARG / SHAPE for mismatched nets, NOT_FINITE for a
+   non-finite row or a diverging loss (naming epoch and step), OUT_OF_PRIOR
+   for theta outside the flow's prior support. */
+PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                    const float *theta, const float *x, ppd_emb_fit_report *rep, ppd_err *err);
+/* Versioned binary image (config, standardisation, weights). */
+PPD_API ppd_status ppd_emb_serialize(const ppd_emb *e, struct ppd_buf *b);
+PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
+
+/* =========================================================================
    >>sbi  the pipeline: dataset -> encoder -> flow -> posterior, MAP
    =========================================================================
    Neural posterior estimation in one round (Greenberg, Nonnenmacher & Macke
@@ -2393,6 +2506,16 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    sharper on training spectra than on new ones); flow_rows = 1 trains the
    flow only on the encoder's validation rows. no_encoder = 1: the flow's
    context is x itself (low-dimensional x).
+
+   Your own data (embed): for x that is not a spectrum but too long or too
+   redundant to be the context as it is (many noisy or uninformative
+   values), desc.embed names an MLP or small 1-D CNN e (>>emb, e.g.
+   ppd_emb_parse("mlp:64,64", &desc.embed, &err)); the flow is q(theta |
+   e(x)), and e and the flow are trained together by maximum likelihood
+   (step 4 runs ppd_emb_flow_fit on the rows' x; no encoder, no step 2),
+   the sbi package's embedding_net. The net is saved in the model file
+   (version 2; files without one stay version 1) and every inference call
+   (context, sampling, log_prob, MAP, SBC) runs x through it.
 
    Prior (declared, never guessed from the data): a family per parameter
    (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
@@ -2429,10 +2552,10 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    Defaults (ppd_sbi_desc, zero fields)
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
-     flow / flow_train: >>flow defaults (d = D, c = D or L set here)
+     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
-     ctx_noise 0 -> clean contexts.                                       */
+     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net.     */
 
 typedef struct ppd_dataset {
     int n, d, l;
@@ -2474,6 +2597,10 @@ typedef struct ppd_sbi_desc {
     const char *checkpoint;
     int   resume;
     int   stop_after_epochs;
+    /* kind != PPD_EMB_NONE: the flow's context is e(x), an embedding net
+       (>>emb) trained jointly with the flow, instead of the encoder (n_in
+       set here, n_out 0 -> 2 D; no checkpoint/resume, ctx_noise, flow_rows) */
+    ppd_emb_desc embed;
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -2498,6 +2625,8 @@ typedef struct ppd_sbi_model {
     ppd_enc enc;
     ppd_flow flow;
     ppd_allocator allocator;
+    int has_embed;               /* the context is emb(x) (then c = emb.d.n_out) */
+    ppd_emb emb;
 } ppd_sbi_model;
 
 PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
@@ -2536,7 +2665,9 @@ PPD_API void       ppd_sbi_rows_free(ppd_sbi_rows *rows);
 PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
                                          ppd_sbi_report *rep, ppd_err *err);
 /* Step 4: create and train m's flow on the rows' theta and the contexts
-   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). */
+   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). With
+   desc.embed set, ctx is ignored: the embedding net and the flow are
+   created and trained jointly on the rows' x. */
 PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
                                       const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err);
 
@@ -12609,12 +12740,14 @@ typedef struct ppd__flow_ws {
     float *ld;       /* (B) sum log scale */
     float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
+    float *dcm;      /* (C,B) room for dc */
+    float *dc;       /* NULL, or dcm: the backward pass then adds d loss / d c (standardised) */
 } ppd__flow_ws;
 
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H + C) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -12633,6 +12766,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->dh2 = w->mem + o; o += H * B;
     w->dout = w->mem + o; o += 2 * D * B;
     w->dg = w->mem + o; o += H * B;
+    w->dcm = w->mem + o; o += C * B;
     (void)o;
     return PPD_OK;
 }
@@ -12757,6 +12891,20 @@ static void ppd__flow_lp(const ppd_flow *f, const ppd__flow_ws *w, int nb, float
     }
 }
 
+/* d c(C,B) += Wc^T dg(H,B) for block params p: the context's gradient
+   through the block's context layer (joint training of an embedding net). */
+static void ppd__flow_ctx_bwd(const ppd_flow *f, const float *p, const float *dg, float *dc, int B) {
+    int H = f->h, C = f->c, k, j, b;
+    for (k = 0; k < H; k++) {
+        const float *wr = p + f->off_wc + (size_t)k * C, *dgk = dg + (size_t)k * B;
+        for (j = 0; j < C; j++) {
+            const float wv = wr[j];
+            float *dcj = dc + (size_t)j * B;
+            for (b = 0; b < B; b++) dcj[b] += wv * dgk[b];
+        }
+    }
+}
+
 /* Backward of loss = -sum_b wt[b] * log q_b. Accumulates parameter grads into
    g (if non-NULL) and leaves d loss / d u0 in w->du (feature-major). */
 static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, float *grad, int shared_ctx) {
@@ -12806,10 +12954,11 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
             for (q = 0; q < n; q++) dh[q] *= 1.0f - h[q] * h[q];   /* d a0 */
             if (gp) ppd__flow_rows_bwd_w(D, f->len_in, H, dh, u, gp + f->off_w0, gp + f->off_b0, B);
             ppd__flow_rows_bwd_x(p + f->off_w0, D, f->len_in, H, dh, du, B);
-            if (gp && C > 0) {
+            if ((gp || w->dc) && C > 0) {
                 float *dg = w->dg;
                 for (q = 0; q < n; q++) dg[q] = dh[q] * (1.0f - g[q] * g[q]);
-                if (shared_ctx) {
+                if (w->dc) ppd__flow_ctx_bwd(f, p, dg, w->dc, B);
+                if (gp && shared_ctx) {
                     /* all columns of c equal: dW = (sum_b dg) c^T */
                     int k, j;
                     for (k = 0; k < H; k++) {
@@ -12818,7 +12967,7 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
                         gp[f->off_bc + k] += sdg;
                         for (j = 0; j < C; j++) gp[f->off_wc + (size_t)k * C + j] += sdg * w->c[(size_t)j * B];
                     }
-                } else {
+                } else if (gp) {
                     int k;
                     for (k = 0; k < H; k++) {
                         int j;
@@ -13139,6 +13288,7 @@ typedef struct ppd__flow_tws {
     float *wt;       /* (nth, B) */
     float *lp;       /* (nth, B) */
     ppd__team team;  /* threads that run the nth chunks (same bits for any) */
+    float *dctx;     /* NULL, or (n,c): step_grad writes d loss / d ctx (raw units) */
 } ppd__flow_tws;
 
 static void ppd__flow_tws_free(const ppd_flow *f, ppd__flow_tws *tw) {
@@ -13161,6 +13311,15 @@ static ppd_status ppd__flow_tws_alloc(const ppd_flow *f, int nth, int B, ppd__fl
     for (i = 0; i < nth; i++)
         if (ppd__flow_ws_alloc(f, B, &tw->w[i], err) != PPD_OK) { ppd__flow_tws_free(f, tw); return PPD_ERR_OUT_OF_MEMORY; }
     return PPD_OK;
+}
+
+/* d loss / d ctx of rows [0,nb) from w->dc: undo the context z-score. */
+static void ppd__flow_dctx_store(const ppd_flow *f, const ppd__flow_ws *w, int nb, float *dctx) {
+    int C = f->c, i, j;
+    for (j = 0; j < C; j++) {
+        float is = 1.0f / f->ctx_std[j];
+        for (i = 0; i < nb; i++) dctx[(size_t)i * C + j] = w->dc[(size_t)j * w->B + i] * is;
+    }
 }
 
 /* rows split in nth contiguous chunks of ceil(n/nth); n <= nth * B. Returns sum of log q. */
@@ -13187,7 +13346,11 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         ppd__flow_fwd(f, w, 0);
         for (b = 0; b < tw->B; b++) { wt[b] = b < nb ? 1.0f / (float)n : 0.0f; lp[b] = 0.0f; }
         ppd__flow_lp(f, w, nb, lp);
+        w->dc = tw->dctx && f->c > 0 ? w->dcm : NULL;
+        if (w->dc) memset(w->dc, 0, sizeof(float) * (size_t)f->c * tw->B);
         if (need_grad) ppd__flow_bwd(f, w, wt, g, 0);
+        if (w->dc) ppd__flow_dctx_store(f, w, nb, tw->dctx + (size_t)r0 * f->c);
+        w->dc = NULL;
     }
     ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
@@ -13211,6 +13374,24 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
     if (nth > n) nth = n;
     per = (n + nth - 1) / nth;
     PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
+    ppd__flow_tws_free(f, &tw);
+    if (loss) *loss = (float)(-tot / n);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err) {
+    ppd__flow_tws tw;
+    int nth = n_threads < 1 ? 1 : n_threads, per;
+    double tot;
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_loss_grad_ctx"));
+    if (n < 1 || !dctx || f->c < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_loss_grad_ctx: n = %d (want >= 1), dctx NULL or a context-free flow", n);
+    if (nth > n) nth = n;
+    per = (n + nth - 1) / nth;
+    PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tw.dctx = dctx;
     tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
     ppd__flow_tws_free(f, &tw);
     if (loss) *loss = (float)(-tot / n);
@@ -13611,15 +13792,562 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
 }
 
 /* =========================================================================
+   >>emb (implementation)
+   ========================================================================= */
+#define PPD__EMB_VERSION 1u
+#define PPD__EMB_CHUNK 256      /* rows per tape pass in inference */
+#define PPD__EMB_MAXW 4096
+
+static ppd_status ppd__emb_check_desc(const ppd_emb_desc *d, ppd_err *err) {
+    int l;
+    if (d->kind != PPD_EMB_MLP && d->kind != PPD_EMB_CNN)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: kind %d (want PPD_EMB_MLP or PPD_EMB_CNN)", d->kind);
+    if (d->n_in < 1 || d->n_out < 1 || d->n_out > PPD__EMB_MAXW)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: n_in = %d (want >= 1), n_out = %d (want 1..%d)", d->n_in, d->n_out, PPD__EMB_MAXW);
+    if (d->n_layers < 1 || d->n_layers > PPD_EMB_MAX_LAYERS)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: %d layers (want 1..%d)", d->n_layers, PPD_EMB_MAX_LAYERS);
+    for (l = 0; l < d->n_layers; l++)
+        if (d->width[l] < 1 || d->width[l] > PPD__EMB_MAXW)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: layer %d has width %d (want 1..%d)", l + 1, d->width[l], PPD__EMB_MAXW);
+    if (d->kernel < 0 || d->kernel > 255) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: kernel %d (want 1..255, 0 -> 5)", d->kernel);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_parse(const char *spec, ppd_emb_desc *desc, ppd_err *err) {
+    const char *p;
+    char *e;
+    long v;
+    if (!desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_parse: desc is NULL");
+    memset(desc, 0, sizeof *desc);
+    if (!spec) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_parse: spec is NULL");
+    if (!strncmp(spec, "mlp:", 4)) desc->kind = PPD_EMB_MLP;
+    else if (!strncmp(spec, "cnn:", 4)) desc->kind = PPD_EMB_CNN;
+    else return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': want mlp:W1,W2,... or cnn:C1,C2,... (optionally :OUT)", spec);
+    p = spec + 4;
+    for (;;) {
+        if (desc->n_layers == PPD_EMB_MAX_LAYERS)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': more than %d layers", spec, PPD_EMB_MAX_LAYERS);
+        if (*p < '0' || *p > '9') return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': a layer width must be a positive integer", spec);
+        v = strtol(p, &e, 10);
+        if (v < 1 || v > PPD__EMB_MAXW) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': width %ld out of 1..%d", spec, v, PPD__EMB_MAXW);
+        desc->width[desc->n_layers++] = (int)v;
+        p = e;
+        if (*p != ',') break;
+        p++;
+    }
+    if (*p == ':') {
+        p++;
+        if (*p < '0' || *p > '9') return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': the output size after ':' must be a positive integer", spec);
+        v = strtol(p, &e, 10);
+        if (v < 1 || v > PPD__EMB_MAXW) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': output size %ld out of 1..%d", spec, v, PPD__EMB_MAXW);
+        desc->n_out = (int)v;
+        p = e;
+    }
+    if (*p) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': unexpected '%s'", spec, p);
+    return PPD_OK;
+}
+
+/* CNN lengths after each conv block; 0 if a block would get < 2 bins to pool. */
+static int ppd__emb_lengths(ppd_emb *e) {
+    int l, k = e->d.kernel;
+    e->len[0] = e->d.n_in;
+    for (l = 0; l < e->d.n_layers; l++) {
+        int lc = e->len[l] + 2 * (k / 2) - k + 1;
+        if (lc < 2) return 0;
+        e->len[l + 1] = (lc - 2) / 2 + 1;
+    }
+    return 1;
+}
+
+/* floats of layer l's weight and bias (l = n_layers: the output layer) */
+static void ppd__emb_layer_size(const ppd_emb *e, int l, size_t *nw, size_t *nb) {
+    const ppd_emb_desc *d = &e->d;
+    int last = d->n_layers - 1;
+    if (l == d->n_layers) {
+        size_t in = d->kind == PPD_EMB_MLP ? (size_t)d->width[last] : (size_t)d->width[last] * (size_t)e->len[d->n_layers];
+        *nw = (size_t)d->n_out * in; *nb = (size_t)d->n_out;
+    } else if (d->kind == PPD_EMB_MLP) {
+        *nw = (size_t)d->width[l] * (size_t)(l == 0 ? d->n_in : d->width[l - 1]); *nb = (size_t)d->width[l];
+    } else {
+        *nw = (size_t)d->width[l] * (size_t)(l == 0 ? 1 : d->width[l - 1]) * (size_t)d->kernel; *nb = (size_t)d->width[l];
+    }
+}
+
+PPD_API void ppd_emb_destroy(ppd_emb *e) {
+    ppd_allocator a;
+    if (!e) return;
+    a = e->d.allocator;
+    ppd_free(&a, e->params); ppd_free(&a, e->grads); ppd_free(&a, e->x_mean); ppd_free(&a, e->x_std);
+    memset(e, 0, sizeof *e);
+}
+
+PPD_API ppd_status ppd_emb_create(ppd_emb *e, const ppd_emb_desc *desc, ppd_rng *rng, ppd_err *err) {
+    int l, j;
+    size_t off = 0, nw, nb, q;
+    if (!e || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_create: NULL argument");
+    memset(e, 0, sizeof *e);
+    e->d = *desc;
+    if (e->d.kernel == 0) e->d.kernel = 5;
+    PPD__TRY(ppd__emb_check_desc(&e->d, err));
+    if (e->d.kind == PPD_EMB_CNN && !ppd__emb_lengths(e))
+        return ppd_err_set(err, PPD_ERR_SHAPE, "emb: x of %d bins is too short for %d conv+pool blocks (kernel %d)", e->d.n_in, e->d.n_layers, e->d.kernel);
+    for (l = 0; l <= e->d.n_layers; l++) { ppd__emb_layer_size(e, l, &nw, &nb); e->n_params += nw + nb; }
+    e->params = (float *)ppd_calloc(&e->d.allocator, e->n_params, sizeof(float));
+    e->grads = (float *)ppd_calloc(&e->d.allocator, e->n_params, sizeof(float));
+    e->x_mean = (float *)ppd_calloc(&e->d.allocator, (size_t)e->d.n_in, sizeof(float));
+    e->x_std = (float *)ppd_malloc(&e->d.allocator, sizeof(float) * (size_t)e->d.n_in);
+    if (!e->params || !e->grads || !e->x_mean || !e->x_std) {
+        ppd_emb_destroy(e);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "emb_create: %lu parameters", (unsigned long)e->n_params);
+    }
+    for (j = 0; j < e->d.n_in; j++) e->x_std[j] = 1.0f;
+    for (l = 0; rng && l <= e->d.n_layers; l++) {
+        /* torch nn.Linear / nn.Conv1d: U(+-1/sqrt(fan_in)) for weight and bias */
+        float bound;
+        ppd__emb_layer_size(e, l, &nw, &nb);
+        bound = 1.0f / sqrtf((float)(nw / nb));
+        for (q = 0; q < nw + nb; q++) e->params[off + q] = (2.0f * ppd_rng_uniform_f(rng) - 1.0f) * bound;
+        off += nw + nb;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_set_zscore(ppd_emb *e, int n, const float *x, ppd_err *err) {
+    int L, i, j, cols;
+    if (!e || !e->params || !x || n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_set_zscore: NULL argument or n = %d < 2", n);
+    L = e->d.n_in;
+    for (i = 0; i < n * L; i++)
+        if (!isfinite(x[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "emb_set_zscore: x[%d][%d] is not finite", i / L, i % L);
+    /* MLP: one (mean, sd) per feature; CNN: one for all bins */
+    cols = e->d.kind == PPD_EMB_MLP ? L : 1;
+    for (j = 0; j < cols; j++) {
+        double mu = 0.0, var = 0.0, sd;
+        int k0 = cols == 1 ? 0 : j, k1 = cols == 1 ? L : j + 1, k;
+        for (i = 0; i < n; i++) for (k = k0; k < k1; k++) mu += (double)x[(size_t)i * L + k];
+        mu /= (double)n * (k1 - k0);
+        for (i = 0; i < n; i++) for (k = k0; k < k1; k++) { double d = (double)x[(size_t)i * L + k] - mu; var += d * d; }
+        sd = sqrt(var / ((double)n * (k1 - k0) - 1.0));
+        if (!(sd > 1e-12 * (fabs(mu) + 1e-30))) sd = 1.0;   /* a constant feature carries nothing */
+        for (k = k0; k < k1; k++) { e->x_mean[k] = (float)mu; e->x_std[k] = (float)sd; }
+    }
+    return PPD_OK;
+}
+
+/* a parameter leaf at *off (shape from dims), gradient into e->grads if need */
+static ppd_status ppd__emb_leaf(ppd_ad_tape *t, const ppd_emb *e, size_t *off, int need, int ndim, const int *shape,
+                                ppd_tensor **out) {
+    size_t n = 1;
+    int i;
+    ppd_status s;
+    for (i = 0; i < ndim; i++) n *= (size_t)shape[i];
+    s = ppd_ad_leaf(t, e->params + *off, need ? e->grads + *off : NULL, ndim, shape, out);
+    *off += n;
+    return s;
+}
+
+PPD_API ppd_status ppd_emb_forward_tape(const ppd_emb *e, ppd_ad_tape *t, int n, const float *x, int need_grad,
+                                        ppd_tensor **out) {
+    const ppd_emb_desc *d;
+    ppd_tensor *h = NULL, *w = NULL, *b = NULL, *y = NULL;
+    float *xs;
+    size_t off = 0, i;
+    int l, L, j, shp[3];
+    if (!t) return PPD_ERR_INVALID_ARG;
+    if (t->err.status) return t->err.status;
+    if (!e || !e->params || !x || !out || n < 1)
+        return ppd__ad_fail(t, PPD_ERR_INVALID_ARG, "emb_forward: NULL argument, net not created, or n = %d < 1", n);
+    d = &e->d;
+    L = d->n_in;
+    need_grad = need_grad && !t->no_grad;
+    PPD__TRY(ppd_ad_alloc(t, (size_t)n * L, &xs));
+    for (i = 0; i < (size_t)n; i++)
+        for (j = 0; j < L; j++) xs[i * L + j] = (x[i * L + j] - e->x_mean[j]) / e->x_std[j];
+    shp[0] = n; shp[1] = d->kind == PPD_EMB_MLP ? L : 1; shp[2] = L;
+    PPD__TRY(ppd_ad_leaf(t, xs, NULL, d->kind == PPD_EMB_MLP ? 2 : 3, shp, &h));
+    for (l = 0; l < d->n_layers; l++) {
+        int cin = l == 0 ? (d->kind == PPD_EMB_MLP ? L : 1) : d->width[l - 1];
+        if (d->kind == PPD_EMB_MLP) {
+            shp[0] = d->width[l]; shp[1] = cin;
+            ppd__emb_leaf(t, e, &off, need_grad, 2, shp, &w);
+            ppd__emb_leaf(t, e, &off, need_grad, 1, shp, &b);
+            ppd_ad_linear(t, h, w, b, &y);
+            ppd_ad_elu(t, y, 1.0f, &h);
+        } else {
+            shp[0] = d->width[l]; shp[1] = cin; shp[2] = d->kernel;
+            ppd__emb_leaf(t, e, &off, need_grad, 3, shp, &w);
+            ppd__emb_leaf(t, e, &off, need_grad, 1, shp, &b);
+            ppd_ad_conv1d(t, h, w, b, 1, d->kernel / 2, &y);
+            ppd_ad_elu(t, y, 1.0f, &h);
+            ppd_ad_maxpool1d(t, h, 2, 2, &y);
+            h = y;
+        }
+        if (t->err.status) return t->err.status;
+    }
+    if (d->kind == PPD_EMB_CNN) {
+        shp[0] = n; shp[1] = d->width[d->n_layers - 1] * e->len[d->n_layers];
+        PPD__TRY(ppd_ad_reshape(t, h, 2, shp, &y));
+        h = y;
+    }
+    shp[0] = d->n_out; shp[1] = h->shape[1];
+    ppd__emb_leaf(t, e, &off, need_grad, 2, shp, &w);
+    ppd__emb_leaf(t, e, &off, need_grad, 1, shp, &b);
+    return ppd_ad_linear(t, h, w, b, out);
+}
+
+/* arena bytes for a pass over `rows` rows: activations and their gradients,
+   op caches, plus slack for tensor headers and alignment */
+static size_t ppd__emb_arena_bytes(const ppd_emb *e, int rows) {
+    const ppd_emb_desc *d = &e->d;
+    size_t per = (size_t)d->n_in * 2 + (size_t)d->n_out * 2, extra = 0;
+    int l;
+    for (l = 0; l < d->n_layers; l++) {
+        if (d->kind == PPD_EMB_MLP) per += (size_t)d->width[l] * 4;
+        else {
+            size_t lc = (size_t)e->len[l] + 2 * (size_t)(d->kernel / 2) - (size_t)d->kernel + 1;
+            size_t cin = l == 0 ? 1 : (size_t)d->width[l - 1];
+            per += (size_t)d->width[l] * (lc * 4 + (size_t)e->len[l + 1] * 3);
+            extra += cin * (size_t)d->kernel * lc * 2;
+        }
+    }
+    return (per * (size_t)rows + extra) * sizeof(float) * 3 / 2 + ((size_t)1 << 20);
+}
+
+static ppd_status ppd__emb_tape(const ppd_emb *e, int rows, int n_threads, ppd_ad_tape *t, ppd_err *err) {
+    ppd_ad_desc ad;
+    memset(&ad, 0, sizeof ad);
+    ad.arena_bytes = ppd__emb_arena_bytes(e, rows);
+    ad.max_nodes = 8 * PPD_EMB_MAX_LAYERS + 16;
+    ad.n_threads = n_threads > 0 ? n_threads : 1;
+    ad.allocator = e->d.allocator;
+    if (ppd_ad_tape_create(t, &ad) != PPD_OK) return ppd_err_set(err, t->err.status, "emb: %s", t->err.msg);
+    return PPD_OK;
+}
+
+/* e(x) for n rows on tape t in no-grad mode, PPD__EMB_CHUNK rows per pass */
+static ppd_status ppd__emb_infer(const ppd_emb *e, ppd_ad_tape *t, int n, const float *x, float *out, ppd_err *err) {
+    int r0, was = t->no_grad;
+    ppd_status s = PPD_OK;
+    ppd_ad_set_no_grad(t, 1);
+    for (r0 = 0; r0 < n && s == PPD_OK; r0 += PPD__EMB_CHUNK) {
+        int nb = PPD__MIN(PPD__EMB_CHUNK, n - r0);
+        ppd_tensor *y;
+        ppd_ad_tape_reset(t);
+        if ((s = ppd_emb_forward_tape(e, t, nb, x + (size_t)r0 * e->d.n_in, 0, &y)) != PPD_OK)
+            s = ppd_err_set(err, s, "emb_forward: %s", t->err.msg);
+        else memcpy(out + (size_t)r0 * e->d.n_out, y->data, sizeof(float) * (size_t)nb * e->d.n_out);
+    }
+    ppd_ad_tape_reset(t);
+    ppd_ad_set_no_grad(t, was);
+    return s;
+}
+
+PPD_API ppd_status ppd_emb_forward(const ppd_emb *e, int n, const float *x, float *out, int n_threads, ppd_err *err) {
+    ppd_ad_tape t;
+    ppd_status s;
+    if (!e || !e->params || !x || !out || n < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_forward: NULL argument, net not created, or n = %d < 1", n);
+    PPD__TRY(ppd__emb_tape(e, PPD__MIN(n, PPD__EMB_CHUNK), n_threads, &t, err));
+    s = ppd__emb_infer(e, &t, n, x, out, err);
+    ppd_ad_tape_destroy(&t);
+    return s;
+}
+
+/* One joint step on n rows: tape forward through e, the flow's loss with
+   d loss / d context, that gradient back through the tape. Gradients
+   written to f->grads and e->grads; *sum_lp = sum of log q. */
+static ppd_status ppd__emb_joint_step(ppd_emb *e, ppd_flow *f, ppd_ad_tape *t, ppd__flow_tws *tw, int n,
+                                      const float *theta, const float *x, double *sum_lp, ppd_err *err) {
+    ppd_tensor *ctx;
+    float *dctx;
+    ppd_ad_tape_reset(t);
+    memset(e->grads, 0, sizeof(float) * e->n_params);
+    if (ppd_emb_forward_tape(e, t, n, x, 1, &ctx) != PPD_OK || ppd_ad_alloc(t, (size_t)n * f->c, &dctx) != PPD_OK)
+        return ppd_err_set(err, t->err.status, "emb: %s", t->err.msg);
+    tw->dctx = dctx;
+    *sum_lp = ppd__flow_step_grad(f, tw, n, theta, ctx->data, f->grads, 1);
+    tw->dctx = NULL;
+    if (!isfinite(*sum_lp)) return PPD_ERR_NOT_FINITE;   /* the caller names the step */
+    if (ppd_ad_backward_seed(t, ctx, dctx) != PPD_OK) return ppd_err_set(err, t->err.status, "emb: %s", t->err.msg);
+    return PPD_OK;
+}
+
+static ppd_status ppd__emb_flow_check(const ppd_emb *e, const ppd_flow *f, int n, const float *theta, const float *x,
+                                      ppd_err *err, const char *fn) {
+    if (!e || !e->params || !f || !f->params || !theta || !x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "%s: NULL argument or a net not created", fn);
+    if (n < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "%s: n = %d, want >= 1", fn, n);
+    if (f->c != e->d.n_out)
+        return ppd_err_set(err, PPD_ERR_SHAPE, "%s: the flow's context has %d values, the embedding gives %d", fn, f->c, e->d.n_out);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_flow_loss_grad(ppd_emb *e, ppd_flow *f, ppd_ad_tape *t, int n, const float *theta,
+                                          const float *x, float *loss, int n_threads, ppd_err *err) {
+    ppd__flow_tws tw;
+    ppd_ad_tape own;
+    int nth = n_threads < 1 ? 1 : n_threads;
+    double sum = 0.0;
+    ppd_status s;
+    PPD__TRY(ppd__emb_flow_check(e, f, n, theta, x, err, "emb_flow_loss_grad"));
+    if (nth > n) nth = n;
+    if (!t) { PPD__TRY(ppd__emb_tape(e, n, nth, &own, err)); }
+    if ((s = ppd__flow_tws_alloc(f, nth, (n + nth - 1) / nth, &tw, err)) == PPD_OK) {
+        s = ppd__emb_joint_step(e, f, t ? t : &own, &tw, n, theta, x, &sum, err);
+        if (s == PPD_ERR_NOT_FINITE) s = ppd_err_set(err, s, "emb_flow_loss_grad: non-finite log q");
+        ppd__flow_tws_free(f, &tw);
+    }
+    if (!t) ppd_ad_tape_destroy(&own);
+    if (s == PPD_OK && loss) *loss = (float)(-sum / n);
+    return s;
+}
+
+/* ---- joint training ---- */
+
+typedef struct ppd__emb_fit {
+    ppd_flow_train_desc d;
+    int n, n_train, n_val, bsz, nth;
+    int *idx;
+    float *mf, *vf, *me, *ve, *bestf, *beste;   /* Adam moments and best weights of both nets */
+    float *bth, *bx, *vth, *vx, *vcx, *vlp;
+    ppd_adam af, ae;
+    ppd_ad_tape tape;
+    ppd__flow_tws tw;
+    ppd_rng rng;
+} ppd__emb_fit;
+
+static void ppd__emb_fit_free(ppd__emb_fit *F, const ppd_allocator *a, const ppd_flow *f) {
+    ppd_free(a, F->idx); ppd_free(a, F->mf); ppd_free(a, F->vf); ppd_free(a, F->me); ppd_free(a, F->ve);
+    ppd_free(a, F->bestf); ppd_free(a, F->beste); ppd_free(a, F->bth); ppd_free(a, F->bx);
+    ppd_free(a, F->vth); ppd_free(a, F->vx); ppd_free(a, F->vcx); ppd_free(a, F->vlp);
+    if (F->tape.arena) ppd_ad_tape_destroy(&F->tape);
+    if (F->tw.w) ppd__flow_tws_free(f, &F->tw);
+}
+
+static void ppd__emb_gather(const int *rows, int n, int w, const float *src, float *dst) {
+    int i;
+    for (i = 0; i < n; i++) memcpy(dst + (size_t)i * w, src + (size_t)rows[i] * w, sizeof(float) * (size_t)w);
+}
+
+/* Buffers, split (the flow trainer's rule), both standardisations from the
+   training split (the flow's context z-score is the identity), optimisers. */
+static ppd_status ppd__emb_fit_setup(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, int n, const float *theta,
+                                     const float *x, ppd_err *err) {
+    const ppd_allocator *a = &f->allocator;
+    int D = f->d, L = e->d.n_in, C = f->c, i, nv1;
+    float *th = NULL, *xt = NULL, *cx = NULL;
+    ppd_adam_desc ad;
+    ppd_status s;
+    F->n = n;
+    F->n_val = (int)((double)n * (double)F->d.val_frac);
+    if (F->n_val >= n) F->n_val = n - 1;
+    F->n_train = n - F->n_val;
+    F->bsz = PPD__MIN(F->d.batch, F->n_train);
+    F->nth = PPD__MIN(F->d.n_threads, F->bsz);
+    nv1 = F->n_val > 0 ? F->n_val : 1;
+    F->idx = (int *)ppd_malloc(a, sizeof(int) * (size_t)n);
+    F->mf = (float *)ppd_calloc(a, f->n_params, sizeof(float)); F->vf = (float *)ppd_calloc(a, f->n_params, sizeof(float));
+    F->me = (float *)ppd_calloc(a, e->n_params, sizeof(float)); F->ve = (float *)ppd_calloc(a, e->n_params, sizeof(float));
+    F->bestf = (float *)ppd_malloc(a, sizeof(float) * f->n_params); F->beste = (float *)ppd_malloc(a, sizeof(float) * e->n_params);
+    F->bth = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->bsz * D); F->bx = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->bsz * L);
+    F->vth = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1 * D); F->vx = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1 * L);
+    F->vcx = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1 * C); F->vlp = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1);
+    th = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->n_train * D);
+    xt = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->n_train * L);
+    cx = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->n_train * C);
+    if (!F->idx || !F->mf || !F->vf || !F->me || !F->ve || !F->bestf || !F->beste || !F->bth || !F->bx ||
+        !F->vth || !F->vx || !F->vcx || !F->vlp || !th || !xt || !cx) {
+        s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "emb_flow_fit: buffers for %d rows", n); goto done;
+    }
+    if ((s = ppd__emb_tape(e, F->bsz, F->nth, &F->tape, err)) != PPD_OK) goto done;
+    if ((s = ppd__flow_tws_alloc(f, F->nth, (F->bsz + F->nth - 1) / F->nth, &F->tw, err)) != PPD_OK) goto done;
+    ppd_rng_seed(&F->rng, F->d.seed, 0x5452u /* "TR", as the flow trainer */);
+    for (i = 0; i < n; i++) F->idx[i] = i;
+    ppd_rng_shuffle(&F->rng, F->idx, (size_t)n);
+    ppd__emb_gather(F->idx + F->n_train, F->n_val, D, theta, F->vth);
+    ppd__emb_gather(F->idx + F->n_train, F->n_val, L, x, F->vx);
+    ppd__emb_gather(F->idx, F->n_train, D, theta, th);
+    ppd__emb_gather(F->idx, F->n_train, L, x, xt);
+    if (F->n_train >= 2) {
+        if ((s = ppd_emb_set_zscore(e, F->n_train, xt, err)) != PPD_OK) goto done;
+        if ((s = ppd__emb_infer(e, &F->tape, F->n_train, xt, cx, err)) != PPD_OK) goto done;
+        if ((s = ppd_flow_set_zscore(f, F->n_train, th, cx, err)) != PPD_OK) goto done;
+    }
+    for (i = 0; i < C; i++) { f->ctx_mean[i] = 0.0f; f->ctx_std[i] = 1.0f; }
+    memset(&ad, 0, sizeof ad);
+    ad.lr = F->d.lr;
+    if ((s = ppd_adam_init(&F->af, &ad, f->n_params, F->mf, F->vf)) != PPD_OK ||
+        (s = ppd_adam_init(&F->ae, &ad, e->n_params, F->me, F->ve)) != PPD_OK) {
+        s = ppd_err_set(err, s, "emb_flow_fit: %s", F->af.err.status ? F->af.err.msg : F->ae.err.msg); goto done;
+    }
+    memcpy(F->bestf, f->params, sizeof(float) * f->n_params);
+    memcpy(F->beste, e->params, sizeof(float) * e->n_params);
+done:
+    ppd_free(a, th); ppd_free(a, xt); ppd_free(a, cx);
+    return s;
+}
+
+/* One epoch of joint steps; *mean_lp = mean training log q. */
+static ppd_status ppd__emb_fit_epoch(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, const float *theta, const float *x,
+                                     int epoch, double *mean_lp, ppd_err *err) {
+    int steps = F->n_train / F->bsz, st;
+    float lr = F->d.lr;
+    double tot = 0.0;
+    ppd_status s;
+    if (F->d.lr_cosine)
+        lr = (float)((double)F->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)epoch / (double)F->d.max_epochs))));
+    ppd_rng_shuffle(&F->rng, F->idx, (size_t)F->n_train);
+    for (st = 0; st < steps; st++) {
+        double sum, nn;
+        float norm;
+        size_t q;
+        ppd__emb_gather(F->idx + (size_t)st * F->bsz, F->bsz, f->d, theta, F->bth);
+        ppd__emb_gather(F->idx + (size_t)st * F->bsz, F->bsz, e->d.n_in, x, F->bx);
+        s = ppd__emb_joint_step(e, f, &F->tape, &F->tw, F->bsz, F->bth, F->bx, &sum, err);
+        if (s == PPD_ERR_NOT_FINITE)
+            return ppd_err_set(err, s, "flow+embedding training: non-finite loss at epoch %d step %d (lr %g)", epoch + 1, st + 1, (double)F->d.lr);
+        if (s != PPD_OK) return s;
+        /* one clip over both nets: they descend one loss */
+        nn = ppd__flow_sumsq(f->grads, f->n_params) + ppd__flow_sumsq(e->grads, e->n_params);
+        norm = (float)sqrt(nn);
+        if (!isfinite(norm))
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow+embedding training: non-finite gradient at epoch %d step %d", epoch + 1, st + 1);
+        if (F->d.clip > 0.0f) {
+            float c = F->d.clip / (norm + 1e-6f);
+            if (c < 1.0f) {
+                for (q = 0; q < f->n_params; q++) f->grads[q] *= c;
+                for (q = 0; q < e->n_params; q++) e->grads[q] *= c;
+            }
+        }
+        if ((s = ppd_adam_step(&F->af, f->params, f->grads, lr, F->af.d.beta1)) != PPD_OK ||
+            (s = ppd_adam_step(&F->ae, e->params, e->grads, lr, F->ae.d.beta1)) != PPD_OK)
+            return ppd_err_set(err, s, "flow+embedding training: epoch %d step %d: %s", epoch + 1, st + 1,
+                               F->af.err.status ? F->af.err.msg : F->ae.err.msg);
+        tot += sum;
+    }
+    *mean_lp = tot / ((double)steps * F->bsz);
+    return PPD_OK;
+}
+
+static ppd_status ppd__emb_fit_val(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, double *val, ppd_err *err) {
+    double s = 0.0;
+    int i;
+    PPD__TRY(ppd__emb_infer(e, &F->tape, F->n_val, F->vx, F->vcx, err));
+    PPD__TRY(ppd_flow_log_prob(f, F->n_val, F->vth, F->vcx, F->vlp, F->nth, err));
+    for (i = 0; i < F->n_val; i++) s += (double)F->vlp[i];
+    *val = s / F->n_val;
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                    const float *theta, const float *x, ppd_emb_fit_report *rep, ppd_err *err) {
+    ppd__emb_fit F;
+    ppd_emb_fit_report R;
+    int i, bad = 0;
+    ppd_status s;
+    PPD__TRY(ppd__emb_flow_check(e, f, n, theta, x, err, "emb_flow_fit"));
+    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_flow_fit: n = %d rows, need >= 2", n);
+    for (i = 0; i < n; i++) {
+        if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || !ppd__flow_row_finite(x + (size_t)i * e->d.n_in, e->d.n_in))
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "emb_flow_fit: row %d has a non-finite value (drop such rows first)", i);
+        if (f->has_tf && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "emb_flow_fit");
+    }
+    memset(&F, 0, sizeof F);
+    memset(&R, 0, sizeof R);
+    if (desc) F.d = *desc;
+    ppd__flow_train_defaults(&F.d);
+    if (!(F.d.lr > 0.0f) || !(F.d.val_frac >= 0.0f && F.d.val_frac < 1.0f))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_flow_fit: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)F.d.lr, (double)F.d.val_frac);
+    R.best_val = -HUGE_VAL; R.best_epoch = -1;
+    s = ppd__emb_fit_setup(&F, e, f, n, theta, x, err);
+    while (s == PPD_OK && R.epochs < F.d.max_epochs && bad < F.d.patience) {
+        double val;
+        if ((s = ppd__emb_fit_epoch(&F, e, f, theta, x, R.epochs, &R.last_train, err)) != PPD_OK) break;
+        val = R.last_train;
+        if (F.n_val > 0 && (s = ppd__emb_fit_val(&F, e, f, &val, err)) != PPD_OK) break;
+        if (!isfinite(val)) { s = ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow+embedding training: non-finite validation log-prob after epoch %d", R.epochs + 1); break; }
+        R.epochs++;
+        if (val > R.best_val) {
+            R.best_val = val; R.best_epoch = R.epochs; bad = 0;
+            memcpy(F.bestf, f->params, sizeof(float) * f->n_params);
+            memcpy(F.beste, e->params, sizeof(float) * e->n_params);
+        } else bad++;
+        ppd_log_progress(&F.d.logger, "flow", R.epochs,
+                         (bad >= F.d.patience || R.epochs >= F.d.max_epochs) ? R.epochs : PPD__MIN(F.d.max_epochs, R.epochs + F.d.patience - bad),
+                         "train %.4f val %.4f best %.4f (epoch %d; flow + embedding)", R.last_train, val, R.best_val, R.best_epoch);
+    }
+    if (R.best_epoch >= 0) {
+        memcpy(f->params, F.bestf, sizeof(float) * f->n_params);
+        memcpy(e->params, F.beste, sizeof(float) * e->n_params);
+    }
+    ppd__emb_fit_free(&F, &f->allocator, f);
+    if (rep) *rep = R;
+    return s;
+}
+
+/* ---- serialisation ---- */
+
+PPD_API ppd_status ppd_emb_serialize(const ppd_emb *e, ppd_buf *b) {
+    int l;
+    if (!e || !e->params || !b) return PPD_ERR_INVALID_ARG;
+    ppd_buf_put(b, "EMBN", 4);
+    ppd_buf_put_u32(b, PPD__EMB_VERSION);
+    ppd_buf_put_i32(b, e->d.kind); ppd_buf_put_i32(b, e->d.n_in); ppd_buf_put_i32(b, e->d.n_out);
+    ppd_buf_put_i32(b, e->d.n_layers); ppd_buf_put_i32(b, e->d.kernel);
+    for (l = 0; l < e->d.n_layers; l++) ppd_buf_put_i32(b, e->d.width[l]);
+    ppd_buf_put_u64(b, (uint64_t)e->n_params);
+    ppd_buf_put_f32s(b, e->x_mean, (size_t)e->d.n_in);
+    ppd_buf_put_f32s(b, e->x_std, (size_t)e->d.n_in);
+    ppd_buf_put_f32s(b, e->params, e->n_params);
+    return ppd_buf_put_u32(b, 0x454d4221u);
+}
+
+PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    char tag[4];
+    uint32_t ver, endm;
+    int32_t v[5];
+    uint64_t np;
+    ppd_emb_desc d;
+    ppd_status s;
+    int l;
+    if (!e || !r) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_deserialize: NULL argument");
+    memset(e, 0, sizeof *e);
+    PPD__TRY(ppd_rd_get(r, tag, 4, "embedding tag"));
+    if (memcmp(tag, "EMBN", 4)) return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: not an embedding net");
+    PPD__TRY(ppd_rd_u32(r, &ver, "embedding version"));
+    if (ver > PPD__EMB_VERSION) return ppd_err_set(err, PPD_ERR_VERSION, "embedding: version %u, this build reads <= %u", ver, PPD__EMB_VERSION);
+    for (l = 0; l < 5; l++) PPD__TRY(ppd_rd_i32(r, &v[l], "embedding header"));
+    memset(&d, 0, sizeof d);
+    d.kind = v[0]; d.n_in = v[1]; d.n_out = v[2]; d.n_layers = v[3]; d.kernel = v[4];
+    if (a) d.allocator = *a;
+    if (d.n_layers < 1 || d.n_layers > PPD_EMB_MAX_LAYERS || d.kernel < 1)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: bad header (%d layers, kernel %d)", d.n_layers, d.kernel);
+    for (l = 0; l < d.n_layers; l++) { int32_t w; PPD__TRY(ppd_rd_i32(r, &w, "embedding width")); d.width[l] = w; }
+    if (d.n_in < 1 || (size_t)d.n_in > (r->len - r->pos) / 8)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: n_in = %d does not fit the %lu bytes left", d.n_in, (unsigned long)(r->len - r->pos));
+    if ((s = ppd_emb_create(e, &d, NULL, err)) != PPD_OK) return s == PPD_ERR_OUT_OF_MEMORY ? s : ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %s", err ? err->msg : "bad configuration");
+    if ((s = ppd_rd_u64(r, &np, "embedding parameter count")) == PPD_OK && np != (uint64_t)e->n_params)
+        s = ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %lu parameters stored, the configuration has %lu", (unsigned long)np, (unsigned long)e->n_params);
+    if (s == PPD_OK) s = ppd_rd_f32s(r, e->x_mean, (size_t)d.n_in, "embedding input mean");
+    if (s == PPD_OK) s = ppd_rd_f32s(r, e->x_std, (size_t)d.n_in, "embedding input sd");
+    if (s == PPD_OK) s = ppd_rd_f32s(r, e->params, e->n_params, "embedding weights");
+    if (s == PPD_OK && (s = ppd_rd_u32(r, &endm, "embedding end marker")) == PPD_OK && endm != 0x454d4221u)
+        s = ppd_err_set(err, PPD_ERR_FORMAT, "embedding: bad end marker");
+    if (s != PPD_OK) ppd_emb_destroy(e);
+    return s;
+}
+
+/* =========================================================================
    >>sbi (implementation)
    ========================================================================= */
-#define PPD__SBI_VERSION 1u
+#define PPD__SBI_VERSION 2u        /* 2: an embedding net (files without one are written as 1) */
 
 PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     ppd_allocator a;
     if (!m) return;
     a = m->allocator;
     if (m->has_encoder) ppd_enc_destroy(&m->enc);
+    if (m->has_embed) ppd_emb_destroy(&m->emb);
     ppd_flow_destroy(&m->flow);
     ppd_free(&a, m->names); ppd_free(&a, m->units);
     ppd_free(&a, m->lo); ppd_free(&a, m->hi);
@@ -13656,6 +14384,7 @@ static ppd_status ppd__sbi_encoder_pass(const ppd_sbi_model *m, int k, const flo
 PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err) {
     if (!m || !x || !ctx || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_context: NULL argument or k = %d < 1", k);
     if (m->has_encoder) return ppd__sbi_encoder_pass(m, k, x, ctx, 0, n_threads, err);
+    if (m->has_embed) return ppd_emb_forward(&m->emb, k, x, ctx, n_threads, err);
     memcpy(ctx, x, sizeof(float) * (size_t)k * m->l);
     return PPD_OK;
 }
@@ -13776,6 +14505,7 @@ static ppd_status ppd__sbi_model_meta(ppd_sbi_model *m, const ppd_dataset *ds, c
     m->has_encoder = 0;   /* set once the encoder exists */
     m->truncate = sd->truncate > 0 ? 1 : 0;
     m->c = sd->no_encoder ? L : D;
+    if (sd->embed.kind != PPD_EMB_NONE) m->c = sd->embed.n_out > 0 ? sd->embed.n_out : 2 * D;
     PPD__TRY(ppd__sbi_alloc_meta(m, err));
     for (j = 0; j < D; j++) {
         if (sd->names && sd->names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd->names[j]);
@@ -14017,6 +14747,53 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     return s;
 }
 
+/* Step 4 with an embedding net: e and the flow created here (the flow as
+   in ppd__sbi_train_flow: prior transform, seeds, threads, logger) and
+   trained jointly on the rows' x (>>emb). */
+static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
+                                       ppd_sbi_report *rep, ppd_err *err) {
+    ppd_emb_desc ed;
+    ppd_flow_desc fd;
+    ppd_flow_train_desc ft;
+    ppd_emb_fit_report fr;
+    ppd_rng er;
+    int *pk = NULL;
+    ppd_status s = PPD_OK;
+    if (!m || !m->names || !tr || !tr->theta || !tr->x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
+    if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
+    if (sd->checkpoint || sd->resume || sd->ctx_noise > 0.0f || sd->flow_rows)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without checkpoint/resume, ctx_noise or flow_rows");
+    ed = sd->embed;
+    ed.n_in = m->l; ed.n_out = m->c;
+    if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
+    ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
+    PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
+    m->has_embed = 1;
+    fd = sd->flow;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (!fd.prior_kind && sd->prior_transform >= 0) {
+        if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d))) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+    }
+    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    ppd_free(&m->allocator, pk);
+    if (s != PPD_OK) return s;
+    ft = sd->flow_train;
+    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
+    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
+            (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
+    s = ppd_emb_flow_fit(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, err);
+    if (s == PPD_OK && rep) { rep->flow_epochs = fr.epochs; rep->flow_best_epoch = fr.best_epoch; rep->flow_best_val = fr.best_val; }
+    return s;
+}
+
 PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
                                          ppd_sbi_report *rep, ppd_err *err) {
     ppd_sbi_desc sd;
@@ -14039,6 +14816,7 @@ PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *trai
     ppd_sbi_desc sd;
     ppd__sbi_ck ck;
     ppd_status s = PPD_OK;
+    if (desc && desc->embed.kind != PPD_EMB_NONE) return ppd__sbi_train_embed(m, train, desc, rep, err);
     if (!m || !m->names || !train || !train->theta || !ctx)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split), rows or contexts missing");
     if (m->flow.params || train->d != m->d || (m->c != m->l && !m->has_encoder))
@@ -14075,6 +14853,16 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
+    if (sd.embed.kind != PPD_EMB_NONE) {
+        s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
+        ppd_sbi_rows_free(&tr);
+        if (s != PPD_OK) {
+            if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
+            ppd_sbi_destroy(m);
+        }
+        if (rep) *rep = rp;
+        return s;
+    }
     s = ppd__sbi_ck_open(&ck, m, &sd, err);
     if (s == PPD_OK) {
         ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
@@ -14102,7 +14890,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     int j;
     if (!m || !b) return PPD_ERR_INVALID_ARG;
     ppd_buf_put(b, "SBIM", 4);
-    ppd_buf_put_u32(b, PPD__SBI_VERSION);
+    ppd_buf_put_u32(b, m->has_embed ? 2u : 1u);
     ppd_buf_put_i32(b, m->d); ppd_buf_put_i32(b, m->l); ppd_buf_put_i32(b, m->c);
     ppd_buf_put_i32(b, m->has_encoder); ppd_buf_put_i32(b, m->truncate);
     ppd_buf_put_u64(b, m->seed);
@@ -14115,6 +14903,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     ppd_buf_put_i32(b, m->n_test);
     for (j = 0; j < m->n_test; j++) ppd_buf_put_i32(b, m->test_idx[j]);
     if (m->has_encoder) ppd_enc_serialize(&m->enc, b);
+    if (m->has_embed) { ppd_buf_put_i32(b, 1); ppd_emb_serialize(&m->emb, b); }
     ppd_flow_serialize(&m->flow, b);
     return ppd_buf_put_u32(b, 0x53424945u);
 }
@@ -14173,7 +14962,14 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
         PPD__SBI_RD(ppd_enc_deserialize(&m->enc, r, &m->allocator, err));
         m->has_encoder = 1;
         if (m->enc.d.n_in != m->l || m->enc.d.n_latent != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: encoder shape does not match"); goto fail; }
-    } else if (m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
+    }
+    if (ver >= 2) {   /* an embedding net */
+        PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
+        if (has != 1 || v[3]) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail; }
+        PPD__SBI_RD(ppd_emb_deserialize(&m->emb, r, &m->allocator, err));
+        m->has_embed = 1;
+        if (m->emb.d.n_in != m->l || m->emb.d.n_out != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: embedding shape does not match"); goto fail; }
+    } else if (!v[3] && m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
     PPD__SBI_RD(ppd_flow_deserialize(&m->flow, r, &m->allocator, err));
     if (m->flow.d != m->d || m->flow.c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow shape (%d, %d) does not match (%d, %d)", m->flow.d, m->flow.c, m->d, m->c); goto fail; }
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
@@ -14193,7 +14989,7 @@ static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_e
 
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
+    return ppd_io_save_object(path, "MODL", m->has_embed ? 2u : 1u, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {

@@ -175,6 +175,11 @@ PPD_API ppd_status ppd_flow_grad_theta(const ppd_flow *f, int n, const float *th
    gradient, written (not accumulated) to f->grads. */
 PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, const float *ctx,
                                       float *loss, int n_threads, ppd_err *err);
+/* As ppd_flow_loss_grad, and dctx (n,c) gets d loss / d ctx_i (raw context
+   units, through the z-score): the gradient an embedding net trained
+   jointly with the flow back-propagates (>>emb). Needs c >= 1. */
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err);
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);

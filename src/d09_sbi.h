@@ -24,6 +24,16 @@
    flow only on the encoder's validation rows. no_encoder = 1: the flow's
    context is x itself (low-dimensional x).
 
+   Your own data (embed): for x that is not a spectrum but too long or too
+   redundant to be the context as it is (many noisy or uninformative
+   values), desc.embed names an MLP or small 1-D CNN e (>>emb, e.g.
+   ppd_emb_parse("mlp:64,64", &desc.embed, &err)); the flow is q(theta |
+   e(x)), and e and the flow are trained together by maximum likelihood
+   (step 4 runs ppd_emb_flow_fit on the rows' x; no encoder, no step 2),
+   the sbi package's embedding_net. The net is saved in the model file
+   (version 2; files without one stay version 1) and every inference call
+   (context, sampling, log_prob, MAP, SBC) runs x through it.
+
    Prior (declared, never guessed from the data): a family per parameter
    (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
    else unbounded) with the box [lo, hi]; every training theta must lie in
@@ -59,10 +69,10 @@
    Defaults (ppd_sbi_desc, zero fields)
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
-     flow / flow_train: >>flow defaults (d = D, c = D or L set here)
+     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
-     ctx_noise 0 -> clean contexts.                                       */
+     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net.     */
 
 typedef struct ppd_dataset {
     int n, d, l;
@@ -104,6 +114,10 @@ typedef struct ppd_sbi_desc {
     const char *checkpoint;
     int   resume;
     int   stop_after_epochs;
+    /* kind != PPD_EMB_NONE: the flow's context is e(x), an embedding net
+       (>>emb) trained jointly with the flow, instead of the encoder (n_in
+       set here, n_out 0 -> 2 D; no checkpoint/resume, ctx_noise, flow_rows) */
+    ppd_emb_desc embed;
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -128,6 +142,8 @@ typedef struct ppd_sbi_model {
     ppd_enc enc;
     ppd_flow flow;
     ppd_allocator allocator;
+    int has_embed;               /* the context is emb(x) (then c = emb.d.n_out) */
+    ppd_emb emb;
 } ppd_sbi_model;
 
 PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
@@ -166,7 +182,9 @@ PPD_API void       ppd_sbi_rows_free(ppd_sbi_rows *rows);
 PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
                                          ppd_sbi_report *rep, ppd_err *err);
 /* Step 4: create and train m's flow on the rows' theta and the contexts
-   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). */
+   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). With
+   desc.embed set, ctx is ignored: the embedding net and the flow are
+   created and trained jointly on the rows' x. */
 PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
                                       const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err);
 

@@ -619,12 +619,14 @@ typedef struct ppd__flow_ws {
     float *ld;       /* (B) sum log scale */
     float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
+    float *dcm;      /* (C,B) room for dc */
+    float *dc;       /* NULL, or dcm: the backward pass then adds d loss / d c (standardised) */
 } ppd__flow_ws;
 
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H + C) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -643,6 +645,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->dh2 = w->mem + o; o += H * B;
     w->dout = w->mem + o; o += 2 * D * B;
     w->dg = w->mem + o; o += H * B;
+    w->dcm = w->mem + o; o += C * B;
     (void)o;
     return PPD_OK;
 }
@@ -767,6 +770,20 @@ static void ppd__flow_lp(const ppd_flow *f, const ppd__flow_ws *w, int nb, float
     }
 }
 
+/* d c(C,B) += Wc^T dg(H,B) for block params p: the context's gradient
+   through the block's context layer (joint training of an embedding net). */
+static void ppd__flow_ctx_bwd(const ppd_flow *f, const float *p, const float *dg, float *dc, int B) {
+    int H = f->h, C = f->c, k, j, b;
+    for (k = 0; k < H; k++) {
+        const float *wr = p + f->off_wc + (size_t)k * C, *dgk = dg + (size_t)k * B;
+        for (j = 0; j < C; j++) {
+            const float wv = wr[j];
+            float *dcj = dc + (size_t)j * B;
+            for (b = 0; b < B; b++) dcj[b] += wv * dgk[b];
+        }
+    }
+}
+
 /* Backward of loss = -sum_b wt[b] * log q_b. Accumulates parameter grads into
    g (if non-NULL) and leaves d loss / d u0 in w->du (feature-major). */
 static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, float *grad, int shared_ctx) {
@@ -816,10 +833,11 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
             for (q = 0; q < n; q++) dh[q] *= 1.0f - h[q] * h[q];   /* d a0 */
             if (gp) ppd__flow_rows_bwd_w(D, f->len_in, H, dh, u, gp + f->off_w0, gp + f->off_b0, B);
             ppd__flow_rows_bwd_x(p + f->off_w0, D, f->len_in, H, dh, du, B);
-            if (gp && C > 0) {
+            if ((gp || w->dc) && C > 0) {
                 float *dg = w->dg;
                 for (q = 0; q < n; q++) dg[q] = dh[q] * (1.0f - g[q] * g[q]);
-                if (shared_ctx) {
+                if (w->dc) ppd__flow_ctx_bwd(f, p, dg, w->dc, B);
+                if (gp && shared_ctx) {
                     /* all columns of c equal: dW = (sum_b dg) c^T */
                     int k, j;
                     for (k = 0; k < H; k++) {
@@ -828,7 +846,7 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
                         gp[f->off_bc + k] += sdg;
                         for (j = 0; j < C; j++) gp[f->off_wc + (size_t)k * C + j] += sdg * w->c[(size_t)j * B];
                     }
-                } else {
+                } else if (gp) {
                     int k;
                     for (k = 0; k < H; k++) {
                         int j;
@@ -1149,6 +1167,7 @@ typedef struct ppd__flow_tws {
     float *wt;       /* (nth, B) */
     float *lp;       /* (nth, B) */
     ppd__team team;  /* threads that run the nth chunks (same bits for any) */
+    float *dctx;     /* NULL, or (n,c): step_grad writes d loss / d ctx (raw units) */
 } ppd__flow_tws;
 
 static void ppd__flow_tws_free(const ppd_flow *f, ppd__flow_tws *tw) {
@@ -1171,6 +1190,15 @@ static ppd_status ppd__flow_tws_alloc(const ppd_flow *f, int nth, int B, ppd__fl
     for (i = 0; i < nth; i++)
         if (ppd__flow_ws_alloc(f, B, &tw->w[i], err) != PPD_OK) { ppd__flow_tws_free(f, tw); return PPD_ERR_OUT_OF_MEMORY; }
     return PPD_OK;
+}
+
+/* d loss / d ctx of rows [0,nb) from w->dc: undo the context z-score. */
+static void ppd__flow_dctx_store(const ppd_flow *f, const ppd__flow_ws *w, int nb, float *dctx) {
+    int C = f->c, i, j;
+    for (j = 0; j < C; j++) {
+        float is = 1.0f / f->ctx_std[j];
+        for (i = 0; i < nb; i++) dctx[(size_t)i * C + j] = w->dc[(size_t)j * w->B + i] * is;
+    }
 }
 
 /* rows split in nth contiguous chunks of ceil(n/nth); n <= nth * B. Returns sum of log q. */
@@ -1197,7 +1225,11 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         ppd__flow_fwd(f, w, 0);
         for (b = 0; b < tw->B; b++) { wt[b] = b < nb ? 1.0f / (float)n : 0.0f; lp[b] = 0.0f; }
         ppd__flow_lp(f, w, nb, lp);
+        w->dc = tw->dctx && f->c > 0 ? w->dcm : NULL;
+        if (w->dc) memset(w->dc, 0, sizeof(float) * (size_t)f->c * tw->B);
         if (need_grad) ppd__flow_bwd(f, w, wt, g, 0);
+        if (w->dc) ppd__flow_dctx_store(f, w, nb, tw->dctx + (size_t)r0 * f->c);
+        w->dc = NULL;
     }
     ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
@@ -1221,6 +1253,24 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
     if (nth > n) nth = n;
     per = (n + nth - 1) / nth;
     PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
+    ppd__flow_tws_free(f, &tw);
+    if (loss) *loss = (float)(-tot / n);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err) {
+    ppd__flow_tws tw;
+    int nth = n_threads < 1 ? 1 : n_threads, per;
+    double tot;
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_loss_grad_ctx"));
+    if (n < 1 || !dctx || f->c < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_loss_grad_ctx: n = %d (want >= 1), dctx NULL or a context-free flow", n);
+    if (nth > n) nth = n;
+    per = (n + nth - 1) / nth;
+    PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tw.dctx = dctx;
     tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
     ppd__flow_tws_free(f, &tw);
     if (loss) *loss = (float)(-tot / n);

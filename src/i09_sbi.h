@@ -1,13 +1,14 @@
 /* =========================================================================
    >>sbi (implementation)
    ========================================================================= */
-#define PPD__SBI_VERSION 1u
+#define PPD__SBI_VERSION 2u        /* 2: an embedding net (files without one are written as 1) */
 
 PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     ppd_allocator a;
     if (!m) return;
     a = m->allocator;
     if (m->has_encoder) ppd_enc_destroy(&m->enc);
+    if (m->has_embed) ppd_emb_destroy(&m->emb);
     ppd_flow_destroy(&m->flow);
     ppd_free(&a, m->names); ppd_free(&a, m->units);
     ppd_free(&a, m->lo); ppd_free(&a, m->hi);
@@ -44,6 +45,7 @@ static ppd_status ppd__sbi_encoder_pass(const ppd_sbi_model *m, int k, const flo
 PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err) {
     if (!m || !x || !ctx || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_context: NULL argument or k = %d < 1", k);
     if (m->has_encoder) return ppd__sbi_encoder_pass(m, k, x, ctx, 0, n_threads, err);
+    if (m->has_embed) return ppd_emb_forward(&m->emb, k, x, ctx, n_threads, err);
     memcpy(ctx, x, sizeof(float) * (size_t)k * m->l);
     return PPD_OK;
 }
@@ -164,6 +166,7 @@ static ppd_status ppd__sbi_model_meta(ppd_sbi_model *m, const ppd_dataset *ds, c
     m->has_encoder = 0;   /* set once the encoder exists */
     m->truncate = sd->truncate > 0 ? 1 : 0;
     m->c = sd->no_encoder ? L : D;
+    if (sd->embed.kind != PPD_EMB_NONE) m->c = sd->embed.n_out > 0 ? sd->embed.n_out : 2 * D;
     PPD__TRY(ppd__sbi_alloc_meta(m, err));
     for (j = 0; j < D; j++) {
         if (sd->names && sd->names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd->names[j]);
@@ -405,6 +408,53 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     return s;
 }
 
+/* Step 4 with an embedding net: e and the flow created here (the flow as
+   in ppd__sbi_train_flow: prior transform, seeds, threads, logger) and
+   trained jointly on the rows' x (>>emb). */
+static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
+                                       ppd_sbi_report *rep, ppd_err *err) {
+    ppd_emb_desc ed;
+    ppd_flow_desc fd;
+    ppd_flow_train_desc ft;
+    ppd_emb_fit_report fr;
+    ppd_rng er;
+    int *pk = NULL;
+    ppd_status s = PPD_OK;
+    if (!m || !m->names || !tr || !tr->theta || !tr->x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
+    if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
+    if (sd->checkpoint || sd->resume || sd->ctx_noise > 0.0f || sd->flow_rows)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without checkpoint/resume, ctx_noise or flow_rows");
+    ed = sd->embed;
+    ed.n_in = m->l; ed.n_out = m->c;
+    if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
+    ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
+    PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
+    m->has_embed = 1;
+    fd = sd->flow;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (!fd.prior_kind && sd->prior_transform >= 0) {
+        if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d))) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+    }
+    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    ppd_free(&m->allocator, pk);
+    if (s != PPD_OK) return s;
+    ft = sd->flow_train;
+    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
+    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
+            (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
+    s = ppd_emb_flow_fit(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, err);
+    if (s == PPD_OK && rep) { rep->flow_epochs = fr.epochs; rep->flow_best_epoch = fr.best_epoch; rep->flow_best_val = fr.best_val; }
+    return s;
+}
+
 PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
                                          ppd_sbi_report *rep, ppd_err *err) {
     ppd_sbi_desc sd;
@@ -427,6 +477,7 @@ PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *trai
     ppd_sbi_desc sd;
     ppd__sbi_ck ck;
     ppd_status s = PPD_OK;
+    if (desc && desc->embed.kind != PPD_EMB_NONE) return ppd__sbi_train_embed(m, train, desc, rep, err);
     if (!m || !m->names || !train || !train->theta || !ctx)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split), rows or contexts missing");
     if (m->flow.params || train->d != m->d || (m->c != m->l && !m->has_encoder))
@@ -463,6 +514,16 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
+    if (sd.embed.kind != PPD_EMB_NONE) {
+        s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
+        ppd_sbi_rows_free(&tr);
+        if (s != PPD_OK) {
+            if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
+            ppd_sbi_destroy(m);
+        }
+        if (rep) *rep = rp;
+        return s;
+    }
     s = ppd__sbi_ck_open(&ck, m, &sd, err);
     if (s == PPD_OK) {
         ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
@@ -490,7 +551,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     int j;
     if (!m || !b) return PPD_ERR_INVALID_ARG;
     ppd_buf_put(b, "SBIM", 4);
-    ppd_buf_put_u32(b, PPD__SBI_VERSION);
+    ppd_buf_put_u32(b, m->has_embed ? 2u : 1u);
     ppd_buf_put_i32(b, m->d); ppd_buf_put_i32(b, m->l); ppd_buf_put_i32(b, m->c);
     ppd_buf_put_i32(b, m->has_encoder); ppd_buf_put_i32(b, m->truncate);
     ppd_buf_put_u64(b, m->seed);
@@ -503,6 +564,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     ppd_buf_put_i32(b, m->n_test);
     for (j = 0; j < m->n_test; j++) ppd_buf_put_i32(b, m->test_idx[j]);
     if (m->has_encoder) ppd_enc_serialize(&m->enc, b);
+    if (m->has_embed) { ppd_buf_put_i32(b, 1); ppd_emb_serialize(&m->emb, b); }
     ppd_flow_serialize(&m->flow, b);
     return ppd_buf_put_u32(b, 0x53424945u);
 }
@@ -561,7 +623,14 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
         PPD__SBI_RD(ppd_enc_deserialize(&m->enc, r, &m->allocator, err));
         m->has_encoder = 1;
         if (m->enc.d.n_in != m->l || m->enc.d.n_latent != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: encoder shape does not match"); goto fail; }
-    } else if (m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
+    }
+    if (ver >= 2) {   /* an embedding net */
+        PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
+        if (has != 1 || v[3]) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail; }
+        PPD__SBI_RD(ppd_emb_deserialize(&m->emb, r, &m->allocator, err));
+        m->has_embed = 1;
+        if (m->emb.d.n_in != m->l || m->emb.d.n_out != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: embedding shape does not match"); goto fail; }
+    } else if (!v[3] && m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
     PPD__SBI_RD(ppd_flow_deserialize(&m->flow, r, &m->allocator, err));
     if (m->flow.d != m->d || m->flow.c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow shape (%d, %d) does not match (%d, %d)", m->flow.d, m->flow.c, m->d, m->c); goto fail; }
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
@@ -581,7 +650,7 @@ static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_e
 
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
+    return ppd_io_save_object(path, "MODL", m->has_embed ? 2u : 1u, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {

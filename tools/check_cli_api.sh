@@ -6,7 +6,8 @@
 #   allowed everywhere: >>core (errors, RNG, logging, buffers, version),
 #     >>model, >>obs (the observation model of the forward model), >>sbi,
 #     >>sbc (statistics of finished samples), >>plot, >>io; from >>flow only
-#     ppd_prior_kind_name (the prior-family names the CLI parses and prints)
+#     ppd_prior_kind_name (the prior-family names the CLI parses and prints),
+#     from >>emb only ppd_emb_parse (the --embed spec of ppd_sbi_desc.embed)
 #   allowed in one file: cli_wind.c may call >>wind (the command exists to
 #     expose the wind solver's table)
 # Exit 0 when clean; otherwise lists each offending call and exits 1.
@@ -30,6 +31,7 @@ for f in tools/cli_*.c; do
     case "$sec" in
       core|model|obs|sbi|sbc|plot|io) ;;
       flow) [ "$fn" = ppd_prior_kind_name ] || { echo "$f:$line: $fn is in >>flow, below the front door"; bad=1; } ;;
+      emb) [ "$fn" = ppd_emb_parse ] || { echo "$f:$line: $fn is in >>emb, below the front door"; bad=1; } ;;
       wind) [ "$b" = cli_wind.c ] || { echo "$f:$line: $fn is in >>wind"; bad=1; } ;;
       "") echo "$f:$line: $fn is not a public (PPD_API) function"; bad=1 ;;
       *) echo "$f:$line: $fn is in >>$sec, below the front door"; bad=1 ;;

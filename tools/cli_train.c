@@ -23,7 +23,14 @@ static const char cli__train_format[] =
     "  Every training theta must lie inside the declared prior (exit 2 otherwise).\n"
     "  --prior box:LO1,HI1,...,LOD,HID   (or box:LO,HI for all D)   --prior logbox:...   --prior gaussian\n"
     "  --prior positive   --prior none (unbounded)   per parameter: --prior 'box:0,1;gaussian;positive'\n"
-    "--test-frac F: fraction held out for SBC (default 0.15); 0 = none, train on every row.\n";
+    "--test-frac F: fraction held out for SBC (default 0.15); 0 = none, train on every row.\n"
+    "Your own data (--embed, instead of the encoder): the flow's context is e(x), a small network trained\n"
+    "  together with the flow (maximum likelihood; the sbi package's embedding_net):\n"
+    "  --embed mlp:64,64     x (standardised per value) -> Linear 64 -> ELU -> Linear 64 -> ELU -> Linear OUT\n"
+    "  --embed cnn:8,16      x as a 1-D signal -> [conv k=5, 8 channels -> ELU -> max-pool 2] -> [16 ...] -> Linear OUT\n"
+    "  append :OUT to set the context size (default 2 D), e.g. mlp:64,64:6; up to 8 layers of width 1..4096.\n"
+    "  Use it when x is long or holds many uninformative values; short, informative x can be the context as it is\n"
+    "  (--no-encoder alone). Not with --checkpoint/--resume, --ctx-noise or --flow-on-encoder-val.\n";
 
 /* ---- strict JSON syntax check (RFC 8259 grammar, no semantics) ---- */
 static const char *cli__js_ws(const char *p) { while (*p == ' ' || *p == '\t' || *p == '\n' || *p == '\r') p++; return p; }
@@ -168,7 +175,7 @@ static int cli__parse_filters(const char *s, int *f) {
    steps in order, each a library or helper call); the option table alone
    is a third of it. */
 int cli_train(int argc, char **argv) {
-    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL;
+    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL, *embed = NULL;
     int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, paper_exact = 0;
     long seed = 0;
     double test_frac = -12345.0;   /* unset */
@@ -201,6 +208,7 @@ int cli_train(int argc, char **argv) {
         { "--seed", CLI_LONG, &seed, "seed for splits, init, shuffles (default 0)" },
         { "--threads", CLI_INT, &threads, "threads (default 1)" },
         { "--no-encoder", CLI_FLAG, &no_enc, "flow directly on x (low-dimensional x)" },
+        { "--embed", CLI_STR, &embed, "mlp:W1,W2,..[:OUT] | cnn:C1,C2,..[:OUT]: an embedding net of x trained with the flow (no encoder; see below)" },
         { "--max-epochs-flow", CLI_INT, &max_flow, "cap on flow epochs (default: early stopping only)" },
         { "--batch", CLI_INT, &batch, "flow batch size (default 128)" },
         { "--filters", CLI_STR, &filters, "encoder conv filters F0,F1,F2 (default 128,256,512)" },
@@ -280,6 +288,10 @@ int cli_train(int argc, char **argv) {
     if (stop_after < 0) { fprintf(stderr, "ppdsbi train: --stop-after-epochs must be >= 0\n"); rc = CLI_USAGE; goto done; }
     sd.checkpoint = ckpt; sd.resume = resume; sd.stop_after_epochs = stop_after;
     if (lr_cos && max_flow == 0) { fprintf(stderr, "ppdsbi train: --lr-cosine needs --max-epochs-flow\n"); rc = CLI_USAGE; goto done; }
+    if (embed) {
+        if (ppd_emb_parse(embed, &sd.embed, &e) != PPD_OK) { fprintf(stderr, "ppdsbi train: --embed: %s (see ppdsbi train --help)\n", e.msg); rc = CLI_USAGE; goto done; }
+        sd.no_encoder = 1;
+    }
     if (filters && cli__parse_filters(filters, sd.enc.filters)) { fprintf(stderr, "ppdsbi train: --filters wants three positive integers like 32,64,128\n"); rc = CLI_USAGE; goto done; }
     /* meta.json from `ppdsbi simulate` */
     snprintf(path, sizeof path, "%s/meta.json", data);
@@ -387,7 +399,8 @@ int cli_train(int argc, char **argv) {
         else if (!sd.lo) { fprintf(stderr, "ppdsbi train: %d box/logbox parameters but no \"lo\"/\"hi\"\n", nb); rc = CLI_BAD_INPUT; goto done; }
     }
     sd.logger = cli_logger(&prog);
-    fprintf(stderr, "ppdsbi train: %d rows, D = %d, L = %d, %s\n", ds.n, D, L, no_enc ? "flow on x (no encoder)" : "encoder + flow");
+    fprintf(stderr, "ppdsbi train: %d rows, D = %d, L = %d, %s\n", ds.n, D, L,
+            embed ? "flow on an embedding net of x (trained together)" : no_enc ? "flow on x (no encoder)" : "encoder + flow");
     t0 = cli_now();
     if (ppd_sbi_train(&m, &ds, &sd, &rep, &e) != PPD_OK) {
         fprintf(stderr, "\nppdsbi train: %s\n", e.msg);
@@ -403,6 +416,8 @@ int cli_train(int argc, char **argv) {
     printf("rows %d (dropped %d non-finite), test held out %d, used %d\n", rep.n_rows, rep.n_dropped, rep.n_test, rep.n_used);
     if (m.has_encoder)
         printf("encoder: %d epochs, best %d, train loss %.4g, val loss %.4g\n", rep.enc_epochs, rep.enc_best_epoch, rep.enc_train_loss, rep.enc_val_loss);
+    if (m.has_embed)
+        printf("embedding: %s, %lu parameters, context %d\n", embed, (unsigned long)m.emb.n_params, m.c);
     printf("flow: %d epochs, best %d, val log q %.4f\n", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
     printf("wrote %s (%.1f s)\n", out, cli_now() - t0);
     ppd_sbi_destroy(&m);
