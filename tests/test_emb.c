@@ -225,7 +225,7 @@ static int lg_fit(pt *t, const ppd_dataset *ds, const char *spec, double *kl, do
     memset(&sd, 0, sizeof sd);
     sd.seed = 21; sd.no_encoder = 1; sd.test_frac = -1.0f; sd.prior_kind = kind;
     sd.flow.n_hidden = 32; sd.flow.n_transforms = 2;
-    sd.flow_train.lr = 2e-3f; sd.flow_train.batch = 128; sd.flow_train.max_epochs = pt_long ? 200 : 40;
+    sd.flow_train.lr = 2e-3f; sd.flow_train.batch = 128; sd.flow_train.max_epochs = pt_long ? 200 : (pt_quick ? 8 : 40);
     sd.flow_train.lr_cosine = 1;
     if (spec && !PT_OK(t, ppd_emb_parse(spec, &sd.embed, &e))) { free(smp); return 0; }
     if (!PT_OK(t, ppd_sbi_train(&m, ds, &sd, &rep, &e))) { PT_MSG(t, "%s", e.msg); free(smp); return 0; }
@@ -252,7 +252,7 @@ static int lg_fit(pt *t, const ppd_dataset *ds, const char *spec, double *kl, do
 }
 
 static void test_linear_gaussian(pt *t) {
-    int n = pt_long ? 20000 : 6000, i;
+    int n = pt_long ? 20000 : (pt_quick ? 2000 : 6000), i;
     double A[LG_L * LG_D], kl_e, kl_r, z_e, z_r, s_e, s_r;
     float *th = (float *)malloc(sizeof(float) * n * LG_D), *x = (float *)malloc(sizeof(float) * n * LG_L);
     ppd_rng r;
@@ -264,9 +264,13 @@ static void test_linear_gaussian(pt *t) {
     if (lg_fit(t, &ds, "mlp:32:4", &kl_e, &z_e, &s_e) && lg_fit(t, &ds, NULL, &kl_r, &z_r, &s_r)) {
         /* measured at n = 6000: KL 0.040, worst 0.34 sd (embedding); KL 0.081,
            0.49 sd (raw x). A flow that ignored x would be off by > 1 in KL. */
-        PT_CHECK(t, kl_e < 0.1);
-        PT_CHECK(t, z_e < 0.6);
-        PT_CHECK(t, kl_e < 1.25 * kl_r + 0.01);   /* at least as good as the flow on raw x */
+        if (pt_quick) {   /* the C++ / sanitizer runs: the code paths, a coarse bound (measured KL 0.12; 0.25 on raw x) */
+            PT_CHECK(t, kl_e < 0.5);
+        } else {
+            PT_CHECK(t, kl_e < 0.1);
+            PT_CHECK(t, z_e < 0.6);
+            PT_CHECK(t, kl_e < 1.25 * kl_r + 0.01);   /* at least as good as the flow on raw x */
+        }
     }
     free(th); free(x);
 }
