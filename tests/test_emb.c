@@ -469,11 +469,48 @@ static void test_cli(pt *t) {
     em_run(cmd);
 }
 
+
+/* Old files: the committed model seeds of the fuzz corpus are a version-1
+   model payload (with a version-1 flow) from before the embedding nets;
+   the version-2 seeds hold an MLP / CNN net. All load and answer log_prob. */
+static void test_old_files(pt *t) {
+    static const char *const names[] = { "sbi_no_encoder", "sbi_encoder", "sbi_embed_mlp", "sbi_embed_cnn" };
+    int k;
+    for (k = 0; k < 4; k++) {
+        char path[256];
+        void *data = NULL;
+        size_t len = 0;
+        ppd_err e;
+        snprintf(path, sizeof path, "tests/fuzz/corpus_model/%s", names[k]);
+        if (!PT_OK(t, ppd_io_read_file(path, &data, &len, NULL, &e))) { PT_MSG(t, "%s", e.msg); continue; }
+        if (PT_CHECK(t, len > 12 && ((unsigned char *)data)[0] == 2)) {
+            ppd_rd r;
+            ppd_sbi_model m;
+            uint32_t ver;
+            memset(&r, 0, sizeof r);
+            r.p = (const unsigned char *)data + 1; r.len = len - 1;
+            memcpy(&ver, r.p + 4, 4);   /* after "SBIM" (little-endian hosts) */
+            PT_CHECK(t, ver == (k < 2 ? 1u : 2u));
+            if (PT_OK(t, ppd_sbi_deserialize(&m, &r, NULL, &e))) {
+                float x[64], th[2] = { 0.5f, 0.5f }, lp = 0.0f;
+                int j;
+                PT_CHECK(t, m.has_embed == (k >= 2) && m.has_encoder == (k == 1) && m.l <= 64);
+                for (j = 0; j < m.l && j < 64; j++) x[j] = 1.0f + 0.5f * (float)j / (float)m.l;
+                PT_OK(t, ppd_sbi_log_prob(&m, x, 1, th, &lp, 1, &e));
+                PT_CHECK(t, isfinite(lp));
+                ppd_sbi_destroy(&m);
+            } else PT_MSG(t, "%s: %s", names[k], e.msg);
+        }
+        ppd_free(NULL, data);
+    }
+}
+
 const pt_case pt_suite_emb[] = {
     { "ctx_grad_fd", test_ctx_grad_fd },
     { "joint_grad_fd", test_joint_grad_fd },
     { "linear_gaussian", test_linear_gaussian },
     { "roundtrip", test_roundtrip },
+    { "old_files", test_old_files },
     { "bad", test_bad },
     { "cli", test_cli },
     { 0, 0 }

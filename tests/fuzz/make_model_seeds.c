@@ -1,5 +1,8 @@
 /* Writes tests/fuzz/corpus_model/ seeds: serialised encoders and flows of a
-   few small configs, prefixed by the selector byte of fuzz_model.c.
+   few small configs, prefixed by the selector byte of fuzz_model.c. The
+   committed flow_* and sbi_{no_,}encoder seeds are older formats (flow v1,
+   model v1) and are kept as they are: tests/test_emb.c loads them as old
+   files; restore them with git after running this. */
    Build and run from the repo root:
      cc -std=c99 -Itests tests/fuzz/make_model_seeds.c -o build/make_model_seeds -lm && ./build/make_model_seeds */
 #define PPDSBI_IMPLEMENTATION
@@ -53,8 +56,9 @@ int main(void) {
         ppd_buf_free(&b);
         ppd_flow_destroy(&f);
     }
-    /* whole models (ppd_sbi_serialize): with and without an encoder */
-    for (k = 0; k < 2; k++) {
+    /* whole models (ppd_sbi_serialize): with and without an encoder, with an
+       MLP / CNN embedding net (format version 2) */
+    for (k = 0; k < 4; k++) {
         enum { N = 48, D = 2, L = 16 };
         static float th[N * D], x[N * L];
         ppd_dataset ds;
@@ -75,10 +79,11 @@ int main(void) {
         sd.enc_train.epochs = 2; sd.enc_train.batch = 8;
         sd.flow.n_transforms = 1; sd.flow.n_hidden = 6; sd.flow.n_layers = 1;
         sd.flow_train.max_epochs = 2; sd.flow_train.batch = 8;
+        if (k >= 2 && ppd_emb_parse(k == 2 ? "mlp:6:3" : "cnn:2,3:3", &sd.embed, &e) != PPD_OK) { fprintf(stderr, "emb: %s\n", e.msg); return 1; }
         if (ppd_sbi_train(&m, &ds, &sd, NULL, &e) != PPD_OK) { fprintf(stderr, "sbi: %s\n", e.msg); return 1; }
         memset(&b, 0, sizeof b);
         if (ppd_sbi_serialize(&m, &b) != PPD_OK) { fprintf(stderr, "sbi serialize failed\n"); return 1; }
-        put(k ? "sbi_encoder" : "sbi_no_encoder", 2, &b);
+        put(k == 0 ? "sbi_no_encoder" : k == 1 ? "sbi_encoder" : k == 2 ? "sbi_embed_mlp" : "sbi_embed_cnn", 2, &b);
         ppd_buf_free(&b);
         ppd_sbi_destroy(&m);
     }
