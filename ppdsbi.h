@@ -14158,7 +14158,9 @@ static ppd_status ppd__emb_fit_setup(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, i
         !F->vth || !F->vx || !F->vcx || !F->vlp || !th || !xt || !cx) {
         s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "emb_flow_fit: buffers for %d rows", n); goto done;
     }
-    if ((s = ppd__emb_tape(e, F->bsz, F->nth, &F->tape, err)) != PPD_OK) goto done;
+    /* one tape for the steps (bsz rows with gradients) and the inference
+       passes (PPD__EMB_CHUNK rows at a time) */
+    if ((s = ppd__emb_tape(e, PPD__MAX(F->bsz, PPD__EMB_CHUNK), F->nth, &F->tape, err)) != PPD_OK) goto done;
     if ((s = ppd__flow_tws_alloc(f, F->nth, (F->bsz + F->nth - 1) / F->nth, &F->tw, err)) != PPD_OK) goto done;
     ppd_rng_seed(&F->rng, F->d.seed, 0x5452u /* "TR", as the flow trainer */);
     for (i = 0; i < n; i++) F->idx[i] = i;

@@ -138,6 +138,12 @@ static void emb_fd_case(pt *t, const char *spec, int L) {
     if (!PT_OK(t, ppd_emb_flow_loss_grad(&em, &f, NULL, N, th, x, &loss, 1, &e))) PT_MSG(t, "%s", e.msg);
     memcpy(ge, em.grads, sizeof(float) * em.n_params); memcpy(gf, f.grads, sizeof(float) * f.n_params);
     PT_NEAR(t, loss, em_loss(&em, &f, N, th, x, cx, lp), 1e-5, 1e-5);
+    {   /* inference values do not depend on the thread count */
+        float c1[N * 8], c2[N * 8];
+        PT_OK(t, ppd_emb_forward(&em, N, x, c1, 1, &e));
+        PT_OK(t, ppd_emb_forward(&em, N, x, c2, 2, &e));
+        PT_CHECK(t, !memcmp(c1, c2, sizeof(float) * N * em.d.n_out));
+    }
     for (q = 0; q < em.n_params; q++) {
         float save = em.params[q];
         double lp1, lp2, fd;
@@ -352,6 +358,32 @@ static void rt_case(pt *t, const char *spec, const char *dir, int n, const float
     ppd_sbi_destroy(&m);
 }
 
+/* The step-by-step front door (split, then step 4 with desc.embed) gives
+   the model ppd_sbi_train gives, byte for byte. */
+static void rt_steps(pt *t, int n, const float *th, const float *x) {
+    ppd_sbi_desc sd;
+    ppd_sbi_model m, m2;
+    ppd_sbi_rows rows;
+    ppd_dataset ds;
+    ppd_err e;
+    int kind[2] = { PPD_PRIOR_GAUSSIAN, PPD_PRIOR_GAUSSIAN };
+    if (!rt_train(t, "mlp:8,8:3", n, th, x, 1, &m)) return;
+    memset(&sd, 0, sizeof sd);   /* as rt_train */
+    sd.seed = 5; sd.no_encoder = 1; sd.prior_kind = kind; sd.n_threads = 1;
+    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2;
+    sd.flow_train.max_epochs = 3; sd.flow_train.batch = 64;
+    PT_OK(t, ppd_emb_parse("mlp:8,8:3", &sd.embed, &e));
+    ds.n = n; ds.d = RT_D; ds.l = RT_L; ds.theta = th; ds.x = x;
+    if (PT_OK(t, ppd_sbi_split(&m2, &ds, &sd, &rows, NULL, &e))) {
+        PT_CHECK(t, m2.c == 3);
+        if (PT_OK(t, ppd_sbi_train_flow(&m2, &rows, NULL, &sd, NULL, &e))) PT_CHECK(t, m2.has_embed && rt_same(&m, &m2));
+        else PT_MSG(t, "%s", e.msg);
+        ppd_sbi_rows_free(&rows);
+        ppd_sbi_destroy(&m2);
+    }
+    ppd_sbi_destroy(&m);
+}
+
 static void test_roundtrip(pt *t) {
     enum { N = 400 };
     float *th = (float *)malloc(sizeof(float) * N * RT_D), *x = (float *)malloc(sizeof(float) * N * RT_L);
@@ -362,6 +394,7 @@ static void test_roundtrip(pt *t) {
     rt_case(t, "mlp:8,8:3", dir, N, th, x);
     rt_case(t, "cnn:3,4:3", dir, N, th, x);
     rt_case(t, NULL, dir, N, th, x);
+    rt_steps(t, N, th, x);
     snprintf(cmd, sizeof cmd, "rm -rf %s", dir);
     em_run(cmd);
     free(th); free(x);
