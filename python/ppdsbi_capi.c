@@ -151,6 +151,7 @@ typedef struct ppd_py_train_opts {
     int threads, no_encoder, epochs_encoder, max_epochs_flow, batch, hidden, transforms, patience, no_truncate;
     int filters[3];
     double test_frac, lr;
+    const char *embed;   /* NULL / "": none; else an embedding spec (ppd_emb_parse), as train --embed */
 } ppd_py_train_opts;
 
 /* Train on (n x d) theta and (n x l) x. lo/hi (d) prior box or NULL; names/units
@@ -192,6 +193,10 @@ PPD_API ppd_status ppd_py_train(const float *theta, const float *x, int n, int d
     sd.flow_train.patience = o->patience;
     if (o->no_truncate) sd.truncate = -1;
     if (o->filters[0] > 0) memcpy(sd.enc.filters, o->filters, sizeof o->filters);
+    if (o->embed && o->embed[0]) {
+        if (ppd_emb_parse(o->embed, &sd.embed, &e) != PPD_OK) { free(m); return ppd__py_ret(&e, errbuf); }
+        sd.no_encoder = 1;
+    }
     sd.lo = lo; sd.hi = hi; sd.names = names; sd.units = units; sd.vgrid = vgrid; sd.meta = meta;
     sd.logger = ppd__py_logger(&cb);
     ds.n = n; ds.d = d; ds.l = l; ds.theta = theta; ds.x = x;

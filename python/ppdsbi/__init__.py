@@ -91,7 +91,7 @@ class _TrainOpts(C.Structure):
                 ("epochs_encoder", C.c_int), ("max_epochs_flow", C.c_int), ("batch", C.c_int),
                 ("hidden", C.c_int), ("transforms", C.c_int), ("patience", C.c_int),
                 ("no_truncate", C.c_int), ("filters", C.c_int * 3), ("test_frac", C.c_double),
-                ("lr", C.c_double)]
+                ("lr", C.c_double), ("embed", C.c_char_p)]
 
 
 def _sig(name, res, args):
@@ -288,9 +288,11 @@ def _strings(seq, d, name):
 
 def train(theta, x, meta=None, seed=0, threads=1, filters=None, epochs_encoder=0, max_epochs_flow=0,
           batch=0, hidden=0, transforms=0, lr=0.0, patience=0, test_frac=0.0, no_encoder=False,
-          no_truncate=False, lo=None, hi=None, names=None, units=None, vgrid=None, progress=None):
+          no_truncate=False, lo=None, hi=None, names=None, units=None, vgrid=None, progress=None, embed=None):
     """Train the encoder and the flow on (theta (n, d), x (n, l)), as ``ppdsbi
-    train``. Zero options mean the library's defaults. meta: the dict from
+    train``. Zero options mean the library's defaults. embed: an embedding-net
+    spec as ``train --embed`` ("mlp:64,64", "cnn:8,16", optionally ":OUT"),
+    trained with the flow instead of the encoder. meta: the dict from
     simulate() (or a meta.json text): its names, units, prior box and velocity
     grid are used as the CLI uses them, unless given explicitly. Returns a Model."""
     th = _f32(theta, "theta", (1, 2))
@@ -334,6 +336,7 @@ def train(theta, x, meta=None, seed=0, threads=1, filters=None, epochs_encoder=0
     o.epochs_encoder, o.max_epochs_flow, o.batch = int(epochs_encoder), int(max_epochs_flow), int(batch)
     o.hidden, o.transforms, o.patience = int(hidden), int(transforms), int(patience)
     o.no_truncate, o.test_frac, o.lr = 1 if no_truncate else 0, float(test_frac), float(lr)
+    o.embed = embed.encode() if embed else None
     if filters is not None:
         f = [int(v) for v in filters]
         if len(f) != 3 or min(f) < 1:

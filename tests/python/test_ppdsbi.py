@@ -92,6 +92,22 @@ class TestAgainstCLI(Fixture):
         self.assertEqual(self.model.report["n_rows"], 240)
         self.assertEqual(self.model.names, self.meta["names"])
 
+    def test_train_embed_same_as_cli(self):
+        out_cli = os.path.join(self.tmp, "emb_cli.ppd")
+        run("train", "--data", self.sims, "--out", out_cli, "--embed", "mlp:8:3", "--max-epochs-flow", "2",
+            "--seed", "5", "--hidden", "16")
+        m = ppdsbi.train(self.theta, self.x, meta=self.meta, embed="mlp:8:3", max_epochs_flow=2, seed=5, hidden=16)
+        out = os.path.join(self.tmp, "emb_py.ppd")
+        m.save(out)
+        with open(out, "rb") as a, open(out_cli, "rb") as b:
+            self.assertEqual(a.read(), b.read())
+        self.assertEqual(m.context, 3)
+        self.assertFalse(m.has_encoder)
+        m.close()
+        with self.assertRaises(ppdsbi.Error) as c:
+            ppdsbi.train(self.theta, self.x, meta=self.meta, embed="mlp:0")
+        self.assertIn("width 0", str(c.exception))
+
     def test_posterior_bitwise(self):
         spec = os.path.join(self.tmp, "spec.npy")
         np.save(spec, self.x[:2])
