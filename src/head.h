@@ -57,6 +57,7 @@
      >>ad       reverse-mode autodiff tape, ops, Adam, 1Cycle, clipping
      >>enc      Spender-style spectrum encoder
      >>flow     conditional MADE / MAF
+     >>emb      embedding nets (MLP / 1-D CNN) of the user's x, trained with the flow
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
      >>sbc      calibration: SBC ranks, coverage, TARP
      >>plot     SVG figures
