@@ -175,11 +175,19 @@ static void test_joint_grad_fd(pt *t) {
 enum { LG_D = 2, LG_L = 60, LG_INF = 8 };
 static const double lg_s = 1.0;
 
-static void lg_A(double *A) {   /* rows >= LG_INF are zero: pure-noise values */
+/* smooth = 0: random rows, rows >= LG_INF zero (pure-noise values);
+   smooth = 1: a signal on a grid, theta_0 the amplitude of a bump at bin 20,
+   theta_1 of a wider one at bin 40 (x is a 1-D signal: the CNN's case) */
+static void lg_A(double *A, int smooth) {
     ppd_rng r;
     int i;
     ppd_rng_seed(&r, 777, 0);
     for (i = 0; i < LG_L * LG_D; i++) A[i] = i < LG_INF * LG_D ? 0.7 * ppd_rng_normal(&r) : 0.0;
+    if (smooth)
+        for (i = 0; i < LG_L; i++) {
+            A[i * 2] = 0.8 * exp(-0.5 * (i - 20) * (i - 20) / 9.0);
+            A[i * 2 + 1] = 0.5 * exp(-0.5 * (i - 40) * (i - 40) / 36.0);
+        }
 }
 static void lg_draw(ppd_rng *r, const double *A, float *th, float *x) {
     int i, j;
@@ -217,7 +225,7 @@ static double kl2(const double *m1, const double *S1, const double *m0, const do
 
 /* Train on the set (embed spec or raw x), then mean KL over M test cases
    and the worst mean error in posterior sds. */
-static int lg_fit(pt *t, const ppd_dataset *ds, const char *spec, double *kl, double *zmax, double *secs) {
+static int lg_fit(pt *t, const ppd_dataset *ds, int smooth, const char *spec, double *kl, double *zmax, double *secs) {
     enum { M = 8, NS = 1500 };
     ppd_sbi_desc sd;
     ppd_sbi_model m;
@@ -236,7 +244,7 @@ static int lg_fit(pt *t, const ppd_dataset *ds, const char *spec, double *kl, do
     if (spec && !PT_OK(t, ppd_emb_parse(spec, &sd.embed, &e))) { free(smp); return 0; }
     if (!PT_OK(t, ppd_sbi_train(&m, ds, &sd, &rep, &e))) { PT_MSG(t, "%s", e.msg); free(smp); return 0; }
     *secs = (double)(clock() - c0) / CLOCKS_PER_SEC;
-    lg_A(A);
+    lg_A(A, smooth);
     ppd_rng_seed(&r, 99, 3);
     *kl = 0.0; *zmax = 0.0;
     for (k = 0; k < M; k++) {
@@ -257,17 +265,29 @@ static int lg_fit(pt *t, const ppd_dataset *ds, const char *spec, double *kl, do
     return 1;
 }
 
+static float *lg_set(int n, int smooth, ppd_dataset *ds) {
+    double A[LG_L * LG_D];
+    float *th = (float *)malloc(sizeof(float) * n * (LG_D + LG_L)), *x = th + n * LG_D;
+    ppd_rng r;
+    int i;
+    lg_A(A, smooth);
+    ppd_rng_seed(&r, 1, 1);
+    for (i = 0; i < n; i++) lg_draw(&r, A, th + i * LG_D, x + i * LG_L);
+    ds->n = n; ds->d = LG_D; ds->l = LG_L; ds->theta = th; ds->x = x;
+    return th;
+}
+
 static void test_linear_gaussian(pt *t) {
     int n = pt_long ? 20000 : (pt_quick ? 2000 : 6000), i;
     double A[LG_L * LG_D], kl_e, kl_r, z_e, z_r, s_e, s_r;
     float *th = (float *)malloc(sizeof(float) * n * LG_D), *x = (float *)malloc(sizeof(float) * n * LG_L);
     ppd_rng r;
     ppd_dataset ds;
-    lg_A(A);
+    lg_A(A, 0);
     ppd_rng_seed(&r, 1, 1);
     for (i = 0; i < n; i++) lg_draw(&r, A, th + i * LG_D, x + i * LG_L);
     ds.n = n; ds.d = LG_D; ds.l = LG_L; ds.theta = th; ds.x = x;
-    if (lg_fit(t, &ds, "mlp:32:4", &kl_e, &z_e, &s_e) && lg_fit(t, &ds, NULL, &kl_r, &z_r, &s_r)) {
+    if (lg_fit(t, &ds, 0, "mlp:32:4", &kl_e, &z_e, &s_e) && lg_fit(t, &ds, 0, NULL, &kl_r, &z_r, &s_r)) {
         /* measured at n = 6000: KL 0.040, worst 0.34 sd (embedding); KL 0.081,
            0.49 sd (raw x). A flow that ignored x would be off by > 1 in KL. */
         if (pt_quick) {   /* the C++ / sanitizer runs: the code paths, a coarse bound (measured KL 0.12; 0.25 on raw x) */
@@ -281,6 +301,21 @@ static void test_linear_gaussian(pt *t) {
     free(th); free(x);
 }
 
+
+/* The CNN on a 1-D signal (smooth templates): the exact posterior again,
+   to a looser bound than the MLP's test (max-pooling blurs the bumps). */
+static void test_linear_gaussian_cnn(pt *t) {
+    ppd_dataset ds;
+    double kl, z, secs;
+    float *buf = lg_set(pt_long ? 20000 : (pt_quick ? 2000 : 3000), 1, &ds);
+    if (lg_fit(t, &ds, 1, "cnn:4,8:4", &kl, &z, &secs)) {
+        /* measured at n = 3000: KL 0.106, worst mean error 0.76 sd (mlp:32:4
+           on the same set: 0.125; a flow ignoring x: KL > 1.5) */
+        PT_CHECK(t, kl < (pt_quick ? 0.8 : 0.2));   /* quick (2000 rows, 8 epochs): 0.345 */
+        if (!pt_quick) PT_CHECK(t, z < 1.2);
+    }
+    free(buf);
+}
 
 /* ---- model file, determinism ---- */
 enum { RT_D = 2, RT_L = 16 };
@@ -542,6 +577,7 @@ const pt_case pt_suite_emb[] = {
     { "ctx_grad_fd", test_ctx_grad_fd },
     { "joint_grad_fd", test_joint_grad_fd },
     { "linear_gaussian", test_linear_gaussian },
+    { "linear_gaussian_cnn", test_linear_gaussian_cnn },
     { "roundtrip", test_roundtrip },
     { "old_files", test_old_files },
     { "bad", test_bad },
