@@ -532,10 +532,17 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, ppd_rd *r, const ppd_allocato
     if (d.n_layers < 1 || d.n_layers > PPD_EMB_MAX_LAYERS || d.kernel < 1)
         return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: bad header (%d layers, kernel %d)", d.n_layers, d.kernel);
     for (l = 0; l < d.n_layers; l++) { int32_t w; PPD__TRY(ppd_rd_i32(r, &w, "embedding width")); d.width[l] = w; }
-    if (d.n_in < 1 || (size_t)d.n_in > (r->len - r->pos) / 8)
-        return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: n_in = %d does not fit the %lu bytes left", d.n_in, (unsigned long)(r->len - r->pos));
-    if ((s = ppd_emb_create(e, &d, NULL, err)) != PPD_OK) return s == PPD_ERR_OUT_OF_MEMORY ? s : ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %s", err ? err->msg : "bad configuration");
-    if ((s = ppd_rd_u64(r, &np, "embedding parameter count")) == PPD_OK && np != (uint64_t)e->n_params)
+    PPD__TRY(ppd_rd_u64(r, &np, "embedding parameter count"));
+    /* sizes the bytes left cannot hold are corrupt: refuse before allocating */
+    if (d.n_in < 1 || (uint64_t)d.n_in > (r->len - r->pos) / 8 || np > (r->len - r->pos) / 4)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: n_in = %d, %lu parameters do not fit the %lu bytes left",
+                           d.n_in, (unsigned long)np, (unsigned long)(r->len - r->pos));
+    if ((s = ppd_emb_create(e, &d, NULL, err)) != PPD_OK) {
+        char why[sizeof err->msg];
+        snprintf(why, sizeof why, "%s", err ? err->msg : "bad configuration");
+        return s == PPD_ERR_OUT_OF_MEMORY ? s : ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %s", why);
+    }
+    if (np != (uint64_t)e->n_params)
         s = ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %lu parameters stored, the configuration has %lu", (unsigned long)np, (unsigned long)e->n_params);
     if (s == PPD_OK) s = ppd_rd_f32s(r, e->x_mean, (size_t)d.n_in, "embedding input mean");
     if (s == PPD_OK) s = ppd_rd_f32s(r, e->x_std, (size_t)d.n_in, "embedding input sd");

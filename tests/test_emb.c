@@ -569,6 +569,31 @@ static void test_old_files(pt *t) {
                 ppd_sbi_destroy(&m);
             } else PT_MSG(t, "%s: %s", names[k], e.msg);
         }
+        if (k == 2 && len > 12) {
+            /* every truncation is refused, and flipped bytes never crash (ASan run) */
+            size_t cut, bad = 0, q;
+            ppd_rng rr;
+            unsigned char *cp = (unsigned char *)malloc(len);
+            for (cut = 1; cut < len; cut++) {
+                ppd_rd r;
+                ppd_sbi_model m;
+                memset(&r, 0, sizeof r);
+                r.p = (const unsigned char *)data + 1; r.len = cut - 1;
+                if (ppd_sbi_deserialize(&m, &r, NULL, &e) == PPD_OK) { bad++; ppd_sbi_destroy(&m); }
+            }
+            PT_CHECK(t, bad == 0);
+            ppd_rng_seed(&rr, 4, 4);
+            for (q = 0; cp && q < 300; q++) {
+                ppd_rd r;
+                ppd_sbi_model m;
+                memcpy(cp, data, len);
+                cp[1 + ppd_rng_below(&rr, len - 1)] ^= (unsigned char)(1u << ppd_rng_below(&rr, 8));
+                memset(&r, 0, sizeof r);
+                r.p = cp + 1; r.len = len - 1;
+                if (ppd_sbi_deserialize(&m, &r, NULL, &e) == PPD_OK) ppd_sbi_destroy(&m);
+            }
+            free(cp);
+        }
         ppd_free(NULL, data);
     }
 }
