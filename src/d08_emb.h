@@ -32,7 +32,8 @@
    both nets' gradients together, seed, n_threads, lr_cosine, logger; not
    on_epoch / keep_zscore): the same seeded split, shuffles and early stopping
    on validation log q, best weights of both nets restored. Same seed and
-   thread count -> the same bits.
+   thread count -> the same bits. >>sbi's checkpoint / resume cover it (the
+   whole state after every epoch; a resumed run ends with the same bits).
 
    Example (theta (n,2), x (n,50)):
      ppd_emb e; ppd_emb_desc ed; ppd_flow f; ppd_flow_desc fd; ppd_flow_train_desc td; ppd_rng r;

@@ -116,7 +116,7 @@ typedef struct ppd_sbi_desc {
     int   stop_after_epochs;
     /* kind != PPD_EMB_NONE: the flow's context is e(x), an embedding net
        (>>emb) trained jointly with the flow, instead of the encoder (n_in
-       set here, n_out 0 -> 2 D; no checkpoint/resume, ctx_noise, flow_rows) */
+       set here, n_out 0 -> 2 D; checkpoints as stage 2; no ctx_noise, flow_rows) */
     ppd_emb_desc embed;
 } ppd_sbi_desc;
 

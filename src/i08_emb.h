@@ -320,6 +320,8 @@ typedef struct ppd__emb_fit {
     ppd_ad_tape tape;
     ppd__flow_tws tw;
     ppd_rng rng;
+    int epochs, best_epoch, bad;           /* epochs run, best one (-1 none), epochs since */
+    double best_val, last_train;           /* mean validation / training log q */
 } ppd__emb_fit;
 
 static void ppd__emb_fit_free(ppd__emb_fit *F, const ppd_allocator *a, const ppd_flow *f) {
@@ -447,11 +449,133 @@ static ppd_status ppd__emb_fit_val(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, dou
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
-                                    const float *theta, const float *x, ppd_emb_fit_report *rep, ppd_err *err) {
+/* The whole state of a joint fit after an epoch (both nets, Adam, best
+   weights, counters, rng, row order): a checkpoint resumes bit for bit. */
+static ppd_status ppd__emb_fit_save(const ppd__emb_fit *F, const ppd_emb *e, const ppd_flow *f, ppd_buf *b) {
+    int i;
+    ppd_buf_put(b, "EFIT", 4);
+    ppd_buf_put_u32(b, 1u);
+    ppd_buf_put_i32(b, F->n); ppd_buf_put_i32(b, F->n_train);
+    ppd_emb_serialize(e, b);
+    ppd_flow_serialize(f, b);
+    ppd_buf_put_f32s(b, F->mf, f->n_params); ppd_buf_put_f32s(b, F->vf, f->n_params);
+    ppd_buf_put_f32s(b, F->me, e->n_params); ppd_buf_put_f32s(b, F->ve, e->n_params);
+    ppd_buf_put_f32s(b, F->bestf, f->n_params); ppd_buf_put_f32s(b, F->beste, e->n_params);
+    ppd_buf_put_u64(b, (uint64_t)F->af.t); ppd_buf_put_u64(b, (uint64_t)F->ae.t);
+    ppd_buf_put_f64(b, F->best_val); ppd_buf_put_f64(b, F->last_train);
+    ppd_buf_put_i32(b, F->best_epoch); ppd_buf_put_i32(b, F->epochs); ppd_buf_put_i32(b, F->bad);
+    for (i = 0; i < 4; i++) ppd_buf_put_u64(b, F->rng.s[i]);
+    ppd_buf_put_f64(b, F->rng.spare); ppd_buf_put_i32(b, F->rng.has_spare);
+    for (i = 0; i < F->n; i++) ppd_buf_put_i32(b, F->idx[i]);
+    return ppd_buf_put_u32(b, 0x45464954u);
+}
+
+/* Load a state saved by ppd__emb_fit_save into a fit set up on the same data. */
+static ppd_status ppd__emb_fit_load(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_rd *r, ppd_err *err) {
+    char tag[4];
+    uint32_t ver, endm;
+    int32_t n, ntr, iv;
+    uint64_t u;
+    ppd_emb te;
+    ppd_flow tf;
+    ppd_status s;
+    int i;
+    PPD__TRY(ppd_rd_get(r, tag, 4, "embedding fit tag"));
+    PPD__TRY(ppd_rd_u32(r, &ver, "embedding fit version"));
+    if (memcmp(tag, "EFIT", 4) || ver != 1u) return ppd_err_set(err, PPD_ERR_FORMAT, "checkpoint: not a flow + embedding training state");
+    PPD__TRY(ppd_rd_i32(r, &n, "n")); PPD__TRY(ppd_rd_i32(r, &ntr, "n_train"));
+    if (n != F->n || ntr != F->n_train)
+        return ppd_err_set(err, PPD_ERR_SHAPE, "checkpoint: state for %d rows (%d training), this run has %d (%d)", (int)n, (int)ntr, F->n, F->n_train);
+    PPD__TRY(ppd_emb_deserialize(&te, r, &e->d.allocator, err));
+    s = te.n_params == e->n_params && te.d.n_in == e->d.n_in && te.d.n_out == e->d.n_out ? PPD_OK
+        : ppd_err_set(err, PPD_ERR_SHAPE, "checkpoint: its embedding net has another configuration");
+    if (s == PPD_OK) {
+        memcpy(e->params, te.params, sizeof(float) * e->n_params);
+        memcpy(e->x_mean, te.x_mean, sizeof(float) * (size_t)e->d.n_in);
+        memcpy(e->x_std, te.x_std, sizeof(float) * (size_t)e->d.n_in);
+    }
+    ppd_emb_destroy(&te);
+    if (s != PPD_OK) return s;
+    PPD__TRY(ppd_flow_deserialize(&tf, r, &f->allocator, err));
+    s = tf.n_params == f->n_params && tf.d == f->d && tf.c == f->c ? PPD_OK
+        : ppd_err_set(err, PPD_ERR_SHAPE, "checkpoint: its flow has another configuration");
+    if (s == PPD_OK) {
+        memcpy(f->params, tf.params, sizeof(float) * f->n_params);
+        memcpy(f->theta_mean, tf.theta_mean, sizeof(float) * (size_t)f->d);
+        memcpy(f->theta_std, tf.theta_std, sizeof(float) * (size_t)f->d);
+        memcpy(f->ctx_mean, tf.ctx_mean, sizeof(float) * (size_t)f->c);
+        memcpy(f->ctx_std, tf.ctx_std, sizeof(float) * (size_t)f->c);
+        memcpy(f->perm, tf.perm, sizeof(int) * (size_t)f->nt * f->d);
+    }
+    ppd_flow_destroy(&tf);
+    if (s != PPD_OK) return s;
+    PPD__TRY(ppd_rd_f32s(r, F->mf, f->n_params, "adam m")); PPD__TRY(ppd_rd_f32s(r, F->vf, f->n_params, "adam v"));
+    PPD__TRY(ppd_rd_f32s(r, F->me, e->n_params, "adam m")); PPD__TRY(ppd_rd_f32s(r, F->ve, e->n_params, "adam v"));
+    PPD__TRY(ppd_rd_f32s(r, F->bestf, f->n_params, "best weights")); PPD__TRY(ppd_rd_f32s(r, F->beste, e->n_params, "best weights"));
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); F->af.t = (long)u;
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); F->ae.t = (long)u;
+    PPD__TRY(ppd_rd_f64(r, &F->best_val, "best val")); PPD__TRY(ppd_rd_f64(r, &F->last_train, "last train"));
+    PPD__TRY(ppd_rd_i32(r, &iv, "best epoch")); F->best_epoch = iv;
+    PPD__TRY(ppd_rd_i32(r, &iv, "epochs")); F->epochs = iv;
+    PPD__TRY(ppd_rd_i32(r, &iv, "bad epochs")); F->bad = iv;
+    for (i = 0; i < 4; i++) PPD__TRY(ppd_rd_u64(r, &F->rng.s[i], "rng"));
+    PPD__TRY(ppd_rd_f64(r, &F->rng.spare, "rng spare"));
+    PPD__TRY(ppd_rd_i32(r, &iv, "rng has_spare")); F->rng.has_spare = iv;
+    for (i = 0; i < F->n; i++) {
+        PPD__TRY(ppd_rd_i32(r, &iv, "row index"));
+        if (iv < 0 || iv >= F->n) return ppd_err_set(err, PPD_ERR_FORMAT, "checkpoint: row index %d out of range", (int)iv);
+        F->idx[i] = iv;
+    }
+    PPD__TRY(ppd_rd_u32(r, &endm, "end marker"));
+    if (endm != 0x45464954u) return ppd_err_set(err, PPD_ERR_FORMAT, "checkpoint: bad end marker");
+    return PPD_OK;
+}
+
+/* Checkpoint of a joint fit: a "CKPT" blob, stage 2 (>>sbi's stages 0 and 1
+   are the encoder and the flow trainers), no encoder, then the state. */
+#define PPD__EMB_CK_STAGE 2u
+static ppd_status ppd__emb_ck_write(const char *path, const ppd__emb_fit *F, const ppd_emb *e, const ppd_flow *f, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    memset(&b, 0, sizeof b);
+    b.allocator = f->allocator;
+    ppd_buf_put_u32(&b, PPD__EMB_CK_STAGE);
+    ppd_buf_put_u32(&b, 0u);
+    s = ppd__emb_fit_save(F, e, f, &b);
+    if (s != PPD_OK || b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "checkpoint %s: building it", path); }
+    s = ppd_io_save_blob(path, "CKPT", 1, &b, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+static ppd_status ppd__emb_ck_read(const char *path, ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_err *err) {
+    ppd_buf b;
+    ppd_rd r;
+    uint32_t stage = 0, enc = 0;
+    ppd_status s;
+    memset(&b, 0, sizeof b);
+    b.allocator = f->allocator;
+    PPD__TRY(ppd_io_load_blob(path, "CKPT", 1, NULL, &b, err));
+    memset(&r, 0, sizeof r);
+    r.p = b.data; r.len = b.len; r.err = err;
+    if ((s = ppd_rd_u32(&r, &stage, "checkpoint stage")) == PPD_OK && (s = ppd_rd_u32(&r, &enc, "checkpoint encoder flag")) == PPD_OK) {
+        if (stage != PPD__EMB_CK_STAGE || enc != 0u)
+            s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "checkpoint %s (stage %u, encoder %u) is not from a flow + embedding run",
+                            path, (unsigned)stage, (unsigned)enc);
+        else s = ppd__emb_fit_load(F, e, f, &r, err);
+    }
+    ppd_buf_free(&b);
+    return s;
+}
+
+/* The fit with checkpoint/resume (NULL path: none): ppd_emb_flow_fit and
+   >>sbi's desc.checkpoint / resume / stop_after_epochs (> 0: stop after that
+   many epochs of this call with PPD_ERR_MAX_STEPS, the checkpoint left). */
+static ppd_status ppd__emb_flow_fit_ck(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                       const float *theta, const float *x, ppd_emb_fit_report *rep,
+                                       const char *ckpt, int resume, int stop_after, ppd_err *err) {
     ppd__emb_fit F;
-    ppd_emb_fit_report R;
-    int i, bad = 0;
+    int i, run = 0;
     ppd_status s;
     PPD__TRY(ppd__emb_flow_check(e, f, n, theta, x, err, "emb_flow_fit"));
     if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_flow_fit: n = %d rows, need >= 2", n);
@@ -462,36 +586,54 @@ PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_trai
             return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "emb_flow_fit");
     }
     memset(&F, 0, sizeof F);
-    memset(&R, 0, sizeof R);
     if (desc) F.d = *desc;
     ppd__flow_train_defaults(&F.d);
     if (!(F.d.lr > 0.0f) || !(F.d.val_frac >= 0.0f && F.d.val_frac < 1.0f))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_flow_fit: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)F.d.lr, (double)F.d.val_frac);
-    R.best_val = -HUGE_VAL; R.best_epoch = -1;
+    F.best_val = -HUGE_VAL; F.best_epoch = -1;
     s = ppd__emb_fit_setup(&F, e, f, n, theta, x, err);
-    while (s == PPD_OK && R.epochs < F.d.max_epochs && bad < F.d.patience) {
+    if (s == PPD_OK && ckpt && resume) {
+        FILE *fp = fopen(ckpt, "rb");
+        if (fp) {   /* nothing there: start fresh */
+            fclose(fp);
+            if ((s = ppd__emb_ck_read(ckpt, &F, e, f, err)) == PPD_OK)
+                ppd_log(&F.d.logger, "sbi: resuming the flow + embedding training from %s (epoch %d)", ckpt, F.epochs);
+        }
+    }
+    while (s == PPD_OK && F.epochs < F.d.max_epochs && F.bad < F.d.patience) {
         double val;
-        if ((s = ppd__emb_fit_epoch(&F, e, f, theta, x, R.epochs, &R.last_train, err)) != PPD_OK) break;
-        val = R.last_train;
+        int done;
+        if ((s = ppd__emb_fit_epoch(&F, e, f, theta, x, F.epochs, &F.last_train, err)) != PPD_OK) break;
+        val = F.last_train;
         if (F.n_val > 0 && (s = ppd__emb_fit_val(&F, e, f, &val, err)) != PPD_OK) break;
-        if (!isfinite(val)) { s = ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow+embedding training: non-finite validation log-prob after epoch %d", R.epochs + 1); break; }
-        R.epochs++;
-        if (val > R.best_val) {
-            R.best_val = val; R.best_epoch = R.epochs; bad = 0;
+        if (!isfinite(val)) { s = ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow+embedding training: non-finite validation log-prob after epoch %d", F.epochs + 1); break; }
+        F.epochs++;
+        if (val > F.best_val) {
+            F.best_val = val; F.best_epoch = F.epochs; F.bad = 0;
             memcpy(F.bestf, f->params, sizeof(float) * f->n_params);
             memcpy(F.beste, e->params, sizeof(float) * e->n_params);
-        } else bad++;
-        ppd_log_progress(&F.d.logger, "flow", R.epochs,
-                         (bad >= F.d.patience || R.epochs >= F.d.max_epochs) ? R.epochs : PPD__MIN(F.d.max_epochs, R.epochs + F.d.patience - bad),
-                         "train %.4f val %.4f best %.4f (epoch %d; flow + embedding)", R.last_train, val, R.best_val, R.best_epoch);
+        } else F.bad++;
+        done = F.bad >= F.d.patience || F.epochs >= F.d.max_epochs;
+        ppd_log_progress(&F.d.logger, "flow", F.epochs, done ? F.epochs : PPD__MIN(F.d.max_epochs, F.epochs + F.d.patience - F.bad),
+                         "train %.4f val %.4f best %.4f (epoch %d; flow + embedding)", F.last_train, val, F.best_val, F.best_epoch);
+        if (ckpt && (s = ppd__emb_ck_write(ckpt, &F, e, f, err)) != PPD_OK) break;
+        if (stop_after > 0 && ++run >= stop_after && !done) {
+            s = ppd_err_set(err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); resume from the checkpoint", run);
+            break;
+        }
     }
-    if (R.best_epoch >= 0) {
+    if (F.best_epoch >= 0) {
         memcpy(f->params, F.bestf, sizeof(float) * f->n_params);
         memcpy(e->params, F.beste, sizeof(float) * e->n_params);
     }
+    if (rep) { rep->epochs = F.epochs; rep->best_epoch = F.best_epoch; rep->best_val = F.best_val; rep->last_train = F.last_train; }
     ppd__emb_fit_free(&F, &f->allocator, f);
-    if (rep) *rep = R;
     return s;
+}
+
+PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                    const float *theta, const float *x, ppd_emb_fit_report *rep, ppd_err *err) {
+    return ppd__emb_flow_fit_ck(e, f, desc, n, theta, x, rep, NULL, 0, 0, err);
 }
 
 /* ---- serialisation ---- */

@@ -424,8 +424,8 @@ static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr,
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
     if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
-    if (sd->checkpoint || sd->resume || sd->ctx_noise > 0.0f || sd->flow_rows)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without checkpoint/resume, ctx_noise or flow_rows");
+    if (sd->ctx_noise > 0.0f || sd->flow_rows)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without ctx_noise or flow_rows (they act on fixed contexts)");
     ed = sd->embed;
     ed.n_in = m->l; ed.n_out = m->c;
     if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
@@ -450,7 +450,8 @@ static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
     ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
             (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
-    s = ppd_emb_flow_fit(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, err);
+    s = ppd__emb_flow_fit_ck(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, sd->checkpoint, sd->resume,
+                             sd->stop_after_epochs, err);
     if (s == PPD_OK && rep) { rep->flow_epochs = fr.epochs; rep->flow_best_epoch = fr.best_epoch; rep->flow_best_val = fr.best_val; }
     return s;
 }

@@ -419,6 +419,43 @@ static void rt_steps(pt *t, int n, const float *th, const float *x) {
     ppd_sbi_destroy(&m);
 }
 
+/* Checkpoint / resume: stopped after 2 epochs, resumed twice (the second
+   time from a finished state), the model equals the uninterrupted one byte
+   for byte; a checkpoint of another kind of run is refused. */
+static void rt_resume(pt *t, const char *dir, int n, const float *th, const float *x) {
+    ppd_sbi_desc sd;
+    ppd_sbi_model m, m2;
+    ppd_dataset ds;
+    ppd_err e;
+    char ck[256];
+    int kind[2] = { PPD_PRIOR_GAUSSIAN, PPD_PRIOR_GAUSSIAN }, k;
+    memset(&sd, 0, sizeof sd);
+    sd.seed = 6; sd.no_encoder = 1; sd.prior_kind = kind;
+    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2;
+    sd.flow_train.max_epochs = 5; sd.flow_train.batch = 64;
+    PT_OK(t, ppd_emb_parse("cnn:3:3", &sd.embed, &e));
+    ds.n = n; ds.d = RT_D; ds.l = RT_L; ds.theta = th; ds.x = x;
+    if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &e))) return;
+    snprintf(ck, sizeof ck, "%s/run.ckpt", dir);
+    remove(ck);
+    sd.checkpoint = ck; sd.resume = 1; sd.stop_after_epochs = 2;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m2, &ds, &sd, NULL, &e), PPD_ERR_MAX_STEPS);
+    PT_EQ_STATUS(t, ppd_sbi_train(&m2, &ds, &sd, NULL, &e), PPD_ERR_MAX_STEPS);   /* epochs 3-4 */
+    for (k = 0; k < 2; k++)   /* epoch 5 of 5; then from the finished state */
+        if (PT_OK(t, ppd_sbi_train(&m2, &ds, &sd, NULL, &e))) { PT_CHECK(t, rt_same(&m, &m2)); ppd_sbi_destroy(&m2); }
+    /* the same checkpoint for a run without the net: refused, and the reverse */
+    memset(&sd.embed, 0, sizeof sd.embed);
+    PT_EQ_STATUS(t, ppd_sbi_train(&m2, &ds, &sd, NULL, &e), PPD_ERR_INVALID_ARG);
+    sd.stop_after_epochs = 1; sd.resume = 0;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m2, &ds, &sd, NULL, &e), PPD_ERR_MAX_STEPS);   /* a flow-only checkpoint */
+    PT_OK(t, ppd_emb_parse("cnn:3:3", &sd.embed, &e));
+    sd.resume = 1;
+    PT_EQ_STATUS(t, ppd_sbi_train(&m2, &ds, &sd, NULL, &e), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, strstr(e.msg, "embedding") != NULL);
+    remove(ck);
+    ppd_sbi_destroy(&m);
+}
+
 static void test_roundtrip(pt *t) {
     enum { N = 400 };
     float *th = (float *)malloc(sizeof(float) * N * RT_D), *x = (float *)malloc(sizeof(float) * N * RT_L);
@@ -430,6 +467,7 @@ static void test_roundtrip(pt *t) {
     rt_case(t, "cnn:3,4:3", dir, N, th, x);
     rt_case(t, NULL, dir, N, th, x);
     rt_steps(t, N, th, x);
+    rt_resume(t, dir, N, th, x);
     snprintf(cmd, sizeof cmd, "rm -rf %s", dir);
     em_run(cmd);
     free(th); free(x);
@@ -488,10 +526,10 @@ static void test_bad(pt *t) {
         rt_data(200, th2, x2);
         ds.n = 200; ds.d = 2; ds.l = 16; ds.theta = th2; ds.x = x2;
         memset(&sd, 0, sizeof sd);
-        sd.prior_kind = kind; sd.checkpoint = "/tmp/ppdsbi_emb_never.ckpt";
+        sd.prior_kind = kind; sd.ctx_noise = 0.1f;
         PT_OK(t, ppd_emb_parse("mlp:4", &sd.embed, &e));
         PT_EQ_STATUS(t, ppd_sbi_train(&m, &ds, &sd, NULL, &e), PPD_ERR_INVALID_ARG);
-        PT_CHECK(t, strstr(e.msg, "checkpoint") != NULL);
+        PT_CHECK(t, strstr(e.msg, "ctx_noise") != NULL);
     }
 }
 
@@ -522,10 +560,10 @@ static void test_cli(pt *t) {
         fclose(fp);
         PT_CHECK(t, strstr(buf, "--embed") != NULL && strstr(buf, "width 0") != NULL);
     } else PT_CHECK(t, 0 && "no log");
-    /* too many pooling layers for 16 bins, and a checkpoint: bad input (2) */
+    /* too many pooling layers for 16 bins, and --ctx-noise: bad input (2) */
     snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --prior gaussian --embed cnn:2,2,2,2,2 > /dev/null 2>&1", dir, dir);
     PT_CHECK(t, em_run(cmd) == 2);
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --prior gaussian --embed mlp:8 --checkpoint %s/ck > /dev/null 2>&1", dir, dir, dir);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --prior gaussian --embed mlp:8 --ctx-noise 0.1 > /dev/null 2>&1", dir, dir);
     PT_CHECK(t, em_run(cmd) == 2);
     /* a good one, then the posterior through the saved net */
     snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --prior gaussian --embed mlp:8,8:3 --max-epochs-flow 2 --hidden 16 > %s/log 2>&1", dir, dir, dir);

@@ -30,7 +30,7 @@ static const char cli__train_format[] =
     "  --embed cnn:8,16      x as a 1-D signal -> [conv k=5, 8 channels -> ELU -> max-pool 2] -> [16 ...] -> Linear OUT\n"
     "  append :OUT to set the context size (default 2 D), e.g. mlp:64,64:6; up to 8 layers of width 1..4096.\n"
     "  Use it when x is long or holds many uninformative values; short, informative x can be the context as it is\n"
-    "  (--no-encoder alone). Not with --checkpoint/--resume, --ctx-noise or --flow-on-encoder-val.\n";
+    "  (--no-encoder alone). --checkpoint/--resume work as without it; not with --ctx-noise or --flow-on-encoder-val.\n";
 
 /* ---- strict JSON syntax check (RFC 8259 grammar, no semantics) ---- */
 static const char *cli__js_ws(const char *p) { while (*p == ' ' || *p == '\t' || *p == '\n' || *p == '\r') p++; return p; }
