@@ -4,9 +4,11 @@
    - an exact posterior: theta ~ N(0, I2), x = A theta + eps in L = 60
      dimensions of which only 8 depend on theta (the rest pure noise),
      eps ~ N(0, s^2 I): posterior N(mu, S), S = (I + A^T A / s^2)^-1,
-     mu = S A^T x / s^2; the flow on an MLP embedding recovers it, about as
-     well as the flow on raw x;
-   - the model file round trip (bitwise), versions, determinism;
+     mu = S A^T x / s^2; the flow on an MLP embedding recovers it at least
+     as well as the flow on raw x; a CNN on a 1-D signal (two smooth
+     templates) recovers that problem's exact posterior;
+   - the model file round trip (bitwise), versions (old files load, every
+     truncation is refused), determinism, checkpoint / resume (bitwise);
    - bad specs and mismatches: statuses with messages, CLI exit codes. */
 #ifndef _POSIX_C_SOURCE
 #define _POSIX_C_SOURCE 200809L
