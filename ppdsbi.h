@@ -57,6 +57,7 @@
      >>ad       reverse-mode autodiff tape, ops, Adam, 1Cycle, clipping
      >>enc      Spender-style spectrum encoder
      >>flow     conditional MADE / MAF
+     >>emb      embedding nets (MLP / 1-D CNN) of the user's x, trained with the flow
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
      >>sbc      calibration: SBC ranks, coverage, TARP
      >>plot     SVG figures
@@ -75,9 +76,28 @@
      (OpenMP)              compile with -fopenmp to use the n_threads fields;
                            without it every loop runs serially
 
-   ERRORS: every public function returns ppd_status (PPD_OK == 0). Objects keep
-   a ppd_err with a message naming the field / index / file at fault; functions
-   without an object take an optional `ppd_err *err` (may be NULL).
+   LIFECYCLE: every struct lives in the caller's memory (stack, heap or
+   another struct); the verb says whether it owns heap memory:
+     ppd_X_init(&x, ...)      fills x, allocates nothing, nothing to release
+                              (ppd_model_init, ppd_adam_init)
+     ppd_X_create(&x, ...)    fills x and allocates what it owns (through the
+     ppd_X_destroy(&x)        desc's ppd_allocator); destroy releases it and
+                              may be called again (or on a zeroed x)
+     ppd_X_free(&r)           releases the arrays of a result that a
+                              computing or reading function filled
+                              (ppd_wind_sol, ppd_array, ppd_svg, ppd_mcmc, ...)
+   An object made by a verb of its own (ppd_sbi_train / _split / _load)
+   is released with ppd_X_destroy as well.
+   ERRORS: every public function that can fail returns ppd_status (PPD_OK ==
+   0) and takes a last `ppd_err *err` (may be NULL) that gets a message
+   naming the field / index / file at fault. Where calls are chained, the
+   object keeps the error instead, so that a sequence is checked once: the
+   autodiff tape (ppd_ad_*: the first failing op is remembered and later
+   ops do nothing; ppd_ad_message), the optimiser step (ppd_adam: opt.err),
+   SVG axes (ppd_plot_*: the axes' svg), and the byte builder / reader
+   (ppd_buf_*: b.failed, ppd_rd_*: the reader's err). ppd_sgemm* and the
+   evaluators of a solved wind (ppd_wind_eval*) return a status only; their
+   failures are argument errors that the status names.
    THREADS: no mutable globals; one object per thread at a time; results are
    bitwise identical for the same seed, build and thread count on the same
    CPU (the kernels are picked per CPU ISA; see >>gemm).
@@ -771,15 +791,15 @@ PPD_API double ppd_lambert_w(int branch, double x);
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
-     ppd_line_work w; ppd_line_work_init(&w, &d, NULL, &err);
+     ppd_line_work w; ppd_line_work_create(&w, &d, &err);
      ppd_line_field f = { n, s, rho, vp, vphi, 45.0, 0.15 };   table from >>wind
      ppd_line_src src; ppd_line_src_defaults(&src); src.R_in_au = 0.05;
      ppd_line_result res;
      ppd_line_emit(&w, &f, &src, &res, &err);             cells in w.cells
      ppd_line_profile(&w, w.cells, w.n_cells, 30.0, prof, &lost, &err);
-     ppd_line_work_free(&w);
+     ppd_line_work_destroy(&w);
    THREADS: a workspace is used by one thread at a time; different workspaces
-   run in parallel. No allocation after ppd_line_work_init.
+   run in parallel. No allocation after ppd_line_work_create.
 */
 
 /* Constants (cgs unless stated). */
@@ -912,8 +932,8 @@ typedef struct ppd_line_work {
 } ppd_line_work;
 
 /* Allocate a workspace for *desc (copied; zero fields -> defaults). */
-PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err);
-PPD_API void       ppd_line_work_free(ppd_line_work *w);
+PPD_API ppd_status ppd_line_work_create(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err);
+PPD_API void       ppd_line_work_destroy(ppd_line_work *w);
 
 /* The emission model: writes the emitting ring cells (L in L_sun, 6300) into
    w->cells and the totals into *res. Errors: INVALID_ARG (bad field/src,
@@ -1086,11 +1106,11 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    EXAMPLE:
      ppd_model m; ppd_model_desc md; memset(&md, 0, sizeof md);
      ppd_model_init(&m, &md, &err);
-     ppd_sim_work w; ppd_sim_work_init(&w, &m, &err);
+     ppd_sim_work w; ppd_sim_work_create(&w, &m, &err);
      double th[9]; ppd_rng r; ppd_rng_seed(&r, 1, 0); ppd_prior_sample(&r, th);
      float x[4000]; ppd_sim_info info;
      ppd_status s = ppd_simulate(&m, th, x, &w, &info, &err);   may fail: redraw
-     ppd_sim_work_free(&w);
+     ppd_sim_work_destroy(&w);
    THREADS: a ppd_model is read-only after init and may be shared; each
    thread needs its own ppd_sim_work. ppd_simulate allocates nothing: the
    wind's arrays go to an arena inside the workspace.
@@ -1159,10 +1179,10 @@ typedef struct ppd_sim_work {
     unsigned char *arena; size_t arena_cap, arena_used;
     long arena_fallbacks;         /* allocations that did not fit (went to malloc) */
     ppd_allocator arena_alloc;
-    const ppd_model *model;       /* set by ppd_sim_work_init / _bind */
+    const ppd_model *model;       /* set by ppd_sim_work_create / _bind */
 } ppd_sim_work;
-PPD_API ppd_status ppd_sim_work_init(ppd_sim_work *w, const ppd_model *m, ppd_err *err);
-PPD_API void       ppd_sim_work_free(ppd_sim_work *w);
+PPD_API ppd_status ppd_sim_work_create(ppd_sim_work *w, const ppd_model *m, ppd_err *err);
+PPD_API void       ppd_sim_work_destroy(ppd_sim_work *w);
 
 typedef struct ppd_sim_info {
     double L6300, L5577, L6363;   /* L_sun */
@@ -1199,7 +1219,7 @@ typedef ppd_status (*ppd_prior_fn)(void *user, ppd_rng *rng, double *theta, int 
 /* The paper prior as a ppd_prior_fn (user unused, d must be 9). */
 PPD_API ppd_status ppd_prior_fn_default(void *user, ppd_rng *rng, double *theta, int d);
 /* ppd_simulate as a ppd_simulator_fn: user = ppd_sim_work* whose model is
-   set by ppd_sim_work_init (or ppd_sim_work_bind). */
+   set by ppd_sim_work_create (or ppd_sim_work_bind). */
 PPD_API ppd_status ppd_model_simulator(void *user, const double *theta, int d, float *x, int l,
                                        ppd_rng *rng, ppd_err *err);
 
@@ -1353,8 +1373,8 @@ enum { PPD_OBS_NUIS_SIGMA = 0, PPD_OBS_NUIS_R, PPD_OBS_NUIS_RV, PPD_OBS_NUIS_CON
    model's (the model must cover [v_lo - max|dv_sys|, v_hi + max|dv_sys|]
    plus 4 LSF sigma), pixels finer than the model's bins, n_sigma_pix not
    equal to the pixel count or a sigma_pix entry <= 0 / non-finite. */
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err);
-PPD_API void       ppd_obs_free(ppd_obs_model *om);
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err);
+PPD_API void       ppd_obs_destroy(ppd_obs_model *om);
 /* Centre of observation pixel k (km/s). */
 PPD_API double     ppd_obs_vpix(const ppd_obs_model *om, int k);
 /* Parameter i of theta (0..d_theta-1): the physical table, then the
@@ -1372,8 +1392,8 @@ typedef struct ppd_obs_work {
     int kcap;
     const ppd_obs_model *om;
 } ppd_obs_work;
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err);
-PPD_API void       ppd_obs_work_free(ppd_obs_work *w);
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err);
+PPD_API void       ppd_obs_work_destroy(ppd_obs_work *w);
 
 /* theta (d_theta) -> y (n_pix): steps 1-6 above. clean (may be NULL) gets
    the same spectrum without noise (in shape mode: normalised by the clean
@@ -1937,7 +1957,7 @@ PPD_API ppd_status ppd_enc_desc_defaults(const ppd_enc_desc *in, ppd_enc_desc *o
 PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rng *rng, ppd_err *err);
 PPD_API void       ppd_enc_destroy(ppd_enc *enc);
 /* Re-draw all weights (torch init) and reset the standardisation. */
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng);
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err);
 /* Parameter count for a desc without creating (validates). */
 PPD_API ppd_status ppd_enc_count_params(const ppd_enc_desc *desc, size_t *n, ppd_err *err);
 
@@ -1976,9 +1996,10 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
    zt(n,S) the z-scored targets; writes enc->grads (overwritten, not
    accumulated) and *loss. With dropout > 0, masks come from streams
    (dropout_seed, dropout_stream0 + i) of spectrum i. ws must be a train
-   workspace. PPD_ERR_NOT_FINITE if the loss or a gradient is not finite. */
+   workspace. PPD_ERR_NOT_FINITE if the loss or a gradient is not finite.
+   The message goes to err and stays in enc->err. */
 PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
-                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss);
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err);
 /* Mean squared error in z-space (no gradient): the validation loss. */
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err);
@@ -2057,14 +2078,15 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
 /* One epoch: shuffle, Adam steps over the training part, validation loss,
    best-weights bookkeeping, progress report, on_epoch. A non-finite loss or
    gradient stops with PPD_ERR_NOT_FINITE naming epoch and step; the weights
-   are left at the last finite step. */
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr);
+   are left at the last finite step. The message goes to err and stays in
+   tr->err. */
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err);
 /* Epochs until d.epochs are done or training stopped (on_epoch, NaN): the
    one training loop (ppd_enc_train and ppd_sbi_train_encoder use it). On
    failure the trainer's message is copied into err. */
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err);
 /* Restore the best-validation weights (unless keep_final). */
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr);
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err);
 PPD_API void       ppd_enc_trainer_destroy(ppd_enc_trainer *tr);
 /* Full training state for checkpoints: the encoder, Adam m/v/t, RNG,
    epoch, schedule step, best weights, loss history, split. deserialize
@@ -2262,6 +2284,11 @@ PPD_API ppd_status ppd_flow_grad_theta(const ppd_flow *f, int n, const float *th
    gradient, written (not accumulated) to f->grads. */
 PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, const float *ctx,
                                       float *loss, int n_threads, ppd_err *err);
+/* As ppd_flow_loss_grad, and dctx (n,c) gets d loss / d ctx_i (raw context
+   units, through the z-score): the gradient an embedding net trained
+   jointly with the flow back-propagates (>>emb). Needs c >= 1. */
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err);
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
@@ -2316,7 +2343,7 @@ struct ppd_flow_trainer {
     int n, n_train, n_val;
     int *idx;              /* (n): first n_train train rows (shuffled each epoch), then val */
     float *m, *v;          /* Adam moments (n_params) */
-    long t;                /* Adam steps */
+    ppd_adam adam;         /* the optimiser over m, v (adam.t: steps taken) */
     float *best;           /* best weights (n_params) */
     double best_val;       /* best mean validation log q */
     int best_epoch, epoch, bad_epochs, done;
@@ -2329,7 +2356,7 @@ struct ppd_flow_trainer {
 };
 
 /* Split n rows, set z-scores from the train split (unless keep_zscore). */
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err);
 /* One epoch + validation + early-stopping bookkeeping; sets tr->done when
    patience runs out or max_epochs is reached. Non-finite loss/grad ->
@@ -2346,6 +2373,115 @@ PPD_API void       ppd_flow_trainer_destroy(ppd_flow_trainer *tr);
 /* init + run + restore_best. */
 PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, int n, const float *theta,
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err);
+
+/* =========================================================================
+   >>emb  embedding networks for the user's own x, trained with the flow
+   =========================================================================
+   For data that are neither a spectrum for the encoder nor short enough to
+   be the flow's context as they are: a small network e(x) whose output is
+   the flow's context, q(theta | e(x)), trained jointly with the flow by
+   maximum likelihood, as the sbi package's `embedding_net` (Tejero-Cantero
+   et al. 2020). The flow's gradient with respect to its context
+   (ppd_flow_loss_grad_ctx) is the seed of a backward pass on the >>ad tape
+   through e, so one Adam step moves both networks on the same loss.
+
+     MLP  x(N,L) -> [Linear w_l -> ELU] x n_layers -> Linear n_out
+     CNN  x(N,1,L) -> [conv1d w_l channels, kernel k, zero pad k/2 -> ELU ->
+          max-pool 2] x n_layers -> flatten -> Linear n_out
+   x is standardised first with training-split statistics stored in the
+   net: per feature for the MLP, one mean/sd over all bins for the CNN (the
+   bins share a grid). The flow then takes e(x) as it is (its context
+   z-score is the identity): the last linear layer sets the scale. ELU, not
+   ReLU: no dead units in a small net, and a continuous derivative, so finite
+   differences check the gradients. Init as torch: U(+-1/sqrt(fan_in)).
+   Parameters are one float block (W then b per layer, nn.Linear/Conv1d
+   layouts) with a mirror gradient block.
+
+   Spec strings (CLI --embed): "mlp:64,64" = two hidden layers of 64,
+   "cnn:8,16" = two conv layers of 8 and 16 channels; ":OUT" appended sets
+   the output (context) size ("mlp:64,64:6"). Defaults (zero fields): n_out
+   2 D (set by >>sbi; required here), kernel 5 (desc only), at most
+   PPD_EMB_MAX_LAYERS layers of width 1..4096.
+
+   Training (ppd_emb_flow_fit) follows ppd_flow_trainer on the same
+   ppd_flow_train_desc (lr, batch, val_frac, patience, max_epochs, clip over
+   both nets' gradients together, seed, n_threads, lr_cosine, logger; not
+   on_epoch / keep_zscore): the same seeded split, shuffles and early stopping
+   on validation log q, best weights of both nets restored. Same seed and
+   thread count -> the same bits. >>sbi's checkpoint / resume cover it (the
+   whole state after every epoch; a resumed run ends with the same bits).
+
+   Example (theta (n,2), x (n,50)):
+     ppd_emb e; ppd_emb_desc ed; ppd_flow f; ppd_flow_desc fd; ppd_flow_train_desc td; ppd_rng r;
+     ppd_emb_parse("mlp:64,64:4", &ed, &err); ed.n_in = 50;
+     ppd_rng_seed(&r, 1, 0); ppd_emb_create(&e, &ed, &r, &err);
+     memset(&fd, 0, sizeof fd); fd.d = 2; fd.c = e.d.n_out; ppd_flow_create(&f, &fd, &err);
+     memset(&td, 0, sizeof td);
+     ppd_emb_flow_fit(&e, &f, &td, n, theta, x, NULL, &err);
+     ppd_emb_forward(&e, 1, x_obs, ctx, 1, &err);            // then ppd_flow_sample(&f, ctx, ...)
+   >>sbi does all of this for ppd_sbi_desc.embed.                         */
+
+#define PPD_EMB_MAX_LAYERS 8
+
+typedef enum ppd_emb_kind { PPD_EMB_NONE = 0, PPD_EMB_MLP = 1, PPD_EMB_CNN = 2 } ppd_emb_kind;
+
+typedef struct ppd_emb_desc {
+    int kind;                        /* ppd_emb_kind; PPD_EMB_NONE = no embedding net */
+    int n_in;                        /* L, the length of x (required) */
+    int n_out;                       /* context size (required here; >>sbi: 0 -> 2 D) */
+    int n_layers;                    /* hidden (MLP) or conv (CNN) layers, 1..PPD_EMB_MAX_LAYERS */
+    int width[PPD_EMB_MAX_LAYERS];   /* their widths (MLP units / CNN channels) */
+    int kernel;                      /* CNN kernel size; 0 -> 5 */
+    ppd_allocator allocator;
+} ppd_emb_desc;
+
+typedef struct ppd_emb {
+    ppd_emb_desc d;                  /* filled */
+    int len[PPD_EMB_MAX_LAYERS + 1]; /* CNN: the length after each conv block (len[0] = L) */
+    size_t n_params;
+    float *params, *grads;           /* (n_params) each */
+    float *x_mean, *x_std;           /* (n_in) input standardisation (identity before set) */
+} ppd_emb;
+
+/* Parse a spec ("mlp:64,64", "cnn:8,16:6"; see above) into
+   desc (zeroed first; n_in left 0). Bad spec -> PPD_ERR_INVALID_ARG saying why. */
+PPD_API ppd_status ppd_emb_parse(const char *spec, ppd_emb_desc *desc, ppd_err *err);
+/* Allocate and initialise the weights from rng (NULL: zero weights). */
+PPD_API ppd_status ppd_emb_create(ppd_emb *e, const ppd_emb_desc *desc, ppd_rng *rng, ppd_err *err);
+PPD_API void       ppd_emb_destroy(ppd_emb *e);
+/* Input standardisation from n rows of x (n, n_in); unbiased sd, a constant
+   feature gets sd 1. Non-finite values -> PPD_ERR_NOT_FINITE. */
+PPD_API ppd_status ppd_emb_set_zscore(ppd_emb *e, int n, const float *x, ppd_err *err);
+/* e(x) on the tape for n rows x (n, n_in) -> *out (n, n_out). The weights
+   are leaves over e->params with gradients into e->grads (need_grad = 1 and
+   a recording tape; zero e->grads before), or constants (need_grad = 0). */
+PPD_API ppd_status ppd_emb_forward_tape(const ppd_emb *e, ppd_ad_tape *t, int n, const float *x, int need_grad,
+                                        ppd_tensor **out);
+/* Inference: e(x) for n rows -> out (n, n_out), 256 rows at a time on a
+   private tape with n_threads GEMM threads (0 -> 1; same values for any). */
+PPD_API ppd_status ppd_emb_forward(const ppd_emb *e, int n, const float *x, float *out, int n_threads, ppd_err *err);
+/* Mean negative log-likelihood of f over (theta_i, e(x_i)), i < n, and its
+   gradients: f->grads and e->grads written (not accumulated). t: a tape
+   the caller made (reset here; NULL: a private one). */
+PPD_API ppd_status ppd_emb_flow_loss_grad(ppd_emb *e, ppd_flow *f, ppd_ad_tape *t, int n, const float *theta,
+                                          const float *x, float *loss, int n_threads, ppd_err *err);
+
+typedef struct ppd_emb_fit_report {
+    int epochs, best_epoch;
+    double best_val;                 /* best mean validation log q */
+    double last_train;               /* mean training log q of the last epoch */
+} ppd_emb_fit_report;
+/* Joint maximum-likelihood training of e and f on n rows theta (n, f->d),
+   x (n, e->d.n_in); f->c must equal e->d.n_out. Sets both standardisations
+   from the training split, trains, restores the best weights. rep may be
+   NULL. Errors: INVALID_ARG / SHAPE for mismatched nets, NOT_FINITE for a
+   non-finite row or a diverging loss (naming epoch and step), OUT_OF_PRIOR
+   for theta outside the flow's prior support. */
+PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                    const float *theta, const float *x, ppd_emb_fit_report *rep, ppd_err *err);
+/* Versioned binary image (config, standardisation, weights). */
+PPD_API ppd_status ppd_emb_serialize(const ppd_emb *e, struct ppd_buf *b);
+PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 
 /* =========================================================================
    >>sbi  the pipeline: dataset -> encoder -> flow -> posterior, MAP
@@ -2372,6 +2508,16 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    sharper on training spectra than on new ones); flow_rows = 1 trains the
    flow only on the encoder's validation rows. no_encoder = 1: the flow's
    context is x itself (low-dimensional x).
+
+   Your own data (embed): for x that is not a spectrum but too long or too
+   redundant to be the context as it is (many noisy or uninformative
+   values), desc.embed names an MLP or small 1-D CNN e (>>emb, e.g.
+   ppd_emb_parse("mlp:64,64", &desc.embed, &err)); the flow is q(theta |
+   e(x)), and e and the flow are trained together by maximum likelihood
+   (step 4 runs ppd_emb_flow_fit on the rows' x; no encoder, no step 2),
+   the sbi package's embedding_net. The net is saved in the model file
+   (version 2; files without one stay version 1) and every inference call
+   (context, sampling, log_prob, MAP, SBC) runs x through it.
 
    Prior (declared, never guessed from the data): a family per parameter
    (prior_kind, ppd_prior_kind; NULL -> box for all when lo/hi are given,
@@ -2408,10 +2554,10 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
    Defaults (ppd_sbi_desc, zero fields)
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
-     flow / flow_train: >>flow defaults (d = D, c = D or L set here)
+     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
-     ctx_noise 0 -> clean contexts.                                       */
+     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net.     */
 
 typedef struct ppd_dataset {
     int n, d, l;
@@ -2453,6 +2599,10 @@ typedef struct ppd_sbi_desc {
     const char *checkpoint;
     int   resume;
     int   stop_after_epochs;
+    /* kind != PPD_EMB_NONE: the flow's context is e(x), an embedding net
+       (>>emb) trained jointly with the flow, instead of the encoder (n_in
+       set here, n_out 0 -> 2 D; checkpoints as stage 2; no ctx_noise, flow_rows) */
+    ppd_emb_desc embed;
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -2477,6 +2627,8 @@ typedef struct ppd_sbi_model {
     ppd_enc enc;
     ppd_flow flow;
     ppd_allocator allocator;
+    int has_embed;               /* the context is emb(x) (then c = emb.d.n_out) */
+    ppd_emb emb;
 } ppd_sbi_model;
 
 PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
@@ -2515,7 +2667,9 @@ PPD_API void       ppd_sbi_rows_free(ppd_sbi_rows *rows);
 PPD_API ppd_status ppd_sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *train, const ppd_sbi_desc *desc,
                                          ppd_sbi_report *rep, ppd_err *err);
 /* Step 4: create and train m's flow on the rows' theta and the contexts
-   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). */
+   ctx (train->n, m->c) from step 3 (ppd_sbi_context, or x itself). With
+   desc.embed set, ctx is ignored: the embedding net and the flow are
+   created and trained jointly on the rows' x. */
 PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *train, const float *ctx,
                                       const ppd_sbi_desc *desc, ppd_sbi_report *rep, ppd_err *err);
 
@@ -2561,7 +2715,7 @@ struct ppd_sbc;
    adds every case (samples and log q of samples and truth, the truth's log q
    -inf outside the box as in ppd_sbi_log_prob), finishes it; read the
    summaries from *out, write them with ppd_sbc_write_json, free it with
-   ppd_sbc_free. On failure *out is freed. */
+   ppd_sbc_destroy. On failure *out is freed. */
 PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
                                const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
                                ppd_err *err);
@@ -2606,14 +2760,14 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
    Example:
        ppd_sbc_desc sd; ppd_sbc s; ppd_err e;
        memset(&sd, 0, sizeof sd);                 // defaults
-       ppd_sbc_init(&s, &sd, D, N, &e);
+       ppd_sbc_create(&s, &sd, D, N, &e);
        for (i = 0; i < M; i++) {
            draw_posterior(x[i], samples, logq);   // (N, D), (N)
            ppd_sbc_add(&s, theta_true + i*D, samples, &logq_true, logq, &e);
        }
        ppd_sbc_finish(&s, &e);                    // s.chi2_p[j], s.cov_marg, ...
        ppd_sbc_write_json(&s, names, "sbc.json", &e);
-       ppd_sbc_free(&s);
+       ppd_sbc_destroy(&s);
 
    JSON (ppd_sbc_json): top-level config (n_cases, n_samples, n_params,
    n_bins, names), "params" with per parameter the tests above, "hist" (the
@@ -2686,7 +2840,7 @@ typedef struct ppd_sbc {
 /* Set up an accumulator for D parameters and N samples per case.
    Errors: PPD_ERR_INVALID_ARG (D < 1, N < 1, level outside (0,1), box with
    hi <= lo), PPD_ERR_OUT_OF_MEMORY. On failure nothing stays allocated. */
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err);
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err);
 /* Add one case. theta_true (D); samples (N, D) row-major; logq_true and
    logq_samples (N) may both be NULL (then the case has no HPD coverage).
    Borrows everything. Errors: PPD_ERR_NOT_FINITE (names the sample and
@@ -2707,7 +2861,7 @@ PPD_API ppd_status ppd_sbc_json(const ppd_sbc *s, const char *const *names, char
                                 ppd_err *err);
 PPD_API ppd_status ppd_sbc_write_json(const ppd_sbc *s, const char *const *names, const char *path,
                                       ppd_err *err);
-PPD_API void       ppd_sbc_free(ppd_sbc *s);
+PPD_API void       ppd_sbc_destroy(ppd_sbc *s);
 
 /* Special functions (double precision, ~1e-12 relative where not noted).
    gamma_p/q: regularised lower/upper incomplete gamma P(a,x), Q(a,x), a > 0,
@@ -3163,6 +3317,21 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
                                          const double *tarp_alpha, const double *tarp_ecp, int n_tarp,
                                          ppd_err *err);
 
+/* Names of 0.2.0 pre-releases, before the lifecycle rule of the top comment
+   (init: no allocation; create/destroy: owns heap memory). They expand to
+   the new names and go away in 0.3.0. */
+#define ppd_line_work_init    ppd_line_work_create
+#define ppd_line_work_free    ppd_line_work_destroy
+#define ppd_sim_work_init     ppd_sim_work_create
+#define ppd_sim_work_free     ppd_sim_work_destroy
+#define ppd_obs_init          ppd_obs_create
+#define ppd_obs_free          ppd_obs_destroy
+#define ppd_obs_work_init     ppd_obs_work_create
+#define ppd_obs_work_free     ppd_obs_work_destroy
+#define ppd_sbc_init          ppd_sbc_create
+#define ppd_sbc_free          ppd_sbc_destroy
+#define ppd_flow_trainer_init ppd_flow_trainer_create
+
 #ifdef __cplusplus
 }
 #endif
@@ -3212,6 +3381,21 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
 #define PPD__ZERO(v) memset(&(v), 0, sizeof(v))
 /* Propagate a non-OK status. */
 #define PPD__TRY(expr) do { ppd_status ppd__s = (expr); if (ppd__s != PPD_OK) return ppd__s; } while (0)
+
+/* The hot loops (>>ad's Adam, >>enc's per-group passes, >>flow's masked
+   layers) are compiled for several ISAs and picked at load time (GCC
+   target_clones, x86-64 ELF), so a generic -O2 build still runs them with
+   AVX2 / AVX-512 vectors. Results then depend on the machine's ISA, never on
+   the thread count (determinism holds per machine). fp-contract=fast lets the
+   v3/v4 clones fuse a*b+c into one FMA (ISO C mode turns contraction off,
+   which halves the peak of these loops). PPD_NO_CLONES disables. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+#define PPD__HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__HOT
+#endif
 
 /* OpenMP pragmas compile away without -fopenmp. */
 #if defined(_OPENMP)
@@ -3671,28 +3855,38 @@ static void ppd__io_sync_dir(const char *path) {
 }
 #endif
 
+/* Open a fresh temporary file next to path for writing: *tmp (allocated,
+   ppd_free it) = path + a per-process, per-call suffix. */
+static ppd_status ppd__io_open_tmp(const char *path, char **tmp, FILE **f, ppd_err *err) {
+    char suffix[64];
+    size_t pl = strlen(path), sl;
+    int e;
+    *f = NULL;
+    ppd__io_tmp_suffix(suffix, sizeof suffix, f);
+    sl = strlen(suffix);
+    *tmp = (char *)ppd_malloc(NULL, pl + sl + 1);
+    if (!*tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
+    memcpy(*tmp, path, pl);
+    memcpy(*tmp + pl, suffix, sl + 1);
+    errno = 0;
+    *f = fopen(*tmp, "wb");
+    if (!*f) {
+        e = errno;
+        ppd_free(NULL, *tmp); *tmp = NULL;
+        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
+    }
+    return PPD_OK;
+}
+
 PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_t n, ppd_err *err) {
-    char suffix[64], *tmp;
+    char *tmp;
     const char *stage = NULL;
-    size_t pl;
     FILE *f = NULL;
     int e = 0;
     if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write: empty output path");
     if (n && !data) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "write '%s': data is NULL but n = %lu",
                                        path, (unsigned long)n);
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "write '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    if (!f) {
-        e = errno;
-        ppd_free(NULL, tmp);
-        return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
-    }
+    PPD__TRY(ppd__io_open_tmp(path, &tmp, &f, err));
     if (n && fwrite(data, 1, n, f) != n) { e = errno; stage = "write"; }
     else if (fflush(f) != 0) { e = errno; stage = "flush"; }
 #if defined(PPD__IO_POSIX)
@@ -3723,23 +3917,13 @@ PPD_API ppd_status ppd_io_write_atomic(const char *path, const void *data, size_
 }
 
 PPD_API ppd_status ppd_io_check_writable(const char *path, ppd_err *err) {
-    char suffix[64], *tmp;
-    size_t pl;
+    char *tmp;
     FILE *f = NULL;
     int e;
     if (!path || !path[0]) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "output path is empty");
-    ppd__io_tmp_suffix(suffix, sizeof suffix, &f);
-    pl = strlen(path);
-    tmp = (char *)ppd_malloc(NULL, pl + strlen(suffix) + 1);
-    if (!tmp) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "check '%s': out of memory", path);
-    memcpy(tmp, path, pl);
-    memcpy(tmp + pl, suffix, strlen(suffix) + 1);
-    errno = 0;
-    f = fopen(tmp, "wb");
-    e = errno;
-    if (f) { fclose(f); remove(tmp); }
+    PPD__TRY(ppd__io_open_tmp(path, &tmp, &f, err));
+    fclose(f); remove(tmp);
     ppd_free(NULL, tmp);
-    if (!f) return ppd_err_set(err, PPD_ERR_IO, "cannot write '%s': %s", path, ppd__io_strerror(e));
     /* an existing directory would make the final rename fail */
     f = fopen(path, "rb");
     if (f) {
@@ -4271,6 +4455,23 @@ static double ppd__ode_norm(int n, const double *e, const double *y0, const doub
     return sqrt(s / (double)n);
 }
 
+/* Illinois regula falsi, the bracket update: c (f(c) = fc) replaces b when
+   c_like_b (same sign as fb), else a; an end kept twice in a row has its f
+   halved (Dowell & Jarratt 1971). side: 0 before the first update. Shared
+   by the ODE event locator and >>line's thermal balance. */
+static void ppd__illinois_keep(double *a, double *fa, double *b, double *fb, double c, double fc, int c_like_b,
+                               int *side) {
+    if (c_like_b) {
+        *b = c; *fb = fc;
+        if (*side == -1) *fa *= 0.5;
+        *side = -1;
+    } else {
+        *a = c; *fa = fc;
+        if (*side == 1) *fb *= 0.5;
+        *side = 1;
+    }
+}
+
 static int ppd__ode_finite(int n, const double *v) {
     int i;
     for (i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
@@ -4455,15 +4656,7 @@ PPD_API ppd_status ppd_ode_integrate(const ppd_ode_desc *d, double t0, double t1
                         ppd_ode_dense(&step, tc, ye);
                         gc = d->event(d->user, tc, ye);
                         if (gc == 0.0) { ta = tb = tc; break; }
-                        if ((gc < 0) == (gb < 0)) {
-                            tb = tc; gb = gc;
-                            if (side == -1) ga *= 0.5;
-                            side = -1;
-                        } else {
-                            ta = tc; ga = gc;
-                            if (side == 1) gb *= 0.5;
-                            side = 1;
-                        }
+                        ppd__illinois_keep(&ta, &ga, &tb, &gb, tc, gc, (gc < 0) == (gb < 0), &side);
                     }
                     tc = (ta == tb) ? ta : ((fabs(ga) < fabs(gb)) ? ta : tb);
                     ppd_ode_dense(&step, tc, y);
@@ -6024,7 +6217,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
 #define PPD__RAYW 12   /* per-ray scratch doubles per cell */
 
-PPD_API void ppd_line_work_free(ppd_line_work *w) {
+PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
     ppd_free(&w->allocator, w->cells); ppd_free(&w->allocator, w->r_edge); ppd_free(&w->allocator, w->ray_buf);
     ppd_free(&w->allocator, w->tab); ppd_free(&w->allocator, w->hist); ppd_free(&w->allocator, w->acc);
@@ -6032,7 +6225,7 @@ PPD_API void ppd_line_work_free(ppd_line_work *w) {
     memset(w, 0, sizeof *w);
 }
 
-PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err) {
+PPD_API ppd_status ppd_line_work_create(ppd_line_work *w, const ppd_line_desc *desc, ppd_err *err) {
     ppd_line_desc d;
     double dv, sig_max, hq;
     int i, m, kmax;
@@ -6070,7 +6263,7 @@ PPD_API ppd_status ppd_line_work_init(ppd_line_work *w, const ppd_line_desc *des
     w->kern = (double *)ppd_malloc(&w->allocator, sizeof(double) * (size_t)(2 * kmax + 3));
     w->herm = (double *)ppd_malloc(&w->allocator, sizeof(double) * (size_t)(3 * m));
     if (!w->cells || !w->r_edge || !w->ray_buf || !w->tab || !w->hist || !w->acc || !w->tmp || !w->kern || !w->herm) {
-        ppd_line_work_free(w);
+        ppd_line_work_destroy(w);
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line: workspace allocation failed (n_rays %d, n_r %d, n_bins %d)",
                            d.n_rays, d.n_r, d.n_bins);
     }
@@ -6282,15 +6475,7 @@ static double ppd__line_th_illinois(ppd__thcell *q, double ua, double fa, double
         fc = ppd__line_th_eval(q, uc);
         if (ub != ua) *sl = (fb - fa) / (ub - ua);
         if (fabs(fc) < PPD__TH_FTOL || fabs(ub - ua) < 1e-4) return uc;
-        if ((fc > 0) == (fb > 0)) {
-            ub = uc; fb = fc;
-            if (side == -1) fa *= 0.5;
-            side = -1;
-        } else {
-            ua = uc; fa = fc;
-            if (side == 1) fb *= 0.5;
-            side = 1;
-        }
+        ppd__illinois_keep(&ua, &fa, &ub, &fb, uc, fc, (fc > 0) == (fb > 0), &side);
     }
     return uc;
 }
@@ -6973,27 +7158,27 @@ static void *ppd__arena_realloc(void *ptr, size_t sz, void *user) {
     return q;
 }
 
-PPD_API void ppd_sim_work_free(ppd_sim_work *w) {
+PPD_API void ppd_sim_work_destroy(ppd_sim_work *w) {
     if (!w) return;
     ppd_free(&w->line.allocator, w->prof);
     ppd_free(&w->line.allocator, w->arena);
-    ppd_line_work_free(&w->line);
+    ppd_line_work_destroy(&w->line);
     memset(w, 0, sizeof *w);
 }
 PPD_API void ppd_sim_work_bind(ppd_sim_work *w, const ppd_model *m) { w->model = m; }
 
-PPD_API ppd_status ppd_sim_work_init(ppd_sim_work *w, const ppd_model *m, ppd_err *err) {
+PPD_API ppd_status ppd_sim_work_create(ppd_sim_work *w, const ppd_model *m, ppd_err *err) {
     ppd_allocator al;
-    if (!w || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sim_work_init: NULL argument");
+    if (!w || !m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sim_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_line_work_init(&w->line, &m->d.line, err));
+    PPD__TRY(ppd_line_work_create(&w->line, &m->d.line, err));
     al = w->line.allocator;
     w->prof = (double *)ppd_malloc(&al, sizeof(double) * (size_t)m->d.line.n_bins);
     w->arena_cap = (size_t)1 << 20;
     w->arena = (unsigned char *)ppd_malloc(&al, w->arena_cap);
     if (!w->prof || !w->arena) {
-        ppd_sim_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sim_work_init: %d bins + 1 MiB arena", m->d.line.n_bins);
+        ppd_sim_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sim_work_create: %d bins + 1 MiB arena", m->d.line.n_bins);
     }
     w->arena_alloc.alloc_fn = ppd__arena_alloc;
     w->arena_alloc.realloc_fn = ppd__arena_realloc;
@@ -7124,28 +7309,28 @@ PPD_API ppd_status ppd_spec_stats_compute(const ppd_model *m, const float *x, pp
     dv = 2.0 * m->d.line.v_max / nb;
     base = m->d.norm == PPD_NORM_CONTINUUM ? 1.0 : 0.0;
     for (k = 0; k < nb; k++) {
-        double y = x[k] - base, v = ppd_line_vbin(&m->d.line, k);
+        double y = (double)x[k] - base, v = ppd_line_vbin(&m->d.line, k);
         s0 += y; s1 += y * v;
         if (y > peak) { peak = y; kp = k; }
     }
     if (!(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "spec_stats: no line above the continuum");
     st->centroid = s1 / s0;
     st->v_peak = ppd_line_vbin(&m->d.line, kp);
-    for (kl = 0; kl < nb && x[kl] - base < 0.5 * peak; kl++) {}
-    for (kr = nb - 1; kr >= 0 && x[kr] - base < 0.5 * peak; kr--) {}
+    for (kl = 0; kl < nb && (double)x[kl] - base < 0.5 * peak; kl++) {}
+    for (kr = nb - 1; kr >= 0 && (double)x[kr] - base < 0.5 * peak; kr--) {}
     vl = ppd_line_vbin(&m->d.line, kl);
     vr = ppd_line_vbin(&m->d.line, kr);
-    if (kl > 0) { double a = x[kl - 1] - base, b = x[kl] - base; vl -= dv * (b - 0.5 * peak) / (b - a); }
-    if (kr < nb - 1) { double a = x[kr + 1] - base, b = x[kr] - base; vr += dv * (b - 0.5 * peak) / (b - a); }
+    if (kl > 0) { double a = (double)x[kl - 1] - base, b = (double)x[kl] - base; vl -= dv * (b - 0.5 * peak) / (b - a); }
+    if (kr < nb - 1) { double a = (double)x[kr + 1] - base, b = (double)x[kr] - base; vr += dv * (b - 0.5 * peak) / (b - a); }
     st->fwhm = vr - vl;
     /* significant local maxima, merged unless separated by a real dip */
     for (k = 1; k < nb - 1 && ncand < 64; k++) {
-        double y = x[k] - base;
-        if (y >= 0.2 * peak && y >= x[k - 1] - base && y > x[k + 1] - base) {
+        double y = (double)x[k] - base;
+        if (y >= 0.2 * peak && y >= (double)x[k - 1] - base && y > (double)x[k + 1] - base) {
             if (ncand > 0) {
                 int a = cand[ncand - 1], j;
-                double lo = 1e300, ya = x[a] - base;
-                for (j = a; j <= k; j++) if (x[j] - base < lo) lo = x[j] - base;
+                double lo = 1e300, ya = (double)x[a] - base;
+                for (j = a; j <= k; j++) if ((double)x[j] - base < lo) lo = (double)x[j] - base;
                 if (lo >= 0.9 * PPD__MIN(ya, y)) { if (y > ya) cand[ncand - 1] = k; continue; }
             }
             cand[ncand++] = k;
@@ -7251,34 +7436,51 @@ PPD_API ppd_status ppd_simulate_batch(const ppd_batch_desc *bd, float *theta_out
     return PPD_OK;
 }
 
+/* The body of ppd_simulate_dataset and ppd_obs_simulate_dataset: n_threads
+   private workspaces of ws_size bytes each, made by make(ws, src, err) and
+   released by drop(ws), passed as bd's user_per_thread. */
+typedef ppd_status (*ppd__ws_make_fn)(void *ws, const void *src, ppd_err *err);
+typedef void (*ppd__ws_drop_fn)(void *ws);
+static ppd_status ppd__simulate_per_thread(ppd_batch_desc *bd, int n_threads, size_t ws_size, ppd__ws_make_fn make,
+                                           ppd__ws_drop_fn drop, const void *src, float *theta_out, float *x_out,
+                                           ppd_batch_info *info, const ppd_logger *logger, const char *what, ppd_err *err) {
+    int nt = n_threads > 0 ? n_threads : 1, t;
+    unsigned char *ws;
+    void **users;
+    ppd_status st = PPD_OK;
+    ws = (unsigned char *)ppd_calloc(NULL, (size_t)nt, ws_size);
+    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
+    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "%s: %d workspaces", what, nt); }
+    for (t = 0; t < nt && st == PPD_OK; t++) { users[t] = ws + (size_t)t * ws_size; st = make(users[t], src, err); }
+    if (st == PPD_OK) {
+        bd->user_per_thread = users;
+        bd->n_threads = nt;
+        if (logger) bd->logger = *logger;
+        st = ppd_simulate_batch(bd, theta_out, x_out, info, err);
+    }
+    for (t = 0; t < nt; t++) drop(ws + (size_t)t * ws_size);   /* calloc'd: a workspace never made is zero */
+    ppd_free(NULL, ws); ppd_free(NULL, users);
+    return st;
+}
+
+static ppd_status ppd__sim_ws_make(void *ws, const void *m, ppd_err *err) {
+    return ppd_sim_work_create((ppd_sim_work *)ws, (const ppd_model *)m, err);
+}
+static void ppd__sim_ws_drop(void *ws) { ppd_sim_work_destroy((ppd_sim_work *)ws); }
+
 PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long i0, long i1, int n_threads,
                                         float *theta_out, float *x_out, ppd_batch_info *info,
                                         const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_sim_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "simulate_dataset: model is NULL");
-    ws = (ppd_sim_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "simulate_dataset: %d workspaces", nt); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_sim_work_init(&ws[t], m, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_model_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = PPD_NPARAM;
-        bd.l = m->d.line.n_bins;
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_sim_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_model_simulator;
+    bd.d = PPD_NPARAM;
+    bd.l = m->d.line.n_bins;
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_sim_work), ppd__sim_ws_make, ppd__sim_ws_drop, m,
+                                    theta_out, x_out, info, logger, "simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */
@@ -7472,12 +7674,12 @@ static void ppd__obs_add_nuis(ppd_obs_model *om, int kind, const char *name, con
     om->nuis_info[j].lo = lo; om->nuis_info[j].hi = hi;
 }
 
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
     ppd_model_desc mdd;
     ppd_obs_desc *d;
     double vmax, dvm, sig_max = 0.0, rvmax, np;
     int k;
-    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_init: model is NULL");
+    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_create: model is NULL");
     memset(om, 0, sizeof *om);
     if (md) mdd = *md; else memset(&mdd, 0, sizeof mdd);
     if (od) om->d = *od;
@@ -7571,7 +7773,7 @@ PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, con
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_free(ppd_obs_model *om) {
+PPD_API void ppd_obs_destroy(ppd_obs_model *om) {
     if (!om) return;
     ppd_free(NULL, om->sigma_pix);
     om->sigma_pix = NULL; om->d.sigma_pix = NULL;
@@ -7599,11 +7801,11 @@ PPD_API ppd_status ppd_obs_prior_fn(void *user, ppd_rng *rng, double *theta, int
     return ppd_obs_prior_sample(om, rng, theta);
 }
 
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
     int nb, np;
-    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_init: NULL argument");
+    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_sim_work_init(&w->sim, &om->model, err));
+    PPD__TRY(ppd_sim_work_create(&w->sim, &om->model, err));
     nb = om->model.d.line.n_bins; np = om->n_pix;
     w->om = om;
     w->kcap = nb + 1;
@@ -7614,15 +7816,15 @@ PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, p
     w->edges_out = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)(np + 1));
     w->val = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)np);
     if (!w->xint || !w->conv || !w->kern || !w->edges_in || !w->edges_out || !w->val) {
-        ppd_obs_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_init: %d + %d bins", nb, np);
+        ppd_obs_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_create: %d + %d bins", nb, np);
     }
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_work_free(ppd_obs_work *w) {
+PPD_API void ppd_obs_work_destroy(ppd_obs_work *w) {
     if (!w) return;
-    ppd_sim_work_free(&w->sim);
+    ppd_sim_work_destroy(&w->sim);
     ppd_free(NULL, w->xint); ppd_free(NULL, w->conv); ppd_free(NULL, w->kern);
     ppd_free(NULL, w->edges_in); ppd_free(NULL, w->edges_out); ppd_free(NULL, w->val);
     memset(w, 0, sizeof *w);
@@ -7727,7 +7929,7 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
     for (k = 0; k < np; k++) {
         double v = ppd_obs_vpix(om, k), c = cont * (1.0 + slope * v / 100.0);
         double yc = c * (1.0 + w->val[k] / (1.0 + veil)), s = 0.0, yy;
-        if (rng) s = d->sigma_pix ? d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
+        if (rng) s = d->sigma_pix ? (double)d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
         yy = yc + (s > 0 ? s * ppd_rng_normal(rng) : 0.0);
         if (!isfinite(yy)) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "obs_simulate: pixel %d = %g", k, yy);
         y[k] = (float)yy;
@@ -7739,8 +7941,8 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (!(F > 3.0 * sF) || !(Fc > 0))
             return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: shape mode: line flux %g km/s below 3 sigma (%g)", F, sF);
         for (k = 0; k < np; k++) {
-            y[k] = (float)((y[k] - 1.0) / F);
-            if (clean) clean[k] = (float)((clean[k] - 1.0) / Fc);
+            y[k] = (float)(((double)y[k] - 1.0) / F);
+            if (clean) clean[k] = (float)(((double)clean[k] - 1.0) / Fc);
         }
     }
     return PPD_OK;
@@ -7754,36 +7956,26 @@ PPD_API ppd_status ppd_obs_simulator(void *user, const double *theta, int d, flo
     return ppd_obs_simulate(w->om, theta, x, NULL, rng, w, NULL, err);
 }
 
+static ppd_status ppd__obs_ws_make(void *ws, const void *om, ppd_err *err) {
+    return ppd_obs_work_create((ppd_obs_work *)ws, (const ppd_obs_model *)om, err);
+}
+static void ppd__obs_ws_drop(void *ws) { ppd_obs_work_destroy((ppd_obs_work *)ws); }
+
 PPD_API ppd_status ppd_obs_simulate_dataset(const ppd_obs_model *om, uint64_t seed, long i0, long i1, int n_threads,
                                             float *theta_out, float *x_out, ppd_batch_info *info,
                                             const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_obs_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_simulate_dataset: model is NULL");
-    ws = (ppd_obs_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_simulate_dataset"); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_obs_work_init(&ws[t], om, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_obs_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = om->d_theta;
-        bd.l = om->n_pix;
-        bd.prior = ppd_obs_prior_fn;
-        memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_obs_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_obs_simulator;
+    bd.d = om->d_theta;
+    bd.l = om->n_pix;
+    bd.prior = ppd_obs_prior_fn;
+    memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_obs_work), ppd__obs_ws_make, ppd__obs_ws_drop, om,
+                                    theta_out, x_out, info, logger, "obs_simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */
@@ -8128,7 +8320,7 @@ PPD_API ppd_status ppd_obs_read_file(const char *path, int err_col, ppd_obs_spec
         K = a.shape[1];
         if (err_col > (int)K) { ppd_array_free(&a, NULL); return ppd_err_set(err, PPD_ERR_FORMAT, "%s: error column %d but %d columns", path, err_col, (int)K); }
         for (i = 0; i < a.shape[0]; i++) {
-            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? a.data[i * K + (size_t)err_col - 1] : 0.0, err);
+            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? (double)a.data[i * K + (size_t)err_col - 1] : 0.0, err);
             if (st != PPD_OK) { ppd_array_free(&a, NULL); ppd_obs_spectrum_free(sp); return st; }
         }
         sp->n_cols = (int)K; sp->has_err = err_col > 0;
@@ -8328,8 +8520,8 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         double yl, yr;
         if (!mask[k]) { k++; continue; }
         for (e = k; e < n_pix && mask[e]; e++) {}
-        yl = k > 0 ? x[k - 1] : 1.0;
-        yr = e < n_pix ? x[e] : 1.0;
+        yl = k > 0 ? (double)x[k - 1] : 1.0;
+        yr = e < n_pix ? (double)x[e] : 1.0;
         for (q = k; q < e; q++) {
             double f = (q - k + 1.0) / (e - k + 1.0);
             x[q] = (float)(yl + (yr - yl) * f + med_sig * ppd_rng_normal(&rng));
@@ -8339,12 +8531,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     }
     {
         double F = 0.0, sF = 0.0;
-        for (k = 0; k < n_pix; k++) { F += (x[k] - 1.0) * dv; sF += (double)sigma[k] * sigma[k]; }
+        for (k = 0; k < n_pix; k++) { F += ((double)x[k] - 1.0) * dv; sF += (double)sigma[k] * (double)sigma[k]; }
         sF = sqrt(sF) * dv;
         inf.line_flux = F;
         if (rd.shape) {
             if (!(F > 3.0 * sF)) { st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: shape mode: line flux %g km/s is below 3 sigma (%g)", F, sF); goto done; }
-            for (k = 0; k < n_pix; k++) { x[k] = (float)((x[k] - 1.0) / F); sigma[k] = (float)(sigma[k] / F); }
+            for (k = 0; k < n_pix; k++) { x[k] = (float)(((double)x[k] - 1.0) / F); sigma[k] = (float)((double)sigma[k] / F); }
         }
     }
     for (k = 0; k < n_pix; k++)
@@ -8363,7 +8555,7 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (!y || !st || n < 2 || !(dv > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: NULL argument or n = %d", n);
     memset(st, 0, sizeof *st);
     for (k = 0; k < n; k++) {
-        double v = y[k] - base;
+        double v = (double)y[k] - base;
         s += v;
         if ((!mask || !mask[k]) && (kp < 0 || v > peak)) { peak = v; kp = k; }
     }
@@ -8371,11 +8563,11 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (kp < 0 || !(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: no line above the base %g", base);
     st->peak = peak;
     st->v_peak = v_lo + (kp + 0.5) * dv;
-    for (kl = kp; kl > 0 && y[kl - 1] - base >= 0.5 * peak; kl--) {}
-    for (kr = kp; kr < n - 1 && y[kr + 1] - base >= 0.5 * peak; kr++) {}
+    for (kl = kp; kl > 0 && (double)y[kl - 1] - base >= 0.5 * peak; kl--) {}
+    for (kr = kp; kr < n - 1 && (double)y[kr + 1] - base >= 0.5 * peak; kr++) {}
     vl = v_lo + (kl + 0.5) * dv; vr = v_lo + (kr + 0.5) * dv;
-    if (kl > 0) { double a0 = y[kl - 1] - base, b0 = y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
-    if (kr < n - 1) { double a0 = y[kr + 1] - base, b0 = y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kl > 0) { double a0 = (double)y[kl - 1] - base, b0 = (double)y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kr < n - 1) { double a0 = (double)y[kr + 1] - base, b0 = (double)y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
     st->fwhm = vr - vl;
     return PPD_OK;
 }
@@ -9688,6 +9880,18 @@ static void ppd__ad_bias_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
             }
 }
 
+/* Output of a per-channel op on x(N, C, ...) with parameter p: y shaped as
+   x (gradient if x or p needs one: *need), C channels of `inner` values. */
+static ppd_tensor *ppd__ad_chan_out(ppd_ad_tape *t, const char *op, ppd_tensor *x, ppd_tensor *p, int *need, size_t *C,
+                                    size_t *inner) {
+    ppd_tensor *y;
+    *need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, p);
+    y = ppd__ad_tensor(t, x->ndim, x->shape, *need, op);
+    *C = (size_t)x->shape[1];
+    *inner = x->size / ((size_t)x->shape[0] * *C);
+    return y;
+}
+
 PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
     const char *op = "bias";
     ppd_tensor *y;
@@ -9697,10 +9901,7 @@ PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, b);
     if (x->ndim < 2 || b->size != (size_t)x->shape[1])
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and b(C)", x, b);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, b);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, b, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -9740,10 +9941,7 @@ PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, pp
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, a);
     if (x->ndim < 2 || (a->size != 1 && a->size != (size_t)x->shape[1]))
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and a(C) or a(1)", x, a);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, a);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, a, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -10423,9 +10621,50 @@ PPD_API ppd_status ppd_adam_init(ppd_adam *opt, const ppd_adam_desc *desc, size_
     return PPD_OK;
 }
 
+/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
+   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
+static float ppd__ad_sqrt_pos(float v) {
+    uint32_t b;
+    float y;
+    memcpy(&b, &v, sizeof b);
+    b = 0x1fbd1df5u + (b >> 1);
+    memcpy(&y, &b, sizeof y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    return y;
+}
+
+/* The Adam update over n parameters (vectorised, PPD__HOT): m, v moments
+   with betas b1, b2; step = lr / bias_correction1, ibc2 = 1 /
+   sqrt(bias_correction2); l2 adds l2 * p to the gradient (torch's
+   weight_decay), decay multiplies p first (AdamW's 1 - lr wd). */
+PPD__HOT static void ppd__adam_kernel(size_t n, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
+                                      float *PPD_RESTRICT m, float *PPD_RESTRICT v, float b1, float b2,
+                                      float eps, float step, float ibc2, float l2, float decay) {
+    size_t i;
+    if (l2 == 0.0f && decay == 1.0f) {
+        for (i = 0; i < n; i++) {
+            float gi = g[i];
+            float mi = b1 * m[i] + (1.0f - b1) * gi;
+            float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+            m[i] = mi; v[i] = vi;
+            p[i] -= step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);   /* eps on sqrt(v_hat), as torch */
+        }
+        return;
+    }
+    for (i = 0; i < n; i++) {
+        float pi = p[i], gi = g[i] + l2 * pi;
+        float mi = b1 * m[i] + (1.0f - b1) * gi;
+        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+        m[i] = mi; v[i] = vi;
+        p[i] = pi * decay - step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);
+    }
+}
+
 PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad, float lr, float beta1) {
     size_t i, n;
-    float b2, eps, wd, step_size, bc2_sqrt, lr_wd;
+    float wd;
     double bc1, bc2;
     if (!opt || (opt->n && (!param || !grad))) return PPD_ERR_INVALID_ARG;
     n = opt->n;
@@ -10437,24 +10676,12 @@ PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad,
             return ppd_err_set(&opt->err, PPD_ERR_NOT_FINITE, "adam: grad[%lu] = %g at step %ld; parameters untouched",
                                (unsigned long)i, (double)grad[i], opt->t + 1);
     opt->t++;
-    b2 = opt->d.beta2; eps = opt->d.eps; wd = opt->d.weight_decay;
+    wd = opt->d.weight_decay;
     /* torch: bias corrections with the *current* beta1 and the global step */
     bc1 = 1.0 - pow((double)beta1, (double)opt->t);
-    bc2 = 1.0 - pow((double)b2, (double)opt->t);
-    step_size = (float)((double)lr / bc1);
-    bc2_sqrt = (float)sqrt(bc2);
-    lr_wd = lr * wd;
-    for (i = 0; i < n; i++) {
-        float g = grad[i], mi, vi, denom;
-        if (wd != 0.0f) {
-            if (opt->d.decoupled) param[i] *= 1.0f - lr_wd;   /* AdamW */
-            else g += wd * param[i];                          /* L2 into the gradient */
-        }
-        mi = opt->m[i] = beta1 * opt->m[i] + (1.0f - beta1) * g;
-        vi = opt->v[i] = b2 * opt->v[i] + (1.0f - b2) * g * g;
-        denom = sqrtf(vi) / bc2_sqrt + eps;                   /* eps on sqrt(v_hat), as torch */
-        param[i] -= step_size * mi / denom;
-    }
+    bc2 = 1.0 - pow((double)opt->d.beta2, (double)opt->t);
+    ppd__adam_kernel(n, param, grad, opt->m, opt->v, beta1, opt->d.beta2, opt->d.eps, (float)((double)lr / bc1),
+                     (float)(1.0 / sqrt(bc2)), opt->d.decoupled ? 0.0f : wd, opt->d.decoupled ? 1.0f - lr * wd : 1.0f);
     return PPD_OK;
 }
 
@@ -10672,7 +10899,7 @@ static void ppd__enc_uniform(ppd_rng *rng, float *w, size_t n, double bound) {
     for (i = 0; i < n; i++) w[i] = (float)((2.0 * ppd_rng_uniform(rng) - 1.0) * bound);
 }
 
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
+static ppd_status ppd__enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
     const ppd_enc_desc *d;
     int i, cin = 1;
     if (!enc || !enc->params || !rng) return ppd_err_set(enc ? &enc->err : NULL, PPD_ERR_INVALID_ARG, "enc_init_weights: NULL argument");
@@ -10726,7 +10953,7 @@ PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rn
     ppd__enc_layout(&d, enc->width, enc->n_layers, enc->grads, &enc->g);
     enc->aux_mean = 0.0f; enc->aux_std = 1.0f;
     for (i = 0; i < d.n_latent; i++) enc->theta_std[i] = 1.0f;
-    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng));
+    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng, err));
     return PPD_OK;
 }
 
@@ -10871,18 +11098,9 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* The per-group forward and backward passes (block 1's direct convolution,
    instance norm, PReLU, pooling, im2col, and the reductions below, inlined
-   into them) are compiled for several ISAs and picked at load time (GCC
-   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
-   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
-   inside dispatch on their own (>>gemm). Results then depend on the
-   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                    optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__ENC_HOT
-#endif
+   into them) are compiled for several ISAs (PPD__HOT, >>core); the GEMMs
+   inside dispatch on their own (>>gemm). */
+#define PPD__ENC_HOT PPD__HOT
 
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is
@@ -10895,8 +11113,8 @@ static double ppd__enc_sum(const float *PPD_RESTRICT a, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += a[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l];
     return s;
 }
 static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRICT b, int n) {
@@ -10906,8 +11124,8 @@ static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k] * b[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += (double)a[l] * b[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l] * (double)b[l];
     return s;
 }
 /* sum (a - m)^2 */
@@ -10918,7 +11136,7 @@ static double ppd__enc_sqdev(const float *PPD_RESTRICT a, float m, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) { float t = a[l + k] - m; acc[k] += t * t; }
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
     for (; l < n; l++) { double t = a[l] - m; s += t * t; }
     return s;
 }
@@ -11089,11 +11307,11 @@ PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c
             float *sm = c->sm + at, mx = a[0];
             double se = 0.0, f = 0.0;
             for (l = 1; l < len[4]; l++) if (a[l] > mx) mx = a[l];
-            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += sm[l]; }
-            for (l = 0; l < len[4]; l++) { sm[l] = (float)(sm[l] / se); f += (double)h[l] * sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += (double)sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = (float)((double)sm[l] / se); f += (double)h[l] * (double)sm[l]; }
             feat[k] = (float)f;
         }
-        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - e->aux_mean) / e->aux_std);
+        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - (double)e->aux_mean) / (double)e->aux_std);
         /* MLP */
         for (i = 0; i < e->n_layers; i++) {
             int ni = e->width[i], no = e->width[i + 1], last = i == e->n_layers - 1;
@@ -11118,8 +11336,8 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += x[l + k] > 0.0f ? 0.0f : dz[l + k] * x[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) ga += acc[k];
-    for (; l < n; l++) ga += x[l] > 0.0f ? 0.0f : dz[l] * x[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) ga += (double)acc[k];
+    for (; l < n; l++) ga += (double)(x[l] > 0.0f ? 0.0f : dz[l] * x[l]);
     for (l = 0; l < n; l++) dz[l] = x[l] > 0.0f ? dz[l] : a * dz[l];
     *da += (float)ga;
 }
@@ -11287,7 +11505,7 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
     int T, c, masks, team;
     size_t np, k;
@@ -11324,7 +11542,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, masks, &bad);
             if (s == PPD_OK) {
                 for (j = 0; j < gn * S; j++) {
-                    double r = (double)lat[j] - zt[(size_t)i * S + j];
+                    double r = (double)lat[j] - (double)zt[(size_t)i * S + j];
                     ch->loss += r * r;
                     ch->dlat[j] = (float)(scale * r);
                 }
@@ -11371,8 +11589,8 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
             for (g = 0; g < gn; g++)
                 for (j = 0; j < S; j++) {
-                    double z = ((double)theta[(size_t)(i + g) * S + j] - enc->theta_mean[j]) / enc->theta_std[j];
-                    double r = lat[(size_t)g * S + j] - z;
+                    double z = ((double)theta[(size_t)(i + g) * S + j] - (double)enc->theta_mean[j]) / (double)enc->theta_std[j];
+                    double r = (double)lat[(size_t)g * S + j] - z;
                     ch->loss += r * r;
                 }
         }
@@ -11390,14 +11608,14 @@ PPD_API ppd_status ppd_enc_r2_score(const float *pred, const float *truth, int n
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_r2_score: NULL argument or n = %d < 2, S = %d", n, S);
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0, sr = 0.0;
-        for (i = 0; i < n; i++) m += truth[(size_t)i * S + j];
+        for (i = 0; i < n; i++) m += (double)truth[(size_t)i * S + j];
         m /= n;
         for (i = 0; i < n; i++) {
-            double y = truth[(size_t)i * S + j], r = pred[(size_t)i * S + j] - y;
+            double y = (double)truth[(size_t)i * S + j], r = (double)pred[(size_t)i * S + j] - y;
             ss += (y - m) * (y - m);
             sr += r * r;
         }
-        r2[j] = ss > 0.0 ? 1.0 - sr / ss : NAN;
+        r2[j] = ss > 0.0 ? 1.0 - sr / ss : (double)NAN;
     }
     return PPD_OK;
 }
@@ -11621,9 +11839,9 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
     /* standardisation from the training part */
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0;
-        for (i = 0; i < tr->n_train; i++) m += theta[(size_t)tr->idx[i] * S + j];
+        for (i = 0; i < tr->n_train; i++) m += (double)theta[(size_t)tr->idx[i] * S + j];
         m /= tr->n_train;
-        for (i = 0; i < tr->n_train; i++) { double t = theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
+        for (i = 0; i < tr->n_train; i++) { double t = (double)theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
         ss = sqrt(ss / tr->n_train);
         if (!(ss > 0.0)) {
             ppd_enc_trainer_destroy(tr);
@@ -11671,7 +11889,7 @@ static void ppd__enc_gather(ppd_enc_trainer *tr, const int *idx, int b) {
     }
 }
 
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
+static ppd_status ppd__enc_trainer_epoch(ppd_enc_trainer *tr) {
     ppd_enc *e;
     int B, nb, b, S, i;
     double lr = 0.0, mom = 0.0, sum = 0.0, vsum = 0.0, vl;
@@ -11692,7 +11910,7 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (tr->d.sched_per_batch && ppd_onecycle_get(&tr->sched, tr->sched_step, &lr, &mom) != PPD_OK)
             return ppd_err_set(&tr->err, PPD_ERR_INVALID_ARG, "enc_train: schedule step %ld out of range", tr->sched_step);
         ppd__enc_gather(tr, tr->order + lo, bn);
-        s = ppd_enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
+        s = ppd__enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
         if (s == PPD_OK && !isfinite(loss)) s = PPD_ERR_NOT_FINITE;
         if (s != PPD_OK) {
             tr->stopped = 1;
@@ -11725,8 +11943,8 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (ppd_enc_forward(e, &tr->ws, tr->xb, bn, lat, &tr->err) != PPD_OK) { tr->stopped = 1; return tr->err.status; }
         for (i = 0; i < bn; i++)
             for (j = 0; j < S; j++) {
-                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - e->theta_mean[j]) / e->theta_std[j];
-                double r = lat[(size_t)i * S + j] - z;
+                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - (double)e->theta_mean[j]) / (double)e->theta_std[j];
+                double r = (double)lat[(size_t)i * S + j] - z;
                 bl += r * r;
             }
         vsum += bl;
@@ -11750,16 +11968,38 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
     return PPD_OK;
 }
 
+/* The public entry points below keep the message on the object (enc->err,
+   tr->err) as the implementation writes it and copy it into err. */
+static ppd_status ppd__enc_copy_err(ppd_status s, const ppd_err *on_obj, ppd_err *err) {
+    if (s != PPD_OK && err && on_obj && err != on_obj) *err = *on_obj;
+    return s;
+}
+
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_init_weights: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_init_weights(enc, rng), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss_grad: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_loss_grad(enc, ws, x, zt, n, dropout_seed, dropout_stream0, loss), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_epoch: trainer not created");
+    return ppd__enc_copy_err(ppd__enc_trainer_epoch(tr), &tr->err, err);
+}
+
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err) {
-    ppd_status s;
     if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_run: trainer not created");
     while (tr->epoch < tr->d.epochs && !tr->stopped)
-        if ((s = ppd_enc_trainer_epoch(tr)) != PPD_OK) { if (err) *err = tr->err; return s; }
+        PPD__TRY(ppd_enc_trainer_epoch(tr, err));
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr) {
-    if (!tr || !tr->enc) return PPD_ERR_INVALID_ARG;
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_finish: trainer not created");
     if (!tr->d.keep_final && tr->best_epoch >= 0)
         memcpy(tr->enc->params, tr->best, tr->enc->n_params * sizeof(float));
     return PPD_OK;
@@ -11870,13 +12110,13 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
     ppd_status s = PPD_OK;
     PPD__TRY(ppd_enc_trainer_create(&tr, enc, desc, x, theta, n, err));
     s = ppd_enc_trainer_run(&tr, err);
-    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr);
+    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr, NULL);
     if (result) {
         result->epochs_run = tr.epoch;
         result->best_epoch = tr.best_epoch;
         result->best_val = tr.best_val;
-        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : NAN;
-        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : NAN;
+        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : (double)NAN;
+        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : (double)NAN;
     }
     ppd_enc_trainer_destroy(&tr);
     return s;
@@ -11897,18 +12137,8 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 #define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
-   (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
-   AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
-   thread count (determinism holds per machine). PPD_NO_CLONES disables.
-   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
-   mode turns contraction off, which halves the peak of these loops). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                     optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__FLOW_HOT
-#endif
+   (PPD__HOT, >>core). */
+#define PPD__FLOW_HOT PPD__HOT
 
 /* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
    relative error ~2e-7; branch-free so the tanh loops vectorise. */
@@ -12456,14 +12686,14 @@ static ppd_status ppd__flow_zstats(int n, int dim, const float *x, const float *
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
         cnt++;
-        for (j = 0; j < dim; j++) acc[j] += row[j];
+        for (j = 0; j < dim; j++) acc[j] += (double)row[j];
     }
     if (cnt < 2) { free(acc); return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: z-score of %s needs >= 2 finite rows, got %ld", what, cnt); }
     for (j = 0; j < dim; j++) acc[j] /= (double)cnt;
     for (i = 0; i < n; i++) {
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
-        for (j = 0; j < dim; j++) { double dv = row[j] - acc[j]; acc[dim + j] += dv * dv; }
+        for (j = 0; j < dim; j++) { double dv = (double)row[j] - acc[j]; acc[dim + j] += dv * dv; }
     }
     for (j = 0; j < dim; j++) {
         double s = sqrt(acc[dim + j] / (double)(cnt - 1));
@@ -12513,12 +12743,14 @@ typedef struct ppd__flow_ws {
     float *ld;       /* (B) sum log scale */
     float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
+    float *dcm;      /* (C,B) room for dc */
+    float *dc;       /* NULL, or dcm: the backward pass then adds d loss / d c (standardised) */
 } ppd__flow_ws;
 
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H + C) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -12537,6 +12769,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->dh2 = w->mem + o; o += H * B;
     w->dout = w->mem + o; o += 2 * D * B;
     w->dg = w->mem + o; o += H * B;
+    w->dcm = w->mem + o; o += C * B;
     (void)o;
     return PPD_OK;
 }
@@ -12661,6 +12894,20 @@ static void ppd__flow_lp(const ppd_flow *f, const ppd__flow_ws *w, int nb, float
     }
 }
 
+/* d c(C,B) += Wc^T dg(H,B) for block params p: the context's gradient
+   through the block's context layer (joint training of an embedding net). */
+static void ppd__flow_ctx_bwd(const ppd_flow *f, const float *p, const float *dg, float *dc, int B) {
+    int H = f->h, C = f->c, k, j, b;
+    for (k = 0; k < H; k++) {
+        const float *wr = p + f->off_wc + (size_t)k * C, *dgk = dg + (size_t)k * B;
+        for (j = 0; j < C; j++) {
+            const float wv = wr[j];
+            float *dcj = dc + (size_t)j * B;
+            for (b = 0; b < B; b++) dcj[b] += wv * dgk[b];
+        }
+    }
+}
+
 /* Backward of loss = -sum_b wt[b] * log q_b. Accumulates parameter grads into
    g (if non-NULL) and leaves d loss / d u0 in w->du (feature-major). */
 static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, float *grad, int shared_ctx) {
@@ -12710,10 +12957,11 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
             for (q = 0; q < n; q++) dh[q] *= 1.0f - h[q] * h[q];   /* d a0 */
             if (gp) ppd__flow_rows_bwd_w(D, f->len_in, H, dh, u, gp + f->off_w0, gp + f->off_b0, B);
             ppd__flow_rows_bwd_x(p + f->off_w0, D, f->len_in, H, dh, du, B);
-            if (gp && C > 0) {
+            if ((gp || w->dc) && C > 0) {
                 float *dg = w->dg;
                 for (q = 0; q < n; q++) dg[q] = dh[q] * (1.0f - g[q] * g[q]);
-                if (shared_ctx) {
+                if (w->dc) ppd__flow_ctx_bwd(f, p, dg, w->dc, B);
+                if (gp && shared_ctx) {
                     /* all columns of c equal: dW = (sum_b dg) c^T */
                     int k, j;
                     for (k = 0; k < H; k++) {
@@ -12722,7 +12970,7 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
                         gp[f->off_bc + k] += sdg;
                         for (j = 0; j < C; j++) gp[f->off_wc + (size_t)k * C + j] += sdg * w->c[(size_t)j * B];
                     }
-                } else {
+                } else if (gp) {
                     int k;
                     for (k = 0; k < H; k++) {
                         int j;
@@ -13043,6 +13291,7 @@ typedef struct ppd__flow_tws {
     float *wt;       /* (nth, B) */
     float *lp;       /* (nth, B) */
     ppd__team team;  /* threads that run the nth chunks (same bits for any) */
+    float *dctx;     /* NULL, or (n,c): step_grad writes d loss / d ctx (raw units) */
 } ppd__flow_tws;
 
 static void ppd__flow_tws_free(const ppd_flow *f, ppd__flow_tws *tw) {
@@ -13065,6 +13314,15 @@ static ppd_status ppd__flow_tws_alloc(const ppd_flow *f, int nth, int B, ppd__fl
     for (i = 0; i < nth; i++)
         if (ppd__flow_ws_alloc(f, B, &tw->w[i], err) != PPD_OK) { ppd__flow_tws_free(f, tw); return PPD_ERR_OUT_OF_MEMORY; }
     return PPD_OK;
+}
+
+/* d loss / d ctx of rows [0,nb) from w->dc: undo the context z-score. */
+static void ppd__flow_dctx_store(const ppd_flow *f, const ppd__flow_ws *w, int nb, float *dctx) {
+    int C = f->c, i, j;
+    for (j = 0; j < C; j++) {
+        float is = 1.0f / f->ctx_std[j];
+        for (i = 0; i < nb; i++) dctx[(size_t)i * C + j] = w->dc[(size_t)j * w->B + i] * is;
+    }
 }
 
 /* rows split in nth contiguous chunks of ceil(n/nth); n <= nth * B. Returns sum of log q. */
@@ -13091,12 +13349,16 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         ppd__flow_fwd(f, w, 0);
         for (b = 0; b < tw->B; b++) { wt[b] = b < nb ? 1.0f / (float)n : 0.0f; lp[b] = 0.0f; }
         ppd__flow_lp(f, w, nb, lp);
+        w->dc = tw->dctx && f->c > 0 ? w->dcm : NULL;
+        if (w->dc) memset(w->dc, 0, sizeof(float) * (size_t)f->c * tw->B);
         if (need_grad) ppd__flow_bwd(f, w, wt, g, 0);
+        if (w->dc) ppd__flow_dctx_store(f, w, nb, tw->dctx + (size_t)r0 * f->c);
+        w->dc = NULL;
     }
     ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
         int b;
-        for (b = 0; b < tw->B; b++) tot += tw->lp[(size_t)ti * tw->B + b];
+        for (b = 0; b < tw->B; b++) tot += (double)tw->lp[(size_t)ti * tw->B + b];
         if (need_grad && ti > 0) {
             const float *g = tw->g + (size_t)(ti - 1) * P;
             for (q = 0; q < P; q++) grad[q] += g[q];
@@ -13115,6 +13377,24 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
     if (nth > n) nth = n;
     per = (n + nth - 1) / nth;
     PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
+    ppd__flow_tws_free(f, &tw);
+    if (loss) *loss = (float)(-tot / n);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err) {
+    ppd__flow_tws tw;
+    int nth = n_threads < 1 ? 1 : n_threads, per;
+    double tot;
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_loss_grad_ctx"));
+    if (n < 1 || !dctx || f->c < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_loss_grad_ctx: n = %d (want >= 1), dctx NULL or a context-free flow", n);
+    if (nth > n) nth = n;
+    per = (n + nth - 1) / nth;
+    PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tw.dctx = dctx;
     tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
     ppd__flow_tws_free(f, &tw);
     if (loss) *loss = (float)(-tot / n);
@@ -13183,7 +13463,7 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
         double *hi = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
         s = pk && lo && hi ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_deserialize: prior");
         for (i = 0; s == PPD_OK && i < d.d; i++) {
-            int32_t k;
+            int32_t k = 0;
             s = ppd_rd_i32(r, &k, "prior kind");
             if (s == PPD_OK) s = ppd_rd_f64(r, &lo[i], "prior lo");
             if (s == PPD_OK) s = ppd_rd_f64(r, &hi[i], "prior hi");
@@ -13250,30 +13530,30 @@ static void ppd__flow_gather(const ppd_flow_trainer *tr, const int *rows, int n,
     }
 }
 
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err) {
     ppd_flow_train_desc d;
     const ppd_allocator *a;
     int i, bsz, nth, per;
     ppd_status s;
-    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: tr is NULL");
+    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: tr is NULL");
     memset(tr, 0, sizeof *tr);
-    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_init"));
-    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: n = %d rows, need >= 2", n);
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_create"));
+    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: n = %d rows, need >= 2", n);
     for (i = 0; f->has_tf && i < n; i++)
         if (ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
-            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_init");
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_create");
     memset(&d, 0, sizeof d);
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
     if (!(d.lr > 0.0f) || !(d.val_frac >= 0.0f && d.val_frac < 1.0f))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)d.lr, (double)d.val_frac);
     for (i = 0; i < n; i++)
         if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || (f->c > 0 && !ppd__flow_row_finite(ctx + (size_t)i * f->c, f->c)))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_init: row %d has a non-finite value (drop such rows first)", i);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_create: row %d has a non-finite value (drop such rows first)", i);
     a = &f->allocator;
     tr->d = d; tr->flow = f; tr->theta = theta; tr->ctx = ctx; tr->n = n;
-    tr->n_val = (int)((double)n * d.val_frac);
+    tr->n_val = (int)((double)n * (double)d.val_frac);
     if (tr->n_val >= n) tr->n_val = n - 1;
     tr->n_train = n - tr->n_val;
     bsz = d.batch < tr->n_train ? d.batch : tr->n_train;
@@ -13292,10 +13572,20 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     tr->ws = ppd_calloc(a, 1, sizeof(ppd__flow_tws));
     if (!tr->idx || !tr->m || !tr->v || !tr->best || !tr->bth || !tr->bcx || !tr->vth || !tr->vcx || !tr->ws) {
         ppd_flow_trainer_destroy(tr);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: buffers for %d rows", n);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: buffers for %d rows", n);
     }
     if ((s = ppd__flow_tws_alloc(f, nth, per, (ppd__flow_tws *)tr->ws, err)) != PPD_OK) {
         ppd_free(a, tr->ws); tr->ws = NULL; ppd_flow_trainer_destroy(tr); return s;
+    }
+    {   /* torch's Adam (betas 0.9 / 0.999, eps 1e-8), lr per epoch */
+        ppd_adam_desc ad;
+        memset(&ad, 0, sizeof ad);
+        ad.lr = d.lr;
+        if ((s = ppd_adam_init(&tr->adam, &ad, f->n_params, tr->m, tr->v)) != PPD_OK) {
+            s = ppd_err_set(err, s, "flow_trainer_create: %s", tr->adam.err.msg);
+            ppd_flow_trainer_destroy(tr);
+            return s;
+        }
     }
     ppd_rng_seed(&tr->rng, d.seed, 0x5452u /* "TR" */);
     for (i = 0; i < n; i++) tr->idx[i] = i;
@@ -13305,7 +13595,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
         /* statistics from the training split only */
         float *th = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * f->d);
         float *cx = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * (f->c > 0 ? f->c : 1));
-        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: z-score"); }
+        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: z-score"); }
         ppd__flow_gather(tr, tr->idx, tr->n_train, th, cx);
         s = tr->n_train >= 2 ? ppd_flow_set_zscore(f, tr->n_train, th, f->c > 0 ? cx : NULL, err) : PPD_OK;
         ppd_free(a, th); ppd_free(a, cx);
@@ -13315,33 +13605,6 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     tr->best_val = -HUGE_VAL;
     tr->best_epoch = -1;
     return PPD_OK;
-}
-
-/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
-   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
-static float ppd__flow_sqrt_pos(float v) {
-    uint32_t b;
-    float y;
-    memcpy(&b, &v, sizeof b);
-    b = 0x1fbd1df5u + (b >> 1);
-    memcpy(&y, &b, sizeof y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    return y;
-}
-
-PPD__FLOW_HOT static void ppd__flow_adam_kernel(size_t P, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
-                                  float *PPD_RESTRICT m, float *PPD_RESTRICT v, float step, float ibc2) {
-    const float b1 = 0.9f, b2 = 0.999f, eps = 1e-8f;
-    size_t i;
-    for (i = 0; i < P; i++) {
-        float gi = g[i];
-        float mi = b1 * m[i] + (1.0f - b1) * gi;
-        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
-        m[i] = mi; v[i] = vi;
-        p[i] -= step * mi / (ppd__flow_sqrt_pos(vi) * ibc2 + eps);
-    }
 }
 
 /* sum of squares in 8 fixed double lanes (vectorisable, order fixed) */
@@ -13355,17 +13618,6 @@ PPD__FLOW_HOT static double ppd__flow_sumsq(const float *PPD_RESTRICT g, size_t 
     return s;
 }
 
-static ppd_status ppd__flow_adam(ppd_flow_trainer *tr, float lr) {
-    ppd_flow *f = tr->flow;
-    double bc1, bc2;
-    tr->t++;
-    bc1 = 1.0 - pow(0.9, (double)tr->t);
-    bc2 = 1.0 - pow(0.999, (double)tr->t);
-    ppd__flow_adam_kernel(f->n_params, f->params, f->grads, tr->m, tr->v,
-                          (float)((double)lr / bc1), (float)(1.0 / sqrt(bc2)));
-    return PPD_OK;
-}
-
 static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) {
     ppd_flow *f = tr->flow;
     float *lp;
@@ -13376,7 +13628,7 @@ static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) 
     lp = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)tr->n_val);
     if (!lp) { *st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: validation buffer"); return 0.0; }
     *st = ppd_flow_log_prob(f, tr->n_val, tr->vth, f->c > 0 ? tr->vcx : NULL, lp, tr->d.n_threads, err);
-    for (i = 0; i < tr->n_val; i++) s += lp[i];
+    for (i = 0; i < tr->n_val; i++) s += (double)lp[i];
     ppd_free(&f->allocator, lp);
     return s / tr->n_val;
 }
@@ -13395,7 +13647,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
     steps = tr->n_train / bsz;
     lr = tr->d.lr;
     if (tr->d.lr_cosine)
-        lr = (float)(tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
+        lr = (float)((double)tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
     for (st = 0; st < steps; st++) {
         double sum;
         float norm = 0.0f;
@@ -13404,7 +13656,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
         ppd__flow_gather(tr, tr->idx + (size_t)st * bsz, bsz, tr->bth, tr->bcx);
         sum = ppd__flow_step_grad(f, (ppd__flow_tws *)tr->ws, bsz, tr->bth, f->c > 0 ? tr->bcx : NULL, f->grads, 1);
         if (!isfinite(sum))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, tr->d.lr);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, (double)tr->d.lr);
         nn = ppd__flow_sumsq(f->grads, f->n_params);
         norm = (float)sqrt(nn);
         if (!isfinite(norm))
@@ -13413,7 +13665,8 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
             float c = tr->d.clip / (norm + 1e-6f);
             if (c < 1.0f) for (q = 0; q < f->n_params; q++) f->grads[q] *= c;
         }
-        ppd__flow_adam(tr, lr);
+        if ((s = ppd_adam_step(&tr->adam, f->params, f->grads, lr, tr->adam.d.beta1)) != PPD_OK)
+            return ppd_err_set(err, s, "flow training: epoch %d step %d: %s", tr->epoch + 1, st + 1, tr->adam.err.msg);
         tot += sum;
     }
     tr->last_train = tot / ((double)steps * bsz);
@@ -13462,7 +13715,7 @@ PPD_API ppd_status ppd_flow_trainer_save(const ppd_flow_trainer *tr, ppd_buf *b)
     ppd_buf_put_f32s(b, tr->m, f->n_params);
     ppd_buf_put_f32s(b, tr->v, f->n_params);
     ppd_buf_put_f32s(b, tr->best, f->n_params);
-    ppd_buf_put_u64(b, (uint64_t)tr->t);
+    ppd_buf_put_u64(b, (uint64_t)tr->adam.t);
     ppd_buf_put_f64(b, tr->best_val);
     ppd_buf_put_i32(b, tr->best_epoch); ppd_buf_put_i32(b, tr->epoch);
     ppd_buf_put_i32(b, tr->bad_epochs); ppd_buf_put_i32(b, tr->done);
@@ -13507,7 +13760,7 @@ PPD_API ppd_status ppd_flow_trainer_load(ppd_flow_trainer *tr, ppd_rd *r, ppd_er
     PPD__TRY(ppd_rd_f32s(r, tr->m, f->n_params, "adam m"));
     PPD__TRY(ppd_rd_f32s(r, tr->v, f->n_params, "adam v"));
     PPD__TRY(ppd_rd_f32s(r, tr->best, f->n_params, "best weights"));
-    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->t = (long)u;
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->adam.t = (long)u;
     PPD__TRY(ppd_rd_f64(r, &tr->best_val, "best val"));
     PPD__TRY(ppd_rd_i32(r, &iv, "best epoch")); tr->best_epoch = iv;
     PPD__TRY(ppd_rd_i32(r, &iv, "epoch")); tr->epoch = iv;
@@ -13533,7 +13786,7 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err) {
     ppd_flow_trainer tr;
     ppd_status s;
-    PPD__TRY(ppd_flow_trainer_init(&tr, f, desc, n, theta, ctx, err));
+    PPD__TRY(ppd_flow_trainer_create(&tr, f, desc, n, theta, ctx, err));
     s = ppd_flow_trainer_run(&tr, err);
     ppd_flow_trainer_restore_best(&tr);
     if (s != PPD_OK) { ppd_flow_trainer_destroy(&tr); return s; }
@@ -13542,15 +13795,713 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
 }
 
 /* =========================================================================
+   >>emb (implementation)
+   ========================================================================= */
+#define PPD__EMB_VERSION 1u
+#define PPD__EMB_CHUNK 256      /* rows per tape pass in inference */
+#define PPD__EMB_MAXW 4096
+
+static ppd_status ppd__emb_check_desc(const ppd_emb_desc *d, ppd_err *err) {
+    int l;
+    if (d->kind != PPD_EMB_MLP && d->kind != PPD_EMB_CNN)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: kind %d (want PPD_EMB_MLP or PPD_EMB_CNN)", d->kind);
+    if (d->n_in < 1 || d->n_out < 1 || d->n_out > PPD__EMB_MAXW)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: n_in = %d (want >= 1), n_out = %d (want 1..%d)", d->n_in, d->n_out, PPD__EMB_MAXW);
+    if (d->n_layers < 1 || d->n_layers > PPD_EMB_MAX_LAYERS)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: %d layers (want 1..%d)", d->n_layers, PPD_EMB_MAX_LAYERS);
+    for (l = 0; l < d->n_layers; l++)
+        if (d->width[l] < 1 || d->width[l] > PPD__EMB_MAXW)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: layer %d has width %d (want 1..%d)", l + 1, d->width[l], PPD__EMB_MAXW);
+    if (d->kernel < 0 || d->kernel > 255) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb: kernel %d (want 1..255, 0 -> 5)", d->kernel);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_parse(const char *spec, ppd_emb_desc *desc, ppd_err *err) {
+    const char *p;
+    char *e;
+    long v;
+    if (!desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_parse: desc is NULL");
+    memset(desc, 0, sizeof *desc);
+    if (!spec) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_parse: spec is NULL");
+    if (!strncmp(spec, "mlp:", 4)) desc->kind = PPD_EMB_MLP;
+    else if (!strncmp(spec, "cnn:", 4)) desc->kind = PPD_EMB_CNN;
+    else return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': want mlp:W1,W2,... or cnn:C1,C2,... (optionally :OUT)", spec);
+    p = spec + 4;
+    for (;;) {
+        if (desc->n_layers == PPD_EMB_MAX_LAYERS)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': more than %d layers", spec, PPD_EMB_MAX_LAYERS);
+        if (*p < '0' || *p > '9') return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': a layer width must be a positive integer", spec);
+        v = strtol(p, &e, 10);
+        if (v < 1 || v > PPD__EMB_MAXW) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': width %ld out of 1..%d", spec, v, PPD__EMB_MAXW);
+        desc->width[desc->n_layers++] = (int)v;
+        p = e;
+        if (*p != ',') break;
+        p++;
+    }
+    if (*p == ':') {
+        p++;
+        if (*p < '0' || *p > '9') return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': the output size after ':' must be a positive integer", spec);
+        v = strtol(p, &e, 10);
+        if (v < 1 || v > PPD__EMB_MAXW) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': output size %ld out of 1..%d", spec, v, PPD__EMB_MAXW);
+        desc->n_out = (int)v;
+        p = e;
+    }
+    if (*p) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "embedding '%s': unexpected '%s'", spec, p);
+    return PPD_OK;
+}
+
+/* CNN lengths after each conv block; 0 if a block would get < 2 bins to pool. */
+static int ppd__emb_lengths(ppd_emb *e) {
+    int l, k = e->d.kernel;
+    e->len[0] = e->d.n_in;
+    for (l = 0; l < e->d.n_layers; l++) {
+        int lc = e->len[l] + 2 * (k / 2) - k + 1;
+        if (lc < 2) return 0;
+        e->len[l + 1] = (lc - 2) / 2 + 1;
+    }
+    return 1;
+}
+
+/* floats of layer l's weight and bias (l = n_layers: the output layer) */
+static void ppd__emb_layer_size(const ppd_emb *e, int l, size_t *nw, size_t *nb) {
+    const ppd_emb_desc *d = &e->d;
+    int last = d->n_layers - 1;
+    if (l == d->n_layers) {
+        size_t in = d->kind == PPD_EMB_MLP ? (size_t)d->width[last] : (size_t)d->width[last] * (size_t)e->len[d->n_layers];
+        *nw = (size_t)d->n_out * in; *nb = (size_t)d->n_out;
+    } else if (d->kind == PPD_EMB_MLP) {
+        *nw = (size_t)d->width[l] * (size_t)(l == 0 ? d->n_in : d->width[l - 1]); *nb = (size_t)d->width[l];
+    } else {
+        *nw = (size_t)d->width[l] * (size_t)(l == 0 ? 1 : d->width[l - 1]) * (size_t)d->kernel; *nb = (size_t)d->width[l];
+    }
+}
+
+PPD_API void ppd_emb_destroy(ppd_emb *e) {
+    ppd_allocator a;
+    if (!e) return;
+    a = e->d.allocator;
+    ppd_free(&a, e->params); ppd_free(&a, e->grads); ppd_free(&a, e->x_mean); ppd_free(&a, e->x_std);
+    memset(e, 0, sizeof *e);
+}
+
+PPD_API ppd_status ppd_emb_create(ppd_emb *e, const ppd_emb_desc *desc, ppd_rng *rng, ppd_err *err) {
+    int l, j;
+    size_t off = 0, nw, nb, q;
+    if (!e || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_create: NULL argument");
+    memset(e, 0, sizeof *e);
+    e->d = *desc;
+    if (e->d.kernel == 0) e->d.kernel = 5;
+    PPD__TRY(ppd__emb_check_desc(&e->d, err));
+    if (e->d.kind == PPD_EMB_CNN && !ppd__emb_lengths(e))
+        return ppd_err_set(err, PPD_ERR_SHAPE, "emb: x of %d bins is too short for %d conv+pool blocks (kernel %d)", e->d.n_in, e->d.n_layers, e->d.kernel);
+    for (l = 0; l <= e->d.n_layers; l++) { ppd__emb_layer_size(e, l, &nw, &nb); e->n_params += nw + nb; }
+    e->params = (float *)ppd_calloc(&e->d.allocator, e->n_params, sizeof(float));
+    e->grads = (float *)ppd_calloc(&e->d.allocator, e->n_params, sizeof(float));
+    e->x_mean = (float *)ppd_calloc(&e->d.allocator, (size_t)e->d.n_in, sizeof(float));
+    e->x_std = (float *)ppd_malloc(&e->d.allocator, sizeof(float) * (size_t)e->d.n_in);
+    if (!e->params || !e->grads || !e->x_mean || !e->x_std) {
+        ppd_emb_destroy(e);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "emb_create: %lu parameters", (unsigned long)e->n_params);
+    }
+    for (j = 0; j < e->d.n_in; j++) e->x_std[j] = 1.0f;
+    for (l = 0; rng && l <= e->d.n_layers; l++) {
+        /* torch nn.Linear / nn.Conv1d: U(+-1/sqrt(fan_in)) for weight and bias */
+        float bound;
+        ppd__emb_layer_size(e, l, &nw, &nb);
+        bound = 1.0f / sqrtf((float)(nw / nb));
+        for (q = 0; q < nw + nb; q++) e->params[off + q] = (2.0f * ppd_rng_uniform_f(rng) - 1.0f) * bound;
+        off += nw + nb;
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_set_zscore(ppd_emb *e, int n, const float *x, ppd_err *err) {
+    int L, i, j, cols;
+    if (!e || !e->params || !x || n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_set_zscore: NULL argument or n = %d < 2", n);
+    L = e->d.n_in;
+    for (i = 0; i < n * L; i++)
+        if (!isfinite(x[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "emb_set_zscore: x[%d][%d] is not finite", i / L, i % L);
+    /* MLP: one (mean, sd) per feature; CNN: one for all bins */
+    cols = e->d.kind == PPD_EMB_MLP ? L : 1;
+    for (j = 0; j < cols; j++) {
+        double mu = 0.0, var = 0.0, sd;
+        int k0 = cols == 1 ? 0 : j, k1 = cols == 1 ? L : j + 1, k;
+        for (i = 0; i < n; i++) for (k = k0; k < k1; k++) mu += (double)x[(size_t)i * L + k];
+        mu /= (double)n * (k1 - k0);
+        for (i = 0; i < n; i++) for (k = k0; k < k1; k++) { double d = (double)x[(size_t)i * L + k] - mu; var += d * d; }
+        sd = sqrt(var / ((double)n * (k1 - k0) - 1.0));
+        if (!(sd > 1e-12 * (fabs(mu) + 1e-30))) sd = 1.0;   /* a constant feature carries nothing */
+        for (k = k0; k < k1; k++) { e->x_mean[k] = (float)mu; e->x_std[k] = (float)sd; }
+    }
+    return PPD_OK;
+}
+
+/* a parameter leaf at *off (shape from dims), gradient into e->grads if need */
+static ppd_status ppd__emb_leaf(ppd_ad_tape *t, const ppd_emb *e, size_t *off, int need, int ndim, const int *shape,
+                                ppd_tensor **out) {
+    size_t n = 1;
+    int i;
+    ppd_status s;
+    for (i = 0; i < ndim; i++) n *= (size_t)shape[i];
+    s = ppd_ad_leaf(t, e->params + *off, need ? e->grads + *off : NULL, ndim, shape, out);
+    *off += n;
+    return s;
+}
+
+PPD_API ppd_status ppd_emb_forward_tape(const ppd_emb *e, ppd_ad_tape *t, int n, const float *x, int need_grad,
+                                        ppd_tensor **out) {
+    const ppd_emb_desc *d;
+    ppd_tensor *h = NULL, *w = NULL, *b = NULL, *y = NULL;
+    float *xs;
+    size_t off = 0, i;
+    int l, L, j, shp[3];
+    if (!t) return PPD_ERR_INVALID_ARG;
+    if (t->err.status) return t->err.status;
+    if (!e || !e->params || !x || !out || n < 1)
+        return ppd__ad_fail(t, PPD_ERR_INVALID_ARG, "emb_forward: NULL argument, net not created, or n = %d < 1", n);
+    d = &e->d;
+    L = d->n_in;
+    need_grad = need_grad && !t->no_grad;
+    PPD__TRY(ppd_ad_alloc(t, (size_t)n * L, &xs));
+    for (i = 0; i < (size_t)n; i++)
+        for (j = 0; j < L; j++) xs[i * L + j] = (x[i * L + j] - e->x_mean[j]) / e->x_std[j];
+    shp[0] = n; shp[1] = d->kind == PPD_EMB_MLP ? L : 1; shp[2] = L;
+    PPD__TRY(ppd_ad_leaf(t, xs, NULL, d->kind == PPD_EMB_MLP ? 2 : 3, shp, &h));
+    for (l = 0; l < d->n_layers; l++) {
+        int cin = l == 0 ? (d->kind == PPD_EMB_MLP ? L : 1) : d->width[l - 1];
+        if (d->kind == PPD_EMB_MLP) {
+            shp[0] = d->width[l]; shp[1] = cin;
+            ppd__emb_leaf(t, e, &off, need_grad, 2, shp, &w);
+            ppd__emb_leaf(t, e, &off, need_grad, 1, shp, &b);
+            ppd_ad_linear(t, h, w, b, &y);
+            ppd_ad_elu(t, y, 1.0f, &h);
+        } else {
+            shp[0] = d->width[l]; shp[1] = cin; shp[2] = d->kernel;
+            ppd__emb_leaf(t, e, &off, need_grad, 3, shp, &w);
+            ppd__emb_leaf(t, e, &off, need_grad, 1, shp, &b);
+            ppd_ad_conv1d(t, h, w, b, 1, d->kernel / 2, &y);
+            ppd_ad_elu(t, y, 1.0f, &h);
+            ppd_ad_maxpool1d(t, h, 2, 2, &y);
+            h = y;
+        }
+        if (t->err.status) return t->err.status;
+    }
+    if (d->kind == PPD_EMB_CNN) {
+        shp[0] = n; shp[1] = d->width[d->n_layers - 1] * e->len[d->n_layers];
+        PPD__TRY(ppd_ad_reshape(t, h, 2, shp, &y));
+        h = y;
+    }
+    shp[0] = d->n_out; shp[1] = h->shape[1];
+    ppd__emb_leaf(t, e, &off, need_grad, 2, shp, &w);
+    ppd__emb_leaf(t, e, &off, need_grad, 1, shp, &b);
+    return ppd_ad_linear(t, h, w, b, out);
+}
+
+/* arena bytes for a pass over `rows` rows: activations and their gradients,
+   op caches, plus slack for tensor headers and alignment */
+static size_t ppd__emb_arena_bytes(const ppd_emb *e, int rows) {
+    const ppd_emb_desc *d = &e->d;
+    size_t per = (size_t)d->n_in * 2 + (size_t)d->n_out * 2, extra = 0;
+    int l;
+    for (l = 0; l < d->n_layers; l++) {
+        if (d->kind == PPD_EMB_MLP) per += (size_t)d->width[l] * 4;
+        else {
+            size_t lc = (size_t)e->len[l] + 2 * (size_t)(d->kernel / 2) - (size_t)d->kernel + 1;
+            size_t cin = l == 0 ? 1 : (size_t)d->width[l - 1];
+            per += (size_t)d->width[l] * (lc * 4 + (size_t)e->len[l + 1] * 3);
+            extra += cin * (size_t)d->kernel * lc * 2;
+        }
+    }
+    return (per * (size_t)rows + extra) * sizeof(float) * 3 / 2 + ((size_t)1 << 20);
+}
+
+static ppd_status ppd__emb_tape(const ppd_emb *e, int rows, int n_threads, ppd_ad_tape *t, ppd_err *err) {
+    ppd_ad_desc ad;
+    memset(&ad, 0, sizeof ad);
+    ad.arena_bytes = ppd__emb_arena_bytes(e, rows);
+    ad.max_nodes = 8 * PPD_EMB_MAX_LAYERS + 16;
+    ad.n_threads = n_threads > 0 ? n_threads : 1;
+    ad.allocator = e->d.allocator;
+    if (ppd_ad_tape_create(t, &ad) != PPD_OK) return ppd_err_set(err, t->err.status, "emb: %s", t->err.msg);
+    return PPD_OK;
+}
+
+/* e(x) for n rows on tape t in no-grad mode, PPD__EMB_CHUNK rows per pass */
+static ppd_status ppd__emb_infer(const ppd_emb *e, ppd_ad_tape *t, int n, const float *x, float *out, ppd_err *err) {
+    int r0, was = t->no_grad;
+    ppd_status s = PPD_OK;
+    ppd_ad_set_no_grad(t, 1);
+    for (r0 = 0; r0 < n && s == PPD_OK; r0 += PPD__EMB_CHUNK) {
+        int nb = PPD__MIN(PPD__EMB_CHUNK, n - r0);
+        ppd_tensor *y;
+        ppd_ad_tape_reset(t);
+        if ((s = ppd_emb_forward_tape(e, t, nb, x + (size_t)r0 * e->d.n_in, 0, &y)) != PPD_OK)
+            s = ppd_err_set(err, s, "emb_forward: %s", t->err.msg);
+        else memcpy(out + (size_t)r0 * e->d.n_out, y->data, sizeof(float) * (size_t)nb * e->d.n_out);
+    }
+    ppd_ad_tape_reset(t);
+    ppd_ad_set_no_grad(t, was);
+    return s;
+}
+
+PPD_API ppd_status ppd_emb_forward(const ppd_emb *e, int n, const float *x, float *out, int n_threads, ppd_err *err) {
+    ppd_ad_tape t;
+    ppd_status s;
+    if (!e || !e->params || !x || !out || n < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_forward: NULL argument, net not created, or n = %d < 1", n);
+    PPD__TRY(ppd__emb_tape(e, PPD__MIN(n, PPD__EMB_CHUNK), n_threads, &t, err));
+    s = ppd__emb_infer(e, &t, n, x, out, err);
+    ppd_ad_tape_destroy(&t);
+    return s;
+}
+
+/* One joint step on n rows: tape forward through e, the flow's loss with
+   d loss / d context, that gradient back through the tape. Gradients
+   written to f->grads and e->grads; *sum_lp = sum of log q. */
+static ppd_status ppd__emb_joint_step(ppd_emb *e, ppd_flow *f, ppd_ad_tape *t, ppd__flow_tws *tw, int n,
+                                      const float *theta, const float *x, double *sum_lp, ppd_err *err) {
+    ppd_tensor *ctx;
+    float *dctx;
+    ppd_ad_tape_reset(t);
+    memset(e->grads, 0, sizeof(float) * e->n_params);
+    if (ppd_emb_forward_tape(e, t, n, x, 1, &ctx) != PPD_OK || ppd_ad_alloc(t, (size_t)n * f->c, &dctx) != PPD_OK)
+        return ppd_err_set(err, t->err.status, "emb: %s", t->err.msg);
+    tw->dctx = dctx;
+    *sum_lp = ppd__flow_step_grad(f, tw, n, theta, ctx->data, f->grads, 1);
+    tw->dctx = NULL;
+    if (!isfinite(*sum_lp)) return PPD_ERR_NOT_FINITE;   /* the caller names the step */
+    if (ppd_ad_backward_seed(t, ctx, dctx) != PPD_OK) return ppd_err_set(err, t->err.status, "emb: %s", t->err.msg);
+    return PPD_OK;
+}
+
+static ppd_status ppd__emb_flow_check(const ppd_emb *e, const ppd_flow *f, int n, const float *theta, const float *x,
+                                      ppd_err *err, const char *fn) {
+    if (!e || !e->params || !f || !f->params || !theta || !x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "%s: NULL argument or a net not created", fn);
+    if (n < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "%s: n = %d, want >= 1", fn, n);
+    if (f->c != e->d.n_out)
+        return ppd_err_set(err, PPD_ERR_SHAPE, "%s: the flow's context has %d values, the embedding gives %d", fn, f->c, e->d.n_out);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_emb_flow_loss_grad(ppd_emb *e, ppd_flow *f, ppd_ad_tape *t, int n, const float *theta,
+                                          const float *x, float *loss, int n_threads, ppd_err *err) {
+    ppd__flow_tws tw;
+    ppd_ad_tape own;
+    int nth = n_threads < 1 ? 1 : n_threads;
+    double sum = 0.0;
+    ppd_status s;
+    PPD__TRY(ppd__emb_flow_check(e, f, n, theta, x, err, "emb_flow_loss_grad"));
+    if (nth > n) nth = n;
+    if (!t) { PPD__TRY(ppd__emb_tape(e, n, nth, &own, err)); }
+    if ((s = ppd__flow_tws_alloc(f, nth, (n + nth - 1) / nth, &tw, err)) == PPD_OK) {
+        s = ppd__emb_joint_step(e, f, t ? t : &own, &tw, n, theta, x, &sum, err);
+        if (s == PPD_ERR_NOT_FINITE) s = ppd_err_set(err, s, "emb_flow_loss_grad: non-finite log q");
+        ppd__flow_tws_free(f, &tw);
+    }
+    if (!t) ppd_ad_tape_destroy(&own);
+    if (s == PPD_OK && loss) *loss = (float)(-sum / n);
+    return s;
+}
+
+/* ---- joint training ---- */
+
+typedef struct ppd__emb_fit {
+    ppd_flow_train_desc d;
+    int n, n_train, n_val, bsz, nth;
+    int *idx;
+    float *mf, *vf, *me, *ve, *bestf, *beste;   /* Adam moments and best weights of both nets */
+    float *bth, *bx, *vth, *vx, *vcx, *vlp;
+    ppd_adam af, ae;
+    ppd_ad_tape tape;
+    ppd__flow_tws tw;
+    ppd_rng rng;
+    int epochs, best_epoch, bad;           /* epochs run, best one (-1 none), epochs since */
+    double best_val, last_train;           /* mean validation / training log q */
+} ppd__emb_fit;
+
+static void ppd__emb_fit_free(ppd__emb_fit *F, const ppd_allocator *a, const ppd_flow *f) {
+    ppd_free(a, F->idx); ppd_free(a, F->mf); ppd_free(a, F->vf); ppd_free(a, F->me); ppd_free(a, F->ve);
+    ppd_free(a, F->bestf); ppd_free(a, F->beste); ppd_free(a, F->bth); ppd_free(a, F->bx);
+    ppd_free(a, F->vth); ppd_free(a, F->vx); ppd_free(a, F->vcx); ppd_free(a, F->vlp);
+    if (F->tape.arena) ppd_ad_tape_destroy(&F->tape);
+    if (F->tw.w) ppd__flow_tws_free(f, &F->tw);
+}
+
+static void ppd__emb_gather(const int *rows, int n, int w, const float *src, float *dst) {
+    int i;
+    for (i = 0; i < n; i++) memcpy(dst + (size_t)i * w, src + (size_t)rows[i] * w, sizeof(float) * (size_t)w);
+}
+
+/* Buffers, split (the flow trainer's rule), both standardisations from the
+   training split (the flow's context z-score is the identity), optimisers. */
+static ppd_status ppd__emb_fit_setup(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, int n, const float *theta,
+                                     const float *x, ppd_err *err) {
+    const ppd_allocator *a = &f->allocator;
+    int D = f->d, L = e->d.n_in, C = f->c, i, nv1;
+    float *th = NULL, *xt = NULL, *cx = NULL;
+    ppd_adam_desc ad;
+    ppd_status s;
+    F->n = n;
+    F->n_val = (int)((double)n * (double)F->d.val_frac);
+    if (F->n_val >= n) F->n_val = n - 1;
+    F->n_train = n - F->n_val;
+    F->bsz = PPD__MIN(F->d.batch, F->n_train);
+    F->nth = PPD__MIN(F->d.n_threads, F->bsz);
+    nv1 = F->n_val > 0 ? F->n_val : 1;
+    F->idx = (int *)ppd_malloc(a, sizeof(int) * (size_t)n);
+    F->mf = (float *)ppd_calloc(a, f->n_params, sizeof(float)); F->vf = (float *)ppd_calloc(a, f->n_params, sizeof(float));
+    F->me = (float *)ppd_calloc(a, e->n_params, sizeof(float)); F->ve = (float *)ppd_calloc(a, e->n_params, sizeof(float));
+    F->bestf = (float *)ppd_malloc(a, sizeof(float) * f->n_params); F->beste = (float *)ppd_malloc(a, sizeof(float) * e->n_params);
+    F->bth = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->bsz * D); F->bx = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->bsz * L);
+    F->vth = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1 * D); F->vx = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1 * L);
+    F->vcx = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1 * C); F->vlp = (float *)ppd_malloc(a, sizeof(float) * (size_t)nv1);
+    th = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->n_train * D);
+    xt = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->n_train * L);
+    cx = (float *)ppd_malloc(a, sizeof(float) * (size_t)F->n_train * C);
+    if (!F->idx || !F->mf || !F->vf || !F->me || !F->ve || !F->bestf || !F->beste || !F->bth || !F->bx ||
+        !F->vth || !F->vx || !F->vcx || !F->vlp || !th || !xt || !cx) {
+        s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "emb_flow_fit: buffers for %d rows", n); goto done;
+    }
+    /* one tape for the steps (bsz rows with gradients) and the inference
+       passes (PPD__EMB_CHUNK rows at a time) */
+    if ((s = ppd__emb_tape(e, PPD__MAX(F->bsz, PPD__EMB_CHUNK), F->nth, &F->tape, err)) != PPD_OK) goto done;
+    if ((s = ppd__flow_tws_alloc(f, F->nth, (F->bsz + F->nth - 1) / F->nth, &F->tw, err)) != PPD_OK) goto done;
+    ppd_rng_seed(&F->rng, F->d.seed, 0x5452u /* "TR", as the flow trainer */);
+    for (i = 0; i < n; i++) F->idx[i] = i;
+    ppd_rng_shuffle(&F->rng, F->idx, (size_t)n);
+    ppd__emb_gather(F->idx + F->n_train, F->n_val, D, theta, F->vth);
+    ppd__emb_gather(F->idx + F->n_train, F->n_val, L, x, F->vx);
+    ppd__emb_gather(F->idx, F->n_train, D, theta, th);
+    ppd__emb_gather(F->idx, F->n_train, L, x, xt);
+    if (F->n_train >= 2) {
+        if ((s = ppd_emb_set_zscore(e, F->n_train, xt, err)) != PPD_OK) goto done;
+        if ((s = ppd__emb_infer(e, &F->tape, F->n_train, xt, cx, err)) != PPD_OK) goto done;
+        if ((s = ppd_flow_set_zscore(f, F->n_train, th, cx, err)) != PPD_OK) goto done;
+    }
+    for (i = 0; i < C; i++) { f->ctx_mean[i] = 0.0f; f->ctx_std[i] = 1.0f; }
+    memset(&ad, 0, sizeof ad);
+    ad.lr = F->d.lr;
+    if ((s = ppd_adam_init(&F->af, &ad, f->n_params, F->mf, F->vf)) != PPD_OK ||
+        (s = ppd_adam_init(&F->ae, &ad, e->n_params, F->me, F->ve)) != PPD_OK) {
+        s = ppd_err_set(err, s, "emb_flow_fit: %s", F->af.err.status ? F->af.err.msg : F->ae.err.msg); goto done;
+    }
+    memcpy(F->bestf, f->params, sizeof(float) * f->n_params);
+    memcpy(F->beste, e->params, sizeof(float) * e->n_params);
+done:
+    ppd_free(a, th); ppd_free(a, xt); ppd_free(a, cx);
+    return s;
+}
+
+/* One epoch of joint steps; *mean_lp = mean training log q. */
+static ppd_status ppd__emb_fit_epoch(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, const float *theta, const float *x,
+                                     int epoch, double *mean_lp, ppd_err *err) {
+    int steps = F->n_train / F->bsz, st;
+    float lr = F->d.lr;
+    double tot = 0.0;
+    ppd_status s;
+    if (F->d.lr_cosine)
+        lr = (float)((double)F->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)epoch / (double)F->d.max_epochs))));
+    ppd_rng_shuffle(&F->rng, F->idx, (size_t)F->n_train);
+    for (st = 0; st < steps; st++) {
+        double sum, nn;
+        float norm;
+        size_t q;
+        ppd__emb_gather(F->idx + (size_t)st * F->bsz, F->bsz, f->d, theta, F->bth);
+        ppd__emb_gather(F->idx + (size_t)st * F->bsz, F->bsz, e->d.n_in, x, F->bx);
+        s = ppd__emb_joint_step(e, f, &F->tape, &F->tw, F->bsz, F->bth, F->bx, &sum, err);
+        if (s == PPD_ERR_NOT_FINITE)
+            return ppd_err_set(err, s, "flow+embedding training: non-finite loss at epoch %d step %d (lr %g)", epoch + 1, st + 1, (double)F->d.lr);
+        if (s != PPD_OK) return s;
+        /* one clip over both nets: they descend one loss */
+        nn = ppd__flow_sumsq(f->grads, f->n_params) + ppd__flow_sumsq(e->grads, e->n_params);
+        norm = (float)sqrt(nn);
+        if (!isfinite(norm))
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow+embedding training: non-finite gradient at epoch %d step %d", epoch + 1, st + 1);
+        if (F->d.clip > 0.0f) {
+            float c = F->d.clip / (norm + 1e-6f);
+            if (c < 1.0f) {
+                for (q = 0; q < f->n_params; q++) f->grads[q] *= c;
+                for (q = 0; q < e->n_params; q++) e->grads[q] *= c;
+            }
+        }
+        if ((s = ppd_adam_step(&F->af, f->params, f->grads, lr, F->af.d.beta1)) != PPD_OK ||
+            (s = ppd_adam_step(&F->ae, e->params, e->grads, lr, F->ae.d.beta1)) != PPD_OK)
+            return ppd_err_set(err, s, "flow+embedding training: epoch %d step %d: %s", epoch + 1, st + 1,
+                               F->af.err.status ? F->af.err.msg : F->ae.err.msg);
+        tot += sum;
+    }
+    *mean_lp = tot / ((double)steps * F->bsz);
+    return PPD_OK;
+}
+
+static ppd_status ppd__emb_fit_val(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, double *val, ppd_err *err) {
+    double s = 0.0;
+    int i;
+    PPD__TRY(ppd__emb_infer(e, &F->tape, F->n_val, F->vx, F->vcx, err));
+    PPD__TRY(ppd_flow_log_prob(f, F->n_val, F->vth, F->vcx, F->vlp, F->nth, err));
+    for (i = 0; i < F->n_val; i++) s += (double)F->vlp[i];
+    *val = s / F->n_val;
+    return PPD_OK;
+}
+
+/* The whole state of a joint fit after an epoch (both nets, Adam, best
+   weights, counters, rng, row order): a checkpoint resumes bit for bit. */
+static ppd_status ppd__emb_fit_save(const ppd__emb_fit *F, const ppd_emb *e, const ppd_flow *f, ppd_buf *b) {
+    int i;
+    ppd_buf_put(b, "EFIT", 4);
+    ppd_buf_put_u32(b, 1u);
+    ppd_buf_put_i32(b, F->n); ppd_buf_put_i32(b, F->n_train);
+    ppd_emb_serialize(e, b);
+    ppd_flow_serialize(f, b);
+    ppd_buf_put_f32s(b, F->mf, f->n_params); ppd_buf_put_f32s(b, F->vf, f->n_params);
+    ppd_buf_put_f32s(b, F->me, e->n_params); ppd_buf_put_f32s(b, F->ve, e->n_params);
+    ppd_buf_put_f32s(b, F->bestf, f->n_params); ppd_buf_put_f32s(b, F->beste, e->n_params);
+    ppd_buf_put_u64(b, (uint64_t)F->af.t); ppd_buf_put_u64(b, (uint64_t)F->ae.t);
+    ppd_buf_put_f64(b, F->best_val); ppd_buf_put_f64(b, F->last_train);
+    ppd_buf_put_i32(b, F->best_epoch); ppd_buf_put_i32(b, F->epochs); ppd_buf_put_i32(b, F->bad);
+    for (i = 0; i < 4; i++) ppd_buf_put_u64(b, F->rng.s[i]);
+    ppd_buf_put_f64(b, F->rng.spare); ppd_buf_put_i32(b, F->rng.has_spare);
+    for (i = 0; i < F->n; i++) ppd_buf_put_i32(b, F->idx[i]);
+    return ppd_buf_put_u32(b, 0x45464954u);
+}
+
+/* Load a state saved by ppd__emb_fit_save into a fit set up on the same data. */
+static ppd_status ppd__emb_fit_load(ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_rd *r, ppd_err *err) {
+    char tag[4];
+    uint32_t ver, endm;
+    int32_t n, ntr, iv;
+    uint64_t u;
+    ppd_emb te;
+    ppd_flow tf;
+    ppd_status s;
+    int i;
+    PPD__TRY(ppd_rd_get(r, tag, 4, "embedding fit tag"));
+    PPD__TRY(ppd_rd_u32(r, &ver, "embedding fit version"));
+    if (memcmp(tag, "EFIT", 4) || ver != 1u) return ppd_err_set(err, PPD_ERR_FORMAT, "checkpoint: not a flow + embedding training state");
+    PPD__TRY(ppd_rd_i32(r, &n, "n")); PPD__TRY(ppd_rd_i32(r, &ntr, "n_train"));
+    if (n != F->n || ntr != F->n_train)
+        return ppd_err_set(err, PPD_ERR_SHAPE, "checkpoint: state for %d rows (%d training), this run has %d (%d)", (int)n, (int)ntr, F->n, F->n_train);
+    PPD__TRY(ppd_emb_deserialize(&te, r, &e->d.allocator, err));
+    s = te.n_params == e->n_params && te.d.n_in == e->d.n_in && te.d.n_out == e->d.n_out ? PPD_OK
+        : ppd_err_set(err, PPD_ERR_SHAPE, "checkpoint: its embedding net has another configuration");
+    if (s == PPD_OK) {
+        memcpy(e->params, te.params, sizeof(float) * e->n_params);
+        memcpy(e->x_mean, te.x_mean, sizeof(float) * (size_t)e->d.n_in);
+        memcpy(e->x_std, te.x_std, sizeof(float) * (size_t)e->d.n_in);
+    }
+    ppd_emb_destroy(&te);
+    if (s != PPD_OK) return s;
+    PPD__TRY(ppd_flow_deserialize(&tf, r, &f->allocator, err));
+    s = tf.n_params == f->n_params && tf.d == f->d && tf.c == f->c ? PPD_OK
+        : ppd_err_set(err, PPD_ERR_SHAPE, "checkpoint: its flow has another configuration");
+    if (s == PPD_OK) {
+        memcpy(f->params, tf.params, sizeof(float) * f->n_params);
+        memcpy(f->theta_mean, tf.theta_mean, sizeof(float) * (size_t)f->d);
+        memcpy(f->theta_std, tf.theta_std, sizeof(float) * (size_t)f->d);
+        memcpy(f->ctx_mean, tf.ctx_mean, sizeof(float) * (size_t)f->c);
+        memcpy(f->ctx_std, tf.ctx_std, sizeof(float) * (size_t)f->c);
+        memcpy(f->perm, tf.perm, sizeof(int) * (size_t)f->nt * f->d);
+    }
+    ppd_flow_destroy(&tf);
+    if (s != PPD_OK) return s;
+    PPD__TRY(ppd_rd_f32s(r, F->mf, f->n_params, "adam m")); PPD__TRY(ppd_rd_f32s(r, F->vf, f->n_params, "adam v"));
+    PPD__TRY(ppd_rd_f32s(r, F->me, e->n_params, "adam m")); PPD__TRY(ppd_rd_f32s(r, F->ve, e->n_params, "adam v"));
+    PPD__TRY(ppd_rd_f32s(r, F->bestf, f->n_params, "best weights")); PPD__TRY(ppd_rd_f32s(r, F->beste, e->n_params, "best weights"));
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); F->af.t = (long)u;
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); F->ae.t = (long)u;
+    PPD__TRY(ppd_rd_f64(r, &F->best_val, "best val")); PPD__TRY(ppd_rd_f64(r, &F->last_train, "last train"));
+    PPD__TRY(ppd_rd_i32(r, &iv, "best epoch")); F->best_epoch = iv;
+    PPD__TRY(ppd_rd_i32(r, &iv, "epochs")); F->epochs = iv;
+    PPD__TRY(ppd_rd_i32(r, &iv, "bad epochs")); F->bad = iv;
+    for (i = 0; i < 4; i++) PPD__TRY(ppd_rd_u64(r, &F->rng.s[i], "rng"));
+    PPD__TRY(ppd_rd_f64(r, &F->rng.spare, "rng spare"));
+    PPD__TRY(ppd_rd_i32(r, &iv, "rng has_spare")); F->rng.has_spare = iv;
+    for (i = 0; i < F->n; i++) {
+        PPD__TRY(ppd_rd_i32(r, &iv, "row index"));
+        if (iv < 0 || iv >= F->n) return ppd_err_set(err, PPD_ERR_FORMAT, "checkpoint: row index %d out of range", (int)iv);
+        F->idx[i] = iv;
+    }
+    PPD__TRY(ppd_rd_u32(r, &endm, "end marker"));
+    if (endm != 0x45464954u) return ppd_err_set(err, PPD_ERR_FORMAT, "checkpoint: bad end marker");
+    return PPD_OK;
+}
+
+/* Checkpoint of a joint fit: a "CKPT" blob, stage 2 (>>sbi's stages 0 and 1
+   are the encoder and the flow trainers), no encoder, then the state. */
+#define PPD__EMB_CK_STAGE 2u
+static ppd_status ppd__emb_ck_write(const char *path, const ppd__emb_fit *F, const ppd_emb *e, const ppd_flow *f, ppd_err *err) {
+    ppd_buf b;
+    ppd_status s;
+    memset(&b, 0, sizeof b);
+    b.allocator = f->allocator;
+    ppd_buf_put_u32(&b, PPD__EMB_CK_STAGE);
+    ppd_buf_put_u32(&b, 0u);
+    s = ppd__emb_fit_save(F, e, f, &b);
+    if (s != PPD_OK || b.failed) { ppd_buf_free(&b); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "checkpoint %s: building it", path); }
+    s = ppd_io_save_blob(path, "CKPT", 1, &b, err);
+    ppd_buf_free(&b);
+    return s;
+}
+
+static ppd_status ppd__emb_ck_read(const char *path, ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_err *err) {
+    ppd_buf b;
+    ppd_rd r;
+    uint32_t stage = 0, enc = 0;
+    ppd_status s;
+    memset(&b, 0, sizeof b);
+    b.allocator = f->allocator;
+    PPD__TRY(ppd_io_load_blob(path, "CKPT", 1, NULL, &b, err));
+    memset(&r, 0, sizeof r);
+    r.p = b.data; r.len = b.len; r.err = err;
+    if ((s = ppd_rd_u32(&r, &stage, "checkpoint stage")) == PPD_OK && (s = ppd_rd_u32(&r, &enc, "checkpoint encoder flag")) == PPD_OK) {
+        if (stage != PPD__EMB_CK_STAGE || enc != 0u)
+            s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "checkpoint %s (stage %u, encoder %u) is not from a flow + embedding run",
+                            path, (unsigned)stage, (unsigned)enc);
+        else s = ppd__emb_fit_load(F, e, f, &r, err);
+    }
+    ppd_buf_free(&b);
+    return s;
+}
+
+/* The fit with checkpoint/resume (NULL path: none): ppd_emb_flow_fit and
+   >>sbi's desc.checkpoint / resume / stop_after_epochs (> 0: stop after that
+   many epochs of this call with PPD_ERR_MAX_STEPS, the checkpoint left). */
+static ppd_status ppd__emb_flow_fit_ck(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                       const float *theta, const float *x, ppd_emb_fit_report *rep,
+                                       const char *ckpt, int resume, int stop_after, ppd_err *err) {
+    ppd__emb_fit F;
+    int i, run = 0;
+    ppd_status s;
+    PPD__TRY(ppd__emb_flow_check(e, f, n, theta, x, err, "emb_flow_fit"));
+    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_flow_fit: n = %d rows, need >= 2", n);
+    for (i = 0; i < n; i++) {
+        if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || !ppd__flow_row_finite(x + (size_t)i * e->d.n_in, e->d.n_in))
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "emb_flow_fit: row %d has a non-finite value (drop such rows first)", i);
+        if (f->has_tf && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "emb_flow_fit");
+    }
+    memset(&F, 0, sizeof F);
+    if (desc) F.d = *desc;
+    ppd__flow_train_defaults(&F.d);
+    if (!(F.d.lr > 0.0f) || !(F.d.val_frac >= 0.0f && F.d.val_frac < 1.0f))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_flow_fit: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)F.d.lr, (double)F.d.val_frac);
+    F.best_val = -HUGE_VAL; F.best_epoch = -1;
+    s = ppd__emb_fit_setup(&F, e, f, n, theta, x, err);
+    if (s == PPD_OK && ckpt && resume) {
+        FILE *fp = fopen(ckpt, "rb");
+        if (fp) {   /* nothing there: start fresh */
+            fclose(fp);
+            if ((s = ppd__emb_ck_read(ckpt, &F, e, f, err)) == PPD_OK)
+                ppd_log(&F.d.logger, "sbi: resuming the flow + embedding training from %s (epoch %d)", ckpt, F.epochs);
+        }
+    }
+    while (s == PPD_OK && F.epochs < F.d.max_epochs && F.bad < F.d.patience) {
+        double val;
+        int done;
+        if ((s = ppd__emb_fit_epoch(&F, e, f, theta, x, F.epochs, &F.last_train, err)) != PPD_OK) break;
+        val = F.last_train;
+        if (F.n_val > 0 && (s = ppd__emb_fit_val(&F, e, f, &val, err)) != PPD_OK) break;
+        if (!isfinite(val)) { s = ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow+embedding training: non-finite validation log-prob after epoch %d", F.epochs + 1); break; }
+        F.epochs++;
+        if (val > F.best_val) {
+            F.best_val = val; F.best_epoch = F.epochs; F.bad = 0;
+            memcpy(F.bestf, f->params, sizeof(float) * f->n_params);
+            memcpy(F.beste, e->params, sizeof(float) * e->n_params);
+        } else F.bad++;
+        done = F.bad >= F.d.patience || F.epochs >= F.d.max_epochs;
+        ppd_log_progress(&F.d.logger, "flow", F.epochs, done ? F.epochs : PPD__MIN(F.d.max_epochs, F.epochs + F.d.patience - F.bad),
+                         "train %.4f val %.4f best %.4f (epoch %d; flow + embedding)", F.last_train, val, F.best_val, F.best_epoch);
+        if (ckpt && (s = ppd__emb_ck_write(ckpt, &F, e, f, err)) != PPD_OK) break;
+        if (stop_after > 0 && ++run >= stop_after && !done) {
+            s = ppd_err_set(err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); resume from the checkpoint", run);
+            break;
+        }
+    }
+    if (F.best_epoch >= 0) {
+        memcpy(f->params, F.bestf, sizeof(float) * f->n_params);
+        memcpy(e->params, F.beste, sizeof(float) * e->n_params);
+    }
+    if (rep) { rep->epochs = F.epochs; rep->best_epoch = F.best_epoch; rep->best_val = F.best_val; rep->last_train = F.last_train; }
+    ppd__emb_fit_free(&F, &f->allocator, f);
+    return s;
+}
+
+PPD_API ppd_status ppd_emb_flow_fit(ppd_emb *e, ppd_flow *f, const ppd_flow_train_desc *desc, int n,
+                                    const float *theta, const float *x, ppd_emb_fit_report *rep, ppd_err *err) {
+    return ppd__emb_flow_fit_ck(e, f, desc, n, theta, x, rep, NULL, 0, 0, err);
+}
+
+/* ---- serialisation ---- */
+
+PPD_API ppd_status ppd_emb_serialize(const ppd_emb *e, ppd_buf *b) {
+    int l;
+    if (!e || !e->params || !b) return PPD_ERR_INVALID_ARG;
+    ppd_buf_put(b, "EMBN", 4);
+    ppd_buf_put_u32(b, PPD__EMB_VERSION);
+    ppd_buf_put_i32(b, e->d.kind); ppd_buf_put_i32(b, e->d.n_in); ppd_buf_put_i32(b, e->d.n_out);
+    ppd_buf_put_i32(b, e->d.n_layers); ppd_buf_put_i32(b, e->d.kernel);
+    for (l = 0; l < e->d.n_layers; l++) ppd_buf_put_i32(b, e->d.width[l]);
+    ppd_buf_put_u64(b, (uint64_t)e->n_params);
+    ppd_buf_put_f32s(b, e->x_mean, (size_t)e->d.n_in);
+    ppd_buf_put_f32s(b, e->x_std, (size_t)e->d.n_in);
+    ppd_buf_put_f32s(b, e->params, e->n_params);
+    return ppd_buf_put_u32(b, 0x454d4221u);
+}
+
+PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, ppd_rd *r, const ppd_allocator *a, ppd_err *err) {
+    char tag[4];
+    uint32_t ver, endm;
+    int32_t v[5];
+    uint64_t np;
+    ppd_emb_desc d;
+    ppd_status s;
+    int l;
+    if (!e || !r) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "emb_deserialize: NULL argument");
+    memset(e, 0, sizeof *e);
+    PPD__TRY(ppd_rd_get(r, tag, 4, "embedding tag"));
+    if (memcmp(tag, "EMBN", 4)) return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: not an embedding net");
+    PPD__TRY(ppd_rd_u32(r, &ver, "embedding version"));
+    if (ver > PPD__EMB_VERSION) return ppd_err_set(err, PPD_ERR_VERSION, "embedding: version %u, this build reads <= %u", ver, PPD__EMB_VERSION);
+    for (l = 0; l < 5; l++) PPD__TRY(ppd_rd_i32(r, &v[l], "embedding header"));
+    memset(&d, 0, sizeof d);
+    d.kind = v[0]; d.n_in = v[1]; d.n_out = v[2]; d.n_layers = v[3]; d.kernel = v[4];
+    if (a) d.allocator = *a;
+    if (d.n_layers < 1 || d.n_layers > PPD_EMB_MAX_LAYERS || d.kernel < 1)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: bad header (%d layers, kernel %d)", d.n_layers, d.kernel);
+    for (l = 0; l < d.n_layers; l++) { int32_t w; PPD__TRY(ppd_rd_i32(r, &w, "embedding width")); d.width[l] = w; }
+    PPD__TRY(ppd_rd_u64(r, &np, "embedding parameter count"));
+    /* sizes the bytes left cannot hold are corrupt: refuse before allocating */
+    if (d.n_in < 1 || (uint64_t)d.n_in > (r->len - r->pos) / 8 || np > (r->len - r->pos) / 4)
+        return ppd_err_set(err, PPD_ERR_FORMAT, "embedding: n_in = %d, %lu parameters do not fit the %lu bytes left",
+                           d.n_in, (unsigned long)np, (unsigned long)(r->len - r->pos));
+    if ((s = ppd_emb_create(e, &d, NULL, err)) != PPD_OK) {
+        char why[sizeof err->msg];
+        snprintf(why, sizeof why, "%s", err ? err->msg : "bad configuration");
+        return s == PPD_ERR_OUT_OF_MEMORY ? s : ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %s", why);
+    }
+    if (np != (uint64_t)e->n_params)
+        s = ppd_err_set(err, PPD_ERR_FORMAT, "embedding: %lu parameters stored, the configuration has %lu", (unsigned long)np, (unsigned long)e->n_params);
+    if (s == PPD_OK) s = ppd_rd_f32s(r, e->x_mean, (size_t)d.n_in, "embedding input mean");
+    if (s == PPD_OK) s = ppd_rd_f32s(r, e->x_std, (size_t)d.n_in, "embedding input sd");
+    if (s == PPD_OK) s = ppd_rd_f32s(r, e->params, e->n_params, "embedding weights");
+    if (s == PPD_OK && (s = ppd_rd_u32(r, &endm, "embedding end marker")) == PPD_OK && endm != 0x454d4221u)
+        s = ppd_err_set(err, PPD_ERR_FORMAT, "embedding: bad end marker");
+    if (s != PPD_OK) ppd_emb_destroy(e);
+    return s;
+}
+
+/* =========================================================================
    >>sbi (implementation)
    ========================================================================= */
-#define PPD__SBI_VERSION 1u
+#define PPD__SBI_VERSION 2u        /* 2: an embedding net (files without one are written as 1) */
 
 PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     ppd_allocator a;
     if (!m) return;
     a = m->allocator;
     if (m->has_encoder) ppd_enc_destroy(&m->enc);
+    if (m->has_embed) ppd_emb_destroy(&m->emb);
     ppd_flow_destroy(&m->flow);
     ppd_free(&a, m->names); ppd_free(&a, m->units);
     ppd_free(&a, m->lo); ppd_free(&a, m->hi);
@@ -13587,6 +14538,7 @@ static ppd_status ppd__sbi_encoder_pass(const ppd_sbi_model *m, int k, const flo
 PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err) {
     if (!m || !x || !ctx || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_context: NULL argument or k = %d < 1", k);
     if (m->has_encoder) return ppd__sbi_encoder_pass(m, k, x, ctx, 0, n_threads, err);
+    if (m->has_embed) return ppd_emb_forward(&m->emb, k, x, ctx, n_threads, err);
     memcpy(ctx, x, sizeof(float) * (size_t)k * m->l);
     return PPD_OK;
 }
@@ -13707,6 +14659,7 @@ static ppd_status ppd__sbi_model_meta(ppd_sbi_model *m, const ppd_dataset *ds, c
     m->has_encoder = 0;   /* set once the encoder exists */
     m->truncate = sd->truncate > 0 ? 1 : 0;
     m->c = sd->no_encoder ? L : D;
+    if (sd->embed.kind != PPD_EMB_NONE) m->c = sd->embed.n_out > 0 ? sd->embed.n_out : 2 * D;
     PPD__TRY(ppd__sbi_alloc_meta(m, err));
     for (j = 0; j < D; j++) {
         if (sd->names && sd->names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd->names[j]);
@@ -13839,9 +14792,9 @@ static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
     if (ck->have && (s = ppd_enc_trainer_deserialize(&etr, &ck->rd)) != PPD_OK && err) *err = etr.err;
     if (s == PPD_OK) s = ppd_enc_trainer_run(&etr, err);
     if (s == PPD_OK) s = ck->st;
-    if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
+    if (s == PPD_OK) s = ppd_enc_trainer_finish(&etr, err);
     best_val = etr.best_val;
-    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
+    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : (double)NAN;
     if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
     ppd_enc_trainer_destroy(&etr);
     if (s == PPD_OK && best_val > 1.25 * final_train)
@@ -13892,11 +14845,11 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
         ppd_rng_seed(&nr, sd->seed, 0x4e4f4953u /* "NOIS" */);
         for (q = 0; q < C; q++) {
             double mu = 0.0, var = 0.0, sdq;
-            for (k = 0; k < n; k++) mu += nc[(size_t)k * C + q];
+            for (k = 0; k < n; k++) mu += (double)nc[(size_t)k * C + q];
             mu /= n;
-            for (k = 0; k < n; k++) { double e = nc[(size_t)k * C + q] - mu; var += e * e; }
+            for (k = 0; k < n; k++) { double e = (double)nc[(size_t)k * C + q] - mu; var += e * e; }
             sdq = sqrt(var / (n - 1));
-            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)(sd->ctx_noise * sdq * ppd_rng_normal(&nr));
+            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)((double)sd->ctx_noise * sdq * ppd_rng_normal(&nr));
         }
         ppd_free(&m->allocator, *own_cx);
         *own_cx = nc; *fcx = nc;
@@ -13934,7 +14887,7 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
     if (s == PPD_OK) {
         ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
-        s = ppd_flow_trainer_init(&ftr, &m->flow, &ft, nf, fth, fcx, err);
+        s = ppd_flow_trainer_create(&ftr, &m->flow, &ft, nf, fth, fcx, err);
         if (s == PPD_OK) {
             if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
             if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
@@ -13945,6 +14898,54 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
         }
     }
     ppd_free(&m->allocator, own_th); ppd_free(&m->allocator, own_cx);
+    return s;
+}
+
+/* Step 4 with an embedding net: e and the flow created here (the flow as
+   in ppd__sbi_train_flow: prior transform, seeds, threads, logger) and
+   trained jointly on the rows' x (>>emb). */
+static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
+                                       ppd_sbi_report *rep, ppd_err *err) {
+    ppd_emb_desc ed;
+    ppd_flow_desc fd;
+    ppd_flow_train_desc ft;
+    ppd_emb_fit_report fr;
+    ppd_rng er;
+    int *pk = NULL;
+    ppd_status s = PPD_OK;
+    if (!m || !m->names || !tr || !tr->theta || !tr->x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
+    if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
+    if (sd->ctx_noise > 0.0f || sd->flow_rows)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without ctx_noise or flow_rows (they act on fixed contexts)");
+    ed = sd->embed;
+    ed.n_in = m->l; ed.n_out = m->c;
+    if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
+    ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
+    PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
+    m->has_embed = 1;
+    fd = sd->flow;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (!fd.prior_kind && sd->prior_transform >= 0) {
+        if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d))) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+    }
+    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    ppd_free(&m->allocator, pk);
+    if (s != PPD_OK) return s;
+    ft = sd->flow_train;
+    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
+    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
+            (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
+    s = ppd__emb_flow_fit_ck(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, sd->checkpoint, sd->resume,
+                             sd->stop_after_epochs, err);
+    if (s == PPD_OK && rep) { rep->flow_epochs = fr.epochs; rep->flow_best_epoch = fr.best_epoch; rep->flow_best_val = fr.best_val; }
     return s;
 }
 
@@ -13970,6 +14971,7 @@ PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *trai
     ppd_sbi_desc sd;
     ppd__sbi_ck ck;
     ppd_status s = PPD_OK;
+    if (desc && desc->embed.kind != PPD_EMB_NONE) return ppd__sbi_train_embed(m, train, desc, rep, err);
     if (!m || !m->names || !train || !train->theta || !ctx)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split), rows or contexts missing");
     if (m->flow.params || train->d != m->d || (m->c != m->l && !m->has_encoder))
@@ -14006,6 +15008,16 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
+    if (sd.embed.kind != PPD_EMB_NONE) {
+        s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
+        ppd_sbi_rows_free(&tr);
+        if (s != PPD_OK) {
+            if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
+            ppd_sbi_destroy(m);
+        }
+        if (rep) *rep = rp;
+        return s;
+    }
     s = ppd__sbi_ck_open(&ck, m, &sd, err);
     if (s == PPD_OK) {
         ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
@@ -14033,7 +15045,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     int j;
     if (!m || !b) return PPD_ERR_INVALID_ARG;
     ppd_buf_put(b, "SBIM", 4);
-    ppd_buf_put_u32(b, PPD__SBI_VERSION);
+    ppd_buf_put_u32(b, m->has_embed ? 2u : 1u);
     ppd_buf_put_i32(b, m->d); ppd_buf_put_i32(b, m->l); ppd_buf_put_i32(b, m->c);
     ppd_buf_put_i32(b, m->has_encoder); ppd_buf_put_i32(b, m->truncate);
     ppd_buf_put_u64(b, m->seed);
@@ -14046,6 +15058,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     ppd_buf_put_i32(b, m->n_test);
     for (j = 0; j < m->n_test; j++) ppd_buf_put_i32(b, m->test_idx[j]);
     if (m->has_encoder) ppd_enc_serialize(&m->enc, b);
+    if (m->has_embed) { ppd_buf_put_i32(b, 1); ppd_emb_serialize(&m->emb, b); }
     ppd_flow_serialize(&m->flow, b);
     return ppd_buf_put_u32(b, 0x53424945u);
 }
@@ -14104,7 +15117,14 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
         PPD__SBI_RD(ppd_enc_deserialize(&m->enc, r, &m->allocator, err));
         m->has_encoder = 1;
         if (m->enc.d.n_in != m->l || m->enc.d.n_latent != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: encoder shape does not match"); goto fail; }
-    } else if (m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
+    }
+    if (ver >= 2) {   /* an embedding net */
+        PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
+        if (has != 1 || v[3]) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail; }
+        PPD__SBI_RD(ppd_emb_deserialize(&m->emb, r, &m->allocator, err));
+        m->has_embed = 1;
+        if (m->emb.d.n_in != m->l || m->emb.d.n_out != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: embedding shape does not match"); goto fail; }
+    } else if (!v[3] && m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
     PPD__SBI_RD(ppd_flow_deserialize(&m->flow, r, &m->allocator, err));
     if (m->flow.d != m->d || m->flow.c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow shape (%d, %d) does not match (%d, %d)", m->flow.d, m->flow.c, m->d, m->c); goto fail; }
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
@@ -14124,7 +15144,7 @@ static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_e
 
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
+    return ppd_io_save_object(path, "MODL", m->has_embed ? 2u : 1u, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
@@ -14198,8 +15218,9 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL;
     float bestlp;
+    ppd_adam opt;
     ppd_status s;
     PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_map"));
     if (!rng || !theta || refine < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_map: rng/theta NULL or refine = %d < 0", refine);
@@ -14208,37 +15229,40 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 6, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
     if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
-    /* projected Adam ascent on log q, step 0.01 x the posterior sd (theta units) */
+    /* projected Adam ascent on log q, step 0.01 x the posterior sd: Adam
+       (torch defaults, lr 0.01) on u = theta / sd, whose gradient is -g sd */
     for (j = 0; j < D; j++) {
         double a = 0.0, q = 0.0;
-        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        for (i = 0; i < n; i++) a += (double)smp[(size_t)i * D + j];
         a /= n;
-        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        for (i = 0; i < n; i++) { double e = (double)smp[(size_t)i * D + j] - a; q += e * e; }
         psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
         if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
     }
     memcpy(cur, theta, sizeof(float) * (size_t)D);
+    {
+        ppd_adam_desc od;
+        memset(&od, 0, sizeof od);
+        od.lr = 0.01f;
+        if ((s = ppd_adam_init(&opt, &od, (size_t)D, mm, vv)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
+    }
     for (it = 1; it <= refine; it++) {
         float l;
         if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
+        for (j = 0; j < D; j++) { u[j] = cur[j] / psd[j]; g[j] = isfinite(g[j]) ? -g[j] * psd[j] : 0.0f; }
+        if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
         for (j = 0; j < D; j++) {
-            double mh, vh, st = 0.01 * psd[j];
-            if (!isfinite(g[j])) g[j] = 0.0f;
-            mm[j] = 0.9f * mm[j] + 0.1f * g[j];
-            vv[j] = 0.999f * vv[j] + 0.001f * g[j] * g[j];
-            mh = mm[j] / (1.0 - pow(0.9, it));
-            vh = vv[j] / (1.0 - pow(0.999, it));
-            cur[j] += (float)(st * mh / (sqrt(vh) + 1e-8));
-            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            cur[j] = u[j] * psd[j];
+            if (m->truncate || m->flow.has_tf) { if ((double)cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if ((double)cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {
@@ -14329,7 +15353,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
     for (i = 0; i < D; i++)
         if (!isfinite(m->lo[i]) || !isfinite(m->hi[i])) { sd.box_lo = sd.box_hi = NULL; break; }
     sd.allocator = m->allocator;
-    PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
+    PPD__TRY(ppd_sbc_create(out, &sd, D, N, err));
     chunk = 8 * T;
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)M * m->c);
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * N * D);
@@ -14355,7 +15379,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
 done:
     ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps);
     ppd_free(&m->allocator, acc); ppd_free(&m->allocator, dbuf); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ec);
-    if (s != PPD_OK) ppd_sbc_free(out);
+    if (s != PPD_OK) ppd_sbc_destroy(out);
     if (rep) *rep = rp;
     return s;
 }
@@ -14462,7 +15486,7 @@ PPD_API double ppd_sbc_gamma_q(double a, double x) {
 
 PPD_API double ppd_sbc_chi2_sf(double x, double dof) {
     if (!(dof > 0.0)) return NAN;
-    if (x <= 0.0) return x == 0.0 ? 1.0 : NAN;
+    if (x <= 0.0) return x == 0.0 ? 1.0 : (double)NAN;
     return ppd_sbc_gamma_q(0.5 * dof, 0.5 * x);
 }
 
@@ -14567,7 +15591,7 @@ static void ppd__sbc_free_summaries(ppd_sbc *s) {
     s->dap_mean = s->dap_std = s->prior_mean = s->prior_std = s->dap_ks_p = NULL;
 }
 
-PPD_API void ppd_sbc_free(ppd_sbc *s) {
+PPD_API void ppd_sbc_destroy(ppd_sbc *s) {
     const ppd_allocator *a;
     if (!s) return;
     a = &s->allocator;
@@ -14578,29 +15602,29 @@ PPD_API void ppd_sbc_free(ppd_sbc *s) {
     memset(s, 0, sizeof *s);
 }
 
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
     ppd_sbc_desc d;
     int i;
-    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: s is NULL");
+    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: s is NULL");
     memset(s, 0, sizeof *s);
     if (desc) d = *desc; else memset(&d, 0, sizeof d);
-    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: D=%d, want >= 1", D);
-    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: N=%d samples, want >= 1", N);
-    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_bins=%d, want >= 0", d.n_bins);
-    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_tarp=%d, want >= 0", d.n_tarp);
+    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: D=%d, want >= 1", D);
+    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: N=%d samples, want >= 1", N);
+    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_bins=%d, want >= 0", d.n_bins);
+    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_tarp=%d, want >= 0", d.n_tarp);
     if (d.levels && d.n_levels < 1)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels given with n_levels=%d", d.n_levels);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels given with n_levels=%d", d.n_levels);
     if (d.levels)
         for (i = 0; i < d.n_levels; i++)
             if (!(d.levels[i] > 0.0 && d.levels[i] < 1.0))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels[%d]=%g, want in (0,1)",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels[%d]=%g, want in (0,1)",
                                    i, d.levels[i]);
     if ((d.box_lo == NULL) != (d.box_hi == NULL))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: give both box_lo and box_hi or neither");
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: give both box_lo and box_hi or neither");
     if (d.box_lo)
         for (i = 0; i < D; i++)
             if (!(d.box_hi[i] > d.box_lo[i]) || !isfinite(d.box_lo[i]) || !isfinite(d.box_hi[i]))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: box[%d] = [%g, %g], want lo < hi",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: box[%d] = [%g, %g], want lo < hi",
                                    i, d.box_lo[i], d.box_hi[i]);
     s->allocator = d.allocator;
     s->D = D; s->N = N;
@@ -14621,8 +15645,8 @@ PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int
     ppd_rng_seed(&s->rng, d.seed, 0x5bc5bc);
     return PPD_OK;
 oom:
-    ppd_sbc_free(s);
-    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_init: out of memory");
+    ppd_sbc_destroy(s);
+    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_create: out of memory");
 }
 
 static ppd_status ppd__sbc_grow(ppd_sbc *s) {
@@ -14746,7 +15770,7 @@ PPD_API ppd_status ppd_sbc_coverage(const ppd_sbc *s, int j, double level, doubl
             m++;
         }
     }
-    *ecp = m ? (double)c / (double)m : NAN;
+    *ecp = m ? (double)c / (double)m : (double)NAN;
     return PPD_OK;
 }
 
@@ -15135,7 +16159,7 @@ PPD_API void ppd_mcmc_free(ppd_mcmc *ch) {
 static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const double *th, double *lp, ppd_err *e) {
     ppd_status s = md->logp(user, th, md->d, lp, e);
     if (s != PPD_OK) { if (e->status == PPD_OK) ppd_err_set(e, s, "mcmc: log density returned %s", ppd_status_str(s)); return s; }
-    if (isnan(*lp) || *lp == INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
+    if (isnan(*lp) || *lp == (double)INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
     return PPD_OK;
 }
 
@@ -15215,7 +16239,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     }
     for (k = 0; k < W; k++) {
         if (terr[k].status != PPD_OK) { st = ppd_err_set(err, terr[k].status, "mcmc: walker %d start: %s", k, terr[k].msg); goto fail; }
-        if (!(lp[k] > -INFINITY)) {
+        if (!(lp[k] > -(double)INFINITY)) {
             st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: walker %d starts where log p = -inf (outside the support)", k);
             goto fail;
         }
@@ -15240,7 +16264,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
                     y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
                 lacc = log(ppd_rng_uniform(r));
                 if (terr[k].status == PPD_OK && ppd__mcmc_eval(&md, u, y, &lnew, &terr[k]) == PPD_OK &&
-                    lnew > -INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
+                    lnew > -(double)INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
                     memcpy(pos + (size_t)k * D, y, sizeof(double) * (size_t)D);
                     lp[k] = lnew;
                     if (step >= md.n_burn) nacc[k]++;
@@ -15396,7 +16420,7 @@ PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, in
     /* z-score by sample a (the reference), as the sbi benchmark does */
     for (j = 0; j < d; j++) {
         double s = 0.0, s2 = 0.0;
-        for (i = 0; i < na; i++) s += a[i * d + j];
+        for (i = 0; i < na; i++) s += (double)a[i * d + j];
         s /= (double)na;
         for (i = 0; i < na; i++) s2 += ((double)a[i * d + j] - s) * ((double)a[i * d + j] - s);
         mu[j] = cd.no_zscore ? 0.0 : s;
@@ -15518,7 +16542,7 @@ PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, dou
         if (isnan(theta[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_log_post: theta[%d] is NaN", k);
         if ((sp->lo && theta[k] < sp->lo[k]) || (sp->hi && theta[k] > sp->hi[k])) return PPD_OK;
     }
-    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -INFINITY)) return PPD_OK;
+    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -(double)INFINITY)) return PPD_OK;
     if (ppd_simulate(sp->model, theta, sp->xs, sp->work, NULL, &e2) != PPD_OK) { sp->n_fail++; return PPD_OK; }
     L = ppd_model_nx(sp->model);
     for (k = 0; k < L; k++) {
@@ -15614,7 +16638,7 @@ PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *
         goto done;
     }
     for (nw = 0; nw < nt; nw++) {
-        if ((st = ppd_sim_work_init(&works[nw], m, err)) != PPD_OK) goto done;
+        if ((st = ppd_sim_work_create(&works[nw], m, err)) != PPD_OK) goto done;
         sps[nw].model = m; sps[nw].work = &works[nw]; sps[nw].x = x; sps[nw].sigma = sigma;
         sps[nw].lo = lo; sps[nw].hi = hi; sps[nw].xs = xs + (size_t)nw * L;
         users[nw] = &sps[nw];
@@ -15661,7 +16685,7 @@ PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *
     md.seed = d.seed; md.logger = d.logger;
     st = ppd_mcmc_run(ch, &md, err);
 done:
-    for (k = 0; k < nw; k++) { inf.n_calls += sps[k].n_calls; inf.n_fail += sps[k].n_fail; ppd_sim_work_free(&works[k]); }
+    for (k = 0; k < nw; k++) { inf.n_calls += sps[k].n_calls; inf.n_fail += sps[k].n_fail; ppd_sim_work_destroy(&works[k]); }
     if (info) *info = inf;
     ppd_free(NULL, works); ppd_free(NULL, sps); ppd_free(NULL, users); ppd_free(NULL, xs);
     ppd_free(NULL, init); ppd_free(NULL, cand); ppd_free(NULL, cand_lp);
@@ -15912,6 +16936,20 @@ static double ppd__plot_tx(const ppd_plot_axes_desc *d, double v, int isx) {
 PPD_API double ppd_plot_px(const ppd_plot_axes *ax, double x) { return ppd__plot_tx(&ax->d, x, 1); }
 PPD_API double ppd_plot_py(const ppd_plot_axes *ax, double y) { return ppd__plot_tx(&ax->d, y, 0); }
 
+/* Minor ticks at 2..9 x 10^e inside [lo, hi] on a log axis. */
+static void ppd__plot_minor_ticks(ppd_svg *svg, const ppd_plot_axes_desc *d, double lo, double hi, int e, int isx) {
+    int m;
+    for (m = 2; m <= 9; m++) {
+        double v = (double)m * pow(10.0, (double)e), pos;
+        if (v < lo || v > hi) continue;
+        pos = ppd__plot_tx(d, v, isx);
+        if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                              pos, d->y + d->h, pos, d->y + d->h + 2.5);
+        else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                          d->x - 2.5, pos, d->x, pos);
+    }
+}
+
 /* Tick marks and labels along one axis. */
 static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
     ppd_plot_axes_desc *d = &ax->d;
@@ -15930,32 +16968,11 @@ static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
             while ((e1 - e0) / every + 1 > 8) every++;
             decade_mode = 1;
             for (e = e0; e <= e1 && n < 64; e++) {
-                int m;
                 if ((e - e0) % every == 0) ticks[n++] = pow(10.0, (double)e);
-                /* minor ticks at 2..9 x 10^e */
-                for (m = 2; m <= 9 && every == 1; m++) {
-                    double v = (double)m * pow(10.0, (double)e), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
+                if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e, isx);
             }
             /* the decade below the range contributes minor ticks too */
-            if (every == 1) {
-                int m;
-                for (m = 2; m <= 9; m++) {
-                    double v = (double)m * pow(10.0, (double)(e0 - 1)), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
-            }
+            if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e0 - 1, isx);
         } else {
             ppd_plot_nice_ticks(lo, hi, target, ticks, 64, &n, &step);
         }
@@ -16268,11 +17285,27 @@ PPD_API ppd_status ppd_plot_quantile(const double *x, size_t n, size_t stride, d
     return PPD_OK;
 }
 
+/* One pass of a separable blur: n_lines lines of n cells (cell j of line i
+   at i line_step + j step), each convolved with ker(2R+1), zero outside. */
+static void ppd__plot_blur_pass(const double *src, double *dst, int n_lines, int n, size_t line_step, size_t step,
+                                const double *ker, int R) {
+    int i, j, k;
+    for (i = 0; i < n_lines; i++)
+        for (j = 0; j < n; j++) {
+            double s = 0;
+            for (k = -R; k <= R; k++) {
+                int jj = j + k;
+                if (jj >= 0 && jj < n) s += ker[k + R] * src[(size_t)i * line_step + (size_t)jj * step];
+            }
+            dst[(size_t)i * line_step + (size_t)j * step] = s;
+        }
+}
+
 PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, size_t stride, double xlo, double xhi,
                                    double ylo, double yhi, int nx, int ny, double smooth, double *z,
                                    const ppd_allocator *a, ppd_err *err) {
     size_t i, cells;
-    int ix, iy, k;
+    int k;
     if (!x || !y || !z || nx < 2 || ny < 2 || !(xhi > xlo) || !(yhi > ylo) || stride == 0)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_hist2d: bad arguments (nx=%d ny=%d box [%g,%g]x[%g,%g])",
                            nx, ny, xlo, xhi, ylo, yhi);
@@ -16295,24 +17328,8 @@ PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, s
         }
         for (k = -R; k <= R; k++) { ker[k + R] = exp(-0.5 * (double)(k * k) / (smooth * smooth)); ks += ker[k + R]; }
         for (k = 0; k <= 2 * R; k++) ker[k] /= ks;
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jx = ix + k;
-                    if (jx >= 0 && jx < nx) s += ker[k + R] * z[(size_t)iy * (size_t)nx + (size_t)jx];
-                }
-                tmp[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jy = iy + k;
-                    if (jy >= 0 && jy < ny) s += ker[k + R] * tmp[(size_t)jy * (size_t)nx + (size_t)ix];
-                }
-                z[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
+        ppd__plot_blur_pass(z, tmp, ny, nx, (size_t)nx, 1, ker, R);    /* along x */
+        ppd__plot_blur_pass(tmp, z, nx, ny, 1, (size_t)nx, ker, R);    /* along y */
         ppd_free(a, ker); ppd_free(a, tmp);
     }
     return PPD_OK;

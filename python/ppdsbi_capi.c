@@ -139,9 +139,9 @@ PPD_API ppd_status ppd_py_simulate_one(const ppd_py_sim_opts *o, const double *t
     ppd_status st;
     ppd_err_clear(&e);
     if (ppd__py_model(o, &m, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
-    if (ppd_sim_work_init(&w, &m, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
+    if (ppd_sim_work_create(&w, &m, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
     st = ppd_simulate(&m, theta, x, &w, NULL, &e);
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
     return st == PPD_OK ? PPD_OK : ppd__py_ret(&e, errbuf);
 }
 
@@ -151,6 +151,7 @@ typedef struct ppd_py_train_opts {
     int threads, no_encoder, epochs_encoder, max_epochs_flow, batch, hidden, transforms, patience, no_truncate;
     int filters[3];
     double test_frac, lr;
+    const char *embed;   /* NULL / "": none; else an embedding spec (ppd_emb_parse), as train --embed */
 } ppd_py_train_opts;
 
 /* Train on (n x d) theta and (n x l) x. lo/hi (d) prior box or NULL; names/units
@@ -192,6 +193,10 @@ PPD_API ppd_status ppd_py_train(const float *theta, const float *x, int n, int d
     sd.flow_train.patience = o->patience;
     if (o->no_truncate) sd.truncate = -1;
     if (o->filters[0] > 0) memcpy(sd.enc.filters, o->filters, sizeof o->filters);
+    if (o->embed && o->embed[0]) {
+        if (ppd_emb_parse(o->embed, &sd.embed, &e) != PPD_OK) { free(m); return ppd__py_ret(&e, errbuf); }
+        sd.no_encoder = 1;
+    }
     sd.lo = lo; sd.hi = hi; sd.names = names; sd.units = units; sd.vgrid = vgrid; sd.meta = meta;
     sd.logger = ppd__py_logger(&cb);
     ds.n = n; ds.d = d; ds.l = l; ds.theta = theta; ds.x = x;
@@ -323,15 +328,15 @@ PPD_API ppd_status ppd_py_sbc(int M, int N, int D, const double *theta_true, con
     memset(&sd, 0, sizeof sd);
     sd.n_bins = bins; sd.seed = seed; sd.box_lo = lo; sd.box_hi = hi;
     ppd_err_clear(&e);
-    if (ppd_sbc_init(&s, &sd, D, N, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
+    if (ppd_sbc_create(&s, &sd, D, N, &e) != PPD_OK) return ppd__py_ret(&e, errbuf);
     for (i = 0; i < M; i++)
         if (ppd_sbc_add(&s, theta_true + (size_t)i * D, samples + (size_t)i * N * D, logq_true ? logq_true + i : NULL,
-                        logq ? logq + (size_t)i * N : NULL, &e) != PPD_OK) { ppd_sbc_free(&s); return ppd__py_ret(&e, errbuf); }
+                        logq ? logq + (size_t)i * N : NULL, &e) != PPD_OK) { ppd_sbc_destroy(&s); return ppd__py_ret(&e, errbuf); }
     if (ppd_sbc_finish(&s, &e) != PPD_OK || ppd_sbc_json(&s, names, json, &len, &e) != PPD_OK) {
-        ppd_sbc_free(&s);
+        ppd_sbc_destroy(&s);
         return ppd__py_ret(&e, errbuf);
     }
-    ppd_sbc_free(&s);
+    ppd_sbc_destroy(&s);
     return PPD_OK;
 }
 
@@ -356,11 +361,11 @@ PPD_API ppd_status ppd_py_obs_grid(const char *meta, int *n_pix, double *v_lo, d
     ppd_status st;
     ppd_err_clear(&e);
     if (!meta) return ppd__py_fail(errbuf, PPD_ERR_INVALID_ARG, "grid: no meta.json text");
-    if ((st = ppd_obs_desc_from_meta(meta, &md, &od, &sp, &e)) == PPD_OK) st = ppd_obs_init(&om, &md, &od, &e);
-    ppd_free(NULL, sp);   /* ppd_obs_init copied it */
+    if ((st = ppd_obs_desc_from_meta(meta, &md, &od, &sp, &e)) == PPD_OK) st = ppd_obs_create(&om, &md, &od, &e);
+    ppd_free(NULL, sp);   /* ppd_obs_create copied it */
     if (st != PPD_OK) return ppd__py_ret(&e, errbuf);
     *n_pix = om.n_pix; *v_lo = om.v_lo; *dv = om.dv;
-    ppd_obs_free(&om);
+    ppd_obs_destroy(&om);
     return PPD_OK;
 }
 
@@ -443,17 +448,17 @@ PPD_API ppd_status ppd_py_observe(const char *meta, double *wave, double *flux, 
     for (q = 0; q < o->n_mask; q++) { obd.reduce.mask_lo[q] = o->mask[2 * q]; obd.reduce.mask_hi[q] = o->mask[2 * q + 1]; }
     for (q = 0; q < o->n_cont; q++) { obd.reduce.cont_lo[q] = o->cont[2 * q]; obd.reduce.cont_hi[q] = o->cont[2 * q + 1]; }
     obd.R = o->R; obd.lsf_sigma = o->lsf_sigma; obd.err_col = o->err_col; obd.input = input;
-    if ((st = ppd_obs_desc_from_meta(meta, &md, &od, &sp_pix, &e)) == PPD_OK) st = ppd_obs_init(&om, &md, &od, &e);
+    if ((st = ppd_obs_desc_from_meta(meta, &md, &od, &sp_pix, &e)) == PPD_OK) st = ppd_obs_create(&om, &md, &od, &e);
     ppd_free(NULL, sp_pix);
     if (st != PPD_OK) return ppd__py_ret(&e, errbuf);
-    if (om.n_pix != n_pix) { ppd_obs_free(&om); return ppd__py_fail(errbuf, PPD_ERR_SHAPE, "observe: output arrays do not match the grid"); }
+    if (om.n_pix != n_pix) { ppd_obs_destroy(&om); return ppd__py_fail(errbuf, PPD_ERR_SHAPE, "observe: output arrays do not match the grid"); }
     /* the caller's arrays, borrowed (ppd_obs_observe reads them only) */
     memset(&sp, 0, sizeof sp);
     sp.n = n_wave; sp.n_cols = n_err >= 0 ? 3 : 2; sp.has_err = n_err >= 0;
     sp.wave = wave; sp.flux = flux; sp.err = sp.has_err ? err : NULL;
     st = ppd_obs_observe(&sp, &om, &obd, x, sigma, mask, &inf, &js, &jl, &e);
     if (st == PPD_OK && out) st = ppd_obs_save(out, x, n_pix, js, jl, &e);
-    ppd_obs_free(&om);
+    ppd_obs_destroy(&om);
     if (st != PPD_OK) { ppd_free(NULL, js); return ppd__py_ret(&e, errbuf); }
     if (info_i) {
         info_i[0] = inf.n_in; info_i[1] = inf.n_nan; info_i[2] = inf.n_user_masked; info_i[3] = inf.n_cont_pix;

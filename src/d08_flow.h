@@ -175,6 +175,11 @@ PPD_API ppd_status ppd_flow_grad_theta(const ppd_flow *f, int n, const float *th
    gradient, written (not accumulated) to f->grads. */
 PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, const float *ctx,
                                       float *loss, int n_threads, ppd_err *err);
+/* As ppd_flow_loss_grad, and dctx (n,c) gets d loss / d ctx_i (raw context
+   units, through the z-score): the gradient an embedding net trained
+   jointly with the flow back-propagates (>>emb). Needs c >= 1. */
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err);
 /* Versioned binary image of the whole flow (config, stats, perms, weights). */
 PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, struct ppd_buf *b);
 PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, struct ppd_rd *r, const ppd_allocator *a, ppd_err *err);
@@ -229,7 +234,7 @@ struct ppd_flow_trainer {
     int n, n_train, n_val;
     int *idx;              /* (n): first n_train train rows (shuffled each epoch), then val */
     float *m, *v;          /* Adam moments (n_params) */
-    long t;                /* Adam steps */
+    ppd_adam adam;         /* the optimiser over m, v (adam.t: steps taken) */
     float *best;           /* best weights (n_params) */
     double best_val;       /* best mean validation log q */
     int best_epoch, epoch, bad_epochs, done;
@@ -242,7 +247,7 @@ struct ppd_flow_trainer {
 };
 
 /* Split n rows, set z-scores from the train split (unless keep_zscore). */
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err);
 /* One epoch + validation + early-stopping bookkeeping; sets tr->done when
    patience runs out or max_epochs is reached. Non-finite loss/grad ->

@@ -23,12 +23,12 @@ static void ppd__obs_add_nuis(ppd_obs_model *om, int kind, const char *name, con
     om->nuis_info[j].lo = lo; om->nuis_info[j].hi = hi;
 }
 
-PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
+PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, const ppd_obs_desc *od, ppd_err *err) {
     ppd_model_desc mdd;
     ppd_obs_desc *d;
     double vmax, dvm, sig_max = 0.0, rvmax, np;
     int k;
-    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_init: model is NULL");
+    if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_create: model is NULL");
     memset(om, 0, sizeof *om);
     if (md) mdd = *md; else memset(&mdd, 0, sizeof mdd);
     if (od) om->d = *od;
@@ -122,7 +122,7 @@ PPD_API ppd_status ppd_obs_init(ppd_obs_model *om, const ppd_model_desc *md, con
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_free(ppd_obs_model *om) {
+PPD_API void ppd_obs_destroy(ppd_obs_model *om) {
     if (!om) return;
     ppd_free(NULL, om->sigma_pix);
     om->sigma_pix = NULL; om->d.sigma_pix = NULL;
@@ -150,11 +150,11 @@ PPD_API ppd_status ppd_obs_prior_fn(void *user, ppd_rng *rng, double *theta, int
     return ppd_obs_prior_sample(om, rng, theta);
 }
 
-PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
+PPD_API ppd_status ppd_obs_work_create(ppd_obs_work *w, const ppd_obs_model *om, ppd_err *err) {
     int nb, np;
-    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_init: NULL argument");
+    if (!w || !om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_work_create: NULL argument");
     memset(w, 0, sizeof *w);
-    PPD__TRY(ppd_sim_work_init(&w->sim, &om->model, err));
+    PPD__TRY(ppd_sim_work_create(&w->sim, &om->model, err));
     nb = om->model.d.line.n_bins; np = om->n_pix;
     w->om = om;
     w->kcap = nb + 1;
@@ -165,15 +165,15 @@ PPD_API ppd_status ppd_obs_work_init(ppd_obs_work *w, const ppd_obs_model *om, p
     w->edges_out = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)(np + 1));
     w->val = (double *)ppd_malloc(NULL, sizeof(double) * (size_t)np);
     if (!w->xint || !w->conv || !w->kern || !w->edges_in || !w->edges_out || !w->val) {
-        ppd_obs_work_free(w);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_init: %d + %d bins", nb, np);
+        ppd_obs_work_destroy(w);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_work_create: %d + %d bins", nb, np);
     }
     return PPD_OK;
 }
 
-PPD_API void ppd_obs_work_free(ppd_obs_work *w) {
+PPD_API void ppd_obs_work_destroy(ppd_obs_work *w) {
     if (!w) return;
-    ppd_sim_work_free(&w->sim);
+    ppd_sim_work_destroy(&w->sim);
     ppd_free(NULL, w->xint); ppd_free(NULL, w->conv); ppd_free(NULL, w->kern);
     ppd_free(NULL, w->edges_in); ppd_free(NULL, w->edges_out); ppd_free(NULL, w->val);
     memset(w, 0, sizeof *w);
@@ -278,7 +278,7 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
     for (k = 0; k < np; k++) {
         double v = ppd_obs_vpix(om, k), c = cont * (1.0 + slope * v / 100.0);
         double yc = c * (1.0 + w->val[k] / (1.0 + veil)), s = 0.0, yy;
-        if (rng) s = d->sigma_pix ? d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
+        if (rng) s = d->sigma_pix ? (double)d->sigma_pix[k] : (snr > 0 ? 1.0 / snr : 0.0);
         yy = yc + (s > 0 ? s * ppd_rng_normal(rng) : 0.0);
         if (!isfinite(yy)) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "obs_simulate: pixel %d = %g", k, yy);
         y[k] = (float)yy;
@@ -290,8 +290,8 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (!(F > 3.0 * sF) || !(Fc > 0))
             return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: shape mode: line flux %g km/s below 3 sigma (%g)", F, sF);
         for (k = 0; k < np; k++) {
-            y[k] = (float)((y[k] - 1.0) / F);
-            if (clean) clean[k] = (float)((clean[k] - 1.0) / Fc);
+            y[k] = (float)(((double)y[k] - 1.0) / F);
+            if (clean) clean[k] = (float)(((double)clean[k] - 1.0) / Fc);
         }
     }
     return PPD_OK;
@@ -305,36 +305,26 @@ PPD_API ppd_status ppd_obs_simulator(void *user, const double *theta, int d, flo
     return ppd_obs_simulate(w->om, theta, x, NULL, rng, w, NULL, err);
 }
 
+static ppd_status ppd__obs_ws_make(void *ws, const void *om, ppd_err *err) {
+    return ppd_obs_work_create((ppd_obs_work *)ws, (const ppd_obs_model *)om, err);
+}
+static void ppd__obs_ws_drop(void *ws) { ppd_obs_work_destroy((ppd_obs_work *)ws); }
+
 PPD_API ppd_status ppd_obs_simulate_dataset(const ppd_obs_model *om, uint64_t seed, long i0, long i1, int n_threads,
                                             float *theta_out, float *x_out, ppd_batch_info *info,
                                             const ppd_logger *logger, ppd_err *err) {
-    int nt = n_threads > 0 ? n_threads : 1, t;
-    ppd_obs_work *ws;
-    void **users;
     ppd_batch_desc bd;
-    ppd_status st = PPD_OK;
     if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_simulate_dataset: model is NULL");
-    ws = (ppd_obs_work *)ppd_calloc(NULL, (size_t)nt, sizeof *ws);
-    users = (void **)ppd_calloc(NULL, (size_t)nt, sizeof *users);
-    if (!ws || !users) { ppd_free(NULL, ws); ppd_free(NULL, users); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "obs_simulate_dataset"); }
-    for (t = 0; t < nt && st == PPD_OK; t++) { st = ppd_obs_work_init(&ws[t], om, err); users[t] = &ws[t]; }
-    if (st == PPD_OK) {
-        memset(&bd, 0, sizeof bd);
-        bd.sim = ppd_obs_simulator;
-        bd.user_per_thread = users;
-        bd.n_threads = nt;
-        bd.d = om->d_theta;
-        bd.l = om->n_pix;
-        bd.prior = ppd_obs_prior_fn;
-        memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
-        bd.seed = seed;
-        bd.i0 = i0; bd.i1 = i1;
-        if (logger) bd.logger = *logger;
-        st = ppd_simulate_batch(&bd, theta_out, x_out, info, err);
-    }
-    for (t = 0; t < nt; t++) ppd_obs_work_free(&ws[t]);
-    ppd_free(NULL, ws); ppd_free(NULL, users);
-    return st;
+    memset(&bd, 0, sizeof bd);
+    bd.sim = ppd_obs_simulator;
+    bd.d = om->d_theta;
+    bd.l = om->n_pix;
+    bd.prior = ppd_obs_prior_fn;
+    memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
+    bd.seed = seed;
+    bd.i0 = i0; bd.i1 = i1;
+    return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_obs_work), ppd__obs_ws_make, ppd__obs_ws_drop, om,
+                                    theta_out, x_out, info, logger, "obs_simulate_dataset", err);
 }
 
 /* ---- meta.json ---- */
@@ -679,7 +669,7 @@ PPD_API ppd_status ppd_obs_read_file(const char *path, int err_col, ppd_obs_spec
         K = a.shape[1];
         if (err_col > (int)K) { ppd_array_free(&a, NULL); return ppd_err_set(err, PPD_ERR_FORMAT, "%s: error column %d but %d columns", path, err_col, (int)K); }
         for (i = 0; i < a.shape[0]; i++) {
-            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? a.data[i * K + (size_t)err_col - 1] : 0.0, err);
+            st = ppd__obs_push(sp, &cap, a.data[i * K], a.data[i * K + 1], err_col ? (double)a.data[i * K + (size_t)err_col - 1] : 0.0, err);
             if (st != PPD_OK) { ppd_array_free(&a, NULL); ppd_obs_spectrum_free(sp); return st; }
         }
         sp->n_cols = (int)K; sp->has_err = err_col > 0;
@@ -879,8 +869,8 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         double yl, yr;
         if (!mask[k]) { k++; continue; }
         for (e = k; e < n_pix && mask[e]; e++) {}
-        yl = k > 0 ? x[k - 1] : 1.0;
-        yr = e < n_pix ? x[e] : 1.0;
+        yl = k > 0 ? (double)x[k - 1] : 1.0;
+        yr = e < n_pix ? (double)x[e] : 1.0;
         for (q = k; q < e; q++) {
             double f = (q - k + 1.0) / (e - k + 1.0);
             x[q] = (float)(yl + (yr - yl) * f + med_sig * ppd_rng_normal(&rng));
@@ -890,12 +880,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     }
     {
         double F = 0.0, sF = 0.0;
-        for (k = 0; k < n_pix; k++) { F += (x[k] - 1.0) * dv; sF += (double)sigma[k] * sigma[k]; }
+        for (k = 0; k < n_pix; k++) { F += ((double)x[k] - 1.0) * dv; sF += (double)sigma[k] * (double)sigma[k]; }
         sF = sqrt(sF) * dv;
         inf.line_flux = F;
         if (rd.shape) {
             if (!(F > 3.0 * sF)) { st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: shape mode: line flux %g km/s is below 3 sigma (%g)", F, sF); goto done; }
-            for (k = 0; k < n_pix; k++) { x[k] = (float)((x[k] - 1.0) / F); sigma[k] = (float)(sigma[k] / F); }
+            for (k = 0; k < n_pix; k++) { x[k] = (float)(((double)x[k] - 1.0) / F); sigma[k] = (float)((double)sigma[k] / F); }
         }
     }
     for (k = 0; k < n_pix; k++)
@@ -914,7 +904,7 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (!y || !st || n < 2 || !(dv > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: NULL argument or n = %d", n);
     memset(st, 0, sizeof *st);
     for (k = 0; k < n; k++) {
-        double v = y[k] - base;
+        double v = (double)y[k] - base;
         s += v;
         if ((!mask || !mask[k]) && (kp < 0 || v > peak)) { peak = v; kp = k; }
     }
@@ -922,11 +912,11 @@ PPD_API ppd_status ppd_obs_stats_compute(const float *y, const unsigned char *ma
     if (kp < 0 || !(peak > 0)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_stats: no line above the base %g", base);
     st->peak = peak;
     st->v_peak = v_lo + (kp + 0.5) * dv;
-    for (kl = kp; kl > 0 && y[kl - 1] - base >= 0.5 * peak; kl--) {}
-    for (kr = kp; kr < n - 1 && y[kr + 1] - base >= 0.5 * peak; kr++) {}
+    for (kl = kp; kl > 0 && (double)y[kl - 1] - base >= 0.5 * peak; kl--) {}
+    for (kr = kp; kr < n - 1 && (double)y[kr + 1] - base >= 0.5 * peak; kr++) {}
     vl = v_lo + (kl + 0.5) * dv; vr = v_lo + (kr + 0.5) * dv;
-    if (kl > 0) { double a0 = y[kl - 1] - base, b0 = y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
-    if (kr < n - 1) { double a0 = y[kr + 1] - base, b0 = y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kl > 0) { double a0 = (double)y[kl - 1] - base, b0 = (double)y[kl] - base; vl -= dv * (b0 - 0.5 * peak) / (b0 - a0); }
+    if (kr < n - 1) { double a0 = (double)y[kr + 1] - base, b0 = (double)y[kr] - base; vr += dv * (b0 - 0.5 * peak) / (b0 - a0); }
     st->fwhm = vr - vl;
     return PPD_OK;
 }

@@ -434,6 +434,18 @@ static void ppd__ad_bias_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
             }
 }
 
+/* Output of a per-channel op on x(N, C, ...) with parameter p: y shaped as
+   x (gradient if x or p needs one: *need), C channels of `inner` values. */
+static ppd_tensor *ppd__ad_chan_out(ppd_ad_tape *t, const char *op, ppd_tensor *x, ppd_tensor *p, int *need, size_t *C,
+                                    size_t *inner) {
+    ppd_tensor *y;
+    *need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, p);
+    y = ppd__ad_tensor(t, x->ndim, x->shape, *need, op);
+    *C = (size_t)x->shape[1];
+    *inner = x->size / ((size_t)x->shape[0] * *C);
+    return y;
+}
+
 PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
     const char *op = "bias";
     ppd_tensor *y;
@@ -443,10 +455,7 @@ PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, b);
     if (x->ndim < 2 || b->size != (size_t)x->shape[1])
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and b(C)", x, b);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, b);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, b, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -486,10 +495,7 @@ PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, pp
     PPD__AD_NEED(t, x); PPD__AD_NEED(t, a);
     if (x->ndim < 2 || (a->size != 1 && a->size != (size_t)x->shape[1]))
         return ppd__ad_shape_fail(t, op, "need x(N,C,...) and a(C) or a(1)", x, a);
-    need = PPD__AD_GRAD(t, x) || PPD__AD_GRAD(t, a);
-    y = ppd__ad_tensor(t, x->ndim, x->shape, need, op);
-    if (!y) return t->err.status;
-    C = (size_t)x->shape[1]; inner = x->size / ((size_t)x->shape[0] * C);
+    if (!(y = ppd__ad_chan_out(t, op, x, a, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
@@ -1169,9 +1175,50 @@ PPD_API ppd_status ppd_adam_init(ppd_adam *opt, const ppd_adam_desc *desc, size_
     return PPD_OK;
 }
 
+/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
+   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
+static float ppd__ad_sqrt_pos(float v) {
+    uint32_t b;
+    float y;
+    memcpy(&b, &v, sizeof b);
+    b = 0x1fbd1df5u + (b >> 1);
+    memcpy(&y, &b, sizeof y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    y = 0.5f * (y + v / y);
+    return y;
+}
+
+/* The Adam update over n parameters (vectorised, PPD__HOT): m, v moments
+   with betas b1, b2; step = lr / bias_correction1, ibc2 = 1 /
+   sqrt(bias_correction2); l2 adds l2 * p to the gradient (torch's
+   weight_decay), decay multiplies p first (AdamW's 1 - lr wd). */
+PPD__HOT static void ppd__adam_kernel(size_t n, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
+                                      float *PPD_RESTRICT m, float *PPD_RESTRICT v, float b1, float b2,
+                                      float eps, float step, float ibc2, float l2, float decay) {
+    size_t i;
+    if (l2 == 0.0f && decay == 1.0f) {
+        for (i = 0; i < n; i++) {
+            float gi = g[i];
+            float mi = b1 * m[i] + (1.0f - b1) * gi;
+            float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+            m[i] = mi; v[i] = vi;
+            p[i] -= step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);   /* eps on sqrt(v_hat), as torch */
+        }
+        return;
+    }
+    for (i = 0; i < n; i++) {
+        float pi = p[i], gi = g[i] + l2 * pi;
+        float mi = b1 * m[i] + (1.0f - b1) * gi;
+        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
+        m[i] = mi; v[i] = vi;
+        p[i] = pi * decay - step * mi / (ppd__ad_sqrt_pos(vi) * ibc2 + eps);
+    }
+}
+
 PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad, float lr, float beta1) {
     size_t i, n;
-    float b2, eps, wd, step_size, bc2_sqrt, lr_wd;
+    float wd;
     double bc1, bc2;
     if (!opt || (opt->n && (!param || !grad))) return PPD_ERR_INVALID_ARG;
     n = opt->n;
@@ -1183,24 +1230,12 @@ PPD_API ppd_status ppd_adam_step(ppd_adam *opt, float *param, const float *grad,
             return ppd_err_set(&opt->err, PPD_ERR_NOT_FINITE, "adam: grad[%lu] = %g at step %ld; parameters untouched",
                                (unsigned long)i, (double)grad[i], opt->t + 1);
     opt->t++;
-    b2 = opt->d.beta2; eps = opt->d.eps; wd = opt->d.weight_decay;
+    wd = opt->d.weight_decay;
     /* torch: bias corrections with the *current* beta1 and the global step */
     bc1 = 1.0 - pow((double)beta1, (double)opt->t);
-    bc2 = 1.0 - pow((double)b2, (double)opt->t);
-    step_size = (float)((double)lr / bc1);
-    bc2_sqrt = (float)sqrt(bc2);
-    lr_wd = lr * wd;
-    for (i = 0; i < n; i++) {
-        float g = grad[i], mi, vi, denom;
-        if (wd != 0.0f) {
-            if (opt->d.decoupled) param[i] *= 1.0f - lr_wd;   /* AdamW */
-            else g += wd * param[i];                          /* L2 into the gradient */
-        }
-        mi = opt->m[i] = beta1 * opt->m[i] + (1.0f - beta1) * g;
-        vi = opt->v[i] = b2 * opt->v[i] + (1.0f - b2) * g * g;
-        denom = sqrtf(vi) / bc2_sqrt + eps;                   /* eps on sqrt(v_hat), as torch */
-        param[i] -= step_size * mi / denom;
-    }
+    bc2 = 1.0 - pow((double)opt->d.beta2, (double)opt->t);
+    ppd__adam_kernel(n, param, grad, opt->m, opt->v, beta1, opt->d.beta2, opt->d.eps, (float)((double)lr / bc1),
+                     (float)(1.0 / sqrt(bc2)), opt->d.decoupled ? 0.0f : wd, opt->d.decoupled ? 1.0f - lr * wd : 1.0f);
     return PPD_OK;
 }
 

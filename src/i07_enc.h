@@ -148,7 +148,7 @@ static void ppd__enc_uniform(ppd_rng *rng, float *w, size_t n, double bound) {
     for (i = 0; i < n; i++) w[i] = (float)((2.0 * ppd_rng_uniform(rng) - 1.0) * bound);
 }
 
-PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
+static ppd_status ppd__enc_init_weights(ppd_enc *enc, ppd_rng *rng) {
     const ppd_enc_desc *d;
     int i, cin = 1;
     if (!enc || !enc->params || !rng) return ppd_err_set(enc ? &enc->err : NULL, PPD_ERR_INVALID_ARG, "enc_init_weights: NULL argument");
@@ -202,7 +202,7 @@ PPD_API ppd_status ppd_enc_create(ppd_enc *enc, const ppd_enc_desc *desc, ppd_rn
     ppd__enc_layout(&d, enc->width, enc->n_layers, enc->grads, &enc->g);
     enc->aux_mean = 0.0f; enc->aux_std = 1.0f;
     for (i = 0; i < d.n_latent; i++) enc->theta_std[i] = 1.0f;
-    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng));
+    if (rng) PPD__TRY(ppd_enc_init_weights(enc, rng, err));
     return PPD_OK;
 }
 
@@ -347,18 +347,9 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
 
 /* The per-group forward and backward passes (block 1's direct convolution,
    instance norm, PReLU, pooling, im2col, and the reductions below, inlined
-   into them) are compiled for several ISAs and picked at load time (GCC
-   target_clones, x86-64 ELF), so a generic -O2 build runs them with AVX2 /
-   AVX-512 vectors and, with contraction on in those clones, FMAs; the GEMMs
-   inside dispatch on their own (>>gemm). Results then depend on the
-   machine's ISA, never on the thread count. PPD_NO_CLONES disables. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__ENC_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                    optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__ENC_HOT
-#endif
+   into them) are compiled for several ISAs (PPD__HOT, >>core); the GEMMs
+   inside dispatch on their own (>>gemm). */
+#define PPD__ENC_HOT PPD__HOT
 
 /* Reductions with PPD__ENC_LANES independent partial sums, so the compiler
    vectorises them without reassociating (no -ffast-math); the order is
@@ -371,8 +362,8 @@ static double ppd__enc_sum(const float *PPD_RESTRICT a, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += a[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l];
     return s;
 }
 static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRICT b, int n) {
@@ -382,8 +373,8 @@ static double ppd__enc_dot(const float *PPD_RESTRICT a, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += a[l + k] * b[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
-    for (; l < n; l++) s += (double)a[l] * b[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
+    for (; l < n; l++) s += (double)a[l] * (double)b[l];
     return s;
 }
 /* sum (a - m)^2 */
@@ -394,7 +385,7 @@ static double ppd__enc_sqdev(const float *PPD_RESTRICT a, float m, int n) {
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) { float t = a[l + k] - m; acc[k] += t * t; }
-    for (k = 0; k < PPD__ENC_LANES; k++) s += acc[k];
+    for (k = 0; k < PPD__ENC_LANES; k++) s += (double)acc[k];
     for (; l < n; l++) { double t = a[l] - m; s += t * t; }
     return s;
 }
@@ -565,11 +556,11 @@ PPD__ENC_HOT static ppd_status ppd__enc_fwdG(const ppd_enc *e, ppd__enc_chunk *c
             float *sm = c->sm + at, mx = a[0];
             double se = 0.0, f = 0.0;
             for (l = 1; l < len[4]; l++) if (a[l] > mx) mx = a[l];
-            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += sm[l]; }
-            for (l = 0; l < len[4]; l++) { sm[l] = (float)(sm[l] / se); f += (double)h[l] * sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = expf(a[l] - mx); se += (double)sm[l]; }
+            for (l = 0; l < len[4]; l++) { sm[l] = (float)((double)sm[l] / se); f += (double)h[l] * (double)sm[l]; }
             feat[k] = (float)f;
         }
-        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - e->aux_mean) / e->aux_std);
+        if (!d->paper_exact) feat[nf] = (float)((log10(c->nrm[g]) - (double)e->aux_mean) / (double)e->aux_std);
         /* MLP */
         for (i = 0; i < e->n_layers; i++) {
             int ni = e->width[i], no = e->width[i + 1], last = i == e->n_layers - 1;
@@ -594,8 +585,8 @@ static void ppd__enc_prelu_back(float *PPD_RESTRICT dz, const float *PPD_RESTRIC
     for (k = 0; k < PPD__ENC_LANES; k++) acc[k] = 0.0f;
     for (l = 0; l + PPD__ENC_LANES <= n; l += PPD__ENC_LANES)
         for (k = 0; k < PPD__ENC_LANES; k++) acc[k] += x[l + k] > 0.0f ? 0.0f : dz[l + k] * x[l + k];
-    for (k = 0; k < PPD__ENC_LANES; k++) ga += acc[k];
-    for (; l < n; l++) ga += x[l] > 0.0f ? 0.0f : dz[l] * x[l];
+    for (k = 0; k < PPD__ENC_LANES; k++) ga += (double)acc[k];
+    for (; l < n; l++) ga += (double)(x[l] > 0.0f ? 0.0f : dz[l] * x[l]);
     for (l = 0; l < n; l++) dz[l] = x[l] > 0.0f ? dz[l] : a * dz[l];
     *da += (float)ga;
 }
@@ -763,7 +754,7 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
     int T, c, masks, team;
     size_t np, k;
@@ -800,7 +791,7 @@ PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, masks, &bad);
             if (s == PPD_OK) {
                 for (j = 0; j < gn * S; j++) {
-                    double r = (double)lat[j] - zt[(size_t)i * S + j];
+                    double r = (double)lat[j] - (double)zt[(size_t)i * S + j];
                     ch->loss += r * r;
                     ch->dlat[j] = (float)(scale * r);
                 }
@@ -847,8 +838,8 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
             for (g = 0; g < gn; g++)
                 for (j = 0; j < S; j++) {
-                    double z = ((double)theta[(size_t)(i + g) * S + j] - enc->theta_mean[j]) / enc->theta_std[j];
-                    double r = lat[(size_t)g * S + j] - z;
+                    double z = ((double)theta[(size_t)(i + g) * S + j] - (double)enc->theta_mean[j]) / (double)enc->theta_std[j];
+                    double r = (double)lat[(size_t)g * S + j] - z;
                     ch->loss += r * r;
                 }
         }
@@ -866,14 +857,14 @@ PPD_API ppd_status ppd_enc_r2_score(const float *pred, const float *truth, int n
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_r2_score: NULL argument or n = %d < 2, S = %d", n, S);
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0, sr = 0.0;
-        for (i = 0; i < n; i++) m += truth[(size_t)i * S + j];
+        for (i = 0; i < n; i++) m += (double)truth[(size_t)i * S + j];
         m /= n;
         for (i = 0; i < n; i++) {
-            double y = truth[(size_t)i * S + j], r = pred[(size_t)i * S + j] - y;
+            double y = (double)truth[(size_t)i * S + j], r = (double)pred[(size_t)i * S + j] - y;
             ss += (y - m) * (y - m);
             sr += r * r;
         }
-        r2[j] = ss > 0.0 ? 1.0 - sr / ss : NAN;
+        r2[j] = ss > 0.0 ? 1.0 - sr / ss : (double)NAN;
     }
     return PPD_OK;
 }
@@ -1097,9 +1088,9 @@ PPD_API ppd_status ppd_enc_trainer_create(ppd_enc_trainer *tr, ppd_enc *enc, con
     /* standardisation from the training part */
     for (j = 0; j < S; j++) {
         double m = 0.0, ss = 0.0;
-        for (i = 0; i < tr->n_train; i++) m += theta[(size_t)tr->idx[i] * S + j];
+        for (i = 0; i < tr->n_train; i++) m += (double)theta[(size_t)tr->idx[i] * S + j];
         m /= tr->n_train;
-        for (i = 0; i < tr->n_train; i++) { double t = theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
+        for (i = 0; i < tr->n_train; i++) { double t = (double)theta[(size_t)tr->idx[i] * S + j] - m; ss += t * t; }
         ss = sqrt(ss / tr->n_train);
         if (!(ss > 0.0)) {
             ppd_enc_trainer_destroy(tr);
@@ -1147,7 +1138,7 @@ static void ppd__enc_gather(ppd_enc_trainer *tr, const int *idx, int b) {
     }
 }
 
-PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
+static ppd_status ppd__enc_trainer_epoch(ppd_enc_trainer *tr) {
     ppd_enc *e;
     int B, nb, b, S, i;
     double lr = 0.0, mom = 0.0, sum = 0.0, vsum = 0.0, vl;
@@ -1168,7 +1159,7 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (tr->d.sched_per_batch && ppd_onecycle_get(&tr->sched, tr->sched_step, &lr, &mom) != PPD_OK)
             return ppd_err_set(&tr->err, PPD_ERR_INVALID_ARG, "enc_train: schedule step %ld out of range", tr->sched_step);
         ppd__enc_gather(tr, tr->order + lo, bn);
-        s = ppd_enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
+        s = ppd__enc_loss_grad(e, &tr->ws, tr->xb, tr->zb, bn, tr->d.seed ^ 0x5DEECE66DULL, (uint64_t)tr->step * (uint64_t)B, &loss);
         if (s == PPD_OK && !isfinite(loss)) s = PPD_ERR_NOT_FINITE;
         if (s != PPD_OK) {
             tr->stopped = 1;
@@ -1201,8 +1192,8 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
         if (ppd_enc_forward(e, &tr->ws, tr->xb, bn, lat, &tr->err) != PPD_OK) { tr->stopped = 1; return tr->err.status; }
         for (i = 0; i < bn; i++)
             for (j = 0; j < S; j++) {
-                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - e->theta_mean[j]) / e->theta_std[j];
-                double r = lat[(size_t)i * S + j] - z;
+                double z = ((double)tr->theta[(size_t)vi[i] * S + j] - (double)e->theta_mean[j]) / (double)e->theta_std[j];
+                double r = (double)lat[(size_t)i * S + j] - z;
                 bl += r * r;
             }
         vsum += bl;
@@ -1226,16 +1217,38 @@ PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr) {
     return PPD_OK;
 }
 
+/* The public entry points below keep the message on the object (enc->err,
+   tr->err) as the implementation writes it and copy it into err. */
+static ppd_status ppd__enc_copy_err(ppd_status s, const ppd_err *on_obj, ppd_err *err) {
+    if (s != PPD_OK && err && on_obj && err != on_obj) *err = *on_obj;
+    return s;
+}
+
+PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_init_weights: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_init_weights(enc, rng), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
+                                     uint64_t dropout_seed, uint64_t dropout_stream0, double *loss, ppd_err *err) {
+    if (!enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss_grad: enc is NULL");
+    return ppd__enc_copy_err(ppd__enc_loss_grad(enc, ws, x, zt, n, dropout_seed, dropout_stream0, loss), &enc->err, err);
+}
+
+PPD_API ppd_status ppd_enc_trainer_epoch(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_epoch: trainer not created");
+    return ppd__enc_copy_err(ppd__enc_trainer_epoch(tr), &tr->err, err);
+}
+
 PPD_API ppd_status ppd_enc_trainer_run(ppd_enc_trainer *tr, ppd_err *err) {
-    ppd_status s;
     if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_run: trainer not created");
     while (tr->epoch < tr->d.epochs && !tr->stopped)
-        if ((s = ppd_enc_trainer_epoch(tr)) != PPD_OK) { if (err) *err = tr->err; return s; }
+        PPD__TRY(ppd_enc_trainer_epoch(tr, err));
     return PPD_OK;
 }
 
-PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr) {
-    if (!tr || !tr->enc) return PPD_ERR_INVALID_ARG;
+PPD_API ppd_status ppd_enc_trainer_finish(ppd_enc_trainer *tr, ppd_err *err) {
+    if (!tr || !tr->enc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_trainer_finish: trainer not created");
     if (!tr->d.keep_final && tr->best_epoch >= 0)
         memcpy(tr->enc->params, tr->best, tr->enc->n_params * sizeof(float));
     return PPD_OK;
@@ -1346,13 +1359,13 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
     ppd_status s = PPD_OK;
     PPD__TRY(ppd_enc_trainer_create(&tr, enc, desc, x, theta, n, err));
     s = ppd_enc_trainer_run(&tr, err);
-    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr);
+    if (s == PPD_OK || s == PPD_ERR_NOT_FINITE) ppd_enc_trainer_finish(&tr, NULL);
     if (result) {
         result->epochs_run = tr.epoch;
         result->best_epoch = tr.best_epoch;
         result->best_val = tr.best_val;
-        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : NAN;
-        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : NAN;
+        result->final_train = tr.epoch > 0 ? tr.train_loss[tr.epoch - 1] : (double)NAN;
+        result->final_val = tr.epoch > 0 ? tr.val_loss[tr.epoch - 1] : (double)NAN;
     }
     ppd_enc_trainer_destroy(&tr);
     return s;

@@ -13,18 +13,8 @@
 #define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
-   (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
-   AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
-   thread count (determinism holds per machine). PPD_NO_CLONES disables.
-   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
-   mode turns contraction off, which halves the peak of these loops). */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
-#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
-                                     optimize("O3", "fp-contract=fast")))
-#else
-#define PPD__FLOW_HOT
-#endif
+   (PPD__HOT, >>core). */
+#define PPD__FLOW_HOT PPD__HOT
 
 /* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
    relative error ~2e-7; branch-free so the tanh loops vectorise. */
@@ -572,14 +562,14 @@ static ppd_status ppd__flow_zstats(int n, int dim, const float *x, const float *
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
         cnt++;
-        for (j = 0; j < dim; j++) acc[j] += row[j];
+        for (j = 0; j < dim; j++) acc[j] += (double)row[j];
     }
     if (cnt < 2) { free(acc); return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: z-score of %s needs >= 2 finite rows, got %ld", what, cnt); }
     for (j = 0; j < dim; j++) acc[j] /= (double)cnt;
     for (i = 0; i < n; i++) {
         const float *row = x + (size_t)i * dim;
         if (!ppd__flow_row_finite(row, dim) || (x2 && !ppd__flow_row_finite(x2 + (size_t)i * dim2, dim2))) continue;
-        for (j = 0; j < dim; j++) { double dv = row[j] - acc[j]; acc[dim + j] += dv * dv; }
+        for (j = 0; j < dim; j++) { double dv = (double)row[j] - acc[j]; acc[dim + j] += dv * dv; }
     }
     for (j = 0; j < dim; j++) {
         double s = sqrt(acc[dim + j] / (double)(cnt - 1));
@@ -629,12 +619,14 @@ typedef struct ppd__flow_ws {
     float *ld;       /* (B) sum log scale */
     float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
+    float *dcm;      /* (C,B) room for dc */
+    float *dc;       /* NULL, or dcm: the backward pass then adds d loss / d c (standardised) */
 } ppd__flow_ws;
 
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H) * (size_t)B;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H + C) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -653,6 +645,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->dh2 = w->mem + o; o += H * B;
     w->dout = w->mem + o; o += 2 * D * B;
     w->dg = w->mem + o; o += H * B;
+    w->dcm = w->mem + o; o += C * B;
     (void)o;
     return PPD_OK;
 }
@@ -777,6 +770,20 @@ static void ppd__flow_lp(const ppd_flow *f, const ppd__flow_ws *w, int nb, float
     }
 }
 
+/* d c(C,B) += Wc^T dg(H,B) for block params p: the context's gradient
+   through the block's context layer (joint training of an embedding net). */
+static void ppd__flow_ctx_bwd(const ppd_flow *f, const float *p, const float *dg, float *dc, int B) {
+    int H = f->h, C = f->c, k, j, b;
+    for (k = 0; k < H; k++) {
+        const float *wr = p + f->off_wc + (size_t)k * C, *dgk = dg + (size_t)k * B;
+        for (j = 0; j < C; j++) {
+            const float wv = wr[j];
+            float *dcj = dc + (size_t)j * B;
+            for (b = 0; b < B; b++) dcj[b] += wv * dgk[b];
+        }
+    }
+}
+
 /* Backward of loss = -sum_b wt[b] * log q_b. Accumulates parameter grads into
    g (if non-NULL) and leaves d loss / d u0 in w->du (feature-major). */
 static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, float *grad, int shared_ctx) {
@@ -826,10 +833,11 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
             for (q = 0; q < n; q++) dh[q] *= 1.0f - h[q] * h[q];   /* d a0 */
             if (gp) ppd__flow_rows_bwd_w(D, f->len_in, H, dh, u, gp + f->off_w0, gp + f->off_b0, B);
             ppd__flow_rows_bwd_x(p + f->off_w0, D, f->len_in, H, dh, du, B);
-            if (gp && C > 0) {
+            if ((gp || w->dc) && C > 0) {
                 float *dg = w->dg;
                 for (q = 0; q < n; q++) dg[q] = dh[q] * (1.0f - g[q] * g[q]);
-                if (shared_ctx) {
+                if (w->dc) ppd__flow_ctx_bwd(f, p, dg, w->dc, B);
+                if (gp && shared_ctx) {
                     /* all columns of c equal: dW = (sum_b dg) c^T */
                     int k, j;
                     for (k = 0; k < H; k++) {
@@ -838,7 +846,7 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
                         gp[f->off_bc + k] += sdg;
                         for (j = 0; j < C; j++) gp[f->off_wc + (size_t)k * C + j] += sdg * w->c[(size_t)j * B];
                     }
-                } else {
+                } else if (gp) {
                     int k;
                     for (k = 0; k < H; k++) {
                         int j;
@@ -1159,6 +1167,7 @@ typedef struct ppd__flow_tws {
     float *wt;       /* (nth, B) */
     float *lp;       /* (nth, B) */
     ppd__team team;  /* threads that run the nth chunks (same bits for any) */
+    float *dctx;     /* NULL, or (n,c): step_grad writes d loss / d ctx (raw units) */
 } ppd__flow_tws;
 
 static void ppd__flow_tws_free(const ppd_flow *f, ppd__flow_tws *tw) {
@@ -1181,6 +1190,15 @@ static ppd_status ppd__flow_tws_alloc(const ppd_flow *f, int nth, int B, ppd__fl
     for (i = 0; i < nth; i++)
         if (ppd__flow_ws_alloc(f, B, &tw->w[i], err) != PPD_OK) { ppd__flow_tws_free(f, tw); return PPD_ERR_OUT_OF_MEMORY; }
     return PPD_OK;
+}
+
+/* d loss / d ctx of rows [0,nb) from w->dc: undo the context z-score. */
+static void ppd__flow_dctx_store(const ppd_flow *f, const ppd__flow_ws *w, int nb, float *dctx) {
+    int C = f->c, i, j;
+    for (j = 0; j < C; j++) {
+        float is = 1.0f / f->ctx_std[j];
+        for (i = 0; i < nb; i++) dctx[(size_t)i * C + j] = w->dc[(size_t)j * w->B + i] * is;
+    }
 }
 
 /* rows split in nth contiguous chunks of ceil(n/nth); n <= nth * B. Returns sum of log q. */
@@ -1207,12 +1225,16 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         ppd__flow_fwd(f, w, 0);
         for (b = 0; b < tw->B; b++) { wt[b] = b < nb ? 1.0f / (float)n : 0.0f; lp[b] = 0.0f; }
         ppd__flow_lp(f, w, nb, lp);
+        w->dc = tw->dctx && f->c > 0 ? w->dcm : NULL;
+        if (w->dc) memset(w->dc, 0, sizeof(float) * (size_t)f->c * tw->B);
         if (need_grad) ppd__flow_bwd(f, w, wt, g, 0);
+        if (w->dc) ppd__flow_dctx_store(f, w, nb, tw->dctx + (size_t)r0 * f->c);
+        w->dc = NULL;
     }
     ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
     for (ti = 0; ti < nth; ti++) {
         int b;
-        for (b = 0; b < tw->B; b++) tot += tw->lp[(size_t)ti * tw->B + b];
+        for (b = 0; b < tw->B; b++) tot += (double)tw->lp[(size_t)ti * tw->B + b];
         if (need_grad && ti > 0) {
             const float *g = tw->g + (size_t)(ti - 1) * P;
             for (q = 0; q < P; q++) grad[q] += g[q];
@@ -1231,6 +1253,24 @@ PPD_API ppd_status ppd_flow_loss_grad(ppd_flow *f, int n, const float *theta, co
     if (nth > n) nth = n;
     per = (n + nth - 1) / nth;
     PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
+    ppd__flow_tws_free(f, &tw);
+    if (loss) *loss = (float)(-tot / n);
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_flow_loss_grad_ctx(ppd_flow *f, int n, const float *theta, const float *ctx,
+                                          float *loss, float *dctx, int n_threads, ppd_err *err) {
+    ppd__flow_tws tw;
+    int nth = n_threads < 1 ? 1 : n_threads, per;
+    double tot;
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_loss_grad_ctx"));
+    if (n < 1 || !dctx || f->c < 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_loss_grad_ctx: n = %d (want >= 1), dctx NULL or a context-free flow", n);
+    if (nth > n) nth = n;
+    per = (n + nth - 1) / nth;
+    PPD__TRY(ppd__flow_tws_alloc(f, nth, per, &tw, err));
+    tw.dctx = dctx;
     tot = ppd__flow_step_grad(f, &tw, n, theta, ctx, f->grads, 1);
     ppd__flow_tws_free(f, &tw);
     if (loss) *loss = (float)(-tot / n);
@@ -1299,7 +1339,7 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
         double *hi = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
         s = pk && lo && hi ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_deserialize: prior");
         for (i = 0; s == PPD_OK && i < d.d; i++) {
-            int32_t k;
+            int32_t k = 0;
             s = ppd_rd_i32(r, &k, "prior kind");
             if (s == PPD_OK) s = ppd_rd_f64(r, &lo[i], "prior lo");
             if (s == PPD_OK) s = ppd_rd_f64(r, &hi[i], "prior hi");
@@ -1366,30 +1406,30 @@ static void ppd__flow_gather(const ppd_flow_trainer *tr, const int *rows, int n,
     }
 }
 
-PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
+PPD_API ppd_status ppd_flow_trainer_create(ppd_flow_trainer *tr, ppd_flow *f, const ppd_flow_train_desc *desc,
                                          int n, const float *theta, const float *ctx, ppd_err *err) {
     ppd_flow_train_desc d;
     const ppd_allocator *a;
     int i, bsz, nth, per;
     ppd_status s;
-    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: tr is NULL");
+    if (!tr) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: tr is NULL");
     memset(tr, 0, sizeof *tr);
-    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_init"));
-    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: n = %d rows, need >= 2", n);
+    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_trainer_create"));
+    if (n < 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: n = %d rows, need >= 2", n);
     for (i = 0; f->has_tf && i < n; i++)
         if (ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) && !ppd_flow_in_support(f, theta + (size_t)i * f->d))
-            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_init");
+            return ppd__flow_support_err(f, theta + (size_t)i * f->d, i, err, "flow_trainer_create");
     memset(&d, 0, sizeof d);
     if (desc) d = *desc;
     ppd__flow_train_defaults(&d);
     if (!(d.lr > 0.0f) || !(d.val_frac >= 0.0f && d.val_frac < 1.0f))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_init: lr = %g (want > 0), val_frac = %g (want [0,1))", d.lr, d.val_frac);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_trainer_create: lr = %g (want > 0), val_frac = %g (want [0,1))", (double)d.lr, (double)d.val_frac);
     for (i = 0; i < n; i++)
         if (!ppd__flow_row_finite(theta + (size_t)i * f->d, f->d) || (f->c > 0 && !ppd__flow_row_finite(ctx + (size_t)i * f->c, f->c)))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_init: row %d has a non-finite value (drop such rows first)", i);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow_trainer_create: row %d has a non-finite value (drop such rows first)", i);
     a = &f->allocator;
     tr->d = d; tr->flow = f; tr->theta = theta; tr->ctx = ctx; tr->n = n;
-    tr->n_val = (int)((double)n * d.val_frac);
+    tr->n_val = (int)((double)n * (double)d.val_frac);
     if (tr->n_val >= n) tr->n_val = n - 1;
     tr->n_train = n - tr->n_val;
     bsz = d.batch < tr->n_train ? d.batch : tr->n_train;
@@ -1408,10 +1448,20 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     tr->ws = ppd_calloc(a, 1, sizeof(ppd__flow_tws));
     if (!tr->idx || !tr->m || !tr->v || !tr->best || !tr->bth || !tr->bcx || !tr->vth || !tr->vcx || !tr->ws) {
         ppd_flow_trainer_destroy(tr);
-        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: buffers for %d rows", n);
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: buffers for %d rows", n);
     }
     if ((s = ppd__flow_tws_alloc(f, nth, per, (ppd__flow_tws *)tr->ws, err)) != PPD_OK) {
         ppd_free(a, tr->ws); tr->ws = NULL; ppd_flow_trainer_destroy(tr); return s;
+    }
+    {   /* torch's Adam (betas 0.9 / 0.999, eps 1e-8), lr per epoch */
+        ppd_adam_desc ad;
+        memset(&ad, 0, sizeof ad);
+        ad.lr = d.lr;
+        if ((s = ppd_adam_init(&tr->adam, &ad, f->n_params, tr->m, tr->v)) != PPD_OK) {
+            s = ppd_err_set(err, s, "flow_trainer_create: %s", tr->adam.err.msg);
+            ppd_flow_trainer_destroy(tr);
+            return s;
+        }
     }
     ppd_rng_seed(&tr->rng, d.seed, 0x5452u /* "TR" */);
     for (i = 0; i < n; i++) tr->idx[i] = i;
@@ -1421,7 +1471,7 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
         /* statistics from the training split only */
         float *th = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * f->d);
         float *cx = (float *)ppd_malloc(a, sizeof(float) * (size_t)tr->n_train * (f->c > 0 ? f->c : 1));
-        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_init: z-score"); }
+        if (!th || !cx) { ppd_free(a, th); ppd_free(a, cx); ppd_flow_trainer_destroy(tr); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_trainer_create: z-score"); }
         ppd__flow_gather(tr, tr->idx, tr->n_train, th, cx);
         s = tr->n_train >= 2 ? ppd_flow_set_zscore(f, tr->n_train, th, f->c > 0 ? cx : NULL, err) : PPD_OK;
         ppd_free(a, th); ppd_free(a, cx);
@@ -1431,33 +1481,6 @@ PPD_API ppd_status ppd_flow_trainer_init(ppd_flow_trainer *tr, ppd_flow *f, cons
     tr->best_val = -HUGE_VAL;
     tr->best_epoch = -1;
     return PPD_OK;
-}
-
-/* sqrt of v >= 0 by three Newton steps from a bit-level guess (~1 ulp):
-   unlike libm's sqrtf (errno on v < 0) it lets the Adam loop vectorise. */
-static float ppd__flow_sqrt_pos(float v) {
-    uint32_t b;
-    float y;
-    memcpy(&b, &v, sizeof b);
-    b = 0x1fbd1df5u + (b >> 1);
-    memcpy(&y, &b, sizeof y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    y = 0.5f * (y + v / y);
-    return y;
-}
-
-PPD__FLOW_HOT static void ppd__flow_adam_kernel(size_t P, float *PPD_RESTRICT p, const float *PPD_RESTRICT g,
-                                  float *PPD_RESTRICT m, float *PPD_RESTRICT v, float step, float ibc2) {
-    const float b1 = 0.9f, b2 = 0.999f, eps = 1e-8f;
-    size_t i;
-    for (i = 0; i < P; i++) {
-        float gi = g[i];
-        float mi = b1 * m[i] + (1.0f - b1) * gi;
-        float vi = b2 * v[i] + (1.0f - b2) * gi * gi;
-        m[i] = mi; v[i] = vi;
-        p[i] -= step * mi / (ppd__flow_sqrt_pos(vi) * ibc2 + eps);
-    }
 }
 
 /* sum of squares in 8 fixed double lanes (vectorisable, order fixed) */
@@ -1471,17 +1494,6 @@ PPD__FLOW_HOT static double ppd__flow_sumsq(const float *PPD_RESTRICT g, size_t 
     return s;
 }
 
-static ppd_status ppd__flow_adam(ppd_flow_trainer *tr, float lr) {
-    ppd_flow *f = tr->flow;
-    double bc1, bc2;
-    tr->t++;
-    bc1 = 1.0 - pow(0.9, (double)tr->t);
-    bc2 = 1.0 - pow(0.999, (double)tr->t);
-    ppd__flow_adam_kernel(f->n_params, f->params, f->grads, tr->m, tr->v,
-                          (float)((double)lr / bc1), (float)(1.0 / sqrt(bc2)));
-    return PPD_OK;
-}
-
 static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) {
     ppd_flow *f = tr->flow;
     float *lp;
@@ -1492,7 +1504,7 @@ static double ppd__flow_val(ppd_flow_trainer *tr, ppd_err *err, ppd_status *st) 
     lp = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)tr->n_val);
     if (!lp) { *st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: validation buffer"); return 0.0; }
     *st = ppd_flow_log_prob(f, tr->n_val, tr->vth, f->c > 0 ? tr->vcx : NULL, lp, tr->d.n_threads, err);
-    for (i = 0; i < tr->n_val; i++) s += lp[i];
+    for (i = 0; i < tr->n_val; i++) s += (double)lp[i];
     ppd_free(&f->allocator, lp);
     return s / tr->n_val;
 }
@@ -1511,7 +1523,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
     steps = tr->n_train / bsz;
     lr = tr->d.lr;
     if (tr->d.lr_cosine)
-        lr = (float)(tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
+        lr = (float)((double)tr->d.lr * (0.01 + 0.99 * 0.5 * (1.0 + cos(PPD__PI * (double)tr->epoch / (double)tr->d.max_epochs))));
     for (st = 0; st < steps; st++) {
         double sum;
         float norm = 0.0f;
@@ -1520,7 +1532,7 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
         ppd__flow_gather(tr, tr->idx + (size_t)st * bsz, bsz, tr->bth, tr->bcx);
         sum = ppd__flow_step_grad(f, (ppd__flow_tws *)tr->ws, bsz, tr->bth, f->c > 0 ? tr->bcx : NULL, f->grads, 1);
         if (!isfinite(sum))
-            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, tr->d.lr);
+            return ppd_err_set(err, PPD_ERR_NOT_FINITE, "flow training: non-finite loss at epoch %d step %d (lr %g)", tr->epoch + 1, st + 1, (double)tr->d.lr);
         nn = ppd__flow_sumsq(f->grads, f->n_params);
         norm = (float)sqrt(nn);
         if (!isfinite(norm))
@@ -1529,7 +1541,8 @@ PPD_API ppd_status ppd_flow_trainer_epoch(ppd_flow_trainer *tr, ppd_err *err) {
             float c = tr->d.clip / (norm + 1e-6f);
             if (c < 1.0f) for (q = 0; q < f->n_params; q++) f->grads[q] *= c;
         }
-        ppd__flow_adam(tr, lr);
+        if ((s = ppd_adam_step(&tr->adam, f->params, f->grads, lr, tr->adam.d.beta1)) != PPD_OK)
+            return ppd_err_set(err, s, "flow training: epoch %d step %d: %s", tr->epoch + 1, st + 1, tr->adam.err.msg);
         tot += sum;
     }
     tr->last_train = tot / ((double)steps * bsz);
@@ -1578,7 +1591,7 @@ PPD_API ppd_status ppd_flow_trainer_save(const ppd_flow_trainer *tr, ppd_buf *b)
     ppd_buf_put_f32s(b, tr->m, f->n_params);
     ppd_buf_put_f32s(b, tr->v, f->n_params);
     ppd_buf_put_f32s(b, tr->best, f->n_params);
-    ppd_buf_put_u64(b, (uint64_t)tr->t);
+    ppd_buf_put_u64(b, (uint64_t)tr->adam.t);
     ppd_buf_put_f64(b, tr->best_val);
     ppd_buf_put_i32(b, tr->best_epoch); ppd_buf_put_i32(b, tr->epoch);
     ppd_buf_put_i32(b, tr->bad_epochs); ppd_buf_put_i32(b, tr->done);
@@ -1623,7 +1636,7 @@ PPD_API ppd_status ppd_flow_trainer_load(ppd_flow_trainer *tr, ppd_rd *r, ppd_er
     PPD__TRY(ppd_rd_f32s(r, tr->m, f->n_params, "adam m"));
     PPD__TRY(ppd_rd_f32s(r, tr->v, f->n_params, "adam v"));
     PPD__TRY(ppd_rd_f32s(r, tr->best, f->n_params, "best weights"));
-    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->t = (long)u;
+    PPD__TRY(ppd_rd_u64(r, &u, "adam t")); tr->adam.t = (long)u;
     PPD__TRY(ppd_rd_f64(r, &tr->best_val, "best val"));
     PPD__TRY(ppd_rd_i32(r, &iv, "best epoch")); tr->best_epoch = iv;
     PPD__TRY(ppd_rd_i32(r, &iv, "epoch")); tr->epoch = iv;
@@ -1649,7 +1662,7 @@ PPD_API ppd_status ppd_flow_fit(ppd_flow *f, const ppd_flow_train_desc *desc, in
                                 const float *ctx, ppd_flow_trainer *state_out, ppd_err *err) {
     ppd_flow_trainer tr;
     ppd_status s;
-    PPD__TRY(ppd_flow_trainer_init(&tr, f, desc, n, theta, ctx, err));
+    PPD__TRY(ppd_flow_trainer_create(&tr, f, desc, n, theta, ctx, err));
     s = ppd_flow_trainer_run(&tr, err);
     ppd_flow_trainer_restore_best(&tr);
     if (s != PPD_OK) { ppd_flow_trainer_destroy(&tr); return s; }

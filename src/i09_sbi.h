@@ -1,13 +1,14 @@
 /* =========================================================================
    >>sbi (implementation)
    ========================================================================= */
-#define PPD__SBI_VERSION 1u
+#define PPD__SBI_VERSION 2u        /* 2: an embedding net (files without one are written as 1) */
 
 PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     ppd_allocator a;
     if (!m) return;
     a = m->allocator;
     if (m->has_encoder) ppd_enc_destroy(&m->enc);
+    if (m->has_embed) ppd_emb_destroy(&m->emb);
     ppd_flow_destroy(&m->flow);
     ppd_free(&a, m->names); ppd_free(&a, m->units);
     ppd_free(&a, m->lo); ppd_free(&a, m->hi);
@@ -44,6 +45,7 @@ static ppd_status ppd__sbi_encoder_pass(const ppd_sbi_model *m, int k, const flo
 PPD_API ppd_status ppd_sbi_context(const ppd_sbi_model *m, int k, const float *x, float *ctx, int n_threads, ppd_err *err) {
     if (!m || !x || !ctx || k < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_context: NULL argument or k = %d < 1", k);
     if (m->has_encoder) return ppd__sbi_encoder_pass(m, k, x, ctx, 0, n_threads, err);
+    if (m->has_embed) return ppd_emb_forward(&m->emb, k, x, ctx, n_threads, err);
     memcpy(ctx, x, sizeof(float) * (size_t)k * m->l);
     return PPD_OK;
 }
@@ -164,6 +166,7 @@ static ppd_status ppd__sbi_model_meta(ppd_sbi_model *m, const ppd_dataset *ds, c
     m->has_encoder = 0;   /* set once the encoder exists */
     m->truncate = sd->truncate > 0 ? 1 : 0;
     m->c = sd->no_encoder ? L : D;
+    if (sd->embed.kind != PPD_EMB_NONE) m->c = sd->embed.n_out > 0 ? sd->embed.n_out : 2 * D;
     PPD__TRY(ppd__sbi_alloc_meta(m, err));
     for (j = 0; j < D; j++) {
         if (sd->names && sd->names[j]) snprintf(m->names[j], PPD_SBI_NAME, "%s", sd->names[j]);
@@ -296,9 +299,9 @@ static ppd_status ppd__sbi_train_encoder(ppd_sbi_model *m, const ppd_sbi_rows *t
     if (ck->have && (s = ppd_enc_trainer_deserialize(&etr, &ck->rd)) != PPD_OK && err) *err = etr.err;
     if (s == PPD_OK) s = ppd_enc_trainer_run(&etr, err);
     if (s == PPD_OK) s = ck->st;
-    if (s == PPD_OK) ppd_enc_trainer_finish(&etr);
+    if (s == PPD_OK) s = ppd_enc_trainer_finish(&etr, err);
     best_val = etr.best_val;
-    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : NAN;
+    final_train = etr.epoch > 0 ? etr.train_loss[etr.epoch - 1] : (double)NAN;
     if (rep) { rep->enc_epochs = etr.epoch; rep->enc_best_epoch = etr.best_epoch; rep->enc_train_loss = final_train; rep->enc_val_loss = best_val; }
     ppd_enc_trainer_destroy(&etr);
     if (s == PPD_OK && best_val > 1.25 * final_train)
@@ -349,11 +352,11 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
         ppd_rng_seed(&nr, sd->seed, 0x4e4f4953u /* "NOIS" */);
         for (q = 0; q < C; q++) {
             double mu = 0.0, var = 0.0, sdq;
-            for (k = 0; k < n; k++) mu += nc[(size_t)k * C + q];
+            for (k = 0; k < n; k++) mu += (double)nc[(size_t)k * C + q];
             mu /= n;
-            for (k = 0; k < n; k++) { double e = nc[(size_t)k * C + q] - mu; var += e * e; }
+            for (k = 0; k < n; k++) { double e = (double)nc[(size_t)k * C + q] - mu; var += e * e; }
             sdq = sqrt(var / (n - 1));
-            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)(sd->ctx_noise * sdq * ppd_rng_normal(&nr));
+            for (k = 0; k < n; k++) nc[(size_t)k * C + q] += (float)((double)sd->ctx_noise * sdq * ppd_rng_normal(&nr));
         }
         ppd_free(&m->allocator, *own_cx);
         *own_cx = nc; *fcx = nc;
@@ -391,7 +394,7 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
     if (s == PPD_OK) {
         ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
-        s = ppd_flow_trainer_init(&ftr, &m->flow, &ft, nf, fth, fcx, err);
+        s = ppd_flow_trainer_create(&ftr, &m->flow, &ft, nf, fth, fcx, err);
         if (s == PPD_OK) {
             if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
             if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
@@ -402,6 +405,54 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
         }
     }
     ppd_free(&m->allocator, own_th); ppd_free(&m->allocator, own_cx);
+    return s;
+}
+
+/* Step 4 with an embedding net: e and the flow created here (the flow as
+   in ppd__sbi_train_flow: prior transform, seeds, threads, logger) and
+   trained jointly on the rows' x (>>emb). */
+static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
+                                       ppd_sbi_report *rep, ppd_err *err) {
+    ppd_emb_desc ed;
+    ppd_flow_desc fd;
+    ppd_flow_train_desc ft;
+    ppd_emb_fit_report fr;
+    ppd_rng er;
+    int *pk = NULL;
+    ppd_status s = PPD_OK;
+    if (!m || !m->names || !tr || !tr->theta || !tr->x)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
+    if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
+    if (sd->ctx_noise > 0.0f || sd->flow_rows)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without ctx_noise or flow_rows (they act on fixed contexts)");
+    ed = sd->embed;
+    ed.n_in = m->l; ed.n_out = m->c;
+    if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
+    ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
+    PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
+    m->has_embed = 1;
+    fd = sd->flow;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (!fd.prior_kind && sd->prior_transform >= 0) {
+        if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d))) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+    }
+    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    ppd_free(&m->allocator, pk);
+    if (s != PPD_OK) return s;
+    ft = sd->flow_train;
+    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
+    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
+            (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
+    s = ppd__emb_flow_fit_ck(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, sd->checkpoint, sd->resume,
+                             sd->stop_after_epochs, err);
+    if (s == PPD_OK && rep) { rep->flow_epochs = fr.epochs; rep->flow_best_epoch = fr.best_epoch; rep->flow_best_val = fr.best_val; }
     return s;
 }
 
@@ -427,6 +478,7 @@ PPD_API ppd_status ppd_sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *trai
     ppd_sbi_desc sd;
     ppd__sbi_ck ck;
     ppd_status s = PPD_OK;
+    if (desc && desc->embed.kind != PPD_EMB_NONE) return ppd__sbi_train_embed(m, train, desc, rep, err);
     if (!m || !m->names || !train || !train->theta || !ctx)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split), rows or contexts missing");
     if (m->flow.params || train->d != m->d || (m->c != m->l && !m->has_encoder))
@@ -463,6 +515,16 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
+    if (sd.embed.kind != PPD_EMB_NONE) {
+        s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
+        ppd_sbi_rows_free(&tr);
+        if (s != PPD_OK) {
+            if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
+            ppd_sbi_destroy(m);
+        }
+        if (rep) *rep = rp;
+        return s;
+    }
     s = ppd__sbi_ck_open(&ck, m, &sd, err);
     if (s == PPD_OK) {
         ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
@@ -490,7 +552,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     int j;
     if (!m || !b) return PPD_ERR_INVALID_ARG;
     ppd_buf_put(b, "SBIM", 4);
-    ppd_buf_put_u32(b, PPD__SBI_VERSION);
+    ppd_buf_put_u32(b, m->has_embed ? 2u : 1u);
     ppd_buf_put_i32(b, m->d); ppd_buf_put_i32(b, m->l); ppd_buf_put_i32(b, m->c);
     ppd_buf_put_i32(b, m->has_encoder); ppd_buf_put_i32(b, m->truncate);
     ppd_buf_put_u64(b, m->seed);
@@ -503,6 +565,7 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     ppd_buf_put_i32(b, m->n_test);
     for (j = 0; j < m->n_test; j++) ppd_buf_put_i32(b, m->test_idx[j]);
     if (m->has_encoder) ppd_enc_serialize(&m->enc, b);
+    if (m->has_embed) { ppd_buf_put_i32(b, 1); ppd_emb_serialize(&m->emb, b); }
     ppd_flow_serialize(&m->flow, b);
     return ppd_buf_put_u32(b, 0x53424945u);
 }
@@ -561,7 +624,14 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
         PPD__SBI_RD(ppd_enc_deserialize(&m->enc, r, &m->allocator, err));
         m->has_encoder = 1;
         if (m->enc.d.n_in != m->l || m->enc.d.n_latent != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: encoder shape does not match"); goto fail; }
-    } else if (m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
+    }
+    if (ver >= 2) {   /* an embedding net */
+        PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
+        if (has != 1 || v[3]) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail; }
+        PPD__SBI_RD(ppd_emb_deserialize(&m->emb, r, &m->allocator, err));
+        m->has_embed = 1;
+        if (m->emb.d.n_in != m->l || m->emb.d.n_out != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: embedding shape does not match"); goto fail; }
+    } else if (!v[3] && m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
     PPD__SBI_RD(ppd_flow_deserialize(&m->flow, r, &m->allocator, err));
     if (m->flow.d != m->d || m->flow.c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow shape (%d, %d) does not match (%d, %d)", m->flow.d, m->flow.c, m->d, m->c); goto fail; }
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
@@ -581,7 +651,7 @@ static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_e
 
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    return ppd_io_save_object(path, "MODL", PPD__SBI_VERSION, ppd__sbi_put, m, &m->allocator, err);
+    return ppd_io_save_object(path, "MODL", m->has_embed ? 2u : 1u, ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
@@ -655,8 +725,9 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL;
     float bestlp;
+    ppd_adam opt;
     ppd_status s;
     PPD__TRY(ppd__sbi_check_x(m, x, err, "sbi_map"));
     if (!rng || !theta || refine < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_map: rng/theta NULL or refine = %d < 0", refine);
@@ -665,37 +736,40 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 5, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 6, sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
     if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
     memcpy(theta, smp + (size_t)best * D, sizeof(float) * (size_t)D);
     bestlp = lps[best];
-    /* projected Adam ascent on log q, step 0.01 x the posterior sd (theta units) */
+    /* projected Adam ascent on log q, step 0.01 x the posterior sd: Adam
+       (torch defaults, lr 0.01) on u = theta / sd, whose gradient is -g sd */
     for (j = 0; j < D; j++) {
         double a = 0.0, q = 0.0;
-        for (i = 0; i < n; i++) a += smp[(size_t)i * D + j];
+        for (i = 0; i < n; i++) a += (double)smp[(size_t)i * D + j];
         a /= n;
-        for (i = 0; i < n; i++) { double e = smp[(size_t)i * D + j] - a; q += e * e; }
+        for (i = 0; i < n; i++) { double e = (double)smp[(size_t)i * D + j] - a; q += e * e; }
         psd[j] = (float)(n > 1 ? sqrt(q / (n - 1)) : 1.0);
         if (!(psd[j] > 0.0f)) psd[j] = 1e-6f;
     }
     memcpy(cur, theta, sizeof(float) * (size_t)D);
+    {
+        ppd_adam_desc od;
+        memset(&od, 0, sizeof od);
+        od.lr = 0.01f;
+        if ((s = ppd_adam_init(&opt, &od, (size_t)D, mm, vv)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
+    }
     for (it = 1; it <= refine; it++) {
         float l;
         if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
+        for (j = 0; j < D; j++) { u[j] = cur[j] / psd[j]; g[j] = isfinite(g[j]) ? -g[j] * psd[j] : 0.0f; }
+        if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
         for (j = 0; j < D; j++) {
-            double mh, vh, st = 0.01 * psd[j];
-            if (!isfinite(g[j])) g[j] = 0.0f;
-            mm[j] = 0.9f * mm[j] + 0.1f * g[j];
-            vv[j] = 0.999f * vv[j] + 0.001f * g[j] * g[j];
-            mh = mm[j] / (1.0 - pow(0.9, it));
-            vh = vv[j] / (1.0 - pow(0.999, it));
-            cur[j] += (float)(st * mh / (sqrt(vh) + 1e-8));
-            if (m->truncate || m->flow.has_tf) { if (cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if (cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
+            cur[j] = u[j] * psd[j];
+            if (m->truncate || m->flow.has_tf) { if ((double)cur[j] < m->lo[j]) cur[j] = (float)m->lo[j]; if ((double)cur[j] > m->hi[j]) cur[j] = (float)m->hi[j]; }
         }
     }
     if (refine > 0) {
@@ -786,7 +860,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
     for (i = 0; i < D; i++)
         if (!isfinite(m->lo[i]) || !isfinite(m->hi[i])) { sd.box_lo = sd.box_hi = NULL; break; }
     sd.allocator = m->allocator;
-    PPD__TRY(ppd_sbc_init(out, &sd, D, N, err));
+    PPD__TRY(ppd_sbc_create(out, &sd, D, N, err));
     chunk = 8 * T;
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)M * m->c);
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)chunk * N * D);
@@ -812,7 +886,7 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
 done:
     ppd_free(&m->allocator, ctx); ppd_free(&m->allocator, smp); ppd_free(&m->allocator, lps);
     ppd_free(&m->allocator, acc); ppd_free(&m->allocator, dbuf); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ec);
-    if (s != PPD_OK) ppd_sbc_free(out);
+    if (s != PPD_OK) ppd_sbc_destroy(out);
     if (rep) *rep = rp;
     return s;
 }

@@ -54,7 +54,7 @@ PPD_API double ppd_sbc_gamma_q(double a, double x) {
 
 PPD_API double ppd_sbc_chi2_sf(double x, double dof) {
     if (!(dof > 0.0)) return NAN;
-    if (x <= 0.0) return x == 0.0 ? 1.0 : NAN;
+    if (x <= 0.0) return x == 0.0 ? 1.0 : (double)NAN;
     return ppd_sbc_gamma_q(0.5 * dof, 0.5 * x);
 }
 
@@ -159,7 +159,7 @@ static void ppd__sbc_free_summaries(ppd_sbc *s) {
     s->dap_mean = s->dap_std = s->prior_mean = s->prior_std = s->dap_ks_p = NULL;
 }
 
-PPD_API void ppd_sbc_free(ppd_sbc *s) {
+PPD_API void ppd_sbc_destroy(ppd_sbc *s) {
     const ppd_allocator *a;
     if (!s) return;
     a = &s->allocator;
@@ -170,29 +170,29 @@ PPD_API void ppd_sbc_free(ppd_sbc *s) {
     memset(s, 0, sizeof *s);
 }
 
-PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
+PPD_API ppd_status ppd_sbc_create(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int N, ppd_err *err) {
     ppd_sbc_desc d;
     int i;
-    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: s is NULL");
+    if (!s) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: s is NULL");
     memset(s, 0, sizeof *s);
     if (desc) d = *desc; else memset(&d, 0, sizeof d);
-    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: D=%d, want >= 1", D);
-    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: N=%d samples, want >= 1", N);
-    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_bins=%d, want >= 0", d.n_bins);
-    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: n_tarp=%d, want >= 0", d.n_tarp);
+    if (D < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: D=%d, want >= 1", D);
+    if (N < 1) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: N=%d samples, want >= 1", N);
+    if (d.n_bins < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_bins=%d, want >= 0", d.n_bins);
+    if (d.n_tarp < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: n_tarp=%d, want >= 0", d.n_tarp);
     if (d.levels && d.n_levels < 1)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels given with n_levels=%d", d.n_levels);
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels given with n_levels=%d", d.n_levels);
     if (d.levels)
         for (i = 0; i < d.n_levels; i++)
             if (!(d.levels[i] > 0.0 && d.levels[i] < 1.0))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: levels[%d]=%g, want in (0,1)",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: levels[%d]=%g, want in (0,1)",
                                    i, d.levels[i]);
     if ((d.box_lo == NULL) != (d.box_hi == NULL))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: give both box_lo and box_hi or neither");
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: give both box_lo and box_hi or neither");
     if (d.box_lo)
         for (i = 0; i < D; i++)
             if (!(d.box_hi[i] > d.box_lo[i]) || !isfinite(d.box_lo[i]) || !isfinite(d.box_hi[i]))
-                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_init: box[%d] = [%g, %g], want lo < hi",
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbc_create: box[%d] = [%g, %g], want lo < hi",
                                    i, d.box_lo[i], d.box_hi[i]);
     s->allocator = d.allocator;
     s->D = D; s->N = N;
@@ -213,8 +213,8 @@ PPD_API ppd_status ppd_sbc_init(ppd_sbc *s, const ppd_sbc_desc *desc, int D, int
     ppd_rng_seed(&s->rng, d.seed, 0x5bc5bc);
     return PPD_OK;
 oom:
-    ppd_sbc_free(s);
-    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_init: out of memory");
+    ppd_sbc_destroy(s);
+    return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbc_create: out of memory");
 }
 
 static ppd_status ppd__sbc_grow(ppd_sbc *s) {
@@ -338,7 +338,7 @@ PPD_API ppd_status ppd_sbc_coverage(const ppd_sbc *s, int j, double level, doubl
             m++;
         }
     }
-    *ecp = m ? (double)c / (double)m : NAN;
+    *ecp = m ? (double)c / (double)m : (double)NAN;
     return PPD_OK;
 }
 
@@ -727,7 +727,7 @@ PPD_API void ppd_mcmc_free(ppd_mcmc *ch) {
 static ppd_status ppd__mcmc_eval(const ppd_mcmc_desc *md, void *user, const double *th, double *lp, ppd_err *e) {
     ppd_status s = md->logp(user, th, md->d, lp, e);
     if (s != PPD_OK) { if (e->status == PPD_OK) ppd_err_set(e, s, "mcmc: log density returned %s", ppd_status_str(s)); return s; }
-    if (isnan(*lp) || *lp == INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
+    if (isnan(*lp) || *lp == (double)INFINITY) return ppd_err_set(e, PPD_ERR_NOT_FINITE, "mcmc: log density is %g", *lp);
     return PPD_OK;
 }
 
@@ -807,7 +807,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     }
     for (k = 0; k < W; k++) {
         if (terr[k].status != PPD_OK) { st = ppd_err_set(err, terr[k].status, "mcmc: walker %d start: %s", k, terr[k].msg); goto fail; }
-        if (!(lp[k] > -INFINITY)) {
+        if (!(lp[k] > -(double)INFINITY)) {
             st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: walker %d starts where log p = -inf (outside the support)", k);
             goto fail;
         }
@@ -832,7 +832,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
                     y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
                 lacc = log(ppd_rng_uniform(r));
                 if (terr[k].status == PPD_OK && ppd__mcmc_eval(&md, u, y, &lnew, &terr[k]) == PPD_OK &&
-                    lnew > -INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
+                    lnew > -(double)INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
                     memcpy(pos + (size_t)k * D, y, sizeof(double) * (size_t)D);
                     lp[k] = lnew;
                     if (step >= md.n_burn) nacc[k]++;
@@ -988,7 +988,7 @@ PPD_API ppd_status ppd_c2st(const float *a, long na, const float *b, long nb, in
     /* z-score by sample a (the reference), as the sbi benchmark does */
     for (j = 0; j < d; j++) {
         double s = 0.0, s2 = 0.0;
-        for (i = 0; i < na; i++) s += a[i * d + j];
+        for (i = 0; i < na; i++) s += (double)a[i * d + j];
         s /= (double)na;
         for (i = 0; i < na; i++) s2 += ((double)a[i * d + j] - s) * ((double)a[i * d + j] - s);
         mu[j] = cd.no_zscore ? 0.0 : s;
@@ -1110,7 +1110,7 @@ PPD_API ppd_status ppd_spec_log_post(void *user, const double *theta, int d, dou
         if (isnan(theta[k])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "spec_log_post: theta[%d] is NaN", k);
         if ((sp->lo && theta[k] < sp->lo[k]) || (sp->hi && theta[k] > sp->hi[k])) return PPD_OK;
     }
-    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -INFINITY)) return PPD_OK;
+    if (ppd_prior_log_prob(theta, &lpr, &e2) != PPD_OK || !(lpr > -(double)INFINITY)) return PPD_OK;
     if (ppd_simulate(sp->model, theta, sp->xs, sp->work, NULL, &e2) != PPD_OK) { sp->n_fail++; return PPD_OK; }
     L = ppd_model_nx(sp->model);
     for (k = 0; k < L; k++) {
@@ -1206,7 +1206,7 @@ PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *
         goto done;
     }
     for (nw = 0; nw < nt; nw++) {
-        if ((st = ppd_sim_work_init(&works[nw], m, err)) != PPD_OK) goto done;
+        if ((st = ppd_sim_work_create(&works[nw], m, err)) != PPD_OK) goto done;
         sps[nw].model = m; sps[nw].work = &works[nw]; sps[nw].x = x; sps[nw].sigma = sigma;
         sps[nw].lo = lo; sps[nw].hi = hi; sps[nw].xs = xs + (size_t)nw * L;
         users[nw] = &sps[nw];
@@ -1253,7 +1253,7 @@ PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *
     md.seed = d.seed; md.logger = d.logger;
     st = ppd_mcmc_run(ch, &md, err);
 done:
-    for (k = 0; k < nw; k++) { inf.n_calls += sps[k].n_calls; inf.n_fail += sps[k].n_fail; ppd_sim_work_free(&works[k]); }
+    for (k = 0; k < nw; k++) { inf.n_calls += sps[k].n_calls; inf.n_fail += sps[k].n_fail; ppd_sim_work_destroy(&works[k]); }
     if (info) *info = inf;
     ppd_free(NULL, works); ppd_free(NULL, sps); ppd_free(NULL, users); ppd_free(NULL, xs);
     ppd_free(NULL, init); ppd_free(NULL, cand); ppd_free(NULL, cand_lp);

@@ -242,6 +242,20 @@ static double ppd__plot_tx(const ppd_plot_axes_desc *d, double v, int isx) {
 PPD_API double ppd_plot_px(const ppd_plot_axes *ax, double x) { return ppd__plot_tx(&ax->d, x, 1); }
 PPD_API double ppd_plot_py(const ppd_plot_axes *ax, double y) { return ppd__plot_tx(&ax->d, y, 0); }
 
+/* Minor ticks at 2..9 x 10^e inside [lo, hi] on a log axis. */
+static void ppd__plot_minor_ticks(ppd_svg *svg, const ppd_plot_axes_desc *d, double lo, double hi, int e, int isx) {
+    int m;
+    for (m = 2; m <= 9; m++) {
+        double v = (double)m * pow(10.0, (double)e), pos;
+        if (v < lo || v > hi) continue;
+        pos = ppd__plot_tx(d, v, isx);
+        if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                              pos, d->y + d->h, pos, d->y + d->h + 2.5);
+        else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
+                          d->x - 2.5, pos, d->x, pos);
+    }
+}
+
 /* Tick marks and labels along one axis. */
 static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
     ppd_plot_axes_desc *d = &ax->d;
@@ -260,32 +274,11 @@ static void ppd__plot_axis_ticks(ppd_plot_axes *ax, int isx) {
             while ((e1 - e0) / every + 1 > 8) every++;
             decade_mode = 1;
             for (e = e0; e <= e1 && n < 64; e++) {
-                int m;
                 if ((e - e0) % every == 0) ticks[n++] = pow(10.0, (double)e);
-                /* minor ticks at 2..9 x 10^e */
-                for (m = 2; m <= 9 && every == 1; m++) {
-                    double v = (double)m * pow(10.0, (double)e), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
+                if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e, isx);
             }
             /* the decade below the range contributes minor ticks too */
-            if (every == 1) {
-                int m;
-                for (m = 2; m <= 9; m++) {
-                    double v = (double)m * pow(10.0, (double)(e0 - 1)), pos;
-                    if (v < lo || v > hi) continue;
-                    pos = ppd__plot_tx(d, v, isx);
-                    if (isx) ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                          pos, d->y + d->h, pos, d->y + d->h + 2.5);
-                    else ppd_svg_rawf(svg, "<line x1=\"%.2f\" y1=\"%.2f\" x2=\"%.2f\" y2=\"%.2f\" stroke=\"#222\" stroke-width=\"0.6\"/>\n",
-                                      d->x - 2.5, pos, d->x, pos);
-                }
-            }
+            if (every == 1) ppd__plot_minor_ticks(svg, d, lo, hi, e0 - 1, isx);
         } else {
             ppd_plot_nice_ticks(lo, hi, target, ticks, 64, &n, &step);
         }
@@ -598,11 +591,27 @@ PPD_API ppd_status ppd_plot_quantile(const double *x, size_t n, size_t stride, d
     return PPD_OK;
 }
 
+/* One pass of a separable blur: n_lines lines of n cells (cell j of line i
+   at i line_step + j step), each convolved with ker(2R+1), zero outside. */
+static void ppd__plot_blur_pass(const double *src, double *dst, int n_lines, int n, size_t line_step, size_t step,
+                                const double *ker, int R) {
+    int i, j, k;
+    for (i = 0; i < n_lines; i++)
+        for (j = 0; j < n; j++) {
+            double s = 0;
+            for (k = -R; k <= R; k++) {
+                int jj = j + k;
+                if (jj >= 0 && jj < n) s += ker[k + R] * src[(size_t)i * line_step + (size_t)jj * step];
+            }
+            dst[(size_t)i * line_step + (size_t)j * step] = s;
+        }
+}
+
 PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, size_t stride, double xlo, double xhi,
                                    double ylo, double yhi, int nx, int ny, double smooth, double *z,
                                    const ppd_allocator *a, ppd_err *err) {
     size_t i, cells;
-    int ix, iy, k;
+    int k;
     if (!x || !y || !z || nx < 2 || ny < 2 || !(xhi > xlo) || !(yhi > ylo) || stride == 0)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "plot_hist2d: bad arguments (nx=%d ny=%d box [%g,%g]x[%g,%g])",
                            nx, ny, xlo, xhi, ylo, yhi);
@@ -625,24 +634,8 @@ PPD_API ppd_status ppd_plot_hist2d(const double *x, const double *y, size_t n, s
         }
         for (k = -R; k <= R; k++) { ker[k + R] = exp(-0.5 * (double)(k * k) / (smooth * smooth)); ks += ker[k + R]; }
         for (k = 0; k <= 2 * R; k++) ker[k] /= ks;
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jx = ix + k;
-                    if (jx >= 0 && jx < nx) s += ker[k + R] * z[(size_t)iy * (size_t)nx + (size_t)jx];
-                }
-                tmp[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
-        for (iy = 0; iy < ny; iy++)
-            for (ix = 0; ix < nx; ix++) {
-                double s = 0;
-                for (k = -R; k <= R; k++) {
-                    int jy = iy + k;
-                    if (jy >= 0 && jy < ny) s += ker[k + R] * tmp[(size_t)jy * (size_t)nx + (size_t)ix];
-                }
-                z[(size_t)iy * (size_t)nx + (size_t)ix] = s;
-            }
+        ppd__plot_blur_pass(z, tmp, ny, nx, (size_t)nx, 1, ker, R);    /* along x */
+        ppd__plot_blur_pass(tmp, z, nx, ny, 1, (size_t)nx, ker, R);    /* along y */
         ppd_free(a, ker); ppd_free(a, tmp);
     }
     return PPD_OK;

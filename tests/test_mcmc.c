@@ -507,7 +507,7 @@ static void test_spec_mcmc(pt *t) {
     PT_OK(t, ppd_model_meta_json(&m, 5, N, 0, NULL, NULL, meta, cap, &e));
     if (!PT_OK(t, ppd_spec_model_from_meta(meta, &m2, lo, hi, &e))) { free(meta); return; }
     for (j = 0; j < 9; j++) { PT_CHECK(t, lo[j] == ppd_param(j)->lo && hi[j] == ppd_param(j)->hi); th[j] = theta[9 + j]; }
-    PT_OK(t, ppd_sim_work_init(&w, &m2, &e));
+    PT_OK(t, ppd_sim_work_create(&w, &m2, &e));
     PT_OK(t, ppd_simulate(&m2, th, xs, &w, NULL, &e));
     /* theta was stored as float: the re-simulated row agrees to float rounding of theta */
     for (k = 0; k < L; k++) if (fabs(xs[k] - x[L + k]) > 1e-4 * fabs(x[L + k]) + 1e-6) break;
@@ -557,7 +557,7 @@ static void test_spec_mcmc(pt *t) {
             PT_CHECK(t, ppd_spec_model_from_meta(meta, &m2, lo, hi, &e) == PPD_ERR_INVALID_ARG && strstr(e.msg, "velocity grid"));
         }
     }
-    ppd_sim_work_free(&w);
+    ppd_sim_work_destroy(&w);
     free(meta);
 }
 

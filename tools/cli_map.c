@@ -15,7 +15,7 @@ static int cli__meta_obs_model(const char *meta, int d, int l, ppd_obs_model *om
     if (om->n_pix != l || om->d_theta != d) {
         fprintf(stderr, "ppdsbi map: not forward-modelling the MAP: the dataset's model has %d pixels and %d parameters, "
                 "the spectra %d and the posterior %d\n", om->n_pix, om->d_theta, l, d);
-        ppd_obs_free(om);
+        ppd_obs_destroy(om);
         return -1;
     }
     return 0;
@@ -75,9 +75,9 @@ int cli_map(int argc, char **argv) {
             ppd_obs_work w;
             ppd_status st;
             for (j = 0; j < m.d; j++) th[j] = maps[(size_t)k * m.d + j];
-            if (ppd_obs_work_init(&w, &om, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: simulator: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
+            if (ppd_obs_work_create(&w, &om, &e) != PPD_OK) { fprintf(stderr, "ppdsbi map: simulator: %s\n", e.msg); rc = cli_exit_for(e.status); goto done; }
             st = ppd_obs_simulate(&om, th, spec + (size_t)k * L, NULL, NULL, &w, NULL, &e);   /* noise-free */
-            ppd_obs_work_free(&w);
+            ppd_obs_work_destroy(&w);
             if (st != PPD_OK) fprintf(stderr, "ppdsbi map: spectrum %d: forward model of the MAP failed: %s (row left zero)\n", k, e.msg);
         }
     }
@@ -98,7 +98,7 @@ int cli_map(int argc, char **argv) {
         fprintf(stderr, "ppdsbi map: --out ignored: the model was not trained on `ppdsbi simulate` data (no built-in simulator for it)\n");
     }
 done:
-    if (sim_ok) ppd_obs_free(&om);
+    if (sim_ok) ppd_obs_destroy(&om);
     free(maps); free(spec);
     ppd_array_free(&x, NULL);
     ppd_sbi_destroy(&m);
