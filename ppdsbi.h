@@ -15003,29 +15003,22 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
-    if (sd.embed.kind != PPD_EMB_NONE) {
-        s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
-        ppd_sbi_rows_free(&tr);
-        if (s != PPD_OK) {
-            if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
-            ppd_sbi_destroy(m);
+    if (sd.embed.kind != PPD_EMB_NONE) s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
+    else {
+        s = ppd__sbi_ck_open(&ck, m, &sd, err);
+        if (s == PPD_OK) {
+            ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
+            if (!ctx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: context");
         }
-        if (rep) *rep = rp;
-        return s;
+        if (s == PPD_OK && !sd.no_encoder) {
+            s = ppd__sbi_train_encoder(m, &tr, &sd, &ck, &rp, err);
+            if (s == PPD_OK) s = ppd_sbi_context(m, tr.n, tr.x, ctx, sd.n_threads, err);
+        } else if (s == PPD_OK) memcpy(ctx, tr.x, sizeof(float) * (size_t)tr.n * m->l);
+        if (s == PPD_OK) s = ppd__sbi_train_flow(m, &tr, ctx, &sd, &ck, &rp, err);
+        ppd_free(&m->allocator, ctx);
+        ppd__sbi_ck_close(&ck);
     }
-    s = ppd__sbi_ck_open(&ck, m, &sd, err);
-    if (s == PPD_OK) {
-        ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)tr.n * m->c);
-        if (!ctx) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: context");
-    }
-    if (s == PPD_OK && !sd.no_encoder) {
-        s = ppd__sbi_train_encoder(m, &tr, &sd, &ck, &rp, err);
-        if (s == PPD_OK) s = ppd_sbi_context(m, tr.n, tr.x, ctx, sd.n_threads, err);
-    } else if (s == PPD_OK) memcpy(ctx, tr.x, sizeof(float) * (size_t)tr.n * m->l);
-    if (s == PPD_OK) s = ppd__sbi_train_flow(m, &tr, ctx, &sd, &ck, &rp, err);
-    ppd_free(&m->allocator, ctx);
     ppd_sbi_rows_free(&tr);
-    ppd__sbi_ck_close(&ck);
     if (s != PPD_OK) {
         if (m->flow.params == NULL) memset(&m->flow, 0, sizeof m->flow);
         ppd_sbi_destroy(m);

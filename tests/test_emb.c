@@ -68,7 +68,7 @@ static void test_ctx_grad_fd(pt *t) {
     for (i = 0; i < N; i++)
         for (k = 0; k < C; k++) {
             float save = cx[i * C + k], lp1, lp2;
-            double fd, an = -(double)N * dcx[i * C + k];   /* d log q_i / d ctx_ik */
+            double fd, an = -(double)N * (double)dcx[i * C + k];   /* d log q_i / d ctx_ik */
             cx[i * C + k] = save + 1e-2f;
             ppd_flow_log_prob1(&f, 1, th + i * D, cx + i * C, &lp1, 1, &e);
             cx[i * C + k] = save - 1e-2f;
@@ -153,8 +153,8 @@ static void emb_fd_case(pt *t, const char *spec, int L) {
         em.params[q] = save - EM_H; lp2 = em_loss(&em, &f, N, th, x, cx, lp);
         em.params[q] = save;
         fd = (lp1 - lp2) / (2.0 * (double)EM_H);
-        if (fabs(fd - ge[q]) > 3e-4 + 2e-2 * fabs(fd)) bad++;
-        if (fabs(fd - ge[q]) > worst) worst = fabs(fd - ge[q]);
+        if (fabs(fd - (double)ge[q]) > 3e-4 + 2e-2 * fabs(fd)) bad++;
+        if (fabs(fd - (double)ge[q]) > worst) worst = fabs(fd - (double)ge[q]);
     }
     PT_MSG(t, "%s (L = %d): %lu embedding weights, %d off, worst |fd - analytic| %.2e", spec, L, (unsigned long)em.n_params, bad, worst);
     PT_CHECK(t, bad == 0);
@@ -196,7 +196,7 @@ static void lg_draw(ppd_rng *r, const double *A, float *th, float *x) {
     for (j = 0; j < LG_D; j++) th[j] = (float)ppd_rng_normal(r);
     for (i = 0; i < LG_L; i++) {
         double v = lg_s * ppd_rng_normal(r);
-        for (j = 0; j < LG_D; j++) v += A[i * LG_D + j] * th[j];
+        for (j = 0; j < LG_D; j++) v += A[i * LG_D + j] * (double)th[j];
         x[i] = (float)v;
     }
 }
@@ -210,7 +210,7 @@ static void lg_post(const double *A, const float *x, double *mu, double *S) {
     }
     det = P[0] * P[3] - P[1] * P[2];
     S[0] = P[3] / det; S[3] = P[0] / det; S[1] = S[2] = -P[1] / det;
-    for (j = 0; j < 2; j++) { b[j] = 0.0; for (k = 0; k < LG_L; k++) b[j] += A[k * 2 + j] * x[k] / (lg_s * lg_s); }
+    for (j = 0; j < 2; j++) { b[j] = 0.0; for (k = 0; k < LG_L; k++) b[j] += A[k * 2 + j] * (double)x[k] / (lg_s * lg_s); }
     for (i = 0; i < 2; i++) mu[i] = S[i * 2] * b[0] + S[i * 2 + 1] * b[1];
 }
 

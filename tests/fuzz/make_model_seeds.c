@@ -2,7 +2,7 @@
    few small configs, prefixed by the selector byte of fuzz_model.c. The
    committed flow_* and sbi_{no_,}encoder seeds are older formats (flow v1,
    model v1) and are kept as they are: tests/test_emb.c loads them as old
-   files; restore them with git after running this. */
+   files; restore them with git after running this.
    Build and run from the repo root:
      cc -std=c99 -Itests tests/fuzz/make_model_seeds.c -o build/make_model_seeds -lm && ./build/make_model_seeds */
 #define PPDSBI_IMPLEMENTATION
