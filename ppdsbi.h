@@ -59,8 +59,9 @@
      >>flow     conditional MADE / MAF
      >>emb      embedding nets (MLP / 1-D CNN) of the user's x, trained with the flow
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
-     >>sbc      calibration: SBC ranks, coverage, TARP
-     >>plot     SVG figures
+     >>sbc      calibration (SBC ranks, coverage, TARP), the MCMC reference
+                sampler and C2ST
+     >>plot     SVG figures (optional: PPD_NO_PLOT)
 
    OPTIONS (define before including the implementation)
      PPDSBI_STATIC         every public function becomes static
@@ -73,6 +74,9 @@
                            NEON micro-kernels; these are otherwise picked at
                            run time from the CPU, whatever -march says)
      PPD_NO_CLONES         no GCC target_clones for the encoder / flow loops
+     PPD_NO_PLOT           leave out >>plot (SVG figures, about a tenth of
+                           the header): nothing else calls it, so a code
+                           that only simulates and infers can drop it
      (OpenMP)              compile with -fopenmp to use the n_threads fields;
                            without it every loop runs serially
 
@@ -3081,6 +3085,7 @@ typedef struct ppd_spec_mcmc_info {
 PPD_API ppd_status ppd_spec_mcmc(ppd_mcmc *ch, const ppd_model *m, const float *x, const double *sigma, const double *lo,
                                  const double *hi, const ppd_spec_mcmc_desc *desc, ppd_spec_mcmc_info *info, ppd_err *err);
 
+#ifndef PPD_NO_PLOT   /* the whole >>plot section is optional */
 /* =========================================================================
    >>plot  a small SVG plotting layer (no dependency) and the paper's figures
    =========================================================================
@@ -3321,6 +3326,7 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
                                          int n_levels, const double *cov_marg, const double *cov_hpd,
                                          const double *tarp_alpha, const double *tarp_ecp, int n_tarp,
                                          ppd_err *err);
+#endif /* PPD_NO_PLOT */
 
 /* Names of 0.2.0 pre-releases, before the lifecycle rule of the top comment
    (init: no allocation; create/destroy: owns heap memory). They expand to
@@ -16690,6 +16696,7 @@ done:
     return st;
 }
 
+#ifndef PPD_NO_PLOT   /* the whole >>plot section is optional */
 /* =========================================================================
    >>plot (implementation)
    ========================================================================= */
@@ -18043,6 +18050,7 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
     ppd_svg_free(&svg);
     return st;
 }
+#endif /* PPD_NO_PLOT */
 
 #endif /* PPDSBI_IMPLEMENTATION */
 

@@ -1,3 +1,4 @@
+#ifndef PPD_NO_PLOT   /* the whole >>plot section is optional */
 /* =========================================================================
    >>plot  a small SVG plotting layer (no dependency) and the paper's figures
    =========================================================================
@@ -238,3 +239,4 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
                                          int n_levels, const double *cov_marg, const double *cov_hpd,
                                          const double *tarp_alpha, const double *tarp_ecp, int n_tarp,
                                          ppd_err *err);
+#endif /* PPD_NO_PLOT */

@@ -59,8 +59,9 @@
      >>flow     conditional MADE / MAF
      >>emb      embedding nets (MLP / 1-D CNN) of the user's x, trained with the flow
      >>sbi      the pipeline: dataset -> encoder -> flow -> posterior, MAP
-     >>sbc      calibration: SBC ranks, coverage, TARP
-     >>plot     SVG figures
+     >>sbc      calibration (SBC ranks, coverage, TARP), the MCMC reference
+                sampler and C2ST
+     >>plot     SVG figures (optional: PPD_NO_PLOT)
 
    OPTIONS (define before including the implementation)
      PPDSBI_STATIC         every public function becomes static
@@ -73,6 +74,9 @@
                            NEON micro-kernels; these are otherwise picked at
                            run time from the CPU, whatever -march says)
      PPD_NO_CLONES         no GCC target_clones for the encoder / flow loops
+     PPD_NO_PLOT           leave out >>plot (SVG figures, about a tenth of
+                           the header): nothing else calls it, so a code
+                           that only simulates and infers can drop it
      (OpenMP)              compile with -fopenmp to use the n_threads fields;
                            without it every loop runs serially
 

@@ -1,3 +1,4 @@
+#ifndef PPD_NO_PLOT   /* the whole >>plot section is optional */
 /* =========================================================================
    >>plot (implementation)
    ========================================================================= */
@@ -1351,3 +1352,4 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
     ppd_svg_free(&svg);
     return st;
 }
+#endif /* PPD_NO_PLOT */

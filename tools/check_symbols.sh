@@ -4,7 +4,8 @@
 #   - no data symbols B/b (bss), D/d (data), C (common): mutable globals or
 #     static locals would show up here (const tables are R/r and allowed);
 #   - every global text symbol (T) starts with ppd_.
-# Checked with and without -fopenmp, and with PPDSBI_STATIC (no T at all).
+# Checked with and without -fopenmp, with PPDSBI_STATIC (no T at all), and
+# with PPD_NO_PLOT (no >>plot functions left).
 # Built -fno-pic: under PIC a const table of pointers (const char *const t[])
 # lands in .data.rel.ro, which nm also prints as 'd' although it is read-only.
 # Usage: tools/check_symbols.sh   (make check-symbols)
@@ -37,5 +38,9 @@ check() {  # check <label> <source> <cflags...>
 check openmp "$dir/impl.c" -O2 -fno-pic -fopenmp
 check O0     "$dir/impl.c" -O0 -fno-pic
 check static "$dir/impl_static.c" -O0 -fno-pic
+check noplot "$dir/impl.c" -O0 -fno-pic -DPPD_NO_PLOT
+if $NM "$dir/noplot.o" | awk '$2 == "T"' | grep -q 'ppd_plot_\|ppd_svg_'; then
+  echo "check-symbols: noplot: PPD_NO_PLOT still defines >>plot functions"; rc=1
+fi
 [ $rc = 0 ] && echo "check-symbols: ok"
 exit $rc
