@@ -7487,6 +7487,13 @@ static ppd_status ppd__simulate_per_thread(ppd_batch_desc *bd, int n_threads, si
     return st;
 }
 
+/* The rows [i0, i1) of a dataset of sim: the batch fields every caller sets. */
+static void ppd__batch_rows(ppd_batch_desc *bd, ppd_simulator_fn sim, int d, int l, uint64_t seed, long i0, long i1) {
+    memset(bd, 0, sizeof *bd);
+    bd->sim = sim; bd->d = d; bd->l = l;
+    bd->seed = seed; bd->i0 = i0; bd->i1 = i1;
+}
+
 static ppd_status ppd__sim_ws_make(void *ws, const void *m, ppd_err *err) {
     return ppd_sim_work_create((ppd_sim_work *)ws, (const ppd_model *)m, err);
 }
@@ -7497,12 +7504,7 @@ PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long 
                                         const ppd_logger *logger, ppd_err *err) {
     ppd_batch_desc bd;
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "simulate_dataset: model is NULL");
-    memset(&bd, 0, sizeof bd);
-    bd.sim = ppd_model_simulator;
-    bd.d = PPD_NPARAM;
-    bd.l = m->d.line.n_bins;
-    bd.seed = seed;
-    bd.i0 = i0; bd.i1 = i1;
+    ppd__batch_rows(&bd, ppd_model_simulator, PPD_NPARAM, m->d.line.n_bins, seed, i0, i1);
     return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_sim_work), ppd__sim_ws_make, ppd__sim_ws_drop, m,
                                     theta_out, x_out, info, logger, "simulate_dataset", err);
 }
@@ -7990,14 +7992,9 @@ PPD_API ppd_status ppd_obs_simulate_dataset(const ppd_obs_model *om, uint64_t se
                                             const ppd_logger *logger, ppd_err *err) {
     ppd_batch_desc bd;
     if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_simulate_dataset: model is NULL");
-    memset(&bd, 0, sizeof bd);
-    bd.sim = ppd_obs_simulator;
-    bd.d = om->d_theta;
-    bd.l = om->n_pix;
+    ppd__batch_rows(&bd, ppd_obs_simulator, om->d_theta, om->n_pix, seed, i0, i1);
     bd.prior = ppd_obs_prior_fn;
     memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
-    bd.seed = seed;
-    bd.i0 = i0; bd.i1 = i1;
     return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_obs_work), ppd__obs_ws_make, ppd__obs_ws_drop, om,
                                     theta_out, x_out, info, logger, "obs_simulate_dataset", err);
 }
@@ -9897,26 +9894,6 @@ static ppd_tensor *ppd__ad_chan_out(ppd_ad_tape *t, const char *op, ppd_tensor *
     return y;
 }
 
-PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
-    const char *op = "bias";
-    ppd_tensor *y;
-    size_t C, inner, n, c, i;
-    int need;
-    PPD__AD_ENTER(t, yo);
-    PPD__AD_NEED(t, x); PPD__AD_NEED(t, b);
-    if (x->ndim < 2 || b->size != (size_t)x->shape[1])
-        return ppd__ad_shape_fail(t, op, "need x(N,C,...) and b(C)", x, b);
-    if (!(y = ppd__ad_chan_out(t, op, x, b, &need, &C, &inner))) return t->err.status;
-    for (n = 0; n < (size_t)x->shape[0]; n++)
-        for (c = 0; c < C; c++) {
-            size_t off = (n * C + c) * inner;
-            float bc = b->data[c];
-            for (i = 0; i < inner; i++) y->data[off + i] = x->data[off + i] + bc;
-        }
-    if (need) ppd__ad_push(t, op, ppd__ad_bias_bw, y, x, b, NULL);
-    return ppd__ad_done(t, y, op, yo);
-}
-
 static void ppd__ad_prelu_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
     ppd_tensor *x = nd->in[0], *a = nd->in[1], *y = nd->out;
     size_t C = (size_t)x->shape[1], inner = x->size / ((size_t)x->shape[0] * C), n, c, i;
@@ -9937,27 +9914,38 @@ static void ppd__ad_prelu_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
         }
 }
 
-PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, ppd_tensor **yo) {
-    const char *op = "prelu";
+/* The per-channel ops: y = x + p_c (bias) or y = x > 0 ? x : p_c x (PReLU,
+   p of C values or one shared). */
+static ppd_status ppd__ad_chan_op(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *p, ppd_tensor **yo, int prelu) {
+    const char *op = prelu ? "prelu" : "bias";
     ppd_tensor *y;
     size_t C, inner, n, c, i;
     int need;
     PPD__AD_ENTER(t, yo);
-    PPD__AD_NEED(t, x); PPD__AD_NEED(t, a);
-    if (x->ndim < 2 || (a->size != 1 && a->size != (size_t)x->shape[1]))
-        return ppd__ad_shape_fail(t, op, "need x(N,C,...) and a(C) or a(1)", x, a);
-    if (!(y = ppd__ad_chan_out(t, op, x, a, &need, &C, &inner))) return t->err.status;
+    PPD__AD_NEED(t, x); PPD__AD_NEED(t, p);
+    if (x->ndim < 2 || (p->size != (size_t)x->shape[1] && !(prelu && p->size == 1)))
+        return ppd__ad_shape_fail(t, op, prelu ? "need x(N,C,...) and a(C) or a(1)" : "need x(N,C,...) and b(C)", x, p);
+    if (!(y = ppd__ad_chan_out(t, op, x, p, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
-            float ac = a->data[a->size == 1 ? 0 : c];
-            for (i = 0; i < inner; i++) {
-                float v = x->data[off + i];
-                y->data[off + i] = v > 0.0f ? v : ac * v;
-            }
+            float pc = p->data[p->size == 1 ? 0 : c];
+            if (!prelu)
+                for (i = 0; i < inner; i++) y->data[off + i] = x->data[off + i] + pc;
+            else
+                for (i = 0; i < inner; i++) {
+                    float v = x->data[off + i];
+                    y->data[off + i] = v > 0.0f ? v : pc * v;
+                }
         }
-    if (need) ppd__ad_push(t, op, ppd__ad_prelu_bw, y, x, a, NULL);
+    if (need) ppd__ad_push(t, op, prelu ? ppd__ad_prelu_bw : ppd__ad_bias_bw, y, x, p, NULL);
     return ppd__ad_done(t, y, op, yo);
+}
+PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
+    return ppd__ad_chan_op(t, x, b, yo, 0);
+}
+PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, ppd_tensor **yo) {
+    return ppd__ad_chan_op(t, x, a, yo, 1);
 }
 
 /* ---- elementwise unary ------------------------------------------------- */
@@ -13112,53 +13100,51 @@ PPD_API ppd_status ppd_flow_log_prob1(const ppd_flow *f, int n, const float *the
     return ppd__flow_lp_impl(f, n, theta, ctx, 0, lp, n_threads, err);
 }
 
-PPD_API ppd_status ppd_flow_forward(const ppd_flow *f, int n, const float *theta, const float *ctx,
-                                    float *z, float *logdet, ppd_err *err) {
+/* theta -> z (inverse = 0) or z -> theta (inverse = 1), chunk by chunk, with
+   log |det| of the direction taken. */
+static ppd_status ppd__flow_map(const ppd_flow *f, int n, const float *in, const float *ctx, float *out,
+                                float *logdet, int inverse, ppd_err *err) {
+    const char *fn = inverse ? "flow_inverse" : "flow_forward";
     ppd__flow_ws w;
     int r0, i, j;
     double ls;
-    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_forward"));
-    PPD__TRY(ppd__flow_check_finite(theta, (size_t)n * f->d, err, "flow_forward", "theta"));
-    PPD__TRY(ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, err));
-    ls = ppd__flow_logstd_sum(f);
-    for (r0 = 0; r0 < n; r0 += PPD__FLOW_CHUNK) {
-        int nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0), D = f->d;
-        const float *zz = w.u + (size_t)f->nt * D * w.B;
-        ppd__flow_load(f, &w, nb, theta + (size_t)r0 * D, f->c > 0 ? ctx + (size_t)r0 * f->c : NULL, f->c);
-        ppd__flow_fwd(f, &w, 0);
-        for (i = 0; i < nb; i++) {
-            for (j = 0; j < D; j++) if (z) z[(size_t)(r0 + i) * D + j] = zz[(size_t)j * w.B + i];
-            if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls + (double)w.lj[i]);
-        }
-    }
-    ppd__flow_ws_free(f, &w);
-    return PPD_OK;
-}
-
-PPD_API ppd_status ppd_flow_inverse(const ppd_flow *f, int n, const float *z, const float *ctx,
-                                    float *theta, float *logdet, ppd_err *err) {
-    ppd__flow_ws w;
-    int r0, i, j;
-    double ls;
-    PPD__TRY(ppd__flow_check(f, n, z, ctx, err, "flow_inverse"));
-    PPD__TRY(ppd__flow_check_finite(z, (size_t)n * f->d, err, "flow_inverse", "z"));
-    if (n > 0 && !theta) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_inverse: theta is NULL");
+    PPD__TRY(ppd__flow_check(f, n, in, ctx, err, fn));
+    PPD__TRY(ppd__flow_check_finite(in, (size_t)n * f->d, err, fn, inverse ? "z" : "theta"));
+    if (inverse && n > 0 && !out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_inverse: theta is NULL");
     PPD__TRY(ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, err));
     ls = ppd__flow_logstd_sum(f);
     for (r0 = 0; r0 < n; r0 += PPD__FLOW_CHUNK) {
         int nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0), D = f->d;
         float *zz = w.u + (size_t)f->nt * D * w.B;
-        ppd__flow_load(f, &w, nb, NULL, f->c > 0 ? ctx + (size_t)r0 * f->c : NULL, f->c);
+        const float *cx = f->c > 0 ? ctx + (size_t)r0 * f->c : NULL;
+        if (!inverse) {
+            ppd__flow_load(f, &w, nb, in + (size_t)r0 * D, cx, f->c);
+            ppd__flow_fwd(f, &w, 0);
+            for (i = 0; i < nb; i++) {
+                for (j = 0; j < D; j++) if (out) out[(size_t)(r0 + i) * D + j] = zz[(size_t)j * w.B + i];
+                if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls + (double)w.lj[i]);
+            }
+            continue;
+        }
+        ppd__flow_load(f, &w, nb, NULL, cx, f->c);
         for (j = 0; j < D; j++) {
-            for (i = 0; i < nb; i++) zz[(size_t)j * w.B + i] = z[(size_t)(r0 + i) * D + j];
+            for (i = 0; i < nb; i++) zz[(size_t)j * w.B + i] = in[(size_t)(r0 + i) * D + j];
             for (; i < w.B; i++) zz[(size_t)j * w.B + i] = 0.0f;
         }
         ppd__flow_inv(f, &w, 0);
-        ppd__flow_store(f, &w, nb, 0, theta + (size_t)r0 * D);
+        ppd__flow_store(f, &w, nb, 0, out + (size_t)r0 * D);
         if (logdet) for (i = 0; i < nb; i++) logdet[r0 + i] = (float)(ls - (double)w.ld[i] - (double)w.lj[i]);
     }
     ppd__flow_ws_free(f, &w);
     return PPD_OK;
+}
+PPD_API ppd_status ppd_flow_forward(const ppd_flow *f, int n, const float *theta, const float *ctx,
+                                    float *z, float *logdet, ppd_err *err) {
+    return ppd__flow_map(f, n, theta, ctx, z, logdet, 0, err);
+}
+PPD_API ppd_status ppd_flow_inverse(const ppd_flow *f, int n, const float *z, const float *ctx,
+                                    float *theta, float *logdet, ppd_err *err) {
+    return ppd__flow_map(f, n, z, ctx, theta, logdet, 1, err);
 }
 
 static int ppd__flow_inside(const ppd_flow_support *sup, const float *th, int d) {
@@ -14858,31 +14844,41 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
     return PPD_OK;
 }
 
+/* The flow of step 4 (with or without an embedding net): sd->flow with the
+   model's sizes, seeds and allocator, in the prior's unconstrained space
+   unless sd asks for raw theta (>>flow prior transform). */
+static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd, ppd_err *err) {
+    ppd_flow_desc fd = sd->flow;
+    int *pk;
+    ppd_status s;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (fd.prior_kind || sd->prior_transform < 0) return ppd_flow_create(&m->flow, &fd, err);
+    if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+    s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+    fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    ppd_free(&m->allocator, pk);
+    return s;
+}
+static void ppd__sbi_flow_train_defaults(ppd_flow_train_desc *ft, const ppd_sbi_desc *sd) {
+    if (ft->seed == 0) ft->seed = sd->seed ^ 0x5452ull;
+    if (ft->n_threads == 0) ft->n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft->logger.fn && !ft->logger.progress) ft->logger = sd->logger;
+}
+
 static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
                                       ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
-    ppd_flow_desc fd = sd->flow;
     ppd_flow_train_desc ft = sd->flow_train;
     ppd_flow_trainer ftr;
     const float *fth, *fcx;
     float *own_th = NULL, *own_cx = NULL;
     int nf;
     ppd_status s;
-    fd.d = m->d; fd.c = m->c;
-    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
-    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-    if (!fd.prior_kind && sd->prior_transform >= 0) {
-        /* the flow models the prior's unconstrained space (>>flow prior transform) */
-        int *pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d);
-        if (!pk) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
-        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
-        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
-        if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
-        ppd_free(&m->allocator, pk);
-        if (s != PPD_OK) return s;
-    } else PPD__TRY(ppd_flow_create(&m->flow, &fd, err));
-    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
-    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
-    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
+    ppd__sbi_flow_train_defaults(&ft, sd);
     ck->flow_user = ft.on_epoch; ck->flow_user_data = ft.user;
     ft.on_epoch = ppd__sbi_flow_hook; ft.user = ck;
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
@@ -14908,12 +14904,10 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
 static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
                                        ppd_sbi_report *rep, ppd_err *err) {
     ppd_emb_desc ed;
-    ppd_flow_desc fd;
     ppd_flow_train_desc ft;
     ppd_emb_fit_report fr;
     ppd_rng er;
-    int *pk = NULL;
-    ppd_status s = PPD_OK;
+    ppd_status s;
     if (!m || !m->names || !tr || !tr->theta || !tr->x)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
     if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
@@ -14926,22 +14920,9 @@ static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
     PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
     m->has_embed = 1;
-    fd = sd->flow;
-    fd.d = m->d; fd.c = m->c;
-    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
-    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-    if (!fd.prior_kind && sd->prior_transform >= 0) {
-        if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d))) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
-        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
-        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
-    }
-    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
-    ppd_free(&m->allocator, pk);
-    if (s != PPD_OK) return s;
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
     ft = sd->flow_train;
-    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
-    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
-    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ppd__sbi_flow_train_defaults(&ft, sd);
     ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
             (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
     s = ppd__emb_flow_fit_ck(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, sd->checkpoint, sd->resume,

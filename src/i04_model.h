@@ -508,6 +508,13 @@ static ppd_status ppd__simulate_per_thread(ppd_batch_desc *bd, int n_threads, si
     return st;
 }
 
+/* The rows [i0, i1) of a dataset of sim: the batch fields every caller sets. */
+static void ppd__batch_rows(ppd_batch_desc *bd, ppd_simulator_fn sim, int d, int l, uint64_t seed, long i0, long i1) {
+    memset(bd, 0, sizeof *bd);
+    bd->sim = sim; bd->d = d; bd->l = l;
+    bd->seed = seed; bd->i0 = i0; bd->i1 = i1;
+}
+
 static ppd_status ppd__sim_ws_make(void *ws, const void *m, ppd_err *err) {
     return ppd_sim_work_create((ppd_sim_work *)ws, (const ppd_model *)m, err);
 }
@@ -518,12 +525,7 @@ PPD_API ppd_status ppd_simulate_dataset(const ppd_model *m, uint64_t seed, long 
                                         const ppd_logger *logger, ppd_err *err) {
     ppd_batch_desc bd;
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "simulate_dataset: model is NULL");
-    memset(&bd, 0, sizeof bd);
-    bd.sim = ppd_model_simulator;
-    bd.d = PPD_NPARAM;
-    bd.l = m->d.line.n_bins;
-    bd.seed = seed;
-    bd.i0 = i0; bd.i1 = i1;
+    ppd__batch_rows(&bd, ppd_model_simulator, PPD_NPARAM, m->d.line.n_bins, seed, i0, i1);
     return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_sim_work), ppd__sim_ws_make, ppd__sim_ws_drop, m,
                                     theta_out, x_out, info, logger, "simulate_dataset", err);
 }

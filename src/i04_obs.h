@@ -315,14 +315,9 @@ PPD_API ppd_status ppd_obs_simulate_dataset(const ppd_obs_model *om, uint64_t se
                                             const ppd_logger *logger, ppd_err *err) {
     ppd_batch_desc bd;
     if (!om) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_simulate_dataset: model is NULL");
-    memset(&bd, 0, sizeof bd);
-    bd.sim = ppd_obs_simulator;
-    bd.d = om->d_theta;
-    bd.l = om->n_pix;
+    ppd__batch_rows(&bd, ppd_obs_simulator, om->d_theta, om->n_pix, seed, i0, i1);
     bd.prior = ppd_obs_prior_fn;
     memcpy(&bd.prior_user, &om, sizeof om);   /* const-correct: the prior only reads it */
-    bd.seed = seed;
-    bd.i0 = i0; bd.i1 = i1;
     return ppd__simulate_per_thread(&bd, n_threads, sizeof(ppd_obs_work), ppd__obs_ws_make, ppd__obs_ws_drop, om,
                                     theta_out, x_out, info, logger, "obs_simulate_dataset", err);
 }

@@ -446,26 +446,6 @@ static ppd_tensor *ppd__ad_chan_out(ppd_ad_tape *t, const char *op, ppd_tensor *
     return y;
 }
 
-PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
-    const char *op = "bias";
-    ppd_tensor *y;
-    size_t C, inner, n, c, i;
-    int need;
-    PPD__AD_ENTER(t, yo);
-    PPD__AD_NEED(t, x); PPD__AD_NEED(t, b);
-    if (x->ndim < 2 || b->size != (size_t)x->shape[1])
-        return ppd__ad_shape_fail(t, op, "need x(N,C,...) and b(C)", x, b);
-    if (!(y = ppd__ad_chan_out(t, op, x, b, &need, &C, &inner))) return t->err.status;
-    for (n = 0; n < (size_t)x->shape[0]; n++)
-        for (c = 0; c < C; c++) {
-            size_t off = (n * C + c) * inner;
-            float bc = b->data[c];
-            for (i = 0; i < inner; i++) y->data[off + i] = x->data[off + i] + bc;
-        }
-    if (need) ppd__ad_push(t, op, ppd__ad_bias_bw, y, x, b, NULL);
-    return ppd__ad_done(t, y, op, yo);
-}
-
 static void ppd__ad_prelu_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
     ppd_tensor *x = nd->in[0], *a = nd->in[1], *y = nd->out;
     size_t C = (size_t)x->shape[1], inner = x->size / ((size_t)x->shape[0] * C), n, c, i;
@@ -486,27 +466,38 @@ static void ppd__ad_prelu_bw(ppd_ad_tape *t, ppd_ad_node *nd) {
         }
 }
 
-PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, ppd_tensor **yo) {
-    const char *op = "prelu";
+/* The per-channel ops: y = x + p_c (bias) or y = x > 0 ? x : p_c x (PReLU,
+   p of C values or one shared). */
+static ppd_status ppd__ad_chan_op(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *p, ppd_tensor **yo, int prelu) {
+    const char *op = prelu ? "prelu" : "bias";
     ppd_tensor *y;
     size_t C, inner, n, c, i;
     int need;
     PPD__AD_ENTER(t, yo);
-    PPD__AD_NEED(t, x); PPD__AD_NEED(t, a);
-    if (x->ndim < 2 || (a->size != 1 && a->size != (size_t)x->shape[1]))
-        return ppd__ad_shape_fail(t, op, "need x(N,C,...) and a(C) or a(1)", x, a);
-    if (!(y = ppd__ad_chan_out(t, op, x, a, &need, &C, &inner))) return t->err.status;
+    PPD__AD_NEED(t, x); PPD__AD_NEED(t, p);
+    if (x->ndim < 2 || (p->size != (size_t)x->shape[1] && !(prelu && p->size == 1)))
+        return ppd__ad_shape_fail(t, op, prelu ? "need x(N,C,...) and a(C) or a(1)" : "need x(N,C,...) and b(C)", x, p);
+    if (!(y = ppd__ad_chan_out(t, op, x, p, &need, &C, &inner))) return t->err.status;
     for (n = 0; n < (size_t)x->shape[0]; n++)
         for (c = 0; c < C; c++) {
             size_t off = (n * C + c) * inner;
-            float ac = a->data[a->size == 1 ? 0 : c];
-            for (i = 0; i < inner; i++) {
-                float v = x->data[off + i];
-                y->data[off + i] = v > 0.0f ? v : ac * v;
-            }
+            float pc = p->data[p->size == 1 ? 0 : c];
+            if (!prelu)
+                for (i = 0; i < inner; i++) y->data[off + i] = x->data[off + i] + pc;
+            else
+                for (i = 0; i < inner; i++) {
+                    float v = x->data[off + i];
+                    y->data[off + i] = v > 0.0f ? v : pc * v;
+                }
         }
-    if (need) ppd__ad_push(t, op, ppd__ad_prelu_bw, y, x, a, NULL);
+    if (need) ppd__ad_push(t, op, prelu ? ppd__ad_prelu_bw : ppd__ad_bias_bw, y, x, p, NULL);
     return ppd__ad_done(t, y, op, yo);
+}
+PPD_API ppd_status ppd_ad_bias(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *b, ppd_tensor **yo) {
+    return ppd__ad_chan_op(t, x, b, yo, 0);
+}
+PPD_API ppd_status ppd_ad_prelu(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *a, ppd_tensor **yo) {
+    return ppd__ad_chan_op(t, x, a, yo, 1);
 }
 
 /* ---- elementwise unary ------------------------------------------------- */

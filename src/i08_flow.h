@@ -983,53 +983,51 @@ PPD_API ppd_status ppd_flow_log_prob1(const ppd_flow *f, int n, const float *the
     return ppd__flow_lp_impl(f, n, theta, ctx, 0, lp, n_threads, err);
 }
 
-PPD_API ppd_status ppd_flow_forward(const ppd_flow *f, int n, const float *theta, const float *ctx,
-                                    float *z, float *logdet, ppd_err *err) {
+/* theta -> z (inverse = 0) or z -> theta (inverse = 1), chunk by chunk, with
+   log |det| of the direction taken. */
+static ppd_status ppd__flow_map(const ppd_flow *f, int n, const float *in, const float *ctx, float *out,
+                                float *logdet, int inverse, ppd_err *err) {
+    const char *fn = inverse ? "flow_inverse" : "flow_forward";
     ppd__flow_ws w;
     int r0, i, j;
     double ls;
-    PPD__TRY(ppd__flow_check(f, n, theta, ctx, err, "flow_forward"));
-    PPD__TRY(ppd__flow_check_finite(theta, (size_t)n * f->d, err, "flow_forward", "theta"));
-    PPD__TRY(ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, err));
-    ls = ppd__flow_logstd_sum(f);
-    for (r0 = 0; r0 < n; r0 += PPD__FLOW_CHUNK) {
-        int nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0), D = f->d;
-        const float *zz = w.u + (size_t)f->nt * D * w.B;
-        ppd__flow_load(f, &w, nb, theta + (size_t)r0 * D, f->c > 0 ? ctx + (size_t)r0 * f->c : NULL, f->c);
-        ppd__flow_fwd(f, &w, 0);
-        for (i = 0; i < nb; i++) {
-            for (j = 0; j < D; j++) if (z) z[(size_t)(r0 + i) * D + j] = zz[(size_t)j * w.B + i];
-            if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls + (double)w.lj[i]);
-        }
-    }
-    ppd__flow_ws_free(f, &w);
-    return PPD_OK;
-}
-
-PPD_API ppd_status ppd_flow_inverse(const ppd_flow *f, int n, const float *z, const float *ctx,
-                                    float *theta, float *logdet, ppd_err *err) {
-    ppd__flow_ws w;
-    int r0, i, j;
-    double ls;
-    PPD__TRY(ppd__flow_check(f, n, z, ctx, err, "flow_inverse"));
-    PPD__TRY(ppd__flow_check_finite(z, (size_t)n * f->d, err, "flow_inverse", "z"));
-    if (n > 0 && !theta) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_inverse: theta is NULL");
+    PPD__TRY(ppd__flow_check(f, n, in, ctx, err, fn));
+    PPD__TRY(ppd__flow_check_finite(in, (size_t)n * f->d, err, fn, inverse ? "z" : "theta"));
+    if (inverse && n > 0 && !out) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow_inverse: theta is NULL");
     PPD__TRY(ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, err));
     ls = ppd__flow_logstd_sum(f);
     for (r0 = 0; r0 < n; r0 += PPD__FLOW_CHUNK) {
         int nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0), D = f->d;
         float *zz = w.u + (size_t)f->nt * D * w.B;
-        ppd__flow_load(f, &w, nb, NULL, f->c > 0 ? ctx + (size_t)r0 * f->c : NULL, f->c);
+        const float *cx = f->c > 0 ? ctx + (size_t)r0 * f->c : NULL;
+        if (!inverse) {
+            ppd__flow_load(f, &w, nb, in + (size_t)r0 * D, cx, f->c);
+            ppd__flow_fwd(f, &w, 0);
+            for (i = 0; i < nb; i++) {
+                for (j = 0; j < D; j++) if (out) out[(size_t)(r0 + i) * D + j] = zz[(size_t)j * w.B + i];
+                if (logdet) logdet[r0 + i] = (float)((double)w.ld[i] - ls + (double)w.lj[i]);
+            }
+            continue;
+        }
+        ppd__flow_load(f, &w, nb, NULL, cx, f->c);
         for (j = 0; j < D; j++) {
-            for (i = 0; i < nb; i++) zz[(size_t)j * w.B + i] = z[(size_t)(r0 + i) * D + j];
+            for (i = 0; i < nb; i++) zz[(size_t)j * w.B + i] = in[(size_t)(r0 + i) * D + j];
             for (; i < w.B; i++) zz[(size_t)j * w.B + i] = 0.0f;
         }
         ppd__flow_inv(f, &w, 0);
-        ppd__flow_store(f, &w, nb, 0, theta + (size_t)r0 * D);
+        ppd__flow_store(f, &w, nb, 0, out + (size_t)r0 * D);
         if (logdet) for (i = 0; i < nb; i++) logdet[r0 + i] = (float)(ls - (double)w.ld[i] - (double)w.lj[i]);
     }
     ppd__flow_ws_free(f, &w);
     return PPD_OK;
+}
+PPD_API ppd_status ppd_flow_forward(const ppd_flow *f, int n, const float *theta, const float *ctx,
+                                    float *z, float *logdet, ppd_err *err) {
+    return ppd__flow_map(f, n, theta, ctx, z, logdet, 0, err);
+}
+PPD_API ppd_status ppd_flow_inverse(const ppd_flow *f, int n, const float *z, const float *ctx,
+                                    float *theta, float *logdet, ppd_err *err) {
+    return ppd__flow_map(f, n, z, ctx, theta, logdet, 1, err);
 }
 
 static int ppd__flow_inside(const ppd_flow_support *sup, const float *th, int d) {

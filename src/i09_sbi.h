@@ -364,31 +364,41 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
     return PPD_OK;
 }
 
+/* The flow of step 4 (with or without an embedding net): sd->flow with the
+   model's sizes, seeds and allocator, in the prior's unconstrained space
+   unless sd asks for raw theta (>>flow prior transform). */
+static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd, ppd_err *err) {
+    ppd_flow_desc fd = sd->flow;
+    int *pk;
+    ppd_status s;
+    fd.d = m->d; fd.c = m->c;
+    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
+    if (fd.prior_kind || sd->prior_transform < 0) return ppd_flow_create(&m->flow, &fd, err);
+    if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
+    s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
+    fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
+    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    ppd_free(&m->allocator, pk);
+    return s;
+}
+static void ppd__sbi_flow_train_defaults(ppd_flow_train_desc *ft, const ppd_sbi_desc *sd) {
+    if (ft->seed == 0) ft->seed = sd->seed ^ 0x5452ull;
+    if (ft->n_threads == 0) ft->n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
+    if (!ft->logger.fn && !ft->logger.progress) ft->logger = sd->logger;
+}
+
 static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
                                       ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
-    ppd_flow_desc fd = sd->flow;
     ppd_flow_train_desc ft = sd->flow_train;
     ppd_flow_trainer ftr;
     const float *fth, *fcx;
     float *own_th = NULL, *own_cx = NULL;
     int nf;
     ppd_status s;
-    fd.d = m->d; fd.c = m->c;
-    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
-    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-    if (!fd.prior_kind && sd->prior_transform >= 0) {
-        /* the flow models the prior's unconstrained space (>>flow prior transform) */
-        int *pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d);
-        if (!pk) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
-        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
-        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
-        if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
-        ppd_free(&m->allocator, pk);
-        if (s != PPD_OK) return s;
-    } else PPD__TRY(ppd_flow_create(&m->flow, &fd, err));
-    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
-    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
-    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
+    ppd__sbi_flow_train_defaults(&ft, sd);
     ck->flow_user = ft.on_epoch; ck->flow_user_data = ft.user;
     ft.on_epoch = ppd__sbi_flow_hook; ft.user = ck;
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
@@ -414,12 +424,10 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
 static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd,
                                        ppd_sbi_report *rep, ppd_err *err) {
     ppd_emb_desc ed;
-    ppd_flow_desc fd;
     ppd_flow_train_desc ft;
     ppd_emb_fit_report fr;
     ppd_rng er;
-    int *pk = NULL;
-    ppd_status s = PPD_OK;
+    ppd_status s;
     if (!m || !m->names || !tr || !tr->theta || !tr->x)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: model (from ppd_sbi_split) or rows missing");
     if (m->flow.params || m->has_encoder || m->has_embed || tr->d != m->d || tr->l != m->l)
@@ -432,22 +440,9 @@ static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
     PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
     m->has_embed = 1;
-    fd = sd->flow;
-    fd.d = m->d; fd.c = m->c;
-    if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
-    if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-    if (!fd.prior_kind && sd->prior_transform >= 0) {
-        if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d))) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
-        s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
-        fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
-    }
-    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
-    ppd_free(&m->allocator, pk);
-    if (s != PPD_OK) return s;
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
     ft = sd->flow_train;
-    if (ft.seed == 0) ft.seed = sd->seed ^ 0x5452ull;
-    if (ft.n_threads == 0) ft.n_threads = sd->n_threads > 0 ? sd->n_threads : 1;
-    if (!ft.logger.fn && !ft.logger.progress) ft.logger = sd->logger;
+    ppd__sbi_flow_train_defaults(&ft, sd);
     ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
             (unsigned long)m->flow.n_params, ed.kind == PPD_EMB_MLP ? "MLP" : "CNN", (unsigned long)m->emb.n_params, m->l, m->c, tr->n);
     s = ppd__emb_flow_fit_ck(&m->emb, &m->flow, &ft, tr->n, tr->theta, tr->x, &fr, sd->checkpoint, sd->resume,
