@@ -2151,6 +2151,7 @@ typedef struct ppd_flow_desc {
     ppd_allocator allocator;
 } ppd_flow_desc;
 
+struct ppd__team;
 typedef struct ppd_flow {
     int d, c, nt, h, nl, paper_exact;
     size_t n_params, block_size;     /* floats in all blocks, in one block */
@@ -2166,6 +2167,8 @@ typedef struct ppd_flow {
     int   has_tf;                    /* any parameter not unbounded */
     size_t off_wc, off_bc, off_w0, off_b0, off_wh, off_bh, off_wf, off_bf;
     ppd_allocator allocator;
+    struct ppd__team *team;          /* private, (2): measured speed of 1 vs n threads in
+                                        log_prob / sampling (never changes a result) */
 } ppd_flow;
 
 /* Prior support for rejection (any part may be unset). Box: lo[j] <= theta_j
@@ -2191,7 +2194,8 @@ PPD_API void       ppd_flow_destroy(ppd_flow *f);
    skipped. */
 PPD_API ppd_status ppd_flow_set_zscore(ppd_flow *f, int n, const float *theta, const float *ctx, ppd_err *err);
 /* log q(theta_i | ctx_i) for n rows; theta (n,d), ctx (n,c), lp (n).
-   Chunks of 256 rows are spread over n_threads (results do not depend on it). */
+   Chunks of 256 rows are spread over up to n_threads: 1 or n, whichever ran
+   faster in this flow's recent calls (results do not depend on it). */
 PPD_API ppd_status ppd_flow_log_prob(const ppd_flow *f, int n, const float *theta, const float *ctx,
                                      float *lp, int n_threads, ppd_err *err);
 /* log q(theta_i | ctx) for n rows sharing one context ctx (c). */
@@ -8970,18 +8974,28 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    team of 1 gives the same bits, so the team size can follow the measured
    speed: the region's wall time per unit of work is tracked for 1 and for n
    threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call. The state lives in the caller's workspace. */
+   re-measured every 16th call. The state lives in the caller's workspace,
+   or in an object several threads may use at once (a flow's log_prob and
+   sampling): it is read and written with OpenMP atomics, so concurrent
+   callers never race; a lost update only changes which team runs next. */
 typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
     int best;
+    long c;
+    double p0, p1;
     if (nth <= 1) return 1;
-    t->calls++;
-    if (t->per[1] == 0.0) return nth;
-    if (t->per[0] == 0.0) return 1;
-    best = t->per[1] <= t->per[0] ? nth : 1;
-    if (t->calls % 16 == 0) return best == 1 ? nth : 1;
+    PPD__OMP(omp atomic capture)
+    c = ++t->calls;
+    PPD__OMP(omp atomic read)
+    p0 = t->per[0];
+    PPD__OMP(omp atomic read)
+    p1 = t->per[1];
+    if (p1 == 0.0) return nth;
+    if (p0 == 0.0) return 1;
+    best = p1 <= p0 ? nth : 1;
+    if (c % 16 == 0) return best == 1 ? nth : 1;
     return best;
 #else
     (void)t; (void)nth;
@@ -8999,12 +9013,16 @@ PPD__PRIVATE double ppd__team_clock(void) {
 
 /* Record a region run by `team` threads over `work` units in `seconds`. */
 PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x;
+    double x, old;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
     x = seconds / work;
-    t->per[i] = t->per[i] == 0.0 ? x : 0.75 * t->per[i] + 0.25 * x;
-    if (t->per[i] == 0.0) t->per[i] = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic read)
+    old = t->per[i];
+    x = old == 0.0 ? x : 0.75 * old + 0.25 * x;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic write)
+    t->per[i] = x;
 }
 
 /* =========================================================================
@@ -11648,7 +11666,9 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    so results do not depend on the compiler's choices).                      */
 
 #define PPD__FLOW_LANES 16
+#ifndef PPD__FLOW_CHUNK
 #define PPD__FLOW_CHUNK 256      /* rows per workspace chunk in inference */
+#endif
 #define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
@@ -11656,61 +11676,41 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
    thread count (determinism holds per machine). PPD_NO_CLONES disables.
    fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
-   mode turns contraction off, which halves the peak of these loops). */
+   mode turns contraction off, which halves the peak of these loops), and O3
+   turns the vectoriser on at -O2. A build that already targets AVX2
+   (-march=...) gets no clones but the same O3 / contraction, and 256-bit
+   vectors even where -march's tuning prefers 128 (GCC tunes the first Zen
+   cores, and CPUs it does not know, that way). */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
-    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && !defined(__AVX2__) && __GNUC__ >= 8
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && __GNUC__ >= 8
+#if !defined(__AVX2__)
 #define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
                                      optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__FLOW_HOT __attribute__((target("prefer-vector-width=256"), optimize("O3", "fp-contract=fast")))
+#endif
 #else
 #define PPD__FLOW_HOT
 #endif
 
-/* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
-   relative error ~2e-7; branch-free so the tanh loops vectorise. */
-static float ppd__flow_expneg(float y) {
-    float k, r, p;
-    int32_t e;
-    uint32_t bits;
-    float sc;
-    k = y * 1.44269504088896341f + 12582912.0f;
-    k = k - 12582912.0f;
-    r = y - k * 0.693145751953125f;
-    r = r - k * 1.428606765330187e-06f;
-    p = 1.0f / 5040.0f;
-    p = p * r + 1.0f / 720.0f;
-    p = p * r + 1.0f / 120.0f;
-    p = p * r + 1.0f / 24.0f;
-    p = p * r + 1.0f / 6.0f;
-    p = p * r + 0.5f;
-    p = p * r + 1.0f;
-    p = p * r + 1.0f;
-    e = (int32_t)k + 127;
-    bits = (uint32_t)e << 23;
-    memcpy(&sc, &bits, sizeof sc);
-    return p * sc;
-}
-
-/* tanh via (1 - e^{-2|x|}) / (1 + e^{-2|x|}); absolute error ~1e-7. */
-static float ppd__flow_tanh1(float x) {
-    float a = x < 0.0f ? -x : x, t, r;
-    a = a <= 9.0f ? a : 9.0f;
-    t = ppd__flow_expneg(-2.0f * a);
-    r = (1.0f - t) / (1.0f + t);
-    if (x != x) return x;
-    return x < 0.0f ? -r : r;
-}
-
-/* The same formula written out in a loop of plain arithmetic so compilers
-   vectorise it (the int->float bit cast is a vector shift + move). */
+/* y <- tanh(y) in place, via (1 - e^{-2|x|}) / (1 + e^{-2|x|}) with |x|
+   clamped to 9 (tanh(9) rounds to 1 - 3e-8): e^{-2a} by Cody-Waite
+   reduction + a degree-7 polynomial (relative error ~2e-7), absolute error
+   of tanh ~1e-7; NaN propagates (training stops on it). Every select is an
+   integer operation on the bits, so the loop has no branches and
+   vectorises (a floating-point compare in a select keeps GCC from
+   if-converting it under the default -ftrapping-math). */
 PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
     size_t i;
     for (i = 0; i < n; i++) {
         float x = y[i], a, k, r, p, t, q, sc;
-        int32_t e;
-        a = x < 0.0f ? -x : x;
-        a = a <= 9.0f ? a : 9.0f;          /* also maps NaN to 9: no UB in the int cast */
+        uint32_t ux, ua, uq, e, nan;
+        memcpy(&ux, &x, sizeof ux);
+        ua = ux & 0x7fffffffu;
+        ua = ua < 0x41100000u ? ua : 0x41100000u;   /* min(|x|, 9) on the bits; NaN -> 9 */
+        memcpy(&a, &ua, sizeof a);
         a = -2.0f * a;
-        k = a * 1.44269504088896341f + 12582912.0f;
+        k = a * 1.44269504088896341f + 12582912.0f;   /* round(a / ln 2) */
         k = k - 12582912.0f;
         r = a - k * 0.693145751953125f;
         r = r - k * 1.428606765330187e-06f;
@@ -11722,13 +11722,23 @@ PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
         p = p * r + 0.5f;
         p = p * r + 1.0f;
         p = p * r + 1.0f;
-        e = ((int32_t)k + 127) << 23;
+        e = (uint32_t)((int32_t)k + 127) << 23;      /* 2^k, k in [-26, 0] */
         memcpy(&sc, &e, sizeof sc);
         t = p * sc;
-        q = (1.0f - t) / (1.0f + t);
-        q = x < 0.0f ? -q : q;
-        y[i] = x == x ? q : x;               /* NaN propagates (training stops on it) */
+        q = (1.0f - t) / (1.0f + t);                 /* >= 0 */
+        memcpy(&uq, &q, sizeof uq);
+        uq |= ux & 0x80000000u;                      /* odd: the sign of x */
+        nan = 0u - (uint32_t)((ux & 0x7fffffffu) > 0x7f800000u);
+        uq = (ux & nan) | (uq & ~nan);               /* NaN in, the same NaN out */
+        memcpy(&y[i], &uq, sizeof uq);
     }
+}
+
+/* tanh of one value: the vector loop on a single element, so a context
+   column shared by all rows gets the same tanh as the per-row path. */
+static float ppd__flow_tanh1(float x) {
+    ppd__flow_tanh_v(&x, 1);
+    return x;
 }
 
 /* softplus as torch (x for x > 20) */
@@ -12108,7 +12118,9 @@ static ppd_status ppd__flow_alloc(ppd_flow *f, ppd_err *err) {
     f->ctx_mean = (float *)ppd_calloc(&f->allocator, (size_t)(f->c > 0 ? f->c : 1), sizeof(float));
     f->ctx_std = (float *)ppd_calloc(&f->allocator, (size_t)(f->c > 0 ? f->c : 1), sizeof(float));
     f->perm = (int *)ppd_calloc(&f->allocator, (size_t)f->nt * f->d, sizeof(int));
-    if (!f->params || !f->grads || !f->theta_mean || !f->theta_std || !f->ctx_mean || !f->ctx_std || !f->perm)
+    f->team = (ppd__team *)ppd_calloc(&f->allocator, 2, sizeof(ppd__team));
+    if (!f->params || !f->grads || !f->theta_mean || !f->theta_std || !f->ctx_mean || !f->ctx_std || !f->perm ||
+        !f->team)
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: %lu parameters", (unsigned long)f->n_params);
     return PPD_OK;
 }
@@ -12182,6 +12194,7 @@ PPD_API void ppd_flow_destroy(ppd_flow *f) {
     ppd_free(&a, f->perm); ppd_free(&a, f->deg);
     ppd_free(&a, f->len_in); ppd_free(&a, f->len_h); ppd_free(&a, f->len_out); ppd_free(&a, f->grp);
     ppd_free(&a, f->pk); ppd_free(&a, f->plo); ppd_free(&a, f->phi);
+    ppd_free(&a, f->team);
     memset(f, 0, sizeof *f);
 }
 
@@ -12577,27 +12590,72 @@ static ppd_status ppd__flow_check_finite(const float *p, size_t count, ppd_err *
     return PPD_OK;
 }
 
+/* nw workspaces of B rows, all allocated by the calling thread: a worker's
+   malloc would come from a per-thread arena that glibc trims, i.e. fresh
+   page faults on every call. */
+static ppd_status ppd__flow_ws_many(const ppd_flow *f, int nw, int B, ppd__flow_ws **out, ppd_err *err) {
+    int i;
+    ppd__flow_ws *ws = (ppd__flow_ws *)ppd_calloc(&f->allocator, (size_t)nw, sizeof *ws);
+    *out = ws;
+    if (!ws) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: %d workspaces", nw);
+    for (i = 0; i < nw; i++) PPD__TRY(ppd__flow_ws_alloc(f, B, &ws[i], err));
+    return PPD_OK;
+}
+
+static void ppd__flow_ws_many_free(const ppd_flow *f, int nw, ppd__flow_ws *ws) {
+    int i;
+    if (!ws) return;
+    for (i = 0; i < nw; i++) if (ws[i].mem) ppd__flow_ws_free(f, &ws[i]);
+    ppd_free(&f->allocator, ws);
+}
+
+/* Threads for an inference call of nchunk chunks: up to nth, 1 or nth by
+   the flow's measurements (slot: 0 log_prob, 1 sampling; ppd__team_size).
+   An inference call is short (1,000 rows of log_prob are ~2 ms of one core),
+   so when the other core is busy a team of 2 waits at the closing barrier
+   for a thread that has not been scheduled, and is slower than 1; the team
+   that runs faster here is used, the other re-measured every 16th call. */
+static int ppd__flow_team(const ppd_flow *f, int slot, int nth, int nchunk) {
+    if (nth > nchunk) nth = nchunk;
+    if (nth <= 1 || !f->team) return 1;
+    return ppd__team_size(&f->team[slot], nth);
+}
+
+static void ppd__flow_team_done(const ppd_flow *f, int slot, int team, int nchunk, double t0, double rows) {
+    if (f->team && nchunk > 1) ppd__team_record(&f->team[slot], team, ppd__team_clock() - t0, rows);
+}
+
+/* log q of rows [r0, r0 + nb) (nb <= w->B) through workspace w. */
+static void ppd__flow_lp_chunk(const ppd_flow *f, ppd__flow_ws *w, int r0, int nb, const float *theta,
+                               const float *ctx, int cstride, float *lp) {
+    ppd__flow_load(f, w, nb, theta + (size_t)r0 * f->d, f->c > 0 ? ctx + (size_t)r0 * cstride : NULL, cstride);
+    ppd__flow_fwd(f, w, cstride == 0);
+    ppd__flow_lp(f, w, nb, lp + r0);
+}
+
+/* Every row is computed alone (the layers are element-wise over the rows of
+   a chunk), so lp does not depend on the chunking or on the thread count. */
 static ppd_status ppd__flow_lp_impl(const ppd_flow *f, int n, const float *theta, const float *ctx, int cstride,
                                     float *lp, int n_threads, ppd_err *err) {
-    int nchunk = (n + PPD__FLOW_CHUNK - 1) / PPD__FLOW_CHUNK, nth = n_threads < 1 ? 1 : n_threads, ci, bad = 0;
-    if (nth > nchunk) nth = nchunk > 0 ? nchunk : 1;
-    PPD__OMP(omp parallel num_threads(nth) reduction(+:bad))
-    {
-        ppd__flow_ws w;
-        int ok = ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, NULL) == PPD_OK;
-        if (!ok) bad++;
-        PPD__OMP(omp for schedule(dynamic, 1))   /* a late thread (busy core) takes fewer chunks */
+    int nchunk = (n + PPD__FLOW_CHUNK - 1) / PPD__FLOW_CHUNK, ci, team;
+    ppd__flow_ws *ws = NULL;
+    ppd_status st;
+    double t0;
+    if (n == 0) return PPD_OK;
+    team = ppd__flow_team(f, 0, n_threads, nchunk);
+    st = ppd__flow_ws_many(f, team, PPD__FLOW_CHUNK, &ws, err);
+    if (st == PPD_OK) {
+        t0 = ppd__team_clock();
+        /* dynamic: a thread on a busy core takes fewer chunks */
+        PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
         for (ci = 0; ci < nchunk; ci++) {
-            int r0 = ci * PPD__FLOW_CHUNK, nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0);
-            if (!ok) continue;
-            ppd__flow_load(f, &w, nb, theta + (size_t)r0 * f->d, f->c > 0 ? ctx + (size_t)r0 * cstride : NULL, cstride);
-            ppd__flow_fwd(f, &w, cstride == 0);
-            ppd__flow_lp(f, &w, nb, lp + r0);
+            int r0 = ci * PPD__FLOW_CHUNK;
+            ppd__flow_lp_chunk(f, &ws[PPD__GEMM_TID()], r0, PPD__MIN(PPD__FLOW_CHUNK, n - r0), theta, ctx, cstride, lp);
         }
-        if (ok) ppd__flow_ws_free(f, &w);
+        ppd__flow_team_done(f, 0, team, nchunk, t0, (double)n);
     }
-    if (bad) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow log_prob: workspace");
-    return PPD_OK;
+    ppd__flow_ws_many_free(f, team, ws);
+    return st;
 }
 
 PPD_API ppd_status ppd_flow_log_prob(const ppd_flow *f, int n, const float *theta, const float *ctx,
@@ -12679,13 +12737,49 @@ static int ppd__flow_inside(const ppd_flow_support *sup, const float *th, int d)
     return 1;
 }
 
+#define PPD__FLOW_SROUND 64   /* at most 64 chunks (16,384 rows) per sampling round */
+
+/* Rows of one sampling round: the rows still wanted over the acceptance seen
+   so far (+5%, whole chunks, at most PPD__FLOW_SROUND chunks, and at most
+   the first round's, which sizes the buffers). It depends on the counts only, never on the thread count, so neither do the samples nor
+   the generator's state afterwards. */
+static int ppd__flow_round_rows(int n, long acc, long drawn) {
+    double want = (double)(n - acc), rows;
+    int B = PPD__FLOW_CHUNK, ck;
+    if (drawn > 0) want *= acc > 0 ? 1.05 * (double)drawn / (double)acc : 8.0;
+    rows = want < (double)B * PPD__FLOW_SROUND ? want : (double)B * PPD__FLOW_SROUND;
+    ck = (int)((rows + B - 1) / B);
+    return (ck < 1 ? 1 : ck) * B;
+}
+
+/* Chunk k of a sampling round: z rows [kB, kB + B) -> theta rows and log q. */
+static void ppd__flow_sample_chunk(const ppd_flow *f, ppd__flow_ws *w, const float *ctx, int k, const float *zbuf,
+                                   float *tbuf, float *lbuf, double c0) {
+    const int B = PPD__FLOW_CHUNK, D = f->d;
+    float *zz = w->u + (size_t)f->nt * D * w->B;
+    int i, q;
+    ppd__flow_load(f, w, B, NULL, ctx, 0);
+    for (q = 0; q < D; q++)
+        for (i = 0; i < B; i++) zz[(size_t)q * B + i] = zbuf[((size_t)k * B + i) * D + q];
+    ppd__flow_inv(f, w, 1);
+    ppd__flow_store(f, w, B, 0, tbuf + (size_t)k * B * D);
+    for (i = 0; i < B; i++) {
+        double qq = 0.0;
+        for (q = 0; q < D; q++) { double zv = zz[(size_t)q * B + i]; qq += zv * zv; }
+        lbuf[(size_t)k * B + i] = (float)(c0 - 0.5 * qq + (double)w->ld[i] + (double)w->lj[i]);
+    }
+}
+
+/* Rounds of many chunks, one parallel region each: the noise is drawn
+   serially (the stream does not depend on the thread count), the chunks are
+   inverted in parallel (each row alone, so the bits do not depend on the
+   chunk or the thread), then accepted in draw order. */
 PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, ppd_rng *rng,
                                    const ppd_flow_support *sup, float *out, float *lp,
                                    ppd_flow_sample_info *info, int n_threads, ppd_err *err) {
-    int D, nth, ti, bad = 0;
+    int D, nth, cap;
     long drawn = 0, acc = 0, budget;
     const int B = PPD__FLOW_CHUNK;
-    int batch_rows;
     float *zbuf = NULL, *tbuf = NULL, *lbuf = NULL;
     ppd__flow_ws *ws = NULL;
     double c0;
@@ -12696,44 +12790,32 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
     if (info) memset(info, 0, sizeof *info);
     if (n == 0) return PPD_OK;
     D = f->d;
-    nth = n_threads < 1 ? 1 : n_threads;
-    batch_rows = B * nth;
     budget = sup && sup->max_draws > 0 ? sup->max_draws : 1000L * n + 100000L;
-    zbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)batch_rows * D);
-    tbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)batch_rows * D);
-    lbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)batch_rows);
-    ws = (ppd__flow_ws *)ppd_calloc(&f->allocator, (size_t)nth, sizeof(ppd__flow_ws));
-    if (!zbuf || !tbuf || !lbuf || !ws) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_sample: buffers"); goto done; }
-    for (ti = 0; ti < nth; ti++)
-        if ((st = ppd__flow_ws_alloc(f, B, &ws[ti], err)) != PPD_OK) goto done;
+    cap = ppd__flow_round_rows(n, 0, 0);   /* the first round is the largest any round gets */
+    nth = n_threads < 1 ? 1 : PPD__MIN(n_threads, cap / B);
+    zbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)cap * D);
+    tbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)cap * D);
+    lbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)cap);
+    if (!zbuf || !tbuf || !lbuf) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_sample: buffers"); goto done; }
+    if ((st = ppd__flow_ws_many(f, nth, B, &ws, err)) != PPD_OK) goto done;
     c0 = -0.5 * D * log(2.0 * PPD__PI) - ppd__flow_logstd_sum(f);
     while (acc < n) {
-        int rows = batch_rows, i, j;
+        int rows, nck, team, i, j, k;
+        double t0;
         if (drawn >= budget) {
             st = ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR,
                              "flow_sample: %ld of %d samples accepted after %ld draws (acceptance %.3g): the posterior is mostly outside the prior support",
                              acc, n, drawn, drawn > 0 ? (double)acc / (double)drawn : 0.0);
             goto done;
         }
-        /* draw serially: the stream does not depend on the thread count */
+        rows = PPD__MIN(ppd__flow_round_rows(n, acc, drawn), cap);
+        nck = rows / B;
         for (i = 0; i < rows * D; i++) zbuf[i] = (float)ppd_rng_normal(rng);
-        PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1) reduction(+:bad))
-        for (ti = 0; ti < nth; ti++) {   /* chunk ti, whichever thread runs it: same bits */
-            ppd__flow_ws *w = &ws[ti];
-            float *zz = w->u + (size_t)f->nt * D * w->B;
-            int k, q;
-            ppd__flow_load(f, w, B, NULL, ctx, 0);
-            for (q = 0; q < D; q++)
-                for (k = 0; k < B; k++) zz[(size_t)q * B + k] = zbuf[((size_t)ti * B + k) * D + q];
-            ppd__flow_inv(f, w, 1);
-            ppd__flow_store(f, w, B, 0, tbuf + (size_t)ti * B * D);
-            for (k = 0; k < B; k++) {
-                double qq = 0.0;
-                for (q = 0; q < D; q++) { double zv = zz[(size_t)q * B + k]; qq += zv * zv; }
-                lbuf[ti * B + k] = (float)(c0 - 0.5 * qq + (double)w->ld[k] + (double)w->lj[k]);
-            }
-        }
-        (void)bad;
+        team = ppd__flow_team(f, 1, nth, nck);
+        t0 = ppd__team_clock();
+        PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
+        for (k = 0; k < nck; k++) ppd__flow_sample_chunk(f, &ws[PPD__GEMM_TID()], ctx, k, zbuf, tbuf, lbuf, c0);
+        ppd__flow_team_done(f, 1, team, nck, t0, (double)rows);
         for (i = 0; i < rows && acc < n; i++) {
             const float *th = tbuf + (size_t)i * D;
             drawn++;
@@ -12745,8 +12827,7 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
     }
 done:
     if (info) { info->drawn = drawn; info->accepted = acc; info->acceptance = drawn > 0 ? (double)acc / (double)drawn : 0.0; }
-    if (ws) { for (ti = 0; ti < nth; ti++) if (ws[ti].mem) ppd__flow_ws_free(f, &ws[ti]); }
-    ppd_free(&f->allocator, ws);
+    ppd__flow_ws_many_free(f, nth, ws);
     ppd_free(&f->allocator, zbuf); ppd_free(&f->allocator, tbuf); ppd_free(&f->allocator, lbuf);
     return st;
 }
@@ -12938,7 +13019,7 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
         double *hi = (double *)ppd_calloc(&d.allocator, (size_t)d.d, sizeof(double));
         s = pk && lo && hi ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_deserialize: prior");
         for (i = 0; s == PPD_OK && i < d.d; i++) {
-            int32_t k;
+            int32_t k = 0;
             s = ppd_rd_i32(r, &k, "prior kind");
             if (s == PPD_OK) s = ppd_rd_f64(r, &lo[i], "prior lo");
             if (s == PPD_OK) s = ppd_rd_f64(r, &hi[i], "prior hi");

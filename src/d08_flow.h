@@ -109,6 +109,7 @@ typedef struct ppd_flow_desc {
     ppd_allocator allocator;
 } ppd_flow_desc;
 
+struct ppd__team;
 typedef struct ppd_flow {
     int d, c, nt, h, nl, paper_exact;
     size_t n_params, block_size;     /* floats in all blocks, in one block */
@@ -124,6 +125,8 @@ typedef struct ppd_flow {
     int   has_tf;                    /* any parameter not unbounded */
     size_t off_wc, off_bc, off_w0, off_b0, off_wh, off_bh, off_wf, off_bf;
     ppd_allocator allocator;
+    struct ppd__team *team;          /* private, (2): measured speed of 1 vs n threads in
+                                        log_prob / sampling (never changes a result) */
 } ppd_flow;
 
 /* Prior support for rejection (any part may be unset). Box: lo[j] <= theta_j
@@ -149,7 +152,8 @@ PPD_API void       ppd_flow_destroy(ppd_flow *f);
    skipped. */
 PPD_API ppd_status ppd_flow_set_zscore(ppd_flow *f, int n, const float *theta, const float *ctx, ppd_err *err);
 /* log q(theta_i | ctx_i) for n rows; theta (n,d), ctx (n,c), lp (n).
-   Chunks of 256 rows are spread over n_threads (results do not depend on it). */
+   Chunks of 256 rows are spread over up to n_threads: 1 or n, whichever ran
+   faster in this flow's recent calls (results do not depend on it). */
 PPD_API ppd_status ppd_flow_log_prob(const ppd_flow *f, int n, const float *theta, const float *ctx,
                                      float *lp, int n_threads, ppd_err *err);
 /* log q(theta_i | ctx) for n rows sharing one context ctx (c). */

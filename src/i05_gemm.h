@@ -715,18 +715,28 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    team of 1 gives the same bits, so the team size can follow the measured
    speed: the region's wall time per unit of work is tracked for 1 and for n
    threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call. The state lives in the caller's workspace. */
+   re-measured every 16th call. The state lives in the caller's workspace,
+   or in an object several threads may use at once (a flow's log_prob and
+   sampling): it is read and written with OpenMP atomics, so concurrent
+   callers never race; a lost update only changes which team runs next. */
 typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
     int best;
+    long c;
+    double p0, p1;
     if (nth <= 1) return 1;
-    t->calls++;
-    if (t->per[1] == 0.0) return nth;
-    if (t->per[0] == 0.0) return 1;
-    best = t->per[1] <= t->per[0] ? nth : 1;
-    if (t->calls % 16 == 0) return best == 1 ? nth : 1;
+    PPD__OMP(omp atomic capture)
+    c = ++t->calls;
+    PPD__OMP(omp atomic read)
+    p0 = t->per[0];
+    PPD__OMP(omp atomic read)
+    p1 = t->per[1];
+    if (p1 == 0.0) return nth;
+    if (p0 == 0.0) return 1;
+    best = p1 <= p0 ? nth : 1;
+    if (c % 16 == 0) return best == 1 ? nth : 1;
     return best;
 #else
     (void)t; (void)nth;
@@ -744,10 +754,14 @@ PPD__PRIVATE double ppd__team_clock(void) {
 
 /* Record a region run by `team` threads over `work` units in `seconds`. */
 PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x;
+    double x, old;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
     x = seconds / work;
-    t->per[i] = t->per[i] == 0.0 ? x : 0.75 * t->per[i] + 0.25 * x;
-    if (t->per[i] == 0.0) t->per[i] = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic read)
+    old = t->per[i];
+    x = old == 0.0 ? x : 0.75 * old + 0.25 * x;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic write)
+    t->per[i] = x;
 }

@@ -315,6 +315,61 @@ static void test_threads(pt *t) {
     ppd_flow_destroy(&f);
 }
 
+/* Inference over threads: every row is computed alone, so a batch of log q
+   equals the rows computed one call at a time (a wrong chunk offset or a
+   shared workspace would mix rows), at 1, 2 and 3 threads and over repeated
+   calls (the flow picks 1 or n threads by measurement between them). Samples
+   are the inverse of the noise drawn in stream order: ppd_flow_inverse of
+   the same normals gives the same bits, at any thread count, and leaves the
+   generator in the same state. */
+static void test_threads_bitwise(pt *t) {
+    enum { N = 700, D = 4, C = 3, NS = 600 };   /* 700: 3 chunks, the last ragged */
+    ppd_flow f;
+    float *th = (float *)malloc(sizeof(float) * N * D), *cx = (float *)malloc(sizeof(float) * N * C);
+    float *l1 = (float *)malloc(sizeof(float) * N), *l2 = (float *)malloc(sizeof(float) * N);
+    float *s1 = (float *)malloc(sizeof(float) * NS * D), *s2 = (float *)malloc(sizeof(float) * NS * D);
+    float *z = (float *)malloc(sizeof(float) * NS * D), *inv = (float *)malloc(sizeof(float) * NS * D);
+    float one;
+    double md = 0.0;
+    ppd_rng r1, r2, rz;
+    int i, k, nth, same_rows = 1, same_thr = 1, same_smp = 1, same_inv = 1;
+    PT_OK(t, mkflow(&f, D, C, 3, 20, 2, 0, 71));
+    scramble(&f, 72, 0.3f);
+    fill_normal(th, (size_t)N * D, 73); fill_normal(cx, (size_t)N * C, 74);
+    PT_OK(t, ppd_flow_log_prob(&f, N, th, cx, l1, 1, NULL));
+    for (i = 0; i < N; i += 37) {
+        PT_OK(t, ppd_flow_log_prob(&f, 1, th + (size_t)i * D, cx + (size_t)i * C, &one, 1, NULL));
+        same_rows &= one == l1[i];
+    }
+    PT_CHECK(t, same_rows);
+    for (nth = 2; nth <= 3; nth++)
+        for (k = 0; k < 20; k++) {
+            PT_OK(t, ppd_flow_log_prob(&f, N, th, cx, l2, nth, NULL));
+            same_thr &= memcmp(l1, l2, sizeof(float) * N) == 0;
+        }
+    PT_CHECK(t, same_thr);
+    for (k = 0; k < 4; k++) {   /* several calls: both team sizes run */
+        ppd_rng_seed(&r1, 75, 0); ppd_rng_seed(&r2, 75, 0);
+        PT_OK(t, ppd_flow_sample(&f, cx, NS, &r1, NULL, s1, NULL, NULL, 1, NULL));
+        PT_OK(t, ppd_flow_sample(&f, cx, NS, &r2, NULL, s2, NULL, NULL, 2 + k % 2, NULL));
+        same_smp &= memcmp(s1, s2, sizeof(float) * NS * D) == 0 && ppd_rng_u64(&r1) == ppd_rng_u64(&r2);
+    }
+    PT_CHECK(t, same_smp);
+    ppd_rng_seed(&rz, 75, 0);
+    for (i = 0; i < NS * D; i++) z[i] = (float)ppd_rng_normal(&rz);
+    for (i = 0; i < NS; i++) memcpy(cx + (size_t)i * C, cx, sizeof(float) * C);   /* one context for all rows */
+    PT_OK(t, ppd_flow_inverse(&f, NS, z, cx, inv, NULL, NULL));
+    for (i = 0; i < NS * D; i++) {
+        double dd = fabs((double)inv[i] - s1[i]) / (1.0 + fabs(inv[i]));
+        if (dd > md) md = dd;
+    }
+    same_inv = md == 0.0;
+    PT_MSG(t, "samples vs inverse of the same noise: max rel diff %.3g", md);
+    PT_CHECK(t, same_inv);
+    free(th); free(cx); free(l1); free(l2); free(s1); free(s2); free(z); free(inv);
+    ppd_flow_destroy(&f);
+}
+
 /* Conditional Gaussian theta | c ~ N(A c + b, diag(s^2)): after training,
    sample means and sds for a fresh c match. */
 static void gauss_data(int n, float *th, float *cx, uint64_t seed) {
@@ -693,6 +748,7 @@ const pt_case pt_suite_flow[] = {
     { "truncation", test_truncation },
     { "grad_fd", test_grad_fd },
     { "threads", test_threads },
+    { "threads_bitwise", test_threads_bitwise },
     { "train", test_train },
     { "resume", test_resume },
     { "nan", test_nan },
