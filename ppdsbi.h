@@ -8340,11 +8340,13 @@ typedef void (*ppd__gemm_micro_fn)(int kc, const float *PPD_RESTRICT a, size_t r
                                    const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
                                    int ldc, int mr, int nr);
 /* One micro-kernel: tile mr x nr (B slivers are nr wide), `full` for a
-   sliver with more than nr/2 live columns, `half` for at most nr/2. */
+   sliver with more than nr/2 live columns, `half` for at most nr/2;
+   `half2` (may be NULL) runs two in-place mr-row slivers of A against one
+   such narrow B sliver at once (2 mr rows: enough independent FMA chains). */
 typedef struct ppd__gemm_kern {
     ppd_gemm_kernel id;
     int mr, nr, avx;          /* avx: transposed-B packing may use AVX */
-    ppd__gemm_micro_fn full, half;
+    ppd__gemm_micro_fn full, half, half2;
 } ppd__gemm_kern;
 
 static ppd_status ppd__sgemm_check(int trans_a, int trans_b, int M, int N, int K,
@@ -8496,25 +8498,32 @@ static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t 
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR / 2);
 }
 
+/* Write-back of one C row from a vector kernel's accumulators, the same for
+   every ISA (VT: its vector type of W floats, and its set1 / mul / add /
+   fused multiply-add / unaligned load / store): C row (nr <= W nv live
+   columns) = alpha * acc + bw * C. bw == 0 never reads C (NaN there is
+   overwritten), bw == 1 adds, else fma(bw, C, .). A ragged row goes through
+   tmp with the same instructions (same bits). */
+#define PPD__SGEMM_ROW_BODY(VT, W, SET1, MUL, ADD, FMADD, LOADU, STOREU)              \
+    VT va = SET1(alpha), vb = SET1(bw);                                               \
+    float tmp[2 * (W)];                                                               \
+    float *d = nr == (W) * nv ? c : tmp;                                              \
+    int j;                                                                            \
+    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];               \
+    for (j = 0; j < nv; j++) {                                                        \
+        VT x = MUL(va, acc[j]);                                                       \
+        if (bw == 1.0f) x = ADD(x, LOADU(d + (W) * j));                               \
+        else if (bw != 0.0f) x = FMADD(vb, LOADU(d + (W) * j), x);                    \
+        STOREU(d + (W) * j, x);                                                       \
+    }                                                                                 \
+    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+
 #ifdef PPD__GEMM_X86
 /* ---- AVX2 + FMA: 6 x 16 ---- */
-/* C row (nr <= 8 nv live columns) = alpha * acc + bw * C: bw == 0 never
-   reads C (NaN there is overwritten), bw == 1 adds, else fma(bw, C, .).
-   A ragged row goes through tmp with the same instructions (same bits). */
 PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
                                                      float *PPD_RESTRICT c, int nr) {
-    __m256 va = _mm256_set1_ps(alpha), vb = _mm256_set1_ps(bw);
-    float tmp[16];
-    float *d = nr == 8 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        __m256 x = _mm256_mul_ps(va, acc[j]);
-        if (bw == 1.0f) x = _mm256_add_ps(x, _mm256_loadu_ps(d + 8 * j));
-        else if (bw != 0.0f) x = _mm256_fmadd_ps(vb, _mm256_loadu_ps(d + 8 * j), x);
-        _mm256_storeu_ps(d + 8 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+    PPD__SGEMM_ROW_BODY(__m256, 8, _mm256_set1_ps, _mm256_mul_ps, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps,
+                        _mm256_storeu_ps)
 }
 
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
@@ -8564,21 +8573,44 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RE
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
+/* nr <= 8 live columns, 12 rows (two 6-row slivers read in place): a 6 x 8
+   tile has 6 FMA chains, fewer than the FMA latency x pipes (8) needs, so
+   the narrow edge of N = 18 (16 + 2) ran at half rate; 12 chains do not. */
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                       const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                       float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m256 acc[12];
+    __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0;
+    __m256 c6 = c0, c7 = c0, c8 = c0, c9 = c0, c10 = c0, c11 = c0;
+    const float *a0 = a, *a3 = a + 3 * rs, *a6 = a + 6 * rs, *a9 = a + 9 * rs;
+    const float *b = Bp;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs, b += 16) {
+        __m256 b0 = _mm256_loadu_ps(b);
+        c0 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + o), b0, c0);
+        c1 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + rs + o), b0, c1);
+        c2 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + 2 * rs + o), b0, c2);
+        c3 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + o), b0, c3);
+        c4 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + rs + o), b0, c4);
+        c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + 2 * rs + o), b0, c5);
+        c6 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + o), b0, c6);
+        c7 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + rs + o), b0, c7);
+        c8 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + 2 * rs + o), b0, c8);
+        c9 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + o), b0, c9);
+        c10 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + rs + o), b0, c10);
+        c11 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + 2 * rs + o), b0, c11);
+    }
+    acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
+}
+
 /* ---- AVX-512F: 8 x 32 ---- */
 PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
                                                          float *PPD_RESTRICT c, int nr) {
-    __m512 va = _mm512_set1_ps(alpha), vb = _mm512_set1_ps(bw);
-    float tmp[32];
-    float *d = nr == 16 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        __m512 x = _mm512_mul_ps(va, acc[j]);
-        if (bw == 1.0f) x = _mm512_add_ps(x, _mm512_loadu_ps(d + 16 * j));
-        else if (bw != 0.0f) x = _mm512_fmadd_ps(vb, _mm512_loadu_ps(d + 16 * j), x);
-        _mm512_storeu_ps(d + 16 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+    PPD__SGEMM_ROW_BODY(__m512, 16, _mm512_set1_ps, _mm512_mul_ps, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
+                        _mm512_storeu_ps)
 }
 
 PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
@@ -8633,20 +8665,10 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
 
 #ifdef PPD__GEMM_NEON
 /* ---- AArch64 NEON: 8 x 8 ---- */
+#define PPD__NEON_FMADD(a, b, c) vfmaq_f32((c), (a), (b))   /* a * b + c, one rounding */
 static inline void ppd__sgemm_row_neon(const float32x4_t *acc, int nv, float alpha, float bw,
                                        float *PPD_RESTRICT c, int nr) {
-    float32x4_t va = vdupq_n_f32(alpha), vb = vdupq_n_f32(bw);
-    float tmp[8];
-    float *d = nr == 4 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        float32x4_t x = vmulq_f32(va, acc[j]);
-        if (bw == 1.0f) x = vaddq_f32(x, vld1q_f32(d + 4 * j));
-        else if (bw != 0.0f) x = vfmaq_f32(x, vb, vld1q_f32(d + 4 * j));
-        vst1q_f32(d + 4 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+    PPD__SGEMM_ROW_BODY(float32x4_t, 4, vdupq_n_f32, vmulq_f32, vaddq_f32, PPD__NEON_FMADD, vld1q_f32, vst1q_f32)
 }
 static void ppd__sgemm_micro_neon_w(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                     const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
@@ -8728,12 +8750,13 @@ static int ppd__gemm_kern_get(ppd_gemm_kernel k, ppd__gemm_kern *kern) {
     if (k == PPD_GEMM_AUTO) k = ppd_gemm_kernel_best();
     if (k == PPD_GEMM_OPENBLAS || !ppd_gemm_kernel_supported(k)) return 0;
     kern->id = PPD_GEMM_PORTABLE; kern->mr = PPD__GEMM_MR; kern->nr = PPD__GEMM_NR; kern->avx = 0;
-    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half;
+    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half; kern->half2 = NULL;
 #ifdef PPD__GEMM_X86
     kern->avx = __builtin_cpu_supports("avx");
     if (k == PPD_GEMM_AVX2) {
         kern->id = k; kern->mr = 6; kern->nr = 16;
         kern->full = ppd__sgemm_micro_avx2; kern->half = ppd__sgemm_micro_avx2_half;
+        kern->half2 = ppd__sgemm_micro_avx2_half12;
     } else if (k == PPD_GEMM_AVX512) {
         kern->id = k; kern->mr = 8; kern->nr = 32;
         kern->full = ppd__sgemm_micro_avx512; kern->half = ppd__sgemm_micro_avx512_half;
@@ -8769,7 +8792,7 @@ static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_
                     int nr = PPD__MIN(NR, nc - jr);
                     const float *bp = Bp + (size_t)jr * kc;
                     for (ir = 0; ir < mc; ir += MR) {
-                        int mr = PPD__MIN(MR, mc - ir);
+                        int mr = PPD__MIN(MR, mc - ir), two = nr <= NR / 2 && kn->half2 && ir + 2 * MR <= full;
                         float *c = C + (size_t)(ic + ir) * ldc + (jc + jr);
                         const float *a;
                         size_t rs, cs;
@@ -8780,7 +8803,8 @@ static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_
                         } else {
                             a = Ap; rs = 1; cs = (size_t)MR;
                         }
-                        if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
+                        if (two) { kn->half2(kc, a, rs, cs, bp, alpha, bw, c, ldc, 2 * MR, nr); ir += MR; }
+                        else if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                         else kn->full(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                     }
                 }

@@ -205,7 +205,7 @@ static void test_kernel_dispatch(pt *T) {
    element, as the >>gemm doc says). */
 static void test_every_kernel(pt *T) {
     static const int shapes[][3] = { { 1, 1, 600 }, { 5, 7, 3 }, { 6, 16, 9 }, { 7, 17, 33 }, { 13, 31, 257 },
-                                     { 25, 9, 80 }, { 49, 50, 130 }, { 131, 81, 19 } };
+                                     { 25, 9, 80 }, { 49, 50, 130 }, { 131, 81, 19 }, { 128, 18, 80 } };
     static const ppd_gemm_kernel ks[] = { PPD_GEMM_PORTABLE, PPD_GEMM_AVX2, PPD_GEMM_AVX512, PPD_GEMM_NEON };
     int q, ta, tb, k, nq = (int)(sizeof shapes / sizeof shapes[0]), nrun = 0;
     for (k = 0; k < 4; k++) {
@@ -240,6 +240,34 @@ static void test_every_kernel(pt *T) {
         }
         free(A); free(B); free(C0); free(C1);
     }
+}
+
+/* A narrow last sliver of B (N = 16 + 2, the MAF output layer) runs with
+   two A slivers at once where two full ones remain: C rows computed in one
+   M = 30 call (that path) equal the same rows from M = 6 calls (one sliver
+   each, never that path) bitwise, for every kernel, transpose and beta. */
+static void test_edge_paths_bitwise(pt *T) {
+    enum { M = 30, N = 18, K = 80 };
+    static const ppd_gemm_kernel ks[] = { PPD_GEMM_PORTABLE, PPD_GEMM_AVX2, PPD_GEMM_AVX512, PPD_GEMM_NEON };
+    float A[M * K], B[K * N], C0[M * N], C1[M * N], Cb[M * N];
+    ppd_rng r;
+    int k, ta, tb, i0, same = 1;
+    ppd_rng_seed(&r, 21, 0);
+    fill(&r, A, (size_t)M * K); fill(&r, B, (size_t)K * N); fill(&r, Cb, (size_t)M * N);
+    for (k = 0; k < 4; k++) {
+        if (!ppd_gemm_kernel_supported(ks[k])) continue;
+        for (ta = 0; ta < 2; ta++)
+            for (tb = 0; tb < 2; tb++) {
+                int lda = ta ? M : K, ldb = tb ? K : N;
+                memcpy(C0, Cb, sizeof C0); memcpy(C1, Cb, sizeof C1);
+                PT_OK(T, ppd_sgemm_kernel_mt_ws(ks[k], ta, tb, M, N, K, 0.5f, A, lda, B, ldb, 0.25f, C0, N, 1, NULL, 0));
+                for (i0 = 0; i0 < M; i0 += 6)
+                    PT_OK(T, ppd_sgemm_kernel_mt_ws(ks[k], ta, tb, 6, N, K, 0.5f, ta ? A + i0 : A + (size_t)i0 * K, lda,
+                                                    B, ldb, 0.25f, C1 + (size_t)i0 * N, N, 1, NULL, 0));
+                same &= memcmp(C0, C1, sizeof C0) == 0;
+            }
+    }
+    PT_CHECK(T, same);
 }
 
 /* The encoder runs its fixed chunks with a team of 1 or n threads,
@@ -277,6 +305,7 @@ const pt_case pt_suite_gemm[] = {
     { "team_bits", test_team_bits },
     { "kernel_dispatch", test_kernel_dispatch },
     { "every_kernel", test_every_kernel },
+    { "edge_paths_bitwise", test_edge_paths_bitwise },
     { "workspace", test_workspace },
     { "shapes_transposes", test_shapes_transposes },
     { "alpha_beta_ld", test_alpha_beta_ld },
