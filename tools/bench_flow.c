@@ -106,7 +106,7 @@ int main(void) {
         ppd_flow_desc fd;
         ppd_flow_train_desc td;
         ppd_flow_trainer tr;
-        double t_ep[7], t_lp[7], t_s[7], tr_rate, lp_rate, s_rate, c_ep[7], cpu_rate;
+        double t_ep[7], t_lp[7], t_s[7], tr_rate, lp_rate, s_rate, c_ep[7], cpu_rate, c_lp[7], c_s[7];
         int rep;
         memset(&fd, 0, sizeof fd);
         fd.d = D; fd.c = C; fd.seed = 3;
@@ -125,25 +125,27 @@ int main(void) {
         cpu_rate = (double)STEPS * BATCH * th / median(c_ep, 7);   /* per core-second of CPU time */
         ppd_flow_log_prob(&f, 1000, theta, ctx, lp, th, &e);
         for (rep = 0; rep < 7; rep++) {
-            double t0 = now();
+            double t0 = now(), c0 = cpu_now();
             int k;
             for (k = 0; k < 20; k++) ppd_flow_log_prob(&f, 1000, theta + k * 10, ctx + k * 10, lp, th, &e);
             t_lp[rep] = (now() - t0) / 20;
+            c_lp[rep] = (cpu_now() - c0) / 20;
         }
         lp_rate = 1000.0 / median(t_lp, 7);
         ppd_flow_sample(&f, ctx, 10000, &r, NULL, smp, NULL, NULL, th, &e);
         for (rep = 0; rep < 7; rep++) {
-            double t0 = now();
+            double t0 = now(), c0 = cpu_now();
             if (ppd_flow_sample(&f, ctx + rep * C, 10000, &r, NULL, smp, NULL, NULL, th, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
             t_s[rep] = now() - t0;
+            c_s[rep] = cpu_now() - c0;
         }
         s_rate = 10000.0 / median(t_s, 7);
         printf("{\"bench\":\"flow_train\",\"threads\":%d,\"batch\":%d,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"cpu_bound_samples_per_s\":%.0f,\"val_logq_after\":%.3f,\"params\":%lu,\"peer_source\":\"%s\"}\n",
                th, BATCH, tr_rate, peer_train[th - 1], tr_rate / peer_train[th - 1], cpu_rate, tr.last_val, (unsigned long)f.n_params, peer_src);
-        printf("{\"bench\":\"flow_log_prob\",\"threads\":%d,\"batch\":1000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f}\n",
-               th, lp_rate, peer_lp[th - 1], lp_rate / peer_lp[th - 1]);
-        printf("{\"bench\":\"flow_sample\",\"threads\":%d,\"n\":10000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f}\n",
-               th, s_rate, peer_smp[th - 1], s_rate / peer_smp[th - 1]);
+        printf("{\"bench\":\"flow_log_prob\",\"threads\":%d,\"batch\":1000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"samples_per_cpu_s\":%.0f}\n",
+               th, lp_rate, peer_lp[th - 1], lp_rate / peer_lp[th - 1], 1000.0 / median(c_lp, 7));
+        printf("{\"bench\":\"flow_sample\",\"threads\":%d,\"n\":10000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"samples_per_cpu_s\":%.0f}\n",
+               th, s_rate, peer_smp[th - 1], s_rate / peer_smp[th - 1], 10000.0 / median(c_s, 7));
         fflush(stdout);
         ppd_flow_trainer_destroy(&tr);
         ppd_flow_destroy(&f);

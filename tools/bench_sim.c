@@ -5,6 +5,9 @@
    Also the per-stage CPU split on one thread, and the projected wall time for
    the paper's 27,860 spectra (target <= 60 s on 2 cores). Peer: the paper's
    Cloudy post-processing, 400-500 CPU hours per spectrum (quoted, not run).
+   "cores_used" is process CPU / wall time: a 2-thread figure with it well
+   below 2 ran without two free cores (other processes, or on Linux other
+   sessions' autogroups, held them), so compare cpu_ms_per_spectrum there.
    One JSON line per figure. Option: --quick.                              */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
@@ -23,6 +26,12 @@ static double cpu_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+static double load1(void) {
+    double l = -1.0;
+    FILE *f = fopen("/proc/loadavg", "r");
+    if (f) { if (fscanf(f, "%lf", &l) != 1) l = -1.0; fclose(f); }
+    return l;
 }
 static int cmp_d(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
@@ -56,8 +65,9 @@ int main(int argc, char **argv) {
         best[nt] = n / tt[1];
         if (nt == 1) cpu1 = cc[1] / n;
         printf("{\"bench\": \"sim\", \"figure\": \"spectra_per_s\", \"threads\": %d, \"bins\": %d, \"n\": %ld, "
-               "\"redraws\": %ld, \"value\": %.1f, \"wall_ms_per_spectrum_per_thread\": %.3f, \"cpu_ms_per_spectrum\": %.3f}\n",
-               nt, nb, n, info.n_redraws, best[nt], 1e3 * tt[1] * nt / n, 1e3 * cc[1] / n);
+               "\"redraws\": %ld, \"value\": %.1f, \"wall_ms_per_spectrum_per_thread\": %.3f, \"cpu_ms_per_spectrum\": %.3f, "
+               "\"cores_used\": %.2f, \"load1\": %.2f}\n",
+               nt, nb, n, info.n_redraws, best[nt], 1e3 * tt[1] * nt / n, 1e3 * cc[1] / n, cc[1] / tt[1], load1());
         fflush(stdout);
     }
     printf("{\"bench\": \"sim\", \"figure\": \"paper_set_27860_projected_s\", \"threads\": 2, \"value\": %.1f, "

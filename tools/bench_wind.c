@@ -38,7 +38,7 @@ static double run(const draw *dr, int n, int nthreads, const double *guess, int 
     (void)nthreads;
     t0 = now_s();
 #ifdef _OPENMP
-#pragma omp parallel for num_threads(nthreads) schedule(static) reduction(+ : ok, ev)
+#pragma omp parallel for num_threads(nthreads) schedule(dynamic, 8) reduction(+ : ok, ev)
 #endif
     for (i = 0; i < n; i++) {
         ppd_wind_desc d;
