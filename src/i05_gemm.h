@@ -739,10 +739,11 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    team of 1 gives the same bits, so the team size can follow the measured
    speed: the region's wall time per unit of work is tracked for 1 and for n
    threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call. The state lives in the caller's workspace,
-   or in an object several threads may use at once (a flow's log_prob and
-   sampling): it is read and written with OpenMP atomics, so concurrent
-   callers never race; a lost update only changes which team runs next. */
+   re-measured every 16th call (every 64th when it was over 1.5x slower).
+   The state lives in the caller's workspace, or in an object several
+   threads may use at once (a flow's log_prob and sampling): it is read and
+   written with OpenMP atomics, so concurrent callers never race; a lost
+   update only changes which team runs next. */
 typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
@@ -760,7 +761,9 @@ PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
     if (p1 == 0.0) return nth;
     if (p0 == 0.0) return 1;
     best = p1 <= p0 ? nth : 1;
-    if (c % 16 == 0) return best == 1 ? nth : 1;
+    /* a loser by more than 1.5x is re-measured 4x less often: a probe of a
+       team of n on a busy machine can cost several calls' time */
+    if (c % ((best == 1 ? p1 > 1.5 * p0 : p0 > 1.5 * p1) ? 64 : 16) == 0) return best == 1 ? nth : 1;
     return best;
 #else
     (void)t; (void)nth;

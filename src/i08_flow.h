@@ -957,7 +957,7 @@ static void ppd__flow_ws_many_free(const ppd_flow *f, int nw, ppd__flow_ws *ws) 
    An inference call is short (1,000 rows of log_prob are ~2 ms of one core),
    so when the other core is busy a team of 2 waits at the closing barrier
    for a thread that has not been scheduled, and is slower than 1; the team
-   that runs faster here is used, the other re-measured every 16th call. */
+   that runs faster here is used, the other re-measured now and then. */
 static int ppd__flow_team(const ppd_flow *f, int slot, int nth, int nchunk) {
     if (nth > nchunk) nth = nchunk;
     if (nth <= 1 || !f->team) return 1;
