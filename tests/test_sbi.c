@@ -219,6 +219,18 @@ static void test_cli_bad(pt *t) {
     char cmd[2048], path[512];
     FILE *f;
     if (!lg_setup(t)) return;
+    /* its own observation, so the case runs alone under --filter */
+    {
+        float th1[LG_D], x1[LG_L];
+        double A[LG_L * LG_D];
+        size_t shp1[2] = { 1, LG_L };
+        ppd_rng r;
+        lg_matrix(A);
+        ppd_rng_seed(&r, 98, 0);
+        lg_draw(&r, A, th1, x1);
+        snprintf(path, sizeof path, "%s/xo_bad.npy", lg_dir);
+        PT_OK(t, ppd_npy_save(path, x1, 2, shp1, NULL));
+    }
     PT_CHECK(t, run("./build/ppdsbi train --data /nonexistent_dir --out /tmp/x.ppd > /dev/null 2>&1") == 3);
     PT_CHECK(t, run("./build/ppdsbi train --bogus > /dev/null 2>&1") == 1);
     PT_CHECK(t, run("./build/ppdsbi posterior --model /nonexistent.ppd --x /nonexistent.npy --out /tmp/s.npy > /dev/null 2>&1") == 3);
@@ -232,10 +244,10 @@ static void test_cli_bad(pt *t) {
     snprintf(path, sizeof path, "%s/bad.ppd", lg_dir);
     f = fopen(path, "r+b");
     if (PT_CHECK(t, f != NULL)) { fseek(f, 200, SEEK_SET); fputc(0x5a, f); fclose(f); }
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s --x %s/xo.npy > /dev/null 2>&1", path, lg_dir);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s --x %s/xo_bad.npy > /dev/null 2>&1", path, lg_dir);
     PT_CHECK(t, run(cmd) == 2);
     /* the MAP command on the good model works (no built-in simulator: says so) */
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s/model.ppd --x %s/xo.npy -n 200 --refine 5 > %s/map.log 2>&1", lg_dir, lg_dir, lg_dir);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi map --model %s/model.ppd --x %s/xo_bad.npy -n 200 --refine 5 > %s/map.log 2>&1", lg_dir, lg_dir, lg_dir);
     PT_CHECK(t, run(cmd) == 0);
     /* train log reports the dropped NaN row */
     snprintf(path, sizeof path, "%s/train.log", lg_dir);
@@ -609,7 +621,7 @@ static double te__w1(const float *smp, int ns, int stride, int which, int obs) {
     return w / sqrt(var);
 }
 static void test_toy_edge(pt *t) {
-    int n = pt_quick ? 4000 : 10000, i, ns = 20000, o, out = 0;
+    int n = pt_quick ? 2000 : 10000, i, ns = pt_quick ? 5000 : 20000, o, out = 0;
     float *th = (float *)malloc(sizeof(float) * n * 2), *x = (float *)malloc(sizeof(float) * n * 2);
     float *smp = (float *)malloc(sizeof(float) * ns * 2);
     float xo[2][2] = { { 0.85f, 0.0f }, { 0.0f, 1.02f } };
@@ -639,7 +651,7 @@ static void test_toy_edge(pt *t) {
     ds.n = n; ds.d = 2; ds.l = 2; ds.theta = th; ds.x = x;
     memset(&sd, 0, sizeof sd);
     sd.no_encoder = 1; sd.seed = 5; sd.lo = lo; sd.hi = hi; sd.test_frac = -1.0f;
-    if (pt_quick) sd.flow_train.max_epochs = 20;
+    if (pt_quick) sd.flow_train.max_epochs = 8;   /* C++/ASan runs: the code paths, not the accuracy */
     if (getenv("PPD_TOY_RAW")) { sd.prior_transform = -1; sd.truncate = 1; }   /* the earlier layout, for comparison */
     if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, &rep, &err))) { PT_MSG(t, "%s", err.msg); free(th); free(x); free(smp); return; }
     PT_MSG(t, "flow %d epochs (best %d)", rep.flow_epochs, rep.flow_best_epoch);
