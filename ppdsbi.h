@@ -8953,7 +8953,7 @@ PPD_API int ppd_gemm_kernel_supported(ppd_gemm_kernel k) {
     case PPD_GEMM_AUTO: case PPD_GEMM_PORTABLE: return 1;
 #ifdef PPD__GEMM_X86
     case PPD_GEMM_AVX2: return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f");
+    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f") != 0;   /* a flag mask, not 0/1 */
 #endif
 #ifdef PPD__GEMM_NEON
     case PPD_GEMM_NEON: return 1;
@@ -9242,10 +9242,11 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    team of 1 gives the same bits, so the team size can follow the measured
    speed: the region's wall time per unit of work is tracked for 1 and for n
    threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call. The state lives in the caller's workspace,
-   or in an object several threads may use at once (a flow's log_prob and
-   sampling): it is read and written with OpenMP atomics, so concurrent
-   callers never race; a lost update only changes which team runs next. */
+   re-measured every 16th call (every 64th when it was over 1.5x slower).
+   The state lives in the caller's workspace, or in an object several
+   threads may use at once (a flow's log_prob and sampling): it is read and
+   written with OpenMP atomics, so concurrent callers never race; a lost
+   update only changes which team runs next. */
 typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
@@ -9263,7 +9264,9 @@ PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
     if (p1 == 0.0) return nth;
     if (p0 == 0.0) return 1;
     best = p1 <= p0 ? nth : 1;
-    if (c % 16 == 0) return best == 1 ? nth : 1;
+    /* a loser by more than 1.5x is re-measured 4x less often: a probe of a
+       team of n on a busy machine can cost several calls' time */
+    if (c % ((best == 1 ? p1 > 1.5 * p0 : p0 > 1.5 * p1) ? 64 : 16) == 0) return best == 1 ? nth : 1;
     return best;
 #else
     (void)t; (void)nth;
@@ -12882,7 +12885,7 @@ static void ppd__flow_ws_many_free(const ppd_flow *f, int nw, ppd__flow_ws *ws) 
    An inference call is short (1,000 rows of log_prob are ~2 ms of one core),
    so when the other core is busy a team of 2 waits at the closing barrier
    for a thread that has not been scheduled, and is slower than 1; the team
-   that runs faster here is used, the other re-measured every 16th call. */
+   that runs faster here is used, the other re-measured now and then. */
 static int ppd__flow_team(const ppd_flow *f, int slot, int nth, int nchunk) {
     if (nth > nchunk) nth = nchunk;
     if (nth <= 1 || !f->team) return 1;

@@ -450,7 +450,7 @@ PPD_API int ppd_gemm_kernel_supported(ppd_gemm_kernel k) {
     case PPD_GEMM_AUTO: case PPD_GEMM_PORTABLE: return 1;
 #ifdef PPD__GEMM_X86
     case PPD_GEMM_AVX2: return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f");
+    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f") != 0;   /* a flag mask, not 0/1 */
 #endif
 #ifdef PPD__GEMM_NEON
     case PPD_GEMM_NEON: return 1;
