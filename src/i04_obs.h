@@ -951,7 +951,7 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
                               const unsigned char *mask) {
     const double f = 2.3548200450309493;
     const char *in = od->input ? od->input : "", *q;
-    double slo, shi, xs = od->lsf_sigma > 0 ? od->lsf_sigma : (od->R > 0 ? PPD_LINE_CLIGHT_KMS / (f * od->R) : 0.0);
+    double slo = 0.0, shi = 0.0, xs = od->lsf_sigma > 0 ? od->lsf_sigma : (od->R > 0 ? PPD_LINE_CLIGHT_KMS / (f * od->R) : 0.0);
     size_t len = 0;
     int k;
 #define PPD__J(...) ppd__jput(buf, cap, &len, __VA_ARGS__)
