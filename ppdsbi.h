@@ -1580,7 +1580,11 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    ws NULL -> allocated per call through PPD_MALLOC, as ppd_sgemm does).
    ppd_sgemm_ws_max_floats(n_threads) bounds it for every shape (about
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
-   workspace -> PPD_ERR_INVALID_ARG. */
+   workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
+   threads, the first floats of ws also keep how fast 1 and n threads ran
+   it: pass the same ws call after call and the team follows the machine
+   (1 thread when the other cores are busy, n when they are free; the
+   other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);
 PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads);
 PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K,
@@ -9103,6 +9107,70 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
     return PPD_OK;
 }
 
+/* ---- adaptive team size for loops over fixed chunks ----
+   The encoder, the flow and a split GEMM cut their work into chunks fixed by the requested
+   thread count (that fixes every summation order) and run the chunks in an
+   OpenMP loop. On a machine whose other core is busy, the barrier at the end
+   of each region waits for a thread that may not get a core for a scheduler
+   tick, and 2 threads become slower than 1. Running the same chunks with a
+   team of 1 gives the same bits, so the team size can follow the measured
+   speed: the region's wall time per unit of work is tracked for 1 and for n
+   threads (exponential average), the faster one is used, and the other is
+   re-measured every 16th call (every 64th when it was over 1.5x slower).
+   The state lives in the caller's workspace (a GEMM's: its first floats),
+   or in an object several
+   threads may use at once (a flow's log_prob and sampling): it is read and
+   written with OpenMP atomics, so concurrent callers never race; a lost
+   update only changes which team runs next. */
+typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+
+PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
+#if defined(_OPENMP)
+    int best;
+    long c;
+    double p0, p1;
+    if (nth <= 1) return 1;
+    PPD__OMP(omp atomic capture)
+    c = ++t->calls;
+    PPD__OMP(omp atomic read)
+    p0 = t->per[0];
+    PPD__OMP(omp atomic read)
+    p1 = t->per[1];
+    if (!(p1 > 0.0)) return nth;   /* unmeasured (0), or not a time at all */
+    if (!(p0 > 0.0)) return 1;
+    best = p1 <= p0 ? nth : 1;
+    /* a loser by more than 1.5x is re-measured 4x less often: a probe of a
+       team of n on a busy machine can cost several calls' time */
+    if (c % ((best == 1 ? p1 > 1.5 * p0 : p0 > 1.5 * p1) ? 64 : 16) == 0) return best == 1 ? nth : 1;
+    return best;
+#else
+    (void)t; (void)nth;
+    return 1;
+#endif
+}
+
+PPD__PRIVATE double ppd__team_clock(void) {
+#if defined(_OPENMP)
+    return omp_get_wtime();
+#else
+    return 0.0;
+#endif
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`. */
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
+    double x, old;
+    int i = team > 1;
+    if (!(work > 0.0) || !(seconds >= 0.0)) return;
+    x = seconds / work;
+    PPD__OMP(omp atomic read)
+    old = t->per[i];
+    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic write)
+    t->per[i] = x;
+}
+
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
    threads; chunks == 1 means serial. Only big problems are split (>= 64
@@ -9110,7 +9178,17 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
    GEMM costs more than it gains, and on a loaded machine the worker's
    wake-up can take a scheduler tick. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
-   instead of waiting for a slow half (the split never changes a bit). */
+   instead of waiting for a slow half (the split never changes a bit).
+   That is not enough on a loaded machine: the region's closing barrier
+   still waits for the worker to be scheduled once, a few ms when other
+   processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
+   15 ms at load 9). So with a caller workspace the team is 1 or n by
+   measurement (ppd__team, kept in the workspace's first floats behind a
+   tag; a fresh or foreign workspace starts unmeasured). */
+typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+#define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
+
 static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
@@ -9138,7 +9216,8 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
 #else
     ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
-    return (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
+    return PPD__GEMM_HDR_FLOATS +
+           (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
 }
 
@@ -9148,7 +9227,7 @@ PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads) {
     (void)n_threads; (void)one;
     return 0;
 #else
-    return one * (size_t)(n_threads > 1 ? n_threads : 1);
+    return n_threads > 1 ? PPD__GEMM_HDR_FLOATS + one * (size_t)n_threads : one;
 #endif
 }
 
@@ -9162,10 +9241,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     size_t per;
     float *own = NULL;
     ppd__gemm_kern kn;
+    ppd__gemm_hdr hdr;
+    double t0 = 0.0;
+    int adapt = ws != NULL;
+    memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -9188,8 +9271,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
            page faults and TLB shootdowns on every call). */
         own = (float *)PPD_MALLOC((size_t)team * per * sizeof(float), NULL);
         if (!own) return PPD_ERR_OUT_OF_MEMORY;
-        ws = own;
     }
+    if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
+        memcpy(&hdr, ws, sizeof hdr);
+        if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
+        team = ppd__team_size(&hdr.team, team);
+        ws += PPD__GEMM_HDR_FLOATS;
+    } else ws = own;
+    t0 = ppd__team_clock();
     /* Each C element is summed in the same order whatever the split or the
        thread that takes a piece, so any thread count gives the same bits. */
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1) reduction(max:bad))
@@ -9204,6 +9293,10 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
                                        trans_a ? A + lo : A + (size_t)lo * lda, lda, B, ldb, beta,
                                        C + (size_t)lo * ldc, ldc, w);
         if (r > bad) bad = r;
+    }
+    if (adapt) {
+        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);
     return (ppd_status)bad;
@@ -9233,68 +9326,6 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
     return ppd_sgemm_mt_ws(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, n_threads, NULL, 0);
 }
 
-/* ---- adaptive team size for loops over fixed chunks ----
-   The encoder and the flow cut a batch into chunks fixed by the requested
-   thread count (that fixes every summation order) and run the chunks in an
-   OpenMP loop. On a machine whose other core is busy, the barrier at the end
-   of each region waits for a thread that may not get a core for a scheduler
-   tick, and 2 threads become slower than 1. Running the same chunks with a
-   team of 1 gives the same bits, so the team size can follow the measured
-   speed: the region's wall time per unit of work is tracked for 1 and for n
-   threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call (every 64th when it was over 1.5x slower).
-   The state lives in the caller's workspace, or in an object several
-   threads may use at once (a flow's log_prob and sampling): it is read and
-   written with OpenMP atomics, so concurrent callers never race; a lost
-   update only changes which team runs next. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
-
-PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
-#if defined(_OPENMP)
-    int best;
-    long c;
-    double p0, p1;
-    if (nth <= 1) return 1;
-    PPD__OMP(omp atomic capture)
-    c = ++t->calls;
-    PPD__OMP(omp atomic read)
-    p0 = t->per[0];
-    PPD__OMP(omp atomic read)
-    p1 = t->per[1];
-    if (p1 == 0.0) return nth;
-    if (p0 == 0.0) return 1;
-    best = p1 <= p0 ? nth : 1;
-    /* a loser by more than 1.5x is re-measured 4x less often: a probe of a
-       team of n on a busy machine can cost several calls' time */
-    if (c % ((best == 1 ? p1 > 1.5 * p0 : p0 > 1.5 * p1) ? 64 : 16) == 0) return best == 1 ? nth : 1;
-    return best;
-#else
-    (void)t; (void)nth;
-    return 1;
-#endif
-}
-
-PPD__PRIVATE double ppd__team_clock(void) {
-#if defined(_OPENMP)
-    return omp_get_wtime();
-#else
-    return 0.0;
-#endif
-}
-
-/* Record a region run by `team` threads over `work` units in `seconds`. */
-PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x, old;
-    int i = team > 1;
-    if (!(work > 0.0) || !(seconds >= 0.0)) return;
-    x = seconds / work;
-    PPD__OMP(omp atomic read)
-    old = t->per[i];
-    x = old == 0.0 ? x : 0.75 * old + 0.25 * x;
-    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
-    PPD__OMP(omp atomic write)
-    t->per[i] = x;
-}
 
 /* =========================================================================
    >>ad (implementation)

@@ -47,7 +47,11 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    ws NULL -> allocated per call through PPD_MALLOC, as ppd_sgemm does).
    ppd_sgemm_ws_max_floats(n_threads) bounds it for every shape (about
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
-   workspace -> PPD_ERR_INVALID_ARG. */
+   workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
+   threads, the first floats of ws also keep how fast 1 and n threads ran
+   it: pass the same ws call after call and the team follows the machine
+   (1 thread when the other cores are busy, n when they are free; the
+   other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);
 PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads);
 PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K,

@@ -141,6 +141,34 @@ static void test_degenerate_and_errors(pt *T) {
     PT_CHECK(T, C[0] == 1.0f && C[1] == 2.0f && C[2] == 3.0f && C[3] == 4.0f);
 }
 
+/* A problem split over threads keeps its 1-vs-n timing in the workspace:
+   whatever the workspace held before (garbage, NaN bytes, an odd address)
+   and whichever team the timing picks on each of many calls, the result is
+   the serial one, bit for bit. */
+static void test_workspace_split(pt *T) {
+    int M = 256, N = 128, K = 1024, call, v, same = 1;   /* 67 MFLOP: split at 2 threads */
+    size_t n = ppd_sgemm_ws_floats(M, N, K, 2), i;
+    float *A = (float *)malloc((size_t)M * K * sizeof(float)), *B = (float *)malloc((size_t)K * N * sizeof(float));
+    float *C1 = (float *)malloc((size_t)M * N * sizeof(float)), *C2 = (float *)malloc((size_t)M * N * sizeof(float));
+    float *ws = (float *)malloc((n + 1) * sizeof(float));
+    ppd_rng r;
+    ppd_rng_seed(&r, 7, 7);
+    fill(&r, A, (size_t)M * K); fill(&r, B, (size_t)K * N);
+    PT_CHECK(T, n > ppd_sgemm_ws_floats(M, N, K, 1) && n <= ppd_sgemm_ws_max_floats(2));
+    PT_OK(T, ppd_sgemm(0, 1, M, N, K, 1.0f, A, K, B, K, 0.0f, C1, N));
+    for (v = 0; v < 3; v++) {
+        float *w = v == 2 ? ws + 1 : ws;   /* v 2: not 8-byte aligned */
+        if (v == 0) memset(ws, 0xff, (n + 1) * sizeof(float));
+        else for (i = 0; i <= n; i++) ws[i] = (float)ppd_rng_uniform_f(&r) * 1e30f;
+        for (call = 0; call < 40; call++) {
+            PT_OK(T, ppd_sgemm_mt_ws(0, 1, M, N, K, 1.0f, A, K, B, K, 0.0f, C2, N, 2, w, n));
+            same &= memcmp(C1, C2, (size_t)M * N * sizeof(float)) == 0;
+        }
+    }
+    PT_CHECK(T, same);
+    free(A); free(B); free(C1); free(C2); free(ws);
+}
+
 static void test_workspace(pt *T) {
     /* caller workspace: same bits as the allocating path; too small rejected */
     int M = 150, N = 90, K = 300, th;
@@ -164,6 +192,7 @@ static void test_workspace(pt *T) {
     gemm_case(T, 0, 1, M, N, K, 1.0f, 0.0f, 0, 1);
     PT_CHECK(T, ppd_sgemm_ws_floats(2, 2, 2, 1) == 0);   /* tiny: direct loop, no workspace */
     free(A); free(B); free(C1); free(C2);
+    test_workspace_split(T);
 }
 
 /* The kernel picked at run time is the best one cpuid reports, and the
