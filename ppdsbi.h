@@ -9115,7 +9115,7 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
    tick, and 2 threads become slower than 1. Running the same chunks with a
    team of 1 gives the same bits, so the team size can follow the measured
    speed: the region's wall time per unit of work is tracked for 1 and for n
-   threads (exponential average), the faster one is used, and the other is
+   threads (exponential average), n is used when it is 1.25x faster, and the other is
    re-measured every 16th call (every 64th when it was over 1.5x slower).
    The state lives in the caller's workspace (a GEMM's: its first floats),
    or in an object several
@@ -9138,7 +9138,11 @@ PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
     p1 = t->per[1];
     if (!(p1 > 0.0)) return nth;   /* unmeasured (0), or not a time at all */
     if (!(p0 > 0.0)) return 1;
-    best = p1 <= p0 ? nth : 1;
+    /* n must be 1.25x faster: when other sessions cap this process's CPU
+       share (Linux autogroups), 1 and n threads get the same CPU, their
+       times differ by noise, and a team of n only adds barrier waits and
+       the CPU its spinning workers burn */
+    best = p1 < 0.8 * p0 ? nth : 1;
     /* a loser by more than 1.5x is re-measured 4x less often: a probe of a
        team of n on a busy machine can cost several calls' time */
     if (c % ((best == 1 ? p1 > 1.5 * p0 : p0 > 1.5 * p1) ? 64 : 16) == 0) return best == 1 ? nth : 1;

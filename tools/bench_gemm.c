@@ -15,7 +15,9 @@
    Options: --quick (fewer shapes, 3 repeats), --no-blas, --kernel-only
    (print that first line and exit), --kernel NAME
    (portable, avx2, avx512, neon: force one, e.g. to compare it with the
-   dispatched one in the same sitting).                                    */
+   dispatched one in the same sitting), --blas-asis (leave OPENBLAS_CORETYPE
+   as the environment has it, e.g. Haswell: with --kernel avx2, an AVX2 vs
+   AVX2 comparison on an AVX-512 machine).                                 */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
@@ -152,13 +154,15 @@ int main(int argc, char **argv) {
     float *A, *B, *C;
     ppd_rng rng;
     const char *kname = NULL;
-    int kernel_only = 0;
+    int kernel_only = 0, blas_asis = 0;
+    const char *blas_env = "CORETYPE/L2 unset";
     memset(&r, 0, sizeof r);
     for (i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--quick")) quick = 1;
         else if (!strcmp(argv[i], "--no-blas")) no_blas = 1;
         else if (!strcmp(argv[i], "--kernel") && i + 1 < argc) kname = argv[++i];
         else if (!strcmp(argv[i], "--kernel-only")) kernel_only = 1;
+        else if (!strcmp(argv[i], "--blas-asis")) blas_asis = 1;
     }
     if (kname) {
         int k;
@@ -181,8 +185,11 @@ int main(int argc, char **argv) {
     if (kernel_only) return 0;
     if (!no_blas) {
         /* the README's tuned peer: let OpenBLAS pick its AVX-512 kernel */
-        unsetenv("OPENBLAS_CORETYPE");
-        unsetenv("OPENBLAS_L2_SIZE");
+        if (blas_asis) blas_env = getenv("OPENBLAS_CORETYPE") ? getenv("OPENBLAS_CORETYPE") : "as is";
+        else {
+            unsetenv("OPENBLAS_CORETYPE");
+            unsetenv("OPENBLAS_L2_SIZE");
+        }
         lib = dlopen("libopenblas.so.0", RTLD_NOW | RTLD_LOCAL);
         if (!lib) lib = dlopen("libopenblas.so", RTLD_NOW | RTLD_LOCAL);
         if (lib) {
@@ -222,7 +229,7 @@ int main(int argc, char **argv) {
                 printf("{\"bench\":\"sgemm\",\"impl\":\"openblas\",\"shape\":\"%s\",\"op\":\"%s\",\"M\":%d,\"N\":%d,\"K\":%d,"
                        "\"threads\":%d,\"gflops\":%.2f", s->tag, op, s->M, s->N, s->K, th, g[1]);
                 if (th == 1) printf(",\"gflops_cpu\":%.2f", g[3]);
-                printf(",\"env\":\"CORETYPE/L2 unset\",\"load1\":%.2f}\n", l0);
+                printf(",\"env\":\"%s\",\"load1\":%.2f}\n", blas_env, l0);
             }
             printf("{\"bench\":\"sgemm\",\"impl\":\"ppd\",\"shape\":\"%s\",\"op\":\"%s\",\"M\":%d,\"N\":%d,\"K\":%d,"
                    "\"threads\":%d,\"gflops\":%.2f", s->tag, op, s->M, s->N, s->K, th, g[0]);

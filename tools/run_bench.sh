@@ -9,6 +9,7 @@
 # BUSY=1 runs everything next to a competing `yes > /dev/null` (one core
 # taken by another process: threads must degrade gracefully); the first line
 # says so, and the GEMM kernel the run-time dispatch picked is printed next.
+# AVX2_TOO=0 skips the extra AVX2-kernel GEMM run on AVX-512 CPUs.
 set -u
 cd "$(dirname "$0")/.."
 rc=0
@@ -37,4 +38,9 @@ else
   echo '{"bench":"peers","skipped":"no /usr/bin/python3 with torch (apt-get install python3-torch) or no ../shared/bench"}'
 fi
 for b in "$@"; do "./$b" || { rc=1; echo "{\"bench\":\"$b\",\"error\":\"nonzero exit\"}"; }; done
+# On an AVX-512 CPU, the AVX2 kernel too, against OpenBLAS's AVX2 (Haswell)
+# kernel: the figures a machine without AVX-512 would see.
+if [ -x build/bench_gemm ] && grep -qw avx512f /proc/cpuinfo 2>/dev/null && [ "${AVX2_TOO:-1}" = 1 ]; then
+  OPENBLAS_CORETYPE=Haswell ./build/bench_gemm --kernel avx2 --blas-asis | grep -v '"sgemm_kernel"' || rc=1
+fi
 exit $rc
