@@ -609,7 +609,8 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
    team of 1 gives the same bits, so the team size can follow the measured
    speed: the region's wall time per unit of work is tracked for 1 and for n
    threads (exponential average), n is used when it is 1.25x faster, and the other is
-   re-measured every 16th call (every 64th when it was over 1.5x slower).
+   re-measured every 16th call (every 64th / 256th when it was over 1.5x /
+   3x slower).
    The state lives in the caller's workspace (a GEMM's: its first floats),
    or in an object several
    threads may use at once (a flow's log_prob and sampling): it is read and
@@ -636,9 +637,16 @@ PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
        times differ by noise, and a team of n only adds barrier waits and
        the CPU its spinning workers burn */
     best = p1 < 0.8 * p0 ? nth : 1;
-    /* a loser by more than 1.5x is re-measured 4x less often: a probe of a
-       team of n on a busy machine can cost several calls' time */
-    if (c % ((best == 1 ? p1 > 1.5 * p0 : p0 > 1.5 * p1) ? 64 : 16) == 0) return best == 1 ? nth : 1;
+    /* a probe of the loser costs (its slowdown - 1) calls' time, so a big
+       loser is re-measured less often: every 16th call, every 64th beyond
+       1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
+       a flow step 3-7x slower than 1 thread). Each keeps the probes to a
+       few per cent of the time. */
+    {
+        double r = best == 1 ? p1 / p0 : p0 / p1;
+        long every = r > 3.0 ? 256 : r > 1.5 ? 64 : 16;
+        if (c % every == 0) return best == 1 ? nth : 1;
+    }
     return best;
 #else
     (void)t; (void)nth;

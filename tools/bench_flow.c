@@ -2,7 +2,7 @@
    3 MADE x (3 tanh layers of 80)) - training throughput (whole epochs of 140
    steps at batch 128: shuffle, forward, backward, clip 5, Adam 5e-4),
    log_prob at batch 1000, drawing 10,000 samples for one context; 1 and 2
-   threads. One JSON line per figure. Peer: PEER_MAF_JSON=path to a
+   threads, their repeats interleaved. One JSON line per figure. Peer: PEER_MAF_JSON=path to a
    torch_maf.py result (else the reference figures of ../shared/bench). */
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
@@ -101,54 +101,65 @@ int main(void) {
         for (j = 0; j < C; j++) ctx[i * C + j] = (float)ppd_rng_normal(&r);
         for (j = 0; j < D; j++) theta[i * D + j] = 0.5f * ctx[i * C + j] + 0.3f * (float)ppd_rng_normal(&r) + (j ? 0.2f * theta[i * D + j - 1] : 0.0f);
     }
-    for (th = 1; th <= 2; th++) {
-        ppd_flow f;
+    {
+        /* Both thread counts are set up first and their repeats alternate
+           (1, 2, 1, 2, ...), so on a shared machine both see the same load
+           and the 2-thread / 1-thread figures compare like with like. */
+        ppd_flow f[2];
         ppd_flow_desc fd;
         ppd_flow_train_desc td;
-        ppd_flow_trainer tr;
-        double t_ep[7], t_lp[7], t_s[7], tr_rate, lp_rate, s_rate, c_ep[7], cpu_rate, c_lp[7], c_s[7];
-        int rep;
-        memset(&fd, 0, sizeof fd);
-        fd.d = D; fd.c = C; fd.seed = 3;
-        if (ppd_flow_create(&f, &fd, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-        memset(&td, 0, sizeof td);
-        td.batch = BATCH; td.val_frac = 0.001f; td.n_threads = th; td.seed = 4; td.max_epochs = 1000; td.patience = 1000;
-        if (ppd_flow_trainer_init(&tr, &f, &td, n, theta, ctx, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-        ppd_flow_trainer_epoch(&tr, &e);   /* warm-up */
-        for (rep = 0; rep < 7; rep++) {
-            double t0 = now(), c0 = cpu_now();
-            if (ppd_flow_trainer_epoch(&tr, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-            t_ep[rep] = now() - t0;
-            c_ep[rep] = cpu_now() - c0;
+        ppd_flow_trainer tr[2];
+        double t_ep[2][7], t_lp[2][7], t_s[2][7], c_ep[2][7], c_lp[2][7], c_s[2][7];
+        int rep, t;
+        for (t = 0; t < 2; t++) {
+            memset(&fd, 0, sizeof fd);
+            fd.d = D; fd.c = C; fd.seed = 3;
+            if (ppd_flow_create(&f[t], &fd, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
+            memset(&td, 0, sizeof td);
+            td.batch = BATCH; td.val_frac = 0.001f; td.n_threads = t + 1; td.seed = 4; td.max_epochs = 1000; td.patience = 1000;
+            if (ppd_flow_trainer_init(&tr[t], &f[t], &td, n, theta, ctx, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
+            ppd_flow_trainer_epoch(&tr[t], &e);   /* warm-up */
         }
-        tr_rate = (double)STEPS * BATCH / median(t_ep, 7);
-        cpu_rate = (double)STEPS * BATCH * th / median(c_ep, 7);   /* per core-second of CPU time */
-        ppd_flow_log_prob(&f, 1000, theta, ctx, lp, th, &e);
-        for (rep = 0; rep < 7; rep++) {
-            double t0 = now(), c0 = cpu_now();
-            int k;
-            for (k = 0; k < 20; k++) ppd_flow_log_prob(&f, 1000, theta + k * 10, ctx + k * 10, lp, th, &e);
-            t_lp[rep] = (now() - t0) / 20;
-            c_lp[rep] = (cpu_now() - c0) / 20;
+        for (rep = 0; rep < 7; rep++)
+            for (t = 0; t < 2; t++) {
+                double t0 = now(), c0 = cpu_now();
+                if (ppd_flow_trainer_epoch(&tr[t], &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
+                t_ep[t][rep] = now() - t0;
+                c_ep[t][rep] = cpu_now() - c0;
+            }
+        for (t = 0; t < 2; t++) ppd_flow_log_prob(&f[t], 1000, theta, ctx, lp, t + 1, &e);
+        for (rep = 0; rep < 7; rep++)
+            for (t = 0; t < 2; t++) {
+                double t0 = now(), c0 = cpu_now();
+                int k;
+                for (k = 0; k < 20; k++) ppd_flow_log_prob(&f[t], 1000, theta + k * 10, ctx + k * 10, lp, t + 1, &e);
+                t_lp[t][rep] = (now() - t0) / 20;
+                c_lp[t][rep] = (cpu_now() - c0) / 20;
+            }
+        for (t = 0; t < 2; t++) ppd_flow_sample(&f[t], ctx, 10000, &r, NULL, smp, NULL, NULL, t + 1, &e);
+        for (rep = 0; rep < 7; rep++)
+            for (t = 0; t < 2; t++) {
+                double t0 = now(), c0 = cpu_now();
+                if (ppd_flow_sample(&f[t], ctx + rep * C, 10000, &r, NULL, smp, NULL, NULL, t + 1, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
+                t_s[t][rep] = now() - t0;
+                c_s[t][rep] = cpu_now() - c0;
+            }
+        for (t = 0; t < 2; t++) {
+            double tr_rate, lp_rate, s_rate, cpu_rate;
+            th = t + 1;
+            tr_rate = (double)STEPS * BATCH / median(t_ep[t], 7);
+            cpu_rate = (double)STEPS * BATCH * th / median(c_ep[t], 7);   /* per core-second of CPU time */
+            lp_rate = 1000.0 / median(t_lp[t], 7);
+            s_rate = 10000.0 / median(t_s[t], 7);
+            printf("{\"bench\":\"flow_train\",\"threads\":%d,\"batch\":%d,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"cpu_bound_samples_per_s\":%.0f,\"val_logq_after\":%.3f,\"params\":%lu,\"peer_source\":\"%s\"}\n",
+                   th, BATCH, tr_rate, peer_train[t], tr_rate / peer_train[t], cpu_rate, tr[t].last_val, (unsigned long)f[t].n_params, peer_src);
+            printf("{\"bench\":\"flow_log_prob\",\"threads\":%d,\"batch\":1000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"samples_per_cpu_s\":%.0f}\n",
+                   th, lp_rate, peer_lp[t], lp_rate / peer_lp[t], 1000.0 / median(c_lp[t], 7));
+            printf("{\"bench\":\"flow_sample\",\"threads\":%d,\"n\":10000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"samples_per_cpu_s\":%.0f}\n",
+                   th, s_rate, peer_smp[t], s_rate / peer_smp[t], 10000.0 / median(c_s[t], 7));
         }
-        lp_rate = 1000.0 / median(t_lp, 7);
-        ppd_flow_sample(&f, ctx, 10000, &r, NULL, smp, NULL, NULL, th, &e);
-        for (rep = 0; rep < 7; rep++) {
-            double t0 = now(), c0 = cpu_now();
-            if (ppd_flow_sample(&f, ctx + rep * C, 10000, &r, NULL, smp, NULL, NULL, th, &e)) { fprintf(stderr, "%s\n", e.msg); return 1; }
-            t_s[rep] = now() - t0;
-            c_s[rep] = cpu_now() - c0;
-        }
-        s_rate = 10000.0 / median(t_s, 7);
-        printf("{\"bench\":\"flow_train\",\"threads\":%d,\"batch\":%d,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"cpu_bound_samples_per_s\":%.0f,\"val_logq_after\":%.3f,\"params\":%lu,\"peer_source\":\"%s\"}\n",
-               th, BATCH, tr_rate, peer_train[th - 1], tr_rate / peer_train[th - 1], cpu_rate, tr.last_val, (unsigned long)f.n_params, peer_src);
-        printf("{\"bench\":\"flow_log_prob\",\"threads\":%d,\"batch\":1000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"samples_per_cpu_s\":%.0f}\n",
-               th, lp_rate, peer_lp[th - 1], lp_rate / peer_lp[th - 1], 1000.0 / median(c_lp, 7));
-        printf("{\"bench\":\"flow_sample\",\"threads\":%d,\"n\":10000,\"samples_per_s\":%.0f,\"peer_torch_tuned\":%.0f,\"ratio\":%.2f,\"samples_per_cpu_s\":%.0f}\n",
-               th, s_rate, peer_smp[th - 1], s_rate / peer_smp[th - 1], 10000.0 / median(c_s, 7));
         fflush(stdout);
-        ppd_flow_trainer_destroy(&tr);
-        ppd_flow_destroy(&f);
+        for (t = 0; t < 2; t++) { ppd_flow_trainer_destroy(&tr[t]); ppd_flow_destroy(&f[t]); }
     }
     free(theta); free(ctx); free(lp); free(smp);
     return 0;
