@@ -1609,7 +1609,11 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    ws NULL -> allocated per call through PPD_MALLOC, as ppd_sgemm does).
    ppd_sgemm_ws_max_floats(n_threads) bounds it for every shape (about
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
-   workspace -> PPD_ERR_INVALID_ARG. */
+   workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
+   threads, the first floats of ws also keep how fast 1 and n threads ran
+   it: pass the same ws call after call and the team follows the machine
+   (1 thread when the other cores are busy, n when they are free; the
+   other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);
 PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads);
 PPD_API ppd_status ppd_sgemm_mt_ws(int trans_a, int trans_b, int M, int N, int K,
@@ -2227,6 +2231,7 @@ typedef struct ppd_flow_desc {
     ppd_allocator allocator;
 } ppd_flow_desc;
 
+struct ppd__team;
 typedef struct ppd_flow {
     int d, c, nt, h, nl, paper_exact;
     size_t n_params, block_size;     /* floats in all blocks, in one block */
@@ -2242,6 +2247,8 @@ typedef struct ppd_flow {
     int   has_tf;                    /* any parameter not unbounded */
     size_t off_wc, off_bc, off_w0, off_b0, off_wh, off_bh, off_wf, off_bf;
     ppd_allocator allocator;
+    struct ppd__team *team;          /* private, (2): measured speed of 1 vs n threads in
+                                        log_prob / sampling (never changes a result) */
 } ppd_flow;
 
 /* Prior support for rejection (any part may be unset). Box: lo[j] <= theta_j
@@ -2267,7 +2274,8 @@ PPD_API void       ppd_flow_destroy(ppd_flow *f);
    skipped. */
 PPD_API ppd_status ppd_flow_set_zscore(ppd_flow *f, int n, const float *theta, const float *ctx, ppd_err *err);
 /* log q(theta_i | ctx_i) for n rows; theta (n,d), ctx (n,c), lp (n).
-   Chunks of 256 rows are spread over n_threads (results do not depend on it). */
+   Chunks of 256 rows are spread over up to n_threads: 1 or n, whichever ran
+   faster in this flow's recent calls (results do not depend on it). */
 PPD_API ppd_status ppd_flow_log_prob(const ppd_flow *f, int n, const float *theta, const float *ctx,
                                      float *lp, int n_threads, ppd_err *err);
 /* log q(theta_i | ctx) for n rows sharing one context ctx (c). */
@@ -8608,7 +8616,7 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
                               const unsigned char *mask) {
     const double f = 2.3548200450309493;
     const char *in = od->input ? od->input : "", *q;
-    double slo, shi, xs = od->lsf_sigma > 0 ? od->lsf_sigma : (od->R > 0 ? PPD_LINE_CLIGHT_KMS / (f * od->R) : 0.0);
+    double slo = 0.0, shi = 0.0, xs = od->lsf_sigma > 0 ? od->lsf_sigma : (od->R > 0 ? PPD_LINE_CLIGHT_KMS / (f * od->R) : 0.0);
     size_t len = 0;
     int k;
 #define PPD__J(...) ppd__jput(buf, cap, &len, __VA_ARGS__)
@@ -8789,11 +8797,13 @@ typedef void (*ppd__gemm_micro_fn)(int kc, const float *PPD_RESTRICT a, size_t r
                                    const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
                                    int ldc, int mr, int nr);
 /* One micro-kernel: tile mr x nr (B slivers are nr wide), `full` for a
-   sliver with more than nr/2 live columns, `half` for at most nr/2. */
+   sliver with more than nr/2 live columns, `half` for at most nr/2;
+   `half2` (may be NULL) runs two in-place mr-row slivers of A against one
+   such narrow B sliver at once (2 mr rows: enough independent FMA chains). */
 typedef struct ppd__gemm_kern {
     ppd_gemm_kernel id;
     int mr, nr, avx;          /* avx: transposed-B packing may use AVX */
-    ppd__gemm_micro_fn full, half;
+    ppd__gemm_micro_fn full, half, half2;
 } ppd__gemm_kern;
 
 static ppd_status ppd__sgemm_check(int trans_a, int trans_b, int M, int N, int K,
@@ -8938,29 +8948,33 @@ static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t 
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR / 2);
 }
 
+/* Write-back of one C row from a vector kernel's accumulators, the same for
+   every ISA (VT: its vector type of W floats, and its set1 / mul / add /
+   fused multiply-add / unaligned load / store): C row (nr <= W nv live
+   columns) = alpha * acc + bw * C. bw == 0 never reads C (NaN there is
+   overwritten), bw == 1 adds, else fma(bw, C, .). A ragged row goes through
+   tmp with the same instructions (same bits). */
+#define PPD__SGEMM_ROW_BODY(VT, W, SET1, MUL, ADD, FMADD, LOADU, STOREU)              \
+    VT va = SET1(alpha), vb = SET1(bw);                                               \
+    float tmp[2 * (W)];                                                               \
+    float *d = nr == (W) * nv ? c : tmp;                                              \
+    int j;                                                                            \
+    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];               \
+    for (j = 0; j < nv; j++) {                                                        \
+        VT x = MUL(va, acc[j]);                                                       \
+        if (bw == 1.0f) x = ADD(x, LOADU(d + (W) * j));                               \
+        else if (bw != 0.0f) x = FMADD(vb, LOADU(d + (W) * j), x);                    \
+        STOREU(d + (W) * j, x);                                                       \
+    }                                                                                 \
+    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+
 #ifdef PPD__GEMM_X86
 /* ---- AVX2 + FMA: 6 x 16 ---- */
-/* C row (nr <= W nv live columns, W floats a vector) = alpha * acc + bw * C:
-   bw == 0 never reads C (NaN there is overwritten), bw == 1 adds, else
-   fma(bw, C, .). A ragged row goes through tmp with the same instructions
-   (same bits). One body for the AVX2 and AVX-512 kernels: P is the
-   intrinsic prefix (_mm256 / _mm512), V the vector type. */
-#define PPD__SGEMM_ROW(name, TGT, V, P, W)                                                          \
-    TGT static inline void name(const V *acc, int nv, float alpha, float bw, float *PPD_RESTRICT c, int nr) { \
-        V va = P##_set1_ps(alpha), vb = P##_set1_ps(bw);                                            \
-        float tmp[2 * (W)];                                                                          \
-        float *d = nr == (W) * nv ? c : tmp;                                                         \
-        int j;                                                                                       \
-        if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];                          \
-        for (j = 0; j < nv; j++) {                                                                   \
-            V x = P##_mul_ps(va, acc[j]);                                                            \
-            if (bw == 1.0f) x = P##_add_ps(x, P##_loadu_ps(d + (W) * j));                            \
-            else if (bw != 0.0f) x = P##_fmadd_ps(vb, P##_loadu_ps(d + (W) * j), x);                 \
-            P##_storeu_ps(d + (W) * j, x);                                                           \
-        }                                                                                            \
-        if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];                                        \
-    }
-PPD__SGEMM_ROW(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
+PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
+                                                     float *PPD_RESTRICT c, int nr) {
+    PPD__SGEMM_ROW_BODY(__m256, 8, _mm256_set1_ps, _mm256_mul_ps, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps,
+                        _mm256_storeu_ps)
+}
 
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                 const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -9009,12 +9023,49 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RE
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
+/* nr <= 8 live columns, 12 rows (two 6-row slivers read in place): a 6 x 8
+   tile has 6 FMA chains, fewer than the FMA latency x pipes (8) needs, so
+   the narrow edge of N = 18 (16 + 2) ran at half rate; 12 chains do not. */
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                       const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                       float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m256 acc[12];
+    __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0;
+    __m256 c6 = c0, c7 = c0, c8 = c0, c9 = c0, c10 = c0, c11 = c0;
+    const float *a0 = a, *a3 = a + 3 * rs, *a6 = a + 6 * rs, *a9 = a + 9 * rs;
+    const float *b = Bp;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs, b += 16) {
+        __m256 b0 = _mm256_loadu_ps(b);
+        c0 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + o), b0, c0);
+        c1 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + rs + o), b0, c1);
+        c2 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + 2 * rs + o), b0, c2);
+        c3 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + o), b0, c3);
+        c4 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + rs + o), b0, c4);
+        c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + 2 * rs + o), b0, c5);
+        c6 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + o), b0, c6);
+        c7 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + rs + o), b0, c7);
+        c8 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + 2 * rs + o), b0, c8);
+        c9 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + o), b0, c9);
+        c10 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + rs + o), b0, c10);
+        c11 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + 2 * rs + o), b0, c11);
+    }
+    acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
+}
+
 /* ---- AVX-512F: 8 x 32 ---- */
 /* the 8 rows of an A sliver (element (r, p) at a[r*rs + p*cs]) */
 #define PPD__SGEMM_A8_ROWS                                                     \
     const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs,     \
                 *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs
-PPD__SGEMM_ROW(ppd__sgemm_row_avx512, PPD__TGT_AVX512, __m512, _mm512, 16)
+PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
+                                                         float *PPD_RESTRICT c, int nr) {
+    PPD__SGEMM_ROW_BODY(__m512, 16, _mm512_set1_ps, _mm512_mul_ps, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
+                        _mm512_storeu_ps)
+}
 
 PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                     const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -9068,20 +9119,10 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
 
 #ifdef PPD__GEMM_NEON
 /* ---- AArch64 NEON: 8 x 8 ---- */
+#define PPD__NEON_FMADD(a, b, c) vfmaq_f32((c), (a), (b))   /* a * b + c, one rounding */
 static inline void ppd__sgemm_row_neon(const float32x4_t *acc, int nv, float alpha, float bw,
                                        float *PPD_RESTRICT c, int nr) {
-    float32x4_t va = vdupq_n_f32(alpha), vb = vdupq_n_f32(bw);
-    float tmp[8];
-    float *d = nr == 4 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        float32x4_t x = vmulq_f32(va, acc[j]);
-        if (bw == 1.0f) x = vaddq_f32(x, vld1q_f32(d + 4 * j));
-        else if (bw != 0.0f) x = vfmaq_f32(x, vb, vld1q_f32(d + 4 * j));
-        vst1q_f32(d + 4 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+    PPD__SGEMM_ROW_BODY(float32x4_t, 4, vdupq_n_f32, vmulq_f32, vaddq_f32, PPD__NEON_FMADD, vld1q_f32, vst1q_f32)
 }
 static void ppd__sgemm_micro_neon_w(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                     const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
@@ -9122,7 +9163,7 @@ PPD_API int ppd_gemm_kernel_supported(ppd_gemm_kernel k) {
     case PPD_GEMM_AUTO: case PPD_GEMM_PORTABLE: return 1;
 #ifdef PPD__GEMM_X86
     case PPD_GEMM_AVX2: return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f") != 0;   /* a bit mask, not 1 */
+    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f") != 0;   /* a flag mask, not 0/1 */
 #endif
 #ifdef PPD__GEMM_NEON
     case PPD_GEMM_NEON: return 1;
@@ -9163,12 +9204,13 @@ static int ppd__gemm_kern_get(ppd_gemm_kernel k, ppd__gemm_kern *kern) {
     if (k == PPD_GEMM_AUTO) k = ppd_gemm_kernel_best();
     if (k == PPD_GEMM_OPENBLAS || !ppd_gemm_kernel_supported(k)) return 0;
     kern->id = PPD_GEMM_PORTABLE; kern->mr = PPD__GEMM_MR; kern->nr = PPD__GEMM_NR; kern->avx = 0;
-    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half;
+    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half; kern->half2 = NULL;
 #ifdef PPD__GEMM_X86
     kern->avx = __builtin_cpu_supports("avx");
     if (k == PPD_GEMM_AVX2) {
         kern->id = k; kern->mr = 6; kern->nr = 16;
         kern->full = ppd__sgemm_micro_avx2; kern->half = ppd__sgemm_micro_avx2_half;
+        kern->half2 = ppd__sgemm_micro_avx2_half12;
     } else if (k == PPD_GEMM_AVX512) {
         kern->id = k; kern->mr = 8; kern->nr = 32;
         kern->full = ppd__sgemm_micro_avx512; kern->half = ppd__sgemm_micro_avx512_half;
@@ -9204,7 +9246,7 @@ static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_
                     int nr = PPD__MIN(NR, nc - jr);
                     const float *bp = Bp + (size_t)jr * kc;
                     for (ir = 0; ir < mc; ir += MR) {
-                        int mr = PPD__MIN(MR, mc - ir);
+                        int mr = PPD__MIN(MR, mc - ir), two = nr <= NR / 2 && kn->half2 && ir + 2 * MR <= full;
                         float *c = C + (size_t)(ic + ir) * ldc + (jc + jr);
                         const float *a;
                         size_t rs, cs;
@@ -9215,7 +9257,8 @@ static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_
                         } else {
                             a = Ap; rs = 1; cs = (size_t)MR;
                         }
-                        if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
+                        if (two) { kn->half2(kc, a, rs, cs, bp, alpha, bw, c, ldc, 2 * MR, nr); ir += MR; }
+                        else if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                         else kn->full(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                     }
                 }
@@ -9270,6 +9313,82 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
     return PPD_OK;
 }
 
+/* ---- adaptive team size for loops over fixed chunks ----
+   The encoder, the flow and a split GEMM cut their work into chunks fixed by the requested
+   thread count (that fixes every summation order) and run the chunks in an
+   OpenMP loop. On a machine whose other core is busy, the barrier at the end
+   of each region waits for a thread that may not get a core for a scheduler
+   tick, and 2 threads become slower than 1. Running the same chunks with a
+   team of 1 gives the same bits, so the team size can follow the measured
+   speed: the region's wall time per unit of work is tracked for 1 and for n
+   threads (exponential average), n is used when it is 1.25x faster, and the other is
+   re-measured every 16th call (every 64th / 256th when it was over 1.5x /
+   3x slower).
+   The state lives in the caller's workspace (a GEMM's: its first floats),
+   or in an object several
+   threads may use at once (a flow's log_prob and sampling): it is read and
+   written with OpenMP atomics, so concurrent callers never race; a lost
+   update only changes which team runs next. */
+typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+
+PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
+#if defined(_OPENMP)
+    int best;
+    long c;
+    double p0, p1;
+    if (nth <= 1) return 1;
+    PPD__OMP(omp atomic capture)
+    c = ++t->calls;
+    PPD__OMP(omp atomic read)
+    p0 = t->per[0];
+    PPD__OMP(omp atomic read)
+    p1 = t->per[1];
+    if (!(p1 > 0.0)) return nth;   /* unmeasured (0), or not a time at all */
+    if (!(p0 > 0.0)) return 1;
+    /* n must be 1.25x faster: when other sessions cap this process's CPU
+       share (Linux autogroups), 1 and n threads get the same CPU, their
+       times differ by noise, and a team of n only adds barrier waits and
+       the CPU its spinning workers burn */
+    best = p1 < 0.8 * p0 ? nth : 1;
+    /* a probe of the loser costs (its slowdown - 1) calls' time, so a big
+       loser is re-measured less often: every 16th call, every 64th beyond
+       1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
+       a flow step 3-7x slower than 1 thread). Each keeps the probes to a
+       few per cent of the time. */
+    {
+        double r = best == 1 ? p1 / p0 : p0 / p1;
+        long every = r > 3.0 ? 256 : r > 1.5 ? 64 : 16;
+        if (c % every == 0) return best == 1 ? nth : 1;
+    }
+    return best;
+#else
+    (void)t; (void)nth;
+    return 1;
+#endif
+}
+
+PPD__PRIVATE double ppd__team_clock(void) {
+#if defined(_OPENMP)
+    return omp_get_wtime();
+#else
+    return 0.0;
+#endif
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`. */
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
+    double x, old;
+    int i = team > 1;
+    if (!(work > 0.0) || !(seconds >= 0.0)) return;
+    x = seconds / work;
+    PPD__OMP(omp atomic read)
+    old = t->per[i];
+    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic write)
+    t->per[i] = x;
+}
+
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
    threads; chunks == 1 means serial. Only big problems are split (>= 64
@@ -9277,7 +9396,17 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
    GEMM costs more than it gains, and on a loaded machine the worker's
    wake-up can take a scheduler tick. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
-   instead of waiting for a slow half (the split never changes a bit). */
+   instead of waiting for a slow half (the split never changes a bit).
+   That is not enough on a loaded machine: the region's closing barrier
+   still waits for the worker to be scheduled once, a few ms when other
+   processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
+   15 ms at load 9). So with a caller workspace the team is 1 or n by
+   measurement (ppd__team, kept in the workspace's first floats behind a
+   tag; a fresh or foreign workspace starts unmeasured). */
+typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+#define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
+
 static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
@@ -9305,7 +9434,8 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
 #else
     ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
-    return (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
+    return PPD__GEMM_HDR_FLOATS +
+           (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
 }
 
@@ -9315,7 +9445,7 @@ PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads) {
     (void)n_threads; (void)one;
     return 0;
 #else
-    return one * (size_t)(n_threads > 1 ? n_threads : 1);
+    return n_threads > 1 ? PPD__GEMM_HDR_FLOATS + one * (size_t)n_threads : one;
 #endif
 }
 
@@ -9329,10 +9459,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     size_t per;
     float *own = NULL;
     ppd__gemm_kern kn;
+    ppd__gemm_hdr hdr;
+    double t0 = 0.0;
+    int adapt = ws != NULL;
+    memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -9355,8 +9489,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
            page faults and TLB shootdowns on every call). */
         own = (float *)PPD_MALLOC((size_t)team * per * sizeof(float), NULL);
         if (!own) return PPD_ERR_OUT_OF_MEMORY;
-        ws = own;
     }
+    if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
+        memcpy(&hdr, ws, sizeof hdr);
+        if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
+        team = ppd__team_size(&hdr.team, team);
+        ws += PPD__GEMM_HDR_FLOATS;
+    } else ws = own;
+    t0 = ppd__team_clock();
     /* Each C element is summed in the same order whatever the split or the
        thread that takes a piece, so any thread count gives the same bits. */
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1) reduction(max:bad))
@@ -9371,6 +9511,10 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
                                        trans_a ? A + lo : A + (size_t)lo * lda, lda, B, ldb, beta,
                                        C + (size_t)lo * ldc, ldc, w);
         if (r > bad) bad = r;
+    }
+    if (adapt) {
+        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);
     return (ppd_status)bad;
@@ -9400,51 +9544,6 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
     return ppd_sgemm_mt_ws(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, n_threads, NULL, 0);
 }
 
-/* ---- adaptive team size for loops over fixed chunks ----
-   The encoder and the flow cut a batch into chunks fixed by the requested
-   thread count (that fixes every summation order) and run the chunks in an
-   OpenMP loop. On a machine whose other core is busy, the barrier at the end
-   of each region waits for a thread that may not get a core for a scheduler
-   tick, and 2 threads become slower than 1. Running the same chunks with a
-   team of 1 gives the same bits, so the team size can follow the measured
-   speed: the region's wall time per unit of work is tracked for 1 and for n
-   threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call. The state lives in the caller's workspace. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
-
-PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
-#if defined(_OPENMP)
-    int best;
-    if (nth <= 1) return 1;
-    t->calls++;
-    if (t->per[1] == 0.0) return nth;
-    if (t->per[0] == 0.0) return 1;
-    best = t->per[1] <= t->per[0] ? nth : 1;
-    if (t->calls % 16 == 0) return best == 1 ? nth : 1;
-    return best;
-#else
-    (void)t; (void)nth;
-    return 1;
-#endif
-}
-
-PPD__PRIVATE double ppd__team_clock(void) {
-#if defined(_OPENMP)
-    return omp_get_wtime();
-#else
-    return 0.0;
-#endif
-}
-
-/* Record a region run by `team` threads over `work` units in `seconds`. */
-PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x;
-    int i = team > 1;
-    if (!(work > 0.0) || !(seconds >= 0.0)) return;
-    x = seconds / work;
-    t->per[i] = t->per[i] == 0.0 ? x : 0.75 * t->per[i] + 0.25 * x;
-    if (t->per[i] == 0.0) t->per[i] = 1e-300;   /* measured, if below the clock resolution */
-}
 
 /* =========================================================================
    >>ad (implementation)
@@ -12126,74 +12225,81 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    so results do not depend on the compiler's choices).                      */
 
 #define PPD__FLOW_LANES 16
+#ifndef PPD__FLOW_CHUNK
 #define PPD__FLOW_CHUNK 256      /* rows per workspace chunk in inference */
+#endif
 #define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
 
 /* The hot loops are compiled for several ISAs and picked at load time
-   (PPD__HOT, >>core). */
-#define PPD__FLOW_HOT PPD__HOT
+   (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
+   AVX2/AVX-512 vectors. Results depend on the machine's ISA then, not on the
+   thread count (determinism holds per machine). PPD_NO_CLONES disables.
+   fp-contract=fast lets the v3/v4 clones fuse a*b+c into one FMA (ISO C
+   mode turns contraction off, which halves the peak of these loops), and O3
+   turns the vectoriser on at -O2. A build that already targets AVX2
+   (-march=...) gets no clones but the same O3 / contraction, and 256-bit
+   vectors even where -march's tuning prefers 128 (GCC tunes the first Zen
+   cores, and CPUs it does not know, that way). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__ELF__) && \
+    !defined(PPD_NO_CLONES) && !defined(__SANITIZE_ADDRESS__) && __GNUC__ >= 8
+#if !defined(__AVX2__)
+#define PPD__FLOW_HOT __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default"), \
+                                     optimize("O3", "fp-contract=fast")))
+#else
+#define PPD__FLOW_HOT __attribute__((target("prefer-vector-width=256"), optimize("O3", "fp-contract=fast")))
+#endif
+#else
+#define PPD__FLOW_HOT
+#endif
 
-/* exp(y) for y in [-18, 0]: Cody-Waite reduction + degree-7 polynomial,
-   relative error ~2e-7; branch-free so the tanh loops vectorise. The
-   macro leaves k (y / ln 2 rounded) and p (exp(y - k ln 2)) in the
-   caller's floats; exp(y) = p 2^k. One text for the scalar function and
-   the vectorised tanh loop below. */
-#define PPD__FLOW_EXPNEG_POLY(y, k, r, p) do {              \
-        k = (y) * 1.44269504088896341f + 12582912.0f;       \
-        k = k - 12582912.0f;                                \
-        r = (y) - k * 0.693145751953125f;                   \
-        r = r - k * 1.428606765330187e-06f;                 \
-        p = 1.0f / 5040.0f;                                 \
-        p = p * r + 1.0f / 720.0f;                          \
-        p = p * r + 1.0f / 120.0f;                          \
-        p = p * r + 1.0f / 24.0f;                           \
-        p = p * r + 1.0f / 6.0f;                            \
-        p = p * r + 0.5f;                                   \
-        p = p * r + 1.0f;                                   \
-        p = p * r + 1.0f;                                   \
-    } while (0)
-static float ppd__flow_expneg(float y) {
-    float k, r, p;
-    int32_t e;
-    uint32_t bits;
-    float sc;
-    PPD__FLOW_EXPNEG_POLY(y, k, r, p);
-    e = (int32_t)k + 127;
-    bits = (uint32_t)e << 23;
-    memcpy(&sc, &bits, sizeof sc);
-    return p * sc;
-}
-
-/* tanh via (1 - e^{-2|x|}) / (1 + e^{-2|x|}); absolute error ~1e-7. */
-static float ppd__flow_tanh1(float x) {
-    float a = x < 0.0f ? -x : x, t, r;
-    a = a <= 9.0f ? a : 9.0f;
-    t = ppd__flow_expneg(-2.0f * a);
-    r = (1.0f - t) / (1.0f + t);
-    if (x != x) return x;
-    return x < 0.0f ? -r : r;
-}
-
-/* The same formula written out in a loop of plain arithmetic so compilers
-   vectorise it (the int->float bit cast is a vector shift + move). */
+/* y <- tanh(y) in place, via (1 - e^{-2|x|}) / (1 + e^{-2|x|}) with |x|
+   clamped to 9 (tanh(9) rounds to 1 - 3e-8): e^{-2a} by Cody-Waite
+   reduction + a degree-7 polynomial (relative error ~2e-7), absolute error
+   of tanh ~1e-7; NaN propagates (training stops on it). Every select is an
+   integer operation on the bits, so the loop has no branches and
+   vectorises (a floating-point compare in a select keeps GCC from
+   if-converting it under the default -ftrapping-math). */
 PPD__FLOW_HOT static void ppd__flow_tanh_v(float *PPD_RESTRICT y, size_t n) {
     size_t i;
     for (i = 0; i < n; i++) {
         float x = y[i], a, k, r, p, t, q, sc;
-        int32_t e;
-        a = x < 0.0f ? -x : x;
-        a = a <= 9.0f ? a : 9.0f;          /* also maps NaN to 9: no UB in the int cast */
+        uint32_t ux, ua, uq, e, nan;
+        memcpy(&ux, &x, sizeof ux);
+        ua = ux & 0x7fffffffu;
+        ua = ua < 0x41100000u ? ua : 0x41100000u;   /* min(|x|, 9) on the bits; NaN -> 9 */
+        memcpy(&a, &ua, sizeof a);
         a = -2.0f * a;
-        PPD__FLOW_EXPNEG_POLY(a, k, r, p);
-        e = ((int32_t)k + 127) << 23;
+        k = a * 1.44269504088896341f + 12582912.0f;   /* round(a / ln 2) */
+        k = k - 12582912.0f;
+        r = a - k * 0.693145751953125f;
+        r = r - k * 1.428606765330187e-06f;
+        p = 1.0f / 5040.0f;
+        p = p * r + 1.0f / 720.0f;
+        p = p * r + 1.0f / 120.0f;
+        p = p * r + 1.0f / 24.0f;
+        p = p * r + 1.0f / 6.0f;
+        p = p * r + 0.5f;
+        p = p * r + 1.0f;
+        p = p * r + 1.0f;
+        e = (uint32_t)((int32_t)k + 127) << 23;      /* 2^k, k in [-26, 0] */
         memcpy(&sc, &e, sizeof sc);
         t = p * sc;
-        q = (1.0f - t) / (1.0f + t);
-        q = x < 0.0f ? -q : q;
-        y[i] = x == x ? q : x;               /* NaN propagates (training stops on it) */
+        q = (1.0f - t) / (1.0f + t);                 /* >= 0 */
+        memcpy(&uq, &q, sizeof uq);
+        uq |= ux & 0x80000000u;                      /* odd: the sign of x */
+        nan = 0u - (uint32_t)((ux & 0x7fffffffu) > 0x7f800000u);
+        uq = (ux & nan) | (uq & ~nan);               /* NaN in, the same NaN out */
+        memcpy(&y[i], &uq, sizeof uq);
     }
 }
 #undef PPD__FLOW_EXPNEG_POLY
+
+/* tanh of one value: the vector loop on a single element, so a context
+   column shared by all rows gets the same tanh as the per-row path. */
+static float ppd__flow_tanh1(float x) {
+    ppd__flow_tanh_v(&x, 1);
+    return x;
+}
 
 /* softplus as torch (x for x > 20) */
 static float ppd__flow_softplus(float x) {
@@ -12572,7 +12678,9 @@ static ppd_status ppd__flow_alloc(ppd_flow *f, ppd_err *err) {
     f->ctx_mean = (float *)ppd_calloc(&f->allocator, (size_t)(f->c > 0 ? f->c : 1), sizeof(float));
     f->ctx_std = (float *)ppd_calloc(&f->allocator, (size_t)(f->c > 0 ? f->c : 1), sizeof(float));
     f->perm = (int *)ppd_calloc(&f->allocator, (size_t)f->nt * f->d, sizeof(int));
-    if (!f->params || !f->grads || !f->theta_mean || !f->theta_std || !f->ctx_mean || !f->ctx_std || !f->perm)
+    f->team = (ppd__team *)ppd_calloc(&f->allocator, 2, sizeof(ppd__team));
+    if (!f->params || !f->grads || !f->theta_mean || !f->theta_std || !f->ctx_mean || !f->ctx_std || !f->perm ||
+        !f->team)
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: %lu parameters", (unsigned long)f->n_params);
     return PPD_OK;
 }
@@ -12646,6 +12754,7 @@ PPD_API void ppd_flow_destroy(ppd_flow *f) {
     ppd_free(&a, f->perm); ppd_free(&a, f->deg);
     ppd_free(&a, f->len_in); ppd_free(&a, f->len_h); ppd_free(&a, f->len_out); ppd_free(&a, f->grp);
     ppd_free(&a, f->pk); ppd_free(&a, f->plo); ppd_free(&a, f->phi);
+    ppd_free(&a, f->team);
     memset(f, 0, sizeof *f);
 }
 
@@ -13059,27 +13168,72 @@ static ppd_status ppd__flow_check_finite(const float *p, size_t count, ppd_err *
     return PPD_OK;
 }
 
+/* nw workspaces of B rows, all allocated by the calling thread: a worker's
+   malloc would come from a per-thread arena that glibc trims, i.e. fresh
+   page faults on every call. */
+static ppd_status ppd__flow_ws_many(const ppd_flow *f, int nw, int B, ppd__flow_ws **out, ppd_err *err) {
+    int i;
+    ppd__flow_ws *ws = (ppd__flow_ws *)ppd_calloc(&f->allocator, (size_t)nw, sizeof *ws);
+    *out = ws;
+    if (!ws) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: %d workspaces", nw);
+    for (i = 0; i < nw; i++) PPD__TRY(ppd__flow_ws_alloc(f, B, &ws[i], err));
+    return PPD_OK;
+}
+
+static void ppd__flow_ws_many_free(const ppd_flow *f, int nw, ppd__flow_ws *ws) {
+    int i;
+    if (!ws) return;
+    for (i = 0; i < nw; i++) if (ws[i].mem) ppd__flow_ws_free(f, &ws[i]);
+    ppd_free(&f->allocator, ws);
+}
+
+/* Threads for an inference call of nchunk chunks: up to nth, 1 or nth by
+   the flow's measurements (slot: 0 log_prob, 1 sampling; ppd__team_size).
+   An inference call is short (1,000 rows of log_prob are ~2 ms of one core),
+   so when the other core is busy a team of 2 waits at the closing barrier
+   for a thread that has not been scheduled, and is slower than 1; the team
+   that runs faster here is used, the other re-measured now and then. */
+static int ppd__flow_team(const ppd_flow *f, int slot, int nth, int nchunk) {
+    if (nth > nchunk) nth = nchunk;
+    if (nth <= 1 || !f->team) return 1;
+    return ppd__team_size(&f->team[slot], nth);
+}
+
+static void ppd__flow_team_done(const ppd_flow *f, int slot, int team, int nchunk, double t0, double rows) {
+    if (f->team && nchunk > 1) ppd__team_record(&f->team[slot], team, ppd__team_clock() - t0, rows);
+}
+
+/* log q of rows [r0, r0 + nb) (nb <= w->B) through workspace w. */
+static void ppd__flow_lp_chunk(const ppd_flow *f, ppd__flow_ws *w, int r0, int nb, const float *theta,
+                               const float *ctx, int cstride, float *lp) {
+    ppd__flow_load(f, w, nb, theta + (size_t)r0 * f->d, f->c > 0 ? ctx + (size_t)r0 * cstride : NULL, cstride);
+    ppd__flow_fwd(f, w, cstride == 0);
+    ppd__flow_lp(f, w, nb, lp + r0);
+}
+
+/* Every row is computed alone (the layers are element-wise over the rows of
+   a chunk), so lp does not depend on the chunking or on the thread count. */
 static ppd_status ppd__flow_lp_impl(const ppd_flow *f, int n, const float *theta, const float *ctx, int cstride,
                                     float *lp, int n_threads, ppd_err *err) {
-    int nchunk = (n + PPD__FLOW_CHUNK - 1) / PPD__FLOW_CHUNK, nth = n_threads < 1 ? 1 : n_threads, ci, bad = 0;
-    if (nth > nchunk) nth = nchunk > 0 ? nchunk : 1;
-    PPD__OMP(omp parallel num_threads(nth) reduction(+:bad))
-    {
-        ppd__flow_ws w;
-        int ok = ppd__flow_ws_alloc(f, PPD__FLOW_CHUNK, &w, NULL) == PPD_OK;
-        if (!ok) bad++;
-        PPD__OMP(omp for schedule(dynamic, 1))   /* a late thread (busy core) takes fewer chunks */
+    int nchunk = (n + PPD__FLOW_CHUNK - 1) / PPD__FLOW_CHUNK, ci, team;
+    ppd__flow_ws *ws = NULL;
+    ppd_status st;
+    double t0;
+    if (n == 0) return PPD_OK;
+    team = ppd__flow_team(f, 0, n_threads, nchunk);
+    st = ppd__flow_ws_many(f, team, PPD__FLOW_CHUNK, &ws, err);
+    if (st == PPD_OK) {
+        t0 = ppd__team_clock();
+        /* dynamic: a thread on a busy core takes fewer chunks */
+        PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
         for (ci = 0; ci < nchunk; ci++) {
-            int r0 = ci * PPD__FLOW_CHUNK, nb = PPD__MIN(PPD__FLOW_CHUNK, n - r0);
-            if (!ok) continue;
-            ppd__flow_load(f, &w, nb, theta + (size_t)r0 * f->d, f->c > 0 ? ctx + (size_t)r0 * cstride : NULL, cstride);
-            ppd__flow_fwd(f, &w, cstride == 0);
-            ppd__flow_lp(f, &w, nb, lp + r0);
+            int r0 = ci * PPD__FLOW_CHUNK;
+            ppd__flow_lp_chunk(f, &ws[PPD__GEMM_TID()], r0, PPD__MIN(PPD__FLOW_CHUNK, n - r0), theta, ctx, cstride, lp);
         }
-        if (ok) ppd__flow_ws_free(f, &w);
+        ppd__flow_team_done(f, 0, team, nchunk, t0, (double)n);
     }
-    if (bad) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow log_prob: workspace");
-    return PPD_OK;
+    ppd__flow_ws_many_free(f, team, ws);
+    return st;
 }
 
 PPD_API ppd_status ppd_flow_log_prob(const ppd_flow *f, int n, const float *theta, const float *ctx,
@@ -13159,13 +13313,49 @@ static int ppd__flow_inside(const ppd_flow_support *sup, const float *th, int d)
     return 1;
 }
 
+#define PPD__FLOW_SROUND 64   /* at most 64 chunks (16,384 rows) per sampling round */
+
+/* Rows of one sampling round: the rows still wanted over the acceptance seen
+   so far (+5%, whole chunks, at most PPD__FLOW_SROUND chunks, and at most
+   the first round's, which sizes the buffers). It depends on the counts only, never on the thread count, so neither do the samples nor
+   the generator's state afterwards. */
+static int ppd__flow_round_rows(int n, long acc, long drawn) {
+    double want = (double)(n - acc), rows;
+    int B = PPD__FLOW_CHUNK, ck;
+    if (drawn > 0) want *= acc > 0 ? 1.05 * (double)drawn / (double)acc : 8.0;
+    rows = want < (double)B * PPD__FLOW_SROUND ? want : (double)B * PPD__FLOW_SROUND;
+    ck = (int)((rows + B - 1) / B);
+    return (ck < 1 ? 1 : ck) * B;
+}
+
+/* Chunk k of a sampling round: z rows [kB, kB + B) -> theta rows and log q. */
+static void ppd__flow_sample_chunk(const ppd_flow *f, ppd__flow_ws *w, const float *ctx, int k, const float *zbuf,
+                                   float *tbuf, float *lbuf, double c0) {
+    const int B = PPD__FLOW_CHUNK, D = f->d;
+    float *zz = w->u + (size_t)f->nt * D * w->B;
+    int i, q;
+    ppd__flow_load(f, w, B, NULL, ctx, 0);
+    for (q = 0; q < D; q++)
+        for (i = 0; i < B; i++) zz[(size_t)q * B + i] = zbuf[((size_t)k * B + i) * D + q];
+    ppd__flow_inv(f, w, 1);
+    ppd__flow_store(f, w, B, 0, tbuf + (size_t)k * B * D);
+    for (i = 0; i < B; i++) {
+        double qq = 0.0;
+        for (q = 0; q < D; q++) { double zv = zz[(size_t)q * B + i]; qq += zv * zv; }
+        lbuf[(size_t)k * B + i] = (float)(c0 - 0.5 * qq + (double)w->ld[i] + (double)w->lj[i]);
+    }
+}
+
+/* Rounds of many chunks, one parallel region each: the noise is drawn
+   serially (the stream does not depend on the thread count), the chunks are
+   inverted in parallel (each row alone, so the bits do not depend on the
+   chunk or the thread), then accepted in draw order. */
 PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, ppd_rng *rng,
                                    const ppd_flow_support *sup, float *out, float *lp,
                                    ppd_flow_sample_info *info, int n_threads, ppd_err *err) {
-    int D, nth, ti, bad = 0;
+    int D, nth, cap;
     long drawn = 0, acc = 0, budget;
     const int B = PPD__FLOW_CHUNK;
-    int batch_rows;
     float *zbuf = NULL, *tbuf = NULL, *lbuf = NULL;
     ppd__flow_ws *ws = NULL;
     double c0;
@@ -13176,44 +13366,32 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
     if (info) memset(info, 0, sizeof *info);
     if (n == 0) return PPD_OK;
     D = f->d;
-    nth = n_threads < 1 ? 1 : n_threads;
-    batch_rows = B * nth;
     budget = sup && sup->max_draws > 0 ? sup->max_draws : 1000L * n + 100000L;
-    zbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)batch_rows * D);
-    tbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)batch_rows * D);
-    lbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)batch_rows);
-    ws = (ppd__flow_ws *)ppd_calloc(&f->allocator, (size_t)nth, sizeof(ppd__flow_ws));
-    if (!zbuf || !tbuf || !lbuf || !ws) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_sample: buffers"); goto done; }
-    for (ti = 0; ti < nth; ti++)
-        if ((st = ppd__flow_ws_alloc(f, B, &ws[ti], err)) != PPD_OK) goto done;
+    cap = ppd__flow_round_rows(n, 0, 0);   /* the first round is the largest any round gets */
+    nth = n_threads < 1 ? 1 : PPD__MIN(n_threads, cap / B);
+    zbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)cap * D);
+    tbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)cap * D);
+    lbuf = (float *)ppd_malloc(&f->allocator, sizeof(float) * (size_t)cap);
+    if (!zbuf || !tbuf || !lbuf) { st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow_sample: buffers"); goto done; }
+    if ((st = ppd__flow_ws_many(f, nth, B, &ws, err)) != PPD_OK) goto done;
     c0 = -0.5 * D * log(2.0 * PPD__PI) - ppd__flow_logstd_sum(f);
     while (acc < n) {
-        int rows = batch_rows, i, j;
+        int rows, nck, team, i, j, k;
+        double t0;
         if (drawn >= budget) {
             st = ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR,
                              "flow_sample: %ld of %d samples accepted after %ld draws (acceptance %.3g): the posterior is mostly outside the prior support",
                              acc, n, drawn, drawn > 0 ? (double)acc / (double)drawn : 0.0);
             goto done;
         }
-        /* draw serially: the stream does not depend on the thread count */
+        rows = PPD__MIN(ppd__flow_round_rows(n, acc, drawn), cap);
+        nck = rows / B;
         for (i = 0; i < rows * D; i++) zbuf[i] = (float)ppd_rng_normal(rng);
-        PPD__OMP(omp parallel for num_threads(nth) schedule(dynamic, 1) reduction(+:bad))
-        for (ti = 0; ti < nth; ti++) {   /* chunk ti, whichever thread runs it: same bits */
-            ppd__flow_ws *w = &ws[ti];
-            float *zz = w->u + (size_t)f->nt * D * w->B;
-            int k, q;
-            ppd__flow_load(f, w, B, NULL, ctx, 0);
-            for (q = 0; q < D; q++)
-                for (k = 0; k < B; k++) zz[(size_t)q * B + k] = zbuf[((size_t)ti * B + k) * D + q];
-            ppd__flow_inv(f, w, 1);
-            ppd__flow_store(f, w, B, 0, tbuf + (size_t)ti * B * D);
-            for (k = 0; k < B; k++) {
-                double qq = 0.0;
-                for (q = 0; q < D; q++) { double zv = zz[(size_t)q * B + k]; qq += zv * zv; }
-                lbuf[ti * B + k] = (float)(c0 - 0.5 * qq + (double)w->ld[k] + (double)w->lj[k]);
-            }
-        }
-        (void)bad;
+        team = ppd__flow_team(f, 1, nth, nck);
+        t0 = ppd__team_clock();
+        PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
+        for (k = 0; k < nck; k++) ppd__flow_sample_chunk(f, &ws[PPD__GEMM_TID()], ctx, k, zbuf, tbuf, lbuf, c0);
+        ppd__flow_team_done(f, 1, team, nck, t0, (double)rows);
         for (i = 0; i < rows && acc < n; i++) {
             const float *th = tbuf + (size_t)i * D;
             drawn++;
@@ -13225,8 +13403,7 @@ PPD_API ppd_status ppd_flow_sample(const ppd_flow *f, const float *ctx, int n, p
     }
 done:
     if (info) { info->drawn = drawn; info->accepted = acc; info->acceptance = drawn > 0 ? (double)acc / (double)drawn : 0.0; }
-    if (ws) { for (ti = 0; ti < nth; ti++) if (ws[ti].mem) ppd__flow_ws_free(f, &ws[ti]); }
-    ppd_free(&f->allocator, ws);
+    ppd__flow_ws_many_free(f, nth, ws);
     ppd_free(&f->allocator, zbuf); ppd_free(&f->allocator, tbuf); ppd_free(&f->allocator, lbuf);
     return st;
 }

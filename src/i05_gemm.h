@@ -81,11 +81,13 @@ typedef void (*ppd__gemm_micro_fn)(int kc, const float *PPD_RESTRICT a, size_t r
                                    const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
                                    int ldc, int mr, int nr);
 /* One micro-kernel: tile mr x nr (B slivers are nr wide), `full` for a
-   sliver with more than nr/2 live columns, `half` for at most nr/2. */
+   sliver with more than nr/2 live columns, `half` for at most nr/2;
+   `half2` (may be NULL) runs two in-place mr-row slivers of A against one
+   such narrow B sliver at once (2 mr rows: enough independent FMA chains). */
 typedef struct ppd__gemm_kern {
     ppd_gemm_kernel id;
     int mr, nr, avx;          /* avx: transposed-B packing may use AVX */
-    ppd__gemm_micro_fn full, half;
+    ppd__gemm_micro_fn full, half, half2;
 } ppd__gemm_kern;
 
 static ppd_status ppd__sgemm_check(int trans_a, int trans_b, int M, int N, int K,
@@ -230,29 +232,33 @@ static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t 
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR / 2);
 }
 
+/* Write-back of one C row from a vector kernel's accumulators, the same for
+   every ISA (VT: its vector type of W floats, and its set1 / mul / add /
+   fused multiply-add / unaligned load / store): C row (nr <= W nv live
+   columns) = alpha * acc + bw * C. bw == 0 never reads C (NaN there is
+   overwritten), bw == 1 adds, else fma(bw, C, .). A ragged row goes through
+   tmp with the same instructions (same bits). */
+#define PPD__SGEMM_ROW_BODY(VT, W, SET1, MUL, ADD, FMADD, LOADU, STOREU)              \
+    VT va = SET1(alpha), vb = SET1(bw);                                               \
+    float tmp[2 * (W)];                                                               \
+    float *d = nr == (W) * nv ? c : tmp;                                              \
+    int j;                                                                            \
+    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];               \
+    for (j = 0; j < nv; j++) {                                                        \
+        VT x = MUL(va, acc[j]);                                                       \
+        if (bw == 1.0f) x = ADD(x, LOADU(d + (W) * j));                               \
+        else if (bw != 0.0f) x = FMADD(vb, LOADU(d + (W) * j), x);                    \
+        STOREU(d + (W) * j, x);                                                       \
+    }                                                                                 \
+    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+
 #ifdef PPD__GEMM_X86
 /* ---- AVX2 + FMA: 6 x 16 ---- */
-/* C row (nr <= W nv live columns, W floats a vector) = alpha * acc + bw * C:
-   bw == 0 never reads C (NaN there is overwritten), bw == 1 adds, else
-   fma(bw, C, .). A ragged row goes through tmp with the same instructions
-   (same bits). One body for the AVX2 and AVX-512 kernels: P is the
-   intrinsic prefix (_mm256 / _mm512), V the vector type. */
-#define PPD__SGEMM_ROW(name, TGT, V, P, W)                                                          \
-    TGT static inline void name(const V *acc, int nv, float alpha, float bw, float *PPD_RESTRICT c, int nr) { \
-        V va = P##_set1_ps(alpha), vb = P##_set1_ps(bw);                                            \
-        float tmp[2 * (W)];                                                                          \
-        float *d = nr == (W) * nv ? c : tmp;                                                         \
-        int j;                                                                                       \
-        if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];                          \
-        for (j = 0; j < nv; j++) {                                                                   \
-            V x = P##_mul_ps(va, acc[j]);                                                            \
-            if (bw == 1.0f) x = P##_add_ps(x, P##_loadu_ps(d + (W) * j));                            \
-            else if (bw != 0.0f) x = P##_fmadd_ps(vb, P##_loadu_ps(d + (W) * j), x);                 \
-            P##_storeu_ps(d + (W) * j, x);                                                           \
-        }                                                                                            \
-        if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];                                        \
-    }
-PPD__SGEMM_ROW(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
+PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
+                                                     float *PPD_RESTRICT c, int nr) {
+    PPD__SGEMM_ROW_BODY(__m256, 8, _mm256_set1_ps, _mm256_mul_ps, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps,
+                        _mm256_storeu_ps)
+}
 
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                 const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -301,12 +307,49 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RE
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
+/* nr <= 8 live columns, 12 rows (two 6-row slivers read in place): a 6 x 8
+   tile has 6 FMA chains, fewer than the FMA latency x pipes (8) needs, so
+   the narrow edge of N = 18 (16 + 2) ran at half rate; 12 chains do not. */
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
+                                                       const float *PPD_RESTRICT Bp, float alpha, float bw,
+                                                       float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+    __m256 acc[12];
+    __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0;
+    __m256 c6 = c0, c7 = c0, c8 = c0, c9 = c0, c10 = c0, c11 = c0;
+    const float *a0 = a, *a3 = a + 3 * rs, *a6 = a + 6 * rs, *a9 = a + 9 * rs;
+    const float *b = Bp;
+    size_t o = 0;
+    int p, i;
+    for (p = 0; p < kc; p++, o += cs, b += 16) {
+        __m256 b0 = _mm256_loadu_ps(b);
+        c0 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + o), b0, c0);
+        c1 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + rs + o), b0, c1);
+        c2 = _mm256_fmadd_ps(_mm256_broadcast_ss(a0 + 2 * rs + o), b0, c2);
+        c3 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + o), b0, c3);
+        c4 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + rs + o), b0, c4);
+        c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a3 + 2 * rs + o), b0, c5);
+        c6 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + o), b0, c6);
+        c7 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + rs + o), b0, c7);
+        c8 = _mm256_fmadd_ps(_mm256_broadcast_ss(a6 + 2 * rs + o), b0, c8);
+        c9 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + o), b0, c9);
+        c10 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + rs + o), b0, c10);
+        c11 = _mm256_fmadd_ps(_mm256_broadcast_ss(a9 + 2 * rs + o), b0, c11);
+    }
+    acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
+}
+
 /* ---- AVX-512F: 8 x 32 ---- */
 /* the 8 rows of an A sliver (element (r, p) at a[r*rs + p*cs]) */
 #define PPD__SGEMM_A8_ROWS                                                     \
     const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs,     \
                 *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs
-PPD__SGEMM_ROW(ppd__sgemm_row_avx512, PPD__TGT_AVX512, __m512, _mm512, 16)
+PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
+                                                         float *PPD_RESTRICT c, int nr) {
+    PPD__SGEMM_ROW_BODY(__m512, 16, _mm512_set1_ps, _mm512_mul_ps, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
+                        _mm512_storeu_ps)
+}
 
 PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                                     const float *PPD_RESTRICT Bp, float alpha, float bw,
@@ -360,20 +403,10 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
 
 #ifdef PPD__GEMM_NEON
 /* ---- AArch64 NEON: 8 x 8 ---- */
+#define PPD__NEON_FMADD(a, b, c) vfmaq_f32((c), (a), (b))   /* a * b + c, one rounding */
 static inline void ppd__sgemm_row_neon(const float32x4_t *acc, int nv, float alpha, float bw,
                                        float *PPD_RESTRICT c, int nr) {
-    float32x4_t va = vdupq_n_f32(alpha), vb = vdupq_n_f32(bw);
-    float tmp[8];
-    float *d = nr == 4 * nv ? c : tmp;
-    int j;
-    if (d == tmp && bw != 0.0f) for (j = 0; j < nr; j++) tmp[j] = c[j];
-    for (j = 0; j < nv; j++) {
-        float32x4_t x = vmulq_f32(va, acc[j]);
-        if (bw == 1.0f) x = vaddq_f32(x, vld1q_f32(d + 4 * j));
-        else if (bw != 0.0f) x = vfmaq_f32(x, vb, vld1q_f32(d + 4 * j));
-        vst1q_f32(d + 4 * j, x);
-    }
-    if (d == tmp) for (j = 0; j < nr; j++) c[j] = tmp[j];
+    PPD__SGEMM_ROW_BODY(float32x4_t, 4, vdupq_n_f32, vmulq_f32, vaddq_f32, PPD__NEON_FMADD, vld1q_f32, vst1q_f32)
 }
 static void ppd__sgemm_micro_neon_w(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
                                     const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
@@ -414,7 +447,7 @@ PPD_API int ppd_gemm_kernel_supported(ppd_gemm_kernel k) {
     case PPD_GEMM_AUTO: case PPD_GEMM_PORTABLE: return 1;
 #ifdef PPD__GEMM_X86
     case PPD_GEMM_AVX2: return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
-    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f") != 0;   /* a bit mask, not 1 */
+    case PPD_GEMM_AVX512: return __builtin_cpu_supports("avx512f") != 0;   /* a flag mask, not 0/1 */
 #endif
 #ifdef PPD__GEMM_NEON
     case PPD_GEMM_NEON: return 1;
@@ -455,12 +488,13 @@ static int ppd__gemm_kern_get(ppd_gemm_kernel k, ppd__gemm_kern *kern) {
     if (k == PPD_GEMM_AUTO) k = ppd_gemm_kernel_best();
     if (k == PPD_GEMM_OPENBLAS || !ppd_gemm_kernel_supported(k)) return 0;
     kern->id = PPD_GEMM_PORTABLE; kern->mr = PPD__GEMM_MR; kern->nr = PPD__GEMM_NR; kern->avx = 0;
-    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half;
+    kern->full = ppd__sgemm_micro_c; kern->half = ppd__sgemm_micro_c_half; kern->half2 = NULL;
 #ifdef PPD__GEMM_X86
     kern->avx = __builtin_cpu_supports("avx");
     if (k == PPD_GEMM_AVX2) {
         kern->id = k; kern->mr = 6; kern->nr = 16;
         kern->full = ppd__sgemm_micro_avx2; kern->half = ppd__sgemm_micro_avx2_half;
+        kern->half2 = ppd__sgemm_micro_avx2_half12;
     } else if (k == PPD_GEMM_AVX512) {
         kern->id = k; kern->mr = 8; kern->nr = 32;
         kern->full = ppd__sgemm_micro_avx512; kern->half = ppd__sgemm_micro_avx512_half;
@@ -496,7 +530,7 @@ static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_
                     int nr = PPD__MIN(NR, nc - jr);
                     const float *bp = Bp + (size_t)jr * kc;
                     for (ir = 0; ir < mc; ir += MR) {
-                        int mr = PPD__MIN(MR, mc - ir);
+                        int mr = PPD__MIN(MR, mc - ir), two = nr <= NR / 2 && kn->half2 && ir + 2 * MR <= full;
                         float *c = C + (size_t)(ic + ir) * ldc + (jc + jr);
                         const float *a;
                         size_t rs, cs;
@@ -507,7 +541,8 @@ static void ppd__sgemm_blocked(const ppd__gemm_kern *kn, int trans_a, int trans_
                         } else {
                             a = Ap; rs = 1; cs = (size_t)MR;
                         }
-                        if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
+                        if (two) { kn->half2(kc, a, rs, cs, bp, alpha, bw, c, ldc, 2 * MR, nr); ir += MR; }
+                        else if (nr <= NR / 2) kn->half(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                         else kn->full(kc, a, rs, cs, bp, alpha, bw, c, ldc, mr, nr);
                     }
                 }
@@ -562,6 +597,82 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
     return PPD_OK;
 }
 
+/* ---- adaptive team size for loops over fixed chunks ----
+   The encoder, the flow and a split GEMM cut their work into chunks fixed by the requested
+   thread count (that fixes every summation order) and run the chunks in an
+   OpenMP loop. On a machine whose other core is busy, the barrier at the end
+   of each region waits for a thread that may not get a core for a scheduler
+   tick, and 2 threads become slower than 1. Running the same chunks with a
+   team of 1 gives the same bits, so the team size can follow the measured
+   speed: the region's wall time per unit of work is tracked for 1 and for n
+   threads (exponential average), n is used when it is 1.25x faster, and the other is
+   re-measured every 16th call (every 64th / 256th when it was over 1.5x /
+   3x slower).
+   The state lives in the caller's workspace (a GEMM's: its first floats),
+   or in an object several
+   threads may use at once (a flow's log_prob and sampling): it is read and
+   written with OpenMP atomics, so concurrent callers never race; a lost
+   update only changes which team runs next. */
+typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+
+PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
+#if defined(_OPENMP)
+    int best;
+    long c;
+    double p0, p1;
+    if (nth <= 1) return 1;
+    PPD__OMP(omp atomic capture)
+    c = ++t->calls;
+    PPD__OMP(omp atomic read)
+    p0 = t->per[0];
+    PPD__OMP(omp atomic read)
+    p1 = t->per[1];
+    if (!(p1 > 0.0)) return nth;   /* unmeasured (0), or not a time at all */
+    if (!(p0 > 0.0)) return 1;
+    /* n must be 1.25x faster: when other sessions cap this process's CPU
+       share (Linux autogroups), 1 and n threads get the same CPU, their
+       times differ by noise, and a team of n only adds barrier waits and
+       the CPU its spinning workers burn */
+    best = p1 < 0.8 * p0 ? nth : 1;
+    /* a probe of the loser costs (its slowdown - 1) calls' time, so a big
+       loser is re-measured less often: every 16th call, every 64th beyond
+       1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
+       a flow step 3-7x slower than 1 thread). Each keeps the probes to a
+       few per cent of the time. */
+    {
+        double r = best == 1 ? p1 / p0 : p0 / p1;
+        long every = r > 3.0 ? 256 : r > 1.5 ? 64 : 16;
+        if (c % every == 0) return best == 1 ? nth : 1;
+    }
+    return best;
+#else
+    (void)t; (void)nth;
+    return 1;
+#endif
+}
+
+PPD__PRIVATE double ppd__team_clock(void) {
+#if defined(_OPENMP)
+    return omp_get_wtime();
+#else
+    return 0.0;
+#endif
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`. */
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
+    double x, old;
+    int i = team > 1;
+    if (!(work > 0.0) || !(seconds >= 0.0)) return;
+    x = seconds / work;
+    PPD__OMP(omp atomic read)
+    old = t->per[i];
+    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    PPD__OMP(omp atomic write)
+    t->per[i] = x;
+}
+
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
    threads; chunks == 1 means serial. Only big problems are split (>= 64
@@ -569,7 +680,17 @@ static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int t
    GEMM costs more than it gains, and on a loaded machine the worker's
    wake-up can take a scheduler tick. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
-   instead of waiting for a slow half (the split never changes a bit). */
+   instead of waiting for a slow half (the split never changes a bit).
+   That is not enough on a loaded machine: the region's closing barrier
+   still waits for the worker to be scheduled once, a few ms when other
+   processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
+   15 ms at load 9). So with a caller workspace the team is 1 or n by
+   measurement (ppd__team, kept in the workspace's first floats behind a
+   tag; a fresh or foreign workspace starts unmeasured). */
+typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+#define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
+
 static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
@@ -597,7 +718,8 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
 #else
     ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
-    return (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
+    return PPD__GEMM_HDR_FLOATS +
+           (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
 }
 
@@ -607,7 +729,7 @@ PPD_API size_t ppd_sgemm_ws_max_floats(int n_threads) {
     (void)n_threads; (void)one;
     return 0;
 #else
-    return one * (size_t)(n_threads > 1 ? n_threads : 1);
+    return n_threads > 1 ? PPD__GEMM_HDR_FLOATS + one * (size_t)n_threads : one;
 #endif
 }
 
@@ -621,10 +743,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     size_t per;
     float *own = NULL;
     ppd__gemm_kern kn;
+    ppd__gemm_hdr hdr;
+    double t0 = 0.0;
+    int adapt = ws != NULL;
+    memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -647,8 +773,14 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
            page faults and TLB shootdowns on every call). */
         own = (float *)PPD_MALLOC((size_t)team * per * sizeof(float), NULL);
         if (!own) return PPD_ERR_OUT_OF_MEMORY;
-        ws = own;
     }
+    if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
+        memcpy(&hdr, ws, sizeof hdr);
+        if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
+        team = ppd__team_size(&hdr.team, team);
+        ws += PPD__GEMM_HDR_FLOATS;
+    } else ws = own;
+    t0 = ppd__team_clock();
     /* Each C element is summed in the same order whatever the split or the
        thread that takes a piece, so any thread count gives the same bits. */
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1) reduction(max:bad))
@@ -663,6 +795,10 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
                                        trans_a ? A + lo : A + (size_t)lo * lda, lda, B, ldb, beta,
                                        C + (size_t)lo * ldc, ldc, w);
         if (r > bad) bad = r;
+    }
+    if (adapt) {
+        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);
     return (ppd_status)bad;
@@ -692,48 +828,3 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
     return ppd_sgemm_mt_ws(trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, n_threads, NULL, 0);
 }
 
-/* ---- adaptive team size for loops over fixed chunks ----
-   The encoder and the flow cut a batch into chunks fixed by the requested
-   thread count (that fixes every summation order) and run the chunks in an
-   OpenMP loop. On a machine whose other core is busy, the barrier at the end
-   of each region waits for a thread that may not get a core for a scheduler
-   tick, and 2 threads become slower than 1. Running the same chunks with a
-   team of 1 gives the same bits, so the team size can follow the measured
-   speed: the region's wall time per unit of work is tracked for 1 and for n
-   threads (exponential average), the faster one is used, and the other is
-   re-measured every 16th call. The state lives in the caller's workspace. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
-
-PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
-#if defined(_OPENMP)
-    int best;
-    if (nth <= 1) return 1;
-    t->calls++;
-    if (t->per[1] == 0.0) return nth;
-    if (t->per[0] == 0.0) return 1;
-    best = t->per[1] <= t->per[0] ? nth : 1;
-    if (t->calls % 16 == 0) return best == 1 ? nth : 1;
-    return best;
-#else
-    (void)t; (void)nth;
-    return 1;
-#endif
-}
-
-PPD__PRIVATE double ppd__team_clock(void) {
-#if defined(_OPENMP)
-    return omp_get_wtime();
-#else
-    return 0.0;
-#endif
-}
-
-/* Record a region run by `team` threads over `work` units in `seconds`. */
-PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x;
-    int i = team > 1;
-    if (!(work > 0.0) || !(seconds >= 0.0)) return;
-    x = seconds / work;
-    t->per[i] = t->per[i] == 0.0 ? x : 0.75 * t->per[i] + 0.25 * x;
-    if (t->per[i] == 0.0) t->per[i] = 1e-300;   /* measured, if below the clock resolution */
-}
