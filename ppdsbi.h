@@ -8793,9 +8793,12 @@ PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, co
 #include <arm_neon.h>
 #endif
 
-typedef void (*ppd__gemm_micro_fn)(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                   const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
-                                   int ldc, int mr, int nr);
+/* Every micro-kernel's parameters: kc steps of an A sliver (element (r, p) at
+   a[r*rs + p*cs]) times a packed B sliver Bp into the mr x nr tile of C
+   (row stride ldc) as C = alpha A B + bw C. */
+#define PPD__MICRO_ARGS int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs, const float *PPD_RESTRICT Bp, \
+                        float alpha, float bw, float *PPD_RESTRICT C, int ldc, int mr, int nr
+typedef void (*ppd__gemm_micro_fn)(PPD__MICRO_ARGS);
 /* One micro-kernel: tile mr x nr (B slivers are nr wide), `full` for a
    sliver with more than nr/2 live columns, `half` for at most nr/2;
    `half2` (may be NULL) runs two in-place mr-row slivers of A against one
@@ -8937,14 +8940,10 @@ static void ppd__sgemm_micro_w(int kc, const float *PPD_RESTRICT a, size_t rs, s
         else for (j = 0; j < nr; j++) c[j] = PPD__GEMM_FMA(bw, c[j], alpha * acc[i][j]);
     }
 }
-static void ppd__sgemm_micro_c(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                               const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C, int ldc,
-                               int mr, int nr) {
+static void ppd__sgemm_micro_c(PPD__MICRO_ARGS) {
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR);
 }
-static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                    const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
-                                    int ldc, int mr, int nr) {
+static void ppd__sgemm_micro_c_half(PPD__MICRO_ARGS) {
     ppd__sgemm_micro_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, PPD__GEMM_NR / 2);
 }
 
@@ -8970,15 +8969,14 @@ static void ppd__sgemm_micro_c_half(int kc, const float *PPD_RESTRICT a, size_t 
 
 #ifdef PPD__GEMM_X86
 /* ---- AVX2 + FMA: 6 x 16 ---- */
-PPD__TGT_AVX2 static inline void ppd__sgemm_row_avx2(const __m256 *acc, int nv, float alpha, float bw,
-                                                     float *PPD_RESTRICT c, int nr) {
-    PPD__SGEMM_ROW_BODY(__m256, 8, _mm256_set1_ps, _mm256_mul_ps, _mm256_add_ps, _mm256_fmadd_ps, _mm256_loadu_ps,
-                        _mm256_storeu_ps)
-}
+/* The x86 row functions: P the intrinsic prefix (_mm256 / _mm512), V its vector type. */
+#define PPD__SGEMM_ROW_X86(name, TGT, V, P, W)                                                        \
+    TGT static inline void name(const V *acc, int nv, float alpha, float bw, float *PPD_RESTRICT c, int nr) { \
+        PPD__SGEMM_ROW_BODY(V, W, P##_set1_ps, P##_mul_ps, P##_add_ps, P##_fmadd_ps, P##_loadu_ps, P##_storeu_ps) \
+    }
+PPD__SGEMM_ROW_X86(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
-PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                                const float *PPD_RESTRICT Bp, float alpha, float bw,
-                                                float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     __m256 acc[12];
     __m256 c00 = _mm256_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00;
     __m256 c30 = c00, c31 = c00, c40 = c00, c41 = c00, c50 = c00, c51 = c00;
@@ -9001,9 +8999,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(int kc, const float *PPD_RESTRIC
 }
 
 /* nr <= 8 live columns (N = 9 or 18 edges): 6 x 8. */
-PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                                     const float *PPD_RESTRICT Bp, float alpha, float bw,
-                                                     float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(PPD__MICRO_ARGS) {
     __m256 acc[6];
     __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0;
     const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs, *a4 = a + 4 * rs, *a5 = a + 5 * rs;
@@ -9026,9 +9022,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(int kc, const float *PPD_RE
 /* nr <= 8 live columns, 12 rows (two 6-row slivers read in place): a 6 x 8
    tile has 6 FMA chains, fewer than the FMA latency x pipes (8) needs, so
    the narrow edge of N = 18 (16 + 2) ran at half rate; 12 chains do not. */
-PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                                       const float *PPD_RESTRICT Bp, float alpha, float bw,
-                                                       float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(PPD__MICRO_ARGS) {
     __m256 acc[12];
     __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0;
     __m256 c6 = c0, c7 = c0, c8 = c0, c9 = c0, c10 = c0, c11 = c0;
@@ -9061,15 +9055,9 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(int kc, const float *PPD_
 #define PPD__SGEMM_A8_ROWS                                                     \
     const float *a0 = a, *a1 = a + rs, *a2 = a + 2 * rs, *a3 = a + 3 * rs,     \
                 *a4 = a + 4 * rs, *a5 = a + 5 * rs, *a6 = a + 6 * rs, *a7 = a + 7 * rs
-PPD__TGT_AVX512 static inline void ppd__sgemm_row_avx512(const __m512 *acc, int nv, float alpha, float bw,
-                                                         float *PPD_RESTRICT c, int nr) {
-    PPD__SGEMM_ROW_BODY(__m512, 16, _mm512_set1_ps, _mm512_mul_ps, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
-                        _mm512_storeu_ps)
-}
+PPD__SGEMM_ROW_X86(ppd__sgemm_row_avx512, PPD__TGT_AVX512, __m512, _mm512, 16)
 
-PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                                    const float *PPD_RESTRICT Bp, float alpha, float bw,
-                                                    float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(PPD__MICRO_ARGS) {
     __m512 acc[16];
     __m512 c00 = _mm512_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00, c30 = c00, c31 = c00;
     __m512 c40 = c00, c41 = c00, c50 = c00, c51 = c00, c60 = c00, c61 = c00, c70 = c00, c71 = c00;
@@ -9095,9 +9083,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(int kc, const float *PPD_RES
 }
 
 /* nr <= 16 live columns (N = 80 is 2.5 slivers; N = 18 or 9 fit in one half). */
-PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                                         const float *PPD_RESTRICT Bp, float alpha, float bw,
-                                                         float *PPD_RESTRICT C, int ldc, int mr, int nr) {
+PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(PPD__MICRO_ARGS) {
     __m512 acc[8];
     __m512 c0 = _mm512_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0;
     PPD__SGEMM_A8_ROWS;
@@ -9113,7 +9099,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(int kc, const float *PP
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
-#undef PPD__SGEMM_ROW
+#undef PPD__SGEMM_ROW_X86
 #undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 
@@ -9145,14 +9131,10 @@ static void ppd__sgemm_micro_neon_w(int kc, const float *PPD_RESTRICT a, size_t 
         ppd__sgemm_row_neon(t, nv, alpha, bw, C + (size_t)i * ldc, nr);
     }
 }
-static void ppd__sgemm_micro_neon(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                  const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
-                                  int ldc, int mr, int nr) {
+static void ppd__sgemm_micro_neon(PPD__MICRO_ARGS) {
     ppd__sgemm_micro_neon_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, 2);
 }
-static void ppd__sgemm_micro_neon_half(int kc, const float *PPD_RESTRICT a, size_t rs, size_t cs,
-                                       const float *PPD_RESTRICT Bp, float alpha, float bw, float *PPD_RESTRICT C,
-                                       int ldc, int mr, int nr) {
+static void ppd__sgemm_micro_neon_half(PPD__MICRO_ARGS) {
     ppd__sgemm_micro_neon_w(kc, a, rs, cs, Bp, alpha, bw, C, ldc, mr, nr, 1);
 }
 #endif /* PPD__GEMM_NEON */
