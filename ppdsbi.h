@@ -8994,7 +8994,7 @@ PPD_API const char *ppd_gemm_kernel_str(ppd_gemm_kernel k) {
 PPD_API const char *ppd_gemm_kernel_name(void) { return ppd_gemm_kernel_str(ppd_gemm_kernel_best()); }
 
 /* Fill *kern for k (AUTO = best); 0 when k is not available here. */
-static int ppd__gemm_kern_get(ppd_gemm_kernel k, ppd__gemm_kern *kern) {
+PPD__PRIVATE int ppd__gemm_kern_get(ppd_gemm_kernel k, ppd__gemm_kern *kern) {
     if (k == PPD_GEMM_AUTO) k = ppd_gemm_kernel_best();
     if (k == PPD_GEMM_OPENBLAS || !ppd_gemm_kernel_supported(k)) return 0;
     kern->id = PPD_GEMM_PORTABLE; kern->mr = PPD__GEMM_MR; kern->nr = PPD__GEMM_NR; kern->avx = 0;
@@ -9073,7 +9073,7 @@ static size_t ppd__sgemm_ws_one(int M, int N, int K, size_t *nb) {
     return b + kc * PPD__GEMM_MR + 16;                  /* + one ragged A sliver */
 }
 
-static ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int trans_b, int M, int N, int K,
+PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a, int trans_b, int M, int N, int K,
                                     float alpha, const float *A, int lda, const float *B, int ldb, float beta,
                                     float *C, int ldc, float *ws) {
     float *own = NULL, *Bp;
@@ -9201,7 +9201,7 @@ typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
 #define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
 #define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
 
-static void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
+PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
@@ -15327,6 +15327,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: init of walker %d parameter %d is %g", k / D, k % D,
                                md.init[k]);
     nt = md.n_threads;
+    (void)nt;   /* only the OpenMP pragmas read it */
     ch->d = D; ch->n_walkers = W; ch->thin = md.thin; ch->n_steps = md.n_steps; ch->n_burn = md.n_burn;
     ch->n_kept = md.n_steps / md.thin; ch->tau_factor = md.tau_factor;
     pos = (double *)ppd_malloc(al, sizeof(double) * (size_t)W * D);
