@@ -4,6 +4,9 @@
 #endif
 #include "pt.h"
 #include <stdlib.h>
+#include <stdio.h>
+#include <string.h>
+#include <sys/wait.h>
 #include <time.h>
 
 #define PT_SUITE(name) extern const pt_case pt_suite_##name[];
@@ -31,6 +34,17 @@ static double pt__wall(void) {
 }
 
 int pt_long = 0;
+
+int pt_cli(const char *cmd0) {
+    char cmd[4096];
+    const char *bin = getenv("PPDSBI_BIN");
+    int st;
+    if (bin && !strncmp(cmd0, "./build/ppdsbi", 14)) snprintf(cmd, sizeof cmd, "%s%s", bin, cmd0 + 14);
+    else snprintf(cmd, sizeof cmd, "%s", cmd0);
+    st = system(cmd);
+    if (st == -1) return -1;
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
 
 typedef struct { const char *name; const pt_case *cases; } pt_suite;
 static const pt_suite suites[] = {

@@ -27,6 +27,10 @@ extern int pt_quick;
    many minutes (the README's encoder R^2 table); the default run uses
    their quick sizes. */
 extern int pt_long;
+/* Run a shell command; a leading "./build/ppdsbi" becomes $PPDSBI_BIN when
+   set (the CLI of another build). Returns the exit status, -1 if it did
+   not exit normally. */
+int pt_cli(const char *cmd);
 
 typedef void (*pt_fn)(pt *t);
 typedef struct pt_case { const char *name; pt_fn fn; } pt_case;

@@ -19,17 +19,7 @@
 #include "pt.h"
 #include "../ppdsbi.h"
 
-/* the CLI under test (PPDSBI_BIN overrides, as in test_sbi.c) */
-static int em_run(const char *cmd0) {
-    char cmd[4096];
-    const char *bin = getenv("PPDSBI_BIN");
-    int st;
-    if (bin && !strncmp(cmd0, "./build/ppdsbi", 14)) snprintf(cmd, sizeof cmd, "%s%s", bin, cmd0 + 14);
-    else snprintf(cmd, sizeof cmd, "%s", cmd0);
-    st = system(cmd);
-    if (st == -1) return -1;
-    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-}
+#define em_run pt_cli   /* tests/main.c */
 
 static void em_fill(ppd_rng *r, float *v, int n, double sd) {
     int i;

@@ -59,17 +59,7 @@ static void lg_posterior(const double *A, const float *x, double *mu, double *S)
     }
 }
 
-/* The CLI under test: build/ppdsbi (PPDSBI_BIN overrides, e.g. another build). */
-static int run(const char *cmd0) {
-    char cmd[4096];
-    const char *bin = getenv("PPDSBI_BIN");
-    int st;
-    if (bin && !strncmp(cmd0, "./build/ppdsbi", 14)) snprintf(cmd, sizeof cmd, "%s%s", bin, cmd0 + 14);
-    else snprintf(cmd, sizeof cmd, "%s", cmd0);
-    st = system(cmd);
-    if (st == -1) return -1;
-    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-}
+#define run pt_cli   /* tests/main.c */
 
 static char lg_dir[256];
 static int lg_trained = 0;
