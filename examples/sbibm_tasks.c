@@ -12,8 +12,9 @@
    The reference samples, observations (1..10, 10,000 samples each) come from
    the benchmark's repository and are read at run time from DIR (default
    ../shared/sbibm/reference, relative to the repository root).
-   Usage: build/sbibm_tasks [DIR] [n_obs] [n_c2st] [budgets...]
-   (defaults: ../shared/sbibm/reference 3 2000 1000 10000). Prints one
+   Usage: build/sbibm_tasks [--tasks=NAME,NAME] [DIR] [n_obs] [n_c2st] [budgets...]
+   (defaults: all four tasks, ../shared/sbibm/reference 3 2000 1000 10000;
+   --tasks runs only the named ones, so single rows can be redone). Prints one
    Markdown row per task and budget: mean C2ST over observations 1..n_obs. */
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
@@ -73,11 +74,14 @@ static int read_csv_row(const char *path, float *v, int n) {
 }
 
 int main(int argc, char **argv) {
-    const char *dir = argc > 1 ? argv[1] : "../shared/sbibm/reference";
-    int nobs = argc > 2 ? atoi(argv[2]) : 3, nc = argc > 3 ? atoi(argv[3]) : 2000, nb = 0, ib, it, o, i;
+    const char *only = NULL, *dir;
+    int nobs, nc, nb = 0, ib, it, o, i;
     long budgets[8];
     char path[1024];
     ppd_err err;
+    if (argc > 1 && !strncmp(argv[1], "--tasks=", 8)) { only = argv[1] + 8; argc--; argv++; }
+    dir = argc > 1 ? argv[1] : "../shared/sbibm/reference";
+    nobs = argc > 2 ? atoi(argv[2]) : 3; nc = argc > 3 ? atoi(argv[3]) : 2000;
     for (i = 4; i < argc && nb < 8; i++) budgets[nb++] = atol(argv[i]);
     if (nb == 0) { budgets[0] = 1000; budgets[1] = 10000; nb = 2; }
     if (nobs < 1 || nobs > 10 || nc < 20 || nc > 10000) { fprintf(stderr, "sbibm_tasks: n_obs 1..10, n_c2st 20..10000\n"); return 1; }
@@ -90,6 +94,17 @@ int main(int argc, char **argv) {
     printf("| task | budget | C2ST obs 1-%d (ours) | per observation |\n|---|---|---|---|\n", nobs);
     for (it = 0; it < 4; it++) {
         const task_t *t = &tasks[it];
+        if (only) { /* whole comma-separated names only: "slcp" must not match "slcp2" */
+            const char *p = only;
+            size_t len = strlen(t->name);
+            int hit = 0;
+            while (p && *p && !hit) {
+                hit = !strncmp(p, t->name, len) && (p[len] == ',' || p[len] == '\0');
+                p = strchr(p, ',');
+                if (p) p++;
+            }
+            if (!hit) continue;
+        }
         for (ib = 0; ib < nb; ib++) {
             long n = budgets[ib], r;
             float *th = (float *)malloc(sizeof(float) * (size_t)n * t->d), *x = (float *)malloc(sizeof(float) * (size_t)n * t->l);
