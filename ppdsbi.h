@@ -15176,6 +15176,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: init of walker %d parameter %d is %g", k / D, k % D,
                                md.init[k]);
     nt = md.n_threads;
+    (void)nt;                  /* read only by the OpenMP pragmas */
     ch->d = D; ch->n_walkers = W; ch->thin = md.thin; ch->n_steps = md.n_steps; ch->n_burn = md.n_burn;
     ch->n_kept = md.n_steps / md.thin; ch->tau_factor = md.tau_factor;
     pos = (double *)ppd_malloc(al, sizeof(double) * (size_t)W * D);
