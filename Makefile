@@ -88,12 +88,18 @@ $(ANALYSIS): build/%: tools/%.c ppdsbi.h | build
 # them): at -O0 in build/check/, which takes a third of the CPU time of -O2,
 # with the same warnings. `make examples` builds the optimised ones in build/.
 CHECKS := $(patsubst examples/%.c,build/check/%,$(wildcard examples/*.c)) \
-          $(patsubst build/%,build/check/%,$(ANALYSIS)) build/check/embed
+          $(patsubst build/%,build/check/%,$(ANALYSIS)) build/check/embed build/check/noomp
 CHECKOPT := -O0 $(DET) $(OMP)
 checks: $(CHECKS)
 build/check/embed: examples/embed.cpp ppdsbi.h | build
 	@mkdir -p build/check
 	$(CXX) $(CXXWARN) $(CHECKOPT) -o $@ $< $(LIBS)
+# without OpenMP the pragmas vanish: what only they read must not warn (make OMP=)
+build/check/noomp: ppdsbi.h | build
+	@mkdir -p build/check
+	printf '#define PPDSBI_IMPLEMENTATION\n#include "ppdsbi.h"\n' | $(CC) $(CSTD) $(WARN) -fsyntax-only -I. -x c -
+	printf '#define PPDSBI_IMPLEMENTATION\n#include "ppdsbi.h"\n' | $(CXX) $(CXXWARN) -fsyntax-only -I. -x c++ -
+	@touch $@
 build/check/%: examples/%.c ppdsbi.h | build
 	@mkdir -p build/check
 	$(CC) $(CSTD) $(WARN) $(CHECKOPT) -o $@ $< $(LIBS)
