@@ -1,93 +1,279 @@
 /* npe_vs_mcmc: the neural posterior against the exact one on noisy spectra.
    Observation model: x = f(theta) + N(0, sigma^2) per bin, sigma fixed (in
-   continuum units), f = the built-in simulator. Then the likelihood is
-   explicit and the affine-invariant sampler (ppd_mcmc_run on
+   continuum units), f = the built-in simulator on 1000 bins. Then the
+   likelihood is explicit and the affine-invariant sampler (ppd_mcmc_run on
    ppd_spec_log_post) gives the true posterior of each test spectrum; the NPE
    (encoder + MAF trained on noisy simulations, the demo's recipe) is scored
-   against it by C2ST (0.5 = indistinguishable).
-     1. simulate N_train spectra (prior, seed 1), add noise;
-     2. train as `ppdsbi demo` does (encoder 16/32/64, 25 epochs, flow patience 5);
-     3. test spectra: fresh prior draws whose S/N = peak(f - 1)/sigma lies in
-        [30, 100], noise added; per spectrum: NPE samples (truncated to the
-        prior box), MCMC started from NPE samples, C2ST(MCMC, NPE);
-     4. one table row per spectrum on stdout (and OUT/npe_vs_mcmc.md).
-   Usage: build/npe_vs_mcmc [--quick] [N_train] [n_spec] [mcmc_steps] [walkers] [threads] [sigma]
-   (defaults 3000 10 3000 36 2 0.01; --quick: 300 2 200 20 1 for a smoke run). */
+   against it by C2ST (0.5 = indistinguishable), at several training budgets.
+     1. simulate max(budgets) training spectra (prior, seed 1; row i is
+        stream i, so a smaller budget is a prefix), add noise (one stream in
+        row order: the prefix property holds for the noise too);
+     2. per budget: train as `ppdsbi demo` does (encoder 16/32/64, 25 epochs,
+        flow patience 5);
+     3. test spectra: fresh prior draws whose noise-free S/N = peak(f - 1)/sigma
+        lies in [30, 100], noise added;
+     4. per spectrum, one reference chain (independent of the budgets): walkers
+        start at the best NPE samples (budget 1) by the exact log posterior,
+        a burn-in, walkers left far below the best are moved onto good ones,
+        a second burn-in, then chunks of steps until the kept steps are at
+        least 50 integrated autocorrelation times (or --max-steps);
+     5. C2ST of 2000 chain rows (evenly spaced) vs 2000 NPE samples per budget,
+        and the diagnostics that tell a narrow true posterior from a model
+        mismatch: chi^2/dof at the true theta, at the best chain sample and at
+        NPE samples; NPE/MCMC std per parameter; the fraction of chain rows
+        inside the NPE's 90% highest-density region (by NPE log q).
+   With --dir DIR the training set, models (npe_N.ppd) and chains
+   (chain_K.npy) are kept there and reused, so budgets and spectra can be run
+   by separate processes and the table redone cheaply.
+   Usage: build/npe_vs_mcmc [--quick] [--budgets N1,N2,..] [--spectra K]
+     [--first K0] [--walkers W] [--burn B] [--chunk C] [--max-steps S]
+     [--threads T] [--sigma s] [--dir DIR] [--train-only]
+   (defaults 3000, 10 spectra from the first, W 24, B 1000, C 1000, S 12000,
+   T 1, sigma 0.01; --quick: budget 300, 2 spectra, tiny chains, a smoke run). */
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
 #include <stdlib.h>
 #include <time.h>
 
-enum { D = PPD_NPARAM, BINS = 1000 };
+enum { D = PPD_NPARAM, BINS = 1000, NB_MAX = 8, NC = 2000, NPE_N = 2000, WMAX = 200 };
 
 static double now_s(void) { return (double)clock() / CLOCKS_PER_SEC; }
 
+static int file_exists(const char *p) {
+    FILE *f = fopen(p, "rb");
+    if (f) fclose(f);
+    return f != NULL;
+}
+
+static int cmp_float(const void *a, const void *b) {
+    float x = *(const float *)a, y = *(const float *)b;
+    return (x > y) - (x < y);
+}
+
+static double chi2_of(ppd_spec_post *sp, const double *th) {
+    double lp, lpr;
+    if (ppd_spec_log_post(sp, th, D, &lp, NULL) != PPD_OK || !(lp > -INFINITY)) return INFINITY;
+    if (ppd_prior_log_prob(th, &lpr, NULL) != PPD_OK) return INFINITY;
+    return -2.0 * (lp - lpr);
+}
+
+/* max tau over parameters of chain (n, W, D); INFINITY when undefined */
+static double tau_max_of(const double *chain, long n, int W, double *tau) {
+    double tm = 0.0;
+    int j;
+    for (j = 0; j < D; j++) {
+        if (ppd_mcmc_autocorr_time(chain, n, W, D, j, 5.0, &tau[j], NULL, NULL) != PPD_OK || !isfinite(tau[j])) return INFINITY;
+        if (tau[j] > tm) tm = tau[j];
+    }
+    return tm;
+}
+
+/* the chain judged as emcee's docs advise: the first third of the kept
+   steps is more burn-in (a start that is still drifting makes tau grow with
+   n), tau and the samples come from the rest; converged iff n >= 50 tau_max */
+typedef struct { long n_all, skip, n; double tau_max, tau[D], acc, cpu; int converged; } chain_info;
+static void judge(const double *chain, long n_all, int W, chain_info *ci) {
+    ci->n_all = n_all; ci->skip = n_all / 3; ci->n = n_all - ci->skip;
+    ci->tau_max = tau_max_of(chain + (size_t)ci->skip * W * D, ci->n, W, ci->tau);
+    ci->converged = (double)ci->n >= 50.0 * ci->tau_max;
+}
+
+/* the reference chain of one spectrum -> *out (n, W, D), malloc'ed */
+static int run_chain(ppd_spec_post *sps, void **users, int threads, const float *npe, int n_npe, int W, long burn,
+                     long chunk, long max_steps, uint64_t seed, const char *part, double **out, chain_info *ci) {
+    double *init = (double *)malloc(sizeof(double) * (size_t)W * D), *lps = (double *)malloc(sizeof(double) * (size_t)n_npe);
+    double *buf = (double *)malloc(sizeof(double) * (size_t)(max_steps + chunk) * W * D), t0 = now_s(), acc_sum = 0;
+    double spread[D];
+    ppd_rng jr;
+    int *idx = (int *)malloc(sizeof(int) * (size_t)n_npe), w, s, j, nacc_chunks = 0, stage;
+    long n = 0;
+    ppd_err err;
+    ppd_mcmc ch;
+    ppd_mcmc_desc mc;
+    if (!init || !lps || !buf || !idx) { fprintf(stderr, "out of memory\n"); return 1; }
+    ppd_rng_seed(&jr, seed, 7);
+    /* walkers: the W best NPE samples by the exact log posterior */
+    for (s = 0; s < n_npe; s++) {
+        double th[D];
+        for (j = 0; j < D; j++) th[j] = npe[s * D + j];
+        if (ppd_spec_log_post(&sps[0], th, D, &lps[s], &err) != PPD_OK) lps[s] = -INFINITY;
+        idx[s] = s;
+    }
+    for (w = 0; w < W; w++) {   /* partial selection sort: W << n_npe */
+        int b = w;
+        for (s = w + 1; s < n_npe; s++) if (lps[idx[s]] > lps[idx[b]]) b = s;
+        j = idx[w]; idx[w] = idx[b]; idx[b] = j;
+        if (!(lps[idx[w]] > -INFINITY)) { fprintf(stderr, "only %d NPE samples with a finite likelihood\n", w); return 1; }
+        for (j = 0; j < D; j++) init[w * D + j] = npe[idx[w] * D + j];
+    }
+    /* stage 0, 1: burn-in (half each), walkers stuck far below the best
+       moved onto good ones in between; stage 2: kept chunks */
+    for (stage = 0;; stage++) {
+        long ns = stage < 2 ? (burn / 2 > 10 ? burn / 2 : 10) : chunk;
+        memset(&mc, 0, sizeof mc);
+        mc.d = D; mc.n_walkers = W; mc.n_steps = ns; mc.n_burn = -1; mc.init = init; mc.logp = ppd_spec_log_post;
+        mc.user_per_thread = users; mc.n_threads = threads; mc.seed = seed * 1000 + (uint64_t)stage;
+        if (ppd_mcmc_run(&ch, &mc, &err)) { fprintf(stderr, "mcmc: %s\n", err.msg); return 1; }
+        memcpy(init, ch.chain + (size_t)(ch.n_kept - 1) * W * D, sizeof(double) * (size_t)W * D);
+        if (stage == 0) {
+            const double *lpl = ch.logp + (size_t)(ch.n_kept - 1) * W;
+            double best = -INFINITY;
+            int good = 0, moved = 0;
+            for (w = 0; w < W; w++) if (lpl[w] > best) best = lpl[w];
+            /* posterior draws lie within ~ d/2 + a few sqrt(d/2) of the mode in log p */
+            for (w = 0; w < W; w++) if (lpl[w] > best - 20.0) idx[good++] = w;
+            for (j = 0; j < D; j++) {   /* the good walkers' spread: jitter scale for the moved ones */
+                double s1 = 0, s2 = 0;
+                for (s = 0; s < good; s++) s1 += init[idx[s] * D + j];
+                s1 /= good;
+                for (s = 0; s < good; s++) s2 += (init[idx[s] * D + j] - s1) * (init[idx[s] * D + j] - s1);
+                spread[j] = good > 1 ? 0.1 * sqrt(s2 / good) : 0.0;
+                if (!(spread[j] > 0)) spread[j] = 1e-4 * (ppd_param(j)->hi - ppd_param(j)->lo);
+            }
+            for (w = 0; w < W; w++)
+                if (!(lpl[w] > best - 20.0)) {
+                    const double *g = init + idx[(w * 7) % good] * D;
+                    double th[D], lp = -INFINITY;
+                    int tries;
+                    for (tries = 0; tries < 100 && !(lp > -INFINITY); tries++) {
+                        for (j = 0; j < D; j++) th[j] = g[j] + spread[j] * ppd_rng_normal(&jr);
+                        if (ppd_spec_log_post(&sps[0], th, D, &lp, &err) != PPD_OK) lp = -INFINITY;
+                    }
+                    if (lp > -INFINITY) { memcpy(init + w * D, th, sizeof th); moved++; }
+                }
+            fprintf(stderr, "  burn-in 1: %ld steps, acceptance %.3f, %d walkers moved\n", ns, ch.acceptance, moved);
+        }
+        if (stage >= 2) {
+            memcpy(buf + (size_t)n * W * D, ch.chain, sizeof(double) * (size_t)ns * W * D);
+            n += ns;
+            acc_sum += ch.acceptance; nacc_chunks++;
+        }
+        ppd_mcmc_free(&ch);
+        if (stage >= 2) {
+            judge(buf, n, W, ci);
+            fprintf(stderr, "  kept %ld steps: last %ld: tau_max %.1f, n/tau %.1f (%.0f CPU-s)\n", n, ci->n, ci->tau_max,
+                    ci->n / ci->tau_max, now_s() - t0);
+            if (part) {   /* the chain so far, for a run cut short */
+                size_t sh[3];
+                sh[0] = (size_t)n; sh[1] = (size_t)W; sh[2] = D;
+                if (ppd_npy_save_f64(part, buf, 3, sh, &err)) fprintf(stderr, "%s: %s\n", part, err.msg);
+            }
+            if (ci->converged || n >= max_steps) break;
+        }
+    }
+    ci->acc = acc_sum / nacc_chunks; ci->cpu = now_s() - t0;
+    *out = buf;
+    free(init); free(lps); free(idx);
+    return 0;
+}
+
 int main(int argc, char **argv) {
-    int quick = argc > 1 && !strcmp(argv[1], "--quick"), a0 = quick ? 2 : 1;
-    long ntrain = quick ? 300 : 3000;
-    int nspec = quick ? 2 : 10, walkers = quick ? 20 : 36, threads = quick ? 1 : 2, k, j, i;
-    long steps = quick ? 200 : 3000;
-    double sigma = 0.01;
-    float *theta, *x, *th_t, *x_t, *smp, *ref;
+    long budgets[NB_MAX], nmax = 0, burn = 1000, chunk = 1000, max_steps = 12000;
+    int nb = 0, nspec = 10, first = 1, walkers = 24, threads = 1, train_only = 0, quick = 0, a, k, j, i, ib;
+    double sigma = 0.01, c2_sum[NB_MAX] = { 0 };
+    const char *dir = NULL;
+    char path[1024];
+    float *theta = NULL, *x = NULL, *th_t, *x_t, *smp, *ref, *xs, *lq;
     ppd_model m;
     ppd_model_desc md;
-    ppd_dataset ds;
-    ppd_sbi_desc sd;
-    ppd_sbi_model post;
-    ppd_sbi_report rep;
+    ppd_sbi_model post[NB_MAX];
     ppd_rng rng;
     ppd_err err;
     ppd_sim_work *works;
     ppd_spec_post *sps;
     void **users;
-    float *xs;
-    double c2_sum = 0, t0;
-    int n_done = 0, n_conv = 0, ntest = 4000;
-    FILE *md_out;
-    if (argc > a0) ntrain = atol(argv[a0]);
-    if (argc > a0 + 1) nspec = atoi(argv[a0 + 1]);
-    if (argc > a0 + 2) steps = atol(argv[a0 + 2]);
-    if (argc > a0 + 3) walkers = atoi(argv[a0 + 3]);
-    if (argc > a0 + 4) threads = atoi(argv[a0 + 4]);
-    if (argc > a0 + 5) sigma = atof(argv[a0 + 5]);
-    if (ntrain < 100 || nspec < 1 || steps < 20 || walkers < 18 || walkers % 2 || threads < 1 || !(sigma > 0)) {
+    int n_done = 0, n_conv = 0, ntest = 4000, n_seen = 0;
+    FILE *md_out = NULL;
+    for (a = 1; a < argc; a++) {
+        const char *o = argv[a], *v = a + 1 < argc ? argv[a + 1] : NULL;
+        if (!strcmp(o, "--quick")) { quick = 1; continue; }
+        if (!strcmp(o, "--train-only")) { train_only = 1; continue; }
+        if (!v) { fprintf(stderr, "npe_vs_mcmc: %s needs a value\n", o); return 1; }
+        a++;
+        if (!strcmp(o, "--budgets")) {
+            const char *p = v;
+            while (p && *p && nb < NB_MAX) { budgets[nb++] = atol(p); p = strchr(p, ','); if (p) p++; }
+        } else if (!strcmp(o, "--spectra")) nspec = atoi(v);
+        else if (!strcmp(o, "--first")) first = atoi(v);
+        else if (!strcmp(o, "--walkers")) walkers = atoi(v);
+        else if (!strcmp(o, "--burn")) burn = atol(v);
+        else if (!strcmp(o, "--chunk")) chunk = atol(v);
+        else if (!strcmp(o, "--max-steps")) max_steps = atol(v);
+        else if (!strcmp(o, "--threads")) threads = atoi(v);
+        else if (!strcmp(o, "--sigma")) sigma = atof(v);
+        else if (!strcmp(o, "--dir")) dir = v;
+        else { fprintf(stderr, "npe_vs_mcmc: unknown option %s\n", o); return 1; }
+    }
+    if (quick) {
+        if (!nb) budgets[nb++] = 300;
+        nspec = 2; burn = 40; chunk = 40; max_steps = 80; walkers = 18;
+    }
+    if (!nb) budgets[nb++] = 3000;
+    for (ib = 0; ib < nb; ib++) {
+        if (budgets[ib] < 100) { fprintf(stderr, "npe_vs_mcmc: budget %ld < 100\n", budgets[ib]); return 1; }
+        if (budgets[ib] > nmax) nmax = budgets[ib];
+    }
+    if (nspec < 1 || first < 1 || walkers < 2 * D || walkers % 2 || walkers > WMAX || burn < 0 || chunk < 20 ||
+        max_steps < chunk || threads < 1 || !(sigma > 0)) {
         fprintf(stderr, "npe_vs_mcmc: bad arguments\n"); return 1;
     }
     memset(&md, 0, sizeof md);
     md.line.n_bins = BINS;
     if (ppd_model_init(&m, &md, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
-    theta = (float *)malloc(sizeof(float) * (size_t)ntrain * D);
-    x = (float *)malloc(sizeof(float) * (size_t)ntrain * BINS);
     th_t = (float *)malloc(sizeof(float) * (size_t)ntest * D);
     x_t = (float *)malloc(sizeof(float) * (size_t)ntest * BINS);
-    smp = (float *)malloc(sizeof(float) * 10000 * D);
-    ref = (float *)malloc(sizeof(float) * 10000 * D);
+    smp = (float *)malloc(sizeof(float) * (size_t)NPE_N * D * nb);
+    ref = (float *)malloc(sizeof(float) * NC * D);
+    lq = (float *)malloc(sizeof(float) * (NC + NPE_N));
     works = (ppd_sim_work *)calloc((size_t)threads, sizeof *works);
     sps = (ppd_spec_post *)calloc((size_t)threads, sizeof *sps);
     users = (void **)calloc((size_t)threads, sizeof *users);
     xs = (float *)malloc(sizeof(float) * BINS * (size_t)threads);
-    if (!theta || !x || !th_t || !x_t || !smp || !ref || !works || !sps || !users || !xs) { fprintf(stderr, "out of memory\n"); return 1; }
-    /* 1. training set with noise */
-    t0 = now_s();
-    if (ppd_simulate_dataset(&m, 1, 0, ntrain, threads, theta, x, NULL, NULL, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
-    ppd_rng_seed(&rng, 2, 0);
-    for (i = 0; i < (int)(ntrain * BINS); i++) x[i] += (float)(sigma * ppd_rng_normal(&rng));
-    fprintf(stderr, "simulated %ld training spectra (%.0f CPU-s)\n", ntrain, now_s() - t0);
-    /* 2. NPE, the demo's recipe */
-    ds.n = ntrain; ds.d = D; ds.l = BINS; ds.theta = theta; ds.x = x;
-    memset(&sd, 0, sizeof sd);
-    sd.seed = 1; sd.n_threads = threads;
-    sd.enc.filters[0] = 16; sd.enc.filters[1] = 32; sd.enc.filters[2] = 64;
-    sd.enc_train.epochs = quick ? 2 : 25;
-    sd.flow_train.patience = 5;
-    {
-        double lo[D], hi[D];
+    if (!th_t || !x_t || !smp || !ref || !lq || !works || !sps || !users || !xs) { fprintf(stderr, "out of memory\n"); return 1; }
+
+    /* 1-2. models: cached or trained */
+    for (ib = 0; ib < nb; ib++) {
+        ppd_sbi_desc sd;
+        ppd_sbi_report rep;
+        ppd_dataset ds;
+        double lo[D], hi[D], t0 = now_s();
+        if (dir) {
+            snprintf(path, sizeof path, "%s/npe_%ld.ppd", dir, budgets[ib]);
+            if (file_exists(path)) {
+                if (ppd_sbi_load(&post[ib], path, NULL, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
+                fprintf(stderr, "loaded %s\n", path);
+                continue;
+            }
+        }
+        if (!theta) {
+            theta = (float *)malloc(sizeof(float) * (size_t)nmax * D);
+            x = (float *)malloc(sizeof(float) * (size_t)nmax * BINS);
+            if (!theta || !x) { fprintf(stderr, "out of memory\n"); return 1; }
+            if (ppd_simulate_dataset(&m, 1, 0, nmax, threads, theta, x, NULL, NULL, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
+            ppd_rng_seed(&rng, 2, 0);
+            for (i = 0; i < (int)(nmax * BINS); i++) x[i] += (float)(sigma * ppd_rng_normal(&rng));
+            fprintf(stderr, "simulated %ld training spectra (%.0f CPU-s)\n", nmax, now_s() - t0);
+            t0 = now_s();
+        }
+        ds.n = (int)budgets[ib]; ds.d = D; ds.l = BINS; ds.theta = theta; ds.x = x;
+        memset(&sd, 0, sizeof sd);
+        sd.seed = 1; sd.n_threads = threads;
+        sd.enc.filters[0] = 16; sd.enc.filters[1] = 32; sd.enc.filters[2] = 64;
+        sd.enc_train.epochs = quick ? 2 : 25;
+        sd.flow_train.patience = 5;
         for (j = 0; j < D; j++) { lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; }
         sd.lo = lo; sd.hi = hi;
-        if (ppd_sbi_train(&post, &ds, &sd, &rep, &err)) { fprintf(stderr, "train: %s\n", err.msg); return 1; }
+        if (ppd_sbi_train(&post[ib], &ds, &sd, &rep, &err)) { fprintf(stderr, "train: %s\n", err.msg); return 1; }
+        fprintf(stderr, "trained N=%ld: encoder %d epochs, flow %d epochs, val log q %.3f (%.0f CPU-s)\n", budgets[ib],
+                rep.enc_epochs, rep.flow_epochs, rep.flow_best_val, now_s() - t0);
+        if (dir) {
+            snprintf(path, sizeof path, "%s/npe_%ld.ppd", dir, budgets[ib]);
+            if (ppd_sbi_save(&post[ib], path, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
+        }
     }
-    fprintf(stderr, "trained: encoder %d epochs, flow %d epochs, val log q %.3f (%.0f CPU-s)\n", rep.enc_epochs, rep.flow_epochs,
-            rep.flow_best_val, now_s() - t0);
+    free(theta); free(x);
+    if (train_only) { for (ib = 0; ib < nb; ib++) ppd_sbi_destroy(&post[ib]); return 0; }
+
     /* 3. test spectra */
     if (ppd_simulate_dataset(&m, 777, 0, ntest, threads, th_t, x_t, NULL, NULL, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
     for (k = 0; k < threads; k++) {
@@ -95,64 +281,155 @@ int main(int argc, char **argv) {
         sps[k].model = &m; sps[k].work = &works[k]; sps[k].sigma0 = sigma; sps[k].xs = xs + (size_t)k * BINS;
         users[k] = &sps[k];
     }
-    md_out = fopen("npe_vs_mcmc.md", "w");
-    printf("| # | S/N | NPE acceptance | MCMC acceptance | n/tau_max | converged | C2ST |\n|---|---|---|---|---|---|---|\n");
-    if (md_out) fprintf(md_out, "N_train %ld, sigma %g, %d walkers x %ld steps (+%ld burn-in)\n\n| # | S/N | C2ST | n/tau | converged |\n|---|---|---|---|---|\n",
-                        ntrain, sigma, walkers, steps, steps / 2);
+    if (dir) { snprintf(path, sizeof path, "%s/npe_vs_mcmc.md", dir); md_out = fopen(path, "a"); }
+    printf("| # | S/N | acceptance | n/tau_max | chi2/dof true, best, NPE median | C2ST (budgets");
+    for (ib = 0; ib < nb; ib++) printf(" %ld", budgets[ib]);
+    printf(") | NPE/MCMC std (geo. mean; last budget) | chain in NPE 90%% HDR (last budget) |\n|---|---|---|---|---|---|---|---|\n");
     ppd_rng_seed(&rng, 3, 0);
     for (i = 0; i < ntest && n_done < nspec; i++) {
         float *xo = x_t + (size_t)i * BINS, pk = 0;
-        double snr, init[D * 200], acc, c2;
-        ppd_mcmc_desc mc;
-        ppd_mcmc ch;
-        ppd_flow_sample_info info;
-        int w, s, nref;
+        double snr, c2[NB_MAX], th_true[D], chi2_true, chi2_best = INFINITY, chi2_npe, *chain = NULL, mu[D], sd_m[D], ratio = 0;
+        double frac_in = 0, zmax = 0;
+        float cq[64], thr;
+        chain_info ci;
+        long nrows, s;
+        int spec_no;
         for (j = 0; j < BINS; j++) if (xo[j] - 1.0f > pk) pk = xo[j] - 1.0f;
         snr = pk / sigma;
         if (snr < 30 || snr > 100) continue;
         for (j = 0; j < BINS; j++) xo[j] += (float)(sigma * ppd_rng_normal(&rng));
+        spec_no = ++n_seen;
+        if (spec_no < first) continue;
         for (k = 0; k < threads; k++) sps[k].x = xo;
-        post.truncate = 0;
-        if (ppd_sbi_posterior_sample(&post, xo, 10000, &rng, smp, NULL, &info, 1, &err)) { fprintf(stderr, "sample: %s\n", err.msg); return 1; }
-        /* walkers start at NPE samples with a finite log posterior */
-        for (w = 0, s = 0; w < walkers && s < 10000; s++) {
-            double th[D], lp;
-            for (j = 0; j < D; j++) th[j] = smp[s * D + j];
-            if (ppd_spec_log_post(&sps[0], th, D, &lp, &err) == PPD_OK && lp > -INFINITY) { memcpy(init + w * D, th, sizeof th); w++; }
+        for (j = 0; j < D; j++) th_true[j] = th_t[(size_t)i * D + j];
+        for (ib = 0; ib < nb; ib++) {
+            ppd_rng r2;
+            ppd_rng_seed(&r2, 4000 + (uint64_t)spec_no, (uint64_t)budgets[ib]);
+            post[ib].truncate = 0;
+            if (ppd_sbi_posterior_sample(&post[ib], xo, NPE_N, &r2, smp + (size_t)ib * NPE_N * D, NULL, NULL, threads, &err)) {
+                fprintf(stderr, "sample: %s\n", err.msg); return 1;
+            }
         }
-        if (w < walkers) { fprintf(stderr, "spectrum %d: only %d NPE samples with a finite likelihood; skipped\n", i, w); continue; }
-        memset(&mc, 0, sizeof mc);
-        mc.d = D; mc.n_walkers = walkers; mc.n_steps = steps; mc.init = init; mc.logp = ppd_spec_log_post;
-        mc.user_per_thread = users; mc.n_threads = threads; mc.seed = 100 + (uint64_t)i;
-        mc.thin = steps * walkers > 2000 ? (int)((steps * walkers + 1999) / 2000) : 1;
-        mc.logger.progress = NULL;
-        t0 = now_s();
-        if (ppd_mcmc_run(&ch, &mc, &err)) { fprintf(stderr, "mcmc: %s\n", err.msg); return 1; }
-        nref = (int)(ch.n_kept * walkers);
-        if (nref > 2000) nref = 2000;     /* the last 2000 kept rows; C2ST 2000 vs 2000 */
-        for (s = 0; s < nref * D; s++) ref[s] = (float)ch.chain[s + (size_t)(ch.n_kept * walkers - nref) * D];
-        {
+        /* 4. the reference chain: cached or run (started from budget 1's NPE) */
+        snprintf(path, sizeof path, "%s/chain_%d.npy", dir ? dir : ".", spec_no);
+        if (dir && file_exists(path)) {
+            ppd_array arr;
+            if (ppd_npy_load(path, &arr, NULL, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
+            if (arr.ndim != 3 || (int)arr.shape[1] < 2 * D || arr.shape[2] != D) { fprintf(stderr, "%s: bad shape\n", path); return 1; }
+            walkers = (int)arr.shape[1];
+            chain = (double *)malloc(sizeof(double) * arr.size);
+            if (!chain) { fprintf(stderr, "out of memory\n"); return 1; }
+            for (s = 0; s < (long)arr.size; s++) chain[s] = arr.data[s];
+            ppd_array_free(&arr, NULL);
+            judge(chain, (long)arr.shape[0], walkers, &ci);
+            ci.cpu = 0;
+            ci.acc = NAN;   /* in the run's log */
+            snprintf(path, sizeof path, "%s/chain_%d.acc", dir, spec_no);
+            { FILE *f = fopen(path, "r"); if (f) { if (fscanf(f, "%lf", &ci.acc) != 1) ci.acc = NAN; fclose(f); } }
+            fprintf(stderr, "spectrum %d: loaded chain (%ld steps x %d walkers)\n", spec_no, ci.n_all, walkers);
+        } else {
+            size_t sh[3];
+            char part[1100];
+            snprintf(part, sizeof part, "%s/chain_%d.part.npy", dir ? dir : ".", spec_no);
+            fprintf(stderr, "spectrum %d (test row %d, S/N %.0f): MCMC\n", spec_no, i, snr);
+            if (run_chain(sps, users, threads, smp, NPE_N, walkers, burn, chunk, max_steps, 100 + (uint64_t)spec_no,
+                          dir ? part : NULL, &chain, &ci))
+                return 1;
+            if (dir) {
+                FILE *f;
+                sh[0] = (size_t)ci.n_all; sh[1] = (size_t)walkers; sh[2] = D;
+                if (ppd_npy_save_f64(path, chain, 3, sh, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
+                remove(part);
+                snprintf(path, sizeof path, "%s/chain_%d.acc", dir, spec_no);
+                if ((f = fopen(path, "w")) != NULL) { fprintf(f, "%.4f\n", ci.acc); fclose(f); }
+            }
+        }
+        memmove(chain, chain + (size_t)ci.skip * walkers * D, sizeof(double) * (size_t)ci.n * walkers * D);
+        nrows = ci.n * walkers;
+        for (s = 0; s < NC; s++) {
+            long r = (long)((double)s * (double)nrows / NC);
+            double th[D];
+            for (j = 0; j < D; j++) { th[j] = chain[r * D + j]; ref[s * D + j] = (float)th[j]; }
+            if (s % 10 == 0) { double c = chi2_of(&sps[0], th); if (c < chi2_best) chi2_best = c; }
+        }
+        /* best chi^2: over 200 of those rows (the chain file keeps no log p) */
+        chi2_true = chi2_of(&sps[0], th_true);
+        for (s = 0; s < 64; s++) {
+            double th[D];
+            for (j = 0; j < D; j++) th[j] = smp[s * D + j];
+            cq[s] = (float)chi2_of(&sps[0], th);
+        }
+        qsort(cq, 64, sizeof(float), cmp_float);
+        chi2_npe = 0.5 * ((double)cq[31] + cq[32]);
+        for (j = 0; j < D; j++) {
+            double s1 = 0, s2 = 0;
+            for (s = 0; s < nrows; s++) s1 += chain[s * D + j];
+            mu[j] = s1 / nrows;
+            for (s = 0; s < nrows; s++) s2 += (chain[s * D + j] - mu[j]) * (chain[s * D + j] - mu[j]);
+            sd_m[j] = sqrt(s2 / nrows);
+            if (fabs(th_true[j] - mu[j]) / sd_m[j] > zmax) zmax = fabs(th_true[j] - mu[j]) / sd_m[j];
+        }
+        for (ib = 0; ib < nb; ib++) {
             ppd_c2st_desc cd;
             memset(&cd, 0, sizeof cd);
             cd.seed = 1;
             cd.max_epochs = quick ? 20 : 100;
-            if (ppd_c2st(ref, nref, smp, nref, D, &cd, &c2, NULL, &err)) { fprintf(stderr, "c2st: %s\n", err.msg); return 1; }
+            if (ppd_c2st(ref, NC, smp + (size_t)ib * NPE_N * D, NPE_N, D, &cd, &c2[ib], NULL, &err)) {
+                fprintf(stderr, "c2st: %s\n", err.msg); return 1;
+            }
+            c2_sum[ib] += c2[ib];
         }
-        acc = ch.acceptance;
-        printf("| %d | %.0f | %.3f | %.3f | %.1f | %s | %.3f |\n", n_done + 1, snr, info.acceptance, acc, (double)steps / ch.tau_max,
-               ch.converged ? "yes" : "no", c2);
+        {   /* width and overlap against the last (largest) budget */
+            const float *sb = smp + (size_t)(nb - 1) * NPE_N * D;
+            double lr = 0;
+            for (j = 0; j < D; j++) {
+                double s1 = 0, s2 = 0, sdn;
+                for (s = 0; s < NPE_N; s++) s1 += sb[s * D + j];
+                s1 /= NPE_N;
+                for (s = 0; s < NPE_N; s++) s2 += (sb[s * D + j] - s1) * (sb[s * D + j] - s1);
+                sdn = sqrt(s2 / NPE_N);
+                lr += log(sdn / sd_m[j]);
+                fprintf(stderr, "  %-8s MCMC %.4g +- %.3g (truth %.4g, z %.1f)  NPE(N=%ld) %.4g +- %.3g  ratio %.1f\n",
+                        ppd_param(j)->name, mu[j], sd_m[j], th_true[j], (th_true[j] - mu[j]) / sd_m[j], budgets[nb - 1],
+                        s1, sdn, sdn / sd_m[j]);
+            }
+            ratio = exp(lr / D);
+            if (ppd_sbi_log_prob(&post[nb - 1], xo, NPE_N, sb, lq, threads, &err) ||
+                ppd_sbi_log_prob(&post[nb - 1], xo, NC, ref, lq + NPE_N, threads, &err)) {
+                fprintf(stderr, "log_prob: %s\n", err.msg); return 1;
+            }
+            qsort(lq, NPE_N, sizeof(float), cmp_float);
+            thr = lq[NPE_N / 10];
+            for (s = 0; s < NC; s++) frac_in += lq[NPE_N + s] >= thr;
+            frac_in /= NC;
+        }
+        n_done++; n_conv += ci.converged;
+        printf("| %d | %.0f | %.3f | %.1f | %.2f %.2f %.2f |", spec_no, snr, ci.acc, ci.n / ci.tau_max, chi2_true / BINS,
+               chi2_best / BINS, chi2_npe / BINS);
+        for (ib = 0; ib < nb; ib++) printf(" %.3f", c2[ib]);
+        printf(" | %.1f | %.2f |\n", ratio, frac_in);
         fflush(stdout);
-        if (md_out) { fprintf(md_out, "| %d | %.0f | %.3f | %.1f | %s |\n", n_done + 1, snr, c2, (double)steps / ch.tau_max, ch.converged ? "yes" : "no"); fflush(md_out); }
-        fprintf(stderr, "spectrum %d (row %d): MCMC %.0f CPU-s, tau_max %.0f steps, %ld evals; C2ST %.3f\n", n_done + 1, i,
-                now_s() - t0, ch.tau_max, ch.n_evals, c2);
-        c2_sum += c2; n_done++; n_conv += ch.converged;
-        ppd_mcmc_free(&ch);
+        if (md_out) {
+            fprintf(md_out, "spec %d snr %.0f steps %ld used %ld walkers %d tau_max %.1f n/tau %.1f acc %.3f conv %d "
+                    "chi2dof %.4f %.4f %.4f zmax %.2f ratio %.2f in90 %.3f", spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
+                    ci.n / ci.tau_max, ci.acc,
+                    ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe / BINS, zmax, ratio, frac_in);
+            for (ib = 0; ib < nb; ib++) fprintf(md_out, " c2st_%ld %.4f", budgets[ib], c2[ib]);
+            fprintf(md_out, " tau");
+            for (j = 0; j < D; j++) fprintf(md_out, " %.0f", ci.tau[j]);
+            fprintf(md_out, "\n");
+            fflush(md_out);
+        }
+        fprintf(stderr, "spectrum %d: %ld steps x %d walkers, tau_max %.1f, n/tau %.1f, acceptance %.3f, %.0f CPU-s, "
+                "truth max |z| %.1f\n", spec_no, ci.n, walkers, ci.tau_max, ci.n / ci.tau_max, ci.acc, ci.cpu, zmax);
+        free(chain);
     }
-    printf("mean C2ST %.3f over %d spectra (%d chains converged by n >= 50 tau), N_train %ld\n", n_done ? c2_sum / n_done : NAN,
-           n_done, n_conv, ntrain);
-    if (md_out) { fprintf(md_out, "\nmean C2ST %.3f over %d spectra\n", n_done ? c2_sum / n_done : NAN, n_done); fclose(md_out); }
+    printf("mean C2ST over %d spectra (%d chains with n >= 50 tau):", n_done, n_conv);
+    for (ib = 0; ib < nb; ib++) printf(" N=%ld %.3f", budgets[ib], n_done ? c2_sum[ib] / n_done : NAN);
+    printf("\n");
+    if (md_out) fclose(md_out);
     for (k = 0; k < threads; k++) ppd_sim_work_free(&works[k]);
-    ppd_sbi_destroy(&post);
-    free(theta); free(x); free(th_t); free(x_t); free(smp); free(ref); free(works); free(sps); free(users); free(xs);
+    for (ib = 0; ib < nb; ib++) ppd_sbi_destroy(&post[ib]);
+    free(th_t); free(x_t); free(smp); free(ref); free(lq); free(works); free(sps); free(users); free(xs);
     return 0;
 }
