@@ -289,7 +289,8 @@ int main(int argc, char **argv) {
     for (i = 0; i < ntest && n_done < nspec; i++) {
         float *xo = x_t + (size_t)i * BINS, pk = 0;
         double snr, c2[NB_MAX], th_true[D], chi2_true, chi2_best = INFINITY, chi2_npe, *chain = NULL, mu[D], sd_m[D], ratio = 0;
-        double frac_in = 0, zmax = 0;
+        double frac_in = 0, zmax = 0, dmax = 0;
+        float xclean[BINS];
         float cq[64], thr;
         chain_info ci;
         long nrows, s;
@@ -297,6 +298,7 @@ int main(int argc, char **argv) {
         for (j = 0; j < BINS; j++) if (xo[j] - 1.0f > pk) pk = xo[j] - 1.0f;
         snr = pk / sigma;
         if (snr < 30 || snr > 100) continue;
+        memcpy(xclean, xo, sizeof xclean);
         for (j = 0; j < BINS; j++) xo[j] += (float)(sigma * ppd_rng_normal(&rng));
         spec_no = ++n_seen;
         if (spec_no < first) continue;
@@ -320,8 +322,9 @@ int main(int argc, char **argv) {
             chain = (double *)malloc(sizeof(double) * arr.size);
             if (!chain) { fprintf(stderr, "out of memory\n"); return 1; }
             for (s = 0; s < (long)arr.size; s++) chain[s] = arr.data[s];
-            ppd_array_free(&arr, NULL);
-            judge(chain, (long)arr.shape[0], walkers, &ci);
+            s = (long)arr.shape[0];
+            ppd_array_free(&arr, NULL);   /* clears arr */
+            judge(chain, s, walkers, &ci);
             ci.cpu = 0;
             ci.acc = NAN;   /* in the run's log */
             snprintf(path, sizeof path, "%s/chain_%d.acc", dir, spec_no);
@@ -354,6 +357,8 @@ int main(int argc, char **argv) {
         }
         /* best chi^2: over 200 of those rows (the chain file keeps no log p) */
         chi2_true = chi2_of(&sps[0], th_true);
+        /* the likelihood's f(theta_true) (float theta as stored) against the test spectrum before noise */
+        for (j = 0; j < BINS; j++) if (fabs((double)sps[0].xs[j] - xclean[j]) > dmax) dmax = fabs((double)sps[0].xs[j] - xclean[j]);
         for (s = 0; s < 64; s++) {
             double th[D];
             for (j = 0; j < D; j++) th[j] = smp[s * D + j];
@@ -411,9 +416,9 @@ int main(int argc, char **argv) {
         fflush(stdout);
         if (md_out) {
             fprintf(md_out, "spec %d snr %.0f steps %ld used %ld walkers %d tau_max %.1f n/tau %.1f acc %.3f conv %d "
-                    "chi2dof %.4f %.4f %.4f zmax %.2f ratio %.2f in90 %.3f", spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
+                    "chi2dof %.4f %.4f %.4f zmax %.2f fdiff %.2g ratio %.2f in90 %.3f", spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
                     ci.n / ci.tau_max, ci.acc,
-                    ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe / BINS, zmax, ratio, frac_in);
+                    ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe / BINS, zmax, dmax / sigma, ratio, frac_in);
             for (ib = 0; ib < nb; ib++) fprintf(md_out, " c2st_%ld %.4f", budgets[ib], c2[ib]);
             fprintf(md_out, " tau");
             for (j = 0; j < D; j++) fprintf(md_out, " %.0f", ci.tau[j]);
@@ -421,7 +426,8 @@ int main(int argc, char **argv) {
             fflush(md_out);
         }
         fprintf(stderr, "spectrum %d: %ld steps x %d walkers, tau_max %.1f, n/tau %.1f, acceptance %.3f, %.0f CPU-s, "
-                "truth max |z| %.1f\n", spec_no, ci.n, walkers, ci.tau_max, ci.n / ci.tau_max, ci.acc, ci.cpu, zmax);
+                "truth max |z| %.1f, max |f(theta_true) - x_clean| = %.2g sigma\n", spec_no, ci.n, walkers, ci.tau_max,
+                ci.n / ci.tau_max, ci.acc, ci.cpu, zmax, dmax / sigma);
         free(chain);
     }
     printf("mean C2ST over %d spectra (%d chains with n >= 50 tau):", n_done, n_conv);
