@@ -282,13 +282,13 @@ int main(int argc, char **argv) {
         users[k] = &sps[k];
     }
     if (dir) { snprintf(path, sizeof path, "%s/npe_vs_mcmc.md", dir); md_out = fopen(path, "a"); }
-    printf("| # | S/N | acceptance | n/tau_max | chi2/dof true, best, NPE median | C2ST (budgets");
+    printf("| # | S/N | acceptance | n/tau_max | chi2/dof true, best, NPE median (first, last budget) | C2ST (budgets");
     for (ib = 0; ib < nb; ib++) printf(" %ld", budgets[ib]);
     printf(") | NPE/MCMC std (geo. mean; last budget) | chain in NPE 90%% HDR (last budget) |\n|---|---|---|---|---|---|---|---|\n");
     ppd_rng_seed(&rng, 3, 0);
     for (i = 0; i < ntest && n_done < nspec; i++) {
         float *xo = x_t + (size_t)i * BINS, pk = 0;
-        double snr, c2[NB_MAX], th_true[D], chi2_true, chi2_best = INFINITY, chi2_npe, *chain = NULL, mu[D], sd_m[D], ratio = 0;
+        double snr, c2[NB_MAX], th_true[D], chi2_true, chi2_best = INFINITY, chi2_npe[2], *chain = NULL, mu[D], sd_m[D], ratio = 0;
         double frac_in = 0, zmax = 0, dmax = 0;
         float xclean[BINS];
         float cq[64], thr;
@@ -359,13 +359,16 @@ int main(int argc, char **argv) {
         chi2_true = chi2_of(&sps[0], th_true);
         /* the likelihood's f(theta_true) (float theta as stored) against the test spectrum before noise */
         for (j = 0; j < BINS; j++) if (fabs((double)sps[0].xs[j] - xclean[j]) > dmax) dmax = fabs((double)sps[0].xs[j] - xclean[j]);
-        for (s = 0; s < 64; s++) {
-            double th[D];
-            for (j = 0; j < D; j++) th[j] = smp[s * D + j];
-            cq[s] = (float)chi2_of(&sps[0], th);
+        for (ib = 0; ib < 2; ib++) {   /* median chi^2 of 64 NPE samples, first and last budget */
+            const float *sb = smp + (size_t)(ib ? nb - 1 : 0) * NPE_N * D;
+            for (s = 0; s < 64; s++) {
+                double th[D];
+                for (j = 0; j < D; j++) th[j] = sb[s * D + j];
+                cq[s] = (float)chi2_of(&sps[0], th);
+            }
+            qsort(cq, 64, sizeof(float), cmp_float);
+            chi2_npe[ib] = 0.5 * ((double)cq[31] + cq[32]);
         }
-        qsort(cq, 64, sizeof(float), cmp_float);
-        chi2_npe = 0.5 * ((double)cq[31] + cq[32]);
         for (j = 0; j < D; j++) {
             double s1 = 0, s2 = 0;
             for (s = 0; s < nrows; s++) s1 += chain[s * D + j];
@@ -409,16 +412,17 @@ int main(int argc, char **argv) {
             frac_in /= NC;
         }
         n_done++; n_conv += ci.converged;
-        printf("| %d | %.0f | %.3f | %.1f | %.2f %.2f %.2f |", spec_no, snr, ci.acc, ci.n / ci.tau_max, chi2_true / BINS,
-               chi2_best / BINS, chi2_npe / BINS);
+        printf("| %d | %.0f | %.3f | %.1f | %.2f %.2f %.2f %.2f |", spec_no, snr, ci.acc, ci.n / ci.tau_max, chi2_true / BINS,
+               chi2_best / BINS, chi2_npe[0] / BINS, chi2_npe[1] / BINS);
         for (ib = 0; ib < nb; ib++) printf(" %.3f", c2[ib]);
         printf(" | %.1f | %.2f |\n", ratio, frac_in);
         fflush(stdout);
         if (md_out) {
             fprintf(md_out, "spec %d snr %.0f steps %ld used %ld walkers %d tau_max %.1f n/tau %.1f acc %.3f conv %d "
-                    "chi2dof %.4f %.4f %.4f zmax %.2f fdiff %.2g ratio %.2f in90 %.3f", spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
+                    "chi2dof %.4f %.4f %.4f %.4f zmax %.2f fdiff %.2g ratio %.2f in90 %.3f", spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
                     ci.n / ci.tau_max, ci.acc,
-                    ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe / BINS, zmax, dmax / sigma, ratio, frac_in);
+                    ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe[0] / BINS, chi2_npe[1] / BINS, zmax,
+                    dmax / sigma, ratio, frac_in);
             for (ib = 0; ib < nb; ib++) fprintf(md_out, " c2st_%ld %.4f", budgets[ib], c2[ib]);
             fprintf(md_out, " tau");
             for (j = 0; j < D; j++) fprintf(md_out, " %.0f", ci.tau[j]);
