@@ -52,7 +52,7 @@ static int cmp_float(const void *a, const void *b) {
 
 static double chi2_of(ppd_spec_post *sp, const double *th) {
     double lp, lpr;
-    if (ppd_spec_log_post(sp, th, D, &lp, NULL) != PPD_OK || !(lp > -INFINITY)) return INFINITY;
+    if (ppd_spec_log_post(sp, th, D, &lp, NULL) != PPD_OK || !(lp > -(double)INFINITY)) return INFINITY;
     if (ppd_prior_log_prob(th, &lpr, NULL) != PPD_OK) return INFINITY;
     return -2.0 * (lp - lpr);
 }
@@ -103,7 +103,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
         int b = w;
         for (s = w + 1; s < n_npe; s++) if (lps[idx[s]] > lps[idx[b]]) b = s;
         j = idx[w]; idx[w] = idx[b]; idx[b] = j;
-        if (!(lps[idx[w]] > -INFINITY)) { fprintf(stderr, "only %d NPE samples with a finite likelihood\n", w); return 1; }
+        if (!(lps[idx[w]] > -(double)INFINITY)) { fprintf(stderr, "only %d NPE samples with a finite likelihood\n", w); return 1; }
         for (j = 0; j < D; j++) init[w * D + j] = npe[idx[w] * D + j];
     }
     /* stage 0, 1: burn-in (half each), walkers stuck far below the best
@@ -135,11 +135,11 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
                     const double *g = init + idx[(w * 7) % good] * D;
                     double th[D], lp = -INFINITY;
                     int tries;
-                    for (tries = 0; tries < 100 && !(lp > -INFINITY); tries++) {
+                    for (tries = 0; tries < 100 && !(lp > -(double)INFINITY); tries++) {
                         for (j = 0; j < D; j++) th[j] = g[j] + spread[j] * ppd_rng_normal(&jr);
                         if (ppd_spec_log_post(&sps[0], th, D, &lp, &err) != PPD_OK) lp = -INFINITY;
                     }
-                    if (lp > -INFINITY) { memcpy(init + w * D, th, sizeof th); moved++; }
+                    if (lp > -(double)INFINITY) { memcpy(init + w * D, th, sizeof th); moved++; }
                 }
             fprintf(stderr, "  burn-in 1: %ld steps, acceptance %.3f, %d walkers moved\n", ns, ch.acceptance, moved);
         }
@@ -296,7 +296,7 @@ int main(int argc, char **argv) {
         long nrows, s;
         int spec_no;
         for (j = 0; j < BINS; j++) if (xo[j] - 1.0f > pk) pk = xo[j] - 1.0f;
-        snr = pk / sigma;
+        snr = (double)pk / sigma;
         if (snr < 30 || snr > 100) continue;
         memcpy(xclean, xo, sizeof xclean);
         for (j = 0; j < BINS; j++) xo[j] += (float)(sigma * ppd_rng_normal(&rng));
@@ -358,7 +358,7 @@ int main(int argc, char **argv) {
         /* best chi^2: over 200 of those rows (the chain file keeps no log p) */
         chi2_true = chi2_of(&sps[0], th_true);
         /* the likelihood's f(theta_true) (float theta as stored) against the test spectrum before noise */
-        for (j = 0; j < BINS; j++) if (fabs((double)sps[0].xs[j] - xclean[j]) > dmax) dmax = fabs((double)sps[0].xs[j] - xclean[j]);
+        for (j = 0; j < BINS; j++) if (fabs((double)sps[0].xs[j] - (double)xclean[j]) > dmax) dmax = fabs((double)sps[0].xs[j] - (double)xclean[j]);
         for (ib = 0; ib < 2; ib++) {   /* median chi^2 of 64 NPE samples, first and last budget */
             const float *sb = smp + (size_t)(ib ? nb - 1 : 0) * NPE_N * D;
             for (s = 0; s < 64; s++) {
@@ -367,7 +367,7 @@ int main(int argc, char **argv) {
                 cq[s] = (float)chi2_of(&sps[0], th);
             }
             qsort(cq, 64, sizeof(float), cmp_float);
-            chi2_npe[ib] = 0.5 * ((double)cq[31] + cq[32]);
+            chi2_npe[ib] = 0.5 * ((double)cq[31] + (double)cq[32]);
         }
         for (j = 0; j < D; j++) {
             double s1 = 0, s2 = 0;
@@ -392,9 +392,9 @@ int main(int argc, char **argv) {
             double lr = 0;
             for (j = 0; j < D; j++) {
                 double s1 = 0, s2 = 0, sdn;
-                for (s = 0; s < NPE_N; s++) s1 += sb[s * D + j];
+                for (s = 0; s < NPE_N; s++) s1 += (double)sb[s * D + j];
                 s1 /= NPE_N;
-                for (s = 0; s < NPE_N; s++) s2 += (sb[s * D + j] - s1) * (sb[s * D + j] - s1);
+                for (s = 0; s < NPE_N; s++) s2 += ((double)sb[s * D + j] - s1) * ((double)sb[s * D + j] - s1);
                 sdn = sqrt(s2 / NPE_N);
                 lr += log(sdn / sd_m[j]);
                 fprintf(stderr, "  %-8s MCMC %.4g +- %.3g (truth %.4g, z %.1f)  NPE(N=%ld) %.4g +- %.3g  ratio %.1f\n",
@@ -435,7 +435,7 @@ int main(int argc, char **argv) {
         free(chain);
     }
     printf("mean C2ST over %d spectra (%d chains with n >= 50 tau):", n_done, n_conv);
-    for (ib = 0; ib < nb; ib++) printf(" N=%ld %.3f", budgets[ib], n_done ? c2_sum[ib] / n_done : NAN);
+    for (ib = 0; ib < nb; ib++) printf(" N=%ld %.3f", budgets[ib], n_done ? c2_sum[ib] / n_done : (double)NAN);
     printf("\n");
     if (md_out) fclose(md_out);
     for (k = 0; k < threads; k++) ppd_sim_work_destroy(&works[k]);
