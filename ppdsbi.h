@@ -10003,7 +10003,8 @@ static ppd_status ppd__ad_chan_op(ppd_ad_tape *t, ppd_tensor *x, ppd_tensor *p, 
     size_t C, inner, n, c, i;
     int need;
     PPD__AD_ENTER(t, yo);
-    PPD__AD_NEED(t, x); PPD__AD_NEED(t, p);
+    PPD__AD_NEED(t, x);
+    if (!p) return ppd__ad_fail(t, PPD_ERR_INVALID_ARG, "ad: %s: input `%s` is NULL", op, prelu ? "a" : "b");
     if (x->ndim < 2 || (p->size != (size_t)x->shape[1] && !(prelu && p->size == 1)))
         return ppd__ad_shape_fail(t, op, prelu ? "need x(N,C,...) and a(C) or a(1)" : "need x(N,C,...) and b(C)", x, p);
     if (!(y = ppd__ad_chan_out(t, op, x, p, &need, &C, &inner))) return t->err.status;

@@ -82,11 +82,6 @@ static void test_steps_equal_train(pt *t) {
     free(th); free(x);
 }
 
-static ppd_status fd_model_lohi(ppd_sbi_model *m, int truncate, const double *lo, const double *hi, ppd_err *e);
-static ppd_status fd_model(ppd_sbi_model *m, int truncate, ppd_err *e) {
-    double lo[2] = { -5.0, -5.0 }, hi[2] = { 5.0, 5.0 };   /* holds every N(0,1) training theta */
-    return fd_model_lohi(m, truncate, lo, hi, e);
-}
 static ppd_status fd_model_lohi(ppd_sbi_model *m, int truncate, const double *lo, const double *hi, ppd_err *e) {
     enum { N = 300, L = 100 };
     float *th = (float *)malloc(sizeof(float) * N * 2), *x = (float *)malloc(sizeof(float) * N * L);
@@ -100,6 +95,10 @@ static ppd_status fd_model_lohi(ppd_sbi_model *m, int truncate, const double *lo
     s = ppd_sbi_train(m, &ds, &sd, NULL, e);
     free(th); free(x);
     return s;
+}
+static ppd_status fd_model(ppd_sbi_model *m, int truncate, ppd_err *e) {
+    double lo[2] = { -5.0, -5.0 }, hi[2] = { 5.0, 5.0 };   /* holds every N(0,1) training theta */
+    return fd_model_lohi(m, truncate, lo, hi, e);
 }
 
 static void test_sample_logq_threads(pt *t) {
