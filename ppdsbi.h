@@ -2139,6 +2139,16 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    log q = log N(z; 0, I) + sum log scale - sum_j log s_y,j + log|T'(theta)|.
    Context c is z-scored by its own statistics (not part of the density).
 
+   kind = PPD_FLOW_NSF (Durkan, Bekasov, Murray & Papamakarios 2019, "Neural
+   spline flows"; the autoregressive `nsf` of sbi/nflows): the same MADE
+   blocks emit P = 3K - 1 outputs per feature (K widths, K heights, K - 1
+   interior knot derivatives; Wf rows i P .. i P + P - 1 for feature i) and
+   z_i = g_i(u_i) is a monotone rational-quadratic spline (Gregory &
+   Delbourgo 1982) on [-B, B], the identity outside (linear tails, slope 1
+   at +-B so g is C1). The noise beyond +-B (0.27% per feature at B = 3)
+   maps to u on the marginal z-score scale: a sharp conditional keeps that
+   small mass in wide tails, as sbi's NSF does.
+
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
    1 of each block gets a context-free affine map (nflows PR #85). Here hidden
    degrees are 0..D-1 ((k mod D)); degree-0 units see only the context, and
@@ -2180,6 +2190,9 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
                             all, as sbi/nflows num_blocks = 2 (bench finding 8)
      paper_exact   0        1: nflows degrees (feature 1 context-free)
      seed          0        weights (torch nn.Linear init) and permutations
+     kind          0        PPD_FLOW_MAF; PPD_FLOW_NSF: spline blocks
+     n_bins        10       NSF bins K (sbi's num_bins)
+     tail_bound    3        NSF spline interval [-B, B] (sbi's tail_bound)
    Defaults                             ppd_flow_train_desc
      lr 5e-4   batch 128   val_frac 0.1   patience 20   max_epochs 100000
      clip 5 (global norm, torch clip_grad_norm_; < 0: off)   n_threads 1
@@ -2218,6 +2231,15 @@ typedef enum ppd_prior_kind {
 /* "unbounded", "box", "logbox", "positive", "gaussian" (NULL if out of range) */
 PPD_API const char *ppd_prior_kind_name(int kind);
 
+/* The transform of each MADE block (ppd_flow_desc.kind). */
+typedef enum ppd_flow_kind {
+    PPD_FLOW_MAF = 0,   /* affine z_i = s_i u_i + t_i (the zero default; the paper's flow) */
+    PPD_FLOW_NSF = 1    /* monotone rational-quadratic spline per feature, linear tails */
+} ppd_flow_kind;
+#define PPD_FLOW_NKIND 2
+/* "maf", "nsf" (NULL if out of range) */
+PPD_API const char *ppd_flow_kind_name(int kind);
+
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */
     int c;                 /* context dimension C >= 0 */
@@ -2229,18 +2251,25 @@ typedef struct ppd_flow_desc {
     const int *prior_kind; /* (d) ppd_prior_kind per parameter; NULL: all unbounded */
     const double *prior_lo, *prior_hi; /* (d) box/logbox bounds (others ignore them) */
     ppd_allocator allocator;
+    int kind;              /* ppd_flow_kind; 0 = MAF */
+    int n_bins;            /* NSF: spline bins K, 2..64; 0 -> 10 */
+    double tail_bound;     /* NSF: the spline lives on [-B, B] of the z-scored
+                              input, identity outside; 0 -> 3 */
 } ppd_flow_desc;
 
 struct ppd__team;
 typedef struct ppd_flow {
     int d, c, nt, h, nl, paper_exact;
+    int kind, nb;                    /* ppd_flow_kind; NSF bins K */
+    int npf;                         /* MADE outputs per feature: 2 (MAF), 3K - 1 (NSF) */
+    double tb;                       /* NSF tail bound B */
     size_t n_params, block_size;     /* floats in all blocks, in one block */
     float *params, *grads;           /* (n_params) each */
     float *theta_mean, *theta_std;   /* (d) z-score statistics */
     float *ctx_mean, *ctx_std;       /* (c) */
     int   *perm;                     /* (nt, d): block output k = z[perm[k]] */
     int   *deg;                      /* (h) hidden degrees, nondecreasing */
-    int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (2d) */
+    int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (npf d) */
     int   *grp;                      /* (d + 2): units of degree g are [grp[g], grp[g+1]) */
     int   *pk;                       /* (d) ppd_prior_kind of each parameter */
     double *plo, *phi;               /* (d) prior bounds (box / logbox) */
@@ -12211,7 +12240,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 #ifndef PPD__FLOW_CHUNK
 #define PPD__FLOW_CHUNK 256      /* rows per workspace chunk in inference */
 #endif
-#define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
+#define PPD__FLOW_VERSION 3u      /* 2: prior transform per parameter; 3: transform kind (older files: MAF) */
 
 /* The hot loops are compiled for several ISAs and picked at load time
    (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
@@ -12287,6 +12316,171 @@ static float ppd__flow_tanh1(float x) {
 /* softplus as torch (x for x > 20) */
 static float ppd__flow_softplus(float x) {
     return x > 20.0f ? x : log1pf(expf(x));
+}
+
+/* ---- rational-quadratic spline (NSF) ----
+   One feature's monotone spline (Gregory & Delbourgo 1982, as Durkan et al.
+   2019 use it) on [-B, B], the identity outside. From the MADE's P = 3K - 1
+   raw outputs a (stride `st`): widths w_k = mw + (1 - K mw) softmax(a_0..K-1),
+   heights likewise from a_K..2K-1, both times 2B; interior knot derivatives
+   d_k = md + softplus(a_2K-1+k), k = 1..K-1, and d_0 = d_K = 1 so the slope
+   matches the identity tails. In bin k with xi = (x - x_k) / w_k, s = h_k / w_k:
+     y  = y_k + h_k (s xi^2 + d_k xi(1-xi)) / (s + (d_k+1 + d_k - 2s) xi(1-xi))
+     y' = s^2 (d_k+1 xi^2 + 2 s xi(1-xi) + d_k (1-xi)^2) / (denominator)^2.
+   All in double (the knots are cumulative sums; float would shift them). */
+#define PPD__RQS_MAXK 64
+#define PPD__RQS_MINW 1e-3
+#define PPD__RQS_MIND 1e-3
+
+typedef struct ppd__rqs {
+    int K;
+    double xk[PPD__RQS_MAXK + 1], yk[PPD__RQS_MAXK + 1], dk[PPD__RQS_MAXK + 1];
+    double sw[PPD__RQS_MAXK], sh[PPD__RQS_MAXK];   /* softmax of the raw widths / heights */
+} ppd__rqs;
+
+/* softmax of n raw values a[q * st] into p */
+static void ppd__rqs_softmax(const float *a, size_t st, int n, double *p) {
+    double mx = (double)a[0], z = 0.0;
+    int q;
+    for (q = 1; q < n; q++) if ((double)a[(size_t)q * st] > mx) mx = (double)a[(size_t)q * st];
+    for (q = 0; q < n; q++) { p[q] = exp((double)a[(size_t)q * st] - mx); z += p[q]; }
+    for (q = 0; q < n; q++) p[q] /= z;
+}
+
+static double ppd__rqs_softplus(double x) { return x > 0.0 ? x + log1p(exp(-x)) : log1p(exp(x)); }
+
+/* knots of the spline from its raw outputs */
+static void ppd__rqs_knots(ppd__rqs *s, const float *a, size_t st, int K, double B) {
+    double cw = 0.0, ch = 0.0, fw = 1.0 - K * PPD__RQS_MINW;
+    int k;
+    s->K = K;
+    ppd__rqs_softmax(a, st, K, s->sw);
+    ppd__rqs_softmax(a + (size_t)K * st, st, K, s->sh);
+    s->xk[0] = s->yk[0] = -B;
+    for (k = 1; k < K; k++) {
+        cw += PPD__RQS_MINW + fw * s->sw[k - 1];
+        ch += PPD__RQS_MINW + fw * s->sh[k - 1];
+        s->xk[k] = -B + 2.0 * B * cw;
+        s->yk[k] = -B + 2.0 * B * ch;
+    }
+    s->xk[K] = s->yk[K] = B;   /* exact ends: the tails join without a gap */
+    s->dk[0] = s->dk[K] = 1.0;
+    for (k = 1; k < K; k++) s->dk[k] = PPD__RQS_MIND + ppd__rqs_softplus((double)a[(size_t)(2 * K - 1 + k) * st]);
+}
+
+/* the bin k with v in [kn[k], kn[k+1]) (v inside [kn[0], kn[K])) */
+static int ppd__rqs_bin(const double *kn, int K, double v) {
+    int lo = 0, hi = K - 1;
+    while (lo < hi) {
+        int m = (lo + hi + 1) / 2;
+        if (kn[m] <= v) lo = m; else hi = m - 1;
+    }
+    return lo;
+}
+
+/* y(x) and ld = log y'(x) (0 in the tails) */
+static double ppd__rqs_fwd(const ppd__rqs *s, double x, double *ld) {
+    int K = s->K, k;
+    double w, h, sl, xi, t, den, num;
+    if (!(x >= s->xk[0] && x < s->xk[K])) { *ld = 0.0; return x; }
+    k = ppd__rqs_bin(s->xk, K, x);
+    w = s->xk[k + 1] - s->xk[k]; h = s->yk[k + 1] - s->yk[k]; sl = h / w;
+    xi = (x - s->xk[k]) / w;
+    t = xi * (1.0 - xi);
+    den = sl + (s->dk[k + 1] + s->dk[k] - 2.0 * sl) * t;
+    num = sl * xi * xi + s->dk[k] * t;
+    *ld = 2.0 * log(sl) + log(s->dk[k + 1] * xi * xi + 2.0 * sl * t + s->dk[k] * (1.0 - xi) * (1.0 - xi)) - 2.0 * log(den);
+    return s->yk[k] + h * num / den;
+}
+
+/* x(y), and ld = log y'(x) at the result. In the bin, y - y_k = D gives
+   a xi^2 + b xi + c = 0 with a = h (s - d_k) + D e, b = h d_k - D e,
+   c = -s D (e = d_k+1 + d_k - 2s); the root in [0, 1] is taken as
+   2c / (-b - sqrt(b^2 - 4ac)), which has no cancellation (b - sqrt... would,
+   when a is small). */
+static double ppd__rqs_inv(const ppd__rqs *s, double y, double *ld) {
+    int K = s->K, k;
+    double w, h, sl, e, dy, a, b, c, disc, xi, dd;
+    if (!(y >= s->yk[0] && y < s->yk[K])) { *ld = 0.0; return y; }
+    k = ppd__rqs_bin(s->yk, K, y);
+    w = s->xk[k + 1] - s->xk[k]; h = s->yk[k + 1] - s->yk[k]; sl = h / w;
+    e = s->dk[k + 1] + s->dk[k] - 2.0 * sl;
+    dy = y - s->yk[k];
+    a = h * (sl - s->dk[k]) + dy * e;
+    b = h * s->dk[k] - dy * e;
+    c = -sl * dy;
+    disc = b * b - 4.0 * a * c;
+    if (disc < 0.0) disc = 0.0;
+    dd = -b - sqrt(disc);
+    xi = dd != 0.0 ? 2.0 * c / dd : 0.0;
+    if (xi < 0.0) xi = 0.0;
+    if (xi > 1.0) xi = 1.0;
+    {
+        double t = xi * (1.0 - xi), den = sl + e * t;
+        *ld = 2.0 * log(sl) + log(s->dk[k + 1] * xi * xi + 2.0 * sl * t + s->dk[k] * (1.0 - xi) * (1.0 - xi)) - 2.0 * log(den);
+    }
+    return s->xk[k] + xi * w;
+}
+
+/* Backward of G = gy y(x) + gl log y'(x) for one feature: writes dG / da_q
+   to ga[q * st] (q < 3K - 1) and returns dG / dx. The local variables of
+   bin k (xi, s, d_k, d_k+1, y_k, h_k) are differentiated first, then
+   chained through x_k = -B + 2B sum_{j<k} w~_j, w_k = 2B w~_k (heights
+   alike), the softmaxes and the softplus. */
+static double ppd__rqs_bwd(const float *a, size_t st, int K, double B, double x, double gy, double gl, float *ga) {
+    ppd__rqs s;
+    int k, q, P = 3 * K - 1;
+    double w, h, sl, xi, t, e, num, den, R, N2, om;
+    double nx, ns, ndk, dx_, ds_, n2x, n2s, n2dk, n2dk1;
+    double Gxi, Gs, Gdk, Gdk1, Gh, Gy, Gw, Gx0, gw[PPD__RQS_MAXK], gh[PPD__RQS_MAXK], fw = 1.0 - K * PPD__RQS_MINW, m;
+    ppd__rqs_knots(&s, a, st, K, B);
+    for (q = 0; q < P; q++) ga[(size_t)q * st] = 0.0f;
+    if (!(x >= s.xk[0] && x < s.xk[K])) return gy;
+    k = ppd__rqs_bin(s.xk, K, x);
+    w = s.xk[k + 1] - s.xk[k]; h = s.yk[k + 1] - s.yk[k]; sl = h / w;
+    xi = (x - s.xk[k]) / w; om = 1.0 - xi;
+    t = xi * om;
+    e = s.dk[k + 1] + s.dk[k] - 2.0 * sl;
+    num = sl * xi * xi + s.dk[k] * t;
+    den = sl + e * t;
+    R = num / den;
+    N2 = s.dk[k + 1] * xi * xi + 2.0 * sl * t + s.dk[k] * om * om;
+    /* partials of num, den, N2 in xi, s, d_k, d_k+1 */
+    nx = 2.0 * sl * xi + s.dk[k] * (1.0 - 2.0 * xi); ns = xi * xi; ndk = t;
+    dx_ = e * (1.0 - 2.0 * xi); ds_ = 1.0 - 2.0 * t;        /* den_dk = den_dk1 = t */
+    n2x = 2.0 * s.dk[k + 1] * xi + 2.0 * sl * (1.0 - 2.0 * xi) - 2.0 * s.dk[k] * om;
+    n2s = 2.0 * t; n2dk = om * om; n2dk1 = xi * xi;
+    Gxi = gy * h * (nx - R * dx_) / den + gl * (n2x / N2 - 2.0 * dx_ / den);
+    Gs = gy * h * (ns - R * ds_) / den + gl * (2.0 / sl + n2s / N2 - 2.0 * ds_ / den);
+    Gdk = gy * h * (ndk - R * t) / den + gl * (n2dk / N2 - 2.0 * t / den);
+    Gdk1 = gy * h * (-R * t) / den + gl * (n2dk1 / N2 - 2.0 * t / den);
+    /* to the knots: xi = (x - x_k) / w, s = h / w */
+    Gx0 = -Gxi / w;                       /* d / d x_k */
+    Gw = (-xi * Gxi - sl * Gs) / w;       /* d / d w_k */
+    Gh = gy * R + Gs / w;                 /* d / d h_k */
+    Gy = gy;                              /* d / d y_k */
+    /* to the normalised widths / heights w~_j (j < k through x_k, j = k through w_k) */
+    for (q = 0; q < K; q++) {
+        gw[q] = q < k ? 2.0 * B * Gx0 : (q == k ? 2.0 * B * Gw : 0.0);
+        gh[q] = q < k ? 2.0 * B * Gy : (q == k ? 2.0 * B * Gh : 0.0);
+    }
+    /* softmax backward: da_j = p_j (g_j - sum_i p_i g_i), g = fw * gw~ */
+    m = 0.0;
+    for (q = 0; q < K; q++) m += s.sw[q] * gw[q];
+    for (q = 0; q < K; q++) ga[(size_t)q * st] = (float)(fw * s.sw[q] * (gw[q] - m));
+    m = 0.0;
+    for (q = 0; q < K; q++) m += s.sh[q] * gh[q];
+    for (q = 0; q < K; q++) ga[(size_t)(K + q) * st] = (float)(fw * s.sh[q] * (gh[q] - m));
+    /* softplus' = sigmoid; d_0 and d_K are constants */
+    if (k >= 1) {
+        double r = (double)a[(size_t)(2 * K - 1 + k) * st];
+        ga[(size_t)(2 * K - 1 + k) * st] += (float)(Gdk / (1.0 + exp(-r)));
+    }
+    if (k + 1 <= K - 1) {
+        double r = (double)a[(size_t)(2 * K + k) * st];
+        ga[(size_t)(2 * K + k) * st] += (float)(Gdk1 / (1.0 + exp(-r)));
+    }
+    return Gxi / w;
 }
 
 /* a*b + c: a fused multiply-add where the target has one (the vectoriser
@@ -12401,6 +12595,11 @@ PPD__FLOW_HOT static void ppd__flow_rows_bwd_w(int K, const int *len, int M, con
 /* ---- prior support transform ---- */
 
 #define PPD__FLOW_PEPS 1e-7
+
+PPD_API const char *ppd_flow_kind_name(int kind) {
+    static const char *const nm[PPD_FLOW_NKIND] = { "maf", "nsf" };
+    return kind >= 0 && kind < PPD_FLOW_NKIND ? nm[kind] : NULL;
+}
 
 PPD_API const char *ppd_prior_kind_name(int kind) {
     static const char *const nm[PPD_PRIOR_NKIND] = { "unbounded", "box", "logbox", "positive", "gaussian" };
@@ -12623,7 +12822,7 @@ static ppd_status ppd__flow_layout(ppd_flow *f, ppd_err *err) {
     f->deg = (int *)ppd_calloc(&f->allocator, (size_t)H, sizeof(int));
     f->len_in = (int *)ppd_calloc(&f->allocator, (size_t)H, sizeof(int));
     f->len_h = (int *)ppd_calloc(&f->allocator, (size_t)H, sizeof(int));
-    f->len_out = (int *)ppd_calloc(&f->allocator, (size_t)(2 * D), sizeof(int));
+    f->len_out = (int *)ppd_calloc(&f->allocator, (size_t)f->npf * D, sizeof(int));
     f->grp = (int *)ppd_calloc(&f->allocator, (size_t)(D + 2), sizeof(int));
     if (!f->deg || !f->len_in || !f->len_h || !f->len_out || !f->grp)
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: layout arrays");
@@ -12639,15 +12838,17 @@ static ppd_status ppd__flow_layout(ppd_flow *f, ppd_err *err) {
         f->len_in[k] = f->deg[k] < D ? f->deg[k] : D;   /* inputs j (degree j+1) with j+1 <= deg */
         f->len_h[k] = f->grp[f->deg[k] + 1];             /* units with degree <= deg */
     }
-    for (k = 0; k < D; k++) f->len_out[k] = f->len_out[D + k] = f->grp[k + 1]; /* degree < k+1 */
+    /* output rows: MAF scales 0..D-1 then shifts D..2D-1; NSF feature-major
+       (row i P + q), so one feature's P outputs are one row range */
+    for (k = 0; k < f->npf * D; k++) f->len_out[k] = f->grp[(f->kind == PPD_FLOW_NSF ? k / f->npf : k % D) + 1]; /* degree < i+1 */
     f->off_wc = o; o += (size_t)H * f->c;
     f->off_bc = o; o += (size_t)H;
     f->off_w0 = o; o += (size_t)H * D;
     f->off_b0 = o; o += (size_t)H;
     f->off_wh = o; o += (size_t)f->nl * H * H;
     f->off_bh = o; o += (size_t)f->nl * H;
-    f->off_wf = o; o += (size_t)2 * D * H;
-    f->off_bf = o; o += (size_t)2 * D;
+    f->off_wf = o; o += (size_t)f->npf * D * H;
+    f->off_bf = o; o += (size_t)f->npf * D;
     f->block_size = o;
     f->n_params = o * (size_t)f->nt;
     return PPD_OK;
@@ -12678,6 +12879,12 @@ static ppd_status ppd__flow_check_desc(const ppd_flow_desc *desc, ppd_err *err) 
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: n_hidden = %d, want 0..65536", desc->n_hidden);
     if (desc->n_layers < -1 || desc->n_layers > 64)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: n_layers = %d, want -1..64", desc->n_layers);
+    if (desc->kind < 0 || desc->kind >= PPD_FLOW_NKIND)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: kind = %d, want 0 (maf) or 1 (nsf)", desc->kind);
+    if (desc->n_bins != 0 && (desc->n_bins < 2 || desc->n_bins > PPD__RQS_MAXK))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: n_bins = %d, want 0 (10) or 2..%d", desc->n_bins, PPD__RQS_MAXK);
+    if (!(desc->tail_bound >= 0.0 && desc->tail_bound <= 1e3))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: tail_bound = %g, want 0 (3) or in (0, 1000]", desc->tail_bound);
     return PPD_OK;
 }
 
@@ -12705,6 +12912,10 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
     f->h = desc->n_hidden ? desc->n_hidden : 80;
     f->nl = desc->n_layers == 0 ? 2 : (desc->n_layers < 0 ? 0 : desc->n_layers);
     f->paper_exact = desc->paper_exact ? 1 : 0;
+    f->kind = desc->kind;
+    f->nb = desc->kind == PPD_FLOW_NSF ? (desc->n_bins ? desc->n_bins : 10) : 0;
+    f->tb = desc->kind == PPD_FLOW_NSF ? (desc->tail_bound != 0.0 ? desc->tail_bound : 3.0) : 0.0;
+    f->npf = desc->kind == PPD_FLOW_NSF ? 3 * f->nb - 1 : 2;
     if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK ||
         (s = ppd__flow_set_prior(f, desc, err)) != PPD_OK) {
         ppd_flow_destroy(f);
@@ -12718,7 +12929,7 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
         ppd__flow_init_linear(p + f->off_w0, p + f->off_b0, H, D, D, f->len_in, &r);
         for (l = 0; l < f->nl; l++)
             ppd__flow_init_linear(p + f->off_wh + (size_t)l * H * H, p + f->off_bh + (size_t)l * H, H, H, H, f->len_h, &r);
-        ppd__flow_init_linear(p + f->off_wf, p + f->off_bf, 2 * D, H, H, f->len_out, &r);
+        ppd__flow_init_linear(p + f->off_wf, p + f->off_bf, f->npf * D, H, H, f->len_out, &r);
         for (j = 0; j < D; j++) f->perm[t * D + j] = j;
         ppd_rng_shuffle(&r, f->perm + (size_t)t * D, (size_t)D);
     }
@@ -12745,7 +12956,7 @@ PPD_API void ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden,
     long a = 0, b = 0, c = 0;
     int k;
     for (k = 0; k < f->h; k++) { a += f->len_in[k]; b += f->len_h[k]; }
-    for (k = 0; k < 2 * f->d; k++) c += f->len_out[k];
+    for (k = 0; k < f->npf * f->d; k++) c += f->len_out[k];
     if (n_in) *n_in = a;
     if (n_hidden) *n_hidden = b;
     if (n_out) *n_out = c;
@@ -12819,8 +13030,8 @@ typedef struct ppd__flow_ws {
     float *u;        /* (nt+1, D, B): u[t] is block t's input, u[nt] = z */
     float *g;        /* (nt, H, B) context tanh */
     float *h;        /* (nt, nl+1, H, B) */
-    float *o;        /* (nt, 2D, B) */
-    float *s;        /* (nt, D, B) scales */
+    float *o;        /* (nt, npf D, B) MADE outputs */
+    float *s;        /* (nt, D, B) MAF scales; NSF spline outputs before the permutation */
     float *ld;       /* (B) sum log scale */
     float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
@@ -12831,7 +13042,8 @@ typedef struct ppd__flow_ws {
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H + C) * (size_t)B;
+    size_t P = (size_t)f->npf;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * P * D + T * D + 2 + 2 * D + 2 * H + P * D + H + C) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -12840,7 +13052,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->u = w->mem + o; o += (T + 1) * D * B;
     w->g = w->mem + o; o += T * H * B;
     w->h = w->mem + o; o += T * L1 * H * B;
-    w->o = w->mem + o; o += T * 2 * D * B;
+    w->o = w->mem + o; o += T * P * D * B;
     w->s = w->mem + o; o += T * D * B;
     w->ld = w->mem + o; o += (size_t)B;
     w->lj = w->mem + o; o += (size_t)B;
@@ -12848,7 +13060,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->du2 = w->mem + o; o += D * B;
     w->dh = w->mem + o; o += H * B;
     w->dh2 = w->mem + o; o += H * B;
-    w->dout = w->mem + o; o += 2 * D * B;
+    w->dout = w->mem + o; o += P * D * B;
     w->dg = w->mem + o; o += H * B;
     w->dcm = w->mem + o; o += C * B;
     (void)o;
@@ -12926,7 +13138,7 @@ static void ppd__flow_fwd(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
         float *u = w->u + (size_t)t * D * B, *un = u + (size_t)D * B;
         float *g = w->g + (size_t)t * H * B;
         float *h = w->h + (size_t)t * L1 * H * B;
-        float *o = w->o + (size_t)t * 2 * D * B, *s = w->s + (size_t)t * D * B;
+        float *o = w->o + (size_t)t * f->npf * D * B, *s = w->s + (size_t)t * D * B;
         const int *perm = f->perm + (size_t)t * D;
         ppd__flow_ctx_layer(f, w, t, shared_ctx);
         ppd__flow_rows(p + f->off_w0, D, p + f->off_b0, f->len_in, 0, H, u, f->c > 0 ? g : NULL, h, B);
@@ -12936,7 +13148,23 @@ static void ppd__flow_fwd(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
             ppd__flow_rows(p + f->off_wh + (size_t)l * H * H, H, p + f->off_bh + (size_t)l * H, f->len_h, 0, H, hi, NULL, ho, B);
             ppd__flow_tanh_v(ho, (size_t)H * B);
         }
-        ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, 0, 2 * D, h + (size_t)f->nl * H * B, NULL, o, B);
+        ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, 0, f->npf * D, h + (size_t)f->nl * H * B, NULL, o, B);
+        if (f->kind == PPD_FLOW_NSF) {
+            /* s <- spline outputs, then output k = s[perm[k]] */
+            for (i = 0; i < D; i++) {
+                const float *ui = u + (size_t)i * B, *ai = o + (size_t)i * f->npf * B;
+                float *yi = s + (size_t)i * B;
+                for (b = 0; b < B; b++) {
+                    ppd__rqs sp;
+                    double lj;
+                    ppd__rqs_knots(&sp, ai + b, (size_t)B, f->nb, f->tb);
+                    yi[b] = (float)ppd__rqs_fwd(&sp, (double)ui[b], &lj);
+                    w->ld[b] += (float)lj;
+                }
+            }
+            for (i = 0; i < D; i++) memcpy(un + (size_t)i * B, s + (size_t)perm[i] * B, sizeof(float) * (size_t)B);
+            continue;
+        }
         for (i = 0; i < D; i++) {
             const float *raw = o + (size_t)i * B;
             float *si = s + (size_t)i * B;
@@ -13002,12 +13230,19 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
         const float *u = w->u + (size_t)t * D * B;
         const float *g = w->g + (size_t)t * H * B;
         const float *h = w->h + (size_t)t * L1 * H * B;
-        const float *o = w->o + (size_t)t * 2 * D * B, *s = w->s + (size_t)t * D * B;
+        const float *o = w->o + (size_t)t * f->npf * D * B, *s = w->s + (size_t)t * D * B;
         const int *perm = f->perm + (size_t)t * D;
         float *dout = w->dout, *dh = w->dh, *dh2 = w->dh2;
         /* un-permute: d z[perm[k]] = d out[k] */
         for (i = 0; i < D; i++) memcpy(dz + (size_t)perm[i] * B, du + (size_t)i * B, sizeof(float) * (size_t)B);
-        for (i = 0; i < D; i++) {
+        for (i = 0; f->kind == PPD_FLOW_NSF && i < D; i++) {
+            /* loss = ... - wt log y'(u): gl = -wt */
+            const float *ui = u + (size_t)i * B, *ai = o + (size_t)i * f->npf * B, *dzi = dz + (size_t)i * B;
+            float *dai = dout + (size_t)i * f->npf * B, *dui = du + (size_t)i * B;
+            for (b = 0; b < B; b++)
+                dui[b] = (float)ppd__rqs_bwd(ai + b, (size_t)B, f->nb, f->tb, (double)ui[b], (double)dzi[b], -(double)wt[b], dai + b);
+        }
+        for (i = 0; f->kind != PPD_FLOW_NSF && i < D; i++) {
             const float *ui = u + (size_t)i * B, *si = s + (size_t)i * B, *raw = o + (size_t)i * B;
             float *dzi = dz + (size_t)i * B, *dsc = dout + (size_t)i * B, *dsh = dout + (size_t)(D + i) * B;
             float *dui = du + (size_t)i * B;
@@ -13022,8 +13257,8 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
         }
         /* output layer */
         memset(dh, 0, sizeof(float) * (size_t)H * B);
-        if (gp) ppd__flow_rows_bwd_w(H, f->len_out, 2 * D, dout, h + (size_t)f->nl * H * B, gp + f->off_wf, gp + f->off_bf, B);
-        ppd__flow_rows_bwd_x(p + f->off_wf, H, f->len_out, 2 * D, dout, dh, B);
+        if (gp) ppd__flow_rows_bwd_w(H, f->len_out, f->npf * D, dout, h + (size_t)f->nl * H * B, gp + f->off_wf, gp + f->off_bf, B);
+        ppd__flow_rows_bwd_x(p + f->off_wf, H, f->len_out, f->npf * D, dout, dh, B);
         for (l = f->nl - 1; l >= 0; l--) {
             const float *hi = h + (size_t)l * H * B, *ho = hi + (size_t)H * B;
             size_t q, n = (size_t)H * B;
@@ -13078,14 +13313,26 @@ static void ppd__flow_inv(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
         float *u = w->u + (size_t)t * D * B, *un = u + (size_t)D * B;
         float *g = w->g + (size_t)t * H * B;
         float *h = w->h + (size_t)t * L1 * H * B;
-        float *o = w->o + (size_t)t * 2 * D * B, *s = w->s + (size_t)t * D * B;
+        float *o = w->o + (size_t)t * f->npf * D * B, *s = w->s + (size_t)t * D * B;
         float *zb = w->du2;   /* z before the permutation */
         const int *perm = f->perm + (size_t)t * D;
         for (i = 0; i < D; i++) memcpy(zb + (size_t)perm[i] * B, un + (size_t)i * B, sizeof(float) * (size_t)B);
         ppd__flow_ctx_layer(f, w, t, shared_ctx);
         for (dg = 0; dg <= D; dg++) {
             /* 1. feature i = dg - 1 from units of degree < dg */
-            if (dg >= 1) {
+            if (dg >= 1 && f->kind == PPD_FLOW_NSF) {
+                int fi = dg - 1, P = f->npf;
+                const float *ai = o + (size_t)fi * P * B, *zi = zb + (size_t)fi * B;
+                float *ui = u + (size_t)fi * B;
+                ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, fi * P, fi * P + P, h + (size_t)f->nl * H * B, NULL, o, B);
+                for (b = 0; b < B; b++) {
+                    ppd__rqs sp;
+                    double lj;
+                    ppd__rqs_knots(&sp, ai + b, (size_t)B, f->nb, f->tb);
+                    ui[b] = (float)ppd__rqs_inv(&sp, (double)zi[b], &lj);
+                    w->ld[b] += (float)lj;
+                }
+            } else if (dg >= 1) {
                 int fi = dg - 1;
                 const float *hl = h + (size_t)f->nl * H * B;
                 float *raw = o + (size_t)fi * B, *sh = o + (size_t)(D + fi) * B;
@@ -13555,10 +13802,11 @@ PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, ppd_buf *b) {
     int i;
     if (!f || !b) return PPD_ERR_INVALID_ARG;
     hdr[0] = f->d; hdr[1] = f->c; hdr[2] = f->nt; hdr[3] = f->h; hdr[4] = f->nl; hdr[5] = f->paper_exact;
-    hdr[6] = 0; hdr[7] = 0;
+    hdr[6] = f->kind; hdr[7] = f->nb;
     ppd_buf_put(b, "FLOW", 4);
     ppd_buf_put_u32(b, PPD__FLOW_VERSION);
     for (i = 0; i < 8; i++) ppd_buf_put_i32(b, hdr[i]);
+    ppd_buf_put_f64(b, f->tb);     /* v3: NSF tail bound (0 for a MAF) */
     for (i = 0; i < f->d; i++) {   /* v2: prior transform */
         ppd_buf_put_i32(b, f->pk[i]); ppd_buf_put_f64(b, f->plo[i]); ppd_buf_put_f64(b, f->phi[i]);
     }
@@ -13589,6 +13837,12 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
     memset(&d, 0, sizeof d);
     d.d = hdr[0]; d.c = hdr[1]; d.n_transforms = hdr[2]; d.n_hidden = hdr[3];
     d.n_layers = hdr[4] == 0 ? -1 : hdr[4]; d.paper_exact = hdr[5];
+    if (ver >= 3u) {   /* before version 3 every flow was a MAF (hdr[6..7] were 0) */
+        d.kind = hdr[6]; d.n_bins = hdr[7];
+        PPD__TRY(ppd_rd_f64(r, &d.tail_bound, "flow tail bound"));
+        if (d.kind == PPD_FLOW_NSF && (d.n_bins < 2 || !(d.tail_bound > 0.0)))
+            return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: NSF with %d bins, tail bound %g", d.n_bins, d.tail_bound);
+    }
     if (a) d.allocator = *a;
     if (d.n_transforms < 1 || d.n_hidden < 1) return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: bad header");
     if ((s = ppd__flow_check_desc(&d, err)) != PPD_OK) return PPD_ERR_FORMAT;
@@ -13596,8 +13850,9 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
            and weights they imply are really there before allocating, or a few
            corrupt bytes could ask for gigabytes (found by the model fuzzer). */
         double H = d.n_hidden, D = d.d, C = d.c, nl = hdr[4] > 0 ? hdr[4] : 0, nt = d.n_transforms;
+        double P = d.kind == PPD_FLOW_NSF ? 3.0 * d.n_bins - 1.0 : 2.0;
         double need = 4.0 * (2.0 * D + 2.0 * C + nt * D
-                             + nt * (H * C + 2.0 * H + H * D + nl * H * H + nl * H + 2.0 * D * H + 2.0 * D));
+                             + nt * (H * C + 2.0 * H + H * D + nl * H * H + nl * H + P * D * H + P * D));
         if (ver >= 2u) need += 20.0 * D;
         if (need > (double)(r->len - r->pos))
             return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: the header implies %.0f bytes of weights, only %lu remain",

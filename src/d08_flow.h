@@ -17,6 +17,16 @@
    log q = log N(z; 0, I) + sum log scale - sum_j log s_y,j + log|T'(theta)|.
    Context c is z-scored by its own statistics (not part of the density).
 
+   kind = PPD_FLOW_NSF (Durkan, Bekasov, Murray & Papamakarios 2019, "Neural
+   spline flows"; the autoregressive `nsf` of sbi/nflows): the same MADE
+   blocks emit P = 3K - 1 outputs per feature (K widths, K heights, K - 1
+   interior knot derivatives; Wf rows i P .. i P + P - 1 for feature i) and
+   z_i = g_i(u_i) is a monotone rational-quadratic spline (Gregory &
+   Delbourgo 1982) on [-B, B], the identity outside (linear tails, slope 1
+   at +-B so g is C1). The noise beyond +-B (0.27% per feature at B = 3)
+   maps to u on the marginal z-score scale: a sharp conditional keeps that
+   small mass in wide tails, as sbi's NSF does.
+
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
    1 of each block gets a context-free affine map (nflows PR #85). Here hidden
    degrees are 0..D-1 ((k mod D)); degree-0 units see only the context, and
@@ -58,6 +68,9 @@
                             all, as sbi/nflows num_blocks = 2 (bench finding 8)
      paper_exact   0        1: nflows degrees (feature 1 context-free)
      seed          0        weights (torch nn.Linear init) and permutations
+     kind          0        PPD_FLOW_MAF; PPD_FLOW_NSF: spline blocks
+     n_bins        10       NSF bins K (sbi's num_bins)
+     tail_bound    3        NSF spline interval [-B, B] (sbi's tail_bound)
    Defaults                             ppd_flow_train_desc
      lr 5e-4   batch 128   val_frac 0.1   patience 20   max_epochs 100000
      clip 5 (global norm, torch clip_grad_norm_; < 0: off)   n_threads 1
@@ -96,6 +109,15 @@ typedef enum ppd_prior_kind {
 /* "unbounded", "box", "logbox", "positive", "gaussian" (NULL if out of range) */
 PPD_API const char *ppd_prior_kind_name(int kind);
 
+/* The transform of each MADE block (ppd_flow_desc.kind). */
+typedef enum ppd_flow_kind {
+    PPD_FLOW_MAF = 0,   /* affine z_i = s_i u_i + t_i (the zero default; the paper's flow) */
+    PPD_FLOW_NSF = 1    /* monotone rational-quadratic spline per feature, linear tails */
+} ppd_flow_kind;
+#define PPD_FLOW_NKIND 2
+/* "maf", "nsf" (NULL if out of range) */
+PPD_API const char *ppd_flow_kind_name(int kind);
+
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */
     int c;                 /* context dimension C >= 0 */
@@ -107,18 +129,25 @@ typedef struct ppd_flow_desc {
     const int *prior_kind; /* (d) ppd_prior_kind per parameter; NULL: all unbounded */
     const double *prior_lo, *prior_hi; /* (d) box/logbox bounds (others ignore them) */
     ppd_allocator allocator;
+    int kind;              /* ppd_flow_kind; 0 = MAF */
+    int n_bins;            /* NSF: spline bins K, 2..64; 0 -> 10 */
+    double tail_bound;     /* NSF: the spline lives on [-B, B] of the z-scored
+                              input, identity outside; 0 -> 3 */
 } ppd_flow_desc;
 
 struct ppd__team;
 typedef struct ppd_flow {
     int d, c, nt, h, nl, paper_exact;
+    int kind, nb;                    /* ppd_flow_kind; NSF bins K */
+    int npf;                         /* MADE outputs per feature: 2 (MAF), 3K - 1 (NSF) */
+    double tb;                       /* NSF tail bound B */
     size_t n_params, block_size;     /* floats in all blocks, in one block */
     float *params, *grads;           /* (n_params) each */
     float *theta_mean, *theta_std;   /* (d) z-score statistics */
     float *ctx_mean, *ctx_std;       /* (c) */
     int   *perm;                     /* (nt, d): block output k = z[perm[k]] */
     int   *deg;                      /* (h) hidden degrees, nondecreasing */
-    int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (2d) */
+    int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (npf d) */
     int   *grp;                      /* (d + 2): units of degree g are [grp[g], grp[g+1]) */
     int   *pk;                       /* (d) ppd_prior_kind of each parameter */
     double *plo, *phi;               /* (d) prior bounds (box / logbox) */

@@ -6,11 +6,13 @@
 #include "../ppdsbi.h"
 #include <stdlib.h>
 
+static int g_kind = PPD_FLOW_MAF;   /* mkflow's transform: the nsf_* cases rerun MAF tests on the spline */
+
 static ppd_status mkflow(ppd_flow *f, int d, int c, int nt, int h, int nl, int paper, uint64_t seed) {
     ppd_flow_desc fd;
     memset(&fd, 0, sizeof fd);
     fd.d = d; fd.c = c; fd.n_transforms = nt; fd.n_hidden = h; fd.n_layers = nl;
-    fd.paper_exact = paper; fd.seed = seed;
+    fd.paper_exact = paper; fd.seed = seed; fd.kind = g_kind;
     return ppd_flow_create(f, &fd, NULL);
 }
 
@@ -244,6 +246,10 @@ static void test_grad_fd(pt *t) {
     float *g;
     size_t i;
     int checked = 0, bad = 0, paper;
+    /* The spline's log-slope has a kink at every knot (g'' jumps there), so
+       a step that straddles a knot measures the mean of two one-sided
+       derivatives: NSF needs the smaller step (float noise ~6e-5 |loss|). */
+    float fdh = g_kind == PPD_FLOW_NSF ? 1e-3f : 1e-2f;
     for (paper = 0; paper <= 1; paper++) {
         PT_OK(t, mkflow(&f, D, C, 2, 8, 1, paper, 51));
         scramble(&f, 52, 0.5f);
@@ -252,7 +258,7 @@ static void test_grad_fd(pt *t) {
         g = (float *)malloc(sizeof(float) * f.n_params);
         memcpy(g, f.grads, sizeof(float) * f.n_params);
         for (i = 0; i < f.n_params; i++) {
-            float p0 = f.params[i], h = 1e-2f, fp, fm, fd;
+            float p0 = f.params[i], h = fdh, fp, fm, fd;
             if (p0 == 0.0f) { if (g[i] != 0.0f) bad++; continue; }   /* masked: zero gradient */
             f.params[i] = p0 + h; ppd_flow_loss_grad(&f, N, th, cx, &fp, 1, NULL);
             f.params[i] = p0 - h; ppd_flow_loss_grad(&f, N, th, cx, &fm, 1, NULL);
@@ -267,7 +273,7 @@ static void test_grad_fd(pt *t) {
         /* d log q / d theta with one shared context */
         PT_OK(t, ppd_flow_grad_theta(&f, N, th, cx, lpv, dlp, NULL));
         for (i = 0; i < N * D; i++) {
-            float th0 = th[i], h = 1e-2f, fd;
+            float th0 = th[i], h = fdh, fd;
             int row = (int)(i / D);
             ppd_flow_log_prob1(&f, 1, th + row * D, cx, &lp, 1, NULL);
             th[i] = th0 + h; ppd_flow_log_prob1(&f, 1, th + row * D, cx, &lpp, 1, NULL);
@@ -371,7 +377,13 @@ static void test_threads_bitwise(pt *t) {
 }
 
 /* Conditional Gaussian theta | c ~ N(A c + b, diag(s^2)): after training,
-   sample means and sds for a fresh c match. */
+   sample means and sds for a fresh c match. The sds are IQR / 1.349: an
+   NSF's identity tails carry the noise beyond +-B (0.27% per feature) on
+   the marginal scale, which a sample variance weights far beyond its mass. */
+static int cmp_float(const void *a, const void *b) {
+    float x = *(const float *)a, y = *(const float *)b;
+    return (x > y) - (x < y);
+}
 static void gauss_data(int n, float *th, float *cx, uint64_t seed) {
     ppd_rng r;
     int i;
@@ -388,7 +400,7 @@ static void test_train(pt *t) {
     int n = pt_quick ? 1000 : 6000, i, ns = 4000;
     float *th = (float *)malloc(sizeof(float) * n * 2), *cx = (float *)malloc(sizeof(float) * n * 2);
     float c[2] = { 0.5f, -1.0f }, *smp = (float *)malloc(sizeof(float) * ns * 2);
-    double m0 = 0, m1 = 0, v0 = 0, v1 = 0;
+    double m0 = 0, m1 = 0, v0 = 0, v1 = 0, q0 = 0, q1 = 0;
     ppd_flow f;
     ppd_flow_train_desc td;
     ppd_flow_trainer tr;
@@ -408,12 +420,23 @@ static void test_train(pt *t) {
     m0 /= ns; m1 /= ns;
     for (i = 0; i < ns; i++) { v0 += ((double)smp[2 * i] - m0) * ((double)smp[2 * i] - m0); v1 += ((double)smp[2 * i + 1] - m1) * ((double)smp[2 * i + 1] - m1); }
     v0 = sqrt(v0 / ns); v1 = sqrt(v1 / ns);
-    PT_MSG(t, "mean (%.3f, %.3f) want (1.400, 0.600); sd (%.3f, %.3f) want (0.3, 0.5)", m0, m1, v0, v1);
+    {
+        float *col = (float *)malloc(sizeof(float) * ns);
+        int j;
+        for (j = 0; j < 2; j++) {
+            double *q = j ? &q1 : &q0;
+            for (i = 0; i < ns; i++) col[i] = smp[2 * i + j];
+            qsort(col, (size_t)ns, sizeof(float), cmp_float);
+            *q = ((double)col[3 * ns / 4] - (double)col[ns / 4]) / 1.3490;
+        }
+        free(col);
+    }
+    PT_MSG(t, "mean (%.3f, %.3f) want (1.400, 0.600); sd (%.3f, %.3f), IQR sd (%.3f, %.3f) want (0.3, 0.5)", m0, m1, v0, v1, q0, q1);
     if (!pt_quick) {
         PT_NEAR(t, m0, 1.4, 0.0, 0.06);
         PT_NEAR(t, m1, 0.6, 0.0, 0.1);
-        PT_NEAR(t, v0, 0.3, 0.2, 0.0);
-        PT_NEAR(t, v1, 0.5, 0.2, 0.0);
+        PT_NEAR(t, q0, 0.3, 0.2, 0.0);
+        PT_NEAR(t, q1, 0.5, 0.2, 0.0);
     }
     free(th); free(cx); free(smp);
     ppd_flow_destroy(&f);
@@ -716,7 +739,8 @@ static void test_prior_errors(pt *t) {
     ppd_flow_destroy(&g);
     ppd_buf_free(&b);
     ppd_flow_destroy(&f);
-    /* version 1: same bytes without the 20-byte-per-parameter prior block */
+    /* version 1: same bytes without the v3 tail bound (8 bytes after the
+       header) and the 20-byte-per-parameter prior block */
     fd.prior_kind = NULL;
     PT_OK(t, ppd_flow_create(&f, &fd, &e));
     memset(&b, 0, sizeof b); memset(&b1, 0, sizeof b1);
@@ -727,7 +751,7 @@ static void test_prior_errors(pt *t) {
         ppd_buf_put(&b1, b.data, 4);
         ppd_buf_put_u32(&b1, one);
         ppd_buf_put(&b1, b.data + 8, hdr - 8);
-        ppd_buf_put(&b1, b.data + hdr + 20 * 2, b.len - hdr - 20 * 2);
+        ppd_buf_put(&b1, b.data + hdr + 8 + 20 * 2, b.len - hdr - 8 - 20 * 2);
     }
     memset(&rd, 0, sizeof rd); rd.p = b1.data; rd.len = b1.len;
     PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
@@ -737,6 +761,307 @@ static void test_prior_errors(pt *t) {
     PT_CHECK(t, lp1 == lp2);
     ppd_flow_destroy(&g); ppd_flow_destroy(&f);
     ppd_buf_free(&b); ppd_buf_free(&b1);
+}
+
+/* ---- the rational-quadratic spline flow (kind NSF) ---- */
+
+#define NSF_CASE(name, fn) static void name(pt *t) { g_kind = PPD_FLOW_NSF; fn(t); g_kind = PPD_FLOW_MAF; }
+NSF_CASE(test_nsf_autoregressive, test_autoregressive)
+NSF_CASE(test_nsf_invertible, test_invertible)
+NSF_CASE(test_nsf_logdet, test_logdet)
+NSF_CASE(test_nsf_normalised, test_normalised)
+NSF_CASE(test_nsf_grad_fd, test_grad_fd)
+NSF_CASE(test_nsf_threads, test_threads)
+NSF_CASE(test_nsf_threads_bitwise, test_threads_bitwise)
+NSF_CASE(test_nsf_train, test_train)
+NSF_CASE(test_nsf_resume, test_resume)
+
+/* A one-feature, one-block NSF whose MADE outputs are the constants raw[]
+   (output weights zero, biases = raw): the spline is then known, and the
+   test evaluates it by its own code from the paper's formulas. */
+enum { HS_K = 5, HS_P = 3 * HS_K - 1 };
+static const float hs_raw[HS_P] = { 0.3f, -1.2f, 0.8f, 0.0f, 1.5f,      /* widths */
+                                    -0.5f, 1.0f, 0.2f, -1.5f, 0.7f,     /* heights */
+                                    0.9f, -2.0f, 1.7f, 0.1f };          /* interior derivatives */
+static ppd_status hs_flow(ppd_flow *f) {
+    ppd_flow_desc fd;
+    int q;
+    memset(&fd, 0, sizeof fd);
+    fd.d = 1; fd.c = 0; fd.n_transforms = 1; fd.n_hidden = 4; fd.n_layers = -1;
+    fd.kind = PPD_FLOW_NSF; fd.n_bins = HS_K; fd.seed = 3;
+    { ppd_status st = ppd_flow_create(f, &fd, NULL); if (st != PPD_OK) return st; }
+    for (q = 0; q < HS_P * 4; q++) f->params[f->off_wf + (size_t)q] = 0.0f;
+    for (q = 0; q < HS_P; q++) f->params[f->off_bf + (size_t)q] = hs_raw[q];
+    return PPD_OK;
+}
+/* knots (xk, yk) and derivatives dk of hs_raw on [-3, 3] */
+static void hs_knots(double *xk, double *yk, double *dk) {
+    double ew[HS_K], eh[HS_K], sw = 0, sh = 0, cw = 0, ch = 0;
+    int k;
+    for (k = 0; k < HS_K; k++) { ew[k] = exp((double)hs_raw[k]); eh[k] = exp((double)hs_raw[HS_K + k]); sw += ew[k]; sh += eh[k]; }
+    xk[0] = yk[0] = -3.0;
+    for (k = 0; k < HS_K; k++) {
+        cw += 1e-3 + (1.0 - HS_K * 1e-3) * ew[k] / sw;
+        ch += 1e-3 + (1.0 - HS_K * 1e-3) * eh[k] / sh;
+        xk[k + 1] = -3.0 + 6.0 * cw; yk[k + 1] = -3.0 + 6.0 * ch;
+    }
+    dk[0] = dk[HS_K] = 1.0;
+    for (k = 1; k < HS_K; k++) dk[k] = 1e-3 + log(1.0 + exp((double)hs_raw[2 * HS_K - 1 + k]));
+}
+/* g(x) and g'(x) of the spline (identity outside [-3, 3]) */
+static double hs_eval(double x, double *slope) {
+    double xk[HS_K + 1], yk[HS_K + 1], dk[HS_K + 1], w, h, s, xi, den;
+    int k = 0;
+    hs_knots(xk, yk, dk);
+    if (x < -3.0 || x >= 3.0) { *slope = 1.0; return x; }
+    while (k < HS_K - 1 && x >= xk[k + 1]) k++;
+    w = xk[k + 1] - xk[k]; h = yk[k + 1] - yk[k]; s = h / w; xi = (x - xk[k]) / w;
+    den = s + (dk[k + 1] + dk[k] - 2 * s) * xi * (1 - xi);
+    *slope = s * s * (dk[k + 1] * xi * xi + 2 * s * xi * (1 - xi) + dk[k] * (1 - xi) * (1 - xi)) / (den * den);
+    return yk[k] + h * (s * xi * xi + dk[k] * xi * (1 - xi)) / den;
+}
+
+/* log q = log N(g(x)) + log g'(x) on a grid through the tails, the knots and
+   the bounds; the flow's z = g(x) and its log-det. */
+static void test_nsf_closed_form(pt *t) {
+    ppd_flow f;
+    double xk[HS_K + 1], yk[HS_K + 1], dk[HS_K + 1], worst = 0, worst_ld = 0;
+    float x[400], z[400], ld[400], lp[400];
+    int i, n = 0;
+    PT_OK(t, hs_flow(&f));
+    hs_knots(xk, yk, dk);
+    for (i = 0; i < 300; i++) x[n++] = (float)(-6.0 + 12.0 * i / 299.0);
+    for (i = 0; i <= HS_K; i++) { x[n++] = (float)xk[i]; x[n++] = (float)xk[i] + 1e-4f; x[n++] = (float)xk[i] - 1e-4f; }
+    PT_OK(t, ppd_flow_forward(&f, n, x, NULL, z, ld, NULL));
+    PT_OK(t, ppd_flow_log_prob(&f, n, x, NULL, lp, 1, NULL));
+    for (i = 0; i < n; i++) {
+        double sl, g = hs_eval((double)x[i], &sl), want = -0.5 * log(2 * 3.14159265358979) - 0.5 * g * g + log(sl);
+        if (fabs((double)z[i] - g) > worst) worst = fabs((double)z[i] - g);
+        if (fabs((double)ld[i] - log(sl)) > worst_ld) worst_ld = fabs((double)ld[i] - log(sl));
+        if (fabs((double)lp[i] - want) > worst) worst = fabs((double)lp[i] - want);
+    }
+    PT_MSG(t, "hand-set spline, %d points: max |z - g|, |log q - closed form| %.2e, |logdet - log g'| %.2e", n, worst, worst_ld);
+    PT_CHECK(t, worst < 2e-5);
+    PT_CHECK(t, worst_ld < 2e-5);
+    ppd_flow_destroy(&f);
+}
+
+/* The spline is increasing, continuous with a continuous slope at every
+   knot and at +-B; inverse(forward(x)) = x at knots, bounds, tails and
+   random points; forward(inverse(z)) = z. */
+static void test_nsf_spline_shape(pt *t) {
+    ppd_flow f;
+    double xk[HS_K + 1], yk[HS_K + 1], dk[HS_K + 1], inv_err = 0, fwd_err = 0;
+    enum { G = 6001 };
+    static float x[G], z[G], ld[G], xb[G], zb[G];
+    int i, mono = 1, k, n = 0;
+    ppd_rng r;
+    PT_OK(t, hs_flow(&f));
+    hs_knots(xk, yk, dk);
+    for (i = 0; i < G; i++) x[i] = (float)(-4.5 + 9.0 * i / (G - 1));
+    PT_OK(t, ppd_flow_forward(&f, G, x, NULL, z, ld, NULL));
+    for (i = 1; i < G; i++) mono &= z[i] > z[i - 1];
+    PT_CHECK(t, mono);
+    for (k = 0; k <= HS_K; k++) {
+        /* One-sided limits of the log-slope at x_k, extrapolated from
+           x_k -+ e and x_k -+ 2e (Richardson, 2 l(e) - l(2e): the bin of
+           height 2.4 and width 0.19 has d log g' / dx ~ 1e3 next to its
+           knots), must both be log d_k: a slope jump would leave one far
+           off. The mean of g(x_k -+ e) is y_k (a jump in g). */
+        float e = 2e-5f, xs[4], zs[4], ls[4];
+        xs[0] = (float)xk[k] - e; xs[1] = (float)xk[k] + e;
+        xs[2] = (float)xk[k] - 2 * e; xs[3] = (float)xk[k] + 2 * e;
+        PT_OK(t, ppd_flow_forward(&f, 4, xs, NULL, zs, ls, NULL));
+        PT_NEAR(t, 2.0 * (double)ls[0] - (double)ls[2], log(dk[k]), 0.0, 3e-3);
+        PT_NEAR(t, 2.0 * (double)ls[1] - (double)ls[3], log(dk[k]), 0.0, 3e-3);
+        PT_NEAR(t, 0.5 * ((double)zs[0] + (double)zs[1]), yk[k], 0.0, 2e-6);
+    }
+    /* the points that stress the inverse */
+    for (k = 0; k <= HS_K; k++) { xb[n++] = (float)xk[k]; xb[n++] = nextafterf((float)xk[k], 10.0f); xb[n++] = nextafterf((float)xk[k], -10.0f); }
+    xb[n++] = 3.0f; xb[n++] = -3.0f; xb[n++] = 4.0f; xb[n++] = -10.0f; xb[n++] = 50.0f;
+    ppd_rng_seed(&r, 9, 0);
+    while (n < 200) xb[n++] = (float)(6.0 * ppd_rng_uniform(&r) - 3.0);
+    PT_OK(t, ppd_flow_forward(&f, n, xb, NULL, zb, NULL, NULL));
+    PT_OK(t, ppd_flow_inverse(&f, n, zb, NULL, x, NULL, NULL));
+    for (i = 0; i < n; i++) if (fabs((double)(x[i] - xb[i])) > inv_err) inv_err = fabs((double)(x[i] - xb[i]));
+    for (i = 0; i < n; i++) zb[i] = (float)(8.0 * ppd_rng_uniform(&r) - 4.0);
+    zb[0] = (float)yk[2]; zb[1] = 3.0f; zb[2] = -3.0f;
+    PT_OK(t, ppd_flow_inverse(&f, n, zb, NULL, x, NULL, NULL));
+    PT_OK(t, ppd_flow_forward(&f, n, x, NULL, z, NULL, NULL));
+    for (i = 0; i < n; i++) if (fabs((double)(z[i] - zb[i])) > fwd_err) fwd_err = fabs((double)(z[i] - zb[i]));
+    PT_MSG(t, "max |inv(fwd(x)) - x| %.2e, |fwd(inv(z)) - z| %.2e", inv_err, fwd_err);
+    PT_CHECK(t, inv_err < 1e-5);
+    PT_CHECK(t, fwd_err < 1e-5);
+    ppd_flow_destroy(&f);
+}
+
+/* d loss / d raw spline parameter for each of the 3K - 1 raw outputs (the
+   output biases of hs_flow), with rows in every bin and both tails, against
+   central differences (step 1e-3: small next to every bin, so few rows see
+   a knot cross them). */
+static void test_nsf_spline_grad(pt *t) {
+    enum { N = 64 };
+    ppd_flow f;
+    double xk[HS_K + 1], yk[HS_K + 1], dk[HS_K + 1], worst = 0;
+    float x[N], g[HS_P], loss, lp, lm;
+    int i, q, bad = 0, nz = 0;
+    PT_OK(t, hs_flow(&f));
+    hs_knots(xk, yk, dk);
+    for (i = 0; i < N - 4; i++) {   /* 12 rows per bin, spread inside it */
+        int k = i % HS_K, j = i / HS_K;
+        x[i] = (float)(xk[k] + (xk[k + 1] - xk[k]) * (j + 0.5) / ((N - 4) / HS_K));
+    }
+    x[N - 4] = -3.5f; x[N - 3] = 4.0f; x[N - 2] = -3.0f; x[N - 1] = 2.999f;
+    PT_OK(t, ppd_flow_loss_grad(&f, N, x, NULL, &loss, 1, NULL));
+    memcpy(g, f.grads + f.off_bf, sizeof g);   /* the FD calls overwrite f.grads */
+    for (q = 0; q < HS_P; q++) {
+        float *pq = f.params + f.off_bf + q, p0 = *pq, h = 1e-3f, an = g[q];
+        double fd;
+        *pq = p0 + h; ppd_flow_loss_grad(&f, N, x, NULL, &lp, 1, NULL);
+        *pq = p0 - h; ppd_flow_loss_grad(&f, N, x, NULL, &lm, 1, NULL);
+        *pq = p0;
+        fd = ((double)lp - (double)lm) / (2.0 * (double)h);
+        nz += fabs(fd) > 1e-2;
+        if (fabs(fd - (double)an) > worst) worst = fabs(fd - (double)an);
+        if (fabs(fd - (double)an) > 1e-3 + 1e-2 * fabs(fd)) {
+            PT_MSG(t, "raw %d: analytic %.6f fd %.6f", q, (double)an, fd);
+            bad++;
+        }
+    }
+    PT_MSG(t, "%d raw spline parameters (%d with |grad| > 0.01): %d off, worst %.2e", HS_P, nz, bad, worst);
+    PT_CHECK(t, bad == 0);
+    PT_CHECK(t, nz >= HS_P - 2);   /* the rows reach every width, height and derivative */
+    ppd_flow_destroy(&f);
+}
+
+/* 1-D conditional NSF with random weights: the density integrates to 1 and
+   the samples follow the CDF integrated from it (Kolmogorov-Smirnov). */
+static void test_nsf_ks(pt *t) {
+    enum { G = 40001 };
+    ppd_flow f;
+    ppd_flow_desc fd;
+    float cx[1] = { 0.4f }, *grid = (float *)malloc(sizeof(float) * G), *lp = (float *)malloc(sizeof(float) * G);
+    double *cdf = (double *)malloc(sizeof(double) * G), lo = -25, hi = 25, dx = (hi - lo) / (G - 1), ks = 0;
+    int i, j, ns = pt_quick ? 2000 : 8000;
+    float *smp = (float *)malloc(sizeof(float) * (size_t)ns);
+    ppd_rng r;
+    memset(&fd, 0, sizeof fd);
+    fd.d = 1; fd.c = 1; fd.n_transforms = 2; fd.n_hidden = 16; fd.n_layers = 1; fd.seed = 5; fd.kind = PPD_FLOW_NSF;
+    PT_OK(t, ppd_flow_create(&f, &fd, NULL));
+    scramble(&f, 6, 1.0f);
+    f.theta_mean[0] = 0.5f; f.theta_std[0] = 1.5f;
+    for (i = 0; i < G; i++) grid[i] = (float)(lo + i * dx);
+    PT_OK(t, ppd_flow_log_prob1(&f, G, grid, cx, lp, 1, NULL));
+    cdf[0] = 0;
+    for (i = 1; i < G; i++) cdf[i] = cdf[i - 1] + 0.5 * dx * (exp((double)lp[i]) + exp((double)lp[i - 1]));
+    PT_MSG(t, "1-D mass %.6f", cdf[G - 1]);
+    PT_NEAR(t, cdf[G - 1], 1.0, 0.0, 1e-3);
+    ppd_rng_seed(&r, 7, 0);
+    PT_OK(t, ppd_flow_sample(&f, cx, ns, &r, NULL, smp, NULL, NULL, 1, NULL));
+    qsort(smp, (size_t)ns, sizeof(float), cmp_float);
+    for (i = 0, j = 0; i < ns; i++) {
+        double F, u;
+        while (j < G - 2 && (double)grid[j + 1] < (double)smp[i]) j++;
+        u = ((double)smp[i] - (double)grid[j]) / dx;
+        F = cdf[j] + u * (cdf[j + 1] - cdf[j]);
+        if (fabs(F - (double)i / ns) > ks) ks = fabs(F - (double)i / ns);
+        if (fabs(F - (double)(i + 1) / ns) > ks) ks = fabs(F - (double)(i + 1) / ns);
+    }
+    PT_MSG(t, "KS distance %.4f over %d samples (1%% critical value %.4f)", ks, ns, 1.63 / sqrt((double)ns));
+    PT_CHECK(t, ks < 1.63 / sqrt((double)ns));
+    free(grid); free(lp); free(cdf); free(smp);
+    ppd_flow_destroy(&f);
+}
+
+/* d loss / d ctx (the >>emb joint-training gradient) through the spline,
+   against central differences of the mean loss. */
+static void test_nsf_ctx_grad(pt *t) {
+    enum { N = 5, D = 3, C = 2 };
+    ppd_flow f;
+    float th[N * D], cx[N * C], dcx[N * C], loss, lp, lm;
+    int i, bad = 0;
+    double worst = 0;
+    g_kind = PPD_FLOW_NSF;
+    PT_OK(t, mkflow(&f, D, C, 2, 8, 1, 0, 57));
+    g_kind = PPD_FLOW_MAF;
+    scramble(&f, 58, 0.5f);
+    fill_normal(th, N * D, 59); fill_normal(cx, N * C, 60);
+    PT_OK(t, ppd_flow_loss_grad_ctx(&f, N, th, cx, &loss, dcx, 1, NULL));
+    for (i = 0; i < N * C; i++) {
+        float c0 = cx[i], h = 1e-2f;
+        double fd;
+        cx[i] = c0 + h; ppd_flow_loss_grad(&f, N, th, cx, &lp, 1, NULL);
+        cx[i] = c0 - h; ppd_flow_loss_grad(&f, N, th, cx, &lm, 1, NULL);
+        cx[i] = c0;
+        fd = ((double)lp - (double)lm) / (2.0 * (double)h);
+        if (fabs(fd - (double)dcx[i]) > worst) worst = fabs(fd - (double)dcx[i]);
+        if (fabs(fd - (double)dcx[i]) > 2e-3 + 3e-2 * fabs(fd)) bad++;
+    }
+    PT_MSG(t, "d loss / d ctx: %d of %d off, worst %.2e", bad, N * C, worst);
+    PT_CHECK(t, bad == 0);
+    ppd_flow_destroy(&f);
+}
+
+/* NSF images round-trip; a version-2 image (before the kind existed) loads
+   as the MAF it is; bad kinds / bins are refused. */
+static void test_nsf_io(pt *t) {
+    ppd_flow f, g;
+    ppd_flow_desc fd;
+    ppd_buf b, b2;
+    ppd_rd rd;
+    float th[6] = { 0.1f, -0.4f, 1.2f, 0.3f, -2.0f, 0.8f }, cx[3] = { 0.2f, -0.1f, 0.5f }, l1[3], l2[3];
+    ppd_err e;
+    memset(&fd, 0, sizeof fd);
+    fd.d = 2; fd.c = 1; fd.n_hidden = 8; fd.n_transforms = 2; fd.seed = 4; fd.kind = PPD_FLOW_NSF; fd.n_bins = 6;
+    PT_OK(t, ppd_flow_create(&f, &fd, NULL));
+    scramble(&f, 5, 0.5f);
+    PT_CHECK(t, f.npf == 17 && f.nb == 6 && f.tb == 3.0);
+    memset(&b, 0, sizeof b);
+    PT_OK(t, ppd_flow_serialize(&f, &b));
+    memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
+    PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
+    PT_CHECK(t, g.kind == PPD_FLOW_NSF && g.nb == 6 && g.tb == 3.0);
+    PT_OK(t, ppd_flow_log_prob(&f, 3, th, cx, l1, 1, NULL));
+    PT_OK(t, ppd_flow_log_prob(&g, 3, th, cx, l2, 1, NULL));
+    PT_CHECK(t, memcmp(l1, l2, sizeof l1) == 0);
+    ppd_flow_destroy(&g);
+    /* corrupt bin count in the header -> format error, not a crash */
+    {
+        int32_t one = 1;
+        memcpy(b.data + 8 + 7 * 4, &one, 4);
+        memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
+        PT_EQ_STATUS(t, ppd_flow_deserialize(&g, &rd, NULL, &e), PPD_ERR_FORMAT);
+    }
+    ppd_buf_free(&b);
+    ppd_flow_destroy(&f);
+    /* a version-2 MAF image: the v3 bytes without the 8-byte tail bound */
+    fd.kind = PPD_FLOW_MAF; fd.n_bins = 0;
+    PT_OK(t, ppd_flow_create(&f, &fd, NULL));
+    scramble(&f, 6, 0.5f);
+    memset(&b, 0, sizeof b); memset(&b2, 0, sizeof b2);
+    PT_OK(t, ppd_flow_serialize(&f, &b));
+    {
+        size_t hdr = 4 + 4 + 8 * 4;
+        ppd_buf_put(&b2, b.data, 4);
+        ppd_buf_put_u32(&b2, 2u);
+        ppd_buf_put(&b2, b.data + 8, hdr - 8);
+        ppd_buf_put(&b2, b.data + hdr + 8, b.len - hdr - 8);
+    }
+    memset(&rd, 0, sizeof rd); rd.p = b2.data; rd.len = b2.len;
+    PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
+    PT_CHECK(t, g.kind == PPD_FLOW_MAF && g.npf == 2);
+    PT_OK(t, ppd_flow_log_prob(&f, 3, th, cx, l1, 1, NULL));
+    PT_OK(t, ppd_flow_log_prob(&g, 3, th, cx, l2, 1, NULL));
+    PT_CHECK(t, memcmp(l1, l2, sizeof l1) == 0);
+    ppd_flow_destroy(&g); ppd_flow_destroy(&f);
+    ppd_buf_free(&b); ppd_buf_free(&b2);
+    fd.kind = 2;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);
+    fd.kind = PPD_FLOW_NSF; fd.n_bins = 1;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);
+    fd.n_bins = 0; fd.tail_bound = -1.0;
+    PT_EQ_STATUS(t, ppd_flow_create(&f, &fd, &e), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, !strcmp(ppd_flow_kind_name(PPD_FLOW_NSF), "nsf") && ppd_flow_kind_name(2) == NULL);
 }
 
 const pt_case pt_suite_flow[] = {
@@ -757,5 +1082,20 @@ const pt_case pt_suite_flow[] = {
     { "prior_jacobian", test_prior_jacobian },
     { "prior_samples", test_prior_samples },
     { "prior_errors", test_prior_errors },
+    { "nsf_closed_form", test_nsf_closed_form },
+    { "nsf_spline_shape", test_nsf_spline_shape },
+    { "nsf_spline_grad", test_nsf_spline_grad },
+    { "nsf_ks", test_nsf_ks },
+    { "nsf_ctx_grad", test_nsf_ctx_grad },
+    { "nsf_io", test_nsf_io },
+    { "nsf_autoregressive", test_nsf_autoregressive },
+    { "nsf_invertible", test_nsf_invertible },
+    { "nsf_logdet", test_nsf_logdet },
+    { "nsf_normalised", test_nsf_normalised },
+    { "nsf_grad_fd", test_nsf_grad_fd },
+    { "nsf_threads", test_nsf_threads },
+    { "nsf_threads_bitwise", test_nsf_threads_bitwise },
+    { "nsf_train", test_nsf_train },
+    { "nsf_resume", test_nsf_resume },
     { 0, 0 }
 };
