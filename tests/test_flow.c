@@ -2,9 +2,12 @@
    Jacobian, context reach, invertibility, log-det vs numerical Jacobian,
    normalisation on a grid, sampling vs density, truncation, FD gradients,
    serialisation, bit-for-bit resume, NaN detection. */
+#ifndef _POSIX_C_SOURCE
+#define _POSIX_C_SOURCE 200809L   /* mkdtemp (the CLI test) */
+#endif
+#include <stdlib.h>
 #include "pt.h"
 #include "../ppdsbi.h"
-#include <stdlib.h>
 
 static int g_kind = PPD_FLOW_MAF;   /* mkflow's transform: the nsf_* cases rerun MAF tests on the spline */
 
@@ -1064,6 +1067,133 @@ static void test_nsf_io(pt *t) {
     PT_CHECK(t, !strcmp(ppd_flow_kind_name(PPD_FLOW_NSF), "nsf") && ppd_flow_kind_name(2) == NULL);
 }
 
+/* The exact edge posteriors of sbi/toy_edge (tests/test_sbi.c: the same
+   10,000 simulations from the same seeds), here for the NSF on x in the
+   prior's logit space. theta ~ U([-1, 1]^2), x0 = theta0^2 + 0.03 n0,
+   x1 = theta1 + 0.05 n1; the posterior factorises, each marginal is exact
+   on a grid. A: x = (0.85, 0): theta0 bimodal at +-0.922 (modes 0.016 wide,
+   5 widths from the edges); B: x = (0, 1.02): theta1 piled against the edge.
+   Distance: the worse marginal Wasserstein-1 / exact sd. Thresholds: the
+   sbi-style PyTorch MAF (tools/toy_edge_peer.py, seed 0, same data) reaches
+   0.60 (A) and 0.70 (B), mode weight 0.487, and rejects 6.5% / 48% of its
+   draws; the NSF must do at least as well (distance < 0.60 / 0.70), keep
+   the A mode weight within 0.05 of 1/2 and every sample inside the box
+   (no rejection). Measured: docs/calibration.md. 10,000
+   simulations train in ~8 CPU-s: full size only with --long; the default
+   2,000 checks A alone. */
+static double te_post(int which, int obs, double th) {
+    if (which == 0) { double x = obs == 0 ? 0.85 : 0.0, r = (x - th * th) / 0.03; return exp(-0.5 * r * r); }
+    { double x = obs == 0 ? 0.0 : 1.02, r = (x - th) / 0.05; return exp(-0.5 * r * r); }
+}
+static double te_w1(const float *smp, int ns, int which, int obs) {
+    enum { G = 4000 };
+    static double pdf[G], cs[G];
+    double z = 0.0, mu = 0.0, var = 0.0, w = 0.0, c = 0.0, h = 2.0 / G;
+    int i, k;
+    for (i = 0; i < G; i++) { pdf[i] = te_post(which, obs, -1.0 + (i + 0.5) * h); z += pdf[i]; cs[i] = 0.0; }
+    for (i = 0; i < G; i++) { pdf[i] /= z; mu += pdf[i] * (-1.0 + (i + 0.5) * h); }
+    for (i = 0; i < G; i++) { double d = -1.0 + (i + 0.5) * h - mu; var += pdf[i] * d * d; }
+    for (k = 0; k < ns; k++) {
+        int b = (int)floor(((double)smp[2 * k + which] + 1.0) / h);
+        cs[b < 0 ? 0 : (b >= G ? G - 1 : b)] += 1.0 / ns;
+    }
+    for (i = 0; i < G; i++) { c += pdf[i]; if (i) cs[i] += cs[i - 1]; w += fabs(cs[i] - c) * h; }
+    return w / sqrt(var);
+}
+static void test_nsf_toy_edge(pt *t) {
+    int n = pt_long ? 10000 : 2000, i, ns = pt_long ? 20000 : 4000, o, out = 0;
+    float *th = (float *)malloc(sizeof(float) * n * 2), *x = (float *)malloc(sizeof(float) * n * 2);
+    float *smp = (float *)malloc(sizeof(float) * ns * 2);
+    float xo[2][2] = { { 0.85f, 0.0f }, { 0.0f, 1.02f } };
+    double lo[2] = { -1.0, -1.0 }, hi[2] = { 1.0, 1.0 };
+    const double thr_dist[2] = { 0.60, 0.70 }, thr_mode = 0.05;
+    int pk[2] = { PPD_PRIOR_BOX, PPD_PRIOR_BOX };
+    ppd_flow f;
+    ppd_flow_desc fd;
+    ppd_flow_train_desc td;
+    ppd_flow_trainer tr;
+    ppd_rng r;
+    ppd_err err;
+    ppd_rng_seed(&r, 2026, 17);
+    for (i = 0; i < n; i++) {
+        th[2 * i] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r)); th[2 * i + 1] = (float)(-1.0 + 2.0 * ppd_rng_uniform(&r));
+        x[2 * i] = (float)((double)th[2 * i] * (double)th[2 * i] + 0.03 * ppd_rng_normal(&r));
+        x[2 * i + 1] = (float)((double)th[2 * i + 1] + 0.05 * ppd_rng_normal(&r));
+    }
+    memset(&fd, 0, sizeof fd);
+    fd.d = 2; fd.c = 2; fd.seed = 5; fd.kind = PPD_FLOW_NSF;
+    fd.prior_kind = pk; fd.prior_lo = lo; fd.prior_hi = hi;
+    PT_OK(t, ppd_flow_create(&f, &fd, &err));
+    memset(&td, 0, sizeof td);
+    td.seed = 6;
+    if (pt_quick) td.max_epochs = 8;   /* C++/ASan runs: the code paths, not the accuracy */
+    if (!PT_OK(t, ppd_flow_fit(&f, &td, n, th, x, &tr, &err))) { PT_MSG(t, "%s", err.msg); ppd_flow_destroy(&f); free(th); free(x); free(smp); return; }
+    PT_MSG(t, "%d simulations: %d epochs (best %d, val log q %.3f)", n, tr.epoch, tr.best_epoch, tr.best_val);
+    ppd_flow_trainer_destroy(&tr);
+    for (o = 0; o < 2; o++) {
+        double w0, w1, mode = 0.0;
+        ppd_rng_seed(&r, 99, (uint64_t)o);
+        if (!PT_OK(t, ppd_flow_sample(&f, xo[o], ns, &r, NULL, smp, NULL, NULL, 1, &err))) break;
+        for (i = 0; i < ns; i++) {
+            out += !(smp[2 * i] >= -1.0f && smp[2 * i] <= 1.0f && smp[2 * i + 1] >= -1.0f && smp[2 * i + 1] <= 1.0f);
+            mode += smp[2 * i] > 0.0f;
+        }
+        mode /= ns;
+        w0 = te_w1(smp, ns, 0, o); w1 = te_w1(smp, ns, 1, o);
+        PT_MSG(t, "obs %c: W1/sd theta0 %.3f theta1 %.3f; mode weight theta0 > 0: %.3f", 'A' + o, w0, w1, mode);
+        /* default size (2,000): the bimodal A already within the peer's
+           10,000-simulation bounds; the edge-piled B needs the full data */
+        if (!pt_quick && (pt_long || o == 0)) {
+            PT_CHECK(t, (w0 > w1 ? w0 : w1) < thr_dist[o]);
+            if (o == 0) PT_CHECK(t, fabs(mode - 0.5) < thr_mode);
+        }
+    }
+    PT_CHECK(t, out == 0);
+    ppd_flow_destroy(&f);
+    free(th); free(x); free(smp);
+}
+
+/* ppdsbi train --flow nsf --bins K writes a model whose flow is that NSF
+   (the option reaches the library through ppd_sbi_desc.flow); bad values
+   are usage errors (exit 1). */
+static void test_nsf_cli(pt *t) {
+    char dir[] = "/tmp/ppdsbi_test_nsf_XXXXXX", path[512], cmd[1024];
+    float th[200 * 2], x[200 * 2];
+    size_t shp[2] = { 200, 2 };
+    ppd_sbi_model m;
+    ppd_err e;
+    int i;
+    if (!mkdtemp(dir)) { PT_CHECK(t, 0 && "mkdtemp"); return; }
+    fill_normal(th, 400, 81);
+    for (i = 0; i < 400; i++) x[i] = th[i] + 0.1f * th[i ^ 1];
+    snprintf(path, sizeof path, "%s/theta.npy", dir); PT_OK(t, ppd_npy_save(path, th, 2, shp, NULL));
+    snprintf(path, sizeof path, "%s/x.npy", dir); PT_OK(t, ppd_npy_save(path, x, 2, shp, NULL));
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --no-encoder --prior gaussian --flow nsf --bins 7 "
+             "--max-epochs-flow 2 --hidden 8 > %s/log 2>&1", dir, dir, dir);
+    PT_CHECK(t, pt_cli(cmd) == 0);
+    snprintf(path, sizeof path, "%s/m.ppd", dir);
+    if (PT_OK(t, ppd_sbi_load(&m, path, NULL, &e))) {
+        PT_CHECK(t, m.flow.kind == PPD_FLOW_NSF && m.flow.nb == 7 && m.flow.npf == 20 && m.flow.tb == 3.0);
+        ppd_sbi_destroy(&m);
+    }
+    snprintf(cmd, sizeof cmd, "grep -q 'flow: nsf' %s/log", dir);
+    PT_CHECK(t, pt_cli(cmd) == 0);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --no-encoder --prior gaussian --max-epochs-flow 1 --hidden 8 > /dev/null 2>&1", dir, dir);
+    PT_CHECK(t, pt_cli(cmd) == 0);
+    if (PT_OK(t, ppd_sbi_load(&m, path, NULL, &e))) {
+        PT_CHECK(t, m.flow.kind == PPD_FLOW_MAF && m.flow.npf == 2);
+        ppd_sbi_destroy(&m);
+    }
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --flow spline > /dev/null 2>&1", dir, dir);
+    PT_CHECK(t, pt_cli(cmd) == 1);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --flow nsf --bins 1 > /dev/null 2>&1", dir, dir);
+    PT_CHECK(t, pt_cli(cmd) == 1);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --bins 8 > /dev/null 2>&1", dir, dir);
+    PT_CHECK(t, pt_cli(cmd) == 1);   /* --bins without --flow nsf */
+    snprintf(cmd, sizeof cmd, "rm -rf %s", dir);
+    PT_CHECK(t, pt_cli(cmd) == 0);
+}
+
 const pt_case pt_suite_flow[] = {
     { "masks", test_masks },
     { "autoregressive", test_autoregressive },
@@ -1097,5 +1227,7 @@ const pt_case pt_suite_flow[] = {
     { "nsf_threads_bitwise", test_nsf_threads_bitwise },
     { "nsf_train", test_nsf_train },
     { "nsf_resume", test_nsf_resume },
+    { "nsf_toy_edge", test_nsf_toy_edge },
+    { "nsf_cli", test_nsf_cli },
     { 0, 0 }
 };

@@ -164,14 +164,14 @@ static int cli__parse_filters(const char *s, int *f) {
    steps in order, each a library or helper call); the option table alone
    is a third of it. */
 int cli_train(int argc, char **argv) {
-    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL, *embed = NULL;
+    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL, *embed = NULL, *flow_kind = NULL;
     int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, paper_exact = 0;
     long seed = 0;
     double test_frac = -12345.0;   /* unset */
     char path[4096];
     int truncate = 0, no_transform = 0;
     int *kinds = NULL;
-    int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0;
+    int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0, bins = 0;
     double lr = 0.0, ctx_noise = 0.0;
     int patience = 0, no_trunc = 0, resume = 0, stop_after = 0;
     const char *ckpt = NULL;
@@ -205,6 +205,8 @@ int cli_train(int argc, char **argv) {
         { "--paper-exact", CLI_FLAG, &paper_exact, "nflows MADE layout (first feature context-free)" },
         { "--hidden", CLI_INT, &hidden, "flow hidden units per layer (default 80)" },
         { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default 3)" },
+        { "--flow", CLI_STR, &flow_kind, "maf (affine MADE blocks, the default) | nsf (rational-quadratic spline blocks, Durkan et al. 2019)" },
+        { "--bins", CLI_INT, &bins, "nsf spline bins 2..64 (default 10)" },
         { "--lr", CLI_DBL, &lr, "flow Adam learning rate (default 5e-4)" },
         { "--lr-cosine", CLI_FLAG, &lr_cos, "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)" },
         { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (see >>sbi)" },
@@ -232,6 +234,14 @@ int cli_train(int argc, char **argv) {
     }
     if (hidden < 0 || hidden > 4096 || transforms < 0 || transforms > 64 || lr < 0 || lr > 1) {
         fprintf(stderr, "ppdsbi train: --hidden 1..4096, --transforms 1..64, --lr in (0, 1]\n");
+        return CLI_USAGE;
+    }
+    if (flow_kind && strcmp(flow_kind, "maf") && strcmp(flow_kind, "nsf")) {
+        fprintf(stderr, "ppdsbi train: --flow wants maf or nsf, not '%s'\n", flow_kind);
+        return CLI_USAGE;
+    }
+    if (bins != 0 && (bins < 2 || bins > 64 || !flow_kind || strcmp(flow_kind, "nsf"))) {
+        fprintf(stderr, "ppdsbi train: --bins wants 2..64 and --flow nsf\n");
         return CLI_USAGE;
     }
     if (threads < 1 || threads > 256 || epochs_enc < 0 || max_flow < 0 || batch < 0 ||
@@ -264,6 +274,8 @@ int cli_train(int argc, char **argv) {
     sd.flow.paper_exact = paper_exact;
     sd.flow.n_hidden = hidden;
     sd.flow.n_transforms = transforms;
+    sd.flow.kind = flow_kind && !strcmp(flow_kind, "nsf") ? PPD_FLOW_NSF : PPD_FLOW_MAF;
+    sd.flow.n_bins = bins;
     sd.flow_train.lr = (float)lr;
     sd.flow_train.lr_cosine = lr_cos;
     sd.flow_rows = flow_val;
@@ -407,7 +419,8 @@ int cli_train(int argc, char **argv) {
         printf("encoder: %d epochs, best %d, train loss %.4g, val loss %.4g\n", rep.enc_epochs, rep.enc_best_epoch, rep.enc_train_loss, rep.enc_val_loss);
     if (m.has_embed)
         printf("embedding: %s, %lu parameters, context %d\n", embed, (unsigned long)m.emb.n_params, m.c);
-    printf("flow: %d epochs, best %d, val log q %.4f\n", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
+    printf("flow: %s, %d epochs, best %d, val log q %.4f\n", m.flow.kind == PPD_FLOW_NSF ? "nsf" : "maf",
+           rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
     printf("wrote %s (%.1f s)\n", out, cli_now() - t0);
     ppd_sbi_destroy(&m);
 done:
