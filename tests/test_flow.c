@@ -766,6 +766,36 @@ static void test_prior_errors(pt *t) {
     ppd_buf_free(&b); ppd_buf_free(&b1);
 }
 
+/* Training is deterministic per thread count: two fits at 2 threads give
+   the same bits (the batch is cut in fixed per-thread chunks whatever runs
+   them), and 1 thread the same up to the order of the chunk sums. */
+static void test_train_threads(pt *t) {
+    enum { N = 600 };
+    float *th = (float *)malloc(sizeof(float) * N * 2), *cx = (float *)malloc(sizeof(float) * N * 2);
+    ppd_flow f[3];
+    ppd_flow_train_desc td;
+    ppd_flow_trainer tr;
+    double val[3], md = 0.0;
+    size_t q;
+    int k;
+    gauss_data(N, th, cx, 91);
+    for (k = 0; k < 3; k++) {
+        PT_OK(t, mkflow(&f[k], 2, 2, 2, 16, 1, 0, 92));
+        memset(&td, 0, sizeof td);
+        td.seed = 93; td.max_epochs = 3; td.batch = 64; td.n_threads = k < 2 ? 2 : 1;
+        PT_OK(t, ppd_flow_fit(&f[k], &td, N, th, cx, &tr, NULL));
+        val[k] = tr.best_val;
+        ppd_flow_trainer_destroy(&tr);
+    }
+    PT_CHECK(t, memcmp(f[0].params, f[1].params, sizeof(float) * f[0].n_params) == 0 && val[0] == val[1]);
+    for (q = 0; q < f[0].n_params; q++) { double d = fabs((double)f[0].params[q] - (double)f[2].params[q]); if (d > md) md = d; }
+    PT_MSG(t, "2 threads twice: same bits; vs 1 thread: max |dw| %.2e, val log q %.6f vs %.6f", md, val[0], val[2]);
+    PT_CHECK(t, md < 1e-3);
+    PT_NEAR(t, val[0], val[2], 0.0, 1e-3);
+    for (k = 0; k < 3; k++) ppd_flow_destroy(&f[k]);
+    free(th); free(cx);
+}
+
 /* ---- the rational-quadratic spline flow (kind NSF) ---- */
 
 #define NSF_CASE(name, fn) static void name(pt *t) { g_kind = PPD_FLOW_NSF; fn(t); g_kind = PPD_FLOW_MAF; }
@@ -778,6 +808,7 @@ NSF_CASE(test_nsf_threads, test_threads)
 NSF_CASE(test_nsf_threads_bitwise, test_threads_bitwise)
 NSF_CASE(test_nsf_train, test_train)
 NSF_CASE(test_nsf_resume, test_resume)
+NSF_CASE(test_nsf_train_threads, test_train_threads)
 
 /* A one-feature, one-block NSF whose MADE outputs are the constants raw[]
    (output weights zero, biases = raw): the spline is then known, and the
@@ -1212,6 +1243,7 @@ const pt_case pt_suite_flow[] = {
     { "prior_jacobian", test_prior_jacobian },
     { "prior_samples", test_prior_samples },
     { "prior_errors", test_prior_errors },
+    { "train_threads", test_train_threads },
     { "nsf_closed_form", test_nsf_closed_form },
     { "nsf_spline_shape", test_nsf_spline_shape },
     { "nsf_spline_grad", test_nsf_spline_grad },
@@ -1227,6 +1259,7 @@ const pt_case pt_suite_flow[] = {
     { "nsf_threads_bitwise", test_nsf_threads_bitwise },
     { "nsf_train", test_nsf_train },
     { "nsf_resume", test_nsf_resume },
+    { "nsf_train_threads", test_nsf_train_threads },
     { "nsf_toy_edge", test_nsf_toy_edge },
     { "nsf_cli", test_nsf_cli },
     { 0, 0 }
