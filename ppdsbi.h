@@ -2145,9 +2145,12 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    interior knot derivatives; Wf rows i P .. i P + P - 1 for feature i) and
    z_i = g_i(u_i) is a monotone rational-quadratic spline (Gregory &
    Delbourgo 1982) on [-B, B], the identity outside (linear tails, slope 1
-   at +-B so g is C1). The noise beyond +-B (0.27% per feature at B = 3)
-   maps to u on the marginal z-score scale: a sharp conditional keeps that
-   small mass in wide tails, as sbi's NSF does.
+   at +-B so g is C1). u beyond +-B can only be shifted, not reshaped, and
+   the noise beyond +-B maps to u on the marginal z-score scale. B = 5, not
+   sbi's 3: in the prior's logit space a posterior piled against a box edge
+   sits at |u| ~ 2.5-4, outside [-3, 3] (sbi/toy_edge's observation B:
+   W1/sd 0.39-0.66 at B = 3, 0.10-0.20 at B = 5, 3 seeds), and beyond 5
+   lies 6e-7 of the noise (0.27% beyond 3).
 
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
    1 of each block gets a context-free affine map (nflows PR #85). Here hidden
@@ -2192,7 +2195,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
      seed          0        weights (torch nn.Linear init) and permutations
      kind          0        PPD_FLOW_MAF; PPD_FLOW_NSF: spline blocks
      n_bins        10       NSF bins K (sbi's num_bins)
-     tail_bound    3        NSF spline interval [-B, B] (sbi's tail_bound)
+     tail_bound    5        NSF spline interval [-B, B] (sbi: 3; see above)
    Defaults                             ppd_flow_train_desc
      lr 5e-4   batch 128   val_frac 0.1   patience 20   max_epochs 100000
      clip 5 (global norm, torch clip_grad_norm_; < 0: off)   n_threads 1
@@ -2254,7 +2257,7 @@ typedef struct ppd_flow_desc {
     int kind;              /* ppd_flow_kind; 0 = MAF */
     int n_bins;            /* NSF: spline bins K, 2..64; 0 -> 10 */
     double tail_bound;     /* NSF: the spline lives on [-B, B] of the z-scored
-                              input, identity outside; 0 -> 3 */
+                              input, identity outside; 0 -> 5 */
 } ppd_flow_desc;
 
 struct ppd__team;
@@ -12334,8 +12337,10 @@ static float ppd__flow_softplus(float x) {
 
 typedef struct ppd__rqs {
     int K;
-    double xk[PPD__RQS_MAXK + 1], yk[PPD__RQS_MAXK + 1], dk[PPD__RQS_MAXK + 1];
+    double xk[PPD__RQS_MAXK + 1], yk[PPD__RQS_MAXK + 1];
     double sw[PPD__RQS_MAXK], sh[PPD__RQS_MAXK];   /* softmax of the raw widths / heights */
+    const float *a;                                /* the raw outputs (stride st): d_k on demand */
+    size_t st;
 } ppd__rqs;
 
 /* softmax of n raw values a[q * st] into p */
@@ -12364,8 +12369,12 @@ static void ppd__rqs_knots(ppd__rqs *s, const float *a, size_t st, int K, double
         s->yk[k] = -B + 2.0 * B * ch;
     }
     s->xk[K] = s->yk[K] = B;   /* exact ends: the tails join without a gap */
-    s->dk[0] = s->dk[K] = 1.0;
-    for (k = 1; k < K; k++) s->dk[k] = PPD__RQS_MIND + ppd__rqs_softplus((double)a[(size_t)(2 * K - 1 + k) * st]);
+    s->a = a; s->st = st;
+}
+
+/* knot derivative d_k: only the two of the bin in use are ever needed */
+static double ppd__rqs_d(const ppd__rqs *s, int k) {
+    return k == 0 || k == s->K ? 1.0 : PPD__RQS_MIND + ppd__rqs_softplus((double)s->a[(size_t)(2 * s->K - 1 + k) * s->st]);
 }
 
 /* the bin k with v in [kn[k], kn[k+1]) (v inside [kn[0], kn[K])) */
@@ -12381,15 +12390,16 @@ static int ppd__rqs_bin(const double *kn, int K, double v) {
 /* y(x) and ld = log y'(x) (0 in the tails) */
 static double ppd__rqs_fwd(const ppd__rqs *s, double x, double *ld) {
     int K = s->K, k;
-    double w, h, sl, xi, t, den, num;
+    double w, h, sl, xi, t, den, num, d0, d1;
     if (!(x >= s->xk[0] && x < s->xk[K])) { *ld = 0.0; return x; }
     k = ppd__rqs_bin(s->xk, K, x);
+    d0 = ppd__rqs_d(s, k); d1 = ppd__rqs_d(s, k + 1);
     w = s->xk[k + 1] - s->xk[k]; h = s->yk[k + 1] - s->yk[k]; sl = h / w;
     xi = (x - s->xk[k]) / w;
     t = xi * (1.0 - xi);
-    den = sl + (s->dk[k + 1] + s->dk[k] - 2.0 * sl) * t;
-    num = sl * xi * xi + s->dk[k] * t;
-    *ld = 2.0 * log(sl) + log(s->dk[k + 1] * xi * xi + 2.0 * sl * t + s->dk[k] * (1.0 - xi) * (1.0 - xi)) - 2.0 * log(den);
+    den = sl + (d1 + d0 - 2.0 * sl) * t;
+    num = sl * xi * xi + d0 * t;
+    *ld = log(sl * sl * (d1 * xi * xi + 2.0 * sl * t + d0 * (1.0 - xi) * (1.0 - xi)) / (den * den));
     return s->yk[k] + h * num / den;
 }
 
@@ -12400,14 +12410,15 @@ static double ppd__rqs_fwd(const ppd__rqs *s, double x, double *ld) {
    when a is small). */
 static double ppd__rqs_inv(const ppd__rqs *s, double y, double *ld) {
     int K = s->K, k;
-    double w, h, sl, e, dy, a, b, c, disc, xi, dd;
+    double w, h, sl, e, dy, a, b, c, disc, xi, dd, d0, d1;
     if (!(y >= s->yk[0] && y < s->yk[K])) { *ld = 0.0; return y; }
     k = ppd__rqs_bin(s->yk, K, y);
+    d0 = ppd__rqs_d(s, k); d1 = ppd__rqs_d(s, k + 1);
     w = s->xk[k + 1] - s->xk[k]; h = s->yk[k + 1] - s->yk[k]; sl = h / w;
-    e = s->dk[k + 1] + s->dk[k] - 2.0 * sl;
+    e = d1 + d0 - 2.0 * sl;
     dy = y - s->yk[k];
-    a = h * (sl - s->dk[k]) + dy * e;
-    b = h * s->dk[k] - dy * e;
+    a = h * (sl - d0) + dy * e;
+    b = h * d0 - dy * e;
     c = -sl * dy;
     disc = b * b - 4.0 * a * c;
     if (disc < 0.0) disc = 0.0;
@@ -12417,7 +12428,7 @@ static double ppd__rqs_inv(const ppd__rqs *s, double y, double *ld) {
     if (xi > 1.0) xi = 1.0;
     {
         double t = xi * (1.0 - xi), den = sl + e * t;
-        *ld = 2.0 * log(sl) + log(s->dk[k + 1] * xi * xi + 2.0 * sl * t + s->dk[k] * (1.0 - xi) * (1.0 - xi)) - 2.0 * log(den);
+        *ld = log(sl * sl * (d1 * xi * xi + 2.0 * sl * t + d0 * (1.0 - xi) * (1.0 - xi)) / (den * den));
     }
     return s->xk[k] + xi * w;
 }
@@ -12430,25 +12441,26 @@ static double ppd__rqs_inv(const ppd__rqs *s, double y, double *ld) {
 static double ppd__rqs_bwd(const float *a, size_t st, int K, double B, double x, double gy, double gl, float *ga) {
     ppd__rqs s;
     int k, q, P = 3 * K - 1;
-    double w, h, sl, xi, t, e, num, den, R, N2, om;
+    double w, h, sl, xi, t, e, num, den, R, N2, om, d0, d1;
     double nx, ns, ndk, dx_, ds_, n2x, n2s, n2dk, n2dk1;
     double Gxi, Gs, Gdk, Gdk1, Gh, Gy, Gw, Gx0, gw[PPD__RQS_MAXK], gh[PPD__RQS_MAXK], fw = 1.0 - K * PPD__RQS_MINW, m;
-    ppd__rqs_knots(&s, a, st, K, B);
     for (q = 0; q < P; q++) ga[(size_t)q * st] = 0.0f;
-    if (!(x >= s.xk[0] && x < s.xk[K])) return gy;
+    if (!(x >= -B && x < B)) return gy;   /* identity tail */
+    ppd__rqs_knots(&s, a, st, K, B);
     k = ppd__rqs_bin(s.xk, K, x);
+    d0 = ppd__rqs_d(&s, k); d1 = ppd__rqs_d(&s, k + 1);
     w = s.xk[k + 1] - s.xk[k]; h = s.yk[k + 1] - s.yk[k]; sl = h / w;
     xi = (x - s.xk[k]) / w; om = 1.0 - xi;
     t = xi * om;
-    e = s.dk[k + 1] + s.dk[k] - 2.0 * sl;
-    num = sl * xi * xi + s.dk[k] * t;
+    e = d1 + d0 - 2.0 * sl;
+    num = sl * xi * xi + d0 * t;
     den = sl + e * t;
     R = num / den;
-    N2 = s.dk[k + 1] * xi * xi + 2.0 * sl * t + s.dk[k] * om * om;
+    N2 = d1 * xi * xi + 2.0 * sl * t + d0 * om * om;
     /* partials of num, den, N2 in xi, s, d_k, d_k+1 */
-    nx = 2.0 * sl * xi + s.dk[k] * (1.0 - 2.0 * xi); ns = xi * xi; ndk = t;
+    nx = 2.0 * sl * xi + d0 * (1.0 - 2.0 * xi); ns = xi * xi; ndk = t;
     dx_ = e * (1.0 - 2.0 * xi); ds_ = 1.0 - 2.0 * t;        /* den_dk = den_dk1 = t */
-    n2x = 2.0 * s.dk[k + 1] * xi + 2.0 * sl * (1.0 - 2.0 * xi) - 2.0 * s.dk[k] * om;
+    n2x = 2.0 * d1 * xi + 2.0 * sl * (1.0 - 2.0 * xi) - 2.0 * d0 * om;
     n2s = 2.0 * t; n2dk = om * om; n2dk1 = xi * xi;
     Gxi = gy * h * (nx - R * dx_) / den + gl * (n2x / N2 - 2.0 * dx_ / den);
     Gs = gy * h * (ns - R * ds_) / den + gl * (2.0 / sl + n2s / N2 - 2.0 * ds_ / den);
@@ -12914,7 +12926,7 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
     f->paper_exact = desc->paper_exact ? 1 : 0;
     f->kind = desc->kind;
     f->nb = desc->kind == PPD_FLOW_NSF ? (desc->n_bins ? desc->n_bins : 10) : 0;
-    f->tb = desc->kind == PPD_FLOW_NSF ? (desc->tail_bound != 0.0 ? desc->tail_bound : 3.0) : 0.0;
+    f->tb = desc->kind == PPD_FLOW_NSF ? (desc->tail_bound != 0.0 ? desc->tail_bound : 5.0) : 0.0;
     f->npf = desc->kind == PPD_FLOW_NSF ? 3 * f->nb - 1 : 2;
     if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK ||
         (s = ppd__flow_set_prior(f, desc, err)) != PPD_OK) {
@@ -13156,9 +13168,10 @@ static void ppd__flow_fwd(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
                 float *yi = s + (size_t)i * B;
                 for (b = 0; b < B; b++) {
                     ppd__rqs sp;
-                    double lj;
+                    double lj, x = (double)ui[b];
+                    if (!(x >= -f->tb && x < f->tb)) { yi[b] = ui[b]; continue; }   /* identity tail */
                     ppd__rqs_knots(&sp, ai + b, (size_t)B, f->nb, f->tb);
-                    yi[b] = (float)ppd__rqs_fwd(&sp, (double)ui[b], &lj);
+                    yi[b] = (float)ppd__rqs_fwd(&sp, x, &lj);
                     w->ld[b] += (float)lj;
                 }
             }
@@ -13327,9 +13340,10 @@ static void ppd__flow_inv(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
                 ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, fi * P, fi * P + P, h + (size_t)f->nl * H * B, NULL, o, B);
                 for (b = 0; b < B; b++) {
                     ppd__rqs sp;
-                    double lj;
+                    double lj, y = (double)zi[b];
+                    if (!(y >= -f->tb && y < f->tb)) { ui[b] = zi[b]; continue; }   /* identity tail */
                     ppd__rqs_knots(&sp, ai + b, (size_t)B, f->nb, f->tb);
-                    ui[b] = (float)ppd__rqs_inv(&sp, (double)zi[b], &lj);
+                    ui[b] = (float)ppd__rqs_inv(&sp, y, &lj);
                     w->ld[b] += (float)lj;
                 }
             } else if (dg >= 1) {

@@ -23,9 +23,12 @@
    interior knot derivatives; Wf rows i P .. i P + P - 1 for feature i) and
    z_i = g_i(u_i) is a monotone rational-quadratic spline (Gregory &
    Delbourgo 1982) on [-B, B], the identity outside (linear tails, slope 1
-   at +-B so g is C1). The noise beyond +-B (0.27% per feature at B = 3)
-   maps to u on the marginal z-score scale: a sharp conditional keeps that
-   small mass in wide tails, as sbi's NSF does.
+   at +-B so g is C1). u beyond +-B can only be shifted, not reshaped, and
+   the noise beyond +-B maps to u on the marginal z-score scale. B = 5, not
+   sbi's 3: in the prior's logit space a posterior piled against a box edge
+   sits at |u| ~ 2.5-4, outside [-3, 3] (sbi/toy_edge's observation B:
+   W1/sd 0.39-0.66 at B = 3, 0.10-0.20 at B = 5, 3 seeds), and beyond 5
+   lies 6e-7 of the noise (0.27% beyond 3).
 
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
    1 of each block gets a context-free affine map (nflows PR #85). Here hidden
@@ -70,7 +73,7 @@
      seed          0        weights (torch nn.Linear init) and permutations
      kind          0        PPD_FLOW_MAF; PPD_FLOW_NSF: spline blocks
      n_bins        10       NSF bins K (sbi's num_bins)
-     tail_bound    3        NSF spline interval [-B, B] (sbi's tail_bound)
+     tail_bound    5        NSF spline interval [-B, B] (sbi: 3; see above)
    Defaults                             ppd_flow_train_desc
      lr 5e-4   batch 128   val_frac 0.1   patience 20   max_epochs 100000
      clip 5 (global norm, torch clip_grad_norm_; < 0: off)   n_threads 1
@@ -132,7 +135,7 @@ typedef struct ppd_flow_desc {
     int kind;              /* ppd_flow_kind; 0 = MAF */
     int n_bins;            /* NSF: spline bins K, 2..64; 0 -> 10 */
     double tail_bound;     /* NSF: the spline lives on [-B, B] of the z-scored
-                              input, identity outside; 0 -> 3 */
+                              input, identity outside; 0 -> 5 */
 } ppd_flow_desc;
 
 struct ppd__team;

@@ -381,8 +381,9 @@ static void test_threads_bitwise(pt *t) {
 
 /* Conditional Gaussian theta | c ~ N(A c + b, diag(s^2)): after training,
    sample means and sds for a fresh c match. The sds are IQR / 1.349: an
-   NSF's identity tails carry the noise beyond +-B (0.27% per feature) on
-   the marginal scale, which a sample variance weights far beyond its mass. */
+   NSF's identity tails carry the noise beyond +-B (0.27% per feature at
+   B = 3) on the marginal scale, which a sample variance weights far beyond
+   its mass. */
 static int cmp_float(const void *a, const void *b) {
     float x = *(const float *)a, y = *(const float *)b;
     return (x > y) - (x < y);
@@ -822,7 +823,7 @@ static ppd_status hs_flow(ppd_flow *f) {
     int q;
     memset(&fd, 0, sizeof fd);
     fd.d = 1; fd.c = 0; fd.n_transforms = 1; fd.n_hidden = 4; fd.n_layers = -1;
-    fd.kind = PPD_FLOW_NSF; fd.n_bins = HS_K; fd.seed = 3;
+    fd.kind = PPD_FLOW_NSF; fd.n_bins = HS_K; fd.tail_bound = 3.0; fd.seed = 3;
     { ppd_status st = ppd_flow_create(f, &fd, NULL); if (st != PPD_OK) return st; }
     for (q = 0; q < HS_P * 4; q++) f->params[f->off_wf + (size_t)q] = 0.0f;
     for (q = 0; q < HS_P; q++) f->params[f->off_bf + (size_t)q] = hs_raw[q];
@@ -1049,12 +1050,12 @@ static void test_nsf_io(pt *t) {
     fd.d = 2; fd.c = 1; fd.n_hidden = 8; fd.n_transforms = 2; fd.seed = 4; fd.kind = PPD_FLOW_NSF; fd.n_bins = 6;
     PT_OK(t, ppd_flow_create(&f, &fd, NULL));
     scramble(&f, 5, 0.5f);
-    PT_CHECK(t, f.npf == 17 && f.nb == 6 && f.tb == 3.0);
+    PT_CHECK(t, f.npf == 17 && f.nb == 6 && f.tb == 5.0);
     memset(&b, 0, sizeof b);
     PT_OK(t, ppd_flow_serialize(&f, &b));
     memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
     PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
-    PT_CHECK(t, g.kind == PPD_FLOW_NSF && g.nb == 6 && g.tb == 3.0);
+    PT_CHECK(t, g.kind == PPD_FLOW_NSF && g.nb == 6 && g.tb == 5.0);
     PT_OK(t, ppd_flow_log_prob(&f, 3, th, cx, l1, 1, NULL));
     PT_OK(t, ppd_flow_log_prob(&g, 3, th, cx, l2, 1, NULL));
     PT_CHECK(t, memcmp(l1, l2, sizeof l1) == 0);
@@ -1204,7 +1205,7 @@ static void test_nsf_cli(pt *t) {
     PT_CHECK(t, pt_cli(cmd) == 0);
     snprintf(path, sizeof path, "%s/m.ppd", dir);
     if (PT_OK(t, ppd_sbi_load(&m, path, NULL, &e))) {
-        PT_CHECK(t, m.flow.kind == PPD_FLOW_NSF && m.flow.nb == 7 && m.flow.npf == 20 && m.flow.tb == 3.0);
+        PT_CHECK(t, m.flow.kind == PPD_FLOW_NSF && m.flow.nb == 7 && m.flow.npf == 20 && m.flow.tb == 5.0);
         ppd_sbi_destroy(&m);
     }
     snprintf(cmd, sizeof cmd, "grep -q 'flow: nsf' %s/log", dir);
