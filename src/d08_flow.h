@@ -83,6 +83,8 @@
    Speed (build/bench_flow, paper flow, batch 128, 2-core AMD EPYC; docs/networks.md): training
    ~110k samples per CPU-second at 1 thread (torch 1.13 tuned: ~43k);
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
+   The NSF at the same sizes: ~0.25x the MAF's training, log_prob and
+   sampling rates (its output layer is 14.5x wider; docs/networks.md).
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
 
 /* Prior support transform (Papamakarios et al. 2019 "Sequential neural
