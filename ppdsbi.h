@@ -1584,10 +1584,13 @@ PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, co
    bits can differ; pass PPD_GEMM_PORTABLE to ppd_sgemm_kernel_mt_ws (or
    build with PPD_NO_SIMD) to get the portable results on any machine.
    Results are thus identical per machine + kernel, at any thread count.
-   Threads: only problems of >= 64 MFLOP are split (>= 32 MFLOP a thread);
-   smaller ones run serially whatever n_threads says, because a fork/join
-   per small GEMM loses to one core when the other is busy. Parallelise
-   over independent work items (samples, batch rows) around such calls.
+   Threads: without a workspace only problems of >= 64 MFLOP are split
+   (>= 32 MFLOP a thread); smaller ones run serially whatever n_threads
+   says, because a fork/join per small GEMM loses to one core when the
+   other is busy. With a workspace (ppd_sgemm_mt_ws) problems from 8 MFLOP
+   on are split, and the team (1 or n) is the one measured faster for that
+   shape. Parallelise over independent work items (samples, batch rows)
+   around smaller calls.
    Measured in tools/bench_gemm.c against OpenBLAS (see docs/perf.md).
 
    Example (y = x W^T, nn.Linear layout, x (N,K), W (M,K), y (N,M)):
@@ -1599,7 +1602,7 @@ PPD_API ppd_status ppd_sgemm(int trans_a, int trans_b, int M, int N, int K,
 /* Same, splitting the work over n_threads (OpenMP; fixed chunks). Each C
    element is summed in the same order for any split, so the result is
    bitwise identical for every thread count. n_threads <= 1 or a problem
-   below 64 MFLOP: serial. */
+   below 64 MFLOP (8 MFLOP with a workspace): serial. */
 PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
                                 float alpha, const float *A, int lda,
                                 const float *B, int ldb,
@@ -1611,7 +1614,9 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
    workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
    threads, the first floats of ws also keep how fast 1 and n threads ran
-   it: pass the same ws call after call and the team follows the machine
+   it (for each of the last 8 shapes split; a team's first run, which pays
+   the thread pool's start-up, is not counted): pass the same ws call after
+   call and the team follows the machine
    (1 thread when the other cores are busy, n when they are free; the
    other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);
@@ -9311,7 +9316,11 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    threads may use at once (a flow's log_prob and sampling): it is read and
    written with OpenMP atomics, so concurrent callers never race; a lost
    update only changes which team runs next. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+typedef struct ppd__team {
+    long calls;
+    long seen[2];     /* call count at the last record of team 1 | n; 0 never run */
+    double per[2];    /* s/unit, team 1 | n; 0 unmeasured */
+} ppd__team;
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
@@ -9357,15 +9366,30 @@ PPD__PRIVATE double ppd__team_clock(void) {
 #endif
 }
 
-/* Record a region run by `team` threads over `work` units in `seconds`. */
+/* Record a region run by `team` threads over `work` units in `seconds`.
+   The first run of a team is not recorded: it pays for the thread pool's
+   start-up (or the first page faults of a workspace), which made a team of
+   2 look over 3x slower than it was, so that it was re-tried only every
+   256th call. Runs on consecutive calls are averaged (exponential, 1/4);
+   a run after a pause (a probe of the losing team) replaces the stale
+   estimate, so one probe that finds the loser now faster is enough to
+   switch. */
 PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
     double x, old;
+    long c, seen;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
     x = seconds / work;
     PPD__OMP(omp atomic read)
+    c = t->calls;
+    PPD__OMP(omp atomic read)
+    seen = t->seen[i];
+    PPD__OMP(omp atomic write)
+    t->seen[i] = c > 0 ? c : 1;
+    if (seen == 0) return;   /* the team's first run: start-up costs */
+    PPD__OMP(omp atomic read)
     old = t->per[i];
-    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (old > 0.0 && c - seen <= 2) x = 0.75 * old + 0.25 * x;
     if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
     PPD__OMP(omp atomic write)
     t->per[i] = x;
@@ -9373,10 +9397,14 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
-   threads; chunks == 1 means serial. Only big problems are split (>= 64
-   MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a core): a fork/join per small
-   GEMM costs more than it gains, and on a loaded machine the worker's
-   wake-up can take a scheduler tick. Pieces are handed out dynamically, so
+   threads; chunks == 1 means serial. Without a caller workspace only big
+   problems are split (>= 64 MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a
+   core): a fork/join per small GEMM costs more than it gains when the
+   other core is busy, and on a loaded machine the worker's wake-up can take
+   a scheduler tick. With one, whose measured team falls back to 1 thread
+   when splitting does not pay, problems from 8 MFLOP on are split (pieces
+   >= 4 MFLOP): on free cores a 128 x 256 x 256 product (17 MFLOP, ~0.15
+   ms) runs faster on 2. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
    instead of waiting for a slow half (the split never changes a bit).
    That is not enough on a loaded machine: the region's closing barrier
@@ -9384,26 +9412,51 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
    processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
    15 ms at load 9). So with a caller workspace the team is 1 or n by
    measurement (ppd__team, kept in the workspace's first floats behind a
-   tag; a fresh or foreign workspace starts unmeasured). */
-typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
-#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+   tag; a fresh or foreign workspace starts unmeasured). One workspace
+   serves many shapes (the ad tape's serves every product of a training
+   step), and a team's speed-up depends on the shape, so the header keeps
+   one measurement per shape (and thread count, kernel) for the last
+   PPD__GEMM_SLOTS shapes split (with one for all, a shape where 2 threads
+   lose would keep a bigger one on 1 thread). */
+#define PPD__GEMM_SLOTS 8
+typedef struct ppd__gemm_slot { uint64_t key; ppd__team team; } ppd__gemm_slot;
+typedef struct ppd__gemm_hdr { uint64_t tag, next; ppd__gemm_slot slot[PPD__GEMM_SLOTS]; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6eULL   /* "ppd_gemn" (v2: per-shape slots) */
+
+#ifndef PPD_USE_OPENBLAS
+/* The header's slot for a problem (a new one replaces the oldest). */
+static ppd__gemm_slot *ppd__gemm_slot_of(ppd__gemm_hdr *h, int ta, int tb, int M, int N, int K, int nth, int kern) {
+    uint64_t key = 1469598103934665603ULL;
+    int i, v[7];
+    v[0] = ta; v[1] = tb; v[2] = M; v[3] = N; v[4] = K; v[5] = nth; v[6] = kern;
+    for (i = 0; i < 7; i++) key = (key ^ (uint64_t)(unsigned)v[i]) * 1099511628211ULL;   /* FNV-1a */
+    if (key == 0) key = 1;   /* 0 marks a free slot */
+    for (i = 0; i < PPD__GEMM_SLOTS; i++)
+        if (h->slot[i].key == key) return &h->slot[i];
+    i = (int)(h->next++ % PPD__GEMM_SLOTS);
+    memset(&h->slot[i], 0, sizeof h->slot[i]);
+    h->slot[i].key = key;
+    return &h->slot[i];
+}
+#endif
 #define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
 
-PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
+PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int measured, int *split_n, int *step,
+                                  int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
     total = *split_n ? N : M;
     *step = total; *chunks = 1; *team = 1;
 #if defined(_OPENMP) && !defined(PPD_USE_OPENBLAS)
-    if (n_threads <= 1 || flop < 64.0e6) return;
-    want = PPD__MIN(4 * n_threads, (int)(flop / 16.0e6));
+    if (n_threads <= 1 || flop < (measured ? 8.0e6 : 64.0e6)) return;
+    want = PPD__MIN(4 * n_threads, (int)(flop / (measured ? 4.0e6 : 16.0e6)));
     unit = *split_n ? PPD__GEMM_NR : 24;   /* 24: whole tiles of every kernel (mr 6 and 8) */
     *step = ((total + want - 1) / want + unit - 1) / unit * unit;
     *chunks = (total + *step - 1) / *step;
     *team = PPD__MIN(n_threads, *chunks);
 #else
-    (void)flop; (void)n_threads; (void)unit; (void)want;
+    (void)flop; (void)n_threads; (void)measured; (void)unit; (void)want;
 #endif
 }
 
@@ -9414,7 +9467,7 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
     (void)n_threads; (void)split_n; (void)step; (void)chunks; (void)team;
     return 0;
 #else
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
+    ppd__sgemm_plan(M, N, K, n_threads, 1, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
     return PPD__GEMM_HDR_FLOATS +
            (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
@@ -9442,13 +9495,15 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     float *own = NULL;
     ppd__gemm_kern kn;
     ppd__gemm_hdr hdr;
+    ppd__gemm_slot *slot = NULL;
     double t0 = 0.0;
     int adapt = ws != NULL;
     memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0;
+    (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -9461,7 +9516,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (!ppd__gemm_kern_get(kernel, &kn)) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
+    ppd__sgemm_plan(M, N, K, n_threads, adapt, &split_n, &step, &chunks, &team);
     if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
@@ -9475,7 +9530,8 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
         memcpy(&hdr, ws, sizeof hdr);
         if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
-        team = ppd__team_size(&hdr.team, team);
+        slot = ppd__gemm_slot_of(&hdr, trans_a, trans_b, M, N, K, n_threads, (int)kn.id);
+        team = ppd__team_size(&slot->team, team);
         ws += PPD__GEMM_HDR_FLOATS;
     } else ws = own;
     t0 = ppd__team_clock();
@@ -9495,7 +9551,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (r > bad) bad = r;
     }
     if (adapt) {
-        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        ppd__team_record(&slot->team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
         memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);

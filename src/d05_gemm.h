@@ -22,10 +22,13 @@
    bits can differ; pass PPD_GEMM_PORTABLE to ppd_sgemm_kernel_mt_ws (or
    build with PPD_NO_SIMD) to get the portable results on any machine.
    Results are thus identical per machine + kernel, at any thread count.
-   Threads: only problems of >= 64 MFLOP are split (>= 32 MFLOP a thread);
-   smaller ones run serially whatever n_threads says, because a fork/join
-   per small GEMM loses to one core when the other is busy. Parallelise
-   over independent work items (samples, batch rows) around such calls.
+   Threads: without a workspace only problems of >= 64 MFLOP are split
+   (>= 32 MFLOP a thread); smaller ones run serially whatever n_threads
+   says, because a fork/join per small GEMM loses to one core when the
+   other is busy. With a workspace (ppd_sgemm_mt_ws) problems from 8 MFLOP
+   on are split, and the team (1 or n) is the one measured faster for that
+   shape. Parallelise over independent work items (samples, batch rows)
+   around smaller calls.
    Measured in tools/bench_gemm.c against OpenBLAS (see docs/perf.md).
 
    Example (y = x W^T, nn.Linear layout, x (N,K), W (M,K), y (N,M)):
@@ -37,7 +40,7 @@ PPD_API ppd_status ppd_sgemm(int trans_a, int trans_b, int M, int N, int K,
 /* Same, splitting the work over n_threads (OpenMP; fixed chunks). Each C
    element is summed in the same order for any split, so the result is
    bitwise identical for every thread count. n_threads <= 1 or a problem
-   below 64 MFLOP: serial. */
+   below 64 MFLOP (8 MFLOP with a workspace): serial. */
 PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
                                 float alpha, const float *A, int lda,
                                 const float *B, int ldb,
@@ -49,7 +52,9 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
    workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
    threads, the first floats of ws also keep how fast 1 and n threads ran
-   it: pass the same ws call after call and the team follows the machine
+   it (for each of the last 8 shapes split; a team's first run, which pays
+   the thread pool's start-up, is not counted): pass the same ws call after
+   call and the team follows the machine
    (1 thread when the other cores are busy, n when they are free; the
    other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);

@@ -300,7 +300,7 @@ static void test_edge_paths_bitwise(pt *T) {
 }
 
 /* The encoder runs its fixed chunks with a team of 1 or n threads,
-   whichever is measured faster (the first two calls try n then 1, and every
+   whichever is measured faster (the first calls try n then 1, and every
    16th call the other one): the gradient must be bitwise the same on every
    call whichever team ran it. */
 static void test_team_bits(pt *T) {
@@ -330,8 +330,11 @@ static void test_team_bits(pt *T) {
     free(x);
 }
 
+void test_gemm_team_choice(pt *T);   /* in test_impl.c, next to the implementation */
+
 const pt_case pt_suite_gemm[] = {
     { "team_bits", test_team_bits },
+    { "team_choice", test_gemm_team_choice },
     { "kernel_dispatch", test_kernel_dispatch },
     { "every_kernel", test_every_kernel },
     { "edge_paths_bitwise", test_edge_paths_bitwise },

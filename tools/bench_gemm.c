@@ -17,7 +17,9 @@
    (portable, avx2, avx512, neon: force one, e.g. to compare it with the
    dispatched one in the same sitting), --blas-asis (leave OPENBLAS_CORETYPE
    as the environment has it, e.g. Haswell: with --kernel avx2, an AVX2 vs
-   AVX2 comparison on an AVX-512 machine).                                 */
+   AVX2 comparison on an AVX-512 machine), --shapes LIST (only the shapes
+   of these 0-based indices into the table below, e.g. 5,6,12; for a quick
+   interleaved look at a few), --threads N (only that thread count).      */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
@@ -144,7 +146,8 @@ int main(int argc, char **argv) {
     float *A, *B, *C;
     ppd_rng rng;
     const char *kname = NULL;
-    int kernel_only = 0, blas_asis = 0;
+    int kernel_only = 0, blas_asis = 0, only_th = 0;
+    const char *only = NULL;
     const char *blas_env = "CORETYPE/L2 unset";
     memset(&r, 0, sizeof r);
     for (i = 1; i < argc; i++) {
@@ -153,6 +156,8 @@ int main(int argc, char **argv) {
         else if (!strcmp(argv[i], "--kernel") && i + 1 < argc) kname = argv[++i];
         else if (!strcmp(argv[i], "--kernel-only")) kernel_only = 1;
         else if (!strcmp(argv[i], "--blas-asis")) blas_asis = 1;
+        else if (!strcmp(argv[i], "--shapes") && i + 1 < argc) only = argv[++i];
+        else if (!strcmp(argv[i], "--threads") && i + 1 < argc) only_th = atoi(argv[++i]);
     }
     if (kname) {
         int k;
@@ -211,9 +216,22 @@ int main(int argc, char **argv) {
         const shape *s = &shapes[q];
         char op[3];
         if (quick && q >= 5) break;
+        if (only) {
+            const char *o = only;
+            int hit = 0;
+            while (*o) {
+                char *e;
+                long v = strtol(o, &e, 10);
+                if (e == o) break;
+                hit |= v == (long)q;
+                o = *e == ',' ? e + 1 : e;
+            }
+            if (!hit) continue;
+        }
         op[0] = s->ta ? 'T' : 'N'; op[1] = s->tb ? 'T' : 'N'; op[2] = '\0';
         for (th = 1; th <= 2; th++) {
             double g[4], ratio[2], l0 = load1();
+            if (only_th && th != only_th) continue;
             measure(&r, s, th, reps, 0.03, g, ratio);
             if (r.blas) {
                 printf("{\"bench\":\"sgemm\",\"impl\":\"openblas\",\"shape\":\"%s\",\"op\":\"%s\",\"M\":%d,\"N\":%d,\"K\":%d,"
