@@ -8981,6 +8981,26 @@ static void ppd__sgemm_micro_c_half(PPD__MICRO_ARGS) {
     }
 PPD__SGEMM_ROW_X86(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
+/* The common tile of a training step (all mr x nr live, alpha 1, C
+   overwritten or accumulated) stored straight from the registers: the
+   general row path above costs a spill of the accumulators and per-row
+   tests, a third of a K = 9 tile's time. Same operations (acc * 1 is acc,
+   acc + C is C + acc), so the same bits. */
+#define PPD__SGEMM_STORE_FAST(P, W, NV, MRF)                                                   \
+    if (mr == (MRF) && nr == (W) * (NV) && alpha == 1.0f && (bw == 0.0f || bw == 1.0f)) {      \
+        int r_, v_;                                                                           \
+        if (bw == 0.0f)                                                                       \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) P##_storeu_ps(C + (size_t)r_ * ldc + (W) * v_, acc[(NV) * r_ + v_]); \
+        else                                                                                  \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) {                                               \
+                    float *d_ = C + (size_t)r_ * ldc + (W) * v_;                              \
+                    P##_storeu_ps(d_, P##_add_ps(acc[(NV) * r_ + v_], P##_loadu_ps(d_)));    \
+                }                                                                             \
+        return;                                                                               \
+    }
+
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     __m256 acc[12];
     __m256 c00 = _mm256_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00;
@@ -9000,6 +9020,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21;
     acc[6] = c30; acc[7] = c31; acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 2, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9021,6 +9042,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(PPD__MICRO_ARGS) {
         c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a5 + o), b0, c5);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9052,6 +9074,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(PPD__MICRO_ARGS) {
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
     acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 12)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9084,6 +9107,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21; acc[6] = c30; acc[7] = c31;
     acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51; acc[12] = c60; acc[13] = c61; acc[14] = c70; acc[15] = c71;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 2, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9102,9 +9126,11 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(PPD__MICRO_ARGS) {
         c6 = _mm512_fmadd_ps(_mm512_set1_ps(a6[o]), b0, c6); c7 = _mm512_fmadd_ps(_mm512_set1_ps(a7[o]), b0, c7);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 1, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 #undef PPD__SGEMM_ROW_X86
+#undef PPD__SGEMM_STORE_FAST
 #undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 

@@ -5,7 +5,13 @@
 /* >>gemm: the 1-vs-n team choice (private, so tested here, where the
    implementation is) on synthetic timings; no clock involved. */
 #include "pt.h"
+#ifdef __cplusplus
+extern "C" {   /* test_gemm.c (C) calls it; make cxx compiles this file as C++ */
+#endif
 void test_gemm_team_choice(pt *T);
+#ifdef __cplusplus
+}
+#endif
 static int team_run(ppd__team *t, double s1, double sn) {
     int team = ppd__team_size(t, 2);
     ppd__team_record(t, team, team > 1 ? sn : s1, 1.0);
