@@ -165,6 +165,19 @@ __attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *sr
     _mm256_storeu_ps(dst + 6 * dstride, _mm256_permute2f128_ps(u2, u6, 0x31));
     _mm256_storeu_ps(dst + 7 * dstride, _mm256_permute2f128_ps(u3, u7, 0x31));
 }
+/* Bp[s][p][0:NR] = src[p * ld + s NR + 0:NR] for the n / NR whole slivers of
+   an untransposed B (NR a multiple of 8): 8-float moves instead of the
+   scalar gather, which cost a tenth of a K = 5 product (im2col). */
+__attribute__((target("avx"))) static void ppd__sgemm_copy_slivers(const float *src, size_t ld, int kc, int n, int NR,
+                                                                  float *PPD_RESTRICT dst) {
+    int s, p, v;
+    for (s = 0; s < n; s += NR)
+        for (p = 0; p < kc; p++) {
+            const float *a = src + (size_t)p * ld + s;
+            float *d = dst + (size_t)s * kc + (size_t)p * NR;
+            for (v = 0; v < NR; v += 8) _mm256_storeu_ps(d + v, _mm256_loadu_ps(a + v));
+        }
+}
 #endif
 
 /* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
@@ -192,6 +205,12 @@ static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int 
                 for (; c < NR; c++) d[c] = 0.0f;
             }
         }
+        return;
+    }
+    if (!trans_b && avx) {   /* rows of B are the slivers' rows: whole slivers as vector copies */
+        int full = nc / NR * NR;
+        ppd__sgemm_copy_slivers(B + (size_t)p0 * ldb + j0, (size_t)ldb, kc, full, NR, Bp);
+        if (full < nc) ppd__sgemm_pack_a(1, B, ldb, j0 + full, nc - full, p0, kc, NR, Bp + (size_t)full * kc);
         return;
     }
 #else
