@@ -30,8 +30,9 @@ all: ppdsbi.h build/ppdsbi
 
 # The examples are documentation that `make test` compiles.
 # analysis tools (tools/calib_sim.c: prior-predictive calibration table;
-# tools/degeneracy.c: how well the profile separates each parameter)
-ANALYSIS  := build/calib_sim build/degeneracy build/inject_sbc
+# tools/degeneracy.c: how well the profile separates each parameter;
+# tools/calib_defaults.c: held-out SBC of flow options, docs/calibration.md)
+ANALYSIS  := build/calib_sim build/degeneracy build/inject_sbc build/calib_defaults
 examples: $(EXAMPLES) build/embed $(ANALYSIS)
 
 ppdsbi.h: $(SRC_PARTS) tools/amalgamate.sh

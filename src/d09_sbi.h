@@ -44,6 +44,16 @@
    prior_transform = -1 trains on raw theta instead (the earlier layout);
    truncate = 1 then rejects samples outside the box (the rejection sampler
    of the sbi package; log_prob -inf outside, not renormalised).
+   Ensembles (n_flows = K > 1): K flows, each initialised and split into
+   train/validation rows by its own seed (derived from desc.seed; member 0
+   is the single flow of K = 1), trained on the same contexts, and mixed with
+   equal weights (Lakshminarayanan et al. 2017; Hermans et al. 2022 on
+   ensembles against NPE over-confidence): q = (1/K) sum_k q_k. Sampling
+   draws each sample's member from the rng; log_prob, MAP, SBC use the
+   mixture. The members train in parallel, one per thread, each
+   single-threaded, in lockstep epochs (the checkpoint holds all K
+   trainers), so the result does not depend on n_threads. With truncate = 1
+   each member is truncated by itself. Not with an embedding net.
    MAP: the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
    SBC: ppd_sbi_sbc samples every test case, ranks the truth and feeds the
@@ -72,7 +82,8 @@
      flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
-     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net.     */
+     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net
+     n_flows 0 -> PPD_SBI_DEFAULT_FLOWS (1 with an embedding net), at most PPD_SBI_MAX_FLOWS.     */
 
 typedef struct ppd_dataset {
     int n, d, l;
@@ -81,6 +92,8 @@ typedef struct ppd_dataset {
 } ppd_dataset;
 
 #define PPD_SBI_NAME 48
+#define PPD_SBI_DEFAULT_FLOWS 1     /* ensemble size when n_flows = 0 (docs/calibration.md) */
+#define PPD_SBI_MAX_FLOWS 64
 
 typedef struct ppd_sbi_desc {
     int   no_encoder;            /* 1: flow context = x */
@@ -106,9 +119,10 @@ typedef struct ppd_sbi_desc {
     ppd_logger logger;
     /* Checkpoint/resume: with `checkpoint` set, the whole training state
        (encoder trainer during stage 0; trained encoder + flow trainer during
-       stage 1) is written atomically after every epoch as a "CKPT" blob.
-       resume = 1 continues from it (if it exists) bit-for-bit as if never
-       interrupted; it must come from the same data and desc. stop_after_epochs
+       stage 1; all K flow trainers of an ensemble) is written atomically
+       after every epoch as a "CKPT" blob. resume = 1 continues from it (if
+       it exists) bit-for-bit as if never interrupted; it must come from the
+       same data and desc (a different encoder flag or K is refused). stop_after_epochs
        > 0 stops after that many epochs of this call (encoder + flow) with
        PPD_ERR_MAX_STEPS, leaving the checkpoint (tests; a kill does the same). */
     const char *checkpoint;
@@ -118,6 +132,7 @@ typedef struct ppd_sbi_desc {
        (>>emb) trained jointly with the flow, instead of the encoder (n_in
        set here, n_out 0 -> 2 D; checkpoints as stage 2; no ctx_noise, flow_rows) */
     ppd_emb_desc embed;
+    int   n_flows;               /* ensemble size K; 0 -> PPD_SBI_DEFAULT_FLOWS */
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -144,12 +159,17 @@ typedef struct ppd_sbi_model {
     ppd_allocator allocator;
     int has_embed;               /* the context is emb(x) (then c = emb.d.n_out) */
     ppd_emb emb;
+    int n_flows;                 /* ensemble size K (0 read as 1): flow, then ens[0 .. K-2] */
+    ppd_flow *ens;               /* (n_flows - 1) further members, or NULL */
 } ppd_sbi_model;
 
 PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
                                  ppd_sbi_report *rep, ppd_err *err);
 PPD_API void       ppd_sbi_destroy(ppd_sbi_model *m);
-/* Model file: ppd_io_save_blob kind "MODL" over ppd_sbi_serialize. */
+/* Model file: ppd_io_save_blob kind "MODL" over ppd_sbi_serialize, written
+   as the oldest format version that holds the model: 1 (one flow), 2 (an
+   embedding net), 3 (an ensemble of K > 1 flows, all K stored); every
+   version up to 3 loads, a newer one is refused with PPD_ERR_VERSION. */
 PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b);
 PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);

@@ -1,7 +1,7 @@
 /* =========================================================================
    >>sbi (implementation)
    ========================================================================= */
-#define PPD__SBI_VERSION 2u        /* 2: an embedding net (files without one are written as 1) */
+#define PPD__SBI_VERSION 3u        /* 2: an embedding net; 3: an ensemble of flows (K = 1 files stay 1 / 2) */
 
 PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     ppd_allocator a;
@@ -10,6 +10,11 @@ PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     if (m->has_encoder) ppd_enc_destroy(&m->enc);
     if (m->has_embed) ppd_emb_destroy(&m->emb);
     ppd_flow_destroy(&m->flow);
+    if (m->ens) {
+        int k;
+        for (k = 0; k < m->n_flows - 1; k++) ppd_flow_destroy(&m->ens[k]);
+        ppd_free(&a, m->ens);
+    }
     ppd_free(&a, m->names); ppd_free(&a, m->units);
     ppd_free(&a, m->lo); ppd_free(&a, m->hi);
     ppd_free(&a, m->vgrid); ppd_free(&a, m->meta); ppd_free(&a, m->test_idx);
@@ -62,21 +67,31 @@ static int ppd__sbi_row_ok(const float *v, int n) {
     return 1;
 }
 
-/* One checkpoint: u32 stage (0 encoder training, 1 flow training), then the
-   encoder trainer, or the trained encoder (if any) and the flow trainer. */
-static ppd_status ppd__sbi_ckpt_write(const char *path, uint32_t stage, const ppd_enc_trainer *etr,
-                                      const ppd_sbi_model *m, const ppd_flow_trainer *ftr, ppd_err *err) {
+/* The ensemble size a desc asks for (0 -> the default; 1 with an embedding net). */
+static int ppd__sbi_n_flows(const ppd_sbi_desc *sd) {
+    if (sd->n_flows > 0) return sd->n_flows;
+    return sd->embed.kind != PPD_EMB_NONE ? 1 : PPD_SBI_DEFAULT_FLOWS;
+}
+
+/* One checkpoint (blob version 2): u32 stage (0 encoder training, 1 flow
+   training), u32 encoder flag, u32 ensemble size K, then the encoder
+   trainer, or the trained encoder (if any) and the K flow trainers.
+   Version 1 (no K field) is read as K = 1. */
+static ppd_status ppd__sbi_ckpt_write(const char *path, const ppd_sbi_desc *ck_sd, uint32_t stage, const ppd_enc_trainer *etr,
+                                      const ppd_sbi_model *m, const ppd_flow_trainer *ftr, int n_ftr, ppd_err *err) {
     ppd_buf b;
     ppd_status s;
+    int k;
     memset(&b, 0, sizeof b);
     b.allocator = m->allocator;
     s = ppd_buf_put_u32(&b, stage);
     if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)m->has_encoder);
+    if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)ppd__sbi_n_flows(ck_sd));
     if (s == PPD_OK && stage == 0) s = ppd_enc_trainer_serialize(etr, &b);
     if (s == PPD_OK && stage == 1 && m->has_encoder) s = ppd_enc_serialize(&m->enc, &b);
-    if (s == PPD_OK && stage == 1) s = ppd_flow_trainer_save(ftr, &b);
+    for (k = 0; s == PPD_OK && stage == 1 && k < n_ftr; k++) s = ppd_flow_trainer_save(&ftr[k], &b);
     if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "sbi_train: building checkpoint %s", path); }
-    s = ppd_io_save_blob(path, "CKPT", 1, &b, err);
+    s = ppd_io_save_blob(path, "CKPT", 2, &b, err);
     ppd_buf_free(&b);
     return s;
 }
@@ -84,7 +99,7 @@ static ppd_status ppd__sbi_ckpt_write(const char *path, uint32_t stage, const pp
 /* Resume state shared by the training steps: the checkpoint being resumed
    from (read once; stage 1 holds the trained encoder, then the flow
    trainer), the epochs run by this call (for stop_after_epochs) and the
-   status a per-epoch hook hit. */
+   status a per-epoch hook hit; the flow stage's trainers (one per member). */
 typedef struct ppd__sbi_ck {
     const ppd_sbi_desc *sd;
     ppd_sbi_model *m;
@@ -97,11 +112,13 @@ typedef struct ppd__sbi_ck {
     int (*enc_user)(void *user, const ppd_enc_trainer *tr);
     int (*flow_user)(void *user, const ppd_flow_trainer *tr);
     void *enc_user_data, *flow_user_data;
+    const ppd_flow_trainer *ftr;
+    int n_ftr;
 } ppd__sbi_ck;
 
 static ppd_status ppd__sbi_ck_open(ppd__sbi_ck *ck, ppd_sbi_model *m, const ppd_sbi_desc *sd, ppd_err *err) {
     FILE *fp;
-    uint32_t enc_flag = 0;
+    uint32_t enc_flag = 0, ver = 0, n_flows = 1;
     ppd_status s;
     memset(ck, 0, sizeof *ck);
     ck->sd = sd; ck->m = m; ck->err = err;
@@ -109,13 +126,15 @@ static ppd_status ppd__sbi_ck_open(ppd__sbi_ck *ck, ppd_sbi_model *m, const ppd_
     if (!(fp = fopen(sd->checkpoint, "rb"))) return PPD_OK;   /* nothing to resume: start fresh */
     fclose(fp);
     ck->buf.allocator = m->allocator;
-    PPD__TRY(ppd_io_load_blob(sd->checkpoint, "CKPT", 1, NULL, &ck->buf, err));
+    PPD__TRY(ppd_io_load_blob(sd->checkpoint, "CKPT", 2, &ver, &ck->buf, err));
     ck->rd.p = ck->buf.data; ck->rd.len = ck->buf.len; ck->rd.pos = 0; ck->rd.err = err;
     if ((s = ppd_rd_u32(&ck->rd, &ck->stage, "checkpoint stage")) != PPD_OK ||
-        (s = ppd_rd_u32(&ck->rd, &enc_flag, "checkpoint encoder flag")) != PPD_OK) return s;
-    if (ck->stage > 1 || (int)enc_flag != !sd->no_encoder)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u) does not match this run",
-                           sd->checkpoint, (unsigned)ck->stage, (unsigned)enc_flag);
+        (s = ppd_rd_u32(&ck->rd, &enc_flag, "checkpoint encoder flag")) != PPD_OK ||
+        (ver >= 2 && (s = ppd_rd_u32(&ck->rd, &n_flows, "checkpoint ensemble size")) != PPD_OK)) return s;
+    if (ck->stage > 1 || (int)enc_flag != !sd->no_encoder || (int)n_flows != ppd__sbi_n_flows(sd))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u, %u flows) does not match this run "
+                           "(encoder %d, %d flows)", sd->checkpoint, (unsigned)ck->stage, (unsigned)enc_flag, (unsigned)n_flows,
+                           !sd->no_encoder, ppd__sbi_n_flows(sd));
     ck->have = 1;
     ppd_log(&sd->logger, "sbi: resuming from %s (stage %s)", sd->checkpoint, ck->stage ? "flow" : "encoder");
     return PPD_OK;
@@ -125,11 +144,11 @@ static void ppd__sbi_ck_close(ppd__sbi_ck *ck) { ppd_buf_free(&ck->buf); }
 
 /* After one epoch of either stage: count it, write the checkpoint, stop as
    asked. `last` = the trainer just finished its final epoch. Nonzero = stop. */
-static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trainer *etr,
-                             const ppd_flow_trainer *ftr, int last) {
+static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trainer *etr, int last) {
     const ppd_sbi_desc *sd = ck->sd;
     ck->epochs_done++;
-    if (sd->checkpoint && (ck->st = ppd__sbi_ckpt_write(sd->checkpoint, stage, etr, ck->m, ftr, ck->err)) != PPD_OK) return 1;
+    if (sd->checkpoint && (ck->st = ppd__sbi_ckpt_write(sd->checkpoint, sd, stage, etr, ck->m, ck->ftr, ck->n_ftr, ck->err)) != PPD_OK)
+        return 1;
     if (sd->stop_after_epochs > 0 && ck->epochs_done >= sd->stop_after_epochs && !last) {
         ck->st = ppd_err_set(ck->err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
                              "resume from the checkpoint", ck->epochs_done);
@@ -141,13 +160,7 @@ static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trai
 static int ppd__sbi_enc_hook(void *user, const ppd_enc_trainer *tr) {
     ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
     if (ck->enc_user && ck->enc_user(ck->enc_user_data, tr)) return 1;
-    return ppd__sbi_ck_epoch(ck, 0, tr, NULL, 0);
-}
-
-static int ppd__sbi_flow_hook(void *user, const ppd_flow_trainer *tr) {
-    ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
-    if (ck->flow_user && ck->flow_user(ck->flow_user_data, tr)) return 1;
-    return ppd__sbi_ck_epoch(ck, 1, NULL, tr, tr->done);
+    return ppd__sbi_ck_epoch(ck, 0, tr, 0);
 }
 
 PPD_API void ppd_sbi_rows_free(ppd_sbi_rows *rows) {
@@ -366,20 +379,30 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
 
 /* The flow of step 4 (with or without an embedding net): sd->flow with the
    model's sizes, seeds and allocator, in the prior's unconstrained space
-   unless sd asks for raw theta (>>flow prior transform). */
-static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd, ppd_err *err) {
+   unless sd asks for raw theta (>>flow prior transform). Member k of an
+   ensemble into *dst, its seed derived from the base one (k = 0: the base). */
+static uint64_t ppd__sbi_member_seed(uint64_t base, int k) {
+    uint64_t z = base + 0x9e3779b97f4a7c15ull * (uint64_t)k;   /* splitmix64 step */
+    if (k == 0) return base;
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd, int k,
+                                       ppd_flow *dst, ppd_err *err) {
     ppd_flow_desc fd = sd->flow;
     int *pk;
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    fd.seed = ppd__sbi_member_seed(fd.seed, k);
     if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-    if (fd.prior_kind || sd->prior_transform < 0) return ppd_flow_create(&m->flow, &fd, err);
+    if (fd.prior_kind || sd->prior_transform < 0) return ppd_flow_create(dst, &fd, err);
     if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d)))
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
     s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
     fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
-    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    if (s == PPD_OK) s = ppd_flow_create(dst, &fd, err);
     ppd_free(&m->allocator, pk);
     return s;
 }
@@ -389,31 +412,80 @@ static void ppd__sbi_flow_train_defaults(ppd_flow_train_desc *ft, const ppd_sbi_
     if (!ft->logger.fn && !ft->logger.progress) ft->logger = sd->logger;
 }
 
+/* One lockstep epoch of the unfinished members: one member per thread, each
+   single-threaded (K = 1: the one trainer with all threads). */
+static ppd_status ppd__sbi_ens_epoch(ppd_flow_trainer *ftr, int K, int T, ppd_status *st, ppd_err *ek, ppd_err *err) {
+    int k;
+    if (K == 1) return ppd_flow_trainer_epoch(&ftr[0], err);
+    PPD__OMP(omp parallel for schedule(dynamic, 1) num_threads(T))
+    for (k = 0; k < K; k++) {
+        ppd_err_clear(&ek[k]);
+        st[k] = ftr[k].done ? PPD_OK : ppd_flow_trainer_epoch(&ftr[k], &ek[k]);
+    }
+    for (k = 0; k < K; k++)
+        if (st[k] != PPD_OK) return ppd_err_set(err, st[k], "sbi_train: ensemble member %d: %s", k, ek[k].msg);
+    return PPD_OK;
+}
+
 static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
                                       ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
     ppd_flow_train_desc ft = sd->flow_train;
-    ppd_flow_trainer ftr;
+    ppd_flow_trainer *ftr = NULL;
     const float *fth, *fcx;
     float *own_th = NULL, *own_cx = NULL;
-    int nf;
-    ppd_status s;
-    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
+    ppd_status *st = NULL, s;
+    ppd_err *ek = NULL;
+    int nf, k, K = ppd__sbi_n_flows(sd), T = sd->n_threads > 0 ? sd->n_threads : 1, made = 0, all_done, stop = 0;
+    if (sd->n_flows < 0 || K > PPD_SBI_MAX_FLOWS)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d, want 0 (the default, %d) .. %d",
+                           sd->n_flows, PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, 0, &m->flow, err));
+    if (K > 1 && !(m->ens = (ppd_flow *)ppd_calloc(&m->allocator, (size_t)K - 1, sizeof(ppd_flow))))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d flows", K);
+    m->n_flows = K;
+    for (k = 1; k < K; k++) PPD__TRY(ppd__sbi_flow_create(m, tr, sd, k, &m->ens[k - 1], err));
     ppd__sbi_flow_train_defaults(&ft, sd);
     ck->flow_user = ft.on_epoch; ck->flow_user_data = ft.user;
-    ft.on_epoch = ppd__sbi_flow_hook; ft.user = ck;
+    ft.on_epoch = NULL; ft.user = NULL;
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
+    ftr = (ppd_flow_trainer *)ppd_calloc(&m->allocator, (size_t)K, sizeof *ftr);
+    st = (ppd_status *)ppd_calloc(&m->allocator, (size_t)K, sizeof *st);
+    ek = (ppd_err *)ppd_calloc(&m->allocator, (size_t)K, sizeof *ek);
+    if (s == PPD_OK && (!ftr || !st || !ek)) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d flow trainers", K);
     if (s == PPD_OK) {
-        ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
-        s = ppd_flow_trainer_create(&ftr, &m->flow, &ft, nf, fth, fcx, err);
-        if (s == PPD_OK) {
-            if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
-            if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
-            if (s == PPD_OK) s = ck->st;
-            ppd_flow_trainer_restore_best(&ftr);
-            if (s == PPD_OK && rep) { rep->flow_epochs = ftr.epoch; rep->flow_best_epoch = ftr.best_epoch; rep->flow_best_val = ftr.best_val; }
-            ppd_flow_trainer_destroy(&ftr);
-        }
+        if (K == 1) ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
+        else ppd_log(&sd->logger, "sbi: training an ensemble of %d flows on %d rows (D = %d, context %d, %lu parameters each; "
+                     "progress of member 0)", K, nf, m->d, m->c, (unsigned long)m->flow.n_params);
     }
+    for (k = 0; s == PPD_OK && k < K; k++, made++) {
+        ppd_flow_train_desc fk = ft;
+        if (K > 1) {
+            fk.seed = ppd__sbi_member_seed(ft.seed, k);
+            fk.n_threads = 1;
+            if (k > 0) memset(&fk.logger, 0, sizeof fk.logger);
+        }
+        s = ppd_flow_trainer_create(&ftr[k], k == 0 ? &m->flow : &m->ens[k - 1], &fk, nf, fth, fcx, err);
+    }
+    ck->ftr = ftr; ck->n_ftr = K;
+    for (k = 0; s == PPD_OK && ck->have && ck->stage == 1 && k < K; k++) s = ppd_flow_trainer_load(&ftr[k], &ck->rd, err);
+    while (s == PPD_OK && !stop) {
+        for (all_done = 1, k = 0; k < K; k++) all_done &= ftr[k].done;
+        if (all_done) break;
+        if ((s = ppd__sbi_ens_epoch(ftr, K, T, st, ek, err)) != PPD_OK) break;
+        for (all_done = 1, k = 0; k < K; k++) all_done &= ftr[k].done;
+        for (k = 0; k < K && !stop; k++)
+            if (ck->flow_user && ck->flow_user(ck->flow_user_data, &ftr[k])) stop = 1;
+        if (!stop && ppd__sbi_ck_epoch(ck, 1, NULL, all_done)) stop = 1;
+        s = ck->st;
+    }
+    if (s == PPD_OK && rep) {
+        double bv = 0.0;
+        for (k = 0; k < K; k++) bv += ftr[k].best_val;
+        rep->flow_epochs = ftr[0].epoch; rep->flow_best_epoch = ftr[0].best_epoch; rep->flow_best_val = bv / K;
+    }
+    for (k = 0; k < made; k++) { ppd_flow_trainer_restore_best(&ftr[k]); ppd_flow_trainer_destroy(&ftr[k]); }
+    ck->ftr = NULL; ck->n_ftr = 0;
+    ppd_free(&m->allocator, ftr); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ek);
     ppd_free(&m->allocator, own_th); ppd_free(&m->allocator, own_cx);
     return s;
 }
@@ -434,13 +506,16 @@ static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr,
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
     if (sd->ctx_noise > 0.0f || sd->flow_rows)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without ctx_noise or flow_rows (they act on fixed contexts)");
+    if (sd->n_flows > 1 || sd->n_flows < 0)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d: an ensemble is not supported with an embedding net "
+                           "(want 0 or 1)", sd->n_flows);
     ed = sd->embed;
     ed.n_in = m->l; ed.n_out = m->c;
     if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
     ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
     PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
     m->has_embed = 1;
-    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, 0, &m->flow, err));
     ft = sd->flow_train;
     ppd__sbi_flow_train_defaults(&ft, sd);
     ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
@@ -536,11 +611,17 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
 
 /* ---- file ---- */
 
+/* The oldest version that holds m: 3 for an ensemble, 2 for an embedding
+   net, else 1 (older readers keep reading what they can). */
+static uint32_t ppd__sbi_file_version(const ppd_sbi_model *m) { return m->n_flows > 1 ? 3u : (m->has_embed ? 2u : 1u); }
+
 PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     int j;
+    uint32_t ver;
     if (!m || !b) return PPD_ERR_INVALID_ARG;
+    ver = ppd__sbi_file_version(m);
     ppd_buf_put(b, "SBIM", 4);
-    ppd_buf_put_u32(b, m->has_embed ? 2u : 1u);
+    ppd_buf_put_u32(b, ver);
     ppd_buf_put_i32(b, m->d); ppd_buf_put_i32(b, m->l); ppd_buf_put_i32(b, m->c);
     ppd_buf_put_i32(b, m->has_encoder); ppd_buf_put_i32(b, m->truncate);
     ppd_buf_put_u64(b, m->seed);
@@ -553,8 +634,14 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     ppd_buf_put_i32(b, m->n_test);
     for (j = 0; j < m->n_test; j++) ppd_buf_put_i32(b, m->test_idx[j]);
     if (m->has_encoder) ppd_enc_serialize(&m->enc, b);
-    if (m->has_embed) { ppd_buf_put_i32(b, 1); ppd_emb_serialize(&m->emb, b); }
+    if (ver >= 3) ppd_buf_put_i32(b, m->has_embed);
+    else if (m->has_embed) ppd_buf_put_i32(b, 1);
+    if (m->has_embed) ppd_emb_serialize(&m->emb, b);
     ppd_flow_serialize(&m->flow, b);
+    if (ver >= 3) {   /* the further members of the ensemble */
+        ppd_buf_put_i32(b, m->n_flows);
+        for (j = 0; j < m->n_flows - 1; j++) ppd_flow_serialize(&m->ens[j], b);
+    }
     return ppd_buf_put_u32(b, 0x53424945u);
 }
 
@@ -613,15 +700,32 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
         m->has_encoder = 1;
         if (m->enc.d.n_in != m->l || m->enc.d.n_latent != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: encoder shape does not match"); goto fail; }
     }
-    if (ver >= 2) {   /* an embedding net */
-        PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
-        if (has != 1 || v[3]) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail; }
+    has = 0;
+    if (ver >= 2) PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
+    if (ver >= 2 && (has < (ver == 2u ? 1 : 0) || has > 1 || (has && v[3]))) {
+        s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail;
+    }
+    if (has) {   /* an embedding net */
         PPD__SBI_RD(ppd_emb_deserialize(&m->emb, r, &m->allocator, err));
         m->has_embed = 1;
         if (m->emb.d.n_in != m->l || m->emb.d.n_out != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: embedding shape does not match"); goto fail; }
     } else if (!v[3] && m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
     PPD__SBI_RD(ppd_flow_deserialize(&m->flow, r, &m->allocator, err));
     if (m->flow.d != m->d || m->flow.c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow shape (%d, %d) does not match (%d, %d)", m->flow.d, m->flow.c, m->d, m->c); goto fail; }
+    m->n_flows = 1;   /* version 1 / 2 files: one flow */
+    if (ver >= 3) {
+        int32_t K;
+        PPD__SBI_RD(ppd_rd_i32(r, &K, "ensemble size"));
+        if (K < 1 || K > PPD_SBI_MAX_FLOWS) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: ensemble of %d flows, want 1 .. %d", (int)K, PPD_SBI_MAX_FLOWS); goto fail; }
+        if (K > 1 && !(m->ens = (ppd_flow *)ppd_calloc(&m->allocator, (size_t)K - 1, sizeof(ppd_flow)))) {
+            s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi model: %d flows", (int)K); goto fail;
+        }
+        m->n_flows = K;
+        for (j = 0; j < K - 1; j++) {
+            PPD__SBI_RD(ppd_flow_deserialize(&m->ens[j], r, &m->allocator, err));
+            if (m->ens[j].d != m->d || m->ens[j].c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow %d has shape (%d, %d), want (%d, %d)", j + 1, m->ens[j].d, m->ens[j].c, m->d, m->c); goto fail; }
+        }
+    }
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
     if (endm != 0x53424945u) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad end marker"); goto fail; }
 #undef PPD__SBI_RD
@@ -639,7 +743,7 @@ static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_e
 
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    return ppd_io_save_object(path, "MODL", m->has_embed ? 2u : 1u, ppd__sbi_put, m, &m->allocator, err);
+    return ppd_io_save_object(path, "MODL", ppd__sbi_file_version(m), ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
@@ -665,6 +769,91 @@ static int ppd__sbi_in_box(const ppd_sbi_model *m, const float *th) {
     return 1;
 }
 
+static int ppd__sbi_K(const ppd_sbi_model *m) { return m->n_flows > 1 ? m->n_flows : 1; }
+static const ppd_flow *ppd__sbi_member(const ppd_sbi_model *m, int k) { return k == 0 ? &m->flow : &m->ens[k - 1]; }
+
+/* log q of the equal-weight mixture for n rows with one context:
+   logsumexp_k log q_k - log K (K = 1: the flow's own value). */
+static ppd_status ppd__sbi_mix_lp(const ppd_sbi_model *m, int n, const float *theta, const float *ctx, float *lp,
+                                  int n_threads, ppd_err *err) {
+    int K = ppd__sbi_K(m), k, i;
+    float *all;
+    ppd_status s = PPD_OK;
+    if (K == 1 || n < 1) return ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, n_threads, err);
+    if (!(all = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * K)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi: mixture log q of %d rows", n);
+    for (k = 0; s == PPD_OK && k < K; k++)
+        s = ppd_flow_log_prob1(ppd__sbi_member(m, k), n, theta, ctx, all + (size_t)k * n, n_threads, err);
+    for (i = 0; s == PPD_OK && i < n; i++) {
+        double mx = -INFINITY, sum = 0.0;
+        for (k = 0; k < K; k++) if ((double)all[(size_t)k * n + i] > mx) mx = (double)all[(size_t)k * n + i];
+        if (!isfinite(mx)) { lp[i] = (float)mx; continue; }
+        for (k = 0; k < K; k++) sum += exp((double)all[(size_t)k * n + i] - mx);
+        lp[i] = (float)(mx + log(sum / K));
+    }
+    ppd_free(&m->allocator, all);
+    return s;
+}
+
+/* n samples of the mixture: each sample's member drawn from rng (uniform),
+   then the members' samples drawn in member order and scattered back, so
+   the samples stay in random member order. */
+static ppd_status ppd__sbi_mix_sample(const ppd_sbi_model *m, const float *ctx, int n, ppd_rng *rng,
+                                      const ppd_flow_support *sup, float *out, ppd_flow_sample_info *info,
+                                      int n_threads, ppd_err *err) {
+    int K = ppd__sbi_K(m), D = m->d, k, i, *comp, cnt;
+    float *buf;
+    ppd_status s = PPD_OK;
+    ppd_flow_sample_info ik, tot;
+    if (K == 1 || n < 1) return ppd_flow_sample(&m->flow, ctx, n, rng, sup, out, NULL, info, n_threads, err);
+    comp = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)n);
+    buf = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
+    if (!comp || !buf) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi: mixture of %d samples", n); goto done; }
+    for (i = 0; i < n; i++) comp[i] = (int)ppd_rng_below(rng, (uint64_t)K);
+    memset(&tot, 0, sizeof tot);
+    for (k = 0; k < K; k++) {
+        int j = 0;
+        for (cnt = 0, i = 0; i < n; i++) cnt += comp[i] == k;
+        if (cnt == 0) continue;
+        memset(&ik, 0, sizeof ik);
+        if ((s = ppd_flow_sample(ppd__sbi_member(m, k), ctx, cnt, rng, sup, buf, NULL, &ik, n_threads, err)) != PPD_OK) goto done;
+        tot.drawn += ik.drawn; tot.accepted += ik.accepted;
+        for (i = 0; i < n; i++)
+            if (comp[i] == k) memcpy(out + (size_t)i * D, buf + (size_t)(j++) * D, sizeof(float) * (size_t)D);
+    }
+    tot.acceptance = tot.drawn > 0 ? (double)tot.accepted / (double)tot.drawn : 1.0;
+    if (info) *info = tot;
+done:
+    ppd_free(&m->allocator, comp); ppd_free(&m->allocator, buf);
+    return s;
+}
+
+/* d log q / d theta of the mixture at one point: the members' gradients
+   weighted by their posterior responsibilities. */
+static ppd_status ppd__sbi_mix_grad(const ppd_sbi_model *m, const float *theta, const float *ctx, float *lp, float *g,
+                                    float *gk, ppd_err *err) {
+    int K = ppd__sbi_K(m), D = m->d, k, j;
+    float lk[PPD_SBI_MAX_FLOWS];
+    double mx = -INFINITY, sum = 0.0;
+    if (K == 1) return ppd_flow_grad_theta(&m->flow, 1, theta, ctx, lp, g, err);
+    for (k = 0; k < K; k++) {
+        PPD__TRY(ppd_flow_grad_theta(ppd__sbi_member(m, k), 1, theta, ctx, &lk[k], gk + (size_t)k * D, err));
+        if ((double)lk[k] > mx) mx = (double)lk[k];
+    }
+    if (!isfinite(mx)) { *lp = (float)mx; for (j = 0; j < D; j++) g[j] = 0.0f; return PPD_OK; }
+    for (k = 0; k < K; k++) sum += exp((double)lk[k] - mx);
+    for (j = 0; j < D; j++) {
+        double a = 0.0;
+        for (k = 0; k < K; k++) {
+            double w = exp((double)lk[k] - mx) / sum, gv = (double)gk[(size_t)k * D + j];
+            if (w > 0.0 && isfinite(gv)) a += w * gv;
+        }
+        g[j] = (float)a;
+    }
+    *lp = (float)(mx + log(sum / K));
+    return PPD_OK;
+}
+
 /* n samples for one context, rejected outside the box when the model
    truncates; lp (may be NULL) gets the forward-pass log q of each sample,
    the value ppd_sbi_log_prob returns (the sampler's inverse-pass value
@@ -674,8 +863,8 @@ static ppd_status ppd__sbi_sample_ctx(const ppd_sbi_model *m, const float *ctx, 
     ppd_flow_support sup;
     memset(&sup, 0, sizeof sup);
     sup.lo = m->lo; sup.hi = m->hi;
-    PPD__TRY(ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, out, NULL, info, n_threads, err));
-    if (lp && n > 0) PPD__TRY(ppd_flow_log_prob1(&m->flow, n, out, ctx, lp, n_threads, err));
+    PPD__TRY(ppd__sbi_mix_sample(m, ctx, n, rng, m->truncate ? &sup : NULL, out, info, n_threads, err));
+    if (lp && n > 0) PPD__TRY(ppd__sbi_mix_lp(m, n, out, ctx, lp, n_threads, err));
     return PPD_OK;
 }
 
@@ -703,7 +892,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
     if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_log_prob");
     s = ppd_sbi_context(m, 1, x, ctx, n_threads, err);
-    if (s == PPD_OK) s = ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, n_threads, err);
+    if (s == PPD_OK) s = ppd__sbi_mix_lp(m, n, theta, ctx, lp, n_threads, err);
     for (i = 0; s == PPD_OK && i < n; i++)
         if (m->truncate && !ppd__sbi_in_box(m, theta + (size_t)i * m->d)) lp[i] = -INFINITY;
     ppd_free(&m->allocator, ctx);
@@ -713,7 +902,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL, *gk = NULL;
     float bestlp;
     ppd_adam opt;
     ppd_status s;
@@ -724,9 +913,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 6, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * (6 + (size_t)ppd__sbi_K(m)), sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D; gk = u + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
     if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
@@ -751,7 +940,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     }
     for (it = 1; it <= refine; it++) {
         float l;
-        if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
+        if ((s = ppd__sbi_mix_grad(m, cur, ctx, &l, g, gk, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
         for (j = 0; j < D; j++) { u[j] = cur[j] / psd[j]; g[j] = isfinite(g[j]) ? -g[j] * psd[j] : 0.0f; }
         if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
@@ -762,7 +951,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     }
     if (refine > 0) {
         float l;
-        if ((s = ppd_flow_log_prob1(&m->flow, 1, cur, ctx, &l, 1, err)) != PPD_OK) goto done;
+        if ((s = ppd__sbi_mix_lp(m, 1, cur, ctx, &l, 1, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
     }
     if (lp) *lp = bestlp;
@@ -785,7 +974,7 @@ static ppd_status ppd__sbi_sbc_case(const ppd_sbi_model *m, const float *ctx, co
     ppd_err_clear(err);
     PPD__TRY(ppd__sbi_sample_ctx(m, ctx, N, &r, smp, lp, &info, 1, err));
     *acceptance = info.acceptance;
-    PPD__TRY(ppd_flow_log_prob1(&m->flow, 1, truth, ctx, lp + N, 1, err));
+    PPD__TRY(ppd__sbi_mix_lp(m, 1, truth, ctx, lp + N, 1, err));
     if (m->truncate && !ppd__sbi_in_box(m, truth)) lp[N] = -INFINITY;
     return PPD_OK;
 }

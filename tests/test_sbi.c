@@ -666,6 +666,260 @@ static void test_toy_edge(pt *t) {
     free(th); free(x); free(smp);
 }
 
+/* Ensembles (n_flows = K): an equal-weight mixture of K flows. Data: the
+   2-parameter, 8-bin no-encoder set of api_roundtrip. */
+static void ens__data(float *th, float *x, int n) {
+    ppd_rng r;
+    int i, k;
+    ppd_rng_seed(&r, 3, 3);
+    for (i = 0; i < n; i++) {
+        th[2 * i] = (float)ppd_rng_normal(&r); th[2 * i + 1] = (float)ppd_rng_normal(&r);
+        for (k = 0; k < 8; k++) x[8 * i + k] = th[2 * i + (k & 1)] * (1.0f + 0.1f * k) + 0.3f * (float)ppd_rng_normal(&r);
+    }
+}
+static ppd_status ens__train(ppd_sbi_model *m, int K, int threads, int epochs, const char *ckpt, int resume, int stop,
+                             ppd_err *err) {
+    enum { N = 600 };
+    static float th[N * 2], x[N * 8];
+    ppd_dataset ds;
+    ppd_sbi_desc sd;
+    ens__data(th, x, N);
+    ds.n = N; ds.d = 2; ds.l = 8; ds.theta = th; ds.x = x;
+    memset(&sd, 0, sizeof sd);
+    sd.no_encoder = 1; sd.seed = 5; sd.flow_train.max_epochs = epochs; sd.n_flows = K; sd.n_threads = threads;
+    sd.checkpoint = ckpt; sd.resume = resume; sd.stop_after_epochs = stop;
+    return ppd_sbi_train(m, &ds, &sd, NULL, err);
+}
+static int ens__same_bytes(const ppd_sbi_model *a, const ppd_sbi_model *b) {
+    ppd_buf ba, bb;
+    int same;
+    memset(&ba, 0, sizeof ba); memset(&bb, 0, sizeof bb);
+    same = ppd_sbi_serialize(a, &ba) == PPD_OK && ppd_sbi_serialize(b, &bb) == PPD_OK && ba.len == bb.len &&
+           memcmp(ba.data, bb.data, ba.len) == 0;
+    ppd_buf_free(&ba); ppd_buf_free(&bb);
+    return same;
+}
+
+/* log q of the mixture = logsumexp_k log q_k - log K, from the members'
+   own log q (computed here in double); identical members give the single
+   flow's value; members shifted 1000 apart in theta_0 (disjoint supports):
+   each sample's member is identified by its location, the counts are
+   uniform (chi-square, 2 dof, p > 0.001) and log q = log q_k - log 3;
+   MAP returns log q of the mixture at its theta. */
+static void test_ens_mixture(pt *t) {
+    enum { K = 3, NS = 6000 };
+    ppd_sbi_model m;
+    ppd_err err;
+    float xo[8], th[5 * 2], lp[5], lpk[K][5], ctx[8], *smp = (float *)malloc(sizeof(float) * NS * 2), *lps = (float *)malloc(sizeof(float) * NS);
+    double maxerr = 0.0, chi2 = 0.0;
+    int i, k, cnt[K] = { 0, 0, 0 }, bad = 0;
+    ppd_rng r;
+    ens__data(th, xo, 1);
+    if (!PT_OK(t, ens__train(&m, K, 1, 3, NULL, 0, 0, &err))) { PT_MSG(t, "%s", err.msg); free(smp); free(lps); return; }
+    PT_CHECK(t, m.n_flows == K && m.ens != NULL);
+    PT_CHECK(t, memcmp(m.flow.params, m.ens[0].params, sizeof(float) * m.flow.n_params) != 0);   /* independent members */
+    ppd_rng_seed(&r, 8, 0);
+    for (i = 0; i < 10; i++) th[i] = (float)(1.5 * ppd_rng_normal(&r));
+    PT_OK(t, ppd_sbi_context(&m, 1, xo, ctx, 1, NULL));
+    PT_OK(t, ppd_sbi_log_prob(&m, xo, 5, th, lp, 1, NULL));
+    for (k = 0; k < K; k++) PT_OK(t, ppd_flow_log_prob1(k ? &m.ens[k - 1] : &m.flow, 5, th, ctx, lpk[k], 1, NULL));
+    for (i = 0; i < 5; i++) {
+        double mx = -INFINITY, s = 0.0, want;
+        for (k = 0; k < K; k++) if ((double)lpk[k][i] > mx) mx = (double)lpk[k][i];
+        for (k = 0; k < K; k++) s += exp((double)lpk[k][i] - mx);
+        want = mx + log(s) - log((double)K);
+        if (fabs((double)lp[i] - want) > maxerr) maxerr = fabs((double)lp[i] - want);
+    }
+    PT_MSG(t, "mixture log q vs logsumexp - log K: max |diff| %.2g", maxerr);
+    PT_CHECK(t, maxerr < 1e-5);
+    /* identical members: the mixture is the single flow */
+    {
+        ppd_flow keep[K - 1];
+        ppd_buf fb;
+        ppd_rd frd;
+        memset(&fb, 0, sizeof fb);
+        PT_OK(t, ppd_flow_serialize(&m.flow, &fb));
+        for (k = 1; k < K; k++) {
+            keep[k - 1] = m.ens[k - 1];
+            memset(&frd, 0, sizeof frd); frd.p = fb.data; frd.len = fb.len;
+            PT_OK(t, ppd_flow_deserialize(&m.ens[k - 1], &frd, NULL, NULL));
+        }
+        PT_OK(t, ppd_sbi_log_prob(&m, xo, 5, th, lp, 1, NULL));
+        for (i = 0; i < 5; i++) PT_NEAR(t, lp[i], lpk[0][i], 0.0, 1e-5);
+        for (k = 1; k < K; k++) { ppd_flow_destroy(&m.ens[k - 1]); m.ens[k - 1] = keep[k - 1]; }
+        ppd_buf_free(&fb);
+    }
+    /* disjoint members: member k's samples at theta_0 + 1000 k */
+    for (k = 1; k < K; k++) m.ens[k - 1].theta_mean[0] += 1000.0f * (float)k;
+    ppd_rng_seed(&r, 9, 0);
+    if (PT_OK(t, ppd_sbi_posterior_sample(&m, xo, NS, &r, smp, lps, NULL, 1, &err))) {
+        float one[2], l1;
+        for (i = 0; i < NS; i++) {
+            int c = (int)floor((double)smp[2 * i] / 1000.0 + 0.5);
+            if (c < 0 || c >= K) { bad++; continue; }
+            cnt[c]++;
+            if (i < 50) {   /* log q = log q_c - log K (the other members' density is ~ exp(-1e5)) */
+                one[0] = smp[2 * i]; one[1] = smp[2 * i + 1];
+                PT_OK(t, ppd_flow_log_prob1(c ? &m.ens[c - 1] : &m.flow, 1, one, ctx, &l1, 1, NULL));
+                if (fabs((double)lps[i] - ((double)l1 - log((double)K))) > 1e-4 * (1.0 + fabs((double)l1))) bad++;
+            }
+        }
+        for (k = 0; k < K; k++) chi2 += (cnt[k] - NS / (double)K) * (cnt[k] - NS / (double)K) / (NS / (double)K);
+        PT_MSG(t, "member counts %d %d %d of %d, chi2 %.2f (2 dof)", cnt[0], cnt[1], cnt[2], NS, chi2);
+        PT_CHECK(t, bad == 0 && chi2 < 13.8);
+        /* the order is random, not grouped by member */
+        PT_CHECK(t, (int)floor((double)smp[0] / 1000.0 + 0.5) != (int)floor((double)smp[2 * (NS - 1)] / 1000.0 + 0.5) ||
+                    (int)floor((double)smp[2] / 1000.0 + 0.5) != (int)floor((double)smp[2 * (NS - 2)] / 1000.0 + 0.5));
+    }
+    {   /* MAP of the mixture: its reported log q is the mixture's at its theta */
+        float map[2], lmap, lchk;
+        ppd_rng_seed(&r, 10, 0);
+        if (PT_OK(t, ppd_sbi_map(&m, xo, 500, 30, &r, map, &lmap, 1, &err))) {
+            PT_OK(t, ppd_sbi_log_prob(&m, xo, 1, map, &lchk, 1, NULL));
+            PT_NEAR(t, lmap, lchk, 0.0, 1e-5);
+        }
+    }
+    ppd_sbi_destroy(&m);
+    free(smp); free(lps);
+}
+
+/* The model file holds all K members: save -> load -> save is byte-identical,
+   log q and samples are bitwise equal; K = 1 files stay format version 1;
+   a newer version, a K field of 0 / 65 / 2 (for 3 stored) and truncated
+   images are refused. */
+static void test_ens_file(pt *t) {
+    ppd_sbi_model m, m2, m1;
+    ppd_err err;
+    ppd_buf b, bf;
+    ppd_rd rd;
+    char dir[64] = "/tmp/ppd_ens_XXXXXX", p1[128], p2[128];
+    float xo[8], th[2], lp1[4], lp2[4], s1[200], s2[200];
+    ppd_rng r;
+    uint32_t ver = 0;
+    size_t off;
+    int i;
+    FILE *fa, *fb;
+    if (!mkdtemp(dir)) { PT_CHECK(t, 0 && "mkdtemp"); return; }
+    ens__data(th, xo, 1);
+    if (!PT_OK(t, ens__train(&m, 3, 1, 2, NULL, 0, 0, &err))) { PT_MSG(t, "%s", err.msg); return; }
+    snprintf(p1, sizeof p1, "%s/a.ppd", dir); snprintf(p2, sizeof p2, "%s/b.ppd", dir);
+    PT_OK(t, ppd_sbi_save(&m, p1, NULL));
+    if (!PT_OK(t, ppd_sbi_load(&m2, p1, NULL, &err))) { PT_MSG(t, "%s", err.msg); ppd_sbi_destroy(&m); return; }
+    PT_CHECK(t, m2.n_flows == 3);
+    PT_OK(t, ppd_sbi_save(&m2, p2, NULL));
+    fa = fopen(p1, "rb"); fb = fopen(p2, "rb");
+    if (PT_CHECK(t, fa && fb)) {
+        int ca = 0, cb = 0, same = 1;
+        while (same && ca != EOF) { ca = fgetc(fa); cb = fgetc(fb); if (ca != cb) same = 0; }
+        PT_CHECK(t, same);
+    }
+    if (fa) fclose(fa);
+    if (fb) fclose(fb);
+    for (i = 0; i < 4; i++) { lp1[i] = 0.5f * (float)i - 0.7f; }
+    PT_OK(t, ppd_sbi_log_prob(&m, xo, 2, lp1, lp2, 1, NULL));
+    memcpy(s1, lp2, sizeof(float) * 2);
+    PT_OK(t, ppd_sbi_log_prob(&m2, xo, 2, lp1, lp2, 1, NULL));
+    PT_CHECK(t, memcmp(s1, lp2, sizeof(float) * 2) == 0);
+    ppd_rng_seed(&r, 4, 0); PT_OK(t, ppd_sbi_posterior_sample(&m, xo, 100, &r, s1, NULL, NULL, 2, NULL));
+    ppd_rng_seed(&r, 4, 0); PT_OK(t, ppd_sbi_posterior_sample(&m2, xo, 100, &r, s2, NULL, NULL, 1, NULL));
+    PT_CHECK(t, memcmp(s1, s2, sizeof s1) == 0);   /* also: 2 threads = 1 thread */
+    memset(&bf, 0, sizeof bf);
+    PT_OK(t, ppd_io_load_blob(p1, "MODL", 3, &ver, &bf, NULL));
+    PT_CHECK(t, ver == 3);
+    /* K = 1: written as version 1, the format older builds read */
+    if (PT_OK(t, ens__train(&m1, 1, 1, 1, NULL, 0, 0, &err))) {
+        PT_CHECK(t, m1.n_flows == 1 && m1.ens == NULL);
+        PT_OK(t, ppd_sbi_save(&m1, p2, NULL));
+        PT_OK(t, ppd_io_load_blob(p2, "MODL", 3, &ver, &bf, NULL));
+        PT_CHECK(t, ver == 1);
+        ppd_sbi_destroy(&m1);
+    }
+    ppd_buf_free(&bf);
+    /* corrupt images */
+    memset(&b, 0, sizeof b);
+    PT_OK(t, ppd_sbi_serialize(&m, &b));
+    memset(&bf, 0, sizeof bf);
+    PT_OK(t, ppd_flow_serialize(&m.ens[0], &bf));
+    off = b.len - 4 - 2 * bf.len - 4;   /* the K field: before the two further members and the end marker */
+    {
+        int32_t kv, kbad[3] = { 0, 65, 2 };
+        memcpy(&kv, b.data + off, 4);
+        PT_CHECK(t, kv == 3);
+        for (i = 0; i < 3; i++) {
+            memcpy(b.data + off, &kbad[i], 4);
+            memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
+            PT_CHECK(t, ppd_sbi_deserialize(&m1, &rd, NULL, &err) != PPD_OK);
+            if (i < 2) PT_CHECK(t, strstr(err.msg, "ensemble of") != NULL);
+        }
+        memcpy(b.data + off, &kv, 4);
+    }
+    {
+        uint32_t v4 = 4u, v3;
+        memcpy(&v3, b.data + 4, 4);
+        memcpy(b.data + 4, &v4, 4);
+        memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;
+        PT_EQ_STATUS(t, ppd_sbi_deserialize(&m1, &rd, NULL, &err), PPD_ERR_VERSION);
+        PT_CHECK(t, strstr(err.msg, "version 4") != NULL);
+        memcpy(b.data + 4, &v3, 4);
+    }
+    for (i = 1; i < 40; i += 3) {
+        memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len * (size_t)i / 41;
+        PT_CHECK(t, ppd_sbi_deserialize(&m1, &rd, NULL, NULL) != PPD_OK);
+    }
+    memset(&rd, 0, sizeof rd); rd.p = b.data; rd.len = b.len;   /* restored: reads again */
+    if (PT_OK(t, ppd_sbi_deserialize(&m1, &rd, NULL, NULL))) ppd_sbi_destroy(&m1);
+    ppd_buf_free(&b); ppd_buf_free(&bf);
+    ppd_sbi_destroy(&m); ppd_sbi_destroy(&m2);
+    remove(p1); remove(p2); rmdir(dir);
+}
+
+/* Training an ensemble is independent of the thread count (the members
+   train one per thread, each single-threaded); an interrupted run resumes
+   bit-for-bit from its checkpoint; a checkpoint of another K is refused;
+   bad K (< 0, > PPD_SBI_MAX_FLOWS, > 1 with an embedding net) is refused,
+   also by the CLI. */
+static void test_ens_train(pt *t) {
+    ppd_sbi_model a, b, c;
+    ppd_err err;
+    char dir[64] = "/tmp/ppd_ensck_XXXXXX", ck[128], cmd[512];
+    if (!mkdtemp(dir)) { PT_CHECK(t, 0 && "mkdtemp"); return; }
+    snprintf(ck, sizeof ck, "%s/ck", dir);
+    if (!PT_OK(t, ens__train(&a, 3, 1, 4, NULL, 0, 0, &err))) { PT_MSG(t, "%s", err.msg); return; }
+    if (PT_OK(t, ens__train(&b, 3, 2, 4, NULL, 0, 0, &err))) {
+        PT_CHECK(t, ens__same_bytes(&a, &b));
+        ppd_sbi_destroy(&b);
+    }
+    PT_EQ_STATUS(t, ens__train(&b, 3, 2, 4, ck, 0, 2, &err), PPD_ERR_MAX_STEPS);
+    PT_EQ_STATUS(t, ens__train(&c, 2, 1, 4, ck, 1, 0, &err), PPD_ERR_INVALID_ARG);   /* K = 2 from a K = 3 checkpoint */
+    PT_CHECK(t, strstr(err.msg, "3 flows") != NULL);
+    if (PT_OK(t, ens__train(&b, 3, 1, 4, ck, 1, 0, &err))) {
+        if (!PT_CHECK(t, ens__same_bytes(&a, &b))) PT_MSG(t, "resumed ensemble differs from the uninterrupted run");
+        ppd_sbi_destroy(&b);
+    } else PT_MSG(t, "%s", err.msg);
+    ppd_sbi_destroy(&a);
+    PT_EQ_STATUS(t, ens__train(&b, PPD_SBI_MAX_FLOWS + 1, 1, 1, NULL, 0, 0, &err), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, strstr(err.msg, "n_flows") != NULL);
+    PT_EQ_STATUS(t, ens__train(&b, -1, 1, 1, NULL, 0, 0, &err), PPD_ERR_INVALID_ARG);
+    {
+        enum { N = 200 };
+        static float th[N * 2], x[N * 8];
+        ppd_dataset ds;
+        ppd_sbi_desc sd;
+        ens__data(th, x, N);
+        ds.n = N; ds.d = 2; ds.l = 8; ds.theta = th; ds.x = x;
+        memset(&sd, 0, sizeof sd);
+        sd.no_encoder = 1; sd.seed = 5; sd.flow_train.max_epochs = 1; sd.n_flows = 2;
+        sd.embed.kind = PPD_EMB_MLP;
+        PT_EQ_STATUS(t, ppd_sbi_train(&b, &ds, &sd, NULL, &err), PPD_ERR_INVALID_ARG);
+        if (!PT_CHECK(t, strstr(err.msg, "embedding") != NULL)) PT_MSG(t, "%s", err.msg);
+    }
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --ensemble 65 >/dev/null 2>&1", dir, dir);
+    PT_CHECK(t, run(cmd) == 1);
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --ensemble -2 >/dev/null 2>&1", dir, dir);
+    PT_CHECK(t, run(cmd) == 1);
+    remove(ck); rmdir(dir);
+}
+
 const pt_case pt_suite_sbi[] = {
     { "linear_gaussian_cli", test_linear_gaussian_cli },
     { "api_map", test_api_map },
@@ -676,5 +930,8 @@ const pt_case pt_suite_sbi[] = {
     { "resume_cli", test_resume_cli },
     { "cli_prior", test_cli_prior },
     { "toy_edge", test_toy_edge },
+    { "ens_mixture", test_ens_mixture },
+    { "ens_file", test_ens_file },
+    { "ens_train", test_ens_train },
     { 0, 0 }
 };

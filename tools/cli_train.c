@@ -1,5 +1,7 @@
 #include "cli.h"
 #include <math.h>
+#define CLI__STR1(x) #x
+#define CLI__STR(x) CLI__STR1(x)   /* a default in the help text */
 /* ppdsbi train --data DIR --out MODEL: DIR/theta.npy (N x D), DIR/x.npy
    (N x L), optional DIR/meta.json (from `ppdsbi simulate`: names, units,
    prior, velocity grid, stored in the model). Encoder + flow, or the
@@ -173,7 +175,7 @@ int cli_train(int argc, char **argv) {
     int *kinds = NULL;
     int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0;
     double lr = 0.0, ctx_noise = 0.0;
-    int patience = 0, no_trunc = 0, resume = 0, stop_after = 0;
+    int patience = 0, no_trunc = 0, resume = 0, stop_after = 0, ensemble = 0;
     const char *ckpt = NULL;
     ppd_array th, x;
     ppd_err e;
@@ -210,6 +212,8 @@ int cli_train(int argc, char **argv) {
         { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (see >>sbi)" },
         { "--ctx-noise", CLI_DBL, &ctx_noise, "jitter the flow's training contexts by N(0, (X sd)^2) against over-confidence (default 0: off)" },
         { "--patience", CLI_INT, &patience, "flow early-stopping patience in epochs (default 20)" },
+        { "--ensemble", CLI_INT, &ensemble, "K independently initialised flows mixed with equal weights (0: the default, "
+                                            CLI__STR(PPD_SBI_DEFAULT_FLOWS) "; at most " CLI__STR(PPD_SBI_MAX_FLOWS) "; trained in parallel over --threads)" },
         { "--no-truncate", CLI_FLAG, &no_trunc, "(the default; kept for old scripts) never reject posterior samples" },
         { "--checkpoint", CLI_STR, &ckpt, "write the training state here after every epoch (atomic; default: none)" },
         { "--resume", CLI_FLAG, &resume, "continue from --checkpoint if it exists (same data and options), bit-for-bit" },
@@ -237,6 +241,11 @@ int cli_train(int argc, char **argv) {
     if (threads < 1 || threads > 256 || epochs_enc < 0 || max_flow < 0 || batch < 0 ||
         (test_frac != -12345.0 && (test_frac < 0 || test_frac >= 0.9))) {
         fprintf(stderr, "ppdsbi train: --threads must be 1..256, epochs/batch >= 0, --test-frac in [0, 0.9)\n");
+        return CLI_USAGE;
+    }
+    if (ensemble < 0 || ensemble > PPD_SBI_MAX_FLOWS || (embed && ensemble > 1)) {
+        fprintf(stderr, "ppdsbi train: --ensemble %d: want 0 (the default, %d) .. %d flows (at most 1 with --embed)\n", ensemble,
+                PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
         return CLI_USAGE;
     }
     memset(&th, 0, sizeof th); memset(&x, 0, sizeof x);
@@ -273,6 +282,7 @@ int cli_train(int argc, char **argv) {
     if (no_transform) sd.prior_transform = -1;
     if (truncate && no_trunc) { fprintf(stderr, "ppdsbi train: --truncate and --no-truncate contradict each other\n"); rc = CLI_USAGE; goto done; }
     sd.flow_train.patience = patience;
+    sd.n_flows = ensemble;
     if (resume && !ckpt) { fprintf(stderr, "ppdsbi train: --resume needs --checkpoint FILE\n"); rc = CLI_USAGE; goto done; }
     if (stop_after < 0) { fprintf(stderr, "ppdsbi train: --stop-after-epochs must be >= 0\n"); rc = CLI_USAGE; goto done; }
     sd.checkpoint = ckpt; sd.resume = resume; sd.stop_after_epochs = stop_after;
@@ -407,7 +417,10 @@ int cli_train(int argc, char **argv) {
         printf("encoder: %d epochs, best %d, train loss %.4g, val loss %.4g\n", rep.enc_epochs, rep.enc_best_epoch, rep.enc_train_loss, rep.enc_val_loss);
     if (m.has_embed)
         printf("embedding: %s, %lu parameters, context %d\n", embed, (unsigned long)m.emb.n_params, m.c);
-    printf("flow: %d epochs, best %d, val log q %.4f\n", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
+    if (m.n_flows > 1)
+        printf("flow: ensemble of %d flows; member 0 %d epochs, best %d; val log q %.4f (mean of the members)\n", m.n_flows,
+               rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
+    else printf("flow: %d epochs, best %d, val log q %.4f\n", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
     printf("wrote %s (%.1f s)\n", out, cli_now() - t0);
     ppd_sbi_destroy(&m);
 done:

@@ -1,0 +1,214 @@
+/* calib_defaults - held-out SBC of flow options on one trained encoder, for
+   choosing the library's defaults (docs/calibration.md).
+   Build: make build/calib_defaults
+   Usage: build/calib_defaults --train DIR --test DIR [--encoder FILE] [--seed 3]
+          [--threads 2] [--epochs-encoder 25] [--filters 16,32,64] [--cases 1000]
+          [--samples 1000] [--sharp 100] OPTION...
+   DIR holds theta.npy and x.npy (`ppdsbi simulate`). The training set is
+   split as `ppdsbi train` splits it (seed, 15% held out); the encoder is
+   trained once on it (or loaded from --encoder when that file exists, and
+   saved there otherwise), then every OPTION trains only the flow on the
+   same contexts and runs ppd_sbi_sbc on the first --cases spectra of the
+   test set (fresh simulations). OPTION is a comma list of
+   K=<flows> rows=<flow_rows 0|1> noise=<ctx_noise> pat=<patience>; unset
+   keys keep the library defaults. One tab-separated line per option:
+   option, flow training wall s and CPU s, marginal 68% / 95% coverage
+   (min, max over the parameters), parameters with rank KS p < 0.01, the
+   smallest KS p, joint HPD 68% / 95%, TARP ATC, sharpness (mean over the
+   first --sharp test spectra and the parameters of posterior sd / prior sd,
+   the prior sd of a box being its width / sqrt 12), SBC wall s. */
+#define _POSIX_C_SOURCE 200809L
+#define PPDSBI_IMPLEMENTATION
+#include "../ppdsbi.h"
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <math.h>
+#include <time.h>
+#include <sys/stat.h>
+
+static double wall_now(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+static double cpu_now(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static int load_set(const char *dir, ppd_array *th, ppd_array *x) {
+    char p[4096];
+    ppd_err e;
+    snprintf(p, sizeof p, "%s/theta.npy", dir);
+    if (ppd_npy_load(p, th, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+    snprintf(p, sizeof p, "%s/x.npy", dir);
+    if (ppd_npy_load(p, x, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+    if (th->ndim != 2 || x->ndim != 2 || th->shape[0] != x->shape[0] || (int)th->shape[1] != PPD_NPARAM) {
+        fprintf(stderr, "calib_defaults: %s: theta (n, %d) and x (n, L) expected\n", dir, PPD_NPARAM);
+        return 1;
+    }
+    return 0;
+}
+
+/* K=3,rows=1,noise=0.1,pat=20 -> desc fields; 0 ok */
+static int parse_option(const char *opt, ppd_sbi_desc *sd) {
+    char buf[256], *tok, *save = NULL;
+    snprintf(buf, sizeof buf, "%s", opt);
+    for (tok = strtok_r(buf, ",", &save); tok; tok = strtok_r(NULL, ",", &save)) {
+        char *eq = strchr(tok, '=');
+        double v;
+        if (!eq) return 1;
+        *eq = '\0';
+        v = atof(eq + 1);
+        if (!strcmp(tok, "K")) sd->n_flows = (int)v;
+        else if (!strcmp(tok, "rows")) sd->flow_rows = (int)v;
+        else if (!strcmp(tok, "noise")) sd->ctx_noise = (float)v;
+        else if (!strcmp(tok, "pat")) sd->flow_train.patience = (int)v;
+        else return 1;
+    }
+    return 0;
+}
+
+int main(int argc, char **argv) {
+    const char *train_dir = NULL, *test_dir = NULL, *enc_path = NULL;
+    long seed = 3;
+    int threads = 2, epochs = 25, f[3] = { 16, 32, 64 }, cases = 1000, samples = 1000, n_sharp = 100, a, j, i;
+    ppd_array th, xx, tth, txx;
+    ppd_sbi_desc base;
+    ppd_sbi_model m0;
+    ppd_sbi_rows rows;
+    ppd_err e;
+    float *ctx = NULL;
+    double lo[PPD_NPARAM], hi[PPD_NPARAM];
+    const char *names[PPD_NPARAM];
+    ppd_dataset ds;
+    struct stat stt;
+    memset(&th, 0, sizeof th); memset(&xx, 0, sizeof xx); memset(&tth, 0, sizeof tth); memset(&txx, 0, sizeof txx);
+    for (a = 1; a < argc && argv[a][0] == '-' && argv[a][1] == '-'; a += 2) {
+        if (a + 1 >= argc) { fprintf(stderr, "calib_defaults: %s needs a value\n", argv[a]); return 2; }
+        if (!strcmp(argv[a], "--train")) train_dir = argv[a + 1];
+        else if (!strcmp(argv[a], "--test")) test_dir = argv[a + 1];
+        else if (!strcmp(argv[a], "--encoder")) enc_path = argv[a + 1];
+        else if (!strcmp(argv[a], "--seed")) seed = atol(argv[a + 1]);
+        else if (!strcmp(argv[a], "--threads")) threads = atoi(argv[a + 1]);
+        else if (!strcmp(argv[a], "--epochs-encoder")) epochs = atoi(argv[a + 1]);
+        else if (!strcmp(argv[a], "--cases")) cases = atoi(argv[a + 1]);
+        else if (!strcmp(argv[a], "--samples")) samples = atoi(argv[a + 1]);
+        else if (!strcmp(argv[a], "--sharp")) n_sharp = atoi(argv[a + 1]);
+        else if (!strcmp(argv[a], "--filters")) {
+            if (sscanf(argv[a + 1], "%d,%d,%d", &f[0], &f[1], &f[2]) != 3) { fprintf(stderr, "calib_defaults: --filters a,b,c\n"); return 2; }
+        } else { fprintf(stderr, "calib_defaults: unknown option %s\n", argv[a]); return 2; }
+    }
+    if (!train_dir || !test_dir || a >= argc || threads < 1 || cases < 2 || samples < 10) {
+        fprintf(stderr, "usage: calib_defaults --train DIR --test DIR [--encoder FILE] [--seed S] [--threads T] "
+                        "[--epochs-encoder E] [--filters a,b,c] [--cases M] [--samples N] [--sharp S] OPTION...\n");
+        return 2;
+    }
+    if (load_set(train_dir, &th, &xx) || load_set(test_dir, &tth, &txx)) return 1;
+    if ((int)txx.shape[1] != (int)xx.shape[1]) { fprintf(stderr, "calib_defaults: train and test spectra differ in length\n"); return 1; }
+    if (cases > (int)tth.shape[0]) cases = (int)tth.shape[0];
+    if (n_sharp > cases) n_sharp = cases;
+    for (j = 0; j < PPD_NPARAM; j++) { lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; names[j] = ppd_param(j)->name; }
+    memset(&base, 0, sizeof base);
+    base.seed = (uint64_t)seed;
+    base.n_threads = threads;
+    base.enc.filters[0] = f[0]; base.enc.filters[1] = f[1]; base.enc.filters[2] = f[2];
+    base.enc_train.epochs = epochs;
+    base.lo = lo; base.hi = hi; base.names = names;
+    ds.n = (int)th.shape[0]; ds.d = PPD_NPARAM; ds.l = (int)xx.shape[1]; ds.theta = th.data; ds.x = xx.data;
+    /* the encoder, once */
+    if (ppd_sbi_split(&m0, &ds, &base, &rows, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+    if (enc_path && stat(enc_path, &stt) == 0) {
+        if (ppd_enc_load(&m0.enc, enc_path, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        m0.has_encoder = 1;
+        fprintf(stderr, "calib_defaults: encoder from %s\n", enc_path);
+    } else {
+        double t0 = wall_now(), c0 = cpu_now();
+        if (ppd_sbi_train_encoder(&m0, &rows, &base, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        fprintf(stderr, "calib_defaults: encoder trained in %.1f s wall, %.1f s CPU\n", wall_now() - t0, cpu_now() - c0);
+        printf("# encoder %s: %.1f s wall %.1f s CPU\n", train_dir, wall_now() - t0, cpu_now() - c0);
+        if (enc_path && ppd_enc_save(&m0.enc, enc_path, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+    }
+    ctx = (float *)malloc(sizeof(float) * (size_t)rows.n * m0.c);
+    if (!ctx || ppd_sbi_context(&m0, rows.n, rows.x, ctx, threads, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: context\n"); return 1; }
+    printf("# train %s (%d rows used), test %s (%d cases, %d samples), seed %ld, threads %d\n",
+           train_dir, rows.n, test_dir, cases, samples, seed, threads);
+    printf("option\tflow_wall_s\tflow_cpu_s\tcov68_min\tcov68_max\tcov95_min\tcov95_max\tks_fail\tks_pmin\thpd68\thpd95\ttarp_atc\tsharp\tsbc_wall_s\n");
+    fflush(stdout);
+    for (; a < argc; a++) {
+        ppd_sbi_desc sd = base;
+        ppd_sbi_model m;
+        ppd_sbi_rows r2;
+        ppd_sbc sbc;
+        ppd_sbi_sbc_desc cd;
+        ppd_sbi_report rep;
+        double t0, c0, tw, tc, c68l = 1, c68h = 0, c95l = 1, c95h = 0, pmin = 1, sharp = 0, ts, h68 = NAN, h95 = NAN;
+        int nfail = 0;
+        float *smp;
+        ppd_rng rng;
+        if (parse_option(argv[a], &sd)) { fprintf(stderr, "calib_defaults: bad option %s\n", argv[a]); return 2; }
+        if (ppd_sbi_split(&m, &ds, &sd, &r2, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        ppd_sbi_rows_free(&r2);
+        {   /* the same encoder: a copy through its serialisation */
+            ppd_buf b;
+            ppd_rd rd;
+            memset(&b, 0, sizeof b);
+            if (ppd_enc_serialize(&m0.enc, &b) != PPD_OK) { fprintf(stderr, "calib_defaults: encoder copy\n"); return 1; }
+            rd.p = b.data; rd.len = b.len; rd.pos = 0; rd.err = &e;
+            if (ppd_enc_deserialize(&m.enc, &rd, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+            ppd_buf_free(&b);
+            m.has_encoder = 1;
+        }
+        t0 = wall_now(); c0 = cpu_now();
+        if (ppd_sbi_train_flow(&m, &rows, ctx, &sd, &rep, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s: %s\n", argv[a], e.msg); return 1; }
+        tw = wall_now() - t0; tc = cpu_now() - c0;
+        memset(&cd, 0, sizeof cd);
+        cd.n_samples = samples; cd.seed = 7; cd.n_threads = threads;
+        ts = wall_now();
+        if (ppd_sbi_sbc(&m, cases, tth.data, txx.data, &cd, &sbc, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        for (j = 0; j < PPD_NPARAM; j++) {
+            double c68, c95;
+            ppd_sbc_coverage(&sbc, j, 0.68, &c68, NULL);
+            ppd_sbc_coverage(&sbc, j, 0.95, &c95, NULL);
+            if (c68 < c68l) c68l = c68;
+            if (c68 > c68h) c68h = c68;
+            if (c95 < c95l) c95l = c95;
+            if (c95 > c95h) c95h = c95;
+            if (sbc.ks_p[j] < 0.01) nfail++;
+            if (sbc.ks_p[j] < pmin) pmin = sbc.ks_p[j];
+        }
+        smp = (float *)malloc(sizeof(float) * (size_t)samples * PPD_NPARAM);
+        ppd_rng_seed(&rng, 11, 0);
+        for (i = 0; smp && i < n_sharp; i++) {
+            if (ppd_sbi_posterior_sample(&m, txx.data + (size_t)i * ds.l, samples, &rng, smp, NULL, NULL, threads, &e) != PPD_OK) {
+                fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1;
+            }
+            for (j = 0; j < PPD_NPARAM; j++) {
+                double mu = 0, v = 0;
+                int k;
+                for (k = 0; k < samples; k++) mu += (double)smp[(size_t)k * PPD_NPARAM + j];
+                mu /= samples;
+                for (k = 0; k < samples; k++) { double d = (double)smp[(size_t)k * PPD_NPARAM + j] - mu; v += d * d; }
+                sharp += sqrt(v / (samples - 1)) / ((hi[j] - lo[j]) / sqrt(12.0));
+            }
+        }
+        free(smp);
+        sharp /= (double)n_sharp * PPD_NPARAM;
+        for (i = 0; i < sbc.n_levels; i++) {
+            if (fabs(sbc.levels[i] - 0.68) < 1e-9) h68 = sbc.cov_hpd[i];
+            if (fabs(sbc.levels[i] - 0.95) < 1e-9) h95 = sbc.cov_hpd[i];
+        }
+        printf("%s\t%.1f\t%.1f\t%.3f\t%.3f\t%.3f\t%.3f\t%d\t%.2g\t%.3f\t%.3f\t%+.4f\t%.3f\t%.1f\n", argv[a], tw, tc, c68l, c68h, c95l,
+               c95h, nfail, pmin, h68, h95, sbc.tarp_atc, sharp, wall_now() - ts);
+        fflush(stdout);
+        ppd_sbc_destroy(&sbc);
+        ppd_sbi_destroy(&m);
+    }
+    free(ctx);
+    ppd_sbi_rows_free(&rows);
+    ppd_sbi_destroy(&m0);
+    ppd_array_free(&th, NULL); ppd_array_free(&xx, NULL); ppd_array_free(&tth, NULL); ppd_array_free(&txx, NULL);
+    return 0;
+}
