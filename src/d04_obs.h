@@ -23,7 +23,15 @@
         from a user's error array (also in continuum units);
      6. shape = 1: y -> (y - 1) / (sum_k (y_k - 1) dv), the profile per km/s
         of unit integrated line flux, so that cont and veiling drop out
-        (they are then not drawn).
+        (they are then not drawn);
+     7. or cont_fit = 1: y is divided by a linear continuum a + b v fitted to
+        its own pixels with |v| >= cont_fit_v (default 150 km/s) by the same
+        clipped least squares ppd_obs_reduce applies to an observed file
+        (ppd_obs_observe then fits the same velocity windows). The network
+        so sees what observe leaves: the line over a continuum of 1 carrying
+        the noise of the continuum fit and whatever line flux falls in the
+        windows. A continuum level and slope are divided out exactly, so
+        they are not nuisances here (cont and slope must be left 0).
    The noise uses the rng the batch driver hands the simulator, so every
    row is a deterministic function of (seed, row). Nuisances (those with
    lo < hi) are appended to theta after the 9 physical parameters in the
@@ -71,6 +79,8 @@ typedef struct ppd_obs_desc {
     double slope_lo, slope_hi;         /* continuum slope, fraction per 100 km/s */
     double veil_lo, veil_hi;           /* veiling r >= 0 */
     int shape;                         /* 1: normalise by the integrated line flux */
+    int cont_fit;                      /* 1: divide by a continuum fitted where |v| >= cont_fit_v, as observe does */
+    double cont_fit_v;                 /* km/s; 0 -> 150 (needs >= 8 pixels of the grid beyond it, both sides) */
 } ppd_obs_desc;
 
 /* 1 when any field of d is set (0 for NULL or the zero desc). */
@@ -91,7 +101,9 @@ enum { PPD_OBS_NUIS_SIGMA = 0, PPD_OBS_NUIS_R, PPD_OBS_NUIS_RV, PPD_OBS_NUIS_CON
 
 /* Build the physical model from md and the observation model from od (NULL
    or zero = off). Errors (INVALID_ARG, naming the field): ranges with
-   lo > hi, sigma/R/SNR <= 0 where set, veiling < 0, a grid outside the
+   lo > hi, sigma/R/SNR <= 0 where set, veiling < 0, cont_fit with cont,
+   slope or shape, or with fewer than 8 pixels beyond +-cont_fit_v on
+   either side of the grid, a grid outside the
    model's (the model must cover [v_lo - max|dv_sys|, v_hi + max|dv_sys|]
    plus 4 LSF sigma), pixels finer than the model's bins, n_sigma_pix not
    equal to the pixel count or a sigma_pix entry <= 0 / non-finite. */
@@ -264,6 +276,11 @@ typedef struct ppd_obs_observe_desc {
 PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
                                    float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                    char **report, size_t *report_len, ppd_err *err);
+/* The continuum windows a model's spectra were normalised in (cont_fit):
+   [v_lo, -cont_fit_v] and [cont_fit_v, v_hi] of its grid into rd->cont_lo/hi
+   (rd->n_cont = 2); returns 0 and leaves rd alone for other models.
+   ppd_obs_observe applies them when the caller gives no windows. */
+PPD_API int ppd_obs_model_cont_windows(const ppd_obs_model *om, ppd_obs_reduce_desc *rd);
 /* The report's path beside X.npy: "X.npy" -> "X.json", else path + ".json". */
 PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err);
 /* Write x (n_pix floats) to xpath (.npy) and the report beside it

@@ -6,7 +6,44 @@ PPD_API int ppd_obs_active(const ppd_obs_desc *d) {
     return d->lsf_sigma_lo != 0 || d->lsf_sigma_hi != 0 || d->lsf_R_lo != 0 || d->lsf_R_hi != 0 || d->v_lo != 0 ||
            d->v_hi != 0 || d->dv != 0 || d->snr_lo != 0 || d->snr_hi != 0 || d->sigma_pix != NULL || d->n_sigma_pix != 0 ||
            d->rv_lo != 0 || d->rv_hi != 0 || d->cont_lo != 0 || d->cont_hi != 0 || d->slope_lo != 0 || d->slope_hi != 0 ||
-           d->veil_lo != 0 || d->veil_hi != 0 || d->shape != 0;
+           d->veil_lo != 0 || d->veil_hi != 0 || d->shape != 0 || d->cont_fit != 0 || d->cont_fit_v != 0;
+}
+
+/* Linear continuum a + b v by least squares over the n points (v, y, sig:
+   weights 1/sig^2, sig NULL: 1; use NULL: all, else those with use[i]) in 3
+   passes, each after the first leaving out points more than 3 rms from the
+   previous fit (photospheric and telluric lines); rms = 0 rejects nothing.
+   Returns the points of the last pass, or -1 when fewer than 8 or all at one
+   velocity. ppd_obs_reduce and the cont_fit simulation share it, so the
+   training spectra are normalised exactly as observed ones. */
+static int ppd__obs_contfit(const double *v, const double *y, const double *sig, const unsigned char *use, int n,
+                            double *a_out, double *b_out, double *rms_out) {
+    double a = 0.0, b = 0.0, rms = 0.0;
+    int it, i, ng = 0;
+    for (it = 0; it < 3; it++) {
+        double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, rr = 0.0;
+        int rn = 0;
+        for (i = 0, ng = 0; i < n; i++) {
+            double w;
+            if ((use && !use[i]) || (it > 0 && rms > 0 && fabs(y[i] - (a + b * v[i])) > 3.0 * rms)) continue;
+            w = sig ? 1.0 / (sig[i] * sig[i]) : 1.0;
+            S0 += w; S1 += w * v[i]; S2 += w * v[i] * v[i]; Sy += w * y[i]; Svy += w * v[i] * y[i];
+            ng++;
+        }
+        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) return -1;
+        {
+            double bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1), aa = (Sy - bb * S1) / S0;
+            for (i = 0; i < n; i++) {
+                double r;
+                if ((use && !use[i]) || (it > 0 && rms > 0 && fabs(y[i] - (a + b * v[i])) > 3.0 * rms)) continue;
+                r = y[i] - (aa + bb * v[i]); rr += r * r; rn++;
+            }
+            a = aa; b = bb;
+            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
+        }
+    }
+    *a_out = a; *b_out = b; *rms_out = rms;
+    return ng;
 }
 
 static ppd_status ppd__obs_range(const char *what, double lo, double hi, double min_lo, ppd_err *err) {
@@ -78,6 +115,16 @@ PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, c
     PPD__TRY(ppd__obs_range("cont", d->cont_lo, d->cont_hi, 1e-6, err));
     if (d->shape && (d->cont_lo != 1.0 || d->cont_hi != 1.0 || d->slope_lo != 0 || d->slope_hi != 0 || d->veil_lo != 0 || d->veil_hi != 0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: shape mode removes continuum, slope and veiling: leave them 0");
+    if (d->cont_fit_v != 0 && !d->cont_fit) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit_v given without cont_fit");
+    if (d->cont_fit) {
+        if (d->cont_fit != 1 || d->shape)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit = %d: want 0 or 1, and not with shape mode", d->cont_fit);
+        if (d->cont_lo != 1.0 || d->cont_hi != 1.0 || d->slope_lo != 0 || d->slope_hi != 0)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit divides a continuum level and slope out: leave cont and slope 0");
+        if (d->cont_fit_v == 0) d->cont_fit_v = 150.0;
+        if (!isfinite(d->cont_fit_v) || !(d->cont_fit_v > 0))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit_v = %g km/s, want > 0", d->cont_fit_v);
+    }
     if (d->rv_hi > d->rv_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_RV, "dv_sys", "km/s", d->rv_lo, d->rv_hi);
     if (d->cont_hi > d->cont_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_CONT, "cont", "continuum", d->cont_lo, d->cont_hi);
     if (d->slope_hi > d->slope_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_SLOPE, "slope", "per 100 km/s", d->slope_lo, d->slope_hi);
@@ -97,6 +144,16 @@ PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, c
         if (d->dv < dvm * (1.0 - 1e-9))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: pixels of %g km/s are finer than the model's bins (%g km/s)", d->dv, dvm);
         om->n_pix = (int)floor(np + 0.5); om->v_lo = d->v_lo; om->dv = d->dv;
+    }
+    if (d->cont_fit) {
+        int nl = 0, nr = 0;
+        for (k = 0; k < om->n_pix; k++) {
+            double v = ppd_obs_vpix(om, k);
+            nl += v <= -d->cont_fit_v; nr += v >= d->cont_fit_v;
+        }
+        if (nl < 8 || nr < 8)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit: %d and %d grid pixels beyond -%g and +%g km/s, want >= 8 each: "
+                               "widen the grid or lower cont_fit_v", nl, nr, d->cont_fit_v, d->cont_fit_v);
     }
     rvmax = PPD__MAX(fabs(d->rv_lo), fabs(d->rv_hi));
     if (om->v_lo - rvmax - 4.0 * sig_max < -vmax * (1 + 1e-12) ||
@@ -285,6 +342,28 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (clean) clean[k] = (float)yc;
         F += (yy - 1.0) * om->dv; Fc += (yc - 1.0) * om->dv; sF += s * s;
     }
+    if (d->cont_fit) {   /* observe's continuum fit: the windows' pixels packed into the free work arrays */
+        double *vv = w->conv, *yv = w->edges_in, *sv = w->edges_out, a, b, ac, bc, rr;
+        int nw = 0;
+        for (k = 0; k < np; k++) {
+            double v = ppd_obs_vpix(om, k);
+            if (fabs(v) < d->cont_fit_v) continue;
+            vv[nw] = v; yv[nw] = y[k]; sv[nw] = d->sigma_pix ? (double)d->sigma_pix[k] : 1.0; nw++;
+        }
+        if (ppd__obs_contfit(vv, yv, d->sigma_pix ? sv : NULL, NULL, nw, &a, &b, &rr) < 0 || !(a > 0))
+            return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: cont_fit: no positive continuum in the %d window pixels", nw);
+        ac = a; bc = b;
+        if (clean) {
+            for (k = 0, nw = 0; k < np; k++) if (fabs(ppd_obs_vpix(om, k)) >= d->cont_fit_v) yv[nw++] = clean[k];
+            if (ppd__obs_contfit(vv, yv, d->sigma_pix ? sv : NULL, NULL, nw, &ac, &bc, &rr) < 0 || !(ac > 0)) { ac = a; bc = b; }
+        }
+        for (k = 0; k < np; k++) {
+            double v = ppd_obs_vpix(om, k), c = a + b * v, cc = ac + bc * v;
+            if (!(c > 0) || !(cc > 0)) return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: cont_fit: continuum %g at pixel %d", c, k);
+            y[k] = (float)((double)y[k] / c);
+            if (clean) clean[k] = (float)((double)clean[k] / cc);
+        }
+    }
     if (d->shape) {
         sF = sqrt(sF) * om->dv;
         if (!(F > 3.0 * sF) || !(Fc > 0))
@@ -375,7 +454,10 @@ PPD_API ppd_status ppd_obs_meta_json(const ppd_obs_model *om, uint64_t seed, lon
     PPD__B("    \"snr\": [%.17g, %.17g], \"snr_prior\": \"log-uniform, per pixel, continuum units\",\n", d->snr_lo, d->snr_hi);
     PPD__B("    \"rv_kms\": [%.17g, %.17g], \"cont\": [%.17g, %.17g], \"slope_per_100kms\": [%.17g, %.17g], \"veil\": [%.17g, %.17g],\n",
            d->rv_lo, d->rv_hi, d->cont_lo, d->cont_hi, d->slope_lo, d->slope_hi, d->veil_lo, d->veil_hi);
-    PPD__B("    \"shape\": %d, \"forward\": \"y = cont (1 + slope v/100) (1 + (LSF*x - 1)(v - dv_sys)/(1 + veil)) + noise\",\n", d->shape);
+    PPD__B("    \"shape\": %d, \"cont_fit_kms\": %.17g, \"forward\": \"%s\",\n", d->shape, d->cont_fit ? d->cont_fit_v : 0.0,
+           d->cont_fit ? "y = [1 + (LSF*x - 1)(v - dv_sys)/(1 + veil) + noise] / (a + b v), a + b v fitted where |v| >= cont_fit_kms "
+                         "as ppdsbi observe fits the data (continuum level and slope divided out, not parameters)"
+                       : "y = cont (1 + slope v/100) (1 + (LSF*x - 1)(v - dv_sys)/(1 + veil)) + noise");
     PPD__B("    \"nuisances\": [");
     for (j = 0; j < om->n_nuis; j++) PPD__B("%s\"%s\"", j ? ", " : "", om->nuis_info[j].name);
     PPD__B("],\n    \"sigma_pix\": ");
@@ -504,6 +586,11 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     PPD__NEED(ppd__obs_jpair(blk, "slope_per_100kms", &a, &b), "slope_per_100kms"); od->slope_lo = a; od->slope_hi = b;
     PPD__NEED(ppd__obs_jpair(blk, "veil", &a, &b), "veil"); od->veil_lo = a; od->veil_hi = b;
     PPD__NEED(ppd__obs_jnum(blk, "shape", &v), "shape"); od->shape = (int)v;
+    {   /* optional: older files have no cont_fit_kms (= 0, no fit) */
+        int q = ppd__obs_jnum(blk, "cont_fit_kms", &v);
+        PPD__NEED(q >= 0 ? 1 : 0, "cont_fit_kms");
+        if (q == 1 && v != 0) { od->cont_fit = 1; od->cont_fit_v = v; }
+    }
 #undef PPD__NEED
     p = ppd_io_json_find(blk, "sigma_pix");
     if (p && *p == '[') {
@@ -694,8 +781,7 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     double lam0 = ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR), lo_line, hi_line, maxup, v_hi = v_lo + n_pix * dv;
     double *lv = NULL, *vc = NULL, *ve = NULL, *val = NULL, *var = NULL, *ov = NULL, *ovar = NULL, *tmp = NULL;
     unsigned char *bad = NULL, *obad = NULL, *inw = NULL;
-    double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, a, b, rms = 0.0, med_sig, sdiff;
-    int it;
+    double a, b, rms = 0.0, med_sig, sdiff;
     ppd_status st = PPD_OK;
     ppd_rng rng;
     if (!sp || !x || !sigma || !mask) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: NULL argument");
@@ -785,33 +871,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         for (q = 0; q < rd.n_cont; q++) if (vc[i] >= rd.cont_lo[q] && vc[i] <= rd.cont_hi[q]) in = 1;
         inw[i] = (unsigned char)(in && !bad[i]);
     }
-    a = b = 0.0;
-    for (it = 0; it < 3; it++) {
-        S0 = S1 = S2 = Sy = Svy = 0.0; ng = 0;
-        for (i = 0; i < n; i++) {
-            double w;
-            if (!inw[i] || (it > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
-            w = sp->has_err ? 1.0 / (var[i] * var[i]) : 1.0;
-            S0 += w; S1 += w * vc[i]; S2 += w * vc[i] * vc[i]; Sy += w * val[i]; Svy += w * vc[i] * val[i];
-            ng++;
-        }
-        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) {
-            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
-            goto done;
-        }
-        {
-            double aa, bb, rr = 0.0;
-            int rn = 0, was = it;
-            bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1);
-            aa = (Sy - bb * S1) / S0;
-            for (i = 0; i < n; i++) {
-                double r;
-                if (!inw[i] || (was > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
-                r = val[i] - (aa + bb * vc[i]); rr += r * r; rn++;
-            }
-            a = aa; b = bb;
-            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
-        }
+    for (i = 0; i < n; i++) tmp[i] = var[i];   /* the errors, as weights */
+    ng = ppd__obs_contfit(vc, val, sp->has_err ? tmp : NULL, inw, n, &a, &b, &rms);
+    if (ng < 0) {
+        for (i = 0, ng = 0; i < n; i++) ng += inw[i];
+        st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
+        goto done;
     }
     inf.n_cont_pix = ng;
     /* noise from first differences of neighbouring window pixels (robust MAD):
@@ -972,6 +1037,14 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
     return len;
 }
 
+PPD_API int ppd_obs_model_cont_windows(const ppd_obs_model *om, ppd_obs_reduce_desc *rd) {
+    if (!om || !rd || !om->active || !om->d.cont_fit) return 0;
+    rd->n_cont = 2;
+    rd->cont_lo[0] = om->v_lo; rd->cont_hi[0] = -om->d.cont_fit_v;
+    rd->cont_lo[1] = om->d.cont_fit_v; rd->cont_hi[1] = om->v_lo + om->n_pix * om->dv;
+    return 1;
+}
+
 PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
                                    float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                    char **report, size_t *report_len, ppd_err *err) {
@@ -989,6 +1062,7 @@ PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_mod
                            "(one of them, or neither) and err_col >= 0", od->R, od->lsf_sigma, od->err_col);
     rd = od->reduce;
     rd.shape = om->active ? om->d.shape : 0;
+    if (rd.n_cont == 0) (void)ppd_obs_model_cont_windows(om, &rd);
     if ((st = ppd_obs_reduce(sp, &rd, om->n_pix, om->v_lo, om->dv, x, sigma, mask, &inf, err)) != PPD_OK) return st;
     if (info) *info = inf;
     if (inf.n_out_masked > om->n_pix / 2)

@@ -254,6 +254,114 @@ static void test_dataset_meta(pt *t) {
     free(t1); free(t2); free(x1); free(x2); free(meta);
 }
 
+/* cont_fit: each spectrum is divided by a linear continuum fitted in the
+   windows |v| >= cont_fit_v, as observe normalises a file. Checks: the
+   divisor is a straight line in v (the ratio to the same draw without the
+   fit is linear to float precision); that line is the least-squares line
+   of the raw window pixels after 3 passes of 3-rms clipping (recomputed
+   here in closed form); so the kept window pixels of a normalised spectrum
+   average 1 and (y - 1) has zero first moment in v (to second order in
+   the slope); a
+   noise-free spectrum whose line ends inside the windows' edge is exactly 1
+   there; meta round trip (an old meta without the key loads as no fit);
+   observe's default windows; bad descs. The grid is wide enough (+-300,
+   windows beyond 200 km/s) that this line (blue wing to -195 km/s with the
+   LSF and dv_sys) puts no flux in the windows. */
+static void test_cont_fit(pt *t) {
+    ppd_model_desc md;
+    ppd_obs_desc od, od2;
+    ppd_obs_model om, omp;
+    ppd_obs_work w, wp;
+    ppd_obs_reduce_desc rd;
+    double th[PPD_NPARAM + 2], a = 0, b = 0, maxdev = 0, m0 = 0, m1 = 0, rms = 0;
+    float y[300], yp[300], cl[300];
+    unsigned char keep[300];
+    char *meta = (char *)malloc(1 << 17), *q;
+    ppd_rng r1, r2;
+    ppd_err e;
+    int k, n = 0, c, it, nclip = 0, cases = pt_quick ? 2 : 4;
+    memset(&md, 0, sizeof md); md.line.n_bins = 1600; md.line.v_max = 400; md.line.n_rays = 24; md.line.n_r = 48;
+    memset(&od, 0, sizeof od);
+    od.lsf_sigma_lo = 3.0; od.v_lo = -300; od.v_hi = 300; od.dv = 2.0; od.snr_lo = 30; od.rv_lo = -5; od.rv_hi = 5;
+    od.veil_lo = 0; od.veil_hi = 1;
+    PT_OK(t, ppd_obs_create(&omp, &md, &od, &e));
+    od.cont_fit = 1;
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
+    PT_CHECK(t, om.d.cont_fit_v == 150.0 && om.d_theta == PPD_NPARAM + 2 && om.n_pix == 300);   /* the default */
+    ppd_obs_destroy(&om);
+    od.cont_fit_v = 200.0;
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
+    PT_OK(t, ppd_obs_work_create(&w, &om, &e));
+    PT_OK(t, ppd_obs_work_create(&wp, &omp, &e));
+    for (c = 0; c < cases; c++) {
+        obs_theta_mid(th);
+        th[PPD_NPARAM] = -3.0 + 2.0 * c; th[PPD_NPARAM + 1] = 0.3 * c;
+        ppd_rng_seed(&r1, 5, (uint64_t)c); ppd_rng_seed(&r2, 5, (uint64_t)c);
+        PT_OK(t, ppd_obs_simulate(&om, th, y, cl, &r1, &w, NULL, &e));
+        PT_OK(t, ppd_obs_simulate(&omp, th, yp, NULL, &r2, &wp, NULL, &e));
+        /* the least-squares line of the raw window pixels, 3 passes, each after
+           the first keeping those within 3 rms of the previous pass's line */
+        for (it = 0; it < 3; it++) {
+            double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, aa, bb, rr = 0;
+            for (k = 0; k < 300; k++) {
+                double v = ppd_obs_vpix(&om, k);
+                keep[k] = (unsigned char)(fabs(v) >= 200.0 && (it == 0 || fabs((double)yp[k] - (a + b * v)) <= 3.0 * rms));
+                if (!keep[k]) continue;
+                S0 += 1; S1 += v; S2 += v * v; Sy += (double)yp[k]; Svy += v * (double)yp[k];
+            }
+            bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1); aa = (Sy - bb * S1) / S0;
+            for (k = 0; k < 300; k++) if (keep[k]) rr += ((double)yp[k] - (aa + bb * ppd_obs_vpix(&om, k))) * ((double)yp[k] - (aa + bb * ppd_obs_vpix(&om, k)));
+            a = aa; b = bb; rms = sqrt(rr / (S0 - 2));
+            if (it == 2) PT_CHECK(t, fabs(a - 1.0) < 5.0 / 30.0 / sqrt(S0));   /* the fitted level scatters by 1/(S/N sqrt n) */
+        }
+        for (k = 0; k < 300; k++) {
+            double v = ppd_obs_vpix(&om, k), dev = fabs((double)yp[k] / (double)y[k] - (a + b * v));
+            if (dev > maxdev) maxdev = dev;
+        }
+        m0 = m1 = 0; n = 0;
+        for (k = 0; k < 300; k++) {
+            double v = ppd_obs_vpix(&om, k);
+            if (fabs(v) < 200.0) continue;
+            if (!keep[k]) { nclip++; continue; }
+            m0 += (double)y[k]; m1 += ((double)y[k] - 1.0) * v; n++;
+        }
+        PT_NEAR(t, m0 / n, 1.0, 0, 1e-5);
+        PT_NEAR(t, m1 / n, 0.0, 0, 2e-3);
+        PT_NEAR(t, cl[0], 1.0, 0, 1e-6);      /* noise-free far wing: exactly the continuum */
+        PT_NEAR(t, cl[299], 1.0, 0, 1e-6);
+    }
+    PT_MSG(t, "cont_fit: divisor vs the closed-form window line: max |diff| %.2g over %d cases (%d window pixels clipped)",
+           maxdev, cases, nclip);
+    PT_CHECK(t, maxdev < 1e-5);
+    /* meta: written, read back; without the key (an older file): no fit */
+    PT_OK(t, ppd_obs_meta_json(&om, 9, 1, 0, NULL, NULL, meta, 1 << 17, &e));
+    PT_CHECK(t, strstr(meta, "\"cont_fit_kms\": 200,") != NULL && strstr(meta, "\"nuisances\": [\"dv_sys\", \"veil\"]") != NULL);
+    PT_OK(t, ppd_obs_desc_from_meta(meta, &md, &od2, NULL, &e));
+    PT_CHECK(t, od2.cont_fit == 1 && od2.cont_fit_v == 200.0);
+    q = strstr(meta, "\"cont_fit_kms\": 200, ");
+    if (PT_CHECK(t, q != NULL)) memmove(q, q + 21, strlen(q + 21) + 1);
+    PT_OK(t, ppd_obs_desc_from_meta(meta, &md, &od2, NULL, &e));
+    PT_CHECK(t, od2.cont_fit == 0 && od2.cont_fit_v == 0.0);
+    /* observe takes the model's windows */
+    memset(&rd, 0, sizeof rd);
+    PT_CHECK(t, ppd_obs_model_cont_windows(&om, &rd) == 1 && rd.n_cont == 2 && rd.cont_lo[0] == -300 && rd.cont_hi[0] == -200 &&
+                rd.cont_lo[1] == 200 && rd.cont_hi[1] == 300);
+    PT_CHECK(t, ppd_obs_model_cont_windows(&omp, &rd) == 0);
+    /* bad descs */
+    od2 = od; od2.cont_lo = 0.9; od2.cont_hi = 1.1;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);       /* cont with the fit */
+    PT_CHECK(t, strstr(e.msg, "cont_fit") != NULL);
+    od2 = od; od2.cont_fit_v = 290;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);       /* 5 pixels beyond 290 */
+    od2 = od; od2.cont_fit = 0; od2.cont_fit_v = 100;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);
+    od2 = od; od2.cont_fit_v = -1;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);
+    ppd_obs_work_destroy(&w); ppd_obs_work_destroy(&wp);
+    ppd_obs_destroy(&om); ppd_obs_destroy(&omp);
+    free(meta);
+}
+
 /* Injection round trip: a model spectrum written as an "observed" text file on
    a foreign grid (air wavelengths, 0.8 km/s pixels, star RV +23.4 km/s,
    continuum 25 with a slope, S/N 50 per pixel) comes back through
@@ -698,6 +806,7 @@ const pt_case pt_suite_obs[] = {
     { "reader", test_reader },
     { "forward", test_forward },
     { "dataset_meta", test_dataset_meta },
+    { "cont_fit", test_cont_fit },
     { "injection", test_injection },
 #ifdef OBS_POSIX
     { "cli", test_cli },

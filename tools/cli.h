@@ -71,6 +71,9 @@ int cli_ppc(int argc, char **argv);
 /* posterior / ppc: refuse an X.npy whose X.json (from observe) names another grid or LSF than the
    model's meta (message naming both); CLI_OK when there is no X.json. */
 int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath);
+/* train: a dataset's meta.json "observation" block against its x (L), theta (D), names (NULL: unchecked),
+   velocity grid and instrument kernel; CLI_OK without a block, else CLI_BAD_INPUT with a message naming both. */
+int cli_obs_check_dataset(const char *cmd, const char *meta, const char *metapath, int D, int L, const char *const *names);
 /* The observation model a meta.json text describes (CLI_OK or CLI_BAD_INPUT, printed). */
 int cli_obs_model_from_meta(const char *cmd, const char *meta, ppd_obs_model *om);
 /* X.npy -> X.json; whole file as a NUL-terminated malloc'ed string (NULL on failure). */

@@ -58,6 +58,7 @@ int cli_map(int argc, char **argv) {
     else { fprintf(stderr, "ppdsbi map: %s is %d-d; want (L) or (M, L)\n", xpath, x.ndim); rc = CLI_BAD_INPUT; goto done; }
     if (L != m.l) { fprintf(stderr, "ppdsbi map: %s has spectra of length %d, the model wants %d\n", xpath, L, m.l); rc = CLI_BAD_INPUT; goto done; }
     if ((rc = cli_check_spectra("map", xpath, &x, M, L)) != CLI_OK) goto done;
+    if ((rc = cli_obs_check("map", m.meta, xpath)) != CLI_OK) goto done;   /* grid / LSF of an observed X */
     maps = (float *)malloc(sizeof(float) * (size_t)M * m.d);
     spec = (float *)calloc((size_t)M * L, sizeof(float));
     if (!maps || !spec) { fprintf(stderr, "ppdsbi map: out of memory\n"); rc = CLI_IO; goto done; }

@@ -120,6 +120,64 @@ done:
     return rc;
 }
 
+/* train: a dataset whose meta.json has an "observation" block must be what
+   that block describes: x.npy's length its pixel count, theta's width 9 +
+   its nuisances (named in order), "velocity_kms" its pixel centres, and the
+   model's own instrument kernel (top-level sigma_inst_kms) the block's LSF. */
+int cli_obs_check_dataset(const char *cmd, const char *meta, const char *metapath, int D, int L, const char *const *names) {
+    ppd_obs_model om;
+    ppd_obs_desc od;
+    ppd_model_desc md;
+    ppd_err e;
+    const char *p, *ob;
+    double si = 0.0, slo, shi;
+    int rc = CLI_OK, k;
+    if (!meta || !(ob = ppd_io_json_find(meta, "observation")) || *ob != '{') return CLI_OK;
+    if (ppd_obs_desc_from_meta(meta, &md, &od, NULL, &e) != PPD_OK || ppd_obs_create(&om, &md, &od, &e) != PPD_OK) {
+        fprintf(stderr, "ppdsbi %s: %s: \"observation\": %s\n", cmd, metapath, e.msg); return CLI_BAD_INPUT;
+    }
+    if (om.n_pix != L) {
+        fprintf(stderr, "ppdsbi %s: x.npy has spectra of %d pixels but %s's observation grid [%g, %g] km/s step %g has %d pixels\n",
+                cmd, L, metapath, om.v_lo, om.v_lo + om.n_pix * om.dv, om.dv, om.n_pix);
+        rc = CLI_BAD_INPUT; goto done;
+    }
+    if (om.d_theta != D) {
+        fprintf(stderr, "ppdsbi %s: theta.npy has %d parameters but %s's observation model has %d (9 physical + %d nuisances)\n",
+                cmd, D, metapath, om.d_theta, om.n_nuis);
+        rc = CLI_BAD_INPUT; goto done;
+    }
+    for (k = 0; names && k < om.n_nuis; k++)
+        if (strcmp(names[PPD_NPARAM + k], om.nuis_info[k].name)) {
+            fprintf(stderr, "ppdsbi %s: %s: parameter %d is named \"%s\" but the observation block's nuisance %d is \"%s\"\n", cmd,
+                    metapath, PPD_NPARAM + k, names[PPD_NPARAM + k], k, om.nuis_info[k].name);
+            rc = CLI_BAD_INPUT; goto done;
+        }
+    if ((p = ppd_io_json_find(meta, "velocity_kms")) && *p == '[') {
+        for (k = 0, p++; k < L; k++) {
+            char *q;
+            double v = strtod(p, &q), want = ppd_obs_vpix(&om, k);
+            if (q == p) break;
+            if (fabs(v - want) > 1e-3 * om.dv) {
+                fprintf(stderr, "ppdsbi %s: %s: velocity_kms[%d] = %g km/s but the observation grid's pixel %d is centred at %g km/s "
+                        "(grid [%g, %g] step %g)\n", cmd, metapath, k, v, k, want, om.v_lo, om.v_lo + om.n_pix * om.dv, om.dv);
+                rc = CLI_BAD_INPUT; goto done;
+            }
+            p = q; while (*p == ',' || *p == ' ' || *p == '\n') p++;
+        }
+    }
+    ppd_obs_model_lsf(&om, &slo, &shi, NULL);
+    if (cli__ojnum(meta, "sigma_inst_kms", &si) &&
+        (om.model.d.line.no_instrument ? si != 0 : fabs(si - slo) > 1e-9 * (slo > 0 ? slo : 1.0))) {
+        fprintf(stderr, "ppdsbi %s: %s: the model's instrument kernel sigma_inst_kms = %g but the observation block's LSF is "
+                "sigma %g..%g km/s%s\n", cmd, metapath, si, slo, shi,
+                om.model.d.line.no_instrument ? " (applied instead of the model's kernel, which must then be 0)" : "");
+        rc = CLI_BAD_INPUT; goto done;
+    }
+done:
+    ppd_obs_destroy(&om);
+    return rc;
+}
+
 /* "a:b,c:d" -> pairs; returns count or -1 */
 static int cli__pairs(const char *s, double *lo, double *hi, int max) {
     int n = 0;

@@ -61,6 +61,7 @@ int cli_simulate(int argc, char **argv) {
     const char *o_sig = NULL, *o_R = NULL, *o_grid = NULL, *o_snr = NULL, *o_err = NULL, *o_rv = NULL, *o_cont = NULL,
                *o_slope = NULL, *o_veil = NULL;
     int o_shape = 0, D = PPD_NPARAM, L;
+    double o_cfit = 0.0;
     ppd_obs_desc od;
     ppd_obs_model om;
     ppd_array errarr;
@@ -87,6 +88,7 @@ int cli_simulate(int argc, char **argv) {
         { "--slope", CLI_STR, &o_slope, "observation: continuum slope per 100 km/s LO:HI (nuisance slope)" },
         { "--veil", CLI_STR, &o_veil, "observation: veiling r LO:HI, contrast / (1+r) (nuisance veil)" },
         { "--shape", CLI_FLAG, &o_shape, "observation: normalise each spectrum by its integrated line flux" },
+        { "--cont-fit", CLI_DBL, &o_cfit, "observation: V km/s: divide each spectrum by a linear continuum fitted where |v| >= V, as observe does (no --cont/--slope then)" },
         { NULL, CLI_STR, NULL, NULL } };
     const char *summary = "draw parameters from the prior and simulate spectra (theta.npy, x.npy, meta.json)";
     if ((rc = cli_args("simulate", summary, argc, argv, opts)) != CLI_CONTINUE) return rc;
@@ -130,6 +132,7 @@ int cli_simulate(int argc, char **argv) {
         return CLI_USAGE;
     }
     od.shape = o_shape;
+    if (o_cfit != 0) { od.cont_fit = 1; od.cont_fit_v = o_cfit; }
     if (o_err) {
         if ((st = ppd_npy_load(o_err, &errarr, NULL, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi simulate: %s: %s\n", o_err, e.msg); return cli_exit_for(st); }
         od.sigma_pix = errarr.data; od.n_sigma_pix = (int)errarr.size;

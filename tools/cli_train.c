@@ -359,6 +359,7 @@ int cli_train(int argc, char **argv) {
             free(sc);
         }
         for (i = 0; i < D; i++) { np[i] = names[i]; up[i] = units[i]; }
+        if ((rc = cli_obs_check_dataset("train", meta, path, D, L, nn == D ? np : NULL)) != CLI_OK) goto done;   /* grid / LSF */
         if (nn == D) sd.names = np;
         if (nu == D) sd.units = up;
         if (nl == D && nh == D) { sd.lo = lo; sd.hi = hi; }

@@ -12,9 +12,11 @@
    (M, N, D), logq_true.npy, logq.npy: rank them with
      ppdsbi sbc --theta OUTDIR/theta.npy --post OUTDIR/post.npy
            --logq-true OUTDIR/logq_true.npy --logq OUTDIR/logq.npy --out sbc.json
-   (the continuum factor and slope are divided out by observe's own
-   continuum fit, so their ranks are not expected to be uniform; the 9
-   physical parameters, dv_sys and veil are). */
+   For a model without cont_fit the continuum factor and slope are divided
+   out by observe's own continuum fit, so their ranks are not expected to
+   be uniform; a cont_fit model (simulate --cont-fit) has no such
+   parameters, and its spectra are normalised in the same windows as the
+   injected files are here. */
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
 #include <stdio.h>
@@ -50,6 +52,7 @@ int main(int argc, char **argv) {
     if (om.d_theta != D || om.n_pix != L || !om.active) { fprintf(stderr, "inject_sbc: model is not an observational model\n"); return 2; }
     /* the same observation on the model's own fine grid, no noise */
     odf = od; odf.v_lo = odf.v_hi = odf.dv = 0; odf.snr_lo = odf.snr_hi = 0; odf.sigma_pix = NULL; odf.n_sigma_pix = 0;
+    odf.cont_fit = 0; odf.cont_fit_v = 0;   /* the sky's spectrum; observe normalises it */
     if (ppd_obs_create(&omf, &md, &odf, &e) != PPD_OK || ppd_obs_work_create(&wf, &omf, &e) != PPD_OK) { fprintf(stderr, "inject_sbc: %s\n", e.msg); return 2; }
     nf = omf.n_pix;
     th_all = (float *)malloc(sizeof(float) * (size_t)M * D);
@@ -109,7 +112,9 @@ int main(int argc, char **argv) {
         if (ppd_obs_read_text(text, len, 0, &sp, &e) != PPD_OK) { fprintf(stderr, "case %d: %s\n", i, e.msg); nfail++; continue; }
         memset(&rd, 0, sizeof rd);
         rd.rv = rv; rd.seed = (uint64_t)i; rd.shape = om.d.shape;
-        rd.n_cont = 2; rd.cont_lo[0] = -700; rd.cont_hi[0] = -250; rd.cont_lo[1] = 250; rd.cont_hi[1] = 700;
+        if (!ppd_obs_model_cont_windows(&om, &rd)) {   /* a cont_fit model: its own windows, as observe takes them */
+            rd.n_cont = 2; rd.cont_lo[0] = -700; rd.cont_hi[0] = -250; rd.cont_lo[1] = 250; rd.cont_hi[1] = 700;
+        }
         if (ppd_obs_reduce(&sp, &rd, L, om.v_lo, om.dv, x, sg, mk, NULL, &e) != PPD_OK) {
             fprintf(stderr, "case %d: %s\n", i, e.msg); ppd_obs_spectrum_free(&sp); nfail++; continue;
         }
