@@ -563,6 +563,37 @@ static int obs_exists(const char *dir, const char *name) {
     snprintf(p, sizeof p, "%s/%s", dir, name);
     return access(p, F_OK) == 0;
 }
+/* dir/to: a copy of dataset dir/from (theta.npy, x.npy) whose meta.json has
+   the first occurrence of `was` replaced by `now` */
+static int obs_edit_dataset(const char *dir, const char *from, const char *to, const char *was, const char *now) {
+    static const char *const files[] = { "theta.npy", "x.npy", "meta.json" };
+    char p[1024], q[1024];
+    int k, ok = 1;
+    snprintf(p, sizeof p, "%s/%s", dir, to);
+    if (mkdir(p, 0700) != 0) return 0;
+    for (k = 0; k < 3 && ok; k++) {
+        void *d = NULL;
+        size_t n = 0;
+        ppd_err e;
+        FILE *f;
+        snprintf(p, sizeof p, "%s/%s/%s", dir, from, files[k]);
+        snprintf(q, sizeof q, "%s/%s/%s", dir, to, files[k]);
+        if (ppd_io_read_file(p, &d, &n, NULL, &e) != PPD_OK) return 0;
+        f = fopen(q, "wb");
+        if (!f) { free(d); return 0; }
+        if (k == 2) {
+            char *s = (char *)realloc(d, n + 1), *hit;
+            if (!s) { free(d); fclose(f); return 0; }
+            d = s; s[n] = 0;
+            hit = strstr(s, was);
+            ok = hit != NULL;
+            if (ok) { fwrite(s, 1, (size_t)(hit - s), f); fputs(now, f); fputs(hit + strlen(was), f); }
+        } else ok = fwrite(d, 1, n, f) == n;
+        free(d);
+        ok = (fclose(f) == 0) && ok;
+    }
+    return ok;
+}
 /* a synthetic observed spectrum: air wavelengths lam0..lam1 step dl (A), Gaussian
    line (FWHM 35 km/s, contrast 0.5) on a continuum of 25, S/N 40; kind selects a defect */
 static int obs_write_spec(const char *dir, const char *name, double lam0, double lam1, double dl, int kind) {
@@ -623,6 +654,22 @@ static void test_cli(pt *t) {
         { "posterior --model @/model.ppd --x @/Xgrid.npy -n 50 --out @/S2.npy", 2 },   /* another grid */
         { "posterior --model @/model.ppd --x @/Xlsf.npy -n 50 --out @/S2.npy", 2 },    /* another LSF */
         { "ppc --model @/model.ppd --x @/Xgrid.npy --samples @/S.npy --out @/ppc.svg", 2 },
+        { "map --model @/model.ppd --x @/Xgrid.npy -n 50 --refine 0 --out @/S2.npy", 2 },
+        { "map --model @/model.ppd --x @/Xlsf.npy -n 50 --refine 0 --out @/S2.npy", 2 },
+        /* spectra simulated for another grid / LSF (their dataset's meta.json) */
+        { "posterior --model @/model.ppd --x @/g3/x.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model.ppd --x @/g4/x.npy -n 5 --out @/S2.npy", 2 },
+        { "map --model @/model.ppd --x @/g4/x.npy -n 5 --refine 0 --out @/S2.npy", 2 },
+        /* a cont_fit model: an X whose continuum was fitted elsewhere, or a
+           dataset without the fit */
+        { "posterior --model @/model5.ppd --x @/X5w.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model5.ppd --x @/Xo.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model5.ppd --x @/g/x.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model.ppd --x @/g5/x.npy -n 5 --out @/S2.npy", 2 },
+        /* train: a meta.json whose observation block disagrees with the rest */
+        { "train --data @/gb1 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/M2.ppd", 2 },   /* velocity_kms */
+        { "train --data @/gb2 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/M2.ppd", 2 },   /* kernel vs LSF */
+        { "train --data @/gb3 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/M2.ppd", 2 },   /* nuisance name */
     };
     size_t c;
     FILE *f;
@@ -634,6 +681,12 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("simulate -n 60 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -150:150:2 --snr 20:100 "
                         "--rv -5:5 --out @/g", dir, 1) == 0);
     PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -140:160:2 --snr 20:100 --out @/g3", dir, 1) == 0);
+    PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 6 --grid -150:150:2 --snr 20:100 --rv -5:5 --out @/g4", dir, 1) == 0);
+    PT_CHECK(t, obs_run("simulate -n 60 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -150:150:2 --snr 20:100 --rv -5:5 "
+                        "--cont-fit 100 --out @/g5", dir, 1) == 0);
+    PT_CHECK(t, obs_edit_dataset(dir, "g", "gb1", "[-149.000000, -147.000000,", "[-149.000000, -146.000000,"));
+    PT_CHECK(t, obs_edit_dataset(dir, "g", "gb2", "\"sigma_inst_kms\": 0,", "\"sigma_inst_kms\": 8,"));
+    PT_CHECK(t, obs_edit_dataset(dir, "g", "gb3", "\"inc\", \"dv_sys\"]", "\"inc\", \"rv\"]"));
     PT_CHECK(t, obs_write_spec(dir, "good.txt", 6280.0, 6320.0, 0.0168, 0));
     PT_CHECK(t, obs_write_spec(dir, "nonmono.txt", 6280.0, 6320.0, 0.0168, 1));
     PT_CHECK(t, obs_write_spec(dir, "dup.txt", 6280.0, 6320.0, 0.0168, 2));
@@ -681,6 +734,13 @@ static void test_cli(pt *t) {
             ppd_array_free(&a, NULL);
         }
     }
+    /* the model's own training spectra pass the dataset check; a cont_fit
+       model takes an X that observe normalised in its windows */
+    PT_CHECK(t, obs_run("posterior --model @/model.ppd --x @/g/x.npy -n 5 --out @/Sg.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("train --data @/g5 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/model5.ppd", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --out @/X5.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("posterior --model @/model5.ppd --x @/X5.npy -n 5 --out @/S5.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --continuum -150:-110,110:150 --out @/X5w.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g3 --out @/Xgrid.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --R 20000 --out @/Xlsf.npy", dir, 1) == 0);
     remove(strcat(strcpy(p, dir), "/ppc.svg")); remove(strcat(strcpy(p, dir), "/ppc.json"));
@@ -688,10 +748,10 @@ static void test_cli(pt *t) {
         int got = obs_run(bad[c].args, dir, 1);
         if (!PT_CHECK(t, got == bad[c].want)) PT_MSG(t, "'%s': exit %d, want %d", bad[c].args, got, bad[c].want);
         if (!PT_CHECK(t, !obs_exists(dir, "X.npy") && !obs_exists(dir, "X.json") && !obs_exists(dir, "S2.npy") &&
-                         !obs_exists(dir, "ppc.svg") && !obs_exists(dir, "ppc.json")))
+                         !obs_exists(dir, "ppc.svg") && !obs_exists(dir, "ppc.json") && !obs_exists(dir, "M2.ppd")))
             PT_MSG(t, "'%s' left an output behind", bad[c].args);
     }
-    PT_MSG(t, "%d bad-input cases of observe / posterior / ppc", (int)(sizeof bad / sizeof bad[0]));
+    PT_MSG(t, "%d bad-input cases of observe / posterior / map / ppc / train", (int)(sizeof bad / sizeof bad[0]));
     if (getenv("PPD_KEEP_TMP")) PT_MSG(t, "kept %s", dir);
     else obs_rmtree(dir);
 }

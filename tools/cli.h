@@ -68,8 +68,10 @@ int cli_plot(int argc, char **argv);
 int cli_demo(int argc, char **argv);
 int cli_observe(int argc, char **argv);
 int cli_ppc(int argc, char **argv);
-/* posterior / ppc: refuse an X.npy whose X.json (from observe) names another grid or LSF than the
-   model's meta (message naming both); CLI_OK when there is no X.json. */
+/* posterior / map / ppc: refuse an X.npy whose X.json (from observe) names another grid, LSF or
+   continuum windows (cont_fit models) than the model's meta, or, without an X.json, whose
+   directory's meta.json (a simulated dataset) describes another observation model (message
+   naming both); CLI_OK when there is neither. */
 int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath);
 /* train: a dataset's meta.json "observation" block against its x (L), theta (D), names (NULL: unchecked),
    velocity grid and instrument kernel; CLI_OK without a block, else CLI_BAD_INPUT with a message naming both. */

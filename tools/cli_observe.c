@@ -6,7 +6,9 @@
    model's velocity grid (continuum units, or shape-normalised when the model
    is) and X.json: what was done (frames, RV, continuum fit, S/N, masks,
    coverage, the per-pixel sigma and the in-painted-pixel mask). Also the
-   check that posterior / ppc run on an X of the model's grid and LSF. */
+   check that posterior / map / ppc run on an X of the model's grid, LSF and
+   normalisation (its X.json, or the meta.json of the dataset it was
+   simulated in). */
 
 /* ---- a number of our own writers' JSON (ppd_io_json_find) ---- */
 static int cli__ojnum(const char *js, const char *key, double *v) {
@@ -66,6 +68,76 @@ int cli_obs_model_from_meta(const char *cmd, const char *meta, ppd_obs_model *om
     return cli__meta_obs(cmd, meta, om, &od, NULL);
 }
 
+/* One line naming an observation model's grid, LSF and normalisation. */
+static void cli__obs_describe(const ppd_obs_model *om, char *buf, size_t cap) {
+    double slo = 0, shi = 0;
+    char cf[64] = "";
+    (void)ppd_obs_model_lsf(om, &slo, &shi, NULL);
+    if (om->active && om->d.cont_fit) snprintf(cf, sizeof cf, ", continuum fitted where |v| >= %g km/s", om->d.cont_fit_v);
+    snprintf(buf, cap, "grid [%g, %g] km/s step %g (%d pixels), LSF sigma %.4g..%.4g km/s, %s%s", om->v_lo,
+             om->v_lo + om->n_pix * om->dv, om->dv, om->n_pix, slo, shi,
+             om->active && om->d.shape ? "shape-normalised" : "continuum-normalised", cf);
+}
+
+/* Spectra simulated for another observation model (x.npy of a dataset
+   directory with a meta.json) against the model's: the grid must be the
+   same, the dataset's LSF range inside the model's (10%), the same
+   normalisation (shape, cont_fit and its velocity). */
+static int cli__obs_check_dataset_x(const char *cmd, const char *model_meta, const char *xpath) {
+    char mp[4200], a[400], b[400];
+    const char *sl = strrchr(xpath, '/');
+    char *dm;
+    ppd_obs_model om, ox;
+    double slo, shi, xlo, xhi;
+    int rc = CLI_OK, bad;
+    if (sl) snprintf(mp, sizeof mp, "%.*s/meta.json", (int)(sl - xpath), xpath);
+    else snprintf(mp, sizeof mp, "meta.json");
+    if (!model_meta || !strstr(model_meta, "\"ppdsbi-dataset\"") || access(mp, R_OK) != 0) return CLI_OK;
+    if (!(dm = cli_obs_slurp(mp))) return CLI_OK;
+    if (!strstr(dm, "\"ppdsbi-dataset\"")) { free(dm); return CLI_OK; }   /* someone else's meta.json */
+    if (cli_obs_model_from_meta(cmd, model_meta, &om) != CLI_OK) { free(dm); return CLI_BAD_INPUT; }
+    if (cli_obs_model_from_meta(cmd, dm, &ox) != CLI_OK) {
+        fprintf(stderr, "ppdsbi %s: (that is %s, beside %s)\n", cmd, mp, xpath);
+        ppd_obs_destroy(&om); free(dm); return CLI_BAD_INPUT;
+    }
+    ppd_obs_model_lsf(&om, &slo, &shi, NULL);
+    ppd_obs_model_lsf(&ox, &xlo, &xhi, NULL);
+    bad = ox.n_pix != om.n_pix || fabs(ox.v_lo - om.v_lo) > 1e-6 * om.dv || fabs(ox.dv - om.dv) > 1e-9 * om.dv ||
+          xlo < slo / 1.1 || xhi > shi * 1.1 || (ox.active && ox.d.shape) != (om.active && om.d.shape) ||
+          (ox.active && ox.d.cont_fit) != (om.active && om.d.cont_fit) ||
+          (om.active && om.d.cont_fit && ox.d.cont_fit_v != om.d.cont_fit_v);
+    if (bad) {
+        cli__obs_describe(&om, a, sizeof a);
+        cli__obs_describe(&ox, b, sizeof b);
+        fprintf(stderr, "ppdsbi %s: %s was simulated for %s (%s) but the model was trained for %s\n", cmd, xpath, b, mp, a);
+        rc = CLI_BAD_INPUT;
+    }
+    ppd_obs_destroy(&om); ppd_obs_destroy(&ox);
+    free(dm);
+    return rc;
+}
+
+/* X.json's "continuum_windows_kms": [[lo, hi], ...] -> up to cap pairs; count or -1 */
+static int cli__obs_windows(const char *xj, double *lo, double *hi, int cap) {
+    const char *p = ppd_io_json_find(xj, "continuum_windows_kms");
+    int n = 0;
+    if (!p || *p != '[') return -1;
+    for (p++;;) {
+        char *q;
+        while (*p == ' ' || *p == ',' || *p == '\n') p++;
+        if (*p == ']') return n;
+        if (*p != '[' || n >= cap) return -1;
+        lo[n] = strtod(p + 1, &q);
+        if (q == p + 1) return -1;
+        p = q; while (*p == ' ' || *p == ',') p++;
+        hi[n] = strtod(p, &q);
+        if (q == p) return -1;
+        p = q; while (*p == ' ') p++;
+        if (*p++ != ']') return -1;
+        n++;
+    }
+}
+
 int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath) {
     char jp[4200];
     char *xj;
@@ -74,7 +146,7 @@ int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath) {
     ppd_obs_desc od;
     int rc = CLI_OK;
     cli_obs_json_path(xpath, jp, sizeof jp);
-    if (access(jp, R_OK) != 0) return CLI_OK;          /* a plain spectrum: the length check is all we have */
+    if (access(jp, R_OK) != 0) return cli__obs_check_dataset_x(cmd, model_meta, xpath);   /* simulated, or a plain spectrum */
     if (!(xj = cli_obs_slurp(jp))) return CLI_OK;
     if (!strstr(xj, "\"ppdsbi-observed\"")) { free(xj); return CLI_OK; }
     if (!model_meta) {
@@ -96,6 +168,21 @@ int cli_obs_check(const char *cmd, const char *model_meta, const char *xpath) {
         fprintf(stderr, "ppdsbi %s: %s is %s but the model was trained on %s spectra\n", cmd, xpath,
                 xshape ? "shape-normalised" : "continuum-normalised", om.d.shape ? "shape-normalised" : "continuum-normalised");
         rc = CLI_BAD_INPUT; goto done;
+    }
+    if (om.active && om.d.cont_fit) {   /* observe must have fitted the continuum where the training spectra were */
+        ppd_obs_reduce_desc rd;
+        double wl[8], wh[8];
+        int nw = cli__obs_windows(xj, wl, wh, 8);
+        memset(&rd, 0, sizeof rd);
+        (void)ppd_obs_model_cont_windows(&om, &rd);
+        if (nw != 2 || fabs(wl[0] - rd.cont_lo[0]) > 1e-6 || fabs(wh[0] - rd.cont_hi[0]) > 1e-6 || fabs(wl[1] - rd.cont_lo[1]) > 1e-6 ||
+            fabs(wh[1] - rd.cont_hi[1]) > 1e-6) {
+            fprintf(stderr, "ppdsbi %s: %s's continuum was fitted in %s windows but the model's training spectra were normalised "
+                    "in [%g, %g] and [%g, %g] km/s: run ppdsbi observe --grid <this model> without --continuum\n", cmd, xpath,
+                    nw < 0 ? "unreadable" : (nw == 2 ? "other" : "a different number of"), rd.cont_lo[0], rd.cont_hi[0],
+                    rd.cont_lo[1], rd.cont_hi[1]);
+            rc = CLI_BAD_INPUT; goto done;
+        }
     }
     ppd_obs_model_lsf(&om, &slo, &shi, NULL);
     if (cli__ojnum(xj, "instrument_lsf_sigma_kms", &xs) && xs > 0) {
