@@ -1,12 +1,13 @@
 /* inject_sbc: calibration of the whole observed-spectrum path on injected cases.
-     build/inject_sbc MODEL.ppd OUTDIR [M=300] [N=500] [seed=1]
+     build/inject_sbc MODEL.ppd OUTDIR [M=300] [N=500] [seed=1] [PIX=0.8]
    For case i: theta ~ the model's prior (9 physical + nuisances, from the
    model's stored meta.json); the noise-free observation (LSF, dv_sys,
    veiling, continuum factor/slope) on the model's fine grid; shifted by a
-   stellar RV of 10 + 20 u km/s, resampled onto a foreign grid of 0.8 km/s
-   pixels uniform in log lambda, in AIR wavelengths, times a continuum of 25
+   stellar RV of 10 + 20 u km/s, resampled onto a foreign grid of PIX km/s
+   pixels uniform in log lambda (0.8: an echelle; 9.52: X-shooter VIS's
+   0.2 A), in AIR wavelengths, times a continuum of 25
    with a 3% per 100 km/s slope, Gaussian noise at the case's S/N (drawn as the
-   model's S/N prior, converted to 0.8 km/s pixels), written as text and read
+   model's S/N prior, converted to PIX km/s pixels), written as text and read
    back by ppd_obs_read_text, reduced by ppd_obs_reduce (rv known), and N
    posterior samples drawn. Writes OUTDIR/theta.npy (M, D), post.npy
    (M, N, D), logq_true.npy, logq.npy: rank them with
@@ -22,10 +23,11 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 
 int main(int argc, char **argv) {
     const char *mpath, *out;
-    int M = 300, N = 500, seed = 1, D, L, i, k, nf, nfail = 0, done = 0;
+    int M = 300, N = 500, seed = 1, D, L, i, k, nf, nfail = 0, done = 0, np;
     ppd_sbi_model m;
     ppd_model_desc md;
     ppd_obs_desc od, odf;
@@ -34,16 +36,18 @@ int main(int argc, char **argv) {
     ppd_err e;
     float *th_all, *post, *lq, *lt, *yfine, *x, *sg;
     unsigned char *mk;
-    double lam0v = ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR), step = 0.8 / PPD_LINE_CLIGHT_KMS;
+    double lam0v = ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR), pix = 0.8, step;
     char path[4200], *text;
-    const int np = 2200;   /* foreign pixels: 1760 km/s */
     double *ef, *vf, *eo, *vo;
-    if (argc < 3) { fprintf(stderr, "usage: inject_sbc MODEL.ppd OUTDIR [M=300] [N=500] [seed=1]\n"); return 1; }
+    if (argc < 3) { fprintf(stderr, "usage: inject_sbc MODEL.ppd OUTDIR [M=300] [N=500] [seed=1] [PIX=0.8]\n"); return 1; }
     mpath = argv[1]; out = argv[2];
     if (argc > 3) M = atoi(argv[3]);
     if (argc > 4) N = atoi(argv[4]);
     if (argc > 5) seed = atoi(argv[5]);
-    if (M < 2 || N < 10) { fprintf(stderr, "inject_sbc: M >= 2, N >= 10\n"); return 1; }
+    if (argc > 6) pix = atof(argv[6]);
+    if (M < 2 || N < 10 || !(pix >= 0.05 && pix <= 50)) { fprintf(stderr, "inject_sbc: M >= 2, N >= 10, 0.05 <= PIX <= 50 km/s\n"); return 1; }
+    step = pix / PPD_LINE_CLIGHT_KMS;
+    np = (int)ceil(1760.0 / pix);   /* foreign pixels over 1760 km/s */
     if (ppd_sbi_load(&m, mpath, NULL, &e) != PPD_OK) { fprintf(stderr, "inject_sbc: %s: %s\n", mpath, e.msg); return 2; }
     if (!m.meta || ppd_obs_desc_from_meta(m.meta, &md, &od, NULL, &e) != PPD_OK || ppd_obs_create(&om, &md, &od, &e) != PPD_OK) {
         fprintf(stderr, "inject_sbc: the model's meta: %s\n", m.meta ? e.msg : "missing"); return 2;
@@ -83,8 +87,8 @@ int main(int argc, char **argv) {
         }
         if (!ok) { nfail++; continue; }
         rv = 10.0 + 20.0 * ppd_rng_uniform(&r);
-        snr = exp(log(od.snr_lo) + (log(od.snr_hi) - log(od.snr_lo)) * ppd_rng_uniform(&r)) * sqrt(0.8 / om.dv);
-        /* foreign file: star-frame velocity edges of the 0.8 km/s pixels */
+        snr = exp(log(od.snr_lo) + (log(od.snr_hi) - log(od.snr_lo)) * ppd_rng_uniform(&r)) * sqrt(pix / om.dv);
+        /* foreign file: star-frame velocity edges of the PIX km/s pixels */
         lam_start = lam0v * exp(-880.0 / PPD_LINE_CLIGHT_KMS);
         for (k = 0; k <= np; k++) eo[k] = ppd_obs_doppler(lam_start * exp((k - 0.5) * step), lam0v) - rv;
         for (k = 0; k < nf; k++) vf[k] = yfine[k];
