@@ -254,6 +254,114 @@ static void test_dataset_meta(pt *t) {
     free(t1); free(t2); free(x1); free(x2); free(meta);
 }
 
+/* cont_fit: each spectrum is divided by a linear continuum fitted in the
+   windows |v| >= cont_fit_v, as observe normalises a file. Checks: the
+   divisor is a straight line in v (the ratio to the same draw without the
+   fit is linear to float precision); that line is the least-squares line
+   of the raw window pixels after 3 passes of 3-rms clipping (recomputed
+   here in closed form); so the kept window pixels of a normalised spectrum
+   average 1 and (y - 1) has zero first moment in v (to second order in
+   the slope); a
+   noise-free spectrum whose line ends inside the windows' edge is exactly 1
+   there; meta round trip (an old meta without the key loads as no fit);
+   observe's default windows; bad descs. The grid is wide enough (+-300,
+   windows beyond 200 km/s) that this line (blue wing to -195 km/s with the
+   LSF and dv_sys) puts no flux in the windows. */
+static void test_cont_fit(pt *t) {
+    ppd_model_desc md;
+    ppd_obs_desc od, od2;
+    ppd_obs_model om, omp;
+    ppd_obs_work w, wp;
+    ppd_obs_reduce_desc rd;
+    double th[PPD_NPARAM + 2], a = 0, b = 0, maxdev = 0, m0 = 0, m1 = 0, rms = 0;
+    float y[300], yp[300], cl[300];
+    unsigned char keep[300];
+    char *meta = (char *)malloc(1 << 17), *q;
+    ppd_rng r1, r2;
+    ppd_err e;
+    int k, n = 0, c, it, nclip = 0, cases = pt_quick ? 2 : 4;
+    memset(&md, 0, sizeof md); md.line.n_bins = 1600; md.line.v_max = 400; md.line.n_rays = 24; md.line.n_r = 48;
+    memset(&od, 0, sizeof od);
+    od.lsf_sigma_lo = 3.0; od.v_lo = -300; od.v_hi = 300; od.dv = 2.0; od.snr_lo = 30; od.rv_lo = -5; od.rv_hi = 5;
+    od.veil_lo = 0; od.veil_hi = 1;
+    PT_OK(t, ppd_obs_create(&omp, &md, &od, &e));
+    od.cont_fit = 1;
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
+    PT_CHECK(t, om.d.cont_fit_v == 150.0 && om.d_theta == PPD_NPARAM + 2 && om.n_pix == 300);   /* the default */
+    ppd_obs_destroy(&om);
+    od.cont_fit_v = 200.0;
+    PT_OK(t, ppd_obs_create(&om, &md, &od, &e));
+    PT_OK(t, ppd_obs_work_create(&w, &om, &e));
+    PT_OK(t, ppd_obs_work_create(&wp, &omp, &e));
+    for (c = 0; c < cases; c++) {
+        obs_theta_mid(th);
+        th[PPD_NPARAM] = -3.0 + 2.0 * c; th[PPD_NPARAM + 1] = 0.3 * c;
+        ppd_rng_seed(&r1, 5, (uint64_t)c); ppd_rng_seed(&r2, 5, (uint64_t)c);
+        PT_OK(t, ppd_obs_simulate(&om, th, y, cl, &r1, &w, NULL, &e));
+        PT_OK(t, ppd_obs_simulate(&omp, th, yp, NULL, &r2, &wp, NULL, &e));
+        /* the least-squares line of the raw window pixels, 3 passes, each after
+           the first keeping those within 3 rms of the previous pass's line */
+        for (it = 0; it < 3; it++) {
+            double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, aa, bb, rr = 0;
+            for (k = 0; k < 300; k++) {
+                double v = ppd_obs_vpix(&om, k);
+                keep[k] = (unsigned char)(fabs(v) >= 200.0 && (it == 0 || fabs((double)yp[k] - (a + b * v)) <= 3.0 * rms));
+                if (!keep[k]) continue;
+                S0 += 1; S1 += v; S2 += v * v; Sy += (double)yp[k]; Svy += v * (double)yp[k];
+            }
+            bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1); aa = (Sy - bb * S1) / S0;
+            for (k = 0; k < 300; k++) if (keep[k]) rr += ((double)yp[k] - (aa + bb * ppd_obs_vpix(&om, k))) * ((double)yp[k] - (aa + bb * ppd_obs_vpix(&om, k)));
+            a = aa; b = bb; rms = sqrt(rr / (S0 - 2));
+            if (it == 2) PT_CHECK(t, fabs(a - 1.0) < 5.0 / 30.0 / sqrt(S0));   /* the fitted level scatters by 1/(S/N sqrt n) */
+        }
+        for (k = 0; k < 300; k++) {
+            double v = ppd_obs_vpix(&om, k), dev = fabs((double)yp[k] / (double)y[k] - (a + b * v));
+            if (dev > maxdev) maxdev = dev;
+        }
+        m0 = m1 = 0; n = 0;
+        for (k = 0; k < 300; k++) {
+            double v = ppd_obs_vpix(&om, k);
+            if (fabs(v) < 200.0) continue;
+            if (!keep[k]) { nclip++; continue; }
+            m0 += (double)y[k]; m1 += ((double)y[k] - 1.0) * v; n++;
+        }
+        PT_NEAR(t, m0 / n, 1.0, 0, 1e-5);
+        PT_NEAR(t, m1 / n, 0.0, 0, 2e-3);
+        PT_NEAR(t, cl[0], 1.0, 0, 1e-6);      /* noise-free far wing: exactly the continuum */
+        PT_NEAR(t, cl[299], 1.0, 0, 1e-6);
+    }
+    PT_MSG(t, "cont_fit: divisor vs the closed-form window line: max |diff| %.2g over %d cases (%d window pixels clipped)",
+           maxdev, cases, nclip);
+    PT_CHECK(t, maxdev < 1e-5);
+    /* meta: written, read back; without the key (an older file): no fit */
+    PT_OK(t, ppd_obs_meta_json(&om, 9, 1, 0, NULL, NULL, meta, 1 << 17, &e));
+    PT_CHECK(t, strstr(meta, "\"cont_fit_kms\": 200,") != NULL && strstr(meta, "\"nuisances\": [\"dv_sys\", \"veil\"]") != NULL);
+    PT_OK(t, ppd_obs_desc_from_meta(meta, &md, &od2, NULL, &e));
+    PT_CHECK(t, od2.cont_fit == 1 && od2.cont_fit_v == 200.0);
+    q = strstr(meta, "\"cont_fit_kms\": 200, ");
+    if (PT_CHECK(t, q != NULL)) memmove(q, q + 21, strlen(q + 21) + 1);
+    PT_OK(t, ppd_obs_desc_from_meta(meta, &md, &od2, NULL, &e));
+    PT_CHECK(t, od2.cont_fit == 0 && od2.cont_fit_v == 0.0);
+    /* observe takes the model's windows */
+    memset(&rd, 0, sizeof rd);
+    PT_CHECK(t, ppd_obs_model_cont_windows(&om, &rd) == 1 && rd.n_cont == 2 && rd.cont_lo[0] == -300 && rd.cont_hi[0] == -200 &&
+                rd.cont_lo[1] == 200 && rd.cont_hi[1] == 300);
+    PT_CHECK(t, ppd_obs_model_cont_windows(&omp, &rd) == 0);
+    /* bad descs */
+    od2 = od; od2.cont_lo = 0.9; od2.cont_hi = 1.1;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);       /* cont with the fit */
+    PT_CHECK(t, strstr(e.msg, "cont_fit") != NULL);
+    od2 = od; od2.cont_fit_v = 290;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);       /* 5 pixels beyond 290 */
+    od2 = od; od2.cont_fit = 0; od2.cont_fit_v = 100;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);
+    od2 = od; od2.cont_fit_v = -1;
+    PT_EQ_STATUS(t, ppd_obs_create(&omp, &md, &od2, &e), PPD_ERR_INVALID_ARG);
+    ppd_obs_work_destroy(&w); ppd_obs_work_destroy(&wp);
+    ppd_obs_destroy(&om); ppd_obs_destroy(&omp);
+    free(meta);
+}
+
 /* Injection round trip: a model spectrum written as an "observed" text file on
    a foreign grid (air wavelengths, 0.8 km/s pixels, star RV +23.4 km/s,
    continuum 25 with a slope, S/N 50 per pixel) comes back through
@@ -455,6 +563,37 @@ static int obs_exists(const char *dir, const char *name) {
     snprintf(p, sizeof p, "%s/%s", dir, name);
     return access(p, F_OK) == 0;
 }
+/* dir/to: a copy of dataset dir/from (theta.npy, x.npy) whose meta.json has
+   the first occurrence of `was` replaced by `now` */
+static int obs_edit_dataset(const char *dir, const char *from, const char *to, const char *was, const char *now) {
+    static const char *const files[] = { "theta.npy", "x.npy", "meta.json" };
+    char p[1024], q[1024];
+    int k, ok = 1;
+    snprintf(p, sizeof p, "%s/%s", dir, to);
+    if (mkdir(p, 0700) != 0) return 0;
+    for (k = 0; k < 3 && ok; k++) {
+        void *d = NULL;
+        size_t n = 0;
+        ppd_err e;
+        FILE *f;
+        snprintf(p, sizeof p, "%s/%s/%s", dir, from, files[k]);
+        snprintf(q, sizeof q, "%s/%s/%s", dir, to, files[k]);
+        if (ppd_io_read_file(p, &d, &n, NULL, &e) != PPD_OK) return 0;
+        f = fopen(q, "wb");
+        if (!f) { free(d); return 0; }
+        if (k == 2) {
+            char *s = (char *)realloc(d, n + 1), *hit;
+            if (!s) { free(d); fclose(f); return 0; }
+            d = s; s[n] = 0;
+            hit = strstr(s, was);
+            ok = hit != NULL;
+            if (ok) { fwrite(s, 1, (size_t)(hit - s), f); fputs(now, f); fputs(hit + strlen(was), f); }
+        } else ok = fwrite(d, 1, n, f) == n;
+        free(d);
+        ok = (fclose(f) == 0) && ok;
+    }
+    return ok;
+}
 /* a synthetic observed spectrum: air wavelengths lam0..lam1 step dl (A), Gaussian
    line (FWHM 35 km/s, contrast 0.5) on a continuum of 25, S/N 40; kind selects a defect */
 static int obs_write_spec(const char *dir, const char *name, double lam0, double lam1, double dl, int kind) {
@@ -515,6 +654,22 @@ static void test_cli(pt *t) {
         { "posterior --model @/model.ppd --x @/Xgrid.npy -n 50 --out @/S2.npy", 2 },   /* another grid */
         { "posterior --model @/model.ppd --x @/Xlsf.npy -n 50 --out @/S2.npy", 2 },    /* another LSF */
         { "ppc --model @/model.ppd --x @/Xgrid.npy --samples @/S.npy --out @/ppc.svg", 2 },
+        { "map --model @/model.ppd --x @/Xgrid.npy -n 50 --refine 0 --out @/S2.npy", 2 },
+        { "map --model @/model.ppd --x @/Xlsf.npy -n 50 --refine 0 --out @/S2.npy", 2 },
+        /* spectra simulated for another grid / LSF (their dataset's meta.json) */
+        { "posterior --model @/model.ppd --x @/g3/x.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model.ppd --x @/g4/x.npy -n 5 --out @/S2.npy", 2 },
+        { "map --model @/model.ppd --x @/g4/x.npy -n 5 --refine 0 --out @/S2.npy", 2 },
+        /* a cont_fit model: an X whose continuum was fitted elsewhere, or a
+           dataset without the fit */
+        { "posterior --model @/model5.ppd --x @/X5w.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model5.ppd --x @/Xo.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model5.ppd --x @/g/x.npy -n 5 --out @/S2.npy", 2 },
+        { "posterior --model @/model.ppd --x @/g5/x.npy -n 5 --out @/S2.npy", 2 },
+        /* train: a meta.json whose observation block disagrees with the rest */
+        { "train --data @/gb1 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/M2.ppd", 2 },   /* velocity_kms */
+        { "train --data @/gb2 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/M2.ppd", 2 },   /* kernel vs LSF */
+        { "train --data @/gb3 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/M2.ppd", 2 },   /* nuisance name */
     };
     size_t c;
     FILE *f;
@@ -526,6 +681,12 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("simulate -n 60 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -150:150:2 --snr 20:100 "
                         "--rv -5:5 --out @/g", dir, 1) == 0);
     PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -140:160:2 --snr 20:100 --out @/g3", dir, 1) == 0);
+    PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 6 --grid -150:150:2 --snr 20:100 --rv -5:5 --out @/g4", dir, 1) == 0);
+    PT_CHECK(t, obs_run("simulate -n 60 --seed 2 --bins 1000 --rays 16 --nr 32 --lsf-sigma 3 --grid -150:150:2 --snr 20:100 --rv -5:5 "
+                        "--cont-fit 100 --out @/g5", dir, 1) == 0);
+    PT_CHECK(t, obs_edit_dataset(dir, "g", "gb1", "[-149.000000, -147.000000,", "[-149.000000, -146.000000,"));
+    PT_CHECK(t, obs_edit_dataset(dir, "g", "gb2", "\"sigma_inst_kms\": 0,", "\"sigma_inst_kms\": 8,"));
+    PT_CHECK(t, obs_edit_dataset(dir, "g", "gb3", "\"inc\", \"dv_sys\"]", "\"inc\", \"rv\"]"));
     PT_CHECK(t, obs_write_spec(dir, "good.txt", 6280.0, 6320.0, 0.0168, 0));
     PT_CHECK(t, obs_write_spec(dir, "nonmono.txt", 6280.0, 6320.0, 0.0168, 1));
     PT_CHECK(t, obs_write_spec(dir, "dup.txt", 6280.0, 6320.0, 0.0168, 2));
@@ -573,6 +734,13 @@ static void test_cli(pt *t) {
             ppd_array_free(&a, NULL);
         }
     }
+    /* the model's own training spectra pass the dataset check; a cont_fit
+       model takes an X that observe normalised in its windows */
+    PT_CHECK(t, obs_run("posterior --model @/model.ppd --x @/g/x.npy -n 5 --out @/Sg.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("train --data @/g5 --no-encoder --max-epochs-flow 1 --hidden 8 --transforms 1 --out @/model5.ppd", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --out @/X5.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("posterior --model @/model5.ppd --x @/X5.npy -n 5 --out @/S5.npy", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --continuum -150:-110,110:150 --out @/X5w.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g3 --out @/Xgrid.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --R 20000 --out @/Xlsf.npy", dir, 1) == 0);
     remove(strcat(strcpy(p, dir), "/ppc.svg")); remove(strcat(strcpy(p, dir), "/ppc.json"));
@@ -580,10 +748,10 @@ static void test_cli(pt *t) {
         int got = obs_run(bad[c].args, dir, 1);
         if (!PT_CHECK(t, got == bad[c].want)) PT_MSG(t, "'%s': exit %d, want %d", bad[c].args, got, bad[c].want);
         if (!PT_CHECK(t, !obs_exists(dir, "X.npy") && !obs_exists(dir, "X.json") && !obs_exists(dir, "S2.npy") &&
-                         !obs_exists(dir, "ppc.svg") && !obs_exists(dir, "ppc.json")))
+                         !obs_exists(dir, "ppc.svg") && !obs_exists(dir, "ppc.json") && !obs_exists(dir, "M2.ppd")))
             PT_MSG(t, "'%s' left an output behind", bad[c].args);
     }
-    PT_MSG(t, "%d bad-input cases of observe / posterior / ppc", (int)(sizeof bad / sizeof bad[0]));
+    PT_MSG(t, "%d bad-input cases of observe / posterior / map / ppc / train", (int)(sizeof bad / sizeof bad[0]));
     if (getenv("PPD_KEEP_TMP")) PT_MSG(t, "kept %s", dir);
     else obs_rmtree(dir);
 }
@@ -698,6 +866,7 @@ const pt_case pt_suite_obs[] = {
     { "reader", test_reader },
     { "forward", test_forward },
     { "dataset_meta", test_dataset_meta },
+    { "cont_fit", test_cont_fit },
     { "injection", test_injection },
 #ifdef OBS_POSIX
     { "cli", test_cli },
