@@ -24,10 +24,11 @@
         inside the NPE's 90% highest-density region (by NPE log q).
    With --dir DIR the training set, models (npe_N.ppd) and chains
    (chain_K.npy) are kept there and reused, so budgets and spectra can be run
-   by separate processes and the table redone cheaply.
+   by separate processes and the table redone cheaply; --extend continues a
+   cached chain that is short of n >= 50 tau up to --max-steps.
    Usage: build/npe_vs_mcmc [--quick] [--budgets N1,N2,..] [--spectra K]
      [--first K0] [--walkers W] [--burn B] [--chunk C] [--max-steps S]
-     [--threads T] [--sigma s] [--dir DIR] [--train-only]
+     [--threads T] [--sigma s] [--dir DIR] [--train-only] [--extend]
    (defaults 3000, 10 spectra from the first, W 24, B 1000, C 1000, S 12000,
    T 1, sigma 0.01; --quick: budget 300, 2 spectra, tiny chains, a smoke run). */
 #define PPDSBI_IMPLEMENTATION
@@ -80,7 +81,8 @@ static void judge(const double *chain, long n_all, int W, chain_info *ci) {
 
 /* the reference chain of one spectrum -> *out (n, W, D), malloc'ed */
 static int run_chain(ppd_spec_post *sps, void **users, int threads, const float *npe, int n_npe, int W, long burn,
-                     long chunk, long max_steps, uint64_t seed, const char *part, double **out, chain_info *ci) {
+                     long chunk, long max_steps, uint64_t seed, const char *part, const double *prev, long n_prev,
+                     double **out, chain_info *ci) {
     double *init = (double *)malloc(sizeof(double) * (size_t)W * D), *lps = (double *)malloc(sizeof(double) * (size_t)n_npe);
     double *buf = (double *)malloc(sizeof(double) * (size_t)(max_steps + chunk) * W * D), t0 = now_s(), acc_sum = 0;
     double spread[D];
@@ -92,6 +94,11 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
     ppd_mcmc_desc mc;
     if (!init || !lps || !buf || !idx) { fprintf(stderr, "out of memory\n"); return 1; }
     ppd_rng_seed(&jr, seed, 7);
+    if (prev) {   /* --extend: continue a cached chain from its last step (chunk k keeps seed stage 2 + k) */
+        memcpy(buf, prev, sizeof(double) * (size_t)n_prev * W * D);
+        memcpy(init, prev + (size_t)(n_prev - 1) * W * D, sizeof(double) * (size_t)W * D);
+        n = n_prev;
+    }
     /* walkers: the W best NPE samples by the exact log posterior */
     for (s = 0; s < n_npe; s++) {
         double th[D];
@@ -108,7 +115,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
     }
     /* stage 0, 1: burn-in (half each), walkers stuck far below the best
        moved onto good ones in between; stage 2: kept chunks */
-    for (stage = 0;; stage++) {
+    for (stage = prev ? 2 + (int)((n_prev + chunk - 1) / chunk) : 0;; stage++) {
         long ns = stage < 2 ? (burn / 2 > 10 ? burn / 2 : 10) : chunk;
         memset(&mc, 0, sizeof mc);
         mc.d = D; mc.n_walkers = W; mc.n_steps = ns; mc.n_burn = -1; mc.init = init; mc.logp = ppd_spec_log_post;
@@ -169,7 +176,8 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
 
 int main(int argc, char **argv) {
     long budgets[NB_MAX], nmax = 0, burn = 1000, chunk = 1000, max_steps = 12000;
-    int nb = 0, nspec = 10, first = 1, walkers = 24, threads = 1, train_only = 0, quick = 0, a, k, j, i, ib;
+    int nb = 0, nspec = 10, first = 1, walkers = 24, threads = 1, train_only = 0, quick = 0, extend = 0, a, k, j, i, ib;
+    double *prev;
     double sigma = 0.01, c2_sum[NB_MAX] = { 0 };
     const char *dir = NULL;
     char path[1024];
@@ -188,6 +196,7 @@ int main(int argc, char **argv) {
         const char *o = argv[a], *v = a + 1 < argc ? argv[a + 1] : NULL;
         if (!strcmp(o, "--quick")) { quick = 1; continue; }
         if (!strcmp(o, "--train-only")) { train_only = 1; continue; }
+        if (!strcmp(o, "--extend")) { extend = 1; continue; }
         if (!v) { fprintf(stderr, "npe_vs_mcmc: %s needs a value\n", o); return 1; }
         a++;
         if (!strcmp(o, "--budgets")) {
@@ -314,6 +323,7 @@ int main(int argc, char **argv) {
         }
         /* 4. the reference chain: cached or run (started from budget 1's NPE) */
         snprintf(path, sizeof path, "%s/chain_%d.npy", dir ? dir : ".", spec_no);
+        prev = NULL;
         if (dir && file_exists(path)) {
             ppd_array arr;
             if (ppd_npy_load(path, &arr, NULL, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
@@ -330,14 +340,19 @@ int main(int argc, char **argv) {
             snprintf(path, sizeof path, "%s/chain_%d.acc", dir, spec_no);
             { FILE *f = fopen(path, "r"); if (f) { if (fscanf(f, "%lf", &ci.acc) != 1) ci.acc = NAN; fclose(f); } }
             fprintf(stderr, "spectrum %d: loaded chain (%ld steps x %d walkers)\n", spec_no, ci.n_all, walkers);
-        } else {
+            snprintf(path, sizeof path, "%s/chain_%d.npy", dir, spec_no);
+            if (extend && !ci.converged && ci.n_all < max_steps) { prev = chain; chain = NULL; }
+        }
+        if (!chain) {
             size_t sh[3];
             char part[1100];
             snprintf(part, sizeof part, "%s/chain_%d.part.npy", dir ? dir : ".", spec_no);
             fprintf(stderr, "spectrum %d (test row %d, S/N %.0f): MCMC\n", spec_no, i, snr);
+            if (prev) fprintf(stderr, "  extending the cached chain from %ld steps to at most %ld\n", ci.n_all, max_steps);
             if (run_chain(sps, users, threads, smp, NPE_N, walkers, burn, chunk, max_steps, 100 + (uint64_t)spec_no,
-                          dir ? part : NULL, &chain, &ci))
+                          dir ? part : NULL, prev, prev ? ci.n_all : 0, &chain, &ci))
                 return 1;
+            free(prev);
             if (dir) {
                 FILE *f;
                 sh[0] = (size_t)ci.n_all; sh[1] = (size_t)walkers; sh[2] = D;

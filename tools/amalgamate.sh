@@ -10,7 +10,7 @@ set -e
 cd "$(dirname "$0")/.."
 out=${1:-ppdsbi.h}
 tmp="$out.tmp.$$"
-PARTS="core io wind line model obs gemm ad enc flow emb sbi sbc plot"
+PARTS="core io wind line model obs gemm ad enc flow emb sbi seq sbc plot"
 # ordered list of the parts with prefix $1 (d or i)
 parts() {
   for s in $PARTS; do for f in src/$1[0-9][0-9]_"$s".h; do [ -f "$f" ] && echo "$f"; done; done
