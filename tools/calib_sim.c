@@ -89,6 +89,18 @@ static double spearman(const double *a, const double *b, int n, double *ra, doub
     for (i = 0; i < n; i++) { sab += (ra[i] - ma) * (rb[i] - mb); saa += (ra[i] - ma) * (ra[i] - ma); sbb += (rb[i] - mb) * (rb[i] - mb); }
     return sab / sqrt(saa * sbb);
 }
+/* L_6300-weighted quantile p of key over the emitting cells (kw sorted in place) */
+typedef struct { double k, w; } kw_t;
+static int cmp_kw(const void *a, const void *b) {
+    double x = ((const kw_t *)a)->k, y = ((const kw_t *)b)->k;
+    return x < y ? -1 : (x > y ? 1 : 0);
+}
+static double wquant(const kw_t *a, int n, double tot, double p) {
+    double c = 0.0;
+    int i;
+    for (i = 0; i < n; i++) { c += a[i].w; if (c >= p * tot) return a[i].k; }
+    return n ? a[n - 1].k : 0.0;
+}
 static double now_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -102,7 +114,9 @@ int main(int argc, char **argv) {
     ppd_model_desc md;
     ppd_model m;
     ppd_err e;
-    double *L, *R, *F, *C, *EW, *MD, *TH, *INC, *buf, t0, tsim;
+    double *L, *R, *F, *C, *EW, *MD, *TH, *INC, *buf, *RK, *RS, *TL, *NE, *LX, t0, tsim;
+    int ndbl3[3] = { 0, 0, 0 }, n3[3] = { 0, 0, 0 };
+    kw_t *kw = NULL;
     float *x;
     long fails[PPD_STATUS_COUNT];
     FILE *fc = NULL;
@@ -129,10 +143,11 @@ int main(int argc, char **argv) {
     if (n < 10 || nresp < 0) { fprintf(stderr, "calib_sim: -n >= 10, --nresp >= 0\n"); return 1; }
     if (ppd_model_init(&m, &md, &e)) { fprintf(stderr, "%s\n", e.msg); return 2; }
     nb = ppd_model_nx(&m);
-    L = (double *)malloc(sizeof(double) * (8 + PPD_NPARAM + 3) * (size_t)n);
+    L = (double *)malloc(sizeof(double) * (13 + PPD_NPARAM + 3) * (size_t)n);
     x = (float *)malloc(sizeof(float) * (size_t)nb);
     if (!L || !x) return 3;
-    R = L + n; F = R + n; C = F + n; EW = C + n; MD = EW + n; INC = MD + n; TH = INC + n; buf = TH + (size_t)PPD_NPARAM * n;
+    R = L + n; F = R + n; C = F + n; EW = C + n; MD = EW + n; INC = MD + n; TH = INC + n; RK = TH + (size_t)PPD_NPARAM * n;
+    RS = RK + n; TL = RS + n; NE = TL + n; LX = NE + n; buf = LX + n;
     if (csv) { fc = fopen(csv, "w"); if (fc) fprintf(fc, "i,v_A,c_s,theta_B,R_in,L_stell,L_FUV,L_EUV,L_Xray,inc,L6300,r5577,fwhm,centroid,n_peaks,EW,mdot\n"); }
     t0 = now_s();
     {
@@ -157,6 +172,24 @@ int main(int argc, char **argv) {
             EW[nok] = inf.EW; MD[nok] = inf.mdot; INC[nok] = th[8];
             for (k = 0; k < PPD_NPARAM; k++) TH[(size_t)k * n + nok] = th[k];
             ndbl += st.double_peaked;
+            {   /* where the 6300 comes from: Keplerian radius of each cell's rotation,
+                   R_K = G M v_phi^-2 (the ring radius the profile sees), L-weighted */
+                int nc = w.line.n_cells, b = th[8] < 30.0 ? 0 : (th[8] < 60.0 ? 1 : 2);
+                double tot = 0.0, vk1 = PPD_LINE_VK_AU_KMS * sqrt(m.d.M_star), rin = pow(10.0, th[3]);
+                if (!kw) kw = (kw_t *)malloc(sizeof *kw * (size_t)w.line.cap_cells);
+                if (!kw) return 3;
+                for (k = 0; k < nc; k++) {
+                    double vphi = w.line.cells[k].v_phi;
+                    kw[k].k = vphi > 0 ? vk1 * vk1 / (vphi * vphi) / rin : 1e30;
+                    kw[k].w = w.line.cells[k].L;
+                    tot += kw[k].w;
+                }
+                qsort(kw, (size_t)nc, sizeof *kw, cmp_kw);
+                RK[nok] = wquant(kw, nc, tot, 0.5);
+                RS[nok] = wquant(kw, nc, tot, 0.9) / wquant(kw, nc, tot, 0.1);
+                TL[nok] = inf.lum_T; NE[nok] = inf.lum_ne; LX[nok] = inf.L6300 * PPD_LINE_LSUN / pow(10.0, th[7]);
+                n3[b]++; ndbl3[b] += st.double_peaked;
+            }
             if (fc) {
                 fprintf(fc, "%d", i);
                 for (k = 0; k < PPD_NPARAM; k++) fprintf(fc, ",%.6g", th[k]);
@@ -257,10 +290,20 @@ int main(int argc, char **argv) {
     row("centroid [km/s]", C, nok, -30.0, 0.5, "-30..0 (S16, F18, R13)");
     row("EW(6300) [A]", EW, nok, 0.01, 10.0, "~0.01..10 (not a target)");
     row("wind Mdot [Msun/yr]", MD, nok, 1e-9, 1e-7, "accretion 1e-9..1e-7 (H98)");
-    printf("\ndouble-peaked fraction: %.1f%%  (observed LVCs: mostly single-peaked; double peaks are rare, Simon+16)\n",
-           100.0 * ndbl / nok);
+    printf("\nwhere the 6300 comes from (L_6300-weighted over the emitting cells; R_K = G M_star / v_phi^2):\n");
+    printf("| quantity           |       p05 |       p25 |       p50 |       p75 |       p95 | observed / reference       | inside |\n");
+    printf("|--------------------|-----------|-----------|-----------|-----------|-----------|----------------------------|--------|\n");
+    row("median R_K / R_in", RK, nok, 0.0, 1e30, "-");
+    row("R_K p90 / p10", RS, nok, 0.0, 1e30, "-");
+    row("mean T [K]", TL, nok, 5000.0, 1e4, "5000..1e4 (F18)");
+    row("mean n_e [cm^-3]", NE, nok, 1e7, 1e8, "1e7..1e8 (F18)");
+    row("L_6300 / L_Xray", LX, nok, 0.0, 1e30, "-");
+    printf("\ndouble-peaked fraction: %.1f%%; by inclination 0-30 / 30-60 / 60-90 deg: %.1f%% / %.1f%% / %.1f%%\n"
+           "(observed LVCs: mostly single-peaked; double peaks are rare, Simon+16)\n",
+           100.0 * ndbl / nok, 100.0 * ndbl3[0] / PPD__MAX(n3[0], 1), 100.0 * ndbl3[1] / PPD__MAX(n3[1], 1),
+           100.0 * ndbl3[2] / PPD__MAX(n3[2], 1));
     printf("wind Mdot: both hemispheres, launch flux of the R_in..4 au lines; T Tauri accretion rates are\n"
            "1e-9..1e-7 M_sun/yr, median ~1e-8 (Hartmann et al. 1998, ApJ 495, 385); the 'inside' column is that range.\n");
-    free(L); free(x);
+    free(L); free(x); free(kw);
     return 0;
 }
