@@ -921,6 +921,9 @@ typedef struct ppd_line_result {
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
+    ppd_thermal_rates budget;     /* thermal balance: every term summed over the solved cells of the upper
+                                     hemisphere, erg s^-1 (n_H V x the per-H rate; zero with the prescribed law) */
+    double xray_absorbed;         /* thermal balance: X-ray power absorbed by those cells, erg s^-1 */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are
@@ -1201,6 +1204,9 @@ typedef struct ppd_sim_info {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
+    ppd_thermal_rates budget;     /* thermal balance: heating and cooling terms of the wind, erg s^-1, upper
+                                     hemisphere (ppd_line_result.budget; zero with the prescribed law) */
+    double xray_absorbed;         /* X-ray power those cells absorb, erg s^-1 */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of
@@ -6458,11 +6464,19 @@ typedef struct ppd__thcell {
     ppd__cellpar c;
     ppd_thermal_state s;
     double N, V, r2, y, slope, x, ne, xm, P, fO0;
+    ppd_thermal_rates r;          /* every term at the last evaluated T (the cell's solution) */
     int nev;
 } ppd__thcell;
+/* acc += c * every term of r (erg s^-1 per H -> erg s^-1 with c = n_H V) */
+static void ppd__therm_acc(ppd_thermal_rates *acc, const ppd_thermal_rates *r, double c) {
+    acc->h_xray += c * r->h_xray; acc->h_euv += c * r->h_euv; acc->h_pe += c * r->h_pe; acc->h_comp += c * r->h_comp;
+    acc->c_oi += c * r->c_oi; acc->c_oi6300 += c * r->c_oi6300; acc->c_oi63 += c * r->c_oi63; acc->c_cii += c * r->c_cii;
+    acc->c_lya += c * r->c_lya; acc->c_rec += c * r->c_rec; acc->c_cion += c * r->c_cion; acc->c_ff += c * r->c_ff;
+    acc->c_adiab += c * r->c_adiab; acc->heat += c * r->heat; acc->cool += c * r->cool;
+}
 static double ppd__line_th_eval(ppd__thcell *q, double u) {
     double T = exp(u), rt[PPD__R_N], z, phi, gam_h, ratio;
-    ppd_thermal_rates r;
+    ppd_thermal_rates *r = &q->r;
     ppd__line_tab_eval(q->w->tab, T, rt);
     q->c.ab = rt[PPD__R_AB];
     q->c.bh = rt[PPD__R_LBH];
@@ -6482,9 +6496,9 @@ static double ppd__line_th_eval(ppd__thcell *q, double u) {
     q->s.fO0 = q->fO0;
     q->s.fCp = q->c.gc > 0 ? q->c.gc / (q->c.gc + q->c.ac * q->ne) : 0.0;
     q->s.euv_ion = q->P / (q->V * q->c.nH);
-    ppd__therm_terms(&q->w->d, &q->s, rt, &r);
+    ppd__therm_terms(&q->w->d, &q->s, rt, r);
     q->nev++;
-    return log((r.heat + 1e-300) / (r.cool + 1e-300));
+    return log((r->heat + 1e-300) / (r->cool + 1e-300));
 }
 #define PPD__TH_FTOL 2e-3   /* |ln(heat/cool)| accepted as balanced */
 /* Illinois regula falsi on a bracket (fa, fb of opposite signs); returns the
@@ -6559,7 +6573,7 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
-                              double *x, double *ne, double *fO0, double *Nph) {
+                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -6595,7 +6609,9 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         iprev = i;
         first = 0;
         uprev = u;
-        T[i] = q.s.T;
+        T[i] = q.s.T;   /* the last evaluated state, so q.r holds its terms */
+        if (acc) ppd__therm_acc(acc, &q.r, nH[i] * q.V);
+        if (xabs) *xabs += fx * nH[i] * q.V;
         x[i] = q.x;
         if (ne) ne[i] = q.ne;
         if (fO0) fO0[i] = q.fO0;
@@ -6626,7 +6642,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -6791,7 +6807,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         nwr++;
         if (src->thermal) {
             int k;
-            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+            ppd_thermal_rates acc;
+            double xa = 0.0;
+            memset(&acc, 0, sizeof acc);
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa);
+            ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
+            res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
         }
         else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
@@ -7315,6 +7336,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
         info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
+        info->budget = res.budget; info->xray_absorbed = res.xray_absorbed;
     }
     (void)dv;
     return PPD_OK;

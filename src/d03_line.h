@@ -312,6 +312,9 @@ typedef struct ppd_line_result {
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
+    ppd_thermal_rates budget;     /* thermal balance: every term summed over the solved cells of the upper
+                                     hemisphere, erg s^-1 (n_H V x the per-H rate; zero with the prescribed law) */
+    double xray_absorbed;         /* thermal balance: X-ray power absorbed by those cells, erg s^-1 */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are

@@ -203,6 +203,9 @@ typedef struct ppd_sim_info {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
+    ppd_thermal_rates budget;     /* thermal balance: heating and cooling terms of the wind, erg s^-1, upper
+                                     hemisphere (ppd_line_result.budget; zero with the prescribed law) */
+    double xray_absorbed;         /* X-ray power those cells absorb, erg s^-1 */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of

@@ -328,6 +328,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
         info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
+        info->budget = res.budget; info->xray_absorbed = res.xray_absorbed;
     }
     (void)dv;
     return PPD_OK;

@@ -436,6 +436,22 @@ static void test_temp_law(pt *t) {
     PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     PT_OK(t, ppd_simulate(&m, th, x, &w, &inf, NULL));
     PT_CHECK(t, inf.n_tcell > 100 && inf.n_teval >= inf.n_tcell);
+    /* the budget: every solved cell has heat = cool to 0.2% (cells pinned at
+       the table ends aside), its 6300 term is the emitted L_6300 (same
+       populations), and X-ray heating cannot exceed the absorbed X-ray power */
+    {
+        const ppd_thermal_rates *b = &inf.budget;
+        double hsum = b->h_xray + b->h_euv + b->h_pe + b->h_comp;
+        double csum = b->c_oi + b->c_cii + b->c_lya + b->c_rec + b->c_cion + b->c_ff + b->c_adiab;
+        PT_MSG(t, "budget erg/s: heat %.3g (X %.2f EUV %.2f PE %.2f comp %.2f), cool %.3g (OI %.2f CII %.2f adiab %.2f), 6300 %.3g",
+               b->heat, b->h_xray / b->heat, b->h_euv / b->heat, b->h_pe / b->heat, b->h_comp / b->heat, b->cool,
+               b->c_oi / b->cool, b->c_cii / b->cool, b->c_adiab / b->cool, b->c_oi6300);
+        PT_NEAR(t, hsum, b->heat, 1e-9, 0.0);
+        PT_NEAR(t, csum, b->cool, 1e-9, 0.0);
+        PT_NEAR(t, b->heat, b->cool, 0.02, 0.0);
+        PT_NEAR(t, b->c_oi6300, inf.L6300 * PPD_LINE_LSUN, 1e-3, 0.0);
+        PT_CHECK(t, b->h_xray > 0 && b->h_xray <= inf.xray_absorbed * (1.0 + 1e-12));
+    }
     for (k = 0; k < 2; k++) {
         memcpy(th2, th, sizeof th);
         th2[k ? 5 : 7] += 1.5;
