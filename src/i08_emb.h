@@ -551,15 +551,17 @@ static ppd_status ppd__emb_ck_write(const char *path, const ppd__emb_fit *F, con
 static ppd_status ppd__emb_ck_read(const char *path, ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_err *err) {
     ppd_buf b;
     ppd_rd r;
-    uint32_t stage = 0, enc = 0;
+    uint32_t stage = 0, enc = 0, ver = 0;
     ppd_status s;
     memset(&b, 0, sizeof b);
     b.allocator = f->allocator;
-    PPD__TRY(ppd_io_load_blob(path, "CKPT", 1, NULL, &b, err));
+    /* up to >>sbi's version (2: an ensemble size follows), so that its
+       checkpoints are named as not ours rather than as too new */
+    PPD__TRY(ppd_io_load_blob(path, "CKPT", 2, &ver, &b, err));
     memset(&r, 0, sizeof r);
     r.p = b.data; r.len = b.len; r.err = err;
     if ((s = ppd_rd_u32(&r, &stage, "checkpoint stage")) == PPD_OK && (s = ppd_rd_u32(&r, &enc, "checkpoint encoder flag")) == PPD_OK) {
-        if (stage != PPD__EMB_CK_STAGE || enc != 0u)
+        if (stage != PPD__EMB_CK_STAGE || enc != 0u || ver != 1u)
             s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "checkpoint %s (stage %u, encoder %u) is not from a flow + embedding run",
                             path, (unsigned)stage, (unsigned)enc);
         else s = ppd__emb_fit_load(F, e, f, &r, err);
