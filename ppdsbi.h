@@ -15677,6 +15677,7 @@ static void ppd__sbi_flow_train_defaults(ppd_flow_train_desc *ft, const ppd_sbi_
    single-threaded (K = 1: the one trainer with all threads). */
 static ppd_status ppd__sbi_ens_epoch(ppd_flow_trainer *ftr, int K, int T, ppd_status *st, ppd_err *ek, ppd_err *err) {
     int k;
+    (void)T;   /* read only by the pragma */
     if (K == 1) return ppd_flow_trainer_epoch(&ftr[0], err);
     PPD__OMP(omp parallel for schedule(dynamic, 1) num_threads(T))
     for (k = 0; k < K; k++) {
