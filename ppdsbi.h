@@ -736,7 +736,16 @@ PPD_API double ppd_lambert_w(int branch, double x);
      and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
      field line (the ray's s; rho and v_p from the wind table). The
      advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
-     is local.
+     is local. desc.flow_work chooses this term (ppd_flow_work): LOCAL (the
+     default) as above; ISOTHERMAL adds the heating that the isothermal wind
+     dynamics assumes, (1.1 + x_e) k T_wind (-D ln rho/Dt) with T_wind =
+     T_ref (0.1 au/R0), so the net flow term is (1.1 + x_e) k (T_wind - T)
+     (-D ln rho/Dt) and vanishes at the wind's own T; NONE drops it (a static
+     balance, as a Cloudy post-processing of the wind). Where it is kept, the
+     P dV term is the main sink of the neutral gas's X-ray and FUV heating
+     (over 2000 prior draws it takes a median 22% of all cooling, the O I lines
+     3%, hydrogen, mostly the EUV-heated skin, 71%), which confines the warm
+     gas to the innermost field lines (tools/calib_out, docs/thermal.md).
    Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
    skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
    Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
@@ -840,8 +849,17 @@ typedef struct ppd_line_desc {
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
+    int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     ppd_allocator allocator;
 } ppd_line_desc;
+
+/* The P dV work of the expanding wind in the thermal balance (THERMAL BALANCE). */
+typedef enum ppd_flow_work {
+    PPD_FLOW_WORK_LOCAL = 0,      /* cooling (1.1 + x_e) k T (-D ln rho/Dt) of the local flow */
+    PPD_FLOW_WORK_ISOTHERMAL = 1, /* plus the heating that keeps the isothermal wind at its own T_wind:
+                                     net (1.1 + x_e) k (T_wind - T)(-D ln rho/Dt) */
+    PPD_FLOW_WORK_NONE = 2        /* static balance (no flow term), as a Cloudy post-processing */
+} ppd_flow_work;
 
 /* Fill the zero fields of *d with the defaults above; INVALID_ARG names a bad field. */
 PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err);
@@ -888,6 +906,7 @@ typedef struct ppd_thermal_state {
     double euv_ion;      /* EUV photoionisations per H nucleus per s */
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+    double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -6172,7 +6191,10 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     (void)np;
     /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL)   /* the work that holds the expanding wind at T_wind */
+        r->h_comp += (1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * fabs(s->dlnrho_dt);
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }
@@ -6187,11 +6209,11 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
-                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
-                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
-                           s->euv_ion, s->G0, s->dlnrho_dt);
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
+                           "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
+                           s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind);
     ppd__line_rates_exact(s->T, rt);
     ppd__line_rates_exp(rt);
     ppd__therm_terms(&dd, s, rt, r);
@@ -6216,6 +6238,9 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
+                           d->flow_work);
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -6602,6 +6627,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.FX = fx;
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        q.s.T_wind = Tl[i];
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;
@@ -7600,8 +7626,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
                l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
                l->no_instrument, l->no_thermal);
         PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
-               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g},\n",
-               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc);
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d},\n",
+               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc,
+               l->flow_work);
     }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
@@ -7649,7 +7676,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
                                       "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
-                                      "E_euv_exc" };
+                                      "E_euv_exc", "flow_work" };
     enum { NK = (int)(sizeof dk / sizeof dk[0]) };
     double v[NK];
     const char *b, *e, *p;
@@ -7692,7 +7719,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
     md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
-    md.line.E_euv_exc = v[30];
+    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31];
     *out = md;
     return PPD_OK;
 }

@@ -127,7 +127,16 @@
      and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
      field line (the ray's s; rho and v_p from the wind table). The
      advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
-     is local.
+     is local. desc.flow_work chooses this term (ppd_flow_work): LOCAL (the
+     default) as above; ISOTHERMAL adds the heating that the isothermal wind
+     dynamics assumes, (1.1 + x_e) k T_wind (-D ln rho/Dt) with T_wind =
+     T_ref (0.1 au/R0), so the net flow term is (1.1 + x_e) k (T_wind - T)
+     (-D ln rho/Dt) and vanishes at the wind's own T; NONE drops it (a static
+     balance, as a Cloudy post-processing of the wind). Where it is kept, the
+     P dV term is the main sink of the neutral gas's X-ray and FUV heating
+     (over 2000 prior draws it takes a median 22% of all cooling, the O I lines
+     3%, hydrogen, mostly the EUV-heated skin, 71%), which confines the warm
+     gas to the innermost field lines (tools/calib_out, docs/thermal.md).
    Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
    skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
    Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
@@ -231,8 +240,17 @@ typedef struct ppd_line_desc {
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
+    int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     ppd_allocator allocator;
 } ppd_line_desc;
+
+/* The P dV work of the expanding wind in the thermal balance (THERMAL BALANCE). */
+typedef enum ppd_flow_work {
+    PPD_FLOW_WORK_LOCAL = 0,      /* cooling (1.1 + x_e) k T (-D ln rho/Dt) of the local flow */
+    PPD_FLOW_WORK_ISOTHERMAL = 1, /* plus the heating that keeps the isothermal wind at its own T_wind:
+                                     net (1.1 + x_e) k (T_wind - T)(-D ln rho/Dt) */
+    PPD_FLOW_WORK_NONE = 2        /* static balance (no flow term), as a Cloudy post-processing */
+} ppd_flow_work;
 
 /* Fill the zero fields of *d with the defaults above; INVALID_ARG names a bad field. */
 PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err);
@@ -279,6 +297,7 @@ typedef struct ppd_thermal_state {
     double euv_ion;      /* EUV photoionisations per H nucleus per s */
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+    double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {

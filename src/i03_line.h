@@ -297,7 +297,10 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     (void)np;
     /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL)   /* the work that holds the expanding wind at T_wind */
+        r->h_comp += (1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * fabs(s->dlnrho_dt);
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }
@@ -312,11 +315,11 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
-                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
-                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
-                           s->euv_ion, s->G0, s->dlnrho_dt);
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
+                           "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
+                           s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind);
     ppd__line_rates_exact(s->T, rt);
     ppd__line_rates_exp(rt);
     ppd__therm_terms(&dd, s, rt, r);
@@ -341,6 +344,9 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
+                           d->flow_work);
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -727,6 +733,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.FX = fx;
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        q.s.T_wind = Tl[i];
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;

@@ -480,6 +480,27 @@ static void test_thermal_adiabatic(pt *t) {
     PT_OK(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL));
     PT_NEAR(t, r.h_comp, 1.2 * LT_KB * 6000.0 * 2.0 * v / rr, 1e-12, 0.0);
     PT_CHECK(t, r.c_adiab == 0.0);
+    {   /* flow_work: the isothermal wind's work cancels P dV exactly at T = T_wind and
+           nets (1.1 + x_e) k (T_wind - T)|D ln rho/Dt| elsewhere; none: no flow term */
+        ppd_line_desc d;
+        memset(&d, 0, sizeof d);
+        d.flow_work = PPD_FLOW_WORK_ISOTHERMAL;
+        s.dlnrho_dt = -2.0 * v / rr; s.T_wind = 6000.0;
+        PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
+        PT_NEAR(t, r.h_comp, r.c_adiab, 1e-14, 0.0);
+        PT_CHECK(t, r.c_adiab > 0);
+        s.T_wind = 9000.0;
+        PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
+        PT_NEAR(t, r.h_comp - r.c_adiab, 1.2 * LT_KB * 3000.0 * 2.0 * v / rr, 1e-12, 0.0);
+        d.flow_work = PPD_FLOW_WORK_NONE;
+        PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
+        PT_CHECK(t, r.h_comp == 0.0 && r.c_adiab == 0.0);
+        d.flow_work = 3;
+        PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r, NULL), PPD_ERR_INVALID_ARG);
+        s.T_wind = -1.0;
+        PT_EQ_STATUS(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL), PPD_ERR_INVALID_ARG);
+        s.T_wind = 0.0;
+    }
     s.T = -1.0;
     PT_EQ_STATUS(t, ppd_thermal_rates_eval(NULL, &s, &r, NULL), PPD_ERR_INVALID_ARG);
     s.T = 6000.0; s.x = 1.5;

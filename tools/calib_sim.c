@@ -3,8 +3,13 @@
    constants n_ref and the temperature law (docs/calibration.md).
    Build: cc -std=c99 -O2 -fopenmp -o build/calib_sim tools/calib_sim.c -lm
    Usage: build/calib_sim [-n 2000] [--seed 1] [--law balance|prescribed] [--nref X] [--tslope X]
-          [--tmax X] [--tfloor X] [--nresp 300] [--csv FILE] [--svg DIR]
+          [--tmax X] [--tfloor X] [--nresp 300] [--csv FILE] [--svg DIR] [--r2 N]
+          [--flow-work local|isothermal|none]
           (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds runs of both laws)
+   --r2 N: instead, the encoder R^2 per parameter on held-out spectra: N
+   noise-free spectra x 1000 bins from ppd_simulate_dataset (seed --seed),
+   85% train (32/64/128 filters, 30 epochs, batch 128, as enc/r2_simulated
+   in test-long), 15% test; 1 thread.
    Prints: percentiles of L_6300, L_5577/L_6300, FWHM, centroid, EW and the
    wind mass-loss rate, the fraction of draws inside each observed range
    (Simon et al. 2016; Rigliaco et al. 2013; Fang et al. 2018), Spearman rank
@@ -101,20 +106,64 @@ static double wquant(const kw_t *a, int n, double tot, double p) {
     for (i = 0; i < n; i++) { c += a[i].w; if (c >= p * tot) return a[i].k; }
     return n ? a[n - 1].k : 0.0;
 }
+static const char *flow_name(int f) { return f == PPD_FLOW_WORK_NONE ? "none" : (f == PPD_FLOW_WORK_ISOTHERMAL ? "isothermal" : "local"); }
+/* encoder R^2 on the last 15% of n spectra (the enc/r2_simulated recipe) */
+static int r2_run(ppd_model_desc md, int n, unsigned long long seed) {
+    ppd_model m;
+    ppd_enc e; ppd_enc_ws ws; ppd_rng r; ppd_err err;
+    ppd_enc_desc d;
+    ppd_enc_train_desc td;
+    ppd_enc_train_result res;
+    ppd_batch_info bi;
+    double r2[PPD_NPARAM];
+    int nte = (int)(0.15 * n), ntr = n - nte, L, k;
+    float *x, *th;
+    md.line.n_bins = 1000;
+    if (ppd_model_init(&m, &md, &err)) { fprintf(stderr, "%s\n", err.msg); return 2; }
+    L = ppd_model_nx(&m);
+    x = (float *)malloc(sizeof(float) * (size_t)n * (size_t)L);
+    th = (float *)malloc(sizeof(float) * (size_t)n * PPD_NPARAM);
+    if (!x || !th) return 3;
+    if (ppd_simulate_dataset(&m, seed, 0, n, 1, th, x, &bi, NULL, &err)) { fprintf(stderr, "%s\n", err.msg); return 2; }
+    memset(&d, 0, sizeof d);
+    d.n_in = L; d.n_latent = PPD_NPARAM;
+    d.filters[0] = 32; d.filters[1] = 64; d.filters[2] = 128;
+    ppd_rng_seed(&r, 42, 0);
+    if (ppd_enc_create(&e, &d, &r, &err)) { fprintf(stderr, "%s\n", err.msg); return 2; }
+    memset(&td, 0, sizeof td);
+    td.epochs = 30; td.batch = 128; td.max_lr = 5e-3; td.sched_per_batch = 1; td.seed = 7; td.n_threads = 1;
+    if (ppd_enc_train(&e, &td, x, th, ntr, &res, &err) || ppd_enc_ws_create(&ws, &e, 1, &err) ||
+        ppd_enc_r2(&e, &ws, x + (size_t)ntr * L, th + (size_t)ntr * PPD_NPARAM, nte, r2, &err)) {
+        fprintf(stderr, "%s\n", err.msg); return 2;
+    }
+    if (m.d.temp_law == PPD_TEMP_BALANCE) printf("flow work %s; ", flow_name(m.d.line.flow_work));
+    printf("encoder R^2, temperature law %s, n_ref %g: %d spectra x %d bins (seed %llu, %ld redraws), train %d, test %d, "
+           "30 epochs (best val %.4f at epoch %d)\n|", m.d.temp_law == PPD_TEMP_BALANCE ? "balance" : "prescribed", m.d.n_ref,
+           n, L, seed, bi.n_redraws, ntr, nte, res.best_val, res.best_epoch);
+    for (k = 0; k < PPD_NPARAM; k++) printf(" %7s |", ppd_param(k)->name);
+    printf("\n|");
+    for (k = 0; k < PPD_NPARAM; k++) printf(" %7.3f |", r2[k]);
+    printf("\n");
+    ppd_enc_ws_destroy(&ws);
+    ppd_enc_destroy(&e);
+    free(x); free(th);
+    return 0;
+}
 static double now_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
+enum { NBG = 10 };   /* budget rows */
 int main(int argc, char **argv) {
-    int n = 2000, i, k, nok = 0, ndbl = 0, nb, nresp = 300;
+    int n = 2000, i, k, nok = 0, ndbl = 0, nb, nresp = 300, nr2 = 0;
     unsigned long long seed = 1;
     const char *csv = NULL, *svgdir = NULL;
     ppd_model_desc md;
     ppd_model m;
     ppd_err e;
-    double *L, *R, *F, *C, *EW, *MD, *TH, *INC, *buf, *RK, *RS, *TL, *NE, *LX, t0, tsim;
+    double *L, *R, *F, *C, *EW, *MD, *TH, *INC, *buf, *RK, *RS, *TL, *NE, *LX, *BG, t0, tsim;
     int ndbl3[3] = { 0, 0, 0 }, n3[3] = { 0, 0, 0 };
     kw_t *kw = NULL;
     float *x;
@@ -138,16 +187,28 @@ int main(int argc, char **argv) {
         else if (!strcmp(argv[i], "--nresp") && i + 1 < argc) nresp = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--csv") && i + 1 < argc) csv = argv[++i];
         else if (!strcmp(argv[i], "--svg") && i + 1 < argc) svgdir = argv[++i];
-        else { fprintf(stderr, "usage: calib_sim [-n N] [--seed S] [--law balance|prescribed] [--nref X] [--tslope X] [--tmax X] [--tfloor X] [--nresp N] [--csv FILE] [--svg DIR]\n"); return 1; }
+        else if (!strcmp(argv[i], "--r2") && i + 1 < argc) nr2 = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--flow-work") && i + 1 < argc) {
+            const char *l = argv[++i];
+            if (!strcmp(l, "local")) md.line.flow_work = PPD_FLOW_WORK_LOCAL;
+            else if (!strcmp(l, "isothermal")) md.line.flow_work = PPD_FLOW_WORK_ISOTHERMAL;
+            else if (!strcmp(l, "none")) md.line.flow_work = PPD_FLOW_WORK_NONE;
+            else { fprintf(stderr, "calib_sim: --flow-work local|isothermal|none\n"); return 1; }
+        }
+        else { fprintf(stderr, "usage: calib_sim [-n N] [--seed S] [--law balance|prescribed] [--nref X] [--tslope X] [--tmax X] [--tfloor X] [--nresp N] [--csv FILE] [--svg DIR] [--r2 N] [--flow-work local|isothermal|none]\n"); return 1; }
+    }
+    if (nr2) {
+        if (nr2 < 100) { fprintf(stderr, "calib_sim: --r2 N >= 100\n"); return 1; }
+        return r2_run(md, nr2, seed);
     }
     if (n < 10 || nresp < 0) { fprintf(stderr, "calib_sim: -n >= 10, --nresp >= 0\n"); return 1; }
     if (ppd_model_init(&m, &md, &e)) { fprintf(stderr, "%s\n", e.msg); return 2; }
     nb = ppd_model_nx(&m);
-    L = (double *)malloc(sizeof(double) * (13 + PPD_NPARAM + 3) * (size_t)n);
+    L = (double *)malloc(sizeof(double) * (13 + PPD_NPARAM + 3 + NBG) * (size_t)n);
     x = (float *)malloc(sizeof(float) * (size_t)nb);
     if (!L || !x) return 3;
     R = L + n; F = R + n; C = F + n; EW = C + n; MD = EW + n; INC = MD + n; TH = INC + n; RK = TH + (size_t)PPD_NPARAM * n;
-    RS = RK + n; TL = RS + n; NE = TL + n; LX = NE + n; buf = LX + n;
+    RS = RK + n; TL = RS + n; NE = TL + n; LX = NE + n; BG = LX + n; buf = BG + (size_t)NBG * n;
     if (csv) { fc = fopen(csv, "w"); if (fc) fprintf(fc, "i,v_A,c_s,theta_B,R_in,L_stell,L_FUV,L_EUV,L_Xray,inc,L6300,r5577,fwhm,centroid,n_peaks,EW,mdot\n"); }
     t0 = now_s();
     {
@@ -170,6 +231,16 @@ int main(int argc, char **argv) {
             if (ppd_spec_stats_compute(&m, x, &st, &e)) { fails[PPD_ERR_INVALID_ARG]++; continue; }
             L[nok] = inf.L6300; R[nok] = inf.L5577 / inf.L6300; F[nok] = st.fwhm; C[nok] = st.centroid;
             EW[nok] = inf.EW; MD[nok] = inf.mdot; INC[nok] = th[8];
+            {   /* heating / cooling budget shares (thermal balance) */
+                const ppd_thermal_rates *b = &inf.budget;
+                double h = b->heat > 0 ? b->heat : 1.0, c = b->cool > 0 ? b->cool : 1.0;
+                double v9[NBG];
+                v9[0] = b->h_xray / h; v9[1] = b->h_euv / h; v9[2] = b->h_pe / h; v9[3] = b->h_comp / h;
+                v9[4] = b->c_oi / c; v9[5] = b->c_oi6300 / c; v9[6] = b->c_cii / c;
+                v9[7] = (b->c_lya + b->c_rec + b->c_cion + b->c_ff) / c; v9[8] = b->c_adiab / c;
+                v9[9] = b->c_oi6300 / PPD__MAX(b->h_xray + b->h_pe, 1e-300);
+                for (k = 0; k < NBG; k++) BG[(size_t)k * n + nok] = v9[k];
+            }
             for (k = 0; k < PPD_NPARAM; k++) TH[(size_t)k * n + nok] = th[k];
             ndbl += st.double_peaked;
             {   /* where the 6300 comes from: Keplerian radius of each cell's rotation,
@@ -202,6 +273,7 @@ int main(int argc, char **argv) {
         printf("calib_sim: %d prior draws (seed %llu), temperature law %s, n_ref = %g cm^-3", n, seed,
                m.d.temp_law == PPD_TEMP_BALANCE ? "balance (local thermal balance)" : "prescribed", m.d.n_ref);
         if (m.d.temp_law == PPD_TEMP_PRESCRIBED) printf(", T_slope = %g, T_max = %g K, T_floor = %g K", m.d.T_slope, m.d.T_max, m.d.T_floor);
+        else printf(", flow work %s", flow_name(m.d.line.flow_work));
         printf(", norm %d; %.1f ms per draw (1 thread, shared 2-core AMD EPYC)\n", (int)m.d.norm, 1e3 * tsim);
         printf("failed draws (redrawn in datasets):");
         for (k = 1; k < PPD_STATUS_COUNT; k++) if (fails[k]) printf(" %s: %ld;", ppd_status_str((ppd_status)k), fails[k]);
@@ -298,6 +370,15 @@ int main(int argc, char **argv) {
     row("mean T [K]", TL, nok, 5000.0, 1e4, "5000..1e4 (F18)");
     row("mean n_e [cm^-3]", NE, nok, 1e7, 1e8, "1e7..1e8 (F18)");
     row("L_6300 / L_Xray", LX, nok, 0.0, 1e30, "-");
+    if (m.d.temp_law == PPD_TEMP_BALANCE) {
+        static const char *bn[NBG] = { "heat: X-rays", "heat: EUV", "heat: FUV grains", "heat: flow work", "cool: O I (all)",
+                                       "cool: O I 6300", "cool: [C II]", "cool: H (Lya..ff)", "cool: P dV", "6300 / (X + FUV)" };
+        printf("\nheating and cooling budget of the wind (upper hemisphere, per draw: share of the total heating or cooling;\n"
+               "last row: L_6300 over the X-ray + FUV heating, the power of the neutral gas):\n");
+        printf("| term               |       p05 |       p25 |       p50 |       p75 |       p95 |                            |        |\n");
+        printf("|--------------------|-----------|-----------|-----------|-----------|-----------|----------------------------|--------|\n");
+        for (k = 0; k < NBG; k++) row(bn[k], BG + (size_t)k * n, nok, 0.0, 1e30, "-");
+    }
     printf("\ndouble-peaked fraction: %.1f%%; by inclination 0-30 / 30-60 / 60-90 deg: %.1f%% / %.1f%% / %.1f%%\n"
            "(observed LVCs: mostly single-peaked; double peaks are rare, Simon+16)\n",
            100.0 * ndbl / nok, 100.0 * ndbl3[0] / PPD__MAX(n3[0], 1), 100.0 * ndbl3[1] / PPD__MAX(n3[1], 1),
