@@ -5,7 +5,8 @@
    Usage: build/calib_sim [-n 2000] [--seed 1] [--law balance|prescribed] [--nref X] [--tslope X]
           [--tmax X] [--tfloor X] [--nresp 300] [--csv FILE] [--svg DIR] [--r2 N]
           [--flow-work local|isothermal|none]
-          (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds runs of both laws)
+          (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds the default law, prescribed, at its top and
+          the thermal balance with each --flow-work in balance/, balance_isothermal/, balance_static/)
    --r2 N: instead, the encoder R^2 per parameter on held-out spectra: N
    noise-free spectra x 1000 bins from ppd_simulate_dataset (seed --seed),
    85% train (32/64/128 filters, 30 epochs, batch 128, as enc/r2_simulated
@@ -155,7 +156,7 @@ static double now_s(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-enum { NBG = 10 };   /* budget rows */
+enum { NBG = 11 };   /* budget rows */
 int main(int argc, char **argv) {
     int n = 2000, i, k, nok = 0, ndbl = 0, nb, nresp = 300, nr2 = 0;
     unsigned long long seed = 1;
@@ -239,6 +240,7 @@ int main(int argc, char **argv) {
                 v9[4] = b->c_oi / c; v9[5] = b->c_oi6300 / c; v9[6] = b->c_cii / c;
                 v9[7] = (b->c_lya + b->c_rec + b->c_cion + b->c_ff) / c; v9[8] = b->c_adiab / c;
                 v9[9] = b->c_oi6300 / PPD__MAX(b->h_xray + b->h_pe, 1e-300);
+                v9[10] = b->c_adiab / PPD__MAX(b->h_xray + b->h_pe, 1e-300);
                 for (k = 0; k < NBG; k++) BG[(size_t)k * n + nok] = v9[k];
             }
             for (k = 0; k < PPD_NPARAM; k++) TH[(size_t)k * n + nok] = th[k];
@@ -372,9 +374,10 @@ int main(int argc, char **argv) {
     row("L_6300 / L_Xray", LX, nok, 0.0, 1e30, "-");
     if (m.d.temp_law == PPD_TEMP_BALANCE) {
         static const char *bn[NBG] = { "heat: X-rays", "heat: EUV", "heat: FUV grains", "heat: flow work", "cool: O I (all)",
-                                       "cool: O I 6300", "cool: [C II]", "cool: H (Lya..ff)", "cool: P dV", "6300 / (X + FUV)" };
+                                       "cool: O I 6300", "cool: [C II]", "cool: H (Lya..ff)", "cool: P dV", "6300 / (X + FUV)",
+                                       "P dV / (X + FUV)" };
         printf("\nheating and cooling budget of the wind (upper hemisphere, per draw: share of the total heating or cooling;\n"
-               "last row: L_6300 over the X-ray + FUV heating, the power of the neutral gas):\n");
+               "last rows: L_6300 and the P dV loss over the X-ray + FUV heating, the power of the neutral gas):\n");
         printf("| term               |       p05 |       p25 |       p50 |       p75 |       p95 |                            |        |\n");
         printf("|--------------------|-----------|-----------|-----------|-----------|-----------|----------------------------|--------|\n");
         for (k = 0; k < NBG; k++) row(bn[k], BG + (size_t)k * n, nok, 0.0, 1e30, "-");
