@@ -132,11 +132,12 @@
      dynamics assumes, (1.1 + x_e) k T_wind (-D ln rho/Dt) with T_wind =
      T_ref (0.1 au/R0), so the net flow term is (1.1 + x_e) k (T_wind - T)
      (-D ln rho/Dt) and vanishes at the wind's own T; NONE drops it (a static
-     balance, as a Cloudy post-processing of the wind). Where it is kept, the
-     P dV term is the main sink of the neutral gas's X-ray and FUV heating
-     (over 2000 prior draws it takes a median 22% of all cooling, the O I lines
-     3%, hydrogen, mostly the EUV-heated skin, 71%), which confines the warm
-     gas to the innermost field lines (tools/calib_out, docs/thermal.md).
+     balance, as a Cloudy post-processing of the wind). With LOCAL, P dV is
+     the main sink of the neutral gas's X-ray and FUV heating (2000 prior
+     draws, medians: 81% of that heating, against 4% re-emitted in 6300; of
+     all cooling P dV is 21%, the O I lines 3%, hydrogen, mostly in the
+     EUV-heated skin, 74%): the fast, tenuous wind stays at a few 100 K and
+     the 6300 comes from the innermost field lines (R0 < 1.5 R_in).
    Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
    skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
    Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
@@ -196,7 +197,8 @@
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
+     flow_work PPD_FLOW_WORK_LOCAL
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);

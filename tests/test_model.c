@@ -464,6 +464,27 @@ static void test_temp_law(pt *t) {
         PT_MSG(t, "%s +1.5 dex: L_6300 x %.2f", k ? "L_FUV" : "L_Xray", i2.L6300 / inf.L6300);
         PT_CHECK(t, i2.L6300 > 1.5 * inf.L6300);
     }
+    /* flow_work: removing the P dV sink (none) warms the gas, supplying the
+       isothermal wind's work sits in between; their budgets show it */
+    {
+        ppd_model m3;
+        ppd_sim_work w3;
+        ppd_sim_info i3[2];
+        int f;
+        for (f = 0; f < 2; f++) {
+            md.line.flow_work = f ? PPD_FLOW_WORK_NONE : PPD_FLOW_WORK_ISOTHERMAL;
+            PT_OK(t, ppd_model_init(&m3, &md, NULL));
+            PT_OK(t, ppd_sim_work_create(&w3, &m3, NULL));
+            PT_OK(t, ppd_simulate(&m3, th, x, &w3, &i3[f], NULL));
+            ppd_sim_work_destroy(&w3);
+        }
+        md.line.flow_work = PPD_FLOW_WORK_LOCAL;
+        PT_MSG(t, "flow work local / isothermal / none: L_6300 %.3g / %.3g / %.3g L_sun, P dV %.3g / %.3g / 0 erg/s",
+               inf.L6300, i3[0].L6300, i3[1].L6300, inf.budget.c_adiab, i3[0].budget.c_adiab);
+        PT_CHECK(t, i3[1].budget.c_adiab == 0.0 && i3[1].budget.h_comp == 0.0);
+        PT_CHECK(t, i3[0].budget.h_comp > 0.0);
+        PT_CHECK(t, i3[1].L6300 > inf.L6300 && i3[0].L6300 > inf.L6300);
+    }
     /* wind mass-loss rate: linear in n_ref (launch flux) */
     md.n_ref = 2.0 * PPD_MODEL_NREF_BALANCE;
     {
