@@ -389,8 +389,9 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
                                 double *N, ppd_err *err);
 
 /* One ray with the thermal balance: like ppd_line_ray, but T_launch[i] (K)
-   is the launch temperature that selects the branch, dlnrho_dt[i] (s^-1)
-   the flow's compression rate, and T[i] is written (the equilibrium). */
+   is the launch temperature that selects the branch (and the wind's own
+   T_wind for PPD_FLOW_WORK_ISOTHERMAL), dlnrho_dt[i] (s^-1) the flow's
+   compression rate, and T[i] is written (the equilibrium). */
 PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                         const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
                                         double *x, double *ne, double *fO0, double *N, ppd_err *err);
