@@ -1071,7 +1071,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
    CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
-   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   the 2000-draw runs of both laws and of each flow_work, seed 1). Observed LVC targets: Simon et
    al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
    consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
    blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
@@ -1102,10 +1102,18 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
    log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
    Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
-   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
-   base of the inner lines, so 52% of profiles are double-peaked (observed
-   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
-   inc > 30 deg; the H II skin lacks metal-line cooling.
+   draws below 1e-6 L_sun); the 6300 comes from a ring at the inner rim
+   (L-weighted R_K/R_in median 1.5, p90/p10 2.7), so 52% of profiles are
+   double-peaked (observed LVCs mostly single-peaked) and FWHM > 150 km/s
+   for 22%, mostly at inc > 30 deg. Cause (heating/cooling budget,
+   sim_info.budget): the P dV work of the expanding flow takes a median 81%
+   of the neutral gas's X-ray + FUV heating (6300 re-emits 4%), so the fast
+   tenuous wind is a few 100 K, and the rim's column (~1e22 cm^-2) shields
+   the base of the outer lines. line.flow_work changes the P dV term:
+   ISOTHERMAL (the isothermal wind's implied heating) 97% / 80% / 86% inside
+   (L_6300 / 5577/6300 / FWHM), 46% double-peaked; NONE (static balance)
+   100% / 23% / 99.7%, 11.8% double-peaked. The H II skin lacks metal-line
+   cooling.
    Prescribed law (PPD_TEMP_PRESCRIBED, the default): T =
    clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
    n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
