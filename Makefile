@@ -157,10 +157,11 @@ paper: all
 	./build/ppdsbi demo --paper --out paper-out
 
 # The observed [O I] spectra (../shared/observed, not in the repository):
-# a noisy observational training set, SBC with the nuisances on, then
-# observe -> posterior -> ppc for every spectrum (~30 min on 2 cores).
+# two noisy observational training sets (echelle and X-shooter grids), SBC
+# with the nuisances on (held out and through observe), then
+# observe -> posterior -> ppc for every spectrum (see examples/fit_observed.sh).
 OBSERVED ?= ../shared/observed/oi6300_spectra
-observed: all
+observed: all build/inject_sbc
 	./examples/fit_observed.sh $(OBSERVED) observed-out
 
 clean:

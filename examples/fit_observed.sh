@@ -6,18 +6,30 @@
 # for barycentric files), e.g. oi6300_<star>_<instrument>_<date>.txt. Nothing
 # from SPECTRA_DIR is copied into the repository; outputs go to OUT_DIR
 # (default observed-out/).
-# Steps: 1. a noisy, observational training set (LSF R 40,000-80,000, grid
-# -192..192 km/s in 1.5 km/s pixels, S/N 5-200 per pixel, nuisances dv_sys
-# +-15 km/s, continuum 0.95-1.05, slope +-3% per 100 km/s, veiling 0-2);
-# 2. train (demo-size encoder); 3. SBC on its held-out split (nuisances on);
-# 4. per spectrum: observe (stellar RV and BARYCORR -> --rv; the telluric
-# airglow at v_topo = 0 masked in barycentric FEROS files), posterior, ppc;
-# 5. the epochs of one star/instrument compared (see the README).
-# Reuses finished steps (delete OUT_DIR to redo). N=30000 THREADS=2 by default.
+# Two observation models, each simulated, trained and checked once:
+#   echelle (UVES, FEROS): LSF R 40,000-80,000, grid -192..192 km/s in 1.5 km/s
+#     pixels, the encoder;
+#   xshooter (X-shooter VIS, whose 0.2 A = 9.5 km/s pixels are coarser than
+#     the echelle grid): LSF R 11,000-18,400, grid -320..320 km/s in 10 km/s
+#     pixels on a +-400 km/s model grid, the flow directly on the 64 pixels.
+# Both: S/N 5-200 per pixel, nuisances dv_sys +-15 km/s and veiling 0-2 (and
+# R_lsf, drawn), and --cont-fit 150: every training spectrum is divided by the
+# linear continuum fitted where |v| >= 150 km/s, exactly as observe then
+# normalises the file (so no continuum level/slope nuisances are needed).
+# Steps per model: 1. simulate; 2. train; 3. SBC on the held-out split
+# (nuisances on); 3b. SBC through the observe path (inject_sbc: injected
+# air-wavelength text files, 0.8 km/s pixels for echelle, 9.52 for
+# X-shooter). Then per spectrum: 4. observe (stellar RV and BARYCORR ->
+# --rv; the telluric airglow at v_topo = 0 masked in barycentric FEROS
+# files), posterior, ppc, with the model of its instrument; 5. the epochs
+# of one star/instrument compared (see the README).
+# Reuses finished steps (delete OUT_DIR to redo). N=30000 N_XS=20000
+# INJECT=200 THREADS=2 by default.
 set -euo pipefail
 SPEC=${1:?usage: examples/fit_observed.sh SPECTRA_DIR [OUT_DIR]}
 OUT=${2:-observed-out}
 N=${N:-30000}
+N_XS=${N_XS:-20000}
 THREADS=${THREADS:-2}
 EPOCHS=${EPOCHS:-25}
 [ -d "$SPEC" ] && SPEC=$(cd "$SPEC" && pwd)
@@ -41,30 +53,39 @@ rv_star() {
   esac
 }
 
-if [ ! -f "$OUT/data/x.npy" ]; then
-  echo "== 1 simulate $N noisy observational spectra"
-  nice -n 10 $P simulate -n "$N" --seed 11 --bins 2000 --threads "$THREADS" --lsf-R 40000:80000 \
-      --grid -192:192:1.5 --snr 5:200 --rv -15:15 --cont 0.95:1.05 --slope -0.03:0.03 --veil 0:2 --out "$OUT/data"
-fi
-if [ ! -f "$OUT/model.ppd" ]; then
-  echo "== 2 train"
-  nice -n 10 $P train --data "$OUT/data" --out "$OUT/model.ppd" --epochs-encoder "$EPOCHS" --filters 16,32,64 \
-      --seed 1 --threads "$THREADS" --no-truncate
-fi
-if [ ! -f "$OUT/sbc.json" ]; then
-  echo "== 3 SBC on the held-out simulations (nuisances on)"
-  nice -n 10 $P sbc --model "$OUT/model.ppd" --data "$OUT/data" --out "$OUT/sbc.json" --n-test 300 --samples 500 --threads "$THREADS" \
-      || echo "(sbc failed)"
-fi
+names_of() { grep -m1 '"names"' "$1/meta.json" | sed -E 's/.*\[(.*)\].*/\1/; s/[" ]//g'; }
 
-if [ ! -f "$OUT/inject/sbc.json" ] && [ -x ./build/inject_sbc ]; then
-  echo "== 3b SBC through the observe path: ${INJECT:-300} injected air-wavelength text spectra on 0.8 km/s pixels"
-  mkdir -p "$OUT/inject"
-  nice -n 10 ./build/inject_sbc "$OUT/model.ppd" "$OUT/inject" "${INJECT:-300}" 500 7
-  $P sbc --theta "$OUT/inject/theta.npy" --post "$OUT/inject/post.npy" --logq-true "$OUT/inject/logq_true.npy" \
-      --logq "$OUT/inject/logq.npy" --names "$(grep -m1 '"names"' "$OUT/data/meta.json" | sed -E 's/.*\[(.*)\].*/\1/; s/[" ]//g')" \
-      --out "$OUT/inject/sbc.json" | tee "$OUT/inject/sbc.txt"
-fi
+# build_model NAME PIX "SIMULATE OPTIONS" "TRAIN OPTIONS" N
+build_model() {
+  local name=$1 pix=$2 sim=$3 tr=$4 n=$5 d="$OUT/$1"
+  mkdir -p "$d"
+  if [ ! -f "$d/data/x.npy" ]; then
+    echo "== 1 [$name] simulate $n noisy observational spectra"
+    # shellcheck disable=SC2086
+    nice -n 10 $P simulate -n "$n" --threads "$THREADS" $sim --out "$d/data"
+  fi
+  if [ ! -f "$d/model.ppd" ]; then
+    echo "== 2 [$name] train"
+    # shellcheck disable=SC2086
+    nice -n 10 $P train --data "$d/data" --out "$d/model.ppd" --seed 1 --threads "$THREADS" --no-truncate $tr
+  fi
+  if [ ! -f "$d/sbc.json" ]; then
+    echo "== 3 [$name] SBC on the held-out simulations (nuisances on)"
+    nice -n 10 $P sbc --model "$d/model.ppd" --data "$d/data" --out "$d/sbc.json" --n-test 300 --samples 500 \
+        --threads "$THREADS" | tee "$d/sbc.txt" || echo "(sbc failed)"
+  fi
+  if [ ! -f "$d/inject/sbc.json" ] && [ -x ./build/inject_sbc ]; then
+    echo "== 3b [$name] SBC through the observe path: ${INJECT:-200} injected air-wavelength text spectra on $pix km/s pixels"
+    mkdir -p "$d/inject"
+    nice -n 10 ./build/inject_sbc "$d/model.ppd" "$d/inject" "${INJECT:-200}" 500 7 "$pix"
+    $P sbc --theta "$d/inject/theta.npy" --post "$d/inject/post.npy" --logq-true "$d/inject/logq_true.npy" \
+        --logq "$d/inject/logq.npy" --names "$(names_of "$d/data")" --out "$d/inject/sbc.json" | tee "$d/inject/sbc.txt"
+  fi
+}
+build_model echelle 0.8 "--seed 11 --bins 2000 --lsf-R 40000:80000 --grid -192:192:1.5 --snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150" \
+    "--epochs-encoder $EPOCHS --filters 16,32,64" "$N"
+build_model xshooter 9.52 "--seed 21 --bins 1600 --vmax 400 --lsf-R 11000:18400 --grid -320:320:10 --snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150" \
+    "--no-encoder" "$N_XS"
 
 echo "== 4 observe -> posterior -> ppc"
 summary="$OUT/summary.txt"
@@ -89,18 +110,20 @@ for f in "$SPEC"/*.txt; do
   fi
   case $inst in
     UVES) [ -n "$R" ] || R=65000 ;;      # 0.6" slit, red arm: R ~ 65,000 assumed (not in the header)
-    XSHOOTER) [ -n "$R" ] || R=18400 ;;  # VIS 0.4" slit
+    XSHOOTER) [ -n "$R" ] || R=18400 ;;  # VIS 0.4" slit assumed (the model draws R 11,000-18,400)
   esac
+  M="$OUT/echelle/model.ppd"
+  [ "$inst" = XSHOOTER ] && M="$OUT/xshooter/model.ppd"
   echo "-- $b: $star $inst, $frame, BARYCORR $bc, RV_star $rvs -> --rv $rv, R $R ${opts[*]:-}"
-  if ! $P observe --in "$f" --grid "$OUT/model.ppd" --out "$OUT/$b.npy" --rv "$rv" --R "$R" "${opts[@]}"; then
+  if ! $P observe --in "$f" --grid "$M" --out "$OUT/$b.npy" --rv "$rv" --R "$R" "${opts[@]}"; then
     echo "   (observe refused $b: see the message above)"
     echo "$b REFUSED by observe" >> "$summary"
     continue
   fi
-  $P posterior --model "$OUT/model.ppd" --x "$OUT/$b.npy" -n 5000 --seed 3 --threads "$THREADS" \
+  $P posterior --model "$M" --x "$OUT/$b.npy" -n 5000 --seed 3 --threads "$THREADS" \
       --out "$OUT/$b.samples.npy" > "$OUT/$b.posterior.txt" || { echo "   posterior failed"; continue; }
   cat "$OUT/$b.posterior.txt"
-  $P ppc --model "$OUT/model.ppd" --x "$OUT/$b.npy" --samples "$OUT/$b.samples.npy" -n 200 \
+  $P ppc --model "$M" --x "$OUT/$b.npy" --samples "$OUT/$b.samples.npy" -n 200 \
       --title "$star $inst $(echo "$b" | sed -E 's/.*_([0-9T]*)$/\1/')" --out "$OUT/$b.ppc.svg" | tee "$OUT/$b.ppc.txt"
   echo "$b $(grep -o 'chi2/dof [0-9.]*' "$OUT/$b.ppc.txt" | head -1)" >> "$summary"
 done

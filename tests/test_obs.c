@@ -719,6 +719,39 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("posterior --model @/model.ppd --x @/Xo.npy -n 200 --out @/S.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("ppc --model @/model.ppd --x @/Xo.npy --samples @/S.npy -n 20 --out @/ppc.svg", dir, 1) == 0);
     PT_CHECK(t, obs_exists(dir, "ppc.svg") && obs_exists(dir, "ppc.json"));
+    {   /* ppc.json: the per-pixel median and residuals; chi2 = the sum of the squared residuals */
+        void *d = NULL;
+        size_t dn = 0;
+        ppd_err e;
+        int nm = 0, nr = 0;
+        double chi2 = -1, sum = 0;
+        snprintf(p, sizeof p, "%s/ppc.json", dir);
+        if (PT_OK(t, ppd_io_read_file(p, &d, &dn, NULL, &e))) {
+            char *js = (char *)realloc(d, dn + 1);
+            const char *q;
+            if (js) {
+                js[dn] = 0;
+                PT_OK(t, ppd_io_json_nums(js, "median", NULL, 0, &nm, &e));
+                q = ppd_io_json_find(js, "chi2");
+                if (q) chi2 = strtod(q, NULL);
+                q = ppd_io_json_find(js, "residual");
+                if (q && *q == '[') {
+                    for (q++; *q && *q != ']';) {
+                        char *end;
+                        double v;
+                        while (*q == ' ' || *q == ',') q++;
+                        if (!strncmp(q, "null", 4)) { q += 4; nr++; continue; }
+                        v = strtod(q, &end);
+                        if (end == q) break;
+                        sum += v * v; nr++; q = end;
+                    }
+                }
+                PT_CHECK(t, nm == 150 && nr == 150 && ppd_io_json_find(js, "chi2_per_continuum_pixel") != NULL);
+                PT_NEAR(t, sum, chi2, 1e-3, 0);
+                free(js);
+            } else free(d);
+        }
+    }
     /* map forward-models its MAP (9 + the dv_sys nuisance) through the
        observation model: 150 pixels of the -150:150:2 grid, continuum 1
        far from the line */

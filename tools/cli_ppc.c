@@ -29,6 +29,7 @@ int cli_ppc(int argc, char **argv) {
     long n_use = 200, seed = 0;
     int rc = CLI_OK, L, D, ns, i, k, ok = 0, nfail = 0, ngood = 0, nline = 0;
     char jp[4200], *xj = NULL, *js = NULL;
+    size_t jcap = 0;
     ppd_sbi_model m;
     ppd_array x, s;
     ppd_obs_model om;
@@ -98,7 +99,8 @@ int cli_ppc(int argc, char **argv) {
     fw = (double *)malloc(sizeof(double) * (size_t)n_use); vp = (double *)malloc(sizeof(double) * (size_t)n_use);
     ew = (double *)malloc(sizeof(double) * (size_t)n_use);
     for (i = 0; i < 5; i++) q[i] = (double *)malloc(sizeof(double) * (size_t)L);
-    js = (char *)malloc(16384);
+    jcap = 16384 + (size_t)L * 48;
+    js = (char *)malloc(jcap);
     if (!sig || !mk || !vv || !res || !med_clean || !clean || !pred || !col || !fw || !vp || !ew || !q[0] || !q[1] || !q[2] || !q[3] || !q[4] || !js) {
         fprintf(stderr, "ppdsbi ppc: out of memory\n"); rc = CLI_IO; goto done;
     }
@@ -220,20 +222,31 @@ int cli_ppc(int argc, char **argv) {
         if (st != PPD_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     }
     {
-        int jl = snprintf(js, 16384,
+        int jl = snprintf(js, jcap,
             "{\n  \"format\": \"ppdsbi-ppc\",\n  \"model\": \"%s\",\n  \"x\": \"%s\",\n  \"samples_used\": %d,\n  \"samples_failed\": %d,\n"
             "  \"chi2\": %.6g,\n  \"good_pixels\": %d,\n  \"dof\": %d,\n  \"chi2_dof\": %.6g,\n"
-            "  \"line_pixels\": %d,\n  \"chi2_per_line_pixel\": %.6g,\n"
+            "  \"line_pixels\": %d,\n  \"chi2_per_line_pixel\": %.6g,\n  \"chi2_per_continuum_pixel\": %.6g,\n"
             "  \"chi2_definition\": \"sum over unmasked pixels of ((x - predictive median)/sigma)^2; dof = good pixels - D\",\n"
             "  \"observed\": {\"fwhm_kms\": %.6g, \"v_peak_kms\": %.6g, \"ew\": %.6g, \"peak\": %.6g},\n"
             "  \"predicted\": {\"fwhm_kms\": [%.6g, %.6g, %.6g], \"v_peak_kms\": [%.6g, %.6g, %.6g], \"ew\": [%.6g, %.6g, %.6g]},\n"
             "  \"predicted_quantiles\": \"16, 50, 84 percent of the noise-free forward models\",\n"
-            "  \"ew_unit\": \"%s\",\n  \"figure\": \"%s\"\n}\n",
+            "  \"ew_unit\": \"%s\",\n  \"figure\": \"%s\",\n"
+            "  \"arrays\": \"per model pixel: median = the noise-free predictive median, residual = (x - median)/sigma (null: masked)\",\n"
+            "  \"median\": [",
             model, xpath, ok, nfail, chi2, ngood, ngood - D, chi2 / (ngood > D ? ngood - D : 1), nline, nline ? chi2l / nline : 0.0,
+            ngood > nline ? (chi2 - chi2l) / (ngood - nline) : 0.0,
             so.fwhm, so.v_peak, so.ew, so.peak, cli__q(fw, ok, 0.16), cli__q(fw, ok, 0.5), cli__q(fw, ok, 0.84), cli__q(vp, ok, 0.16),
             cli__q(vp, ok, 0.5), cli__q(vp, ok, 0.84), cli__q(ew, ok, 0.16), cli__q(ew, ok, 0.5), cli__q(ew, ok, 0.84),
             base == 1.0 ? "Angstrom (emission > 0)" : "integral of the shape-normalised line (1 by construction)", out);
-        if (jl <= 0 || jl >= 16384) { fprintf(stderr, "ppdsbi ppc: report too long (paths?)\n"); remove(out); rc = CLI_IO; goto done; }
+        for (k = 0; k < L && jl > 0 && (size_t)jl < jcap - 64; k++)
+            jl += snprintf(js + jl, jcap - (size_t)jl, "%s%.7g", k ? ", " : "", med_clean[k]);
+        if (jl > 0 && (size_t)jl < jcap - 64) jl += snprintf(js + jl, jcap - (size_t)jl, "],\n  \"residual\": [");
+        for (k = 0; k < L && jl > 0 && (size_t)jl < jcap - 64; k++) {
+            if (isfinite(res[k])) jl += snprintf(js + jl, jcap - (size_t)jl, "%s%.5g", k ? ", " : "", res[k]);
+            else jl += snprintf(js + jl, jcap - (size_t)jl, "%snull", k ? ", " : "");
+        }
+        if (jl > 0 && (size_t)jl < jcap - 64) jl += snprintf(js + jl, jcap - (size_t)jl, "]\n}\n");
+        if (jl <= 0 || (size_t)jl >= jcap - 1 || k < L) { fprintf(stderr, "ppdsbi ppc: report too long (paths?)\n"); remove(out); rc = CLI_IO; goto done; }
         if ((st = ppd_io_write_atomic(jout, js, (size_t)jl, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", e.msg); remove(out); rc = cli_exit_for(st); goto done; }
     }
     printf("ppc %s: %d samples; chi2/dof %.3f (%d good pixels, D = %d); line pixels %d: chi2/pixel %.3f\n", xpath, ok,
