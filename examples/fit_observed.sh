@@ -23,12 +23,12 @@
 # --rv; the telluric airglow at v_topo = 0 masked in barycentric FEROS
 # files), posterior, ppc, with the model of its instrument; 5. the epochs
 # of one star/instrument compared (see the README).
-# Reuses finished steps (delete OUT_DIR to redo). N=30000 N_XS=20000
+# Reuses finished steps (delete OUT_DIR to redo). N=20000 N_XS=20000
 # INJECT=200 THREADS=2 by default.
 set -euo pipefail
 SPEC=${1:?usage: examples/fit_observed.sh SPECTRA_DIR [OUT_DIR]}
 OUT=${2:-observed-out}
-N=${N:-30000}
+N=${N:-20000}
 N_XS=${N_XS:-20000}
 THREADS=${THREADS:-2}
 EPOCHS=${EPOCHS:-25}

@@ -774,6 +774,17 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --out @/X5.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("posterior --model @/model5.ppd --x @/X5.npy -n 5 --out @/S5.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --continuum -150:-110,110:150 --out @/X5w.npy", dir, 1) == 0);
+    /* X-shooter-like 0.2 A (9.5 km/s) pixels: refused on the 1.5 km/s grid
+       (in the table below), taken by a model on 10 km/s pixels */
+    PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1600 --vmax 400 --rays 16 --nr 32 --lsf-R 11000:18400 --grid -320:320:10 "
+                        "--snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150 --out @/gxs", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/coarse.txt --grid @/gxs --R 18400 --out @/Xxs.npy", dir, 1) == 0);
+    {
+        ppd_array a;
+        ppd_err e;
+        snprintf(p, sizeof p, "%s/Xxs.npy", dir);
+        if (PT_OK(t, ppd_npy_load(p, &a, NULL, &e))) { PT_CHECK(t, a.ndim == 1 && a.shape[0] == 64); ppd_array_free(&a, NULL); }
+    }
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g3 --out @/Xgrid.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --R 20000 --out @/Xlsf.npy", dir, 1) == 0);
     remove(strcat(strcpy(p, dir), "/ppc.svg")); remove(strcat(strcpy(p, dir), "/ppc.json"));
