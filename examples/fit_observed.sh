@@ -7,8 +7,8 @@
 # from SPECTRA_DIR is copied into the repository; outputs go to OUT_DIR
 # (default observed-out/).
 # Two observation models, each simulated, trained and checked once:
-#   echelle (UVES, FEROS): LSF R 40,000-80,000, grid -192..192 km/s in 1.5 km/s
-#     pixels, the encoder;
+#   echelle (UVES, FEROS): LSF R 40,000-80,000, grid -321..321 km/s in 1.5 km/s
+#     pixels on a +-360 km/s model grid, the encoder;
 #   xshooter (X-shooter VIS, whose 0.2 A = 9.5 km/s pixels are coarser than
 #     the echelle grid): LSF R 11,000-18,400, grid -320..320 km/s in 10 km/s
 #     pixels on a +-400 km/s model grid, the flow directly on the 64 pixels.
@@ -16,6 +16,9 @@
 # R_lsf, drawn), and --cont-fit 150: every training spectrum is divided by the
 # linear continuum fitted where |v| >= 150 km/s, exactly as observe then
 # normalises the file (so no continuum level/slope nuisances are needed).
+# The grids reach 320 km/s so that these windows hold ~170 km/s of
+# continuum a side: narrower windows (150..192 km/s) land on a few deep
+# photospheric lines of CVSO 109 and put its continuum 8% low.
 # Steps per model: 1. simulate; 2. train; 3. SBC on the held-out split
 # (nuisances on); 3b. SBC through the observe path (inject_sbc: injected
 # air-wavelength text files, 0.8 km/s pixels for echelle, 9.52 for
@@ -82,7 +85,7 @@ build_model() {
         --logq "$d/inject/logq.npy" --names "$(names_of "$d/data")" --out "$d/inject/sbc.json" | tee "$d/inject/sbc.txt"
   fi
 }
-build_model echelle 0.8 "--seed 11 --bins 2000 --lsf-R 40000:80000 --grid -192:192:1.5 --snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150" \
+build_model echelle 0.8 "--seed 11 --bins 2880 --vmax 360 --lsf-R 40000:80000 --grid -321:321:1.5 --snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150" \
     "--epochs-encoder $EPOCHS --filters 16,32,64" "$N"
 build_model xshooter 9.52 "--seed 21 --bins 1600 --vmax 400 --lsf-R 11000:18400 --grid -320:320:10 --snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150" \
     "--no-encoder" "$N_XS"

@@ -10,7 +10,8 @@
    chi^2 per degree of freedom of x against the predictive median (all good
    pixels: dof = N - D; and the line pixels, where the median line exceeds 5%
    of its peak), and the observed vs predicted FWHM, peak velocity and
-   equivalent width (predicted: median and 16-84% of the noise-free samples).
+   equivalent width (predicted: median and 16-84% of the noise-free samples)
+   over the line window |v| < cont_fit_v (150 km/s for other models).
    Masked (in-painted) pixels are drawn grey and left out of chi^2. */
 
 static int cli__cmpd(const void *a, const void *b) {
@@ -30,6 +31,8 @@ int cli_ppc(int argc, char **argv) {
     int rc = CLI_OK, L, D, ns, i, k, ok = 0, nfail = 0, ngood = 0, nline = 0;
     char jp[4200], *xj = NULL, *js = NULL;
     size_t jcap = 0;
+    int k0 = 0, k1 = 0;
+    double swin, sv_lo = 0.0;
     ppd_sbi_model m;
     ppd_array x, s;
     ppd_obs_model om;
@@ -126,6 +129,13 @@ int cli_ppc(int argc, char **argv) {
     } else { fprintf(stderr, "ppdsbi ppc: no %s (from ppdsbi observe) and a noise-free model: no errors to compare with\n", jp); rc = CLI_BAD_INPUT; goto done; }
     if ((st = ppd_obs_work_create(&w, &om, &e)) != PPD_OK) { fprintf(stderr, "ppdsbi ppc: %s\n", e.msg); rc = cli_exit_for(st); goto done; }
     base = om.active && om.d.shape ? 0.0 : 1.0;
+    /* FWHM, peak and EW over the line window only: on a wide grid the
+       continuum's photospheric lines and spikes would otherwise enter them */
+    swin = om.active && om.d.cont_fit ? om.d.cont_fit_v : 150.0;
+    for (k0 = 0; k0 < L && ppd_obs_vpix(&om, k0) <= -swin; k0++) {}
+    for (k1 = L; k1 > k0 && ppd_obs_vpix(&om, k1 - 1) >= swin; k1--) {}
+    if (k1 - k0 < 2) { k0 = 0; k1 = L; }
+    sv_lo = om.v_lo + k0 * om.dv;
     ppd_rng_seed(&r, (uint64_t)seed, 0x99c);
     for (i = 0; i < n_use; i++) {
         double th[64];
@@ -135,7 +145,7 @@ int cli_ppc(int argc, char **argv) {
         for (j = 0; j < D && j < 64; j++) th[j] = s.data[(size_t)si * D + j];
         if (ppd_obs_simulate(&om, th, c, NULL, NULL, &w, NULL, &e) != PPD_OK) { nfail++; continue; }
         for (k = 0; k < L; k++) pp[k] = (float)((double)c[k] + sig[k] * ppd_rng_normal(&r));
-        if (ppd_obs_stats_compute(c, NULL, L, om.v_lo, om.dv, base, &st1, &e) != PPD_OK) { nfail++; continue; }
+        if (ppd_obs_stats_compute(c + k0, NULL, k1 - k0, sv_lo, om.dv, base, &st1, &e) != PPD_OK) { nfail++; continue; }
         fw[ok] = st1.fwhm; vp[ok] = st1.v_peak; ew[ok] = st1.ew;
         ok++;
         if (i % 20 == 19) fprintf(stderr, "\rppc: %d/%ld samples forward-modelled", i + 1, n_use);
@@ -164,7 +174,7 @@ int cli_ppc(int argc, char **argv) {
             if (med_clean[k] - base > 0.05 * pk) { chi2l += rr * rr; nline++; }
         }
     }
-    if (ppd_obs_stats_compute(x.data, mk, L, om.v_lo, om.dv, base, &so, &e) != PPD_OK) { memset(&so, 0, sizeof so); so.fwhm = so.v_peak = so.ew = NAN; }
+    if (ppd_obs_stats_compute(x.data + k0, mk + k0, k1 - k0, sv_lo, om.dv, base, &so, &e) != PPD_OK) { memset(&so, 0, sizeof so); so.fwhm = so.v_peak = so.ew = NAN; }
     qsort(fw, (size_t)ok, sizeof *fw, cli__cmpd); qsort(vp, (size_t)ok, sizeof *vp, cli__cmpd); qsort(ew, (size_t)ok, sizeof *ew, cli__cmpd);
     /* figure */
     {
@@ -230,6 +240,7 @@ int cli_ppc(int argc, char **argv) {
             "  \"observed\": {\"fwhm_kms\": %.6g, \"v_peak_kms\": %.6g, \"ew\": %.6g, \"peak\": %.6g},\n"
             "  \"predicted\": {\"fwhm_kms\": [%.6g, %.6g, %.6g], \"v_peak_kms\": [%.6g, %.6g, %.6g], \"ew\": [%.6g, %.6g, %.6g]},\n"
             "  \"predicted_quantiles\": \"16, 50, 84 percent of the noise-free forward models\",\n"
+            "  \"stats_window_kms\": [%.6g, %.6g],\n"
             "  \"ew_unit\": \"%s\",\n  \"figure\": \"%s\",\n"
             "  \"arrays\": \"per model pixel: median = the noise-free predictive median, residual = (x - median)/sigma (null: masked)\",\n"
             "  \"median\": [",
@@ -237,6 +248,7 @@ int cli_ppc(int argc, char **argv) {
             ngood > nline ? (chi2 - chi2l) / (ngood - nline) : 0.0,
             so.fwhm, so.v_peak, so.ew, so.peak, cli__q(fw, ok, 0.16), cli__q(fw, ok, 0.5), cli__q(fw, ok, 0.84), cli__q(vp, ok, 0.16),
             cli__q(vp, ok, 0.5), cli__q(vp, ok, 0.84), cli__q(ew, ok, 0.16), cli__q(ew, ok, 0.5), cli__q(ew, ok, 0.84),
+            sv_lo, sv_lo + (k1 - k0) * om.dv,
             base == 1.0 ? "Angstrom (emission > 0)" : "integral of the shape-normalised line (1 by construction)", out);
         for (k = 0; k < L && jl > 0 && (size_t)jl < jcap - 64; k++)
             jl += snprintf(js + jl, jcap - (size_t)jl, "%s%.7g", k ? ", " : "", med_clean[k]);
