@@ -18,7 +18,7 @@
 # normalises the file (so no continuum level/slope nuisances are needed).
 # The grids reach 320 km/s so that these windows hold ~170 km/s of
 # continuum a side: narrower windows (150..192 km/s) land on a few deep
-# photospheric lines of CVSO 109 and put its continuum 8% low.
+# photospheric lines of CVSO 109 and put its continuum ~9% low (4% here).
 # Steps per model: 1. simulate; 2. train; 3. SBC on the held-out split
 # (nuisances on); 3b. SBC through the observe path (inject_sbc: injected
 # air-wavelength text files, 0.8 km/s pixels for echelle, 9.52 for
