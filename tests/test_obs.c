@@ -719,6 +719,39 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("posterior --model @/model.ppd --x @/Xo.npy -n 200 --out @/S.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("ppc --model @/model.ppd --x @/Xo.npy --samples @/S.npy -n 20 --out @/ppc.svg", dir, 1) == 0);
     PT_CHECK(t, obs_exists(dir, "ppc.svg") && obs_exists(dir, "ppc.json"));
+    {   /* ppc.json: the per-pixel median and residuals; chi2 = the sum of the squared residuals */
+        void *d = NULL;
+        size_t dn = 0;
+        ppd_err e;
+        int nm = 0, nr = 0;
+        double chi2 = -1, sum = 0;
+        snprintf(p, sizeof p, "%s/ppc.json", dir);
+        if (PT_OK(t, ppd_io_read_file(p, &d, &dn, NULL, &e))) {
+            char *js = (char *)realloc(d, dn + 1);
+            const char *q;
+            if (js) {
+                js[dn] = 0;
+                PT_OK(t, ppd_io_json_nums(js, "median", NULL, 0, &nm, &e));
+                q = ppd_io_json_find(js, "chi2");
+                if (q) chi2 = strtod(q, NULL);
+                q = ppd_io_json_find(js, "residual");
+                if (q && *q == '[') {
+                    for (q++; *q && *q != ']';) {
+                        char *end;
+                        double v;
+                        while (*q == ' ' || *q == ',') q++;
+                        if (!strncmp(q, "null", 4)) { q += 4; nr++; continue; }
+                        v = strtod(q, &end);
+                        if (end == q) break;
+                        sum += v * v; nr++; q = end;
+                    }
+                }
+                PT_CHECK(t, nm == 150 && nr == 150 && ppd_io_json_find(js, "chi2_per_continuum_pixel") != NULL);
+                PT_NEAR(t, sum, chi2, 1e-3, 0);
+                free(js);
+            } else free(d);
+        }
+    }
     /* map forward-models its MAP (9 + the dv_sys nuisance) through the
        observation model: 150 pixels of the -150:150:2 grid, continuum 1
        far from the line */
@@ -741,6 +774,17 @@ static void test_cli(pt *t) {
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --out @/X5.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("posterior --model @/model5.ppd --x @/X5.npy -n 5 --out @/S5.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/model5.ppd --lsf-sigma 3 --continuum -150:-110,110:150 --out @/X5w.npy", dir, 1) == 0);
+    /* X-shooter-like 0.2 A (9.5 km/s) pixels: refused on the 1.5 km/s grid
+       (in the table below), taken by a model on 10 km/s pixels */
+    PT_CHECK(t, obs_run("simulate -n 2 --seed 2 --bins 1600 --vmax 400 --rays 16 --nr 32 --lsf-R 11000:18400 --grid -320:320:10 "
+                        "--snr 5:200 --rv -15:15 --veil 0:2 --cont-fit 150 --out @/gxs", dir, 1) == 0);
+    PT_CHECK(t, obs_run("observe --in @/coarse.txt --grid @/gxs --R 18400 --out @/Xxs.npy", dir, 1) == 0);
+    {
+        ppd_array a;
+        ppd_err e;
+        snprintf(p, sizeof p, "%s/Xxs.npy", dir);
+        if (PT_OK(t, ppd_npy_load(p, &a, NULL, &e))) { PT_CHECK(t, a.ndim == 1 && a.shape[0] == 64); ppd_array_free(&a, NULL); }
+    }
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g3 --out @/Xgrid.npy", dir, 1) == 0);
     PT_CHECK(t, obs_run("observe --in @/good.txt --grid @/g --R 20000 --out @/Xlsf.npy", dir, 1) == 0);
     remove(strcat(strcpy(p, dir), "/ppc.svg")); remove(strcat(strcpy(p, dir), "/ppc.json"));
