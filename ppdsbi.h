@@ -1315,8 +1315,10 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 #define PPD_MODEL_PHYSICS_ID "ppdsbi-oi-wind-2"
 /* Rebuild the exact forward model of a dataset from its meta.json text (the
    "physics" object written by ppd_model_meta_json). Refuses with
-   INVALID_ARG naming the problem when the object or any constant is missing,
-   or when physics_id is not PPD_MODEL_PHYSICS_ID. */
+   INVALID_ARG naming the problem when the object or any constant is missing
+   (except flow_work: absent means LOCAL, what datasets without the key were
+   made with; present, it must be a number), or when physics_id is not
+   PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
 PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *md, ppd_err *err);
@@ -6405,8 +6407,10 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
     if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
-    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL)   /* the work that holds the expanding wind at T_wind */
-        r->h_comp += (1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * fabs(s->dlnrho_dt);
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL) {   /* the work that holds the wind at T_wind: */
+        double iso = -(1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * s->dlnrho_dt;   /* heats where it expands, */
+        if (iso >= 0) r->h_comp += iso; else r->c_adiab -= iso;                   /* cools where compressed */
+    }
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }
@@ -7906,8 +7910,9 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
+    v[NK - 1] = PPD_FLOW_WORK_LOCAL;   /* flow_work, the last key, is absent from older datasets: they used LOCAL */
     for (k = 0; k < NK; k++)
-        if (!ppd__meta_num(b, e, dk[k], &v[k]))
+        if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k != NK - 1 || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
     if (v[4] != PPD_MODEL_TFLOOR_TREF)
@@ -8960,7 +8965,7 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
            inf->file_v_hi, inf->file_dv_line);
     PPD__J("  \"continuum_windows_kms\": [");
     if (rd->n_cont == 0) PPD__J("[-400, -150], [150, 400]");
-    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);
+    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%.17g, %.17g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);   /* exact: posterior compares them */
     PPD__J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
            inf->cont_level, inf->cont_slope, inf->cont_rms, inf->n_cont_pix);
     PPD__J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",
@@ -9843,7 +9848,7 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
     return 0;
 #else
     ppd__sgemm_plan(M, N, K, n_threads, 1, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
+    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL) + (n_threads > 1 ? PPD__GEMM_HDR_FLOATS : 0);
     return PPD__GEMM_HDR_FLOATS +
            (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
@@ -9892,7 +9897,11 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
     ppd__sgemm_plan(M, N, K, n_threads, adapt, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
+    /* a serial product leaves the header alone: one workspace serves every
+       product of an ad tape, and the split ones' measurements must survive */
+    if (chunks == 1)
+        return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc,
+                                 ws && n_threads > 1 ? ws + PPD__GEMM_HDR_FLOATS : ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
     if (!ws && per) {

@@ -299,8 +299,10 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
     if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
-    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL)   /* the work that holds the expanding wind at T_wind */
-        r->h_comp += (1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * fabs(s->dlnrho_dt);
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL) {   /* the work that holds the wind at T_wind: */
+        double iso = -(1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * s->dlnrho_dt;   /* heats where it expands, */
+        if (iso >= 0) r->h_comp += iso; else r->c_adiab -= iso;                   /* cools where compressed */
+    }
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }

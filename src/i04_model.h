@@ -660,8 +660,9 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
+    v[NK - 1] = PPD_FLOW_WORK_LOCAL;   /* flow_work, the last key, is absent from older datasets: they used LOCAL */
     for (k = 0; k < NK; k++)
-        if (!ppd__meta_num(b, e, dk[k], &v[k]))
+        if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k != NK - 1 || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
     if (v[4] != PPD_MODEL_TFLOOR_TREF)

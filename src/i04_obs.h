@@ -1014,7 +1014,7 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
            inf->file_v_hi, inf->file_dv_line);
     PPD__J("  \"continuum_windows_kms\": [");
     if (rd->n_cont == 0) PPD__J("[-400, -150], [150, 400]");
-    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);
+    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%.17g, %.17g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);   /* exact: posterior compares them */
     PPD__J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
            inf->cont_level, inf->cont_slope, inf->cont_rms, inf->n_cont_pix);
     PPD__J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",

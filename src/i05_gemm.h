@@ -792,7 +792,7 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
     return 0;
 #else
     ppd__sgemm_plan(M, N, K, n_threads, 1, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
+    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL) + (n_threads > 1 ? PPD__GEMM_HDR_FLOATS : 0);
     return PPD__GEMM_HDR_FLOATS +
            (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
@@ -841,7 +841,11 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
     ppd__sgemm_plan(M, N, K, n_threads, adapt, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
+    /* a serial product leaves the header alone: one workspace serves every
+       product of an ad tape, and the split ones' measurements must survive */
+    if (chunks == 1)
+        return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc,
+                                 ws && n_threads > 1 ? ws + PPD__GEMM_HDR_FLOATS : ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
     if (!ws && per) {

@@ -331,10 +331,12 @@ static void test_team_bits(pt *T) {
 }
 
 void test_gemm_team_choice(pt *T);   /* in test_impl.c, next to the implementation */
+void test_gemm_team_header(pt *T);
 
 const pt_case pt_suite_gemm[] = {
     { "team_bits", test_team_bits },
     { "team_choice", test_gemm_team_choice },
+    { "team_header", test_gemm_team_header },
     { "kernel_dispatch", test_kernel_dispatch },
     { "every_kernel", test_every_kernel },
     { "edge_paths_bitwise", test_edge_paths_bitwise },

@@ -492,6 +492,10 @@ static void test_thermal_adiabatic(pt *t) {
         s.T_wind = 9000.0;
         PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
         PT_NEAR(t, r.h_comp - r.c_adiab, 1.2 * LT_KB * 3000.0 * 2.0 * v / rr, 1e-12, 0.0);
+        s.dlnrho_dt = 2.0 * v / rr;   /* compressed: the same net term, now cooling */
+        PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
+        PT_NEAR(t, r.h_comp - r.c_adiab, -1.2 * LT_KB * 3000.0 * 2.0 * v / rr, 1e-12, 0.0);
+        s.dlnrho_dt = -2.0 * v / rr;
         d.flow_work = PPD_FLOW_WORK_NONE;
         PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r, NULL));
         PT_CHECK(t, r.h_comp == 0.0 && r.c_adiab == 0.0);

@@ -401,7 +401,18 @@ static void test_meta_rebuild(pt *t) {
     if (p) { p[1] = 'X'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "E_euv_exc") != NULL); p[1] = 'E'; }
     p = strstr(b1, "\"flow_work\"");
     PT_CHECK(t, p != NULL);
-    if (p) { p[1] = 'X'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "flow_work") != NULL); p[1] = 'f'; }
+    if (p) {   /* absent (a dataset from before the key): LOCAL, what those builds ran; present but not a number: refused */
+        char *q = strchr(p + 11, ':'), keep;
+        p[1] = 'X';
+        if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.flow_work == PPD_FLOW_WORK_LOCAL);
+        p[1] = 'f';
+        if (q) {
+            keep = q[2]; q[2] = 'x';
+            PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG);
+            PT_CHECK(t, strstr(e.msg, "flow_work") != NULL);
+            q[2] = keep;
+        }
+    }
     p = strstr(b1, PPD_MODEL_PHYSICS_ID);
     if (p) { p[0] = 'q'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "physics_id") != NULL); p[0] = 'p'; }
     PT_OK(t, ppd_model_from_meta_json(b1, &m2, NULL));
