@@ -30,8 +30,9 @@ all: ppdsbi.h build/ppdsbi
 
 # The examples are documentation that `make test` compiles.
 # analysis tools (tools/calib_sim.c: prior-predictive calibration table;
-# tools/degeneracy.c: how well the profile separates each parameter)
-ANALYSIS  := build/calib_sim build/degeneracy build/inject_sbc
+# tools/degeneracy.c: how well the profile separates each parameter;
+# tools/calib_defaults.c: held-out SBC of flow options, docs/calibration.md)
+ANALYSIS  := build/calib_sim build/degeneracy build/inject_sbc build/calib_defaults
 examples: $(EXAMPLES) build/embed $(ANALYSIS)
 
 ppdsbi.h: $(SRC_PARTS) tools/amalgamate.sh
@@ -157,10 +158,11 @@ paper: all
 	./build/ppdsbi demo --paper --out paper-out
 
 # The observed [O I] spectra (../shared/observed, not in the repository):
-# a noisy observational training set, SBC with the nuisances on, then
-# observe -> posterior -> ppc for every spectrum (~30 min on 2 cores).
+# two noisy observational training sets (echelle and X-shooter grids), SBC
+# with the nuisances on (held out and through observe), then
+# observe -> posterior -> ppc for every spectrum (see examples/fit_observed.sh).
 OBSERVED ?= ../shared/observed/oi6300_spectra
-observed: all
+observed: all build/inject_sbc
 	./examples/fit_observed.sh $(OBSERVED) observed-out
 
 clean:

@@ -736,7 +736,17 @@ PPD_API double ppd_lambert_w(int branch, double x);
      and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
      field line (the ray's s; rho and v_p from the wind table). The
      advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
-     is local.
+     is local. desc.flow_work chooses this term (ppd_flow_work): LOCAL (the
+     default) as above; ISOTHERMAL adds the heating that the isothermal wind
+     dynamics assumes, (1.1 + x_e) k T_wind (-D ln rho/Dt) with T_wind =
+     T_ref (0.1 au/R0), so the net flow term is (1.1 + x_e) k (T_wind - T)
+     (-D ln rho/Dt) and vanishes at the wind's own T; NONE drops it (a static
+     balance, as a Cloudy post-processing of the wind). With LOCAL, P dV is
+     the main sink of the neutral gas's X-ray and FUV heating (2000 prior
+     draws, medians: 81% of that heating, against 4% re-emitted in 6300; of
+     all cooling P dV is 21%, the O I lines 3%, hydrogen, mostly in the
+     EUV-heated skin, 74%): the fast, tenuous wind stays at a few 100 K and
+     the 6300 comes from the innermost field lines (R0 < 1.5 R_in).
    Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
    skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
    Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
@@ -796,7 +806,8 @@ PPD_API double ppd_lambert_w(int branch, double x);
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
+     flow_work PPD_FLOW_WORK_LOCAL
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -840,8 +851,17 @@ typedef struct ppd_line_desc {
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
+    int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     ppd_allocator allocator;
 } ppd_line_desc;
+
+/* The P dV work of the expanding wind in the thermal balance (THERMAL BALANCE). */
+typedef enum ppd_flow_work {
+    PPD_FLOW_WORK_LOCAL = 0,      /* cooling (1.1 + x_e) k T (-D ln rho/Dt) of the local flow */
+    PPD_FLOW_WORK_ISOTHERMAL = 1, /* plus the heating that keeps the isothermal wind at its own T_wind:
+                                     net (1.1 + x_e) k (T_wind - T)(-D ln rho/Dt) */
+    PPD_FLOW_WORK_NONE = 2        /* static balance (no flow term), as a Cloudy post-processing */
+} ppd_flow_work;
 
 /* Fill the zero fields of *d with the defaults above; INVALID_ARG names a bad field. */
 PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err);
@@ -888,6 +908,7 @@ typedef struct ppd_thermal_state {
     double euv_ion;      /* EUV photoionisations per H nucleus per s */
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+    double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -921,6 +942,9 @@ typedef struct ppd_line_result {
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
+    ppd_thermal_rates budget;     /* thermal balance: every term summed over the solved cells of the upper
+                                     hemisphere, erg s^-1 (n_H V x the per-H rate; zero with the prescribed law) */
+    double xray_absorbed;         /* thermal balance: X-ray power absorbed by those cells, erg s^-1 */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are
@@ -974,8 +998,9 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
                                 double *N, ppd_err *err);
 
 /* One ray with the thermal balance: like ppd_line_ray, but T_launch[i] (K)
-   is the launch temperature that selects the branch, dlnrho_dt[i] (s^-1)
-   the flow's compression rate, and T[i] is written (the equilibrium). */
+   is the launch temperature that selects the branch (and the wind's own
+   T_wind for PPD_FLOW_WORK_ISOTHERMAL), dlnrho_dt[i] (s^-1) the flow's
+   compression rate, and T[i] is written (the equilibrium). */
 PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                         const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
                                         double *x, double *ne, double *fO0, double *N, ppd_err *err);
@@ -1046,7 +1071,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
    CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
-   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   the 2000-draw runs of both laws and of each flow_work, seed 1). Observed LVC targets: Simon et
    al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
    consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
    blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
@@ -1077,10 +1102,18 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
    log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
    Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
-   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
-   base of the inner lines, so 52% of profiles are double-peaked (observed
-   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
-   inc > 30 deg; the H II skin lacks metal-line cooling.
+   draws below 1e-6 L_sun); the 6300 comes from a ring at the inner rim
+   (L-weighted R_K/R_in median 1.5, p90/p10 2.7), so 52% of profiles are
+   double-peaked (observed LVCs mostly single-peaked) and FWHM > 150 km/s
+   for 22%, mostly at inc > 30 deg. Cause (heating/cooling budget,
+   sim_info.budget): the P dV work of the expanding flow takes a median 81%
+   of the neutral gas's X-ray + FUV heating (6300 re-emits 4%), so the fast
+   tenuous wind is a few 100 K, and the rim's column (~1e22 cm^-2) shields
+   the base of the outer lines. line.flow_work changes the P dV term:
+   ISOTHERMAL (the isothermal wind's implied heating) 97% / 80% / 86% inside
+   (L_6300 / 5577/6300 / FWHM), 46% double-peaked; NONE (static balance)
+   100% / 23% / 99.7%, 11.8% double-peaked. The H II skin lacks metal-line
+   cooling.
    Prescribed law (PPD_TEMP_PRESCRIBED, the default): T =
    clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
    n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
@@ -1201,6 +1234,9 @@ typedef struct ppd_sim_info {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
+    ppd_thermal_rates budget;     /* thermal balance: heating and cooling terms of the wind, erg s^-1, upper
+                                     hemisphere (ppd_line_result.budget; zero with the prescribed law) */
+    double xray_absorbed;         /* X-ray power those cells absorb, erg s^-1 */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of
@@ -1279,8 +1315,10 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 #define PPD_MODEL_PHYSICS_ID "ppdsbi-oi-wind-2"
 /* Rebuild the exact forward model of a dataset from its meta.json text (the
    "physics" object written by ppd_model_meta_json). Refuses with
-   INVALID_ARG naming the problem when the object or any constant is missing,
-   or when physics_id is not PPD_MODEL_PHYSICS_ID. */
+   INVALID_ARG naming the problem when the object or any constant is missing
+   (except flow_work: absent means LOCAL, what datasets without the key were
+   made with; present, it must be a number), or when physics_id is not
+   PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
 PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *md, ppd_err *err);
@@ -1310,7 +1348,15 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         from a user's error array (also in continuum units);
      6. shape = 1: y -> (y - 1) / (sum_k (y_k - 1) dv), the profile per km/s
         of unit integrated line flux, so that cont and veiling drop out
-        (they are then not drawn).
+        (they are then not drawn);
+     7. or cont_fit = 1: y is divided by a linear continuum a + b v fitted to
+        its own pixels with |v| >= cont_fit_v (default 150 km/s) by the same
+        clipped least squares ppd_obs_reduce applies to an observed file
+        (ppd_obs_observe then fits the same velocity windows). The network
+        so sees what observe leaves: the line over a continuum of 1 carrying
+        the noise of the continuum fit and whatever line flux falls in the
+        windows. A continuum level and slope are divided out exactly, so
+        they are not nuisances here (cont and slope must be left 0).
    The noise uses the rng the batch driver hands the simulator, so every
    row is a deterministic function of (seed, row). Nuisances (those with
    lo < hi) are appended to theta after the 9 physical parameters in the
@@ -1358,6 +1404,8 @@ typedef struct ppd_obs_desc {
     double slope_lo, slope_hi;         /* continuum slope, fraction per 100 km/s */
     double veil_lo, veil_hi;           /* veiling r >= 0 */
     int shape;                         /* 1: normalise by the integrated line flux */
+    int cont_fit;                      /* 1: divide by a continuum fitted where |v| >= cont_fit_v, as observe does */
+    double cont_fit_v;                 /* km/s; 0 -> 150 (needs >= 8 pixels of the grid beyond it, both sides) */
 } ppd_obs_desc;
 
 /* 1 when any field of d is set (0 for NULL or the zero desc). */
@@ -1378,7 +1426,9 @@ enum { PPD_OBS_NUIS_SIGMA = 0, PPD_OBS_NUIS_R, PPD_OBS_NUIS_RV, PPD_OBS_NUIS_CON
 
 /* Build the physical model from md and the observation model from od (NULL
    or zero = off). Errors (INVALID_ARG, naming the field): ranges with
-   lo > hi, sigma/R/SNR <= 0 where set, veiling < 0, a grid outside the
+   lo > hi, sigma/R/SNR <= 0 where set, veiling < 0, cont_fit with cont,
+   slope or shape, or with fewer than 8 pixels beyond +-cont_fit_v on
+   either side of the grid, a grid outside the
    model's (the model must cover [v_lo - max|dv_sys|, v_hi + max|dv_sys|]
    plus 4 LSF sigma), pixels finer than the model's bins, n_sigma_pix not
    equal to the pixel count or a sigma_pix entry <= 0 / non-finite. */
@@ -1551,6 +1601,11 @@ typedef struct ppd_obs_observe_desc {
 PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
                                    float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                    char **report, size_t *report_len, ppd_err *err);
+/* The continuum windows a model's spectra were normalised in (cont_fit):
+   [v_lo, -cont_fit_v] and [cont_fit_v, v_hi] of its grid into rd->cont_lo/hi
+   (rd->n_cont = 2); returns 0 and leaves rd alone for other models.
+   ppd_obs_observe applies them when the caller gives no windows. */
+PPD_API int ppd_obs_model_cont_windows(const ppd_obs_model *om, ppd_obs_reduce_desc *rd);
 /* The report's path beside X.npy: "X.npy" -> "X.json", else path + ".json". */
 PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err);
 /* Write x (n_pix floats) to xpath (.npy) and the report beside it
@@ -1584,10 +1639,13 @@ PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, co
    bits can differ; pass PPD_GEMM_PORTABLE to ppd_sgemm_kernel_mt_ws (or
    build with PPD_NO_SIMD) to get the portable results on any machine.
    Results are thus identical per machine + kernel, at any thread count.
-   Threads: only problems of >= 64 MFLOP are split (>= 32 MFLOP a thread);
-   smaller ones run serially whatever n_threads says, because a fork/join
-   per small GEMM loses to one core when the other is busy. Parallelise
-   over independent work items (samples, batch rows) around such calls.
+   Threads: without a workspace only problems of >= 64 MFLOP are split
+   (>= 32 MFLOP a thread); smaller ones run serially whatever n_threads
+   says, because a fork/join per small GEMM loses to one core when the
+   other is busy. With a workspace (ppd_sgemm_mt_ws) problems from 8 MFLOP
+   on are split, and the team (1 or n) is the one measured faster for that
+   shape. Parallelise over independent work items (samples, batch rows)
+   around smaller calls.
    Measured in tools/bench_gemm.c against OpenBLAS (see docs/perf.md).
 
    Example (y = x W^T, nn.Linear layout, x (N,K), W (M,K), y (N,M)):
@@ -1599,7 +1657,7 @@ PPD_API ppd_status ppd_sgemm(int trans_a, int trans_b, int M, int N, int K,
 /* Same, splitting the work over n_threads (OpenMP; fixed chunks). Each C
    element is summed in the same order for any split, so the result is
    bitwise identical for every thread count. n_threads <= 1 or a problem
-   below 64 MFLOP: serial. */
+   below 64 MFLOP (8 MFLOP with a workspace): serial. */
 PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
                                 float alpha, const float *A, int lda,
                                 const float *B, int ldb,
@@ -1611,7 +1669,9 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
    workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
    threads, the first floats of ws also keep how fast 1 and n threads ran
-   it: pass the same ws call after call and the team follows the machine
+   it (for each of the last 8 shapes split; a team's first run, which pays
+   the thread pool's start-up, is not counted): pass the same ws call after
+   call and the team follows the machine
    (1 thread when the other cores are busy, n when they are free; the
    other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);
@@ -2580,6 +2640,16 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_a
    prior_transform = -1 trains on raw theta instead (the earlier layout);
    truncate = 1 then rejects samples outside the box (the rejection sampler
    of the sbi package; log_prob -inf outside, not renormalised).
+   Ensembles (n_flows = K > 1): K flows, each initialised and split into
+   train/validation rows by its own seed (derived from desc.seed; member 0
+   is the single flow of K = 1), trained on the same contexts, and mixed with
+   equal weights (Lakshminarayanan et al. 2017; Hermans et al. 2022 on
+   ensembles against NPE over-confidence): q = (1/K) sum_k q_k. Sampling
+   draws each sample's member from the rng; log_prob, MAP, SBC use the
+   mixture. The members train in parallel, one per thread, each
+   single-threaded, in lockstep epochs (the checkpoint holds all K
+   trainers), so the result does not depend on n_threads. With truncate = 1
+   each member is truncated by itself. Not with an embedding net.
    MAP: the best of n posterior samples by log q (the paper's
    method), optionally refined by projected gradient ascent on log q.
    SBC: ppd_sbi_sbc samples every test case, ranks the truth and feeds the
@@ -2608,7 +2678,8 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_a
      flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
-     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net.     */
+     ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net
+     n_flows 0 -> PPD_SBI_DEFAULT_FLOWS (1 with an embedding net), at most PPD_SBI_MAX_FLOWS.     */
 
 typedef struct ppd_dataset {
     int n, d, l;
@@ -2617,6 +2688,8 @@ typedef struct ppd_dataset {
 } ppd_dataset;
 
 #define PPD_SBI_NAME 48
+#define PPD_SBI_DEFAULT_FLOWS 1     /* ensemble size when n_flows = 0 (docs/calibration.md) */
+#define PPD_SBI_MAX_FLOWS 64
 
 typedef struct ppd_sbi_desc {
     int   no_encoder;            /* 1: flow context = x */
@@ -2642,9 +2715,10 @@ typedef struct ppd_sbi_desc {
     ppd_logger logger;
     /* Checkpoint/resume: with `checkpoint` set, the whole training state
        (encoder trainer during stage 0; trained encoder + flow trainer during
-       stage 1) is written atomically after every epoch as a "CKPT" blob.
-       resume = 1 continues from it (if it exists) bit-for-bit as if never
-       interrupted; it must come from the same data and desc. stop_after_epochs
+       stage 1; all K flow trainers of an ensemble) is written atomically
+       after every epoch as a "CKPT" blob. resume = 1 continues from it (if
+       it exists) bit-for-bit as if never interrupted; it must come from the
+       same data and desc (a different encoder flag or K is refused). stop_after_epochs
        > 0 stops after that many epochs of this call (encoder + flow) with
        PPD_ERR_MAX_STEPS, leaving the checkpoint (tests; a kill does the same). */
     const char *checkpoint;
@@ -2654,6 +2728,7 @@ typedef struct ppd_sbi_desc {
        (>>emb) trained jointly with the flow, instead of the encoder (n_in
        set here, n_out 0 -> 2 D; checkpoints as stage 2; no ctx_noise, flow_rows) */
     ppd_emb_desc embed;
+    int   n_flows;               /* ensemble size K; 0 -> PPD_SBI_DEFAULT_FLOWS */
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -2680,12 +2755,17 @@ typedef struct ppd_sbi_model {
     ppd_allocator allocator;
     int has_embed;               /* the context is emb(x) (then c = emb.d.n_out) */
     ppd_emb emb;
+    int n_flows;                 /* ensemble size K (0 read as 1): flow, then ens[0 .. K-2] */
+    ppd_flow *ens;               /* (n_flows - 1) further members, or NULL */
 } ppd_sbi_model;
 
 PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const ppd_sbi_desc *desc,
                                  ppd_sbi_report *rep, ppd_err *err);
 PPD_API void       ppd_sbi_destroy(ppd_sbi_model *m);
-/* Model file: ppd_io_save_blob kind "MODL" over ppd_sbi_serialize. */
+/* Model file: ppd_io_save_blob kind "MODL" over ppd_sbi_serialize, written
+   as the oldest format version that holds the model: 1 (one flow), 2 (an
+   embedding net), 3 (an ensemble of K > 1 flows, all K stored); every
+   version up to 3 loads, a newer one is refused with PPD_ERR_VERSION. */
 PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b);
 PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_allocator *a, ppd_err *err);
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err);
@@ -2770,6 +2850,136 @@ struct ppd_sbc;
 PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
                                const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
                                ppd_err *err);
+
+/* =========================================================================
+   >>seq  sequential inference for one observation: truncated SNPE
+   =========================================================================
+   Truncated sequential NPE (Deistler, Goncalves & Macke 2022, TSNPE): for
+   one observed x_o, round 1 is the amortised NPE of >>sbi on prior draws;
+   every later round draws its simulations from the prior truncated to the
+   current posterior's highest-probability region and retrains the whole
+   pipeline (ppd_sbi_train, from scratch) on ALL simulations so far with the
+   ordinary NPE loss. That loss stays valid because every proposal is the
+   prior times an indicator that is 1 on the posterior's support: the mixture
+   of the rounds' proposals is proportional to the prior there, so the
+   optimum of the loss is still p(theta | x_o) (no importance weights, no
+   leakage correction as in APT/SNPE-C).
+
+   The truncation region of a round (ppd_seq_region) is the intersection of
+     - the (1 - eps) HPR of q(theta | x_o): log q >= the eps-quantile of
+       log q over n_samples posterior samples (eps 1e-4 as the paper);
+     - the prior's support box (desc.sbi.lo/hi);
+     - a whitened box around those samples: theta = mu + L u with mu, L L^T
+       their mean and covariance, |u_j| <= (1 + margin) max |u_j| over the
+       samples. It removes at most ~1/n_samples of q's mass from the HPR
+       and is what makes the box sampler below possible.
+   Sampling the truncated prior, per row (each row its own rng stream, so
+   results do not depend on threads):
+     PPD_SEQ_PRIOR  rejection from the prior: draw from desc.prior, keep
+                    when inside the region. Exact; acceptance = the prior
+                    mass of the region, tiny when the posterior is narrow.
+     PPD_SEQ_BOX    uniform draws in the whitened box, kept when inside the
+                    region and then with probability exp(log p - lp_max),
+                    lp_max = the largest log prior over the posterior
+                    samples (draws above it are kept and counted in
+                    bound_exceeded). Needs the prior's density
+                    (desc.prior_log_prob). Exact for a flat prior; for a
+                    smooth prior on a small region the bound's slack is tiny.
+     PPD_SEQ_AUTO   (default) the one with the higher acceptance in a pilot
+                    of 4096 candidates each (PRIOR when no density is given).
+   A row whose candidate budget runs out is a failed draw; the batch driver
+   redraws it (at most 100 times), then fails with NO_SOLUTION.
+
+   Example (the built-in simulator with Gaussian noise folded into sim):
+     ppd_seq_desc sq; ppd_sbi_model m; ppd_seq_report rep;
+     memset(&sq, 0, sizeof sq);
+     sq.sbi = sd;                         (the >>sbi desc of every round, with lo/hi)
+     sq.sim = my_noisy_sim; sq.sim_user_per_thread = works; sq.d = 9; sq.l = 1000;
+     sq.n_rounds = 3; sq.n_per_round = 1000; sq.seed = 7; sq.n_threads = 2;
+     ppd_seq_train(&m, x_obs, &sq, NULL, NULL, &rep, &err);
+
+   Defaults (ppd_seq_desc, zero fields)
+     n_rounds 0 -> 3 (< 0 is an error)  n_per_round required (>= 100)  n_first 0 -> n_per_round
+     init_theta / init_x NULL -> round 1 simulated from the prior
+     eps 0 -> 1e-4   n_samples 0 -> 20000   margin 0 -> 0.25   sampler 0 -> AUTO
+     max_candidates 0 -> 1e6 per draw   prior NULL -> the paper prior (d = 9),
+     prior_log_prob NULL -> ppd_prior_log_prob with the default prior, else none
+     seed 0   n_threads 0 -> 1 (simulation and region sampling; training uses sbi.n_threads). */
+
+/* log prior density of theta[0..d) (-inf or non-OK outside the support) */
+typedef ppd_status (*ppd_prior_log_prob_fn)(void *user, const double *theta, int d, double *lp);
+
+typedef enum ppd_seq_sampler { PPD_SEQ_AUTO = 0, PPD_SEQ_PRIOR = 1, PPD_SEQ_BOX = 2 } ppd_seq_sampler;
+
+#define PPD_SEQ_MAX_ROUNDS 32
+
+typedef struct ppd_seq_desc {
+    ppd_sbi_desc sbi;                 /* every round's training (networks, prior box lo/hi, seed) */
+    ppd_simulator_fn sim;             /* required: theta -> x (noise included) */
+    void *sim_user;
+    void *const *sim_user_per_thread; /* as ppd_batch_desc */
+    int d, l;                         /* theta and x lengths (required) */
+    ppd_prior_fn prior;               /* NULL -> ppd_prior_fn_default (d = 9) */
+    void *prior_user;
+    ppd_prior_log_prob_fn prior_log_prob;   /* the box sampler's density (see the defaults) */
+    void *prior_lp_user;
+    int n_rounds;
+    long n_per_round, n_first;
+    const float *init_theta, *init_x; /* (n_first, d), (n_first, l): round 1 given, not simulated */
+    double eps;
+    int n_samples;                    /* posterior samples per region */
+    double margin;
+    ppd_seq_sampler sampler;
+    long max_candidates;
+    uint64_t seed;                    /* row i (over all rounds) simulates from stream (seed, i) */
+    int n_threads;
+    ppd_logger logger;                /* messages per round, progress "tsnpe" (rounds) and "simulate" */
+} ppd_seq_desc;
+
+typedef struct ppd_seq_round {
+    long n_new, n_total;              /* simulations drawn this round / trained on */
+    int sampler;                      /* ppd_seq_sampler used (0 for round 1: the prior) */
+    double threshold;                 /* log q threshold of the region that drew this round */
+    double acceptance;                /* accepted / candidates of this round's draws */
+    double prior_mass;                /* pilot estimate of the region's prior mass (NaN: not measured) */
+    long bound_exceeded;              /* box sampler: draws with log p above lp_max */
+    double val_logq;                  /* best validation log q of the round's flow */
+} ppd_seq_round;
+
+typedef struct ppd_seq_report {
+    int n_rounds;
+    long n_total;
+    ppd_seq_round round[PPD_SEQ_MAX_ROUNDS];
+} ppd_seq_report;
+
+/* TSNPE for one observation x_o (desc.l floats): trains *m (destroy with
+   ppd_sbi_destroy). theta_out / x_out (may be NULL) get all simulations
+   (n_total = n_first + (n_rounds - 1) n_per_round rows), in row order.
+   Errors: INVALID_ARG (rounds, budgets, sizes, missing sim), NOT_FINITE
+   (x_o), SHAPE (default prior with d != 9), the >>sbi and batch errors. */
+PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd_seq_desc *desc,
+                                 float *theta_out, float *x_out, ppd_seq_report *rep, ppd_err *err);
+
+/* The truncation region of model m at x_o (see above); borrows m, which
+   must outlive it. */
+typedef struct ppd_seq_region {
+    const ppd_sbi_model *m;
+    int d;
+    float *ctx;                       /* (m->c) context of x_o */
+    double thr;                       /* log q threshold */
+    double *mu, *L, *half;            /* whitened box: mu (d), L (d x d lower), half-widths (d) */
+    double lp_max;                    /* box sampler bound (NaN without a density) */
+    double box_log_vol;               /* log volume of the whitened box */
+    ppd_allocator allocator;
+} ppd_seq_region;
+PPD_API ppd_status ppd_seq_region_init(ppd_seq_region *g, const ppd_sbi_model *m, const float *x_obs, double eps,
+                                       int n_samples, double margin, ppd_prior_log_prob_fn prior_lp, void *lp_user,
+                                       ppd_rng *rng, int n_threads, ppd_err *err);
+/* in[i] = 1 iff theta row i lies in the region; lq (may be NULL) gets log q
+   for rows inside the support and the whitened box (-inf for the others). */
+PPD_API ppd_status ppd_seq_region_contains(const ppd_seq_region *g, int n, const float *theta, int *in, float *lq,
+                                           int n_threads, ppd_err *err);
+PPD_API void       ppd_seq_region_destroy(ppd_seq_region *g);
 
 /* =========================================================================
    >>sbc  calibration: SBC ranks, uniformity tests, expected coverage, TARP
@@ -6200,7 +6410,12 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     (void)np;
     /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL) {   /* the work that holds the wind at T_wind: */
+        double iso = -(1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * s->dlnrho_dt;   /* heats where it expands, */
+        if (iso >= 0) r->h_comp += iso; else r->c_adiab -= iso;                   /* cools where compressed */
+    }
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }
@@ -6215,11 +6430,11 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
-                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
-                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
-                           s->euv_ion, s->G0, s->dlnrho_dt);
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
+                           "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
+                           s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind);
     ppd__line_rates_exact(s->T, rt);
     ppd__line_rates_exp(rt);
     ppd__therm_terms(&dd, s, rt, r);
@@ -6244,6 +6459,9 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
+                           d->flow_work);
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -6492,11 +6710,19 @@ typedef struct ppd__thcell {
     ppd__cellpar c;
     ppd_thermal_state s;
     double N, V, r2, y, slope, x, ne, xm, P, fO0;
+    ppd_thermal_rates r;          /* every term at the last evaluated T (the cell's solution) */
     int nev;
 } ppd__thcell;
+/* acc += c * every term of r (erg s^-1 per H -> erg s^-1 with c = n_H V) */
+static void ppd__therm_acc(ppd_thermal_rates *acc, const ppd_thermal_rates *r, double c) {
+    acc->h_xray += c * r->h_xray; acc->h_euv += c * r->h_euv; acc->h_pe += c * r->h_pe; acc->h_comp += c * r->h_comp;
+    acc->c_oi += c * r->c_oi; acc->c_oi6300 += c * r->c_oi6300; acc->c_oi63 += c * r->c_oi63; acc->c_cii += c * r->c_cii;
+    acc->c_lya += c * r->c_lya; acc->c_rec += c * r->c_rec; acc->c_cion += c * r->c_cion; acc->c_ff += c * r->c_ff;
+    acc->c_adiab += c * r->c_adiab; acc->heat += c * r->heat; acc->cool += c * r->cool;
+}
 static double ppd__line_th_eval(ppd__thcell *q, double u) {
     double T = exp(u), rt[PPD__R_N], z, phi, gam_h, ratio;
-    ppd_thermal_rates r;
+    ppd_thermal_rates *r = &q->r;
     ppd__line_tab_eval(q->w->tab, T, rt);
     q->c.ab = rt[PPD__R_AB];
     q->c.bh = rt[PPD__R_LBH];
@@ -6516,9 +6742,9 @@ static double ppd__line_th_eval(ppd__thcell *q, double u) {
     q->s.fO0 = q->fO0;
     q->s.fCp = q->c.gc > 0 ? q->c.gc / (q->c.gc + q->c.ac * q->ne) : 0.0;
     q->s.euv_ion = q->P / (q->V * q->c.nH);
-    ppd__therm_terms(&q->w->d, &q->s, rt, &r);
+    ppd__therm_terms(&q->w->d, &q->s, rt, r);
     q->nev++;
-    return log((r.heat + 1e-300) / (r.cool + 1e-300));
+    return log((r->heat + 1e-300) / (r->cool + 1e-300));
 }
 #define PPD__TH_FTOL 2e-3   /* |ln(heat/cool)| accepted as balanced */
 /* Illinois regula falsi on a bracket (fa, fb of opposite signs); returns the
@@ -6593,7 +6819,7 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
-                              double *x, double *ne, double *fO0, double *Nph) {
+                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -6622,6 +6848,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.FX = fx;
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        q.s.T_wind = Tl[i];
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;
@@ -6629,7 +6856,9 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         iprev = i;
         first = 0;
         uprev = u;
-        T[i] = q.s.T;
+        T[i] = q.s.T;   /* the last evaluated state, so q.r holds its terms */
+        if (acc) ppd__therm_acc(acc, &q.r, nH[i] * q.V);
+        if (xabs) *xabs += fx * nH[i] * q.V;
         x[i] = q.x;
         if (ne) ne[i] = q.ne;
         if (fO0) fO0[i] = q.fO0;
@@ -6660,7 +6889,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -6825,7 +7054,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         nwr++;
         if (src->thermal) {
             int k;
-            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+            ppd_thermal_rates acc;
+            double xa = 0.0;
+            memset(&acc, 0, sizeof acc);
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa);
+            ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
+            res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
         }
         else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
@@ -7349,6 +7583,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
         info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
+        info->budget = res.budget; info->xray_absorbed = res.xray_absorbed;
     }
     (void)dv;
     return PPD_OK;
@@ -7612,8 +7847,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
                l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
                l->no_instrument, l->no_thermal);
         PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
-               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g},\n",
-               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc);
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d},\n",
+               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc,
+               l->flow_work);
     }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
@@ -7661,7 +7897,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
                                       "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
-                                      "E_euv_exc" };
+                                      "E_euv_exc", "flow_work" };
     enum { NK = (int)(sizeof dk / sizeof dk[0]) };
     double v[NK];
     const char *b, *e, *p;
@@ -7679,8 +7915,9 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
+    v[NK - 1] = PPD_FLOW_WORK_LOCAL;   /* flow_work, the last key, is absent from older datasets: they used LOCAL */
     for (k = 0; k < NK; k++)
-        if (!ppd__meta_num(b, e, dk[k], &v[k]))
+        if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k != NK - 1 || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
     if (v[4] != PPD_MODEL_TFLOOR_TREF)
@@ -7704,7 +7941,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
     md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
-    md.line.E_euv_exc = v[30];
+    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31];
     *out = md;
     return PPD_OK;
 }
@@ -7725,7 +7962,44 @@ PPD_API int ppd_obs_active(const ppd_obs_desc *d) {
     return d->lsf_sigma_lo != 0 || d->lsf_sigma_hi != 0 || d->lsf_R_lo != 0 || d->lsf_R_hi != 0 || d->v_lo != 0 ||
            d->v_hi != 0 || d->dv != 0 || d->snr_lo != 0 || d->snr_hi != 0 || d->sigma_pix != NULL || d->n_sigma_pix != 0 ||
            d->rv_lo != 0 || d->rv_hi != 0 || d->cont_lo != 0 || d->cont_hi != 0 || d->slope_lo != 0 || d->slope_hi != 0 ||
-           d->veil_lo != 0 || d->veil_hi != 0 || d->shape != 0;
+           d->veil_lo != 0 || d->veil_hi != 0 || d->shape != 0 || d->cont_fit != 0 || d->cont_fit_v != 0;
+}
+
+/* Linear continuum a + b v by least squares over the n points (v, y, sig:
+   weights 1/sig^2, sig NULL: 1; use NULL: all, else those with use[i]) in 3
+   passes, each after the first leaving out points more than 3 rms from the
+   previous fit (photospheric and telluric lines); rms = 0 rejects nothing.
+   Returns the points of the last pass, or -1 when fewer than 8 or all at one
+   velocity. ppd_obs_reduce and the cont_fit simulation share it, so the
+   training spectra are normalised exactly as observed ones. */
+static int ppd__obs_contfit(const double *v, const double *y, const double *sig, const unsigned char *use, int n,
+                            double *a_out, double *b_out, double *rms_out) {
+    double a = 0.0, b = 0.0, rms = 0.0;
+    int it, i, ng = 0;
+    for (it = 0; it < 3; it++) {
+        double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, rr = 0.0;
+        int rn = 0;
+        for (i = 0, ng = 0; i < n; i++) {
+            double w;
+            if ((use && !use[i]) || (it > 0 && rms > 0 && fabs(y[i] - (a + b * v[i])) > 3.0 * rms)) continue;
+            w = sig ? 1.0 / (sig[i] * sig[i]) : 1.0;
+            S0 += w; S1 += w * v[i]; S2 += w * v[i] * v[i]; Sy += w * y[i]; Svy += w * v[i] * y[i];
+            ng++;
+        }
+        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) return -1;
+        {
+            double bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1), aa = (Sy - bb * S1) / S0;
+            for (i = 0; i < n; i++) {
+                double r;
+                if ((use && !use[i]) || (it > 0 && rms > 0 && fabs(y[i] - (a + b * v[i])) > 3.0 * rms)) continue;
+                r = y[i] - (aa + bb * v[i]); rr += r * r; rn++;
+            }
+            a = aa; b = bb;
+            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
+        }
+    }
+    *a_out = a; *b_out = b; *rms_out = rms;
+    return ng;
 }
 
 static ppd_status ppd__obs_range(const char *what, double lo, double hi, double min_lo, ppd_err *err) {
@@ -7797,6 +8071,16 @@ PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, c
     PPD__TRY(ppd__obs_range("cont", d->cont_lo, d->cont_hi, 1e-6, err));
     if (d->shape && (d->cont_lo != 1.0 || d->cont_hi != 1.0 || d->slope_lo != 0 || d->slope_hi != 0 || d->veil_lo != 0 || d->veil_hi != 0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: shape mode removes continuum, slope and veiling: leave them 0");
+    if (d->cont_fit_v != 0 && !d->cont_fit) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit_v given without cont_fit");
+    if (d->cont_fit) {
+        if (d->cont_fit != 1 || d->shape)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit = %d: want 0 or 1, and not with shape mode", d->cont_fit);
+        if (d->cont_lo != 1.0 || d->cont_hi != 1.0 || d->slope_lo != 0 || d->slope_hi != 0)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit divides a continuum level and slope out: leave cont and slope 0");
+        if (d->cont_fit_v == 0) d->cont_fit_v = 150.0;
+        if (!isfinite(d->cont_fit_v) || !(d->cont_fit_v > 0))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit_v = %g km/s, want > 0", d->cont_fit_v);
+    }
     if (d->rv_hi > d->rv_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_RV, "dv_sys", "km/s", d->rv_lo, d->rv_hi);
     if (d->cont_hi > d->cont_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_CONT, "cont", "continuum", d->cont_lo, d->cont_hi);
     if (d->slope_hi > d->slope_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_SLOPE, "slope", "per 100 km/s", d->slope_lo, d->slope_hi);
@@ -7816,6 +8100,16 @@ PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, c
         if (d->dv < dvm * (1.0 - 1e-9))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: pixels of %g km/s are finer than the model's bins (%g km/s)", d->dv, dvm);
         om->n_pix = (int)floor(np + 0.5); om->v_lo = d->v_lo; om->dv = d->dv;
+    }
+    if (d->cont_fit) {
+        int nl = 0, nr = 0;
+        for (k = 0; k < om->n_pix; k++) {
+            double v = ppd_obs_vpix(om, k);
+            nl += v <= -d->cont_fit_v; nr += v >= d->cont_fit_v;
+        }
+        if (nl < 8 || nr < 8)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit: %d and %d grid pixels beyond -%g and +%g km/s, want >= 8 each: "
+                               "widen the grid or lower cont_fit_v", nl, nr, d->cont_fit_v, d->cont_fit_v);
     }
     rvmax = PPD__MAX(fabs(d->rv_lo), fabs(d->rv_hi));
     if (om->v_lo - rvmax - 4.0 * sig_max < -vmax * (1 + 1e-12) ||
@@ -8004,6 +8298,28 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (clean) clean[k] = (float)yc;
         F += (yy - 1.0) * om->dv; Fc += (yc - 1.0) * om->dv; sF += s * s;
     }
+    if (d->cont_fit) {   /* observe's continuum fit: the windows' pixels packed into the free work arrays */
+        double *vv = w->conv, *yv = w->edges_in, *sv = w->edges_out, a, b, ac, bc, rr;
+        int nw = 0;
+        for (k = 0; k < np; k++) {
+            double v = ppd_obs_vpix(om, k);
+            if (fabs(v) < d->cont_fit_v) continue;
+            vv[nw] = v; yv[nw] = y[k]; sv[nw] = d->sigma_pix ? (double)d->sigma_pix[k] : 1.0; nw++;
+        }
+        if (ppd__obs_contfit(vv, yv, d->sigma_pix ? sv : NULL, NULL, nw, &a, &b, &rr) < 0 || !(a > 0))
+            return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: cont_fit: no positive continuum in the %d window pixels", nw);
+        ac = a; bc = b;
+        if (clean) {
+            for (k = 0, nw = 0; k < np; k++) if (fabs(ppd_obs_vpix(om, k)) >= d->cont_fit_v) yv[nw++] = clean[k];
+            if (ppd__obs_contfit(vv, yv, d->sigma_pix ? sv : NULL, NULL, nw, &ac, &bc, &rr) < 0 || !(ac > 0)) { ac = a; bc = b; }
+        }
+        for (k = 0; k < np; k++) {
+            double v = ppd_obs_vpix(om, k), c = a + b * v, cc = ac + bc * v;
+            if (!(c > 0) || !(cc > 0)) return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: cont_fit: continuum %g at pixel %d", c, k);
+            y[k] = (float)((double)y[k] / c);
+            if (clean) clean[k] = (float)((double)clean[k] / cc);
+        }
+    }
     if (d->shape) {
         sF = sqrt(sF) * om->dv;
         if (!(F > 3.0 * sF) || !(Fc > 0))
@@ -8094,7 +8410,10 @@ PPD_API ppd_status ppd_obs_meta_json(const ppd_obs_model *om, uint64_t seed, lon
     PPD__B("    \"snr\": [%.17g, %.17g], \"snr_prior\": \"log-uniform, per pixel, continuum units\",\n", d->snr_lo, d->snr_hi);
     PPD__B("    \"rv_kms\": [%.17g, %.17g], \"cont\": [%.17g, %.17g], \"slope_per_100kms\": [%.17g, %.17g], \"veil\": [%.17g, %.17g],\n",
            d->rv_lo, d->rv_hi, d->cont_lo, d->cont_hi, d->slope_lo, d->slope_hi, d->veil_lo, d->veil_hi);
-    PPD__B("    \"shape\": %d, \"forward\": \"y = cont (1 + slope v/100) (1 + (LSF*x - 1)(v - dv_sys)/(1 + veil)) + noise\",\n", d->shape);
+    PPD__B("    \"shape\": %d, \"cont_fit_kms\": %.17g, \"forward\": \"%s\",\n", d->shape, d->cont_fit ? d->cont_fit_v : 0.0,
+           d->cont_fit ? "y = [1 + (LSF*x - 1)(v - dv_sys)/(1 + veil) + noise] / (a + b v), a + b v fitted where |v| >= cont_fit_kms "
+                         "as ppdsbi observe fits the data (continuum level and slope divided out, not parameters)"
+                       : "y = cont (1 + slope v/100) (1 + (LSF*x - 1)(v - dv_sys)/(1 + veil)) + noise");
     PPD__B("    \"nuisances\": [");
     for (j = 0; j < om->n_nuis; j++) PPD__B("%s\"%s\"", j ? ", " : "", om->nuis_info[j].name);
     PPD__B("],\n    \"sigma_pix\": ");
@@ -8223,6 +8542,11 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     PPD__NEED(ppd__obs_jpair(blk, "slope_per_100kms", &a, &b), "slope_per_100kms"); od->slope_lo = a; od->slope_hi = b;
     PPD__NEED(ppd__obs_jpair(blk, "veil", &a, &b), "veil"); od->veil_lo = a; od->veil_hi = b;
     PPD__NEED(ppd__obs_jnum(blk, "shape", &v), "shape"); od->shape = (int)v;
+    {   /* optional: older files have no cont_fit_kms (= 0, no fit) */
+        int q = ppd__obs_jnum(blk, "cont_fit_kms", &v);
+        PPD__NEED(q >= 0 ? 1 : 0, "cont_fit_kms");
+        if (q == 1 && v != 0) { od->cont_fit = 1; od->cont_fit_v = v; }
+    }
 #undef PPD__NEED
     p = ppd_io_json_find(blk, "sigma_pix");
     if (p && *p == '[') {
@@ -8413,8 +8737,7 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     double lam0 = ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR), lo_line, hi_line, maxup, v_hi = v_lo + n_pix * dv;
     double *lv = NULL, *vc = NULL, *ve = NULL, *val = NULL, *var = NULL, *ov = NULL, *ovar = NULL, *tmp = NULL;
     unsigned char *bad = NULL, *obad = NULL, *inw = NULL;
-    double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, a, b, rms = 0.0, med_sig, sdiff;
-    int it;
+    double a, b, rms = 0.0, med_sig, sdiff;
     ppd_status st = PPD_OK;
     ppd_rng rng;
     if (!sp || !x || !sigma || !mask) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: NULL argument");
@@ -8504,33 +8827,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         for (q = 0; q < rd.n_cont; q++) if (vc[i] >= rd.cont_lo[q] && vc[i] <= rd.cont_hi[q]) in = 1;
         inw[i] = (unsigned char)(in && !bad[i]);
     }
-    a = b = 0.0;
-    for (it = 0; it < 3; it++) {
-        S0 = S1 = S2 = Sy = Svy = 0.0; ng = 0;
-        for (i = 0; i < n; i++) {
-            double w;
-            if (!inw[i] || (it > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
-            w = sp->has_err ? 1.0 / (var[i] * var[i]) : 1.0;
-            S0 += w; S1 += w * vc[i]; S2 += w * vc[i] * vc[i]; Sy += w * val[i]; Svy += w * vc[i] * val[i];
-            ng++;
-        }
-        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) {
-            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
-            goto done;
-        }
-        {
-            double aa, bb, rr = 0.0;
-            int rn = 0, was = it;
-            bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1);
-            aa = (Sy - bb * S1) / S0;
-            for (i = 0; i < n; i++) {
-                double r;
-                if (!inw[i] || (was > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
-                r = val[i] - (aa + bb * vc[i]); rr += r * r; rn++;
-            }
-            a = aa; b = bb;
-            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
-        }
+    for (i = 0; i < n; i++) tmp[i] = var[i];   /* the errors, as weights */
+    ng = ppd__obs_contfit(vc, val, sp->has_err ? tmp : NULL, inw, n, &a, &b, &rms);
+    if (ng < 0) {
+        for (i = 0, ng = 0; i < n; i++) ng += inw[i];
+        st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
+        goto done;
     }
     inf.n_cont_pix = ng;
     /* noise from first differences of neighbouring window pixels (robust MAD):
@@ -8668,7 +8970,7 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
            inf->file_v_hi, inf->file_dv_line);
     PPD__J("  \"continuum_windows_kms\": [");
     if (rd->n_cont == 0) PPD__J("[-400, -150], [150, 400]");
-    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);
+    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%.17g, %.17g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);   /* exact: posterior compares them */
     PPD__J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
            inf->cont_level, inf->cont_slope, inf->cont_rms, inf->n_cont_pix);
     PPD__J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",
@@ -8691,6 +8993,14 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
     return len;
 }
 
+PPD_API int ppd_obs_model_cont_windows(const ppd_obs_model *om, ppd_obs_reduce_desc *rd) {
+    if (!om || !rd || !om->active || !om->d.cont_fit) return 0;
+    rd->n_cont = 2;
+    rd->cont_lo[0] = om->v_lo; rd->cont_hi[0] = -om->d.cont_fit_v;
+    rd->cont_lo[1] = om->d.cont_fit_v; rd->cont_hi[1] = om->v_lo + om->n_pix * om->dv;
+    return 1;
+}
+
 PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
                                    float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                    char **report, size_t *report_len, ppd_err *err) {
@@ -8708,6 +9018,7 @@ PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_mod
                            "(one of them, or neither) and err_col >= 0", od->R, od->lsf_sigma, od->err_col);
     rd = od->reduce;
     rd.shape = om->active ? om->d.shape : 0;
+    if (rd.n_cont == 0) (void)ppd_obs_model_cont_windows(om, &rd);
     if ((st = ppd_obs_reduce(sp, &rd, om->n_pix, om->v_lo, om->dv, x, sigma, mask, &inf, err)) != PPD_OK) return st;
     if (info) *info = inf;
     if (inf.n_out_masked > om->n_pix / 2)
@@ -8915,6 +9226,19 @@ __attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *sr
     _mm256_storeu_ps(dst + 6 * dstride, _mm256_permute2f128_ps(u2, u6, 0x31));
     _mm256_storeu_ps(dst + 7 * dstride, _mm256_permute2f128_ps(u3, u7, 0x31));
 }
+/* Bp[s][p][0:NR] = src[p * ld + s NR + 0:NR] for the n / NR whole slivers of
+   an untransposed B (NR a multiple of 8): 8-float moves instead of the
+   scalar gather, which cost a tenth of a K = 5 product (im2col). */
+__attribute__((target("avx"))) static void ppd__sgemm_copy_slivers(const float *src, size_t ld, int kc, int n, int NR,
+                                                                  float *PPD_RESTRICT dst) {
+    int s, p, v;
+    for (s = 0; s < n; s += NR)
+        for (p = 0; p < kc; p++) {
+            const float *a = src + (size_t)p * ld + s;
+            float *d = dst + (size_t)s * kc + (size_t)p * NR;
+            for (v = 0; v < NR; v += 8) _mm256_storeu_ps(d + v, _mm256_loadu_ps(a + v));
+        }
+}
 #endif
 
 /* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
@@ -8942,6 +9266,12 @@ static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int 
                 for (; c < NR; c++) d[c] = 0.0f;
             }
         }
+        return;
+    }
+    if (!trans_b && avx) {   /* rows of B are the slivers' rows: whole slivers as vector copies */
+        int full = nc / NR * NR;
+        ppd__sgemm_copy_slivers(B + (size_t)p0 * ldb + j0, (size_t)ldb, kc, full, NR, Bp);
+        if (full < nc) ppd__sgemm_pack_a(1, B, ldb, j0 + full, nc - full, p0, kc, NR, Bp + (size_t)full * kc);
         return;
     }
 #else
@@ -9010,6 +9340,26 @@ static void ppd__sgemm_micro_c_half(PPD__MICRO_ARGS) {
     }
 PPD__SGEMM_ROW_X86(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
+/* The common tile of a training step (all mr x nr live, alpha 1, C
+   overwritten or accumulated) stored straight from the registers: the
+   general row path above costs a spill of the accumulators and per-row
+   tests, a third of a K = 9 tile's time. Same operations (acc * 1 is acc,
+   acc + C is C + acc), so the same bits. */
+#define PPD__SGEMM_STORE_FAST(P, W, NV, MRF)                                                   \
+    if (mr == (MRF) && nr == (W) * (NV) && alpha == 1.0f && (bw == 0.0f || bw == 1.0f)) {      \
+        int r_, v_;                                                                           \
+        if (bw == 0.0f)                                                                       \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) P##_storeu_ps(C + (size_t)r_ * ldc + (W) * v_, acc[(NV) * r_ + v_]); \
+        else                                                                                  \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) {                                               \
+                    float *d_ = C + (size_t)r_ * ldc + (W) * v_;                              \
+                    P##_storeu_ps(d_, P##_add_ps(acc[(NV) * r_ + v_], P##_loadu_ps(d_)));    \
+                }                                                                             \
+        return;                                                                               \
+    }
+
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     __m256 acc[12];
     __m256 c00 = _mm256_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00;
@@ -9029,6 +9379,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21;
     acc[6] = c30; acc[7] = c31; acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 2, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9050,6 +9401,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(PPD__MICRO_ARGS) {
         c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a5 + o), b0, c5);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9081,6 +9433,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(PPD__MICRO_ARGS) {
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
     acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 12)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9113,6 +9466,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21; acc[6] = c30; acc[7] = c31;
     acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51; acc[12] = c60; acc[13] = c61; acc[14] = c70; acc[15] = c71;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 2, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9131,9 +9485,11 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(PPD__MICRO_ARGS) {
         c6 = _mm512_fmadd_ps(_mm512_set1_ps(a6[o]), b0, c6); c7 = _mm512_fmadd_ps(_mm512_set1_ps(a7[o]), b0, c7);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 1, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 #undef PPD__SGEMM_ROW_X86
+#undef PPD__SGEMM_STORE_FAST
 #undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 
@@ -9345,7 +9701,11 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    threads may use at once (a flow's log_prob and sampling): it is read and
    written with OpenMP atomics, so concurrent callers never race; a lost
    update only changes which team runs next. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+typedef struct ppd__team {
+    long calls;
+    long seen[2];     /* call count at the last record of team 1 | n; 0 never run */
+    double per[2];    /* s/unit, team 1 | n; 0 unmeasured */
+} ppd__team;
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
@@ -9391,15 +9751,30 @@ PPD__PRIVATE double ppd__team_clock(void) {
 #endif
 }
 
-/* Record a region run by `team` threads over `work` units in `seconds`. */
+/* Record a region run by `team` threads over `work` units in `seconds`.
+   The first run of a team is not recorded: it pays for the thread pool's
+   start-up (or the first page faults of a workspace), which made a team of
+   2 look over 3x slower than it was, so that it was re-tried only every
+   256th call. Runs on consecutive calls are averaged (exponential, 1/4);
+   a run after a pause (a probe of the losing team) replaces the stale
+   estimate, so one probe that finds the loser now faster is enough to
+   switch. */
 PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
     double x, old;
+    long c, seen;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
     x = seconds / work;
     PPD__OMP(omp atomic read)
+    c = t->calls;
+    PPD__OMP(omp atomic read)
+    seen = t->seen[i];
+    PPD__OMP(omp atomic write)
+    t->seen[i] = c > 0 ? c : 1;
+    if (seen == 0) return;   /* the team's first run: start-up costs */
+    PPD__OMP(omp atomic read)
     old = t->per[i];
-    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (old > 0.0 && c - seen <= 2) x = 0.75 * old + 0.25 * x;
     if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
     PPD__OMP(omp atomic write)
     t->per[i] = x;
@@ -9407,10 +9782,14 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
-   threads; chunks == 1 means serial. Only big problems are split (>= 64
-   MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a core): a fork/join per small
-   GEMM costs more than it gains, and on a loaded machine the worker's
-   wake-up can take a scheduler tick. Pieces are handed out dynamically, so
+   threads; chunks == 1 means serial. Without a caller workspace only big
+   problems are split (>= 64 MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a
+   core): a fork/join per small GEMM costs more than it gains when the
+   other core is busy, and on a loaded machine the worker's wake-up can take
+   a scheduler tick. With one, whose measured team falls back to 1 thread
+   when splitting does not pay, problems from 8 MFLOP on are split (pieces
+   >= 4 MFLOP): on free cores a 128 x 256 x 256 product (17 MFLOP, ~0.15
+   ms) runs faster on 2. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
    instead of waiting for a slow half (the split never changes a bit).
    That is not enough on a loaded machine: the region's closing barrier
@@ -9418,26 +9797,51 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
    processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
    15 ms at load 9). So with a caller workspace the team is 1 or n by
    measurement (ppd__team, kept in the workspace's first floats behind a
-   tag; a fresh or foreign workspace starts unmeasured). */
-typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
-#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+   tag; a fresh or foreign workspace starts unmeasured). One workspace
+   serves many shapes (the ad tape's serves every product of a training
+   step), and a team's speed-up depends on the shape, so the header keeps
+   one measurement per shape (and thread count, kernel) for the last
+   PPD__GEMM_SLOTS shapes split (with one for all, a shape where 2 threads
+   lose would keep a bigger one on 1 thread). */
+#define PPD__GEMM_SLOTS 8
+typedef struct ppd__gemm_slot { uint64_t key; ppd__team team; } ppd__gemm_slot;
+typedef struct ppd__gemm_hdr { uint64_t tag, next; ppd__gemm_slot slot[PPD__GEMM_SLOTS]; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6eULL   /* "ppd_gemn" (v2: per-shape slots) */
+
+#ifndef PPD_USE_OPENBLAS
+/* The header's slot for a problem (a new one replaces the oldest). */
+static ppd__gemm_slot *ppd__gemm_slot_of(ppd__gemm_hdr *h, int ta, int tb, int M, int N, int K, int nth, int kern) {
+    uint64_t key = 1469598103934665603ULL;
+    int i, v[7];
+    v[0] = ta; v[1] = tb; v[2] = M; v[3] = N; v[4] = K; v[5] = nth; v[6] = kern;
+    for (i = 0; i < 7; i++) key = (key ^ (uint64_t)(unsigned)v[i]) * 1099511628211ULL;   /* FNV-1a */
+    if (key == 0) key = 1;   /* 0 marks a free slot */
+    for (i = 0; i < PPD__GEMM_SLOTS; i++)
+        if (h->slot[i].key == key) return &h->slot[i];
+    i = (int)(h->next++ % PPD__GEMM_SLOTS);
+    memset(&h->slot[i], 0, sizeof h->slot[i]);
+    h->slot[i].key = key;
+    return &h->slot[i];
+}
+#endif
 #define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
 
-PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
+PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int measured, int *split_n, int *step,
+                                  int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
     total = *split_n ? N : M;
     *step = total; *chunks = 1; *team = 1;
 #if defined(_OPENMP) && !defined(PPD_USE_OPENBLAS)
-    if (n_threads <= 1 || flop < 64.0e6) return;
-    want = PPD__MIN(4 * n_threads, (int)(flop / 16.0e6));
+    if (n_threads <= 1 || flop < (measured ? 8.0e6 : 64.0e6)) return;
+    want = PPD__MIN(4 * n_threads, (int)(flop / (measured ? 4.0e6 : 16.0e6)));
     unit = *split_n ? PPD__GEMM_NR : 24;   /* 24: whole tiles of every kernel (mr 6 and 8) */
     *step = ((total + want - 1) / want + unit - 1) / unit * unit;
     *chunks = (total + *step - 1) / *step;
     *team = PPD__MIN(n_threads, *chunks);
 #else
-    (void)flop; (void)n_threads; (void)unit; (void)want;
+    (void)flop; (void)n_threads; (void)measured; (void)unit; (void)want;
 #endif
 }
 
@@ -9448,8 +9852,8 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
     (void)n_threads; (void)split_n; (void)step; (void)chunks; (void)team;
     return 0;
 #else
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
+    ppd__sgemm_plan(M, N, K, n_threads, 1, &split_n, &step, &chunks, &team);
+    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL) + (n_threads > 1 ? PPD__GEMM_HDR_FLOATS : 0);
     return PPD__GEMM_HDR_FLOATS +
            (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
@@ -9476,13 +9880,15 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     float *own = NULL;
     ppd__gemm_kern kn;
     ppd__gemm_hdr hdr;
+    ppd__gemm_slot *slot = NULL;
     double t0 = 0.0;
     int adapt = ws != NULL;
     memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0;
+    (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -9495,8 +9901,12 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (!ppd__gemm_kern_get(kernel, &kn)) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
+    ppd__sgemm_plan(M, N, K, n_threads, adapt, &split_n, &step, &chunks, &team);
+    /* a serial product leaves the header alone: one workspace serves every
+       product of an ad tape, and the split ones' measurements must survive */
+    if (chunks == 1)
+        return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc,
+                                 ws && n_threads > 1 ? ws + PPD__GEMM_HDR_FLOATS : ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
     if (!ws && per) {
@@ -9509,7 +9919,8 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
         memcpy(&hdr, ws, sizeof hdr);
         if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
-        team = ppd__team_size(&hdr.team, team);
+        slot = ppd__gemm_slot_of(&hdr, trans_a, trans_b, M, N, K, n_threads, (int)kn.id);
+        team = ppd__team_size(&slot->team, team);
         ws += PPD__GEMM_HDR_FLOATS;
     } else ws = own;
     t0 = ppd__team_clock();
@@ -9529,7 +9940,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (r > bad) bad = r;
     }
     if (adapt) {
-        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        ppd__team_record(&slot->team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
         memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);
@@ -14765,15 +15176,17 @@ static ppd_status ppd__emb_ck_write(const char *path, const ppd__emb_fit *F, con
 static ppd_status ppd__emb_ck_read(const char *path, ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_err *err) {
     ppd_buf b;
     ppd_rd r;
-    uint32_t stage = 0, enc = 0;
+    uint32_t stage = 0, enc = 0, ver = 0;
     ppd_status s;
     memset(&b, 0, sizeof b);
     b.allocator = f->allocator;
-    PPD__TRY(ppd_io_load_blob(path, "CKPT", 1, NULL, &b, err));
+    /* up to >>sbi's version (2: an ensemble size follows), so that its
+       checkpoints are named as not ours rather than as too new */
+    PPD__TRY(ppd_io_load_blob(path, "CKPT", 2, &ver, &b, err));
     memset(&r, 0, sizeof r);
     r.p = b.data; r.len = b.len; r.err = err;
     if ((s = ppd_rd_u32(&r, &stage, "checkpoint stage")) == PPD_OK && (s = ppd_rd_u32(&r, &enc, "checkpoint encoder flag")) == PPD_OK) {
-        if (stage != PPD__EMB_CK_STAGE || enc != 0u)
+        if (stage != PPD__EMB_CK_STAGE || enc != 0u || ver != 1u)
             s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "checkpoint %s (stage %u, encoder %u) is not from a flow + embedding run",
                             path, (unsigned)stage, (unsigned)enc);
         else s = ppd__emb_fit_load(F, e, f, &r, err);
@@ -14912,7 +15325,7 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, ppd_rd *r, const ppd_allocato
 /* =========================================================================
    >>sbi (implementation)
    ========================================================================= */
-#define PPD__SBI_VERSION 2u        /* 2: an embedding net (files without one are written as 1) */
+#define PPD__SBI_VERSION 3u        /* 2: an embedding net; 3: an ensemble of flows (K = 1 files stay 1 / 2) */
 
 PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     ppd_allocator a;
@@ -14921,6 +15334,11 @@ PPD_API void ppd_sbi_destroy(ppd_sbi_model *m) {
     if (m->has_encoder) ppd_enc_destroy(&m->enc);
     if (m->has_embed) ppd_emb_destroy(&m->emb);
     ppd_flow_destroy(&m->flow);
+    if (m->ens) {
+        int k;
+        for (k = 0; k < m->n_flows - 1; k++) ppd_flow_destroy(&m->ens[k]);
+        ppd_free(&a, m->ens);
+    }
     ppd_free(&a, m->names); ppd_free(&a, m->units);
     ppd_free(&a, m->lo); ppd_free(&a, m->hi);
     ppd_free(&a, m->vgrid); ppd_free(&a, m->meta); ppd_free(&a, m->test_idx);
@@ -14973,21 +15391,31 @@ static int ppd__sbi_row_ok(const float *v, int n) {
     return 1;
 }
 
-/* One checkpoint: u32 stage (0 encoder training, 1 flow training), then the
-   encoder trainer, or the trained encoder (if any) and the flow trainer. */
-static ppd_status ppd__sbi_ckpt_write(const char *path, uint32_t stage, const ppd_enc_trainer *etr,
-                                      const ppd_sbi_model *m, const ppd_flow_trainer *ftr, ppd_err *err) {
+/* The ensemble size a desc asks for (0 -> the default; 1 with an embedding net). */
+static int ppd__sbi_n_flows(const ppd_sbi_desc *sd) {
+    if (sd->n_flows > 0) return sd->n_flows;
+    return sd->embed.kind != PPD_EMB_NONE ? 1 : PPD_SBI_DEFAULT_FLOWS;
+}
+
+/* One checkpoint (blob version 2): u32 stage (0 encoder training, 1 flow
+   training), u32 encoder flag, u32 ensemble size K, then the encoder
+   trainer, or the trained encoder (if any) and the K flow trainers.
+   Version 1 (no K field) is read as K = 1. */
+static ppd_status ppd__sbi_ckpt_write(const char *path, const ppd_sbi_desc *ck_sd, uint32_t stage, const ppd_enc_trainer *etr,
+                                      const ppd_sbi_model *m, const ppd_flow_trainer *ftr, int n_ftr, ppd_err *err) {
     ppd_buf b;
     ppd_status s;
+    int k;
     memset(&b, 0, sizeof b);
     b.allocator = m->allocator;
     s = ppd_buf_put_u32(&b, stage);
     if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)m->has_encoder);
+    if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)ppd__sbi_n_flows(ck_sd));
     if (s == PPD_OK && stage == 0) s = ppd_enc_trainer_serialize(etr, &b);
     if (s == PPD_OK && stage == 1 && m->has_encoder) s = ppd_enc_serialize(&m->enc, &b);
-    if (s == PPD_OK && stage == 1) s = ppd_flow_trainer_save(ftr, &b);
+    for (k = 0; s == PPD_OK && stage == 1 && k < n_ftr; k++) s = ppd_flow_trainer_save(&ftr[k], &b);
     if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "sbi_train: building checkpoint %s", path); }
-    s = ppd_io_save_blob(path, "CKPT", 1, &b, err);
+    s = ppd_io_save_blob(path, "CKPT", 2, &b, err);
     ppd_buf_free(&b);
     return s;
 }
@@ -14995,7 +15423,7 @@ static ppd_status ppd__sbi_ckpt_write(const char *path, uint32_t stage, const pp
 /* Resume state shared by the training steps: the checkpoint being resumed
    from (read once; stage 1 holds the trained encoder, then the flow
    trainer), the epochs run by this call (for stop_after_epochs) and the
-   status a per-epoch hook hit. */
+   status a per-epoch hook hit; the flow stage's trainers (one per member). */
 typedef struct ppd__sbi_ck {
     const ppd_sbi_desc *sd;
     ppd_sbi_model *m;
@@ -15008,11 +15436,13 @@ typedef struct ppd__sbi_ck {
     int (*enc_user)(void *user, const ppd_enc_trainer *tr);
     int (*flow_user)(void *user, const ppd_flow_trainer *tr);
     void *enc_user_data, *flow_user_data;
+    const ppd_flow_trainer *ftr;
+    int n_ftr;
 } ppd__sbi_ck;
 
 static ppd_status ppd__sbi_ck_open(ppd__sbi_ck *ck, ppd_sbi_model *m, const ppd_sbi_desc *sd, ppd_err *err) {
     FILE *fp;
-    uint32_t enc_flag = 0;
+    uint32_t enc_flag = 0, ver = 0, n_flows = 1;
     ppd_status s;
     memset(ck, 0, sizeof *ck);
     ck->sd = sd; ck->m = m; ck->err = err;
@@ -15020,13 +15450,15 @@ static ppd_status ppd__sbi_ck_open(ppd__sbi_ck *ck, ppd_sbi_model *m, const ppd_
     if (!(fp = fopen(sd->checkpoint, "rb"))) return PPD_OK;   /* nothing to resume: start fresh */
     fclose(fp);
     ck->buf.allocator = m->allocator;
-    PPD__TRY(ppd_io_load_blob(sd->checkpoint, "CKPT", 1, NULL, &ck->buf, err));
+    PPD__TRY(ppd_io_load_blob(sd->checkpoint, "CKPT", 2, &ver, &ck->buf, err));
     ck->rd.p = ck->buf.data; ck->rd.len = ck->buf.len; ck->rd.pos = 0; ck->rd.err = err;
     if ((s = ppd_rd_u32(&ck->rd, &ck->stage, "checkpoint stage")) != PPD_OK ||
-        (s = ppd_rd_u32(&ck->rd, &enc_flag, "checkpoint encoder flag")) != PPD_OK) return s;
-    if (ck->stage > 1 || (int)enc_flag != !sd->no_encoder)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u) does not match this run",
-                           sd->checkpoint, (unsigned)ck->stage, (unsigned)enc_flag);
+        (s = ppd_rd_u32(&ck->rd, &enc_flag, "checkpoint encoder flag")) != PPD_OK ||
+        (ver >= 2 && (s = ppd_rd_u32(&ck->rd, &n_flows, "checkpoint ensemble size")) != PPD_OK)) return s;
+    if (ck->stage > 1 || (int)enc_flag != !sd->no_encoder || (int)n_flows != ppd__sbi_n_flows(sd))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: checkpoint %s (stage %u, encoder %u, %u flows) does not match this run "
+                           "(encoder %d, %d flows)", sd->checkpoint, (unsigned)ck->stage, (unsigned)enc_flag, (unsigned)n_flows,
+                           !sd->no_encoder, ppd__sbi_n_flows(sd));
     ck->have = 1;
     ppd_log(&sd->logger, "sbi: resuming from %s (stage %s)", sd->checkpoint, ck->stage ? "flow" : "encoder");
     return PPD_OK;
@@ -15036,11 +15468,11 @@ static void ppd__sbi_ck_close(ppd__sbi_ck *ck) { ppd_buf_free(&ck->buf); }
 
 /* After one epoch of either stage: count it, write the checkpoint, stop as
    asked. `last` = the trainer just finished its final epoch. Nonzero = stop. */
-static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trainer *etr,
-                             const ppd_flow_trainer *ftr, int last) {
+static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trainer *etr, int last) {
     const ppd_sbi_desc *sd = ck->sd;
     ck->epochs_done++;
-    if (sd->checkpoint && (ck->st = ppd__sbi_ckpt_write(sd->checkpoint, stage, etr, ck->m, ftr, ck->err)) != PPD_OK) return 1;
+    if (sd->checkpoint && (ck->st = ppd__sbi_ckpt_write(sd->checkpoint, sd, stage, etr, ck->m, ck->ftr, ck->n_ftr, ck->err)) != PPD_OK)
+        return 1;
     if (sd->stop_after_epochs > 0 && ck->epochs_done >= sd->stop_after_epochs && !last) {
         ck->st = ppd_err_set(ck->err, PPD_ERR_MAX_STEPS, "sbi_train: stopped after %d epochs as asked (stop_after_epochs); "
                              "resume from the checkpoint", ck->epochs_done);
@@ -15052,13 +15484,7 @@ static int ppd__sbi_ck_epoch(ppd__sbi_ck *ck, uint32_t stage, const ppd_enc_trai
 static int ppd__sbi_enc_hook(void *user, const ppd_enc_trainer *tr) {
     ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
     if (ck->enc_user && ck->enc_user(ck->enc_user_data, tr)) return 1;
-    return ppd__sbi_ck_epoch(ck, 0, tr, NULL, 0);
-}
-
-static int ppd__sbi_flow_hook(void *user, const ppd_flow_trainer *tr) {
-    ppd__sbi_ck *ck = (ppd__sbi_ck *)user;
-    if (ck->flow_user && ck->flow_user(ck->flow_user_data, tr)) return 1;
-    return ppd__sbi_ck_epoch(ck, 1, NULL, tr, tr->done);
+    return ppd__sbi_ck_epoch(ck, 0, tr, 0);
 }
 
 PPD_API void ppd_sbi_rows_free(ppd_sbi_rows *rows) {
@@ -15277,20 +15703,30 @@ static ppd_status ppd__sbi_flow_rows(const ppd_sbi_model *m, const ppd_sbi_rows 
 
 /* The flow of step 4 (with or without an embedding net): sd->flow with the
    model's sizes, seeds and allocator, in the prior's unconstrained space
-   unless sd asks for raw theta (>>flow prior transform). */
-static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd, ppd_err *err) {
+   unless sd asks for raw theta (>>flow prior transform). Member k of an
+   ensemble into *dst, its seed derived from the base one (k = 0: the base). */
+static uint64_t ppd__sbi_member_seed(uint64_t base, int k) {
+    uint64_t z = base + 0x9e3779b97f4a7c15ull * (uint64_t)k;   /* splitmix64 step */
+    if (k == 0) return base;
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr, const ppd_sbi_desc *sd, int k,
+                                       ppd_flow *dst, ppd_err *err) {
     ppd_flow_desc fd = sd->flow;
     int *pk;
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
+    fd.seed = ppd__sbi_member_seed(fd.seed, k);
     if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
-    if (fd.prior_kind || sd->prior_transform < 0) return ppd_flow_create(&m->flow, &fd, err);
+    if (fd.prior_kind || sd->prior_transform < 0) return ppd_flow_create(dst, &fd, err);
     if (!(pk = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)m->d)))
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: prior");
     s = ppd__sbi_prior(m, sd, tr->n, tr->theta, pk, err);
     fd.prior_kind = pk; fd.prior_lo = m->lo; fd.prior_hi = m->hi;
-    if (s == PPD_OK) s = ppd_flow_create(&m->flow, &fd, err);
+    if (s == PPD_OK) s = ppd_flow_create(dst, &fd, err);
     ppd_free(&m->allocator, pk);
     return s;
 }
@@ -15300,31 +15736,81 @@ static void ppd__sbi_flow_train_defaults(ppd_flow_train_desc *ft, const ppd_sbi_
     if (!ft->logger.fn && !ft->logger.progress) ft->logger = sd->logger;
 }
 
+/* One lockstep epoch of the unfinished members: one member per thread, each
+   single-threaded (K = 1: the one trainer with all threads). */
+static ppd_status ppd__sbi_ens_epoch(ppd_flow_trainer *ftr, int K, int T, ppd_status *st, ppd_err *ek, ppd_err *err) {
+    int k;
+    (void)T;   /* read only by the pragma */
+    if (K == 1) return ppd_flow_trainer_epoch(&ftr[0], err);
+    PPD__OMP(omp parallel for schedule(dynamic, 1) num_threads(T))
+    for (k = 0; k < K; k++) {
+        ppd_err_clear(&ek[k]);
+        st[k] = ftr[k].done ? PPD_OK : ppd_flow_trainer_epoch(&ftr[k], &ek[k]);
+    }
+    for (k = 0; k < K; k++)
+        if (st[k] != PPD_OK) return ppd_err_set(err, st[k], "sbi_train: ensemble member %d: %s", k, ek[k].msg);
+    return PPD_OK;
+}
+
 static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, const float *ctx, const ppd_sbi_desc *sd,
                                       ppd__sbi_ck *ck, ppd_sbi_report *rep, ppd_err *err) {
     ppd_flow_train_desc ft = sd->flow_train;
-    ppd_flow_trainer ftr;
+    ppd_flow_trainer *ftr = NULL;
     const float *fth, *fcx;
     float *own_th = NULL, *own_cx = NULL;
-    int nf;
-    ppd_status s;
-    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
+    ppd_status *st = NULL, s;
+    ppd_err *ek = NULL;
+    int nf, k, K = ppd__sbi_n_flows(sd), T = sd->n_threads > 0 ? sd->n_threads : 1, made = 0, all_done, stop = 0;
+    if (sd->n_flows < 0 || K > PPD_SBI_MAX_FLOWS)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d, want 0 (the default, %d) .. %d",
+                           sd->n_flows, PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, 0, &m->flow, err));
+    if (K > 1 && !(m->ens = (ppd_flow *)ppd_calloc(&m->allocator, (size_t)K - 1, sizeof(ppd_flow))))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d flows", K);
+    m->n_flows = K;
+    for (k = 1; k < K; k++) PPD__TRY(ppd__sbi_flow_create(m, tr, sd, k, &m->ens[k - 1], err));
     ppd__sbi_flow_train_defaults(&ft, sd);
     ck->flow_user = ft.on_epoch; ck->flow_user_data = ft.user;
-    ft.on_epoch = ppd__sbi_flow_hook; ft.user = ck;
+    ft.on_epoch = NULL; ft.user = NULL;
     s = ppd__sbi_flow_rows(m, tr, ctx, sd, &nf, &fth, &fcx, &own_th, &own_cx, err);
+    ftr = (ppd_flow_trainer *)ppd_calloc(&m->allocator, (size_t)K, sizeof *ftr);
+    st = (ppd_status *)ppd_calloc(&m->allocator, (size_t)K, sizeof *st);
+    ek = (ppd_err *)ppd_calloc(&m->allocator, (size_t)K, sizeof *ek);
+    if (s == PPD_OK && (!ftr || !st || !ek)) s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d flow trainers", K);
     if (s == PPD_OK) {
-        ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
-        s = ppd_flow_trainer_create(&ftr, &m->flow, &ft, nf, fth, fcx, err);
-        if (s == PPD_OK) {
-            if (ck->have && ck->stage == 1) s = ppd_flow_trainer_load(&ftr, &ck->rd, err);
-            if (s == PPD_OK) s = ppd_flow_trainer_run(&ftr, err);
-            if (s == PPD_OK) s = ck->st;
-            ppd_flow_trainer_restore_best(&ftr);
-            if (s == PPD_OK && rep) { rep->flow_epochs = ftr.epoch; rep->flow_best_epoch = ftr.best_epoch; rep->flow_best_val = ftr.best_val; }
-            ppd_flow_trainer_destroy(&ftr);
-        }
+        if (K == 1) ppd_log(&sd->logger, "sbi: training the flow on %d rows (D = %d, context %d, %lu parameters)", nf, m->d, m->c, (unsigned long)m->flow.n_params);
+        else ppd_log(&sd->logger, "sbi: training an ensemble of %d flows on %d rows (D = %d, context %d, %lu parameters each; "
+                     "progress of member 0)", K, nf, m->d, m->c, (unsigned long)m->flow.n_params);
     }
+    for (k = 0; s == PPD_OK && k < K; k++, made++) {
+        ppd_flow_train_desc fk = ft;
+        if (K > 1) {
+            fk.seed = ppd__sbi_member_seed(ft.seed, k);
+            fk.n_threads = 1;
+            if (k > 0) memset(&fk.logger, 0, sizeof fk.logger);
+        }
+        s = ppd_flow_trainer_create(&ftr[k], k == 0 ? &m->flow : &m->ens[k - 1], &fk, nf, fth, fcx, err);
+    }
+    ck->ftr = ftr; ck->n_ftr = K;
+    for (k = 0; s == PPD_OK && ck->have && ck->stage == 1 && k < K; k++) s = ppd_flow_trainer_load(&ftr[k], &ck->rd, err);
+    while (s == PPD_OK && !stop) {
+        for (all_done = 1, k = 0; k < K; k++) all_done &= ftr[k].done;
+        if (all_done) break;
+        if ((s = ppd__sbi_ens_epoch(ftr, K, T, st, ek, err)) != PPD_OK) break;
+        for (all_done = 1, k = 0; k < K; k++) all_done &= ftr[k].done;
+        for (k = 0; k < K && !stop; k++)
+            if (ck->flow_user && ck->flow_user(ck->flow_user_data, &ftr[k])) stop = 1;
+        if (!stop && ppd__sbi_ck_epoch(ck, 1, NULL, all_done)) stop = 1;
+        s = ck->st;
+    }
+    if (s == PPD_OK && rep) {
+        double bv = 0.0;
+        for (k = 0; k < K; k++) bv += ftr[k].best_val;
+        rep->flow_epochs = ftr[0].epoch; rep->flow_best_epoch = ftr[0].best_epoch; rep->flow_best_val = bv / K;
+    }
+    for (k = 0; k < made; k++) { ppd_flow_trainer_restore_best(&ftr[k]); ppd_flow_trainer_destroy(&ftr[k]); }
+    ck->ftr = NULL; ck->n_ftr = 0;
+    ppd_free(&m->allocator, ftr); ppd_free(&m->allocator, st); ppd_free(&m->allocator, ek);
     ppd_free(&m->allocator, own_th); ppd_free(&m->allocator, own_cx);
     return s;
 }
@@ -15345,13 +15831,16 @@ static ppd_status ppd__sbi_train_embed(ppd_sbi_model *m, const ppd_sbi_rows *tr,
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train_flow: the model already has a flow, an encoder or an embedding net, or the rows do not match it");
     if (sd->ctx_noise > 0.0f || sd->flow_rows)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: an embedding net trains without ctx_noise or flow_rows (they act on fixed contexts)");
+    if (sd->n_flows > 1 || sd->n_flows < 0)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d: an ensemble is not supported with an embedding net "
+                           "(want 0 or 1)", sd->n_flows);
     ed = sd->embed;
     ed.n_in = m->l; ed.n_out = m->c;
     if (!ed.allocator.alloc_fn) ed.allocator = m->allocator;
     ppd_rng_seed(&er, sd->seed, 0x454d42u /* "EMB" */);
     PPD__TRY(ppd_emb_create(&m->emb, &ed, &er, err));
     m->has_embed = 1;
-    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, err));
+    PPD__TRY(ppd__sbi_flow_create(m, tr, sd, 0, &m->flow, err));
     ft = sd->flow_train;
     ppd__sbi_flow_train_defaults(&ft, sd);
     ppd_log(&sd->logger, "sbi: training the flow (%lu parameters) and the embedding net (%s, %lu parameters, x of %d -> context %d) on %d rows",
@@ -15447,11 +15936,17 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
 
 /* ---- file ---- */
 
+/* The oldest version that holds m: 3 for an ensemble, 2 for an embedding
+   net, else 1 (older readers keep reading what they can). */
+static uint32_t ppd__sbi_file_version(const ppd_sbi_model *m) { return m->n_flows > 1 ? 3u : (m->has_embed ? 2u : 1u); }
+
 PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     int j;
+    uint32_t ver;
     if (!m || !b) return PPD_ERR_INVALID_ARG;
+    ver = ppd__sbi_file_version(m);
     ppd_buf_put(b, "SBIM", 4);
-    ppd_buf_put_u32(b, m->has_embed ? 2u : 1u);
+    ppd_buf_put_u32(b, ver);
     ppd_buf_put_i32(b, m->d); ppd_buf_put_i32(b, m->l); ppd_buf_put_i32(b, m->c);
     ppd_buf_put_i32(b, m->has_encoder); ppd_buf_put_i32(b, m->truncate);
     ppd_buf_put_u64(b, m->seed);
@@ -15464,8 +15959,14 @@ PPD_API ppd_status ppd_sbi_serialize(const ppd_sbi_model *m, ppd_buf *b) {
     ppd_buf_put_i32(b, m->n_test);
     for (j = 0; j < m->n_test; j++) ppd_buf_put_i32(b, m->test_idx[j]);
     if (m->has_encoder) ppd_enc_serialize(&m->enc, b);
-    if (m->has_embed) { ppd_buf_put_i32(b, 1); ppd_emb_serialize(&m->emb, b); }
+    if (ver >= 3) ppd_buf_put_i32(b, m->has_embed);
+    else if (m->has_embed) ppd_buf_put_i32(b, 1);
+    if (m->has_embed) ppd_emb_serialize(&m->emb, b);
     ppd_flow_serialize(&m->flow, b);
+    if (ver >= 3) {   /* the further members of the ensemble */
+        ppd_buf_put_i32(b, m->n_flows);
+        for (j = 0; j < m->n_flows - 1; j++) ppd_flow_serialize(&m->ens[j], b);
+    }
     return ppd_buf_put_u32(b, 0x53424945u);
 }
 
@@ -15524,15 +16025,32 @@ PPD_API ppd_status ppd_sbi_deserialize(ppd_sbi_model *m, ppd_rd *r, const ppd_al
         m->has_encoder = 1;
         if (m->enc.d.n_in != m->l || m->enc.d.n_latent != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: encoder shape does not match"); goto fail; }
     }
-    if (ver >= 2) {   /* an embedding net */
-        PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
-        if (has != 1 || v[3]) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail; }
+    has = 0;
+    if (ver >= 2) PPD__SBI_RD(ppd_rd_i32(r, &has, "embedding flag"));
+    if (ver >= 2 && (has < (ver == 2u ? 1 : 0) || has > 1 || (has && v[3]))) {
+        s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad embedding flag %d", (int)has); goto fail;
+    }
+    if (has) {   /* an embedding net */
         PPD__SBI_RD(ppd_emb_deserialize(&m->emb, r, &m->allocator, err));
         m->has_embed = 1;
         if (m->emb.d.n_in != m->l || m->emb.d.n_out != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: embedding shape does not match"); goto fail; }
     } else if (!v[3] && m->c != m->l) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: context %d != l %d without an encoder", m->c, m->l); goto fail; }
     PPD__SBI_RD(ppd_flow_deserialize(&m->flow, r, &m->allocator, err));
     if (m->flow.d != m->d || m->flow.c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow shape (%d, %d) does not match (%d, %d)", m->flow.d, m->flow.c, m->d, m->c); goto fail; }
+    m->n_flows = 1;   /* version 1 / 2 files: one flow */
+    if (ver >= 3) {
+        int32_t K;
+        PPD__SBI_RD(ppd_rd_i32(r, &K, "ensemble size"));
+        if (K < 1 || K > PPD_SBI_MAX_FLOWS) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: ensemble of %d flows, want 1 .. %d", (int)K, PPD_SBI_MAX_FLOWS); goto fail; }
+        if (K > 1 && !(m->ens = (ppd_flow *)ppd_calloc(&m->allocator, (size_t)K - 1, sizeof(ppd_flow)))) {
+            s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi model: %d flows", (int)K); goto fail;
+        }
+        m->n_flows = K;
+        for (j = 0; j < K - 1; j++) {
+            PPD__SBI_RD(ppd_flow_deserialize(&m->ens[j], r, &m->allocator, err));
+            if (m->ens[j].d != m->d || m->ens[j].c != m->c) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: flow %d has shape (%d, %d), want (%d, %d)", j + 1, m->ens[j].d, m->ens[j].c, m->d, m->c); goto fail; }
+        }
+    }
     PPD__SBI_RD(ppd_rd_u32(r, &endm, "end marker"));
     if (endm != 0x53424945u) { s = ppd_err_set(err, PPD_ERR_FORMAT, "sbi model: bad end marker"); goto fail; }
 #undef PPD__SBI_RD
@@ -15550,7 +16068,7 @@ static ppd_status ppd__sbi_get(void *o, ppd_rd *r, const ppd_allocator *a, ppd_e
 
 PPD_API ppd_status ppd_sbi_save(const ppd_sbi_model *m, const char *path, ppd_err *err) {
     if (!m || !path) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_save: NULL argument");
-    return ppd_io_save_object(path, "MODL", m->has_embed ? 2u : 1u, ppd__sbi_put, m, &m->allocator, err);
+    return ppd_io_save_object(path, "MODL", ppd__sbi_file_version(m), ppd__sbi_put, m, &m->allocator, err);
 }
 
 PPD_API ppd_status ppd_sbi_load(ppd_sbi_model *m, const char *path, const ppd_allocator *a, ppd_err *err) {
@@ -15576,6 +16094,91 @@ static int ppd__sbi_in_box(const ppd_sbi_model *m, const float *th) {
     return 1;
 }
 
+static int ppd__sbi_K(const ppd_sbi_model *m) { return m->n_flows > 1 ? m->n_flows : 1; }
+static const ppd_flow *ppd__sbi_member(const ppd_sbi_model *m, int k) { return k == 0 ? &m->flow : &m->ens[k - 1]; }
+
+/* log q of the equal-weight mixture for n rows with one context:
+   logsumexp_k log q_k - log K (K = 1: the flow's own value). */
+static ppd_status ppd__sbi_mix_lp(const ppd_sbi_model *m, int n, const float *theta, const float *ctx, float *lp,
+                                  int n_threads, ppd_err *err) {
+    int K = ppd__sbi_K(m), k, i;
+    float *all;
+    ppd_status s = PPD_OK;
+    if (K == 1 || n < 1) return ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, n_threads, err);
+    if (!(all = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * K)))
+        return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi: mixture log q of %d rows", n);
+    for (k = 0; s == PPD_OK && k < K; k++)
+        s = ppd_flow_log_prob1(ppd__sbi_member(m, k), n, theta, ctx, all + (size_t)k * n, n_threads, err);
+    for (i = 0; s == PPD_OK && i < n; i++) {
+        double mx = -INFINITY, sum = 0.0;
+        for (k = 0; k < K; k++) if ((double)all[(size_t)k * n + i] > mx) mx = (double)all[(size_t)k * n + i];
+        if (!isfinite(mx)) { lp[i] = (float)mx; continue; }
+        for (k = 0; k < K; k++) sum += exp((double)all[(size_t)k * n + i] - mx);
+        lp[i] = (float)(mx + log(sum / K));
+    }
+    ppd_free(&m->allocator, all);
+    return s;
+}
+
+/* n samples of the mixture: each sample's member drawn from rng (uniform),
+   then the members' samples drawn in member order and scattered back, so
+   the samples stay in random member order. */
+static ppd_status ppd__sbi_mix_sample(const ppd_sbi_model *m, const float *ctx, int n, ppd_rng *rng,
+                                      const ppd_flow_support *sup, float *out, ppd_flow_sample_info *info,
+                                      int n_threads, ppd_err *err) {
+    int K = ppd__sbi_K(m), D = m->d, k, i, *comp, cnt;
+    float *buf;
+    ppd_status s = PPD_OK;
+    ppd_flow_sample_info ik, tot;
+    if (K == 1 || n < 1) return ppd_flow_sample(&m->flow, ctx, n, rng, sup, out, NULL, info, n_threads, err);
+    comp = (int *)ppd_malloc(&m->allocator, sizeof(int) * (size_t)n);
+    buf = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
+    if (!comp || !buf) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi: mixture of %d samples", n); goto done; }
+    for (i = 0; i < n; i++) comp[i] = (int)ppd_rng_below(rng, (uint64_t)K);
+    memset(&tot, 0, sizeof tot);
+    for (k = 0; k < K; k++) {
+        int j = 0;
+        for (cnt = 0, i = 0; i < n; i++) cnt += comp[i] == k;
+        if (cnt == 0) continue;
+        memset(&ik, 0, sizeof ik);
+        if ((s = ppd_flow_sample(ppd__sbi_member(m, k), ctx, cnt, rng, sup, buf, NULL, &ik, n_threads, err)) != PPD_OK) goto done;
+        tot.drawn += ik.drawn; tot.accepted += ik.accepted;
+        for (i = 0; i < n; i++)
+            if (comp[i] == k) memcpy(out + (size_t)i * D, buf + (size_t)(j++) * D, sizeof(float) * (size_t)D);
+    }
+    tot.acceptance = tot.drawn > 0 ? (double)tot.accepted / (double)tot.drawn : 1.0;
+    if (info) *info = tot;
+done:
+    ppd_free(&m->allocator, comp); ppd_free(&m->allocator, buf);
+    return s;
+}
+
+/* d log q / d theta of the mixture at one point: the members' gradients
+   weighted by their posterior responsibilities. */
+static ppd_status ppd__sbi_mix_grad(const ppd_sbi_model *m, const float *theta, const float *ctx, float *lp, float *g,
+                                    float *gk, ppd_err *err) {
+    int K = ppd__sbi_K(m), D = m->d, k, j;
+    float lk[PPD_SBI_MAX_FLOWS];
+    double mx = -INFINITY, sum = 0.0;
+    if (K == 1) return ppd_flow_grad_theta(&m->flow, 1, theta, ctx, lp, g, err);
+    for (k = 0; k < K; k++) {
+        PPD__TRY(ppd_flow_grad_theta(ppd__sbi_member(m, k), 1, theta, ctx, &lk[k], gk + (size_t)k * D, err));
+        if ((double)lk[k] > mx) mx = (double)lk[k];
+    }
+    if (!isfinite(mx)) { *lp = (float)mx; for (j = 0; j < D; j++) g[j] = 0.0f; return PPD_OK; }
+    for (k = 0; k < K; k++) sum += exp((double)lk[k] - mx);
+    for (j = 0; j < D; j++) {
+        double a = 0.0;
+        for (k = 0; k < K; k++) {
+            double w = exp((double)lk[k] - mx) / sum, gv = (double)gk[(size_t)k * D + j];
+            if (w > 0.0 && isfinite(gv)) a += w * gv;
+        }
+        g[j] = (float)a;
+    }
+    *lp = (float)(mx + log(sum / K));
+    return PPD_OK;
+}
+
 /* n samples for one context, rejected outside the box when the model
    truncates; lp (may be NULL) gets the forward-pass log q of each sample,
    the value ppd_sbi_log_prob returns (the sampler's inverse-pass value
@@ -15585,8 +16188,8 @@ static ppd_status ppd__sbi_sample_ctx(const ppd_sbi_model *m, const float *ctx, 
     ppd_flow_support sup;
     memset(&sup, 0, sizeof sup);
     sup.lo = m->lo; sup.hi = m->hi;
-    PPD__TRY(ppd_flow_sample(&m->flow, ctx, n, rng, m->truncate ? &sup : NULL, out, NULL, info, n_threads, err));
-    if (lp && n > 0) PPD__TRY(ppd_flow_log_prob1(&m->flow, n, out, ctx, lp, n_threads, err));
+    PPD__TRY(ppd__sbi_mix_sample(m, ctx, n, rng, m->truncate ? &sup : NULL, out, info, n_threads, err));
+    if (lp && n > 0) PPD__TRY(ppd__sbi_mix_lp(m, n, out, ctx, lp, n_threads, err));
     return PPD_OK;
 }
 
@@ -15614,7 +16217,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
     if (!ctx) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_log_prob");
     s = ppd_sbi_context(m, 1, x, ctx, n_threads, err);
-    if (s == PPD_OK) s = ppd_flow_log_prob1(&m->flow, n, theta, ctx, lp, n_threads, err);
+    if (s == PPD_OK) s = ppd__sbi_mix_lp(m, n, theta, ctx, lp, n_threads, err);
     for (i = 0; s == PPD_OK && i < n; i++)
         if (m->truncate && !ppd__sbi_in_box(m, theta + (size_t)i * m->d)) lp[i] = -INFINITY;
     ppd_free(&m->allocator, ctx);
@@ -15624,7 +16227,7 @@ PPD_API ppd_status ppd_sbi_log_prob(const ppd_sbi_model *m, const float *x, int 
 PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_samples, int refine,
                                ppd_rng *rng, float *theta, float *lp, int n_threads, ppd_err *err) {
     int D, n, i, j, best = 0, it;
-    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL;
+    float *smp = NULL, *lps = NULL, *ctx = NULL, *cur = NULL, *g = NULL, *mm = NULL, *vv = NULL, *psd = NULL, *u = NULL, *gk = NULL;
     float bestlp;
     ppd_adam opt;
     ppd_status s;
@@ -15635,9 +16238,9 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     smp = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n * D);
     lps = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)n);
     ctx = (float *)ppd_malloc(&m->allocator, sizeof(float) * (size_t)m->c);
-    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * 6, sizeof(float));
+    cur = (float *)ppd_calloc(&m->allocator, (size_t)D * (6 + (size_t)ppd__sbi_K(m)), sizeof(float));
     if (!smp || !lps || !ctx || !cur) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_map: %d samples", n); goto done; }
-    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D;
+    g = cur + D; mm = g + D; vv = mm + D; psd = vv + D; u = psd + D; gk = u + D;
     if ((s = ppd_sbi_context(m, 1, x, ctx, n_threads, err)) != PPD_OK) goto done;
     if ((s = ppd__sbi_sample_ctx(m, ctx, n, rng, smp, lps, NULL, n_threads, err)) != PPD_OK) goto done;
     for (i = 1; i < n; i++) if (lps[i] > lps[best]) best = i;
@@ -15662,7 +16265,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     }
     for (it = 1; it <= refine; it++) {
         float l;
-        if ((s = ppd_flow_grad_theta(&m->flow, 1, cur, ctx, &l, g, err)) != PPD_OK) goto done;
+        if ((s = ppd__sbi_mix_grad(m, cur, ctx, &l, g, gk, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
         for (j = 0; j < D; j++) { u[j] = cur[j] / psd[j]; g[j] = isfinite(g[j]) ? -g[j] * psd[j] : 0.0f; }
         if ((s = ppd_adam_step(&opt, u, g, opt.d.lr, opt.d.beta1)) != PPD_OK) { s = ppd_err_set(err, s, "sbi_map: %s", opt.err.msg); goto done; }
@@ -15673,7 +16276,7 @@ PPD_API ppd_status ppd_sbi_map(const ppd_sbi_model *m, const float *x, int n_sam
     }
     if (refine > 0) {
         float l;
-        if ((s = ppd_flow_log_prob1(&m->flow, 1, cur, ctx, &l, 1, err)) != PPD_OK) goto done;
+        if ((s = ppd__sbi_mix_lp(m, 1, cur, ctx, &l, 1, err)) != PPD_OK) goto done;
         if (l > bestlp && (!m->truncate || ppd__sbi_in_box(m, cur))) { bestlp = l; memcpy(theta, cur, sizeof(float) * (size_t)D); }
     }
     if (lp) *lp = bestlp;
@@ -15696,7 +16299,7 @@ static ppd_status ppd__sbi_sbc_case(const ppd_sbi_model *m, const float *ctx, co
     ppd_err_clear(err);
     PPD__TRY(ppd__sbi_sample_ctx(m, ctx, N, &r, smp, lp, &info, 1, err));
     *acceptance = info.acceptance;
-    PPD__TRY(ppd_flow_log_prob1(&m->flow, 1, truth, ctx, lp + N, 1, err));
+    PPD__TRY(ppd__sbi_mix_lp(m, 1, truth, ctx, lp + N, 1, err));
     if (m->truncate && !ppd__sbi_in_box(m, truth)) lp[N] = -INFINITY;
     return PPD_OK;
 }
@@ -15834,6 +16437,395 @@ PPD_API ppd_status ppd_sbi_read_meta(const char *path, char **meta, ppd_err *err
     if (*meta) memcpy(*meta, m.meta, n + 1);
     ppd_sbi_destroy(&m);
     return *meta ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "read_meta: %s", path);
+}
+
+/* =========================================================================
+   >>seq (implementation)
+   ========================================================================= */
+
+static ppd_status ppd__seq_default_lp(void *user, const double *theta, int d, double *lp) {
+    (void)user;
+    if (d != PPD_NPARAM) return PPD_ERR_SHAPE;
+    return ppd_prior_log_prob(theta, lp, NULL);
+}
+
+static int ppd__seq_cmp_float(const void *a, const void *b) {
+    float x = *(const float *)a, y = *(const float *)b;
+    return (x > y) - (x < y);
+}
+
+/* lower Cholesky factor of the symmetric (d x d) a in place; 0 if not
+   positive definite */
+static int ppd__seq_chol(double *a, int d) {
+    int i, j, k;
+    for (j = 0; j < d; j++) {
+        double s = a[j * d + j];
+        for (k = 0; k < j; k++) s -= a[j * d + k] * a[j * d + k];
+        if (!(s > 0.0)) return 0;
+        a[j * d + j] = sqrt(s);
+        for (i = j + 1; i < d; i++) {
+            double t = a[i * d + j];
+            for (k = 0; k < j; k++) t -= a[i * d + k] * a[j * d + k];
+            a[i * d + j] = t / a[j * d + j];
+        }
+        for (k = j + 1; k < d; k++) a[j * d + k] = 0.0;
+    }
+    return 1;
+}
+
+/* u = L^{-1} (theta - mu) */
+static void ppd__seq_whiten(const ppd_seq_region *g, const float *th, double *u) {
+    int i, k, d = g->d;
+    for (i = 0; i < d; i++) {
+        double t = (double)th[i] - g->mu[i];
+        for (k = 0; k < i; k++) t -= g->L[i * d + k] * u[k];
+        u[i] = t / g->L[i * d + i];
+    }
+}
+
+PPD_API void ppd_seq_region_destroy(ppd_seq_region *g) {
+    if (!g) return;
+    ppd_free(&g->allocator, g->ctx);
+    ppd_free(&g->allocator, g->mu);
+    memset(g, 0, sizeof *g);
+}
+
+PPD_API ppd_status ppd_seq_region_init(ppd_seq_region *g, const ppd_sbi_model *m, const float *x_obs, double eps,
+                                       int n_samples, double margin, ppd_prior_log_prob_fn prior_lp, void *lp_user,
+                                       ppd_rng *rng, int n_threads, ppd_err *err) {
+    float *smp = NULL, *lp = NULL, *srt = NULL;
+    double *u;
+    int d, n, i, j, k, n_in = 0, cut;
+    ppd_status s = PPD_OK;
+    if (!g) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: g is NULL");
+    memset(g, 0, sizeof *g);
+    if (!m || !m->flow.params || !x_obs || !rng)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: model (trained), x_obs and rng must be set");
+    if (eps < 0.0 || !(eps < 0.5)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: eps = %g not in [0, 0.5)", eps);
+    if (margin < 0.0 || !isfinite(margin)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: margin = %g < 0", margin);
+    d = m->d;
+    n = n_samples > 0 ? n_samples : 20000;
+    if (n < 10 * d + 10) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: %d samples, need >= %d for d = %d", n, 10 * d + 10, d);
+    g->m = m; g->d = d; g->allocator = m->allocator; g->lp_max = (double)NAN;
+    g->ctx = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)m->c);
+    g->mu = (double *)ppd_calloc(&g->allocator, (size_t)d * (d + 3), sizeof(double));
+    smp = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)n * d);
+    lp = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)n * 2);
+    if (!g->ctx || !g->mu || !smp || !lp) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq_region_init: %d samples", n); goto done; }
+    g->L = g->mu + d; g->half = g->L + (size_t)d * d;
+    u = g->half + d;
+    srt = lp + n;
+    if ((s = ppd_sbi_posterior_sample(m, x_obs, n, rng, smp, lp, NULL, n_threads, err)) != PPD_OK) goto done;
+    if ((s = ppd_sbi_context(m, 1, x_obs, g->ctx, n_threads, err)) != PPD_OK) goto done;
+    /* the eps-quantile of log q: ties and -inf (outside a truncating model's
+       box) sort first, so the threshold is the value of sorted row cut */
+    memcpy(srt, lp, sizeof(float) * (size_t)n);
+    qsort(srt, (size_t)n, sizeof(float), ppd__seq_cmp_float);
+    cut = (int)floor(eps * n);
+    g->thr = (double)srt[cut];
+    if (!isfinite(g->thr)) { s = ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_region_init: log q threshold %g is not finite", g->thr); goto done; }
+    /* mean and covariance of the samples inside the HPR */
+    for (i = 0; i < n; i++) {
+        if (!((double)lp[i] >= g->thr)) continue;
+        for (j = 0; j < d; j++) g->mu[j] += (double)smp[(size_t)i * d + j];
+        n_in++;
+    }
+    for (j = 0; j < d; j++) g->mu[j] /= n_in;
+    for (i = 0; i < n; i++) {
+        if (!((double)lp[i] >= g->thr)) continue;
+        for (j = 0; j < d; j++)
+            for (k = 0; k <= j; k++)
+                g->L[j * d + k] += ((double)smp[(size_t)i * d + j] - g->mu[j]) * ((double)smp[(size_t)i * d + k] - g->mu[k]);
+    }
+    for (j = 0; j < d; j++) for (k = 0; k <= j; k++) { g->L[j * d + k] /= n_in - 1; g->L[k * d + j] = g->L[j * d + k]; }
+    if (!ppd__seq_chol(g->L, d)) { s = ppd_err_set(err, PPD_ERR_NO_CONVERGE, "seq_region_init: the posterior samples' covariance is singular"); goto done; }
+    for (i = 0; i < n; i++) {
+        if (!((double)lp[i] >= g->thr)) continue;
+        ppd__seq_whiten(g, smp + (size_t)i * d, u);
+        for (j = 0; j < d; j++) if (fabs(u[j]) > g->half[j]) g->half[j] = fabs(u[j]);
+    }
+    g->box_log_vol = 0.0;
+    for (j = 0; j < d; j++) { g->half[j] *= 1.0 + margin; g->box_log_vol += log(2.0 * g->half[j]) + log(g->L[j * d + j]); }
+    if (prior_lp) {
+        double th[64], l, best = -INFINITY;
+        if (d > 64) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: a prior density needs d <= 64, got %d", d); goto done; }
+        for (i = 0; i < n; i++) {
+            if (!((double)lp[i] >= g->thr)) continue;
+            for (j = 0; j < d; j++) th[j] = (double)smp[(size_t)i * d + j];
+            if (prior_lp(lp_user, th, d, &l) == PPD_OK && l > best) best = l;
+        }
+        if (!isfinite(best)) { s = ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR, "seq_region_init: the prior density is zero at every posterior sample"); goto done; }
+        g->lp_max = best;
+    }
+done:
+    ppd_free(&g->allocator, smp);
+    ppd_free(&g->allocator, lp);
+    if (s != PPD_OK) ppd_seq_region_destroy(g);
+    return s;
+}
+
+PPD_API ppd_status ppd_seq_region_contains(const ppd_seq_region *g, int n, const float *theta, int *in, float *lq,
+                                           int n_threads, ppd_err *err) {
+    const ppd_sbi_model *m;
+    float *buf, *lv;
+    int *idx, i, j, k = 0, d;
+    double u[64];
+    ppd_status s = PPD_OK;
+    if (!g || !g->m || !g->ctx) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_contains: region not initialised");
+    if (n < 0 || (n > 0 && (!theta || !in))) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_contains: n = %d, theta/in must be set", n);
+    if (n == 0) return PPD_OK;
+    m = g->m; d = g->d;
+    if (d > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_contains: d = %d > 64", d);
+    buf = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)n * (d + 1));
+    idx = (int *)ppd_malloc(&g->allocator, sizeof(int) * (size_t)n);
+    if (!buf || !idx) { ppd_free(&g->allocator, buf); ppd_free(&g->allocator, idx); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq_region_contains: %d rows", n); }
+    lv = buf + (size_t)n * d;
+    /* rows inside the support and the whitened box go to the flow */
+    for (i = 0; i < n; i++) {
+        const float *t = theta + (size_t)i * d;
+        int ok = 1;
+        in[i] = 0;
+        if (lq) lq[i] = -INFINITY;
+        for (j = 0; j < d && ok; j++) ok = isfinite(t[j]) && (double)t[j] >= m->lo[j] && (double)t[j] <= m->hi[j];
+        if (ok) { ppd__seq_whiten(g, t, u); for (j = 0; j < d && ok; j++) ok = fabs(u[j]) <= g->half[j]; }
+        if (!ok) continue;
+        memcpy(buf + (size_t)k * d, t, sizeof(float) * (size_t)d);
+        idx[k++] = i;
+    }
+    if (k > 0) s = ppd_flow_log_prob1(&m->flow, k, buf, g->ctx, lv, n_threads, err);
+    for (i = 0; s == PPD_OK && i < k; i++) {
+        in[idx[i]] = (double)lv[i] >= g->thr;
+        if (lq) lq[idx[i]] = lv[i];
+    }
+    ppd_free(&g->allocator, buf);
+    ppd_free(&g->allocator, idx);
+    return s;
+}
+
+/* ---- the truncated prior as a ppd_prior_fn for the batch driver ---- */
+#define PPD__SEQ_BATCH 128
+typedef struct ppd__seq_tp {
+    const ppd_seq_region *g;
+    int mode;                          /* PPD_SEQ_PRIOR / PPD_SEQ_BOX */
+    ppd_prior_fn prior; void *prior_user;
+    ppd_prior_log_prob_fn lpf; void *lp_user;
+    long max_cand;
+    long n_cand, n_acc, n_exceed;      /* summed over rows (atomic) */
+} ppd__seq_tp;
+
+/* one candidate into th (d doubles, float-rounded: the stored theta is
+   what was tested); 0 if the prior draw failed */
+static int ppd__seq_candidate(const ppd__seq_tp *tp, ppd_rng *rng, double *th, int d) {
+    const ppd_seq_region *g = tp->g;
+    int j, k;
+    if (tp->mode == PPD_SEQ_PRIOR) {
+        if (tp->prior(tp->prior_user, rng, th, d) != PPD_OK) return 0;
+    } else {
+        double u[64];
+        for (j = 0; j < d; j++) u[j] = (2.0 * ppd_rng_uniform(rng) - 1.0) * g->half[j];
+        for (j = 0; j < d; j++) {
+            double t = g->mu[j];
+            for (k = 0; k <= j; k++) t += g->L[j * d + k] * u[k];
+            th[j] = t;
+        }
+    }
+    for (j = 0; j < d; j++) th[j] = (double)(float)th[j];
+    return 1;
+}
+
+static ppd_status ppd__seq_trunc_prior(void *user, ppd_rng *rng, double *theta, int d) {
+    ppd__seq_tp *tp = (ppd__seq_tp *)user;
+    float cand[PPD__SEQ_BATCH * 64];
+    int in[PPD__SEQ_BATCH], ok[PPD__SEQ_BATCH], b, j;
+    double th[64];
+    long used = 0, exceed = 0;
+    ppd_status s = PPD_ERR_MAX_STEPS;
+    if (d != tp->g->d || d > 64) return PPD_ERR_SHAPE;
+    while (used < tp->max_cand && s == PPD_ERR_MAX_STEPS) {
+        for (b = 0; b < PPD__SEQ_BATCH; b++) {
+            ok[b] = ppd__seq_candidate(tp, rng, th, d);
+            for (j = 0; j < d; j++) cand[b * d + j] = ok[b] ? (float)th[j] : NAN;
+        }
+        if (ppd_seq_region_contains(tp->g, PPD__SEQ_BATCH, cand, in, NULL, 1, NULL) != PPD_OK) { s = PPD_ERR_NO_CONVERGE; break; }
+        for (b = 0; b < PPD__SEQ_BATCH; b++) {
+            used++;
+            if (!ok[b] || !in[b]) continue;
+            for (j = 0; j < d; j++) theta[j] = (double)cand[b * d + j];
+            if (tp->mode == PPD_SEQ_BOX) {   /* flat proposal: keep with p(theta) / p_max */
+                double l, a;
+                if (tp->lpf(tp->lp_user, theta, d, &l) != PPD_OK || !(l > -(double)INFINITY)) continue;
+                a = l - tp->g->lp_max;
+                if (a > 0.0) exceed++;
+                else if (!(ppd_rng_uniform(rng) < exp(a))) continue;
+            }
+            s = PPD_OK;
+            break;
+        }
+    }
+    PPD__OMP(omp atomic)
+    tp->n_cand += used;
+    PPD__OMP(omp atomic)
+    tp->n_exceed += exceed;
+    if (s == PPD_OK) {
+        PPD__OMP(omp atomic)
+        tp->n_acc += 1;
+    }
+    return s;
+}
+
+/* acceptance of n pilot candidates of one mode */
+static ppd_status ppd__seq_pilot(ppd__seq_tp *tp, int n, uint64_t seed, double *acc, ppd_err *err) {
+    float *cand;
+    int *in, i, j, d = tp->g->d, *ok;
+    double th[64], sum = 0.0;
+    ppd_rng r;
+    ppd_status s;
+    cand = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)n * d);
+    in = (int *)ppd_malloc(NULL, sizeof(int) * (size_t)n * 2);
+    if (!cand || !in) { ppd_free(NULL, cand); ppd_free(NULL, in); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq: pilot"); }
+    ok = in + n;
+    ppd_rng_seed(&r, seed, 0x50494c4fu + (uint64_t)tp->mode);
+    for (i = 0; i < n; i++) {
+        ok[i] = ppd__seq_candidate(tp, &r, th, d);
+        for (j = 0; j < d; j++) cand[(size_t)i * d + j] = ok[i] ? (float)th[j] : NAN;
+    }
+    s = ppd_seq_region_contains(tp->g, n, cand, in, NULL, 1, err);
+    for (i = 0; s == PPD_OK && i < n; i++) {
+        double l;
+        if (!ok[i] || !in[i]) continue;
+        if (tp->mode == PPD_SEQ_PRIOR) { sum += 1.0; continue; }
+        for (j = 0; j < d; j++) th[j] = (double)cand[(size_t)i * d + j];
+        if (tp->lpf(tp->lp_user, th, d, &l) == PPD_OK && l > -(double)INFINITY) sum += l >= tp->g->lp_max ? 1.0 : exp(l - tp->g->lp_max);
+    }
+    *acc = sum / n;
+    ppd_free(NULL, cand);
+    ppd_free(NULL, in);
+    return s;
+}
+
+static ppd_status ppd__seq_check(const float *x_obs, const ppd_seq_desc *q, ppd_err *err) {
+    long n1;
+    int j, R = q->n_rounds ? q->n_rounds : 3;
+    if (!q->sim) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: desc.sim (the simulator) is NULL");
+    if (q->d < 1 || q->l < 1 || q->d > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: d = %d (1..64), l = %d (>= 1)", q->d, q->l);
+    if (!q->prior && q->d != PPD_NPARAM) return ppd_err_set(err, PPD_ERR_SHAPE, "seq_train: the default prior needs d = 9, got %d", q->d);
+    if (R < 1 || R > PPD_SEQ_MAX_ROUNDS) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: n_rounds = %d, need 1..%d", q->n_rounds, PPD_SEQ_MAX_ROUNDS);
+    n1 = q->n_first ? q->n_first : q->n_per_round;
+    if (q->n_per_round < 100 || n1 < 100)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: budget too small: %ld first-round and %ld per-round simulations, need >= 100 each", n1, q->n_per_round);
+    if (n1 + (long)(R - 1) * q->n_per_round > 2147483647L / (q->l > q->d ? q->l : q->d))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: %ld simulations of length %d do not fit", n1 + (long)(R - 1) * q->n_per_round, q->l);
+    if ((q->init_theta == NULL) != (q->init_x == NULL)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: init_theta and init_x go together");
+    if (q->eps < 0.0 || !(q->eps < 0.5)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: eps = %g not in [0, 0.5)", q->eps);
+    if (q->margin < 0.0 || !isfinite(q->margin)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: margin = %g < 0", q->margin);
+    if ((int)q->sampler < 0 || (int)q->sampler > 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: sampler = %d", (int)q->sampler);
+    if (q->sampler == PPD_SEQ_BOX && !q->prior_log_prob && q->prior)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: the box sampler needs prior_log_prob for a custom prior");
+    if (q->n_samples < 0 || q->max_candidates < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: n_samples = %d, max_candidates = %ld", q->n_samples, q->max_candidates);
+    if (!x_obs) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: x_obs is NULL");
+    for (j = 0; j < q->l; j++)
+        if (!isfinite(x_obs[j])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: x_obs[%d] = %g is not finite", j, (double)x_obs[j]);
+    if (q->init_x) {
+        for (j = 0; j < (int)(n1 * q->d); j++) if (!isfinite(q->init_theta[j])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: init_theta[%d] is not finite", j);
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd_seq_desc *desc,
+                                 float *theta_out, float *x_out, ppd_seq_report *rep, ppd_err *err) {
+    ppd_seq_desc q;
+    ppd_seq_report rp;
+    ppd_batch_desc bd;
+    ppd_sbi_report srep;
+    ppd_dataset ds;
+    float *th = NULL, *xs = NULL;
+    long n1, ntot, done;
+    int R, r, d, l;
+    ppd_status s = PPD_OK;
+    if (!m || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: NULL argument");
+    memset(m, 0, sizeof *m);
+    q = *desc;
+    PPD__TRY(ppd__seq_check(x_obs, &q, err));
+    R = q.n_rounds ? q.n_rounds : 3;
+    d = q.d; l = q.l;
+    n1 = q.n_first ? q.n_first : q.n_per_round;
+    ntot = n1 + (long)(R - 1) * q.n_per_round;
+    if (!q.prior) { q.prior = ppd_prior_fn_default; if (!q.prior_log_prob) q.prior_log_prob = ppd__seq_default_lp; }
+    if (!q.eps) q.eps = 1e-4;
+    if (!q.margin) q.margin = 0.25;
+    if (!q.max_candidates) q.max_candidates = 1000000;
+    memset(&rp, 0, sizeof rp);
+    th = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)ntot * d);
+    xs = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)ntot * l);
+    if (!th || !xs) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq_train: %ld simulations of length %d", ntot, l); goto done; }
+    memset(&bd, 0, sizeof bd);
+    bd.sim = q.sim; bd.user = q.sim_user; bd.user_per_thread = q.sim_user_per_thread; bd.n_threads = q.n_threads;
+    bd.d = d; bd.l = l; bd.seed = q.seed; bd.logger = q.logger;
+    for (r = 0, done = 0; r < R; r++) {
+        ppd_seq_round *rr = &rp.round[r];
+        long nr = r ? q.n_per_round : n1;
+        ppd_batch_info bi;
+        rr->n_new = nr; rr->prior_mass = (double)NAN; rr->threshold = (double)NAN;
+        ppd_log_progress(&q.logger, "tsnpe", r, R, "round %d of %d: %ld simulations", r + 1, R, nr);
+        if (r == 0 && q.init_x) {
+            memcpy(th, q.init_theta, sizeof(float) * (size_t)nr * d);
+            memcpy(xs, q.init_x, sizeof(float) * (size_t)nr * l);
+            rr->acceptance = 1.0;
+        } else if (r == 0) {
+            bd.prior = q.prior; bd.prior_user = q.prior_user; bd.i0 = 0; bd.i1 = nr;
+            if ((s = ppd_simulate_batch(&bd, th, xs, &bi, err)) != PPD_OK) goto done;
+            rr->acceptance = 1.0;
+        } else {
+            ppd_seq_region g;
+            ppd__seq_tp tp;
+            ppd_rng rg;
+            double a_prior = 0.0, a_box = 0.0;
+            ppd_rng_seed(&rg, q.seed, 0x53455100u + (uint64_t)r);
+            if ((s = ppd_seq_region_init(&g, m, x_obs, q.eps, q.n_samples, q.margin, q.prior_log_prob, q.prior_lp_user,
+                                         &rg, q.n_threads, err)) != PPD_OK)
+                goto done;
+            memset(&tp, 0, sizeof tp);
+            tp.g = &g; tp.prior = q.prior; tp.prior_user = q.prior_user; tp.lpf = q.prior_log_prob; tp.lp_user = q.prior_lp_user;
+            tp.max_cand = q.max_candidates;
+            tp.mode = PPD_SEQ_PRIOR;
+            s = ppd__seq_pilot(&tp, 4096, q.seed + (uint64_t)r, &a_prior, err);
+            rr->prior_mass = a_prior;
+            if (s == PPD_OK && q.prior_log_prob && q.sampler != PPD_SEQ_PRIOR) { tp.mode = PPD_SEQ_BOX; s = ppd__seq_pilot(&tp, 4096, q.seed + (uint64_t)r, &a_box, err); }
+            tp.mode = q.sampler == PPD_SEQ_AUTO ? (a_box > a_prior ? PPD_SEQ_BOX : PPD_SEQ_PRIOR) : (int)q.sampler;
+            if (s == PPD_OK && !(a_prior > 0.0 || a_box > 0.0))
+                s = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "seq_train: round %d: no pilot candidate (of 4096 from the prior%s) fell in the truncation region",
+                                r + 1, q.prior_log_prob ? " and 4096 from its box" : "");
+            if (s == PPD_OK) {
+                ppd_log(&q.logger, "tsnpe round %d: region log q >= %.3f, prior mass %.3g, %s sampler (pilot acceptance prior %.3g, box %.3g)",
+                        r + 1, g.thr, a_prior, tp.mode == PPD_SEQ_BOX ? "box" : "prior", a_prior, a_box);
+                bd.prior = ppd__seq_trunc_prior; bd.prior_user = &tp; bd.i0 = done; bd.i1 = done + nr; bd.max_redraws = 100;
+                s = ppd_simulate_batch(&bd, th + (size_t)done * d, xs + (size_t)done * l, &bi, err);
+            }
+            rr->sampler = tp.mode; rr->threshold = g.thr;
+            rr->acceptance = tp.n_cand > 0 ? (double)tp.n_acc / (double)tp.n_cand : (double)NAN;
+            rr->bound_exceeded = tp.n_exceed;
+            ppd_seq_region_destroy(&g);
+            if (s != PPD_OK) goto done;
+            ppd_sbi_destroy(m);
+        }
+        done += nr;
+        rr->n_total = done;
+        ds.n = (int)done; ds.d = d; ds.l = l; ds.theta = th; ds.x = xs;
+        if ((s = ppd_sbi_train(m, &ds, &q.sbi, &srep, err)) != PPD_OK) goto done;
+        rr->val_logq = srep.flow_best_val;
+        rp.n_rounds = r + 1; rp.n_total = done;
+        ppd_log(&q.logger, "tsnpe round %d: %ld simulations (acceptance %.3g), trained on %ld, val log q %.3f", r + 1, nr,
+                rr->acceptance, done, rr->val_logq);
+    }
+    ppd_log_progress(&q.logger, "tsnpe", R, R, "done");
+    if (theta_out) memcpy(theta_out, th, sizeof(float) * (size_t)ntot * d);
+    if (x_out) memcpy(x_out, xs, sizeof(float) * (size_t)ntot * l);
+done:
+    if (rep) *rep = rp;
+    ppd_free(NULL, th);
+    ppd_free(NULL, xs);
+    if (s != PPD_OK) ppd_sbi_destroy(m);
+    return s;
 }
 
 /* =========================================================================

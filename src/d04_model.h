@@ -48,7 +48,7 @@
    L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
    CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
-   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   the 2000-draw runs of both laws and of each flow_work, seed 1). Observed LVC targets: Simon et
    al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
    consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
    blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
@@ -79,10 +79,18 @@
    luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
    log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
    Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
-   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
-   base of the inner lines, so 52% of profiles are double-peaked (observed
-   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
-   inc > 30 deg; the H II skin lacks metal-line cooling.
+   draws below 1e-6 L_sun); the 6300 comes from a ring at the inner rim
+   (L-weighted R_K/R_in median 1.5, p90/p10 2.7), so 52% of profiles are
+   double-peaked (observed LVCs mostly single-peaked) and FWHM > 150 km/s
+   for 22%, mostly at inc > 30 deg. Cause (heating/cooling budget,
+   sim_info.budget): the P dV work of the expanding flow takes a median 81%
+   of the neutral gas's X-ray + FUV heating (6300 re-emits 4%), so the fast
+   tenuous wind is a few 100 K, and the rim's column (~1e22 cm^-2) shields
+   the base of the outer lines. line.flow_work changes the P dV term:
+   ISOTHERMAL (the isothermal wind's implied heating) 97% / 80% / 86% inside
+   (L_6300 / 5577/6300 / FWHM), 46% double-peaked; NONE (static balance)
+   100% / 23% / 99.7%, 11.8% double-peaked. The H II skin lacks metal-line
+   cooling.
    Prescribed law (PPD_TEMP_PRESCRIBED, the default): T =
    clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
    n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
@@ -203,6 +211,9 @@ typedef struct ppd_sim_info {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
+    ppd_thermal_rates budget;     /* thermal balance: heating and cooling terms of the wind, erg s^-1, upper
+                                     hemisphere (ppd_line_result.budget; zero with the prescribed law) */
+    double xray_absorbed;         /* X-ray power those cells absorb, erg s^-1 */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of
@@ -281,8 +292,10 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 #define PPD_MODEL_PHYSICS_ID "ppdsbi-oi-wind-2"
 /* Rebuild the exact forward model of a dataset from its meta.json text (the
    "physics" object written by ppd_model_meta_json). Refuses with
-   INVALID_ARG naming the problem when the object or any constant is missing,
-   or when physics_id is not PPD_MODEL_PHYSICS_ID. */
+   INVALID_ARG naming the problem when the object or any constant is missing
+   (except flow_work: absent means LOCAL, what datasets without the key were
+   made with; present, it must be a number), or when physics_id is not
+   PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
 PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *md, ppd_err *err);

@@ -297,7 +297,12 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     (void)np;
     /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL) {   /* the work that holds the wind at T_wind: */
+        double iso = -(1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * s->dlnrho_dt;   /* heats where it expands, */
+        if (iso >= 0) r->h_comp += iso; else r->c_adiab -= iso;                   /* cools where compressed */
+    }
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }
@@ -312,11 +317,11 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
-                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
-                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
-                           s->euv_ion, s->G0, s->dlnrho_dt);
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
+                           "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
+                           s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind);
     ppd__line_rates_exact(s->T, rt);
     ppd__line_rates_exp(rt);
     ppd__therm_terms(&dd, s, rt, r);
@@ -341,6 +346,9 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
+                           d->flow_work);
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -589,11 +597,19 @@ typedef struct ppd__thcell {
     ppd__cellpar c;
     ppd_thermal_state s;
     double N, V, r2, y, slope, x, ne, xm, P, fO0;
+    ppd_thermal_rates r;          /* every term at the last evaluated T (the cell's solution) */
     int nev;
 } ppd__thcell;
+/* acc += c * every term of r (erg s^-1 per H -> erg s^-1 with c = n_H V) */
+static void ppd__therm_acc(ppd_thermal_rates *acc, const ppd_thermal_rates *r, double c) {
+    acc->h_xray += c * r->h_xray; acc->h_euv += c * r->h_euv; acc->h_pe += c * r->h_pe; acc->h_comp += c * r->h_comp;
+    acc->c_oi += c * r->c_oi; acc->c_oi6300 += c * r->c_oi6300; acc->c_oi63 += c * r->c_oi63; acc->c_cii += c * r->c_cii;
+    acc->c_lya += c * r->c_lya; acc->c_rec += c * r->c_rec; acc->c_cion += c * r->c_cion; acc->c_ff += c * r->c_ff;
+    acc->c_adiab += c * r->c_adiab; acc->heat += c * r->heat; acc->cool += c * r->cool;
+}
 static double ppd__line_th_eval(ppd__thcell *q, double u) {
     double T = exp(u), rt[PPD__R_N], z, phi, gam_h, ratio;
-    ppd_thermal_rates r;
+    ppd_thermal_rates *r = &q->r;
     ppd__line_tab_eval(q->w->tab, T, rt);
     q->c.ab = rt[PPD__R_AB];
     q->c.bh = rt[PPD__R_LBH];
@@ -613,9 +629,9 @@ static double ppd__line_th_eval(ppd__thcell *q, double u) {
     q->s.fO0 = q->fO0;
     q->s.fCp = q->c.gc > 0 ? q->c.gc / (q->c.gc + q->c.ac * q->ne) : 0.0;
     q->s.euv_ion = q->P / (q->V * q->c.nH);
-    ppd__therm_terms(&q->w->d, &q->s, rt, &r);
+    ppd__therm_terms(&q->w->d, &q->s, rt, r);
     q->nev++;
-    return log((r.heat + 1e-300) / (r.cool + 1e-300));
+    return log((r->heat + 1e-300) / (r->cool + 1e-300));
 }
 #define PPD__TH_FTOL 2e-3   /* |ln(heat/cool)| accepted as balanced */
 /* Illinois regula falsi on a bracket (fa, fb of opposite signs); returns the
@@ -690,7 +706,7 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
-                              double *x, double *ne, double *fO0, double *Nph) {
+                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -719,6 +735,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.FX = fx;
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        q.s.T_wind = Tl[i];
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;
@@ -726,7 +743,9 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         iprev = i;
         first = 0;
         uprev = u;
-        T[i] = q.s.T;
+        T[i] = q.s.T;   /* the last evaluated state, so q.r holds its terms */
+        if (acc) ppd__therm_acc(acc, &q.r, nH[i] * q.V);
+        if (xabs) *xabs += fx * nH[i] * q.V;
         x[i] = q.x;
         if (ne) ne[i] = q.ne;
         if (fO0) fO0[i] = q.fO0;
@@ -757,7 +776,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -922,7 +941,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         nwr++;
         if (src->thermal) {
             int k;
-            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+            ppd_thermal_rates acc;
+            double xa = 0.0;
+            memset(&acc, 0, sizeof acc);
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa);
+            ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
+            res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
         }
         else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);

@@ -378,6 +378,7 @@ static void test_meta_rebuild(pt *t) {
         md.temp_law = (ppd_temp_law)law;
         md.line.n_bins = 800; md.line.n_rays = 24; md.line.n_r = 40; md.line.v_max = 200.0;
         md.n_ref = 2.5e9; md.q = 0.4; md.T_floor = 3100.0; md.line.f_dust = 0.3; md.line.E_euv_exc = 2.0;
+        md.line.flow_work = law == 2 ? PPD_FLOW_WORK_NONE : PPD_FLOW_WORK_ISOTHERMAL;
         md.norm = PPD_NORM_LUMINOSITY;
         PT_OK(t, ppd_model_init(&m, &md, NULL));
         PT_OK(t, ppd_model_meta_json(&m, 1, 10, 0, NULL, NULL, b1, 200000, NULL));
@@ -385,6 +386,7 @@ static void test_meta_rebuild(pt *t) {
         PT_OK(t, ppd_model_meta_json(&m2, 1, 10, 0, NULL, NULL, b2, 200000, NULL));
         PT_CHECK(t, strcmp(b1, b2) == 0);
         PT_CHECK(t, m2.d.temp_law == md.temp_law && m2.d.n_ref == 2.5e9 && m2.d.line.n_rays == 24 && m2.d.norm == PPD_NORM_LUMINOSITY);
+        PT_CHECK(t, m2.d.line.flow_work == md.line.flow_work);
         PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
         PT_OK(t, ppd_sim_work_create(&w2, &m2, NULL));
         PT_OK(t, ppd_simulate(&m, th, x1, &w, NULL, NULL));
@@ -397,6 +399,20 @@ static void test_meta_rebuild(pt *t) {
     p = strstr(b1, "\"E_euv_exc\"");
     PT_CHECK(t, p != NULL);
     if (p) { p[1] = 'X'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "E_euv_exc") != NULL); p[1] = 'E'; }
+    p = strstr(b1, "\"flow_work\"");
+    PT_CHECK(t, p != NULL);
+    if (p) {   /* absent (a dataset from before the key): LOCAL, what those builds ran; present but not a number: refused */
+        char *q = strchr(p + 11, ':'), keep;
+        p[1] = 'X';
+        if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.flow_work == PPD_FLOW_WORK_LOCAL);
+        p[1] = 'f';
+        if (q) {
+            keep = q[2]; q[2] = 'x';
+            PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG);
+            PT_CHECK(t, strstr(e.msg, "flow_work") != NULL);
+            q[2] = keep;
+        }
+    }
     p = strstr(b1, PPD_MODEL_PHYSICS_ID);
     if (p) { p[0] = 'q'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "physics_id") != NULL); p[0] = 'p'; }
     PT_OK(t, ppd_model_from_meta_json(b1, &m2, NULL));
@@ -436,12 +452,49 @@ static void test_temp_law(pt *t) {
     PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
     PT_OK(t, ppd_simulate(&m, th, x, &w, &inf, NULL));
     PT_CHECK(t, inf.n_tcell > 100 && inf.n_teval >= inf.n_tcell);
+    /* the budget: every solved cell has heat = cool to 0.2% (cells pinned at
+       the table ends aside), its 6300 term is the emitted L_6300 (same
+       populations), and X-ray heating cannot exceed the absorbed X-ray power */
+    {
+        const ppd_thermal_rates *b = &inf.budget;
+        double hsum = b->h_xray + b->h_euv + b->h_pe + b->h_comp;
+        double csum = b->c_oi + b->c_cii + b->c_lya + b->c_rec + b->c_cion + b->c_ff + b->c_adiab;
+        PT_MSG(t, "budget erg/s: heat %.3g (X %.2f EUV %.2f PE %.2f comp %.2f), cool %.3g (OI %.2f CII %.2f adiab %.2f), 6300 %.3g",
+               b->heat, b->h_xray / b->heat, b->h_euv / b->heat, b->h_pe / b->heat, b->h_comp / b->heat, b->cool,
+               b->c_oi / b->cool, b->c_cii / b->cool, b->c_adiab / b->cool, b->c_oi6300);
+        PT_NEAR(t, hsum, b->heat, 1e-9, 0.0);
+        PT_NEAR(t, csum, b->cool, 1e-9, 0.0);
+        PT_NEAR(t, b->heat, b->cool, 0.02, 0.0);
+        PT_NEAR(t, b->c_oi6300, inf.L6300 * PPD_LINE_LSUN, 1e-3, 0.0);
+        PT_CHECK(t, b->h_xray > 0 && b->h_xray <= inf.xray_absorbed * (1.0 + 1e-12));
+    }
     for (k = 0; k < 2; k++) {
         memcpy(th2, th, sizeof th);
         th2[k ? 5 : 7] += 1.5;
         PT_OK(t, ppd_simulate(&m, th2, x, &w, &i2, NULL));
         PT_MSG(t, "%s +1.5 dex: L_6300 x %.2f", k ? "L_FUV" : "L_Xray", i2.L6300 / inf.L6300);
         PT_CHECK(t, i2.L6300 > 1.5 * inf.L6300);
+    }
+    /* flow_work: removing the P dV sink (none) warms the gas, supplying the
+       isothermal wind's work sits in between; their budgets show it */
+    {
+        ppd_model m3;
+        ppd_sim_work w3;
+        ppd_sim_info i3[2];
+        int f;
+        for (f = 0; f < 2; f++) {
+            md.line.flow_work = f ? PPD_FLOW_WORK_NONE : PPD_FLOW_WORK_ISOTHERMAL;
+            PT_OK(t, ppd_model_init(&m3, &md, NULL));
+            PT_OK(t, ppd_sim_work_create(&w3, &m3, NULL));
+            PT_OK(t, ppd_simulate(&m3, th, x, &w3, &i3[f], NULL));
+            ppd_sim_work_destroy(&w3);
+        }
+        md.line.flow_work = PPD_FLOW_WORK_LOCAL;
+        PT_MSG(t, "flow work local / isothermal / none: L_6300 %.3g / %.3g / %.3g L_sun, P dV %.3g / %.3g / 0 erg/s",
+               inf.L6300, i3[0].L6300, i3[1].L6300, inf.budget.c_adiab, i3[0].budget.c_adiab);
+        PT_CHECK(t, i3[1].budget.c_adiab == 0.0 && i3[1].budget.h_comp == 0.0);
+        PT_CHECK(t, i3[0].budget.h_comp > 0.0);
+        PT_CHECK(t, i3[1].L6300 > inf.L6300 && i3[0].L6300 > inf.L6300);
     }
     /* wind mass-loss rate: linear in n_ref (launch flux) */
     md.n_ref = 2.0 * PPD_MODEL_NREF_BALANCE;
