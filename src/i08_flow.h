@@ -1585,11 +1585,13 @@ PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, ppd_buf *b) {
     int i;
     if (!f || !b) return PPD_ERR_INVALID_ARG;
     hdr[0] = f->d; hdr[1] = f->c; hdr[2] = f->nt; hdr[3] = f->h; hdr[4] = f->nl; hdr[5] = f->paper_exact;
-    hdr[6] = f->kind; hdr[7] = f->nb;
+    /* a MAF is written as version 2 (hdr[6..7] zero, no tail bound), which
+       older builds read; only a spline flow needs version 3 */
+    hdr[6] = f->kind == PPD_FLOW_NSF ? f->kind : 0; hdr[7] = f->kind == PPD_FLOW_NSF ? f->nb : 0;
     ppd_buf_put(b, "FLOW", 4);
-    ppd_buf_put_u32(b, PPD__FLOW_VERSION);
+    ppd_buf_put_u32(b, f->kind == PPD_FLOW_NSF ? PPD__FLOW_VERSION : 2u);
     for (i = 0; i < 8; i++) ppd_buf_put_i32(b, hdr[i]);
-    ppd_buf_put_f64(b, f->tb);     /* v3: NSF tail bound (0 for a MAF) */
+    if (f->kind == PPD_FLOW_NSF) ppd_buf_put_f64(b, f->tb);   /* v3: NSF tail bound */
     for (i = 0; i < f->d; i++) {   /* v2: prior transform */
         ppd_buf_put_i32(b, f->pk[i]); ppd_buf_put_f64(b, f->plo[i]); ppd_buf_put_f64(b, f->phi[i]);
     }

@@ -743,8 +743,8 @@ static void test_prior_errors(pt *t) {
     ppd_flow_destroy(&g);
     ppd_buf_free(&b);
     ppd_flow_destroy(&f);
-    /* version 1: same bytes without the v3 tail bound (8 bytes after the
-       header) and the 20-byte-per-parameter prior block */
+    /* version 1: a MAF's (version-2) bytes without the 20-byte-per-parameter
+       prior block */
     fd.prior_kind = NULL;
     PT_OK(t, ppd_flow_create(&f, &fd, &e));
     memset(&b, 0, sizeof b); memset(&b1, 0, sizeof b1);
@@ -755,7 +755,7 @@ static void test_prior_errors(pt *t) {
         ppd_buf_put(&b1, b.data, 4);
         ppd_buf_put_u32(&b1, one);
         ppd_buf_put(&b1, b.data + 8, hdr - 8);
-        ppd_buf_put(&b1, b.data + hdr + 8 + 20 * 2, b.len - hdr - 8 - 20 * 2);
+        ppd_buf_put(&b1, b.data + hdr + 20 * 2, b.len - hdr - 20 * 2);
     }
     memset(&rd, 0, sizeof rd); rd.p = b1.data; rd.len = b1.len;
     PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
@@ -1069,18 +1069,17 @@ static void test_nsf_io(pt *t) {
     }
     ppd_buf_free(&b);
     ppd_flow_destroy(&f);
-    /* a version-2 MAF image: the v3 bytes without the 8-byte tail bound */
+    /* a MAF is written as version 2 (what builds before the kind read), and loads */
     fd.kind = PPD_FLOW_MAF; fd.n_bins = 0;
     PT_OK(t, ppd_flow_create(&f, &fd, NULL));
     scramble(&f, 6, 0.5f);
     memset(&b, 0, sizeof b); memset(&b2, 0, sizeof b2);
     PT_OK(t, ppd_flow_serialize(&f, &b));
     {
-        size_t hdr = 4 + 4 + 8 * 4;
-        ppd_buf_put(&b2, b.data, 4);
-        ppd_buf_put_u32(&b2, 2u);
-        ppd_buf_put(&b2, b.data + 8, hdr - 8);
-        ppd_buf_put(&b2, b.data + hdr + 8, b.len - hdr - 8);
+        const unsigned char *u = (const unsigned char *)b.data + 4;   /* little-endian on disk */
+        uint32_t ver = (uint32_t)u[0] | (uint32_t)u[1] << 8 | (uint32_t)u[2] << 16 | (uint32_t)u[3] << 24;
+        PT_CHECK(t, ver == 2u);
+        ppd_buf_put(&b2, b.data, b.len);
     }
     memset(&rd, 0, sizeof rd); rd.p = b2.data; rd.len = b2.len;
     PT_OK(t, ppd_flow_deserialize(&g, &rd, NULL, NULL));
