@@ -79,7 +79,8 @@
    Defaults (ppd_sbi_desc, zero fields)
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
-     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
+     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here),
+       except n_transforms 0 -> PPD_SBI_DEFAULT_TRANSFORMS
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
      ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net
@@ -92,7 +93,10 @@ typedef struct ppd_dataset {
 } ppd_dataset;
 
 #define PPD_SBI_NAME 48
-#define PPD_SBI_DEFAULT_FLOWS 1     /* ensemble size when n_flows = 0 (docs/calibration.md) */
+/* Defaults chosen by held-out SBC on the built-in simulator (docs/calibration.md):
+   an ensemble of 3 flows of 5 MADE blocks (sbi's MAF depth) each. */
+#define PPD_SBI_DEFAULT_FLOWS 3     /* ensemble size when n_flows = 0 */
+#define PPD_SBI_DEFAULT_TRANSFORMS 5 /* flow.n_transforms when 0 (>>flow alone: 3) */
 #define PPD_SBI_MAX_FLOWS 64
 
 typedef struct ppd_sbi_desc {

@@ -394,6 +394,7 @@ static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     int *pk;
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
+    if (fd.n_transforms == 0) fd.n_transforms = PPD_SBI_DEFAULT_TRANSFORMS;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
     fd.seed = ppd__sbi_member_seed(fd.seed, k);
     if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;

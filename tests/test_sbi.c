@@ -331,6 +331,7 @@ static void test_encoder_pipeline(pt *t) {
     ds.n = n; ds.d = D; ds.l = L; ds.theta = th; ds.x = x;
     memset(&sd, 0, sizeof sd);
     sd.seed = 8;
+    sd.n_flows = 1; sd.flow.n_transforms = 3;   /* one small flow: the test is about the encoder path */
     sd.enc.filters[0] = 8; sd.enc.filters[1] = 16; sd.enc.filters[2] = 32;
     sd.enc_train.epochs = pt_quick ? 2 : 25;
     sd.flow_train.max_epochs = pt_quick ? 2 : 40;
@@ -386,6 +387,7 @@ static void test_ctx_noise_truncate(pt *t) {
         double s1 = 0.0, s2 = 0.0, want = c ? 0.6 : 0.2;
         memset(&sd, 0, sizeof sd);
         sd.no_encoder = 1; sd.seed = 7; sd.truncate = -1; sd.ctx_noise = c ? 1.0f : 0.0f;
+        sd.n_flows = 1; sd.flow.n_transforms = 3;   /* one small flow: the test is about ctx_noise */
         sd.flow_train.max_epochs = pt_quick ? 15 : 40; sd.flow_train.batch = 256; sd.flow_train.lr = 2e-3f;
         if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
         ppd_rng_seed(&r, 12, (uint64_t)c);
@@ -420,6 +422,7 @@ static void test_ctx_noise_truncate(pt *t) {
         memset(&sd, 0, sizeof sd);
         sd.no_encoder = 1; sd.seed = 7; sd.lo = lo; sd.hi = hi;
         sd.prior_transform = c ? -1 : 0; sd.truncate = c == 2 ? 1 : 0;
+        sd.n_flows = 1; sd.flow.n_transforms = 3;
         sd.flow_train.max_epochs = 5;
         if (!PT_OK(t, ppd_sbi_train(&m, &ds, &sd, NULL, &err))) { PT_MSG(t, "%s", err.msg); break; }
         ppd_rng_seed(&r, 13, 0);

@@ -10,8 +10,9 @@
    saved there otherwise), then every OPTION trains only the flow on the
    same contexts and runs ppd_sbi_sbc on the first --cases spectra of the
    test set (fresh simulations). OPTION is a comma list of
-   K=<flows> rows=<flow_rows 0|1> noise=<ctx_noise> pat=<patience>; unset
-   keys keep the library defaults. One tab-separated line per option:
+   K=<flows> rows=<flow_rows 0|1> noise=<ctx_noise> pat=<patience>
+   hid=<n_hidden> nt=<n_transforms> layers=<n_layers> lr=<lr> batch=<batch>
+   raw=1 (flow on raw theta); unset keys keep the library defaults. One tab-separated line per option:
    option, flow training wall s and CPU s, marginal 68% / 95% coverage
    (min, max over the parameters), parameters with rank KS p < 0.01, the
    smallest KS p, joint HPD 68% / 95%, TARP ATC, sharpness (mean over the
@@ -52,6 +53,32 @@ static int load_set(const char *dir, ppd_array *th, ppd_array *x) {
     return 0;
 }
 
+/* Standard normal quantile: Acklam's rational approximation, one Halley
+   step on erfc (|error| ~ 1e-15). */
+static double norm_ppf(double p) {
+    static const double a[6] = { -3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02, -3.066479806614716e+01, 2.506628277459239e+00 };
+    static const double b[5] = { -5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01, -1.328068155288572e+01 };
+    static const double c[6] = { -7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00, 4.374664141464968e+00, 2.938163982698783e+00 };
+    static const double d[4] = { 7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00 };
+    double q, r, x, e, u;
+    if (p < 0.02425) { q = sqrt(-2 * log(p)); x = (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1); }
+    else if (p > 1 - 0.02425) { q = sqrt(-2 * log(1 - p)); x = -(((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / ((((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1); }
+    else { q = p - 0.5; r = q * q; x = (((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * q / (((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1); }
+    e = 0.5 * erfc(-x / sqrt(2.0)) - p;
+    u = e * sqrt(2 * 3.14159265358979323846) * exp(x * x / 2);
+    return x - u / (1 + x * u / 2);
+}
+static void probit_rows(float *th, int n, const double *lo, const double *hi) {
+    int i, j;
+    for (i = 0; i < n; i++) for (j = 0; j < PPD_NPARAM; j++) {
+        double u = ((double)th[(size_t)i * PPD_NPARAM + j] - lo[j]) / (hi[j] - lo[j]);
+        if (u < 1e-9) u = 1e-9;
+        if (u > 1 - 1e-9) u = 1 - 1e-9;
+        th[(size_t)i * PPD_NPARAM + j] = (float)norm_ppf(u);
+    }
+}
+static int g_probit;
+
 /* K=3,rows=1,noise=0.1,pat=20 -> desc fields; 0 ok */
 static int parse_option(const char *opt, ppd_sbi_desc *sd) {
     char buf[256], *tok, *save = NULL;
@@ -66,6 +93,13 @@ static int parse_option(const char *opt, ppd_sbi_desc *sd) {
         else if (!strcmp(tok, "rows")) sd->flow_rows = (int)v;
         else if (!strcmp(tok, "noise")) sd->ctx_noise = (float)v;
         else if (!strcmp(tok, "pat")) sd->flow_train.patience = (int)v;
+        else if (!strcmp(tok, "hid")) sd->flow.n_hidden = (int)v;
+        else if (!strcmp(tok, "nt")) sd->flow.n_transforms = (int)v;
+        else if (!strcmp(tok, "layers")) sd->flow.n_layers = (int)v;
+        else if (!strcmp(tok, "lr")) sd->flow_train.lr = (float)v;
+        else if (!strcmp(tok, "batch")) sd->flow_train.batch = (int)v;
+        else if (!strcmp(tok, "raw")) sd->prior_transform = v != 0.0 ? -1 : 0;
+        else if (!strcmp(tok, "probit")) g_probit = v != 0.0;
         else return 1;
     }
     return 0;
@@ -146,10 +180,26 @@ int main(int argc, char **argv) {
         ppd_sbi_report rep;
         double t0, c0, tw, tc, c68l = 1, c68h = 0, c95l = 1, c95h = 0, pmin = 1, sharp = 0, ts, h68 = NAN, h95 = NAN;
         int nfail = 0;
+        size_t k2;
         float *smp;
         ppd_rng rng;
+        ppd_dataset ds2 = ds;
+        ppd_sbi_rows rows2 = rows;
+        float *pth = NULL, *prt = NULL, *ptt = NULL;
+        const float *test_th = tth.data;
+        g_probit = 0;
         if (parse_option(argv[a], &sd)) { fprintf(stderr, "calib_defaults: bad option %s\n", argv[a]); return 2; }
-        if (ppd_sbi_split(&m, &ds, &sd, &r2, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        if (g_probit) {   /* experiment: theta -> Phi^-1 of its box position, flow on that (unbounded) */
+            pth = (float *)malloc(sizeof(float) * (size_t)ds.n * PPD_NPARAM);
+            prt = (float *)malloc(sizeof(float) * (size_t)rows.n * PPD_NPARAM);
+            ptt = (float *)malloc(sizeof(float) * (size_t)tth.shape[0] * PPD_NPARAM);
+            memcpy(pth, ds.theta, sizeof(float) * (size_t)ds.n * PPD_NPARAM); probit_rows(pth, ds.n, lo, hi);
+            memcpy(prt, rows.theta, sizeof(float) * (size_t)rows.n * PPD_NPARAM); probit_rows(prt, rows.n, lo, hi);
+            memcpy(ptt, tth.data, sizeof(float) * (size_t)tth.shape[0] * PPD_NPARAM); probit_rows(ptt, (int)tth.shape[0], lo, hi);
+            ds2.theta = pth; rows2.theta = prt; test_th = ptt;
+            sd.lo = NULL; sd.hi = NULL;
+        }
+        if (ppd_sbi_split(&m, &ds2, &sd, &r2, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
         ppd_sbi_rows_free(&r2);
         {   /* the same encoder: a copy through its serialisation */
             ppd_buf b;
@@ -162,12 +212,12 @@ int main(int argc, char **argv) {
             m.has_encoder = 1;
         }
         t0 = wall_now(); c0 = cpu_now();
-        if (ppd_sbi_train_flow(&m, &rows, ctx, &sd, &rep, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s: %s\n", argv[a], e.msg); return 1; }
+        if (ppd_sbi_train_flow(&m, &rows2, ctx, &sd, &rep, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s: %s\n", argv[a], e.msg); return 1; }
         tw = wall_now() - t0; tc = cpu_now() - c0;
         memset(&cd, 0, sizeof cd);
         cd.n_samples = samples; cd.seed = 7; cd.n_threads = threads;
         ts = wall_now();
-        if (ppd_sbi_sbc(&m, cases, tth.data, txx.data, &cd, &sbc, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        if (ppd_sbi_sbc(&m, cases, test_th, txx.data, &cd, &sbc, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
         for (j = 0; j < PPD_NPARAM; j++) {
             double c68, c95;
             ppd_sbc_coverage(&sbc, j, 0.68, &c68, NULL);
@@ -185,6 +235,11 @@ int main(int argc, char **argv) {
             if (ppd_sbi_posterior_sample(&m, txx.data + (size_t)i * ds.l, samples, &rng, smp, NULL, NULL, threads, &e) != PPD_OK) {
                 fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1;
             }
+            if (g_probit)   /* back to theta for the sharpness */
+                for (k2 = 0; k2 < (size_t)samples * PPD_NPARAM; k2++) {
+                    int jj = (int)(k2 % PPD_NPARAM);
+                    smp[k2] = (float)(lo[jj] + (hi[jj] - lo[jj]) * 0.5 * erfc(-(double)smp[k2] / sqrt(2.0)));
+                }
             for (j = 0; j < PPD_NPARAM; j++) {
                 double mu = 0, v = 0;
                 int k;
@@ -200,11 +255,20 @@ int main(int argc, char **argv) {
             if (fabs(sbc.levels[i] - 0.68) < 1e-9) h68 = sbc.cov_hpd[i];
             if (fabs(sbc.levels[i] - 0.95) < 1e-9) h95 = sbc.cov_hpd[i];
         }
+        printf("# %s per parameter (cov68 cov95 ks_p):", argv[a]);
+        for (j = 0; j < PPD_NPARAM; j++) {
+            double c68, c95;
+            ppd_sbc_coverage(&sbc, j, 0.68, &c68, NULL);
+            ppd_sbc_coverage(&sbc, j, 0.95, &c95, NULL);
+            printf(" %s %.3f %.3f %.2g;", names[j], c68, c95, sbc.ks_p[j]);
+        }
+        printf(" flow epochs %d best %d\n", rep.flow_epochs, rep.flow_best_epoch);
         printf("%s\t%.1f\t%.1f\t%.3f\t%.3f\t%.3f\t%.3f\t%d\t%.2g\t%.3f\t%.3f\t%+.4f\t%.3f\t%.1f\n", argv[a], tw, tc, c68l, c68h, c95l,
                c95h, nfail, pmin, h68, h95, sbc.tarp_atc, sharp, wall_now() - ts);
         fflush(stdout);
         ppd_sbc_destroy(&sbc);
         ppd_sbi_destroy(&m);
+        free(pth); free(prt); free(ptt);
     }
     free(ctx);
     ppd_sbi_rows_free(&rows);

@@ -206,7 +206,7 @@ int cli_train(int argc, char **argv) {
         { "--test-frac", CLI_DBL, &test_frac, "held-out test fraction (default 0.15; 0: none, train on all rows)" },
         { "--paper-exact", CLI_FLAG, &paper_exact, "nflows MADE layout (first feature context-free)" },
         { "--hidden", CLI_INT, &hidden, "flow hidden units per layer (default 80)" },
-        { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default 3)" },
+        { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default " CLI__STR(PPD_SBI_DEFAULT_TRANSFORMS) ")" },
         { "--lr", CLI_DBL, &lr, "flow Adam learning rate (default 5e-4)" },
         { "--lr-cosine", CLI_FLAG, &lr_cos, "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)" },
         { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (see >>sbi)" },
