@@ -14737,25 +14737,25 @@ static int ppd__sbi_n_flows(const ppd_sbi_desc *sd) {
     return sd->embed.kind != PPD_EMB_NONE ? 1 : PPD_SBI_DEFAULT_FLOWS;
 }
 
-/* One checkpoint (blob version 2): u32 stage (0 encoder training, 1 flow
-   training), u32 encoder flag, u32 ensemble size K, then the encoder
-   trainer, or the trained encoder (if any) and the K flow trainers.
-   Version 1 (no K field) is read as K = 1. */
+/* One checkpoint: u32 stage (0 encoder training, 1 flow training), u32
+   encoder flag, u32 ensemble size K (blob version 2, written for K > 1;
+   version 1 has no K field and means K = 1), then the encoder trainer, or
+   the trained encoder (if any) and the K flow trainers. */
 static ppd_status ppd__sbi_ckpt_write(const char *path, const ppd_sbi_desc *ck_sd, uint32_t stage, const ppd_enc_trainer *etr,
                                       const ppd_sbi_model *m, const ppd_flow_trainer *ftr, int n_ftr, ppd_err *err) {
     ppd_buf b;
     ppd_status s;
-    int k;
+    int k, K = ppd__sbi_n_flows(ck_sd);
     memset(&b, 0, sizeof b);
     b.allocator = m->allocator;
     s = ppd_buf_put_u32(&b, stage);
     if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)m->has_encoder);
-    if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)ppd__sbi_n_flows(ck_sd));
+    if (s == PPD_OK && K > 1) s = ppd_buf_put_u32(&b, (uint32_t)K);
     if (s == PPD_OK && stage == 0) s = ppd_enc_trainer_serialize(etr, &b);
     if (s == PPD_OK && stage == 1 && m->has_encoder) s = ppd_enc_serialize(&m->enc, &b);
     for (k = 0; s == PPD_OK && stage == 1 && k < n_ftr; k++) s = ppd_flow_trainer_save(&ftr[k], &b);
     if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "sbi_train: building checkpoint %s", path); }
-    s = ppd_io_save_blob(path, "CKPT", 2, &b, err);
+    s = ppd_io_save_blob(path, "CKPT", K > 1 ? 2u : 1u, &b, err);
     ppd_buf_free(&b);
     return s;
 }

@@ -327,7 +327,7 @@ static int rt_train(pt *t, const char *spec, int n, const float *th, const float
     int kind[2] = { PPD_PRIOR_GAUSSIAN, PPD_PRIOR_GAUSSIAN };
     memset(&sd, 0, sizeof sd);
     sd.seed = 5; sd.no_encoder = 1; sd.prior_kind = kind; sd.n_threads = threads;
-    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2;
+    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2; sd.n_flows = 1;
     sd.flow_train.max_epochs = 3; sd.flow_train.batch = 64;
     if (spec && !PT_OK(t, ppd_emb_parse(spec, &sd.embed, &e))) return 0;
     ds.n = n; ds.d = RT_D; ds.l = RT_L; ds.theta = th; ds.x = x;
@@ -397,7 +397,7 @@ static void rt_steps(pt *t, int n, const float *th, const float *x) {
     if (!rt_train(t, "mlp:8,8:3", n, th, x, 1, &m)) return;
     memset(&sd, 0, sizeof sd);   /* as rt_train */
     sd.seed = 5; sd.no_encoder = 1; sd.prior_kind = kind; sd.n_threads = 1;
-    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2;
+    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2; sd.n_flows = 1;
     sd.flow_train.max_epochs = 3; sd.flow_train.batch = 64;
     PT_OK(t, ppd_emb_parse("mlp:8,8:3", &sd.embed, &e));
     ds.n = n; ds.d = RT_D; ds.l = RT_L; ds.theta = th; ds.x = x;
@@ -423,7 +423,7 @@ static void rt_resume(pt *t, const char *dir, int n, const float *th, const floa
     int kind[2] = { PPD_PRIOR_GAUSSIAN, PPD_PRIOR_GAUSSIAN }, k;
     memset(&sd, 0, sizeof sd);
     sd.seed = 6; sd.no_encoder = 1; sd.prior_kind = kind;
-    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2;
+    sd.flow.n_hidden = 16; sd.flow.n_transforms = 2; sd.n_flows = 1;
     sd.flow_train.max_epochs = 5; sd.flow_train.batch = 64;
     PT_OK(t, ppd_emb_parse("cnn:3:3", &sd.embed, &e));
     ds.n = n; ds.d = RT_D; ds.l = RT_L; ds.theta = th; ds.x = x;

@@ -44,6 +44,7 @@ static void fd_desc(ppd_sbi_desc *sd, int no_encoder) {
     sd->enc.filters[0] = 4; sd->enc.filters[1] = 8; sd->enc.filters[2] = 8;
     sd->enc_train.epochs = 2;
     sd->flow_train.max_epochs = 3;
+    sd->n_flows = 1;   /* one flow: the rules are applied by hand to m.flow */
 }
 
 static void test_steps_equal_train(pt *t) {
