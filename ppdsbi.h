@@ -736,7 +736,17 @@ PPD_API double ppd_lambert_w(int branch, double x);
      and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
      field line (the ray's s; rho and v_p from the wind table). The
      advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
-     is local.
+     is local. desc.flow_work chooses this term (ppd_flow_work): LOCAL (the
+     default) as above; ISOTHERMAL adds the heating that the isothermal wind
+     dynamics assumes, (1.1 + x_e) k T_wind (-D ln rho/Dt) with T_wind =
+     T_ref (0.1 au/R0), so the net flow term is (1.1 + x_e) k (T_wind - T)
+     (-D ln rho/Dt) and vanishes at the wind's own T; NONE drops it (a static
+     balance, as a Cloudy post-processing of the wind). With LOCAL, P dV is
+     the main sink of the neutral gas's X-ray and FUV heating (2000 prior
+     draws, medians: 81% of that heating, against 4% re-emitted in 6300; of
+     all cooling P dV is 21%, the O I lines 3%, hydrogen, mostly in the
+     EUV-heated skin, 74%): the fast, tenuous wind stays at a few 100 K and
+     the 6300 comes from the innermost field lines (R0 < 1.5 R_in).
    Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
    skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
    Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
@@ -796,7 +806,8 @@ PPD_API double ppd_lambert_w(int branch, double x);
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
+     flow_work PPD_FLOW_WORK_LOCAL
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -840,8 +851,17 @@ typedef struct ppd_line_desc {
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
+    int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     ppd_allocator allocator;
 } ppd_line_desc;
+
+/* The P dV work of the expanding wind in the thermal balance (THERMAL BALANCE). */
+typedef enum ppd_flow_work {
+    PPD_FLOW_WORK_LOCAL = 0,      /* cooling (1.1 + x_e) k T (-D ln rho/Dt) of the local flow */
+    PPD_FLOW_WORK_ISOTHERMAL = 1, /* plus the heating that keeps the isothermal wind at its own T_wind:
+                                     net (1.1 + x_e) k (T_wind - T)(-D ln rho/Dt) */
+    PPD_FLOW_WORK_NONE = 2        /* static balance (no flow term), as a Cloudy post-processing */
+} ppd_flow_work;
 
 /* Fill the zero fields of *d with the defaults above; INVALID_ARG names a bad field. */
 PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err);
@@ -888,6 +908,7 @@ typedef struct ppd_thermal_state {
     double euv_ion;      /* EUV photoionisations per H nucleus per s */
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+    double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -921,6 +942,9 @@ typedef struct ppd_line_result {
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
+    ppd_thermal_rates budget;     /* thermal balance: every term summed over the solved cells of the upper
+                                     hemisphere, erg s^-1 (n_H V x the per-H rate; zero with the prescribed law) */
+    double xray_absorbed;         /* thermal balance: X-ray power absorbed by those cells, erg s^-1 */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are
@@ -974,8 +998,9 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
                                 double *N, ppd_err *err);
 
 /* One ray with the thermal balance: like ppd_line_ray, but T_launch[i] (K)
-   is the launch temperature that selects the branch, dlnrho_dt[i] (s^-1)
-   the flow's compression rate, and T[i] is written (the equilibrium). */
+   is the launch temperature that selects the branch (and the wind's own
+   T_wind for PPD_FLOW_WORK_ISOTHERMAL), dlnrho_dt[i] (s^-1) the flow's
+   compression rate, and T[i] is written (the equilibrium). */
 PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                         const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
                                         double *x, double *ne, double *fO0, double *N, ppd_err *err);
@@ -1046,7 +1071,7 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    L_6300 by <~2%, L_Xray by ~10% over +-1.5 dex.
 
    CALIBRATION (tools/calib_sim.c prints the tables; tools/calib_out/ holds
-   the 2000-draw runs of both laws, seed 1). Observed LVC targets: Simon et
+   the 2000-draw runs of both laws and of each flow_work, seed 1). Observed LVC targets: Simon et
    al. 2016 (ApJ 831, 169: LVC in all 30 [O I] detections, BC/NC FWHM
    consistent with Keplerian broadening from 0.05-0.5 / 0.5-5 au, BC
    blueshifts largest near face-on); Rigliaco et al. 2013 (ApJ 772, 60: LVC
@@ -1077,10 +1102,18 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    luminosity +1.5 / -1.5 dex from the prior centre (300 draws, median
    log10 L/L0): L_Xray +1.37 / -0.49, L_FUV +0.80 / -0.23, L_EUV +0.01 / -0.02.
    Known mismatches: L_6300 is ~1 dex fainter than typical LVCs (30% of
-   draws below 1e-6 L_sun); the emission concentrates at the warm, dense
-   base of the inner lines, so 52% of profiles are double-peaked (observed
-   LVCs mostly single-peaked) and FWHM > 150 km/s for 22%, mostly at
-   inc > 30 deg; the H II skin lacks metal-line cooling.
+   draws below 1e-6 L_sun); the 6300 comes from a ring at the inner rim
+   (L-weighted R_K/R_in median 1.5, p90/p10 2.7), so 52% of profiles are
+   double-peaked (observed LVCs mostly single-peaked) and FWHM > 150 km/s
+   for 22%, mostly at inc > 30 deg. Cause (heating/cooling budget,
+   sim_info.budget): the P dV work of the expanding flow takes a median 81%
+   of the neutral gas's X-ray + FUV heating (6300 re-emits 4%), so the fast
+   tenuous wind is a few 100 K, and the rim's column (~1e22 cm^-2) shields
+   the base of the outer lines. line.flow_work changes the P dV term:
+   ISOTHERMAL (the isothermal wind's implied heating) 97% / 80% / 86% inside
+   (L_6300 / 5577/6300 / FWHM), 46% double-peaked; NONE (static balance)
+   100% / 23% / 99.7%, 11.8% double-peaked. The H II skin lacks metal-line
+   cooling.
    Prescribed law (PPD_TEMP_PRESCRIBED, the default): T =
    clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
    n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
@@ -1201,6 +1234,9 @@ typedef struct ppd_sim_info {
     double lum_ne, lum_T, lum_r;  /* 6300-weighted n_e, T, r (au) */
     double mdot;                  /* wind mass-loss rate, both hemispheres, M_sun/yr (launch flux) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, evaluations (0: prescribed law) */
+    ppd_thermal_rates budget;     /* thermal balance: heating and cooling terms of the wind, erg s^-1, upper
+                                     hemisphere (ppd_line_result.budget; zero with the prescribed law) */
+    double xray_absorbed;         /* X-ray power those cells absorb, erg s^-1 */
 } ppd_sim_info;
 
 /* Forward model: theta (9, model coordinates) -> x (n_bins floats, norm of
@@ -1279,8 +1315,10 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 #define PPD_MODEL_PHYSICS_ID "ppdsbi-oi-wind-2"
 /* Rebuild the exact forward model of a dataset from its meta.json text (the
    "physics" object written by ppd_model_meta_json). Refuses with
-   INVALID_ARG naming the problem when the object or any constant is missing,
-   or when physics_id is not PPD_MODEL_PHYSICS_ID. */
+   INVALID_ARG naming the problem when the object or any constant is missing
+   (except flow_work: absent means LOCAL, what datasets without the key were
+   made with; present, it must be a number), or when physics_id is not
+   PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
 PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_desc *md, ppd_err *err);
@@ -1310,7 +1348,15 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         from a user's error array (also in continuum units);
      6. shape = 1: y -> (y - 1) / (sum_k (y_k - 1) dv), the profile per km/s
         of unit integrated line flux, so that cont and veiling drop out
-        (they are then not drawn).
+        (they are then not drawn);
+     7. or cont_fit = 1: y is divided by a linear continuum a + b v fitted to
+        its own pixels with |v| >= cont_fit_v (default 150 km/s) by the same
+        clipped least squares ppd_obs_reduce applies to an observed file
+        (ppd_obs_observe then fits the same velocity windows). The network
+        so sees what observe leaves: the line over a continuum of 1 carrying
+        the noise of the continuum fit and whatever line flux falls in the
+        windows. A continuum level and slope are divided out exactly, so
+        they are not nuisances here (cont and slope must be left 0).
    The noise uses the rng the batch driver hands the simulator, so every
    row is a deterministic function of (seed, row). Nuisances (those with
    lo < hi) are appended to theta after the 9 physical parameters in the
@@ -1358,6 +1404,8 @@ typedef struct ppd_obs_desc {
     double slope_lo, slope_hi;         /* continuum slope, fraction per 100 km/s */
     double veil_lo, veil_hi;           /* veiling r >= 0 */
     int shape;                         /* 1: normalise by the integrated line flux */
+    int cont_fit;                      /* 1: divide by a continuum fitted where |v| >= cont_fit_v, as observe does */
+    double cont_fit_v;                 /* km/s; 0 -> 150 (needs >= 8 pixels of the grid beyond it, both sides) */
 } ppd_obs_desc;
 
 /* 1 when any field of d is set (0 for NULL or the zero desc). */
@@ -1378,7 +1426,9 @@ enum { PPD_OBS_NUIS_SIGMA = 0, PPD_OBS_NUIS_R, PPD_OBS_NUIS_RV, PPD_OBS_NUIS_CON
 
 /* Build the physical model from md and the observation model from od (NULL
    or zero = off). Errors (INVALID_ARG, naming the field): ranges with
-   lo > hi, sigma/R/SNR <= 0 where set, veiling < 0, a grid outside the
+   lo > hi, sigma/R/SNR <= 0 where set, veiling < 0, cont_fit with cont,
+   slope or shape, or with fewer than 8 pixels beyond +-cont_fit_v on
+   either side of the grid, a grid outside the
    model's (the model must cover [v_lo - max|dv_sys|, v_hi + max|dv_sys|]
    plus 4 LSF sigma), pixels finer than the model's bins, n_sigma_pix not
    equal to the pixel count or a sigma_pix entry <= 0 / non-finite. */
@@ -1551,6 +1601,11 @@ typedef struct ppd_obs_observe_desc {
 PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
                                    float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                    char **report, size_t *report_len, ppd_err *err);
+/* The continuum windows a model's spectra were normalised in (cont_fit):
+   [v_lo, -cont_fit_v] and [cont_fit_v, v_hi] of its grid into rd->cont_lo/hi
+   (rd->n_cont = 2); returns 0 and leaves rd alone for other models.
+   ppd_obs_observe applies them when the caller gives no windows. */
+PPD_API int ppd_obs_model_cont_windows(const ppd_obs_model *om, ppd_obs_reduce_desc *rd);
 /* The report's path beside X.npy: "X.npy" -> "X.json", else path + ".json". */
 PPD_API ppd_status ppd_obs_report_path(const char *xpath, char *out, size_t cap, ppd_err *err);
 /* Write x (n_pix floats) to xpath (.npy) and the report beside it
@@ -1584,10 +1639,13 @@ PPD_API ppd_status ppd_obs_save(const char *xpath, const float *x, int n_pix, co
    bits can differ; pass PPD_GEMM_PORTABLE to ppd_sgemm_kernel_mt_ws (or
    build with PPD_NO_SIMD) to get the portable results on any machine.
    Results are thus identical per machine + kernel, at any thread count.
-   Threads: only problems of >= 64 MFLOP are split (>= 32 MFLOP a thread);
-   smaller ones run serially whatever n_threads says, because a fork/join
-   per small GEMM loses to one core when the other is busy. Parallelise
-   over independent work items (samples, batch rows) around such calls.
+   Threads: without a workspace only problems of >= 64 MFLOP are split
+   (>= 32 MFLOP a thread); smaller ones run serially whatever n_threads
+   says, because a fork/join per small GEMM loses to one core when the
+   other is busy. With a workspace (ppd_sgemm_mt_ws) problems from 8 MFLOP
+   on are split, and the team (1 or n) is the one measured faster for that
+   shape. Parallelise over independent work items (samples, batch rows)
+   around smaller calls.
    Measured in tools/bench_gemm.c against OpenBLAS (see docs/perf.md).
 
    Example (y = x W^T, nn.Linear layout, x (N,K), W (M,K), y (N,M)):
@@ -1599,7 +1657,7 @@ PPD_API ppd_status ppd_sgemm(int trans_a, int trans_b, int M, int N, int K,
 /* Same, splitting the work over n_threads (OpenMP; fixed chunks). Each C
    element is summed in the same order for any split, so the result is
    bitwise identical for every thread count. n_threads <= 1 or a problem
-   below 64 MFLOP: serial. */
+   below 64 MFLOP (8 MFLOP with a workspace): serial. */
 PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
                                 float alpha, const float *A, int lda,
                                 const float *B, int ldb,
@@ -1611,7 +1669,9 @@ PPD_API ppd_status ppd_sgemm_mt(int trans_a, int trans_b, int M, int N, int K,
    2 MiB per thread). Both are 0 under PPD_USE_OPENBLAS. Too small a
    workspace -> PPD_ERR_INVALID_ARG. For a problem that is split over
    threads, the first floats of ws also keep how fast 1 and n threads ran
-   it: pass the same ws call after call and the team follows the machine
+   it (for each of the last 8 shapes split; a team's first run, which pays
+   the thread pool's start-up, is not counted): pass the same ws call after
+   call and the team follows the machine
    (1 thread when the other cores are busy, n when they are free; the
    other size is re-timed now and then). The bits never depend on it. */
 PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads);
@@ -2139,6 +2199,19 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    log q = log N(z; 0, I) + sum log scale - sum_j log s_y,j + log|T'(theta)|.
    Context c is z-scored by its own statistics (not part of the density).
 
+   kind = PPD_FLOW_NSF (Durkan, Bekasov, Murray & Papamakarios 2019, "Neural
+   spline flows"; the autoregressive `nsf` of sbi/nflows): the same MADE
+   blocks emit P = 3K - 1 outputs per feature (K widths, K heights, K - 1
+   interior knot derivatives; Wf rows i P .. i P + P - 1 for feature i) and
+   z_i = g_i(u_i) is a monotone rational-quadratic spline (Gregory &
+   Delbourgo 1982) on [-B, B], the identity outside (linear tails, slope 1
+   at +-B so g is C1). u beyond +-B can only be shifted, not reshaped, and
+   the noise beyond +-B maps to u on the marginal z-score scale. B = 5, not
+   sbi's 3: in the prior's logit space a posterior piled against a box edge
+   sits at |u| ~ 2.5-4, outside [-3, 3] (sbi/toy_edge's observation B:
+   W1/sd 0.39-0.66 at B = 3, 0.10-0.20 at B = 5, 3 seeds), and beyond 5
+   lies 6e-7 of the noise (0.27% beyond 3).
+
    First-feature fix (default): nflows' hidden degrees are 1..D-1, so feature
    1 of each block gets a context-free affine map (nflows PR #85). Here hidden
    degrees are 0..D-1 ((k mod D)); degree-0 units see only the context, and
@@ -2180,6 +2253,9 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
                             all, as sbi/nflows num_blocks = 2 (bench finding 8)
      paper_exact   0        1: nflows degrees (feature 1 context-free)
      seed          0        weights (torch nn.Linear init) and permutations
+     kind          0        PPD_FLOW_MAF; PPD_FLOW_NSF: spline blocks
+     n_bins        10       NSF bins K (sbi's num_bins)
+     tail_bound    5        NSF spline interval [-B, B] (sbi: 3; see above)
    Defaults                             ppd_flow_train_desc
      lr 5e-4   batch 128   val_frac 0.1   patience 20   max_epochs 100000
      clip 5 (global norm, torch clip_grad_norm_; < 0: off)   n_threads 1
@@ -2189,6 +2265,8 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
    Speed (build/bench_flow, paper flow, batch 128, 2-core AMD EPYC; docs/networks.md): training
    ~110k samples per CPU-second at 1 thread (torch 1.13 tuned: ~43k);
    sampling by degree-wise inversion ~15x torch's D-pass inversion.
+   The NSF at the same sizes: ~0.25x the MAF's training, log_prob and
+   sampling rates (its output layer is 14.5x wider; docs/networks.md).
    batch 128: between sbi <= 0.22's 50 and >= 0.23's 200; the bench size.   */
 
 /* Prior support transform (Papamakarios et al. 2019 "Sequential neural
@@ -2218,6 +2296,15 @@ typedef enum ppd_prior_kind {
 /* "unbounded", "box", "logbox", "positive", "gaussian" (NULL if out of range) */
 PPD_API const char *ppd_prior_kind_name(int kind);
 
+/* The transform of each MADE block (ppd_flow_desc.kind). */
+typedef enum ppd_flow_kind {
+    PPD_FLOW_MAF = 0,   /* affine z_i = s_i u_i + t_i (the zero default; the paper's flow) */
+    PPD_FLOW_NSF = 1    /* monotone rational-quadratic spline per feature, linear tails */
+} ppd_flow_kind;
+#define PPD_FLOW_NKIND 2
+/* "maf", "nsf" (NULL if out of range) */
+PPD_API const char *ppd_flow_kind_name(int kind);
+
 typedef struct ppd_flow_desc {
     int d;                 /* parameter dimension D >= 1 (required) */
     int c;                 /* context dimension C >= 0 */
@@ -2229,18 +2316,25 @@ typedef struct ppd_flow_desc {
     const int *prior_kind; /* (d) ppd_prior_kind per parameter; NULL: all unbounded */
     const double *prior_lo, *prior_hi; /* (d) box/logbox bounds (others ignore them) */
     ppd_allocator allocator;
+    int kind;              /* ppd_flow_kind; 0 = MAF */
+    int n_bins;            /* NSF: spline bins K, 2..64; 0 -> 10 */
+    double tail_bound;     /* NSF: the spline lives on [-B, B] of the z-scored
+                              input, identity outside; 0 -> 5 */
 } ppd_flow_desc;
 
 struct ppd__team;
 typedef struct ppd_flow {
     int d, c, nt, h, nl, paper_exact;
+    int kind, nb;                    /* ppd_flow_kind; NSF bins K */
+    int npf;                         /* MADE outputs per feature: 2 (MAF), 3K - 1 (NSF) */
+    double tb;                       /* NSF tail bound B */
     size_t n_params, block_size;     /* floats in all blocks, in one block */
     float *params, *grads;           /* (n_params) each */
     float *theta_mean, *theta_std;   /* (d) z-score statistics */
     float *ctx_mean, *ctx_std;       /* (c) */
     int   *perm;                     /* (nt, d): block output k = z[perm[k]] */
     int   *deg;                      /* (h) hidden degrees, nondecreasing */
-    int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (2d) */
+    int   *len_in, *len_h, *len_out; /* mask prefix lengths: (h), (h), (npf d) */
     int   *grp;                      /* (d + 2): units of degree g are [grp[g], grp[g+1]) */
     int   *pk;                       /* (d) ppd_prior_kind of each parameter */
     double *plo, *phi;               /* (d) prior bounds (box / logbox) */
@@ -2760,6 +2854,136 @@ struct ppd_sbc;
 PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta, const float *x,
                                const ppd_sbi_sbc_desc *desc, struct ppd_sbc *out, ppd_sbi_sbc_report *rep,
                                ppd_err *err);
+
+/* =========================================================================
+   >>seq  sequential inference for one observation: truncated SNPE
+   =========================================================================
+   Truncated sequential NPE (Deistler, Goncalves & Macke 2022, TSNPE): for
+   one observed x_o, round 1 is the amortised NPE of >>sbi on prior draws;
+   every later round draws its simulations from the prior truncated to the
+   current posterior's highest-probability region and retrains the whole
+   pipeline (ppd_sbi_train, from scratch) on ALL simulations so far with the
+   ordinary NPE loss. That loss stays valid because every proposal is the
+   prior times an indicator that is 1 on the posterior's support: the mixture
+   of the rounds' proposals is proportional to the prior there, so the
+   optimum of the loss is still p(theta | x_o) (no importance weights, no
+   leakage correction as in APT/SNPE-C).
+
+   The truncation region of a round (ppd_seq_region) is the intersection of
+     - the (1 - eps) HPR of q(theta | x_o): log q >= the eps-quantile of
+       log q over n_samples posterior samples (eps 1e-4 as the paper);
+     - the prior's support box (desc.sbi.lo/hi);
+     - a whitened box around those samples: theta = mu + L u with mu, L L^T
+       their mean and covariance, |u_j| <= (1 + margin) max |u_j| over the
+       samples. It removes at most ~1/n_samples of q's mass from the HPR
+       and is what makes the box sampler below possible.
+   Sampling the truncated prior, per row (each row its own rng stream, so
+   results do not depend on threads):
+     PPD_SEQ_PRIOR  rejection from the prior: draw from desc.prior, keep
+                    when inside the region. Exact; acceptance = the prior
+                    mass of the region, tiny when the posterior is narrow.
+     PPD_SEQ_BOX    uniform draws in the whitened box, kept when inside the
+                    region and then with probability exp(log p - lp_max),
+                    lp_max = the largest log prior over the posterior
+                    samples (draws above it are kept and counted in
+                    bound_exceeded). Needs the prior's density
+                    (desc.prior_log_prob). Exact for a flat prior; for a
+                    smooth prior on a small region the bound's slack is tiny.
+     PPD_SEQ_AUTO   (default) the one with the higher acceptance in a pilot
+                    of 4096 candidates each (PRIOR when no density is given).
+   A row whose candidate budget runs out is a failed draw; the batch driver
+   redraws it (at most 100 times), then fails with NO_SOLUTION.
+
+   Example (the built-in simulator with Gaussian noise folded into sim):
+     ppd_seq_desc sq; ppd_sbi_model m; ppd_seq_report rep;
+     memset(&sq, 0, sizeof sq);
+     sq.sbi = sd;                         (the >>sbi desc of every round, with lo/hi)
+     sq.sim = my_noisy_sim; sq.sim_user_per_thread = works; sq.d = 9; sq.l = 1000;
+     sq.n_rounds = 3; sq.n_per_round = 1000; sq.seed = 7; sq.n_threads = 2;
+     ppd_seq_train(&m, x_obs, &sq, NULL, NULL, &rep, &err);
+
+   Defaults (ppd_seq_desc, zero fields)
+     n_rounds 0 -> 3 (< 0 is an error)  n_per_round required (>= 100)  n_first 0 -> n_per_round
+     init_theta / init_x NULL -> round 1 simulated from the prior
+     eps 0 -> 1e-4   n_samples 0 -> 20000   margin 0 -> 0.25   sampler 0 -> AUTO
+     max_candidates 0 -> 1e6 per draw   prior NULL -> the paper prior (d = 9),
+     prior_log_prob NULL -> ppd_prior_log_prob with the default prior, else none
+     seed 0   n_threads 0 -> 1 (simulation and region sampling; training uses sbi.n_threads). */
+
+/* log prior density of theta[0..d) (-inf or non-OK outside the support) */
+typedef ppd_status (*ppd_prior_log_prob_fn)(void *user, const double *theta, int d, double *lp);
+
+typedef enum ppd_seq_sampler { PPD_SEQ_AUTO = 0, PPD_SEQ_PRIOR = 1, PPD_SEQ_BOX = 2 } ppd_seq_sampler;
+
+#define PPD_SEQ_MAX_ROUNDS 32
+
+typedef struct ppd_seq_desc {
+    ppd_sbi_desc sbi;                 /* every round's training (networks, prior box lo/hi, seed) */
+    ppd_simulator_fn sim;             /* required: theta -> x (noise included) */
+    void *sim_user;
+    void *const *sim_user_per_thread; /* as ppd_batch_desc */
+    int d, l;                         /* theta and x lengths (required) */
+    ppd_prior_fn prior;               /* NULL -> ppd_prior_fn_default (d = 9) */
+    void *prior_user;
+    ppd_prior_log_prob_fn prior_log_prob;   /* the box sampler's density (see the defaults) */
+    void *prior_lp_user;
+    int n_rounds;
+    long n_per_round, n_first;
+    const float *init_theta, *init_x; /* (n_first, d), (n_first, l): round 1 given, not simulated */
+    double eps;
+    int n_samples;                    /* posterior samples per region */
+    double margin;
+    ppd_seq_sampler sampler;
+    long max_candidates;
+    uint64_t seed;                    /* row i (over all rounds) simulates from stream (seed, i) */
+    int n_threads;
+    ppd_logger logger;                /* messages per round, progress "tsnpe" (rounds) and "simulate" */
+} ppd_seq_desc;
+
+typedef struct ppd_seq_round {
+    long n_new, n_total;              /* simulations drawn this round / trained on */
+    int sampler;                      /* ppd_seq_sampler used (0 for round 1: the prior) */
+    double threshold;                 /* log q threshold of the region that drew this round */
+    double acceptance;                /* accepted / candidates of this round's draws */
+    double prior_mass;                /* pilot estimate of the region's prior mass (NaN: not measured) */
+    long bound_exceeded;              /* box sampler: draws with log p above lp_max */
+    double val_logq;                  /* best validation log q of the round's flow */
+} ppd_seq_round;
+
+typedef struct ppd_seq_report {
+    int n_rounds;
+    long n_total;
+    ppd_seq_round round[PPD_SEQ_MAX_ROUNDS];
+} ppd_seq_report;
+
+/* TSNPE for one observation x_o (desc.l floats): trains *m (destroy with
+   ppd_sbi_destroy). theta_out / x_out (may be NULL) get all simulations
+   (n_total = n_first + (n_rounds - 1) n_per_round rows), in row order.
+   Errors: INVALID_ARG (rounds, budgets, sizes, missing sim), NOT_FINITE
+   (x_o), SHAPE (default prior with d != 9), the >>sbi and batch errors. */
+PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd_seq_desc *desc,
+                                 float *theta_out, float *x_out, ppd_seq_report *rep, ppd_err *err);
+
+/* The truncation region of model m at x_o (see above); borrows m, which
+   must outlive it. */
+typedef struct ppd_seq_region {
+    const ppd_sbi_model *m;
+    int d;
+    float *ctx;                       /* (m->c) context of x_o */
+    double thr;                       /* log q threshold */
+    double *mu, *L, *half;            /* whitened box: mu (d), L (d x d lower), half-widths (d) */
+    double lp_max;                    /* box sampler bound (NaN without a density) */
+    double box_log_vol;               /* log volume of the whitened box */
+    ppd_allocator allocator;
+} ppd_seq_region;
+PPD_API ppd_status ppd_seq_region_init(ppd_seq_region *g, const ppd_sbi_model *m, const float *x_obs, double eps,
+                                       int n_samples, double margin, ppd_prior_log_prob_fn prior_lp, void *lp_user,
+                                       ppd_rng *rng, int n_threads, ppd_err *err);
+/* in[i] = 1 iff theta row i lies in the region; lq (may be NULL) gets log q
+   for rows inside the support and the whitened box (-inf for the others). */
+PPD_API ppd_status ppd_seq_region_contains(const ppd_seq_region *g, int n, const float *theta, int *in, float *lq,
+                                           int n_threads, ppd_err *err);
+PPD_API void       ppd_seq_region_destroy(ppd_seq_region *g);
 
 /* =========================================================================
    >>sbc  calibration: SBC ranks, uniformity tests, expected coverage, TARP
@@ -6190,7 +6414,12 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
     (void)np;
     /* P dV work of the flow: particles per H = 1 + He/H (0.1) + electrons */
     e = (1.1 + ne / nH) * PPD_LINE_KB * T * s->dlnrho_dt;
+    if (d->flow_work == PPD_FLOW_WORK_NONE) e = 0.0;
     if (e < 0) r->c_adiab = -e; else r->h_comp = e;
+    if (d->flow_work == PPD_FLOW_WORK_ISOTHERMAL) {   /* the work that holds the wind at T_wind: */
+        double iso = -(1.1 + ne / nH) * PPD_LINE_KB * s->T_wind * s->dlnrho_dt;   /* heats where it expands, */
+        if (iso >= 0) r->h_comp += iso; else r->c_adiab -= iso;                   /* cools where compressed */
+    }
     r->heat = r->h_xray + r->h_euv + r->h_pe + r->h_comp;
     r->cool = r->c_oi + r->c_cii + r->c_lya + r->c_rec + r->c_cion + r->c_ff + r->c_adiab;
 }
@@ -6205,11 +6434,11 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
-                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g: want T, nH > 0, "
-                           "fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0, s->fCp, s->FX,
-                           s->euv_ion, s->G0, s->dlnrho_dt);
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
+                           "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
+                           s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind);
     ppd__line_rates_exact(s->T, rt);
     ppd__line_rates_exp(rt);
     ppd__therm_terms(&dd, s, rt, r);
@@ -6234,6 +6463,9 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
+                           d->flow_work);
     if (d->n_rays < 3) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_rays = %d, want >= 3", d->n_rays);
     if (d->n_r < 1 || d->n_r > 100000) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: n_r = %d, want 1..1e5", d->n_r);
     if (!(d->r_min_au > 0) || !(d->r_max_au > d->r_min_au))
@@ -6482,11 +6714,19 @@ typedef struct ppd__thcell {
     ppd__cellpar c;
     ppd_thermal_state s;
     double N, V, r2, y, slope, x, ne, xm, P, fO0;
+    ppd_thermal_rates r;          /* every term at the last evaluated T (the cell's solution) */
     int nev;
 } ppd__thcell;
+/* acc += c * every term of r (erg s^-1 per H -> erg s^-1 with c = n_H V) */
+static void ppd__therm_acc(ppd_thermal_rates *acc, const ppd_thermal_rates *r, double c) {
+    acc->h_xray += c * r->h_xray; acc->h_euv += c * r->h_euv; acc->h_pe += c * r->h_pe; acc->h_comp += c * r->h_comp;
+    acc->c_oi += c * r->c_oi; acc->c_oi6300 += c * r->c_oi6300; acc->c_oi63 += c * r->c_oi63; acc->c_cii += c * r->c_cii;
+    acc->c_lya += c * r->c_lya; acc->c_rec += c * r->c_rec; acc->c_cion += c * r->c_cion; acc->c_ff += c * r->c_ff;
+    acc->c_adiab += c * r->c_adiab; acc->heat += c * r->heat; acc->cool += c * r->cool;
+}
 static double ppd__line_th_eval(ppd__thcell *q, double u) {
     double T = exp(u), rt[PPD__R_N], z, phi, gam_h, ratio;
-    ppd_thermal_rates r;
+    ppd_thermal_rates *r = &q->r;
     ppd__line_tab_eval(q->w->tab, T, rt);
     q->c.ab = rt[PPD__R_AB];
     q->c.bh = rt[PPD__R_LBH];
@@ -6506,9 +6746,9 @@ static double ppd__line_th_eval(ppd__thcell *q, double u) {
     q->s.fO0 = q->fO0;
     q->s.fCp = q->c.gc > 0 ? q->c.gc / (q->c.gc + q->c.ac * q->ne) : 0.0;
     q->s.euv_ion = q->P / (q->V * q->c.nH);
-    ppd__therm_terms(&q->w->d, &q->s, rt, &r);
+    ppd__therm_terms(&q->w->d, &q->s, rt, r);
     q->nev++;
-    return log((r.heat + 1e-300) / (r.cool + 1e-300));
+    return log((r->heat + 1e-300) / (r->cool + 1e-300));
 }
 #define PPD__TH_FTOL 2e-3   /* |ln(heat/cool)| accepted as balanced */
 /* Illinois regula falsi on a bracket (fa, fb of opposite signs); returns the
@@ -6583,7 +6823,7 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
-                              double *x, double *ne, double *fO0, double *Nph) {
+                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -6612,6 +6852,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.FX = fx;
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
+        q.s.T_wind = Tl[i];
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;
@@ -6619,7 +6860,9 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         iprev = i;
         first = 0;
         uprev = u;
-        T[i] = q.s.T;
+        T[i] = q.s.T;   /* the last evaluated state, so q.r holds its terms */
+        if (acc) ppd__therm_acc(acc, &q.r, nH[i] * q.V);
+        if (xabs) *xabs += fx * nH[i] * q.V;
         x[i] = q.x;
         if (ne) ne[i] = q.ne;
         if (fO0) fO0[i] = q.fO0;
@@ -6650,7 +6893,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -6815,7 +7058,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         nwr++;
         if (src->thermal) {
             int k;
-            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph);
+            ppd_thermal_rates acc;
+            double xa = 0.0;
+            memset(&acc, 0, sizeof acc);
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa);
+            ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
+            res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
         }
         else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
@@ -7339,6 +7587,7 @@ PPD_API ppd_status ppd_simulate(const ppd_model *m, const double *theta, float *
         info->lost = lost;
         info->lum_ne = res.lum_ne; info->lum_T = res.lum_T; info->lum_r = res.lum_r;
         info->n_tcell = res.n_tcell; info->n_teval = res.n_teval;
+        info->budget = res.budget; info->xray_absorbed = res.xray_absorbed;
     }
     (void)dv;
     return PPD_OK;
@@ -7602,8 +7851,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
                l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
                l->no_instrument, l->no_thermal);
         PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
-               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g},\n",
-               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc);
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d},\n",
+               l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc,
+               l->flow_work);
     }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
@@ -7651,7 +7901,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
                                       "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
-                                      "E_euv_exc" };
+                                      "E_euv_exc", "flow_work" };
     enum { NK = (int)(sizeof dk / sizeof dk[0]) };
     double v[NK];
     const char *b, *e, *p;
@@ -7669,8 +7919,9 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
+    v[NK - 1] = PPD_FLOW_WORK_LOCAL;   /* flow_work, the last key, is absent from older datasets: they used LOCAL */
     for (k = 0; k < NK; k++)
-        if (!ppd__meta_num(b, e, dk[k], &v[k]))
+        if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k != NK - 1 || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
     if (v[4] != PPD_MODEL_TFLOOR_TREF)
@@ -7694,7 +7945,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
     md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
-    md.line.E_euv_exc = v[30];
+    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31];
     *out = md;
     return PPD_OK;
 }
@@ -7715,7 +7966,44 @@ PPD_API int ppd_obs_active(const ppd_obs_desc *d) {
     return d->lsf_sigma_lo != 0 || d->lsf_sigma_hi != 0 || d->lsf_R_lo != 0 || d->lsf_R_hi != 0 || d->v_lo != 0 ||
            d->v_hi != 0 || d->dv != 0 || d->snr_lo != 0 || d->snr_hi != 0 || d->sigma_pix != NULL || d->n_sigma_pix != 0 ||
            d->rv_lo != 0 || d->rv_hi != 0 || d->cont_lo != 0 || d->cont_hi != 0 || d->slope_lo != 0 || d->slope_hi != 0 ||
-           d->veil_lo != 0 || d->veil_hi != 0 || d->shape != 0;
+           d->veil_lo != 0 || d->veil_hi != 0 || d->shape != 0 || d->cont_fit != 0 || d->cont_fit_v != 0;
+}
+
+/* Linear continuum a + b v by least squares over the n points (v, y, sig:
+   weights 1/sig^2, sig NULL: 1; use NULL: all, else those with use[i]) in 3
+   passes, each after the first leaving out points more than 3 rms from the
+   previous fit (photospheric and telluric lines); rms = 0 rejects nothing.
+   Returns the points of the last pass, or -1 when fewer than 8 or all at one
+   velocity. ppd_obs_reduce and the cont_fit simulation share it, so the
+   training spectra are normalised exactly as observed ones. */
+static int ppd__obs_contfit(const double *v, const double *y, const double *sig, const unsigned char *use, int n,
+                            double *a_out, double *b_out, double *rms_out) {
+    double a = 0.0, b = 0.0, rms = 0.0;
+    int it, i, ng = 0;
+    for (it = 0; it < 3; it++) {
+        double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, rr = 0.0;
+        int rn = 0;
+        for (i = 0, ng = 0; i < n; i++) {
+            double w;
+            if ((use && !use[i]) || (it > 0 && rms > 0 && fabs(y[i] - (a + b * v[i])) > 3.0 * rms)) continue;
+            w = sig ? 1.0 / (sig[i] * sig[i]) : 1.0;
+            S0 += w; S1 += w * v[i]; S2 += w * v[i] * v[i]; Sy += w * y[i]; Svy += w * v[i] * y[i];
+            ng++;
+        }
+        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) return -1;
+        {
+            double bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1), aa = (Sy - bb * S1) / S0;
+            for (i = 0; i < n; i++) {
+                double r;
+                if ((use && !use[i]) || (it > 0 && rms > 0 && fabs(y[i] - (a + b * v[i])) > 3.0 * rms)) continue;
+                r = y[i] - (aa + bb * v[i]); rr += r * r; rn++;
+            }
+            a = aa; b = bb;
+            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
+        }
+    }
+    *a_out = a; *b_out = b; *rms_out = rms;
+    return ng;
 }
 
 static ppd_status ppd__obs_range(const char *what, double lo, double hi, double min_lo, ppd_err *err) {
@@ -7787,6 +8075,16 @@ PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, c
     PPD__TRY(ppd__obs_range("cont", d->cont_lo, d->cont_hi, 1e-6, err));
     if (d->shape && (d->cont_lo != 1.0 || d->cont_hi != 1.0 || d->slope_lo != 0 || d->slope_hi != 0 || d->veil_lo != 0 || d->veil_hi != 0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: shape mode removes continuum, slope and veiling: leave them 0");
+    if (d->cont_fit_v != 0 && !d->cont_fit) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit_v given without cont_fit");
+    if (d->cont_fit) {
+        if (d->cont_fit != 1 || d->shape)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit = %d: want 0 or 1, and not with shape mode", d->cont_fit);
+        if (d->cont_lo != 1.0 || d->cont_hi != 1.0 || d->slope_lo != 0 || d->slope_hi != 0)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit divides a continuum level and slope out: leave cont and slope 0");
+        if (d->cont_fit_v == 0) d->cont_fit_v = 150.0;
+        if (!isfinite(d->cont_fit_v) || !(d->cont_fit_v > 0))
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit_v = %g km/s, want > 0", d->cont_fit_v);
+    }
     if (d->rv_hi > d->rv_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_RV, "dv_sys", "km/s", d->rv_lo, d->rv_hi);
     if (d->cont_hi > d->cont_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_CONT, "cont", "continuum", d->cont_lo, d->cont_hi);
     if (d->slope_hi > d->slope_lo) ppd__obs_add_nuis(om, PPD_OBS_NUIS_SLOPE, "slope", "per 100 km/s", d->slope_lo, d->slope_hi);
@@ -7806,6 +8104,16 @@ PPD_API ppd_status ppd_obs_create(ppd_obs_model *om, const ppd_model_desc *md, c
         if (d->dv < dvm * (1.0 - 1e-9))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: pixels of %g km/s are finer than the model's bins (%g km/s)", d->dv, dvm);
         om->n_pix = (int)floor(np + 0.5); om->v_lo = d->v_lo; om->dv = d->dv;
+    }
+    if (d->cont_fit) {
+        int nl = 0, nr = 0;
+        for (k = 0; k < om->n_pix; k++) {
+            double v = ppd_obs_vpix(om, k);
+            nl += v <= -d->cont_fit_v; nr += v >= d->cont_fit_v;
+        }
+        if (nl < 8 || nr < 8)
+            return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs: cont_fit: %d and %d grid pixels beyond -%g and +%g km/s, want >= 8 each: "
+                               "widen the grid or lower cont_fit_v", nl, nr, d->cont_fit_v, d->cont_fit_v);
     }
     rvmax = PPD__MAX(fabs(d->rv_lo), fabs(d->rv_hi));
     if (om->v_lo - rvmax - 4.0 * sig_max < -vmax * (1 + 1e-12) ||
@@ -7994,6 +8302,28 @@ PPD_API ppd_status ppd_obs_simulate(const ppd_obs_model *om, const double *theta
         if (clean) clean[k] = (float)yc;
         F += (yy - 1.0) * om->dv; Fc += (yc - 1.0) * om->dv; sF += s * s;
     }
+    if (d->cont_fit) {   /* observe's continuum fit: the windows' pixels packed into the free work arrays */
+        double *vv = w->conv, *yv = w->edges_in, *sv = w->edges_out, a, b, ac, bc, rr;
+        int nw = 0;
+        for (k = 0; k < np; k++) {
+            double v = ppd_obs_vpix(om, k);
+            if (fabs(v) < d->cont_fit_v) continue;
+            vv[nw] = v; yv[nw] = y[k]; sv[nw] = d->sigma_pix ? (double)d->sigma_pix[k] : 1.0; nw++;
+        }
+        if (ppd__obs_contfit(vv, yv, d->sigma_pix ? sv : NULL, NULL, nw, &a, &b, &rr) < 0 || !(a > 0))
+            return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: cont_fit: no positive continuum in the %d window pixels", nw);
+        ac = a; bc = b;
+        if (clean) {
+            for (k = 0, nw = 0; k < np; k++) if (fabs(ppd_obs_vpix(om, k)) >= d->cont_fit_v) yv[nw++] = clean[k];
+            if (ppd__obs_contfit(vv, yv, d->sigma_pix ? sv : NULL, NULL, nw, &ac, &bc, &rr) < 0 || !(ac > 0)) { ac = a; bc = b; }
+        }
+        for (k = 0; k < np; k++) {
+            double v = ppd_obs_vpix(om, k), c = a + b * v, cc = ac + bc * v;
+            if (!(c > 0) || !(cc > 0)) return ppd_err_set(err, PPD_ERR_NO_SOLUTION, "obs_simulate: cont_fit: continuum %g at pixel %d", c, k);
+            y[k] = (float)((double)y[k] / c);
+            if (clean) clean[k] = (float)((double)clean[k] / cc);
+        }
+    }
     if (d->shape) {
         sF = sqrt(sF) * om->dv;
         if (!(F > 3.0 * sF) || !(Fc > 0))
@@ -8084,7 +8414,10 @@ PPD_API ppd_status ppd_obs_meta_json(const ppd_obs_model *om, uint64_t seed, lon
     PPD__B("    \"snr\": [%.17g, %.17g], \"snr_prior\": \"log-uniform, per pixel, continuum units\",\n", d->snr_lo, d->snr_hi);
     PPD__B("    \"rv_kms\": [%.17g, %.17g], \"cont\": [%.17g, %.17g], \"slope_per_100kms\": [%.17g, %.17g], \"veil\": [%.17g, %.17g],\n",
            d->rv_lo, d->rv_hi, d->cont_lo, d->cont_hi, d->slope_lo, d->slope_hi, d->veil_lo, d->veil_hi);
-    PPD__B("    \"shape\": %d, \"forward\": \"y = cont (1 + slope v/100) (1 + (LSF*x - 1)(v - dv_sys)/(1 + veil)) + noise\",\n", d->shape);
+    PPD__B("    \"shape\": %d, \"cont_fit_kms\": %.17g, \"forward\": \"%s\",\n", d->shape, d->cont_fit ? d->cont_fit_v : 0.0,
+           d->cont_fit ? "y = [1 + (LSF*x - 1)(v - dv_sys)/(1 + veil) + noise] / (a + b v), a + b v fitted where |v| >= cont_fit_kms "
+                         "as ppdsbi observe fits the data (continuum level and slope divided out, not parameters)"
+                       : "y = cont (1 + slope v/100) (1 + (LSF*x - 1)(v - dv_sys)/(1 + veil)) + noise");
     PPD__B("    \"nuisances\": [");
     for (j = 0; j < om->n_nuis; j++) PPD__B("%s\"%s\"", j ? ", " : "", om->nuis_info[j].name);
     PPD__B("],\n    \"sigma_pix\": ");
@@ -8213,6 +8546,11 @@ PPD_API ppd_status ppd_obs_desc_from_meta(const char *json, ppd_model_desc *md, 
     PPD__NEED(ppd__obs_jpair(blk, "slope_per_100kms", &a, &b), "slope_per_100kms"); od->slope_lo = a; od->slope_hi = b;
     PPD__NEED(ppd__obs_jpair(blk, "veil", &a, &b), "veil"); od->veil_lo = a; od->veil_hi = b;
     PPD__NEED(ppd__obs_jnum(blk, "shape", &v), "shape"); od->shape = (int)v;
+    {   /* optional: older files have no cont_fit_kms (= 0, no fit) */
+        int q = ppd__obs_jnum(blk, "cont_fit_kms", &v);
+        PPD__NEED(q >= 0 ? 1 : 0, "cont_fit_kms");
+        if (q == 1 && v != 0) { od->cont_fit = 1; od->cont_fit_v = v; }
+    }
 #undef PPD__NEED
     p = ppd_io_json_find(blk, "sigma_pix");
     if (p && *p == '[') {
@@ -8403,8 +8741,7 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
     double lam0 = ppd_obs_air_to_vac(PPD_OBS_LAMBDA0_AIR), lo_line, hi_line, maxup, v_hi = v_lo + n_pix * dv;
     double *lv = NULL, *vc = NULL, *ve = NULL, *val = NULL, *var = NULL, *ov = NULL, *ovar = NULL, *tmp = NULL;
     unsigned char *bad = NULL, *obad = NULL, *inw = NULL;
-    double S0 = 0, S1 = 0, S2 = 0, Sy = 0, Svy = 0, a, b, rms = 0.0, med_sig, sdiff;
-    int it;
+    double a, b, rms = 0.0, med_sig, sdiff;
     ppd_status st = PPD_OK;
     ppd_rng rng;
     if (!sp || !x || !sigma || !mask) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: NULL argument");
@@ -8494,33 +8831,12 @@ PPD_API ppd_status ppd_obs_reduce(const ppd_obs_spectrum *sp, const ppd_obs_redu
         for (q = 0; q < rd.n_cont; q++) if (vc[i] >= rd.cont_lo[q] && vc[i] <= rd.cont_hi[q]) in = 1;
         inw[i] = (unsigned char)(in && !bad[i]);
     }
-    a = b = 0.0;
-    for (it = 0; it < 3; it++) {
-        S0 = S1 = S2 = Sy = Svy = 0.0; ng = 0;
-        for (i = 0; i < n; i++) {
-            double w;
-            if (!inw[i] || (it > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
-            w = sp->has_err ? 1.0 / (var[i] * var[i]) : 1.0;
-            S0 += w; S1 += w * vc[i]; S2 += w * vc[i] * vc[i]; Sy += w * val[i]; Svy += w * vc[i] * val[i];
-            ng++;
-        }
-        if (ng < 8 || !(S0 * S2 - S1 * S1 > 0)) {
-            st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
-            goto done;
-        }
-        {
-            double aa, bb, rr = 0.0;
-            int rn = 0, was = it;
-            bb = (S0 * Svy - S1 * Sy) / (S0 * S2 - S1 * S1);
-            aa = (Sy - bb * S1) / S0;
-            for (i = 0; i < n; i++) {
-                double r;
-                if (!inw[i] || (was > 0 && fabs(val[i] - (a + b * vc[i])) > 3.0 * rms)) continue;
-                r = val[i] - (aa + bb * vc[i]); rr += r * r; rn++;
-            }
-            a = aa; b = bb;
-            rms = sqrt(rr / (rn > 2 ? rn - 2 : 1));
-        }
+    for (i = 0; i < n; i++) tmp[i] = var[i];   /* the errors, as weights */
+    ng = ppd__obs_contfit(vc, val, sp->has_err ? tmp : NULL, inw, n, &a, &b, &rms);
+    if (ng < 0) {
+        for (i = 0, ng = 0; i < n; i++) ng += inw[i];
+        st = ppd_err_set(err, PPD_ERR_INVALID_ARG, "obs_reduce: %d good pixels in the continuum windows (want >= 8 spread in velocity)", ng);
+        goto done;
     }
     inf.n_cont_pix = ng;
     /* noise from first differences of neighbouring window pixels (robust MAD):
@@ -8658,7 +8974,7 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
            inf->file_v_hi, inf->file_dv_line);
     PPD__J("  \"continuum_windows_kms\": [");
     if (rd->n_cont == 0) PPD__J("[-400, -150], [150, 400]");
-    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%g, %g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);
+    for (k = 0; k < rd->n_cont; k++) PPD__J("%s[%.17g, %.17g]", k ? ", " : "", rd->cont_lo[k], rd->cont_hi[k]);   /* exact: posterior compares them */
     PPD__J("],\n  \"continuum_fit\": {\"level_at_v0\": %.8g, \"slope_per_100kms\": %.6g, \"rms\": %.6g, \"pixels\": %d},\n",
            inf->cont_level, inf->cont_slope, inf->cont_rms, inf->n_cont_pix);
     PPD__J("  \"errors\": \"%s\",\n  \"err_col\": %d,\n  \"snr_file_pixel\": %.5g,\n  \"snr_pix\": %.5g,\n",
@@ -8681,6 +8997,14 @@ static size_t ppd__obs_report(char *buf, size_t cap, const ppd_obs_model *om, co
     return len;
 }
 
+PPD_API int ppd_obs_model_cont_windows(const ppd_obs_model *om, ppd_obs_reduce_desc *rd) {
+    if (!om || !rd || !om->active || !om->d.cont_fit) return 0;
+    rd->n_cont = 2;
+    rd->cont_lo[0] = om->v_lo; rd->cont_hi[0] = -om->d.cont_fit_v;
+    rd->cont_lo[1] = om->d.cont_fit_v; rd->cont_hi[1] = om->v_lo + om->n_pix * om->dv;
+    return 1;
+}
+
 PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_model *om, const ppd_obs_observe_desc *od,
                                    float *x, float *sigma, unsigned char *mask, ppd_obs_reduce_info *info,
                                    char **report, size_t *report_len, ppd_err *err) {
@@ -8698,6 +9022,7 @@ PPD_API ppd_status ppd_obs_observe(const ppd_obs_spectrum *sp, const ppd_obs_mod
                            "(one of them, or neither) and err_col >= 0", od->R, od->lsf_sigma, od->err_col);
     rd = od->reduce;
     rd.shape = om->active ? om->d.shape : 0;
+    if (rd.n_cont == 0) (void)ppd_obs_model_cont_windows(om, &rd);
     if ((st = ppd_obs_reduce(sp, &rd, om->n_pix, om->v_lo, om->dv, x, sigma, mask, &inf, err)) != PPD_OK) return st;
     if (info) *info = inf;
     if (inf.n_out_masked > om->n_pix / 2)
@@ -8905,6 +9230,19 @@ __attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *sr
     _mm256_storeu_ps(dst + 6 * dstride, _mm256_permute2f128_ps(u2, u6, 0x31));
     _mm256_storeu_ps(dst + 7 * dstride, _mm256_permute2f128_ps(u3, u7, 0x31));
 }
+/* Bp[s][p][0:NR] = src[p * ld + s NR + 0:NR] for the n / NR whole slivers of
+   an untransposed B (NR a multiple of 8): 8-float moves instead of the
+   scalar gather, which cost a tenth of a K = 5 product (im2col). */
+__attribute__((target("avx"))) static void ppd__sgemm_copy_slivers(const float *src, size_t ld, int kc, int n, int NR,
+                                                                  float *PPD_RESTRICT dst) {
+    int s, p, v;
+    for (s = 0; s < n; s += NR)
+        for (p = 0; p < kc; p++) {
+            const float *a = src + (size_t)p * ld + s;
+            float *d = dst + (size_t)s * kc + (size_t)p * NR;
+            for (v = 0; v < NR; v += 8) _mm256_storeu_ps(d + v, _mm256_loadu_ps(a + v));
+        }
+}
 #endif
 
 /* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
@@ -8932,6 +9270,12 @@ static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int 
                 for (; c < NR; c++) d[c] = 0.0f;
             }
         }
+        return;
+    }
+    if (!trans_b && avx) {   /* rows of B are the slivers' rows: whole slivers as vector copies */
+        int full = nc / NR * NR;
+        ppd__sgemm_copy_slivers(B + (size_t)p0 * ldb + j0, (size_t)ldb, kc, full, NR, Bp);
+        if (full < nc) ppd__sgemm_pack_a(1, B, ldb, j0 + full, nc - full, p0, kc, NR, Bp + (size_t)full * kc);
         return;
     }
 #else
@@ -9000,6 +9344,26 @@ static void ppd__sgemm_micro_c_half(PPD__MICRO_ARGS) {
     }
 PPD__SGEMM_ROW_X86(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
+/* The common tile of a training step (all mr x nr live, alpha 1, C
+   overwritten or accumulated) stored straight from the registers: the
+   general row path above costs a spill of the accumulators and per-row
+   tests, a third of a K = 9 tile's time. Same operations (acc * 1 is acc,
+   acc + C is C + acc), so the same bits. */
+#define PPD__SGEMM_STORE_FAST(P, W, NV, MRF)                                                   \
+    if (mr == (MRF) && nr == (W) * (NV) && alpha == 1.0f && (bw == 0.0f || bw == 1.0f)) {      \
+        int r_, v_;                                                                           \
+        if (bw == 0.0f)                                                                       \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) P##_storeu_ps(C + (size_t)r_ * ldc + (W) * v_, acc[(NV) * r_ + v_]); \
+        else                                                                                  \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) {                                               \
+                    float *d_ = C + (size_t)r_ * ldc + (W) * v_;                              \
+                    P##_storeu_ps(d_, P##_add_ps(acc[(NV) * r_ + v_], P##_loadu_ps(d_)));    \
+                }                                                                             \
+        return;                                                                               \
+    }
+
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     __m256 acc[12];
     __m256 c00 = _mm256_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00;
@@ -9019,6 +9383,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21;
     acc[6] = c30; acc[7] = c31; acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 2, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9040,6 +9405,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(PPD__MICRO_ARGS) {
         c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a5 + o), b0, c5);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9071,6 +9437,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(PPD__MICRO_ARGS) {
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
     acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 12)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9103,6 +9470,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21; acc[6] = c30; acc[7] = c31;
     acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51; acc[12] = c60; acc[13] = c61; acc[14] = c70; acc[15] = c71;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 2, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -9121,9 +9489,11 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(PPD__MICRO_ARGS) {
         c6 = _mm512_fmadd_ps(_mm512_set1_ps(a6[o]), b0, c6); c7 = _mm512_fmadd_ps(_mm512_set1_ps(a7[o]), b0, c7);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 1, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 #undef PPD__SGEMM_ROW_X86
+#undef PPD__SGEMM_STORE_FAST
 #undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 
@@ -9335,7 +9705,11 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    threads may use at once (a flow's log_prob and sampling): it is read and
    written with OpenMP atomics, so concurrent callers never race; a lost
    update only changes which team runs next. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+typedef struct ppd__team {
+    long calls;
+    long seen[2];     /* call count at the last record of team 1 | n; 0 never run */
+    double per[2];    /* s/unit, team 1 | n; 0 unmeasured */
+} ppd__team;
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
@@ -9381,15 +9755,30 @@ PPD__PRIVATE double ppd__team_clock(void) {
 #endif
 }
 
-/* Record a region run by `team` threads over `work` units in `seconds`. */
+/* Record a region run by `team` threads over `work` units in `seconds`.
+   The first run of a team is not recorded: it pays for the thread pool's
+   start-up (or the first page faults of a workspace), which made a team of
+   2 look over 3x slower than it was, so that it was re-tried only every
+   256th call. Runs on consecutive calls are averaged (exponential, 1/4);
+   a run after a pause (a probe of the losing team) replaces the stale
+   estimate, so one probe that finds the loser now faster is enough to
+   switch. */
 PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
     double x, old;
+    long c, seen;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
     x = seconds / work;
     PPD__OMP(omp atomic read)
+    c = t->calls;
+    PPD__OMP(omp atomic read)
+    seen = t->seen[i];
+    PPD__OMP(omp atomic write)
+    t->seen[i] = c > 0 ? c : 1;
+    if (seen == 0) return;   /* the team's first run: start-up costs */
+    PPD__OMP(omp atomic read)
     old = t->per[i];
-    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (old > 0.0 && c - seen <= 2) x = 0.75 * old + 0.25 * x;
     if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
     PPD__OMP(omp atomic write)
     t->per[i] = x;
@@ -9397,10 +9786,14 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
-   threads; chunks == 1 means serial. Only big problems are split (>= 64
-   MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a core): a fork/join per small
-   GEMM costs more than it gains, and on a loaded machine the worker's
-   wake-up can take a scheduler tick. Pieces are handed out dynamically, so
+   threads; chunks == 1 means serial. Without a caller workspace only big
+   problems are split (>= 64 MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a
+   core): a fork/join per small GEMM costs more than it gains when the
+   other core is busy, and on a loaded machine the worker's wake-up can take
+   a scheduler tick. With one, whose measured team falls back to 1 thread
+   when splitting does not pay, problems from 8 MFLOP on are split (pieces
+   >= 4 MFLOP): on free cores a 128 x 256 x 256 product (17 MFLOP, ~0.15
+   ms) runs faster on 2. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
    instead of waiting for a slow half (the split never changes a bit).
    That is not enough on a loaded machine: the region's closing barrier
@@ -9408,26 +9801,51 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
    processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
    15 ms at load 9). So with a caller workspace the team is 1 or n by
    measurement (ppd__team, kept in the workspace's first floats behind a
-   tag; a fresh or foreign workspace starts unmeasured). */
-typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
-#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+   tag; a fresh or foreign workspace starts unmeasured). One workspace
+   serves many shapes (the ad tape's serves every product of a training
+   step), and a team's speed-up depends on the shape, so the header keeps
+   one measurement per shape (and thread count, kernel) for the last
+   PPD__GEMM_SLOTS shapes split (with one for all, a shape where 2 threads
+   lose would keep a bigger one on 1 thread). */
+#define PPD__GEMM_SLOTS 8
+typedef struct ppd__gemm_slot { uint64_t key; ppd__team team; } ppd__gemm_slot;
+typedef struct ppd__gemm_hdr { uint64_t tag, next; ppd__gemm_slot slot[PPD__GEMM_SLOTS]; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6eULL   /* "ppd_gemn" (v2: per-shape slots) */
+
+#ifndef PPD_USE_OPENBLAS
+/* The header's slot for a problem (a new one replaces the oldest). */
+static ppd__gemm_slot *ppd__gemm_slot_of(ppd__gemm_hdr *h, int ta, int tb, int M, int N, int K, int nth, int kern) {
+    uint64_t key = 1469598103934665603ULL;
+    int i, v[7];
+    v[0] = ta; v[1] = tb; v[2] = M; v[3] = N; v[4] = K; v[5] = nth; v[6] = kern;
+    for (i = 0; i < 7; i++) key = (key ^ (uint64_t)(unsigned)v[i]) * 1099511628211ULL;   /* FNV-1a */
+    if (key == 0) key = 1;   /* 0 marks a free slot */
+    for (i = 0; i < PPD__GEMM_SLOTS; i++)
+        if (h->slot[i].key == key) return &h->slot[i];
+    i = (int)(h->next++ % PPD__GEMM_SLOTS);
+    memset(&h->slot[i], 0, sizeof h->slot[i]);
+    h->slot[i].key = key;
+    return &h->slot[i];
+}
+#endif
 #define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
 
-PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
+PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int measured, int *split_n, int *step,
+                                  int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
     total = *split_n ? N : M;
     *step = total; *chunks = 1; *team = 1;
 #if defined(_OPENMP) && !defined(PPD_USE_OPENBLAS)
-    if (n_threads <= 1 || flop < 64.0e6) return;
-    want = PPD__MIN(4 * n_threads, (int)(flop / 16.0e6));
+    if (n_threads <= 1 || flop < (measured ? 8.0e6 : 64.0e6)) return;
+    want = PPD__MIN(4 * n_threads, (int)(flop / (measured ? 4.0e6 : 16.0e6)));
     unit = *split_n ? PPD__GEMM_NR : 24;   /* 24: whole tiles of every kernel (mr 6 and 8) */
     *step = ((total + want - 1) / want + unit - 1) / unit * unit;
     *chunks = (total + *step - 1) / *step;
     *team = PPD__MIN(n_threads, *chunks);
 #else
-    (void)flop; (void)n_threads; (void)unit; (void)want;
+    (void)flop; (void)n_threads; (void)measured; (void)unit; (void)want;
 #endif
 }
 
@@ -9438,8 +9856,8 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
     (void)n_threads; (void)split_n; (void)step; (void)chunks; (void)team;
     return 0;
 #else
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
+    ppd__sgemm_plan(M, N, K, n_threads, 1, &split_n, &step, &chunks, &team);
+    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL) + (n_threads > 1 ? PPD__GEMM_HDR_FLOATS : 0);
     return PPD__GEMM_HDR_FLOATS +
            (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
@@ -9466,13 +9884,15 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     float *own = NULL;
     ppd__gemm_kern kn;
     ppd__gemm_hdr hdr;
+    ppd__gemm_slot *slot = NULL;
     double t0 = 0.0;
     int adapt = ws != NULL;
     memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0;
+    (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -9485,8 +9905,12 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (!ppd__gemm_kern_get(kernel, &kn)) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
+    ppd__sgemm_plan(M, N, K, n_threads, adapt, &split_n, &step, &chunks, &team);
+    /* a serial product leaves the header alone: one workspace serves every
+       product of an ad tape, and the split ones' measurements must survive */
+    if (chunks == 1)
+        return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc,
+                                 ws && n_threads > 1 ? ws + PPD__GEMM_HDR_FLOATS : ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
     if (!ws && per) {
@@ -9499,7 +9923,8 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
         memcpy(&hdr, ws, sizeof hdr);
         if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
-        team = ppd__team_size(&hdr.team, team);
+        slot = ppd__gemm_slot_of(&hdr, trans_a, trans_b, M, N, K, n_threads, (int)kn.id);
+        team = ppd__team_size(&slot->team, team);
         ws += PPD__GEMM_HDR_FLOATS;
     } else ws = own;
     t0 = ppd__team_clock();
@@ -9519,7 +9944,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (r > bad) bad = r;
     }
     if (adapt) {
-        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        ppd__team_record(&slot->team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
         memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);
@@ -12235,7 +12660,7 @@ PPD_API ppd_status ppd_enc_train(ppd_enc *enc, const ppd_enc_train_desc *desc, c
 #ifndef PPD__FLOW_CHUNK
 #define PPD__FLOW_CHUNK 256      /* rows per workspace chunk in inference */
 #endif
-#define PPD__FLOW_VERSION 2u      /* 2: prior transform per parameter */
+#define PPD__FLOW_VERSION 3u      /* 2: prior transform per parameter; 3: transform kind (older files: MAF) */
 
 /* The hot loops are compiled for several ISAs and picked at load time
    (GCC target_clones, x86-64 ELF): a generic -O2 build still runs them with
@@ -12311,6 +12736,180 @@ static float ppd__flow_tanh1(float x) {
 /* softplus as torch (x for x > 20) */
 static float ppd__flow_softplus(float x) {
     return x > 20.0f ? x : log1pf(expf(x));
+}
+
+/* ---- rational-quadratic spline (NSF) ----
+   One feature's monotone spline (Gregory & Delbourgo 1982, as Durkan et al.
+   2019 use it) on [-B, B], the identity outside. From the MADE's P = 3K - 1
+   raw outputs a (stride `st`): widths w_k = mw + (1 - K mw) softmax(a_0..K-1),
+   heights likewise from a_K..2K-1, both times 2B; interior knot derivatives
+   d_k = md + softplus(a_2K-1+k), k = 1..K-1, and d_0 = d_K = 1 so the slope
+   matches the identity tails. In bin k with xi = (x - x_k) / w_k, s = h_k / w_k:
+     y  = y_k + h_k (s xi^2 + d_k xi(1-xi)) / (s + (d_k+1 + d_k - 2s) xi(1-xi))
+     y' = s^2 (d_k+1 xi^2 + 2 s xi(1-xi) + d_k (1-xi)^2) / (denominator)^2.
+   All in double (the knots are cumulative sums; float would shift them). */
+#define PPD__RQS_MAXK 64
+#define PPD__RQS_MINW 1e-3
+#define PPD__RQS_MIND 1e-3
+
+typedef struct ppd__rqs {
+    int K;
+    double xk[PPD__RQS_MAXK + 1], yk[PPD__RQS_MAXK + 1];
+    double sw[PPD__RQS_MAXK], sh[PPD__RQS_MAXK];   /* softmax of the raw widths / heights */
+    const float *a;                                /* the raw outputs (stride st): d_k on demand */
+    size_t st;
+} ppd__rqs;
+
+/* softmax of n raw values a[q * st] into p */
+static void ppd__rqs_softmax(const float *a, size_t st, int n, double *p) {
+    double mx = (double)a[0], z = 0.0;
+    int q;
+    for (q = 1; q < n; q++) if ((double)a[(size_t)q * st] > mx) mx = (double)a[(size_t)q * st];
+    for (q = 0; q < n; q++) { p[q] = exp((double)a[(size_t)q * st] - mx); z += p[q]; }
+    for (q = 0; q < n; q++) p[q] /= z;
+}
+
+static double ppd__rqs_softplus(double x) { return x > 0.0 ? x + log1p(exp(-x)) : log1p(exp(x)); }
+
+/* knots of the spline from its raw outputs */
+static void ppd__rqs_knots(ppd__rqs *s, const float *a, size_t st, int K, double B) {
+    double cw = 0.0, ch = 0.0, fw = 1.0 - K * PPD__RQS_MINW;
+    int k;
+    s->K = K;
+    ppd__rqs_softmax(a, st, K, s->sw);
+    ppd__rqs_softmax(a + (size_t)K * st, st, K, s->sh);
+    s->xk[0] = s->yk[0] = -B;
+    for (k = 1; k < K; k++) {
+        cw += PPD__RQS_MINW + fw * s->sw[k - 1];
+        ch += PPD__RQS_MINW + fw * s->sh[k - 1];
+        s->xk[k] = -B + 2.0 * B * cw;
+        s->yk[k] = -B + 2.0 * B * ch;
+    }
+    s->xk[K] = s->yk[K] = B;   /* exact ends: the tails join without a gap */
+    s->a = a; s->st = st;
+}
+
+/* knot derivative d_k: only the two of the bin in use are ever needed */
+static double ppd__rqs_d(const ppd__rqs *s, int k) {
+    return k == 0 || k == s->K ? 1.0 : PPD__RQS_MIND + ppd__rqs_softplus((double)s->a[(size_t)(2 * s->K - 1 + k) * s->st]);
+}
+
+/* the bin k with v in [kn[k], kn[k+1]) (v inside [kn[0], kn[K])) */
+static int ppd__rqs_bin(const double *kn, int K, double v) {
+    int lo = 0, hi = K - 1;
+    while (lo < hi) {
+        int m = (lo + hi + 1) / 2;
+        if (kn[m] <= v) lo = m; else hi = m - 1;
+    }
+    return lo;
+}
+
+/* y(x) and ld = log y'(x) (0 in the tails) */
+static double ppd__rqs_fwd(const ppd__rqs *s, double x, double *ld) {
+    int K = s->K, k;
+    double w, h, sl, xi, t, den, num, d0, d1;
+    if (!(x >= s->xk[0] && x < s->xk[K])) { *ld = 0.0; return x; }
+    k = ppd__rqs_bin(s->xk, K, x);
+    d0 = ppd__rqs_d(s, k); d1 = ppd__rqs_d(s, k + 1);
+    w = s->xk[k + 1] - s->xk[k]; h = s->yk[k + 1] - s->yk[k]; sl = h / w;
+    xi = (x - s->xk[k]) / w;
+    t = xi * (1.0 - xi);
+    den = sl + (d1 + d0 - 2.0 * sl) * t;
+    num = sl * xi * xi + d0 * t;
+    *ld = log(sl * sl * (d1 * xi * xi + 2.0 * sl * t + d0 * (1.0 - xi) * (1.0 - xi)) / (den * den));
+    return s->yk[k] + h * num / den;
+}
+
+/* x(y), and ld = log y'(x) at the result. In the bin, y - y_k = D gives
+   a xi^2 + b xi + c = 0 with a = h (s - d_k) + D e, b = h d_k - D e,
+   c = -s D (e = d_k+1 + d_k - 2s); the root in [0, 1] is taken as
+   2c / (-b - sqrt(b^2 - 4ac)), which has no cancellation (b - sqrt... would,
+   when a is small). */
+static double ppd__rqs_inv(const ppd__rqs *s, double y, double *ld) {
+    int K = s->K, k;
+    double w, h, sl, e, dy, a, b, c, disc, xi, dd, d0, d1;
+    if (!(y >= s->yk[0] && y < s->yk[K])) { *ld = 0.0; return y; }
+    k = ppd__rqs_bin(s->yk, K, y);
+    d0 = ppd__rqs_d(s, k); d1 = ppd__rqs_d(s, k + 1);
+    w = s->xk[k + 1] - s->xk[k]; h = s->yk[k + 1] - s->yk[k]; sl = h / w;
+    e = d1 + d0 - 2.0 * sl;
+    dy = y - s->yk[k];
+    a = h * (sl - d0) + dy * e;
+    b = h * d0 - dy * e;
+    c = -sl * dy;
+    disc = b * b - 4.0 * a * c;
+    if (disc < 0.0) disc = 0.0;
+    dd = -b - sqrt(disc);
+    xi = dd != 0.0 ? 2.0 * c / dd : 0.0;
+    if (xi < 0.0) xi = 0.0;
+    if (xi > 1.0) xi = 1.0;
+    {
+        double t = xi * (1.0 - xi), den = sl + e * t;
+        *ld = log(sl * sl * (d1 * xi * xi + 2.0 * sl * t + d0 * (1.0 - xi) * (1.0 - xi)) / (den * den));
+    }
+    return s->xk[k] + xi * w;
+}
+
+/* Backward of G = gy y(x) + gl log y'(x) for one feature: writes dG / da_q
+   to ga[q * st] (q < 3K - 1) and returns dG / dx. The local variables of
+   bin k (xi, s, d_k, d_k+1, y_k, h_k) are differentiated first, then
+   chained through x_k = -B + 2B sum_{j<k} w~_j, w_k = 2B w~_k (heights
+   alike), the softmaxes and the softplus. */
+static double ppd__rqs_bwd(const float *a, size_t st, int K, double B, double x, double gy, double gl, float *ga) {
+    ppd__rqs s;
+    int k, q, P = 3 * K - 1;
+    double w, h, sl, xi, t, e, num, den, R, N2, om, d0, d1;
+    double nx, ns, ndk, dx_, ds_, n2x, n2s, n2dk, n2dk1;
+    double Gxi, Gs, Gdk, Gdk1, Gh, Gy, Gw, Gx0, gw[PPD__RQS_MAXK], gh[PPD__RQS_MAXK], fw = 1.0 - K * PPD__RQS_MINW, m;
+    for (q = 0; q < P; q++) ga[(size_t)q * st] = 0.0f;
+    if (!(x >= -B && x < B)) return gy;   /* identity tail */
+    ppd__rqs_knots(&s, a, st, K, B);
+    k = ppd__rqs_bin(s.xk, K, x);
+    d0 = ppd__rqs_d(&s, k); d1 = ppd__rqs_d(&s, k + 1);
+    w = s.xk[k + 1] - s.xk[k]; h = s.yk[k + 1] - s.yk[k]; sl = h / w;
+    xi = (x - s.xk[k]) / w; om = 1.0 - xi;
+    t = xi * om;
+    e = d1 + d0 - 2.0 * sl;
+    num = sl * xi * xi + d0 * t;
+    den = sl + e * t;
+    R = num / den;
+    N2 = d1 * xi * xi + 2.0 * sl * t + d0 * om * om;
+    /* partials of num, den, N2 in xi, s, d_k, d_k+1 */
+    nx = 2.0 * sl * xi + d0 * (1.0 - 2.0 * xi); ns = xi * xi; ndk = t;
+    dx_ = e * (1.0 - 2.0 * xi); ds_ = 1.0 - 2.0 * t;        /* den_dk = den_dk1 = t */
+    n2x = 2.0 * d1 * xi + 2.0 * sl * (1.0 - 2.0 * xi) - 2.0 * d0 * om;
+    n2s = 2.0 * t; n2dk = om * om; n2dk1 = xi * xi;
+    Gxi = gy * h * (nx - R * dx_) / den + gl * (n2x / N2 - 2.0 * dx_ / den);
+    Gs = gy * h * (ns - R * ds_) / den + gl * (2.0 / sl + n2s / N2 - 2.0 * ds_ / den);
+    Gdk = gy * h * (ndk - R * t) / den + gl * (n2dk / N2 - 2.0 * t / den);
+    Gdk1 = gy * h * (-R * t) / den + gl * (n2dk1 / N2 - 2.0 * t / den);
+    /* to the knots: xi = (x - x_k) / w, s = h / w */
+    Gx0 = -Gxi / w;                       /* d / d x_k */
+    Gw = (-xi * Gxi - sl * Gs) / w;       /* d / d w_k */
+    Gh = gy * R + Gs / w;                 /* d / d h_k */
+    Gy = gy;                              /* d / d y_k */
+    /* to the normalised widths / heights w~_j (j < k through x_k, j = k through w_k) */
+    for (q = 0; q < K; q++) {
+        gw[q] = q < k ? 2.0 * B * Gx0 : (q == k ? 2.0 * B * Gw : 0.0);
+        gh[q] = q < k ? 2.0 * B * Gy : (q == k ? 2.0 * B * Gh : 0.0);
+    }
+    /* softmax backward: da_j = p_j (g_j - sum_i p_i g_i), g = fw * gw~ */
+    m = 0.0;
+    for (q = 0; q < K; q++) m += s.sw[q] * gw[q];
+    for (q = 0; q < K; q++) ga[(size_t)q * st] = (float)(fw * s.sw[q] * (gw[q] - m));
+    m = 0.0;
+    for (q = 0; q < K; q++) m += s.sh[q] * gh[q];
+    for (q = 0; q < K; q++) ga[(size_t)(K + q) * st] = (float)(fw * s.sh[q] * (gh[q] - m));
+    /* softplus' = sigmoid; d_0 and d_K are constants */
+    if (k >= 1) {
+        double r = (double)a[(size_t)(2 * K - 1 + k) * st];
+        ga[(size_t)(2 * K - 1 + k) * st] += (float)(Gdk / (1.0 + exp(-r)));
+    }
+    if (k + 1 <= K - 1) {
+        double r = (double)a[(size_t)(2 * K + k) * st];
+        ga[(size_t)(2 * K + k) * st] += (float)(Gdk1 / (1.0 + exp(-r)));
+    }
+    return Gxi / w;
 }
 
 /* a*b + c: a fused multiply-add where the target has one (the vectoriser
@@ -12425,6 +13024,11 @@ PPD__FLOW_HOT static void ppd__flow_rows_bwd_w(int K, const int *len, int M, con
 /* ---- prior support transform ---- */
 
 #define PPD__FLOW_PEPS 1e-7
+
+PPD_API const char *ppd_flow_kind_name(int kind) {
+    static const char *const nm[PPD_FLOW_NKIND] = { "maf", "nsf" };
+    return kind >= 0 && kind < PPD_FLOW_NKIND ? nm[kind] : NULL;
+}
 
 PPD_API const char *ppd_prior_kind_name(int kind) {
     static const char *const nm[PPD_PRIOR_NKIND] = { "unbounded", "box", "logbox", "positive", "gaussian" };
@@ -12647,7 +13251,7 @@ static ppd_status ppd__flow_layout(ppd_flow *f, ppd_err *err) {
     f->deg = (int *)ppd_calloc(&f->allocator, (size_t)H, sizeof(int));
     f->len_in = (int *)ppd_calloc(&f->allocator, (size_t)H, sizeof(int));
     f->len_h = (int *)ppd_calloc(&f->allocator, (size_t)H, sizeof(int));
-    f->len_out = (int *)ppd_calloc(&f->allocator, (size_t)(2 * D), sizeof(int));
+    f->len_out = (int *)ppd_calloc(&f->allocator, (size_t)f->npf * D, sizeof(int));
     f->grp = (int *)ppd_calloc(&f->allocator, (size_t)(D + 2), sizeof(int));
     if (!f->deg || !f->len_in || !f->len_h || !f->len_out || !f->grp)
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "flow: layout arrays");
@@ -12663,15 +13267,17 @@ static ppd_status ppd__flow_layout(ppd_flow *f, ppd_err *err) {
         f->len_in[k] = f->deg[k] < D ? f->deg[k] : D;   /* inputs j (degree j+1) with j+1 <= deg */
         f->len_h[k] = f->grp[f->deg[k] + 1];             /* units with degree <= deg */
     }
-    for (k = 0; k < D; k++) f->len_out[k] = f->len_out[D + k] = f->grp[k + 1]; /* degree < k+1 */
+    /* output rows: MAF scales 0..D-1 then shifts D..2D-1; NSF feature-major
+       (row i P + q), so one feature's P outputs are one row range */
+    for (k = 0; k < f->npf * D; k++) f->len_out[k] = f->grp[(f->kind == PPD_FLOW_NSF ? k / f->npf : k % D) + 1]; /* degree < i+1 */
     f->off_wc = o; o += (size_t)H * f->c;
     f->off_bc = o; o += (size_t)H;
     f->off_w0 = o; o += (size_t)H * D;
     f->off_b0 = o; o += (size_t)H;
     f->off_wh = o; o += (size_t)f->nl * H * H;
     f->off_bh = o; o += (size_t)f->nl * H;
-    f->off_wf = o; o += (size_t)2 * D * H;
-    f->off_bf = o; o += (size_t)2 * D;
+    f->off_wf = o; o += (size_t)f->npf * D * H;
+    f->off_bf = o; o += (size_t)f->npf * D;
     f->block_size = o;
     f->n_params = o * (size_t)f->nt;
     return PPD_OK;
@@ -12702,6 +13308,12 @@ static ppd_status ppd__flow_check_desc(const ppd_flow_desc *desc, ppd_err *err) 
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: n_hidden = %d, want 0..65536", desc->n_hidden);
     if (desc->n_layers < -1 || desc->n_layers > 64)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: n_layers = %d, want -1..64", desc->n_layers);
+    if (desc->kind < 0 || desc->kind >= PPD_FLOW_NKIND)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: kind = %d, want 0 (maf) or 1 (nsf)", desc->kind);
+    if (desc->n_bins != 0 && (desc->n_bins < 2 || desc->n_bins > PPD__RQS_MAXK))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: n_bins = %d, want 0 (10) or 2..%d", desc->n_bins, PPD__RQS_MAXK);
+    if (!(desc->tail_bound >= 0.0 && desc->tail_bound <= 1e3))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "flow: tail_bound = %g, want 0 (3) or in (0, 1000]", desc->tail_bound);
     return PPD_OK;
 }
 
@@ -12729,6 +13341,10 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
     f->h = desc->n_hidden ? desc->n_hidden : 80;
     f->nl = desc->n_layers == 0 ? 2 : (desc->n_layers < 0 ? 0 : desc->n_layers);
     f->paper_exact = desc->paper_exact ? 1 : 0;
+    f->kind = desc->kind;
+    f->nb = desc->kind == PPD_FLOW_NSF ? (desc->n_bins ? desc->n_bins : 10) : 0;
+    f->tb = desc->kind == PPD_FLOW_NSF ? (desc->tail_bound != 0.0 ? desc->tail_bound : 5.0) : 0.0;
+    f->npf = desc->kind == PPD_FLOW_NSF ? 3 * f->nb - 1 : 2;
     if ((s = ppd__flow_layout(f, err)) != PPD_OK || (s = ppd__flow_alloc(f, err)) != PPD_OK ||
         (s = ppd__flow_set_prior(f, desc, err)) != PPD_OK) {
         ppd_flow_destroy(f);
@@ -12742,7 +13358,7 @@ PPD_API ppd_status ppd_flow_create(ppd_flow *f, const ppd_flow_desc *desc, ppd_e
         ppd__flow_init_linear(p + f->off_w0, p + f->off_b0, H, D, D, f->len_in, &r);
         for (l = 0; l < f->nl; l++)
             ppd__flow_init_linear(p + f->off_wh + (size_t)l * H * H, p + f->off_bh + (size_t)l * H, H, H, H, f->len_h, &r);
-        ppd__flow_init_linear(p + f->off_wf, p + f->off_bf, 2 * D, H, H, f->len_out, &r);
+        ppd__flow_init_linear(p + f->off_wf, p + f->off_bf, f->npf * D, H, H, f->len_out, &r);
         for (j = 0; j < D; j++) f->perm[t * D + j] = j;
         ppd_rng_shuffle(&r, f->perm + (size_t)t * D, (size_t)D);
     }
@@ -12769,7 +13385,7 @@ PPD_API void ppd_flow_mask_counts(const ppd_flow *f, long *n_in, long *n_hidden,
     long a = 0, b = 0, c = 0;
     int k;
     for (k = 0; k < f->h; k++) { a += f->len_in[k]; b += f->len_h[k]; }
-    for (k = 0; k < 2 * f->d; k++) c += f->len_out[k];
+    for (k = 0; k < f->npf * f->d; k++) c += f->len_out[k];
     if (n_in) *n_in = a;
     if (n_hidden) *n_hidden = b;
     if (n_out) *n_out = c;
@@ -12843,8 +13459,8 @@ typedef struct ppd__flow_ws {
     float *u;        /* (nt+1, D, B): u[t] is block t's input, u[nt] = z */
     float *g;        /* (nt, H, B) context tanh */
     float *h;        /* (nt, nl+1, H, B) */
-    float *o;        /* (nt, 2D, B) */
-    float *s;        /* (nt, D, B) scales */
+    float *o;        /* (nt, npf D, B) MADE outputs */
+    float *s;        /* (nt, D, B) MAF scales; NSF spline outputs before the permutation */
     float *ld;       /* (B) sum log scale */
     float *lj;       /* (B) log|dT/dtheta| of the prior transform (-inf outside) */
     float *du, *du2, *dh, *dh2, *dout, *dg;  /* backward scratch */
@@ -12855,7 +13471,8 @@ typedef struct ppd__flow_ws {
 static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, ppd_err *err) {
     size_t D = (size_t)f->d, H = (size_t)f->h, C = (size_t)(f->c > 0 ? f->c : 1), T = (size_t)f->nt;
     size_t L1 = (size_t)f->nl + 1, n, o = 0;
-    n = (C + (T + 1) * D + T * H + T * L1 * H + T * 2 * D + T * D + 2 + 2 * D + 2 * H + 2 * D + H + C) * (size_t)B;
+    size_t P = (size_t)f->npf;
+    n = (C + (T + 1) * D + T * H + T * L1 * H + T * P * D + T * D + 2 + 2 * D + 2 * H + P * D + H + C) * (size_t)B;
     memset(w, 0, sizeof *w);
     w->B = B;
     w->mem = (float *)ppd_calloc(&f->allocator, n, sizeof(float));
@@ -12864,7 +13481,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->u = w->mem + o; o += (T + 1) * D * B;
     w->g = w->mem + o; o += T * H * B;
     w->h = w->mem + o; o += T * L1 * H * B;
-    w->o = w->mem + o; o += T * 2 * D * B;
+    w->o = w->mem + o; o += T * P * D * B;
     w->s = w->mem + o; o += T * D * B;
     w->ld = w->mem + o; o += (size_t)B;
     w->lj = w->mem + o; o += (size_t)B;
@@ -12872,7 +13489,7 @@ static ppd_status ppd__flow_ws_alloc(const ppd_flow *f, int B, ppd__flow_ws *w, 
     w->du2 = w->mem + o; o += D * B;
     w->dh = w->mem + o; o += H * B;
     w->dh2 = w->mem + o; o += H * B;
-    w->dout = w->mem + o; o += 2 * D * B;
+    w->dout = w->mem + o; o += P * D * B;
     w->dg = w->mem + o; o += H * B;
     w->dcm = w->mem + o; o += C * B;
     (void)o;
@@ -12950,7 +13567,7 @@ static void ppd__flow_fwd(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
         float *u = w->u + (size_t)t * D * B, *un = u + (size_t)D * B;
         float *g = w->g + (size_t)t * H * B;
         float *h = w->h + (size_t)t * L1 * H * B;
-        float *o = w->o + (size_t)t * 2 * D * B, *s = w->s + (size_t)t * D * B;
+        float *o = w->o + (size_t)t * f->npf * D * B, *s = w->s + (size_t)t * D * B;
         const int *perm = f->perm + (size_t)t * D;
         ppd__flow_ctx_layer(f, w, t, shared_ctx);
         ppd__flow_rows(p + f->off_w0, D, p + f->off_b0, f->len_in, 0, H, u, f->c > 0 ? g : NULL, h, B);
@@ -12960,7 +13577,24 @@ static void ppd__flow_fwd(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
             ppd__flow_rows(p + f->off_wh + (size_t)l * H * H, H, p + f->off_bh + (size_t)l * H, f->len_h, 0, H, hi, NULL, ho, B);
             ppd__flow_tanh_v(ho, (size_t)H * B);
         }
-        ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, 0, 2 * D, h + (size_t)f->nl * H * B, NULL, o, B);
+        ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, 0, f->npf * D, h + (size_t)f->nl * H * B, NULL, o, B);
+        if (f->kind == PPD_FLOW_NSF) {
+            /* s <- spline outputs, then output k = s[perm[k]] */
+            for (i = 0; i < D; i++) {
+                const float *ui = u + (size_t)i * B, *ai = o + (size_t)i * f->npf * B;
+                float *yi = s + (size_t)i * B;
+                for (b = 0; b < B; b++) {
+                    ppd__rqs sp;
+                    double lj, x = (double)ui[b];
+                    if (!(x >= -f->tb && x < f->tb)) { yi[b] = ui[b]; continue; }   /* identity tail */
+                    ppd__rqs_knots(&sp, ai + b, (size_t)B, f->nb, f->tb);
+                    yi[b] = (float)ppd__rqs_fwd(&sp, x, &lj);
+                    w->ld[b] += (float)lj;
+                }
+            }
+            for (i = 0; i < D; i++) memcpy(un + (size_t)i * B, s + (size_t)perm[i] * B, sizeof(float) * (size_t)B);
+            continue;
+        }
         for (i = 0; i < D; i++) {
             const float *raw = o + (size_t)i * B;
             float *si = s + (size_t)i * B;
@@ -13026,12 +13660,19 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
         const float *u = w->u + (size_t)t * D * B;
         const float *g = w->g + (size_t)t * H * B;
         const float *h = w->h + (size_t)t * L1 * H * B;
-        const float *o = w->o + (size_t)t * 2 * D * B, *s = w->s + (size_t)t * D * B;
+        const float *o = w->o + (size_t)t * f->npf * D * B, *s = w->s + (size_t)t * D * B;
         const int *perm = f->perm + (size_t)t * D;
         float *dout = w->dout, *dh = w->dh, *dh2 = w->dh2;
         /* un-permute: d z[perm[k]] = d out[k] */
         for (i = 0; i < D; i++) memcpy(dz + (size_t)perm[i] * B, du + (size_t)i * B, sizeof(float) * (size_t)B);
-        for (i = 0; i < D; i++) {
+        for (i = 0; f->kind == PPD_FLOW_NSF && i < D; i++) {
+            /* loss = ... - wt log y'(u): gl = -wt */
+            const float *ui = u + (size_t)i * B, *ai = o + (size_t)i * f->npf * B, *dzi = dz + (size_t)i * B;
+            float *dai = dout + (size_t)i * f->npf * B, *dui = du + (size_t)i * B;
+            for (b = 0; b < B; b++)
+                dui[b] = (float)ppd__rqs_bwd(ai + b, (size_t)B, f->nb, f->tb, (double)ui[b], (double)dzi[b], -(double)wt[b], dai + b);
+        }
+        for (i = 0; f->kind != PPD_FLOW_NSF && i < D; i++) {
             const float *ui = u + (size_t)i * B, *si = s + (size_t)i * B, *raw = o + (size_t)i * B;
             float *dzi = dz + (size_t)i * B, *dsc = dout + (size_t)i * B, *dsh = dout + (size_t)(D + i) * B;
             float *dui = du + (size_t)i * B;
@@ -13046,8 +13687,8 @@ static void ppd__flow_bwd(const ppd_flow *f, ppd__flow_ws *w, const float *wt, f
         }
         /* output layer */
         memset(dh, 0, sizeof(float) * (size_t)H * B);
-        if (gp) ppd__flow_rows_bwd_w(H, f->len_out, 2 * D, dout, h + (size_t)f->nl * H * B, gp + f->off_wf, gp + f->off_bf, B);
-        ppd__flow_rows_bwd_x(p + f->off_wf, H, f->len_out, 2 * D, dout, dh, B);
+        if (gp) ppd__flow_rows_bwd_w(H, f->len_out, f->npf * D, dout, h + (size_t)f->nl * H * B, gp + f->off_wf, gp + f->off_bf, B);
+        ppd__flow_rows_bwd_x(p + f->off_wf, H, f->len_out, f->npf * D, dout, dh, B);
         for (l = f->nl - 1; l >= 0; l--) {
             const float *hi = h + (size_t)l * H * B, *ho = hi + (size_t)H * B;
             size_t q, n = (size_t)H * B;
@@ -13102,14 +13743,27 @@ static void ppd__flow_inv(const ppd_flow *f, ppd__flow_ws *w, int shared_ctx) {
         float *u = w->u + (size_t)t * D * B, *un = u + (size_t)D * B;
         float *g = w->g + (size_t)t * H * B;
         float *h = w->h + (size_t)t * L1 * H * B;
-        float *o = w->o + (size_t)t * 2 * D * B, *s = w->s + (size_t)t * D * B;
+        float *o = w->o + (size_t)t * f->npf * D * B, *s = w->s + (size_t)t * D * B;
         float *zb = w->du2;   /* z before the permutation */
         const int *perm = f->perm + (size_t)t * D;
         for (i = 0; i < D; i++) memcpy(zb + (size_t)perm[i] * B, un + (size_t)i * B, sizeof(float) * (size_t)B);
         ppd__flow_ctx_layer(f, w, t, shared_ctx);
         for (dg = 0; dg <= D; dg++) {
             /* 1. feature i = dg - 1 from units of degree < dg */
-            if (dg >= 1) {
+            if (dg >= 1 && f->kind == PPD_FLOW_NSF) {
+                int fi = dg - 1, P = f->npf;
+                const float *ai = o + (size_t)fi * P * B, *zi = zb + (size_t)fi * B;
+                float *ui = u + (size_t)fi * B;
+                ppd__flow_rows(p + f->off_wf, H, p + f->off_bf, f->len_out, fi * P, fi * P + P, h + (size_t)f->nl * H * B, NULL, o, B);
+                for (b = 0; b < B; b++) {
+                    ppd__rqs sp;
+                    double lj, y = (double)zi[b];
+                    if (!(y >= -f->tb && y < f->tb)) { ui[b] = zi[b]; continue; }   /* identity tail */
+                    ppd__rqs_knots(&sp, ai + b, (size_t)B, f->nb, f->tb);
+                    ui[b] = (float)ppd__rqs_inv(&sp, y, &lj);
+                    w->ld[b] += (float)lj;
+                }
+            } else if (dg >= 1) {
                 int fi = dg - 1;
                 const float *hl = h + (size_t)f->nl * H * B;
                 float *raw = o + (size_t)fi * B, *sh = o + (size_t)(D + fi) * B;
@@ -13579,10 +14233,11 @@ PPD_API ppd_status ppd_flow_serialize(const ppd_flow *f, ppd_buf *b) {
     int i;
     if (!f || !b) return PPD_ERR_INVALID_ARG;
     hdr[0] = f->d; hdr[1] = f->c; hdr[2] = f->nt; hdr[3] = f->h; hdr[4] = f->nl; hdr[5] = f->paper_exact;
-    hdr[6] = 0; hdr[7] = 0;
+    hdr[6] = f->kind; hdr[7] = f->nb;
     ppd_buf_put(b, "FLOW", 4);
     ppd_buf_put_u32(b, PPD__FLOW_VERSION);
     for (i = 0; i < 8; i++) ppd_buf_put_i32(b, hdr[i]);
+    ppd_buf_put_f64(b, f->tb);     /* v3: NSF tail bound (0 for a MAF) */
     for (i = 0; i < f->d; i++) {   /* v2: prior transform */
         ppd_buf_put_i32(b, f->pk[i]); ppd_buf_put_f64(b, f->plo[i]); ppd_buf_put_f64(b, f->phi[i]);
     }
@@ -13613,6 +14268,12 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
     memset(&d, 0, sizeof d);
     d.d = hdr[0]; d.c = hdr[1]; d.n_transforms = hdr[2]; d.n_hidden = hdr[3];
     d.n_layers = hdr[4] == 0 ? -1 : hdr[4]; d.paper_exact = hdr[5];
+    if (ver >= 3u) {   /* before version 3 every flow was a MAF (hdr[6..7] were 0) */
+        d.kind = hdr[6]; d.n_bins = hdr[7];
+        PPD__TRY(ppd_rd_f64(r, &d.tail_bound, "flow tail bound"));
+        if (d.kind == PPD_FLOW_NSF && (d.n_bins < 2 || !(d.tail_bound > 0.0)))
+            return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: NSF with %d bins, tail bound %g", d.n_bins, d.tail_bound);
+    }
     if (a) d.allocator = *a;
     if (d.n_transforms < 1 || d.n_hidden < 1) return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: bad header");
     if ((s = ppd__flow_check_desc(&d, err)) != PPD_OK) return PPD_ERR_FORMAT;
@@ -13620,8 +14281,9 @@ PPD_API ppd_status ppd_flow_deserialize(ppd_flow *f, ppd_rd *r, const ppd_alloca
            and weights they imply are really there before allocating, or a few
            corrupt bytes could ask for gigabytes (found by the model fuzzer). */
         double H = d.n_hidden, D = d.d, C = d.c, nl = hdr[4] > 0 ? hdr[4] : 0, nt = d.n_transforms;
+        double P = d.kind == PPD_FLOW_NSF ? 3.0 * d.n_bins - 1.0 : 2.0;
         double need = 4.0 * (2.0 * D + 2.0 * C + nt * D
-                             + nt * (H * C + 2.0 * H + H * D + nl * H * H + nl * H + 2.0 * D * H + 2.0 * D));
+                             + nt * (H * C + 2.0 * H + H * D + nl * H * H + nl * H + P * D * H + P * D));
         if (ver >= 2u) need += 20.0 * D;
         if (need > (double)(r->len - r->pos))
             return ppd_err_set(err, PPD_ERR_FORMAT, "flow_deserialize: the header implies %.0f bytes of weights, only %lu remain",
@@ -14518,15 +15180,17 @@ static ppd_status ppd__emb_ck_write(const char *path, const ppd__emb_fit *F, con
 static ppd_status ppd__emb_ck_read(const char *path, ppd__emb_fit *F, ppd_emb *e, ppd_flow *f, ppd_err *err) {
     ppd_buf b;
     ppd_rd r;
-    uint32_t stage = 0, enc = 0;
+    uint32_t stage = 0, enc = 0, ver = 0;
     ppd_status s;
     memset(&b, 0, sizeof b);
     b.allocator = f->allocator;
-    PPD__TRY(ppd_io_load_blob(path, "CKPT", 1, NULL, &b, err));
+    /* up to >>sbi's version (2: an ensemble size follows), so that its
+       checkpoints are named as not ours rather than as too new */
+    PPD__TRY(ppd_io_load_blob(path, "CKPT", 2, &ver, &b, err));
     memset(&r, 0, sizeof r);
     r.p = b.data; r.len = b.len; r.err = err;
     if ((s = ppd_rd_u32(&r, &stage, "checkpoint stage")) == PPD_OK && (s = ppd_rd_u32(&r, &enc, "checkpoint encoder flag")) == PPD_OK) {
-        if (stage != PPD__EMB_CK_STAGE || enc != 0u)
+        if (stage != PPD__EMB_CK_STAGE || enc != 0u || ver != 1u)
             s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "checkpoint %s (stage %u, encoder %u) is not from a flow + embedding run",
                             path, (unsigned)stage, (unsigned)enc);
         else s = ppd__emb_fit_load(F, e, f, &r, err);
@@ -15081,6 +15745,7 @@ static void ppd__sbi_flow_train_defaults(ppd_flow_train_desc *ft, const ppd_sbi_
    single-threaded (K = 1: the one trainer with all threads). */
 static ppd_status ppd__sbi_ens_epoch(ppd_flow_trainer *ftr, int K, int T, ppd_status *st, ppd_err *ek, ppd_err *err) {
     int k;
+    (void)T;   /* read only by the pragma */
     if (K == 1) return ppd_flow_trainer_epoch(&ftr[0], err);
     PPD__OMP(omp parallel for schedule(dynamic, 1) num_threads(T))
     for (k = 0; k < K; k++) {
@@ -15777,6 +16442,395 @@ PPD_API ppd_status ppd_sbi_read_meta(const char *path, char **meta, ppd_err *err
     if (*meta) memcpy(*meta, m.meta, n + 1);
     ppd_sbi_destroy(&m);
     return *meta ? PPD_OK : ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "read_meta: %s", path);
+}
+
+/* =========================================================================
+   >>seq (implementation)
+   ========================================================================= */
+
+static ppd_status ppd__seq_default_lp(void *user, const double *theta, int d, double *lp) {
+    (void)user;
+    if (d != PPD_NPARAM) return PPD_ERR_SHAPE;
+    return ppd_prior_log_prob(theta, lp, NULL);
+}
+
+static int ppd__seq_cmp_float(const void *a, const void *b) {
+    float x = *(const float *)a, y = *(const float *)b;
+    return (x > y) - (x < y);
+}
+
+/* lower Cholesky factor of the symmetric (d x d) a in place; 0 if not
+   positive definite */
+static int ppd__seq_chol(double *a, int d) {
+    int i, j, k;
+    for (j = 0; j < d; j++) {
+        double s = a[j * d + j];
+        for (k = 0; k < j; k++) s -= a[j * d + k] * a[j * d + k];
+        if (!(s > 0.0)) return 0;
+        a[j * d + j] = sqrt(s);
+        for (i = j + 1; i < d; i++) {
+            double t = a[i * d + j];
+            for (k = 0; k < j; k++) t -= a[i * d + k] * a[j * d + k];
+            a[i * d + j] = t / a[j * d + j];
+        }
+        for (k = j + 1; k < d; k++) a[j * d + k] = 0.0;
+    }
+    return 1;
+}
+
+/* u = L^{-1} (theta - mu) */
+static void ppd__seq_whiten(const ppd_seq_region *g, const float *th, double *u) {
+    int i, k, d = g->d;
+    for (i = 0; i < d; i++) {
+        double t = (double)th[i] - g->mu[i];
+        for (k = 0; k < i; k++) t -= g->L[i * d + k] * u[k];
+        u[i] = t / g->L[i * d + i];
+    }
+}
+
+PPD_API void ppd_seq_region_destroy(ppd_seq_region *g) {
+    if (!g) return;
+    ppd_free(&g->allocator, g->ctx);
+    ppd_free(&g->allocator, g->mu);
+    memset(g, 0, sizeof *g);
+}
+
+PPD_API ppd_status ppd_seq_region_init(ppd_seq_region *g, const ppd_sbi_model *m, const float *x_obs, double eps,
+                                       int n_samples, double margin, ppd_prior_log_prob_fn prior_lp, void *lp_user,
+                                       ppd_rng *rng, int n_threads, ppd_err *err) {
+    float *smp = NULL, *lp = NULL, *srt = NULL;
+    double *u;
+    int d, n, i, j, k, n_in = 0, cut;
+    ppd_status s = PPD_OK;
+    if (!g) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: g is NULL");
+    memset(g, 0, sizeof *g);
+    if (!m || !m->flow.params || !x_obs || !rng)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: model (trained), x_obs and rng must be set");
+    if (eps < 0.0 || !(eps < 0.5)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: eps = %g not in [0, 0.5)", eps);
+    if (margin < 0.0 || !isfinite(margin)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: margin = %g < 0", margin);
+    d = m->d;
+    n = n_samples > 0 ? n_samples : 20000;
+    if (n < 10 * d + 10) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: %d samples, need >= %d for d = %d", n, 10 * d + 10, d);
+    g->m = m; g->d = d; g->allocator = m->allocator; g->lp_max = (double)NAN;
+    g->ctx = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)m->c);
+    g->mu = (double *)ppd_calloc(&g->allocator, (size_t)d * (d + 3), sizeof(double));
+    smp = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)n * d);
+    lp = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)n * 2);
+    if (!g->ctx || !g->mu || !smp || !lp) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq_region_init: %d samples", n); goto done; }
+    g->L = g->mu + d; g->half = g->L + (size_t)d * d;
+    u = g->half + d;
+    srt = lp + n;
+    if ((s = ppd_sbi_posterior_sample(m, x_obs, n, rng, smp, lp, NULL, n_threads, err)) != PPD_OK) goto done;
+    if ((s = ppd_sbi_context(m, 1, x_obs, g->ctx, n_threads, err)) != PPD_OK) goto done;
+    /* the eps-quantile of log q: ties and -inf (outside a truncating model's
+       box) sort first, so the threshold is the value of sorted row cut */
+    memcpy(srt, lp, sizeof(float) * (size_t)n);
+    qsort(srt, (size_t)n, sizeof(float), ppd__seq_cmp_float);
+    cut = (int)floor(eps * n);
+    g->thr = (double)srt[cut];
+    if (!isfinite(g->thr)) { s = ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_region_init: log q threshold %g is not finite", g->thr); goto done; }
+    /* mean and covariance of the samples inside the HPR */
+    for (i = 0; i < n; i++) {
+        if (!((double)lp[i] >= g->thr)) continue;
+        for (j = 0; j < d; j++) g->mu[j] += (double)smp[(size_t)i * d + j];
+        n_in++;
+    }
+    for (j = 0; j < d; j++) g->mu[j] /= n_in;
+    for (i = 0; i < n; i++) {
+        if (!((double)lp[i] >= g->thr)) continue;
+        for (j = 0; j < d; j++)
+            for (k = 0; k <= j; k++)
+                g->L[j * d + k] += ((double)smp[(size_t)i * d + j] - g->mu[j]) * ((double)smp[(size_t)i * d + k] - g->mu[k]);
+    }
+    for (j = 0; j < d; j++) for (k = 0; k <= j; k++) { g->L[j * d + k] /= n_in - 1; g->L[k * d + j] = g->L[j * d + k]; }
+    if (!ppd__seq_chol(g->L, d)) { s = ppd_err_set(err, PPD_ERR_NO_CONVERGE, "seq_region_init: the posterior samples' covariance is singular"); goto done; }
+    for (i = 0; i < n; i++) {
+        if (!((double)lp[i] >= g->thr)) continue;
+        ppd__seq_whiten(g, smp + (size_t)i * d, u);
+        for (j = 0; j < d; j++) if (fabs(u[j]) > g->half[j]) g->half[j] = fabs(u[j]);
+    }
+    g->box_log_vol = 0.0;
+    for (j = 0; j < d; j++) { g->half[j] *= 1.0 + margin; g->box_log_vol += log(2.0 * g->half[j]) + log(g->L[j * d + j]); }
+    if (prior_lp) {
+        double th[64], l, best = -INFINITY;
+        if (d > 64) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: a prior density needs d <= 64, got %d", d); goto done; }
+        for (i = 0; i < n; i++) {
+            if (!((double)lp[i] >= g->thr)) continue;
+            for (j = 0; j < d; j++) th[j] = (double)smp[(size_t)i * d + j];
+            if (prior_lp(lp_user, th, d, &l) == PPD_OK && l > best) best = l;
+        }
+        if (!isfinite(best)) { s = ppd_err_set(err, PPD_ERR_OUT_OF_PRIOR, "seq_region_init: the prior density is zero at every posterior sample"); goto done; }
+        g->lp_max = best;
+    }
+done:
+    ppd_free(&g->allocator, smp);
+    ppd_free(&g->allocator, lp);
+    if (s != PPD_OK) ppd_seq_region_destroy(g);
+    return s;
+}
+
+PPD_API ppd_status ppd_seq_region_contains(const ppd_seq_region *g, int n, const float *theta, int *in, float *lq,
+                                           int n_threads, ppd_err *err) {
+    const ppd_sbi_model *m;
+    float *buf, *lv;
+    int *idx, i, j, k = 0, d;
+    double u[64];
+    ppd_status s = PPD_OK;
+    if (!g || !g->m || !g->ctx) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_contains: region not initialised");
+    if (n < 0 || (n > 0 && (!theta || !in))) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_contains: n = %d, theta/in must be set", n);
+    if (n == 0) return PPD_OK;
+    m = g->m; d = g->d;
+    if (d > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_contains: d = %d > 64", d);
+    buf = (float *)ppd_malloc(&g->allocator, sizeof(float) * (size_t)n * (d + 1));
+    idx = (int *)ppd_malloc(&g->allocator, sizeof(int) * (size_t)n);
+    if (!buf || !idx) { ppd_free(&g->allocator, buf); ppd_free(&g->allocator, idx); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq_region_contains: %d rows", n); }
+    lv = buf + (size_t)n * d;
+    /* rows inside the support and the whitened box go to the flow */
+    for (i = 0; i < n; i++) {
+        const float *t = theta + (size_t)i * d;
+        int ok = 1;
+        in[i] = 0;
+        if (lq) lq[i] = -INFINITY;
+        for (j = 0; j < d && ok; j++) ok = isfinite(t[j]) && (double)t[j] >= m->lo[j] && (double)t[j] <= m->hi[j];
+        if (ok) { ppd__seq_whiten(g, t, u); for (j = 0; j < d && ok; j++) ok = fabs(u[j]) <= g->half[j]; }
+        if (!ok) continue;
+        memcpy(buf + (size_t)k * d, t, sizeof(float) * (size_t)d);
+        idx[k++] = i;
+    }
+    if (k > 0) s = ppd_flow_log_prob1(&m->flow, k, buf, g->ctx, lv, n_threads, err);
+    for (i = 0; s == PPD_OK && i < k; i++) {
+        in[idx[i]] = (double)lv[i] >= g->thr;
+        if (lq) lq[idx[i]] = lv[i];
+    }
+    ppd_free(&g->allocator, buf);
+    ppd_free(&g->allocator, idx);
+    return s;
+}
+
+/* ---- the truncated prior as a ppd_prior_fn for the batch driver ---- */
+#define PPD__SEQ_BATCH 128
+typedef struct ppd__seq_tp {
+    const ppd_seq_region *g;
+    int mode;                          /* PPD_SEQ_PRIOR / PPD_SEQ_BOX */
+    ppd_prior_fn prior; void *prior_user;
+    ppd_prior_log_prob_fn lpf; void *lp_user;
+    long max_cand;
+    long n_cand, n_acc, n_exceed;      /* summed over rows (atomic) */
+} ppd__seq_tp;
+
+/* one candidate into th (d doubles, float-rounded: the stored theta is
+   what was tested); 0 if the prior draw failed */
+static int ppd__seq_candidate(const ppd__seq_tp *tp, ppd_rng *rng, double *th, int d) {
+    const ppd_seq_region *g = tp->g;
+    int j, k;
+    if (tp->mode == PPD_SEQ_PRIOR) {
+        if (tp->prior(tp->prior_user, rng, th, d) != PPD_OK) return 0;
+    } else {
+        double u[64];
+        for (j = 0; j < d; j++) u[j] = (2.0 * ppd_rng_uniform(rng) - 1.0) * g->half[j];
+        for (j = 0; j < d; j++) {
+            double t = g->mu[j];
+            for (k = 0; k <= j; k++) t += g->L[j * d + k] * u[k];
+            th[j] = t;
+        }
+    }
+    for (j = 0; j < d; j++) th[j] = (double)(float)th[j];
+    return 1;
+}
+
+static ppd_status ppd__seq_trunc_prior(void *user, ppd_rng *rng, double *theta, int d) {
+    ppd__seq_tp *tp = (ppd__seq_tp *)user;
+    float cand[PPD__SEQ_BATCH * 64];
+    int in[PPD__SEQ_BATCH], ok[PPD__SEQ_BATCH], b, j;
+    double th[64];
+    long used = 0, exceed = 0;
+    ppd_status s = PPD_ERR_MAX_STEPS;
+    if (d != tp->g->d || d > 64) return PPD_ERR_SHAPE;
+    while (used < tp->max_cand && s == PPD_ERR_MAX_STEPS) {
+        for (b = 0; b < PPD__SEQ_BATCH; b++) {
+            ok[b] = ppd__seq_candidate(tp, rng, th, d);
+            for (j = 0; j < d; j++) cand[b * d + j] = ok[b] ? (float)th[j] : NAN;
+        }
+        if (ppd_seq_region_contains(tp->g, PPD__SEQ_BATCH, cand, in, NULL, 1, NULL) != PPD_OK) { s = PPD_ERR_NO_CONVERGE; break; }
+        for (b = 0; b < PPD__SEQ_BATCH; b++) {
+            used++;
+            if (!ok[b] || !in[b]) continue;
+            for (j = 0; j < d; j++) theta[j] = (double)cand[b * d + j];
+            if (tp->mode == PPD_SEQ_BOX) {   /* flat proposal: keep with p(theta) / p_max */
+                double l, a;
+                if (tp->lpf(tp->lp_user, theta, d, &l) != PPD_OK || !(l > -(double)INFINITY)) continue;
+                a = l - tp->g->lp_max;
+                if (a > 0.0) exceed++;
+                else if (!(ppd_rng_uniform(rng) < exp(a))) continue;
+            }
+            s = PPD_OK;
+            break;
+        }
+    }
+    PPD__OMP(omp atomic)
+    tp->n_cand += used;
+    PPD__OMP(omp atomic)
+    tp->n_exceed += exceed;
+    if (s == PPD_OK) {
+        PPD__OMP(omp atomic)
+        tp->n_acc += 1;
+    }
+    return s;
+}
+
+/* acceptance of n pilot candidates of one mode */
+static ppd_status ppd__seq_pilot(ppd__seq_tp *tp, int n, uint64_t seed, double *acc, ppd_err *err) {
+    float *cand;
+    int *in, i, j, d = tp->g->d, *ok;
+    double th[64], sum = 0.0;
+    ppd_rng r;
+    ppd_status s;
+    cand = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)n * d);
+    in = (int *)ppd_malloc(NULL, sizeof(int) * (size_t)n * 2);
+    if (!cand || !in) { ppd_free(NULL, cand); ppd_free(NULL, in); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq: pilot"); }
+    ok = in + n;
+    ppd_rng_seed(&r, seed, 0x50494c4fu + (uint64_t)tp->mode);
+    for (i = 0; i < n; i++) {
+        ok[i] = ppd__seq_candidate(tp, &r, th, d);
+        for (j = 0; j < d; j++) cand[(size_t)i * d + j] = ok[i] ? (float)th[j] : NAN;
+    }
+    s = ppd_seq_region_contains(tp->g, n, cand, in, NULL, 1, err);
+    for (i = 0; s == PPD_OK && i < n; i++) {
+        double l;
+        if (!ok[i] || !in[i]) continue;
+        if (tp->mode == PPD_SEQ_PRIOR) { sum += 1.0; continue; }
+        for (j = 0; j < d; j++) th[j] = (double)cand[(size_t)i * d + j];
+        if (tp->lpf(tp->lp_user, th, d, &l) == PPD_OK && l > -(double)INFINITY) sum += l >= tp->g->lp_max ? 1.0 : exp(l - tp->g->lp_max);
+    }
+    *acc = sum / n;
+    ppd_free(NULL, cand);
+    ppd_free(NULL, in);
+    return s;
+}
+
+static ppd_status ppd__seq_check(const float *x_obs, const ppd_seq_desc *q, ppd_err *err) {
+    long n1;
+    int j, R = q->n_rounds ? q->n_rounds : 3;
+    if (!q->sim) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: desc.sim (the simulator) is NULL");
+    if (q->d < 1 || q->l < 1 || q->d > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: d = %d (1..64), l = %d (>= 1)", q->d, q->l);
+    if (!q->prior && q->d != PPD_NPARAM) return ppd_err_set(err, PPD_ERR_SHAPE, "seq_train: the default prior needs d = 9, got %d", q->d);
+    if (R < 1 || R > PPD_SEQ_MAX_ROUNDS) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: n_rounds = %d, need 1..%d", q->n_rounds, PPD_SEQ_MAX_ROUNDS);
+    n1 = q->n_first ? q->n_first : q->n_per_round;
+    if (q->n_per_round < 100 || n1 < 100)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: budget too small: %ld first-round and %ld per-round simulations, need >= 100 each", n1, q->n_per_round);
+    if (n1 + (long)(R - 1) * q->n_per_round > 2147483647L / (q->l > q->d ? q->l : q->d))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: %ld simulations of length %d do not fit", n1 + (long)(R - 1) * q->n_per_round, q->l);
+    if ((q->init_theta == NULL) != (q->init_x == NULL)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: init_theta and init_x go together");
+    if (q->eps < 0.0 || !(q->eps < 0.5)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: eps = %g not in [0, 0.5)", q->eps);
+    if (q->margin < 0.0 || !isfinite(q->margin)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: margin = %g < 0", q->margin);
+    if ((int)q->sampler < 0 || (int)q->sampler > 2) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: sampler = %d", (int)q->sampler);
+    if (q->sampler == PPD_SEQ_BOX && !q->prior_log_prob && q->prior)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: the box sampler needs prior_log_prob for a custom prior");
+    if (q->n_samples < 0 || q->max_candidates < 0) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: n_samples = %d, max_candidates = %ld", q->n_samples, q->max_candidates);
+    if (!x_obs) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: x_obs is NULL");
+    for (j = 0; j < q->l; j++)
+        if (!isfinite(x_obs[j])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: x_obs[%d] = %g is not finite", j, (double)x_obs[j]);
+    if (q->init_x) {
+        for (j = 0; j < (int)(n1 * q->d); j++) if (!isfinite(q->init_theta[j])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: init_theta[%d] is not finite", j);
+    }
+    return PPD_OK;
+}
+
+PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd_seq_desc *desc,
+                                 float *theta_out, float *x_out, ppd_seq_report *rep, ppd_err *err) {
+    ppd_seq_desc q;
+    ppd_seq_report rp;
+    ppd_batch_desc bd;
+    ppd_sbi_report srep;
+    ppd_dataset ds;
+    float *th = NULL, *xs = NULL;
+    long n1, ntot, done;
+    int R, r, d, l;
+    ppd_status s = PPD_OK;
+    if (!m || !desc) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: NULL argument");
+    memset(m, 0, sizeof *m);
+    q = *desc;
+    PPD__TRY(ppd__seq_check(x_obs, &q, err));
+    R = q.n_rounds ? q.n_rounds : 3;
+    d = q.d; l = q.l;
+    n1 = q.n_first ? q.n_first : q.n_per_round;
+    ntot = n1 + (long)(R - 1) * q.n_per_round;
+    if (!q.prior) { q.prior = ppd_prior_fn_default; if (!q.prior_log_prob) q.prior_log_prob = ppd__seq_default_lp; }
+    if (!q.eps) q.eps = 1e-4;
+    if (!q.margin) q.margin = 0.25;
+    if (!q.max_candidates) q.max_candidates = 1000000;
+    memset(&rp, 0, sizeof rp);
+    th = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)ntot * d);
+    xs = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)ntot * l);
+    if (!th || !xs) { s = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "seq_train: %ld simulations of length %d", ntot, l); goto done; }
+    memset(&bd, 0, sizeof bd);
+    bd.sim = q.sim; bd.user = q.sim_user; bd.user_per_thread = q.sim_user_per_thread; bd.n_threads = q.n_threads;
+    bd.d = d; bd.l = l; bd.seed = q.seed; bd.logger = q.logger;
+    for (r = 0, done = 0; r < R; r++) {
+        ppd_seq_round *rr = &rp.round[r];
+        long nr = r ? q.n_per_round : n1;
+        ppd_batch_info bi;
+        rr->n_new = nr; rr->prior_mass = (double)NAN; rr->threshold = (double)NAN;
+        ppd_log_progress(&q.logger, "tsnpe", r, R, "round %d of %d: %ld simulations", r + 1, R, nr);
+        if (r == 0 && q.init_x) {
+            memcpy(th, q.init_theta, sizeof(float) * (size_t)nr * d);
+            memcpy(xs, q.init_x, sizeof(float) * (size_t)nr * l);
+            rr->acceptance = 1.0;
+        } else if (r == 0) {
+            bd.prior = q.prior; bd.prior_user = q.prior_user; bd.i0 = 0; bd.i1 = nr;
+            if ((s = ppd_simulate_batch(&bd, th, xs, &bi, err)) != PPD_OK) goto done;
+            rr->acceptance = 1.0;
+        } else {
+            ppd_seq_region g;
+            ppd__seq_tp tp;
+            ppd_rng rg;
+            double a_prior = 0.0, a_box = 0.0;
+            ppd_rng_seed(&rg, q.seed, 0x53455100u + (uint64_t)r);
+            if ((s = ppd_seq_region_init(&g, m, x_obs, q.eps, q.n_samples, q.margin, q.prior_log_prob, q.prior_lp_user,
+                                         &rg, q.n_threads, err)) != PPD_OK)
+                goto done;
+            memset(&tp, 0, sizeof tp);
+            tp.g = &g; tp.prior = q.prior; tp.prior_user = q.prior_user; tp.lpf = q.prior_log_prob; tp.lp_user = q.prior_lp_user;
+            tp.max_cand = q.max_candidates;
+            tp.mode = PPD_SEQ_PRIOR;
+            s = ppd__seq_pilot(&tp, 4096, q.seed + (uint64_t)r, &a_prior, err);
+            rr->prior_mass = a_prior;
+            if (s == PPD_OK && q.prior_log_prob && q.sampler != PPD_SEQ_PRIOR) { tp.mode = PPD_SEQ_BOX; s = ppd__seq_pilot(&tp, 4096, q.seed + (uint64_t)r, &a_box, err); }
+            tp.mode = q.sampler == PPD_SEQ_AUTO ? (a_box > a_prior ? PPD_SEQ_BOX : PPD_SEQ_PRIOR) : (int)q.sampler;
+            if (s == PPD_OK && !(a_prior > 0.0 || a_box > 0.0))
+                s = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "seq_train: round %d: no pilot candidate (of 4096 from the prior%s) fell in the truncation region",
+                                r + 1, q.prior_log_prob ? " and 4096 from its box" : "");
+            if (s == PPD_OK) {
+                ppd_log(&q.logger, "tsnpe round %d: region log q >= %.3f, prior mass %.3g, %s sampler (pilot acceptance prior %.3g, box %.3g)",
+                        r + 1, g.thr, a_prior, tp.mode == PPD_SEQ_BOX ? "box" : "prior", a_prior, a_box);
+                bd.prior = ppd__seq_trunc_prior; bd.prior_user = &tp; bd.i0 = done; bd.i1 = done + nr; bd.max_redraws = 100;
+                s = ppd_simulate_batch(&bd, th + (size_t)done * d, xs + (size_t)done * l, &bi, err);
+            }
+            rr->sampler = tp.mode; rr->threshold = g.thr;
+            rr->acceptance = tp.n_cand > 0 ? (double)tp.n_acc / (double)tp.n_cand : (double)NAN;
+            rr->bound_exceeded = tp.n_exceed;
+            ppd_seq_region_destroy(&g);
+            if (s != PPD_OK) goto done;
+            ppd_sbi_destroy(m);
+        }
+        done += nr;
+        rr->n_total = done;
+        ds.n = (int)done; ds.d = d; ds.l = l; ds.theta = th; ds.x = xs;
+        if ((s = ppd_sbi_train(m, &ds, &q.sbi, &srep, err)) != PPD_OK) goto done;
+        rr->val_logq = srep.flow_best_val;
+        rp.n_rounds = r + 1; rp.n_total = done;
+        ppd_log(&q.logger, "tsnpe round %d: %ld simulations (acceptance %.3g), trained on %ld, val log q %.3f", r + 1, nr,
+                rr->acceptance, done, rr->val_logq);
+    }
+    ppd_log_progress(&q.logger, "tsnpe", R, R, "done");
+    if (theta_out) memcpy(theta_out, th, sizeof(float) * (size_t)ntot * d);
+    if (x_out) memcpy(x_out, xs, sizeof(float) * (size_t)ntot * l);
+done:
+    if (rep) *rep = rp;
+    ppd_free(NULL, th);
+    ppd_free(NULL, xs);
+    if (s != PPD_OK) ppd_sbi_destroy(m);
+    return s;
 }
 
 /* =========================================================================

@@ -127,7 +127,17 @@
      and electrons; He/H = 0.1), D ln rho/Dt = v_p d ln rho/ds along the
      field line (the ray's s; rho and v_p from the wind table). The
      advection of internal energy, (3/2) k DT/Dt, is neglected: the balance
-     is local.
+     is local. desc.flow_work chooses this term (ppd_flow_work): LOCAL (the
+     default) as above; ISOTHERMAL adds the heating that the isothermal wind
+     dynamics assumes, (1.1 + x_e) k T_wind (-D ln rho/Dt) with T_wind =
+     T_ref (0.1 au/R0), so the net flow term is (1.1 + x_e) k (T_wind - T)
+     (-D ln rho/Dt) and vanishes at the wind's own T; NONE drops it (a static
+     balance, as a Cloudy post-processing of the wind). With LOCAL, P dV is
+     the main sink of the neutral gas's X-ray and FUV heating (2000 prior
+     draws, medians: 81% of that heating, against 4% re-emitted in 6300; of
+     all cooling P dV is 21%, the O I lines 3%, hydrogen, mostly in the
+     EUV-heated skin, 74%): the fast, tenuous wind stays at a few 100 K and
+     the 6300 comes from the innermost field lines (R0 < 1.5 R_in).
    Not modelled: metal lines of ionised gas ([O II], [N II], [S II]: the H II
    skin is too hot, ~2e4 K), gas-grain collisions, H2, cosmic-ray heating.
    Solve: f(u) = ln(heat/cool) in u = ln T on the rate table's range
@@ -187,7 +197,8 @@
      n_bins 4000, v_max 250 km/s (grid [-v_max, v_max], bins 0.125 km/s)
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
-     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV
+     T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
+     flow_work PPD_FLOW_WORK_LOCAL
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -231,8 +242,17 @@ typedef struct ppd_line_desc {
     double f_dust;       /* FUV dust opacity / ISM; 0 -> 0.1 */
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
+    int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     ppd_allocator allocator;
 } ppd_line_desc;
+
+/* The P dV work of the expanding wind in the thermal balance (THERMAL BALANCE). */
+typedef enum ppd_flow_work {
+    PPD_FLOW_WORK_LOCAL = 0,      /* cooling (1.1 + x_e) k T (-D ln rho/Dt) of the local flow */
+    PPD_FLOW_WORK_ISOTHERMAL = 1, /* plus the heating that keeps the isothermal wind at its own T_wind:
+                                     net (1.1 + x_e) k (T_wind - T)(-D ln rho/Dt) */
+    PPD_FLOW_WORK_NONE = 2        /* static balance (no flow term), as a Cloudy post-processing */
+} ppd_flow_work;
 
 /* Fill the zero fields of *d with the defaults above; INVALID_ARG names a bad field. */
 PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err);
@@ -279,6 +299,7 @@ typedef struct ppd_thermal_state {
     double euv_ion;      /* EUV photoionisations per H nucleus per s */
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
+    double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -312,6 +333,9 @@ typedef struct ppd_line_result {
     int    n_cells;               /* emitting cells */
     double euv_escaped;           /* fraction of EUV photons leaving r_max (mean over rays) */
     long   n_tcell, n_teval;      /* thermal balance: cells solved, balance evaluations */
+    ppd_thermal_rates budget;     /* thermal balance: every term summed over the solved cells of the upper
+                                     hemisphere, erg s^-1 (n_H V x the per-H rate; zero with the prescribed law) */
+    double xray_absorbed;         /* thermal balance: X-ray power absorbed by those cells, erg s^-1 */
 } ppd_line_result;
 
 /* Workspace: everything a spectrum needs, allocated once. Fields are
@@ -365,8 +389,9 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
                                 double *N, ppd_err *err);
 
 /* One ray with the thermal balance: like ppd_line_ray, but T_launch[i] (K)
-   is the launch temperature that selects the branch, dlnrho_dt[i] (s^-1)
-   the flow's compression rate, and T[i] is written (the equilibrium). */
+   is the launch temperature that selects the branch (and the wind's own
+   T_wind for PPD_FLOW_WORK_ISOTHERMAL), dlnrho_dt[i] (s^-1) the flow's
+   compression rate, and T[i] is written (the equilibrium). */
 PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_src *src, int n, const double *r_edge,
                                         const double *nH, const double *T_launch, const double *dlnrho_dt, double *T,
                                         double *x, double *ne, double *fO0, double *N, ppd_err *err);

@@ -165,6 +165,19 @@ __attribute__((target("avx"))) static void ppd__sgemm_tr8(const float *const *sr
     _mm256_storeu_ps(dst + 6 * dstride, _mm256_permute2f128_ps(u2, u6, 0x31));
     _mm256_storeu_ps(dst + 7 * dstride, _mm256_permute2f128_ps(u3, u7, 0x31));
 }
+/* Bp[s][p][0:NR] = src[p * ld + s NR + 0:NR] for the n / NR whole slivers of
+   an untransposed B (NR a multiple of 8): 8-float moves instead of the
+   scalar gather, which cost a tenth of a K = 5 product (im2col). */
+__attribute__((target("avx"))) static void ppd__sgemm_copy_slivers(const float *src, size_t ld, int kc, int n, int NR,
+                                                                  float *PPD_RESTRICT dst) {
+    int s, p, v;
+    for (s = 0; s < n; s += NR)
+        for (p = 0; p < kc; p++) {
+            const float *a = src + (size_t)p * ld + s;
+            float *d = dst + (size_t)s * kc + (size_t)p * NR;
+            for (v = 0; v < NR; v += 8) _mm256_storeu_ps(d + v, _mm256_loadu_ps(a + v));
+        }
+}
 #endif
 
 /* Pack op(B)[p0:p0+kc, j0:j0+nc] into NR-column slivers: Bp[s][p][c].
@@ -192,6 +205,12 @@ static void ppd__sgemm_pack_b(int trans_b, const float *B, int ldb, int p0, int 
                 for (; c < NR; c++) d[c] = 0.0f;
             }
         }
+        return;
+    }
+    if (!trans_b && avx) {   /* rows of B are the slivers' rows: whole slivers as vector copies */
+        int full = nc / NR * NR;
+        ppd__sgemm_copy_slivers(B + (size_t)p0 * ldb + j0, (size_t)ldb, kc, full, NR, Bp);
+        if (full < nc) ppd__sgemm_pack_a(1, B, ldb, j0 + full, nc - full, p0, kc, NR, Bp + (size_t)full * kc);
         return;
     }
 #else
@@ -260,6 +279,26 @@ static void ppd__sgemm_micro_c_half(PPD__MICRO_ARGS) {
     }
 PPD__SGEMM_ROW_X86(ppd__sgemm_row_avx2, PPD__TGT_AVX2, __m256, _mm256, 8)
 
+/* The common tile of a training step (all mr x nr live, alpha 1, C
+   overwritten or accumulated) stored straight from the registers: the
+   general row path above costs a spill of the accumulators and per-row
+   tests, a third of a K = 9 tile's time. Same operations (acc * 1 is acc,
+   acc + C is C + acc), so the same bits. */
+#define PPD__SGEMM_STORE_FAST(P, W, NV, MRF)                                                   \
+    if (mr == (MRF) && nr == (W) * (NV) && alpha == 1.0f && (bw == 0.0f || bw == 1.0f)) {      \
+        int r_, v_;                                                                           \
+        if (bw == 0.0f)                                                                       \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) P##_storeu_ps(C + (size_t)r_ * ldc + (W) * v_, acc[(NV) * r_ + v_]); \
+        else                                                                                  \
+            for (r_ = 0; r_ < (MRF); r_++)                                                    \
+                for (v_ = 0; v_ < (NV); v_++) {                                               \
+                    float *d_ = C + (size_t)r_ * ldc + (W) * v_;                              \
+                    P##_storeu_ps(d_, P##_add_ps(acc[(NV) * r_ + v_], P##_loadu_ps(d_)));    \
+                }                                                                             \
+        return;                                                                               \
+    }
+
 PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     __m256 acc[12];
     __m256 c00 = _mm256_setzero_ps(), c01 = c00, c10 = c00, c11 = c00, c20 = c00, c21 = c00;
@@ -279,6 +318,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21;
     acc[6] = c30; acc[7] = c31; acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 2, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -300,6 +340,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half(PPD__MICRO_ARGS) {
         c5 = _mm256_fmadd_ps(_mm256_broadcast_ss(a5 + o), b0, c5);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 6)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -331,6 +372,7 @@ PPD__TGT_AVX2 static void ppd__sgemm_micro_avx2_half12(PPD__MICRO_ARGS) {
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5;
     acc[6] = c6; acc[7] = c7; acc[8] = c8; acc[9] = c9; acc[10] = c10; acc[11] = c11;
+    PPD__SGEMM_STORE_FAST(_mm256, 8, 1, 12)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx2(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -363,6 +405,7 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512(PPD__MICRO_ARGS) {
     }
     acc[0] = c00; acc[1] = c01; acc[2] = c10; acc[3] = c11; acc[4] = c20; acc[5] = c21; acc[6] = c30; acc[7] = c31;
     acc[8] = c40; acc[9] = c41; acc[10] = c50; acc[11] = c51; acc[12] = c60; acc[13] = c61; acc[14] = c70; acc[15] = c71;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 2, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + 2 * i, 2, alpha, bw, C + (size_t)i * ldc, nr);
 }
 
@@ -381,9 +424,11 @@ PPD__TGT_AVX512 static void ppd__sgemm_micro_avx512_half(PPD__MICRO_ARGS) {
         c6 = _mm512_fmadd_ps(_mm512_set1_ps(a6[o]), b0, c6); c7 = _mm512_fmadd_ps(_mm512_set1_ps(a7[o]), b0, c7);
     }
     acc[0] = c0; acc[1] = c1; acc[2] = c2; acc[3] = c3; acc[4] = c4; acc[5] = c5; acc[6] = c6; acc[7] = c7;
+    PPD__SGEMM_STORE_FAST(_mm512, 16, 1, 8)
     for (i = 0; i < mr; i++) ppd__sgemm_row_avx512(acc + i, 1, alpha, bw, C + (size_t)i * ldc, nr);
 }
 #undef PPD__SGEMM_ROW_X86
+#undef PPD__SGEMM_STORE_FAST
 #undef PPD__SGEMM_A8_ROWS
 #endif /* PPD__GEMM_X86 */
 
@@ -595,7 +640,11 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    threads may use at once (a flow's log_prob and sampling): it is read and
    written with OpenMP atomics, so concurrent callers never race; a lost
    update only changes which team runs next. */
-typedef struct ppd__team { long calls; double per[2]; } ppd__team;   /* per: s/unit, team 1 | n; 0 unmeasured */
+typedef struct ppd__team {
+    long calls;
+    long seen[2];     /* call count at the last record of team 1 | n; 0 never run */
+    double per[2];    /* s/unit, team 1 | n; 0 unmeasured */
+} ppd__team;
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
@@ -641,15 +690,30 @@ PPD__PRIVATE double ppd__team_clock(void) {
 #endif
 }
 
-/* Record a region run by `team` threads over `work` units in `seconds`. */
+/* Record a region run by `team` threads over `work` units in `seconds`.
+   The first run of a team is not recorded: it pays for the thread pool's
+   start-up (or the first page faults of a workspace), which made a team of
+   2 look over 3x slower than it was, so that it was re-tried only every
+   256th call. Runs on consecutive calls are averaged (exponential, 1/4);
+   a run after a pause (a probe of the losing team) replaces the stale
+   estimate, so one probe that finds the loser now faster is enough to
+   switch. */
 PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
     double x, old;
+    long c, seen;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
     x = seconds / work;
     PPD__OMP(omp atomic read)
+    c = t->calls;
+    PPD__OMP(omp atomic read)
+    seen = t->seen[i];
+    PPD__OMP(omp atomic write)
+    t->seen[i] = c > 0 ? c : 1;
+    if (seen == 0) return;   /* the team's first run: start-up costs */
+    PPD__OMP(omp atomic read)
     old = t->per[i];
-    x = old > 0.0 ? 0.75 * old + 0.25 * x : x;
+    if (old > 0.0 && c - seen <= 2) x = 0.75 * old + 0.25 * x;
     if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
     PPD__OMP(omp atomic write)
     t->per[i] = x;
@@ -657,10 +721,14 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
    (split over M) or columns (split over N), taken dynamically by `team`
-   threads; chunks == 1 means serial. Only big problems are split (>= 64
-   MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a core): a fork/join per small
-   GEMM costs more than it gains, and on a loaded machine the worker's
-   wake-up can take a scheduler tick. Pieces are handed out dynamically, so
+   threads; chunks == 1 means serial. Without a caller workspace only big
+   problems are split (>= 64 MFLOP, pieces of >= 16 MFLOP, ~0.2 ms of a
+   core): a fork/join per small GEMM costs more than it gains when the
+   other core is busy, and on a loaded machine the worker's wake-up can take
+   a scheduler tick. With one, whose measured team falls back to 1 thread
+   when splitting does not pay, problems from 8 MFLOP on are split (pieces
+   >= 4 MFLOP): on free cores a 128 x 256 x 256 product (17 MFLOP, ~0.15
+   ms) runs faster on 2. Pieces are handed out dynamically, so
    when the other core is busy the calling thread does most of the work
    instead of waiting for a slow half (the split never changes a bit).
    That is not enough on a loaded machine: the region's closing barrier
@@ -668,26 +736,51 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
    processes hold the cores (a 10000 x 80 x 80 product went from 1.3 to
    15 ms at load 9). So with a caller workspace the team is 1 or n by
    measurement (ppd__team, kept in the workspace's first floats behind a
-   tag; a fresh or foreign workspace starts unmeasured). */
-typedef struct ppd__gemm_hdr { uint64_t tag; ppd__team team; } ppd__gemm_hdr;
-#define PPD__GEMM_HDR_TAG 0x7070645f67656d6dULL   /* "ppd_gemm" */
+   tag; a fresh or foreign workspace starts unmeasured). One workspace
+   serves many shapes (the ad tape's serves every product of a training
+   step), and a team's speed-up depends on the shape, so the header keeps
+   one measurement per shape (and thread count, kernel) for the last
+   PPD__GEMM_SLOTS shapes split (with one for all, a shape where 2 threads
+   lose would keep a bigger one on 1 thread). */
+#define PPD__GEMM_SLOTS 8
+typedef struct ppd__gemm_slot { uint64_t key; ppd__team team; } ppd__gemm_slot;
+typedef struct ppd__gemm_hdr { uint64_t tag, next; ppd__gemm_slot slot[PPD__GEMM_SLOTS]; } ppd__gemm_hdr;
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6eULL   /* "ppd_gemn" (v2: per-shape slots) */
+
+#ifndef PPD_USE_OPENBLAS
+/* The header's slot for a problem (a new one replaces the oldest). */
+static ppd__gemm_slot *ppd__gemm_slot_of(ppd__gemm_hdr *h, int ta, int tb, int M, int N, int K, int nth, int kern) {
+    uint64_t key = 1469598103934665603ULL;
+    int i, v[7];
+    v[0] = ta; v[1] = tb; v[2] = M; v[3] = N; v[4] = K; v[5] = nth; v[6] = kern;
+    for (i = 0; i < 7; i++) key = (key ^ (uint64_t)(unsigned)v[i]) * 1099511628211ULL;   /* FNV-1a */
+    if (key == 0) key = 1;   /* 0 marks a free slot */
+    for (i = 0; i < PPD__GEMM_SLOTS; i++)
+        if (h->slot[i].key == key) return &h->slot[i];
+    i = (int)(h->next++ % PPD__GEMM_SLOTS);
+    memset(&h->slot[i], 0, sizeof h->slot[i]);
+    h->slot[i].key = key;
+    return &h->slot[i];
+}
+#endif
 #define PPD__GEMM_HDR_FLOATS ((sizeof(ppd__gemm_hdr) + sizeof(float) - 1) / sizeof(float))
 
-PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int *split_n, int *step, int *chunks, int *team) {
+PPD__PRIVATE void ppd__sgemm_plan(int M, int N, int K, int n_threads, int measured, int *split_n, int *step,
+                                  int *chunks, int *team) {
     int total, unit, want;
     double flop = 2.0 * M * (double)N * K;
     *split_n = N >= M;
     total = *split_n ? N : M;
     *step = total; *chunks = 1; *team = 1;
 #if defined(_OPENMP) && !defined(PPD_USE_OPENBLAS)
-    if (n_threads <= 1 || flop < 64.0e6) return;
-    want = PPD__MIN(4 * n_threads, (int)(flop / 16.0e6));
+    if (n_threads <= 1 || flop < (measured ? 8.0e6 : 64.0e6)) return;
+    want = PPD__MIN(4 * n_threads, (int)(flop / (measured ? 4.0e6 : 16.0e6)));
     unit = *split_n ? PPD__GEMM_NR : 24;   /* 24: whole tiles of every kernel (mr 6 and 8) */
     *step = ((total + want - 1) / want + unit - 1) / unit * unit;
     *chunks = (total + *step - 1) / *step;
     *team = PPD__MIN(n_threads, *chunks);
 #else
-    (void)flop; (void)n_threads; (void)unit; (void)want;
+    (void)flop; (void)n_threads; (void)measured; (void)unit; (void)want;
 #endif
 }
 
@@ -698,8 +791,8 @@ PPD_API size_t ppd_sgemm_ws_floats(int M, int N, int K, int n_threads) {
     (void)n_threads; (void)split_n; (void)step; (void)chunks; (void)team;
     return 0;
 #else
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL);
+    ppd__sgemm_plan(M, N, K, n_threads, 1, &split_n, &step, &chunks, &team);
+    if (chunks == 1) return ppd__sgemm_ws_one(M, N, K, NULL) + (n_threads > 1 ? PPD__GEMM_HDR_FLOATS : 0);
     return PPD__GEMM_HDR_FLOATS +
            (size_t)team * (split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL));
 #endif
@@ -726,13 +819,15 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     float *own = NULL;
     ppd__gemm_kern kn;
     ppd__gemm_hdr hdr;
+    ppd__gemm_slot *slot = NULL;
     double t0 = 0.0;
     int adapt = ws != NULL;
     memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)t0; (void)adapt;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0;
+    (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (K == 0) { ppd__sgemm_scale_c(M, N, beta, C, ldc); return PPD_OK; }
@@ -745,8 +840,12 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (!ppd__gemm_kern_get(kernel, &kn)) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
     if (ws && ws_floats < ppd_sgemm_ws_floats(M, N, K, n_threads)) return PPD_ERR_INVALID_ARG;
-    ppd__sgemm_plan(M, N, K, n_threads, &split_n, &step, &chunks, &team);
-    if (chunks == 1) return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, ws);
+    ppd__sgemm_plan(M, N, K, n_threads, adapt, &split_n, &step, &chunks, &team);
+    /* a serial product leaves the header alone: one workspace serves every
+       product of an ad tape, and the split ones' measurements must survive */
+    if (chunks == 1)
+        return ppd__sgemm_serial(&kn, trans_a, trans_b, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc,
+                                 ws && n_threads > 1 ? ws + PPD__GEMM_HDR_FLOATS : ws);
     total = split_n ? N : M;
     per = split_n ? ppd__sgemm_ws_one(M, step, K, NULL) : ppd__sgemm_ws_one(step, N, K, NULL);
     if (!ws && per) {
@@ -759,7 +858,8 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     if (adapt) {   /* the measured team (memcpy: ws need not be 8-byte aligned) */
         memcpy(&hdr, ws, sizeof hdr);
         if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
-        team = ppd__team_size(&hdr.team, team);
+        slot = ppd__gemm_slot_of(&hdr, trans_a, trans_b, M, N, K, n_threads, (int)kn.id);
+        team = ppd__team_size(&slot->team, team);
         ws += PPD__GEMM_HDR_FLOATS;
     } else ws = own;
     t0 = ppd__team_clock();
@@ -779,7 +879,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (r > bad) bad = r;
     }
     if (adapt) {
-        ppd__team_record(&hdr.team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        ppd__team_record(&slot->team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
         memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);

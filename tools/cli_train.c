@@ -166,14 +166,14 @@ static int cli__parse_filters(const char *s, int *f) {
    steps in order, each a library or helper call); the option table alone
    is a third of it. */
 int cli_train(int argc, char **argv) {
-    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL, *embed = NULL;
+    const char *data = NULL, *out = NULL, *filters = NULL, *prior = NULL, *embed = NULL, *flow_kind = NULL;
     int epochs_enc = 0, threads = 1, no_enc = 0, max_flow = 0, batch = 0, rc = CLI_OK, paper_exact = 0;
     long seed = 0;
     double test_frac = -12345.0;   /* unset */
     char path[4096];
     int truncate = 0, no_transform = 0;
     int *kinds = NULL;
-    int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0;
+    int hidden = 0, transforms = 0, lr_cos = 0, flow_val = 0, bins = 0;
     double lr = 0.0, ctx_noise = 0.0;
     int patience = 0, no_trunc = 0, resume = 0, stop_after = 0, ensemble = 0;
     const char *ckpt = NULL;
@@ -207,6 +207,8 @@ int cli_train(int argc, char **argv) {
         { "--paper-exact", CLI_FLAG, &paper_exact, "nflows MADE layout (first feature context-free)" },
         { "--hidden", CLI_INT, &hidden, "flow hidden units per layer (default 80)" },
         { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default " CLI__STR(PPD_SBI_DEFAULT_TRANSFORMS) ")" },
+        { "--flow", CLI_STR, &flow_kind, "maf (affine MADE blocks, the default) | nsf (rational-quadratic spline blocks, Durkan et al. 2019)" },
+        { "--bins", CLI_INT, &bins, "nsf spline bins 2..64 (default 10)" },
         { "--lr", CLI_DBL, &lr, "flow Adam learning rate (default 5e-4)" },
         { "--lr-cosine", CLI_FLAG, &lr_cos, "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)" },
         { "--flow-on-encoder-val", CLI_FLAG, &flow_val, "train the flow only on spectra the encoder did not fit (see >>sbi)" },
@@ -236,6 +238,14 @@ int cli_train(int argc, char **argv) {
     }
     if (hidden < 0 || hidden > 4096 || transforms < 0 || transforms > 64 || lr < 0 || lr > 1) {
         fprintf(stderr, "ppdsbi train: --hidden 1..4096, --transforms 1..64, --lr in (0, 1]\n");
+        return CLI_USAGE;
+    }
+    if (flow_kind && strcmp(flow_kind, "maf") && strcmp(flow_kind, "nsf")) {
+        fprintf(stderr, "ppdsbi train: --flow wants maf or nsf, not '%s'\n", flow_kind);
+        return CLI_USAGE;
+    }
+    if (bins != 0 && (bins < 2 || bins > 64 || !flow_kind || strcmp(flow_kind, "nsf"))) {
+        fprintf(stderr, "ppdsbi train: --bins wants 2..64 and --flow nsf\n");
         return CLI_USAGE;
     }
     if (threads < 1 || threads > 256 || epochs_enc < 0 || max_flow < 0 || batch < 0 ||
@@ -273,6 +283,8 @@ int cli_train(int argc, char **argv) {
     sd.flow.paper_exact = paper_exact;
     sd.flow.n_hidden = hidden;
     sd.flow.n_transforms = transforms;
+    sd.flow.kind = flow_kind && !strcmp(flow_kind, "nsf") ? PPD_FLOW_NSF : PPD_FLOW_MAF;
+    sd.flow.n_bins = bins;
     sd.flow_train.lr = (float)lr;
     sd.flow_train.lr_cosine = lr_cos;
     sd.flow_rows = flow_val;
@@ -369,6 +381,7 @@ int cli_train(int argc, char **argv) {
             free(sc);
         }
         for (i = 0; i < D; i++) { np[i] = names[i]; up[i] = units[i]; }
+        if ((rc = cli_obs_check_dataset("train", meta, path, D, L, nn == D ? np : NULL)) != CLI_OK) goto done;   /* grid / LSF */
         if (nn == D) sd.names = np;
         if (nu == D) sd.units = up;
         if (nl == D && nh == D) { sd.lo = lo; sd.hi = hi; }
@@ -418,9 +431,10 @@ int cli_train(int argc, char **argv) {
     if (m.has_embed)
         printf("embedding: %s, %lu parameters, context %d\n", embed, (unsigned long)m.emb.n_params, m.c);
     if (m.n_flows > 1)
-        printf("flow: ensemble of %d flows; member 0 %d epochs, best %d; val log q %.4f (mean of the members)\n", m.n_flows,
-               rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
-    else printf("flow: %d epochs, best %d, val log q %.4f\n", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
+        printf("flow: ensemble of %d %s flows; member 0 %d epochs, best %d; val log q %.4f (mean of the members)\n", m.n_flows,
+               m.flow.kind == PPD_FLOW_NSF ? "nsf" : "maf", rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
+    else printf("flow: %s, %d epochs, best %d, val log q %.4f\n", m.flow.kind == PPD_FLOW_NSF ? "nsf" : "maf",
+                rep.flow_epochs, rep.flow_best_epoch, rep.flow_best_val);
     printf("wrote %s (%.1f s)\n", out, cli_now() - t0);
     ppd_sbi_destroy(&m);
 done:
