@@ -2676,7 +2676,8 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_a
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
      flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here),
-       except n_transforms 0 -> PPD_SBI_DEFAULT_TRANSFORMS
+       except n_transforms 0 -> PPD_SBI_DEFAULT_TRANSFORMS and kind from flow_kind
+     flow_kind 0 -> PPD_SBI_DEFAULT_FLOW_KIND (nsf)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
      ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net
@@ -2690,9 +2691,13 @@ typedef struct ppd_dataset {
 
 #define PPD_SBI_NAME 48
 /* Defaults chosen by held-out SBC on the built-in simulator (docs/calibration.md):
-   an ensemble of 3 flows of 5 MADE blocks (sbi's MAF depth) each. */
-#define PPD_SBI_DEFAULT_FLOWS 3     /* ensemble size when n_flows = 0 */
-#define PPD_SBI_DEFAULT_TRANSFORMS 5 /* flow.n_transforms when 0 (>>flow alone: 3) */
+   an ensemble of 3 rational-quadratic spline flows (>>flow PPD_FLOW_NSF) of
+   3 blocks each. flow_kind picks the family: */
+#define PPD_SBI_DEFAULT_FLOWS 3      /* ensemble size when n_flows = 0 */
+#define PPD_SBI_DEFAULT_TRANSFORMS 3 /* flow.n_transforms when 0 */
+#define PPD_SBI_DEFAULT_FLOW_KIND PPD_FLOW_NSF   /* the flow family when flow_kind = 0 */
+#define PPD_SBI_FLOW_MAF 1           /* flow_kind: affine MADE blocks (the paper's MAF) */
+#define PPD_SBI_FLOW_NSF 2           /* flow_kind: spline blocks */
 #define PPD_SBI_MAX_FLOWS 64
 
 typedef struct ppd_sbi_desc {
@@ -2733,6 +2738,7 @@ typedef struct ppd_sbi_desc {
        set here, n_out 0 -> 2 D; checkpoints as stage 2; no ctx_noise, flow_rows) */
     ppd_emb_desc embed;
     int   n_flows;               /* ensemble size K; 0 -> PPD_SBI_DEFAULT_FLOWS */
+    int   flow_kind;             /* 0 -> PPD_SBI_DEFAULT_FLOW_KIND; PPD_SBI_FLOW_MAF / _NSF; a nonzero flow.kind wins */
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -15723,6 +15729,11 @@ static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
     if (fd.n_transforms == 0) fd.n_transforms = PPD_SBI_DEFAULT_TRANSFORMS;
+    if (sd->flow_kind < 0 || sd->flow_kind > PPD_SBI_FLOW_NSF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
+                           sd->flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
+    if (fd.kind == PPD_FLOW_MAF)
+        fd.kind = sd->flow_kind == PPD_SBI_FLOW_MAF ? PPD_FLOW_MAF : sd->flow_kind == PPD_SBI_FLOW_NSF ? PPD_FLOW_NSF : PPD_SBI_DEFAULT_FLOW_KIND;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
     fd.seed = ppd__sbi_member_seed(fd.seed, k);
     if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;

@@ -395,6 +395,11 @@ static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
     if (fd.n_transforms == 0) fd.n_transforms = PPD_SBI_DEFAULT_TRANSFORMS;
+    if (sd->flow_kind < 0 || sd->flow_kind > PPD_SBI_FLOW_NSF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
+                           sd->flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
+    if (fd.kind == PPD_FLOW_MAF)
+        fd.kind = sd->flow_kind == PPD_SBI_FLOW_MAF ? PPD_FLOW_MAF : sd->flow_kind == PPD_SBI_FLOW_NSF ? PPD_FLOW_NSF : PPD_SBI_DEFAULT_FLOW_KIND;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
     fd.seed = ppd__sbi_member_seed(fd.seed, k);
     if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;

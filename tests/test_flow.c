@@ -1213,15 +1213,15 @@ static void test_nsf_cli(pt *t) {
     snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --no-encoder --prior gaussian --max-epochs-flow 1 --hidden 8 > /dev/null 2>&1", dir, dir);
     PT_CHECK(t, pt_cli(cmd) == 0);
     if (PT_OK(t, ppd_sbi_load(&m, path, NULL, &e))) {
-        PT_CHECK(t, m.flow.kind == PPD_FLOW_MAF && m.flow.npf == 2);
+        PT_CHECK(t, m.flow.kind == PPD_FLOW_NSF && m.n_flows == PPD_SBI_DEFAULT_FLOWS);   /* the defaults */
         ppd_sbi_destroy(&m);
     }
     snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --flow spline > /dev/null 2>&1", dir, dir);
     PT_CHECK(t, pt_cli(cmd) == 1);
     snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --flow nsf --bins 1 > /dev/null 2>&1", dir, dir);
     PT_CHECK(t, pt_cli(cmd) == 1);
-    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --bins 8 > /dev/null 2>&1", dir, dir);
-    PT_CHECK(t, pt_cli(cmd) == 1);   /* --bins without --flow nsf */
+    snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m2.ppd --prior gaussian --flow maf --bins 8 > /dev/null 2>&1", dir, dir);
+    PT_CHECK(t, pt_cli(cmd) == 1);   /* --bins with --flow maf */
     snprintf(cmd, sizeof cmd, "rm -rf %s", dir);
     PT_CHECK(t, pt_cli(cmd) == 0);
 }

@@ -177,7 +177,7 @@ static int demo__train(const demo_cfg *c, const char *data, const char *model_pa
     sd.n_threads = c->threads;
     sd.enc.filters[0] = c->f0; sd.enc.filters[1] = c->f1; sd.enc.filters[2] = c->f2;
     sd.enc_train.epochs = c->epochs;
-    if (c->paper) { sd.flow.n_transforms = 3; sd.n_flows = 1; }   /* the paper's one 3 x (2 x 80) MAF */
+    if (c->paper) { sd.flow.n_transforms = 3; sd.n_flows = 1; sd.flow_kind = PPD_SBI_FLOW_MAF; }   /* the paper's one 3 x (2 x 80) MAF */
     /* The library's defaults, as a user gets them from `ppdsbi train`: the
        flow in the prior box's logit space, no rejection, sbi's patience 20
        (measured against the alternatives in docs/calibration.md). */

@@ -207,7 +207,7 @@ int cli_train(int argc, char **argv) {
         { "--paper-exact", CLI_FLAG, &paper_exact, "nflows MADE layout (first feature context-free)" },
         { "--hidden", CLI_INT, &hidden, "flow hidden units per layer (default 80)" },
         { "--transforms", CLI_INT, &transforms, "flow MADE blocks (default " CLI__STR(PPD_SBI_DEFAULT_TRANSFORMS) ")" },
-        { "--flow", CLI_STR, &flow_kind, "maf (affine MADE blocks, the default) | nsf (rational-quadratic spline blocks, Durkan et al. 2019)" },
+        { "--flow", CLI_STR, &flow_kind, "nsf (rational-quadratic spline blocks, Durkan et al. 2019; the default) | maf (affine MADE blocks, the paper's)" },
         { "--bins", CLI_INT, &bins, "nsf spline bins 2..64 (default 10)" },
         { "--lr", CLI_DBL, &lr, "flow Adam learning rate (default 5e-4)" },
         { "--lr-cosine", CLI_FLAG, &lr_cos, "cosine-decay the flow lr to 1% over --max-epochs-flow (not in sbi)" },
@@ -244,7 +244,7 @@ int cli_train(int argc, char **argv) {
         fprintf(stderr, "ppdsbi train: --flow wants maf or nsf, not '%s'\n", flow_kind);
         return CLI_USAGE;
     }
-    if (bins != 0 && (bins < 2 || bins > 64 || !flow_kind || strcmp(flow_kind, "nsf"))) {
+    if (bins != 0 && (bins < 2 || bins > 64 || (flow_kind && strcmp(flow_kind, "nsf")))) {
         fprintf(stderr, "ppdsbi train: --bins wants 2..64 and --flow nsf\n");
         return CLI_USAGE;
     }
@@ -283,7 +283,7 @@ int cli_train(int argc, char **argv) {
     sd.flow.paper_exact = paper_exact;
     sd.flow.n_hidden = hidden;
     sd.flow.n_transforms = transforms;
-    sd.flow.kind = flow_kind && !strcmp(flow_kind, "nsf") ? PPD_FLOW_NSF : PPD_FLOW_MAF;
+    sd.flow_kind = !flow_kind ? 0 : !strcmp(flow_kind, "nsf") ? PPD_SBI_FLOW_NSF : PPD_SBI_FLOW_MAF;
     sd.flow.n_bins = bins;
     sd.flow_train.lr = (float)lr;
     sd.flow_train.lr_cosine = lr_cos;
