@@ -4,9 +4,10 @@
    Neural posterior estimation in one round (Greenberg, Nonnenmacher & Macke
    2019; Papamakarios & Murray 2016; the `sbi` package, Tejero-Cantero et al.
    2020), as the paper ran it: simulations (theta, x) -> a Spender encoder
-   s = E(x) trained by regression (>>enc) -> a conditional MAF q(theta | s)
-   trained by maximum likelihood on the encoder outputs (>>flow) -> one model
-   file. Works for any D (parameters) and L (spectrum length) from the data.
+   s = E(x) trained by regression (>>enc) -> a conditional flow q(theta | s)
+   trained by maximum likelihood on the encoder outputs (>>flow; the paper's
+   MAF, or by default an ensemble of spline flows, PPD_SBI_DEFAULT_*) -> one
+   model file. Works for any D (parameters) and L (spectrum length) from the data.
 
    Training is four steps, each a public function usable alone, which
    ppd_sbi_train runs in order:
