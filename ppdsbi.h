@@ -2600,9 +2600,10 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_a
    Neural posterior estimation in one round (Greenberg, Nonnenmacher & Macke
    2019; Papamakarios & Murray 2016; the `sbi` package, Tejero-Cantero et al.
    2020), as the paper ran it: simulations (theta, x) -> a Spender encoder
-   s = E(x) trained by regression (>>enc) -> a conditional MAF q(theta | s)
-   trained by maximum likelihood on the encoder outputs (>>flow) -> one model
-   file. Works for any D (parameters) and L (spectrum length) from the data.
+   s = E(x) trained by regression (>>enc) -> a conditional flow q(theta | s)
+   trained by maximum likelihood on the encoder outputs (>>flow; the paper's
+   MAF, or by default an ensemble of spline flows, PPD_SBI_DEFAULT_*) -> one
+   model file. Works for any D (parameters) and L (spectrum length) from the data.
 
    Training is four steps, each a public function usable alone, which
    ppd_sbi_train runs in order:
@@ -2675,7 +2676,9 @@ PPD_API ppd_status ppd_emb_deserialize(ppd_emb *e, struct ppd_rd *r, const ppd_a
    Defaults (ppd_sbi_desc, zero fields)
      test_frac 0.15 (< 0: none)   seed 0   n_threads 1 (training)   no_encoder 0
      enc / enc_train: >>enc defaults (n_in = L, n_latent = D set here)
-     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here)
+     flow / flow_train: >>flow defaults (d = D, c = D, L or embed.n_out set here),
+       except n_transforms 0 -> PPD_SBI_DEFAULT_TRANSFORMS and kind from flow_kind
+     flow_kind 0 -> PPD_SBI_DEFAULT_FLOW_KIND (nsf)
      prior_kind NULL -> box if lo/hi given, else unbounded   prior_transform 0 -> on
      truncate 0 -> no rejection (1 -> reject outside the box)   flow_rows 0 -> all non-test rows
      ctx_noise 0 -> clean contexts   embed.kind 0 -> no embedding net
@@ -2688,7 +2691,14 @@ typedef struct ppd_dataset {
 } ppd_dataset;
 
 #define PPD_SBI_NAME 48
-#define PPD_SBI_DEFAULT_FLOWS 1     /* ensemble size when n_flows = 0 (docs/calibration.md) */
+/* Defaults chosen by held-out SBC on the built-in simulator (docs/calibration.md):
+   an ensemble of 3 rational-quadratic spline flows (>>flow PPD_FLOW_NSF) of
+   3 blocks each. flow_kind picks the family: */
+#define PPD_SBI_DEFAULT_FLOWS 3      /* ensemble size when n_flows = 0 */
+#define PPD_SBI_DEFAULT_TRANSFORMS 3 /* flow.n_transforms when 0 */
+#define PPD_SBI_DEFAULT_FLOW_KIND PPD_FLOW_NSF   /* the flow family when flow_kind = 0 */
+#define PPD_SBI_FLOW_MAF 1           /* flow_kind: affine MADE blocks (the paper's MAF) */
+#define PPD_SBI_FLOW_NSF 2           /* flow_kind: spline blocks */
 #define PPD_SBI_MAX_FLOWS 64
 
 typedef struct ppd_sbi_desc {
@@ -2729,6 +2739,7 @@ typedef struct ppd_sbi_desc {
        set here, n_out 0 -> 2 D; checkpoints as stage 2; no ctx_noise, flow_rows) */
     ppd_emb_desc embed;
     int   n_flows;               /* ensemble size K; 0 -> PPD_SBI_DEFAULT_FLOWS */
+    int   flow_kind;             /* 0 -> PPD_SBI_DEFAULT_FLOW_KIND; PPD_SBI_FLOW_MAF / _NSF; a nonzero flow.kind wins */
 } ppd_sbi_desc;
 
 typedef struct ppd_sbi_report {
@@ -15399,25 +15410,25 @@ static int ppd__sbi_n_flows(const ppd_sbi_desc *sd) {
     return sd->embed.kind != PPD_EMB_NONE ? 1 : PPD_SBI_DEFAULT_FLOWS;
 }
 
-/* One checkpoint (blob version 2): u32 stage (0 encoder training, 1 flow
-   training), u32 encoder flag, u32 ensemble size K, then the encoder
-   trainer, or the trained encoder (if any) and the K flow trainers.
-   Version 1 (no K field) is read as K = 1. */
+/* One checkpoint: u32 stage (0 encoder training, 1 flow training), u32
+   encoder flag, u32 ensemble size K (blob version 2, written for K > 1;
+   version 1 has no K field and means K = 1), then the encoder trainer, or
+   the trained encoder (if any) and the K flow trainers. */
 static ppd_status ppd__sbi_ckpt_write(const char *path, const ppd_sbi_desc *ck_sd, uint32_t stage, const ppd_enc_trainer *etr,
                                       const ppd_sbi_model *m, const ppd_flow_trainer *ftr, int n_ftr, ppd_err *err) {
     ppd_buf b;
     ppd_status s;
-    int k;
+    int k, K = ppd__sbi_n_flows(ck_sd);
     memset(&b, 0, sizeof b);
     b.allocator = m->allocator;
     s = ppd_buf_put_u32(&b, stage);
     if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)m->has_encoder);
-    if (s == PPD_OK) s = ppd_buf_put_u32(&b, (uint32_t)ppd__sbi_n_flows(ck_sd));
+    if (s == PPD_OK && K > 1) s = ppd_buf_put_u32(&b, (uint32_t)K);
     if (s == PPD_OK && stage == 0) s = ppd_enc_trainer_serialize(etr, &b);
     if (s == PPD_OK && stage == 1 && m->has_encoder) s = ppd_enc_serialize(&m->enc, &b);
     for (k = 0; s == PPD_OK && stage == 1 && k < n_ftr; k++) s = ppd_flow_trainer_save(&ftr[k], &b);
     if (s != PPD_OK) { ppd_buf_free(&b); return ppd_err_set(err, s, "sbi_train: building checkpoint %s", path); }
-    s = ppd_io_save_blob(path, "CKPT", 2, &b, err);
+    s = ppd_io_save_blob(path, "CKPT", K > 1 ? 2u : 1u, &b, err);
     ppd_buf_free(&b);
     return s;
 }
@@ -15720,6 +15731,12 @@ static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     int *pk;
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
+    if (fd.n_transforms == 0) fd.n_transforms = PPD_SBI_DEFAULT_TRANSFORMS;
+    if (sd->flow_kind < 0 || sd->flow_kind > PPD_SBI_FLOW_NSF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
+                           sd->flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
+    if (fd.kind == PPD_FLOW_MAF)
+        fd.kind = sd->flow_kind == PPD_SBI_FLOW_MAF ? PPD_FLOW_MAF : sd->flow_kind == PPD_SBI_FLOW_NSF ? PPD_FLOW_NSF : PPD_SBI_DEFAULT_FLOW_KIND;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
     fd.seed = ppd__sbi_member_seed(fd.seed, k);
     if (!fd.allocator.alloc_fn) fd.allocator = m->allocator;
