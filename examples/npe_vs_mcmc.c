@@ -26,9 +26,19 @@
    (chain_K.npy) are kept there and reused, so budgets and spectra can be run
    by separate processes and the table redone cheaply; --extend continues a
    cached chain that is short of n >= 50 tau up to --max-steps.
+   --sequential R: per spectrum also truncated sequential NPE (ppd_seq_train,
+   R rounds, --seq-budget simulations in all, default the first budget; the
+   same recipe, on noisy simulations of the built-in model), scored by C2ST
+   against the same chain; its walkers start from the TSNPE samples.
+   --indep P: the reference chain mixes independence Metropolis-Hastings
+   moves (probability P per walker and step; ppd_mcmc_desc.p_indep) drawn
+   from the TSNPE posterior (else the last budget's NPE) into the stretch
+   move. The chain stays exact for any proposal; only its mixing, and so
+   how soon it passes the 50 tau rule, depends on the proposal.
    Usage: build/npe_vs_mcmc [--quick] [--budgets N1,N2,..] [--spectra K]
      [--first K0] [--walkers W] [--burn B] [--chunk C] [--max-steps S]
      [--threads T] [--sigma s] [--dir DIR] [--train-only] [--extend]
+     [--sequential R] [--seq-budget N] [--indep P]
    (defaults 3000, 10 spectra from the first, W 24, B 1000, C 1000, S 12000,
    T 1, sigma 0.01; --quick: budget 300, 2 spectra, tiny chains, a smoke run). */
 #define PPDSBI_IMPLEMENTATION
@@ -72,17 +82,51 @@ static double tau_max_of(const double *chain, long n, int W, double *tau) {
 /* the chain judged as emcee's docs advise: the first third of the kept
    steps is more burn-in (a start that is still drifting makes tau grow with
    n), tau and the samples come from the rest; converged iff n >= 50 tau_max */
-typedef struct { long n_all, skip, n; double tau_max, tau[D], acc, cpu; int converged; } chain_info;
+typedef struct { long n_all, skip, n, n_ind; double tau_max, tau[D], acc, cpu, acc_ind; int converged; } chain_info;
 static void judge(const double *chain, long n_all, int W, chain_info *ci) {
     ci->n_all = n_all; ci->skip = n_all / 3; ci->n = n_all - ci->skip;
     ci->tau_max = tau_max_of(chain + (size_t)ci->skip * W * D, ci->n, W, ci->tau);
     ci->converged = (double)ci->n >= 50.0 * ci->tau_max;
 }
 
+/* the independence proposal: a trained posterior at one spectrum's context */
+typedef struct { const ppd_sbi_model *m; float ctx[64]; } q_flow;
+static ppd_status q_flow_lp(void *u, const double *x, int d, double *lq) {
+    const q_flow *q = (const q_flow *)u;
+    float th[D], l;
+    int j;
+    ppd_status s;
+    for (j = 0; j < d; j++) th[j] = (float)x[j];
+    s = ppd_flow_log_prob1(&q->m->flow, 1, th, q->ctx, &l, 1, NULL);
+    *lq = (double)l;
+    return s;
+}
+static ppd_status q_flow_sample(void *u, ppd_rng *rng, double *y, int d, double *lq) {
+    const q_flow *q = (const q_flow *)u;
+    float th[D], l;
+    int j;
+    ppd_status s = ppd_flow_sample(&q->m->flow, q->ctx, 1, rng, NULL, th, NULL, NULL, 1, NULL);
+    if (s == PPD_OK) s = ppd_flow_log_prob1(&q->m->flow, 1, th, q->ctx, &l, 1, NULL);
+    for (j = 0; j < d; j++) y[j] = (double)th[j];   /* the float point q was evaluated at */
+    *lq = (double)l;
+    return s;
+}
+
+/* the noisy built-in simulator for ppd_seq_train: f(theta) + N(0, sigma^2) */
+typedef struct { ppd_sim_work w; double sigma; } noisy_sim;
+static ppd_status noisy_sim_fn(void *u, const double *th, int d, float *x, int l, ppd_rng *rng, ppd_err *err) {
+    noisy_sim *ns = (noisy_sim *)u;
+    int j;
+    ppd_status s = ppd_model_simulator(&ns->w, th, d, x, l, rng, err);
+    if (s != PPD_OK) return s;
+    for (j = 0; j < l; j++) x[j] += (float)(ns->sigma * ppd_rng_normal(rng));
+    return PPD_OK;
+}
+
 /* the reference chain of one spectrum -> *out (n, W, D), malloc'ed */
 static int run_chain(ppd_spec_post *sps, void **users, int threads, const float *npe, int n_npe, int W, long burn,
                      long chunk, long max_steps, uint64_t seed, const char *part, const double *prev, long n_prev,
-                     double **out, chain_info *ci) {
+                     q_flow *qf, double p_indep, double **out, chain_info *ci) {
     double *init = (double *)malloc(sizeof(double) * (size_t)W * D), *lps = (double *)malloc(sizeof(double) * (size_t)n_npe);
     double *buf = (double *)malloc(sizeof(double) * (size_t)(max_steps + chunk) * W * D), t0 = now_s(), acc_sum = 0;
     double spread[D];
@@ -93,6 +137,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
     ppd_mcmc ch;
     ppd_mcmc_desc mc;
     if (!init || !lps || !buf || !idx) { fprintf(stderr, "out of memory\n"); return 1; }
+    ci->n_ind = 0; ci->acc_ind = 0;
     ppd_rng_seed(&jr, seed, 7);
     if (prev) {   /* --extend: continue a cached chain from its last step (chunk k keeps seed stage 2 + k) */
         memcpy(buf, prev, sizeof(double) * (size_t)n_prev * W * D);
@@ -120,6 +165,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
         memset(&mc, 0, sizeof mc);
         mc.d = D; mc.n_walkers = W; mc.n_steps = ns; mc.n_burn = -1; mc.init = init; mc.logp = ppd_spec_log_post;
         mc.user_per_thread = users; mc.n_threads = threads; mc.seed = seed * 1000 + (uint64_t)stage;
+        if (qf && p_indep > 0) { mc.p_indep = p_indep; mc.q_sample = q_flow_sample; mc.q_log_prob = q_flow_lp; mc.q_user = qf; }
         if (ppd_mcmc_run(&ch, &mc, &err)) { fprintf(stderr, "mcmc: %s\n", err.msg); return 1; }
         memcpy(init, ch.chain + (size_t)(ch.n_kept - 1) * W * D, sizeof(double) * (size_t)W * D);
         if (stage == 0) {
@@ -154,6 +200,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
             memcpy(buf + (size_t)n * W * D, ch.chain, sizeof(double) * (size_t)ns * W * D);
             n += ns;
             acc_sum += ch.acceptance; nacc_chunks++;
+            if (ch.n_indep > 0) { ci->n_ind += ch.n_indep; ci->acc_ind += ch.acceptance_indep * (double)ch.n_indep; }
         }
         ppd_mcmc_free(&ch);
         if (stage >= 2) {
@@ -169,6 +216,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
         }
     }
     ci->acc = acc_sum / nacc_chunks; ci->cpu = now_s() - t0;
+    ci->acc_ind = ci->n_ind > 0 ? ci->acc_ind / (double)ci->n_ind : (double)NAN;
     *out = buf;
     free(init); free(lps); free(idx);
     return 0;
@@ -177,14 +225,21 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
 int main(int argc, char **argv) {
     long budgets[NB_MAX], nmax = 0, burn = 1000, chunk = 1000, max_steps = 12000;
     int nb = 0, nspec = 10, first = 1, walkers = 24, threads = 1, train_only = 0, quick = 0, extend = 0, a, k, j, i, ib;
-    double *prev;
+    int rounds = 0;
+    long seq_budget = 0;
+    double *prev, p_indep = 0, c2_seq_sum = 0;
     double sigma = 0.01, c2_sum[NB_MAX] = { 0 };
+    noisy_sim *nsims = NULL;
+    void **nusers = NULL;
+    float *smp_seq = NULL;
     const char *dir = NULL;
     char path[1024];
     float *theta = NULL, *x = NULL, *th_t, *x_t, *smp, *ref, *xs, *lq;
     ppd_model m;
     ppd_model_desc md;
-    ppd_sbi_model post[NB_MAX];
+    ppd_sbi_model post[NB_MAX], post_seq;
+    int post_seq_set = 0;
+    q_flow qf;
     ppd_rng rng;
     ppd_err err;
     ppd_sim_work *works;
@@ -211,6 +266,9 @@ int main(int argc, char **argv) {
         else if (!strcmp(o, "--threads")) threads = atoi(v);
         else if (!strcmp(o, "--sigma")) sigma = atof(v);
         else if (!strcmp(o, "--dir")) dir = v;
+        else if (!strcmp(o, "--sequential")) rounds = atoi(v);
+        else if (!strcmp(o, "--seq-budget")) seq_budget = atol(v);
+        else if (!strcmp(o, "--indep")) p_indep = atof(v);
         else { fprintf(stderr, "npe_vs_mcmc: unknown option %s\n", o); return 1; }
     }
     if (quick) {
@@ -223,7 +281,8 @@ int main(int argc, char **argv) {
         if (budgets[ib] > nmax) nmax = budgets[ib];
     }
     if (nspec < 1 || first < 1 || walkers < 2 * D || walkers % 2 || walkers > WMAX || burn < 0 || chunk < 20 ||
-        max_steps < chunk || threads < 1 || !(sigma > 0)) {
+        max_steps < chunk || threads < 1 || !(sigma > 0) || rounds < 0 || rounds > PPD_SEQ_MAX_ROUNDS || seq_budget < 0 ||
+        p_indep < 0 || !(p_indep < 1)) {
         fprintf(stderr, "npe_vs_mcmc: bad arguments\n"); return 1;
     }
     memset(&md, 0, sizeof md);
@@ -239,6 +298,17 @@ int main(int argc, char **argv) {
     users = (void **)calloc((size_t)threads, sizeof *users);
     xs = (float *)malloc(sizeof(float) * BINS * (size_t)threads);
     if (!th_t || !x_t || !smp || !ref || !lq || !works || !sps || !users || !xs) { fprintf(stderr, "out of memory\n"); return 1; }
+    if (!seq_budget) seq_budget = budgets[0];
+    if (rounds) {
+        nsims = (noisy_sim *)calloc((size_t)threads, sizeof *nsims);
+        nusers = (void **)calloc((size_t)threads, sizeof *nusers);
+        smp_seq = (float *)malloc(sizeof(float) * (size_t)NPE_N * D);
+        if (!nsims || !nusers || !smp_seq) { fprintf(stderr, "out of memory\n"); return 1; }
+        for (k = 0; k < threads; k++) {
+            if (ppd_sim_work_create(&nsims[k].w, &m, &err)) { fprintf(stderr, "%s\n", err.msg); return 1; }
+            nsims[k].sigma = sigma; nusers[k] = &nsims[k];
+        }
+    }
 
     /* 1-2. models: cached or trained */
     for (ib = 0; ib < nb; ib++) {
@@ -293,12 +363,13 @@ int main(int argc, char **argv) {
     if (dir) { snprintf(path, sizeof path, "%s/npe_vs_mcmc.md", dir); md_out = fopen(path, "a"); }
     printf("| # | S/N | acceptance | n/tau_max | chi2/dof true, best, NPE median (first, last budget) | C2ST (budgets");
     for (ib = 0; ib < nb; ib++) printf(" %ld", budgets[ib]);
-    printf(") | NPE/MCMC std (geo. mean; last budget) | chain in NPE 90%% HDR (last budget) |\n|---|---|---|---|---|---|---|---|\n");
+    printf(") | C2ST TSNPE (%ld, %d rounds) | NPE/MCMC std (geo. mean; last budget) | chain in NPE 90%% HDR (last budget) |\n"
+           "|---|---|---|---|---|---|---|---|---|\n", seq_budget, rounds);
     ppd_rng_seed(&rng, 3, 0);
     for (i = 0; i < ntest && n_done < nspec; i++) {
         float *xo = x_t + (size_t)i * BINS, pk = 0;
         double snr, c2[NB_MAX], th_true[D], chi2_true, chi2_best = INFINITY, chi2_npe[2], *chain = NULL, mu[D], sd_m[D], ratio = 0;
-        double frac_in = 0, zmax = 0, dmax = 0;
+        double frac_in = 0, zmax = 0, dmax = 0, c2_seq = NAN;
         float xclean[BINS];
         float cq[64], thr;
         chain_info ci;
@@ -321,7 +392,43 @@ int main(int argc, char **argv) {
                 fprintf(stderr, "sample: %s\n", err.msg); return 1;
             }
         }
-        /* 4. the reference chain: cached or run (started from budget 1's NPE) */
+        /* 3b. TSNPE for this spectrum: cached or trained */
+        if (rounds) {
+            ppd_sbi_model sq_m;
+            ppd_rng r2;
+            double t0 = now_s();
+            snprintf(path, sizeof path, "%s/tsnpe_%d_%ld_r%d.ppd", dir ? dir : ".", spec_no, seq_budget, rounds);
+            if (dir && file_exists(path)) {
+                if (ppd_sbi_load(&sq_m, path, NULL, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
+                fprintf(stderr, "spectrum %d: loaded %s\n", spec_no, path);
+            } else {
+                ppd_seq_desc q;
+                ppd_seq_report rep;
+                double lo[D], hi[D];
+                memset(&q, 0, sizeof q);
+                q.sbi.seed = 1; q.sbi.n_threads = threads;
+                q.sbi.enc.filters[0] = 16; q.sbi.enc.filters[1] = 32; q.sbi.enc.filters[2] = 64;
+                q.sbi.enc_train.epochs = quick ? 2 : 25;
+                q.sbi.flow_train.patience = 5;
+                for (j = 0; j < D; j++) { lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; }
+                q.sbi.lo = lo; q.sbi.hi = hi;
+                q.sim = noisy_sim_fn; q.sim_user_per_thread = nusers; q.d = D; q.l = BINS;
+                q.n_rounds = rounds; q.n_per_round = seq_budget / rounds; q.n_first = seq_budget - (rounds - 1) * q.n_per_round;
+                q.seed = 5000 + (uint64_t)spec_no; q.n_threads = threads;
+                if (ppd_seq_train(&sq_m, xo, &q, NULL, NULL, &rep, &err)) { fprintf(stderr, "spectrum %d: TSNPE: %s\n", spec_no, err.msg); return 1; }
+                for (j = 1; j < rep.n_rounds; j++)
+                    fprintf(stderr, "  TSNPE round %d: %s sampler, region log q >= %.2f, prior mass %.3g, acceptance %.3g, bound exceeded %ld, val log q %.2f\n",
+                            j + 1, rep.round[j].sampler == PPD_SEQ_BOX ? "box" : "prior", rep.round[j].threshold, rep.round[j].prior_mass,
+                            rep.round[j].acceptance, rep.round[j].bound_exceeded, rep.round[j].val_logq);
+                fprintf(stderr, "spectrum %d: TSNPE %d rounds, %ld simulations, %.0f CPU-s\n", spec_no, rounds, rep.n_total, now_s() - t0);
+                if (dir && ppd_sbi_save(&sq_m, path, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
+            }
+            ppd_rng_seed(&r2, 4000 + (uint64_t)spec_no, 999);
+            if (ppd_sbi_posterior_sample(&sq_m, xo, NPE_N, &r2, smp_seq, NULL, NULL, threads, &err)) { fprintf(stderr, "sample: %s\n", err.msg); return 1; }
+            if (!post_seq_set) post_seq_set = 1; else ppd_sbi_destroy(&post_seq);
+            post_seq = sq_m;
+        }
+        /* 4. the reference chain: cached or run (started from budget 1's NPE, or TSNPE's) */
         snprintf(path, sizeof path, "%s/chain_%d.npy", dir ? dir : ".", spec_no);
         prev = NULL;
         if (dir && file_exists(path)) {
@@ -349,9 +456,12 @@ int main(int argc, char **argv) {
             snprintf(part, sizeof part, "%s/chain_%d.part.npy", dir ? dir : ".", spec_no);
             fprintf(stderr, "spectrum %d (test row %d, S/N %.0f): MCMC\n", spec_no, i, snr);
             if (prev) fprintf(stderr, "  extending the cached chain from %ld steps to at most %ld\n", ci.n_all, max_steps);
-            if (run_chain(sps, users, threads, smp, NPE_N, walkers, burn, chunk, max_steps, 100 + (uint64_t)spec_no,
-                          dir ? part : NULL, prev, prev ? ci.n_all : 0, &chain, &ci))
+            qf.m = rounds ? &post_seq : &post[nb - 1];
+            if (qf.m->c > 64 || ppd_sbi_context(qf.m, 1, xo, qf.ctx, 1, &err)) { fprintf(stderr, "context: %s\n", err.msg); return 1; }
+            if (run_chain(sps, users, threads, rounds ? smp_seq : smp, NPE_N, walkers, burn, chunk, max_steps, 100 + (uint64_t)spec_no,
+                          dir ? part : NULL, prev, prev ? ci.n_all : 0, &qf, p_indep, &chain, &ci))
                 return 1;
+            if (p_indep > 0) fprintf(stderr, "  independence moves: %ld, acceptance %.3f\n", ci.n_ind, ci.acc_ind);
             free(prev);
             if (dir) {
                 FILE *f;
@@ -402,6 +512,14 @@ int main(int argc, char **argv) {
             }
             c2_sum[ib] += c2[ib];
         }
+        if (rounds) {
+            ppd_c2st_desc cd;
+            memset(&cd, 0, sizeof cd);
+            cd.seed = 1;
+            cd.max_epochs = quick ? 20 : 100;
+            if (ppd_c2st(ref, NC, smp_seq, NPE_N, D, &cd, &c2_seq, NULL, &err)) { fprintf(stderr, "c2st: %s\n", err.msg); return 1; }
+            c2_seq_sum += c2_seq;
+        }
         {   /* width and overlap against the last (largest) budget */
             const float *sb = smp + (size_t)(nb - 1) * NPE_N * D;
             double lr = 0;
@@ -430,7 +548,7 @@ int main(int argc, char **argv) {
         printf("| %d | %.0f | %.3f | %.1f | %.2f %.2f %.2f %.2f |", spec_no, snr, ci.acc, ci.n / ci.tau_max, chi2_true / BINS,
                chi2_best / BINS, chi2_npe[0] / BINS, chi2_npe[1] / BINS);
         for (ib = 0; ib < nb; ib++) printf(" %.3f", c2[ib]);
-        printf(" | %.1f | %.2f |\n", ratio, frac_in);
+        printf(" | %.3f | %.1f | %.2f |\n", c2_seq, ratio, frac_in);
         fflush(stdout);
         if (md_out) {
             fprintf(md_out, "spec %d snr %.0f steps %ld used %ld walkers %d tau_max %.1f n/tau %.1f acc %.3f conv %d "
@@ -439,6 +557,8 @@ int main(int argc, char **argv) {
                     ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe[0] / BINS, chi2_npe[1] / BINS, zmax,
                     dmax / sigma, ratio, frac_in);
             for (ib = 0; ib < nb; ib++) fprintf(md_out, " c2st_%ld %.4f", budgets[ib], c2[ib]);
+            if (rounds) fprintf(md_out, " c2st_tsnpe_%ld_r%d %.4f", seq_budget, rounds, c2_seq);
+            if (ci.n_ind > 0) fprintf(md_out, " indep %.2f acc_indep %.4f", p_indep, ci.acc_ind);
             fprintf(md_out, " tau");
             for (j = 0; j < D; j++) fprintf(md_out, " %.0f", ci.tau[j]);
             fprintf(md_out, "\n");
@@ -451,7 +571,11 @@ int main(int argc, char **argv) {
     }
     printf("mean C2ST over %d spectra (%d chains with n >= 50 tau):", n_done, n_conv);
     for (ib = 0; ib < nb; ib++) printf(" N=%ld %.3f", budgets[ib], n_done ? c2_sum[ib] / n_done : (double)NAN);
+    if (rounds) printf(" TSNPE(%ld, %d rounds) %.3f", seq_budget, rounds, n_done ? c2_seq_sum / n_done : (double)NAN);
     printf("\n");
+    if (post_seq_set) ppd_sbi_destroy(&post_seq);
+    for (k = 0; rounds && k < threads; k++) ppd_sim_work_destroy(&nsims[k].w);
+    free(nsims); free(nusers); free(smp_seq);
     if (md_out) fclose(md_out);
     for (k = 0; k < threads; k++) ppd_sim_work_destroy(&works[k]);
     for (ib = 0; ib < nb; ib++) ppd_sbi_destroy(&post[ib]);

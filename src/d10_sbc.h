@@ -201,8 +201,26 @@ PPD_API double ppd_sbc_ks_2samp(double *a, size_t na, double *b, size_t nb);
    (outside the support: the move is rejected); NaN or a non-OK status stops
    the run with that error. Threads: the callback runs concurrently on
    different walkers; pass user_per_thread (one workspace per thread) when
-   it is not thread-safe.                                                */
+   it is not thread-safe.
+
+   Independence moves (optional, p_indep > 0): with probability p_indep a
+   walker's step is instead an independence Metropolis-Hastings proposal
+   (Tierney 1994, Ann. Stat. 22, 1701) y ~ q from a fixed normalised density
+   (e.g. a normalising flow fitted to the target), accepted with
+   probability min(1, p(y) q(x) / (p(x) q(y))); the stretch move keeps local
+   exploration, the global proposals cut the autocorrelation where q is
+   close to p (the local + flow mixture of Gabrie, Rotskoff & Vanden-Eijnden
+   2022, PNAS 119, e2109420119). Each kernel leaves p invariant, so the
+   chain targets p exactly whatever q is; a q that misses part of p only
+   slows mixing there, which tau shows. q_sample(q_user, rng, y, d, &log_q)
+   draws y and its log q from the walker's stream; q_log_prob(q_user, x, d,
+   &log_q) evaluates log q at the current position. Both run concurrently
+   for different walkers (q_user is shared: it must be thread-safe). The
+   chain stays bitwise the same for any thread count; with p_indep = 0 it
+   is the plain stretch-move chain. */
 typedef ppd_status (*ppd_logdensity_fn)(void *user, const double *theta, int d, double *logp, ppd_err *err);
+typedef ppd_status (*ppd_mcmc_q_sample_fn)(void *user, ppd_rng *rng, double *y, int d, double *log_q);
+typedef ppd_status (*ppd_mcmc_q_log_prob_fn)(void *user, const double *x, int d, double *log_q);
 
 typedef struct ppd_mcmc_desc {
     int    d;                  /* dimension (required) */
@@ -221,6 +239,10 @@ typedef struct ppd_mcmc_desc {
     uint64_t seed;
     ppd_logger logger;         /* progress "mcmc" (per step, acceptance so far) */
     ppd_allocator allocator;
+    double p_indep;            /* probability of an independence move (0: none; < 1) */
+    ppd_mcmc_q_sample_fn q_sample;       /* required when p_indep > 0 */
+    ppd_mcmc_q_log_prob_fn q_log_prob;   /* required when p_indep > 0 */
+    void  *q_user;
 } ppd_mcmc_desc;
 
 typedef struct ppd_mcmc {
@@ -239,6 +261,8 @@ typedef struct ppd_mcmc {
     double  tau_factor;
     long    n_evals;           /* log-density calls */
     ppd_allocator allocator;
+    long    n_indep;           /* independence proposals after burn-in */
+    double  acceptance_indep;  /* their acceptance fraction (NaN: none) */
 } ppd_mcmc;
 
 /* Run the sampler. On success *ch owns its arrays (ppd_mcmc_free). Errors:

@@ -742,7 +742,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     int W, D, nt, k, j, half, t;
     long step, total, kept = 0;
     double *pos = NULL, *lp = NULL, *prop = NULL;
-    long *nacc = NULL;
+    long *nacc = NULL, *nind = NULL;   /* nind: independence proposals, accepted (2 W) */
     ppd_rng *rngs = NULL;
     ppd_err *terr = NULL;
     ppd_status st = PPD_OK;
@@ -771,6 +771,9 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "mcmc: want n_steps >= 2 thin (%ld, thin %d), a > 1 (%g), tau_factor > 0, window_c > 0, "
                            "1..1024 threads (%d)", md.n_steps, md.thin, md.a, md.n_threads);
+    if (md.p_indep < 0.0 || !(md.p_indep < 1.0) || (md.p_indep > 0.0 && (!md.q_sample || !md.q_log_prob)))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: p_indep = %g must be in [0, 1), and > 0 needs q_sample and q_log_prob",
+                           md.p_indep);
     if (md.n_steps > 100000000L || md.n_burn > 100000000L ||
         (double)(md.n_steps / md.thin) * W * D > 1e9)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "mcmc: chain of %ld x %d x %d too large", md.n_steps / md.thin, W, D);
@@ -786,6 +789,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     prop = (double *)ppd_malloc(al, sizeof(double) * (size_t)W * D);
     lp = (double *)ppd_malloc(al, sizeof(double) * (size_t)W);
     nacc = (long *)ppd_calloc(al, (size_t)W, sizeof(long));
+    nind = (long *)ppd_calloc(al, (size_t)W * 2, sizeof(long));
     rngs = (ppd_rng *)ppd_malloc(al, sizeof(ppd_rng) * (size_t)W);
     terr = (ppd_err *)ppd_calloc(al, (size_t)W, sizeof(ppd_err));
     ch->chain = (double *)ppd_malloc(al, sizeof(double) * (size_t)ch->n_kept * W * D);
@@ -797,7 +801,7 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
     ch->std = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
     ch->mcse = (double *)ppd_calloc(al, (size_t)D, sizeof(double));
     ch->cov = (double *)ppd_calloc(al, (size_t)D * D, sizeof(double));
-    if (!pos || !prop || !lp || !nacc || !rngs || !terr || !ch->chain || !ch->logp || !ch->acc_walker || !ch->tau ||
+    if (!pos || !prop || !lp || !nacc || !nind || !rngs || !terr || !ch->chain || !ch->logp || !ch->acc_walker || !ch->tau ||
         !ch->n_eff || !ch->mean || !ch->std || !ch->mcse || !ch->cov) {
         st = ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "mcmc: cannot allocate a %ld x %d x %d chain", ch->n_kept, W, D);
         goto fail;
@@ -830,18 +834,31 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
                 int tid = PPD__THREAD_ID(), jj;
                 void *u = md.user_per_thread ? md.user_per_thread[tid] : md.user;
                 ppd_rng *r = &rngs[k];
-                int pj = other + (int)ppd_rng_below(r, (uint64_t)half);
-                double uu = ppd_rng_uniform(r), zz = ((md.a - 1.0) * uu + 1.0), lnew = -INFINITY, lacc;
-                double *y = prop + (size_t)k * D;
-                zz = zz * zz / md.a;
-                for (jj = 0; jj < D; jj++)
-                    y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
+                double *y = prop + (size_t)k * D, lnew = -INFINITY, lacc, lhast = 0.0;
+                int indep = md.p_indep > 0.0 && ppd_rng_uniform(r) < md.p_indep;
+                if (indep) {   /* y ~ q; log Hastings ratio log q(x) - log q(y) */
+                    double lqy = 0.0, lqx = 0.0;
+                    ppd_status qs = md.q_sample(md.q_user, r, y, D, &lqy);
+                    if (qs == PPD_OK) qs = md.q_log_prob(md.q_user, pos + (size_t)k * D, D, &lqx);
+                    if (qs != PPD_OK && terr[k].status == PPD_OK) ppd_err_set(&terr[k], qs, "mcmc: the independence proposal returned %s", ppd_status_str(qs));
+                    else if (!(lqy > -(double)INFINITY) || !isfinite(lqy) || isnan(lqx))
+                        ppd_err_set(&terr[k], PPD_ERR_NOT_FINITE, "mcmc: log q = %g at the proposal, %g at the walker", lqy, lqx);
+                    lhast = lqx - lqy;   /* lqx = -inf: the walker sits where q = 0, never left by this kernel */
+                    if (step >= md.n_burn) nind[2 * k]++;
+                } else {
+                    int pj = other + (int)ppd_rng_below(r, (uint64_t)half);
+                    double uu = ppd_rng_uniform(r), zz = ((md.a - 1.0) * uu + 1.0);
+                    zz = zz * zz / md.a;
+                    for (jj = 0; jj < D; jj++)
+                        y[jj] = pos[(size_t)pj * D + jj] + zz * (pos[(size_t)k * D + jj] - pos[(size_t)pj * D + jj]);
+                    lhast = (double)(D - 1) * log(zz);
+                }
                 lacc = log(ppd_rng_uniform(r));
                 if (terr[k].status == PPD_OK && ppd__mcmc_eval(&md, u, y, &lnew, &terr[k]) == PPD_OK &&
-                    lnew > -(double)INFINITY && (double)(D - 1) * log(zz) + lnew - lp[k] > lacc) {
+                    lnew > -(double)INFINITY && lhast + lnew - lp[k] > lacc) {
                     memcpy(pos + (size_t)k * D, y, sizeof(double) * (size_t)D);
                     lp[k] = lnew;
-                    if (step >= md.n_burn) nacc[k]++;
+                    if (step >= md.n_burn) { nacc[k]++; if (indep) nind[2 * k + 1]++; }
                 }
             }
             for (k = lo; k < lo + half; k++)
@@ -869,8 +886,12 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
         double acc = 0.0, n = (double)ch->n_kept * W;
         size_t r, nrow = (size_t)ch->n_kept * W;
         int i2;
+        long ni = 0, na = 0;
         for (k = 0; k < W; k++) { ch->acc_walker[k] = (double)nacc[k] / (double)md.n_steps; acc += ch->acc_walker[k]; }
         ch->acceptance = acc / W;
+        for (k = 0; k < W; k++) { ni += nind[2 * k]; na += nind[2 * k + 1]; }
+        ch->n_indep = ni;
+        ch->acceptance_indep = ni > 0 ? (double)na / (double)ni : (double)NAN;
         for (r = 0; r < nrow; r++) for (j = 0; j < D; j++) ch->mean[j] += ch->chain[r * D + j];
         for (j = 0; j < D; j++) ch->mean[j] /= n;
         for (r = 0; r < nrow; r++)
@@ -898,11 +919,11 @@ PPD_API ppd_status ppd_mcmc_run(ppd_mcmc *ch, const ppd_mcmc_desc *desc, ppd_err
         }
         if (!((double)md.n_steps >= md.tau_factor * ch->tau_max)) ch->converged = 0;
     }
-    ppd_free(al, pos); ppd_free(al, prop); ppd_free(al, lp); ppd_free(al, nacc); ppd_free(al, rngs); ppd_free(al, terr);
+    ppd_free(al, pos); ppd_free(al, prop); ppd_free(al, lp); ppd_free(al, nacc); ppd_free(al, nind); ppd_free(al, rngs); ppd_free(al, terr);
     ppd_err_clear(err);
     return PPD_OK;
 fail:
-    ppd_free(al, pos); ppd_free(al, prop); ppd_free(al, lp); ppd_free(al, nacc); ppd_free(al, rngs); ppd_free(al, terr);
+    ppd_free(al, pos); ppd_free(al, prop); ppd_free(al, lp); ppd_free(al, nacc); ppd_free(al, nind); ppd_free(al, rngs); ppd_free(al, terr);
     ppd_mcmc_free(ch);
     return st;
 }

@@ -156,6 +156,129 @@ static void test_gauss9_closed_form(pt *t) {
     ppd_mcmc_free(&ch);
 }
 
+/* independence moves: q = N(mu + 0.5 sd, (1.5 sd)^2 (x) the target's
+   correlation) -- wrong centre and width on purpose: the chain must still
+   give the exact moments, only mixing depends on q */
+typedef struct { int d; double m[9], L[81], ldet; } gq_t;   /* mean, lower Cholesky of the covariance, log det L */
+static ppd_status q_gauss_lp(void *u, const double *x, int d, double *lq) {
+    const gq_t *q = (const gq_t *)u;
+    double z[9], s = 0.0;
+    int i, k;
+    for (i = 0; i < d; i++) {
+        double v = x[i] - q->m[i];
+        for (k = 0; k < i; k++) v -= q->L[i * d + k] * z[k];
+        z[i] = v / q->L[i * d + i];
+        s += z[i] * z[i];
+    }
+    *lq = -0.5 * s - q->ldet - 0.5 * d * log(2.0 * 3.14159265358979323846);
+    return PPD_OK;
+}
+static ppd_status q_gauss_sample(void *u, ppd_rng *r, double *y, int d, double *lq) {
+    const gq_t *q = (const gq_t *)u;
+    double z[9];
+    int i, k;
+    for (i = 0; i < d; i++) z[i] = ppd_rng_normal(r);
+    for (i = 0; i < d; i++) { y[i] = q->m[i]; for (k = 0; k <= i; k++) y[i] += q->L[i * d + k] * z[k]; }
+    return q_gauss_lp(u, y, d, lq);
+}
+
+static void test_indep_gauss9(pt *t) {
+    enum { D = 9, W = 36 };
+    gauss_t g;
+    gq_t q;
+    double S[81], A[81], init[W * D];
+    int i, j, k, bad_mean = 0, bad_cov = 0;
+    long plain_tau;
+    ppd_mcmc_desc md;
+    ppd_mcmc ch;
+    ppd_err e;
+    size_t n, r;
+    g.d = D; q.d = D;
+    for (i = 0; i < D; i++) {
+        double si = 0.3 * pow(10.0, i / 8.0);
+        g.mu[i] = i - 4.0;
+        for (j = 0; j < D; j++) S[i * D + j] = si * 0.3 * pow(10.0, j / 8.0) * pow(0.7, abs(i - j));
+    }
+    memcpy(A, S, sizeof A);
+    for (i = 0; i < D * D; i++) g.P[i] = (i / D == i % D);
+    for (i = 0; i < D; i++) {
+        double piv = A[i * D + i];
+        for (j = 0; j < D; j++) { A[i * D + j] /= piv; g.P[i * D + j] /= piv; }
+        for (k = 0; k < D; k++) if (k != i) {
+            double f = A[k * D + i];
+            for (j = 0; j < D; j++) { A[k * D + j] -= f * A[i * D + j]; g.P[k * D + j] -= f * g.P[i * D + j]; }
+        }
+    }
+    /* q's covariance 1.5^2 S, its Cholesky factor */
+    memset(q.L, 0, sizeof q.L);
+    q.ldet = 0.0;
+    for (j = 0; j < D; j++) {
+        double v = 2.25 * S[j * D + j];
+        for (k = 0; k < j; k++) v -= q.L[j * D + k] * q.L[j * D + k];
+        q.L[j * D + j] = sqrt(v);
+        q.ldet += log(q.L[j * D + j]);
+        for (i = j + 1; i < D; i++) {
+            double w = 2.25 * S[i * D + j];
+            for (k = 0; k < j; k++) w -= q.L[i * D + k] * q.L[j * D + k];
+            q.L[i * D + j] = w / q.L[j * D + j];
+        }
+        q.m[j] = g.mu[j] + 0.5 * sqrt(S[j * D + j]);
+    }
+    ball(init, W, D, 0.0, 1.0, 3);
+    memset(&md, 0, sizeof md);
+    md.d = D; md.n_walkers = W; md.n_steps = 3000; md.n_burn = 500;
+    md.logp = lp_gauss; md.user = &g; md.init = init; md.seed = 17;
+    md.p_indep = 0.5; md.q_sample = q_gauss_sample; md.q_log_prob = q_gauss_lp; md.q_user = &q;
+    if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
+    PT_MSG(t, "acceptance %.3f (independence %.3f of %ld), tau_max %.1f steps, n_steps/tau %.0f, converged %d", ch.acceptance,
+           ch.acceptance_indep, ch.n_indep, ch.tau_max, ch.n_steps / ch.tau_max, ch.converged);
+    PT_CHECK(t, ch.converged);
+    PT_CHECK(t, ch.n_indep > 0.45 * W * md.n_steps && ch.n_indep < 0.55 * W * md.n_steps);
+    PT_CHECK(t, ch.acceptance_indep > 0.01 && ch.acceptance_indep < 0.9);
+    n = (size_t)ch.n_kept * W;
+    for (i = 0; i < D; i++) {
+        if (fabs(ch.mean[i] - g.mu[i]) > 4.5 * ch.mcse[i]) { bad_mean++; PT_MSG(t, "mean %d: %g vs %g (mcse %g)", i, ch.mean[i], g.mu[i], ch.mcse[i]); }
+        for (j = 0; j <= i; j++) {
+            double *fv = (double *)malloc(sizeof(double) * n), m, se;
+            if (!PT_CHECK(t, fv != NULL)) { ppd_mcmc_free(&ch); return; }
+            for (r = 0; r < n; r++) fv[r] = (ch.chain[r * D + i] - g.mu[i]) * (ch.chain[r * D + j] - g.mu[j]);
+            stat_err(&ch, fv, &m, &se);
+            free(fv);
+            if (fabs(m - S[i * D + j]) > 4.5 * se) { bad_cov++; PT_MSG(t, "cov %d,%d: %g vs %g (se %g)", i, j, m, S[i * D + j], se); }
+        }
+    }
+    PT_CHECK(t, bad_mean == 0);
+    PT_CHECK(t, bad_cov == 0);
+    plain_tau = (long)ch.tau_max;
+    {   /* the same bits at 1 and 2 threads (each walker draws q from its own stream) */
+        ppd_mcmc c1, c2;
+        md.n_steps = 200; md.n_burn = -1;
+        if (PT_OK(t, ppd_mcmc_run(&c1, &md, &e))) {
+            md.n_threads = 2;
+            if (PT_OK(t, ppd_mcmc_run(&c2, &md, &e))) {
+                PT_CHECK(t, memcmp(c2.chain, c1.chain, sizeof(double) * 200 * W * D) == 0 && c2.n_indep == c1.n_indep);
+                ppd_mcmc_free(&c2);
+            }
+            ppd_mcmc_free(&c1);
+        }
+        md.n_threads = 1; md.n_steps = 3000; md.n_burn = 500;
+    }
+    /* the point of the move: the plain stretch chain of the same length mixes slower */
+    ppd_mcmc_free(&ch);
+    md.p_indep = 0.0;
+    if (!PT_OK(t, ppd_mcmc_run(&ch, &md, &e))) { PT_MSG(t, "%s", e.msg); return; }
+    PT_MSG(t, "stretch only: tau_max %.1f steps (with independence moves %ld)", ch.tau_max, plain_tau);
+    PT_CHECK(t, ch.tau_max > 2.0 * (double)plain_tau);
+    PT_CHECK(t, ch.n_indep == 0 && isnan(ch.acceptance_indep));
+    ppd_mcmc_free(&ch);
+    /* bad configuration */
+    md.p_indep = 1.0;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    md.p_indep = 0.5; md.q_log_prob = NULL;
+    PT_EQ_STATUS(t, ppd_mcmc_run(&ch, &md, &e), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, strstr(e.msg, "p_indep") != NULL);
+}
+
 static void test_banana_closed_form(pt *t) {
     enum { D = 2, W = 32 };
     double init[W * D], *fv, m, se;
@@ -564,6 +687,7 @@ static void test_spec_mcmc(pt *t) {
 const pt_case pt_suite_mcmc[] = {
     { "autocorr_ar1", test_autocorr_ar1 },
     { "gauss9_closed_form", test_gauss9_closed_form },
+    { "indep_gauss9", test_indep_gauss9 },
     { "banana_closed_form", test_banana_closed_form },
     { "bimodal_mode_weights", test_bimodal_mode_weights },
     { "deterministic_threads", test_deterministic_threads },

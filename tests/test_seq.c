@@ -64,6 +64,22 @@ static void sq_exact(const float *x, double mu[3], double S[3][3]) {
     }
 }
 
+/* worst |mean error| in exact-posterior sds and worst |log variance ratio|
+   over the parameters */
+static void sq_moments(const float *smp, int n, const double mu[3], double S[3][3], double *zmax, double *lvmax) {
+    int i, j;
+    *zmax = 0.0; *lvmax = 0.0;
+    for (j = 0; j < 3; j++) {
+        double m = 0.0, v = 0.0;
+        for (i = 0; i < n; i++) m += (double)smp[i * 3 + j];
+        m /= n;
+        for (i = 0; i < n; i++) v += ((double)smp[i * 3 + j] - m) * ((double)smp[i * 3 + j] - m);
+        v /= n - 1;
+        if (fabs(m - mu[j]) / sqrt(S[j][j]) > *zmax) *zmax = fabs(m - mu[j]) / sqrt(S[j][j]);
+        if (fabs(log(v / S[j][j])) > *lvmax) *lvmax = fabs(log(v / S[j][j]));
+    }
+}
+
 /* KL( N(m, C) || N(mu, S) ) of the samples' Gaussian fit against the exact posterior */
 static double sq_kl(const float *smp, int n, const double mu[3], double S[3][3]) {
     double m[3] = { 0, 0, 0 }, C[3][3], Si[3][3], tr = 0.0, q = 0.0, dC, dS;
@@ -115,7 +131,7 @@ static void sq_draw(const double mu[3], double S[3][3], int n, ppd_rng *r, float
 }
 
 static void test_gaussian_linear(pt *t) {
-    double lo[SQ_D], hi[SQ_D], mu[3], S[3][3], th0[3] = { 0.7, -1.2, 1.9 }, kl1, kl3, kl_exact;
+    double lo[SQ_D], hi[SQ_D], mu[3], S[3][3], th0[3] = { 0.7, -1.2, 1.9 }, kl1, kl3, kl_exact, z3, lv3;
     float xo[SQ_D], *smp, *ex;
     int ns = 4000, i, *in, n_in = 0, budget = pt_quick ? 600 : 1500, R = 3;
     ppd_seq_desc q;
@@ -132,10 +148,14 @@ static void test_gaussian_linear(pt *t) {
     ppd_rng_seed(&r, 5, 0);
     PT_OK(t, sq_sim(NULL, th0, SQ_D, xo, SQ_D, &r, NULL));
     sq_exact(xo, mu, S);
-    /* one round on the whole budget vs R rounds of budget / R */
-    sq_desc(&q, lo, hi);
-    q.n_rounds = 1; q.n_per_round = budget;
-    if (!PT_OK(t, ppd_seq_train(&m1, xo, &q, NULL, NULL, &rep, &err))) { PT_MSG(t, "%s", err.msg); goto out; }
+    /* R rounds of budget / R; with --long also one round on the whole
+       budget (amortised NPE), which must be clearly worse */
+    memset(&m1, 0, sizeof m1);
+    if (pt_long) {
+        sq_desc(&q, lo, hi);
+        q.n_rounds = 1; q.n_per_round = budget;
+        if (!PT_OK(t, ppd_seq_train(&m1, xo, &q, NULL, NULL, &rep, &err))) { PT_MSG(t, "%s", err.msg); goto out; }
+    }
     sq_desc(&q, lo, hi);
     q.n_rounds = R; q.n_per_round = budget / R;
     if (!PT_OK(t, ppd_seq_train(&m3, xo, &q, NULL, NULL, &rep, &err))) { PT_MSG(t, "%s", err.msg); ppd_sbi_destroy(&m1); goto out; }
@@ -149,10 +169,16 @@ static void test_gaussian_linear(pt *t) {
        the posterior's prior mass is ~1e-6, round 2's region holds ~1e-3 */
     PT_CHECK(t, rep.round[R - 1].prior_mass < 0.05);
     ppd_rng_seed(&r, 6, 0);
-    PT_OK(t, ppd_sbi_posterior_sample(&m1, xo, ns, &r, smp, NULL, NULL, 1, &err));
-    kl1 = sq_kl(smp, ns, mu, S);
+    kl1 = (double)NAN;
+    if (pt_long) {
+        PT_OK(t, ppd_sbi_posterior_sample(&m1, xo, ns, &r, smp, NULL, NULL, 1, &err));
+        kl1 = sq_kl(smp, ns, mu, S);
+    }
     PT_OK(t, ppd_sbi_posterior_sample(&m3, xo, ns, &r, smp, NULL, NULL, 1, &err));
     kl3 = sq_kl(smp, ns, mu, S);
+    sq_moments(smp, ns, mu, S, &z3, &lv3);
+    PT_MSG(t, "%d rounds: worst mean error %.3f sd, worst |log var ratio| %.3f (Monte Carlo sd of %d samples: %.3f, %.3f)", R, z3, lv3,
+           ns, 1.0 / sqrt(ns), sqrt(2.0 / ns));
     /* the yardstick: the same estimate from ns exact samples (its bias is
        ~ (d + d(d+1)/2) / (2 ns) = 0.001 here) */
     sq_draw(mu, S, ns, &r, ex);
@@ -161,7 +187,8 @@ static void test_gaussian_linear(pt *t) {
     PT_CHECK(t, kl_exact < 0.01);
     if (!pt_quick) {
         PT_CHECK(t, kl3 < 0.1);
-        PT_CHECK(t, kl1 > 3.0 * kl3);
+        PT_CHECK(t, z3 < 0.25 && lv3 < 0.25);
+        if (pt_long) PT_CHECK(t, kl1 > 3.0 * kl3);
     }
     /* the region the final model would truncate to holds the exact
        posterior's mass: >= 0.999 minus 3 binomial sd for 5 ns draws */
