@@ -197,11 +197,11 @@ PPD_API double ppd_sbc_ks_2samp(double *a, size_t na, double *b, size_t nb);
 
    Defaults (zero fields): n_walkers max(2 d + 2, 32) (even; must be even and
    >= 2 d); n_steps 2000; n_burn n_steps / 2 (-1: none); thin 1; a 2;
-   tau_factor 50; window_c 5; n_threads 1. The log density may return -inf
-   (outside the support: the move is rejected); NaN or a non-OK status stops
-   the run with that error. Threads: the callback runs concurrently on
-   different walkers; pass user_per_thread (one workspace per thread) when
-   it is not thread-safe.
+   tau_factor 50; window_c 5; n_threads 1; p_indep 0 (stretch moves only).
+   The log density may return -inf (outside the support: the move is
+   rejected); NaN or a non-OK status stops the run with that error.
+   Threads: the callback runs concurrently on different walkers; pass
+   user_per_thread (one workspace per thread) when it is not thread-safe.
 
    Independence moves (optional, p_indep > 0): with probability p_indep a
    walker's step is instead an independence Metropolis-Hastings proposal
