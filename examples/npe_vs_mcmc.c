@@ -35,10 +35,13 @@
    from the TSNPE posterior (else the last budget's NPE) into the stretch
    move. The chain stays exact for any proposal; only its mixing, and so
    how soon it passes the 50 tau rule, depends on the proposal.
+   --refit N (with --indep): after N kept steps, a flow fitted to the chain
+   so far becomes the proposal and those steps count as burn-in; the
+   proposal stays fixed from then on.
    Usage: build/npe_vs_mcmc [--quick] [--budgets N1,N2,..] [--spectra K]
      [--first K0] [--walkers W] [--burn B] [--chunk C] [--max-steps S]
      [--threads T] [--sigma s] [--dir DIR] [--train-only] [--extend]
-     [--sequential R] [--seq-budget N] [--indep P]
+     [--sequential R] [--seq-budget N] [--indep P] [--refit N]
    (defaults 3000, 10 spectra from the first, W 24, B 1000, C 1000, S 12000,
    T 1, sigma 0.01; --quick: budget 300, 2 spectra, tiny chains, a smoke run). */
 #define PPDSBI_IMPLEMENTATION
@@ -90,14 +93,14 @@ static void judge(const double *chain, long n_all, int W, chain_info *ci) {
 }
 
 /* the independence proposal: a trained posterior at one spectrum's context */
-typedef struct { const ppd_sbi_model *m; float ctx[64]; } q_flow;
+typedef struct { const ppd_flow *f; float ctx[64]; } q_flow;
 static ppd_status q_flow_lp(void *u, const double *x, int d, double *lq) {
     const q_flow *q = (const q_flow *)u;
     float th[D], l;
     int j;
     ppd_status s;
     for (j = 0; j < d; j++) th[j] = (float)x[j];
-    s = ppd_flow_log_prob1(&q->m->flow, 1, th, q->ctx, &l, 1, NULL);
+    s = ppd_flow_log_prob1(q->f, 1, th, q->f->c ? q->ctx : NULL, &l, 1, NULL);
     *lq = (double)l;
     return s;
 }
@@ -105,11 +108,36 @@ static ppd_status q_flow_sample(void *u, ppd_rng *rng, double *y, int d, double 
     const q_flow *q = (const q_flow *)u;
     float th[D], l;
     int j;
-    ppd_status s = ppd_flow_sample(&q->m->flow, q->ctx, 1, rng, NULL, th, NULL, NULL, 1, NULL);
-    if (s == PPD_OK) s = ppd_flow_log_prob1(&q->m->flow, 1, th, q->ctx, &l, 1, NULL);
+    const float *c = q->f->c ? q->ctx : NULL;
+    ppd_status s = ppd_flow_sample(q->f, c, 1, rng, NULL, th, NULL, NULL, 1, NULL);
+    if (s == PPD_OK) s = ppd_flow_log_prob1(q->f, 1, th, c, &l, 1, NULL);
     for (j = 0; j < d; j++) y[j] = (double)th[j];   /* the float point q was evaluated at */
     *lq = (double)l;
     return s;
+}
+
+/* an unconditional MAF on (at most 12,000 evenly spaced) rows of a chain
+   (n, W, D), in the prior box's logit space */
+static int fit_proposal(const double *chain, long n, int W, ppd_flow *f, ppd_err *e) {
+    long rows = n * W, k, nf = rows < 12000 ? rows : 12000;
+    float *th = (float *)malloc(sizeof(float) * (size_t)nf * D);
+    int kinds[D], j;
+    double lo[D], hi[D];
+    ppd_flow_desc fd;
+    ppd_flow_train_desc td;
+    if (!th) { ppd_err_set(e, PPD_ERR_OUT_OF_MEMORY, "fit_proposal: %ld rows", nf); return 1; }
+    for (k = 0; k < nf; k++) {
+        long r = (long)((double)k * (double)rows / (double)nf);
+        for (j = 0; j < D; j++) th[k * D + j] = (float)chain[r * D + j];
+    }
+    for (j = 0; j < D; j++) { kinds[j] = PPD_PRIOR_BOX; lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; }
+    memset(&fd, 0, sizeof fd);
+    fd.d = D; fd.c = 0; fd.seed = 3; fd.prior_kind = kinds; fd.prior_lo = lo; fd.prior_hi = hi;
+    memset(&td, 0, sizeof td);
+    td.seed = 3; td.patience = 10; td.max_epochs = 150;
+    if (ppd_flow_create(f, &fd, e) || ppd_flow_fit(f, &td, (int)nf, th, NULL, NULL, e)) { free(th); ppd_flow_destroy(f); return 1; }
+    free(th);
+    return 0;
 }
 
 /* the noisy built-in simulator for ppd_seq_train: f(theta) + N(0, sigma^2) */
@@ -126,7 +154,7 @@ static ppd_status noisy_sim_fn(void *u, const double *th, int d, float *x, int l
 /* the reference chain of one spectrum -> *out (n, W, D), malloc'ed */
 static int run_chain(ppd_spec_post *sps, void **users, int threads, const float *npe, int n_npe, int W, long burn,
                      long chunk, long max_steps, uint64_t seed, const char *part, const double *prev, long n_prev,
-                     q_flow *qf, double p_indep, double **out, chain_info *ci) {
+                     q_flow *qf, double p_indep, long refit, double **out, chain_info *ci) {
     double *init = (double *)malloc(sizeof(double) * (size_t)W * D), *lps = (double *)malloc(sizeof(double) * (size_t)n_npe);
     double *buf = (double *)malloc(sizeof(double) * (size_t)(max_steps + chunk) * W * D), t0 = now_s(), acc_sum = 0;
     double spread[D];
@@ -136,6 +164,10 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
     ppd_err err;
     ppd_mcmc ch;
     ppd_mcmc_desc mc;
+    ppd_flow fitted;
+    q_flow qf2;
+    int refitted = 0;
+    memset(&fitted, 0, sizeof fitted);
     if (!init || !lps || !buf || !idx) { fprintf(stderr, "out of memory\n"); return 1; }
     ci->n_ind = 0; ci->acc_ind = 0;
     ppd_rng_seed(&jr, seed, 7);
@@ -203,6 +235,18 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
             if (ch.n_indep > 0) { ci->n_ind += ch.n_indep; ci->acc_ind += ch.acceptance_indep * (double)ch.n_indep; }
         }
         ppd_mcmc_free(&ch);
+        if (stage >= 2 && refit > 0 && !refitted && n >= refit) {
+            /* --refit: the kept steps so far become burn-in; the proposal
+               from here on is a flow fitted to them (fixed afterwards, so
+               the kept chain is an ordinary Metropolis-Hastings chain) */
+            if (fit_proposal(buf, n, W, &fitted, &err)) { fprintf(stderr, "refit: %s\n", err.msg); return 1; }
+            qf2.f = &fitted;
+            qf = &qf2;
+            refitted = 1;
+            fprintf(stderr, "  refit: proposal flow fitted to %ld steps x %d walkers (%.0f CPU-s); counting restarts\n", n, W, now_s() - t0);
+            n = 0; acc_sum = 0; nacc_chunks = 0; ci->n_ind = 0; ci->acc_ind = 0;
+            continue;
+        }
         if (stage >= 2) {
             judge(buf, n, W, ci);
             fprintf(stderr, "  kept %ld steps: last %ld: tau_max %.1f, n/tau %.1f (%.0f CPU-s)\n", n, ci->n, ci->tau_max,
@@ -216,6 +260,7 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
         }
     }
     ci->acc = acc_sum / nacc_chunks; ci->cpu = now_s() - t0;
+    if (refitted) ppd_flow_destroy(&fitted);
     ci->acc_ind = ci->n_ind > 0 ? ci->acc_ind / (double)ci->n_ind : (double)NAN;
     *out = buf;
     free(init); free(lps); free(idx);
@@ -226,7 +271,7 @@ int main(int argc, char **argv) {
     long budgets[NB_MAX], nmax = 0, burn = 1000, chunk = 1000, max_steps = 12000;
     int nb = 0, nspec = 10, first = 1, walkers = 24, threads = 1, train_only = 0, quick = 0, extend = 0, a, k, j, i, ib;
     int rounds = 0;
-    long seq_budget = 0;
+    long seq_budget = 0, refit = 0;
     double *prev, p_indep = 0, c2_seq_sum = 0;
     double sigma = 0.01, c2_sum[NB_MAX] = { 0 };
     noisy_sim *nsims = NULL;
@@ -269,6 +314,7 @@ int main(int argc, char **argv) {
         else if (!strcmp(o, "--sequential")) rounds = atoi(v);
         else if (!strcmp(o, "--seq-budget")) seq_budget = atol(v);
         else if (!strcmp(o, "--indep")) p_indep = atof(v);
+        else if (!strcmp(o, "--refit")) refit = atol(v);
         else { fprintf(stderr, "npe_vs_mcmc: unknown option %s\n", o); return 1; }
     }
     if (quick) {
@@ -456,10 +502,13 @@ int main(int argc, char **argv) {
             snprintf(part, sizeof part, "%s/chain_%d.part.npy", dir ? dir : ".", spec_no);
             fprintf(stderr, "spectrum %d (test row %d, S/N %.0f): MCMC\n", spec_no, i, snr);
             if (prev) fprintf(stderr, "  extending the cached chain from %ld steps to at most %ld\n", ci.n_all, max_steps);
-            qf.m = rounds ? &post_seq : &post[nb - 1];
-            if (qf.m->c > 64 || ppd_sbi_context(qf.m, 1, xo, qf.ctx, 1, &err)) { fprintf(stderr, "context: %s\n", err.msg); return 1; }
+            {
+                const ppd_sbi_model *qm = rounds ? &post_seq : &post[nb - 1];
+                qf.f = &qm->flow;
+                if (qm->c > 64 || ppd_sbi_context(qm, 1, xo, qf.ctx, 1, &err)) { fprintf(stderr, "context: %s\n", err.msg); return 1; }
+            }
             if (run_chain(sps, users, threads, rounds ? smp_seq : smp, NPE_N, walkers, burn, chunk, max_steps, 100 + (uint64_t)spec_no,
-                          dir ? part : NULL, prev, prev ? ci.n_all : 0, &qf, p_indep, &chain, &ci))
+                          dir ? part : NULL, prev, prev ? ci.n_all : 0, &qf, p_indep, refit, &chain, &ci))
                 return 1;
             if (p_indep > 0) fprintf(stderr, "  independence moves: %ld, acceptance %.3f\n", ci.n_ind, ci.acc_ind);
             free(prev);
