@@ -2915,7 +2915,10 @@ PPD_API ppd_status ppd_sbi_sbc(const ppd_sbi_model *m, int M, const float *theta
      eps 0 -> 1e-4   n_samples 0 -> 20000   margin 0 -> 0.25   sampler 0 -> AUTO
      max_candidates 0 -> 1e6 per draw   prior NULL -> the paper prior (d = 9),
      prior_log_prob NULL -> ppd_prior_log_prob with the default prior, else none
-     seed 0   n_threads 0 -> 1 (simulation and region sampling; training uses sbi.n_threads). */
+     seed 0   n_threads 0 -> 1 (simulation and region sampling; training uses sbi.n_threads)
+     sbi.flow_kind 0 (and sbi.flow.kind 0) -> PPD_SBI_FLOW_MAF: the spline
+     flow's fixed tail box did not narrow to the test's posterior (~1e-6 of
+     the prior's mass); sbi.checkpoint / resume are refused (a new model per round). */
 
 /* log prior density of theta[0..d) (-inf or non-OK outside the support) */
 typedef ppd_status (*ppd_prior_log_prob_fn)(void *user, const double *theta, int d, double *lp);
@@ -2971,7 +2974,8 @@ typedef struct ppd_seq_report {
 PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd_seq_desc *desc,
                                  float *theta_out, float *x_out, ppd_seq_report *rep, ppd_err *err);
 
-/* The truncation region of model m at x_o (see above); borrows m, which
+/* The truncation region of model m at x_o (see above; log q is the mixture
+   of an ensemble's flows, as sampled); borrows m, which
    must outlive it. */
 typedef struct ppd_seq_region {
     const ppd_sbi_model *m;
@@ -16547,6 +16551,7 @@ PPD_API ppd_status ppd_seq_region_init(ppd_seq_region *g, const ppd_sbi_model *m
     if (eps < 0.0 || !(eps < 0.5)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: eps = %g not in [0, 0.5)", eps);
     if (margin < 0.0 || !isfinite(margin)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: margin = %g < 0", margin);
     d = m->d;
+    if (d > 64) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: d = %d > 64", d);
     n = n_samples > 0 ? n_samples : 20000;
     if (n < 10 * d + 10) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: %d samples, need >= %d for d = %d", n, 10 * d + 10, d);
     g->m = m; g->d = d; g->allocator = m->allocator; g->lp_max = (double)NAN;
@@ -16591,7 +16596,6 @@ PPD_API ppd_status ppd_seq_region_init(ppd_seq_region *g, const ppd_sbi_model *m
     for (j = 0; j < d; j++) { g->half[j] *= 1.0 + margin; g->box_log_vol += log(2.0 * g->half[j]) + log(g->L[j * d + j]); }
     if (prior_lp) {
         double th[64], l, best = -INFINITY;
-        if (d > 64) { s = ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_region_init: a prior density needs d <= 64, got %d", d); goto done; }
         for (i = 0; i < n; i++) {
             if (!((double)lp[i] >= g->thr)) continue;
             for (j = 0; j < d; j++) th[j] = (double)smp[(size_t)i * d + j];
@@ -16635,7 +16639,8 @@ PPD_API ppd_status ppd_seq_region_contains(const ppd_seq_region *g, int n, const
         memcpy(buf + (size_t)k * d, t, sizeof(float) * (size_t)d);
         idx[k++] = i;
     }
-    if (k > 0) s = ppd_flow_log_prob1(&m->flow, k, buf, g->ctx, lv, n_threads, err);
+    /* the model's q: the mixture of an ensemble's flows, as sampled */
+    if (k > 0) s = ppd__sbi_mix_lp(m, k, buf, g->ctx, lv, n_threads, err);
     for (i = 0; s == PPD_OK && i < k; i++) {
         in[idx[i]] = (double)lv[i] >= g->thr;
         if (lq) lq[idx[i]] = lv[i];
@@ -16756,8 +16761,14 @@ static ppd_status ppd__seq_check(const float *x_obs, const ppd_seq_desc *q, ppd_
     n1 = q->n_first ? q->n_first : q->n_per_round;
     if (q->n_per_round < 100 || n1 < 100)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: budget too small: %ld first-round and %ld per-round simulations, need >= 100 each", n1, q->n_per_round);
-    if (n1 + (long)(R - 1) * q->n_per_round > 2147483647L / (q->l > q->d ? q->l : q->d))
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: %ld simulations of length %d do not fit", n1 + (long)(R - 1) * q->n_per_round, q->l);
+    /* in double: the product of a huge budget and R overflows a long */
+    if ((double)n1 + (double)(R - 1) * (double)q->n_per_round > 2147483647.0 / (q->l > q->d ? q->l : q->d))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: %.0f simulations of length %d do not fit",
+                           (double)n1 + (double)(R - 1) * (double)q->n_per_round, q->l);
+    /* every round trains a new model from scratch on more rows: one
+       checkpoint file cannot describe them */
+    if (q->sbi.checkpoint || q->sbi.resume)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: sbi.checkpoint / resume are not supported across rounds");
     if ((q->init_theta == NULL) != (q->init_x == NULL)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: init_theta and init_x go together");
     if (q->eps < 0.0 || !(q->eps < 0.5)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: eps = %g not in [0, 0.5)", q->eps);
     if (q->margin < 0.0 || !isfinite(q->margin)) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "seq_train: margin = %g < 0", q->margin);
@@ -16769,7 +16780,9 @@ static ppd_status ppd__seq_check(const float *x_obs, const ppd_seq_desc *q, ppd_
     for (j = 0; j < q->l; j++)
         if (!isfinite(x_obs[j])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: x_obs[%d] = %g is not finite", j, (double)x_obs[j]);
     if (q->init_x) {
-        for (j = 0; j < (int)(n1 * q->d); j++) if (!isfinite(q->init_theta[j])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: init_theta[%d] is not finite", j);
+        long i, nt = n1 * q->d, nx = n1 * q->l;
+        for (i = 0; i < nt; i++) if (!isfinite(q->init_theta[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: init_theta[%ld] is not finite", i);
+        for (i = 0; i < nx; i++) if (!isfinite(q->init_x[i])) return ppd_err_set(err, PPD_ERR_NOT_FINITE, "seq_train: init_x[%ld] is not finite", i);
     }
     return PPD_OK;
 }
@@ -16797,6 +16810,10 @@ PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd
     if (!q.eps) q.eps = 1e-4;
     if (!q.margin) q.margin = 0.25;
     if (!q.max_candidates) q.max_candidates = 1000000;
+    /* the affine MAF unless a flow kind is asked for: the spline flow's
+       fixed tail box does not narrow to a posterior holding ~1e-6 of the
+       prior (test seq/gaussian_linear: KL 0.016 MAF, 38.7 spline) */
+    if (!q.sbi.flow_kind && !q.sbi.flow.kind) q.sbi.flow_kind = PPD_SBI_FLOW_MAF;
     memset(&rp, 0, sizeof rp);
     th = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)ntot * d);
     xs = (float *)ppd_malloc(NULL, sizeof(float) * (size_t)ntot * l);
@@ -16835,14 +16852,19 @@ PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd
             rr->prior_mass = a_prior;
             if (s == PPD_OK && q.prior_log_prob && q.sampler != PPD_SEQ_PRIOR) { tp.mode = PPD_SEQ_BOX; s = ppd__seq_pilot(&tp, 4096, q.seed + (uint64_t)r, &a_box, err); }
             tp.mode = q.sampler == PPD_SEQ_AUTO ? (a_box > a_prior ? PPD_SEQ_BOX : PPD_SEQ_PRIOR) : (int)q.sampler;
-            if (s == PPD_OK && !(a_prior > 0.0 || a_box > 0.0))
-                s = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "seq_train: round %d: no pilot candidate (of 4096 from the prior%s) fell in the truncation region",
-                                r + 1, q.prior_log_prob ? " and 4096 from its box" : "");
+            /* the chosen sampler must have accepted in its pilot: else every
+               row would spend max_candidates and all its redraws */
+            if (s == PPD_OK && !((tp.mode == PPD_SEQ_BOX ? a_box : a_prior) > 0.0))
+                s = ppd_err_set(err, PPD_ERR_NO_SOLUTION, "seq_train: round %d: no pilot candidate (of 4096 from the %s) was accepted in the truncation region",
+                                r + 1, tp.mode == PPD_SEQ_BOX ? "whitened box" : "prior");
             if (s == PPD_OK) {
                 ppd_log(&q.logger, "tsnpe round %d: region log q >= %.3f, prior mass %.3g, %s sampler (pilot acceptance prior %.3g, box %.3g)",
                         r + 1, g.thr, a_prior, tp.mode == PPD_SEQ_BOX ? "box" : "prior", a_prior, a_box);
                 bd.prior = ppd__seq_trunc_prior; bd.prior_user = &tp; bd.i0 = done; bd.i1 = done + nr; bd.max_redraws = 100;
                 s = ppd_simulate_batch(&bd, th + (size_t)done * d, xs + (size_t)done * l, &bi, err);
+                if (s != PPD_OK && err && !err->msg[0])
+                    ppd_err_set(err, s, "seq_train: round %d: drawing from the truncated prior failed (%s; acceptance %.3g in the pilot)", r + 1,
+                                ppd_status_str(s), tp.mode == PPD_SEQ_BOX ? a_box : a_prior);
             }
             rr->sampler = tp.mode; rr->threshold = g.thr;
             rr->acceptance = tp.n_cand > 0 ? (double)tp.n_acc / (double)tp.n_cand : (double)NAN;

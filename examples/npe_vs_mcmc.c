@@ -176,14 +176,15 @@ static int run_chain(ppd_spec_post *sps, void **users, int threads, const float 
         memcpy(init, prev + (size_t)(n_prev - 1) * W * D, sizeof(double) * (size_t)W * D);
         n = n_prev;
     }
-    /* walkers: the W best NPE samples by the exact log posterior */
-    for (s = 0; s < n_npe; s++) {
+    /* walkers: the W best NPE samples by the exact log posterior (an
+       extended chain keeps its own last step) */
+    for (s = 0; !prev && s < n_npe; s++) {
         double th[D];
         for (j = 0; j < D; j++) th[j] = npe[s * D + j];
         if (ppd_spec_log_post(&sps[0], th, D, &lps[s], &err) != PPD_OK) lps[s] = -INFINITY;
         idx[s] = s;
     }
-    for (w = 0; w < W; w++) {   /* partial selection sort: W << n_npe */
+    for (w = 0; !prev && w < W; w++) {   /* partial selection sort: W << n_npe */
         int b = w;
         for (s = w + 1; s < n_npe; s++) if (lps[idx[s]] > lps[idx[b]]) b = s;
         j = idx[w]; idx[w] = idx[b]; idx[b] = j;

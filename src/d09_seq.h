@@ -51,7 +51,10 @@
      eps 0 -> 1e-4   n_samples 0 -> 20000   margin 0 -> 0.25   sampler 0 -> AUTO
      max_candidates 0 -> 1e6 per draw   prior NULL -> the paper prior (d = 9),
      prior_log_prob NULL -> ppd_prior_log_prob with the default prior, else none
-     seed 0   n_threads 0 -> 1 (simulation and region sampling; training uses sbi.n_threads). */
+     seed 0   n_threads 0 -> 1 (simulation and region sampling; training uses sbi.n_threads)
+     sbi.flow_kind 0 (and sbi.flow.kind 0) -> PPD_SBI_FLOW_MAF: the spline
+     flow's fixed tail box did not narrow to the test's posterior (~1e-6 of
+     the prior's mass); sbi.checkpoint / resume are refused (a new model per round). */
 
 /* log prior density of theta[0..d) (-inf or non-OK outside the support) */
 typedef ppd_status (*ppd_prior_log_prob_fn)(void *user, const double *theta, int d, double *lp);
@@ -107,7 +110,8 @@ typedef struct ppd_seq_report {
 PPD_API ppd_status ppd_seq_train(ppd_sbi_model *m, const float *x_obs, const ppd_seq_desc *desc,
                                  float *theta_out, float *x_out, ppd_seq_report *rep, ppd_err *err);
 
-/* The truncation region of model m at x_o (see above); borrows m, which
+/* The truncation region of model m at x_o (see above; log q is the mixture
+   of an ensemble's flows, as sampled); borrows m, which
    must outlive it. */
 typedef struct ppd_seq_region {
     const ppd_sbi_model *m;

@@ -225,6 +225,31 @@ static void test_seq_bad_and_determinism(pt *t) {
         ppd_sbi_destroy(&m);
     }
     PT_CHECK(t, memcmp(s1, s2, sizeof s1) == 0);
+    /* an ensemble's region tests the mixture's log q, the density sampled */
+    sq_desc(&q, lo, hi);
+    q.n_rounds = 1; q.n_per_round = 200; q.sbi.flow_train.max_epochs = 3; q.sbi.n_flows = 2;
+    if (PT_OK(t, ppd_seq_train(&m, xo, &q, NULL, NULL, NULL, &err))) {
+        ppd_seq_region g;
+        float lq[300], lm[300], xr[300 * SQ_D];
+        int in[300], n_box = 0, n_eq = 0;
+        PT_CHECK(t, m.n_flows == 2);
+        ppd_rng_seed(&r, 2, 0);
+        if (PT_OK(t, ppd_seq_region_init(&g, &m, xo, 1e-4, 300, 0.25, NULL, NULL, &r, 1, &err))) {
+            PT_OK(t, ppd_sbi_posterior_sample(&m, xo, 300, &r, s1, NULL, NULL, 1, &err));
+            for (i = 0; i < 300; i++) memcpy(xr + i * SQ_D, xo, sizeof xo);
+            PT_OK(t, ppd_seq_region_contains(&g, 300, s1, in, lq, 1, &err));
+            PT_OK(t, ppd_sbi_log_prob(&m, xr, 300, s1, lm, 1, &err));
+            for (i = 0; i < 300; i++) {
+                if (!isfinite(lq[i])) continue;
+                n_box++;
+                n_eq += fabsf(lq[i] - lm[i]) <= 1e-4f * (1.0f + fabsf(lm[i]));
+            }
+            PT_MSG(t, "ensemble of 2: %d of %d rows in the box have log q = the mixture's", n_eq, n_box);
+            PT_CHECK(t, n_box > 250 && n_eq == n_box);
+            ppd_seq_region_destroy(&g);
+        }
+        ppd_sbi_destroy(&m);
+    }
     for (i = 200; i < 400; i++)   /* round 2 stays in the prior box */
         PT_CHECK(t, fabsf(th[i * SQ_D]) <= 5.0f && fabsf(th[i * SQ_D + 1]) <= 5.0f && fabsf(th[i * SQ_D + 2]) <= 5.0f);
     sq_desc(&q, lo, hi); q.n_per_round = 200; q.n_rounds = -1;
@@ -243,6 +268,17 @@ static void test_seq_bad_and_determinism(pt *t) {
     q.prior = sq_prior; q.prior_log_prob = NULL; q.sampler = PPD_SEQ_BOX;
     PT_EQ_STATUS(t, ppd_seq_train(&m, xo, &q, NULL, NULL, NULL, &err), PPD_ERR_INVALID_ARG);
     PT_EQ_STATUS(t, ppd_seq_train(NULL, xo, &q, NULL, NULL, NULL, &err), PPD_ERR_INVALID_ARG);
+    sq_desc(&q, lo, hi); q.n_per_round = 200; q.sbi.checkpoint = "seq.ckpt";
+    PT_EQ_STATUS(t, ppd_seq_train(&m, xo, &q, NULL, NULL, NULL, &err), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, strstr(err.msg, "checkpoint") != NULL);
+    q.sbi.checkpoint = NULL; q.n_per_round = 2000000000L; q.n_rounds = 30;   /* 5.8e10 rows: no overflow, refused */
+    PT_EQ_STATUS(t, ppd_seq_train(&m, xo, &q, NULL, NULL, NULL, &err), PPD_ERR_INVALID_ARG);
+    PT_CHECK(t, strstr(err.msg, "do not fit") != NULL);
+    q.n_per_round = 200; q.n_rounds = 2;
+    for (i = 0; i < 200 * SQ_D; i++) { th[i] = 0.1f; x[i] = 0.2f; }
+    x[7] = INFINITY; q.init_theta = th; q.init_x = x;
+    PT_EQ_STATUS(t, ppd_seq_train(&m, xo, &q, NULL, NULL, NULL, &err), PPD_ERR_NOT_FINITE);
+    PT_CHECK(t, strstr(err.msg, "init_x[7]") != NULL);
     PT_EQ_STATUS(t, ppd_seq_region_init(NULL, NULL, xo, 1e-4, 0, 0.25, NULL, NULL, &r, 1, &err), PPD_ERR_INVALID_ARG);
 }
 
