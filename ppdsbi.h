@@ -15955,6 +15955,13 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     memset(&rp, 0, sizeof rp);
     memset(&ck, 0, sizeof ck);
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
+    /* the flow options are checked before the encoder's minutes are spent */
+    if (sd.n_flows < 0 || ppd__sbi_n_flows(&sd) > PPD_SBI_MAX_FLOWS)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d, want 0 (the default, %d) .. %d",
+                           sd.n_flows, PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
+    if (sd.flow_kind < 0 || sd.flow_kind > PPD_SBI_FLOW_NSF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
+                           sd.flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
     if (sd.embed.kind != PPD_EMB_NONE) s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);

@@ -915,6 +915,17 @@ static void test_ens_train(pt *t) {
         sd.embed.kind = PPD_EMB_MLP;
         PT_EQ_STATUS(t, ppd_sbi_train(&b, &ds, &sd, NULL, &err), PPD_ERR_INVALID_ARG);
         if (!PT_CHECK(t, strstr(err.msg, "embedding") != NULL)) PT_MSG(t, "%s", err.msg);
+        {   /* a bad ensemble size or flow kind is refused before the encoder trains */
+            ppd_sbi_report rp;
+            memset(&sd, 0, sizeof sd);
+            sd.seed = 5; sd.n_flows = PPD_SBI_MAX_FLOWS + 1; sd.enc_train.epochs = 2;
+            memset(&rp, 0, sizeof rp); rp.enc_epochs = -7;
+            PT_EQ_STATUS(t, ppd_sbi_train(&b, &ds, &sd, &rp, &err), PPD_ERR_INVALID_ARG);
+            PT_CHECK(t, strstr(err.msg, "n_flows") != NULL && rp.enc_epochs == -7);
+            sd.n_flows = 1; sd.flow_kind = 3;
+            PT_EQ_STATUS(t, ppd_sbi_train(&b, &ds, &sd, &rp, &err), PPD_ERR_INVALID_ARG);
+            PT_CHECK(t, strstr(err.msg, "flow_kind") != NULL && rp.enc_epochs == -7);
+        }
     }
     snprintf(cmd, sizeof cmd, "./build/ppdsbi train --data %s --out %s/m.ppd --ensemble 65 >/dev/null 2>&1", dir, dir);
     PT_CHECK(t, run(cmd) == 1);

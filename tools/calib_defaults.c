@@ -161,6 +161,11 @@ int main(int argc, char **argv) {
     if (ppd_sbi_split(&m0, &ds, &base, &rows, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
     if (enc_path && stat(enc_path, &stt) == 0) {
         if (ppd_enc_load(&m0.enc, enc_path, NULL, &e) != PPD_OK) { fprintf(stderr, "calib_defaults: %s\n", e.msg); return 1; }
+        if (m0.enc.d.n_in != ds.l || m0.enc.d.n_latent != m0.c) {
+            fprintf(stderr, "calib_defaults: %s: an encoder of %d bins and %d outputs, the data need %d and %d\n", enc_path,
+                    m0.enc.d.n_in, m0.enc.d.n_latent, ds.l, m0.c);
+            return 1;
+        }
         m0.has_encoder = 1;
         fprintf(stderr, "calib_defaults: encoder from %s\n", enc_path);
     } else {
