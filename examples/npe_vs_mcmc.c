@@ -38,10 +38,13 @@
    --refit N (with --indep): after N kept steps, a flow fitted to the chain
    so far becomes the proposal and those steps count as burn-in; the
    proposal stays fixed from then on.
+   --flow maf|nsf, --ensemble K: the NPE's flow kind and ensemble size
+   (default: the library's, for TSNPE ppd_seq_train's); the README's tables
+   were measured with --flow maf --ensemble 1.
    Usage: build/npe_vs_mcmc [--quick] [--budgets N1,N2,..] [--spectra K]
      [--first K0] [--walkers W] [--burn B] [--chunk C] [--max-steps S]
      [--threads T] [--sigma s] [--dir DIR] [--train-only] [--extend]
-     [--sequential R] [--seq-budget N] [--indep P] [--refit N]
+     [--sequential R] [--seq-budget N] [--indep P] [--refit N] [--flow maf|nsf] [--ensemble K]
    (defaults 3000, 10 spectra from the first, W 24, B 1000, C 1000, S 12000,
    T 1, sigma 0.01; --quick: budget 300, 2 spectra, tiny chains, a smoke run). */
 #define PPDSBI_IMPLEMENTATION
@@ -291,7 +294,7 @@ int main(int argc, char **argv) {
     ppd_sim_work *works;
     ppd_spec_post *sps;
     void **users;
-    int n_done = 0, n_conv = 0, ntest = 4000, n_seen = 0;
+    int n_done = 0, n_conv = 0, ntest = 4000, n_seen = 0, flow_kind = 0, n_flows = 0;
     FILE *md_out = NULL;
     for (a = 1; a < argc; a++) {
         const char *o = argv[a], *v = a + 1 < argc ? argv[a + 1] : NULL;
@@ -316,7 +319,9 @@ int main(int argc, char **argv) {
         else if (!strcmp(o, "--seq-budget")) seq_budget = atol(v);
         else if (!strcmp(o, "--indep")) p_indep = atof(v);
         else if (!strcmp(o, "--refit")) refit = atol(v);
-        else { fprintf(stderr, "npe_vs_mcmc: unknown option %s\n", o); return 1; }
+        else if (!strcmp(o, "--flow") && (!strcmp(v, "maf") || !strcmp(v, "nsf"))) flow_kind = !strcmp(v, "maf") ? PPD_SBI_FLOW_MAF : PPD_SBI_FLOW_NSF;
+        else if (!strcmp(o, "--ensemble") && atoi(v) >= 1 && atoi(v) <= PPD_SBI_MAX_FLOWS) n_flows = atoi(v);
+        else { fprintf(stderr, "npe_vs_mcmc: unknown option or bad value: %s %s\n", o, v); return 1; }
     }
     if (quick) {
         if (!nb) budgets[nb++] = 300;
@@ -387,6 +392,7 @@ int main(int argc, char **argv) {
         sd.enc.filters[0] = 16; sd.enc.filters[1] = 32; sd.enc.filters[2] = 64;
         sd.enc_train.epochs = quick ? 2 : 25;
         sd.flow_train.patience = 5;
+        sd.flow_kind = flow_kind; sd.n_flows = n_flows;
         for (j = 0; j < D; j++) { lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; }
         sd.lo = lo; sd.hi = hi;
         if (ppd_sbi_train(&post[ib], &ds, &sd, &rep, &err)) { fprintf(stderr, "train: %s\n", err.msg); return 1; }
@@ -457,6 +463,7 @@ int main(int argc, char **argv) {
                 q.sbi.enc.filters[0] = 16; q.sbi.enc.filters[1] = 32; q.sbi.enc.filters[2] = 64;
                 q.sbi.enc_train.epochs = quick ? 2 : 25;
                 q.sbi.flow_train.patience = 5;
+                q.sbi.flow_kind = flow_kind; q.sbi.n_flows = n_flows;
                 for (j = 0; j < D; j++) { lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; }
                 q.sbi.lo = lo; q.sbi.hi = hi;
                 q.sim = noisy_sim_fn; q.sim_user_per_thread = nusers; q.d = D; q.l = BINS;

@@ -97,6 +97,7 @@ static ppd_status sq_sim(void *user, const double *th, int d, float *x, int l, p
 static void sq_desc(ppd_seq_desc *q, task_t *t, const double *lo, const double *hi, long n, int rounds) {
     memset(q, 0, sizeof *q);
     q->sbi.no_encoder = 1; q->sbi.seed = 1; q->sbi.test_frac = -1.0f;
+    q->sbi.flow_kind = PPD_SBI_FLOW_MAF; q->sbi.n_flows = 1;   /* one MAF, as the non-sequential rows */
     if (t->hi > t->lo) { q->sbi.lo = lo; q->sbi.hi = hi; }
     q->sim = sq_sim; q->sim_user = t; q->prior = sq_prior; q->prior_user = t; q->prior_log_prob = sq_prior_lp; q->prior_lp_user = t;
     q->d = t->d; q->l = t->l; q->n_rounds = rounds; q->n_per_round = n / rounds; q->seed = 7;
