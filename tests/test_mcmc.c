@@ -99,32 +99,40 @@ static void test_autocorr_ar1(pt *t) {
     free(x);
 }
 
+/* the 9-D target of both Gaussian tests: Sigma_ij = s_i s_j 0.7^|i-j| with
+   scales 0.3 .. 3, mean i - 4; precision by Gauss-Jordan */
+static void gauss9_target(gauss_t *gp, double S[81]) {
+    enum { D = 9 };
+    double A[81];
+    int i, j, k;
+    gp->d = D;
+    for (i = 0; i < D; i++) {
+        double si = 0.3 * pow(10.0, i / 8.0);
+        gp->mu[i] = i - 4.0;
+        for (j = 0; j < D; j++) S[i * D + j] = si * 0.3 * pow(10.0, j / 8.0) * pow(0.7, abs(i - j));
+    }
+    memcpy(A, S, sizeof A);
+    for (i = 0; i < D * D; i++) gp->P[i] = (i / D == i % D);
+    for (i = 0; i < D; i++) {
+        double piv = A[i * D + i];
+        for (j = 0; j < D; j++) { A[i * D + j] /= piv; gp->P[i * D + j] /= piv; }
+        for (k = 0; k < D; k++) if (k != i) {
+            double f = A[k * D + i];
+            for (j = 0; j < D; j++) { A[k * D + j] -= f * A[i * D + j]; gp->P[k * D + j] -= f * gp->P[i * D + j]; }
+        }
+    }
+}
+
 static void test_gauss9_closed_form(pt *t) {
     enum { D = 9, W = 36 };
     gauss_t g;
-    double S[81], A[81], init[W * D], *fv;
-    int i, j, k, bad_mean = 0, bad_cov = 0;
+    double S[81], init[W * D], *fv;
+    int i, j, bad_mean = 0, bad_cov = 0;
     ppd_mcmc_desc md;
     ppd_mcmc ch;
     ppd_err e;
     size_t n, r;
-    /* Sigma_ij = s_i s_j 0.7^|i-j| with scales 0.3 .. 3; precision by Gauss-Jordan */
-    g.d = D;
-    for (i = 0; i < D; i++) {
-        double si = 0.3 * pow(10.0, i / 8.0);
-        g.mu[i] = i - 4.0;
-        for (j = 0; j < D; j++) S[i * D + j] = si * 0.3 * pow(10.0, j / 8.0) * pow(0.7, abs(i - j));
-    }
-    memcpy(A, S, sizeof A);
-    for (i = 0; i < D * D; i++) g.P[i] = (i / D == i % D);
-    for (i = 0; i < D; i++) {
-        double piv = A[i * D + i];
-        for (j = 0; j < D; j++) { A[i * D + j] /= piv; g.P[i * D + j] /= piv; }
-        for (k = 0; k < D; k++) if (k != i) {
-            double f = A[k * D + i];
-            for (j = 0; j < D; j++) { A[k * D + j] -= f * A[i * D + j]; g.P[k * D + j] -= f * g.P[i * D + j]; }
-        }
-    }
+    gauss9_target(&g, S);
     ball(init, W, D, 0.0, 1.0, 3);
     memset(&md, 0, sizeof md);
     md.d = D; md.n_walkers = W; md.n_steps = pt_quick ? 6000 : 12000; md.n_burn = 2000; md.thin = 4;
@@ -186,29 +194,15 @@ static void test_indep_gauss9(pt *t) {
     enum { D = 9, W = 36 };
     gauss_t g;
     gq_t q;
-    double S[81], A[81], init[W * D];
+    double S[81], init[W * D];
     int i, j, k, bad_mean = 0, bad_cov = 0;
     long plain_tau;
     ppd_mcmc_desc md;
     ppd_mcmc ch;
     ppd_err e;
     size_t n, r;
-    g.d = D; q.d = D;
-    for (i = 0; i < D; i++) {
-        double si = 0.3 * pow(10.0, i / 8.0);
-        g.mu[i] = i - 4.0;
-        for (j = 0; j < D; j++) S[i * D + j] = si * 0.3 * pow(10.0, j / 8.0) * pow(0.7, abs(i - j));
-    }
-    memcpy(A, S, sizeof A);
-    for (i = 0; i < D * D; i++) g.P[i] = (i / D == i % D);
-    for (i = 0; i < D; i++) {
-        double piv = A[i * D + i];
-        for (j = 0; j < D; j++) { A[i * D + j] /= piv; g.P[i * D + j] /= piv; }
-        for (k = 0; k < D; k++) if (k != i) {
-            double f = A[k * D + i];
-            for (j = 0; j < D; j++) { A[k * D + j] -= f * A[i * D + j]; g.P[k * D + j] -= f * g.P[i * D + j]; }
-        }
-    }
+    q.d = D;
+    gauss9_target(&g, S);
     /* q's covariance 1.5^2 S, its Cholesky factor */
     memset(q.L, 0, sizeof q.L);
     q.ldet = 0.0;
