@@ -107,6 +107,7 @@ static void sq_desc(ppd_seq_desc *q, const double *lo, const double *hi) {
     q->sbi.no_encoder = 1; q->sbi.seed = 3; q->sbi.lo = lo; q->sbi.hi = hi; q->sbi.test_frac = -1.0f;
     q->sim = sq_sim; q->prior = sq_prior; q->prior_log_prob = sq_prior_lp;
     q->d = SQ_D; q->l = SQ_D; q->seed = 11; q->n_samples = 4000;
+    if (pt_quick) q->sbi.n_flows = 1;   /* C++ / sanitizer runs: one MAF, the ensemble is tested at full speed */
 }
 
 /* exact samples of N(mu, S) */
