@@ -152,6 +152,9 @@ typedef struct ppd_py_train_opts {
     int filters[3];
     double test_frac, lr;
     const char *embed;   /* NULL / "": none; else an embedding spec (ppd_emb_parse), as train --embed */
+    int flow_kind;       /* ppd_sbi_desc.flow_kind: 0 default, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF (train --flow) */
+    int n_flows;         /* ensemble size, 0 default (train --ensemble) */
+    int bins;            /* spline bins, 0 default (train --bins) */
 } ppd_py_train_opts;
 
 /* Train on (n x d) theta and (n x l) x. lo/hi (d) prior box or NULL; names/units
@@ -189,6 +192,9 @@ PPD_API ppd_status ppd_py_train(const float *theta, const float *x, int n, int d
     sd.flow_train.batch = o->batch;
     sd.flow.n_hidden = o->hidden;
     sd.flow.n_transforms = o->transforms;
+    sd.flow_kind = o->flow_kind;
+    sd.n_flows = o->n_flows;
+    sd.flow.n_bins = o->bins;
     sd.flow_train.lr = (float)o->lr;
     sd.flow_train.patience = o->patience;
     if (o->no_truncate) sd.truncate = -1;

@@ -91,7 +91,8 @@ class _TrainOpts(C.Structure):
                 ("epochs_encoder", C.c_int), ("max_epochs_flow", C.c_int), ("batch", C.c_int),
                 ("hidden", C.c_int), ("transforms", C.c_int), ("patience", C.c_int),
                 ("no_truncate", C.c_int), ("filters", C.c_int * 3), ("test_frac", C.c_double),
-                ("lr", C.c_double), ("embed", C.c_char_p)]
+                ("lr", C.c_double), ("embed", C.c_char_p), ("flow_kind", C.c_int), ("n_flows", C.c_int),
+                ("bins", C.c_int)]
 
 
 def _sig(name, res, args):
@@ -288,9 +289,13 @@ def _strings(seq, d, name):
 
 def train(theta, x, meta=None, seed=0, threads=1, filters=None, epochs_encoder=0, max_epochs_flow=0,
           batch=0, hidden=0, transforms=0, lr=0.0, patience=0, test_frac=0.0, no_encoder=False,
-          no_truncate=False, lo=None, hi=None, names=None, units=None, vgrid=None, progress=None, embed=None):
+          no_truncate=False, lo=None, hi=None, names=None, units=None, vgrid=None, progress=None, embed=None,
+          flow=None, ensemble=0, bins=0):
     """Train the encoder and the flow on (theta (n, d), x (n, l)), as ``ppdsbi
-    train``. Zero options mean the library's defaults. embed: an embedding-net
+    train``. Zero options mean the library's defaults. flow: "nsf" (spline
+    flows, the default) or "maf" (the paper's affine MAF), as ``train --flow``;
+    ensemble: the number of flows mixed (0: the default, 3), as ``--ensemble``;
+    bins: spline bins (0: 10), as ``--bins``. embed: an embedding-net
     spec as ``train --embed`` ("mlp:64,64", "cnn:8,16", optionally ":OUT"),
     trained with the flow instead of the encoder. meta: the dict from
     simulate() (or a meta.json text): its names, units, prior box and velocity
@@ -337,6 +342,10 @@ def train(theta, x, meta=None, seed=0, threads=1, filters=None, epochs_encoder=0
     o.hidden, o.transforms, o.patience = int(hidden), int(transforms), int(patience)
     o.no_truncate, o.test_frac, o.lr = 1 if no_truncate else 0, float(test_frac), float(lr)
     o.embed = embed.encode() if embed else None
+    if flow not in (None, "maf", "nsf"):
+        raise ValueError("train: flow wants 'maf' or 'nsf', not %r" % (flow,))
+    o.flow_kind = 0 if flow is None else (1 if flow == "maf" else 2)
+    o.n_flows, o.bins = int(ensemble), int(bins)
     if filters is not None:
         f = [int(v) for v in filters]
         if len(f) != 3 or min(f) < 1:

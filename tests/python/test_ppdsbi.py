@@ -108,6 +108,30 @@ class TestAgainstCLI(Fixture):
             ppdsbi.train(self.theta, self.x, meta=self.meta, embed="mlp:0")
         self.assertIn("width 0", str(c.exception))
 
+    def test_train_flow_options_same_as_cli(self):
+        out_cli = os.path.join(self.tmp, "maf_cli.ppd")
+        run("train", "--data", self.sims, "--out", out_cli, "--flow", "maf", "--ensemble", "2", "--max-epochs-flow", "2",
+            "--seed", "5", "--hidden", "16", "--no-encoder")
+        m = ppdsbi.train(self.theta, self.x, meta=self.meta, flow="maf", ensemble=2, max_epochs_flow=2, seed=5, hidden=16,
+                         no_encoder=True)
+        out = os.path.join(self.tmp, "maf_py.ppd")
+        m.save(out)
+        with open(out, "rb") as a, open(out_cli, "rb") as b:
+            self.assertEqual(a.read(), b.read())
+        m.close()
+        # a different kind gives a different file
+        m = ppdsbi.train(self.theta, self.x, meta=self.meta, flow="nsf", ensemble=2, bins=4, max_epochs_flow=2, seed=5,
+                         hidden=16, no_encoder=True)
+        m.save(out)
+        with open(out, "rb") as a, open(out_cli, "rb") as b:
+            self.assertNotEqual(a.read(), b.read())
+        m.close()
+        with self.assertRaises(ValueError):
+            ppdsbi.train(self.theta, self.x, meta=self.meta, flow="spline")
+        with self.assertRaises(ppdsbi.Error) as c:
+            ppdsbi.train(self.theta, self.x, meta=self.meta, ensemble=65, no_encoder=True)
+        self.assertIn("n_flows", str(c.exception))
+
     def test_posterior_bitwise(self):
         spec = os.path.join(self.tmp, "spec.npy")
         np.save(spec, self.x[:2])
