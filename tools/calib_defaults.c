@@ -12,7 +12,8 @@
    test set (fresh simulations). OPTION is a comma list of
    K=<flows> rows=<flow_rows 0|1> noise=<ctx_noise> pat=<patience>
    hid=<n_hidden> nt=<n_transforms> layers=<n_layers> lr=<lr> batch=<batch>
-   raw=1 (flow on raw theta) nsf=<1 spline flow | 0 MAF> probit=1 (an
+   raw=1 (flow on raw theta) nsf=<1 spline flow | 0 MAF> bins=<NSF spline
+   bins, 2..64> probit=1 (an
    experiment outside the library: theta mapped by Phi^-1 of its box
    position, the flow trained on that unbounded; ranks and marginal
    coverage are invariant under the map, HPD and TARP are computed in the
@@ -104,6 +105,7 @@ static int parse_option(const char *opt, ppd_sbi_desc *sd) {
         else if (!strcmp(tok, "batch")) sd->flow_train.batch = (int)v;
         else if (!strcmp(tok, "raw")) sd->prior_transform = v != 0.0 ? -1 : 0;
         else if (!strcmp(tok, "probit")) g_probit = v != 0.0;
+        else if (!strcmp(tok, "bins")) sd->flow.n_bins = (int)v;
         else if (!strcmp(tok, "nsf")) sd->flow_kind = v != 0.0 ? PPD_SBI_FLOW_NSF : PPD_SBI_FLOW_MAF;
         else return 1;
     }
