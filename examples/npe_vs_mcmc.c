@@ -41,10 +41,19 @@
    --flow maf|nsf, --ensemble K: the NPE's flow kind and ensemble size
    (default: the library's, for TSNPE ppd_seq_train's); the README's tables
    were measured with --flow maf --ensemble 1.
+   --embed SPEC: the NPE's flow sees x through an embedding net trained
+   jointly with it (ppd_sbi_desc.embed, no encoder; SPEC as `ppdsbi train
+   --embed`: "cnn:8,16", "mlp:256,128:18"; one flow, so --ensemble 1 or
+   unset) instead of the encoder's 9 point estimates.
+   Cached models are named after these options: npe_N_FLOW_kK[_emb-SPEC].ppd
+   (FLOW maf|nsf|def, K the ensemble size or def; in SPEC ':' -> '-' and
+   ',' -> '.'), TSNPE tsnpe_K_N_rR_FLOW_kK.ppd (TSNPE keeps the encoder), so variants share DIR (the
+   training set and the chains) without colliding.
    Usage: build/npe_vs_mcmc [--quick] [--budgets N1,N2,..] [--spectra K]
      [--first K0] [--walkers W] [--burn B] [--chunk C] [--max-steps S]
      [--threads T] [--sigma s] [--dir DIR] [--train-only] [--extend]
      [--sequential R] [--seq-budget N] [--indep P] [--refit N] [--flow maf|nsf] [--ensemble K]
+     [--embed SPEC]
    (defaults 3000, 10 spectra from the first, W 24, B 1000, C 1000, S 12000,
    T 1, sigma 0.01; --quick: budget 300, 2 spectra, tiny chains, a smoke run). */
 #define PPDSBI_IMPLEMENTATION
@@ -281,8 +290,9 @@ int main(int argc, char **argv) {
     noisy_sim *nsims = NULL;
     void **nusers = NULL;
     float *smp_seq = NULL;
-    const char *dir = NULL;
-    char path[1024];
+    const char *dir = NULL, *embed = NULL;
+    char path[1024], tag[160];
+    ppd_emb_desc emb_d;
     float *theta = NULL, *x = NULL, *th_t, *x_t, *smp, *ref, *xs, *lq;
     ppd_model m;
     ppd_model_desc md;
@@ -294,8 +304,9 @@ int main(int argc, char **argv) {
     ppd_sim_work *works;
     ppd_spec_post *sps;
     void **users;
-    int n_done = 0, n_conv = 0, ntest = 4000, n_seen = 0, flow_kind = 0, n_flows = 0;
+    int tag_fl = 0, n_done = 0, n_conv = 0, ntest = 4000, n_seen = 0, flow_kind = 0, n_flows = 0;
     FILE *md_out = NULL;
+    memset(&emb_d, 0, sizeof emb_d);
     for (a = 1; a < argc; a++) {
         const char *o = argv[a], *v = a + 1 < argc ? argv[a + 1] : NULL;
         if (!strcmp(o, "--quick")) { quick = 1; continue; }
@@ -321,6 +332,11 @@ int main(int argc, char **argv) {
         else if (!strcmp(o, "--refit")) refit = atol(v);
         else if (!strcmp(o, "--flow") && (!strcmp(v, "maf") || !strcmp(v, "nsf"))) flow_kind = !strcmp(v, "maf") ? PPD_SBI_FLOW_MAF : PPD_SBI_FLOW_NSF;
         else if (!strcmp(o, "--ensemble") && atoi(v) >= 1 && atoi(v) <= PPD_SBI_MAX_FLOWS) n_flows = atoi(v);
+        else if (!strcmp(o, "--embed")) {
+            if (ppd_emb_parse(v, &emb_d, &err) != PPD_OK) { fprintf(stderr, "npe_vs_mcmc: --embed %s: %s\n", v, err.msg); return 1; }
+            if (strlen(v) > 100) { fprintf(stderr, "npe_vs_mcmc: --embed %s: spec too long\n", v); return 1; }
+            embed = v;
+        }
         else { fprintf(stderr, "npe_vs_mcmc: unknown option or bad value: %s %s\n", o, v); return 1; }
     }
     if (quick) {
@@ -328,6 +344,19 @@ int main(int argc, char **argv) {
         nspec = 2; burn = 40; chunk = 40; max_steps = 80; walkers = 18;
     }
     if (!nb) budgets[nb++] = 3000;
+    if (embed && n_flows > 1) { fprintf(stderr, "npe_vs_mcmc: --embed trains one flow (--ensemble 1 or unset)\n"); return 1; }
+    {   /* the cache name's options tag */
+        int t = snprintf(tag, sizeof tag, "_%s_k", flow_kind == PPD_SBI_FLOW_MAF ? "maf" : flow_kind == PPD_SBI_FLOW_NSF ? "nsf" : "def");
+        if (n_flows) t += snprintf(tag + t, sizeof tag - (size_t)t, "%d", n_flows);
+        else t += snprintf(tag + t, sizeof tag - (size_t)t, "def");
+        tag_fl = t;
+        if (embed) {
+            const char *c;
+            t += snprintf(tag + t, sizeof tag - (size_t)t, "_emb-");
+            for (c = embed; *c && t < (int)sizeof tag - 1; c++) tag[t++] = *c == ':' ? '-' : *c == ',' ? '.' : *c;
+            tag[t] = 0;
+        }
+    }
     for (ib = 0; ib < nb; ib++) {
         if (budgets[ib] < 100) { fprintf(stderr, "npe_vs_mcmc: budget %ld < 100\n", budgets[ib]); return 1; }
         if (budgets[ib] > nmax) nmax = budgets[ib];
@@ -369,7 +398,7 @@ int main(int argc, char **argv) {
         ppd_dataset ds;
         double lo[D], hi[D], t0 = now_s();
         if (dir) {
-            snprintf(path, sizeof path, "%s/npe_%ld.ppd", dir, budgets[ib]);
+            snprintf(path, sizeof path, "%s/npe_%ld%s.ppd", dir, budgets[ib], tag);
             if (file_exists(path)) {
                 if (ppd_sbi_load(&post[ib], path, NULL, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
                 fprintf(stderr, "loaded %s\n", path);
@@ -393,13 +422,14 @@ int main(int argc, char **argv) {
         sd.enc_train.epochs = quick ? 2 : 25;
         sd.flow_train.patience = 5;
         sd.flow_kind = flow_kind; sd.n_flows = n_flows;
+        if (embed) { sd.embed = emb_d; sd.no_encoder = 1; }
         for (j = 0; j < D; j++) { lo[j] = ppd_param(j)->lo; hi[j] = ppd_param(j)->hi; }
         sd.lo = lo; sd.hi = hi;
         if (ppd_sbi_train(&post[ib], &ds, &sd, &rep, &err)) { fprintf(stderr, "train: %s\n", err.msg); return 1; }
-        fprintf(stderr, "trained N=%ld: encoder %d epochs, flow %d epochs, val log q %.3f (%.0f CPU-s)\n", budgets[ib],
-                rep.enc_epochs, rep.flow_epochs, rep.flow_best_val, now_s() - t0);
+        fprintf(stderr, "trained N=%ld (%s): encoder %d epochs, flow %d epochs, val log q %.3f (%.0f CPU-s)\n", budgets[ib],
+                tag + 1, rep.enc_epochs, rep.flow_epochs, rep.flow_best_val, now_s() - t0);
         if (dir) {
-            snprintf(path, sizeof path, "%s/npe_%ld.ppd", dir, budgets[ib]);
+            snprintf(path, sizeof path, "%s/npe_%ld%s.ppd", dir, budgets[ib], tag);
             if (ppd_sbi_save(&post[ib], path, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
         }
     }
@@ -450,7 +480,7 @@ int main(int argc, char **argv) {
             ppd_sbi_model sq_m;
             ppd_rng r2;
             double t0 = now_s();
-            snprintf(path, sizeof path, "%s/tsnpe_%d_%ld_r%d.ppd", dir ? dir : ".", spec_no, seq_budget, rounds);
+            snprintf(path, sizeof path, "%s/tsnpe_%d_%ld_r%d%.*s.ppd", dir ? dir : ".", spec_no, seq_budget, rounds, tag_fl, tag);
             if (dir && file_exists(path)) {
                 if (ppd_sbi_load(&sq_m, path, NULL, &err)) { fprintf(stderr, "%s: %s\n", path, err.msg); return 1; }
                 fprintf(stderr, "spectrum %d: loaded %s\n", spec_no, path);
@@ -608,8 +638,8 @@ int main(int argc, char **argv) {
         printf(" | %.3f | %.1f | %.2f |\n", c2_seq, ratio, frac_in);
         fflush(stdout);
         if (md_out) {
-            fprintf(md_out, "spec %d snr %.0f steps %ld used %ld walkers %d tau_max %.1f n/tau %.1f acc %.3f conv %d "
-                    "chi2dof %.4f %.4f %.4f %.4f zmax %.2f fdiff %.2g ratio %.2f in90 %.3f", spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
+            fprintf(md_out, "model %s spec %d snr %.0f steps %ld used %ld walkers %d tau_max %.1f n/tau %.1f acc %.3f conv %d "
+                    "chi2dof %.4f %.4f %.4f %.4f zmax %.2f fdiff %.2g ratio %.2f in90 %.3f", tag + 1, spec_no, snr, ci.n_all, ci.n, walkers, ci.tau_max,
                     ci.n / ci.tau_max, ci.acc,
                     ci.converged, chi2_true / BINS, chi2_best / BINS, chi2_npe[0] / BINS, chi2_npe[1] / BINS, zmax,
                     dmax / sigma, ratio, frac_in);
