@@ -22,7 +22,7 @@
         mismatch: chi^2/dof at the true theta, at the best chain sample and at
         NPE samples; NPE/MCMC std per parameter; the fraction of chain rows
         inside the NPE's 90% highest-density region (by NPE log q).
-   With --dir DIR the training set, models (npe_N.ppd) and chains
+   With --dir DIR the training set, models (npe_N_TAG.ppd, below) and chains
    (chain_K.npy) are kept there and reused, so budgets and spectra can be run
    by separate processes and the table redone cheaply; --extend continues a
    cached chain that is short of n >= 50 tau up to --max-steps.
