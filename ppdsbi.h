@@ -9960,6 +9960,10 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (hdr.tag != PPD__GEMM_HDR_TAG) { memset(&hdr, 0, sizeof hdr); hdr.tag = PPD__GEMM_HDR_TAG; }
         slot = ppd__gemm_slot_of(&hdr, trans_a, trans_b, M, N, K, n_threads, (int)kn.id);
         team = ppd__team_size(&slot->team, team);
+        /* one thread over row pieces would pack all of B once per piece
+           (a 512 x 73 x 5376 product ran at 0.8x its serial speed); its
+           panel size does not depend on the rows, so it runs whole */
+        if (team == 1 && !split_n) { chunks = 1; step = total; }
         ws += PPD__GEMM_HDR_FLOATS;
     } else ws = own;
     t0 = ppd__team_clock();
