@@ -15442,6 +15442,17 @@ static int ppd__sbi_n_flows(const ppd_sbi_desc *sd) {
     return sd->embed.kind != PPD_EMB_NONE ? 1 : PPD_SBI_DEFAULT_FLOWS;
 }
 
+/* The desc's flow family and ensemble size are valid. */
+static ppd_status ppd__sbi_check_flows(const ppd_sbi_desc *sd, ppd_err *err) {
+    if (sd->n_flows < 0 || ppd__sbi_n_flows(sd) > PPD_SBI_MAX_FLOWS)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d, want 0 (the default, %d) .. %d",
+                           sd->n_flows, PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
+    if (sd->flow_kind < 0 || sd->flow_kind > PPD_SBI_FLOW_NSF)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
+                           sd->flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
+    return PPD_OK;
+}
+
 /* One checkpoint: u32 stage (0 encoder training, 1 flow training), u32
    encoder flag, u32 ensemble size K (blob version 2, written for K > 1;
    version 1 has no K field and means K = 1), then the encoder trainer, or
@@ -15764,9 +15775,7 @@ static ppd_status ppd__sbi_flow_create(ppd_sbi_model *m, const ppd_sbi_rows *tr,
     ppd_status s;
     fd.d = m->d; fd.c = m->c;
     if (fd.n_transforms == 0) fd.n_transforms = PPD_SBI_DEFAULT_TRANSFORMS;
-    if (sd->flow_kind < 0 || sd->flow_kind > PPD_SBI_FLOW_NSF)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
-                           sd->flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
+    PPD__TRY(ppd__sbi_check_flows(sd, err));
     if (fd.kind == PPD_FLOW_MAF)
         fd.kind = sd->flow_kind == PPD_SBI_FLOW_MAF ? PPD_FLOW_MAF : sd->flow_kind == PPD_SBI_FLOW_NSF ? PPD_FLOW_NSF : PPD_SBI_DEFAULT_FLOW_KIND;
     if (fd.seed == 0) fd.seed = sd->seed ^ 0x464c4f57ull;
@@ -15812,9 +15821,7 @@ static ppd_status ppd__sbi_train_flow(ppd_sbi_model *m, const ppd_sbi_rows *tr, 
     ppd_status *st = NULL, s;
     ppd_err *ek = NULL;
     int nf, k, K = ppd__sbi_n_flows(sd), T = sd->n_threads > 0 ? sd->n_threads : 1, made = 0, all_done, stop = 0;
-    if (sd->n_flows < 0 || K > PPD_SBI_MAX_FLOWS)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d, want 0 (the default, %d) .. %d",
-                           sd->n_flows, PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
+    PPD__TRY(ppd__sbi_check_flows(sd, err));
     PPD__TRY(ppd__sbi_flow_create(m, tr, sd, 0, &m->flow, err));
     if (K > 1 && !(m->ens = (ppd_flow *)ppd_calloc(&m->allocator, (size_t)K - 1, sizeof(ppd_flow))))
         return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "sbi_train: %d flows", K);
@@ -15960,12 +15967,7 @@ PPD_API ppd_status ppd_sbi_train(ppd_sbi_model *m, const ppd_dataset *ds, const 
     memset(&ck, 0, sizeof ck);
     if (!m) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: model is NULL");
     /* the flow options are checked before the encoder's minutes are spent */
-    if (sd.n_flows < 0 || ppd__sbi_n_flows(&sd) > PPD_SBI_MAX_FLOWS)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: n_flows = %d, want 0 (the default, %d) .. %d",
-                           sd.n_flows, PPD_SBI_DEFAULT_FLOWS, PPD_SBI_MAX_FLOWS);
-    if (sd.flow_kind < 0 || sd.flow_kind > PPD_SBI_FLOW_NSF)
-        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "sbi_train: flow_kind = %d, want 0 (default), %d (maf) or %d (nsf)",
-                           sd.flow_kind, PPD_SBI_FLOW_MAF, PPD_SBI_FLOW_NSF);
+    PPD__TRY(ppd__sbi_check_flows(&sd, err));
     s = ppd_sbi_split(m, ds, &sd, &tr, &rp, err);
     if (s != PPD_OK) { if (rep) *rep = rp; return s; }
     if (sd.embed.kind != PPD_EMB_NONE) s = ppd__sbi_train_embed(m, &tr, &sd, &rp, err);
