@@ -15,7 +15,8 @@
    raw=1 (flow on raw theta) nsf=<1 spline flow | 0 MAF> bins=<NSF spline
    bins, 2..64> probit=1 (an
    experiment outside the library: theta mapped by Phi^-1 of its box
-   position, the flow trained on that unbounded; ranks and marginal
+   position, the flow trained on that unbounded; cdf=1 the same with
+   Phi^-1 of the built-in prior's CDF instead of the box position; ranks and marginal
    coverage are invariant under the map, HPD and TARP are computed in the
    mapped space); unset keys keep the library defaults. One tab-separated line per option:
    option, flow training wall s and CPU s, marginal 68% / 95% coverage
@@ -73,10 +74,42 @@ static double norm_ppf(double p) {
     u = e * sqrt(2 * 3.14159265358979323846) * exp(x * x / 2);
     return x - u / (1 + x * u / 2);
 }
+/* experiment cdf=1: theta -> Phi^-1(F(theta)) with F the built-in prior's
+   CDF, tabulated (trapezoid on CDF_N intervals of ppd__prior_logpdf). */
+#define CDF_N 20000
+static double g_cdf[PPD_NPARAM][CDF_N + 1];
+static void cdf_build(const double *lo, const double *hi) {
+    int j, k;
+    for (j = 0; j < PPD_NPARAM; j++) {
+        double h = (hi[j] - lo[j]) / CDF_N, prev = exp(ppd__prior_logpdf(j, lo[j])), s = 0;
+        g_cdf[j][0] = 0;
+        for (k = 1; k <= CDF_N; k++) {
+            double cur = exp(ppd__prior_logpdf(j, lo[j] + h * k));
+            s += 0.5 * h * (prev + cur) + 1e-12 * h;   /* strictly increasing */
+            g_cdf[j][k] = s; prev = cur;
+        }
+        for (k = 1; k <= CDF_N; k++) g_cdf[j][k] /= s;
+    }
+}
+static double cdf_eval(int j, double v, const double *lo, const double *hi) {
+    double t = (v - lo[j]) / (hi[j] - lo[j]) * CDF_N, f;
+    int k = (int)floor(t);
+    if (k < 0) return 0;
+    if (k >= CDF_N) return 1;
+    f = t - k;
+    return g_cdf[j][k] + f * (g_cdf[j][k + 1] - g_cdf[j][k]);
+}
+static double cdf_inv(int j, double u, const double *lo, const double *hi) {
+    int a = 0, b = CDF_N;
+    while (b - a > 1) { int c = (a + b) / 2; if (g_cdf[j][c] <= u) a = c; else b = c; }
+    return lo[j] + (hi[j] - lo[j]) / CDF_N * (a + (u - g_cdf[j][a]) / (g_cdf[j][b] - g_cdf[j][a]));
+}
+static int g_cdfmap;
 static void probit_rows(float *th, int n, const double *lo, const double *hi) {
     int i, j;
     for (i = 0; i < n; i++) for (j = 0; j < PPD_NPARAM; j++) {
-        double u = ((double)th[(size_t)i * PPD_NPARAM + j] - lo[j]) / (hi[j] - lo[j]);
+        double u = g_cdfmap ? cdf_eval(j, (double)th[(size_t)i * PPD_NPARAM + j], lo, hi)
+                            : ((double)th[(size_t)i * PPD_NPARAM + j] - lo[j]) / (hi[j] - lo[j]);
         if (u < 1e-9) u = 1e-9;
         if (u > 1 - 1e-9) u = 1 - 1e-9;
         th[(size_t)i * PPD_NPARAM + j] = (float)norm_ppf(u);
@@ -105,6 +138,7 @@ static int parse_option(const char *opt, ppd_sbi_desc *sd) {
         else if (!strcmp(tok, "batch")) sd->flow_train.batch = (int)v;
         else if (!strcmp(tok, "raw")) sd->prior_transform = v != 0.0 ? -1 : 0;
         else if (!strcmp(tok, "probit")) g_probit = v != 0.0;
+        else if (!strcmp(tok, "cdf")) g_probit = g_cdfmap = v != 0.0;
         else if (!strcmp(tok, "bins")) sd->flow.n_bins = (int)v;
         else if (!strcmp(tok, "nsf")) sd->flow_kind = v != 0.0 ? PPD_SBI_FLOW_NSF : PPD_SBI_FLOW_MAF;
         else return 1;
@@ -199,8 +233,9 @@ int main(int argc, char **argv) {
         ppd_sbi_rows rows2 = rows;
         float *pth = NULL, *prt = NULL, *ptt = NULL;
         const float *test_th = tth.data;
-        g_probit = 0;
+        g_probit = 0; g_cdfmap = 0;
         if (parse_option(argv[a], &sd)) { fprintf(stderr, "calib_defaults: bad option %s\n", argv[a]); return 2; }
+        if (g_cdfmap) cdf_build(lo, hi);
         if (g_probit) {   /* experiment: theta -> Phi^-1 of its box position, flow on that (unbounded) */
             pth = (float *)malloc(sizeof(float) * (size_t)ds.n * PPD_NPARAM);
             prt = (float *)malloc(sizeof(float) * (size_t)rows.n * PPD_NPARAM);
@@ -250,7 +285,8 @@ int main(int argc, char **argv) {
             if (g_probit)   /* back to theta for the sharpness */
                 for (k2 = 0; k2 < (size_t)samples * PPD_NPARAM; k2++) {
                     int jj = (int)(k2 % PPD_NPARAM);
-                    smp[k2] = (float)(lo[jj] + (hi[jj] - lo[jj]) * 0.5 * erfc(-(double)smp[k2] / sqrt(2.0)));
+                    double u = 0.5 * erfc(-(double)smp[k2] / sqrt(2.0));
+                    smp[k2] = (float)(g_cdfmap ? cdf_inv(jj, u, lo, hi) : lo[jj] + (hi[jj] - lo[jj]) * u);
                 }
             for (j = 0; j < PPD_NPARAM; j++) {
                 double mu = 0, v = 0;
