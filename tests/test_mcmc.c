@@ -462,6 +462,47 @@ static void test_c2st_monotone_bayes(pt *t) {
     }
 }
 
+/* Regularised lower incomplete gamma P(a, z) by its series (z moderate). */
+static double gamma_p(double a, double z) {
+    double term = 1.0 / a, sum = term;
+    int n;
+    for (n = 1; n < 500 && term > 1e-17 * sum; n++) { term *= z / (a + n); sum += term; }
+    return exp(-z + a * log(z) - lgamma(a)) * sum;
+}
+/* A posterior that is right but r times too wide: N(0, I) against N(0, r^2 I)
+   in D dimensions. The Bayes classifier thresholds |x|^2 at
+   c = 2 D ln r / (1 - 1/r^2), so its accuracy is 1/2 + (P(D/2, c/2) -
+   P(D/2, c/(2 r^2)))/2: the floor C2ST puts under an NPE that is only too
+   wide (0.58 at r = 1.1, 0.71 at 1.3, 0.92 at 2 for D = 9). The sbi
+   benchmark's classifier, on 2 x 2,000 samples, stays below it (0.655 and
+   0.898 measured), so a C2ST is a lower bound on how distinguishable two
+   samples are: allowed 0.08 under the Bayes accuracy, and above it only by
+   2.5 sd of an accuracy over 4,000 points. */
+static void test_c2st_width_bayes(pt *t) {
+    enum { N = 2000, D = 9 };
+    static float a[N * D], b[N * D];
+    static const double ratios[] = { 1.3, 2.0 };
+    double acc, bayes, c;
+    ppd_c2st_desc cd;
+    ppd_err e;
+    int i;
+    long k;
+    memset(&cd, 0, sizeof cd);
+    cd.seed = 3;
+    cd.max_epochs = pt_quick ? 60 : 150;
+    gauss_sample(a, N, D, 0.0, 8);
+    for (i = 0; i < 2; i++) {
+        double r = ratios[i];
+        gauss_sample(b, N, D, 0.0, 9 + (uint64_t)i);
+        for (k = 0; k < (long)N * D; k++) b[k] = (float)(r * (double)b[k]);
+        c = 2.0 * D * log(r) / (1.0 - 1.0 / (r * r));
+        bayes = 0.5 + 0.5 * (gamma_p(0.5 * D, 0.5 * c) - gamma_p(0.5 * D, 0.5 * c / (r * r)));
+        PT_OK(t, ppd_c2st(a, N, b, N, D, &cd, &acc, NULL, &e));
+        PT_MSG(t, "sd ratio %.1f in %d-D: C2ST %.4f, Bayes accuracy %.4f", r, D, acc, bayes);
+        PT_CHECK(t, acc > bayes - 0.08 && acc < bayes + 0.025);
+    }
+}
+
 static void test_c2st_deterministic_bad(pt *t) {
     enum { N = 200, D = 2 };
     static float a[N * D], b[N * D];
@@ -688,6 +729,7 @@ const pt_case pt_suite_mcmc[] = {
     { "mcmc_bad_inputs", test_mcmc_bad_inputs },
     { "c2st_same_and_disjoint", test_c2st_same_and_disjoint },
     { "c2st_monotone_bayes", test_c2st_monotone_bayes },
+    { "c2st_width_bayes", test_c2st_width_bayes },
     { "c2st_deterministic_bad", test_c2st_deterministic_bad },
     { "cli_mcmc_c2st", test_cli_mcmc_c2st },
     { "spec_mcmc", test_spec_mcmc },
