@@ -680,16 +680,21 @@ static void ens__data(float *th, float *x, int n) {
         for (k = 0; k < 8; k++) x[8 * i + k] = th[2 * i + (k & 1)] * (1.0f + 0.1f * k) + 0.3f * (float)ppd_rng_normal(&r);
     }
 }
+/* the toy dataset of n rows in th/x, and a flow-on-x desc with seed 5 */
+static void ens__setup(float *th, float *x, int n, ppd_dataset *ds, ppd_sbi_desc *sd) {
+    ens__data(th, x, n);
+    ds->n = n; ds->d = 2; ds->l = 8; ds->theta = th; ds->x = x;
+    memset(sd, 0, sizeof *sd);
+    sd->no_encoder = 1; sd->seed = 5;
+}
 static ppd_status ens__train(ppd_sbi_model *m, int K, int threads, int epochs, const char *ckpt, int resume, int stop,
                              ppd_err *err) {
     enum { N = 600 };
     static float th[N * 2], x[N * 8];
     ppd_dataset ds;
     ppd_sbi_desc sd;
-    ens__data(th, x, N);
-    ds.n = N; ds.d = 2; ds.l = 8; ds.theta = th; ds.x = x;
-    memset(&sd, 0, sizeof sd);
-    sd.no_encoder = 1; sd.seed = 5; sd.flow_train.max_epochs = epochs; sd.n_flows = K; sd.n_threads = threads;
+    ens__setup(th, x, N, &ds, &sd);
+    sd.flow_train.max_epochs = epochs; sd.n_flows = K; sd.n_threads = threads;
     sd.checkpoint = ckpt; sd.resume = resume; sd.stop_after_epochs = stop;
     return ppd_sbi_train(m, &ds, &sd, NULL, err);
 }
@@ -908,10 +913,8 @@ static void test_ens_train(pt *t) {
         static float th[N * 2], x[N * 8];
         ppd_dataset ds;
         ppd_sbi_desc sd;
-        ens__data(th, x, N);
-        ds.n = N; ds.d = 2; ds.l = 8; ds.theta = th; ds.x = x;
-        memset(&sd, 0, sizeof sd);
-        sd.no_encoder = 1; sd.seed = 5; sd.flow_train.max_epochs = 1; sd.n_flows = 2;
+        ens__setup(th, x, N, &ds, &sd);
+        sd.flow_train.max_epochs = 1; sd.n_flows = 2;
         sd.embed.kind = PPD_EMB_MLP;
         PT_EQ_STATUS(t, ppd_sbi_train(&b, &ds, &sd, NULL, &err), PPD_ERR_INVALID_ARG);
         if (!PT_CHECK(t, strstr(err.msg, "embedding") != NULL)) PT_MSG(t, "%s", err.msg);
