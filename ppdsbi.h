@@ -669,6 +669,25 @@ PPD_API double ppd_lambert_w(int branch, double x);
      (Glassgold, Najita & Igea 1997 fit), W = 37 eV per ion pair,
      zeta = L_X/(4 pi r^2) sigma_X/W exp(-sigma_X N_H(<r)), N_H to the cell
      centre. Plus a cosmic-ray floor zeta_CR = 1e-17 s^-1 (so x > 0 always).
+     Source height (desc.xray_h_au = h, 0 = the star): T Tauri X-rays come
+     from coronal and magnetospheric loops extending a few to ~10 R_*
+     (Favata et al. 2005, ApJS 160, 469, COUP flare loops), and disk X-ray
+     models put a point source ~10 R_sun (~0.05 au) above the star (Glassgold,
+     Najita & Igea 1997, ApJ 480, 344; Igea & Glassgold 1999, ApJ 518, 848).
+     With h > 0 every cell sees F_X = L_X/(4 pi d^2), d its distance from
+     (R, z) = (0, h) (each hemisphere its own source, mirrored like the wind;
+     h = 0 is the stellar source), attenuated by the column along the
+     straight path from that source, not along the ray. For parallel straight
+     field lines the footpoint R0 = (R sin t' - z cos t')/(sin t' - z0 cos t')
+     is linear along the path and s = (z/R0 - z0)/sin t', so N_H = (L/b)
+     n_ref int R0^-1/2 rho_hat(s) d ln R0 from R_in to the cell's R0 (b =
+     dR0/dt per path length L; 2 x 8-point Gauss-Legendre; the empty cavity
+     R0 < R_in adds nothing). The path still crosses the inner lines at s ~
+     0.1-1 because h ~ z0 R there: at the base of an R0 = 3 R_in line the
+     column falls only to ~0.6 of the ray's (test line/xray_source), so 1-keV
+     photons stay absorbed (tau ~ 5). Compton scattering into the shadow
+     (Igea & Glassgold 1999) is not modelled. Cost: 16 field look-ups per
+     cell, ~2.7x the spectrum time of the balance (400 draws: 3.8 -> 10 ms).
    * FUV (6-13.6 eV): acts only by ionising carbon (the electron source of
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),
@@ -852,6 +871,8 @@ typedef struct ppd_line_desc {
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
+    double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
+                            0 -> 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
 } ppd_line_desc;
 
@@ -979,6 +1000,14 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
    the grid. Bin centres v_k = -v_max + (k+1/2) dv. */
 PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells, int n, double inc_deg,
                                     double *prof, double *lost, ppd_err *err);
+
+/* Column density N_H (cm^-2) from the X-ray source at (R, z) = (0, w->d.xray_h_au)
+   to the point (R_au, z_au) through the wind of field line table f and
+   scales src (n_ref, R_in_au) out to R0 = w->d.R_out_au; the quadrature the
+   radiation march uses (RADIATION, X-rays). INVALID_ARG: a point below the
+   base cone or outside R_in..R_out. */
+PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                        double R_au, double z_au, double *N_H, ppd_err *err);
 
 /* Velocity of output bin centre k (km/s). */
 PPD_API double ppd_line_vbin(const ppd_line_desc *d, int k);
@@ -1316,8 +1345,8 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 /* Rebuild the exact forward model of a dataset from its meta.json text (the
    "physics" object written by ppd_model_meta_json). Refuses with
    INVALID_ARG naming the problem when the object or any constant is missing
-   (except flow_work: absent means LOCAL, what datasets without the key were
-   made with; present, it must be a number), or when physics_id is not
+   (except flow_work and xray_h_au: absent means LOCAL and 0, what datasets
+   without the keys were made with; present, they must be numbers), or when physics_id is not
    PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
@@ -6498,6 +6527,8 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (!(d->xray_h_au >= 0 && d->xray_h_au <= 1.0))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: xray_h_au = %g, want 0 (the star) .. 1 au", d->xray_h_au);
     if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
                            d->flow_work);
@@ -6530,7 +6561,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__TCL_LO 30.0
 #define PPD__TCL_HI 3.0e4
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
-#define PPD__RAYW 12   /* per-ray scratch doubles per cell */
+#define PPD__RAYW 13   /* per-ray scratch doubles per cell */
 
 PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
@@ -6692,7 +6723,7 @@ static double ppd__line_solve_y(const ppd__cellpar *c, double yg, double *slope)
 
 static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                             const double *dr, const double *nH, const double *T, double *x, double *ne,
-                            double *fO0, double *Nph) {
+                            double *fO0, double *Nph, const double *fxa) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0, yprev = -10.0, slope = -1.5, rates[PPD__R_N];
@@ -6709,7 +6740,7 @@ static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int
         c.nH = nH[i];
         c.tau = sig_h * nH[i] * dr[i];
         c.pv0 = N / V;
-        c.zeta = zeta_cr + src->L_X / (4.0 * PPD__PI * r2) * sig_x / w_ion * exp(-sig_x * cm);
+        c.zeta = zeta_cr + (fxa ? fxa[i] : src->L_X / (4.0 * PPD__PI * r2) * sig_x * exp(-sig_x * cm)) / w_ion;
         c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
         c.xc = w->d.c_abund;
         c.ab = rates[PPD__R_AB];
@@ -6858,7 +6889,8 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
-                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs) {
+                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs,
+                              const double *fxa) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -6879,7 +6911,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.c.nH = nH[i];
         q.c.tau = sig_h * nH[i] * dr[i];
         q.c.pv0 = N / q.V;
-        fx = src->L_X / (4.0 * PPD__PI * q.r2) * sig_x * exp(-sig_x * cm);
+        fx = fxa ? fxa[i] : src->L_X / (4.0 * PPD__PI * q.r2) * sig_x * exp(-sig_x * cm);
         q.c.zeta = zeta_cr + fx / w_ion;
         q.c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * q.r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
         q.c.xc = w->d.c_abund;
@@ -6928,7 +6960,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -6949,7 +6981,7 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    ppd__line_march(w, src, n, rc, dr, nH, T, x, ne, fO0, N);
+    ppd__line_march(w, src, n, rc, dr, nH, T, x, ne, fO0, N, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -6972,6 +7004,47 @@ static void ppd__line_field_at(const ppd_line_field *f, double s, double *rho, d
     *rho = exp((1.0 - w) * log(f->rho[lo]) + w * log(f->rho[hi]));
     *vp = f->vp[lo] + w * (f->vp[hi] - f->vp[lo]);
     *vphi = f->vphi[lo] + w * (f->vphi[hi] - f->vphi[lo]);
+}
+
+static ppd_status ppd__line_emit_check(const ppd_line_field *f, const ppd_line_src *src, ppd_err *err);
+/* X-ray column from the source at (0, h) to (RP, zP) (au), cm^-2. Straight
+   parallel field lines: the footpoint of (R, z) is R0 = (R sin t' - z cos t') /
+   (sin t' - z0 cos t'), linear along the path, and s = (z/R0 - z0)/sin t'. In
+   u = ln R0 the column is L/b n_ref int R0^-1/2 rho_hat(s) du from R_in to R0(P)
+   (b = dR0/dt, L the path length): two panels of 8-point Gauss-Legendre. */
+static double ppd__line_xcol(const ppd_line_field *f, double ct, double st, double n_ref, double R_in, double h,
+                             double RP, double zP) {
+    static const double gx[4] = { 0.1834346424956498, 0.5255324099163290, 0.7966664774136267, 0.9602898564975363 };
+    static const double gw[4] = { 0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763 };
+    double D = st - f->z0 * ct, a = -h * ct / D, b = (RP * st - (zP - h) * ct) / D, R0P = a + b, u0, u1, sum = 0.0;
+    int pnl, k, sg;
+    if (!(b > 0) || !(R0P > R_in)) return 0.0;
+    u0 = log(R_in); u1 = log(R0P);
+    for (pnl = 0; pnl < 2; pnl++) {
+        double ua = u0 + 0.5 * pnl * (u1 - u0), hw = 0.25 * (u1 - u0), um = ua + hw;
+        for (k = 0; k < 4; k++)
+            for (sg = -1; sg <= 1; sg += 2) {
+                double u = um + sg * hw * gx[k], R0 = exp(u), t = (R0 - a) / b, z = h + t * (zP - h);
+                double s = (z / R0 - f->z0) / st, rho, vp, vphi;
+                ppd__line_field_at(f, s > 0 ? s : 0.0, &rho, &vp, &vphi);
+                sum += gw[k] * hw * rho / sqrt(R0);
+            }
+    }
+    return n_ref * sqrt(RP * RP + (zP - h) * (zP - h)) * PPD_LINE_AU_CM / b * sum;
+}
+PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                        double R_au, double z_au, double *N_H, ppd_err *err) {
+    double th, ct, st, R0;
+    if (!w || !f || !src || !N_H) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_xray_column: NULL argument");
+    PPD__TRY(ppd__line_emit_check(f, src, err));
+    th = f->theta_deg * PPD__PI / 180.0; ct = cos(th); st = sin(th);
+    R0 = (R_au * st - z_au * ct) / (st - f->z0 * ct);
+    if (!(z_au >= f->z0 * R_au) || !(R0 >= src->R_in_au) || !(R0 <= w->d.R_out_au))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "line_xray_column: point (%g, %g) au has footpoint R0 = %g, want z >= z0 R and R_in %g <= R0 <= R_out %g",
+                           R_au, z_au, R0, src->R_in_au, w->d.R_out_au);
+    *N_H = ppd__line_xcol(f, ct, st, src->n_ref, src->R_in_au, w->d.xray_h_au, R_au, z_au);
+    return PPD_OK;
 }
 
 /* adaptive rays: boundaries in s (units of R0) at 0, log-spaced 1e-4..1e3, infinity;
@@ -7040,7 +7113,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
     for (j = 0; j < d->n_rays; j++) {
         double mu, cb, wj, g, sh, rho_h, vp_h, vphi_h, rlo, rhi;
         double *rc = w->ray_buf, *dr = rc + nr, *nH = dr + nr, *T = nH + nr, *x = T + nr, *ne = x + nr, *fo = ne + nr;
-        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, dlr = 0.0;
+        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, *fxa = ad + nr, dlr = 0.0;
         int any = 0;
         if (d->paper_rays) {   /* uniform in mu = sin(beta), trapezoid weights (the paper's grid) */
             mu = (double)j / (d->n_rays - 1);
@@ -7091,17 +7164,29 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         }
         if (!any) continue;
         nwr++;
+        if (d->xray_h_au > 0) {   /* X-rays from the elevated source: flux and column along its own path */
+            const double sig_x = 2.27e-22;
+            for (i = 0; i < nr; i++) {
+                double ra, RP, zP, d2;
+                if (!(nH[i] > 0)) { fxa[i] = 0.0; continue; }
+                ra = rc[i] / PPD_LINE_AU_CM; RP = ra * cb; zP = ra * mu;
+                d2 = (RP * RP + (zP - d->xray_h_au) * (zP - d->xray_h_au)) * PPD_LINE_AU_CM * PPD_LINE_AU_CM;
+                fxa[i] = src->L_X / (4.0 * PPD__PI * d2) * sig_x *
+                         exp(-sig_x * ppd__line_xcol(f, ct, st, src->n_ref, src->R_in_au, d->xray_h_au, RP, zP));
+            }
+        }
         if (src->thermal) {
             int k;
             ppd_thermal_rates acc;
             double xa = 0.0;
             memset(&acc, 0, sizeof acc);
-            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa);
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa,
+                                               d->xray_h_au > 0 ? fxa : NULL);
             ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
             res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
         }
-        else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
+        else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph, d->xray_h_au > 0 ? fxa : NULL);
         if (Nph[0] > 0) esc += Nph[nr] / Nph[0];
         for (i = 0; i < nr; i++) {
             double qe[PPD__NPAIR], qh[PPD__NPAIR], bz[5], pop[5], nO0, V, L1, L2, vk, vp, vph;
@@ -7886,9 +7971,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
                l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
                l->no_instrument, l->no_thermal);
         PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
-               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d},\n",
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d, \"xray_h_au\": %.17g},\n",
                l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc,
-               l->flow_work);
+               l->flow_work, l->xray_h_au);
     }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
@@ -7936,7 +8021,8 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
                                       "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
-                                      "E_euv_exc", "flow_work" };
+                                      "E_euv_exc", "flow_work", "xray_h_au" };
+    enum { NOPT = 2 };   /* the last NOPT keys may be absent (older datasets): they had the defaults below */
     enum { NK = (int)(sizeof dk / sizeof dk[0]) };
     double v[NK];
     const char *b, *e, *p;
@@ -7954,9 +8040,10 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
-    v[NK - 1] = PPD_FLOW_WORK_LOCAL;   /* flow_work, the last key, is absent from older datasets: they used LOCAL */
+    v[NK - 2] = PPD_FLOW_WORK_LOCAL;   /* flow_work absent: LOCAL */
+    v[NK - 1] = 0.0;                   /* xray_h_au absent: X-rays from the star */
     for (k = 0; k < NK; k++)
-        if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k != NK - 1 || ppd__meta_find(b, e, dk[k])))
+        if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k < NK - NOPT || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
     if (v[4] != PPD_MODEL_TFLOOR_TREF)
@@ -7980,7 +8067,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
     md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
-    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31];
+    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31]; md.line.xray_h_au = v[32];
     *out = md;
     return PPD_OK;
 }

@@ -60,6 +60,25 @@
      (Glassgold, Najita & Igea 1997 fit), W = 37 eV per ion pair,
      zeta = L_X/(4 pi r^2) sigma_X/W exp(-sigma_X N_H(<r)), N_H to the cell
      centre. Plus a cosmic-ray floor zeta_CR = 1e-17 s^-1 (so x > 0 always).
+     Source height (desc.xray_h_au = h, 0 = the star): T Tauri X-rays come
+     from coronal and magnetospheric loops extending a few to ~10 R_*
+     (Favata et al. 2005, ApJS 160, 469, COUP flare loops), and disk X-ray
+     models put a point source ~10 R_sun (~0.05 au) above the star (Glassgold,
+     Najita & Igea 1997, ApJ 480, 344; Igea & Glassgold 1999, ApJ 518, 848).
+     With h > 0 every cell sees F_X = L_X/(4 pi d^2), d its distance from
+     (R, z) = (0, h) (each hemisphere its own source, mirrored like the wind;
+     h = 0 is the stellar source), attenuated by the column along the
+     straight path from that source, not along the ray. For parallel straight
+     field lines the footpoint R0 = (R sin t' - z cos t')/(sin t' - z0 cos t')
+     is linear along the path and s = (z/R0 - z0)/sin t', so N_H = (L/b)
+     n_ref int R0^-1/2 rho_hat(s) d ln R0 from R_in to the cell's R0 (b =
+     dR0/dt per path length L; 2 x 8-point Gauss-Legendre; the empty cavity
+     R0 < R_in adds nothing). The path still crosses the inner lines at s ~
+     0.1-1 because h ~ z0 R there: at the base of an R0 = 3 R_in line the
+     column falls only to ~0.6 of the ray's (test line/xray_source), so 1-keV
+     photons stay absorbed (tau ~ 5). Compton scattering into the shadow
+     (Igea & Glassgold 1999) is not modelled. Cost: 16 field look-ups per
+     cell, ~2.7x the spectrum time of the balance (400 draws: 3.8 -> 10 ms).
    * FUV (6-13.6 eV): acts only by ionising carbon (the electron source of
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),
@@ -243,6 +262,8 @@ typedef struct ppd_line_desc {
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
+    double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
+                            0 -> 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
 } ppd_line_desc;
 
@@ -370,6 +391,14 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
    the grid. Bin centres v_k = -v_max + (k+1/2) dv. */
 PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells, int n, double inc_deg,
                                     double *prof, double *lost, ppd_err *err);
+
+/* Column density N_H (cm^-2) from the X-ray source at (R, z) = (0, w->d.xray_h_au)
+   to the point (R_au, z_au) through the wind of field line table f and
+   scales src (n_ref, R_in_au) out to R0 = w->d.R_out_au; the quadrature the
+   radiation march uses (RADIATION, X-rays). INVALID_ARG: a point below the
+   base cone or outside R_in..R_out. */
+PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                        double R_au, double z_au, double *N_H, ppd_err *err);
 
 /* Velocity of output bin centre k (km/s). */
 PPD_API double ppd_line_vbin(const ppd_line_desc *d, int k);

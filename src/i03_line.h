@@ -346,6 +346,8 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (!(d->xray_h_au >= 0 && d->xray_h_au <= 1.0))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: xray_h_au = %g, want 0 (the star) .. 1 au", d->xray_h_au);
     if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: flow_work = %d, want 0 (local), 1 (isothermal) or 2 (none)",
                            d->flow_work);
@@ -378,7 +380,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__TCL_LO 30.0
 #define PPD__TCL_HI 3.0e4
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
-#define PPD__RAYW 12   /* per-ray scratch doubles per cell */
+#define PPD__RAYW 13   /* per-ray scratch doubles per cell */
 
 PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
@@ -540,7 +542,7 @@ static double ppd__line_solve_y(const ppd__cellpar *c, double yg, double *slope)
 
 static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                             const double *dr, const double *nH, const double *T, double *x, double *ne,
-                            double *fO0, double *Nph) {
+                            double *fO0, double *Nph, const double *fxa) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0, yprev = -10.0, slope = -1.5, rates[PPD__R_N];
@@ -557,7 +559,7 @@ static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int
         c.nH = nH[i];
         c.tau = sig_h * nH[i] * dr[i];
         c.pv0 = N / V;
-        c.zeta = zeta_cr + src->L_X / (4.0 * PPD__PI * r2) * sig_x / w_ion * exp(-sig_x * cm);
+        c.zeta = zeta_cr + (fxa ? fxa[i] : src->L_X / (4.0 * PPD__PI * r2) * sig_x * exp(-sig_x * cm)) / w_ion;
         c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
         c.xc = w->d.c_abund;
         c.ab = rates[PPD__R_AB];
@@ -706,7 +708,8 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 }
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
-                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs) {
+                              double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs,
+                              const double *fxa) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -727,7 +730,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.c.nH = nH[i];
         q.c.tau = sig_h * nH[i] * dr[i];
         q.c.pv0 = N / q.V;
-        fx = src->L_X / (4.0 * PPD__PI * q.r2) * sig_x * exp(-sig_x * cm);
+        fx = fxa ? fxa[i] : src->L_X / (4.0 * PPD__PI * q.r2) * sig_x * exp(-sig_x * cm);
         q.c.zeta = zeta_cr + fx / w_ion;
         q.c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * q.r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
         q.c.xc = w->d.c_abund;
@@ -776,7 +779,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -797,7 +800,7 @@ PPD_API ppd_status ppd_line_ray(const ppd_line_work *w, const ppd_line_src *src,
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    ppd__line_march(w, src, n, rc, dr, nH, T, x, ne, fO0, N);
+    ppd__line_march(w, src, n, rc, dr, nH, T, x, ne, fO0, N, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -820,6 +823,47 @@ static void ppd__line_field_at(const ppd_line_field *f, double s, double *rho, d
     *rho = exp((1.0 - w) * log(f->rho[lo]) + w * log(f->rho[hi]));
     *vp = f->vp[lo] + w * (f->vp[hi] - f->vp[lo]);
     *vphi = f->vphi[lo] + w * (f->vphi[hi] - f->vphi[lo]);
+}
+
+static ppd_status ppd__line_emit_check(const ppd_line_field *f, const ppd_line_src *src, ppd_err *err);
+/* X-ray column from the source at (0, h) to (RP, zP) (au), cm^-2. Straight
+   parallel field lines: the footpoint of (R, z) is R0 = (R sin t' - z cos t') /
+   (sin t' - z0 cos t'), linear along the path, and s = (z/R0 - z0)/sin t'. In
+   u = ln R0 the column is L/b n_ref int R0^-1/2 rho_hat(s) du from R_in to R0(P)
+   (b = dR0/dt, L the path length): two panels of 8-point Gauss-Legendre. */
+static double ppd__line_xcol(const ppd_line_field *f, double ct, double st, double n_ref, double R_in, double h,
+                             double RP, double zP) {
+    static const double gx[4] = { 0.1834346424956498, 0.5255324099163290, 0.7966664774136267, 0.9602898564975363 };
+    static const double gw[4] = { 0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763 };
+    double D = st - f->z0 * ct, a = -h * ct / D, b = (RP * st - (zP - h) * ct) / D, R0P = a + b, u0, u1, sum = 0.0;
+    int pnl, k, sg;
+    if (!(b > 0) || !(R0P > R_in)) return 0.0;
+    u0 = log(R_in); u1 = log(R0P);
+    for (pnl = 0; pnl < 2; pnl++) {
+        double ua = u0 + 0.5 * pnl * (u1 - u0), hw = 0.25 * (u1 - u0), um = ua + hw;
+        for (k = 0; k < 4; k++)
+            for (sg = -1; sg <= 1; sg += 2) {
+                double u = um + sg * hw * gx[k], R0 = exp(u), t = (R0 - a) / b, z = h + t * (zP - h);
+                double s = (z / R0 - f->z0) / st, rho, vp, vphi;
+                ppd__line_field_at(f, s > 0 ? s : 0.0, &rho, &vp, &vphi);
+                sum += gw[k] * hw * rho / sqrt(R0);
+            }
+    }
+    return n_ref * sqrt(RP * RP + (zP - h) * (zP - h)) * PPD_LINE_AU_CM / b * sum;
+}
+PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                        double R_au, double z_au, double *N_H, ppd_err *err) {
+    double th, ct, st, R0;
+    if (!w || !f || !src || !N_H) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line_xray_column: NULL argument");
+    PPD__TRY(ppd__line_emit_check(f, src, err));
+    th = f->theta_deg * PPD__PI / 180.0; ct = cos(th); st = sin(th);
+    R0 = (R_au * st - z_au * ct) / (st - f->z0 * ct);
+    if (!(z_au >= f->z0 * R_au) || !(R0 >= src->R_in_au) || !(R0 <= w->d.R_out_au))
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                           "line_xray_column: point (%g, %g) au has footpoint R0 = %g, want z >= z0 R and R_in %g <= R0 <= R_out %g",
+                           R_au, z_au, R0, src->R_in_au, w->d.R_out_au);
+    *N_H = ppd__line_xcol(f, ct, st, src->n_ref, src->R_in_au, w->d.xray_h_au, R_au, z_au);
+    return PPD_OK;
 }
 
 /* adaptive rays: boundaries in s (units of R0) at 0, log-spaced 1e-4..1e3, infinity;
@@ -888,7 +932,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
     for (j = 0; j < d->n_rays; j++) {
         double mu, cb, wj, g, sh, rho_h, vp_h, vphi_h, rlo, rhi;
         double *rc = w->ray_buf, *dr = rc + nr, *nH = dr + nr, *T = nH + nr, *x = T + nr, *ne = x + nr, *fo = ne + nr;
-        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, dlr = 0.0;
+        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, *fxa = ad + nr, dlr = 0.0;
         int any = 0;
         if (d->paper_rays) {   /* uniform in mu = sin(beta), trapezoid weights (the paper's grid) */
             mu = (double)j / (d->n_rays - 1);
@@ -939,17 +983,29 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         }
         if (!any) continue;
         nwr++;
+        if (d->xray_h_au > 0) {   /* X-rays from the elevated source: flux and column along its own path */
+            const double sig_x = 2.27e-22;
+            for (i = 0; i < nr; i++) {
+                double ra, RP, zP, d2;
+                if (!(nH[i] > 0)) { fxa[i] = 0.0; continue; }
+                ra = rc[i] / PPD_LINE_AU_CM; RP = ra * cb; zP = ra * mu;
+                d2 = (RP * RP + (zP - d->xray_h_au) * (zP - d->xray_h_au)) * PPD_LINE_AU_CM * PPD_LINE_AU_CM;
+                fxa[i] = src->L_X / (4.0 * PPD__PI * d2) * sig_x *
+                         exp(-sig_x * ppd__line_xcol(f, ct, st, src->n_ref, src->R_in_au, d->xray_h_au, RP, zP));
+            }
+        }
         if (src->thermal) {
             int k;
             ppd_thermal_rates acc;
             double xa = 0.0;
             memset(&acc, 0, sizeof acc);
-            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa);
+            res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa,
+                                               d->xray_h_au > 0 ? fxa : NULL);
             ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
             res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
         }
-        else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph);
+        else ppd__line_march(w, src, nr, rc, dr, nH, T, x, ne, fo, Nph, d->xray_h_au > 0 ? fxa : NULL);
         if (Nph[0] > 0) esc += Nph[nr] / Nph[0];
         for (i = 0; i < nr; i++) {
             double qe[PPD__NPAIR], qh[PPD__NPAIR], bz[5], pop[5], nO0, V, L1, L2, vk, vp, vph;

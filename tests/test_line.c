@@ -567,6 +567,113 @@ static void test_thermal_ray(pt *t) {
     ppd_line_work_destroy(&w);
 }
 
+/* X-rays from a source at height h on the axis (desc.xray_h_au): the column
+   along the straight path from (0, h) to a wind point against closed forms. */
+static double xs_footpoint(double R, double z, double th, double z0) {   /* by intersecting the line with the base cone */
+    return (R * sin(th) - z * cos(th)) / (sin(th) - z0 * cos(th));
+}
+static void test_xray_source(pt *t) {
+    ppd_line_desc d;
+    ppd_line_work w;
+    ppd_line_field f;
+    ppd_line_src src;
+    ppd_line_result r0, r1, r2;
+    static double one[NF];
+    double th, R0P = 0.5, sP = 0.3, RP, zP, h = 0.05, N, want, L, ta, tb, b;
+    int i, k;
+    memset(&d, 0, sizeof d);
+    d.n_r = 48; d.n_rays = 24;
+    d.xray_h_au = h;
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+    ppd_line_src_defaults(&src);
+    src.R_in_au = 0.1; src.n_ref = 1e9;
+    make_field(&f, 1.0, 1.0);
+    th = f.theta_deg * LT_PI / 180.0;
+    RP = R0P * (1.0 + sP * cos(th)); zP = R0P * (f.z0 + sP * sin(th));
+    /* 1. uniform rho_hat = 1: n = n_ref R0^-3/2 with R0 linear along the path, so the column is
+          n_ref L int (R0(t))^-3/2 dt = n_ref L (2/b) (R_in^-1/2 - R0(P)^-1/2), the entry t_a found by bisection */
+    for (i = 0; i < NF; i++) one[i] = 1.0;
+    f.rho = one;
+    ta = 0.0; tb = 1.0;
+    for (k = 0; k < 100; k++) {
+        double tm = 0.5 * (ta + tb);
+        if (xs_footpoint(tm * RP, h + tm * (zP - h), th, f.z0) < src.R_in_au) ta = tm; else tb = tm;
+    }
+    b = (R0P - src.R_in_au) / (1.0 - ta);
+    L = sqrt(RP * RP + (zP - h) * (zP - h)) * PPD_LINE_AU_CM;
+    want = src.n_ref * L * 2.0 / b * (1.0 / sqrt(src.R_in_au) - 1.0 / sqrt(R0P));
+    PT_OK(t, ppd_line_xray_column(&w, &f, &src, RP, zP, &N, NULL));
+    PT_NEAR(t, N, want, 1e-10, 0.0);
+    /* 2. rho_hat = (1+s)^-2, h -> 0: the star-centred ray, s = s_P along it:
+          N = n_ref rho_hat(s_P) (r_P/R0_P) 2 (R_in^-1/2 - R0_P^-1/2) */
+    make_field(&f, 1.0, 1.0);
+    ppd_line_work_destroy(&w);
+    d.xray_h_au = 1e-12;
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+    PT_OK(t, ppd_line_xray_column(&w, &f, &src, RP, zP, &N, NULL));
+    want = src.n_ref * pow(1.0 + sP, -2.0) * sqrt(RP * RP + zP * zP) * PPD_LINE_AU_CM / R0P * 2.0 *
+           (1.0 / sqrt(src.R_in_au) - 1.0 / sqrt(R0P));
+    PT_NEAR(t, N, want, 2e-3, 0.0);
+    /* 3. h > 0, rho_hat = (1+s)^-2: a brute-force midpoint sum along the path (2e5 steps, exact rho_hat) */
+    ppd_line_work_destroy(&w);
+    d.xray_h_au = h;
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+    PT_OK(t, ppd_line_xray_column(&w, &f, &src, RP, zP, &N, NULL));
+    {
+        const int M = 200000;
+        double sum = 0.0;
+        for (k = 0; k < M; k++) {
+            double tt = (k + 0.5) / M, R = tt * RP, z = h + tt * (zP - h), R0 = xs_footpoint(R, z, th, f.z0), s;
+            if (R0 < src.R_in_au) continue;
+            s = (z / R0 - f.z0) / sin(th);
+            sum += src.n_ref * pow(R0, -1.5) * pow(1.0 + s, -2.0) / M;
+        }
+        want = sum * L;
+    }
+    PT_MSG(t, "column to R0 = %.2f au, s = %.2f from h = %.2f au: %.4g cm^-2 (brute force %.4g); from the star %.4g",
+           R0P, sP, h, N, want, src.n_ref * pow(1.0 + sP, -2.0) * sqrt(RP * RP + zP * zP) * PPD_LINE_AU_CM / R0P * 2.0 *
+           (1.0 / sqrt(src.R_in_au) - 1.0 / sqrt(R0P)));
+    PT_NEAR(t, N, want, 2e-3, 0.0);
+    /* the point of the elevated source: the base of an outer line sees less column than along the star's ray
+       (which runs through the dense bases of all inner lines), and the innermost line's base almost none */
+    {
+        double Rb = 0.3 * (1.0 + 1e-3 * cos(th)), zb = 0.3 * (f.z0 + 1e-3 * sin(th)), Nh, Ns;
+        PT_OK(t, ppd_line_xray_column(&w, &f, &src, Rb, zb, &Nh, NULL));
+        Ns = src.n_ref * pow(1.0 + 1e-3, -2.0) * sqrt(Rb * Rb + zb * zb) * PPD_LINE_AU_CM / 0.3 * 2.0 *
+             (1.0 / sqrt(src.R_in_au) - 1.0 / sqrt(0.3));
+        PT_MSG(t, "base of the R0 = 0.3 au line: %.4g cm^-2 from h = %.2f au, %.4g from the star", Nh, h, Ns);
+        PT_CHECK(t, Nh < 0.9 * Ns);
+        PT_OK(t, ppd_line_xray_column(&w, &f, &src, src.R_in_au * (1.0 + 1e-3 * cos(th)), src.R_in_au * (f.z0 + 1e-3 * sin(th)),
+                                      &Nh, NULL));
+        PT_NEAR(t, Nh, 0.0, 0.0, 1e-6 * Ns);
+    }
+    /* 4. the spectrum: h -> 0 (path quadrature) matches the star-centred march (cell sums), h > 0 differs */
+    PT_OK(t, ppd_line_emit(&w, &f, &src, &r2, NULL));
+    ppd_line_work_destroy(&w);
+    d.xray_h_au = 1e-9;
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+    PT_OK(t, ppd_line_emit(&w, &f, &src, &r1, NULL));
+    ppd_line_work_destroy(&w);
+    d.xray_h_au = 0.0;
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+    PT_OK(t, ppd_line_emit(&w, &f, &src, &r0, NULL));
+    PT_NEAR(t, r1.L6300, r0.L6300, 2e-3, 0.0);
+    PT_CHECK(t, fabs(r2.L6300 / r0.L6300 - 1.0) > 1e-2);
+    src.thermal = 1;
+    PT_OK(t, ppd_line_emit(&w, &f, &src, &r0, NULL));
+    ppd_line_work_destroy(&w);
+    d.xray_h_au = 1e-9;
+    PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+    PT_OK(t, ppd_line_emit(&w, &f, &src, &r1, NULL));
+    PT_NEAR(t, r1.L6300, r0.L6300, 2e-3, 0.0);
+    PT_NEAR(t, r1.xray_absorbed, r0.xray_absorbed, 5e-3, 0.0);   /* exact path integral vs the march's cell sums */
+    /* errors: a point below the base cone, a negative height */
+    PT_EQ_STATUS(t, ppd_line_xray_column(&w, &f, &src, 0.3, 0.0, &N, NULL), PPD_ERR_INVALID_ARG);
+    ppd_line_work_destroy(&w);
+    d.xray_h_au = -0.1;
+    PT_EQ_STATUS(t, ppd_line_work_create(&w, &d, NULL), PPD_ERR_INVALID_ARG);
+}
+
 const pt_case pt_suite_line[] = {
     { "lte_limit", test_lte_limit },
     { "coronal_limit", test_coronal_limit },
@@ -585,5 +692,6 @@ const pt_case pt_suite_line[] = {
     { "thermal_hydrogen", test_thermal_hydrogen },
     { "thermal_adiabatic", test_thermal_adiabatic },
     { "thermal_ray", test_thermal_ray },
+    { "xray_source", test_xray_source },
     { 0, 0 }
 };
