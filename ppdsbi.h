@@ -739,9 +739,21 @@ PPD_API double ppd_lambert_w(int branch, double x);
    * compression (D ln rho/Dt > 0), the P dV term below with the other sign.
    Cooling:
    * O I, all ten lines of the 5-level atom (63, 145, 44 um; 6300, 6363,
-     6392, 5577, 2972, 2958 A), optically thin: (O/H) f(O0) sum n_u A_ul h nu.
-     The 63 um line is in reality optically thick at the wind base, so
-     fine-structure cooling there is overestimated.
+     6392, 5577, 2972, 2958 A): (O/H) f(O0) sum n_u beta_ul A_ul h nu.
+     beta = 1 (optically thin) by default; desc.fs_escape = 1 traps the
+     fine-structure lines (63, 44, 145 um) with the LVG escape probability
+     beta = (1 - e^-tau)/tau (Castor 1970, MNRAS 149, 111; Sobolev), tau =
+     (A lambda^3/8 pi)(g_u/g_l) n_l (1 - g_l n_u/(g_u n_l)) / |dv/dl| (cm^3
+     s^-1 x cm^-3 / s^-1), in the statistical equilibrium (A -> beta A, two
+     fixed-point passes from the thin populations) and in the cooling; the
+     emission uses the same populations. |dv/dl| (s^-1) = V_K0 |d vp_hat/ds|
+     / R0 (the poloidal acceleration along the line) + (3/2 pi) v_phi / R
+     (the Keplerian shear (3/2) Omega averaged over directions, <|sin phi cos
+     phi|> = 1/pi) [A]. In the wind the lines stay nearly thin: at n_H =
+     1e10 cm^-3, 1500 K and |dv/dl| = 2e-6 s^-1 the 63 um tau is 0.11 (beta
+     0.95; test line/fs_escape), because the supersonic gradient is steep and
+     stimulated emission cancels ~85% of the absorption at T >> 228 K (a
+     static slab of the same column would be thick).
    * [C II] 158 um, two-level (g 2, 4; E/k = 91.21 K, A = 2.29e-6 s^-1):
      (C/H) f(C+) f_u A h nu with de-excitation n_e 2.8e-7 (T/100)^-1/2 +
      n_H0 8e-10 (T/100)^0.07 cm^3 s^-1 (Hollenbach & McKee 1989, ApJ 342, 306,
@@ -826,7 +838,7 @@ PPD_API double ppd_lambert_w(int branch, double x);
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
      T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
-     flow_work PPD_FLOW_WORK_LOCAL
+     flow_work PPD_FLOW_WORK_LOCAL, fs_escape 0 (thin), xray_h_au 0 (the star)
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -871,6 +883,8 @@ typedef struct ppd_line_desc {
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
+    int    fs_escape;    /* 1: O I 63/145/44 um lines trapped with the LVG escape probability (THERMAL
+                            BALANCE); 0 -> optically thin */
     double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
                             0 -> 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
@@ -930,6 +944,8 @@ typedef struct ppd_thermal_state {
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
     double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
+    double dvdl;         /* |dv/dl| for the Sobolev optical depth of the O I fine-structure lines, s^-1
+                            (used with desc.fs_escape; 0: optically thin) */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -1008,6 +1024,12 @@ PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells
    base cone or outside R_in..R_out. */
 PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
                                         double R_au, double z_au, double *N_H, ppd_err *err);
+
+/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0). */
+PPD_API double ppd_escape_beta(double tau);
+/* Sobolev optical depth of the O I line u -> l for level densities n_l, n_u
+   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line. */
+PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl);
 
 /* Velocity of output bin centre k (km/s). */
 PPD_API double ppd_line_vbin(const ppd_line_desc *d, int k);
@@ -1345,8 +1367,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
 /* Rebuild the exact forward model of a dataset from its meta.json text (the
    "physics" object written by ppd_model_meta_json). Refuses with
    INVALID_ARG naming the problem when the object or any constant is missing
-   (except flow_work and xray_h_au: absent means LOCAL and 0, what datasets
-   without the keys were made with; present, they must be numbers), or when physics_id is not
+   (except flow_work, xray_h_au and fs_escape: absent means LOCAL, 0 and 0,
+   what datasets without the keys were made with; present, they must be
+   numbers), or when physics_id is not
    PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
@@ -6263,15 +6286,15 @@ static int ppd__oi_pair(int u, int l) {
 
 /* Solve statistical equilibrium given de-excitation rates qe[p], qh[p] and
    Boltzmann factors bz[i] = exp(-c2 E_i / T). */
-static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, double ne, double nh0,
-                          double pop[5]) {
+static void ppd__oi_solve_A(const double *qe, const double *qh, const double *bz, double ne, double nh0,
+                            const double *A, double pop[5]) {
     double R[5][5], M[5][6];
     int i, j, p, k;
     memset(R, 0, sizeof R);
     for (p = 0; p < PPD__NPAIR; p++) {
         int u = ppd__oi_pu[p], l = ppd__oi_pl[p];
         double c = ne * qe[p] + nh0 * qh[p];
-        R[u][l] = ppd__oi_Apair[p] + c;
+        R[u][l] = A[p] + c;
         R[l][u] = c * (ppd__oi_g[u] / ppd__oi_g[l]) * (bz[u] / bz[l]);
     }
     for (i = 0; i < 5; i++) {
@@ -6297,6 +6320,47 @@ static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, 
         for (j = i + 1; j < 5; j++) s -= M[i][j] * pop[j];
         pop[i] = s / M[i][i];
         if (pop[i] < 0.0) pop[i] = 0.0;   /* rounding at e^-100 levels */
+    }
+}
+
+static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, double ne, double nh0,
+                          double pop[5]) {
+    ppd__oi_solve_A(qe, qh, bz, ne, nh0, ppd__oi_Apair, pop);
+}
+/* LVG (Sobolev) escape probability of a line of optical depth tau: (1 - e^-tau)/tau */
+PPD_API double ppd_escape_beta(double tau) {
+    if (!(tau > 1e-6)) return tau > -1e-6 ? 1.0 - 0.5 * tau : 1.0;   /* thin (a maser, tau < 0, is not trapped) */
+    return -expm1(-tau) / tau;
+}
+/* Sobolev optical depth of pair p: (A lambda^3 / 8 pi)(g_u/g_l) n_l (1 - g_l n_u / (g_u n_l)) / |dv/dl| */
+PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl) {
+    double lam, gu, gl;
+    int p = ppd__oi_pair(u, l);
+    if (p < 0 || !(dvdl > 0)) return 0.0;
+    lam = 1.0 / (ppd__oi_E[u] - ppd__oi_E[l]);
+    gu = ppd__oi_g[u]; gl = ppd__oi_g[l];
+    return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * (gu / gl) * n_l * (1.0 - gl * n_u / (gu * n_l)) / dvdl;
+}
+/* Level populations with the fine-structure lines (pairs 0-2: 63, 44, 145 um)
+   trapped: A -> beta A, beta from the Sobolev tau of the current populations,
+   two fixed-point passes from the optically thin solution. nO: O0 density,
+   cm^-3; dvdl <= 0: thin. beta[3] (may be NULL) gets the escape probabilities. */
+static void ppd__oi_solve_trap(const double *qe, const double *qh, const double *bz, double ne, double nh0, double nO,
+                               double dvdl, double pop[5], double *beta) {
+    double A[PPD__NPAIR];
+    int it, p;
+    ppd__oi_solve(qe, qh, bz, ne, nh0, pop);
+    if (beta) beta[0] = beta[1] = beta[2] = 1.0;
+    if (!(dvdl > 0) || !(nO > 0)) return;
+    memcpy(A, ppd__oi_Apair, sizeof A);
+    for (it = 0; it < 2; it++) {
+        for (p = 0; p < 3; p++) {
+            int u = ppd__oi_pu[p], l = ppd__oi_pl[p];
+            double b = ppd_escape_beta(pop[l] > 0 ? ppd_oi_sobolev_tau(u, l, nO * pop[l], nO * pop[u], dvdl) : 0.0);
+            A[p] = ppd__oi_Apair[p] * b;
+            if (beta) beta[p] = b;
+        }
+        ppd__oi_solve_A(qe, qh, bz, ne, nh0, A, pop);
     }
 }
 
@@ -6454,13 +6518,17 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
        stay finite below ~75 K (the capped levels then hold < e^-600) */
     bz[0] = 1.0;
     for (p = 1; p < 5; p++) bz[p] = exp(-PPD__MIN(it * ppd__oi_E[p], 650.0));
-    ppd__oi_solve(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, pop);
     o = d->o_abund * s->fO0;
-    for (p = 0; p < PPD__NPAIR; p++) {
-        e = o * pop[ppd__oi_pu[p]] * ppd__oi_Apair[p] * PPD__HC * (ppd__oi_E[ppd__oi_pu[p]] - ppd__oi_E[ppd__oi_pl[p]]);
+    {
+        double beta[3] = { 1.0, 1.0, 1.0 };
+        ppd__oi_solve_trap(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, o * nH, d->fs_escape ? s->dvdl : 0.0, pop, beta);
+        for (p = 0; p < PPD__NPAIR; p++) {   /* escaping photons only: beta A for the trapped lines */
+            e = o * pop[ppd__oi_pu[p]] * ppd__oi_Apair[p] * (p < 3 ? beta[p] : 1.0) * PPD__HC *
+                (ppd__oi_E[ppd__oi_pu[p]] - ppd__oi_E[ppd__oi_pl[p]]);
         r->c_oi += e;
         if (p == 3) r->c_oi6300 = e;
         if (p == 0) r->c_oi63 = e;
+        }
     }
     /* [C II] 158 um: two-level atom, g = 2, 4 */
     ncp = d->c_abund * s->fCp;
@@ -6498,7 +6566,8 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind) || !(s->dvdl >= 0) ||
+        !isfinite(s->dvdl))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
                            "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
@@ -6527,6 +6596,8 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->fs_escape != 0 && d->fs_escape != 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: fs_escape = %d, want 0 (thin) or 1 (LVG escape)", d->fs_escape);
     if (!(d->xray_h_au >= 0 && d->xray_h_au <= 1.0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: xray_h_au = %g, want 0 (the star) .. 1 au", d->xray_h_au);
     if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
@@ -6561,7 +6632,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__TCL_LO 30.0
 #define PPD__TCL_HI 3.0e4
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
-#define PPD__RAYW 13   /* per-ray scratch doubles per cell */
+#define PPD__RAYW 14   /* per-ray scratch doubles per cell */
 
 PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
@@ -6890,7 +6961,7 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
                               double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs,
-                              const double *fxa) {
+                              const double *fxa, const double *gv) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -6920,6 +6991,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
         q.s.T_wind = Tl[i];
+        q.s.dvdl = gv ? gv[i] : 0.0;
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;
@@ -6960,7 +7032,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL, NULL);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -7113,7 +7185,8 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
     for (j = 0; j < d->n_rays; j++) {
         double mu, cb, wj, g, sh, rho_h, vp_h, vphi_h, rlo, rhi;
         double *rc = w->ray_buf, *dr = rc + nr, *nH = dr + nr, *T = nH + nr, *x = T + nr, *ne = x + nr, *fo = ne + nr;
-        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, *fxa = ad + nr, dlr = 0.0;
+        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, *fxa = ad + nr, *gv = fxa + nr;
+        double dlr = 0.0, dvp = 0.0;
         int any = 0;
         if (d->paper_rays) {   /* uniform in mu = sin(beta), trapezoid weights (the paper's grid) */
             mu = (double)j / (d->n_rays - 1);
@@ -7136,6 +7209,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &vb);
             dlr = log(rb / ra) / (hs + (sh > hs ? hs : sh));
         }
+        if (d->fs_escape) {   /* d vp_hat/ds on this ray, for the Sobolev velocity gradient */
+            double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb, wa, wb;
+            ppd__line_field_at(f, sh + hs, &rb, &vb, &wb);
+            ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &wa);
+            dvp = fabs(vb - va) / (hs + (sh > hs ? hs : sh));
+        }
         rlo = src->R_in_au / g; rhi = d->R_out_au / g;
         for (i = 0; i < nr; i++) {
             double lo = PPD__MAX(w->r_edge[i], rlo), hi = PPD__MIN(w->r_edge[i + 1], rhi), R0, Tc;
@@ -7146,6 +7225,10 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             dr[i] = (hi - lo) * PPD_LINE_AU_CM;
             rc[i] *= PPD_LINE_AU_CM;
             nH[i] = src->n_ref * pow(R0, -1.5) * rho_h;
+            if (d->fs_escape) {   /* |dv/dl|: poloidal acceleration along the line + angle-averaged Keplerian shear */
+                double vk = PPD_LINE_VK_AU_KMS * 1e5 * sqrt(src->M_star / R0);
+                gv[i] = vk * dvp / (R0 * PPD_LINE_AU_CM) + 1.5 / PPD__PI * vk * vphi_h / (rc[i] * cb);
+            } else gv[i] = 0.0;
             if (src->thermal) {
                 /* launch T: the wind's own (mode SS) T_ref (0.1 au/R0); Lagrangian
                    D ln rho/Dt = v_p d ln rho/ds / R0 with v_p = V_K0 vp_hat */
@@ -7181,7 +7264,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             double xa = 0.0;
             memset(&acc, 0, sizeof acc);
             res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa,
-                                               d->xray_h_au > 0 ? fxa : NULL);
+                                               d->xray_h_au > 0 ? fxa : NULL, d->fs_escape ? gv : NULL);
             ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
             res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
@@ -7200,8 +7283,8 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
                 bz[0] = 1.0; bz[1] = exp(-it * ppd__oi_E[1]); bz[2] = exp(-it * ppd__oi_E[2]);
                 bz[3] = exp(-it * ppd__oi_E[3]); bz[4] = exp(-it * ppd__oi_E[4]);
             }
-            ppd__oi_solve(qe, qh, bz, ne[i], nH[i] * (1.0 - x[i]), pop);
             nO0 = d->o_abund * nH[i] * fo[i];
+            ppd__oi_solve_trap(qe, qh, bz, ne[i], nH[i] * (1.0 - x[i]), nO0, gv[i], pop, NULL);
             V = 2.0 * PPD__PI * wj * rc[i] * rc[i] * dr[i];
             L1 = nO0 * pop[3] * ppd__oi_Apair[3] * e41 * V / PPD_LINE_LSUN;
             L2 = nO0 * pop[4] * ppd__oi_Apair[9] * e54 * V / PPD_LINE_LSUN;
@@ -7971,9 +8054,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
                l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
                l->no_instrument, l->no_thermal);
         PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
-               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d, \"xray_h_au\": %.17g},\n",
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d, \"xray_h_au\": %.17g, \"fs_escape\": %d},\n",
                l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc,
-               l->flow_work, l->xray_h_au);
+               l->flow_work, l->xray_h_au, l->fs_escape);
     }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
@@ -8021,8 +8104,8 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
                                       "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
-                                      "E_euv_exc", "flow_work", "xray_h_au" };
-    enum { NOPT = 2 };   /* the last NOPT keys may be absent (older datasets): they had the defaults below */
+                                      "E_euv_exc", "flow_work", "xray_h_au", "fs_escape" };
+    enum { NOPT = 3 };   /* the last NOPT keys may be absent (older datasets): they had the defaults below */
     enum { NK = (int)(sizeof dk / sizeof dk[0]) };
     double v[NK];
     const char *b, *e, *p;
@@ -8040,8 +8123,9 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
-    v[NK - 2] = PPD_FLOW_WORK_LOCAL;   /* flow_work absent: LOCAL */
-    v[NK - 1] = 0.0;                   /* xray_h_au absent: X-rays from the star */
+    v[NK - 3] = PPD_FLOW_WORK_LOCAL;   /* flow_work absent: LOCAL */
+    v[NK - 2] = 0.0;                   /* xray_h_au absent: X-rays from the star */
+    v[NK - 1] = 0.0;                   /* fs_escape absent: optically thin fine-structure lines */
     for (k = 0; k < NK; k++)
         if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k < NK - NOPT || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
@@ -8067,7 +8151,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
     md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
-    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31]; md.line.xray_h_au = v[32];
+    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31]; md.line.xray_h_au = v[32]; md.line.fs_escape = (int)v[33];
     *out = md;
     return PPD_OK;
 }

@@ -130,9 +130,21 @@
    * compression (D ln rho/Dt > 0), the P dV term below with the other sign.
    Cooling:
    * O I, all ten lines of the 5-level atom (63, 145, 44 um; 6300, 6363,
-     6392, 5577, 2972, 2958 A), optically thin: (O/H) f(O0) sum n_u A_ul h nu.
-     The 63 um line is in reality optically thick at the wind base, so
-     fine-structure cooling there is overestimated.
+     6392, 5577, 2972, 2958 A): (O/H) f(O0) sum n_u beta_ul A_ul h nu.
+     beta = 1 (optically thin) by default; desc.fs_escape = 1 traps the
+     fine-structure lines (63, 44, 145 um) with the LVG escape probability
+     beta = (1 - e^-tau)/tau (Castor 1970, MNRAS 149, 111; Sobolev), tau =
+     (A lambda^3/8 pi)(g_u/g_l) n_l (1 - g_l n_u/(g_u n_l)) / |dv/dl| (cm^3
+     s^-1 x cm^-3 / s^-1), in the statistical equilibrium (A -> beta A, two
+     fixed-point passes from the thin populations) and in the cooling; the
+     emission uses the same populations. |dv/dl| (s^-1) = V_K0 |d vp_hat/ds|
+     / R0 (the poloidal acceleration along the line) + (3/2 pi) v_phi / R
+     (the Keplerian shear (3/2) Omega averaged over directions, <|sin phi cos
+     phi|> = 1/pi) [A]. In the wind the lines stay nearly thin: at n_H =
+     1e10 cm^-3, 1500 K and |dv/dl| = 2e-6 s^-1 the 63 um tau is 0.11 (beta
+     0.95; test line/fs_escape), because the supersonic gradient is steep and
+     stimulated emission cancels ~85% of the absorption at T >> 228 K (a
+     static slab of the same column would be thick).
    * [C II] 158 um, two-level (g 2, 4; E/k = 91.21 K, A = 2.29e-6 s^-1):
      (C/H) f(C+) f_u A h nu with de-excitation n_e 2.8e-7 (T/100)^-1/2 +
      n_H0 8e-10 (T/100)^0.07 cm^3 s^-1 (Hollenbach & McKee 1989, ApJ 342, 306,
@@ -217,7 +229,7 @@
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
      T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
-     flow_work PPD_FLOW_WORK_LOCAL
+     flow_work PPD_FLOW_WORK_LOCAL, fs_escape 0 (thin), xray_h_au 0 (the star)
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -262,6 +274,8 @@ typedef struct ppd_line_desc {
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
+    int    fs_escape;    /* 1: O I 63/145/44 um lines trapped with the LVG escape probability (THERMAL
+                            BALANCE); 0 -> optically thin */
     double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
                             0 -> 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
@@ -321,6 +335,8 @@ typedef struct ppd_thermal_state {
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
     double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
+    double dvdl;         /* |dv/dl| for the Sobolev optical depth of the O I fine-structure lines, s^-1
+                            (used with desc.fs_escape; 0: optically thin) */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -399,6 +415,12 @@ PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells
    base cone or outside R_in..R_out. */
 PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
                                         double R_au, double z_au, double *N_H, ppd_err *err);
+
+/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0). */
+PPD_API double ppd_escape_beta(double tau);
+/* Sobolev optical depth of the O I line u -> l for level densities n_l, n_u
+   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line. */
+PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl);
 
 /* Velocity of output bin centre k (km/s). */
 PPD_API double ppd_line_vbin(const ppd_line_desc *d, int k);

@@ -82,15 +82,15 @@ static int ppd__oi_pair(int u, int l) {
 
 /* Solve statistical equilibrium given de-excitation rates qe[p], qh[p] and
    Boltzmann factors bz[i] = exp(-c2 E_i / T). */
-static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, double ne, double nh0,
-                          double pop[5]) {
+static void ppd__oi_solve_A(const double *qe, const double *qh, const double *bz, double ne, double nh0,
+                            const double *A, double pop[5]) {
     double R[5][5], M[5][6];
     int i, j, p, k;
     memset(R, 0, sizeof R);
     for (p = 0; p < PPD__NPAIR; p++) {
         int u = ppd__oi_pu[p], l = ppd__oi_pl[p];
         double c = ne * qe[p] + nh0 * qh[p];
-        R[u][l] = ppd__oi_Apair[p] + c;
+        R[u][l] = A[p] + c;
         R[l][u] = c * (ppd__oi_g[u] / ppd__oi_g[l]) * (bz[u] / bz[l]);
     }
     for (i = 0; i < 5; i++) {
@@ -116,6 +116,47 @@ static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, 
         for (j = i + 1; j < 5; j++) s -= M[i][j] * pop[j];
         pop[i] = s / M[i][i];
         if (pop[i] < 0.0) pop[i] = 0.0;   /* rounding at e^-100 levels */
+    }
+}
+
+static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, double ne, double nh0,
+                          double pop[5]) {
+    ppd__oi_solve_A(qe, qh, bz, ne, nh0, ppd__oi_Apair, pop);
+}
+/* LVG (Sobolev) escape probability of a line of optical depth tau: (1 - e^-tau)/tau */
+PPD_API double ppd_escape_beta(double tau) {
+    if (!(tau > 1e-6)) return tau > -1e-6 ? 1.0 - 0.5 * tau : 1.0;   /* thin (a maser, tau < 0, is not trapped) */
+    return -expm1(-tau) / tau;
+}
+/* Sobolev optical depth of pair p: (A lambda^3 / 8 pi)(g_u/g_l) n_l (1 - g_l n_u / (g_u n_l)) / |dv/dl| */
+PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl) {
+    double lam, gu, gl;
+    int p = ppd__oi_pair(u, l);
+    if (p < 0 || !(dvdl > 0)) return 0.0;
+    lam = 1.0 / (ppd__oi_E[u] - ppd__oi_E[l]);
+    gu = ppd__oi_g[u]; gl = ppd__oi_g[l];
+    return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * (gu / gl) * n_l * (1.0 - gl * n_u / (gu * n_l)) / dvdl;
+}
+/* Level populations with the fine-structure lines (pairs 0-2: 63, 44, 145 um)
+   trapped: A -> beta A, beta from the Sobolev tau of the current populations,
+   two fixed-point passes from the optically thin solution. nO: O0 density,
+   cm^-3; dvdl <= 0: thin. beta[3] (may be NULL) gets the escape probabilities. */
+static void ppd__oi_solve_trap(const double *qe, const double *qh, const double *bz, double ne, double nh0, double nO,
+                               double dvdl, double pop[5], double *beta) {
+    double A[PPD__NPAIR];
+    int it, p;
+    ppd__oi_solve(qe, qh, bz, ne, nh0, pop);
+    if (beta) beta[0] = beta[1] = beta[2] = 1.0;
+    if (!(dvdl > 0) || !(nO > 0)) return;
+    memcpy(A, ppd__oi_Apair, sizeof A);
+    for (it = 0; it < 2; it++) {
+        for (p = 0; p < 3; p++) {
+            int u = ppd__oi_pu[p], l = ppd__oi_pl[p];
+            double b = ppd_escape_beta(pop[l] > 0 ? ppd_oi_sobolev_tau(u, l, nO * pop[l], nO * pop[u], dvdl) : 0.0);
+            A[p] = ppd__oi_Apair[p] * b;
+            if (beta) beta[p] = b;
+        }
+        ppd__oi_solve_A(qe, qh, bz, ne, nh0, A, pop);
     }
 }
 
@@ -273,13 +314,17 @@ static void ppd__therm_terms(const ppd_line_desc *d, const ppd_thermal_state *s,
        stay finite below ~75 K (the capped levels then hold < e^-600) */
     bz[0] = 1.0;
     for (p = 1; p < 5; p++) bz[p] = exp(-PPD__MIN(it * ppd__oi_E[p], 650.0));
-    ppd__oi_solve(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, pop);
     o = d->o_abund * s->fO0;
-    for (p = 0; p < PPD__NPAIR; p++) {
-        e = o * pop[ppd__oi_pu[p]] * ppd__oi_Apair[p] * PPD__HC * (ppd__oi_E[ppd__oi_pu[p]] - ppd__oi_E[ppd__oi_pl[p]]);
+    {
+        double beta[3] = { 1.0, 1.0, 1.0 };
+        ppd__oi_solve_trap(rt + PPD__R_QE, rt + PPD__R_QH, bz, ne, nH0, o * nH, d->fs_escape ? s->dvdl : 0.0, pop, beta);
+        for (p = 0; p < PPD__NPAIR; p++) {   /* escaping photons only: beta A for the trapped lines */
+            e = o * pop[ppd__oi_pu[p]] * ppd__oi_Apair[p] * (p < 3 ? beta[p] : 1.0) * PPD__HC *
+                (ppd__oi_E[ppd__oi_pu[p]] - ppd__oi_E[ppd__oi_pl[p]]);
         r->c_oi += e;
         if (p == 3) r->c_oi6300 = e;
         if (p == 0) r->c_oi63 = e;
+        }
     }
     /* [C II] 158 um: two-level atom, g = 2, 4 */
     ncp = d->c_abund * s->fCp;
@@ -317,7 +362,8 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
     if (!(s->T > 0) || !isfinite(s->T) || !(s->nH > 0) || !isfinite(s->nH) || !(s->x >= 0 && s->x <= 1) ||
         !(s->ne >= 0) || !isfinite(s->ne) || !(s->fO0 >= 0 && s->fO0 <= 1) || !(s->fCp >= 0 && s->fCp <= 1) ||
         !(s->FX >= 0) || !isfinite(s->FX) || !(s->euv_ion >= 0) || !isfinite(s->euv_ion) || !(s->G0 >= 0) ||
-        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind))
+        !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind) || !(s->dvdl >= 0) ||
+        !isfinite(s->dvdl))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
                            "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
@@ -346,6 +392,8 @@ PPD_API ppd_status ppd_line_desc_defaults(ppd_line_desc *d, ppd_err *err) {
     if (d->f_dust == 0) d->f_dust = 0.1;
     if (d->T_eff_star == 0) d->T_eff_star = 4000.0;
     if (d->E_euv_exc == 0) d->E_euv_exc = 3.0;
+    if (d->fs_escape != 0 && d->fs_escape != 1)
+        return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: fs_escape = %d, want 0 (thin) or 1 (LVG escape)", d->fs_escape);
     if (!(d->xray_h_au >= 0 && d->xray_h_au <= 1.0))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "line: xray_h_au = %g, want 0 (the star) .. 1 au", d->xray_h_au);
     if (d->flow_work < PPD_FLOW_WORK_LOCAL || d->flow_work > PPD_FLOW_WORK_NONE)
@@ -380,7 +428,7 @@ PPD_API void ppd_line_src_defaults(ppd_line_src *s) {
 #define PPD__TCL_LO 30.0
 #define PPD__TCL_HI 3.0e4
 #define PPD__SIGTH(T) (sqrt(PPD_LINE_KB * (T) / (15.999 * 1.66053907e-24)) * 1e-5)   /* km/s */
-#define PPD__RAYW 13   /* per-ray scratch doubles per cell */
+#define PPD__RAYW 14   /* per-ray scratch doubles per cell */
 
 PPD_API void ppd_line_work_destroy(ppd_line_work *w) {
     if (!w) return;
@@ -709,7 +757,7 @@ static double ppd__line_th_solve(ppd__thcell *q, double Tl, double ug, double *s
 static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
                               double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs,
-                              const double *fxa) {
+                              const double *fxa, const double *gv) {
     const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
@@ -739,6 +787,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
         q.s.G0 = src->L_FUV / (4.0 * PPD__PI * q.r2 * F_H) * exp(-1.8 * w->d.f_dust * cm / 1.87e21);
         q.s.dlnrho_dt = ad ? ad[i] : 0.0;
         q.s.T_wind = Tl[i];
+        q.s.dvdl = gv ? gv[i] : 0.0;
         if (first) u = ppd__line_th_launch(&q, Tl[i], &sl);
         else u = ppd__line_th_solve(&q, Tl[i], nprev >= 2 && iprev == i - 1 ? 2.0 * uprev - uprev2 : uprev, &sl);
         uprev2 = uprev;
@@ -779,7 +828,7 @@ PPD_API ppd_status ppd_line_ray_thermal(const ppd_line_work *w, const ppd_line_s
     if (!rc) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "line_ray_thermal: %d cells", n);
     dr = rc + n;
     for (i = 0; i < n; i++) { rc[i] = sqrt(r_edge[i] * r_edge[i + 1]); dr[i] = r_edge[i + 1] - r_edge[i]; }
-    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL, NULL);
+    (void)ppd__line_march_th(w, src, n, rc, dr, nH, T_launch, dlnrho_dt, T, x, ne, fO0, N, NULL, NULL, NULL, NULL);
     ppd_free(&al, rc);
     return PPD_OK;
 }
@@ -932,7 +981,8 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
     for (j = 0; j < d->n_rays; j++) {
         double mu, cb, wj, g, sh, rho_h, vp_h, vphi_h, rlo, rhi;
         double *rc = w->ray_buf, *dr = rc + nr, *nH = dr + nr, *T = nH + nr, *x = T + nr, *ne = x + nr, *fo = ne + nr;
-        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, *fxa = ad + nr, dlr = 0.0;
+        double *R0s = fo + nr, *Nph = R0s + nr, *Tl = Nph + nr + 1, *ad = Tl + nr, *fxa = ad + nr, *gv = fxa + nr;
+        double dlr = 0.0, dvp = 0.0;
         int any = 0;
         if (d->paper_rays) {   /* uniform in mu = sin(beta), trapezoid weights (the paper's grid) */
             mu = (double)j / (d->n_rays - 1);
@@ -955,6 +1005,12 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &vb);
             dlr = log(rb / ra) / (hs + (sh > hs ? hs : sh));
         }
+        if (d->fs_escape) {   /* d vp_hat/ds on this ray, for the Sobolev velocity gradient */
+            double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb, wa, wb;
+            ppd__line_field_at(f, sh + hs, &rb, &vb, &wb);
+            ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &wa);
+            dvp = fabs(vb - va) / (hs + (sh > hs ? hs : sh));
+        }
         rlo = src->R_in_au / g; rhi = d->R_out_au / g;
         for (i = 0; i < nr; i++) {
             double lo = PPD__MAX(w->r_edge[i], rlo), hi = PPD__MIN(w->r_edge[i + 1], rhi), R0, Tc;
@@ -965,6 +1021,10 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             dr[i] = (hi - lo) * PPD_LINE_AU_CM;
             rc[i] *= PPD_LINE_AU_CM;
             nH[i] = src->n_ref * pow(R0, -1.5) * rho_h;
+            if (d->fs_escape) {   /* |dv/dl|: poloidal acceleration along the line + angle-averaged Keplerian shear */
+                double vk = PPD_LINE_VK_AU_KMS * 1e5 * sqrt(src->M_star / R0);
+                gv[i] = vk * dvp / (R0 * PPD_LINE_AU_CM) + 1.5 / PPD__PI * vk * vphi_h / (rc[i] * cb);
+            } else gv[i] = 0.0;
             if (src->thermal) {
                 /* launch T: the wind's own (mode SS) T_ref (0.1 au/R0); Lagrangian
                    D ln rho/Dt = v_p d ln rho/ds / R0 with v_p = V_K0 vp_hat */
@@ -1000,7 +1060,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
             double xa = 0.0;
             memset(&acc, 0, sizeof acc);
             res->n_teval += ppd__line_march_th(w, src, nr, rc, dr, nH, Tl, ad, T, x, ne, fo, Nph, &acc, &xa,
-                                               d->xray_h_au > 0 ? fxa : NULL);
+                                               d->xray_h_au > 0 ? fxa : NULL, d->fs_escape ? gv : NULL);
             ppd__therm_acc(&res->budget, &acc, 2.0 * PPD__PI * wj);   /* ray strip: solid angle 2 pi w_j */
             res->xray_absorbed += 2.0 * PPD__PI * wj * xa;
             for (k = 0; k < nr; k++) res->n_tcell += nH[k] > 0;
@@ -1019,8 +1079,8 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
                 bz[0] = 1.0; bz[1] = exp(-it * ppd__oi_E[1]); bz[2] = exp(-it * ppd__oi_E[2]);
                 bz[3] = exp(-it * ppd__oi_E[3]); bz[4] = exp(-it * ppd__oi_E[4]);
             }
-            ppd__oi_solve(qe, qh, bz, ne[i], nH[i] * (1.0 - x[i]), pop);
             nO0 = d->o_abund * nH[i] * fo[i];
+            ppd__oi_solve_trap(qe, qh, bz, ne[i], nH[i] * (1.0 - x[i]), nO0, gv[i], pop, NULL);
             V = 2.0 * PPD__PI * wj * rc[i] * rc[i] * dr[i];
             L1 = nO0 * pop[3] * ppd__oi_Apair[3] * e41 * V / PPD_LINE_LSUN;
             L2 = nO0 * pop[4] * ppd__oi_Apair[9] * e54 * V / PPD_LINE_LSUN;

@@ -592,9 +592,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
                l->n_rays, l->paper_rays, l->n_r, l->r_min_au, l->r_max_au, l->R_out_au, l->n_bins, l->v_max, l->sigma_inst,
                l->no_instrument, l->no_thermal);
         PPD__J("\"n_tclass\": %d, \"n_phi\": %d, \"exact_azimuth\": %d, \"o_abund\": %.17g, \"c_abund\": %.17g, "
-               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d, \"xray_h_au\": %.17g},\n",
+               "\"f_dust\": %.17g, \"T_eff_star\": %.17g, \"E_euv_exc\": %.17g, \"flow_work\": %d, \"xray_h_au\": %.17g, \"fs_escape\": %d},\n",
                l->n_tclass, l->n_phi, l->exact_azimuth, l->o_abund, l->c_abund, l->f_dust, l->T_eff_star, l->E_euv_exc,
-               l->flow_work, l->xray_h_au);
+               l->flow_work, l->xray_h_au, l->fs_escape);
     }
     PPD__J("  \"n_redraws\": %ld,\n  \"failures\": {", n_redraws);
     if (info) {
@@ -642,8 +642,8 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
                                       "lambda_max", "wind_n_table", "min_L6300", "n_rays", "paper_rays", "n_r", "r_min_au",
                                       "r_max_au", "R_out_au", "n_bins", "v_max", "sigma_inst", "no_instrument", "no_thermal",
                                       "n_tclass", "n_phi", "exact_azimuth", "o_abund", "c_abund", "f_dust", "T_eff_star",
-                                      "E_euv_exc", "flow_work", "xray_h_au" };
-    enum { NOPT = 2 };   /* the last NOPT keys may be absent (older datasets): they had the defaults below */
+                                      "E_euv_exc", "flow_work", "xray_h_au", "fs_escape" };
+    enum { NOPT = 3 };   /* the last NOPT keys may be absent (older datasets): they had the defaults below */
     enum { NK = (int)(sizeof dk / sizeof dk[0]) };
     double v[NK];
     const char *b, *e, *p;
@@ -661,8 +661,9 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
                            "model_from_meta: dataset physics_id %.40s is not this build's \"%s\": refusing to re-simulate",
                            p ? p : "(missing)", PPD_MODEL_PHYSICS_ID);
-    v[NK - 2] = PPD_FLOW_WORK_LOCAL;   /* flow_work absent: LOCAL */
-    v[NK - 1] = 0.0;                   /* xray_h_au absent: X-rays from the star */
+    v[NK - 3] = PPD_FLOW_WORK_LOCAL;   /* flow_work absent: LOCAL */
+    v[NK - 2] = 0.0;                   /* xray_h_au absent: X-rays from the star */
+    v[NK - 1] = 0.0;                   /* fs_escape absent: optically thin fine-structure lines */
     for (k = 0; k < NK; k++)
         if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k < NK - NOPT || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
@@ -688,7 +689,7 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
     md.line.v_max = v[19]; md.line.sigma_inst = v[20]; md.line.no_instrument = (int)v[21]; md.line.no_thermal = (int)v[22];
     md.line.n_tclass = (int)v[23]; md.line.n_phi = (int)v[24]; md.line.exact_azimuth = (int)v[25];
     md.line.o_abund = v[26]; md.line.c_abund = v[27]; md.line.f_dust = v[28]; md.line.T_eff_star = v[29];
-    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31]; md.line.xray_h_au = v[32];
+    md.line.E_euv_exc = v[30]; md.line.flow_work = (int)v[31]; md.line.xray_h_au = v[32]; md.line.fs_escape = (int)v[33];
     *out = md;
     return PPD_OK;
 }

@@ -674,6 +674,52 @@ static void test_xray_source(pt *t) {
     PT_EQ_STATUS(t, ppd_line_work_create(&w, &d, NULL), PPD_ERR_INVALID_ARG);
 }
 
+/* O I fine-structure trapping (desc.fs_escape): the LVG escape probability's
+   limits, the Sobolev optical depth, and the cooling in the LTE and thin limits */
+static void test_fs_escape(pt *t) {
+    ppd_line_desc d;
+    ppd_thermal_state s = th_state(1500.0, 1e10, 1e-4, 1e6);
+    ppd_thermal_rates r0, r1;
+    double lam = 1.0 / 158.265, Z, pl, pu, tau, want, tb;
+    PT_NEAR(t, ppd_escape_beta(0.0), 1.0, 0.0, 0.0);
+    PT_NEAR(t, ppd_escape_beta(1e-3), 1.0 - 5e-4 + 1e-6 / 6.0, 1e-9, 0.0);   /* 1 - tau/2 + tau^2/6 */
+    PT_NEAR(t, ppd_escape_beta(1.0), 1.0 - exp(-1.0), 1e-14, 0.0);
+    PT_NEAR(t, ppd_escape_beta(200.0), 1.0 / 200.0, 1e-14, 0.0);              /* tau >> 1: 1/tau */
+    PT_CHECK(t, ppd_escape_beta(-0.5) == 1.0);
+    /* Sobolev tau of 63 um: (A lambda^3/8 pi)(g_u/g_l) n_l (1 - g_l n_u/(g_u n_l)) / (dv/dl) */
+    want = 8.91e-5 * lam * lam * lam / (8.0 * LT_PI) * 0.6 * 3e6 * (1.0 - 5.0 * 1.5e6 / (3.0 * 3e6)) / 2e-6;
+    PT_NEAR(t, ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, 2e-6), want, 1e-12, 0.0);
+    PT_CHECK(t, ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, 0.0) == 0.0 && ppd_oi_sobolev_tau(0, 1, 3e6, 1.5e6, 1e-6) == 0.0);
+    /* the wind base behind the rim (n_H 1e10, 1500 K, LTE populations, |dv/dl| ~ 2e-6 s^-1 = V_K/R0 at 0.2 au):
+       thin, because stimulated emission cancels most of the absorption at T >> 228 K */
+    Z = 5.0 + 3.0 * exp(-1.4387770 * 158.265 / 1500.0) + exp(-1.4387770 * 226.977 / 1500.0);
+    pl = 5.0 / Z; pu = 3.0 * exp(-1.4387770 * 158.265 / 1500.0) / Z;
+    tau = ppd_oi_sobolev_tau(1, 0, 4.9e-4 * 1e10 * pl, 4.9e-4 * 1e10 * pu, 2e-6);
+    PT_MSG(t, "63 um Sobolev tau at n_H 1e10, 1500 K, dv/dl 2e-6 s^-1: %.3f (beta %.3f)", tau, ppd_escape_beta(tau));
+    /* LTE (n_e 1e13): trapping leaves the populations, so the 63 um cooling is beta(tau_LTE) x thin */
+    memset(&d, 0, sizeof d);
+    s.ne = 1e13; s.nH = 1e13; s.x = 0.5;
+    s.dvdl = 1e-9;
+    PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL));
+    d.fs_escape = 1;
+    PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r1, NULL));
+    tb = ppd_escape_beta(ppd_oi_sobolev_tau(1, 0, 4.9e-4 * 1e13 * pl, 4.9e-4 * 1e13 * pu, 1e-9));
+    PT_CHECK(t, tb < 1e-3);
+    PT_NEAR(t, r1.c_oi63 / r0.c_oi63, tb, 1e-5, 0.0);
+    PT_NEAR(t, r1.c_oi6300, r0.c_oi6300, 1e-6, 0.0);   /* 6300 not trapped, its level barely moved */
+    /* thin limit: a steep gradient (tau ~ 1e-9) gives the optically thin cooling */
+    s.ne = 1e6; s.nH = 1e10; s.x = 1e-4; s.dvdl = 1e3;
+    PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r1, NULL));
+    d.fs_escape = 0;
+    PT_OK(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL));
+    PT_NEAR(t, r1.c_oi, r0.c_oi, 1e-8, 0.0);
+    /* errors */
+    s.dvdl = -1.0;
+    PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL), PPD_ERR_INVALID_ARG);
+    d.fs_escape = 2; s.dvdl = 0.0;
+    PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL), PPD_ERR_INVALID_ARG);
+}
+
 const pt_case pt_suite_line[] = {
     { "lte_limit", test_lte_limit },
     { "coronal_limit", test_coronal_limit },
@@ -693,5 +739,6 @@ const pt_case pt_suite_line[] = {
     { "thermal_adiabatic", test_thermal_adiabatic },
     { "thermal_ray", test_thermal_ray },
     { "xray_source", test_xray_source },
+    { "fs_escape", test_fs_escape },
     { 0, 0 }
 };

@@ -380,6 +380,7 @@ static void test_meta_rebuild(pt *t) {
         md.n_ref = 2.5e9; md.q = 0.4; md.T_floor = 3100.0; md.line.f_dust = 0.3; md.line.E_euv_exc = 2.0;
         md.line.flow_work = law == 2 ? PPD_FLOW_WORK_NONE : PPD_FLOW_WORK_ISOTHERMAL;
         md.line.xray_h_au = law == 2 ? 0.03 : 0.0;
+        md.line.fs_escape = law == 2;
         md.norm = PPD_NORM_LUMINOSITY;
         PT_OK(t, ppd_model_init(&m, &md, NULL));
         PT_OK(t, ppd_model_meta_json(&m, 1, 10, 0, NULL, NULL, b1, 200000, NULL));
@@ -389,6 +390,7 @@ static void test_meta_rebuild(pt *t) {
         PT_CHECK(t, m2.d.temp_law == md.temp_law && m2.d.n_ref == 2.5e9 && m2.d.line.n_rays == 24 && m2.d.norm == PPD_NORM_LUMINOSITY);
         PT_CHECK(t, m2.d.line.flow_work == md.line.flow_work);
         PT_CHECK(t, m2.d.line.xray_h_au == md.line.xray_h_au);
+        PT_CHECK(t, m2.d.line.fs_escape == md.line.fs_escape);
         PT_OK(t, ppd_sim_work_create(&w, &m, NULL));
         PT_OK(t, ppd_sim_work_create(&w2, &m2, NULL));
         PT_OK(t, ppd_simulate(&m, th, x1, &w, NULL, NULL));
@@ -422,6 +424,14 @@ static void test_meta_rebuild(pt *t) {
         if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.xray_h_au == 0.0);
         p[1] = 'x';
         if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.xray_h_au == 0.03);
+    }
+    p = strstr(b1, "\"fs_escape\"");
+    PT_CHECK(t, p != NULL);
+    if (p) {   /* absent: thin lines (0), what builds without the key ran */
+        p[1] = 'X';
+        if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.fs_escape == 0);
+        p[1] = 'f';
+        if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.fs_escape == 1);
     }
     p = strstr(b1, PPD_MODEL_PHYSICS_ID);
     if (p) { p[0] = 'q'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "physics_id") != NULL); p[0] = 'p'; }

@@ -4,7 +4,9 @@
    Build: cc -std=c99 -O2 -fopenmp -o build/calib_sim tools/calib_sim.c -lm
    Usage: build/calib_sim [-n 2000] [--seed 1] [--law balance|prescribed] [--nref X] [--tslope X]
           [--tmax X] [--tfloor X] [--nresp 300] [--csv FILE] [--svg DIR] [--r2 N]
-          [--flow-work local|isothermal|none] [--xray-h AU]
+          [--flow-work local|isothermal|none] [--xray-h AU] [--fs-escape]
+          (--xray-h: X-ray source height, ppd_line_desc.xray_h_au; --fs-escape: O I fine-structure lines
+          trapped, LVG escape probability, ppd_line_desc.fs_escape)
           (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds the default law, prescribed, at its top and
           the thermal balance with each --flow-work in balance/, balance_isothermal/, balance_static/)
    --r2 N: instead, the encoder R^2 per parameter on held-out spectra: N
@@ -138,7 +140,7 @@ static int r2_run(ppd_model_desc md, int n, unsigned long long seed) {
         fprintf(stderr, "%s\n", err.msg); return 2;
     }
     if (m.d.temp_law == PPD_TEMP_BALANCE) printf("flow work %s; ", flow_name(m.d.line.flow_work));
-    printf("X-ray source height %g au; ", m.d.line.xray_h_au);
+    printf("X-ray source height %g au; fine-structure escape %s; ", m.d.line.xray_h_au, m.d.line.fs_escape ? "LVG" : "thin");
     printf("encoder R^2, temperature law %s, n_ref %g: %d spectra x %d bins (seed %llu, %ld redraws), train %d, test %d, "
            "30 epochs (best val %.4f at epoch %d)\n|", m.d.temp_law == PPD_TEMP_BALANCE ? "balance" : "prescribed", m.d.n_ref,
            n, L, seed, bi.n_redraws, ntr, nte, res.best_val, res.best_epoch);
@@ -191,6 +193,7 @@ int main(int argc, char **argv) {
         else if (!strcmp(argv[i], "--svg") && i + 1 < argc) svgdir = argv[++i];
         else if (!strcmp(argv[i], "--r2") && i + 1 < argc) nr2 = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--xray-h") && i + 1 < argc) md.line.xray_h_au = atof(argv[++i]);
+        else if (!strcmp(argv[i], "--fs-escape")) md.line.fs_escape = 1;
         else if (!strcmp(argv[i], "--flow-work") && i + 1 < argc) {
             const char *l = argv[++i];
             if (!strcmp(l, "local")) md.line.flow_work = PPD_FLOW_WORK_LOCAL;
@@ -198,7 +201,7 @@ int main(int argc, char **argv) {
             else if (!strcmp(l, "none")) md.line.flow_work = PPD_FLOW_WORK_NONE;
             else { fprintf(stderr, "calib_sim: --flow-work local|isothermal|none\n"); return 1; }
         }
-        else { fprintf(stderr, "usage: calib_sim [-n N] [--seed S] [--law balance|prescribed] [--nref X] [--tslope X] [--tmax X] [--tfloor X] [--nresp N] [--csv FILE] [--svg DIR] [--r2 N] [--flow-work local|isothermal|none] [--xray-h AU]\n"); return 1; }
+        else { fprintf(stderr, "usage: calib_sim [-n N] [--seed S] [--law balance|prescribed] [--nref X] [--tslope X] [--tmax X] [--tfloor X] [--nresp N] [--csv FILE] [--svg DIR] [--r2 N] [--flow-work local|isothermal|none] [--xray-h AU] [--fs-escape]\n"); return 1; }
     }
     if (nr2) {
         if (nr2 < 100) { fprintf(stderr, "calib_sim: --r2 N >= 100\n"); return 1; }
@@ -278,7 +281,7 @@ int main(int argc, char **argv) {
                m.d.temp_law == PPD_TEMP_BALANCE ? "balance (local thermal balance)" : "prescribed", m.d.n_ref);
         if (m.d.temp_law == PPD_TEMP_PRESCRIBED) printf(", T_slope = %g, T_max = %g K, T_floor = %g K", m.d.T_slope, m.d.T_max, m.d.T_floor);
         else printf(", flow work %s", flow_name(m.d.line.flow_work));
-        printf(", X-ray source height %g au", m.d.line.xray_h_au);
+        printf(", X-ray source height %g au, fine-structure escape %s", m.d.line.xray_h_au, m.d.line.fs_escape ? "LVG" : "thin");
         printf(", norm %d; %.1f ms per draw (1 thread, shared 2-core AMD EPYC)\n", (int)m.d.norm, 1e3 * tsim);
         printf("failed draws (redrawn in datasets):");
         for (k = 1; k < PPD_STATUS_COUNT; k++) if (fails[k]) printf(" %s: %ld;", ppd_status_str((ppd_status)k), fails[k]);
