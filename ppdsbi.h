@@ -1163,8 +1163,12 @@ PPD_API double ppd_oi_qh(int u, int l, double T);
    the base of the outer lines. line.flow_work changes the P dV term:
    ISOTHERMAL (the isothermal wind's implied heating) 97% / 80% / 86% inside
    (L_6300 / 5577/6300 / FWHM), 46% double-peaked; NONE (static balance)
-   100% / 23% / 99.7%, 11.8% double-peaked. The H II skin lacks metal-line
-   cooling.
+   100% / 23% / 99.7%, 11.8% double-peaked. line.xray_h_au = 0.05 au (X-rays
+   from a coronal source above the star, see >>line RADIATION) with NONE
+   and n_ref 4e9 (Mdot median 1.9e-8): 97.6% / 60.1% / 98.5%, centroid
+   99.3%, but 19.9% double-peaked (57% at inc > 60 deg); line.fs_escape
+   (63 um trapping) changes nothing (tau ~ 0.1 in the wind's gradient).
+   The H II skin lacks metal-line cooling.
    Prescribed law (PPD_TEMP_PRESCRIBED, the default): T =
    clamp(T_ref (0.1 au/R0)^T_slope, T_floor T_ref/7500 K, T_max) with
    n_ref = 8e9 cm^-3, T_slope = 0.75, T_max = 1e4 K, T_floor = 3500 K at
