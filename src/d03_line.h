@@ -78,7 +78,8 @@
      column falls only to ~0.6 of the ray's (test line/xray_source), so 1-keV
      photons stay absorbed (tau ~ 5). Compton scattering into the shadow
      (Igea & Glassgold 1999) is not modelled. Cost: 16 field look-ups per
-     cell, ~2.7x the spectrum time of the balance (400 draws: 3.8 -> 10 ms).
+     cell; static balance 4.0 -> 6.3 ms per spectrum (2000 draws, one batch,
+     shared 2-core AMD EPYC).
    * FUV (6-13.6 eV): acts only by ionising carbon (the electron source of
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),

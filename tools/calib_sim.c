@@ -8,7 +8,8 @@
           (--xray-h: X-ray source height, ppd_line_desc.xray_h_au; --fs-escape: O I fine-structure lines
           trapped, LVG escape probability, ppd_line_desc.fs_escape)
           (SVG histograms DIR/calib_*.svg; tools/calib_out/ holds the default law, prescribed, at its top and
-          the thermal balance with each --flow-work in balance/, balance_isothermal/, balance_static/)
+          the thermal balance with each --flow-work in balance/, balance_isothermal/, balance_static/, and
+          balance_static_xray/: --flow-work none --xray-h 0.05 --fs-escape --nref 4e9)
    --r2 N: instead, the encoder R^2 per parameter on held-out spectra: N
    noise-free spectra x 1000 bins from ppd_simulate_dataset (seed --seed),
    85% train (32/64/128 filters, 30 epochs, batch 128, as enc/r2_simulated
