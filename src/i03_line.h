@@ -607,7 +607,7 @@ static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int
         c.nH = nH[i];
         c.tau = sig_h * nH[i] * dr[i];
         c.pv0 = N / V;
-        c.zeta = zeta_cr + (fxa ? fxa[i] : src->L_X / (4.0 * PPD__PI * r2) * sig_x * exp(-sig_x * cm)) / w_ion;
+        c.zeta = zeta_cr + (fxa ? fxa[i] / w_ion : src->L_X / (4.0 * PPD__PI * r2) * sig_x / w_ion * exp(-sig_x * cm));
         c.gc = 3.5e-10 * src->L_FUV / (4.0 * PPD__PI * r2 * F_D) * exp(-3.76 * w->d.f_dust * cm / 1.87e21);
         c.xc = w->d.c_abund;
         c.ab = rates[PPD__R_AB];
