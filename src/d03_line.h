@@ -60,6 +60,26 @@
      (Glassgold, Najita & Igea 1997 fit), W = 37 eV per ion pair,
      zeta = L_X/(4 pi r^2) sigma_X/W exp(-sigma_X N_H(<r)), N_H to the cell
      centre. Plus a cosmic-ray floor zeta_CR = 1e-17 s^-1 (so x > 0 always).
+     Source height (desc.xray_h_au = h, 0 = the star): T Tauri X-rays come
+     from coronal and magnetospheric loops extending a few to ~10 R_*
+     (Favata et al. 2005, ApJS 160, 469, COUP flare loops), and disk X-ray
+     models put a point source ~10 R_sun (~0.05 au) above the star (Glassgold,
+     Najita & Igea 1997, ApJ 480, 344; Igea & Glassgold 1999, ApJ 518, 848).
+     With h > 0 every cell sees F_X = L_X/(4 pi d^2), d its distance from
+     (R, z) = (0, h) (each hemisphere its own source, mirrored like the wind;
+     h = 0 is the stellar source), attenuated by the column along the
+     straight path from that source, not along the ray. For parallel straight
+     field lines the footpoint R0 = (R sin t' - z cos t')/(sin t' - z0 cos t')
+     is linear along the path and s = (z/R0 - z0)/sin t', so N_H = (L/b)
+     n_ref int R0^-1/2 rho_hat(s) d ln R0 from R_in to the cell's R0 (b =
+     dR0/dt per path length L; 2 x 8-point Gauss-Legendre; the empty cavity
+     R0 < R_in adds nothing). The path still crosses the inner lines at s ~
+     0.1-1 because h ~ z0 R there: at the base of an R0 = 3 R_in line the
+     column falls only to ~0.6 of the ray's (test line/xray_source), so 1-keV
+     photons stay absorbed (tau ~ 5). Compton scattering into the shadow
+     (Igea & Glassgold 1999) is not modelled. Cost: 16 field look-ups per
+     cell; static balance 4.0 -> 6.3 ms per spectrum (2000 draws, one batch,
+     shared 2-core AMD EPYC).
    * FUV (6-13.6 eV): acts only by ionising carbon (the electron source of
      neutral gas): chi = L_FUV/(4 pi r^2 F_D), F_D = 2.7e-3 erg cm^-2 s^-1,
      Gamma_C = 3.5e-10 chi exp(-3.76 A_V) s^-1 (Heays et al. 2017, Table 19),
@@ -111,9 +131,21 @@
    * compression (D ln rho/Dt > 0), the P dV term below with the other sign.
    Cooling:
    * O I, all ten lines of the 5-level atom (63, 145, 44 um; 6300, 6363,
-     6392, 5577, 2972, 2958 A), optically thin: (O/H) f(O0) sum n_u A_ul h nu.
-     The 63 um line is in reality optically thick at the wind base, so
-     fine-structure cooling there is overestimated.
+     6392, 5577, 2972, 2958 A): (O/H) f(O0) sum n_u beta_ul A_ul h nu.
+     beta = 1 (optically thin) by default; desc.fs_escape = 1 traps the
+     fine-structure lines (63, 44, 145 um) with the LVG escape probability
+     beta = (1 - e^-tau)/tau (Castor 1970, MNRAS 149, 111; Sobolev), tau =
+     (A lambda^3/8 pi)(g_u/g_l) n_l (1 - g_l n_u/(g_u n_l)) / |dv/dl| (cm^3
+     s^-1 x cm^-3 / s^-1), in the statistical equilibrium (A -> beta A, two
+     fixed-point passes from the thin populations) and in the cooling; the
+     emission uses the same populations. |dv/dl| (s^-1) = V_K0 |d vp_hat/ds|
+     / R0 (the poloidal acceleration along the line) + (3/2 pi) v_phi / R
+     (the Keplerian shear (3/2) Omega averaged over directions, <|sin phi cos
+     phi|> = 1/pi) [A]. In the wind the lines stay nearly thin: at n_H =
+     1e10 cm^-3, 1500 K and |dv/dl| = 2e-6 s^-1 the 63 um tau is 0.11 (beta
+     0.95; test line/fs_escape), because the supersonic gradient is steep and
+     stimulated emission cancels ~85% of the absorption at T >> 228 K (a
+     static slab of the same column would be thick).
    * [C II] 158 um, two-level (g 2, 4; E/k = 91.21 K, A = 2.29e-6 s^-1):
      (C/H) f(C+) f_u A h nu with de-excitation n_e 2.8e-7 (T/100)^-1/2 +
      n_H0 8e-10 (T/100)^0.07 cm^3 s^-1 (Hollenbach & McKee 1989, ApJ 342, 306,
@@ -198,7 +230,7 @@
      sigma_inst 8 km/s (no_instrument = 1 switches it off), n_tclass 24,
      n_phi 16, exact_azimuth 0, o_abund 4.9e-4, c_abund 2.7e-4, f_dust 0.1,
      T_eff_star 4000 K (photosphere for the 6300 A continuum), E_euv_exc 3 eV,
-     flow_work PPD_FLOW_WORK_LOCAL
+     flow_work PPD_FLOW_WORK_LOCAL, fs_escape 0 (thin), xray_h_au 0 (the star)
 
    EXAMPLE (see examples/line_profile.c):
      ppd_line_desc d; memset(&d, 0, sizeof d);
@@ -243,6 +275,10 @@ typedef struct ppd_line_desc {
     double T_eff_star;   /* photospheric T_eff for the continuum, K; 0 -> 4000 */
     double E_euv_exc;    /* mean excess energy of EUV photoelectrons, eV (thermal balance); 0 -> 3 */
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
+    int    fs_escape;    /* 1: O I 63/145/44 um lines trapped with the LVG escape probability (THERMAL
+                            BALANCE); 0 -> optically thin */
+    double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
+                            0 -> 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
 } ppd_line_desc;
 
@@ -300,6 +336,8 @@ typedef struct ppd_thermal_state {
     double G0;           /* attenuated FUV field, Habing units (1.6e-3 erg cm^-2 s^-1) */
     double dlnrho_dt;    /* Lagrangian D ln(rho)/Dt of the flow, s^-1 (< 0: expansion) */
     double T_wind;       /* the wind's own (isothermal) T, K: used with PPD_FLOW_WORK_ISOTHERMAL */
+    double dvdl;         /* |dv/dl| for the Sobolev optical depth of the O I fine-structure lines, s^-1
+                            (used with desc.fs_escape; 0: optically thin) */
 } ppd_thermal_state;
 /* Every term, erg s^-1 per H nucleus (all >= 0). */
 typedef struct ppd_thermal_rates {
@@ -370,6 +408,20 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
    the grid. Bin centres v_k = -v_max + (k+1/2) dv. */
 PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells, int n, double inc_deg,
                                     double *prof, double *lost, ppd_err *err);
+
+/* Column density N_H (cm^-2) from the X-ray source at (R, z) = (0, w->d.xray_h_au)
+   to the point (R_au, z_au) through the wind of field line table f and
+   scales src (n_ref, R_in_au) out to R0 = w->d.R_out_au; the quadrature the
+   radiation march uses (RADIATION, X-rays). INVALID_ARG: a point below the
+   base cone or outside R_in..R_out. */
+PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
+                                        double R_au, double z_au, double *N_H, ppd_err *err);
+
+/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0). */
+PPD_API double ppd_escape_beta(double tau);
+/* Sobolev optical depth of the O I line u -> l for level densities n_l, n_u
+   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line. */
+PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl);
 
 /* Velocity of output bin centre k (km/s). */
 PPD_API double ppd_line_vbin(const ppd_line_desc *d, int k);
