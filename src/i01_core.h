@@ -10,6 +10,7 @@
 #include <math.h>
 #include <float.h>
 #include <limits.h>
+#include <time.h>
 
 #ifndef PPD_ASSERT
 #include <assert.h>

@@ -631,55 +631,106 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    of each region waits for a thread that may not get a core for a scheduler
    tick, and 2 threads become slower than 1. Running the same chunks with a
    team of 1 gives the same bits, so the team size can follow the measured
-   speed: the region's wall time per unit of work is tracked for 1 and for n
-   threads (exponential average), n is used when it is 1.25x faster, and the other is
-   re-measured every 16th call (every 64th / 256th when it was over 1.5x /
-   3x slower).
+   speed: the region's wall time per unit of work is kept for 1 and for n
+   threads, each as the minimum of its last PPD__TEAM_WIN runs (noise from
+   other processes only ever slows a run down, so one unlucky run does not
+   count against a team), n is chosen when it is 1.25x faster and then kept
+   while it stays 1.11x faster (hysteresis: between the two margins the
+   choice does not flip), and the other team is re-measured in a burst of
+   two calls every 16th call (every 64th / 256th when it was over 1.5x / 3x
+   slower; the first call of a burst may pay for waking a sleeping worker).
+   Before any 1-thread run, the process CPU time of a run of n threads
+   (ISO C clock()) estimates the 1-thread time, so a long region (an encoder
+   training step is seconds) is not run on 1 thread just to be measured; the
+   first real 1-thread probe (within 16 calls) replaces the estimate. CPU
+   time, not the chunks' wall times: when other sessions cap this process's
+   CPU share, n threads each run at 1/n speed and their chunks' wall times
+   would make n look n times faster than the 1 thread that gets the same
+   share.
    The state lives in the caller's workspace (a GEMM's: its first floats),
    or in an object several
    threads may use at once (a flow's log_prob and sampling): it is read and
    written with OpenMP atomics, so concurrent callers never race; a lost
    update only changes which team runs next. */
+#define PPD__TEAM_WIN 3
 typedef struct ppd__team {
     long calls;
     long seen[2];     /* call count at the last record of team 1 | n; 0 never run */
-    double per[2];    /* s/unit, team 1 | n; 0 unmeasured */
+    long nrec[2];     /* runs recorded into win (ring position) */
+    long choice;      /* team of the last decision (0 none): the hysteresis */
+    long est;         /* 1: win[0] holds estimates from team-n runs, no 1-thread run yet */
+    double win[2][PPD__TEAM_WIN];   /* s/unit of recent runs, team 1 | n; 0 empty */
 } ppd__team;
+
+/* The estimate of team i (0: 1 thread, 1: n): min over its window, 0 unmeasured. */
+PPD__PRIVATE double ppd__team_per(ppd__team *t, int i) {
+    double best = 0.0, x;
+    int k;
+    for (k = 0; k < PPD__TEAM_WIN; k++) {
+        PPD__OMP(omp atomic read)
+        x = t->win[i][k];
+        if (x > 0.0 && (best == 0.0 || x < best)) best = x;
+    }
+    return best;
+}
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
     int best;
-    long c;
+    long c, prev, est;
     double p0, p1;
     if (nth <= 1) return 1;
     PPD__OMP(omp atomic capture)
     c = ++t->calls;
-    PPD__OMP(omp atomic read)
-    p0 = t->per[0];
-    PPD__OMP(omp atomic read)
-    p1 = t->per[1];
+    p0 = ppd__team_per(t, 0);
+    p1 = ppd__team_per(t, 1);
     if (!(p1 > 0.0)) return nth;   /* unmeasured (0), or not a time at all */
     if (!(p0 > 0.0)) return 1;
-    /* n must be 1.25x faster: when other sessions cap this process's CPU
-       share (Linux autogroups), 1 and n threads get the same CPU, their
-       times differ by noise, and a team of n only adds barrier waits and
-       the CPU its spinning workers burn */
-    best = p1 < 0.8 * p0 ? nth : 1;
+    /* n must be 1.25x faster to be chosen: when other sessions cap this
+       process's CPU share (Linux autogroups), 1 and n threads get the same
+       CPU, their times differ by noise, and a team of n only adds barrier
+       waits and the CPU its spinning workers burn. Once chosen it is kept
+       while it is 1.11x faster, so noise around one margin cannot make the
+       choice flip from call to call. */
+    PPD__OMP(omp atomic read)
+    prev = t->choice;
+    PPD__OMP(omp atomic read)
+    est = t->est;
+    best = p1 < (prev == nth ? 0.9 : 0.8) * p0 ? nth : 1;
+    if (prev != best) {
+        PPD__OMP(omp atomic write)
+        t->choice = best;
+    }
     /* a probe of the loser costs (its slowdown - 1) calls' time, so a big
        loser is re-measured less often: every 16th call, every 64th beyond
        1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
        a flow step 3-7x slower than 1 thread). Each keeps the probes to a
-       few per cent of the time. */
+       few per cent of the time. A probe is two consecutive calls. While
+       the 1-thread time is only an estimate, every 16th. */
     {
         double r = best == 1 ? p1 / p0 : p0 / p1;
-        long every = r > 3.0 ? 256 : r > 1.5 ? 64 : 16;
-        if (c % every == 0) return best == 1 ? nth : 1;
+        long every = r > 3.0 && !est ? 256 : r > 1.5 && !est ? 64 : 16, ph = c % every;
+        if (ph == 0 || ph == 1) return best == 1 ? nth : 1;
     }
     return best;
 #else
     (void)t; (void)nth;
     return 1;
 #endif
+}
+
+/* Process CPU seconds, for the 1-thread estimate: < 0 when not wanted (1
+   thread already measured, or a team of 1) or not available. */
+PPD__PRIVATE double ppd__team_cpu(void) {
+    clock_t c = clock();
+    return c == (clock_t)-1 ? -1.0 : (double)c / (double)CLOCKS_PER_SEC;
+}
+PPD__PRIVATE double ppd__team_cpu_start(ppd__team *t, int team) {
+    long seen0;
+    if (team <= 1) return -1.0;
+    PPD__OMP(omp atomic read)
+    seen0 = t->seen[0];
+    return seen0 == 0 ? ppd__team_cpu() : -1.0;
 }
 
 PPD__PRIVATE double ppd__team_clock(void) {
@@ -690,33 +741,62 @@ PPD__PRIVATE double ppd__team_clock(void) {
 #endif
 }
 
-/* Record a region run by `team` threads over `work` units in `seconds`.
-   The first run of a team is not recorded: it pays for the thread pool's
-   start-up (or the first page faults of a workspace), which made a team of
-   2 look over 3x slower than it was, so that it was re-tried only every
-   256th call. Runs on consecutive calls are averaged (exponential, 1/4);
-   a run after a pause (a probe of the losing team) replaces the stale
-   estimate, so one probe that finds the loser now faster is enough to
-   switch. */
-PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x, old;
-    long c, seen;
+static void ppd__team_push(ppd__team *t, int i, double x, int fresh) {
+    long r;
+    int k;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    if (fresh) {
+        for (k = 0; k < PPD__TEAM_WIN; k++) {
+            PPD__OMP(omp atomic write)
+            t->win[i][k] = 0.0;
+        }
+    }
+    PPD__OMP(omp atomic capture)
+    r = t->nrec[i]++;
+    if (r < 0) r = -r;
+    PPD__OMP(omp atomic write)
+    t->win[i][r % PPD__TEAM_WIN] = x;
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`;
+   `busy` (0 if not known) is the process CPU time of a team of n's run,
+   which estimates what 1 thread would take (used only until 1 thread has
+   run; the spinning of a worker that waits at the barrier counts too, so
+   it errs towards 1).
+   The first run of a team shorter than 20 ms is not recorded: it pays for
+   the thread pool's start-up (or the first page faults of a workspace),
+   which made a team of 2 look over 3x slower than it was, so that it was
+   re-tried only every 256th call. A run after a pause (over 4 calls: a probe
+   of the losing team) starts the team's window afresh, so one probe burst
+   that finds the loser now faster is enough to switch. */
+#define PPD__TEAM_LONG_S 0.02
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work, double busy) {
+    long c, seen, est, seen0;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
-    x = seconds / work;
     PPD__OMP(omp atomic read)
     c = t->calls;
     PPD__OMP(omp atomic read)
     seen = t->seen[i];
     PPD__OMP(omp atomic write)
     t->seen[i] = c > 0 ? c : 1;
-    if (seen == 0) return;   /* the team's first run: start-up costs */
+    if (seen == 0 && seconds < PPD__TEAM_LONG_S) return;   /* the team's first run: start-up costs */
     PPD__OMP(omp atomic read)
-    old = t->per[i];
-    if (old > 0.0 && c - seen <= 2) x = 0.75 * old + 0.25 * x;
-    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
-    PPD__OMP(omp atomic write)
-    t->per[i] = x;
+    est = t->est;
+    if (i == 1 && busy > 0.0) {
+        PPD__OMP(omp atomic read)
+        seen0 = t->seen[0];
+        if (seen0 == 0) {   /* 1 thread never ran: its estimate */
+            ppd__team_push(t, 0, busy / work, !est);
+            PPD__OMP(omp atomic write)
+            t->est = 1;
+        }
+    }
+    if (i == 0 && est) {
+        PPD__OMP(omp atomic write)
+        t->est = 0;
+    }
+    ppd__team_push(t, i, seconds / work, seen == 0 || c - seen > 4 || (i == 0 && est));
 }
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
@@ -745,7 +825,7 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
 #define PPD__GEMM_SLOTS 8
 typedef struct ppd__gemm_slot { uint64_t key; ppd__team team; } ppd__gemm_slot;
 typedef struct ppd__gemm_hdr { uint64_t tag, next; ppd__gemm_slot slot[PPD__GEMM_SLOTS]; } ppd__gemm_hdr;
-#define PPD__GEMM_HDR_TAG 0x7070645f67656d6eULL   /* "ppd_gemn" (v2: per-shape slots) */
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6fULL   /* "ppd_gemo" (v3: per-shape slots, windowed teams) */
 
 #ifndef PPD_USE_OPENBLAS
 /* The header's slot for a problem (a new one replaces the oldest). */
@@ -820,13 +900,13 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     ppd__gemm_kern kn;
     ppd__gemm_hdr hdr;
     ppd__gemm_slot *slot = NULL;
-    double t0 = 0.0;
+    double t0 = 0.0, c0 = -1.0;
     int adapt = ws != NULL;
     memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0; (void)c0;
     (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
@@ -865,6 +945,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
            panel size does not depend on the rows, so it runs whole */
         if (team == 1 && !split_n) { chunks = 1; step = total; }
         ws += PPD__GEMM_HDR_FLOATS;
+        c0 = ppd__team_cpu_start(&slot->team, team);   /* the CPU clock at the start, or < 0 */
     } else ws = own;
     t0 = ppd__team_clock();
     /* Each C element is summed in the same order whatever the split or the
@@ -883,7 +964,8 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (r > bad) bad = r;
     }
     if (adapt) {
-        ppd__team_record(&slot->team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        double w = ppd__team_clock() - t0;
+        ppd__team_record(&slot->team, team, w, 2.0 * M * (double)N * K, c0 >= 0.0 ? ppd__team_cpu() - c0 : 0.0);
         memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);

@@ -712,15 +712,28 @@ static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
     return PPD_OK;
 }
 
+/* After a region over the T chunks run by `team` threads since t0: the
+   measurement for the team choice (slot 0 inference, 1 training). A call
+   with fewer than 2 chunks of work made no choice (and a batch-1 call's
+   time per spectrum is not that of a batch), so it records nothing. c0:
+   the process CPU clock at the start when ppd__team_cpu_start asked for it
+   (a team of n's CPU time estimates 1 thread's wall time), else < 0. */
+static void ppd__enc_team_done(ppd_enc_ws *ws, int slot, int T, int n, int team, double t0, double c0) {
+    double w = ppd__team_clock() - t0;
+    if (PPD__MIN(T, n) < 2) return;
+    ppd__team_record(&ws->chunk[0].team[slot], team, w, (double)n, c0 >= 0.0 ? ppd__team_cpu() - c0 : 0.0);
+}
+
 PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, int n,
                                    float *latent, ppd_err *err) {
     int T, c, team;
-    double t0;
+    double t0, c0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads;
     team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));
+    c0 = ppd__team_cpu_start(&ws->chunk[0].team[0], team);
     t0 = ppd__team_clock();
     /* Chunks are fixed by T and own their buffers, so the team size (1 or
        T, whichever runs faster here: ppd__team_size) and a dynamic schedule
@@ -737,7 +750,7 @@ PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const flo
             memcpy(latent + (size_t)i * S, ch->act[enc->n_layers], (size_t)gn * S * sizeof(float));
         }
     }
-    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
+    ppd__enc_team_done(ws, 0, T, n, team, t0, c0);
     return ppd__enc_chunk_err(ws, err);
 }
 
@@ -758,7 +771,7 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
     int T, c, masks, team;
     size_t np, k;
-    double tot = 0.0, t0;
+    double tot = 0.0, t0, c0;
     ppd_err *err = enc ? &enc->err : NULL;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 1, err));
     if (!x || !zt || n < 1)
@@ -767,6 +780,7 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
     team = ppd__team_size(&ws->chunk[0].team[1], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    c0 = ppd__team_cpu_start(&ws->chunk[0].team[1], team);
     t0 = ppd__team_clock();
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
@@ -800,7 +814,7 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
         }
     }
-    ppd__team_record(&ws->chunk[0].team[1], team, ppd__team_clock() - t0, (double)n);
+    ppd__enc_team_done(ws, 1, T, n, team, t0, c0);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     for (c = 1; c < T; c++) {
@@ -819,12 +833,13 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err) {
     int T, c, S, team;
-    double tot = 0.0, t0;
+    double tot = 0.0, t0, c0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
     T = ws->n_threads; S = enc->d.n_latent;
     team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    c0 = ppd__team_cpu_start(&ws->chunk[0].team[0], team);
     t0 = ppd__team_clock();
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
     for (c = 0; c < T; c++) {
@@ -844,7 +859,7 @@ PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float 
                 }
         }
     }
-    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
+    ppd__enc_team_done(ws, 0, T, n, team, t0, c0);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
     for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
     *loss = tot / ((double)n * S);

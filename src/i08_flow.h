@@ -1213,7 +1213,7 @@ static int ppd__flow_team(const ppd_flow *f, int slot, int nth, int nchunk) {
 }
 
 static void ppd__flow_team_done(const ppd_flow *f, int slot, int team, int nchunk, double t0, double rows) {
-    if (f->team && nchunk > 1) ppd__team_record(&f->team[slot], team, ppd__team_clock() - t0, rows);
+    if (f->team && nchunk > 1) ppd__team_record(&f->team[slot], team, ppd__team_clock() - t0, rows, 0.0);
 }
 
 /* log q of rows [r0, r0 + nb) (nb <= w->B) through workspace w. */
@@ -1532,7 +1532,7 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         if (w->dc) ppd__flow_dctx_store(f, w, nb, tw->dctx + (size_t)r0 * f->c);
         w->dc = NULL;
     }
-    ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
+    ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n, 0.0);
     for (ti = 0; ti < nth; ti++) {
         int b;
         for (b = 0; b < tw->B; b++) tot += (double)tw->lp[(size_t)ti * tw->B + b];

@@ -300,8 +300,8 @@ static void test_edge_paths_bitwise(pt *T) {
 }
 
 /* The encoder runs its fixed chunks with a team of 1 or n threads,
-   whichever is measured faster (the first calls try n then 1, and every
-   16th call the other one): the gradient must be bitwise the same on every
+   whichever is measured faster (the first calls run n, calls 16-17 try 1,
+   later probes the loser): the gradient must be bitwise the same on every
    call whichever team ran it. */
 static void test_team_bits(pt *T) {
     ppd_enc e; ppd_enc_ws ws; ppd_enc_desc d; ppd_rng r; ppd_err err;

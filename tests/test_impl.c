@@ -15,34 +15,99 @@ void test_gemm_team_header(pt *T);
 #endif
 static int team_run(ppd__team *t, double s1, double sn) {
     int team = ppd__team_size(t, 2);
-    ppd__team_record(t, team, team > 1 ? sn : s1, 1.0);
+    ppd__team_record(t, team, team > 1 ? sn : s1, 1.0, 0.0);
+    return team;
+}
+/* a team of 2 whose run also reports the process CPU time cpu */
+static int team_run_cpu(ppd__team *t, double s1, double sn, double cpu) {
+    int team = ppd__team_size(t, 2);
+    ppd__team_record(t, team, team > 1 ? sn : s1, 1.0, team > 1 ? cpu : 0.0);
     return team;
 }
 void test_gemm_team_choice(pt *T) {
 #if defined(_OPENMP)
     ppd__team t;
-    int c, n2 = 0;
+    int c, n2 = 0, flips = 0, last = 0, team;
+    const double ms = 1e-3;
     memset(&t, 0, sizeof t);
-    /* the team's first run pays the pool's start-up (10x); 2 threads are
-       then 1.9x faster: after the warm-up calls the team of 2 runs, apart
-       from the 1-thread probe every 16th call */
+    /* the team's first run pays the pool's start-up (10x, 10 ms: short
+       runs' first is not recorded); 2 threads are then 1.9x faster: after
+       the warm-up calls the team of 2 runs, apart from the 1-thread probe
+       bursts (2 calls every 16th / 64th) */
     PT_CHECK(T, ppd__team_size(&t, 2) == 2);
-    ppd__team_record(&t, 2, 10.0, 1.0);
-    for (c = 0; c < 100; c++) n2 += team_run(&t, 1.0, 1.0 / 1.9) == 2 && c >= 4;
-    PT_CHECK(T, n2 >= 90);
+    ppd__team_record(&t, 2, 10.0 * ms, 1.0, 0.0);
+    for (c = 0; c < 100; c++) n2 += team_run(&t, ms, ms / 1.9) == 2 && c >= 4;
+    PT_CHECK(T, n2 >= 88);
     /* the other core gets busy: the team of 2 becomes 4x slower, and it
        is soon left */
-    for (c = 0, n2 = 0; c < 300; c++) n2 += team_run(&t, 1.0, 4.0) == 2 && c >= 20;
+    for (c = 0, n2 = 0; c < 300; c++) n2 += team_run(&t, ms, 4.0 * ms) == 2 && c >= 20;
     PT_CHECK(T, n2 <= 3);
     /* the core is free again: one probe (every 256th call at a 4x loss)
        that finds 2 threads faster is enough to switch back */
-    for (c = 0, n2 = 0; c < 600; c++) n2 += team_run(&t, 1.0, 0.5) == 2 && c >= 300;
+    for (c = 0, n2 = 0; c < 600; c++) n2 += team_run(&t, ms, 0.5 * ms) == 2 && c >= 300;
     PT_CHECK(T, n2 >= 270);
-    /* equal speed (a capped CPU share): 1 thread, probes apart */
+    /* equal speed (a capped CPU share): 1 thread, probe bursts apart (2 of 16) */
     memset(&t, 0, sizeof t);
-    for (c = 0, n2 = 0; c < 200; c++) n2 += team_run(&t, 1.0, 1.0) == 2 && c >= 10;
-    PT_CHECK(T, n2 <= 15);
+    for (c = 0, n2 = 0; c < 200; c++) n2 += team_run(&t, ms, ms) == 2 && c >= 10;
+    PT_MSG(T, "equal speeds: %d of 190 calls on 2 threads", n2);
+    PT_CHECK(T, n2 <= 26);
     PT_CHECK(T, ppd__team_size(&t, 1) == 1);
+
+    /* noise: 2 threads are 1.6x faster, but every 5th 2-thread run and every
+       7th 1-thread run is hit by another process (3x slower). The window's
+       minimum ignores the outliers: 2 threads run all but the probes, and
+       the choice never flips */
+    memset(&t, 0, sizeof t);
+    for (c = 0, n2 = 0; c < 400; c++) {
+        double s1 = c % 7 == 3 ? 3.0 * ms : ms, sn = c % 5 == 2 ? 3.0 * ms / 1.6 : ms / 1.6;
+        team = team_run(&t, s1, sn);
+        n2 += team == 2;
+        if (c >= 5 && t.choice != last) flips++;
+        last = (int)t.choice;
+    }
+    PT_MSG(T, "noisy timings: %d of 400 calls on 2 threads, %d flips of the choice", n2, flips);
+    PT_CHECK(T, n2 >= 360 && flips == 0 && t.choice == 2);
+    /* hysteresis: once 2 threads are chosen (2x faster), a speed-up that
+       wanders between 1.14x and 1.22x (inside the 1.11x-1.25x band) keeps
+       them; started from scratch with the same timings, 1 thread is kept */
+    memset(&t, 0, sizeof t);
+    for (c = 0; c < 50; c++) team_run(&t, ms, 0.5 * ms);
+    PT_CHECK(T, t.choice == 2);
+    for (c = 0, flips = 0, last = 2; c < 400; c++) {
+        team_run(&t, ms, (c / 8 % 2 ? 0.82 : 0.88) * ms);
+        if (t.choice != last) flips++;
+        last = (int)t.choice;
+    }
+    PT_MSG(T, "inside the band from 2 threads: %d flips, choice %ld", flips, t.choice);
+    PT_CHECK(T, flips == 0 && t.choice == 2);
+    memset(&t, 0, sizeof t);
+    for (c = 0, flips = 0, last = 0; c < 400; c++) {
+        team_run(&t, ms, (c / 8 % 2 ? 0.82 : 0.88) * ms);
+        if (c >= 5 && t.choice != last) flips++;
+        last = (int)t.choice;
+    }
+    PT_MSG(T, "inside the band from scratch: %d flips, choice %ld", flips, t.choice);
+    PT_CHECK(T, flips == 0 && t.choice == 1);
+
+    /* long regions (an encoder step: 2 s on 1 thread, 1.05 s on 2, which
+       use 2.1 CPU-s): the first runs count, and the CPU time stands in for
+       the 1-thread time, so no call before the 16th runs on 1 thread */
+    memset(&t, 0, sizeof t);
+    for (c = 0, n2 = 0; c < 15; c++) n2 += team_run_cpu(&t, 2.0, 1.05, 2.1) == 2;
+    PT_CHECK(T, n2 == 15);
+    /* ... and the real 1-thread probe (call 16) then replaces the
+       estimate: here 1 thread turns out faster (0.9 s), and is kept; 2
+       threads run only as probes: call 17 (the burst's second call, now
+       probing the new loser) and the bursts at calls 32-33, 48-49, 64-65 */
+    for (c = 0, n2 = 0; c < 60; c++) n2 += team_run_cpu(&t, 0.9, 1.05, 2.1) == 2;
+    PT_MSG(T, "after the real 1-thread probe: %d of 60 calls on 2 threads", n2);
+    PT_CHECK(T, n2 == 7 && t.est == 0 && t.choice == 1);
+    /* a capped CPU share: 2 threads take as long as 1 and use as much CPU
+       time as the wall time, so the estimate already says 1 thread */
+    memset(&t, 0, sizeof t);
+    PT_CHECK(T, team_run_cpu(&t, 2.0, 2.0, 2.0) == 2);
+    for (c = 0, n2 = 0; c < 14; c++) n2 += team_run_cpu(&t, 2.0, 2.0, 2.0) == 2;   /* calls 2-15 */
+    PT_CHECK(T, n2 == 0);
 #else
     ppd__team t;   /* without OpenMP always 1 thread */
     memset(&t, 0, sizeof t);
