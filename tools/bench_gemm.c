@@ -19,7 +19,10 @@
    as the environment has it, e.g. Haswell: with --kernel avx2, an AVX2 vs
    AVX2 comparison on an AVX-512 machine), --shapes LIST (only the shapes
    of these 0-based indices into the table below, e.g. 5,6,12; for a quick
-   interleaved look at a few), --threads N (only that thread count).      */
+   interleaved look at a few), --threads N (only that thread count).
+   2-thread ppd lines give the team the measured split settled on
+   ("team": 1 or 2, 0 when the product is not split) and its measured
+   1-thread / 2-thread time ratio ("team_speedup").                        */
 #define _POSIX_C_SOURCE 200809L
 #define PPDSBI_IMPLEMENTATION
 #include "../ppdsbi.h"
@@ -105,6 +108,26 @@ static double time_rep(const runner *r, int use_blas, const shape *s, int thread
     for (i = 0; i < iters; i++) run_once(r, use_blas, s, threads);
     *cpu = (cpu_s() - c0) / (double)iters;
     return (bench_now() - t0) / (double)iters;
+}
+
+/* The team the adaptive split settled on for this shape (the workspace
+   header's slot; a 2-thread line prints it): the last choice (0 none yet:
+   the product is not split, or not measured) and the measured 1-thread /
+   n-thread time ratio. */
+static void team_of(const runner *r, const shape *s, int threads, long *choice, double *speedup) {
+    ppd__gemm_hdr h;
+    ppd__gemm_kern kn;
+    ppd__gemm_slot *sl;
+    double p0, p1;
+    *choice = 0; *speedup = 0.0;
+    if (!r->ws) return;
+    memcpy(&h, r->ws, sizeof h);
+    if (h.tag != PPD__GEMM_HDR_TAG || !ppd__gemm_kern_get(r->kernel, &kn)) return;
+    sl = ppd__gemm_slot_of(&h, s->ta, s->tb, s->M, s->N, s->K, threads, (int)kn.id);
+    if (!sl->team.calls) return;   /* a fresh slot: this shape is not split */
+    p0 = ppd__team_per(&sl->team, 0); p1 = ppd__team_per(&sl->team, 1);
+    *choice = sl->team.choice;
+    *speedup = p0 > 0.0 && p1 > 0.0 ? p0 / p1 : 0.0;
 }
 
 /* Median GFLOP/s over `reps` repeats of >= min_s seconds; when the peer is
@@ -245,6 +268,12 @@ int main(int argc, char **argv) {
             if (r.blas) {
                 printf(",\"vs_openblas\":%.3f", ratio[0]);
                 if (th == 1) printf(",\"vs_openblas_cpu\":%.3f", ratio[1]);
+            }
+            if (th > 1) {
+                long choice;
+                double sp;
+                team_of(&r, s, th, &choice, &sp);
+                printf(",\"team\":%ld,\"team_speedup\":%.2f", choice, sp);
             }
             printf(",\"kernel\":\"%s\",\"load1\":%.2f}\n",
                    ppd_gemm_kernel_str(r.kernel == PPD_GEMM_AUTO ? ppd_gemm_kernel_best() : r.kernel), l0);
