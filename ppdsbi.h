@@ -2034,17 +2034,22 @@ PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err
 /* Parameter count for a desc without creating (validates). */
 PPD_API ppd_status ppd_enc_count_params(const ppd_enc_desc *desc, size_t *n, ppd_err *err);
 
-/* Workspace: one chunk per thread, each with buffers for `group` spectra,
-   sized once for the encoder (independent of the batch size); one per
-   thread of the caller (the encoder itself is read-only during inference).
-   n_threads <= 1: serial. */
+/* Workspace: buffers for `group` spectra per thread, sized once for the
+   encoder (independent of the batch size); one per thread of the caller
+   (the encoder itself is read-only during inference). A batch is cut into
+   n_chunks pieces fixed by n_threads (1, or 4 per thread: a thread on a
+   busy core takes fewer), each with its own gradient block, summed in
+   chunk order. n_threads <= 1: serial. */
 struct ppd__enc_chunk;
+struct ppd__enc_res;
 typedef struct ppd_enc_ws {
     int    n_threads;
     int    train;            /* 1: also holds backward buffers */
     int    group;            /* spectra per GEMM call inside a chunk */
-    struct ppd__enc_chunk *chunk;   /* (n_threads) */
-    float *gblk;             /* (n_threads - 1) extra gradient blocks (train) */
+    int    n_chunks;         /* pieces of a batch: 1, or 4 n_threads */
+    struct ppd__enc_chunk *chunk;   /* (n_threads) per-thread buffers */
+    struct ppd__enc_res *res;       /* (n_chunks) per-chunk status and loss */
+    float *gblk;             /* (n_chunks - 1) extra gradient blocks (train) */
     size_t n_params;
     int    sig[8];           /* n_in, L1, P1, L2, P2, L3, width[0], dropout>0 of the encoder it was made for */
     ppd_allocator allocator;
@@ -11430,11 +11435,20 @@ typedef struct ppd__enc_chunk {
     float *dz, *dcol, *dpl;      /* backward scratch */
     float *dv[2];                /* MLP gradient vectors (max width) */
     float *dfeat;                /* G x width[0] */
+    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
+} ppd__enc_chunk;
+
+/* What one chunk of a batch (rows fixed by n_chunks) returns. */
+typedef struct ppd__enc_res {
     int    bad;                  /* first failing sample (-1 none) */
     ppd_status st;
     double loss;                 /* chunk's summed squared error */
-    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
-} ppd__enc_chunk;
+} ppd__enc_res;
+
+/* Chunks of a batch for n_threads: 1 thread 1; else 4 per thread, so that
+   when one core is busy the other thread takes most of them (with one
+   chunk per thread the batch waited for the slow half). */
+static int ppd__enc_n_chunks(int n_threads) { return n_threads > 1 ? 4 * n_threads : 1; }
 
 /* ---- shapes and parameter layout ---- */
 
@@ -11701,13 +11715,15 @@ static ppd_status ppd__enc_ws_make(ppd_enc_ws *ws, const ppd_enc *enc, int n_thr
     if (n_threads < 1) n_threads = 1;
     if (n_threads > 256) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_ws_create: n_threads = %d > 256", n_threads);
     ws->n_threads = n_threads;
+    ws->n_chunks = ppd__enc_n_chunks(n_threads);
     ws->train = train;
     ws->n_params = enc->n_params;
     ws->group = ppd__enc_group(enc);
     ppd__enc_sig(enc, ws->sig);
     ws->allocator = enc->d.allocator;
     ws->chunk = (ppd__enc_chunk *)ppd_calloc(&ws->allocator, (size_t)n_threads, sizeof(ppd__enc_chunk));
-    if (!ws->chunk) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "enc_ws_create: chunks");
+    ws->res = (ppd__enc_res *)ppd_calloc(&ws->allocator, (size_t)ws->n_chunks, sizeof(ppd__enc_res));
+    if (!ws->chunk || !ws->res) { ppd_enc_ws_destroy(ws); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "enc_ws_create: chunks"); }
     for (i = 0; i < n_threads; i++) {
         ppd__enc_chunk *c = &ws->chunk[i];
         size_t nb = ppd__enc_chunk_layout(enc, train, ws->group, NULL, c);
@@ -11718,8 +11734,8 @@ static ppd_status ppd__enc_ws_make(ppd_enc_ws *ws, const ppd_enc *enc, int n_thr
             ppd__enc_chunk_layout(enc, train, ws->group, b, c);
         }
     }
-    if (train && n_threads > 1) {
-        ws->gblk = (float *)ppd_calloc(&ws->allocator, (size_t)(n_threads - 1) * enc->n_params, sizeof(float));
+    if (train && ws->n_chunks > 1) {
+        ws->gblk = (float *)ppd_calloc(&ws->allocator, (size_t)(ws->n_chunks - 1) * enc->n_params, sizeof(float));
         if (!ws->gblk) { ppd_enc_ws_destroy(ws); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "enc_ws_create: gradient blocks"); }
     }
     return PPD_OK;
@@ -11736,8 +11752,9 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
     if (!ws) return;
     if (ws->chunk) for (i = 0; i < ws->n_threads; i++) ppd_free(&ws->allocator, ws->chunk[i].mem);
     ppd_free(&ws->allocator, ws->chunk);
+    ppd_free(&ws->allocator, ws->res);
     ppd_free(&ws->allocator, ws->gblk);
-    ws->chunk = NULL; ws->gblk = NULL;
+    ws->chunk = NULL; ws->res = NULL; ws->gblk = NULL;
 }
 
 /* ---- kernels (one spectrum) ---- */
@@ -12099,8 +12116,8 @@ static ppd_status ppd__enc_check_ws(const ppd_enc *enc, const ppd_enc_ws *ws, in
 
 static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
     int c;
-    for (c = 0; c < ws->n_threads; c++) {
-        const ppd__enc_chunk *ch = &ws->chunk[c];
+    for (c = 0; c < ws->n_chunks; c++) {
+        const ppd__enc_res *ch = &ws->res[c];
         if (ch->st == PPD_ERR_NOT_FINITE)
             return ppd_err_set(err, PPD_ERR_NOT_FINITE, "enc: spectrum %d has a non-finite value or a zero norm", ch->bad);
         if (ch->st != PPD_OK)
@@ -12123,27 +12140,29 @@ static void ppd__enc_team_done(ppd_enc_ws *ws, int slot, int T, int n, int team,
 
 PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, int n,
                                    float *latent, ppd_err *err) {
-    int T, c, team;
+    int T, C, c, team;
     double t0, c0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
-    T = ws->n_threads;
+    T = ws->n_threads; C = ws->n_chunks;
     team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));
     c0 = ppd__team_cpu_start(&ws->chunk[0].team[0], team);
     t0 = ppd__team_clock();
-    /* Chunks are fixed by T and own their buffers, so the team size (1 or
-       T, whichever runs faster here: ppd__team_size) and a dynamic schedule
-       (a thread on a busy core takes fewer) change no bit. */
+    /* Chunks are fixed by T, and a spectrum's result does not depend on
+       which thread's buffers computed it, so the team size (1 or T,
+       whichever runs faster here: ppd__team_size) and a dynamic schedule
+       (a thread on a busy core takes fewer chunks) change no bit. */
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
-    for (c = 0; c < T; c++) {
-        ppd__enc_chunk *ch = &ws->chunk[c];
-        int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
-        ch->st = PPD_OK; ch->bad = -1;
+    for (c = 0; c < C; c++) {
+        ppd__enc_chunk *ch = &ws->chunk[PPD__GEMM_TID()];
+        ppd__enc_res *rs = &ws->res[c];
+        int lo = (int)((long)n * c / C), hi = (int)((long)n * (c + 1) / C), i, S = enc->d.n_latent;
+        rs->st = PPD_OK; rs->bad = -1;
         for (i = lo; i < hi; i += ws->group) {
             int gn = PPD__MIN(ws->group, hi - i), bad = 0;
             ppd_status s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, 0, &bad);
-            if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
+            if (s != PPD_OK) { rs->st = s; rs->bad = i + bad; break; }
             memcpy(latent + (size_t)i * S, ch->act[enc->n_layers], (size_t)gn * S * sizeof(float));
         }
     }
@@ -12166,27 +12185,28 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
 
 static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
-    int T, c, masks, team;
+    int T, C, c, masks, team;
     size_t np, k;
     double tot = 0.0, t0, c0;
     ppd_err *err = enc ? &enc->err : NULL;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 1, err));
     if (!x || !zt || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss_grad: x, zt must be non-NULL and n = %d >= 1", n);
-    T = ws->n_threads;
+    T = ws->n_threads; C = ws->n_chunks;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
     team = ppd__team_size(&ws->chunk[0].team[1], PPD__MIN(T, n));   /* see ppd_enc_forward */
     c0 = ppd__team_cpu_start(&ws->chunk[0].team[1], team);
     t0 = ppd__team_clock();
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
-    for (c = 0; c < T; c++) {
-        ppd__enc_chunk *ch = &ws->chunk[c];
-        int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
-        float *gb = c == 0 ? enc->grads : ws->gblk + (size_t)(c - 1) * np;
+    for (c = 0; c < C; c++) {
+        ppd__enc_chunk *ch = &ws->chunk[PPD__GEMM_TID()];   /* buffers: any thread's give the same bits */
+        ppd__enc_res *rs = &ws->res[c];
+        int lo = (int)((long)n * c / C), hi = (int)((long)n * (c + 1) / C), i, j, g, S = enc->d.n_latent;
+        float *gb = c == 0 ? enc->grads : ws->gblk + (size_t)(c - 1) * np;   /* the chunk's own */
         ppd_enc_params G;
         double scale = 2.0 / ((double)n * S);
-        ch->st = PPD_OK; ch->bad = -1; ch->loss = 0.0;
+        rs->st = PPD_OK; rs->bad = -1; rs->loss = 0.0;
         memset(gb, 0, np * sizeof(float));
         ppd__enc_layout(&enc->d, enc->width, enc->n_layers, gb, &G);
         for (i = lo; i < hi; i += ws->group) {
@@ -12203,20 +12223,28 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             if (s == PPD_OK) {
                 for (j = 0; j < gn * S; j++) {
                     double r = (double)lat[j] - (double)zt[(size_t)i * S + j];
-                    ch->loss += r * r;
+                    rs->loss += r * r;
                     ch->dlat[j] = (float)(scale * r);
                 }
                 s = ppd__enc_bwdG(enc, ch, gn, masks, &G);
             }
-            if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
+            if (s != PPD_OK) { rs->st = s; rs->bad = i + bad; break; }
         }
     }
     ppd__enc_team_done(ws, 1, T, n, team, t0, c0);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
-    for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
-    for (c = 1; c < T; c++) {
-        const float *gb = ws->gblk + (size_t)(c - 1) * np;
-        for (k = 0; k < np; k++) enc->grads[k] += gb[k];
+    for (c = 0; c < C; c++) tot += ws->res[c].loss;
+    if (C > 1) {   /* each gradient summed in chunk order, whichever thread takes a block of them */
+        long kb, nkb = (long)((np + 16383) / 16384);
+        PPD__OMP(omp parallel for num_threads(team) schedule(static))
+        for (kb = 0; kb < nkb; kb++) {
+            size_t k0 = (size_t)kb * 16384, k1 = PPD__MIN(np, k0 + 16384), q;
+            int cc;
+            for (cc = 1; cc < C; cc++) {
+                const float *gb = ws->gblk + (size_t)(cc - 1) * np;
+                for (q = k0; q < k1; q++) enc->grads[q] += gb[q];
+            }
+        }
     }
     tot /= (double)n * enc->d.n_latent;
     if (loss) *loss = tot;
@@ -12229,36 +12257,37 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
 
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err) {
-    int T, c, S, team;
+    int T, C, c, S, team;
     double tot = 0.0, t0, c0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
-    T = ws->n_threads; S = enc->d.n_latent;
+    T = ws->n_threads; C = ws->n_chunks; S = enc->d.n_latent;
     team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));   /* see ppd_enc_forward */
     c0 = ppd__team_cpu_start(&ws->chunk[0].team[0], team);
     t0 = ppd__team_clock();
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
-    for (c = 0; c < T; c++) {
-        ppd__enc_chunk *ch = &ws->chunk[c];
-        int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;
+    for (c = 0; c < C; c++) {
+        ppd__enc_chunk *ch = &ws->chunk[PPD__GEMM_TID()];
+        ppd__enc_res *rs = &ws->res[c];
+        int lo = (int)((long)n * c / C), hi = (int)((long)n * (c + 1) / C), i, j, g;
         const float *lat = ch->act[enc->n_layers];
-        ch->st = PPD_OK; ch->bad = -1; ch->loss = 0.0;
+        rs->st = PPD_OK; rs->bad = -1; rs->loss = 0.0;
         for (i = lo; i < hi; i += ws->group) {
             int gn = PPD__MIN(ws->group, hi - i), bad = 0;
             ppd_status s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, 0, &bad);
-            if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
+            if (s != PPD_OK) { rs->st = s; rs->bad = i + bad; break; }
             for (g = 0; g < gn; g++)
                 for (j = 0; j < S; j++) {
                     double z = ((double)theta[(size_t)(i + g) * S + j] - (double)enc->theta_mean[j]) / (double)enc->theta_std[j];
                     double r = (double)lat[(size_t)g * S + j] - z;
-                    ch->loss += r * r;
+                    rs->loss += r * r;
                 }
         }
     }
     ppd__enc_team_done(ws, 0, T, n, team, t0, c0);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
-    for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
+    for (c = 0; c < C; c++) tot += ws->res[c].loss;
     *loss = tot / ((double)n * S);
     return PPD_OK;
 }

@@ -130,17 +130,22 @@ PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err
 /* Parameter count for a desc without creating (validates). */
 PPD_API ppd_status ppd_enc_count_params(const ppd_enc_desc *desc, size_t *n, ppd_err *err);
 
-/* Workspace: one chunk per thread, each with buffers for `group` spectra,
-   sized once for the encoder (independent of the batch size); one per
-   thread of the caller (the encoder itself is read-only during inference).
-   n_threads <= 1: serial. */
+/* Workspace: buffers for `group` spectra per thread, sized once for the
+   encoder (independent of the batch size); one per thread of the caller
+   (the encoder itself is read-only during inference). A batch is cut into
+   n_chunks pieces fixed by n_threads (1, or 4 per thread: a thread on a
+   busy core takes fewer), each with its own gradient block, summed in
+   chunk order. n_threads <= 1: serial. */
 struct ppd__enc_chunk;
+struct ppd__enc_res;
 typedef struct ppd_enc_ws {
     int    n_threads;
     int    train;            /* 1: also holds backward buffers */
     int    group;            /* spectra per GEMM call inside a chunk */
-    struct ppd__enc_chunk *chunk;   /* (n_threads) */
-    float *gblk;             /* (n_threads - 1) extra gradient blocks (train) */
+    int    n_chunks;         /* pieces of a batch: 1, or 4 n_threads */
+    struct ppd__enc_chunk *chunk;   /* (n_threads) per-thread buffers */
+    struct ppd__enc_res *res;       /* (n_chunks) per-chunk status and loss */
+    float *gblk;             /* (n_chunks - 1) extra gradient blocks (train) */
     size_t n_params;
     int    sig[8];           /* n_in, L1, P1, L2, P2, L3, width[0], dropout>0 of the encoder it was made for */
     ppd_allocator allocator;
