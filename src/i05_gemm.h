@@ -642,7 +642,10 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    Before any 1-thread run, the process CPU time of a run of n threads
    (ISO C clock()) estimates the 1-thread time, so a long region (an encoder
    training step is seconds) is not run on 1 thread just to be measured; the
-   first real 1-thread probe (within 16 calls) replaces the estimate. CPU
+   first real 1-thread probe (the 4th call) replaces the estimate: when
+   other sessions share the cores, the CPU share of the first run says
+   little about the next ones (and n threads' spinning at the barriers
+   counts against the share), so the estimate is not trusted for long. CPU
    time, not the chunks' wall times: when other sessions cap this process's
    CPU share, n threads each run at 1/n speed and their chunks' wall times
    would make n look n times faster than the 1 thread that gets the same
@@ -706,10 +709,11 @@ PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
        1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
        a flow step 3-7x slower than 1 thread). Each keeps the probes to a
        few per cent of the time. A probe is two consecutive calls. While
-       the 1-thread time is only an estimate, every 16th. */
+       the 1-thread time is only an estimate, 1 thread runs at the 4th call
+       (a 1-thread run that counts ends the estimate). */
     {
         double r = best == 1 ? p1 / p0 : p0 / p1;
-        long every = r > 3.0 && !est ? 256 : r > 1.5 && !est ? 64 : 16, ph = c % every;
+        long every = est ? 4 : r > 3.0 ? 256 : r > 1.5 ? 64 : 16, ph = c % every;
         if (ph == 0 || ph == 1) return best == 1 ? nth : 1;
     }
     return best;

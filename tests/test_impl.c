@@ -91,23 +91,29 @@ void test_gemm_team_choice(pt *T) {
 
     /* long regions (an encoder step: 2 s on 1 thread, 1.05 s on 2, which
        use 2.1 CPU-s): the first runs count, and the CPU time stands in for
-       the 1-thread time, so no call before the 16th runs on 1 thread */
+       the 1-thread time, so the first 3 calls run on 2 threads (a
+       benchmark's warm-up and 3 timed steps: the median is 2 threads'), the
+       4th on 1 thread for real, which ends the estimate; 2 threads stay */
     memset(&t, 0, sizeof t);
-    for (c = 0, n2 = 0; c < 15; c++) n2 += team_run_cpu(&t, 2.0, 1.05, 2.1) == 2;
-    PT_CHECK(T, n2 == 15);
-    /* ... and the real 1-thread probe (call 16) then replaces the
-       estimate: here 1 thread turns out faster (0.9 s), and is kept; 2
-       threads run only as probes: call 17 (the burst's second call, now
-       probing the new loser) and the bursts at calls 32-33, 48-49, 64-65 */
-    for (c = 0, n2 = 0; c < 60; c++) n2 += team_run_cpu(&t, 0.9, 1.05, 2.1) == 2;
-    PT_MSG(T, "after the real 1-thread probe: %d of 60 calls on 2 threads", n2);
-    PT_CHECK(T, n2 == 7 && t.est == 0 && t.choice == 1);
+    for (c = 0, n2 = 0; c < 3; c++) n2 += team_run_cpu(&t, 2.0, 1.05, 2.1) == 2;
+    PT_CHECK(T, n2 == 3);
+    PT_CHECK(T, team_run_cpu(&t, 2.0, 1.05, 2.1) == 1 && t.est == 0);
+    for (c = 0, n2 = 0; c < 20; c++) n2 += team_run_cpu(&t, 2.0, 1.05, 2.1) == 2;
+    PT_CHECK(T, n2 == 20 && t.choice == 2);
+    /* the same start, but the real 1-thread run (the 4th call) is faster
+       (0.9 s): 1 thread is kept, 2 threads run only in the probe bursts
+       at calls 16-17, 32-33, 48-49, 64-65 */
+    memset(&t, 0, sizeof t);
+    for (c = 0, n2 = 0; c < 3; c++) n2 += team_run_cpu(&t, 0.9, 1.05, 2.1) == 2;
+    for (c = 0, n2 = 0; c < 66; c++) n2 += team_run_cpu(&t, 0.9, 1.05, 2.1) == 2;   /* calls 4-69 */
+    PT_MSG(T, "after the real 1-thread run: %d of 66 calls on 2 threads", n2);
+    PT_CHECK(T, n2 == 8 && t.est == 0 && t.choice == 1);
     /* a capped CPU share: 2 threads take as long as 1 and use as much CPU
        time as the wall time, so the estimate already says 1 thread */
     memset(&t, 0, sizeof t);
     PT_CHECK(T, team_run_cpu(&t, 2.0, 2.0, 2.0) == 2);
     for (c = 0, n2 = 0; c < 14; c++) n2 += team_run_cpu(&t, 2.0, 2.0, 2.0) == 2;   /* calls 2-15 */
-    PT_CHECK(T, n2 == 0);
+    PT_CHECK(T, n2 == 0 && t.est == 0 && t.choice == 1);
 #else
     ppd__team t;   /* without OpenMP always 1 thread */
     memset(&t, 0, sizeof t);
