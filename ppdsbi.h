@@ -9743,8 +9743,8 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    count against a team), n is chosen when it is 1.25x faster and then kept
    while it stays 1.11x faster (hysteresis: between the two margins the
    choice does not flip), and the other team is re-measured in a burst of
-   two calls every 16th call (every 64th / 256th when it was over 1.5x / 3x
-   slower; the first call of a burst may pay for waking a sleeping worker).
+   two calls every 16th call (every 64th when it was over 1.5x slower,
+   beyond 3x about every 64 r-th, r the slowdown; the first call of a burst may pay for waking a sleeping worker).
    Before any 1-thread run, the process CPU time of a run of n threads
    (ISO C clock()) estimates the 1-thread time, so a long region (an encoder
    training step is seconds) is not run on 1 thread just to be measured; the
@@ -9812,14 +9812,17 @@ PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
     }
     /* a probe of the loser costs (its slowdown - 1) calls' time, so a big
        loser is re-measured less often: every 16th call, every 64th beyond
-       1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
-       a flow step 3-7x slower than 1 thread). Each keeps the probes to a
-       few per cent of the time. A probe is two consecutive calls. While
-       the 1-thread time is only an estimate, 1 thread runs at the 4th call
-       (a 1-thread run that counts ends the estimate). */
+       1.5x, beyond 3x every (power of 2 >= 64 r)th: 256th at 4x (a team of
+       n woken on a busy machine ran a flow step 3-7x slower than 1 thread;
+       a 0.15 ms GEMM whose worker waits for a core, 100x). Each keeps the
+       probes to a few per cent of the time. A probe is two consecutive
+       calls. While the 1-thread time is only an estimate, 1 thread runs at
+       the 4th call (a 1-thread run that counts ends the estimate). */
     {
         double r = best == 1 ? p1 / p0 : p0 / p1;
-        long every = est ? 4 : r > 3.0 ? 256 : r > 1.5 ? 64 : 16, ph = c % every;
+        long every = est ? 4 : r > 3.0 ? 256 : r > 1.5 ? 64 : 16, ph;
+        while (!est && r > 3.0 && every < 64.0 * r && every < (1L << 20)) every *= 2;
+        ph = c % every;
         if (ph == 0 || ph == 1) return best == 1 ? nth : 1;
     }
     return best;

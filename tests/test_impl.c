@@ -52,6 +52,14 @@ void test_gemm_team_choice(pt *T) {
     PT_MSG(T, "equal speeds: %d of 190 calls on 2 threads", n2);
     PT_CHECK(T, n2 <= 26);
     PT_CHECK(T, ppd__team_size(&t, 1) == 1);
+    /* a worker that waits for a busy core: 2 threads 100x slower (a 0.15 ms
+       GEMM waiting for a scheduler tick). A probe burst costs 200 calls'
+       time, so it comes about every 64 x 100th call (8192), not every 256th
+       (which cost 78% of the time) */
+    memset(&t, 0, sizeof t);
+    for (c = 0, n2 = 0; c < 8000; c++) n2 += team_run(&t, ms, 100.0 * ms) == 2 && c >= 4;
+    PT_MSG(T, "2 threads 100x slower: %d of 7996 calls on 2 threads", n2);
+    PT_CHECK(T, n2 <= 2);
 
     /* noise: 2 threads are 1.6x faster, but every 5th 2-thread run and every
        7th 1-thread run is hit by another process (3x slower). The window's
