@@ -9755,7 +9755,8 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    time, not the chunks' wall times: when other sessions cap this process's
    CPU share, n threads each run at 1/n speed and their chunks' wall times
    would make n look n times faster than the 1 thread that gets the same
-   share.
+   share. Where clock() counts wall time instead (MSVC), the estimate equals
+   n's own time, so 1 thread is measured at the next call, as before.
    The state lives in the caller's workspace (a GEMM's: its first floats),
    or in an object several
    threads may use at once (a flow's log_prob and sampling): it is read and
@@ -11410,8 +11411,8 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
 /* =========================================================================
    >>enc (implementation)
    =========================================================================
-   Per spectrum, everything runs out of one chunk workspace (see the
-   header). Layout of a chunk: the forward activations kept for backward
+   Per spectrum, everything runs out of one chunk workspace (one per
+   thread, whichever chunk of the batch it runs; see the header). Layout of a chunk: the forward activations kept for backward
    (instance-norm outputs xh*, their rstd r*, pooled outputs pl*, argmax am*,
    im2col matrices col*, the attention inputs z3 and softmax sm, the MLP
    activations) and, in a train workspace, three reusable gradient scratch

@@ -649,7 +649,8 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    time, not the chunks' wall times: when other sessions cap this process's
    CPU share, n threads each run at 1/n speed and their chunks' wall times
    would make n look n times faster than the 1 thread that gets the same
-   share.
+   share. Where clock() counts wall time instead (MSVC), the estimate equals
+   n's own time, so 1 thread is measured at the next call, as before.
    The state lives in the caller's workspace (a GEMM's: its first floats),
    or in an object several
    threads may use at once (a flow's log_prob and sampling): it is read and

@@ -1,8 +1,8 @@
 /* =========================================================================
    >>enc (implementation)
    =========================================================================
-   Per spectrum, everything runs out of one chunk workspace (see the
-   header). Layout of a chunk: the forward activations kept for backward
+   Per spectrum, everything runs out of one chunk workspace (one per
+   thread, whichever chunk of the batch it runs; see the header). Layout of a chunk: the forward activations kept for backward
    (instance-norm outputs xh*, their rstd r*, pooled outputs pl*, argmax am*,
    im2col matrices col*, the attention inputs z3 and softmax sm, the MLP
    activations) and, in a train workspace, three reusable gradient scratch
