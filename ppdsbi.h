@@ -2091,17 +2091,22 @@ PPD_API ppd_status ppd_enc_init_weights(ppd_enc *enc, ppd_rng *rng, ppd_err *err
 /* Parameter count for a desc without creating (validates). */
 PPD_API ppd_status ppd_enc_count_params(const ppd_enc_desc *desc, size_t *n, ppd_err *err);
 
-/* Workspace: one chunk per thread, each with buffers for `group` spectra,
-   sized once for the encoder (independent of the batch size); one per
-   thread of the caller (the encoder itself is read-only during inference).
-   n_threads <= 1: serial. */
+/* Workspace: buffers for `group` spectra per thread, sized once for the
+   encoder (independent of the batch size); one per thread of the caller
+   (the encoder itself is read-only during inference). A batch is cut into
+   n_chunks pieces fixed by n_threads (1, or 4 per thread: a thread on a
+   busy core takes fewer), each with its own gradient block, summed in
+   chunk order. n_threads <= 1: serial. */
 struct ppd__enc_chunk;
+struct ppd__enc_res;
 typedef struct ppd_enc_ws {
     int    n_threads;
     int    train;            /* 1: also holds backward buffers */
     int    group;            /* spectra per GEMM call inside a chunk */
-    struct ppd__enc_chunk *chunk;   /* (n_threads) */
-    float *gblk;             /* (n_threads - 1) extra gradient blocks (train) */
+    int    n_chunks;         /* pieces of a batch: 1, or 4 n_threads */
+    struct ppd__enc_chunk *chunk;   /* (n_threads) per-thread buffers */
+    struct ppd__enc_res *res;       /* (n_chunks) per-chunk status and loss */
+    float *gblk;             /* (n_chunks - 1) extra gradient blocks (train) */
     size_t n_params;
     int    sig[8];           /* n_in, L1, P1, L2, P2, L3, width[0], dropout>0 of the encoder it was made for */
     ppd_allocator allocator;
@@ -3708,6 +3713,7 @@ PPD_API ppd_status ppd_plot_fig_coverage(const char *path, int D, const char *co
 #include <math.h>
 #include <float.h>
 #include <limits.h>
+#include <time.h>
 
 #ifndef PPD_ASSERT
 #include <assert.h>
@@ -9907,55 +9913,114 @@ PPD__PRIVATE ppd_status ppd__sgemm_serial(const ppd__gemm_kern *kn, int trans_a,
    of each region waits for a thread that may not get a core for a scheduler
    tick, and 2 threads become slower than 1. Running the same chunks with a
    team of 1 gives the same bits, so the team size can follow the measured
-   speed: the region's wall time per unit of work is tracked for 1 and for n
-   threads (exponential average), n is used when it is 1.25x faster, and the other is
-   re-measured every 16th call (every 64th / 256th when it was over 1.5x /
-   3x slower).
+   speed: the region's wall time per unit of work is kept for 1 and for n
+   threads, each as the minimum of its last PPD__TEAM_WIN runs (noise from
+   other processes only ever slows a run down, so one unlucky run does not
+   count against a team), n is chosen when it is 1.25x faster and then kept
+   while it stays 1.11x faster (hysteresis: between the two margins the
+   choice does not flip), and the other team is re-measured in a burst of
+   two calls every 16th call (every 64th when it was over 1.5x slower,
+   beyond 3x about every 64 r-th, r the slowdown; the first call of a burst may pay for waking a sleeping worker).
+   Before any 1-thread run, the process CPU time of a run of n threads
+   (ISO C clock()) estimates the 1-thread time, so a long region (an encoder
+   training step is seconds) is not run on 1 thread just to be measured; the
+   first real 1-thread probe (the 4th call) replaces the estimate: when
+   other sessions share the cores, the CPU share of the first run says
+   little about the next ones (and n threads' spinning at the barriers
+   counts against the share), so the estimate is not trusted for long. CPU
+   time, not the chunks' wall times: when other sessions cap this process's
+   CPU share, n threads each run at 1/n speed and their chunks' wall times
+   would make n look n times faster than the 1 thread that gets the same
+   share. Where clock() counts wall time instead (MSVC), the estimate equals
+   n's own time, so 1 thread is measured at the next call, as before.
    The state lives in the caller's workspace (a GEMM's: its first floats),
    or in an object several
    threads may use at once (a flow's log_prob and sampling): it is read and
    written with OpenMP atomics, so concurrent callers never race; a lost
    update only changes which team runs next. */
+#define PPD__TEAM_WIN 3
 typedef struct ppd__team {
     long calls;
     long seen[2];     /* call count at the last record of team 1 | n; 0 never run */
-    double per[2];    /* s/unit, team 1 | n; 0 unmeasured */
+    long nrec[2];     /* runs recorded into win (ring position) */
+    long choice;      /* team of the last decision (0 none): the hysteresis */
+    long est;         /* 1: win[0] holds estimates from team-n runs, no 1-thread run yet */
+    double win[2][PPD__TEAM_WIN];   /* s/unit of recent runs, team 1 | n; 0 empty */
 } ppd__team;
+
+/* The estimate of team i (0: 1 thread, 1: n): min over its window, 0 unmeasured. */
+PPD__PRIVATE double ppd__team_per(ppd__team *t, int i) {
+    double best = 0.0, x;
+    int k;
+    for (k = 0; k < PPD__TEAM_WIN; k++) {
+        PPD__OMP(omp atomic read)
+        x = t->win[i][k];
+        if (x > 0.0 && (best == 0.0 || x < best)) best = x;
+    }
+    return best;
+}
 
 PPD__PRIVATE int ppd__team_size(ppd__team *t, int nth) {
 #if defined(_OPENMP)
     int best;
-    long c;
+    long c, prev, est;
     double p0, p1;
     if (nth <= 1) return 1;
     PPD__OMP(omp atomic capture)
     c = ++t->calls;
-    PPD__OMP(omp atomic read)
-    p0 = t->per[0];
-    PPD__OMP(omp atomic read)
-    p1 = t->per[1];
+    p0 = ppd__team_per(t, 0);
+    p1 = ppd__team_per(t, 1);
     if (!(p1 > 0.0)) return nth;   /* unmeasured (0), or not a time at all */
     if (!(p0 > 0.0)) return 1;
-    /* n must be 1.25x faster: when other sessions cap this process's CPU
-       share (Linux autogroups), 1 and n threads get the same CPU, their
-       times differ by noise, and a team of n only adds barrier waits and
-       the CPU its spinning workers burn */
-    best = p1 < 0.8 * p0 ? nth : 1;
+    /* n must be 1.25x faster to be chosen: when other sessions cap this
+       process's CPU share (Linux autogroups), 1 and n threads get the same
+       CPU, their times differ by noise, and a team of n only adds barrier
+       waits and the CPU its spinning workers burn. Once chosen it is kept
+       while it is 1.11x faster, so noise around one margin cannot make the
+       choice flip from call to call. */
+    PPD__OMP(omp atomic read)
+    prev = t->choice;
+    PPD__OMP(omp atomic read)
+    est = t->est;
+    best = p1 < (prev == nth ? 0.9 : 0.8) * p0 ? nth : 1;
+    if (prev != best) {
+        PPD__OMP(omp atomic write)
+        t->choice = best;
+    }
     /* a probe of the loser costs (its slowdown - 1) calls' time, so a big
        loser is re-measured less often: every 16th call, every 64th beyond
-       1.5x, every 256th beyond 3x (a team of n woken on a busy machine ran
-       a flow step 3-7x slower than 1 thread). Each keeps the probes to a
-       few per cent of the time. */
+       1.5x, beyond 3x every (power of 2 >= 64 r)th: 256th at 4x (a team of
+       n woken on a busy machine ran a flow step 3-7x slower than 1 thread;
+       a 0.15 ms GEMM whose worker waits for a core, 100x). Each keeps the
+       probes to a few per cent of the time. A probe is two consecutive
+       calls. While the 1-thread time is only an estimate, 1 thread runs at
+       the 4th call (a 1-thread run that counts ends the estimate). */
     {
         double r = best == 1 ? p1 / p0 : p0 / p1;
-        long every = r > 3.0 ? 256 : r > 1.5 ? 64 : 16;
-        if (c % every == 0) return best == 1 ? nth : 1;
+        long every = est ? 4 : r > 3.0 ? 256 : r > 1.5 ? 64 : 16, ph;
+        while (!est && r > 3.0 && every < 64.0 * r && every < (1L << 20)) every *= 2;
+        ph = c % every;
+        if (ph == 0 || ph == 1) return best == 1 ? nth : 1;
     }
     return best;
 #else
     (void)t; (void)nth;
     return 1;
 #endif
+}
+
+/* Process CPU seconds, for the 1-thread estimate: < 0 when not wanted (1
+   thread already measured, or a team of 1) or not available. */
+PPD__PRIVATE double ppd__team_cpu(void) {
+    clock_t c = clock();
+    return c == (clock_t)-1 ? -1.0 : (double)c / (double)CLOCKS_PER_SEC;
+}
+PPD__PRIVATE double ppd__team_cpu_start(ppd__team *t, int team) {
+    long seen0;
+    if (team <= 1) return -1.0;
+    PPD__OMP(omp atomic read)
+    seen0 = t->seen[0];
+    return seen0 == 0 ? ppd__team_cpu() : -1.0;
 }
 
 PPD__PRIVATE double ppd__team_clock(void) {
@@ -9966,33 +10031,62 @@ PPD__PRIVATE double ppd__team_clock(void) {
 #endif
 }
 
-/* Record a region run by `team` threads over `work` units in `seconds`.
-   The first run of a team is not recorded: it pays for the thread pool's
-   start-up (or the first page faults of a workspace), which made a team of
-   2 look over 3x slower than it was, so that it was re-tried only every
-   256th call. Runs on consecutive calls are averaged (exponential, 1/4);
-   a run after a pause (a probe of the losing team) replaces the stale
-   estimate, so one probe that finds the loser now faster is enough to
-   switch. */
-PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work) {
-    double x, old;
-    long c, seen;
+static void ppd__team_push(ppd__team *t, int i, double x, int fresh) {
+    long r;
+    int k;
+    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
+    if (fresh) {
+        for (k = 0; k < PPD__TEAM_WIN; k++) {
+            PPD__OMP(omp atomic write)
+            t->win[i][k] = 0.0;
+        }
+    }
+    PPD__OMP(omp atomic capture)
+    r = t->nrec[i]++;
+    if (r < 0) r = -r;
+    PPD__OMP(omp atomic write)
+    t->win[i][r % PPD__TEAM_WIN] = x;
+}
+
+/* Record a region run by `team` threads over `work` units in `seconds`;
+   `busy` (0 if not known) is the process CPU time of a team of n's run,
+   which estimates what 1 thread would take (used only until 1 thread has
+   run; the spinning of a worker that waits at the barrier counts too, so
+   it errs towards 1).
+   The first run of a team shorter than 20 ms is not recorded: it pays for
+   the thread pool's start-up (or the first page faults of a workspace),
+   which made a team of 2 look over 3x slower than it was, so that it was
+   re-tried only every 256th call. A run after a pause (over 4 calls: a probe
+   of the losing team) starts the team's window afresh, so one probe burst
+   that finds the loser now faster is enough to switch. */
+#define PPD__TEAM_LONG_S 0.02
+PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, double work, double busy) {
+    long c, seen, est, seen0;
     int i = team > 1;
     if (!(work > 0.0) || !(seconds >= 0.0)) return;
-    x = seconds / work;
     PPD__OMP(omp atomic read)
     c = t->calls;
     PPD__OMP(omp atomic read)
     seen = t->seen[i];
     PPD__OMP(omp atomic write)
     t->seen[i] = c > 0 ? c : 1;
-    if (seen == 0) return;   /* the team's first run: start-up costs */
+    if (seen == 0 && seconds < PPD__TEAM_LONG_S) return;   /* the team's first run: start-up costs */
     PPD__OMP(omp atomic read)
-    old = t->per[i];
-    if (old > 0.0 && c - seen <= 2) x = 0.75 * old + 0.25 * x;
-    if (x == 0.0) x = 1e-300;   /* measured, if below the clock resolution */
-    PPD__OMP(omp atomic write)
-    t->per[i] = x;
+    est = t->est;
+    if (i == 1 && busy > 0.0) {
+        PPD__OMP(omp atomic read)
+        seen0 = t->seen[0];
+        if (seen0 == 0) {   /* 1 thread never ran: its estimate */
+            ppd__team_push(t, 0, busy / work, !est);
+            PPD__OMP(omp atomic write)
+            t->est = 1;
+        }
+    }
+    if (i == 0 && est) {
+        PPD__OMP(omp atomic write)
+        t->est = 0;
+    }
+    ppd__team_push(t, i, seconds / work, seen == 0 || c - seen > 4 || (i == 0 && est));
 }
 
 /* How ppd_sgemm_mt_ws cuts the problem: `chunks` pieces of `step` rows
@@ -10021,7 +10115,7 @@ PPD__PRIVATE void ppd__team_record(ppd__team *t, int team, double seconds, doubl
 #define PPD__GEMM_SLOTS 8
 typedef struct ppd__gemm_slot { uint64_t key; ppd__team team; } ppd__gemm_slot;
 typedef struct ppd__gemm_hdr { uint64_t tag, next; ppd__gemm_slot slot[PPD__GEMM_SLOTS]; } ppd__gemm_hdr;
-#define PPD__GEMM_HDR_TAG 0x7070645f67656d6eULL   /* "ppd_gemn" (v2: per-shape slots) */
+#define PPD__GEMM_HDR_TAG 0x7070645f67656d6fULL   /* "ppd_gemo" (v3: per-shape slots, windowed teams) */
 
 #ifndef PPD_USE_OPENBLAS
 /* The header's slot for a problem (a new one replaces the oldest). */
@@ -10096,13 +10190,13 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
     ppd__gemm_kern kn;
     ppd__gemm_hdr hdr;
     ppd__gemm_slot *slot = NULL;
-    double t0 = 0.0;
+    double t0 = 0.0, c0 = -1.0;
     int adapt = ws != NULL;
     memset(&hdr, 0, sizeof hdr);
     if (s != PPD_OK) return s;
 #ifdef PPD_USE_OPENBLAS
     (void)n_threads; (void)ws; (void)ws_floats; (void)chunks; (void)split_n; (void)c; (void)step;
-    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0;
+    (void)total; (void)team; (void)bad; (void)per; (void)own; (void)kn; (void)hdr; (void)slot; (void)t0; (void)c0;
     (void)adapt;
     if (kernel != PPD_GEMM_AUTO && kernel != PPD_GEMM_OPENBLAS) return PPD_ERR_UNSUPPORTED;
     if (M == 0 || N == 0) return PPD_OK;
@@ -10141,6 +10235,7 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
            panel size does not depend on the rows, so it runs whole */
         if (team == 1 && !split_n) { chunks = 1; step = total; }
         ws += PPD__GEMM_HDR_FLOATS;
+        c0 = ppd__team_cpu_start(&slot->team, team);   /* the CPU clock at the start, or < 0 */
     } else ws = own;
     t0 = ppd__team_clock();
     /* Each C element is summed in the same order whatever the split or the
@@ -10159,7 +10254,8 @@ PPD_API ppd_status ppd_sgemm_kernel_mt_ws(ppd_gemm_kernel kernel, int trans_a, i
         if (r > bad) bad = r;
     }
     if (adapt) {
-        ppd__team_record(&slot->team, team, ppd__team_clock() - t0, 2.0 * M * (double)N * K);
+        double w = ppd__team_clock() - t0;
+        ppd__team_record(&slot->team, team, w, 2.0 * M * (double)N * K, c0 >= 0.0 ? ppd__team_cpu() - c0 : 0.0);
         memcpy(ws - PPD__GEMM_HDR_FLOATS, &hdr, sizeof hdr);
     }
     if (own) PPD_FREE(own, NULL);
@@ -11491,8 +11587,8 @@ PPD_API ppd_status ppd_clip_grad_norm(float *grad, size_t n, float max_norm, flo
 /* =========================================================================
    >>enc (implementation)
    =========================================================================
-   Per spectrum, everything runs out of one chunk workspace (see the
-   header). Layout of a chunk: the forward activations kept for backward
+   Per spectrum, everything runs out of one chunk workspace (one per
+   thread, whichever chunk of the batch it runs; see the header). Layout of a chunk: the forward activations kept for backward
    (instance-norm outputs xh*, their rstd r*, pooled outputs pl*, argmax am*,
    im2col matrices col*, the attention inputs z3 and softmax sm, the MLP
    activations) and, in a train workspace, three reusable gradient scratch
@@ -11523,11 +11619,20 @@ typedef struct ppd__enc_chunk {
     float *dz, *dcol, *dpl;      /* backward scratch */
     float *dv[2];                /* MLP gradient vectors (max width) */
     float *dfeat;                /* G x width[0] */
+    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
+} ppd__enc_chunk;
+
+/* What one chunk of a batch (rows fixed by n_chunks) returns. */
+typedef struct ppd__enc_res {
     int    bad;                  /* first failing sample (-1 none) */
     ppd_status st;
     double loss;                 /* chunk's summed squared error */
-    ppd__team team[2];           /* chunk[0] only: threads that run the chunks (same bits for any): forward, loss_grad */
-} ppd__enc_chunk;
+} ppd__enc_res;
+
+/* Chunks of a batch for n_threads: 1 thread 1; else 4 per thread, so that
+   when one core is busy the other thread takes most of them (with one
+   chunk per thread the batch waited for the slow half). */
+static int ppd__enc_n_chunks(int n_threads) { return n_threads > 1 ? 4 * n_threads : 1; }
 
 /* ---- shapes and parameter layout ---- */
 
@@ -11794,13 +11899,15 @@ static ppd_status ppd__enc_ws_make(ppd_enc_ws *ws, const ppd_enc *enc, int n_thr
     if (n_threads < 1) n_threads = 1;
     if (n_threads > 256) return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_ws_create: n_threads = %d > 256", n_threads);
     ws->n_threads = n_threads;
+    ws->n_chunks = ppd__enc_n_chunks(n_threads);
     ws->train = train;
     ws->n_params = enc->n_params;
     ws->group = ppd__enc_group(enc);
     ppd__enc_sig(enc, ws->sig);
     ws->allocator = enc->d.allocator;
     ws->chunk = (ppd__enc_chunk *)ppd_calloc(&ws->allocator, (size_t)n_threads, sizeof(ppd__enc_chunk));
-    if (!ws->chunk) return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "enc_ws_create: chunks");
+    ws->res = (ppd__enc_res *)ppd_calloc(&ws->allocator, (size_t)ws->n_chunks, sizeof(ppd__enc_res));
+    if (!ws->chunk || !ws->res) { ppd_enc_ws_destroy(ws); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "enc_ws_create: chunks"); }
     for (i = 0; i < n_threads; i++) {
         ppd__enc_chunk *c = &ws->chunk[i];
         size_t nb = ppd__enc_chunk_layout(enc, train, ws->group, NULL, c);
@@ -11811,8 +11918,8 @@ static ppd_status ppd__enc_ws_make(ppd_enc_ws *ws, const ppd_enc *enc, int n_thr
             ppd__enc_chunk_layout(enc, train, ws->group, b, c);
         }
     }
-    if (train && n_threads > 1) {
-        ws->gblk = (float *)ppd_calloc(&ws->allocator, (size_t)(n_threads - 1) * enc->n_params, sizeof(float));
+    if (train && ws->n_chunks > 1) {
+        ws->gblk = (float *)ppd_calloc(&ws->allocator, (size_t)(ws->n_chunks - 1) * enc->n_params, sizeof(float));
         if (!ws->gblk) { ppd_enc_ws_destroy(ws); return ppd_err_set(err, PPD_ERR_OUT_OF_MEMORY, "enc_ws_create: gradient blocks"); }
     }
     return PPD_OK;
@@ -11829,8 +11936,9 @@ PPD_API void ppd_enc_ws_destroy(ppd_enc_ws *ws) {
     if (!ws) return;
     if (ws->chunk) for (i = 0; i < ws->n_threads; i++) ppd_free(&ws->allocator, ws->chunk[i].mem);
     ppd_free(&ws->allocator, ws->chunk);
+    ppd_free(&ws->allocator, ws->res);
     ppd_free(&ws->allocator, ws->gblk);
-    ws->chunk = NULL; ws->gblk = NULL;
+    ws->chunk = NULL; ws->res = NULL; ws->gblk = NULL;
 }
 
 /* ---- kernels (one spectrum) ---- */
@@ -12192,8 +12300,8 @@ static ppd_status ppd__enc_check_ws(const ppd_enc *enc, const ppd_enc_ws *ws, in
 
 static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
     int c;
-    for (c = 0; c < ws->n_threads; c++) {
-        const ppd__enc_chunk *ch = &ws->chunk[c];
+    for (c = 0; c < ws->n_chunks; c++) {
+        const ppd__enc_res *ch = &ws->res[c];
         if (ch->st == PPD_ERR_NOT_FINITE)
             return ppd_err_set(err, PPD_ERR_NOT_FINITE, "enc: spectrum %d has a non-finite value or a zero norm", ch->bad);
         if (ch->st != PPD_OK)
@@ -12202,32 +12310,47 @@ static ppd_status ppd__enc_chunk_err(const ppd_enc_ws *ws, ppd_err *err) {
     return PPD_OK;
 }
 
+/* After a region over the T chunks run by `team` threads since t0: the
+   measurement for the team choice (slot 0 inference, 1 training). A call
+   with fewer than 2 chunks of work made no choice (and a batch-1 call's
+   time per spectrum is not that of a batch), so it records nothing. c0:
+   the process CPU clock at the start when ppd__team_cpu_start asked for it
+   (a team of n's CPU time estimates 1 thread's wall time), else < 0. */
+static void ppd__enc_team_done(ppd_enc_ws *ws, int slot, int T, int n, int team, double t0, double c0) {
+    double w = ppd__team_clock() - t0;
+    if (PPD__MIN(T, n) < 2) return;
+    ppd__team_record(&ws->chunk[0].team[slot], team, w, (double)n, c0 >= 0.0 ? ppd__team_cpu() - c0 : 0.0);
+}
+
 PPD_API ppd_status ppd_enc_forward(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, int n,
                                    float *latent, ppd_err *err) {
-    int T, c, team;
-    double t0;
+    int T, C, c, team;
+    double t0, c0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !latent || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_forward: x, latent must be non-NULL and n = %d >= 1", n);
-    T = ws->n_threads;
+    T = ws->n_threads; C = ws->n_chunks;
     team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));
+    c0 = ppd__team_cpu_start(&ws->chunk[0].team[0], team);
     t0 = ppd__team_clock();
-    /* Chunks are fixed by T and own their buffers, so the team size (1 or
-       T, whichever runs faster here: ppd__team_size) and a dynamic schedule
-       (a thread on a busy core takes fewer) change no bit. */
+    /* Chunks are fixed by T, and a spectrum's result does not depend on
+       which thread's buffers computed it, so the team size (1 or T,
+       whichever runs faster here: ppd__team_size) and a dynamic schedule
+       (a thread on a busy core takes fewer chunks) change no bit. */
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
-    for (c = 0; c < T; c++) {
-        ppd__enc_chunk *ch = &ws->chunk[c];
-        int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, S = enc->d.n_latent;
-        ch->st = PPD_OK; ch->bad = -1;
+    for (c = 0; c < C; c++) {
+        ppd__enc_chunk *ch = &ws->chunk[PPD__GEMM_TID()];
+        ppd__enc_res *rs = &ws->res[c];
+        int lo = (int)((long)n * c / C), hi = (int)((long)n * (c + 1) / C), i, S = enc->d.n_latent;
+        rs->st = PPD_OK; rs->bad = -1;
         for (i = lo; i < hi; i += ws->group) {
             int gn = PPD__MIN(ws->group, hi - i), bad = 0;
             ppd_status s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, 0, &bad);
-            if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
+            if (s != PPD_OK) { rs->st = s; rs->bad = i + bad; break; }
             memcpy(latent + (size_t)i * S, ch->act[enc->n_layers], (size_t)gn * S * sizeof(float));
         }
     }
-    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
+    ppd__enc_team_done(ws, 0, T, n, team, t0, c0);
     return ppd__enc_chunk_err(ws, err);
 }
 
@@ -12246,26 +12369,28 @@ PPD_API ppd_status ppd_enc_predict(const ppd_enc *enc, ppd_enc_ws *ws, const flo
 
 static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *zt, int n,
                                      uint64_t dropout_seed, uint64_t dropout_stream0, double *loss) {
-    int T, c, masks, team;
+    int T, C, c, masks, team;
     size_t np, k;
-    double tot = 0.0, t0;
+    double tot = 0.0, t0, c0;
     ppd_err *err = enc ? &enc->err : NULL;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 1, err));
     if (!x || !zt || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss_grad: x, zt must be non-NULL and n = %d >= 1", n);
-    T = ws->n_threads;
+    T = ws->n_threads; C = ws->n_chunks;
     np = enc->n_params;
     masks = enc->d.dropout > 0.0f;
     team = ppd__team_size(&ws->chunk[0].team[1], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    c0 = ppd__team_cpu_start(&ws->chunk[0].team[1], team);
     t0 = ppd__team_clock();
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
-    for (c = 0; c < T; c++) {
-        ppd__enc_chunk *ch = &ws->chunk[c];
-        int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g, S = enc->d.n_latent;
-        float *gb = c == 0 ? enc->grads : ws->gblk + (size_t)(c - 1) * np;
+    for (c = 0; c < C; c++) {
+        ppd__enc_chunk *ch = &ws->chunk[PPD__GEMM_TID()];   /* buffers: any thread's give the same bits */
+        ppd__enc_res *rs = &ws->res[c];
+        int lo = (int)((long)n * c / C), hi = (int)((long)n * (c + 1) / C), i, j, g, S = enc->d.n_latent;
+        float *gb = c == 0 ? enc->grads : ws->gblk + (size_t)(c - 1) * np;   /* the chunk's own */
         ppd_enc_params G;
         double scale = 2.0 / ((double)n * S);
-        ch->st = PPD_OK; ch->bad = -1; ch->loss = 0.0;
+        rs->st = PPD_OK; rs->bad = -1; rs->loss = 0.0;
         memset(gb, 0, np * sizeof(float));
         ppd__enc_layout(&enc->d, enc->width, enc->n_layers, gb, &G);
         for (i = lo; i < hi; i += ws->group) {
@@ -12282,20 +12407,28 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
             if (s == PPD_OK) {
                 for (j = 0; j < gn * S; j++) {
                     double r = (double)lat[j] - (double)zt[(size_t)i * S + j];
-                    ch->loss += r * r;
+                    rs->loss += r * r;
                     ch->dlat[j] = (float)(scale * r);
                 }
                 s = ppd__enc_bwdG(enc, ch, gn, masks, &G);
             }
-            if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
+            if (s != PPD_OK) { rs->st = s; rs->bad = i + bad; break; }
         }
     }
-    ppd__team_record(&ws->chunk[0].team[1], team, ppd__team_clock() - t0, (double)n);
+    ppd__enc_team_done(ws, 1, T, n, team, t0, c0);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
-    for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
-    for (c = 1; c < T; c++) {
-        const float *gb = ws->gblk + (size_t)(c - 1) * np;
-        for (k = 0; k < np; k++) enc->grads[k] += gb[k];
+    for (c = 0; c < C; c++) tot += ws->res[c].loss;
+    if (C > 1) {   /* each gradient summed in chunk order, whichever thread takes a block of them */
+        long kb, nkb = (long)((np + 16383) / 16384);
+        PPD__OMP(omp parallel for num_threads(team) schedule(static))
+        for (kb = 0; kb < nkb; kb++) {
+            size_t k0 = (size_t)kb * 16384, k1 = PPD__MIN(np, k0 + 16384), q;
+            int cc;
+            for (cc = 1; cc < C; cc++) {
+                const float *gb = ws->gblk + (size_t)(cc - 1) * np;
+                for (q = k0; q < k1; q++) enc->grads[q] += gb[q];
+            }
+        }
     }
     tot /= (double)n * enc->d.n_latent;
     if (loss) *loss = tot;
@@ -12308,35 +12441,37 @@ static ppd_status ppd__enc_loss_grad(ppd_enc *enc, ppd_enc_ws *ws, const float *
 
 PPD_API ppd_status ppd_enc_loss(const ppd_enc *enc, ppd_enc_ws *ws, const float *x, const float *theta,
                                 int n, double *loss, ppd_err *err) {
-    int T, c, S, team;
-    double tot = 0.0, t0;
+    int T, C, c, S, team;
+    double tot = 0.0, t0, c0;
     PPD__TRY(ppd__enc_check_ws(enc, ws, 0, err));
     if (!x || !theta || !loss || n < 1)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "enc_loss: x, theta, loss must be non-NULL and n = %d >= 1", n);
-    T = ws->n_threads; S = enc->d.n_latent;
+    T = ws->n_threads; C = ws->n_chunks; S = enc->d.n_latent;
     team = ppd__team_size(&ws->chunk[0].team[0], PPD__MIN(T, n));   /* see ppd_enc_forward */
+    c0 = ppd__team_cpu_start(&ws->chunk[0].team[0], team);
     t0 = ppd__team_clock();
     PPD__OMP(omp parallel for num_threads(team) schedule(dynamic, 1))
-    for (c = 0; c < T; c++) {
-        ppd__enc_chunk *ch = &ws->chunk[c];
-        int lo = (int)((long)n * c / T), hi = (int)((long)n * (c + 1) / T), i, j, g;
+    for (c = 0; c < C; c++) {
+        ppd__enc_chunk *ch = &ws->chunk[PPD__GEMM_TID()];
+        ppd__enc_res *rs = &ws->res[c];
+        int lo = (int)((long)n * c / C), hi = (int)((long)n * (c + 1) / C), i, j, g;
         const float *lat = ch->act[enc->n_layers];
-        ch->st = PPD_OK; ch->bad = -1; ch->loss = 0.0;
+        rs->st = PPD_OK; rs->bad = -1; rs->loss = 0.0;
         for (i = lo; i < hi; i += ws->group) {
             int gn = PPD__MIN(ws->group, hi - i), bad = 0;
             ppd_status s = ppd__enc_fwdG(enc, ch, x + (size_t)i * enc->d.n_in, gn, 0, &bad);
-            if (s != PPD_OK) { ch->st = s; ch->bad = i + bad; break; }
+            if (s != PPD_OK) { rs->st = s; rs->bad = i + bad; break; }
             for (g = 0; g < gn; g++)
                 for (j = 0; j < S; j++) {
                     double z = ((double)theta[(size_t)(i + g) * S + j] - (double)enc->theta_mean[j]) / (double)enc->theta_std[j];
                     double r = (double)lat[(size_t)g * S + j] - z;
-                    ch->loss += r * r;
+                    rs->loss += r * r;
                 }
         }
     }
-    ppd__team_record(&ws->chunk[0].team[0], team, ppd__team_clock() - t0, (double)n);
+    ppd__enc_team_done(ws, 0, T, n, team, t0, c0);
     PPD__TRY(ppd__enc_chunk_err(ws, err));
-    for (c = 0; c < T; c++) tot += ws->chunk[c].loss;
+    for (c = 0; c < C; c++) tot += ws->res[c].loss;
     *loss = tot / ((double)n * S);
     return PPD_OK;
 }
@@ -14076,7 +14211,7 @@ static int ppd__flow_team(const ppd_flow *f, int slot, int nth, int nchunk) {
 }
 
 static void ppd__flow_team_done(const ppd_flow *f, int slot, int team, int nchunk, double t0, double rows) {
-    if (f->team && nchunk > 1) ppd__team_record(&f->team[slot], team, ppd__team_clock() - t0, rows);
+    if (f->team && nchunk > 1) ppd__team_record(&f->team[slot], team, ppd__team_clock() - t0, rows, 0.0);
 }
 
 /* log q of rows [r0, r0 + nb) (nb <= w->B) through workspace w. */
@@ -14395,7 +14530,7 @@ static double ppd__flow_step_grad(const ppd_flow *f, ppd__flow_tws *tw, int n, c
         if (w->dc) ppd__flow_dctx_store(f, w, nb, tw->dctx + (size_t)r0 * f->c);
         w->dc = NULL;
     }
-    ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n);
+    ppd__team_record(&tw->team, team, ppd__team_clock() - t0, (double)n, 0.0);
     for (ti = 0; ti < nth; ti++) {
         int b;
         for (b = 0; b < tw->B; b++) tot += (double)tw->lp[(size_t)ti * tw->B + b];
