@@ -668,6 +668,16 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k < NK - NOPT || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
+    {   /* integer switches and counts: an integral value within int range, never a silently truncated cast
+           (fs_escape 1.5 would read as 1; 1e300 would overflow the cast) */
+        static const int ik[] = { 10, 12, 13, 14, 18, 21, 22, 23, 24, 25, 31, 33 };
+        int j;
+        for (j = 0; j < (int)(sizeof ik / sizeof ik[0]); j++)
+            if (!(v[ik[j]] == floor(v[ik[j]]) && fabs(v[ik[j]]) <= 1e9))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                                   "model_from_meta: \"physics\" \"%s\" = %.17g is not an integer: refusing to re-simulate",
+                                   dk[ik[j]], v[ik[j]]);
+    }
     if (v[4] != PPD_MODEL_TFLOOR_TREF)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: T_floor_Tref %g differs from this build's %g", v[4],
                            PPD_MODEL_TFLOOR_TREF);

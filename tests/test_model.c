@@ -361,6 +361,21 @@ static void test_meta_json(pt *t) {
 }
 
 
+/* copy of meta text src with the value of "physics"."key" replaced by val (text up to the next ',' or '}') */
+static int meta_set(const char *src, char *dst, size_t cap, const char *key, const char *val) {
+    char pat[64];
+    const char *p, *q;
+    snprintf(pat, sizeof pat, "\"%s\": ", key);
+    if (!(p = strstr(src, "\"physics\"")) || !(p = strstr(p, pat))) return 0;   /* the "physics" object's key */
+    p += strlen(pat);
+    q = p + strcspn(p, ",}");
+    if ((size_t)(p - src) + strlen(val) + strlen(q) + 1 > cap) return 0;
+    memcpy(dst, src, (size_t)(p - src));
+    strcpy(dst + (p - src), val);
+    strcat(dst, q);
+    return 1;
+}
+
 /* meta.json holds every forward-model constant: rebuilding reproduces the
    model exactly (same meta text, bitwise-identical spectra), and datasets
    without the constants or from other physics are refused */
@@ -432,6 +447,20 @@ static void test_meta_rebuild(pt *t) {
         if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.fs_escape == 0);
         p[1] = 'f';
         if (PT_OK(t, ppd_model_from_meta_json(b1, &m2, &e))) PT_CHECK(t, m2.d.line.fs_escape == 1);
+    }
+    {   /* malformed or wrong-type values of the switches are refused, never truncated or defaulted */
+        static const char *const bad[][2] = {
+            { "fs_escape", "1.5" }, { "fs_escape", "1e300" }, { "fs_escape", "\"1\"" }, { "fs_escape", "true" },
+            { "fs_escape", "2" }, { "fs_escape", "-1" }, { "flow_work", "0.5" }, { "n_rays", "24.5" },
+            { "xray_h_au", "-0.05" }, { "xray_h_au", "nan" }, { "xray_h_au", "\"0.05\"" }, { "xray_h_au", "2" } };
+        int j;
+        for (j = 0; j < (int)(sizeof bad / sizeof bad[0]); j++) {
+            if (!PT_CHECK(t, meta_set(b1, b2, 200000, bad[j][0], bad[j][1]))) continue;
+            PT_EQ_STATUS(t, ppd_model_from_meta_json(b2, &m2, &e), PPD_ERR_INVALID_ARG);
+            PT_MSG(t, "%s = %s: %s", bad[j][0], bad[j][1], e.msg);
+        }
+        if (PT_CHECK(t, meta_set(b1, b2, 200000, "fs_escape", "1.0")))   /* integral spellings are fine */
+            if (PT_OK(t, ppd_model_from_meta_json(b2, &m2, &e))) PT_CHECK(t, m2.d.line.fs_escape == 1);
     }
     p = strstr(b1, PPD_MODEL_PHYSICS_ID);
     if (p) { p[0] = 'q'; PT_EQ_STATUS(t, ppd_model_from_meta_json(b1, &m2, &e), PPD_ERR_INVALID_ARG); PT_CHECK(t, strstr(e.msg, "physics_id") != NULL); p[0] = 'p'; }
