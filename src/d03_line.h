@@ -417,10 +417,11 @@ PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells
 PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
                                         double R_au, double z_au, double *N_H, ppd_err *err);
 
-/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0). */
+/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0; NaN for NaN). */
 PPD_API double ppd_escape_beta(double tau);
 /* Sobolev optical depth of the O I line u -> l for level densities n_l, n_u
-   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line. */
+   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line;
+   NaN if any input is NaN; < 0 for an inverted pair (n_l = 0, n_u > 0 included). */
 PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl);
 
 /* Velocity of output bin centre k (km/s). */

@@ -125,6 +125,7 @@ static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, 
 }
 /* LVG (Sobolev) escape probability of a line of optical depth tau: (1 - e^-tau)/tau */
 PPD_API double ppd_escape_beta(double tau) {
+    if (isnan(tau)) return tau;   /* a broken optical depth stays visible, not "thin" */
     if (!(tau > 1e-6)) return tau > -1e-6 ? 1.0 - 0.5 * tau : 1.0;   /* thin (a maser, tau < 0, is not trapped) */
     return -expm1(-tau) / tau;
 }
@@ -132,9 +133,12 @@ PPD_API double ppd_escape_beta(double tau) {
 PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl) {
     double lam, gu, gl;
     int p = ppd__oi_pair(u, l);
+    if (isnan(dvdl) || isnan(n_l) || isnan(n_u)) return NAN;
     if (p < 0 || !(dvdl > 0)) return 0.0;
     lam = 1.0 / (ppd__oi_E[u] - ppd__oi_E[l]);
     gu = ppd__oi_g[u]; gl = ppd__oi_g[l];
+    if (!(n_l > 0))   /* empty lower level: (g_u/g_l) n_l - n_u = -n_u (inverted, tau < 0), not 0 x inf */
+        return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * ((gu / gl) * n_l - n_u) / dvdl;
     return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * (gu / gl) * n_l * (1.0 - gl * n_u / (gu * n_l)) / dvdl;
 }
 /* Level populations with the fine-structure lines (pairs 0-2: 63, 44, 145 um)

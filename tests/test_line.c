@@ -686,10 +686,15 @@ static void test_fs_escape(pt *t) {
     PT_NEAR(t, ppd_escape_beta(1.0), 1.0 - exp(-1.0), 1e-14, 0.0);
     PT_NEAR(t, ppd_escape_beta(200.0), 1.0 / 200.0, 1e-14, 0.0);              /* tau >> 1: 1/tau */
     PT_CHECK(t, ppd_escape_beta(-0.5) == 1.0);
+    PT_CHECK(t, isnan(ppd_escape_beta(NAN)));                                  /* not silently "thin" */
+    PT_NEAR(t, ppd_escape_beta(INFINITY), 0.0, 0.0, 0.0);
     /* Sobolev tau of 63 um: (A lambda^3/8 pi)(g_u/g_l) n_l (1 - g_l n_u/(g_u n_l)) / (dv/dl) */
     want = 8.91e-5 * lam * lam * lam / (8.0 * LT_PI) * 0.6 * 3e6 * (1.0 - 5.0 * 1.5e6 / (3.0 * 3e6)) / 2e-6;
     PT_NEAR(t, ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, 2e-6), want, 1e-12, 0.0);
     PT_CHECK(t, ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, 0.0) == 0.0 && ppd_oi_sobolev_tau(0, 1, 3e6, 1.5e6, 1e-6) == 0.0);
+    /* empty lower level: a finite negative (inverted) depth -A lambda^3/(8 pi) n_u/(dv/dl), not 0 x inf = NaN */
+    PT_NEAR(t, ppd_oi_sobolev_tau(1, 0, 0.0, 1.5e6, 2e-6), -8.91e-5 * lam * lam * lam / (8.0 * LT_PI) * 1.5e6 / 2e-6, 1e-12, 0.0);
+    PT_CHECK(t, isnan(ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, NAN)) && isnan(ppd_oi_sobolev_tau(1, 0, NAN, 1.5e6, 2e-6)));
     /* the wind base behind the rim (n_H 1e10, 1500 K, LTE populations, |dv/dl| ~ 2e-6 s^-1 = V_K/R0 at 0.2 au):
        thin, because stimulated emission cancels most of the absorption at T >> 228 K */
     Z = 5.0 + 3.0 * exp(-1.4387770 * 158.265 / 1500.0) + exp(-1.4387770 * 226.977 / 1500.0);
