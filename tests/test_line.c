@@ -674,6 +674,52 @@ static void test_xray_source(pt *t) {
     PT_EQ_STATUS(t, ppd_line_work_create(&w, &d, NULL), PPD_ERR_INVALID_ARG);
 }
 
+/* the elevated source's flux geometry: in thin gas (n_ref 1e4, tau(1 keV) ~ 1e-5) the absorbed X-ray
+   power is L_X sigma int n / (4 pi d^2) dV with d the distance from (0, h); its change with h against
+   the same volume integral done independently in field-line coordinates (R0, s), dV = 2 pi R R0 D dR0 ds,
+   D = sin t' - z0 cos t'. A flux taken from the star (1/r^2) instead would leave the ratio at 1.000. */
+static double xf_integral(const ppd_line_field *f, double Rin, double Rout, double h) {
+    double th = f->theta_deg * LT_PI / 180.0, ct = cos(th), st = sin(th), D = st - f->z0 * ct, sum = 0.0;
+    double lr = log(Rout / Rin), ls = log(1e4 / 1e-6);
+    int i, j;
+    for (i = 0; i < 300; i++) {
+        double R0 = Rin * exp(lr * (i + 0.5) / 300);
+        for (j = 0; j < 600; j++) {
+            double sv = 1e-6 * exp(ls * (j + 0.5) / 600), R = R0 * (1.0 + sv * ct), z = R0 * (f->z0 + sv * st);
+            sum += pow(R0, -1.5) * pow(1.0 + sv, -2.0) * R * R0 * D / (R * R + (z - h) * (z - h)) * R0 * sv;
+        }
+    }
+    return sum * lr / 300 * ls / 600;
+}
+static void test_xray_flux(pt *t) {
+    ppd_line_desc d;
+    ppd_line_work w;
+    ppd_line_field f;
+    ppd_line_src src;
+    ppd_line_result r;
+    const double hs[3] = { 1e-9, 0.05, 0.2 };
+    double xa[3], I[3];
+    int k;
+    make_field(&f, 1.0, 1.0);
+    for (k = 0; k < 3; k++) {
+        memset(&d, 0, sizeof d);
+        d.n_r = 48; d.n_rays = 24; d.xray_h_au = hs[k];
+        PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+        ppd_line_src_defaults(&src);
+        src.R_in_au = 0.1; src.n_ref = 1e4; src.thermal = 1;
+        PT_OK(t, ppd_line_emit(&w, &f, &src, &r, NULL));
+        xa[k] = r.xray_absorbed;
+        I[k] = xf_integral(&f, src.R_in_au, w.d.R_out_au, hs[k]);
+        ppd_line_work_destroy(&w);
+    }
+    for (k = 1; k < 3; k++) {
+        PT_MSG(t, "thin gas, h = %.2f au: absorbed X-rays x %.4f of h -> 0 (volume integral x %.4f)", hs[k], xa[k] / xa[0],
+               I[k] / I[0]);
+        PT_NEAR(t, xa[k] / xa[0], I[k] / I[0], 1.5e-2, 0.0);   /* grid of 24 rays x 48 cells: 0.2-0.6% measured */
+        PT_CHECK(t, fabs(I[k] / I[0] - 1.0) > 0.035);           /* the geometry the check must resolve */
+    }
+}
+
 /* O I fine-structure trapping (desc.fs_escape): the LVG escape probability's
    limits, the Sobolev optical depth, and the cooling in the LTE and thin limits */
 static void test_fs_escape(pt *t) {
@@ -744,6 +790,7 @@ const pt_case pt_suite_line[] = {
     { "thermal_adiabatic", test_thermal_adiabatic },
     { "thermal_ray", test_thermal_ray },
     { "xray_source", test_xray_source },
+    { "xray_flux", test_xray_flux },
     { "fs_escape", test_fs_escape },
     { 0, 0 }
 };
