@@ -61,8 +61,9 @@
      zeta = L_X/(4 pi r^2) sigma_X/W exp(-sigma_X N_H(<r)), N_H to the cell
      centre. Plus a cosmic-ray floor zeta_CR = 1e-17 s^-1 (so x > 0 always).
      Source height (desc.xray_h_au = h, 0 = the star): T Tauri X-rays come
-     from coronal and magnetospheric loops extending a few to ~10 R_*
-     (Favata et al. 2005, ApJS 160, 469, COUP flare loops), and disk X-ray
+     from coronal and magnetospheric loops: the brightest COUP flares need
+     loop semi-lengths up to ~1e12 cm, several R_* (Favata et al. 2005, ApJS
+     160, 469, 32 flares), and disk X-ray
      models put a point source ~10 R_sun (~0.05 au) above the star (Glassgold,
      Najita & Igea 1997, ApJ 480, 344; Igea & Glassgold 1999, ApJ 518, 848).
      With h > 0 every cell sees F_X = L_X/(4 pi d^2), d its distance from
@@ -277,8 +278,8 @@ typedef struct ppd_line_desc {
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     int    fs_escape;    /* 1: O I 63/145/44 um lines trapped with the LVG escape probability (THERMAL
                             BALANCE); 0 -> optically thin */
-    double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
-                            0 -> 0: the X-rays come from the star's centre along the rays */
+    double xray_h_au;    /* height of the X-ray source above the star on the axis, au, 0..1 (RADIATION;
+                            negative, > 1 or NaN refused); 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
 } ppd_line_desc;
 

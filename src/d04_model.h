@@ -299,7 +299,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
    INVALID_ARG naming the problem when the object or any constant is missing
    (except flow_work, xray_h_au and fs_escape: absent means LOCAL, 0 and 0,
    what datasets without the keys were made with; present, they must be
-   numbers), or when physics_id is not
+   numbers), when an integer constant (counts, switches such as fs_escape
+   and flow_work) is not integral (1.5 is refused, not truncated), or when
+   physics_id is not
    PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
