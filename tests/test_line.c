@@ -766,7 +766,15 @@ static void test_fs_escape(pt *t) {
     PT_NEAR(t, r1.c_oi, r0.c_oi, 1e-8, 0.0);
     /* errors */
     s.dvdl = -1.0;
-    PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL), PPD_ERR_INVALID_ARG);
+    {   /* the message names the offending dv/dl (it listed every other field but that one) */
+        ppd_err e;
+        PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, &e), PPD_ERR_INVALID_ARG);
+        PT_CHECK(t, strstr(e.msg, "dv/dl -1") != NULL);
+        s.dvdl = NAN;
+        PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, &e), PPD_ERR_INVALID_ARG);
+        PT_CHECK(t, strstr(e.msg, "dv/dl nan") != NULL || strstr(e.msg, "dv/dl -nan") != NULL);
+        s.dvdl = -1.0;
+    }
     d.fs_escape = 2; s.dvdl = 0.0;
     PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL), PPD_ERR_INVALID_ARG);
 }
