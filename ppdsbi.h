@@ -670,8 +670,9 @@ PPD_API double ppd_lambert_w(int branch, double x);
      zeta = L_X/(4 pi r^2) sigma_X/W exp(-sigma_X N_H(<r)), N_H to the cell
      centre. Plus a cosmic-ray floor zeta_CR = 1e-17 s^-1 (so x > 0 always).
      Source height (desc.xray_h_au = h, 0 = the star): T Tauri X-rays come
-     from coronal and magnetospheric loops extending a few to ~10 R_*
-     (Favata et al. 2005, ApJS 160, 469, COUP flare loops), and disk X-ray
+     from coronal and magnetospheric loops: the brightest COUP flares need
+     loop semi-lengths up to ~1e12 cm, several R_* (Favata et al. 2005, ApJS
+     160, 469, 32 flares), and disk X-ray
      models put a point source ~10 R_sun (~0.05 au) above the star (Glassgold,
      Najita & Igea 1997, ApJ 480, 344; Igea & Glassgold 1999, ApJ 518, 848).
      With h > 0 every cell sees F_X = L_X/(4 pi d^2), d its distance from
@@ -886,8 +887,8 @@ typedef struct ppd_line_desc {
     int    flow_work;    /* thermal balance: the flow's P dV term, ppd_flow_work; 0 -> PPD_FLOW_WORK_LOCAL */
     int    fs_escape;    /* 1: O I 63/145/44 um lines trapped with the LVG escape probability (THERMAL
                             BALANCE); 0 -> optically thin */
-    double xray_h_au;    /* height of the X-ray source above the star on the axis, au (RADIATION);
-                            0 -> 0: the X-rays come from the star's centre along the rays */
+    double xray_h_au;    /* height of the X-ray source above the star on the axis, au, 0..1 (RADIATION;
+                            negative, > 1 or NaN refused); 0: the X-rays come from the star's centre along the rays */
     ppd_allocator allocator;
 } ppd_line_desc;
 
@@ -1026,10 +1027,11 @@ PPD_API ppd_status ppd_line_profile(ppd_line_work *w, const ppd_line_cell *cells
 PPD_API ppd_status ppd_line_xray_column(const ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
                                         double R_au, double z_au, double *N_H, ppd_err *err);
 
-/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0). */
+/* LVG escape probability (1 - e^-tau)/tau (1 - tau/2 below 1e-6; 1 for tau < 0; NaN for NaN). */
 PPD_API double ppd_escape_beta(double tau);
 /* Sobolev optical depth of the O I line u -> l for level densities n_l, n_u
-   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line. */
+   (cm^-3) in a velocity gradient dvdl (s^-1); 0 if dvdl <= 0 or no such line;
+   NaN if any input is NaN; < 0 for an inverted pair (n_l = 0, n_u > 0 included). */
 PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl);
 
 /* Velocity of output bin centre k (km/s). */
@@ -1374,7 +1376,9 @@ PPD_API ppd_status ppd_model_meta_json(const ppd_model *m, uint64_t seed, long n
    INVALID_ARG naming the problem when the object or any constant is missing
    (except flow_work, xray_h_au and fs_escape: absent means LOCAL, 0 and 0,
    what datasets without the keys were made with; present, they must be
-   numbers), or when physics_id is not
+   numbers), when an integer constant (counts, switches such as fs_escape
+   and flow_work) is not integral (1.5 is refused, not truncated), or when
+   physics_id is not
    PPD_MODEL_PHYSICS_ID. */
 PPD_API ppd_status ppd_model_from_meta_json(const char *meta, ppd_model *m, ppd_err *err);
 /* The same, stopping at the description (for callers that add to it, e.g. >>obs). */
@@ -6340,6 +6344,7 @@ static void ppd__oi_solve(const double *qe, const double *qh, const double *bz, 
 }
 /* LVG (Sobolev) escape probability of a line of optical depth tau: (1 - e^-tau)/tau */
 PPD_API double ppd_escape_beta(double tau) {
+    if (isnan(tau)) return tau;   /* a broken optical depth stays visible, not "thin" */
     if (!(tau > 1e-6)) return tau > -1e-6 ? 1.0 - 0.5 * tau : 1.0;   /* thin (a maser, tau < 0, is not trapped) */
     return -expm1(-tau) / tau;
 }
@@ -6347,9 +6352,12 @@ PPD_API double ppd_escape_beta(double tau) {
 PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl) {
     double lam, gu, gl;
     int p = ppd__oi_pair(u, l);
+    if (isnan(dvdl) || isnan(n_l) || isnan(n_u)) return NAN;
     if (p < 0 || !(dvdl > 0)) return 0.0;
     lam = 1.0 / (ppd__oi_E[u] - ppd__oi_E[l]);
     gu = ppd__oi_g[u]; gl = ppd__oi_g[l];
+    if (!(n_l > 0))   /* empty lower level: (g_u/g_l) n_l - n_u = -n_u (inverted, tau < 0), not 0 x inf */
+        return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * ((gu / gl) * n_l - n_u) / dvdl;
     return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * (gu / gl) * n_l * (1.0 - gl * n_u / (gu * n_l)) / dvdl;
 }
 /* Level populations with the fine-structure lines (pairs 0-2: 63, 44, 145 um)
@@ -6580,9 +6588,9 @@ PPD_API ppd_status ppd_thermal_rates_eval(const ppd_line_desc *d, const ppd_ther
         !isfinite(s->G0) || !isfinite(s->dlnrho_dt) || !(s->T_wind >= 0) || !isfinite(s->T_wind) || !(s->dvdl >= 0) ||
         !isfinite(s->dvdl))
         return ppd_err_set(err, PPD_ERR_INVALID_ARG,
-                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g: "
-                           "want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne, s->fO0,
-                           s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind);
+                           "thermal_rates: T %g nH %g x %g ne %g fO0 %g fC+ %g FX %g euv %g G0 %g dlnrho/dt %g T_wind %g "
+                           "dv/dl %g: want T, nH > 0, fractions in [0, 1], the rest finite >= 0", s->T, s->nH, s->x, s->ne,
+                           s->fO0, s->fCp, s->FX, s->euv_ion, s->G0, s->dlnrho_dt, s->T_wind, s->dvdl);
     ppd__line_rates_exact(s->T, rt);
     ppd__line_rates_exp(rt);
     ppd__therm_terms(&dd, s, rt, r);
@@ -8141,6 +8149,16 @@ PPD_API ppd_status ppd_model_desc_from_meta_json(const char *meta, ppd_model_des
         if (!ppd__meta_num(b, e, dk[k], &v[k]) && (k < NK - NOPT || ppd__meta_find(b, e, dk[k])))
             return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: \"physics\" lacks a finite \"%s\": refusing to re-simulate",
                                dk[k]);
+    {   /* integer switches and counts: an integral value within int range, never a silently truncated cast
+           (fs_escape 1.5 would read as 1; 1e300 would overflow the cast) */
+        static const int ik[] = { 10, 12, 13, 14, 18, 21, 22, 23, 24, 25, 31, 33 };
+        int j;
+        for (j = 0; j < (int)(sizeof ik / sizeof ik[0]); j++)
+            if (!(v[ik[j]] == floor(v[ik[j]]) && fabs(v[ik[j]]) <= 1e9))
+                return ppd_err_set(err, PPD_ERR_INVALID_ARG,
+                                   "model_from_meta: \"physics\" \"%s\" = %.17g is not an integer: refusing to re-simulate",
+                                   dk[ik[j]], v[ik[j]]);
+    }
     if (v[4] != PPD_MODEL_TFLOOR_TREF)
         return ppd_err_set(err, PPD_ERR_INVALID_ARG, "model_from_meta: T_floor_Tref %g differs from this build's %g", v[4],
                            PPD_MODEL_TFLOOR_TREF);

@@ -674,6 +674,52 @@ static void test_xray_source(pt *t) {
     PT_EQ_STATUS(t, ppd_line_work_create(&w, &d, NULL), PPD_ERR_INVALID_ARG);
 }
 
+/* the elevated source's flux geometry: in thin gas (n_ref 1e4, tau(1 keV) ~ 1e-5) the absorbed X-ray
+   power is L_X sigma int n / (4 pi d^2) dV with d the distance from (0, h); its change with h against
+   the same volume integral done independently in field-line coordinates (R0, s), dV = 2 pi R R0 D dR0 ds,
+   D = sin t' - z0 cos t'. A flux taken from the star (1/r^2) instead would leave the ratio at 1.000. */
+static double xf_integral(const ppd_line_field *f, double Rin, double Rout, double h) {
+    double th = f->theta_deg * LT_PI / 180.0, ct = cos(th), st = sin(th), D = st - f->z0 * ct, sum = 0.0;
+    double lr = log(Rout / Rin), ls = log(1e4 / 1e-6);
+    int i, j;
+    for (i = 0; i < 300; i++) {
+        double R0 = Rin * exp(lr * (i + 0.5) / 300);
+        for (j = 0; j < 600; j++) {
+            double sv = 1e-6 * exp(ls * (j + 0.5) / 600), R = R0 * (1.0 + sv * ct), z = R0 * (f->z0 + sv * st);
+            sum += pow(R0, -1.5) * pow(1.0 + sv, -2.0) * R * R0 * D / (R * R + (z - h) * (z - h)) * R0 * sv;
+        }
+    }
+    return sum * lr / 300 * ls / 600;
+}
+static void test_xray_flux(pt *t) {
+    ppd_line_desc d;
+    ppd_line_work w;
+    ppd_line_field f;
+    ppd_line_src src;
+    ppd_line_result r;
+    const double hs[3] = { 1e-9, 0.05, 0.2 };
+    double xa[3], I[3];
+    int k;
+    make_field(&f, 1.0, 1.0);
+    for (k = 0; k < 3; k++) {
+        memset(&d, 0, sizeof d);
+        d.n_r = 48; d.n_rays = 24; d.xray_h_au = hs[k];
+        PT_OK(t, ppd_line_work_create(&w, &d, NULL));
+        ppd_line_src_defaults(&src);
+        src.R_in_au = 0.1; src.n_ref = 1e4; src.thermal = 1;
+        PT_OK(t, ppd_line_emit(&w, &f, &src, &r, NULL));
+        xa[k] = r.xray_absorbed;
+        I[k] = xf_integral(&f, src.R_in_au, w.d.R_out_au, hs[k]);
+        ppd_line_work_destroy(&w);
+    }
+    for (k = 1; k < 3; k++) {
+        PT_MSG(t, "thin gas, h = %.2f au: absorbed X-rays x %.4f of h -> 0 (volume integral x %.4f)", hs[k], xa[k] / xa[0],
+               I[k] / I[0]);
+        PT_NEAR(t, xa[k] / xa[0], I[k] / I[0], 1.5e-2, 0.0);   /* grid of 24 rays x 48 cells: 0.2-0.6% measured */
+        PT_CHECK(t, fabs(I[k] / I[0] - 1.0) > 0.035);           /* the geometry the check must resolve */
+    }
+}
+
 /* O I fine-structure trapping (desc.fs_escape): the LVG escape probability's
    limits, the Sobolev optical depth, and the cooling in the LTE and thin limits */
 static void test_fs_escape(pt *t) {
@@ -686,10 +732,15 @@ static void test_fs_escape(pt *t) {
     PT_NEAR(t, ppd_escape_beta(1.0), 1.0 - exp(-1.0), 1e-14, 0.0);
     PT_NEAR(t, ppd_escape_beta(200.0), 1.0 / 200.0, 1e-14, 0.0);              /* tau >> 1: 1/tau */
     PT_CHECK(t, ppd_escape_beta(-0.5) == 1.0);
+    PT_CHECK(t, isnan(ppd_escape_beta(NAN)));                                  /* not silently "thin" */
+    PT_NEAR(t, ppd_escape_beta(INFINITY), 0.0, 0.0, 0.0);
     /* Sobolev tau of 63 um: (A lambda^3/8 pi)(g_u/g_l) n_l (1 - g_l n_u/(g_u n_l)) / (dv/dl) */
     want = 8.91e-5 * lam * lam * lam / (8.0 * LT_PI) * 0.6 * 3e6 * (1.0 - 5.0 * 1.5e6 / (3.0 * 3e6)) / 2e-6;
     PT_NEAR(t, ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, 2e-6), want, 1e-12, 0.0);
     PT_CHECK(t, ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, 0.0) == 0.0 && ppd_oi_sobolev_tau(0, 1, 3e6, 1.5e6, 1e-6) == 0.0);
+    /* empty lower level: a finite negative (inverted) depth -A lambda^3/(8 pi) n_u/(dv/dl), not 0 x inf = NaN */
+    PT_NEAR(t, ppd_oi_sobolev_tau(1, 0, 0.0, 1.5e6, 2e-6), -8.91e-5 * lam * lam * lam / (8.0 * LT_PI) * 1.5e6 / 2e-6, 1e-12, 0.0);
+    PT_CHECK(t, isnan(ppd_oi_sobolev_tau(1, 0, 3e6, 1.5e6, NAN)) && isnan(ppd_oi_sobolev_tau(1, 0, NAN, 1.5e6, 2e-6)));
     /* the wind base behind the rim (n_H 1e10, 1500 K, LTE populations, |dv/dl| ~ 2e-6 s^-1 = V_K/R0 at 0.2 au):
        thin, because stimulated emission cancels most of the absorption at T >> 228 K */
     Z = 5.0 + 3.0 * exp(-1.4387770 * 158.265 / 1500.0) + exp(-1.4387770 * 226.977 / 1500.0);
@@ -715,7 +766,15 @@ static void test_fs_escape(pt *t) {
     PT_NEAR(t, r1.c_oi, r0.c_oi, 1e-8, 0.0);
     /* errors */
     s.dvdl = -1.0;
-    PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL), PPD_ERR_INVALID_ARG);
+    {   /* the message names the offending dv/dl (it listed every other field but that one) */
+        ppd_err e;
+        PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, &e), PPD_ERR_INVALID_ARG);
+        PT_CHECK(t, strstr(e.msg, "dv/dl -1") != NULL);
+        s.dvdl = NAN;
+        PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, &e), PPD_ERR_INVALID_ARG);
+        PT_CHECK(t, strstr(e.msg, "dv/dl nan") != NULL || strstr(e.msg, "dv/dl -nan") != NULL);
+        s.dvdl = -1.0;
+    }
     d.fs_escape = 2; s.dvdl = 0.0;
     PT_EQ_STATUS(t, ppd_thermal_rates_eval(&d, &s, &r0, NULL), PPD_ERR_INVALID_ARG);
 }
@@ -739,6 +798,7 @@ const pt_case pt_suite_line[] = {
     { "thermal_adiabatic", test_thermal_adiabatic },
     { "thermal_ray", test_thermal_ray },
     { "xray_source", test_xray_source },
+    { "xray_flux", test_xray_flux },
     { "fs_escape", test_fs_escape },
     { 0, 0 }
 };
