@@ -7185,6 +7185,33 @@ static ppd_status ppd__line_emit_check(const ppd_line_field *f, const ppd_line_s
     return PPD_OK;
 }
 
+/* d ln rho_hat/ds (P dV term) and |d vp_hat/ds| (Sobolev gradient) at s = sh
+   on a ray (s in R0), by one central difference (one-sided at the base). */
+static void ppd__line_ray_grad(const ppd_line_field *f, double sh, double *dlr, double *dvp) {
+    double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb, wa, wb, ds = hs + (sh > hs ? hs : sh);
+    ppd__line_field_at(f, sh + hs, &rb, &vb, &wb);
+    ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &wa);
+    *dlr = log(rb / ra) / ds;
+    *dvp = fabs(vb - va) / ds;
+}
+
+/* X-rays from the source at height h (au) above the star, per H at each
+   cell of a ray (direction mu = sin beta, cb = cos beta): the absorbed
+   1 keV flux L_X/(4 pi d^2) sigma_X e^-(sigma_X N) with the column N along
+   the cell's own straight path to the source; 0 for empty cells. */
+static void ppd__line_xray_elevated(const ppd_line_field *f, const ppd_line_src *src, double h, int nr, const double *rc,
+                                    const double *nH, double mu, double cb, double ct, double st, double *fxa) {
+    const double sig_x = 2.27e-22;
+    int i;
+    for (i = 0; i < nr; i++) {
+        double ra, RP, zP, d2;
+        if (!(nH[i] > 0)) { fxa[i] = 0.0; continue; }
+        ra = rc[i] / PPD_LINE_AU_CM; RP = ra * cb; zP = ra * mu;
+        d2 = (RP * RP + (zP - h) * (zP - h)) * PPD_LINE_AU_CM * PPD_LINE_AU_CM;
+        fxa[i] = src->L_X / (4.0 * PPD__PI * d2) * sig_x * exp(-sig_x * ppd__line_xcol(f, ct, st, src->n_ref, src->R_in_au, h, RP, zP));
+    }
+}
+
 PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, const ppd_line_src *src,
                                  ppd_line_result *res, ppd_err *err) {
     const ppd_line_desc *d;
@@ -7222,18 +7249,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         g = (cb * tt - mu) / (tt - f->z0);
         sh = (cb / g - 1.0) / ct;
         ppd__line_field_at(f, sh, &rho_h, &vp_h, &vphi_h);
-        if (src->thermal) {   /* d ln rho/ds on this ray (s in R0), for the P dV term */
-            double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb;
-            ppd__line_field_at(f, sh + hs, &rb, &vb, &va);
-            ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &vb);
-            dlr = log(rb / ra) / (hs + (sh > hs ? hs : sh));
-        }
-        if (d->fs_escape) {   /* d vp_hat/ds on this ray, for the Sobolev velocity gradient */
-            double hs = 1e-3 * PPD__MAX(sh, 1e-6), ra, rb, va, vb, wa, wb;
-            ppd__line_field_at(f, sh + hs, &rb, &vb, &wb);
-            ppd__line_field_at(f, sh > hs ? sh - hs : 0.0, &ra, &va, &wa);
-            dvp = fabs(vb - va) / (hs + (sh > hs ? hs : sh));
-        }
+        if (src->thermal || d->fs_escape) ppd__line_ray_grad(f, sh, &dlr, &dvp);
         rlo = src->R_in_au / g; rhi = d->R_out_au / g;
         for (i = 0; i < nr; i++) {
             double lo = PPD__MAX(w->r_edge[i], rlo), hi = PPD__MIN(w->r_edge[i + 1], rhi), R0, Tc;
@@ -7266,17 +7282,7 @@ PPD_API ppd_status ppd_line_emit(ppd_line_work *w, const ppd_line_field *f, cons
         }
         if (!any) continue;
         nwr++;
-        if (d->xray_h_au > 0) {   /* X-rays from the elevated source: flux and column along its own path */
-            const double sig_x = 2.27e-22;
-            for (i = 0; i < nr; i++) {
-                double ra, RP, zP, d2;
-                if (!(nH[i] > 0)) { fxa[i] = 0.0; continue; }
-                ra = rc[i] / PPD_LINE_AU_CM; RP = ra * cb; zP = ra * mu;
-                d2 = (RP * RP + (zP - d->xray_h_au) * (zP - d->xray_h_au)) * PPD_LINE_AU_CM * PPD_LINE_AU_CM;
-                fxa[i] = src->L_X / (4.0 * PPD__PI * d2) * sig_x *
-                         exp(-sig_x * ppd__line_xcol(f, ct, st, src->n_ref, src->R_in_au, d->xray_h_au, RP, zP));
-            }
-        }
+        if (d->xray_h_au > 0) ppd__line_xray_elevated(f, src, d->xray_h_au, nr, rc, nH, mu, cb, ct, st, fxa);
         if (src->thermal) {
             int k;
             ppd_thermal_rates acc;
