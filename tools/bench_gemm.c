@@ -100,9 +100,21 @@ static long calibrate(const runner *r, int use_blas, const shape *s, int threads
     return (long)((double)iters * min_s / dt) + 1;
 }
 
+/* Before a multi-threaded repeat that follows the other library's: a pause
+   long enough for that library's idle workers to stop spinning (OpenBLAS
+   spins ~2^28 cycles, ~0.1 s, after a call; OpenMP workers a few ms), so
+   neither times its team against the other's busy-waiting threads. */
+static void pause_for_pools(int threads) {
+    struct timespec ts;
+    if (threads < 2) return;
+    ts.tv_sec = 0; ts.tv_nsec = 200000000L;
+    nanosleep(&ts, NULL);
+}
+
 static double time_rep(const runner *r, int use_blas, const shape *s, int threads, long iters, double *cpu) {
     double t0, c0;
     long i;
+    if (r->blas) pause_for_pools(threads);
     if (use_blas && r->blas_threads) r->blas_threads(threads);
     t0 = bench_now(); c0 = cpu_s();
     for (i = 0; i < iters; i++) run_once(r, use_blas, s, threads);
