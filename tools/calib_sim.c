@@ -161,6 +161,22 @@ static double now_s(void) {
 }
 
 enum { NBG = 11 };   /* budget rows */
+/* A numeric option's value, all of it a finite number (else a message, 0). */
+static int num_arg(const char *flag, const char *s, double *v) {
+    char *end = NULL;
+    double d = strtod(s, &end);
+    if (end == s || *end != '\0' || !isfinite(d)) { fprintf(stderr, "calib_sim: %s %s: not a finite number\n", flag, s); return 0; }
+    *v = d;
+    return 1;
+}
+static int int_arg(const char *flag, const char *s, int *v) {
+    double d;
+    if (!num_arg(flag, s, &d)) return 0;
+    if (d != floor(d) || d < -1e9 || d > 1e9) { fprintf(stderr, "calib_sim: %s %s: not a whole number\n", flag, s); return 0; }
+    *v = (int)d;
+    return 1;
+}
+
 int main(int argc, char **argv) {
     int n = 2000, i, k, nok = 0, ndbl = 0, nb, nresp = 300, nr2 = 0;
     unsigned long long seed = 1;
@@ -177,7 +193,7 @@ int main(int argc, char **argv) {
     memset(&md, 0, sizeof md);
     memset(fails, 0, sizeof fails);
     for (i = 1; i < argc; i++) {
-        if (!strcmp(argv[i], "-n") && i + 1 < argc) n = atoi(argv[++i]);
+        if (!strcmp(argv[i], "-n") && i + 1 < argc) { if (!int_arg("-n", argv[++i], &n)) return 1; }
         else if (!strcmp(argv[i], "--seed") && i + 1 < argc) seed = strtoull(argv[++i], NULL, 10);
         else if (!strcmp(argv[i], "--law") && i + 1 < argc) {
             const char *l = argv[++i];
@@ -185,15 +201,15 @@ int main(int argc, char **argv) {
             else if (!strcmp(l, "prescribed")) md.temp_law = PPD_TEMP_PRESCRIBED;
             else { fprintf(stderr, "calib_sim: --law balance|prescribed\n"); return 1; }
         }
-        else if (!strcmp(argv[i], "--nref") && i + 1 < argc) md.n_ref = atof(argv[++i]);
-        else if (!strcmp(argv[i], "--tslope") && i + 1 < argc) md.T_slope = atof(argv[++i]);
-        else if (!strcmp(argv[i], "--tmax") && i + 1 < argc) md.T_max = atof(argv[++i]);
-        else if (!strcmp(argv[i], "--tfloor") && i + 1 < argc) md.T_floor = atof(argv[++i]);
-        else if (!strcmp(argv[i], "--nresp") && i + 1 < argc) nresp = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--nref") && i + 1 < argc) { if (!num_arg("--nref", argv[++i], &md.n_ref)) return 1; }
+        else if (!strcmp(argv[i], "--tslope") && i + 1 < argc) { if (!num_arg("--tslope", argv[++i], &md.T_slope)) return 1; }
+        else if (!strcmp(argv[i], "--tmax") && i + 1 < argc) { if (!num_arg("--tmax", argv[++i], &md.T_max)) return 1; }
+        else if (!strcmp(argv[i], "--tfloor") && i + 1 < argc) { if (!num_arg("--tfloor", argv[++i], &md.T_floor)) return 1; }
+        else if (!strcmp(argv[i], "--nresp") && i + 1 < argc) { if (!int_arg("--nresp", argv[++i], &nresp)) return 1; }
         else if (!strcmp(argv[i], "--csv") && i + 1 < argc) csv = argv[++i];
         else if (!strcmp(argv[i], "--svg") && i + 1 < argc) svgdir = argv[++i];
-        else if (!strcmp(argv[i], "--r2") && i + 1 < argc) nr2 = atoi(argv[++i]);
-        else if (!strcmp(argv[i], "--xray-h") && i + 1 < argc) md.line.xray_h_au = atof(argv[++i]);
+        else if (!strcmp(argv[i], "--r2") && i + 1 < argc) { if (!int_arg("--r2", argv[++i], &nr2)) return 1; }
+        else if (!strcmp(argv[i], "--xray-h") && i + 1 < argc) { if (!num_arg("--xray-h", argv[++i], &md.line.xray_h_au)) return 1; }
         else if (!strcmp(argv[i], "--fs-escape")) md.line.fs_escape = 1;
         else if (!strcmp(argv[i], "--flow-work") && i + 1 < argc) {
             const char *l = argv[++i];
