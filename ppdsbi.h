@@ -6226,6 +6226,7 @@ static const double ppd__oi_g[5] = { 5.0, 3.0, 1.0, 5.0, 1.0 };
 #define PPD__C2 1.4387770          /* hc/k, cm K */
 #define PPD__HC 1.98644586e-16     /* erg cm */
 #define PPD__NPAIR 10
+#define PPD__LINE_SIGX 2.27e-22   /* X-ray (1 keV effective) absorption cross-section per H, cm^2 (>>line doc) */
 /* transition pairs (u, l), u > l */
 static const int ppd__oi_pu[PPD__NPAIR] = { 1, 2, 2, 3, 3, 3, 4, 4, 4, 4 };
 static const int ppd__oi_pl[PPD__NPAIR] = { 0, 0, 1, 0, 1, 2, 0, 1, 2, 3 };
@@ -6348,7 +6349,8 @@ PPD_API double ppd_escape_beta(double tau) {
     if (!(tau > 1e-6)) return tau > -1e-6 ? 1.0 - 0.5 * tau : 1.0;   /* thin (a maser, tau < 0, is not trapped) */
     return -expm1(-tau) / tau;
 }
-/* Sobolev optical depth of pair p: (A lambda^3 / 8 pi)(g_u/g_l) n_l (1 - g_l n_u / (g_u n_l)) / |dv/dl| */
+/* Sobolev optical depth of pair p: (A lambda^3 / 8 pi)((g_u/g_l) n_l - n_u) / |dv/dl|, i.e.
+   (g_u/g_l) n_l (1 - g_l n_u / (g_u n_l)) with stimulated emission */
 PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double dvdl) {
     double lam, gu, gl;
     int p = ppd__oi_pair(u, l);
@@ -6356,9 +6358,8 @@ PPD_API double ppd_oi_sobolev_tau(int u, int l, double n_l, double n_u, double d
     if (p < 0 || !(dvdl > 0)) return 0.0;
     lam = 1.0 / (ppd__oi_E[u] - ppd__oi_E[l]);
     gu = ppd__oi_g[u]; gl = ppd__oi_g[l];
-    if (!(n_l > 0))   /* empty lower level: (g_u/g_l) n_l - n_u = -n_u (inverted, tau < 0), not 0 x inf */
-        return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * ((gu / gl) * n_l - n_u) / dvdl;
-    return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * (gu / gl) * n_l * (1.0 - gl * n_u / (gu * n_l)) / dvdl;
+    /* (g_u/g_l) n_l - n_u: an empty lower level gives -n_u (inverted, tau < 0) */
+    return ppd__oi_Apair[p] * lam * lam * lam / (8.0 * PPD__PI) * ((gu / gl) * n_l - n_u) / dvdl;
 }
 /* Level populations with the fine-structure lines (pairs 0-2: 63, 44, 145 um)
    trapped: A -> beta A, beta from the Sobolev tau of the current populations,
@@ -6814,7 +6815,7 @@ static double ppd__line_solve_y(const ppd__cellpar *c, double yg, double *slope)
 static void ppd__line_march(const ppd_line_work *w, const ppd_line_src *src, int n, const double *rc,
                             const double *dr, const double *nH, const double *T, double *x, double *ne,
                             double *fO0, double *Nph, const double *fxa) {
-    const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
+    const double sig_h = 6.30e-18, sig_x = PPD__LINE_SIGX, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0, yprev = -10.0, slope = -1.5, rates[PPD__R_N];
     int i;
@@ -6981,7 +6982,7 @@ static int ppd__line_march_th(const ppd_line_work *w, const ppd_line_src *src, i
                               const double *dr, const double *nH, const double *Tl, const double *ad, double *T,
                               double *x, double *ne, double *fO0, double *Nph, ppd_thermal_rates *acc, double *xabs,
                               const double *fxa, const double *gv) {
-    const double sig_h = 6.30e-18, sig_x = 2.27e-22, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
+    const double sig_h = 6.30e-18, sig_x = PPD__LINE_SIGX, w_ion = 37.0 * 1.602176634e-12, zeta_cr = 1e-17;
     const double F_D = 2.7e-3, F_H = 1.6e-3;
     double N = src->Phi_EUV / (4.0 * PPD__PI), col = 0.0;
     ppd__thcell q;
@@ -7201,7 +7202,7 @@ static void ppd__line_ray_grad(const ppd_line_field *f, double sh, double *dlr, 
    the cell's own straight path to the source; 0 for empty cells. */
 static void ppd__line_xray_elevated(const ppd_line_field *f, const ppd_line_src *src, double h, int nr, const double *rc,
                                     const double *nH, double mu, double cb, double ct, double st, double *fxa) {
-    const double sig_x = 2.27e-22;
+    const double sig_x = PPD__LINE_SIGX;
     int i;
     for (i = 0; i < nr; i++) {
         double ra, RP, zP, d2;
